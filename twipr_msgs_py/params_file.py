@@ -1,0 +1,85 @@
+"""ROS-style parameter files shared by the nodes and the ROS-free runner.
+
+One YAML file configures everything. Shared values sit under the wildcard section
+`/**: ros__parameters:` (rclpy applies it to every node), per-node values under the node
+name. The cores read the nested mapping; nodes see the same values as dotted parameter
+names (`robot.body_mass`), exactly as `--ros-args --params-file FILE` would give them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+DEFAULT_PARAMS_FILE = Path(__file__).resolve().parent.parent / "twipr_bringup" / "config" / (
+    "twipr.yaml"
+)
+
+
+class ParamsFileError(ValueError):
+    """The parameter file is missing, unreadable or not in ROS params layout."""
+
+
+def read_params_file(path: str | Path | None = None, node: str | None = None) -> dict[str, Any]:
+    """Nested parameter mapping: the `/**` section, then `node`'s section on top.
+
+    A plain mapping without `ros__parameters` is accepted too (handy for small test
+    files). `path=None` reads the project's default file.
+    """
+    p = Path(path) if path is not None else DEFAULT_PARAMS_FILE
+    try:
+        data = yaml.safe_load(p.read_text())
+    except FileNotFoundError as exc:
+        raise ParamsFileError(f"parameter file not found: {p}") from exc
+    except (OSError, yaml.YAMLError) as exc:
+        raise ParamsFileError(f"cannot read parameter file {p}: {exc}") from exc
+    if data is None:
+        return {}
+    if not isinstance(data, Mapping):
+        raise ParamsFileError(f"{p}: top level must be a mapping, got {type(data).__name__}")
+    sections = [k for k, v in data.items() if isinstance(v, Mapping) and "ros__parameters" in v]
+    if not sections:
+        return dict(data)
+    merged: dict[str, Any] = {}
+    for key in ("/**", node, f"/{node}" if node else None):
+        if key and key in data:
+            section = data[key].get("ros__parameters") or {}
+            if not isinstance(section, Mapping):
+                raise ParamsFileError(f"{p}: {key}.ros__parameters must be a mapping")
+            _deep_update(merged, section)
+    return merged
+
+
+def _deep_update(dst: dict[str, Any], src: Mapping[str, Any]) -> None:
+    for k, v in src.items():
+        if isinstance(v, Mapping) and isinstance(dst.get(k), dict):
+            _deep_update(dst[k], v)
+        else:
+            dst[k] = dict(v) if isinstance(v, Mapping) else v
+
+
+def flatten(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """{'robot': {'body_mass': 0.5}} -> {'robot.body_mass': 0.5} (ROS parameter names)."""
+    out: dict[str, Any] = {}
+    for k, v in mapping.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(flatten(v, name + "."))
+        else:
+            out[name] = v
+    return out
+
+
+def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
+    """Inverse of `flatten`: dotted names back to a nested mapping."""
+    out: dict[str, Any] = {}
+    for name, v in flat.items():
+        node = out
+        *parents, leaf = name.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = v
+    return out

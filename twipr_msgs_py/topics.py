@@ -1,0 +1,138 @@
+"""Topic names, message types, QoS and nominal rates of the TWIPR graph.
+
+Every node, the recorder, the player and the tests take names from here; nothing else
+spells a topic name. Rates are in simulated time.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from typing import Any
+
+PI_PERIOD = 0.25e-3  # current-loop sample time Ts [s] (paper Sec. 3)
+LQR_DECIMATION = 10  # LQR, IMU and encoders run every 10th current-loop step
+LQR_PERIOD = PI_PERIOD * LQR_DECIMATION  # [s] 2.5 ms (paper Sec. 4/5)
+
+LEFT_JOINT = "left_wheel_joint"
+RIGHT_JOINT = "right_wheel_joint"
+
+# Reliable, keep-last. The depth is large enough that a recorder that falls behind for a
+# burst (up to 0.25 s of sim time at 4 kHz) loses nothing; lockstep itself never has more
+# than one message in flight per topic.
+RELIABLE_DEPTH = 1000
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    """One topic of the graph: name, ROS type ("pkg/msg/Type"), rate and QoS."""
+
+    name: str
+    type: str  # e.g. "sensor_msgs/msg/Imu"
+    rate_hz: float | None  # nominal rate in sim time; None = event driven
+    publisher: str  # node that publishes it
+    description: str
+    latched: bool = False  # transient-local durability (late joiners get the last one)
+    best_effort: bool = False
+
+    @property
+    def msg_class(self) -> Any:
+        """The Python message class (imported by module name; no rosidl_runtime_py)."""
+        pkg, _, cls = self.type.split("/")
+        return getattr(importlib.import_module(f"{pkg}.msg"), cls)
+
+    def qos(self) -> Any:
+        """The rclpy QoSProfile publishers and subscribers of this topic use."""
+        from rclpy.qos import (
+            DurabilityPolicy,
+            HistoryPolicy,
+            QoSProfile,
+            ReliabilityPolicy,
+        )
+
+        return QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=1 if self.name == "/clock" else (10 if self.latched else RELIABLE_DEPTH),
+            reliability=(
+                ReliabilityPolicy.BEST_EFFORT if self.best_effort else ReliabilityPolicy.RELIABLE
+            ),
+            durability=(
+                DurabilityPolicy.TRANSIENT_LOCAL if self.latched else DurabilityPolicy.VOLATILE
+            ),
+        )
+
+
+def _hz(period: float) -> float:
+    return round(1.0 / period, 6)
+
+
+CLOCK = TopicSpec(
+    "/clock", "rosgraph_msgs/msg/Clock", _hz(LQR_PERIOD), "twipr_plant",
+    "Simulated time, published by the plant (use_sim_time clients follow it).",
+)
+MOTOR_CURRENTS = TopicSpec(
+    "/motors/currents", "sensor_msgs/msg/JointState", _hz(PI_PERIOD), "twipr_plant",
+    "INA219 armature-current samples [A] of both motors in `effort` (names = wheel joints).",
+)
+VOLTAGE_LEFT = TopicSpec(
+    "/motors/left/voltage", "sensor_msgs/msg/JointState", _hz(PI_PERIOD),
+    "twipr_current_pi_left",
+    "Left motor voltage command [V] in `effort[0]` (joint left_wheel_joint).",
+)
+VOLTAGE_RIGHT = TopicSpec(
+    "/motors/right/voltage", "sensor_msgs/msg/JointState", _hz(PI_PERIOD),
+    "twipr_current_pi_right",
+    "Right motor voltage command [V] in `effort[0]` (joint right_wheel_joint).",
+)
+CURRENT_SETPOINTS = TopicSpec(
+    "/motors/current_setpoints", "sensor_msgs/msg/JointState", _hz(LQR_PERIOD), "twipr_lqr",
+    "LQR output: current setpoints [A] of both motors in `effort`.",
+)
+IMU_RAW = TopicSpec(
+    "/imu/data_raw", "sensor_msgs/msg/Imu", _hz(LQR_PERIOD), "twipr_plant",
+    "MPU6050 gyro [rad/s] and accelerometer [m/s^2], frame imu_link; no orientation.",
+)
+JOINT_STATES = TopicSpec(
+    "/joint_states", "sensor_msgs/msg/JointState", _hz(LQR_PERIOD), "twipr_plant",
+    "Wheel encoders: angle [rad] from 1768-count quadrature counts and its rate [rad/s].",
+)
+GROUND_TRUTH = TopicSpec(
+    "/ground_truth/odom", "nav_msgs/msg/Odometry", _hz(LQR_PERIOD), "twipr_plant",
+    "True plant state for review: pose (X, Y, yaw, pitch) and twist (x_dot, pitch/yaw rate).",
+)
+IMU_FILTERED = TopicSpec(
+    "/imu/data", "sensor_msgs/msg/Imu", _hz(LQR_PERIOD), "twipr_estimator",
+    "Kalman tilt estimate: orientation (pitch), bias-corrected angular velocity.",
+)
+ODOM = TopicSpec(
+    "/odom", "nav_msgs/msg/Odometry", _hz(LQR_PERIOD), "twipr_estimator",
+    "State estimate, frame odom, child base_link: orientation = estimated yaw and pitch.",
+)
+GOAL_POSE = TopicSpec(
+    "/goal_pose", "geometry_msgs/msg/PoseStamped", None, "user",
+    "Goal position and yaw in frame odom (as RViz's 2D Goal Pose sends it).",
+)
+PLAN = TopicSpec(
+    "/plan", "nav_msgs/msg/Path", None, "twipr_lqr",
+    "The reference the LQR follows for the current goal (latched), for RViz.",
+    latched=True,
+)
+READY = TopicSpec(
+    "/twipr/ready", "std_msgs/msg/String", None, "every node",
+    "Each node's name once all its publishers and subscriptions are matched (latched); "
+    "the plant starts sim time in lockstep when every expected node is ready.",
+    latched=True,
+)
+
+
+def voltage_topic(side: str) -> TopicSpec:
+    """The voltage-command topic of one motor ("left" or "right")."""
+    if side not in ("left", "right"):
+        raise ValueError(f"side must be 'left' or 'right', got {side!r}")
+    return VOLTAGE_LEFT if side == "left" else VOLTAGE_RIGHT
+
+
+TOPICS: tuple[TopicSpec, ...] = (
+    CLOCK, MOTOR_CURRENTS, VOLTAGE_LEFT, VOLTAGE_RIGHT, CURRENT_SETPOINTS, IMU_RAW,
+    JOINT_STATES, GROUND_TRUTH, IMU_FILTERED, ODOM, GOAL_POSE, PLAN, READY,
+)
