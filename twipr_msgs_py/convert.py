@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import PoseStamped, Quaternion
@@ -165,4 +166,19 @@ def goal_pose(X: float, Y: float, yaw: float, stamp_ns: int = 0, frame_id: str =
     msg.pose.position.x = float(X)
     msg.pose.position.y = float(Y)
     msg.pose.orientation = quaternion_msg(yaw, 0.0)
+    return msg
+
+
+def path(stamp_ns: int, poses: Sequence[tuple[float, float, float]], frame_id: str = "odom"
+         ) -> Any:
+    """nav_msgs/Path of (X [m], Y [m], yaw [rad]) poses, all stamped `stamp_ns` (RViz)."""
+    from nav_msgs.msg import Path
+
+    msg = Path()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = frame_id
+    out = []
+    for X, Y, yaw in poses:
+        out.append(goal_pose(X, Y, yaw, stamp_ns, frame_id))
+    msg.poses = out
     return msg

@@ -1,0 +1,374 @@
+"""End to end, as a user runs it: twipr-bringup, twipr-goal, real processes, real Fast DDS.
+
+Four graph runs, shared by the assertions through module-scoped fixtures (each run has
+its own ROS_DOMAIN_ID, derived from the pid and a counter):
+
+- separate processes, 1 m goal (seed 7, --wait-for-goal), probed on every periodic
+  topic: Sec. 5 figures, topic rates, clean shutdown on SIGINT;
+- the same in one composed process, stopped with SIGTERM;
+- a goal with a turn (0.5 m, 0.5 m, 90°) in composed mode;
+- separate processes again, same seed, recorded: identical ground truth over the first
+  second (lockstep determinism), then one node is killed: bringup must stop the rest and
+  exit non-zero (and the recorder must still finalise its bag).
+
+The probe is an rclpy node in this process on its own Context; it subscribes raw (CDR)
+and reads header stamps from the bytes, so the 4 kHz topics cost little.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+import re
+import signal
+import struct
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import pytest
+
+pytestmark = [pytest.mark.e2e, pytest.mark.ros]
+
+rclpy = pytest.importorskip("rclpy")
+for _mod in ("twipr_sim.plant_node", "twipr_estimation.estimator_node",
+             "twipr_control.lqr_node", "twipr_control.current_pi_node",
+             "twipr_bringup.composed"):
+    pytest.importorskip(_mod)
+
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.serialization import deserialize_message  # noqa: E402
+
+from twipr_bringup.metrics import run_metrics  # noqa: E402
+from twipr_bringup.supervisor import pid_alive  # noqa: E402
+from twipr_msgs_py import topics as tp  # noqa: E402
+from twipr_msgs_py.convert import odometry_values, stamp_to_sec  # noqa: E402
+
+SEED = 7
+RUN_END = 4.6  # [s] sim time each 1 m run goes to (reach ≤ 4.0 s plus a margin)
+WALL_TIMEOUT = 240.0  # [s] per run; generous for a loaded 2-core machine
+PERIODIC = [s for s in tp.TOPICS if s.rate_hz is not None]
+_counter = itertools.count()
+
+
+def fresh_domain() -> int:
+    """A ROS_DOMAIN_ID for one graph run: differs per run in this session (0..101 range)."""
+    session = int(os.environ.get("ROS_DOMAIN_ID", "0"))
+    while True:
+        d = 1 + (os.getpid() * 7 + 13 * next(_counter)) % 100
+        if d != session:
+            return d
+
+
+_STAMP = {b"\x00\x01": struct.Struct("<iI"), b"\x00\x00": struct.Struct(">iI")}
+
+
+def cdr_stamp_ns(data: bytes) -> int:
+    """Header stamp (or Clock.clock) of a raw CDR message: the first field after the
+    4-byte encapsulation header."""
+    sec, nsec = _STAMP[bytes(data[:2])].unpack_from(data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+class Probe:
+    """Raw subscriptions on the graph's topics, spun by an EventsExecutor in a thread."""
+
+    def __init__(self, domain: int, topics: list[tp.TopicSpec], keep: tuple[str, ...]):
+        from rclpy.experimental import EventsExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("e2e_probe", context=self.ctx,
+                                      start_parameter_services=False)
+        self.stamps: dict[str, list[int]] = {s.name: [] for s in topics}
+        self.raw: dict[str, list[bytes]] = {name: [] for name in keep}
+        self.plans: list[Any] = []
+        for spec in topics:
+            qos = QoSProfile(depth=tp.RELIABLE_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+            self.node.create_subscription(spec.msg_class, spec.name, self._callback(spec.name),
+                                          qos, raw=True)
+        self.node.create_subscription(tp.PLAN.msg_class, tp.PLAN.name, self.plans.append,
+                                      tp.PLAN.qos())
+        self.executor = EventsExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _callback(self, name: str):
+        stamps = self.stamps[name]
+        raw = self.raw.get(name)
+
+        def cb(data: bytes) -> None:
+            stamps.append(cdr_stamp_ns(data))
+            if raw is not None:
+                raw.append(bytes(data))
+        return cb
+
+    def _spin(self) -> None:
+        try:
+            self.executor.spin()
+        except Exception:
+            pass
+
+    def sim_time(self) -> float:
+        s = self.stamps.get(tp.GROUND_TRUTH.name) or [0]
+        return s[-1] * 1e-9 if s else 0.0
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=2.0)
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.ctx)
+        self.thread.join(timeout=5.0)
+
+    def odometry(self, name: str) -> tuple[list[float], ...]:
+        """(t, X, Y, yaw, pitch) lists of an Odometry topic, deserialized now."""
+        cls = tp.GROUND_TRUTH.msg_class
+        out: tuple[list[float], ...] = ([], [], [], [], [])
+        for data in self.raw[name]:
+            msg = deserialize_message(data, cls)
+            X, Y, yaw, pitch, *_ = odometry_values(msg)
+            for lst, v in zip(out, (stamp_to_sec(msg.header.stamp), X, Y, yaw, pitch),
+                              strict=True):
+                lst.append(v)
+        return out
+
+
+@dataclass
+class GraphRun:
+    """One twipr-bringup process plus the probe, with helpers to drive it."""
+
+    args: list[str]
+    topics: list[tp.TopicSpec]
+    keep: tuple[str, ...] = (tp.GROUND_TRUTH.name, tp.ODOM.name)
+    domain: int = field(default_factory=fresh_domain)
+    lines: list[str] = field(default_factory=list)
+    goal_result: dict[str, Any] | None = None
+    goal_rc: int | None = None
+    goal_output: str = ""
+    rc: int | None = None
+
+    def __post_init__(self) -> None:
+        self.env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain))
+        self.probe = Probe(self.domain, self.topics, self.keep)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "twipr_bringup.bringup", *self.args], env=self.env,
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            start_new_session=True)
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip("\n"))
+
+    @property
+    def output(self) -> str:
+        return "\n".join(self.lines)
+
+    def goal(self, *argv: str, timeout: float = WALL_TIMEOUT) -> None:
+        """Run twipr-goal in its own process (--json) and keep its result."""
+        r = subprocess.run([sys.executable, "-m", "twipr_bringup.goal", *argv, "--json",
+                            "--timeout", str(timeout)], env=self.env, capture_output=True,
+                           text=True, timeout=timeout + 60)
+        self.goal_rc, self.goal_output = r.returncode, r.stdout + r.stderr
+        js = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
+        self.goal_result = json.loads(js[-1]) if js else None
+
+    def until_sim(self, t: float, timeout: float = WALL_TIMEOUT) -> bool:
+        end = time.monotonic() + timeout
+        while self.probe.sim_time() < t and time.monotonic() < end:
+            if self.proc.poll() is not None:
+                return False
+            time.sleep(0.05)
+        return self.probe.sim_time() >= t
+
+    def child_pids(self) -> dict[str, int]:
+        pids = {}
+        for ln in self.lines:
+            m = re.search(r"process started with pid \[(\d+)\]: (\S+)", ln)
+            if m:
+                pids[m.group(2)] = int(m.group(1))
+        return pids
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 60.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        try:
+            self.rc = self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.rc = self.proc.wait()
+        self._reader.join(timeout=5.0)
+        return self.rc
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.stop(signal.SIGKILL, timeout=10.0)
+        for pid in self.child_pids().values():  # never leave a node running
+            try:
+                os.killpg(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+        self.probe.close()
+
+
+def one_meter_run(args: list[str], topics: list[tp.TopicSpec], stop_sig: int) -> GraphRun:
+    run = GraphRun(["--wait-for-goal", "--seed", str(SEED), *args], topics)
+    try:
+        run.goal("1.0", "0.0", "--wait")
+        run.until_sim(RUN_END)
+        run.stop(stop_sig)
+    except BaseException:
+        run.close()
+        raise
+    return run
+
+
+@pytest.fixture(scope="module")
+def separate():
+    run = one_meter_run([], PERIODIC, signal.SIGINT)
+    yield run
+    run.close()
+
+
+@pytest.fixture(scope="module")
+def composed():
+    run = one_meter_run(["--composed"], [tp.GROUND_TRUTH, tp.ODOM], signal.SIGTERM)
+    yield run
+    run.close()
+
+
+def ground_truth_metrics(run: GraphRun, goal: tuple[float, float, float]) -> dict[str, Any]:
+    assert run.goal_result is not None, run.goal_output + "\n" + run.output[-3000:]
+    t_goal = run.goal_result["t_goal"]
+    t, X, Y, yaw, pitch = run.probe.odometry(tp.GROUND_TRUTH.name)
+    i = next(k for k, tk in enumerate(t) if tk >= t_goal - 1e-9)
+    return run_metrics(t[i:], X[i:], Y[i:], yaw[i:], pitch[i:], goal, t_goal)
+
+
+def assert_paper_bar(run: GraphRun) -> None:
+    assert run.goal_rc == 0, run.goal_output + "\n" + run.output[-3000:]
+    m = ground_truth_metrics(run, (1.0, 0.0, 0.0))
+    print("ground truth:", m)
+    assert not m["fallen"]
+    assert m["reach_time_s"] is not None and m["reach_time_s"] <= 4.0
+    assert m["final_position_error_m"] <= 0.02
+    assert max(abs(m["pitch_min_deg"]), abs(m["pitch_max_deg"])) <= 3.0
+    assert max(abs(m["yaw_min_deg"]), abs(m["yaw_max_deg"])) <= 0.3
+    odom = run.goal_result["odom"]  # what twipr-goal saw on /odom
+    print("odom:", odom, "reach (held):", run.goal_result["reach_time_s"])
+    assert run.goal_result["arrived"] and run.goal_result["reach_time_s"] <= 4.0
+    assert odom["final_position_error_m"] <= 0.02
+    assert max(abs(odom["pitch_min_deg"]), abs(odom["pitch_max_deg"])) <= 3.0
+    assert max(abs(odom["yaw_min_deg"]), abs(odom["yaw_max_deg"])) <= 0.3
+
+
+def assert_clean_shutdown(run: GraphRun, n_children: int) -> None:
+    assert run.rc == 0, run.output[-3000:]
+    pids = run.child_pids()
+    assert len(pids) == n_children, pids
+    assert "ready: sim time started" in run.output
+    assert "all processes stopped cleanly" in run.output
+    for label, pid in pids.items():
+        assert f"process has finished cleanly [pid {pid}]: {label}" in run.output
+        assert not pid_alive(pid), f"{label} (pid {pid}) still running"
+
+
+# --- separate processes ----------------------------------------------------------------
+
+def test_separate_processes_reach_1m_as_in_the_paper(separate):
+    assert_paper_bar(separate)
+
+
+def test_separate_processes_shut_down_cleanly_on_sigint(separate):
+    assert_clean_shutdown(separate, n_children=5)
+    assert "all 4 nodes ready" in separate.output
+
+
+@pytest.mark.parametrize("spec", PERIODIC, ids=[s.name for s in PERIODIC])
+def test_topic_rates_in_sim_time_have_no_gaps(separate, spec):
+    stamps = separate.probe.stamps[spec.name]
+    period_ns = round(1e9 / spec.rate_hz)
+    assert len(stamps) >= 0.9 * RUN_END * spec.rate_hz, (spec.name, len(stamps))
+    diffs = {b - a for a, b in itertools.pairwise(stamps)}
+    assert diffs == {period_ns}, (spec.name, sorted(diffs)[:5])
+    measured = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) * 1e-9)
+    assert math.isclose(measured, spec.rate_hz, rel_tol=1e-9)
+
+
+# --- composed --------------------------------------------------------------------------
+
+def test_composed_reaches_1m_as_in_the_paper(composed):
+    assert_paper_bar(composed)
+
+
+def test_composed_shuts_down_cleanly_on_sigterm(composed):
+    assert_clean_shutdown(composed, n_children=1)
+
+
+def test_composed_and_separate_runs_are_identical(separate, composed):
+    a = separate.probe.raw[tp.GROUND_TRUTH.name]
+    b = composed.probe.raw[tp.GROUND_TRUTH.name]
+    sa = {cdr_stamp_ns(d): d for d in a}
+    sb = {cdr_stamp_ns(d): d for d in b}
+    common = sorted(set(sa) & set(sb))
+    assert len(common) >= 0.9 * RUN_END * tp.GROUND_TRUTH.rate_hz
+    assert all(sa[k] == sb[k] for k in common)
+
+
+# --- a goal with a turn ----------------------------------------------------------------
+
+def test_goal_with_a_turn():
+    run = GraphRun(["--composed", "--wait-for-goal", "--seed", str(SEED)],
+                   [tp.GROUND_TRUTH, tp.ODOM])
+    try:
+        run.goal("0.5", "0.5", "90", "--wait", "--tolerance", "0.03")
+        run.until_sim(run.probe.sim_time() + 0.3, timeout=60.0)
+        assert run.stop() == 0, run.output[-3000:]
+        assert run.goal_rc == 0, run.goal_output + "\n" + run.output[-3000:]
+        m = ground_truth_metrics(run, (0.5, 0.5, math.pi / 2))
+        print("turn, ground truth:", m, "reach (odom, held):", run.goal_result["reach_time_s"])
+        assert not m["fallen"]
+        assert m["final_position_error_m"] <= 0.03
+        assert m["final_yaw_error_deg"] <= 2.0
+        assert m["reach_time_s"] is not None
+    finally:
+        run.close()
+
+
+# --- determinism and a dying node --------------------------------------------------------
+
+def test_lockstep_is_deterministic_and_a_killed_node_stops_the_graph(separate, tmp_path):
+    bag = tmp_path / "bag"
+    run = GraphRun(["--wait-for-goal", "--seed", str(SEED), "--record", str(bag)],
+                   [tp.GROUND_TRUTH])
+    try:
+        run.goal("1.0", "0.0")
+        assert run.goal_rc == 0, run.goal_output + "\n" + run.output[-3000:]
+        assert run.until_sim(1.0), run.output[-3000:]
+        a = {cdr_stamp_ns(d): d for d in separate.probe.raw[tp.GROUND_TRUTH.name]}
+        b = {cdr_stamp_ns(d): d for d in run.probe.raw[tp.GROUND_TRUTH.name]}
+        common = sorted(k for k in set(a) & set(b) if k <= 1_000_000_000)
+        assert len(common) >= 0.9 * tp.GROUND_TRUTH.rate_hz  # a full second, 400 samples
+        assert all(a[k] == b[k] for k in common), "same seed, different trajectory"
+
+        pids = run.child_pids()
+        victim = next(label for label in pids if label.startswith("twipr_lqr"))
+        os.kill(pids[victim], signal.SIGKILL)
+        rc = run.proc.wait(timeout=60.0)
+        run.stop()
+        assert rc != 0
+        assert f"node {victim} died with exit code -9" in run.output
+        for label, pid in pids.items():
+            assert not pid_alive(pid), f"{label} (pid {pid}) left behind"
+        assert (bag / "metadata.yaml").is_file(), run.output[-3000:]
+    finally:
+        run.close()

@@ -1,0 +1,278 @@
+"""twipr_sim.plant: linearisation vs the paper, integrator accuracy, physics, motors."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from twipr_sim.params import RobotParams, SimParams, TwiprParams
+from twipr_sim.plant import STATE_NAMES, TwiprPlant, energy, linearize, mechanics_rhs
+
+# eq. (28)-(29) as printed, and REFERENCE §4 (corrected model, more digits)
+PAPER = {(3, 1): -11.4, (3, 3): -40.8, (3, 4): 1.35, (4, 1): 176.8, (4, 3): 403.4,
+         (4, 4): -13.31, (5, 5): -8.1}
+PAPER_B = {(3, 0): 55.5, (4, 0): -548.6, (5, 0): -138.9}
+REFERENCE = {(3, 1): -11.407, (3, 3): -40.842, (3, 4): 1.348, (4, 1): 176.808,
+             (4, 3): 403.48, (4, 4): -13.315, (5, 5): -8.17}
+REFERENCE_B = {(3, 0): 55.531, (4, 0): -548.598, (5, 0): -138.9}
+
+
+def _wiggly_voltages(n: int, seed: int = 1) -> np.ndarray:
+    """ZOH voltage sequence [V] with steps every sample (like a PI output) and tones."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * 0.25e-3
+    return np.stack([3 * np.sin(2 * np.pi * 50 * t) + rng.uniform(-2, 2, n),
+                     2 * np.cos(2 * np.pi * 30 * t) + rng.uniform(-2, 2, n)], axis=1)
+
+
+def test_state_names_follow_the_contract() -> None:
+    assert STATE_NAMES == ("x", "theta", "psi", "x_dot", "theta_dot", "psi_dot",
+                           "i_L", "i_R", "X", "Y")
+
+
+def test_linearisation_matches_eq_28_29() -> None:
+    A, B = linearize(RobotParams())
+    for (i, j), v in PAPER.items():
+        assert A[i, j] == pytest.approx(v, rel=0.015), (i, j)
+    for (i, j), v in REFERENCE.items():
+        assert A[i, j] == pytest.approx(v, rel=5e-4), (i, j)
+    for (i, j), v in PAPER_B.items():
+        assert B[i, j] == pytest.approx(v, rel=0.015), (i, j)
+        assert B[i, 1] == pytest.approx(-B[i, 0] if i == 5 else B[i, 0], rel=1e-9)
+    for (i, j), v in REFERENCE_B.items():
+        assert B[i, j] == pytest.approx(v, rel=5e-4), (i, j)
+    # kinematic rows and the structural zeros of eq. (23)-(24)
+    expected_nonzero = set(PAPER) | {(0, 3), (1, 4), (2, 5)}
+    for i in range(6):
+        for j in range(6):
+            if (i, j) not in expected_nonzero:
+                assert abs(A[i, j]) < 1e-7, (i, j, A[i, j])
+    assert A[0, 3] == A[1, 4] == A[2, 5] == 1.0
+    assert np.abs(B[:3]).max() == 0.0
+    poles = np.linalg.eigvals(A).real
+    assert poles.max() == pytest.approx(8.07, abs=0.02)  # paper's A gives +8.075
+    assert np.sum(poles > 1e-6) == 1
+
+
+def test_linearisation_is_consistent_with_the_closed_form_lambda() -> None:
+    # a52 = M g l (2J + M r^2 + 2 m r^2) / Λ (eq. 23 with the typos fixed)
+    p = RobotParams()
+    M, m, l, r, g, J, I2 = p.M, p.m, p.l, p.r, p.g, p.J, p.I2  # noqa: E741
+    lam = (2 * I2 * J + 2 * J * M * l**2 + I2 * M * r**2 + 2 * I2 * m * r**2
+           + 2 * M * l**2 * m * r**2)
+    A, B = linearize(p)
+    assert A[4, 1] == pytest.approx(M * g * l * (2 * J + M * r**2 + 2 * m * r**2) / lam, rel=1e-7)
+    assert B[3, 0] == pytest.approx(p.Km * r * ((M * l**2 + I2) + M * l * r) / lam, rel=1e-7)
+
+
+def test_integrator_error_against_a_fine_reference() -> None:
+    n = 400  # 0.1 s of 0.25 ms steps, voltages jumping every step
+    vs = _wiggly_voltages(n)
+    s0 = [0.0, 0.05, 0.0, 0.2, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0]
+    plant = TwiprPlant(TwiprParams(), state0=s0)  # default: Lawson RK4, 2 substeps
+    y = np.array(s0)
+    worst = np.zeros(10)
+    for k in range(n):
+        sol = solve_ivp(lambda _t, s, v=vs[k]: plant.rhs(s, *v), (0.0, 0.25e-3), y,
+                        method="DOP853", rtol=1e-10, atol=1e-12)
+        y = sol.y[:, -1]
+        plant.step(*vs[k])
+        worst = np.maximum(worst, np.abs(plant.state - y))
+    i_peak = np.abs(y[6:8]).max()
+    assert i_peak > 0.3  # the currents really were driven
+    assert worst[1] < 1e-6  # pitch [rad]
+    assert worst[0] < 1e-7 and worst[2] < 1e-6  # x [m], yaw [rad]
+    assert worst[6:8].max() < 5e-5  # currents [A], well below the INA219 LSB of 0.1 mA
+
+
+def test_plain_rk4_misses_the_electrical_pole_lawson_does_not() -> None:
+    # one 0.25 ms step is 2 electrical time constants: plain RK4 cannot follow it
+    for integrator, tol in (("rk4", None), ("lawson_rk4", 1e-4)):
+        p = TwiprParams(robot=RobotParams(body_mass=1e4, wheel_mass=1e4),
+                        sim=SimParams(integrator=integrator, substeps=1))
+        plant = TwiprPlant(p)
+        plant.step(6.0, 6.0)
+        exact = 6.0 / p.robot.R * (1 - math.exp(-0.25e-3 / p.robot.T))
+        err = abs(plant.true_currents()[0] - exact) / exact
+        if tol is None:
+            assert err > 0.05
+        else:
+            assert err < tol
+
+
+def test_upright_equilibrium_stays_exactly() -> None:
+    plant = TwiprPlant(TwiprParams())
+    for _ in range(2000):
+        plant.step(0.0, 0.0)
+    assert np.all(plant.state == 0.0)
+    assert plant.t == pytest.approx(0.5)
+
+
+def test_small_forward_tilt_falls_forward_and_wheels_roll_back() -> None:
+    plant = TwiprPlant(TwiprParams(), state0=[0, 0.01, 0, 0, 0, 0])
+    thetas = []
+    for _ in range(1200):  # 0.3 s, motors short-circuited (v = 0)
+        plant.step(0.0, 0.0)
+        thetas.append(plant.state[1])
+    assert np.all(np.diff(thetas) > 0)  # keeps accelerating forward
+    assert thetas[-1] > 0.03
+    s = plant.state
+    assert s[4] > 0  # θ̇ > 0
+    assert abs(s[2]) < 1e-12 and abs(s[5]) < 1e-12  # symmetric: no yaw
+    # without currents the wheels roll back under the falling body, as the linear model says
+    p = RobotParams()
+    qd = mechanics_rhs(p, [0, 0.01, 0, 0, 0, 0], 0.0, 0.0)
+    A, _ = linearize(p)
+    assert qd[3] < 0 and qd[4] > 0
+    assert qd[3:] == pytest.approx(A[3:, 1] * 0.01, rel=1e-3)
+
+
+def test_energy_is_conserved_without_friction_and_inputs() -> None:
+    # full 3-DOF motion, large angles: the pitch-yaw coupling terms must be consistent
+    p = RobotParams(viscous_friction=0.0)
+    q0 = np.array([0.0, 0.4, 0.0, 0.3, -1.0, 3.0])
+    sol = solve_ivp(lambda _t, q: mechanics_rhs(p, q, 0.0, 0.0), (0.0, 0.5), q0,
+                    method="DOP853", rtol=1e-11, atol=1e-12, dense_output=True)
+    e0 = energy(p, q0)
+    drift = max(abs(energy(p, sol.sol(t)) - e0) for t in np.linspace(0, 0.5, 51))
+    assert drift < 1e-8 * abs(e0)
+    assert np.ptp(sol.y[5]) > 0.1  # yaw rate really changed: coupling exercised
+
+
+def test_energy_never_grows_with_shorted_motors() -> None:
+    # v = 0: dE/dt = −R Σi² − C Σω_rel² ≤ 0 (back-EMF currents brake the wheels)
+    p = TwiprParams()
+    plant = TwiprPlant(p, state0=[0, 0.3, 0, 0.5, -2.0, 4.0, 0, 0, 0, 0])
+    e_prev = energy(p, plant.q, plant.true_currents())
+    e_start = e_prev
+    for _ in range(800):
+        plant.step(0.0, 0.0)
+        e = energy(p, plant.q, plant.true_currents())
+        assert e <= e_prev + 1e-9
+        e_prev = e
+    assert e_prev < e_start - 1e-3
+
+
+def test_locked_rotor_current_and_time_constant() -> None:
+    # a 10 t robot does not move in 3 ms: the motor sees a locked rotor
+    p = TwiprParams(robot=RobotParams(body_mass=1e4, wheel_mass=1e4))
+    plant = TwiprPlant(p)
+    R, T = p.robot.R, p.robot.T
+    currents = []
+    for _ in range(12):
+        plant.step(6.0, -3.0)
+        currents.append(plant.true_currents())
+    i_L = np.array([c[0] for c in currents])
+    t = np.arange(1, 13) * 0.25e-3
+    assert i_L == pytest.approx(6.0 / R * (1 - np.exp(-t / T)), rel=1e-5)
+    assert currents[-1][0] == pytest.approx(6.0 / R, rel=1e-5)  # v/R = 0.835 A
+    assert currents[-1][1] == pytest.approx(-3.0 / R, rel=1e-5)
+    T_est = -0.25e-3 / math.log(1 - i_L[0] / (6.0 / R))
+    assert T_est == pytest.approx(1.23e-4, rel=1e-4)
+
+
+def test_voltage_is_clipped_to_the_supply() -> None:
+    p = TwiprParams(robot=RobotParams(body_mass=1e4, wheel_mass=1e4))
+    plant = TwiprPlant(p)
+    for _ in range(20):
+        plant.step(100.0, -50.0)
+    assert plant.v_applied == (11.1, -11.1)
+    i_L, i_R = plant.true_currents()
+    assert i_L == pytest.approx(11.1 / p.robot.R, rel=1e-5)
+    assert i_R == pytest.approx(-11.1 / p.robot.R, rel=1e-5)
+
+
+def test_turning_sign_and_odom_position() -> None:
+    plant = TwiprPlant(TwiprParams(), state0=[0, 0, 0, 0, 0, 0])
+    for _ in range(400):
+        plant.step(-1.0, 1.0)  # right wheel forward: counter-clockwise (REP-103)
+    s = plant.state
+    assert s[5] > 0 and s[2] > 0
+    assert abs(s[0]) < 1e-9 and abs(s[1]) < 1e-9  # pure turn: no pitch, no travel
+    # heading 90°: forward speed goes into +Y only
+    plant = TwiprPlant(TwiprParams(), state0=[0, 0, math.pi / 2, 0.5, 0, 0, 0, 0, 0, 0])
+    for _ in range(400):
+        plant.step(0.0, 0.0)
+    s = plant.state
+    assert s[9] == pytest.approx(s[0], rel=1e-9) and abs(s[8]) < 1e-12
+
+
+def test_wheel_angles_are_relative_to_the_body() -> None:
+    p = RobotParams()
+    plant = TwiprPlant(p, SimParams(), state0=[0.1, 0.2, 0.3, 0, 0, 0])
+    phi_L, phi_R = plant.wheel_angles()
+    assert phi_L == pytest.approx((0.1 - 0.3 * 0.08) / 0.033 - 0.2, rel=1e-12)
+    assert phi_R == pytest.approx((0.1 + 0.3 * 0.08) / 0.033 - 0.2, rel=1e-12)
+
+
+def _body_axes(theta: float, psi: float) -> np.ndarray:
+    """Rows: body x, y, z axes in the floor frame (yaw ψ then pitch θ)."""
+    c, s, cp, sp = math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
+    return np.array([[c * cp, c * sp, -s], [-sp, cp, 0.0], [s * cp, s * sp, c]])
+
+
+@pytest.mark.parametrize("slope", [0.0, 0.1])
+def test_accelerometer_and_gyro_match_finite_differences(slope: float) -> None:
+    # IMU point 0.1 m up the body axis; its world position differenced twice
+    h, dt = 0.1, 5e-6
+    robot = RobotParams(floor_slope=slope)
+    sim = SimParams(dt=dt, substeps=1)
+    q0 = [0, 0.3, 0.5, 0.4, -1.5, 2.0]
+    v = (2.0, 1.0)  # [V]; currents start at their quasi-steady value (v − K_m ω)/R
+    w = TwiprPlant(robot, sim, state0=q0).wheel_rates()
+    i0 = [(v[k] - robot.Km * w[k]) / robot.R for k in range(2)]
+    plant = TwiprPlant(robot, sim, state0=[*q0, *i0, 0, 0])
+    states, forces, rates = [], [], []
+    for _ in range(3):
+        states.append(plant.state)
+        forces.append(plant.accel_body(h))
+        rates.append(plant.angular_velocity_body())
+        plant.step(*v)
+    pos = [np.array([s[8], s[9], 0.0]) + h * _body_axes(s[1], s[2])[2] for s in states]
+    acc = (pos[2] - 2 * pos[1] + pos[0]) / dt**2
+    g_vec = np.array([-9.81 * math.sin(slope), 0.0, -9.81 * math.cos(slope)])
+    f_fd = _body_axes(states[1][1], states[1][2]) @ (acc - g_vec)
+    assert np.asarray(forces[1]) == pytest.approx(f_fd, abs=2e-4)
+    # gyro: skew(ω) = Rᵀ Ṙ with R = body axes as columns
+    Rm = [_body_axes(s[1], s[2]).T for s in states]
+    W = Rm[1].T @ (Rm[2] - Rm[0]) / (2 * dt)
+    assert np.array([W[2, 1], W[0, 2], W[1, 0]]) == pytest.approx(rates[1], abs=1e-6)
+
+
+def test_accelerometer_reads_plus_g_upright_at_rest() -> None:
+    plant = TwiprPlant(TwiprParams())
+    assert plant.accel_body(0.1) == pytest.approx((0.0, 0.0, 9.81), abs=1e-12)
+
+
+@pytest.mark.parametrize("psi", [0.0, math.pi])
+def test_static_balance_on_a_slope(psi: float) -> None:
+    # uphill (ψ=0) or downhill (ψ=π) on 0.1 rad: hold with τ = (M+2m) g sinα r cosψ
+    alpha = 0.1
+    p = RobotParams(floor_slope=alpha)
+    tau = (p.M + 2 * p.m) * p.g * math.sin(alpha) * p.r * math.cos(psi)  # total [N m]
+    # pitch balance: Mgl sin(θ − α cosψ-direction) = τ
+    theta = math.atan2(math.sin(alpha) * math.cos(psi), math.cos(alpha)) + math.asin(
+        tau / (p.M * p.g * p.l * math.hypot(math.cos(alpha), math.sin(alpha) * math.cos(psi))))
+    i = tau / (2 * p.Km)
+    qd = mechanics_rhs(p, [0, theta, psi, 0, 0, 0], i, i)
+    assert np.abs(qd).max() < 1e-12
+    # without the holding current it rolls downhill
+    qd0 = mechanics_rhs(p, [0, theta, psi, 0, 0, 0], 0.0, 0.0)
+    assert qd0[3] * math.cos(psi) < 0
+    # the slope argument overrides the robot's floor
+    assert mechanics_rhs(p, [0, 0, 0, 0, 0, 0], 0, 0, slope=0.0) == pytest.approx(np.zeros(6))
+
+
+def test_plant_constructor_forms_and_errors() -> None:
+    tp = TwiprParams(sim=SimParams(initial_pitch=0.02))
+    assert TwiprPlant(tp).state[1] == 0.02
+    assert TwiprPlant(tp.robot, tp.sim).state[1] == 0.02
+    with pytest.raises(ValueError, match="6 or 10 entries"):
+        TwiprPlant(tp, state0=[0.0, 1.0])
+    with pytest.raises(TypeError):
+        TwiprPlant({"robot": {}})  # type: ignore[arg-type]
+    st = TwiprPlant(tp).step(0.0, 0.0)
+    assert isinstance(st, tuple) and len(st) == 10

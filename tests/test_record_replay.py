@@ -1,0 +1,297 @@
+"""Recorder and player on real rclpy pub/sub (private Context, Fast DDS on loopback).
+
+Record synthetic graph traffic raw, check counts/bytes/times against what was published;
+replay -> record again gives the same messages and times; replaying the plant's sensor
+topics into a fresh twipr_estimator reproduces the recorded /odom.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import rclpy
+from mcap.reader import make_reader
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.serialization import serialize_message
+
+from twipr_bringup.bag.metadata import read_metadata
+from twipr_bringup.bag.reader import BagReader
+from twipr_bringup.player_node import PlayerNode
+from twipr_bringup.recorder_node import RecorderNode, select_topics
+from twipr_msgs_py import convert, topics
+
+pytestmark = pytest.mark.ros
+PERIOD_NS = 250_000  # Ts [ns]
+STEPS = 2000  # 0.5 s of sim time
+
+
+@pytest.fixture()
+def ctx() -> Iterator[Context]:
+    c = Context()
+    rclpy.init(context=c)
+    yield c
+    c.try_shutdown()
+
+
+class Spinner:
+    """An executor spinning the given nodes in a background thread."""
+
+    def __init__(self, ctx: Context, *nodes: Node) -> None:
+        self.ex = SingleThreadedExecutor(context=ctx)
+        for n in nodes:
+            self.ex.add_node(n)
+        self.thread = threading.Thread(target=self.ex.spin, daemon=True)
+        self.thread.start()
+
+    def add(self, node: Node) -> None:
+        self.ex.add_node(node)
+
+    def stop(self) -> None:
+        self.ex.shutdown(timeout_sec=2.0)
+
+
+def wait_until(cond: Callable[[], bool], timeout: float = 20.0, what: str = "") -> None:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.01)
+
+
+def ready_listener(ctx: Context) -> tuple[Node, set[str]]:
+    node = Node("test_ready_listener", context=ctx)
+    names: set[str] = set()
+    node.create_subscription(topics.READY.msg_class, topics.READY.name,
+                             lambda m: names.add(m.data), topics.READY.qos())
+    return node, names
+
+
+SOURCE_TOPICS = (topics.CLOCK, topics.MOTOR_CURRENTS, topics.JOINT_STATES, topics.IMU_RAW,
+                 topics.ODOM, topics.GOAL_POSE)
+
+
+def publish_traffic(node: Node) -> dict[str, list[tuple[int, bytes]]]:
+    """Plant-like traffic for STEPS steps; returns (stamp, serialized bytes) per topic."""
+    pubs = {s.name: node.create_publisher(s.msg_class, s.name, s.qos()) for s in SOURCE_TOPICS}
+    sent: dict[str, list[tuple[int, bytes]]] = {s.name: [] for s in SOURCE_TOPICS}
+
+    def put(name: str, t: int, msg: Any) -> None:
+        pubs[name].publish(msg)
+        sent[name].append((t, serialize_message(msg)))
+
+    for k in range(STEPS):
+        t = k * PERIOD_NS
+        if k % 10 == 0:
+            clk = topics.CLOCK.msg_class()
+            clk.clock = convert.ns_to_stamp(t)
+            put(topics.CLOCK.name, t, clk)
+            put(topics.JOINT_STATES.name, t, convert.joint_state(
+                t, convert.WHEEL_JOINTS, [k * 2 * math.pi / 1768, -k * 2 * math.pi / 1768]))
+            put(topics.IMU_RAW.name, t, convert.imu(t, (0.0, 0.01 * math.sin(k), 0.0),
+                                                    (0.1, 0.0, 9.81)))
+            put(topics.ODOM.name, t, convert.odometry(t, 1e-4 * k, 0.0, 0.0, 0.001 * k, 0.2,
+                                                      0.0, 0.0))
+        if k == 1000:
+            put(topics.GOAL_POSE.name, -1, convert.goal_pose(1.0, 0.0, 0.0))  # stamp 0
+        put(topics.MOTOR_CURRENTS.name, t, convert.joint_state(
+            t, convert.WHEEL_JOINTS, effort=[1e-4 * k, -1e-4 * k]))
+        if k % 50 == 49:  # keep the writers' histories from overrunning (lockstep-like)
+            for p in pubs.values():
+                p.wait_for_all_acked()
+    for p in pubs.values():
+        p.wait_for_all_acked()
+    return sent
+
+
+def bag_by_topic(path: Path) -> dict[str, list[tuple[int, bytes]]]:
+    out: dict[str, list[tuple[int, bytes]]] = {}
+    for m in BagReader(path).messages(decode="raw"):
+        out.setdefault(m.topic, []).append((m.log_time_ns, bytes(m.message)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict, dict]:
+    """Record the synthetic traffic once; return (bag dir, sent, recorder counts)."""
+    c = Context()
+    rclpy.init(context=c)
+    try:
+        bag = tmp_path_factory.mktemp("rec") / "live"
+        expected = [s.name for s in SOURCE_TOPICS if s is not topics.GOAL_POSE]
+        rec = RecorderNode(bag, topics=[s.name for s in SOURCE_TOPICS] + [topics.READY.name],
+                           context=c, expected_topics=expected)
+        listener, names = ready_listener(c)
+        source = Node("test_source", context=c)
+        spin = Spinner(c, rec, listener)
+        try:
+            sent = publish_traffic(source)
+            wait_until(lambda: "twipr_recorder" in names, what="recorder ready")
+            # the recorder announced itself only once every source publisher matched
+            wait_until(lambda: sum(rec.received.values()) >= sum(map(len, sent.values())),
+                       what="all messages received")
+        finally:
+            spin.stop()
+        counts = {"received": rec.received, "written": rec.written}
+        rec.close()
+        rec.destroy_node()
+        source.destroy_node()
+        listener.destroy_node()
+    finally:
+        c.try_shutdown()
+    return bag, sent, counts
+
+
+def test_select_topics() -> None:
+    names = [s.name for s in topics.TOPICS]
+    assert select_topics(names) == names
+    assert select_topics(names, regex="^/motors/") == [
+        "/motors/currents", "/motors/left/voltage", "/motors/right/voltage",
+        "/motors/current_setpoints"]
+    assert "/clock" not in select_topics(names, exclude="clock|ready")
+    assert select_topics(names, topics=["/odom", "/x"]) == ["/odom", "/x"]
+
+
+def test_recorder_loses_nothing_and_keeps_bytes_and_times(recorded: tuple) -> None:
+    bag, sent, counts = recorded
+    assert counts["received"][topics.READY.name] == 1  # its own latched ready message
+    for name, items in sent.items():
+        assert counts["received"][name] == counts["written"][name] == len(items), name
+    got = bag_by_topic(bag)
+    for name, items in sent.items():
+        if name == topics.GOAL_POSE.name:
+            continue
+        assert got[name] == items, name  # same bytes, log time = header stamp, in order
+    assert len(got[topics.MOTOR_CURRENTS.name]) == STEPS
+    # unstamped goal (stamp 0): logged at the recorder's last /clock, about t = 0.25 s
+    (t_goal, data), = got[topics.GOAL_POSE.name]
+    assert data == sent[topics.GOAL_POSE.name][0][1]
+    assert abs(t_goal - 1000 * PERIOD_NS) <= 3 * 10 * PERIOD_NS
+    assert got[topics.READY.name][0][1] == serialize_message(
+        topics.READY.msg_class(data="twipr_recorder"))
+    info = read_metadata(bag)
+    meta_counts = {t["topic_metadata"]["name"]: t["message_count"]
+                   for t in info["topics_with_message_count"]}
+    assert meta_counts == {n: len(v) for n, v in got.items()}
+    assert info["message_count"] == sum(meta_counts.values())
+    odom_qos = next(t for t in info["topics_with_message_count"]
+                    if t["topic_metadata"]["name"] == "/odom")["topic_metadata"]
+    assert odom_qos["offered_qos_profiles"][0]["reliability"] == "reliable"  # from discovery
+    with open(next(bag.glob("*.mcap")), "rb") as f:
+        r = make_reader(f, validate_crcs=True)
+        summary = r.get_summary()
+        assert summary.statistics.message_count == info["message_count"]
+        assert summary.chunk_indexes and all(c.compression == "zstd"
+                                             for c in summary.chunk_indexes)
+        assert sum(1 for _ in r.iter_messages()) == info["message_count"]
+
+
+def test_replay_then_record_again_is_identical(recorded: tuple, ctx: Context,
+                                               tmp_path: Path) -> None:
+    bag, _, _ = recorded
+    original = bag_by_topic(bag)
+    played = [n for n in original if n != topics.READY.name]
+    bag2 = tmp_path / "again"
+    rec = RecorderNode(bag2, topics=played, context=ctx,
+                       expected_topics=[n for n in played if n != topics.GOAL_POSE.name])
+    listener, names = ready_listener(ctx)
+    player = PlayerNode(bag, rate=1.0, topics=played, context=ctx, wait_for_subscribers=1)
+    spin = Spinner(ctx, rec, listener, player)
+    try:
+        wait_until(lambda: "twipr_recorder" in names, what="recorder ready")
+        stats = player.play()
+        assert stats.published == {n: len(original[n]) for n in played}
+        assert stats.bag_time == pytest.approx((STEPS - 1) * PERIOD_NS * 1e-9)
+        assert stats.wall_time >= 0.9 * stats.bag_time  # paced at rate 1
+        wait_until(lambda: sum(rec.received.values()) >= sum(stats.published.values()),
+                   what="replayed messages recorded")
+    finally:
+        spin.stop()
+    rec.close()
+    again = bag_by_topic(bag2)
+    for name in played:
+        if name == topics.GOAL_POSE.name:  # unstamped: logged at the replayed /clock
+            assert [d for _, d in again[name]] == [d for _, d in original[name]]
+            assert abs(again[name][0][0] - original[name][0][0]) <= 3 * 10 * PERIOD_NS
+        else:
+            assert again[name] == original[name], name
+    # global order: the log-time order of both bags is the same sequence
+    seq1 = sorted((t, n) for n in played if n != topics.GOAL_POSE.name for t, _ in original[n])
+    seq2 = [(m.log_time_ns, m.topic) for m in BagReader(bag2).messages(decode="raw")
+            if m.topic != topics.GOAL_POSE.name]
+    assert sorted(seq2) == seq1 and [t for t, _ in seq2] == [t for t, _ in seq1]
+    for n in (rec, listener, player):
+        n.destroy_node()
+
+
+def test_offline_reestimation_reproduces_odom(ctx: Context, tmp_path: Path) -> None:
+    estimator_node = pytest.importorskip("twipr_estimation.estimator_node")
+    # 1. live: lockstep source -> estimator, recorded
+    bag = tmp_path / "est"
+    live_topics = [topics.IMU_RAW.name, topics.JOINT_STATES.name, topics.ODOM.name,
+                   topics.CLOCK.name]
+    rec = RecorderNode(bag, topics=live_topics, context=ctx, expected_topics=live_topics)
+    est = estimator_node.EstimatorNode(context=ctx)
+    listener, names = ready_listener(ctx)
+    live: list[tuple[int, tuple]] = []
+    listener.create_subscription(topics.ODOM.msg_class, topics.ODOM.name, lambda m: live.append(
+        (convert.stamp_to_ns(m.header.stamp), convert.odometry_values(m))), topics.ODOM.qos())
+    src = Node("test_plant_like", context=ctx)
+    pubs = {s.name: src.create_publisher(s.msg_class, s.name, s.qos())
+            for s in (topics.IMU_RAW, topics.JOINT_STATES, topics.CLOCK)}
+    spin = Spinner(ctx, rec, est, listener)
+    n_steps = 200
+    try:
+        wait_until(lambda: {"twipr_recorder", "twipr_estimator"} <= names, what="ready")
+        for k in range(n_steps):
+            t = k * 10 * PERIOD_NS
+            clk = topics.CLOCK.msg_class()
+            clk.clock = convert.ns_to_stamp(t)
+            pubs[topics.CLOCK.name].publish(clk)
+            counts = (3 * k, 2 * k + (k % 7))
+            pubs[topics.JOINT_STATES.name].publish(convert.joint_state(
+                t, convert.WHEEL_JOINTS, [c * 2 * math.pi / 1768 for c in counts],
+                [0.0, 0.0]))
+            theta = 0.02 * math.sin(0.05 * k)
+            pubs[topics.IMU_RAW.name].publish(convert.imu(
+                t, (0.0, 0.3 * math.cos(0.05 * k), 0.001 * k),
+                (9.81 * math.sin(theta), 0.0, 9.81 * math.cos(theta))))
+            wait_until(lambda k=k: len(live) > k, timeout=10, what=f"/odom of step {k}")
+        wait_until(lambda: rec.received.get(topics.ODOM.name, 0) >= n_steps, what="recorded")
+    finally:
+        spin.stop()
+    rec.close()
+    for n in (rec, est, src):
+        n.destroy_node()
+    recorded_odom = [(m.log_time_ns, convert.odometry_values(m.message)) for m in
+                     BagReader(bag).messages([topics.ODOM.name], decode="rclpy")]
+    assert recorded_odom == live  # decoded values equal the live ones, log time = stamp
+    assert len({v for _, v in live}) > n_steps // 2  # the estimate really moves
+
+    # 2. offline: replay only the sensor topics into a fresh estimator
+    est2 = estimator_node.EstimatorNode(context=ctx)
+    again: list[tuple[int, tuple]] = []
+    sink = Node("test_odom_sink", context=ctx)
+    sink.create_subscription(topics.ODOM.msg_class, topics.ODOM.name, lambda m: again.append(
+        (convert.stamp_to_ns(m.header.stamp), convert.odometry_values(m))), topics.ODOM.qos())
+    player = PlayerNode(bag, rate=0.0, topics=[topics.IMU_RAW.name, topics.JOINT_STATES.name],
+                        context=ctx, wait_for_ready=["twipr_estimator"], clock=True)
+    spin = Spinner(ctx, est2, sink, player)
+    try:
+        stats = player.play()
+        assert stats.unacked == 0
+        wait_until(lambda: len(again) >= n_steps, what="re-estimated /odom")
+    finally:
+        spin.stop()
+    assert [t for t, _ in again] == [t for t, _ in recorded_odom]
+    for (_, a), (_, b) in zip(again, recorded_odom, strict=True):
+        assert max(abs(x - y) for x, y in zip(a, b, strict=True)) <= 1e-9
+    for n in (est2, sink, player, listener):
+        n.destroy_node()

@@ -1,0 +1,444 @@
+"""Read rosbag2 MCAP bags: topics, counts, times and messages (raw CDR or decoded).
+
+``BagReader(path)`` takes the bag folder or the ``.mcap`` file. A complete file is read
+through its summary (chunk indexes, statistics) with chunk CRCs checked. A file without a
+usable summary (the recorder was killed) is scanned record by record: the readable prefix
+(every complete chunk) is returned with a `BagTruncatedWarning`. A file whose records are
+damaged (bad magic, CRC mismatch, undecodable chunk) raises `BagError` with a message that
+says so. Used by ``twipr-bag-info``, ``twipr-replay`` and ``twipr-review``. Decoding uses
+``mcap-ros2-support`` (no rclpy) unless ``decode="rclpy"`` asks for real message classes.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import struct
+import warnings
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
+from mcap.opcode import Opcode
+from mcap.reader import SeekingReader
+from mcap.records import Channel, Chunk, Message, Metadata, Schema
+from mcap.stream_reader import CRCValidationError, breakup_chunk
+
+from twipr_bringup.bag.metadata import MetadataError, parse_qos_profiles, read_metadata
+
+MAGIC = b"\x89MCAP0\r\n"
+_FOOTER_LEN = 1 + 8 + 20  # opcode + length + (summary_start, summary_offset_start, crc)
+
+
+class BagError(ValueError):
+    """The bag is missing, not an MCAP/rosbag2 bag, or corrupted."""
+
+
+class BagTruncatedWarning(UserWarning):
+    """The MCAP file ends early (recorder killed); only its readable prefix is used."""
+
+
+class BagMessage(NamedTuple):
+    """One message: topic, log time [ns], payload (decoded object or raw CDR bytes), ..."""
+
+    topic: str
+    log_time_ns: int
+    message: Any
+    publish_time_ns: int
+    type: str
+
+
+@dataclass
+class TopicInfo:
+    """A recorded topic: name, type ("pkg/msg/Type"), message count, offered QoS, type hash."""
+
+    name: str
+    type: str
+    message_count: int
+    offered_qos_profiles: list[dict[str, Any]] = field(default_factory=list)
+    type_description_hash: str = ""
+    serialization_format: str = "cdr"
+    first_ns: int | None = None
+    last_ns: int | None = None
+
+    @property
+    def rate_hz(self) -> float | None:
+        """Mean rate over the topic's own span [Hz] (None with fewer than 2 messages)."""
+        if self.message_count < 2 or self.first_ns is None or self.last_ns is None:
+            return None
+        span = (self.last_ns - self.first_ns) * 1e-9
+        return (self.message_count - 1) / span if span > 0 else None
+
+
+def resolve_bag(path: str | Path) -> tuple[Path, Path | None]:
+    """Bag folder or .mcap file -> (mcap file, bag folder with metadata.yaml or None)."""
+    p = Path(path)
+    if not p.exists():
+        raise BagError(f"bag not found: {p}")
+    if p.is_dir():
+        meta: dict[str, Any] | None = None
+        if (p / "metadata.yaml").is_file():
+            try:
+                meta = read_metadata(p)
+            except MetadataError as exc:
+                raise BagError(str(exc)) from exc
+            if meta.get("storage_identifier") not in (None, "mcap"):
+                raise BagError(
+                    f"{p}: storage {meta.get('storage_identifier')!r} is not supported "
+                    "(only MCAP bags)"
+                )
+            for rel in meta.get("relative_file_paths") or []:
+                if (p / rel).is_file() and str(rel).endswith(".mcap"):
+                    return p / rel, p
+        files = sorted(p.glob("*.mcap"))
+        if not files:
+            raise BagError(f"{p}: no .mcap file in this folder")
+        if len(files) > 1:
+            raise BagError(f"{p}: several .mcap files ({', '.join(f.name for f in files)}); "
+                           "split bags are not supported, pass one file")
+        return files[0], p if (p / "metadata.yaml").is_file() else None
+    if p.suffix != ".mcap":
+        raise BagError(f"{p}: expected a bag folder or a .mcap file")
+    folder = p.parent if (p.parent / "metadata.yaml").is_file() else None
+    return p, folder
+
+
+class _Scan(NamedTuple):
+    schemas: dict[int, Schema]
+    channels: dict[int, Channel]
+    messages: list[Message]
+    metadata: list[Metadata]
+    chunk_count: int
+    good_bytes: int
+
+
+def _scan_records(f: io.BufferedReader, size: int) -> tuple[_Scan, bool]:
+    """Walk top-level records; stop at the first record that runs past the end of file.
+
+    Returns the records read and whether the file was truncated. CRC or parse errors in a
+    complete record mean corruption (BagError).
+    """
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    messages: list[Message] = []
+    metadata: list[Metadata] = []
+    chunks = 0
+    pos = len(MAGIC)
+    f.seek(pos)
+    truncated = True
+    while pos + 9 <= size:
+        head = f.read(9)
+        opcode, length = struct.unpack("<BQ", head)
+        if pos + 9 + length > size:
+            break
+        body = f.read(length)
+        try:
+            records: list[Any]
+            if opcode == Opcode.CHUNK:
+                chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
+                records = breakup_chunk(chunk, validate_crc=True)
+                chunks += 1
+            elif opcode == Opcode.SCHEMA:
+                records = [Schema.read(ReadDataStream(io.BytesIO(body)))]
+            elif opcode == Opcode.CHANNEL:
+                records = [Channel.read(ReadDataStream(io.BytesIO(body)))]
+            elif opcode == Opcode.MESSAGE:
+                records = [Message.read(ReadDataStream(io.BytesIO(body)), length)]
+            elif opcode == Opcode.METADATA:
+                records = [Metadata.read(ReadDataStream(io.BytesIO(body)))]
+            elif opcode == Opcode.DATA_END:
+                truncated = False  # complete data section; the summary is broken instead
+                records = []
+            else:
+                records = []
+        except CRCValidationError as exc:
+            raise BagError(f"corrupted bag: record at byte {pos} fails its CRC check ({exc})"
+                           ) from exc
+        except Exception as exc:
+            raise BagError(f"corrupted bag: cannot parse record (opcode {opcode:#x}) at byte "
+                           f"{pos}: {exc}") from exc
+        for r in records:
+            if isinstance(r, Schema):
+                schemas[r.id] = r
+            elif isinstance(r, Channel):
+                channels[r.id] = r
+            elif isinstance(r, Message):
+                messages.append(r)
+            elif isinstance(r, Metadata):
+                metadata.append(r)
+        pos += 9 + length
+        if opcode == Opcode.DATA_END:
+            break
+    return _Scan(schemas, channels, messages, metadata, chunks, pos), truncated
+
+
+class BagReader:
+    """A rosbag2 MCAP bag opened for reading (folder or .mcap file).
+
+    Attributes: ``mcap_path``, ``bag_dir`` (None for a lone file), ``metadata`` (the
+    metadata.yaml mapping or None), ``topics`` (name -> TopicInfo), ``start_ns``,
+    ``end_ns``, ``message_count``, ``chunk_count``, ``compression``, ``size_bytes``,
+    ``truncated`` (summary missing: only the readable prefix is used), ``profile``,
+    ``library``.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.mcap_path, self.bag_dir = resolve_bag(path)
+        self.metadata: dict[str, Any] | None = None
+        if self.bag_dir is not None:
+            try:
+                self.metadata = read_metadata(self.bag_dir)
+            except MetadataError as exc:
+                raise BagError(str(exc)) from exc
+        self.size_bytes = os.path.getsize(self.mcap_path)
+        self.truncated = False
+        self._scan: _Scan | None = None
+        with open(self.mcap_path, "rb") as f:
+            magic = f.read(len(MAGIC))
+            if magic != MAGIC:
+                raise BagError(f"{self.mcap_path}: not an MCAP file (bad magic {magic[:8]!r})")
+            f.seek(0)
+            reader = SeekingReader(f, validate_crcs=True)
+            try:
+                header = reader.get_header()
+            except Exception as exc:
+                raise BagError(f"{self.mcap_path}: corrupted MCAP header: {exc}") from exc
+            self.profile, self.library = header.profile, header.library
+            summary = None
+            if self._footer_ok(f):
+                try:
+                    summary = reader.get_summary()
+                except Exception as exc:
+                    raise BagError(f"{self.mcap_path}: corrupted summary section: {exc}"
+                                   ) from exc
+            if summary is None or summary.statistics is None:
+                scan, truncated = _scan_records(f, self.size_bytes)  # type: ignore[arg-type]
+                self._scan = scan
+                self.truncated = truncated
+                if truncated:
+                    warnings.warn(
+                        f"{self.mcap_path} is truncated (recorder stopped without finishing "
+                        f"it): using the readable first {scan.good_bytes} of "
+                        f"{self.size_bytes} bytes, {len(scan.messages)} messages",
+                        BagTruncatedWarning, stacklevel=2,
+                    )
+                self._init_from_scan(scan)
+            else:
+                self._init_from_summary(summary)
+
+    @staticmethod
+    def _footer_ok(f: Any) -> bool:
+        f.seek(0, io.SEEK_END)
+        size = f.tell()
+        if size < len(MAGIC) * 2 + _FOOTER_LEN:
+            return False
+        f.seek(size - len(MAGIC))
+        if f.read(len(MAGIC)) != MAGIC:
+            return False
+        f.seek(size - len(MAGIC) - _FOOTER_LEN)
+        return f.read(1)[0] == Opcode.FOOTER
+
+    def _topic_qos(self, channel: Channel) -> tuple[list[dict[str, Any]], str]:
+        try:
+            qos = parse_qos_profiles(channel.metadata.get("offered_qos_profiles", ""))
+        except MetadataError:
+            qos = []
+        return qos, channel.metadata.get("topic_type_hash", "")
+
+    def _init_from_summary(self, summary: Any) -> None:
+        self._summary = summary
+        stats = summary.statistics
+        self._channels: dict[int, Channel] = dict(summary.channels)
+        self._schemas: dict[int, Schema] = dict(summary.schemas)
+        self.topics: dict[str, TopicInfo] = {}
+        firsts: dict[int, int] = {}
+        lasts: dict[int, int] = {}
+        for ci in summary.chunk_indexes:  # per-topic span from chunk indexes (refined below)
+            for cid in ci.message_index_offsets:
+                firsts[cid] = min(firsts.get(cid, ci.message_start_time), ci.message_start_time)
+                lasts[cid] = max(lasts.get(cid, ci.message_end_time), ci.message_end_time)
+        for cid, ch in sorted(self._channels.items()):
+            schema = self._schemas.get(ch.schema_id)
+            qos, th = self._topic_qos(ch)
+            self.topics[ch.topic] = TopicInfo(
+                ch.topic, schema.name if schema else "", int(stats.channel_message_counts.get(
+                    cid, 0)), qos, th, ch.message_encoding, firsts.get(cid), lasts.get(cid))
+        self.message_count = int(stats.message_count)
+        self.start_ns = int(stats.message_start_time) if self.message_count else 0
+        self.end_ns = int(stats.message_end_time) if self.message_count else 0
+        self.chunk_count = int(stats.chunk_count)
+        comps = {ci.compression for ci in summary.chunk_indexes}
+        self.compression = ",".join(sorted(c or "none" for c in comps)) or "none"
+        self.compressed_bytes = sum(ci.compressed_size for ci in summary.chunk_indexes)
+        self.uncompressed_bytes = sum(ci.uncompressed_size for ci in summary.chunk_indexes)
+        self._refine_topic_spans()
+
+    def _refine_topic_spans(self) -> None:
+        """Exact first/last log time per topic from the message indexes (no decompression)."""
+        from mcap.records import MessageIndex
+
+        by_channel: dict[int, list[Any]] = {}
+        for ci in self._summary.chunk_indexes:
+            for cid in ci.message_index_offsets:
+                by_channel.setdefault(cid, []).append(ci)
+        with open(self.mcap_path, "rb") as f:
+            for cid, cis in by_channel.items():
+                ch = self._channels.get(cid)
+                if ch is None:
+                    continue
+                times: list[int] = []
+                for ci in (cis[0], cis[-1]) if len(cis) > 1 else cis:  # file order
+                    try:
+                        f.seek(ci.message_index_offsets[cid] + 9)
+                        idx = MessageIndex.read(ReadDataStream(f))
+                    except Exception:
+                        continue
+                    times.extend(t for t, _ in idx.records)
+                if times:
+                    self.topics[ch.topic].first_ns = min(times)
+                    self.topics[ch.topic].last_ns = max(times)
+
+    def _init_from_scan(self, scan: _Scan) -> None:
+        self._summary = None
+        self._channels = dict(scan.channels)
+        self._schemas = dict(scan.schemas)
+        counts: dict[int, int] = {}
+        firsts: dict[int, int] = {}
+        lasts: dict[int, int] = {}
+        for m in scan.messages:
+            counts[m.channel_id] = counts.get(m.channel_id, 0) + 1
+            firsts.setdefault(m.channel_id, m.log_time)
+            lasts[m.channel_id] = m.log_time
+        self.topics = {}
+        for cid, ch in sorted(self._channels.items()):
+            schema = self._schemas.get(ch.schema_id)
+            qos, th = self._topic_qos(ch)
+            self.topics[ch.topic] = TopicInfo(
+                ch.topic, schema.name if schema else "", counts.get(cid, 0), qos, th,
+                ch.message_encoding, firsts.get(cid), lasts.get(cid))
+        times = [m.log_time for m in scan.messages]
+        self.message_count = len(times)
+        self.start_ns = min(times) if times else 0
+        self.end_ns = max(times) if times else 0
+        self.chunk_count = scan.chunk_count
+        self.compression = "zstd" if scan.chunk_count else "none"
+        self.compressed_bytes = 0
+        self.uncompressed_bytes = 0
+        # QoS from metadata.yaml when the channel had none
+        for t in (self.metadata or {}).get("topics_with_message_count") or []:
+            tm = t.get("topic_metadata", {})
+            info = self.topics.get(tm.get("name"))
+            if info is not None and not info.offered_qos_profiles:
+                info.offered_qos_profiles = parse_qos_profiles(tm.get("offered_qos_profiles"))
+
+    @property
+    def duration_ns(self) -> int:
+        return max(0, self.end_ns - self.start_ns)
+
+    def message_definition(self, topic: str) -> str:
+        """The stored ros2msg schema text of a topic."""
+        for ch in self._channels.values():
+            if ch.topic == topic:
+                return self._schemas[ch.schema_id].data.decode()
+        raise BagError(f"topic {topic} is not in {self.mcap_path}")
+
+    # -- messages ----------------------------------------------------------------------
+    def _raw(self, topics: set[str] | None, start_ns: int | None, end_ns: int | None
+             ) -> Iterator[tuple[Channel, Message]]:
+        if self._scan is not None:
+            ids = {cid for cid, ch in self._channels.items() if topics is None or
+                   ch.topic in topics}
+            msgs = [m for m in self._scan.messages if m.channel_id in ids
+                    and (start_ns is None or m.log_time >= start_ns)
+                    and (end_ns is None or m.log_time < end_ns)]
+            msgs.sort(key=lambda m: m.log_time)  # stable: file order for equal times
+            for m in msgs:
+                yield self._channels[m.channel_id], m
+            return
+        with open(self.mcap_path, "rb") as f:
+            reader = SeekingReader(f, validate_crcs=True)
+            it = reader.iter_messages(
+                topics=sorted(topics) if topics is not None else None,
+                log_time_order=True, starting_at=start_ns, ending_before=end_ns,
+            )
+            while True:
+                try:
+                    item = next(it)
+                except StopIteration:
+                    return
+                except CRCValidationError as exc:
+                    raise BagError(f"corrupted bag {self.mcap_path}: a chunk fails its CRC "
+                                   f"check ({exc})") from exc
+                except (McapError, struct.error, ValueError, EOFError, OSError) as exc:
+                    raise BagError(f"corrupted bag {self.mcap_path}: {exc}") from exc
+                except Exception as exc:
+                    raise BagError(f"corrupted bag {self.mcap_path}: {type(exc).__name__}: "
+                                   f"{exc}") from exc
+                _, channel, message = item
+                yield channel, message
+
+    def messages(
+        self,
+        topics: Iterable[str] | None = None,
+        decode: str = "mcap",
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+    ) -> Iterator[BagMessage]:
+        """Messages in log-time order (ties in file order).
+
+        ``decode``: "raw" (CDR bytes), "mcap" (mcap-ros2-support objects, attribute access
+        like ROS messages, no rclpy) or "rclpy" (real message classes). ``start_ns``/
+        ``end_ns`` bound the log time [ns] (half-open).
+        """
+        if decode not in ("raw", "mcap", "rclpy"):
+            raise BagError(f"decode must be 'raw', 'mcap' or 'rclpy', got {decode!r}")
+        wanted = set(topics) if topics is not None else None
+        decoders: dict[int, Any] = {}
+        types = {cid: self._schemas[ch.schema_id].name if ch.schema_id in self._schemas else ""
+                 for cid, ch in self._channels.items()}
+        for channel, m in self._raw(wanted, start_ns, end_ns):
+            tname = types.get(channel.id, "")
+            if decode == "raw":
+                payload: Any = m.data
+            else:
+                dec = decoders.get(channel.id)
+                if dec is None:
+                    dec = self._decoder(channel, decode)
+                    decoders[channel.id] = dec
+                try:
+                    payload = dec(m.data)
+                except Exception as exc:
+                    raise BagError(f"cannot decode a {tname} message on {channel.topic} at "
+                                   f"{m.log_time} ns: {exc}") from exc
+            yield BagMessage(channel.topic, m.log_time, payload, m.publish_time, tname)
+
+    def _decoder(self, channel: Channel, decode: str) -> Any:
+        schema = self._schemas.get(channel.schema_id)
+        if schema is None:
+            raise BagError(f"topic {channel.topic} has no schema; only raw reading works")
+        if decode == "rclpy":
+            import importlib
+
+            from rclpy.serialization import deserialize_message
+
+            pkg, _, cls = schema.name.split("/")
+            msg_class = getattr(importlib.import_module(f"{pkg}.msg"), cls)
+            return lambda data: deserialize_message(data, msg_class)
+        from mcap_ros2.decoder import DecoderFactory
+
+        dec = DecoderFactory().decoder_for(channel.message_encoding, schema)
+        if dec is None:
+            raise BagError(f"topic {channel.topic}: no decoder for encoding "
+                           f"{channel.message_encoding!r} / schema {schema.encoding!r}")
+        return dec
+
+
+def read_messages(
+    path: str | Path, topics: Iterable[str] | None = None, decode: str = "mcap"
+) -> Iterator[tuple[str, int, Any]]:
+    """(topic, log_time_ns, message) of every message of a bag, in log-time order."""
+    for m in BagReader(path).messages(topics=topics, decode=decode):
+        yield m.topic, m.log_time_ns, m.message

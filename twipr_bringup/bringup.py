@@ -1,0 +1,341 @@
+"""`twipr-bringup`: start the whole TWIPR node graph and supervise it (a small `ros2 launch`).
+
+By default one process per node (`python -m MODULE --ros-args --params-file FILE
+-r __node:=NAME -p key:=value`), each in its own process group; `--composed` runs all
+nodes in one process through `twipr_bringup.composed.run_composed`. Logs are printed
+line by line as `[twipr_plant-1] ...`. Ctrl-C or SIGTERM stops the nodes in order
+(plant first, so simulated time freezes, the recorder last) with SIGINT, then SIGTERM,
+then SIGKILL after timeouts, and exits 0; a node that dies on its own stops the rest
+and makes bringup exit 1, naming the node and its exit code.
+
+A small watcher node (its own rclpy Context) prints a ready line when every expected
+node has announced itself on /twipr/ready and another when /clock starts moving, then
+goes away so it costs nothing while the simulation runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from twipr_bringup.supervisor import ProcessSpec, Supervisor, SupervisorResult
+from twipr_msgs_py.params_file import DEFAULT_PARAMS_FILE, read_params_file
+
+__all__ = [
+    "COMPOSED_NAME",
+    "NODES",
+    "RECORDER",
+    "BringupConfig",
+    "BringupError",
+    "NodeSpec",
+    "build_overrides",
+    "build_process_specs",
+    "expected_nodes",
+    "format_param",
+    "main",
+]
+
+COMPOSED_NAME = "twipr_composed"  # label of the single process in --composed mode
+
+
+class BringupError(ValueError):
+    """Invalid bringup configuration (unknown clock mode / PI design, bad params file)."""
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node of the graph: ROS node name, Python module, fixed parameters, stop group."""
+
+    name: str
+    module: str
+    params: Mapping[str, Any] = field(default_factory=dict)
+    stop_group: int = 1
+
+
+PLANT = "twipr_plant"
+NODES: tuple[NodeSpec, ...] = (
+    NodeSpec(PLANT, "twipr_sim.plant_node", stop_group=0),
+    NodeSpec("twipr_current_pi_left", "twipr_control.current_pi_node", {"side": "left"}),
+    NodeSpec("twipr_current_pi_right", "twipr_control.current_pi_node", {"side": "right"}),
+    NodeSpec("twipr_estimator", "twipr_estimation.estimator_node"),
+    NodeSpec("twipr_lqr", "twipr_control.lqr_node"),
+)
+RECORDER = NodeSpec("twipr_recorder", "twipr_bringup.recorder_node", stop_group=2)
+CURRENT_PI_MODULE = "twipr_control.current_pi_node"
+CLOCK_MODES = ("lockstep", "realtime")
+PI_DESIGNS = ("robust", "mo", "ga")
+
+
+@dataclass(frozen=True)
+class BringupConfig:
+    """What the command line asks for (None = leave the params file's value)."""
+
+    params_file: Path = DEFAULT_PARAMS_FILE
+    clock: str = "lockstep"
+    composed: bool = False
+    pi: str | None = None
+    seed: int | None = None
+    record: Path | None = None
+    wait_for_goal: bool = False
+    python: str = sys.executable
+
+    def __post_init__(self) -> None:
+        if self.clock not in CLOCK_MODES:
+            raise BringupError(f"clock must be one of {CLOCK_MODES}, got {self.clock!r}")
+        if self.pi is not None and self.pi not in PI_DESIGNS:
+            raise BringupError(f"pi must be one of {PI_DESIGNS}, got {self.pi!r}")
+
+
+def expected_nodes(cfg: BringupConfig) -> list[str]:
+    """Names the plant waits for on /twipr/ready before it starts simulated time."""
+    names = [n.name for n in NODES if n.name != PLANT]
+    if cfg.record is not None:
+        names.append(RECORDER.name)
+    return names
+
+
+def build_overrides(cfg: BringupConfig) -> dict[str, dict[str, Any]]:
+    """Per-node parameter overrides: node name -> {parameter: value} (on top of the file)."""
+    out: dict[str, dict[str, Any]] = {}
+    for node in NODES:
+        p: dict[str, Any] = dict(node.params)
+        if cfg.seed is not None:
+            p["seed"] = int(cfg.seed)
+        p["clock_mode"] = cfg.clock  # the plant and the current PIs both honour it
+        if node.name == PLANT:
+            p["wait_for_goal"] = bool(cfg.wait_for_goal)
+            p["expected_nodes"] = expected_nodes(cfg)
+        if node.module == CURRENT_PI_MODULE and cfg.pi is not None:
+            p["design"] = cfg.pi
+        out[node.name] = p
+    return out
+
+
+def format_param(value: Any) -> str:
+    """A value as the right-hand side of `-p name:=value` (YAML, as rcl parses it)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(format_param(v) for v in value) + "]"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def _ros_args(params_file: Path, name: str, params: Mapping[str, Any]) -> list[str]:
+    args = ["--ros-args", "--params-file", str(params_file), "-r", f"__node:={name}"]
+    for key, value in params.items():
+        args += ["-p", f"{key}:={format_param(value)}"]
+    return args
+
+
+def build_process_specs(cfg: BringupConfig) -> list[ProcessSpec]:
+    """The processes bringup starts: the recorder first (it must see everything), then
+    the nodes (or one composed process)."""
+    specs: list[ProcessSpec] = []
+    params_file = Path(cfg.params_file).resolve()
+    if cfg.record is not None:
+        specs.append(ProcessSpec(
+            RECORDER.name,
+            [cfg.python, "-m", RECORDER.module, str(Path(cfg.record).resolve())],
+            stop_group=RECORDER.stop_group,
+        ))
+    overrides = build_overrides(cfg)
+    if cfg.composed:
+        specs.append(ProcessSpec(
+            COMPOSED_NAME,
+            [cfg.python, "-m", "twipr_bringup.bringup", "--composed-child",
+             json.dumps({"params_file": str(params_file), "overrides": overrides})],
+            stop_group=0,
+        ))
+        return specs
+    for node in NODES:
+        specs.append(ProcessSpec(
+            node.name,
+            [cfg.python, "-m", node.module, *_ros_args(params_file, node.name,
+                                                      overrides[node.name])],
+            stop_group=node.stop_group,
+        ))
+    return specs
+
+
+class ReadyWatcher:
+    """Prints when all expected nodes are ready (/twipr/ready) and when /clock moves.
+
+    Runs its own rclpy Context (no signal handlers) in a daemon thread and shuts it down
+    as soon as both lines are printed, or on `stop()`.
+    """
+
+    def __init__(self, expected: Sequence[str], log: Any, wait_for_goal: bool) -> None:
+        self.expected = set(expected)
+        self.log = log
+        self.wait_for_goal = wait_for_goal
+        self.seen: set[str] = set()
+        self.all_ready = threading.Event()
+        self.clock_started = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="ready-watcher", daemon=True)
+        self._t0 = time.monotonic()
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+
+    def _run(self) -> None:
+        try:
+            import rclpy
+            from rclpy.executors import SingleThreadedExecutor
+            from rclpy.signals import SignalHandlerOptions
+
+            from twipr_msgs_py.convert import stamp_to_sec
+            from twipr_msgs_py.topics import CLOCK, READY
+        except ImportError as exc:  # pragma: no cover - rclpy is a dependency
+            self.log(f"ready watcher disabled: {exc}")
+            return
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            node = rclpy.create_node("twipr_bringup_watcher", context=ctx,
+                                     start_parameter_services=False)
+            executor = SingleThreadedExecutor(context=ctx)
+            executor.add_node(node)
+
+            def on_ready(msg: Any) -> None:
+                name = str(msg.data).lstrip("/")
+                if name in self.seen:
+                    return
+                self.seen.add(name)
+                if self.expected <= self.seen and not self.all_ready.is_set():
+                    self.all_ready.set()
+                    dt = time.monotonic() - self._t0
+                    self.log(f"all {len(self.expected)} nodes ready after {dt:.1f} s: "
+                             f"{', '.join(sorted(self.expected))}")
+                    if self.wait_for_goal:
+                        self.log("waiting for a goal on /goal_pose "
+                                 "(e.g. twipr-goal 1.0 0.0); sim time starts with it")
+
+            def on_clock(msg: Any) -> None:
+                if self.clock_started.is_set() or stamp_to_sec(msg.clock) <= 0.0:
+                    return
+                self.clock_started.set()
+                self.log(f"ready: sim time started (/clock at {stamp_to_sec(msg.clock):.4f} s)")
+
+            node.create_subscription(READY.msg_class, READY.name, on_ready, READY.qos())
+            node.create_subscription(CLOCK.msg_class, CLOCK.name, on_clock, CLOCK.qos())
+            while not self._stop.is_set() and not self.clock_started.is_set():
+                executor.spin_once(timeout_sec=0.1)
+            executor.shutdown()
+            node.destroy_node()
+        except Exception as exc:  # the watcher is cosmetic; never take bringup down
+            self.log(f"ready watcher stopped: {exc!r}")
+        finally:
+            try:
+                rclpy.shutdown(context=ctx)
+            except Exception:
+                pass
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="twipr-bringup",
+        description="Start the TWIPR node graph (plant, estimator, LQR, two current PIs) "
+                    "and supervise it until Ctrl-C.",
+    )
+    p.add_argument("--clock", choices=CLOCK_MODES, default="lockstep",
+                   help="lockstep: deterministic, as fast as the graph allows; realtime: "
+                        "sim time follows the wall clock (default lockstep)")
+    p.add_argument("--composed", action="store_true",
+                   help="run all nodes in one process (faster in lockstep)")
+    p.add_argument("--pi", choices=PI_DESIGNS, default=None,
+                   help="current-loop design (default: the params file's, i.e. robust)")
+    p.add_argument("--params", type=Path, default=DEFAULT_PARAMS_FILE,
+                   help="ROS params file (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=None, help="noise seed (default: params file)")
+    p.add_argument("--record", type=Path, default=None, metavar="DIR",
+                   help="record every topic to an MCAP bag in DIR (twipr_recorder)")
+    p.add_argument("--wait-for-goal", action="store_true",
+                   help="hold sim time at 0 until the first goal arrives (reproducible runs)")
+    p.add_argument("--sigint-timeout", type=float, default=10.0, metavar="S",
+                   help="grace [s] after SIGINT before SIGTERM, per stop group")
+    p.add_argument("--sigterm-timeout", type=float, default=5.0, metavar="S",
+                   help="grace [s] after SIGTERM before SIGKILL, per stop group")
+    p.add_argument("--dry-run", action="store_true",
+                   help="print the commands that would be started and exit")
+    p.add_argument("--composed-child", default=None, help=argparse.SUPPRESS)
+    return p
+
+
+def _composed_child(payload: str) -> int:
+    """Inside the single --composed process: hand over to run_composed."""
+    from twipr_bringup.composed import run_composed
+
+    data = json.loads(payload)
+    return int(run_composed(data["params_file"], data["overrides"]) or 0)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console entry point of `twipr-bringup`; returns the process exit code."""
+    args = _parser().parse_args(argv)
+    if args.composed_child is not None:
+        return _composed_child(args.composed_child)
+    try:
+        cfg = BringupConfig(params_file=args.params, clock=args.clock, composed=args.composed,
+                            pi=args.pi, seed=args.seed, record=args.record,
+                            wait_for_goal=args.wait_for_goal)
+        read_params_file(cfg.params_file)  # fail early with a clear message
+    except ValueError as exc:
+        print(f"twipr-bringup: error: {exc}", file=sys.stderr)
+        return 2
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    specs = build_process_specs(cfg)
+    if args.dry_run:
+        for spec in specs:
+            print(" ".join(spec.argv))
+        return 0
+    if cfg.record is not None:
+        Path(cfg.record).mkdir(parents=True, exist_ok=True)
+
+    sup = Supervisor(specs, sigint_timeout=args.sigint_timeout,
+                     sigterm_timeout=args.sigterm_timeout)
+    domain = os.environ.get("ROS_DOMAIN_ID", "0")
+    sup.log(f"starting {len(specs)} process(es): clock={cfg.clock}, "
+            f"{'composed' if cfg.composed else 'one process per node'}, "
+            f"ROS_DOMAIN_ID={domain}, params {cfg.params_file}")
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        name = signal.Signals(signum).name
+        sup.log(f"{name} received: shutting down" if not sup._stop_requested
+                else f"{name} received again: skipping grace periods")
+        sup.request_stop()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    sup.start()
+    watcher = ReadyWatcher(expected_nodes(cfg), sup.log, cfg.wait_for_goal)
+    watcher.start()
+    result: SupervisorResult = sup.run()
+    watcher.stop()
+    if result.died is not None:
+        sup.log(f"node {result.died} died with exit code {result.died_code}; "
+                "the graph was stopped")
+    elif result.killed:
+        sup.log(f"shutdown needed SIGKILL for: {', '.join(result.killed)}")
+    else:
+        sup.log("all processes stopped cleanly")
+    return result.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,124 @@
+"""Composed mode: every node of the graph in one process, on one executor.
+
+Same node classes, same topics (real DDS, so a recorder or RViz in another process still
+sees everything); what changes is latency: in-process delivery with the EventsExecutor is
+several times faster than one process per node (REFERENCE §2), so lockstep runs faster.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+
+from twipr_msgs_py.node_common import (
+    ESTIMATOR,
+    EXECUTORS,
+    LQR,
+    PI_LEFT,
+    PI_RIGHT,
+    PLANT,
+    make_executor,
+)
+from twipr_msgs_py.params_file import DEFAULT_PARAMS_FILE
+
+__all__ = ["build_nodes", "node_args", "run_composed"]
+
+# Parameters every node declares that follow the plant's value unless set per node.
+_SHARED_FROM_PLANT = ("clock_mode",)
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(_fmt(v) for v in value) + "]"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def node_args(params_file: str, name: str, params: Mapping[str, object]) -> list[str]:
+    """`--ros-args` of one node: params file, node name remap, `-p key:=value` overrides."""
+    args = ["--ros-args", "--params-file", str(params_file), "-r", f"__node:={name}"]
+    for key, value in params.items():
+        args += ["-p", f"{key}:={_fmt(value)}"]
+    return args
+
+
+def build_nodes(params_file: str | None, overrides: Mapping[str, Mapping[str, object]] | None,
+                context: Any = None) -> list[Any]:
+    """The five graph nodes, configured like separate processes would be."""
+    from twipr_control.current_pi_node import CurrentPiNode
+    from twipr_control.lqr_node import LqrNode
+    from twipr_estimation.estimator_node import EstimatorNode
+    from twipr_sim.plant_node import PlantNode
+
+    pf = str(params_file or DEFAULT_PARAMS_FILE)
+    ov = {k: dict(v) for k, v in (overrides or {}).items()}
+    plant_ov = ov.get(PLANT, {})
+    specs = [(PI_LEFT, CurrentPiNode, {"side": "left"}),
+             (PI_RIGHT, CurrentPiNode, {"side": "right"}),
+             (ESTIMATOR, EstimatorNode, {}), (LQR, LqrNode, {}), (PLANT, PlantNode, {})]
+    nodes = []
+    try:
+        for name, cls, fixed in specs:
+            params: dict[str, object] = dict(fixed)
+            if name != PLANT:
+                for key in _SHARED_FROM_PLANT:
+                    if key in plant_ov:
+                        params[key] = plant_ov[key]
+            params.update(ov.get(name, {}))
+            nodes.append(cls(name, context=context, cli_args=node_args(pf, name, params)))
+    except BaseException:
+        for n in nodes:
+            n.destroy_node()
+        raise
+    return nodes
+
+
+def run_composed(params_file: str, overrides: dict[str, dict[str, object]] | None = None,
+                 executor: str = "events", args: Sequence[str] | None = None) -> int:
+    """Run the whole graph in this process until Ctrl-C, SIGTERM or the plant's duration.
+
+    overrides: node name -> {parameter: value} on top of the params file. Returns 0.
+    """
+    rclpy.init(args=args)
+    nodes: list[Any] = []
+    try:
+        nodes = build_nodes(params_file, overrides)
+        ex = make_executor(executor)
+        for n in nodes:
+            ex.add_node(n)
+        ex.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        for n in nodes:
+            n.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """`python -m twipr_bringup.composed [--params FILE] [--executor events|single]
+    [--clock lockstep|realtime] [--duration S]`."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--params", default=str(DEFAULT_PARAMS_FILE))
+    p.add_argument("--executor", choices=EXECUTORS, default="events")
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default=None)
+    p.add_argument("--duration", type=float, default=None, help="sim time to run [s]")
+    a = p.parse_args(argv)
+    plant: dict[str, object] = {}
+    if a.clock:
+        plant["clock_mode"] = a.clock
+    if a.duration is not None:
+        plant["duration"] = a.duration
+    return run_composed(a.params, {PLANT: plant}, a.executor)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,138 @@
+"""Run metrics of a TWIPR move, from plain arrays (ROS-free, pure numpy).
+
+`run_metrics` is what `twipr-simulate --json` prints and what `twipr-review` computes
+from a bag's ground-truth topic, so both judge a run the same way. Angles go in as
+radians and come out in degrees (the keys say so); positions in metres.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+__all__ = [
+    "FALL_PITCH_DEG",
+    "METRIC_KEYS",
+    "POSITION_TOL_M",
+    "YAW_TOL_DEG",
+    "MetricsError",
+    "run_metrics",
+    "saturation_fraction",
+    "tracking_rms",
+]
+
+POSITION_TOL_M = 0.02  # "reached": within 2 cm of the goal position [m] ...
+YAW_TOL_DEG = 2.0  # ... and within 2° of the goal yaw [deg]
+FALL_PITCH_DEG = 45.0  # |pitch| beyond this counts as fallen [deg]
+
+METRIC_KEYS = (
+    "reach_time_s",
+    "final_position_error_m",
+    "final_yaw_error_deg",
+    "pitch_min_deg",
+    "pitch_max_deg",
+    "yaw_min_deg",
+    "yaw_max_deg",
+    "fallen",
+)
+
+
+class MetricsError(ValueError):
+    """Arrays of a run that cannot be evaluated (empty, ragged, bad goal)."""
+
+
+def _wrap(a: np.ndarray | float) -> Any:
+    """Angle(s) wrapped to [−π, π) [rad]."""
+    return (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def run_metrics(
+    t: ArrayLike,
+    X: ArrayLike,
+    Y: ArrayLike,
+    yaw: ArrayLike,
+    pitch: ArrayLike,
+    goal: Sequence[float],
+    t_goal: float = 0.0,
+    *,
+    position_tol: float = POSITION_TOL_M,
+    yaw_tol_deg: float = YAW_TOL_DEG,
+    fall_deg: float = FALL_PITCH_DEG,
+) -> dict[str, Any]:
+    """Metrics of one run; keys `METRIC_KEYS`, values float / None / bool (JSON-ready).
+
+    t [s], X, Y [m], yaw, pitch [rad]: samples of the (true) trajectory; goal = (X [m],
+    Y [m], yaw [rad]) given at t_goal [s].
+
+    - reach_time_s: time from t_goal to the first sample after which the robot stays
+      within `position_tol` (2 cm) and `yaw_tol_deg` (2°) of the goal up to the end of
+      the run; None if the last sample is outside (or the robot fell).
+    - final_position_error_m: distance [m] of the last sample from the goal.
+    - final_yaw_error_deg: |yaw − goal yaw| of the last sample, wrapped [deg].
+    - pitch_min/max_deg, yaw_min/max_deg: extremes over all samples [deg]; yaw is
+      unwrapped (a 360° turn reads 360).
+    - fallen: |pitch| > `fall_deg` (45°) at any sample, or a non-finite pitch.
+    """
+    arrays = [np.asarray(a, dtype=float).ravel() for a in (t, X, Y, yaw, pitch)]
+    n = arrays[0].size
+    if n == 0:
+        raise MetricsError("run_metrics needs at least one sample")
+    if any(a.size != n for a in arrays):
+        raise MetricsError(f"t, X, Y, yaw, pitch must have equal lengths, got "
+                           f"{[a.size for a in arrays]}")
+    tt, XX, YY, yy, pp = arrays
+    try:
+        gx, gy, gyaw = (float(v) for v in goal)
+    except (TypeError, ValueError) as exc:
+        raise MetricsError(f"goal must be (X, Y, yaw), got {goal!r}") from exc
+    if not all(math.isfinite(v) for v in (gx, gy, gyaw, float(t_goal))):
+        raise MetricsError(f"goal and t_goal must be finite, got {goal!r}, {t_goal!r}")
+
+    fallen = bool(np.any(~np.isfinite(pp)) or np.any(np.abs(pp) > math.radians(fall_deg)))
+    pos_err = np.hypot(XX - gx, YY - gy)  # [m]
+    yaw_err = np.abs(_wrap(yy - gyaw))  # [rad]
+    inside = (pos_err <= position_tol) & (yaw_err <= math.radians(yaw_tol_deg))
+    inside &= tt >= t_goal
+    reach: float | None = None
+    if not fallen and inside[-1]:
+        outside = np.flatnonzero(~inside)
+        first = 0 if outside.size == 0 else int(outside[-1]) + 1
+        reach = max(0.0, float(tt[first] - t_goal))
+
+    yaw_unwrapped = np.unwrap(yy) if np.all(np.isfinite(yy)) else yy
+    with np.errstate(invalid="ignore"):
+        return {
+            "reach_time_s": reach,
+            "final_position_error_m": float(pos_err[-1]),
+            "final_yaw_error_deg": float(np.degrees(yaw_err[-1])),
+            "pitch_min_deg": float(np.degrees(np.nanmin(pp))) if np.any(np.isfinite(pp))
+            else math.nan,
+            "pitch_max_deg": float(np.degrees(np.nanmax(pp))) if np.any(np.isfinite(pp))
+            else math.nan,
+            "yaw_min_deg": float(np.degrees(np.nanmin(yaw_unwrapped))),
+            "yaw_max_deg": float(np.degrees(np.nanmax(yaw_unwrapped))),
+            "fallen": fallen,
+        }
+
+
+def tracking_rms(reference: ArrayLike, measured: ArrayLike) -> float:
+    """RMS of reference − measured (e.g. current setpoint vs. current [A])."""
+    r = np.asarray(reference, dtype=float)
+    m = np.asarray(measured, dtype=float)
+    if r.shape != m.shape or r.size == 0:
+        raise MetricsError(f"need two equal, non-empty arrays, got {r.shape} and {m.shape}")
+    return float(np.sqrt(np.mean((r - m) ** 2)))
+
+
+def saturation_fraction(voltage: ArrayLike, limit: float, rel_tol: float = 1e-9) -> float:
+    """Fraction of samples with |voltage| at the supply limit [V] (0 … 1)."""
+    v = np.asarray(voltage, dtype=float)
+    if v.size == 0:
+        raise MetricsError("saturation_fraction needs at least one sample")
+    if not (math.isfinite(limit) and limit > 0.0):
+        raise MetricsError(f"limit must be finite and positive, got {limit!r}")
+    return float(np.mean(np.abs(v) >= limit * (1.0 - rel_tol)))

@@ -1,0 +1,443 @@
+"""twipr_recorder: record graph topics (raw CDR, no deserialization) to a rosbag2 MCAP bag.
+
+``twipr-record DIR [--topics T ...] [--regex R] [--exclude R] [--all]`` or, in one process
+with the other nodes, ``RecorderNode(output_dir, topics=None, regex=None, exclude=None)``.
+
+Log time (what rosbag2 calls the receive time) is simulated time, chosen per message:
+the header stamp when the message has one that is a valid time on the current clock
+(> 0 and at most ``stamp_horizon`` ahead of the last /clock), otherwise the last /clock
+received. /clock itself is logged at its own value. Per topic the log time never goes
+backwards. This keeps the 4 kHz topics exact (the 400 Hz /clock is too coarse for them)
+and makes a replayed-then-re-recorded bag carry the same times. publish_time is the
+header stamp (or the log time). Without sim time the node's system clock replaces /clock.
+
+Subscriptions use ``raw=True``; the callback only appends ``(topic, bytes)`` to a deque and
+a writer thread stamps, writes and flushes (chunks of 1 MiB, flushed at least every
+``flush_period`` s of wall time). The node joins the graph's ready protocol: once every
+expected topic has a matched publisher it publishes its name on /twipr/ready (latched).
+On Ctrl-C / SIGTERM it drains the queues and finalises the MCAP and metadata.yaml.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import re
+import signal
+import struct
+import sys
+import threading
+import time
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from twipr_bringup.bag.schema import SchemaError, message_definition, normalize_type
+from twipr_bringup.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
+from twipr_msgs_py.topics import CLOCK, READY, RELIABLE_DEPTH, TOPICS, TopicSpec
+
+NODE_NAME = "twipr_recorder"
+_SPECS = {s.name: s for s in TOPICS}
+_NOT_GRAPH_PUBLISHERS = ("user", "every node")  # topics the recorder does not wait for
+_STAMP_LE = struct.Struct("<iI")
+_STAMP_BE = struct.Struct(">iI")
+
+
+def _has_leading_stamp(type_name: str) -> bool:
+    """True if the CDR payload starts with a Time (std_msgs/Header first, or Clock)."""
+    try:
+        text = message_definition(type_name)
+    except SchemaError:
+        return False
+    for line in text.splitlines():
+        s = line.split("#", 1)[0].strip()
+        if s:
+            first = s.split()[0]
+            return first in ("std_msgs/Header", "Header", "builtin_interfaces/Time")
+    return False
+
+
+def select_topics(
+    candidates: Iterable[str],
+    topics: Sequence[str] | None = None,
+    regex: str | None = None,
+    exclude: str | None = None,
+) -> list[str]:
+    """Topic selection like ``ros2 bag record``: explicit names and/or a regex (search),
+    minus names matching ``exclude``; with neither names nor regex, every candidate."""
+    inc = re.compile(regex) if regex else None
+    exc = re.compile(exclude) if exclude else None
+    chosen = []
+    names = set(topics or ())
+    for name in candidates:
+        if names or inc:
+            if name not in names and not (inc and inc.search(name)):
+                continue
+        if exc and exc.search(name):
+            continue
+        chosen.append(name)
+    for name in topics or ():
+        if name not in chosen and not (exc and exc.search(name)):
+            chosen.append(name)
+    return chosen
+
+
+class _Rec:
+    __slots__ = ("channel", "is_clock", "last_ns", "name", "received", "record", "spec",
+                 "stamped", "sub", "type", "written")
+
+    def __init__(self, name: str, type_name: str, record: bool, spec: TopicSpec | None) -> None:
+        self.name, self.type, self.record, self.spec = name, type_name, record, spec
+        self.stamped = _has_leading_stamp(type_name)
+        self.is_clock = name == CLOCK.name
+        self.channel: int | None = None
+        self.last_ns = 0
+        self.received = 0
+        self.written = 0
+        self.sub: Any = None
+
+
+class RecorderNode(Node):
+    """Node "twipr_recorder" writing the selected topics to ``output_dir`` (rosbag2 layout).
+
+    ``topics``/``regex``/``exclude`` select among the graph's topics (twipr_msgs_py TOPICS);
+    ``all_topics=True`` (or a regex) also records topics discovered at run time.
+    ``expected_topics`` (default: every selected graph topic with a graph publisher) gate
+    the ready message. Call `close` (or destroy the node) to finalise the bag.
+    """
+
+    def __init__(
+        self,
+        output_dir: str | Path,
+        topics: Sequence[str] | None = None,
+        regex: str | None = None,
+        exclude: str | None = None,
+        *,
+        all_topics: bool = False,
+        context: Any = None,
+        node_name: str = NODE_NAME,
+        use_sim_time: bool = True,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        compression: str = "zstd",
+        flush_period: float = 1.0,  # [s] wall time between forced chunk flushes
+        threaded: bool = True,
+        expected_topics: Sequence[str] | None = None,
+        stamp_horizon: float = 1.0,  # [s] how far ahead of /clock a stamp may be
+        discovery_period: float = 0.5,  # [s] wall
+        overwrite: bool = False,
+        cli_args: list[str] | None = None,
+    ) -> None:
+        super().__init__(
+            node_name, context=context, cli_args=cli_args,
+            parameter_overrides=[Parameter("use_sim_time", value=bool(use_sim_time))],
+        )
+        self._sim = bool(use_sim_time)
+        self._horizon_ns = int(stamp_horizon * 1e9)
+        self._flush_period = float(flush_period)
+        self._regex, self._exclude = regex, exclude
+        self._names = list(topics) if topics else None
+        self._discover = bool(all_topics or regex)
+        self.writer = BagWriter(output_dir, chunk_size=chunk_size, compression=compression,
+                                overwrite=overwrite, library=f"{node_name} (twipr)")
+        self.output_dir = Path(output_dir)
+        self._recs: list[_Rec] = []
+        self._by_name: dict[str, _Rec] = {}
+        self._offered: dict[str, list[Any]] = {}
+        self._queue: collections.deque[tuple[_Rec, bytes]] = collections.deque()
+        self._clock_ns = 0
+        self._seen_clock = False
+        self._closed = False
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._threaded = bool(threaded)
+        self._last_flush = time.monotonic()
+
+        wanted = select_topics([s.name for s in TOPICS], self._names, regex, exclude)
+        # /clock first: in each executor cycle it is handled before the other topics.
+        if self._sim:
+            self._add(CLOCK.name, CLOCK.type, record=CLOCK.name in wanted)
+        for name in wanted:
+            spec = _SPECS.get(name)
+            if spec is not None:
+                self._add(name, spec.type, record=True)
+        if expected_topics is None:
+            expected_topics = [r.name for r in self._recs if r.record and r.spec is not None
+                               and r.spec.publisher not in _NOT_GRAPH_PUBLISHERS]
+        self._expected = list(expected_topics)
+        self.ready_sent = False
+        self._ready_pub = self.create_publisher(READY.msg_class, READY.name, READY.qos())
+        wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self._timer = self.create_timer(0.05, self._on_timer, clock=wall)
+        self._discovery_period = discovery_period
+        self._last_discovery = 0.0
+        self._thread: threading.Thread | None = None
+        if threaded:
+            self._thread = threading.Thread(target=self._run, name="twipr_recorder_writer",
+                                            daemon=True)
+            self._thread.start()
+        self.get_logger().info(
+            f"recording {len([r for r in self._recs if r.record])} topics to {self.writer.path}"
+        )
+
+    # -- subscriptions -------------------------------------------------------------------
+    def _add(self, name: str, type_name: str, record: bool, qos: QoSProfile | None = None
+             ) -> None:
+        if name in self._by_name:
+            self._by_name[name].record = self._by_name[name].record or record
+            return
+        spec = _SPECS.get(name)
+        try:
+            pkg, _, cls = normalize_type(type_name).split("/")
+            import importlib
+
+            msg_class = getattr(importlib.import_module(f"{pkg}.msg"), cls)
+        except (ImportError, AttributeError, SchemaError) as exc:
+            self.get_logger().warning(f"not recording {name}: type {type_name} unknown ({exc})")
+            return
+        if qos is None:
+            base = spec.qos() if spec is not None else QoSProfile(depth=RELIABLE_DEPTH)
+            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST,
+                             depth=max(base.depth, RELIABLE_DEPTH),
+                             reliability=base.reliability, durability=base.durability)
+        rec = _Rec(name, normalize_type(type_name), record, spec)
+        queue_append = self._queue.append
+        write = self._write_inline
+
+        if self._threaded:
+            def callback(data: bytes, rec: _Rec = rec) -> None:
+                rec.received += 1
+                queue_append((rec, data))
+        else:
+            def callback(data: bytes, rec: _Rec = rec) -> None:
+                rec.received += 1
+                write(rec, data)
+
+        rec.sub = self.create_subscription(msg_class, name, callback, qos, raw=True)
+        self._recs.append(rec)
+        self._by_name[name] = rec
+
+    def _discover_topics(self) -> None:
+        for name, types in self.get_topic_names_and_types():
+            if name in self._by_name or not types:
+                continue
+            if not select_topics([name], self._names, self._regex, self._exclude):
+                continue
+            infos = self.get_publishers_info_by_topic(name)
+            if not infos:
+                continue
+            reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+                           for i in infos)
+            latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                          for i in infos)
+            qos = QoSProfile(
+                history=HistoryPolicy.KEEP_LAST, depth=RELIABLE_DEPTH,
+                reliability=ReliabilityPolicy.RELIABLE if reliable
+                else ReliabilityPolicy.BEST_EFFORT,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
+                else DurabilityPolicy.VOLATILE,
+            )
+            self._add(name, types[0], record=True, qos=qos)
+            self.get_logger().info(f"discovered {name} [{types[0]}], recording it")
+
+    def _on_timer(self) -> None:
+        for rec in self._recs:
+            if rec.name not in self._offered and rec.sub.get_publisher_count() > 0:
+                infos = self.get_publishers_info_by_topic(rec.name)
+                if infos:
+                    self._offered[rec.name] = [i.qos_profile for i in infos]
+        if self._discover and time.monotonic() - self._last_discovery > self._discovery_period:
+            self._last_discovery = time.monotonic()
+            self._discover_topics()
+        if not self.ready_sent and all(
+            self._by_name[n].sub.get_publisher_count() > 0
+            for n in self._expected if n in self._by_name
+        ):
+            self._ready_pub.publish(READY.msg_class(data=self.get_name()))
+            self.ready_sent = True
+            self.get_logger().info("all recorded topics matched: ready")
+        if not self._threaded and not self._closed and (
+            time.monotonic() - self._last_flush > self._flush_period
+        ):
+            self.writer.flush()
+            self._last_flush = time.monotonic()
+
+    # -- writing -------------------------------------------------------------------------
+    def _write(self, rec: _Rec, data: bytes) -> None:
+        stamp = -1
+        if rec.stamped and len(data) >= 12:
+            sec, nsec = (_STAMP_LE if data[1] & 1 else _STAMP_BE).unpack_from(data, 4)
+            stamp = sec * 1_000_000_000 + nsec
+            if rec.is_clock:
+                self._clock_ns = stamp
+                self._seen_clock = True
+        now = self._clock_ns if (self._sim or self._seen_clock) else time.time_ns()
+        log = stamp if 0 < stamp <= now + self._horizon_ns else now
+        if log < rec.last_ns:
+            log = rec.last_ns
+        rec.last_ns = log
+        if not rec.record:
+            return
+        if rec.channel is None:
+            offered = self._offered.get(rec.name) or ([rec.spec.qos()] if rec.spec else [])
+            rec.channel = self.writer.add_topic(rec.name, rec.type, offered)
+        self.writer.write(rec.channel, data, log, stamp if stamp > 0 else log)
+        rec.written += 1
+
+    def _write_inline(self, rec: _Rec, data: bytes) -> None:
+        if not self._closed:
+            self._write(rec, data)
+
+    def drain(self) -> int:
+        """Write everything queued so far (from the writer thread, or inline if unthreaded)."""
+        n = 0
+        q = self._queue
+        with self._lock:
+            if self.writer.closed:
+                return 0
+            while True:
+                try:
+                    rec, data = q.popleft()
+                except IndexError:
+                    break
+                self._write(rec, data)
+                n += 1
+            if n and time.monotonic() - self._last_flush > self._flush_period:
+                self.writer.flush()
+                self._last_flush = time.monotonic()
+        return n
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if not self.drain():
+                time.sleep(0.001)
+        self.drain()
+
+    # -- results and shutdown --------------------------------------------------------------
+    @property
+    def received(self) -> dict[str, int]:
+        """Messages received per recorded topic."""
+        return {r.name: r.received for r in self._recs if r.record}
+
+    @property
+    def written(self) -> dict[str, int]:
+        """Messages written per recorded topic."""
+        return {r.name: r.written for r in self._recs if r.record}
+
+    def close(self) -> dict[str, Any]:
+        """Drain, finalise the MCAP (summary, indexes, statistics) and write metadata.yaml."""
+        if self._closed:
+            return self.writer.metadata()
+        self._closed = True
+        self._timer.cancel()
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+        self.drain()
+        for rec in self._recs:  # topics without messages still appear in the bag
+            if rec.record and rec.channel is None:
+                offered = self._offered.get(rec.name) or ([rec.spec.qos()] if rec.spec else [])
+                rec.channel = self.writer.add_topic(rec.name, rec.type, offered)
+        custom = {
+            "twipr_recorder": self.get_name(),
+            "twipr_received_counts": json.dumps(self.received, sort_keys=True),
+            "twipr_log_time": "sim time: header stamp if valid, else last /clock",
+        }
+        info = self.writer.close(custom)
+        lost = {n: self.received[n] - w for n, w in self.written.items()
+                if self.received[n] != w}
+        lines = ", ".join(f"{n}: {w}" for n, w in sorted(self.written.items()))
+        self.get_logger().info(
+            f"bag {self.output_dir} closed: {info['message_count']} messages ({lines})"
+            + (f"; NOT written: {lost}" if lost else "; nothing lost")
+        )
+        return info
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
+
+def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="twipr-record",
+        description="Record the TWIPR graph to a rosbag2 MCAP bag folder (DIR/metadata.yaml "
+        "+ DIR/DIR_0.mcap) readable by ros2 bag, Foxglove and PlotJuggler.",
+    )
+    p.add_argument("output", help="bag folder to create (must be new or empty)")
+    p.add_argument("--topics", nargs="+", metavar="TOPIC", help="record only these topics")
+    p.add_argument("--regex", "-e", help="record topics whose name matches this regex")
+    p.add_argument("--exclude", "-x", help="do not record topics matching this regex")
+    p.add_argument("--all", "-a", action="store_true",
+                   help="also record topics discovered at run time (not only the graph's)")
+    p.add_argument("--wall-time", action="store_true",
+                   help="use the system clock instead of /clock (use_sim_time false)")
+    p.add_argument("--chunk-size", type=int, default=DEFAULT_CHUNK_SIZE, help="bytes")
+    p.add_argument("--compression", choices=["zstd", "lz4", "none"], default="zstd")
+    p.add_argument("--overwrite", action="store_true", help="replace a bag already in DIR")
+    return p.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console script twipr-record."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    from twipr_bringup.bag.writer import BagWriteError
+
+    args_all = list(sys.argv[1:] if argv is None else argv)
+    ros_args: list[str] = []
+    if "--ros-args" in args_all:
+        i = args_all.index("--ros-args")
+        args_all, ros_args = args_all[:i], args_all[i:]
+    args = _parse(args_all)
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+
+    rclpy.init(args=["twipr-record", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        node = RecorderNode(
+            args.output, args.topics, args.regex, args.exclude, all_topics=args.all,
+            use_sim_time=not args.wall_time, chunk_size=args.chunk_size,
+            compression=args.compression, overwrite=args.overwrite,
+            cli_args=ros_args or None,
+        )
+    except (BagWriteError, re.error, SchemaError) as exc:
+        print(f"twipr-record: error: {exc}", file=sys.stderr)
+        rclpy.shutdown()
+        return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.1)
+        # take what is still in the DDS queues (up to 0.5 s) before closing
+        deadline = time.monotonic() + 0.5
+        before = -1
+        while time.monotonic() < deadline:
+            total = sum(node.received.values())
+            if total == before:
+                break
+            before = total
+            for _ in range(2000):
+                executor.spin_once(timeout_sec=0.0)
+    finally:
+        node.close()
+        executor.remove_node(node)
+        node.destroy_node()
+        rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

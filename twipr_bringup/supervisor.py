@@ -1,0 +1,304 @@
+"""Process supervision for `twipr-bringup` (ROS-free): start, watch, prefix logs, stop.
+
+What `ros2 launch` does for a list of nodes, in plain `subprocess`:
+
+- every child runs in its own process group, so a Ctrl-C typed in the terminal reaches
+  only the supervisor, which then stops the children itself, in a fixed order;
+- stdout and stderr of each child are printed line by line with the prefix
+  `[name-N] ` (N counts processes from 1, as `ros2 launch` numbers them);
+- a child that exits on its own makes the supervisor stop all the others and report
+  which one died and its exit code;
+- stopping escalates per stop group: SIGINT, then SIGTERM after `sigint_timeout`
+  seconds, then SIGKILL after `sigterm_timeout` seconds. Signals go to the child's whole
+  process group, so nothing a node spawned is left behind.
+- On Linux each child also gets SIGTERM if the supervisor itself dies (PR_SET_PDEATHSIG).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import TextIO
+
+__all__ = [
+    "ProcessSpec",
+    "Supervisor",
+    "SupervisorError",
+    "SupervisorResult",
+    "pid_alive",
+]
+
+_PR_SET_PDEATHSIG = 1
+
+
+class SupervisorError(ValueError):
+    """Bad process specs (empty argv, duplicate names) or misuse (start twice)."""
+
+
+@dataclass(frozen=True)
+class ProcessSpec:
+    """One child process: its label, command line and stop group.
+
+    `stop_group`: children are stopped group by group in ascending order (e.g. the
+    plant first so simulated time freezes, the recorder last so it sees everything).
+    """
+
+    name: str
+    argv: Sequence[str]
+    stop_group: int = 0
+    env: Mapping[str, str] | None = None  # None: inherit the supervisor's environment
+
+
+@dataclass
+class SupervisorResult:
+    """How a supervised run ended."""
+
+    exit_codes: dict[str, int | None] = field(default_factory=dict)  # label -> returncode
+    died: str | None = None  # label of the child that exited on its own (first one)
+    died_code: int | None = None
+    killed: list[str] = field(default_factory=list)  # labels that needed SIGKILL
+    requested: bool = False  # stop requested by a signal / request_stop()
+
+    @property
+    def clean(self) -> bool:
+        """Stopped on request, nobody died, nobody needed SIGKILL."""
+        return self.requested and self.died is None and not self.killed
+
+    @property
+    def exit_code(self) -> int:
+        """0 after a clean shutdown on request, 1 when a node died or had to be killed."""
+        return 0 if self.clean else 1
+
+
+def pid_alive(pid: int) -> bool:
+    """True if `pid` exists and is not a zombie (uses os.kill(pid, 0) and /proc)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            state = f.read().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return True
+    return state not in ("Z", "X")
+
+
+_LIBC: ctypes.CDLL | None = None
+
+
+def _set_pdeathsig() -> None:  # runs in the child between fork and exec
+    if _LIBC is not None:
+        _LIBC.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+
+
+class Supervisor:
+    """Start `specs`, relay their output with name prefixes, stop them in order.
+
+    Typical use: `start()`, then `run()` which blocks until `request_stop()` is called
+    (e.g. from a signal handler) or a child exits on its own, then stops everything and
+    returns a `SupervisorResult`.
+    """
+
+    def __init__(
+        self,
+        specs: Sequence[ProcessSpec],
+        *,
+        out: TextIO | None = None,
+        sigint_timeout: float = 10.0,  # [s] grace after SIGINT, per stop group
+        sigterm_timeout: float = 5.0,  # [s] grace after SIGTERM, per stop group
+        on_line: Callable[[str, str], None] | None = None,
+        log_prefix: str = "[twipr-bringup] ",
+    ) -> None:
+        if not specs:
+            raise SupervisorError("nothing to supervise: no process specs given")
+        names = [s.name for s in specs]
+        if len(set(names)) != len(names):
+            raise SupervisorError(f"process names must be unique, got {names}")
+        for s in specs:
+            if not s.argv:
+                raise SupervisorError(f"process {s.name!r} has an empty command line")
+        self.specs = list(specs)
+        self.labels = [f"{s.name}-{i}" for i, s in enumerate(self.specs, start=1)]
+        self.out = out if out is not None else sys.stdout
+        self.sigint_timeout = float(sigint_timeout)
+        self.sigterm_timeout = float(sigterm_timeout)
+        self.on_line = on_line
+        self.log_prefix = log_prefix
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self._readers: list[threading.Thread] = []
+        self._lock = threading.RLock()  # re-entrant: signal handlers log too
+        self._wake = threading.Event()
+        self._stop_requested = False
+        self._escalate = 0  # bumped by repeated stop requests: skip grace periods
+
+    # -- output -------------------------------------------------------------------
+    def log(self, text: str) -> None:
+        """Print one supervisor line (thread-safe, flushed)."""
+        self._write(f"{self.log_prefix}{text}\n")
+
+    def _write(self, text: str) -> None:
+        with self._lock:
+            try:
+                self.out.write(text)
+                self.out.flush()
+            except (OSError, ValueError):
+                pass
+
+    def _relay(self, label: str, stream: object) -> None:
+        for raw in iter(stream.readline, b""):  # type: ignore[attr-defined]
+            line = raw.decode("utf-8", "replace").rstrip("\r\n")
+            self._write(f"[{label}] {line}\n")
+            if self.on_line is not None:
+                try:
+                    self.on_line(label, line)
+                except Exception as exc:  # a faulty callback must not kill the relay
+                    self.log(f"line callback failed: {exc!r}")
+        stream.close()  # type: ignore[attr-defined]
+        self._wake.set()
+
+    # -- lifecycle ------------------------------------------------------------------
+    @property
+    def pids(self) -> dict[str, int]:
+        """label -> pid of every started child."""
+        return {label: p.pid for label, p in self.procs.items()}
+
+    def start(self) -> None:
+        """Start every child (in spec order) in its own process group.
+
+        All children are forked before any relay thread starts, so the fork happens in a
+        single-threaded process (the pre-exec hook only calls prctl).
+        """
+        global _LIBC
+        if self.procs:
+            raise SupervisorError("Supervisor.start() called twice")
+        pdeath = None
+        if sys.platform.startswith("linux"):
+            try:
+                _LIBC = _LIBC or ctypes.CDLL(None, use_errno=True)
+                pdeath = _set_pdeathsig
+            except OSError:
+                pdeath = None
+        for spec, label in zip(self.specs, self.labels, strict=True):
+            env = dict(os.environ if spec.env is None else spec.env)
+            env.setdefault("PYTHONUNBUFFERED", "1")
+            try:
+                proc = subprocess.Popen(
+                    list(spec.argv),
+                    stdin=subprocess.DEVNULL,
+                    stdout=subprocess.PIPE,
+                    stderr=subprocess.STDOUT,
+                    env=env,
+                    process_group=0,
+                    preexec_fn=pdeath,  # only prctl, in a single-threaded parent
+                )
+            except OSError as exc:
+                self.log(f"cannot start {label}: {exc}")
+                self.request_stop()
+                break
+            self.procs[label] = proc
+        for label, proc in self.procs.items():
+            self.log(f"process started with pid [{proc.pid}]: {label}")
+            t = threading.Thread(target=self._relay, args=(label, proc.stdout),
+                                 name=f"relay-{label}", daemon=True)
+            t.start()
+            self._readers.append(t)
+
+    def request_stop(self) -> None:
+        """Ask `run()` to stop everything (safe to call from a signal handler)."""
+        if self._stop_requested:
+            self._escalate += 1
+        self._stop_requested = True
+        self._wake.set()
+
+    def _first_exited(self) -> tuple[str, int] | None:
+        for label, proc in self.procs.items():
+            rc = proc.poll()
+            if rc is not None:
+                return label, rc
+        return None
+
+    def run(self, poll_interval: float = 0.05) -> SupervisorResult:
+        """Block until a stop request or a child's own exit, then stop all children."""
+        result = SupervisorResult()
+        while not self._stop_requested:
+            exited = self._first_exited()
+            if exited is not None:
+                result.died, result.died_code = exited
+                self.log(f"process has died [pid {self.procs[exited[0]].pid}, exit code "
+                         f"{exited[1]}]: {exited[0]}; stopping the other nodes")
+                break
+            self._wake.wait(poll_interval)
+            self._wake.clear()
+        result.requested = self._stop_requested and result.died is None
+        self.stop(result)
+        return result
+
+    def _signal(self, label: str, sig: signal.Signals) -> None:
+        proc = self.procs[label]
+        if proc.poll() is not None:
+            return
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            proc.send_signal(sig)
+
+    def _wait_all(self, labels: list[str], timeout: float) -> list[str]:
+        """Wait up to `timeout` [s] for `labels` to exit; return those still running."""
+        deadline = time.monotonic() + timeout
+        escalate0 = self._escalate
+        alive = [lb for lb in labels if self.procs[lb].poll() is None]
+        while alive and time.monotonic() < deadline and self._escalate == escalate0:
+            time.sleep(0.02)
+            alive = [lb for lb in alive if self.procs[lb].poll() is None]
+        return alive
+
+    def stop(self, result: SupervisorResult | None = None) -> SupervisorResult:
+        """Stop every child: per stop group SIGINT, SIGTERM, SIGKILL (with timeouts)."""
+        result = result if result is not None else SupervisorResult(requested=True)
+        groups = sorted({s.stop_group for s in self.specs})
+        for group in groups:
+            labels = [lb for s, lb in zip(self.specs, self.labels, strict=True)
+                      if s.stop_group == group and lb in self.procs]
+            for sig, timeout in ((signal.SIGINT, self.sigint_timeout),
+                                 (signal.SIGTERM, self.sigterm_timeout)):
+                alive = [lb for lb in labels if self.procs[lb].poll() is None]
+                if not alive:
+                    break
+                if sig == signal.SIGTERM:
+                    self.log(f"sending SIGTERM to {', '.join(alive)} (no exit after SIGINT)")
+                for lb in alive:
+                    self._signal(lb, sig)
+                self._wait_all(alive, timeout)
+            for lb in labels:
+                if self.procs[lb].poll() is None:
+                    self.log(f"sending SIGKILL to {lb} (no exit after SIGTERM)")
+                    self._signal(lb, signal.SIGKILL)
+                    result.killed.append(lb)
+            for lb in labels:
+                proc = self.procs[lb]
+                try:
+                    rc = proc.wait(timeout=5.0)
+                except subprocess.TimeoutExpired:
+                    rc = None
+                result.exit_codes[lb] = rc
+                if lb == result.died:
+                    continue
+                if rc == 0:
+                    self.log(f"process has finished cleanly [pid {proc.pid}]: {lb}")
+                else:
+                    self.log(f"process has finished [pid {proc.pid}, exit code {rc}]: {lb}")
+        for t in self._readers:
+            t.join(timeout=2.0)
+        return result

@@ -1,0 +1,632 @@
+"""Current loops of the two DC motors (paper Sec. 3): PI designs, discretisation, run-time PI.
+
+Plant (eq. 15-16): the armature current with the shaft held, ``G_i(s) = k/(T s + 1)`` with
+``k = 1/R  # [A/V]`` and ``T = L/R  # [s]``. Every controller here is ``C(s) = kp + ki/s``
+acting on the error ``e = i_ref − i  # [A]`` and producing the armature voltage ``# [V]``.
+
+Three designs (Table 2):
+
+- ``design_robust_pi``: the paper's robust PI, ``Ti = a·T`` and eq. (21) for ``kp``; with
+  ``a = 1`` the PI zero cancels the plant pole and the closed loop is first order with the
+  requested 2 % settling time and no overshoot.
+- ``design_mo``: magnitude optimum, I only, ``Ti = 2kT`` (``kp = 0``).
+- ``paper_ga``: the paper's genetic-algorithm result ``0.064 + 9936/s``; ``design_ga`` runs a
+  real, seeded evolutionary search (differential evolution) on the ITAE criterion.
+
+The loop runs at ``Ts = 0.25 ms``, about twice ``T``. ``discretize`` turns a design into
+gains of one run-time structure (backward-Euler PI, ``DiscretePI``); for the robust design
+it re-designs in discrete time: the PI zero cancels the ZOH plant pole ``p = exp(−Ts/T)``
+and the remaining closed-loop pole is the continuous one mapped by ``z = exp(s·Ts)``, so the
+sampled step response equals the continuous design's at every sample. The computation model
+follows docs/architecture.md: the voltage computed from the sample at ``t_k`` is held over
+``[t_k, t_k+1)`` (no extra delay inside the current loop).
+
+No rclpy here: plain floats on the 4 kHz hot path, numpy/scipy/python-control for design.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "DESIGN_NAMES",
+    "GA_BOUNDS",
+    "PAPER_GA_KI",
+    "PAPER_GA_KP",
+    "WIDE_GA_BOUNDS",
+    "CurrentPiConfig",
+    "DesignError",
+    "DiscretePI",
+    "DiscretePiGains",
+    "DiscreteStepResponse",
+    "GaSearchResult",
+    "PiDesign",
+    "StepMetrics",
+    "closed_loop_poles",
+    "continuous_metrics",
+    "continuous_step_response",
+    "design_by_name",
+    "design_ga",
+    "design_mo",
+    "design_robust_pi",
+    "discrete_metrics",
+    "discrete_step_response",
+    "discretize",
+    "itae",
+    "make_current_pi",
+    "paper_ga",
+    "step_metrics",
+]
+
+DESIGN_NAMES = ("robust", "mo", "ga")
+PAPER_GA_KP = 0.064  # [V/A]      paper Sec. 3.2, R_ga(s) = 0.064 + 9936/s
+PAPER_GA_KI = 9936.0  # [V/(A·s)]
+DEFAULT_TS = 0.25e-3  # [s] current-loop period (paper Sec. 3.2, REFERENCE §5)
+DEFAULT_V_MAX = 11.1  # [V] three 3.7 V cells
+GA_BOUNDS = ((0.0, 10.0), (1.0, 1.0e4))  # (kp [V/A], ki [V/(A·s)]) default search box
+WIDE_GA_BOUNDS = ((0.0, 100.0), (1.0, 1.0e6))  # a box wide enough to show the bound effect
+
+
+class DesignError(ValueError):
+    """Invalid design input (non-positive k, T, settling time, bad band, unknown design...)."""
+
+
+def _positive(name: str, value: Any) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise DesignError(f"{name} must be a number, got {value!r}") from exc
+    if not math.isfinite(v) or v <= 0.0:
+        raise DesignError(f"{name} must be a positive finite number, got {value!r}")
+    return v
+
+
+def _band(value: Any) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise DesignError(f"band must be a number, got {value!r}") from exc
+    if not 0.0 < v < 1.0:
+        raise DesignError(f"band must lie in (0, 1) (0.02 is the 2 % band), got {value!r}")
+    return v
+
+
+# --------------------------------------------------------------------------- designs
+
+
+@dataclass(frozen=True)
+class PiDesign:
+    """Continuous PI ``C(s) = kp + ki/s`` on the current error.
+
+    kp  # [V/A], ki  # [V/(A·s)], ti = kp/ki  # [s] (paper's ``R(s) = kp(1 + 1/(s·Ti))``);
+    ``ti`` is None when there is no proportional part (MO: ``R(s) = 1/(Ti·s)``, ki = 1/Ti).
+    """
+
+    name: str
+    kp: float
+    ki: float
+    ti: float | None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "kp": self.kp, "ki": self.ki, "ti": self.ti}
+
+
+def design_robust_pi(
+    k: float, T: float, settling_time: float = 1e-3, band: float = 0.02, a: float = 1.0
+) -> PiDesign:
+    """Robust PI of paper eq. (17)-(21): ``Ti = a·T``, ``kp = −Ti·ln(band)/(k·T_set)``.
+
+    With ``a = 1`` (the paper's choice) the zero cancels the plant pole and the closed loop
+    is ``1/(τ s + 1)`` with ``τ = T_set/ln(1/band)``: 0 % overshoot and exactly ``T_set`` to
+    the band. ``a > 1`` keeps two real poles (no oscillation, eq. 19) but eq. (21) is then
+    only the paper's approximation of the settling time. k  # [A/V], T, settling_time  # [s].
+    """
+    k = _positive("k", k)
+    T = _positive("T", T)
+    settling_time = _positive("settling_time", settling_time)
+    band = _band(band)
+    a = _positive("a", a)
+    if a < 1.0:
+        raise DesignError(f"a = Ti/T must be >= 1 for the robust (no-overshoot) PI, got {a!r}")
+    ti = a * T  # [s]
+    kp = -ti * math.log(band) / (k * settling_time)  # [V/A] eq. (21)
+    return PiDesign("robust", kp, kp / ti, ti)
+
+
+def design_mo(k: float, T: float) -> PiDesign:
+    """Magnitude optimum for a first-order plant: I controller ``1/(Ti s)``, ``Ti = 2kT``.
+
+    Closed loop ``1/(2T²s² + 2Ts + 1)`` (damping 1/√2, 4.3 % overshoot). kp = 0, ti None.
+    """
+    k = _positive("k", k)
+    T = _positive("T", T)
+    return PiDesign("mo", 0.0, 1.0 / (2.0 * k * T), None)
+
+
+def paper_ga() -> PiDesign:
+    """The paper's GA-tuned PI, ``R_ga(s) = 0.064 + 9936/s`` (used for 'ga' in the loop)."""
+    return PiDesign("ga", PAPER_GA_KP, PAPER_GA_KI, PAPER_GA_KP / PAPER_GA_KI)
+
+
+def design_by_name(
+    name: str, k: float, T: float, settling_time: float = 1e-3, band: float = 0.02
+) -> PiDesign:
+    """'robust' | 'mo' | 'ga' (the paper's published GA gains) -> PiDesign."""
+    if name == "robust":
+        return design_robust_pi(k, T, settling_time, band)
+    if name == "mo":
+        return design_mo(k, T)
+    if name == "ga":
+        _positive("k", k)
+        _positive("T", T)
+        return paper_ga()
+    raise DesignError(f"unknown current PI design {name!r}; expected one of {DESIGN_NAMES}")
+
+
+# --------------------------------------------------------------------------- metrics
+
+
+@dataclass(frozen=True)
+class StepMetrics:
+    """2 % settling time ``t_settle  # [s]`` (nan if never settled) and overshoot ``# [%]``."""
+
+    t_settle: float
+    overshoot_pct: float
+
+    def to_dict(self) -> dict[str, float | None]:
+        t2 = None if math.isnan(self.t_settle) else self.t_settle * 1e3
+        return {"t2_ms": t2, "overshoot_pct": self.overshoot_pct}
+
+
+def step_metrics(
+    t: Sequence[float] | np.ndarray,
+    y: Sequence[float] | np.ndarray,
+    final: float | None = None,
+    band: float = 0.02,
+) -> StepMetrics:
+    """Settling time and overshoot of a step response, as python-control ``step_info``.
+
+    Settling time: the first sample after the last one with ``|y/final − 1| >= band``,
+    measured from ``t[0]``; overshoot ``100·(max(y) − final)/final`` (>= 0). ``final``
+    defaults to the last sample. The only difference from ``step_info``: a relative
+    tolerance of 1e-9 on the band edge, so a response that lands on the edge at a sample
+    (the discrete robust PI does so by construction) is settled there, not one sample later.
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    band = _band(band)
+    if t.ndim != 1 or t.shape != y.shape or t.size < 2:
+        raise ValueError("t and y must be 1-D arrays of the same length (>= 2)")
+    yf = float(y[-1]) if final is None else float(final)
+    if yf == 0.0 or not math.isfinite(yf):
+        raise ValueError(f"final value must be finite and non-zero, got {yf}")
+    sgn = math.copysign(1.0, yf)
+    outside = np.nonzero(np.abs(y / yf - 1.0) >= band * (1.0 + 1e-9))[0]
+    settled = 0 if outside.size == 0 else int(outside[-1]) + 1
+    t_settle = float(t[settled] - t[0]) if settled < t.size else math.nan
+    dy = float(np.max(sgn * y)) - abs(yf)
+    overshoot = 100.0 * dy / abs(yf) if dy > 0.0 else 0.0
+    return StepMetrics(t_settle, overshoot)
+
+
+def _check_design(design: PiDesign) -> tuple[float, float]:
+    kp, ki = float(design.kp), float(design.ki)
+    if not (math.isfinite(kp) and math.isfinite(ki)) or kp < 0.0 or ki <= 0.0:
+        raise DesignError(f"design {design.name!r} needs kp >= 0 and ki > 0, got {kp}, {ki}")
+    return kp, ki
+
+
+def closed_loop_poles(design: PiDesign, k: float, T: float) -> np.ndarray:
+    """Poles ``# [1/s]`` of ``C G/(1 + C G)``: roots of ``T s² + (1 + k kp) s + k ki``."""
+    kp, ki = _check_design(design)
+    k, T = _positive("k", k), _positive("T", T)
+    return np.roots([T, 1.0 + k * kp, k * ki])
+
+
+def _step_analytic(kp: float, ki: float, k: float, T: float, t: np.ndarray) -> np.ndarray:
+    """Unit-step current of the continuous PI loop by partial fractions (fast, for the search).
+
+    ``Y(s) = k(kp s + ki) / (s (T s² + (1 + k kp) s + k ki))``; a double pole is split by a
+    relative 1e-7 so the formula stays valid (error far below the grid resolution).
+    """
+    a2, a1, a0 = T, 1.0 + k * kp, k * ki
+    b1, b0 = k * kp, k * ki
+    disc = a1 * a1 - 4.0 * a2 * a0
+    if abs(disc) < 1e-14 * a1 * a1:
+        a1 *= 1.0 + 1e-7
+        disc = a1 * a1 - 4.0 * a2 * a0
+    sq = np.sqrt(complex(disc))
+    p1, p2 = (-a1 + sq) / (2.0 * a2), (-a1 - sq) / (2.0 * a2)
+    r1 = (b1 * p1 + b0) / (a2 * p1 * (p1 - p2))
+    r2 = (b1 * p2 + b0) / (a2 * p2 * (p2 - p1))
+    y = 1.0 + r1 * np.exp(p1 * t) + r2 * np.exp(p2 * t)
+    return y.real
+
+
+def continuous_step_response(
+    design: PiDesign, k: float, T: float, horizon: float = 10e-3, n: int = 20001
+) -> tuple[np.ndarray, np.ndarray]:
+    """Unit-step response ``(t  # [s], i  # [A])`` of the continuous loop, by python-control."""
+    import control as ct  # imported lazily: ~0.5 s, and the run-time PI never needs it
+
+    kp, ki = _check_design(design)
+    k, T = _positive("k", k), _positive("T", T)
+    horizon = _positive("horizon", horizon)
+    plant = ct.tf([k], [T, 1.0])
+    ctrl = ct.tf([kp, ki], [1.0, 0.0])
+    loop = ct.feedback(ctrl * plant, 1)
+    t = np.linspace(0.0, horizon, int(n))
+    resp = ct.step_response(loop, t)
+    return np.asarray(resp.time), np.asarray(resp.outputs).reshape(-1)
+
+
+def continuous_metrics(
+    design: PiDesign, k: float, T: float, band: float = 0.02, horizon: float = 10e-3
+) -> StepMetrics:
+    """Table 2 "Simulation": step metrics of the continuous loop (final value 1 A)."""
+    t, y = continuous_step_response(design, k, T, horizon)
+    return step_metrics(t, y, final=1.0, band=band)
+
+
+def itae(t: np.ndarray, y: np.ndarray, ref: float = 1.0) -> float:
+    """ITAE criterion ``J = ∫ t·|ref − y(t)| dt``  # [A·s²] (trapezoidal rule)."""
+    e = np.abs(ref - np.asarray(y, dtype=float)) * np.asarray(t, dtype=float)
+    return float(np.trapezoid(e, t))
+
+
+# --------------------------------------------------------------------------- GA search
+
+
+@dataclass(frozen=True)
+class GaSearchResult:
+    """What the evolutionary ITAE search found, beside the paper's 0.064 + 9936/s.
+
+    itae values  # [A·s²] over ``horizon  # [s]``; ``u_peak``  # [V] the largest voltage the
+    continuous loop asks for on a 1 A step (the search sees no voltage limit);
+    ``at_bound`` says which of (kp, ki) ended on an upper bound.
+    """
+
+    design: PiDesign
+    itae: float
+    paper_itae: float
+    bounds: tuple[tuple[float, float], tuple[float, float]]
+    horizon: float
+    nfev: int
+    seed: int
+    at_bound: tuple[bool, bool]
+    u_peak: float
+    paper_u_peak: float
+    metrics: StepMetrics
+    paper_metrics: StepMetrics = field(default_factory=lambda: StepMetrics(math.nan, math.nan))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "method": "scipy.optimize.differential_evolution (seeded, bounded)",
+            "objective": "ITAE J = integral_0^horizon t*|1 - i(t)| dt, unit step, continuous loop",
+            "seed": self.seed,
+            "horizon_ms": self.horizon * 1e3,
+            "bounds": {"kp": list(self.bounds[0]), "ki": list(self.bounds[1])},
+            "kp": self.design.kp,
+            "ki": self.design.ki,
+            "itae": self.itae,
+            "t2_ms": self.metrics.to_dict()["t2_ms"],
+            "overshoot_pct": self.metrics.overshoot_pct,
+            "u_peak_v": self.u_peak,
+            "at_upper_bound": {"kp": self.at_bound[0], "ki": self.at_bound[1]},
+            "nfev": self.nfev,
+            "paper": {
+                "kp": PAPER_GA_KP,
+                "ki": PAPER_GA_KI,
+                "itae": self.paper_itae,
+                "t2_ms": self.paper_metrics.to_dict()["t2_ms"],
+                "overshoot_pct": self.paper_metrics.overshoot_pct,
+                "u_peak_v": self.paper_u_peak,
+            },
+            "itae_ratio_found_over_paper": self.itae / self.paper_itae,
+        }
+
+
+def _u_peak(kp: float, ki: float, k: float, T: float, t: np.ndarray) -> float:
+    y = _step_analytic(kp, ki, k, T, t)
+    e = 1.0 - y
+    integ = np.concatenate(([0.0], np.cumsum(0.5 * (e[1:] + e[:-1]) * np.diff(t))))
+    return float(np.max(np.abs(kp * e + ki * integ)))
+
+
+def design_ga(
+    k: float,
+    T: float,
+    seed: int = 0,
+    bounds: Sequence[Sequence[float]] = GA_BOUNDS,
+    horizon: float = 10e-3,
+    n_points: int = 2001,
+    maxiter: int = 60,
+    popsize: int = 15,
+) -> GaSearchResult:
+    """Evolutionary PI search minimising ITAE of the unit-step continuous loop.
+
+    ``scipy.optimize.differential_evolution`` (seeded, deterministic) over ``bounds``
+    ``((kp_min, kp_max) # [V/A], (ki_min, ki_max) # [V/(A·s)])`` with the ITAE
+    ``∫_0^horizon t|e| dt`` on ``n_points`` samples of the analytic step response. The
+    objective has no voltage limit, so a wider ``ki`` bound always buys a faster loop: the
+    optimum sits on the upper ``ki`` bound. The default bound ki <= 1e4 is the one the
+    paper's 9936 suggests; the search then finds kp ≈ 0 (ITAE is flat in kp there).
+    """
+    k, T = _positive("k", k), _positive("T", T)
+    horizon = _positive("horizon", horizon)
+    from scipy.optimize import differential_evolution
+
+    b = tuple((float(lo), float(hi)) for lo, hi in bounds)
+    if len(b) != 2 or any(not (0.0 <= lo < hi) for lo, hi in b) or b[1][0] <= 0.0:
+        raise DesignError(f"bounds must be ((kp_lo, kp_hi), (ki_lo, ki_hi)), 0 <= lo < hi, "
+                          f"ki_lo > 0; got {bounds!r}")
+    t = np.linspace(0.0, horizon, int(n_points))
+
+    def cost(x: np.ndarray) -> float:
+        return itae(t, _step_analytic(float(x[0]), float(x[1]), k, T, t))
+
+    res = differential_evolution(
+        cost, b, seed=seed, maxiter=maxiter, popsize=popsize, tol=1e-10, polish=True
+    )
+    kp, ki = float(res.x[0]), float(res.x[1])
+    found = PiDesign("ga_search", kp, ki, kp / ki if kp > 0.0 else None)
+    at_bound = [abs(v - hi) <= 1e-6 * max(1.0, hi) for v, (_, hi) in zip(res.x, b, strict=True)]
+    paper_cost = itae(t, _step_analytic(PAPER_GA_KP, PAPER_GA_KI, k, T, t))
+    fine = np.linspace(0.0, horizon, 20001)
+
+    def metrics(kp_: float, ki_: float) -> StepMetrics:
+        return step_metrics(fine, _step_analytic(kp_, ki_, k, T, fine), final=1.0)
+
+    return GaSearchResult(
+        design=found,
+        itae=float(res.fun),
+        paper_itae=paper_cost,
+        bounds=(b[0], b[1]),
+        horizon=horizon,
+        nfev=int(res.nfev),
+        seed=int(seed),
+        at_bound=(bool(at_bound[0]), bool(at_bound[1])),
+        u_peak=_u_peak(kp, ki, k, T, fine),
+        paper_u_peak=_u_peak(PAPER_GA_KP, PAPER_GA_KI, k, T, fine),
+        metrics=metrics(kp, ki),
+        paper_metrics=metrics(PAPER_GA_KP, PAPER_GA_KI),
+    )
+
+
+# --------------------------------------------------------------------------- discrete
+
+
+@dataclass(frozen=True)
+class DiscretePiGains:
+    """Gains of the run-time PI ``u_k = kp·e_k + I_k``, ``I_k = I_{k−1} + ki·Ts·e_k``.
+
+    (backward-Euler integral, ``C(z) = kp + ki·Ts·z/(z − 1)``). kp  # [V/A],
+    ki  # [V/(A·s)], ts  # [s]; ``method`` says how they were obtained from ``name``'s design.
+    """
+
+    name: str
+    kp: float
+    ki: float
+    ts: float
+    method: str
+
+    @property
+    def zero(self) -> float:
+        """PI zero in the z-plane, ``kp/(kp + ki·Ts)``."""
+        return self.kp / (self.kp + self.ki * self.ts)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "kp": self.kp, "ki": self.ki, "ts": self.ts,
+                "method": self.method}
+
+
+DISCRETE_METHODS = ("cancel", "backward_euler", "tustin", "forward_euler")
+
+
+def discretize(
+    design: PiDesign, k: float, T: float, Ts: float = DEFAULT_TS, method: str | None = None
+) -> DiscretePiGains:
+    """Discrete gains for period ``Ts  # [s]`` of the plant ``k/(Ts+1)`` under ZOH.
+
+    Methods (all land in the one backward-Euler structure of ``DiscretePI``):
+
+    - ``cancel`` (default for 'robust'): ZOH plant ``k(1−p)/(z−p)``, ``p = exp(−Ts/T)``.
+      ``C(z) = Kc (z − p)/(z − 1)`` cancels p; the closed loop is ``(1 − z1)/(z − z1)`` with
+      ``z1 = exp(s1·Ts)``, s1 the slowest continuous closed-loop pole, i.e. for the robust
+      design ``z1 = band^(Ts/T_set)``. ``Kc = (1 − z1)/(k(1 − p))``, ``kp = Kc·p``,
+      ``ki·Ts = Kc(1 − p)``.
+    - ``backward_euler`` (default for 'mo', 'ga'): the continuous kp, ki as a microcontroller
+      runs them (integral += ki·Ts·e, then u = kp·e + integral).
+    - ``tustin``: ``kp − ki·Ts/2``; ``forward_euler``: ``kp − ki·Ts`` (integral after use).
+    """
+    kp, ki = _check_design(design)
+    k, T, Ts = _positive("k", k), _positive("T", T), _positive("Ts", Ts)
+    if method is None:
+        method = "cancel" if design.name == "robust" else "backward_euler"
+    if method == "cancel":
+        poles = closed_loop_poles(design, k, T)
+        s1 = float(np.max(poles.real))
+        if np.any(np.abs(poles.imag) > 1e-9 * np.abs(poles.real)) or s1 >= 0.0:
+            raise DesignError(f"'cancel' needs a design with real stable poles, got {poles}")
+        p = math.exp(-Ts / T)
+        z1 = math.exp(s1 * Ts)
+        kc = (1.0 - z1) / (k * (1.0 - p))  # [V/A]
+        return DiscretePiGains(design.name, kc * p, kc * (1.0 - p) / Ts, Ts, method)
+    if method == "backward_euler":
+        return DiscretePiGains(design.name, kp, ki, Ts, method)
+    if method == "tustin":
+        return DiscretePiGains(design.name, kp - 0.5 * ki * Ts, ki, Ts, method)
+    if method == "forward_euler":
+        return DiscretePiGains(design.name, kp - ki * Ts, ki, Ts, method)
+    raise DesignError(f"unknown discretisation method {method!r}; expected {DISCRETE_METHODS}")
+
+
+class DiscretePI:
+    """Run-time current PI: ``.step(i_ref, i_meas) -> voltage`` once per ``Ts`` (4 kHz).
+
+    ``u_k = kp·e_k + I_k`` with ``I_k = I_{k−1} + ki·Ts·e_k``, output limited to
+    ``[u_min, u_max]  # [V]``. Anti-windup by back-calculation to the limit (tracking with
+    infinite gain): when the output saturates, the integral is set to ``u_sat − kp·e_k``,
+    i.e. to the value a linear PI would hold had it produced the voltage actually applied,
+    so there is nothing wound up to unwind when the error changes sign. The integral
+    itself is also kept inside ``[u_min, u_max]``. Plain floats, no allocation per step.
+    """
+
+    __slots__ = ("_integ", "_kits", "_kp", "gains", "u_max", "u_min")
+
+    def __init__(self, gains: DiscretePiGains, u_min: float = -DEFAULT_V_MAX,
+                 u_max: float = DEFAULT_V_MAX) -> None:
+        u_min, u_max = float(u_min), float(u_max)
+        if not u_min < u_max:
+            raise DesignError(f"u_min must be < u_max, got {u_min}, {u_max}")
+        self.gains = gains
+        self.u_min = u_min  # [V]
+        self.u_max = u_max  # [V]
+        self._kp = float(gains.kp)  # [V/A]
+        self._kits = float(gains.ki) * float(gains.ts)  # [V/A]
+        self._integ = 0.0  # [V]
+
+    @property
+    def integral(self) -> float:
+        """Integral state ``I_k``  # [V]."""
+        return self._integ
+
+    def reset(self, integral: float = 0.0) -> None:
+        """Clear (or preset) the integral state  # [V]."""
+        self._integ = float(integral)
+
+    def step(self, i_ref: float, i_meas: float) -> float:
+        """Voltage ``# [V]`` to hold over ``[t_k, t_k+1)`` from setpoint and sample ``# [A]``."""
+        e = i_ref - i_meas
+        pe = self._kp * e
+        integ = self._integ + self._kits * e
+        u = pe + integ
+        if u > self.u_max:
+            u = self.u_max
+            integ = u - pe
+        elif u < self.u_min:
+            u = self.u_min
+            integ = u - pe
+        if integ > self.u_max:
+            integ = self.u_max
+        elif integ < self.u_min:
+            integ = self.u_min
+        self._integ = integ
+        return u
+
+
+def make_current_pi(
+    design_name: str,
+    k: float,
+    T: float,
+    Ts: float = DEFAULT_TS,
+    v_max: float = DEFAULT_V_MAX,
+    *,
+    settling_time: float = 1e-3,
+    band: float = 0.02,
+) -> DiscretePI:
+    """Run-time PI for 'robust' | 'mo' | 'ga' with limits ``±v_max  # [V]`` (runner, node)."""
+    design = design_by_name(design_name, k, T, settling_time, band)
+    v_max = _positive("v_max", v_max)
+    return DiscretePI(discretize(design, k, T, Ts), -v_max, v_max)
+
+
+@dataclass(frozen=True)
+class CurrentPiConfig:
+    """The ``current_pi`` section of the params file."""
+
+    design: str = "robust"  # 'robust' | 'mo' | 'ga'
+    settling_time: float = 1e-3  # [s] robust PI target T_2%
+    band: float = 0.02  # settling band (0.02 = 2 %)
+
+    @classmethod
+    def from_mapping(cls, section: Any) -> CurrentPiConfig:
+        """Build from the nested ``current_pi`` mapping (missing keys keep the defaults)."""
+        if section is None:
+            section = {}
+        if not isinstance(section, Mapping):
+            raise DesignError(f"current_pi must be a mapping, got {type(section).__name__}")
+        unknown = set(section) - {"design", "settling_time", "band"}
+        if unknown:
+            raise DesignError(f"current_pi: unknown keys {sorted(unknown)}")
+        design = str(section.get("design", cls.design))
+        if design not in DESIGN_NAMES:
+            raise DesignError(f"current_pi.design must be one of {DESIGN_NAMES}, got {design!r}")
+        return cls(design, _positive("current_pi.settling_time",
+                                     section.get("settling_time", cls.settling_time)),
+                   _band(section.get("band", cls.band)))
+
+
+# --------------------------------------------------------------------------- discrete sims
+
+
+@dataclass(frozen=True)
+class DiscreteStepResponse:
+    """Step of the sampled loop: samples at ``t_k`` and the true current between them.
+
+    t, i  # [s], [A] at the samples; u  # [V] held over each interval;
+    t_fine, i_fine  # [s], [A] the continuous current on ``substeps`` points per interval.
+    """
+
+    t: np.ndarray
+    i: np.ndarray
+    u: np.ndarray
+    t_fine: np.ndarray
+    i_fine: np.ndarray
+
+
+def discrete_step_response(
+    controller: DiscretePI,
+    k: float,
+    T: float,
+    duration: float = 10e-3,
+    amplitude: float = 1.0,
+    substeps: int = 50,
+) -> DiscreteStepResponse:
+    """Run ``controller`` on the exact ZOH plant ``k/(Ts+1)`` for a current step ``# [A]``.
+
+    Between samples the voltage is constant, so ``i(t_k + τ) = k u_k + (i_k − k u_k)e^(−τ/T)``.
+    The back-EMF is left out (shaft held, as in the paper's Table 2 test).
+    """
+    k, T = _positive("k", k), _positive("T", T)
+    Ts = controller.gains.ts
+    n = round(duration / Ts)
+    p = math.exp(-Ts / T)
+    i_s = np.zeros(n + 1)
+    u_s = np.zeros(n)
+    i = 0.0
+    for j in range(n):
+        u = controller.step(amplitude, i)
+        u_s[j] = u
+        i = k * u + (i - k * u) * p
+        i_s[j + 1] = i
+    tau = np.linspace(0.0, Ts, substeps, endpoint=False)
+    decay = np.exp(-tau / T)
+    ku = (k * u_s)[:, None]
+    i_fine = (ku + (i_s[:-1, None] - ku) * decay[None, :]).reshape(-1)
+    t_fine = (np.arange(n)[:, None] * Ts + tau[None, :]).reshape(-1)
+    return DiscreteStepResponse(np.arange(n + 1) * Ts, i_s, u_s,
+                                np.append(t_fine, n * Ts), np.append(i_fine, i_s[-1]))
+
+
+def discrete_metrics(
+    design: PiDesign,
+    k: float,
+    T: float,
+    Ts: float = DEFAULT_TS,
+    v_max: float = DEFAULT_V_MAX,
+    method: str | None = None,
+    band: float = 0.02,
+) -> dict[str, StepMetrics]:
+    """{'sampled': metrics at the samples, 'continuous': of the true current}, 1 A step."""
+    ctrl = DiscretePI(discretize(design, k, T, Ts, method), -v_max, v_max)
+    r = discrete_step_response(ctrl, k, T)
+    return {
+        "sampled": step_metrics(r.t, r.i, final=1.0, band=band),
+        "continuous": step_metrics(r.t_fine, r.i_fine, final=1.0, band=band),
+    }

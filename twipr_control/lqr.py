@@ -1,0 +1,294 @@
+"""LQR outer loop of the TWIPR (paper Sec. 4, eq. 25-32). Pure numpy/scipy, no rclpy.
+
+State (paper eq. 4) `q = [x, θ, ψ, ẋ, θ̇, ψ̇]`  # [m, rad, rad, m/s, rad/s, rad/s]
+Input (paper eq. 5) `u = [i_L, i_R]`         # [A] current setpoints of the two motors
+
+Sign convention (as in python-control and the paper): the regulator is `u = −K q`, with
+K the 2×6 gain minimising `∫ qᵀQq + uᵀRu dt` on `q̇ = A q + B u`.
+
+Q of the paper (eq. 30 vs eq. 32)
+---------------------------------
+Eq. (30) prints `Q = diag(4, 3, 2, 3.5, 0.001, 0.9)`, but with that Q the yaw gain comes
+out as ±1.000, not the ±3.16 printed in eq. (32); every other entry of eq. (32) is
+reproduced. The yaw part of the model is the decoupled chain `ψ̇ = ψ̇`,
+`ψ̈ = a66 ψ̇ + b61 (i_L − i_R)`; for such a chain the LQR gain on the position state is
+`sqrt(Q_ψ / (R_L + R_R))·(±1)` *whatever* a66 and b61 are (the ARE's constant term), so
+with R = I it is `sqrt(Q_ψ / 2)`. The printed 3.16 is `sqrt(10)` to three digits, i.e.
+`Q_ψ = 2·3.16² = 19.97 ≈ 20`: the gain pins the weight down independently of any
+modelling detail, and `20 → 2` is a dropped digit, whereas `1.00 → 3.16` is no plausible
+typesetting slip. The ψ̇ gain does not decide it (0.659 for Q_ψ = 20, 0.648 for 2, printed
+0.65). We therefore take eq. (32) as the truth and eq. (30) as misprinted:
+`DEFAULT_Q = diag(4, 3, 20, 3.5, 0.001, 0.9)` reproduces all twelve entries of eq. (32)
+within 0.012; `PAPER_Q` (the literal eq. 30) is kept for comparison.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+
+__all__ = [
+    "DEFAULT_CURRENT_LIMIT",
+    "DEFAULT_Q",
+    "DEFAULT_R",
+    "PAPER_K",
+    "PAPER_Q",
+    "LqrController",
+    "LqrDesign",
+    "LqrDesignError",
+    "LqrParams",
+    "LqrParamsError",
+    "design_lqr",
+    "load_lqr_params",
+    "wrap_angle",
+]
+
+STATE_NAMES = ("x", "theta", "psi", "x_dot", "theta_dot", "psi_dot")
+
+#: Eq. (30) as printed: weights on [x, θ, ψ, ẋ, θ̇, ψ̇]  # [1/m², 1/rad², 1/rad², s²/m², ...]
+PAPER_Q = np.diag([4.0, 3.0, 2.0, 3.5, 0.001, 0.9])
+#: Eq. (30) with the yaw weight that reproduces eq. (32) (Q_ψ = 20, see module docstring).
+DEFAULT_Q = np.diag([4.0, 3.0, 20.0, 3.5, 0.001, 0.9])
+#: Eq. (31): R = I  # [1/A²]
+DEFAULT_R = np.eye(2)
+#: Eq. (32) as printed, for tests and comparison (u = −K q)  # [A/m, A/rad, A/rad, A·s/m, ...]
+PAPER_K = np.array(
+    [
+        [-1.41, -3.09, -3.16, -2.14, -0.33, -0.65],
+        [-1.41, -3.09, 3.16, -2.14, -0.33, 0.65],
+    ]
+)
+#: Current setpoint limit per motor  # [A]
+DEFAULT_CURRENT_LIMIT = 1.5
+
+_TAU = 2.0 * math.pi
+
+
+class LqrDesignError(ValueError):
+    """The LQR problem is ill-posed (shapes, Q, R, stabilisability)."""
+
+
+class LqrParamsError(ValueError):
+    """The `lqr` section of the parameter file is invalid."""
+
+
+@dataclass(frozen=True)
+class LqrDesign:
+    """Result of `design_lqr`: the regulator is `u = −K q`.
+
+    K: (m, n) state-feedback gain; S: (n, n) stabilising solution of the Riccati
+    equation (paper P_c, eq. 27); poles: (n,) closed-loop eigenvalues of A − B K [1/s].
+    """
+
+    K: np.ndarray
+    S: np.ndarray
+    poles: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+
+
+def _as_weight(W: Any, n: int, name: str) -> np.ndarray:
+    """Coerce a weight to an (n, n) float matrix; a 1-D sequence (or scalar) is a diagonal."""
+    try:
+        arr = np.asarray(W, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise LqrDesignError(f"{name} must be numeric, got {W!r}") from exc
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.ndim == 1:
+        if arr.shape[0] != n:
+            raise LqrDesignError(f"{name} diagonal must have {n} entries, got {arr.shape[0]}")
+        arr = np.diag(arr)
+    if arr.shape != (n, n):
+        raise LqrDesignError(f"{name} must be {n}x{n} (or a diagonal of {n}), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise LqrDesignError(f"{name} contains non-finite entries")
+    return arr
+
+
+def _check_stabilisable(A: np.ndarray, B: np.ndarray) -> None:
+    """PBH test: rank [A − λI, B] = n for every eigenvalue λ with Re λ ≥ 0."""
+    n = A.shape[0]
+    for lam in np.linalg.eigvals(A):
+        if lam.real >= -1e-9:
+            M = np.hstack([A - lam * np.eye(n), B])
+            if np.linalg.matrix_rank(M, tol=1e-9 * max(1.0, np.abs(M).max())) < n:
+                raise LqrDesignError(
+                    f"(A, B) is not stabilisable: the mode at λ = {lam:.4g} is uncontrollable"
+                )
+
+
+def design_lqr(A: Any, B: Any, Q: Any = DEFAULT_Q, R: Any = DEFAULT_R) -> LqrDesign:
+    """Continuous-time LQR (paper eq. 25-27) for `q̇ = A q + B u`, regulator `u = −K q`.
+
+    A: (n, n), B: (n, m); Q: (n, n) symmetric positive semi-definite or its diagonal;
+    R: (m, m) symmetric positive definite or its diagonal. Inputs are coerced to float
+    arrays. Returns `LqrDesign(K, S, poles)` with `K = R⁻¹ Bᵀ S` (eq. 26) and S the
+    stabilising solution of `S B R⁻¹ Bᵀ S − S A − Aᵀ S = Q` (eq. 27).
+    Raises `LqrDesignError` (a ValueError) with the reason when the problem is ill-posed.
+    """
+    try:
+        A = np.atleast_2d(np.asarray(A, dtype=float))
+        B = np.asarray(B, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise LqrDesignError(f"A and B must be numeric arrays: {exc}") from exc
+    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+        raise LqrDesignError(f"A must be square, got shape {A.shape}")
+    n = A.shape[0]
+    if B.ndim == 1:
+        B = B.reshape(n, 1) if B.shape[0] == n else B
+    if B.ndim != 2 or B.shape[0] != n:
+        raise LqrDesignError(f"B must have {n} rows (like A), got shape {B.shape}")
+    m = B.shape[1]
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+        raise LqrDesignError("A and B must be finite")
+    Q = _as_weight(Q, n, "Q")
+    R = _as_weight(R, m, "R")
+    if not np.allclose(Q, Q.T, rtol=1e-10, atol=1e-12):
+        raise LqrDesignError("Q must be symmetric")
+    if not np.allclose(R, R.T, rtol=1e-10, atol=1e-12):
+        raise LqrDesignError("R must be symmetric")
+    qmin = float(np.linalg.eigvalsh(Q).min())
+    if qmin < -1e-10 * max(1.0, float(np.abs(Q).max())):
+        raise LqrDesignError(f"Q must be positive semi-definite (smallest eigenvalue {qmin:.3g})")
+    rmin = float(np.linalg.eigvalsh(R).min())
+    if rmin <= 0.0:
+        raise LqrDesignError(f"R must be positive definite (smallest eigenvalue {rmin:.3g})")
+    _check_stabilisable(A, B)
+    try:
+        S = scipy.linalg.solve_continuous_are(A, B, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise LqrDesignError(
+            f"no stabilising Riccati solution (is (Q, A) detectable?): {exc}"
+        ) from exc
+    S = 0.5 * (S + S.T)
+    K = np.linalg.solve(R, B.T @ S)
+    poles = np.linalg.eigvals(A - B @ K)
+    if not np.all(poles.real < 0.0):
+        raise LqrDesignError(
+            "the Riccati solution does not stabilise A − BK (a mode on the imaginary axis is "
+            "unobservable from Q); add weight on it"
+        )
+    return LqrDesign(K=K, S=S, poles=poles, Q=Q, R=R)
+
+
+@dataclass(frozen=True)
+class LqrParams:
+    """The `lqr` section of the parameter file."""
+
+    q: tuple[float, ...] = tuple(float(v) for v in np.diag(DEFAULT_Q))  # diag Q
+    r: tuple[float, ...] = (1.0, 1.0)  # diag R  # [1/A²]
+    current_limit: float = DEFAULT_CURRENT_LIMIT  # setpoint clip per motor  # [A]
+
+    def design(self, A: Any, B: Any) -> LqrDesign:
+        """`design_lqr(A, B, diag(q), diag(r))`."""
+        return design_lqr(A, B, np.diag(self.q), np.diag(self.r))
+
+
+def _floats(value: Any, n: int, name: str) -> tuple[float, ...]:
+    if isinstance(value, str | bytes) or not isinstance(value, Sequence | np.ndarray):
+        raise LqrParamsError(f"lqr.{name} must be a list of {n} numbers, got {value!r}")
+    try:
+        out = tuple(float(v) for v in value)
+    except (TypeError, ValueError) as exc:
+        raise LqrParamsError(f"lqr.{name} must be a list of {n} numbers, got {value!r}") from exc
+    if len(out) != n:
+        raise LqrParamsError(f"lqr.{name} must have {n} entries, got {len(out)}")
+    if not all(math.isfinite(v) for v in out):
+        raise LqrParamsError(f"lqr.{name} entries must be finite, got {out}")
+    return out
+
+
+def load_lqr_params(mapping: Mapping[str, Any] | None) -> LqrParams:
+    """Validate the `lqr` section (`q`: 6 floats, `r`: 2 floats, `current_limit` [A]).
+
+    Missing keys take the defaults (DEFAULT_Q, R = I, 1.5 A). Raises `LqrParamsError`.
+    """
+    if mapping is None:
+        return LqrParams()
+    if not isinstance(mapping, Mapping):
+        raise LqrParamsError(f"lqr section must be a mapping, got {type(mapping).__name__}")
+    known = {"q", "r", "current_limit"}
+    unknown = sorted(set(mapping) - known)
+    if unknown:
+        raise LqrParamsError(f"unknown lqr parameter(s) {unknown}; known: {sorted(known)}")
+    d = LqrParams()
+    q = _floats(mapping["q"], 6, "q") if "q" in mapping else d.q
+    r = _floats(mapping["r"], 2, "r") if "r" in mapping else d.r
+    if min(q) < 0.0:
+        raise LqrParamsError(f"lqr.q entries must be >= 0, got {q}")
+    if min(r) <= 0.0:
+        raise LqrParamsError(f"lqr.r entries must be > 0, got {r}")
+    lim = mapping.get("current_limit", d.current_limit)
+    if isinstance(lim, bool):
+        raise LqrParamsError(f"lqr.current_limit must be a number [A], got {lim!r}")
+    try:
+        lim = float(lim)
+    except (TypeError, ValueError) as exc:
+        raise LqrParamsError(f"lqr.current_limit must be a number [A], got {lim!r}") from exc
+    if not (math.isfinite(lim) and lim > 0.0):
+        raise LqrParamsError(f"lqr.current_limit must be > 0 [A], got {lim}")
+    return LqrParams(q=q, r=r, current_limit=lim)
+
+
+def wrap_angle(a: float) -> float:
+    """Angle wrapped to (−π, π]  # [rad]."""
+    w = math.remainder(a, _TAU)
+    return w + _TAU if w <= -math.pi else w
+
+
+class LqrController:
+    """`i = u_ff − K (q − q_ref)`, clipped to ±current_limit per motor (plain floats).
+
+    Runs every 2.5 ms in the LQR node and the ROS-free runner. The yaw error is wrapped to
+    (−π, π] so a goal yaw of +179° seen from −179° turns 2°, not 358°.
+    """
+
+    __slots__ = ("_k", "current_limit", "saturated")
+
+    def __init__(self, K: Any, current_limit: float = DEFAULT_CURRENT_LIMIT) -> None:
+        K = np.asarray(getattr(K, "K", K), dtype=float)
+        if K.shape != (2, 6) or not np.all(np.isfinite(K)):
+            raise LqrDesignError(f"K must be a finite 2x6 gain, got shape {K.shape}")
+        current_limit = float(current_limit)
+        if not (math.isfinite(current_limit) and current_limit > 0.0):
+            raise LqrDesignError(f"current_limit must be > 0 [A], got {current_limit}")
+        self._k = tuple(tuple(float(v) for v in row) for row in K)
+        self.current_limit = current_limit  # [A]
+        self.saturated = False  # last step clipped at least one setpoint
+
+    @property
+    def K(self) -> np.ndarray:
+        """The gain (2, 6) as a fresh array."""
+        return np.array(self._k)
+
+    def step(
+        self, q: Sequence[float], q_ref: Sequence[float], u_ff: Sequence[float] = (0.0, 0.0)
+    ) -> tuple[float, float]:
+        """Current setpoints (i_L_ref, i_R_ref) [A] for estimate q and reference q_ref (6,)."""
+        e0 = q[0] - q_ref[0]
+        e1 = q[1] - q_ref[1]
+        e2 = wrap_angle(q[2] - q_ref[2])
+        e3 = q[3] - q_ref[3]
+        e4 = q[4] - q_ref[4]
+        e5 = q[5] - q_ref[5]
+        (a0, a1, a2, a3, a4, a5), (b0, b1, b2, b3, b4, b5) = self._k
+        i_l = u_ff[0] - (a0 * e0 + a1 * e1 + a2 * e2 + a3 * e3 + a4 * e4 + a5 * e5)
+        i_r = u_ff[1] - (b0 * e0 + b1 * e1 + b2 * e2 + b3 * e3 + b4 * e4 + b5 * e5)
+        lim = self.current_limit
+        sat = False
+        if i_l > lim:
+            i_l, sat = lim, True
+        elif i_l < -lim:
+            i_l, sat = -lim, True
+        if i_r > lim:
+            i_r, sat = lim, True
+        elif i_r < -lim:
+            i_r, sat = -lim, True
+        self.saturated = sat
+        return float(i_l), float(i_r)

@@ -1,0 +1,174 @@
+"""LQR node (paper Sec. 4): reference + state feedback every 2.5 ms on each /odom.
+
+On every /odom estimate stamped t_k it samples the reference r(t_k)
+(`twipr_control.reference.ReferenceGenerator`), expresses the estimate in the
+reference's LQR coordinates (`lqr_state`) and publishes the two current setpoints
+`i = u_ff − K (q − q_ref)` (`LqrController`, u = −K x convention) stamped t_k on
+/motors/current_setpoints. K comes from `lqr.design` on `twipr_sim.plant.linearize` of
+the robot parameters, exactly as in the ROS-free runner.
+
+Goals: /goal_pose (geometry_msgs/PoseStamped in frame odom, RViz "2D Goal Pose").
+A goal is accepted at the next estimate: at that tick t_k the generator plans from the
+estimated pose of t_k (as the runner does at its goal tick), and the plan is published
+on /plan (nav_msgs/Path, latched, stamped t_k = the plan's start). If no estimate has
+arrived yet (the plant holds time at 0 until the first goal with wait_for_goal), a
+provisional plan from the initial pose is published at once so the plant can start;
+it is replaced by the real plan at the first tick.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+from rclpy.node import Node
+
+from twipr_control.lqr import LqrController, LqrParams, load_lqr_params
+from twipr_control.reference import (
+    ReferenceGenerator,
+    ReferenceParams,
+    load_reference_params,
+    lqr_state,
+    plan_path,
+)
+from twipr_msgs_py import convert
+from twipr_msgs_py.node_common import (
+    LQR,
+    PERIOD_NS,
+    CdrTemplate,
+    ParamInfo,
+    ReadyGate,
+    declare_tree,
+    robot_tree,
+    run_node,
+    section_infos,
+)
+from twipr_msgs_py.topics import CURRENT_SETPOINTS, GOAL_POSE, ODOM, PI_PERIOD, PLAN
+
+_DEG = math.pi / 180.0
+LQR_INFO: dict[str, ParamInfo] = {
+    "lqr.q": ParamInfo("diagonal of the LQR state weight Q for [x, theta, psi, x_dot, "
+                       "theta_dot, psi_dot] (6 values, >= 0)", 0.0, 1e9),
+    "lqr.r": ParamInfo("diagonal of the LQR input weight R for [i_L, i_R] [1/A^2] "
+                       "(2 values, > 0)", 1e-12, 1e9),
+    "lqr.current_limit": ParamInfo("current setpoint clip per motor [A]", 1e-3, 100.0),
+    "reference.max_pitch": ParamInfo("|theta_ref| bound of the planned moves [rad]",
+                                     1e-4, 20 * _DEG),
+    "reference.ramp_time": ParamInfo("smoothstep time of every acceleration ramp [s]",
+                                     1e-3, 10.0),
+    "reference.max_speed": ParamInfo("cruise speed cap [m/s]", 1e-3, 10.0),
+    "reference.max_yaw_rate": ParamInfo("yaw-rate cap of turns [rad/s]", 1e-3, 100.0),
+    "reference.max_yaw_accel": ParamInfo("yaw acceleration cap of turns [rad/s^2]",
+                                         1e-3, 1000.0),
+    "reference.max_feedforward_current": ParamInfo("feedforward current cap per motor [A]",
+                                                   1e-3, 100.0),
+    "reference.min_distance": ParamInfo("goals closer than this are a pure rotation [m]",
+                                        0.0, 10.0),
+    "reference.min_turn": ParamInfo("turns smaller than this are skipped [rad]", 0.0, 1.0),
+    "reference.cross_track_gain": ParamInfo("yaw correction per lateral error at full "
+                                            "speed [rad/m]", 0.0, 100.0),
+}
+
+
+class LqrNode(Node):
+    """Reference generator + LQR, event driven on /odom (400 Hz)."""
+
+    def __init__(self, node_name: str = LQR, *, context: Any = None,
+                 cli_args: Sequence[str] | None = None,
+                 parameter_overrides: Sequence[Any] | None = None) -> None:
+        super().__init__(node_name, context=context, cli_args=cli_args,
+                         parameter_overrides=parameter_overrides)
+        lp, rp = LqrParams(), ReferenceParams()
+        values = declare_tree(self, {
+            "robot": robot_tree(),
+            "lqr": {"q": list(lp.q), "r": list(lp.r), "current_limit": lp.current_limit},
+            "reference": {f: getattr(rp, f) for f in rp.__dataclass_fields__},
+            "plan_resolution": 0.05,
+        }, section_infos({**LQR_INFO, "plan_resolution": ParamInfo(
+            "time between the poses of /plan [s]", 1e-3, 10.0)}))
+        from twipr_sim.params import params_from_mapping
+        from twipr_sim.plant import linearize
+
+        robot = params_from_mapping({"robot": values["robot"]}).robot
+        self.lqr_params = load_lqr_params(values["lqr"])
+        self.reference_params = load_reference_params(values["reference"])
+        self.plan_resolution: float = values["plan_resolution"]
+        self.A, self.B = linearize(robot)
+        self.design = self.lqr_params.design(self.A, self.B)
+        self.controller = LqrController(self.design.K, self.lqr_params.current_limit)
+        self.reference = ReferenceGenerator(self.A, self.B, params=self.reference_params)
+        self._sp_t = CdrTemplate(convert.joint_state(0, convert.WHEEL_JOINTS,
+                                                     effort=[0.0, 0.0]),
+                                 ["effort[0]", "effort[1]"])
+        self.pub_sp = self.create_publisher(CURRENT_SETPOINTS.msg_class, CURRENT_SETPOINTS.name,
+                                            CURRENT_SETPOINTS.qos())
+        self.pub_plan = self.create_publisher(PLAN.msg_class, PLAN.name, PLAN.qos())
+        self.sub_odom = self.create_subscription(ODOM.msg_class, ODOM.name, self._on_odom,
+                                                 ODOM.qos())
+        self.sub_goal = self.create_subscription(GOAL_POSE.msg_class, GOAL_POSE.name,
+                                                 self._on_goal, GOAL_POSE.qos())
+        self._goal: tuple[float, float, float] | None = None  # waiting for the next tick
+        self._last_stamp = -1
+        self._last_bytes = b""
+        self.goals_accepted = 0
+        self.ready_gate = ReadyGate(self, [self.pub_sp], [self.sub_odom])
+
+    def _on_goal(self, msg: Any) -> None:
+        if msg.header.frame_id not in ("", "odom"):
+            self.get_logger().warning(
+                f"goal in frame {msg.header.frame_id!r} ignored: goals must be in 'odom'")
+            return
+        goal = convert.goal_values(msg)
+        if not all(math.isfinite(v) for v in goal):
+            self.get_logger().warning(f"non-finite goal {goal} ignored")
+            return
+        self._goal = goal
+        self.get_logger().info(f"goal X={goal[0]:.3f} m, Y={goal[1]:.3f} m, "
+                               f"yaw={goal[2]:.3f} rad received")
+        if self._last_stamp < 0:
+            # Sim time has not started: announce acceptance with a provisional plan
+            # (from the initial pose) so a plant with wait_for_goal starts.
+            provisional = ReferenceGenerator(self.A, self.B, params=self.reference_params)
+            self._publish_plan(0, provisional.plan(0.0, (0.0, 0.0, 0.0), goal))
+
+    def _publish_plan(self, stamp_ns: int, plan: Any) -> None:
+        poses = plan_path(plan, self.plan_resolution)
+        self.pub_plan.publish(convert.path(stamp_ns, poses))
+
+    def _on_odom(self, msg: Any) -> None:
+        stamp = convert.stamp_to_ns(msg.header.stamp)
+        if stamp <= self._last_stamp:
+            if stamp == self._last_stamp:  # re-sent by a stalled plant: answer again
+                self.pub_sp.publish(self._last_bytes)
+            return
+        X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate = convert.odometry_values(msg)
+        t = (stamp // PERIOD_NS) * PI_PERIOD  # t_k = k·Ts [s], the runner's float
+        ref = self.reference
+        if self._goal is not None:
+            goal, self._goal = self._goal, None
+            try:
+                plan = ref.plan(t, (X, Y, yaw), goal)
+            except ValueError as exc:
+                self.get_logger().error(f"goal {goal} rejected: {exc}")
+            else:
+                self.goals_accepted += 1
+                self._publish_plan(stamp, plan)
+                self.get_logger().info(
+                    f"planned to {goal} from t={t:.4f} s, arrival at "
+                    f"t={plan.arrival_time:.3f} s")
+        sample = ref.sample(t)
+        q = lqr_state(X, Y, yaw, x_dot, pitch, pitch_rate, yaw_rate, sample)
+        i_l, i_r = self.controller.step(q, sample.q_ref, sample.u_ff)
+        self._last_stamp = stamp
+        self._last_bytes = self._sp_t.pack(stamp, i_l, i_r)
+        self.pub_sp.publish(self._last_bytes)
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Console script twipr-lqr."""
+    return run_node(lambda: LqrNode(), args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,606 @@
+"""Reference generator: goal pose → smooth, feasible LQR reference with feedforward.
+
+Pure numpy, no rclpy. A goal (X, Y, ψ) in `odom` becomes up to three phases:
+turn in place towards the goal, drive straight, turn to the goal yaw (a phase is skipped
+when it is negligible, e.g. the paper's 1 m move straight ahead is a single drive).
+
+Drive phase. The pitch/position subsystem `z = [x, θ, ẋ, θ̇]` of the linear model
+(A, B rows/columns 0, 1, 3, 4) with the common-mode current `i_c` (i_L = i_R = i_c) is
+controllable with one input, hence differentially flat: with `c = e₄ᵀ [b, Ab, A²b, A³b]⁻¹`
+the flat output `y ∝ c z` (scaled so y = x at rest; for the paper's numbers
+`y = x + 0.101 θ`) gives every state and the input as linear combinations of
+y, ẏ, ÿ, y⃛, y⁗. In particular `θ = κ ÿ` (κ = 0.154 rad per m/s²), so the pitch limit
+is a bound on ÿ and the time-optimal rest-to-rest move is bang-bang in ÿ. We use a
+smoothed bang-bang: ÿ ramps between 0 and ±a_max with quintic smoothsteps of
+`ramp_time` (ÿ ∈ C², so the feedforward current is continuous), holds, and (for long
+moves) cruises at `max_speed`. `a_max = max_pitch/κ`, lowered if the feedforward current
+would exceed `max_feedforward_current`. The state reference and feedforward are exact
+for the linear model, so the linear closed loop follows with zero error; the LQR only
+corrects noise and model error.
+
+Turn phases. Yaw is the chain `ψ̈ = a66 ψ̇ + b_d i_d` (i_L = −i_d, i_R = +i_d,
+`b_d = b62 − b61`): the same smoothed bang-bang on ψ within `max_yaw_accel` and
+`max_yaw_rate`, feedforward `i_d = (ψ̈ − a66 ψ̇)/b_d`.
+
+LQR coordinates. The LQR state is the paper's `q = [x, θ, ψ, ẋ, θ̇, ψ̇]`; x is the
+along-track distance from the current segment's origin `(X0, Y0)` along its heading
+(`RefSample.frame`); during turns and holds the frame heading is the reference yaw, so x
+is the position error along the way the robot points. `lqr_state` expresses an estimate
+in these coordinates.
+
+Replanning. A goal arriving mid-motion first brings the moving subsystem to rest from
+the *current reference state* (matching ÿ, y⃛, y⁗, so q_ref and the feedforward are
+continuous), then plans to the new goal from that rest pose.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "GoalError",
+    "Phase",
+    "Plan",
+    "RefSample",
+    "ReferenceGenerator",
+    "ReferenceParams",
+    "ReferenceParamsError",
+    "load_reference_params",
+    "lqr_state",
+    "plan_path",
+]
+
+_TAU = 2.0 * math.pi
+
+
+class GoalError(ValueError):
+    """A goal or start pose is not a finite (X, Y, ψ) triple."""
+
+
+class ReferenceParamsError(ValueError):
+    """Invalid `reference` parameters or a model (A, B) the generator cannot use."""
+
+
+def _wrap(a: float) -> float:
+    w = math.remainder(a, _TAU)
+    return w + _TAU if w <= -math.pi else w
+
+
+@dataclass(frozen=True)
+class ReferenceParams:
+    """The `reference` section of the parameter file (SI units)."""
+
+    max_pitch: float = math.radians(2.5)  # |θ_ref| bound (3° limit minus margin)  # [rad]
+    ramp_time: float = 0.1  # smoothstep time of every acceleration ramp  # [s]
+    max_speed: float = 1.0  # cruise speed cap  # [m/s]
+    max_yaw_rate: float = 2.0  # [rad/s]
+    max_yaw_accel: float = 4.0  # [rad/s²]
+    max_feedforward_current: float = 0.75  # per motor, leaves room for feedback  # [A]
+    min_distance: float = 0.005  # goals closer than this are a pure rotation  # [m]
+    min_turn: float = math.radians(0.2)  # turns smaller than this are skipped  # [rad]
+    cross_track_gain: float = 1.0  # yaw correction per lateral error at full speed  # [rad/m]
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise ReferenceParamsError(
+                    f"reference.{f.name} must be a finite number, got {v!r}")
+        positive = ("max_pitch", "ramp_time", "max_speed", "max_yaw_rate", "max_yaw_accel",
+                    "max_feedforward_current")
+        for name in positive:
+            if getattr(self, name) <= 0.0:
+                raise ReferenceParamsError(
+                    f"reference.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("min_distance", "min_turn", "cross_track_gain"):
+            if getattr(self, name) < 0.0:
+                raise ReferenceParamsError(
+                    f"reference.{name} must be >= 0, got {getattr(self, name)}")
+        if self.max_pitch >= math.radians(20.0):
+            raise ReferenceParamsError(
+                f"reference.max_pitch = {self.max_pitch} rad is far outside the linear model"
+            )
+
+
+def load_reference_params(mapping: Mapping[str, Any] | None) -> ReferenceParams:
+    """Validate the `reference` section; missing keys take the defaults."""
+    if mapping is None:
+        return ReferenceParams()
+    if not isinstance(mapping, Mapping):
+        raise ReferenceParamsError(
+            f"reference section must be a mapping, got {type(mapping).__name__}")
+    known = {f.name for f in fields(ReferenceParams)}
+    unknown = sorted(set(mapping) - known)
+    if unknown:
+        raise ReferenceParamsError(
+            f"unknown reference parameter(s) {unknown}; known: {sorted(known)}")
+    kwargs: dict[str, float] = {}
+    for k, v in mapping.items():
+        if isinstance(v, bool):
+            raise ReferenceParamsError(f"reference.{k} must be a number, got {v!r}")
+        try:
+            kwargs[k] = float(v)
+        except (TypeError, ValueError) as exc:
+            raise ReferenceParamsError(f"reference.{k} must be a number, got {v!r}") from exc
+    return ReferenceParams(**kwargs)
+
+
+# --------------------------------------------------------------------------------------
+# 1-D profiles of a flat output: pieces of (duration, polynomial of y in local time)
+
+
+def _hermite5(p0: float, d0: float, dd0: float, p1: float, tau: float) -> np.ndarray:
+    """Quintic p(s) on [0, τ] with p, p', p'' = (p0, d0, dd0) at 0 and (p1, 0, 0) at τ."""
+    c0, c1, c2 = p0, d0, 0.5 * dd0
+    M = np.array([[tau**3, tau**4, tau**5],
+                  [3 * tau**2, 4 * tau**3, 5 * tau**4],
+                  [6 * tau, 12 * tau**2, 20 * tau**3]])
+    rhs = np.array([p1 - (c0 + c1 * tau + c2 * tau**2), -(c1 + 2 * c2 * tau), -2 * c2])
+    c3, c4, c5 = np.linalg.solve(M, rhs)
+    return np.array([c0, c1, c2, c3, c4, c5])
+
+
+def _integrate2(acc: np.ndarray, y0: float, v0: float) -> np.ndarray:
+    """y(s) = y0 + v0 s + ∫∫ acc: coefficients (ascending) of degree len(acc)+1."""
+    k = np.arange(len(acc))
+    return np.concatenate([[y0, v0], acc / ((k + 1) * (k + 2))])
+
+
+def _poly_at(c: np.ndarray, s: float, order: int) -> float:
+    d = np.polynomial.polynomial.polyder(c, order) if order else c
+    return float(np.polynomial.polynomial.polyval(s, d)) if len(d) else 0.0
+
+
+def _chain(pieces_acc: list[tuple[float, np.ndarray]], y0: float, v0: float
+           ) -> list[tuple[float, np.ndarray]]:
+    """Integrate acceleration pieces into y pieces, carrying position and velocity."""
+    out = []
+    y, v = y0, v0
+    for dur, acc in pieces_acc:
+        if dur <= 1e-12:
+            continue
+        c = _integrate2(acc, y, v)
+        out.append((dur, c))
+        y, v = _poly_at(c, dur, 0), _poly_at(c, dur, 1)
+    return out
+
+
+def _rest_to_rest(D: float, a: float, v_max: float, tau: float) -> list[tuple[float, np.ndarray]]:
+    """Smoothed bang-bang from y = 0 to y = D, at rest at both ends (|ÿ| ≤ a, |ẏ| ≤ v_max).
+
+    ÿ: ramp 0→a (τ), hold h, ramp a→0 (τ), cruise c, ramp 0→−a (τ), hold h, ramp −a→0 (τ).
+    Each ramp averages half its level, so v_peak = a(τ + h) and D = v_peak (2τ + h + c).
+    """
+    sgn = 1.0 if D >= 0 else -1.0
+    D = abs(D)
+    h = 0.5 * (-3.0 * tau + math.sqrt(tau * tau + 4.0 * D / a))
+    if h < 0.0:
+        h, a = 0.0, D / (2.0 * tau * tau)
+    c = 0.0
+    if a * (tau + h) > v_max:
+        h = v_max / a - tau
+        if h < 0.0:
+            h, a = 0.0, v_max / tau
+        c = D / v_max - (2.0 * tau + h)
+    a *= sgn
+    acc = [
+        (tau, _hermite5(0.0, 0.0, 0.0, a, tau)),
+        (h, np.array([a])),
+        (tau, _hermite5(a, 0.0, 0.0, 0.0, tau)),
+        (c, np.array([0.0])),
+        (tau, _hermite5(0.0, 0.0, 0.0, -a, tau)),
+        (h, np.array([-a])),
+        (tau, _hermite5(-a, 0.0, 0.0, 0.0, tau)),
+    ]
+    return _chain(acc, 0.0, 0.0)
+
+
+def _to_rest(y0: float, v0: float, a0: float, j0: float, s0: float, a_max: float, tau: float
+             ) -> list[tuple[float, np.ndarray]]:
+    """Bring a flat output moving with (ẏ, ÿ, y⃛, y⁗) = (v0, a0, j0, s0) to rest, fast.
+
+    ÿ: Hermite (a0, j0, s0) → b over τ, hold b for h, ramp b → 0 over τ, with b = ∓a_max
+    (opposing the motion) and h solving ẏ_end = 0; for slow motion h = 0 and |b| < a_max.
+    """
+    tau1 = tau * (1.0 + min(abs(a0) / a_max, 1.0))  # ramp from a0 to ∓a_max at the usual rate
+    first0 = _hermite5(a0, j0, s0, 0.0, tau1)
+    i0 = float(np.polynomial.polynomial.polyval(tau1, np.polynomial.polynomial.polyint(first0)))
+    # ∫ first ramp = i0 + b τ1/2; hold b h; last ramp b τ/2  ⇒  Δv = i0 + b (τ1/2 + h + τ/2)
+    need = -v0 - i0
+    half = 0.5 * (tau1 + tau)
+    if abs(need) < 1e-12:
+        b, h = 0.0, 0.0
+    else:
+        b = math.copysign(a_max, need)
+        h = need / b - half
+        if h < 0.0:
+            h, b = 0.0, need / half
+    acc = [
+        (tau1, _hermite5(a0, j0, s0, b, tau1)),
+        (h, np.array([b])),
+        (tau, _hermite5(b, 0.0, 0.0, 0.0, tau)),
+    ]
+    return _chain(acc, y0, v0)
+
+
+# --------------------------------------------------------------------------------------
+# phases, plans and samples
+
+
+@dataclass(frozen=True)
+class RefSample:
+    """The reference at one instant, in LQR coordinates.
+
+    q_ref: [x, θ, ψ, ẋ, θ̇, ψ̇] (6 floats)  # [m, rad, rad, m/s, rad/s, rad/s]
+    u_ff: feedforward (i_L, i_R)  # [A]
+    frame: segment origin and heading (X0, Y0, ψ_f) in odom  # [m, m, rad]
+    phase: "hold", "turn" or "drive"; cross_track_gain: see `lqr_state`  # [rad/m]
+    """
+
+    t: float
+    q_ref: tuple[float, float, float, float, float, float]
+    u_ff: tuple[float, float]
+    frame: tuple[float, float, float]
+    phase: str
+    cross_track_gain: float = 0.0
+
+    def pose(self) -> tuple[float, float, float]:
+        """Reference pose (X, Y, ψ) in odom  # [m, m, rad]."""
+        X0, Y0, h = self.frame
+        x = self.q_ref[0]
+        return (X0 + x * math.cos(h), Y0 + x * math.sin(h), self.q_ref[2])
+
+
+@dataclass(frozen=True)
+class Phase:
+    """One phase: `kind` "hold", "turn" (pieces move ψ) or "drive" (pieces move y).
+
+    Pieces are (t_start, t_end, flat-output polynomial, channel polynomials), local time
+    s = t − t_start; drive channels are (x, θ, ẋ, θ̇, i_c), turn channels (ψ, ψ̇, i_d).
+    """
+
+    kind: str
+    t_start: float
+    t_end: float
+    origin: tuple[float, float]  # [m]
+    heading: float  # drive: frame heading = ψ_ref; hold: ψ_ref  # [rad]
+    pieces: tuple[tuple[float, float, np.ndarray, tuple[tuple[float, ...], ...]], ...] = ()
+    v_scale: float = 0.0  # drive: peak speed of the move, for the cross-track gain  # [m/s]
+    braking: bool = False
+
+    def end_pose(self) -> tuple[float, float, float]:
+        """(X, Y, ψ) at the end of the phase (at rest)."""
+        X0, Y0 = self.origin
+        if self.kind == "drive" and self.pieces:
+            t0, t1, y, _ = self.pieces[-1]
+            d = _poly_at(y, t1 - t0, 0)
+            return (X0 + d * math.cos(self.heading), Y0 + d * math.sin(self.heading), self.heading)
+        if self.kind == "turn" and self.pieces:
+            t0, t1, y, _ = self.pieces[-1]
+            return (X0, Y0, _poly_at(y, t1 - t0, 0))
+        return (X0, Y0, self.heading)
+
+
+def _horner(c: tuple[float, ...], s: float) -> float:
+    v = 0.0
+    for a in reversed(c):
+        v = v * s + a
+    return v
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A planned motion: phases from `t0`, at rest at the goal from `arrival_time` on."""
+
+    t0: float
+    start: tuple[float, float, float]  # pose the plan starts from (after any braking)
+    goal: tuple[float, float, float]  # (X, Y, ψ) with ψ unwrapped near the start yaw
+    phases: tuple[Phase, ...]
+    _starts: tuple[float, ...] = ()
+
+    @property
+    def arrival_time(self) -> float:
+        """Time the reference comes to rest at the goal  # [s]."""
+        return self.phases[-1].t_start
+
+    def phase_at(self, t: float) -> Phase:
+        """The phase active at time t (the first one before t0, the hold after arrival)."""
+        i = bisect.bisect_right(self._starts, t) - 1
+        return self.phases[max(i, 0)]
+
+    def sample(self, t: float, ct_gain: float = 0.0) -> RefSample:
+        """Reference at time t (plain floats; cheap enough for the 2.5 ms loop)."""
+        ph = self.phase_at(t)
+        X0, Y0 = ph.origin
+        if ph.kind == "hold" or not ph.pieces:
+            return RefSample(t, (0.0, 0.0, ph.heading, 0.0, 0.0, 0.0), (0.0, 0.0),
+                             (X0, Y0, ph.heading), "hold", 0.0)
+        pcs = ph.pieces
+        k = 0
+        while k + 1 < len(pcs) and t >= pcs[k + 1][0]:
+            k += 1
+        t_a, t_b, _, ch = pcs[k]
+        s = min(max(t - t_a, 0.0), t_b - t_a)
+        if ph.kind == "drive":
+            x, th, xd, thd, ic = (_horner(c, s) for c in ch)
+            g = ct_gain * max(xd, 0.0) / ph.v_scale if ph.v_scale > 0.0 else 0.0
+            return RefSample(t, (x, th, ph.heading, xd, thd, 0.0), (ic, ic),
+                             (X0, Y0, ph.heading), "drive", g)
+        psi, psid, i_d = (_horner(c, s) for c in ch)
+        return RefSample(t, (0.0, 0.0, psi, 0.0, 0.0, psid), (-i_d, i_d), (X0, Y0, psi),
+                         "turn", 0.0)
+
+    def flat_state(self, t: float) -> tuple[str, tuple[float, ...]]:
+        """(kind, (y, ẏ, ÿ, y⃛, y⁗)) of the moving subsystem at t (zeros when holding)."""
+        ph = self.phase_at(t)
+        if ph.kind == "hold" or not ph.pieces or t >= ph.t_end:
+            return "hold", (0.0,) * 5
+        pcs = ph.pieces
+        k = 0
+        while k + 1 < len(pcs) and t >= pcs[k + 1][0]:
+            k += 1
+        t_a, t_b, y, _ = pcs[k]
+        s = min(max(t - t_a, 0.0), t_b - t_a)
+        return ph.kind, tuple(_poly_at(y, s, n) for n in range(5))
+
+
+def plan_path(plan: Plan, dt: float = 0.05) -> list[tuple[float, float, float]]:
+    """Reference poses (X, Y, ψ) from t0 to arrival every dt [s] (for nav_msgs/Path)."""
+    if not (dt > 0.0 and math.isfinite(dt)):
+        raise ValueError(f"dt must be > 0 [s], got {dt}")
+    t_end = plan.arrival_time
+    n = max(math.ceil((t_end - plan.t0) / dt), 0)
+    times = [plan.t0 + i * dt for i in range(n)] + [t_end]
+    return [plan.sample(t).pose() for t in times]
+
+
+def lqr_state(X: float, Y: float, psi: float, x_dot: float, theta: float, theta_dot: float,
+              psi_dot: float, sample: RefSample) -> tuple[float, float, float, float, float, float]:
+    """The estimate in the LQR coordinates of `sample`: q = [x, θ, ψ, ẋ, θ̇, ψ̇].
+
+    x = (X − X0, Y − Y0) projected on the frame heading. ψ is unwrapped to within π of
+    ψ_ref. While driving, the lateral offset e (left of the track positive) is added as
+    `cross_track_gain · e` to ψ, so the yaw loop steers back onto the line (the gain is
+    scaled with the reference speed and is zero at rest, keeping q continuous).
+    """
+    X0, Y0, h = sample.frame
+    dX, dY = X - X0, Y - Y0
+    ch, sh = math.cos(h), math.sin(h)
+    x = dX * ch + dY * sh
+    psi_ref = sample.q_ref[2]
+    q_psi = psi_ref + _wrap(psi - psi_ref)
+    if sample.cross_track_gain:
+        q_psi += sample.cross_track_gain * (dY * ch - dX * sh)
+    return (x, theta, q_psi, x_dot, theta_dot, psi_dot)
+
+
+def _pose(p: Any, what: str) -> tuple[float, float, float]:
+    try:
+        X, Y, psi = (float(v) for v in p)
+    except (TypeError, ValueError) as exc:
+        raise GoalError(f"{what} must be (X [m], Y [m], yaw [rad]), got {p!r}") from exc
+    if not all(math.isfinite(v) for v in (X, Y, psi)):
+        raise GoalError(f"{what} must be finite, got {(X, Y, psi)}")
+    return X, Y, psi
+
+
+class ReferenceGenerator:
+    """Plans goal moves on the linear model (A, B) and samples the reference.
+
+    A (6, 6), B (6, 2): the linearised model in the paper's state/input order (e.g.
+    `twipr_sim.plant.linearize(params)`). Before any goal it holds `pose0`.
+    """
+
+    def __init__(self, A: Any, B: Any, params: ReferenceParams | None = None,
+                 pose0: Sequence[float] = (0.0, 0.0, 0.0), t0: float = 0.0) -> None:
+        A = np.asarray(A, dtype=float)
+        B = np.asarray(B, dtype=float)
+        if A.shape != (6, 6) or B.shape != (6, 2):
+            raise ReferenceParamsError(f"A must be 6x6 and B 6x2, got {A.shape} and {B.shape}")
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+            raise ReferenceParamsError("A and B must be finite")
+        self.params = params if params is not None else ReferenceParams()
+        idx = [0, 1, 3, 4]
+        A4 = A[np.ix_(idx, idx)]
+        b4 = B[idx] @ np.array([1.0, 1.0])
+        ctrb = np.column_stack([np.linalg.matrix_power(A4, k) @ b4 for k in range(4)])
+        if np.linalg.cond(ctrb) > 1e14:
+            raise ReferenceParamsError("the pitch/position subsystem is not controllable")
+        c = np.linalg.solve(ctrb.T, np.array([0.0, 0.0, 0.0, 1.0]))
+        T = np.vstack([c @ np.linalg.matrix_power(A4, k) for k in range(4)])
+        Winv = np.linalg.inv(T)
+        scale = float(c[0])
+        if abs(scale) < 1e-12:
+            raise ReferenceParamsError("flat output does not contain x; unexpected model")
+        # z = W Y[0:4], i_c = wu · Y[0:5], with y normalised so y = x at rest
+        self._W = scale * Winv
+        cA4 = c @ np.linalg.matrix_power(A4, 4)
+        self._wu = scale * np.concatenate([-(cA4 @ Winv), [1.0]])
+        self.kappa = float(self._W[1, 2])  # θ per ÿ  # [rad per m/s²]
+        self.a66 = float(A[5, 5])  # [1/s]
+        self.b_d = float(B[5, 1] - B[5, 0])  # ψ̈ per differential current  # [rad/s² per A]
+        if abs(self.b_d) < 1e-9:
+            raise ReferenceParamsError("B gives no yaw authority (b62 − b61 = 0)")
+        self._plan = self._hold_plan(t0, _pose(pose0, "pose0"))
+
+    # -- public API ----------------------------------------------------------------------
+
+    @property
+    def current_plan(self) -> Plan:
+        """The plan being followed (a hold plan before any goal)."""
+        return self._plan
+
+    @property
+    def arrival_time(self) -> float:
+        """Arrival time of the current plan  # [s]."""
+        return self._plan.arrival_time
+
+    def done(self, t: float) -> bool:
+        """True once the reference is at rest at the goal."""
+        return t >= self._plan.arrival_time
+
+    def sample(self, t: float) -> RefSample:
+        """Reference at time t [s]."""
+        return self._plan.sample(t, self.params.cross_track_gain)
+
+    def reset(self, t: float, pose: Sequence[float]) -> Plan:
+        """Drop any plan and hold `pose` (X, Y, ψ) from t on (e.g. at start-up)."""
+        self._plan = self._hold_plan(t, _pose(pose, "pose"))
+        return self._plan
+
+    def plan(self, t0: float, pose0: Sequence[float] | None, goal: Sequence[float]) -> Plan:
+        """Plan from time t0 to `goal` (X, Y, ψ) in odom and follow it; returns the plan.
+
+        At rest, the move starts from `pose0` (the current estimate; None = the reference
+        pose). Mid-motion, pose0 is ignored: the reference is first brought to rest from
+        its current state (continuous q_ref and feedforward), then planned to the goal.
+        Re-sending the goal being followed keeps the current plan. Raises GoalError.
+        """
+        gX, gY, gpsi = _pose(goal, "goal")
+        if not math.isfinite(t0):
+            raise GoalError(f"t0 must be finite, got {t0}")
+        cur = self._plan
+        p = self.params
+        if (t0 < cur.arrival_time and math.hypot(gX - cur.goal[0], gY - cur.goal[1])
+                < p.min_distance and abs(_wrap(gpsi - cur.goal[2])) < max(p.min_turn, 1e-9)):
+            return cur
+        kind, fs = cur.flat_state(t0)
+        phases: list[Phase] = []
+        if kind == "hold":
+            ref = cur.sample(t0).pose()
+            start = _pose(pose0, "pose0") if pose0 is not None else ref
+            # keep the reference yaw continuous: same angle, unwrapped near the old reference
+            start = (start[0], start[1], ref[2] + _wrap(start[2] - ref[2]))
+            t_start = t0
+        else:
+            ph = cur.phase_at(t0)
+            brake = self._brake(ph, t0, fs)
+            phases.append(brake)
+            start = brake.end_pose()
+            t_start = brake.t_end
+        phases += self._phases(t_start, start, (gX, gY, gpsi))
+        end = phases[-1].end_pose() if phases else start
+        phases.append(Phase("hold", phases[-1].t_end if phases else t0, math.inf,
+                            (end[0], end[1]), end[2]))
+        gpsi_u = end[2] + _wrap(gpsi - end[2])
+        self._plan = Plan(t0, start, (gX, gY, gpsi_u), tuple(phases),
+                          tuple(ph.t_start for ph in phases))
+        return self._plan
+
+    # -- internals -----------------------------------------------------------------------
+
+    def _hold_plan(self, t: float, pose: tuple[float, float, float]) -> Plan:
+        ph = Phase("hold", t, math.inf, (pose[0], pose[1]), pose[2])
+        return Plan(t, pose, pose, (ph,), (t,))
+
+    def _drive_channels(self, y: np.ndarray) -> tuple[tuple[float, ...], ...]:
+        P = np.polynomial.polynomial
+        ders = [y] + [P.polyder(y, k) for k in range(1, 5)]
+        ders = [np.pad(d, (0, len(y) - len(d))) for d in ders]
+        rows = [sum(self._W[i, k] * ders[k] for k in range(4)) for i in range(4)]
+        rows.append(sum(self._wu[k] * ders[k] for k in range(5)))
+        return tuple(tuple(float(v) for v in r) for r in rows)
+
+    def _turn_channels(self, y: np.ndarray) -> tuple[tuple[float, ...], ...]:
+        P = np.polynomial.polynomial
+        d1 = np.pad(P.polyder(y, 1), (0, 1))
+        d2 = np.pad(P.polyder(y, 2), (0, 2))
+        i_d = (d2 - self.a66 * d1) / self.b_d
+        return tuple(tuple(float(v) for v in r) for r in (y, d1, i_d))
+
+    def _make_phase(self, kind: str, t0: float, origin: tuple[float, float], heading: float,
+                    pcs: list[tuple[float, np.ndarray]], braking: bool = False,
+                    v_scale: float | None = None) -> Phase:
+        chan = self._drive_channels if kind == "drive" else self._turn_channels
+        out = []
+        t = t0
+        for dur, y in pcs:
+            out.append((t, t + dur, y, chan(y)))
+            t += dur
+        if v_scale is None:
+            v_scale = max((abs(_poly_at(y, 0.5 * d, 1)) for d, y in pcs), default=0.0)
+            v_scale = max(v_scale, max((abs(_poly_at(y, 0.0, 1)) for _, y in pcs), default=0.0))
+        return Phase(kind, t0, t, origin, heading, tuple(out), v_scale, braking)
+
+    @staticmethod
+    def _peaks(ph: Phase, n_per_piece: int = 60) -> np.ndarray:
+        """max |channel| over the phase, per channel (sampled densely)."""
+        P = np.polynomial.polynomial
+        peaks = None
+        for t_a, t_b, _, ch in ph.pieces:
+            s = np.linspace(0.0, t_b - t_a, n_per_piece)
+            vals = np.array([np.abs(P.polyval(s, np.array(c))).max() for c in ch])
+            peaks = vals if peaks is None else np.maximum(peaks, vals)
+        return peaks if peaks is not None else np.zeros(5)
+
+    def _drive(self, t0: float, origin: tuple[float, float], heading: float, D: float) -> Phase:
+        p = self.params
+        a = p.max_pitch / abs(self.kappa)
+        for _ in range(40):
+            ph = self._make_phase("drive", t0, origin, heading,
+                                  _rest_to_rest(D, a, p.max_speed, p.ramp_time))
+            pk = self._peaks(ph)
+            ratio = max(pk[1] / p.max_pitch, pk[4] / p.max_feedforward_current)
+            if ratio <= 1.0 + 1e-9:
+                return ph
+            a *= min(0.99, 0.995 / ratio)
+        return ph
+
+    def _turn(self, t0: float, origin: tuple[float, float], psi0: float, dpsi: float) -> Phase:
+        p = self.params
+        a = p.max_yaw_accel
+        for _ in range(40):
+            pcs = [(d, y + np.eye(len(y))[0] * psi0)
+                   for d, y in _rest_to_rest(dpsi, a, p.max_yaw_rate, p.ramp_time)]
+            ph = self._make_phase("turn", t0, origin, psi0, pcs)
+            ratio = self._peaks(ph)[2] / p.max_feedforward_current
+            if ratio <= 1.0 + 1e-9:
+                return ph
+            a *= min(0.99, 0.995 / ratio)
+        return ph
+
+    def _brake(self, ph: Phase, t0: float, fs: tuple[float, ...]) -> Phase:
+        p = self.params
+        if ph.kind == "drive":
+            a_max = p.max_pitch / abs(self.kappa)
+        else:
+            a_max = p.max_yaw_accel
+        tau = p.ramp_time
+        for _ in range(6):
+            pcs = _to_rest(*fs, a_max=a_max, tau=tau)
+            out = self._make_phase(ph.kind, t0, ph.origin, ph.heading, pcs, braking=True,
+                                   v_scale=ph.v_scale)
+            pk = self._peaks(out)
+            over = pk[1] / p.max_pitch if ph.kind == "drive" else pk[2] / p.max_feedforward_current
+            if over <= 1.05:
+                break
+            tau *= 1.5  # a violent current state: spread the first ramp
+        return out
+
+    def _phases(self, t: float, start: tuple[float, float, float],
+                goal: tuple[float, float, float]) -> list[Phase]:
+        p = self.params
+        X0, Y0, psi = start
+        gX, gY, gpsi = goal
+        dist = math.hypot(gX - X0, gY - Y0)
+        out: list[Phase] = []
+        origin = (X0, Y0)
+        if dist >= p.min_distance:
+            d1 = _wrap(math.atan2(gY - Y0, gX - X0) - psi)
+            if abs(d1) >= p.min_turn:
+                out.append(self._turn(t, origin, psi, d1))
+                t = out[-1].t_end
+            psi += d1  # below min_turn the drive heading steps by < min_turn
+            out.append(self._drive(t, origin, psi, dist))
+            t = out[-1].t_end
+            origin = (gX, gY)
+        d2 = _wrap(gpsi - psi)
+        if abs(d2) >= p.min_turn:
+            out.append(self._turn(t, origin, psi, d2))
+        return out

@@ -1,0 +1,158 @@
+"""Estimator node: Kalman tilt filter + wheel odometry (paper Sec. 2.2) → /odom, /imu/data.
+
+Event driven: when the IMU sample (/imu/data_raw) and the encoder angles (/joint_states)
+of the same step t_k have both arrived, it runs `twipr_estimation.odometry.StateEstimator`
+(the class the ROS-free runner runs) and publishes the estimate stamped t_k:
+/odom (frame odom, child base_link, orientation = estimated yaw and pitch) and /imu/data
+(Kalman pitch as orientation, bias-corrected pitch rate). Encoder angles carry exact
+integer counts (angle = counts·2π/N_c), recovered here by rounding.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+from rclpy.node import Node
+
+from twipr_estimation.odometry import EstimationParams, StateEstimator
+from twipr_msgs_py import convert
+from twipr_msgs_py.node_common import (
+    ESTIMATOR,
+    CdrTemplate,
+    JointStateReader,
+    MissCounter,
+    ParamInfo,
+    ReadyGate,
+    declare_tree,
+    run_node,
+    section_infos,
+    sim_tree,
+)
+from twipr_msgs_py.topics import IMU_FILTERED, IMU_RAW, JOINT_STATES, LQR_PERIOD, ODOM
+
+ESTIMATION_INFO: dict[str, ParamInfo] = {
+    "estimation.q_angle": ParamInfo("Kalman pitch process noise per step [rad^2]", 0.0, 1.0),
+    "estimation.q_bias": ParamInfo("Kalman gyro-bias random walk per step [(rad/s)^2]",
+                                   0.0, 1.0),
+    "estimation.r_angle": ParamInfo("Kalman accelerometer-tilt variance [rad^2]", 1e-12, 10.0),
+    "estimation.theta0": ParamInfo("prior pitch [rad]", -math.pi / 2, math.pi / 2),
+    "estimation.bias0": ParamInfo("prior gyro bias [rad/s]", -10.0, 10.0),
+    "estimation.p0_angle": ParamInfo("prior pitch variance [rad^2]", 0.0, 10.0),
+    "estimation.p0_bias": ParamInfo("prior bias variance [(rad/s)^2]", 0.0, 10.0),
+    "estimation.speed_tau": ParamInfo("low-pass time constant on encoder speeds [s] "
+                                      "(0 = raw difference)", 0.0, 10.0),
+}
+
+ODOM_FIELDS = (
+    "pose.pose.position.x", "pose.pose.position.y", "pose.pose.orientation.x",
+    "pose.pose.orientation.y", "pose.pose.orientation.z", "pose.pose.orientation.w",
+    "twist.twist.linear.x", "twist.twist.angular.y", "twist.twist.angular.z",
+)
+IMU_FIELDS = (
+    "orientation.x", "orientation.y", "orientation.z", "orientation.w",
+    "angular_velocity.x", "angular_velocity.y", "angular_velocity.z",
+    "linear_acceleration.x", "linear_acceleration.y", "linear_acceleration.z",
+)
+
+
+class EstimatorNode(Node):
+    """Turns raw IMU + encoder samples of t_k into the state estimate stamped t_k."""
+
+    def __init__(self, node_name: str = ESTIMATOR, *, context: Any = None,
+                 cli_args: Sequence[str] | None = None,
+                 parameter_overrides: Sequence[Any] | None = None) -> None:
+        super().__init__(node_name, context=context, cli_args=cli_args,
+                         parameter_overrides=parameter_overrides)
+        tree = sim_tree()
+        e = EstimationParams()
+        est_defaults = {f: getattr(e, f) for f in e.__dataclass_fields__}
+        values = declare_tree(self, {
+            "robot": tree["robot"], "sensors": tree["sensors"], "estimation": est_defaults,
+        }, section_infos(ESTIMATION_INFO))
+        from twipr_sim.params import params_from_mapping
+
+        p = params_from_mapping(values)
+        self.counts_per_rev = p.sensors.encoder_counts_per_rev
+        self._count_scale = self.counts_per_rev / (2.0 * math.pi)  # [counts/rad]
+        self.estimator = StateEstimator(p.robot.r, p.robot.d, self.counts_per_rev,
+                                        LQR_PERIOD,
+                                        EstimationParams.from_mapping(values["estimation"]))
+        self._odom_t = CdrTemplate(convert.odometry(0, 0, 0, 0, 0, 0, 0, 0), ODOM_FIELDS)
+        self._imu_t = CdrTemplate(convert.imu(0, (0, 0, 0), (0, 0, 0), pitch=0.0), IMU_FIELDS)
+        self._enc = JointStateReader(
+            convert.joint_state(0, convert.WHEEL_JOINTS, position=[0.0, 0.0],
+                                velocity=[0.0, 0.0]), field="position")
+        self.pub_odom = self.create_publisher(ODOM.msg_class, ODOM.name, ODOM.qos())
+        self.pub_imu = self.create_publisher(IMU_FILTERED.msg_class, IMU_FILTERED.name,
+                                             IMU_FILTERED.qos())
+        self.sub_imu = self.create_subscription(IMU_RAW.msg_class, IMU_RAW.name, self._on_imu,
+                                                IMU_RAW.qos())
+        self.sub_enc = self.create_subscription(JOINT_STATES.msg_class, JOINT_STATES.name,
+                                                self._on_encoders, JOINT_STATES.qos(),
+                                                raw=True)
+        self._imu: tuple[int, tuple[float, ...], tuple[float, ...]] | None = None
+        self._counts: tuple[int, int, int] | None = None
+        self._last_stamp = -1
+        self._last: tuple[bytes, bytes] = (b"", b"")
+        self.dropped = MissCounter(self, "IMU/encoder samples without a partner (dropped)")
+        self.ready_gate = ReadyGate(self, [self.pub_odom], [self.sub_imu, self.sub_enc])
+
+    def _on_imu(self, msg: Any) -> None:
+        stamp = convert.stamp_to_ns(msg.header.stamp)
+        if self._duplicate(stamp):
+            return
+        gyro, accel = convert.imu_values(msg)
+        self._imu = (stamp, gyro, accel)
+        self._try()
+
+    def _on_encoders(self, data: bytes) -> None:
+        stamp, (phi_l, phi_r) = self._enc.read(data)
+        if self._duplicate(stamp):
+            return
+        s = self._count_scale
+        self._counts = (stamp, round(phi_l * s), round(phi_r * s))
+        self._try()
+
+    def _duplicate(self, stamp: int) -> bool:
+        if stamp > self._last_stamp:
+            return False
+        if stamp == self._last_stamp:  # re-sent by a stalled plant: answer again
+            self.pub_odom.publish(self._last[0])
+            self.pub_imu.publish(self._last[1])
+        return True
+
+    def _try(self) -> None:
+        imu, cnt = self._imu, self._counts
+        if imu is None or cnt is None:
+            return
+        if imu[0] != cnt[0]:  # keep the newer one, drop the older (realtime only)
+            if imu[0] < cnt[0]:
+                self._imu = None
+            else:
+                self._counts = None
+            self.dropped.count += 1
+            return
+        stamp, gyro, accel = imu
+        self._imu = self._counts = None
+        e = self.estimator.update(gyro, accel, cnt[1], cnt[2])
+        qx, qy, qz, qw = convert.yaw_pitch_to_quaternion(e.yaw, e.pitch)
+        odom = self._odom_t.pack(stamp, e.X, e.Y, qx, qy, qz, qw, e.x_dot, e.pitch_rate,
+                                 e.yaw_rate)
+        px, py, pz, pw = convert.yaw_pitch_to_quaternion(0.0, e.pitch)
+        imu_b = self._imu_t.pack(stamp, px, py, pz, pw, gyro[0],
+                                 e.pitch_rate, gyro[2], accel[0], accel[1], accel[2])
+        self._last_stamp = stamp
+        self._last = (odom, imu_b)
+        self.pub_odom.publish(odom)
+        self.pub_imu.publish(imu_b)
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Console script twipr-estimator."""
+    return run_node(lambda: EstimatorNode(), args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,337 @@
+"""Wheel odometry from the two quadrature encoders (paper Sec. 2.2.2).
+
+The encoders sit on the motor shafts, which are fixed to the body, so a count measures
+the wheel angle *relative to the body* (docs/architecture.md):
+
+    φ_L = count_L·2π/N_c = (x − ψ d/2)/r − θ,    φ_R = count_R·2π/N_c = (x + ψ d/2)/r − θ
+
+with N_c = 1768 counts per wheel revolution. The wheels' rotation relative to the ground
+is φ + θ, hence
+
+    x = r·((φ_L + φ_R)/2 + θ),    ψ = r·(φ_R − φ_L)/d
+
+(θ cancels in ψ). The position in the odom frame integrates the travelled path with the
+mid-point heading, X += c·cos(ψ_{k−1} + Δψ/2), Y += c·sin(ψ_{k−1} + Δψ/2), where
+c = Δx·sin(Δψ/2)/(Δψ/2) is the chord of an arc of length Δx: exact for straight lines,
+turns on the spot and circle arcs (constant curvature over one period).
+
+Speeds come from count differences over one period dt. One count per 2.5 ms is a wheel
+rate of 2π/1768/2.5 ms = 1.42 rad/s (4.7 cm/s of ẋ with r = 33 mm, 0.59 rad/s of ψ̇),
+so the raw difference is heavily quantised. `speed_tau` [s] sets an optional
+first-order low-pass on ẋ and ψ̇ (α = dt/(τ + dt)): τ = 0 (default) passes the raw
+difference (no delay); τ > 0 divides the quantisation noise's RMS by about
+√(2τ/dt + 1) at the cost of a lag of about τ. The pitch part of ẋ (r·θ̇) is taken
+from the bias-corrected gyro rate when `update` gets `theta_rate`, else from the
+difference of θ.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields
+from typing import Any
+
+from twipr_estimation.kalman import TiltKalman, accel_tilt
+
+__all__ = [
+    "EstimationParams",
+    "OdometryError",
+    "OdometryEstimate",
+    "StateEstimate",
+    "StateEstimator",
+    "WheelOdometry",
+]
+
+
+class OdometryError(ValueError):
+    """Invalid odometry parameters."""
+
+
+@dataclass(frozen=True, slots=True)
+class OdometryEstimate:
+    """Pose and speeds estimated from the encoders (and the tilt estimate)."""
+
+    X: float  # odom-frame position [m]
+    Y: float  # odom-frame position [m]
+    x: float  # path coordinate, the paper's x [m]
+    psi: float  # yaw ψ [rad], counter-clockwise positive, unwrapped
+    x_dot: float  # forward speed ẋ [m/s]
+    psi_dot: float  # yaw rate ψ̇ [rad/s]
+
+
+class WheelOdometry:
+    """Differential-drive odometry from encoder counts relative to the body.
+
+    Parameters
+    ----------
+    wheel_radius : r [m].
+    track_width : d, distance between the wheels [m].
+    counts_per_rev : N_c, encoder counts per wheel revolution (13·4·34 = 1768).
+    dt : update period [s] (2.5 ms).
+    speed_tau : time constant of the optional speed low-pass [s] (0 = raw difference).
+    pose0 : initial (X [m], Y [m], ψ [rad]).
+    """
+
+    __slots__ = (
+        "_X",
+        "_Y",
+        "_alpha",
+        "_d",
+        "_dt",
+        "_first",
+        "_init",
+        "_phi_l",
+        "_phi_r",
+        "_psi",
+        "_psi0",
+        "_psi_dot",
+        "_r",
+        "_rad_per_count",
+        "_x",
+        "_x_dot",
+    )
+
+    def __init__(
+        self,
+        wheel_radius: float,
+        track_width: float,
+        counts_per_rev: int = 1768,
+        dt: float = 2.5e-3,
+        speed_tau: float = 0.0,
+        pose0: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    ) -> None:
+        for name, v in (("wheel_radius", wheel_radius), ("track_width", track_width),
+                        ("counts_per_rev", counts_per_rev), ("dt", dt)):
+            if not math.isfinite(float(v)) or float(v) <= 0.0:
+                raise OdometryError(f"{name} must be finite and positive, got {v!r}")
+        if not math.isfinite(float(speed_tau)) or float(speed_tau) < 0.0:
+            raise OdometryError(f"speed_tau must be finite and >= 0, got {speed_tau!r}")
+        self._r = float(wheel_radius)
+        self._d = float(track_width)
+        self._rad_per_count = 2.0 * math.pi / float(counts_per_rev)
+        self._dt = float(dt)
+        self._alpha = self._dt / (float(speed_tau) + self._dt)
+        self._init = tuple(float(p) for p in pose0)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the initial pose (counts 0 ⇔ x = 0, ψ = ψ0)."""
+        self._X, self._Y, self._psi0 = self._init
+        self._psi = self._psi0
+        self._x = 0.0
+        self._x_dot = 0.0
+        self._psi_dot = 0.0
+        self._phi_l = 0.0
+        self._phi_r = 0.0
+        self._first = True
+
+    @property
+    def quantum_rate(self) -> float:
+        """Wheel rate of one count per period [rad/s] (1.42 rad/s at 1768 counts, 2.5 ms)."""
+        return self._rad_per_count / self._dt
+
+    def update(
+        self, count_L: int, count_R: int, theta: float, theta_rate: float | None = None
+    ) -> OdometryEstimate:
+        """Advance by one period with the counts and pitch θ [rad] of t_k.
+
+        `theta_rate` [rad/s] (bias-corrected gyro) gives the pitch part of ẋ; without it
+        the difference of θ is used. Counts are absolute (0 at x = 0, ψ = ψ0, θ = 0, as
+        the plant's encoders start); the first call has no previous sample, so its speeds
+        are 0.
+        """
+        phi_l = count_L * self._rad_per_count  # wheel angle rel. to body [rad]
+        phi_r = count_R * self._rad_per_count
+        r = self._r
+        x = r * (0.5 * (phi_l + phi_r) + theta)  # path coordinate [m]
+        psi = self._psi0 + r * (phi_r - phi_l) / self._d  # yaw [rad]
+        dx = x - self._x
+        dpsi = psi - self._psi
+        half = 0.5 * dpsi
+        heading = self._psi + half  # mid-point heading [rad]
+        # chord of a constant-curvature arc of length dx: dx·sin(h)/h (exact for arcs)
+        chord = dx * math.sin(half) / half if abs(half) > 1e-9 else dx
+        self._X += chord * math.cos(heading)
+        self._Y += chord * math.sin(heading)
+        if self._first:
+            self._first = False  # no previous sample: speeds stay 0
+        else:
+            if theta_rate is None:
+                x_dot_raw = dx / self._dt
+            else:
+                dphi = 0.5 * ((phi_l - self._phi_l) + (phi_r - self._phi_r))
+                x_dot_raw = r * (dphi / self._dt + theta_rate)
+            a = self._alpha
+            self._x_dot += a * (x_dot_raw - self._x_dot)
+            self._psi_dot += a * (dpsi / self._dt - self._psi_dot)
+        self._x, self._psi = x, psi
+        self._phi_l, self._phi_r = phi_l, phi_r
+        return OdometryEstimate(self._X, self._Y, self._x, self._psi, self._x_dot,
+                                self._psi_dot)
+
+
+# --- the estimator: Kalman tilt + odometry, as the estimator node and the runner run it --
+
+
+@dataclass(frozen=True)
+class EstimationParams:
+    """The `estimation` section of the params file (Kalman tilt filter and odometry).
+
+    q_angle [rad²], q_bias [(rad/s)²]: Kalman process-noise variances per step; r_angle
+    [rad²]: accelerometer-tilt variance (dominated by the body's own acceleration, not by
+    sensor noise, hence much larger than the MPU6050's 0.3° white noise); theta0 [rad],
+    bias0 [rad/s], p0_angle [rad²], p0_bias [(rad/s)²]: prior; speed_tau [s]: speed
+    low-pass (0 = raw count difference); accel_comp_hz [Hz]: bandwidth of the encoder
+    acceleration estimate that corrects the accelerometer tilt (0 = no correction);
+    init_from_accel: the first accelerometer angle replaces theta0 (the robot starts at
+    rest, where that angle is accurate to the 0.3° noise).
+    """
+
+    q_angle: float = 1e-9
+    q_bias: float = 1e-9
+    r_angle: float = 1e-2
+    theta0: float = 0.0
+    bias0: float = 0.0
+    p0_angle: float = 1e-4
+    p0_bias: float = 1e-4
+    speed_tau: float = 0.0
+    accel_comp_hz: float = 3.0
+    init_from_accel: bool = True
+
+    @classmethod
+    def from_mapping(cls, section: Mapping[str, Any] | None) -> EstimationParams:
+        """From the nested `estimation` mapping; unknown keys / non-numbers raise."""
+        section = dict(section or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(section) - known)
+        if unknown:
+            raise OdometryError(f"unknown parameter(s) "
+                                f"{', '.join('estimation.' + u for u in unknown)} "
+                                f"(known: {', '.join(sorted(known))})")
+        out: dict[str, Any] = {}
+        for name, v in section.items():
+            if name == "init_from_accel":
+                if not isinstance(v, bool):
+                    raise OdometryError(f"estimation.{name} must be true or false, got {v!r}")
+                out[name] = v  # type: ignore[assignment]
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise OdometryError(f"estimation.{name} must be a finite number, got {v!r}")
+            out[name] = float(v)
+        return cls(**out)
+
+
+@dataclass(frozen=True, slots=True)
+class StateEstimate:
+    """What /odom carries: pose and twist of the estimate at one sample time."""
+
+    X: float  # [m]
+    Y: float  # [m]
+    yaw: float  # ψ [rad]
+    pitch: float  # θ [rad]
+    x_dot: float  # ẋ [m/s]
+    pitch_rate: float  # θ̇ [rad/s]
+    yaw_rate: float  # ψ̇ [rad/s]
+
+
+class StateEstimator:
+    """Kalman tilt filter + wheel odometry on one IMU sample and one encoder pair.
+
+    The estimator node and the ROS-free runner both call `update` with the raw samples
+    of t_k, so both compute the identical estimate. Gyro/accel axes are the body frame
+    (REP-103): the pitch rate is the gyro's y axis, the tilt comes from accel x and z.
+
+    Acceleration compensation. A pendulum that accelerates quasi-statically leans *into*
+    the specific force, so the raw accelerometer angle of the paper's move reads ≈ 0 while
+    the body leans 2.5° (the error is atan(ẍ/g) ≈ 1.9° at 0.33 m/s²) and the Kalman filter
+    follows it. Since f = Ry(θ)ᵀ (a_h, g + a_z) with a_h the horizontal acceleration of
+    the IMU, θ = accel_tilt(f) + atan2(a_h, g) (a_z, second order, neglected): the
+    measurement fed to the filter adds atan2(â_h, g), with â_h the second derivative,
+    from a critically damped second-order state-variable filter of bandwidth
+    `accel_comp_hz`, of the IMU's horizontal position x + h·sin θ̂ = r(φ̄ + θ̂) + h·sin θ̂
+    (encoders, θ̂ of the previous sample, h = `imu_height`).
+    """
+
+    __slots__ = (
+        "_a_w",
+        "_a_zw",
+        "_comp",
+        "_dt",
+        "_g",
+        "_h",
+        "_init_pending",
+        "_kf",
+        "_odo",
+        "_r",
+        "_rad_per_count",
+        "_theta_prev",
+        "_x_first",
+        "_xf",
+        "_xf_dot",
+    )
+
+    def __init__(self, wheel_radius: float, track_width: float, counts_per_rev: int,
+                 dt: float, est: EstimationParams | None = None, gravity: float = 9.81,
+                 imu_height: float = 0.0) -> None:
+        est = est or EstimationParams()
+        self._kf = TiltKalman(dt, est.q_angle, est.q_bias, est.r_angle, est.theta0,
+                              est.bias0, (est.p0_angle, est.p0_bias))
+        self._odo = WheelOdometry(wheel_radius, track_width, counts_per_rev, dt,
+                                  est.speed_tau)
+        if not (math.isfinite(est.accel_comp_hz) and est.accel_comp_hz >= 0.0):
+            raise OdometryError(f"accel_comp_hz must be >= 0 [Hz], got {est.accel_comp_hz!r}")
+        w = 2.0 * math.pi * est.accel_comp_hz  # [rad/s]
+        if w * dt > 0.5:
+            raise OdometryError(f"accel_comp_hz = {est.accel_comp_hz} Hz is too high for "
+                                f"dt = {dt} s (needs 2π·f·dt ≤ 0.5)")
+        self._comp = w > 0.0
+        self._a_w = w * w  # [1/s²]
+        self._a_zw = 2.0 * w  # critically damped: 2ζω with ζ = 1  # [1/s]
+        self._dt = float(dt)
+        self._g = float(gravity)
+        self._r = float(wheel_radius)
+        self._h = float(imu_height)
+        self._rad_per_count = 2.0 * math.pi / float(counts_per_rev)
+        self._theta_prev = est.theta0
+        self._xf = 0.0  # filtered axle position [m]
+        self._xf_dot = 0.0  # its rate [m/s]
+        self._x_first = True
+        self._init_pending = bool(est.init_from_accel)
+
+    @property
+    def kalman(self) -> TiltKalman:
+        return self._kf
+
+    @property
+    def odometry(self) -> WheelOdometry:
+        return self._odo
+
+    def _accel_estimate(self, count_L: int, count_R: int) -> float:
+        """Forward acceleration a_h [m/s²] of the IMU from the encoders (filter step)."""
+        th = self._theta_prev
+        x = self._r * (0.5 * (count_L + count_R) * self._rad_per_count + th)
+        x += self._h * math.sin(th)  # horizontal position of the IMU [m]
+        if self._x_first:
+            self._x_first = False
+            self._xf = x
+        acc = self._a_w * (x - self._xf) - self._a_zw * self._xf_dot
+        self._xf_dot += acc * self._dt  # semi-implicit Euler
+        self._xf += self._xf_dot * self._dt
+        return acc
+
+    def update(self, gyro: Sequence[float], accel: Sequence[float], count_L: int,
+               count_R: int) -> StateEstimate:
+        """Estimate at t_k from gyro (3,) [rad/s], accel (3,) [m/s²] and the counts."""
+        kf = self._kf
+        angle = accel_tilt(float(accel[0]), 0.0, float(accel[2]))
+        if self._init_pending:
+            self._init_pending = False
+            kf.reset(theta0=angle)
+            self._theta_prev = angle
+        if self._comp:
+            angle += math.atan2(self._accel_estimate(count_L, count_R), self._g)
+        theta = kf.update(float(gyro[1]), angle)
+        self._theta_prev = theta
+        o = self._odo.update(count_L, count_R, theta, kf.rate)
+        return StateEstimate(o.X, o.Y, o.psi, theta, o.x_dot, kf.rate, o.psi_dot)

@@ -1,0 +1,575 @@
+"""Shared plumbing of the TWIPR nodes: parameters, ready protocol, fast messages, main().
+
+Only node modules (``*_node.py``), bringup and bag tooling import this module (it imports
+rclpy). It holds what every node needs and nothing node specific:
+
+- `declare_tree` declares a nested mapping of parameter defaults (the params
+  structures of the cores, flattened to dotted ROS names) with a description and a range
+  on every parameter, applies the `--params-file` / `-p` overrides (an integer given for
+  a float parameter is accepted) and returns the values as a nested mapping again, ready
+  for the same loader the ROS-free runner uses.
+- `ReadyGate` implements the ready protocol: once every publisher and subscription the
+  node needs is matched it publishes the node's name on ``/twipr/ready`` (latched).
+- `CdrTemplate` / `JointStateReader`: pre-serialized messages whose float64 and stamp
+  fields are patched in place, and a raw-bytes reader for the 4 kHz JointState topics.
+  rclpy's Python<->C message conversion costs ~10 µs per message; at 4 kHz and three
+  messages per step that decides whether lockstep runs faster than real time. The bytes
+  are the standard CDR encoding (checked against `serialize_message` in the tests), so
+  every ROS tool reads them.
+- `MissCounter` counts deadline misses in realtime mode and reports them.
+- `run_node` is the Jazzy `main()` pattern (clean exit 0 on Ctrl-C and SIGTERM).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import struct
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+)
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message, serialize_message
+from std_msgs.msg import String
+
+from twipr_msgs_py.params_file import flatten, unflatten
+from twipr_msgs_py.topics import LQR_DECIMATION, PI_PERIOD, READY
+
+PERIOD_NS = round(PI_PERIOD * 1e9)  # current-loop step Ts [ns] = 250000
+LQR_PERIOD_NS = PERIOD_NS * LQR_DECIMATION  # LQR / IMU / encoder period [ns] = 2.5 ms
+CLOCK_MODES = ("lockstep", "realtime")
+EXECUTORS = ("events", "single")
+
+# Node names of the graph (the PI class runs twice).
+PLANT = "twipr_plant"
+ESTIMATOR = "twipr_estimator"
+LQR = "twipr_lqr"
+PI_LEFT = "twipr_current_pi_left"
+PI_RIGHT = "twipr_current_pi_right"
+GRAPH_NODES = (PLANT, ESTIMATOR, LQR, PI_LEFT, PI_RIGHT)
+
+
+class NodeParameterError(ValueError):
+    """A node parameter is missing, of the wrong type or out of its range."""
+
+
+# ---------------------------------------------------------------------------------------
+# Parameters
+# ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ParamInfo:
+    """Description and allowed range of one parameter (ranges are inclusive)."""
+
+    description: str
+    min: float | None = None
+    max: float | None = None
+    choices: tuple[str, ...] = ()  # allowed values of a string parameter
+    read_only: bool = True
+
+
+def _float_range(lo: float | None, hi: float | None) -> FloatingPointRange:
+    big = 1e300  # the descriptor needs finite bounds; "unbounded" side = ±1e300
+    return FloatingPointRange(
+        from_value=float(-big if lo is None else lo),
+        to_value=float(big if hi is None else hi),
+        step=0.0,
+    )
+
+
+def _int_range(lo: float | None, hi: float | None) -> IntegerRange:
+    big = 2**62
+    return IntegerRange(
+        from_value=int(-big if lo is None else lo), to_value=int(big if hi is None else hi),
+        step=1,
+    )
+
+
+def descriptor(name: str, default: Any, info: ParamInfo) -> ParameterDescriptor:
+    """ParameterDescriptor with description and range for a parameter of `default`'s type."""
+    desc = ParameterDescriptor(name=name, description=info.description, read_only=info.read_only)
+    if isinstance(default, bool):
+        desc.type = ParameterType.PARAMETER_BOOL
+    elif isinstance(default, int):
+        desc.type = ParameterType.PARAMETER_INTEGER
+        desc.integer_range = [_int_range(info.min, info.max)]
+    elif isinstance(default, float):
+        desc.type = ParameterType.PARAMETER_DOUBLE
+        desc.floating_point_range = [_float_range(info.min, info.max)]
+    elif isinstance(default, str):
+        desc.type = ParameterType.PARAMETER_STRING
+        if info.choices:
+            desc.additional_constraints = "one of: " + ", ".join(info.choices)
+    elif isinstance(default, (list, tuple)):
+        if all(isinstance(v, str) for v in default):
+            desc.type = ParameterType.PARAMETER_STRING_ARRAY
+        elif all(isinstance(v, bool) for v in default) and default:
+            desc.type = ParameterType.PARAMETER_BOOL_ARRAY
+        elif all(isinstance(v, int) and not isinstance(v, bool) for v in default) and default:
+            desc.type = ParameterType.PARAMETER_INTEGER_ARRAY
+        else:
+            desc.type = ParameterType.PARAMETER_DOUBLE_ARRAY
+        if info.min is not None or info.max is not None:
+            desc.additional_constraints = f"every element in [{info.min}, {info.max}]"
+    else:
+        raise NodeParameterError(f"parameter {name}: unsupported default {default!r}")
+    return desc
+
+
+_ARRAY_TYPES = {
+    ParameterType.PARAMETER_STRING_ARRAY: Parameter.Type.STRING_ARRAY,
+    ParameterType.PARAMETER_DOUBLE_ARRAY: Parameter.Type.DOUBLE_ARRAY,
+    ParameterType.PARAMETER_INTEGER_ARRAY: Parameter.Type.INTEGER_ARRAY,
+    ParameterType.PARAMETER_BOOL_ARRAY: Parameter.Type.BOOL_ARRAY,
+}
+
+
+def _coerce_override(node: Node, name: str, desc: ParameterDescriptor) -> None:
+    """Make an override of a compatible type match the declared type.
+
+    YAML and `-p x:=1` give integers where the parameter is a float (and `[1, 2]` where
+    it is a float array); ROS would reject those. Anything else is left for rclpy to
+    reject with its own message.
+    """
+    overrides = node._parameter_overrides  # Jazzy keeps the --ros-args values here
+    p = overrides.get(name)
+    if p is None:
+        return
+    v = p.value
+    if desc.type == ParameterType.PARAMETER_DOUBLE and p.type_ == Parameter.Type.INTEGER:
+        overrides[name] = Parameter(name, Parameter.Type.DOUBLE, float(v))
+    elif (
+        desc.type == ParameterType.PARAMETER_DOUBLE_ARRAY
+        and p.type_ == Parameter.Type.INTEGER_ARRAY
+    ):
+        overrides[name] = Parameter(name, Parameter.Type.DOUBLE_ARRAY, [float(x) for x in v])
+
+
+def _check_value(name: str, value: Any, info: ParamInfo) -> None:
+    vals = value if isinstance(value, (list, tuple)) else [value]
+    for v in vals:
+        if isinstance(v, str):
+            if info.choices and v not in info.choices:
+                raise NodeParameterError(
+                    f"parameter {name}={v!r} must be one of {', '.join(info.choices)}"
+                )
+        elif isinstance(v, (int, float)) and not isinstance(v, bool):
+            if not math.isfinite(v) or (info.min is not None and v < info.min) or (
+                info.max is not None and v > info.max
+            ):
+                raise NodeParameterError(
+                    f"parameter {name}={v!r} out of range [{info.min}, {info.max}]"
+                )
+
+
+def declare_tree(
+    node: Node,
+    defaults: Mapping[str, Any],
+    infos: Mapping[str, ParamInfo] | Callable[[str, Any], ParamInfo],
+) -> dict[str, Any]:
+    """Declare every leaf of the nested `defaults` as a dotted ROS parameter.
+
+    `infos` gives the description and range per dotted name (a mapping or a function of
+    (name, default)). Overrides from `--params-file` / `-p` apply. Returns the declared
+    values as a nested mapping (`unflatten` of the dotted names). Values outside their
+    range raise `NodeParameterError`.
+    """
+    flat = flatten(defaults)
+    out: dict[str, Any] = {}
+    for name, default in flat.items():
+        info = infos(name, default) if callable(infos) else infos.get(name)
+        if info is None:
+            raise NodeParameterError(f"parameter {name}: no description/range given")
+        if isinstance(default, tuple):
+            default = list(default)
+        desc = descriptor(name, default, info)
+        _coerce_override(node, name, desc)
+        if isinstance(default, list) and not default:
+            value_default: Any = _ARRAY_TYPES[desc.type]
+        else:
+            value_default = default
+        try:
+            value = node.declare_parameter(name, value_default, desc).value
+        except Exception as exc:  # rclpy raises several unrelated exception types
+            raise NodeParameterError(f"parameter {name}: {exc}") from exc
+        if value is None:
+            value = []
+        _check_value(name, value, info)
+        out[name] = list(value) if isinstance(value, (list, tuple)) else value
+    return unflatten(out)
+
+
+def sim_tree() -> dict[str, Any]:
+    """Nested defaults of the twipr_sim sections: seed, robot, sensors, sim."""
+    from twipr_sim.params import TwiprParams
+
+    return unflatten(TwiprParams().as_flat_dict())
+
+
+def robot_tree() -> dict[str, Any]:
+    """Nested defaults of the `robot` section (paper values)."""
+    return sim_tree()["robot"]
+
+
+def section_infos(extra: Mapping[str, ParamInfo] | None = None
+                  ) -> Callable[[str, Any], ParamInfo]:
+    """Description/range lookup: `extra` first, then twipr_sim's PARAMETER_INFO."""
+    from twipr_sim.params import PARAMETER_INFO
+
+    extra = dict(extra or {})
+
+    def lookup(name: str, default: Any) -> ParamInfo:
+        if name in extra:
+            return extra[name]
+        if name in PARAMETER_INFO:
+            desc, lo, hi = PARAMETER_INFO[name]
+            choices: tuple[str, ...] = ()
+            if isinstance(default, str) and "(one of " in desc:
+                choices = tuple(c.strip() for c in desc.rsplit("(one of ", 1)[1]
+                                .rstrip(")").split(","))
+            return ParamInfo(desc, lo, hi, choices)
+        # A field a core added after this node was written: still declared, with a
+        # generic description and no range (the core's own loader validates it).
+        section = name.split(".", 1)[0]
+        return ParamInfo(f"{name} (see the `{section}` section of the params file)")
+
+    return lookup
+
+
+def undeclared_overrides(node: Node, declared: Iterable[str]) -> list[str]:
+    """Names given on the command line / params file that this node did not declare.
+
+    Shared `/**` values of other nodes are expected here; nodes log them at debug level
+    so a misspelt node-specific parameter can still be found.
+    """
+    known = set(declared) | {"use_sim_time"}
+    return sorted(n for n in node._parameter_overrides if n not in known)
+
+
+# ---------------------------------------------------------------------------------------
+# Ready protocol
+# ---------------------------------------------------------------------------------------
+
+
+def steady_timer(node: Node, period: float, callback: Callable[[], None]) -> Any:
+    """A timer on the steady clock (fires even while sim time stands still) [s]."""
+    return node.create_timer(period, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
+class ReadyGate:
+    """Publish the node's name on /twipr/ready once its endpoints are all matched.
+
+    `publishers` need at least one subscription, `subscriptions` at least one publisher
+    (graph counts, `get_subscription_count` / `get_publisher_count`). Checked every
+    `period` [s] on the steady clock; `on_ready` runs once when the condition holds.
+    """
+
+    def __init__(
+        self,
+        node: Node,
+        publishers: Sequence[Any] = (),
+        subscriptions: Sequence[Any] = (),
+        on_ready: Callable[[], None] | None = None,
+        period: float = 0.02,
+    ) -> None:
+        self._node = node
+        self._pubs = list(publishers)
+        self._subs = list(subscriptions)
+        self._on_ready = on_ready
+        self.ready = False
+        self.publisher = node.create_publisher(String, READY.name, READY.qos())
+        self._timer = steady_timer(node, period, self.check)
+
+    def missing(self) -> list[str]:
+        """Topics of this node not yet matched (for log messages)."""
+        out = [p.topic_name for p in self._pubs if p.get_subscription_count() == 0]
+        out += [s.topic_name for s in self._subs if s.get_publisher_count() == 0]
+        return out
+
+    def check(self) -> bool:
+        """Announce readiness if every endpoint is matched; returns `ready`."""
+        if self.ready:
+            return True
+        if self.missing():
+            return False
+        self.ready = True
+        self._timer.cancel()
+        self._node.destroy_timer(self._timer)
+        self.publisher.publish(String(data=self._node.get_name()))
+        if self._on_ready is not None:
+            self._on_ready()
+        return True
+
+
+# ---------------------------------------------------------------------------------------
+# Fast messages
+# ---------------------------------------------------------------------------------------
+
+
+def _resolve(msg: Any, path: str) -> tuple[Any, str | int]:
+    """('effort[1]' | 'header.stamp.sec') -> (container object, attribute or index)."""
+    obj = msg
+    parts = path.split(".")
+    for part in parts[:-1]:
+        obj = getattr(obj, part)
+    last = parts[-1]
+    if last.endswith("]"):
+        attr, idx = last[:-1].split("[")
+        return getattr(obj, attr), int(idx)
+    return obj, last
+
+
+def _set(msg: Any, path: str, value: Any) -> None:
+    obj, key = _resolve(msg, path)
+    if isinstance(key, int):
+        obj[key] = value
+    else:
+        setattr(obj, key, value)
+
+
+class CdrTemplate:
+    """A serialized message whose stamp and float64 fields are patched in place.
+
+    `msg` is a fully built message (names, frame ids, array lengths fixed). `fields` are
+    paths of float64 fields ('effort[0]', 'pose.pose.position.x'). Their byte offsets are
+    found by serializing the message with sentinel values, so the layout is whatever
+    rclpy's own serializer produces. `pack(stamp_ns, v0, v1, ...)` returns the bytes to
+    hand to `Publisher.publish` (identical to `serialize_message` of the same message).
+    """
+
+    def __init__(self, msg: Any, fields: Sequence[str], stamp: str | None = "header.stamp"
+                 ) -> None:
+        self.msg_type = type(msg)
+        self.fields = tuple(fields)
+        base = serialize_message(msg)
+        self._float_offsets = [self._locate(msg, f, base, 8) for f in self.fields]
+        self._stamp_offset = None
+        if stamp is not None:
+            sec = self._locate(msg, stamp + ".sec", base, 4)
+            nsec = self._locate(msg, stamp + ".nanosec", base, 4)
+            if nsec != sec + 4:
+                raise RuntimeError("unexpected CDR layout of builtin_interfaces/Time")
+            self._stamp_offset = sec
+        self._buf = bytearray(base)
+        self._d = struct.Struct("<d")
+        self._ts = struct.Struct("<iI")
+
+    @staticmethod
+    def _locate(msg: Any, path: str, base: bytes, size: int) -> int:
+        obj, key = _resolve(msg, path)
+        old = obj[key] if isinstance(key, int) else getattr(obj, key)
+        found = []
+        try:
+            for trial in range(2):
+                if size == 8:
+                    value: Any = -1234567.8912345 - trial
+                    pattern = struct.pack("<d", value)
+                else:
+                    value = 1987654321 - trial
+                    pattern = struct.pack("<i", value)
+                _set(msg, path, value)
+                data = serialize_message(msg)
+                if len(data) != len(base) or data.count(pattern) != 1:
+                    raise RuntimeError(f"cannot locate field {path} in the CDR bytes")
+                found.append(data.index(pattern))
+        finally:
+            _set(msg, path, old)
+        if found[0] != found[1]:
+            raise RuntimeError(f"cannot locate field {path} in the CDR bytes")
+        return found[0]
+
+    def pack(self, stamp_ns: int | None, *values: float) -> bytes:
+        """Serialized message with the stamp [ns] and the float fields set."""
+        buf = self._buf
+        if self._stamp_offset is not None and stamp_ns is not None:
+            sec, nsec = divmod(stamp_ns, 1_000_000_000)
+            self._ts.pack_into(buf, self._stamp_offset, sec, nsec)
+        d = self._d
+        for off, v in zip(self._float_offsets, values, strict=True):
+            d.pack_into(buf, off, v)
+        return bytes(buf)
+
+    def stamp_offset(self) -> int | None:
+        return self._stamp_offset
+
+
+def _align(off: int, n: int) -> int:
+    """CDR alignment; the origin is after the 4-byte encapsulation header."""
+    rel = off - 4
+    return off + (-rel) % n
+
+
+def joint_state_layout(data: bytes) -> tuple[list[tuple[int, bytes]], dict[str, int]]:
+    """Walk the CDR bytes of a JointState.
+
+    Returns the byte segments that fix the layout (string/sequence lengths, frame id and
+    joint names; padding excluded) and the offsets of stamp and of the first element of
+    position, velocity, effort.
+    """
+    u32 = struct.Struct("<I")
+    segs: list[tuple[int, bytes]] = []
+    offs: dict[str, int] = {"stamp": 4}
+    off = 12
+    # frame_id
+    off = _align(off, 4)
+    n = u32.unpack_from(data, off)[0]
+    segs.append((off, bytes(data[off:off + 4 + n])))
+    off += 4 + n
+    # name[]
+    off = _align(off, 4)
+    count = u32.unpack_from(data, off)[0]
+    segs.append((off, bytes(data[off:off + 4])))
+    off += 4
+    for _ in range(count):
+        off = _align(off, 4)
+        n = u32.unpack_from(data, off)[0]
+        segs.append((off, bytes(data[off:off + 4 + n])))
+        off += 4 + n
+    for field in ("position", "velocity", "effort"):
+        off = _align(off, 4)
+        count = u32.unpack_from(data, off)[0]
+        segs.append((off, bytes(data[off:off + 4])))
+        off += 4
+        if count:
+            off = _align(off, 8)
+        offs[field] = off
+        off += 8 * count
+    offs["end"] = off
+    return segs, offs
+
+
+class JointStateReader:
+    """Read (stamp_ns, values) from the raw CDR bytes of a wheel/motor JointState.
+
+    Fast path: the bytes have the layout of `template` (same frame id, joint names and
+    array lengths; checked segment by segment), so the values are read at fixed offsets
+    (about 1 µs instead of about 10 µs for `deserialize_message`). Anything else (another
+    publisher's joint order, extra joints) is deserialized and matched by joint name, so
+    a message from any ROS tool is understood.
+    """
+
+    def __init__(self, template: Any, field: str = "effort") -> None:
+        from sensor_msgs.msg import JointState
+
+        self._type = JointState
+        self._field = field
+        self._names = list(template.name)
+        n = len(getattr(template, field))
+        if n != len(self._names):
+            raise ValueError(f"template needs one {field} value per joint")
+        data = serialize_message(template)
+        self._len = len(data)
+        segs, offs = joint_state_layout(data)
+        self._segs = [(a, a + len(b), b) for a, b in segs]
+        self._off = offs[field]
+        self._ts = struct.Struct("<iI")
+        self._vals = struct.Struct("<" + "d" * n)
+
+    def read(self, data: bytes) -> tuple[int, tuple[float, ...]]:
+        """Raw CDR -> (stamp [ns], values of `field` in template joint order)."""
+        if len(data) == self._len:
+            for a, b, seg in self._segs:
+                if data[a:b] != seg:
+                    break
+            else:
+                sec, nsec = self._ts.unpack_from(data, 4)
+                return sec * 1_000_000_000 + nsec, self._vals.unpack_from(data, self._off)
+        msg = deserialize_message(data, self._type)
+        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        values = dict(zip(msg.name, getattr(msg, self._field), strict=False))
+        try:
+            return stamp, tuple(float(values[n]) for n in self._names)
+        except KeyError as exc:
+            raise ValueError(
+                f"JointState without joint {exc} in {self._field} (names {list(msg.name)})"
+            ) from exc
+
+
+# ---------------------------------------------------------------------------------------
+# Realtime statistics
+# ---------------------------------------------------------------------------------------
+
+
+class MissCounter:
+    """Counts missed periods (realtime mode) and reports them every `period` [s]."""
+
+    def __init__(self, node: Node, what: str, period: float = 5.0, enabled: bool = True
+                 ) -> None:
+        self._node = node
+        self.what = what  # e.g. "voltage command late for its step"
+        self.count = 0  # misses so far
+        self.total = 0  # opportunities so far
+        self._reported = 0
+        self._timer = steady_timer(node, period, self.report) if enabled else None
+
+    def report(self, final: bool = False) -> None:
+        if final or self.count != self._reported:
+            self._reported = self.count
+            self._node.get_logger().info(
+                f"{'final: ' if final else ''}{self.count} of {self.total} {self.what}"
+            )
+
+
+# ---------------------------------------------------------------------------------------
+# main()
+# ---------------------------------------------------------------------------------------
+
+
+def make_executor(kind: str | None = None, context: Any = None) -> Any:
+    """'events' (rclpy.experimental.EventsExecutor, default) or 'single'.
+
+    The default can be changed with the environment variable TWIPR_EXECUTOR.
+    """
+    kind = kind or os.environ.get("TWIPR_EXECUTOR", "events")
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(context=context)
+    if kind == "single":
+        return SingleThreadedExecutor(context=context)
+    raise ValueError(f"executor must be one of {EXECUTORS}, got {kind!r}")
+
+
+def spin_nodes(nodes: Sequence[Node], executor: Any, context: Any = None) -> None:
+    """Spin `nodes` on `executor` until the context shuts down (Ctrl-C, SIGTERM, done)."""
+    for n in nodes:
+        executor.add_node(n)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+
+
+def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
+    """Jazzy main(): init, build the node, spin, clean up. Exit code 0 on Ctrl-C/SIGTERM."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = factory()
+        executor = make_executor()
+        spin_nodes([node], executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def steady_ns() -> int:
+    """Steady (monotonic) wall clock [ns]."""
+    return time.monotonic_ns()

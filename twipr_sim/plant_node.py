@@ -1,0 +1,326 @@
+"""Plant node: the simulated robot, its sensors and the simulated time.
+
+Integrates `twipr_sim.plant.TwiprPlant` one Ts = 0.25 ms step at a time under the two
+motor voltages (/motors/left/voltage, /motors/right/voltage, zero-order hold), samples
+`twipr_sim.sensors.SensorSuite` and publishes, stamped t_k = k·250000 ns (integers, no
+float accumulation):
+
+- every step: /motors/currents (INA219 samples of both motors, `effort` [A]);
+- every 10th step (400 Hz): /imu/data_raw (MPU6050), /joint_states (encoder angle
+  counts·2π/N_c [rad] and its difference quotient [rad/s]), /ground_truth/odom, /clock.
+
+Time (parameter clock_mode):
+
+- lockstep (default): step k → k+1 happens only when both voltages stamped t_k have
+  arrived, so a run is deterministic and as fast as the graph allows. Sim time starts
+  when every name in expected_nodes has said ready on /twipr/ready (and, with
+  wait_for_goal, once /plan shows the LQR accepted the first goal). If no voltage comes
+  for stall_timeout [s] (a message lost while endpoints were still matching), the
+  step's messages are sent again; every node answers a repeated stamp with its
+  previous answer, so this changes nothing but liveness.
+- realtime: paced to the steady clock times real_time_factor; every due step uses the
+  newest voltages, and a step whose voltage command (stamped t_k) is not there yet is
+  counted as a miss (logged every 5 s and at shutdown).
+
+duration [s] > 0 ends the run (shuts the context down, exit 0) at that sim time.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from typing import Any
+
+from rclpy.node import Node
+
+from twipr_msgs_py import convert
+from twipr_msgs_py.node_common import (
+    CLOCK_MODES,
+    ESTIMATOR,
+    LQR,
+    PERIOD_NS,
+    PI_LEFT,
+    PI_RIGHT,
+    PLANT,
+    CdrTemplate,
+    JointStateReader,
+    MissCounter,
+    NodeParameterError,
+    ParamInfo,
+    ReadyGate,
+    declare_tree,
+    run_node,
+    section_infos,
+    sim_tree,
+    steady_timer,
+)
+from twipr_msgs_py.topics import (
+    CLOCK,
+    GROUND_TRUTH,
+    IMU_RAW,
+    JOINT_STATES,
+    LEFT_JOINT,
+    LQR_DECIMATION,
+    LQR_PERIOD,
+    MOTOR_CURRENTS,
+    PI_PERIOD,
+    PLAN,
+    READY,
+    RIGHT_JOINT,
+    VOLTAGE_LEFT,
+    VOLTAGE_RIGHT,
+)
+
+PLANT_INFO: dict[str, ParamInfo] = {
+    "clock_mode": ParamInfo("lockstep: step when both voltages of the step arrived; "
+                            "realtime: paced to the steady clock", choices=CLOCK_MODES),
+    "wait_for_goal": ParamInfo("hold sim time at 0 until the LQR accepted the first goal "
+                               "(/plan)"),
+    "expected_nodes": ParamInfo("node names that must report on /twipr/ready before sim "
+                                "time starts"),
+    "real_time_factor": ParamInfo("realtime mode: sim seconds per wall second", 1e-3, 1e3),
+    "duration": ParamInfo("sim time at which the run ends [s] (0 = run until stopped)",
+                          0.0, 1e7),
+    "stall_timeout": ParamInfo("lockstep: re-send the step's messages after this long "
+                               "without progress [s]", 0.05, 1e3),
+}
+DEFAULT_EXPECTED = [ESTIMATOR, LQR, PI_LEFT, PI_RIGHT]
+GT_FIELDS = (
+    "pose.pose.position.x", "pose.pose.position.y", "pose.pose.orientation.x",
+    "pose.pose.orientation.y", "pose.pose.orientation.z", "pose.pose.orientation.w",
+    "twist.twist.linear.x", "twist.twist.angular.y", "twist.twist.angular.z",
+)
+IMU_FIELDS = (
+    "angular_velocity.x", "angular_velocity.y", "angular_velocity.z",
+    "linear_acceleration.x", "linear_acceleration.y", "linear_acceleration.z",
+)
+
+
+class PlantNode(Node):
+    """The simulated TWIPR: owns sim time, publishes sensors, integrates on voltages."""
+
+    def __init__(self, node_name: str = PLANT, *, context: Any = None,
+                 cli_args: Sequence[str] | None = None,
+                 parameter_overrides: Sequence[Any] | None = None) -> None:
+        super().__init__(node_name, context=context, cli_args=cli_args,
+                         parameter_overrides=parameter_overrides)
+        values = declare_tree(self, {
+            **sim_tree(),
+            "clock_mode": "lockstep", "wait_for_goal": False,
+            "expected_nodes": list(DEFAULT_EXPECTED), "real_time_factor": 1.0,
+            "duration": 0.0, "stall_timeout": 1.0,
+        }, section_infos(PLANT_INFO))
+        from twipr_sim.params import params_from_mapping
+        from twipr_sim.plant import TwiprPlant
+        from twipr_sim.sensors import SensorSuite
+
+        self.params = params_from_mapping(values)
+        if self.params.sim.dt != PI_PERIOD:
+            raise NodeParameterError(
+                f"sim.dt = {self.params.sim.dt} s: the graph runs at Ts = {PI_PERIOD} s")
+        self.lockstep = values["clock_mode"] == "lockstep"
+        self.wait_for_goal: bool = values["wait_for_goal"]
+        self.expected = set(values["expected_nodes"])
+        self.real_time_factor: float = values["real_time_factor"]
+        self.end_step = round(values["duration"] / PI_PERIOD) if values["duration"] else -1
+        self.stall_timeout: float = values["stall_timeout"]
+
+        self.plant = TwiprPlant(self.params)
+        self.sensors = SensorSuite(self.params.sensors, self.params.seed)
+        self._cpr = self.params.sensors.encoder_counts_per_rev
+        self._rad_per_count = 2.0 * math.pi / self._cpr
+        self._prev_counts = (0, 0)
+
+        # pre-serialized messages, patched per step
+        self._cur_t = CdrTemplate(convert.joint_state(0, convert.WHEEL_JOINTS,
+                                                      effort=[0.0, 0.0]),
+                                  ["effort[0]", "effort[1]"])
+        self._enc_t = CdrTemplate(
+            convert.joint_state(0, convert.WHEEL_JOINTS, position=[0.0, 0.0],
+                                velocity=[0.0, 0.0]),
+            ["position[0]", "position[1]", "velocity[0]", "velocity[1]"])
+        self._imu_t = CdrTemplate(convert.imu(0, (0, 0, 0), (0, 0, 0)), IMU_FIELDS)
+        self._gt_t = CdrTemplate(convert.odometry(0, 0, 0, 0, 0, 0, 0, 0,
+                                                  child_frame_id="base_link"), GT_FIELDS)
+        self._clock_t = CdrTemplate(CLOCK.msg_class(), [], stamp="clock")
+        self._v_left = JointStateReader(convert.joint_state(0, [LEFT_JOINT], effort=[0.0]))
+        self._v_right = JointStateReader(convert.joint_state(0, [RIGHT_JOINT], effort=[0.0]))
+
+        self.pub_cur = self.create_publisher(MOTOR_CURRENTS.msg_class, MOTOR_CURRENTS.name,
+                                             MOTOR_CURRENTS.qos())
+        self.pub_imu = self.create_publisher(IMU_RAW.msg_class, IMU_RAW.name, IMU_RAW.qos())
+        self.pub_enc = self.create_publisher(JOINT_STATES.msg_class, JOINT_STATES.name,
+                                             JOINT_STATES.qos())
+        self.pub_gt = self.create_publisher(GROUND_TRUTH.msg_class, GROUND_TRUTH.name,
+                                            GROUND_TRUTH.qos())
+        self.pub_clock = self.create_publisher(CLOCK.msg_class, CLOCK.name, CLOCK.qos())
+        self.sub_vl = self.create_subscription(VOLTAGE_LEFT.msg_class, VOLTAGE_LEFT.name,
+                                               self._on_left, VOLTAGE_LEFT.qos(), raw=True)
+        self.sub_vr = self.create_subscription(VOLTAGE_RIGHT.msg_class, VOLTAGE_RIGHT.name,
+                                               self._on_right, VOLTAGE_RIGHT.qos(), raw=True)
+        self.sub_ready = self.create_subscription(READY.msg_class, READY.name, self._on_ready,
+                                                  READY.qos())
+        self.sub_plan = self.create_subscription(PLAN.msg_class, PLAN.name, self._on_plan,
+                                                 PLAN.qos())
+
+        self.k = 0  # current step: the plant state is s_k, t_k = k·Ts
+        self.running = False
+        self.finished = False
+        self.ready_nodes: set[str] = set()
+        self.plan_seen = False
+        self._vl = self._vr = 0.0  # newest voltages [V]
+        self._vl_stamp = self._vr_stamp = -1  # their stamps [ns]
+        self._last_msgs: list[tuple[Any, bytes]] = []  # messages of step k (for re-sends)
+        self._progress_k = -1
+        self.resends = 0
+        self.misses = MissCounter(self, "steps whose voltage command was not there in time",
+                                  enabled=not self.lockstep)
+        self.pub_clock.publish(self._clock_t.pack(0))
+        self.ready_gate = ReadyGate(self, [self.pub_cur, self.pub_imu, self.pub_enc],
+                                    [self.sub_vl, self.sub_vr], on_ready=self._maybe_start)
+        self._wait_log = steady_timer(self, 5.0, self._log_waiting)
+        self._stall_timer = steady_timer(self, self.stall_timeout, self._check_stall) \
+            if self.lockstep else None
+        self._rt_timer: Any = None
+
+    # --- start ------------------------------------------------------------------------
+    def _on_ready(self, msg: Any) -> None:
+        self.ready_nodes.add(msg.data)
+        self._maybe_start()
+
+    def _on_plan(self, msg: Any) -> None:
+        self.plan_seen = True
+        self._maybe_start()
+
+    def waiting_for(self) -> list[str]:
+        """What keeps sim time from starting (empty once running)."""
+        if self.running or self.finished:
+            return []
+        out = sorted(self.expected - self.ready_nodes)
+        if not self.ready_gate.ready:
+            out += [f"topic {t}" for t in self.ready_gate.missing()]
+        if self.wait_for_goal and not self.plan_seen:
+            out.append("first goal (/plan)")
+        return out
+
+    def _log_waiting(self) -> None:
+        if self.running or self.finished:
+            self._wait_log.cancel()
+            return
+        self.get_logger().info(f"sim time waits for: {', '.join(self.waiting_for())}")
+
+    def _maybe_start(self) -> None:
+        if self.running or self.finished or self.waiting_for():
+            return
+        self.running = True
+        self._wait_log.cancel()
+        mode = "lockstep" if self.lockstep else f"realtime x{self.real_time_factor:g}"
+        self.get_logger().info(f"sim time starts ({mode})")
+        self._publish_step()
+        if not self.lockstep:
+            self._rt_start = time.monotonic()
+            period = max(PI_PERIOD / self.real_time_factor, 1e-3)
+            self._rt_timer = steady_timer(self, period, self._realtime_tick)
+
+    # --- lockstep -----------------------------------------------------------------------
+    def _on_left(self, data: bytes) -> None:
+        self._vl_stamp, (self._vl,) = self._v_left.read(data)
+        if self.lockstep:
+            self._try_step()
+
+    def _on_right(self, data: bytes) -> None:
+        self._vr_stamp, (self._vr,) = self._v_right.read(data)
+        if self.lockstep:
+            self._try_step()
+
+    def _try_step(self) -> None:
+        t_ns = self.k * PERIOD_NS
+        if self.running and self._vl_stamp == t_ns and self._vr_stamp == t_ns:
+            self._advance()
+
+    def _advance(self) -> None:
+        self.plant.step(self._vl, self._vr)
+        self.k += 1
+        if self.k == self.end_step:
+            self._finish()
+            return
+        self._publish_step()
+
+    def _check_stall(self) -> None:
+        if self.running and self.k == self._progress_k:
+            self.resends += 1
+            for pub, data in self._last_msgs:
+                pub.publish(data)
+        self._progress_k = self.k
+
+    # --- realtime -----------------------------------------------------------------------
+    def _realtime_tick(self) -> None:
+        if not self.running:
+            return
+        due = int((time.monotonic() - self._rt_start) * self.real_time_factor / PI_PERIOD)
+        n = 0
+        while self.k < due and self.running:
+            t_ns = self.k * PERIOD_NS
+            self.misses.total += 1
+            if self._vl_stamp != t_ns or self._vr_stamp != t_ns:
+                self.misses.count += 1
+            self._advance()
+            n += 1
+            if n > 400:  # more than 0.1 s behind: drop the backlog rather than spiral
+                self._rt_start += (due - self.k) * PI_PERIOD / self.real_time_factor
+                break
+
+    # --- publishing ---------------------------------------------------------------------
+    def _publish_step(self) -> None:
+        """Sensor messages of t_k (the runner's sampling order: currents, IMU, encoders)."""
+        k = self.k
+        t_ns = k * PERIOD_NS
+        plant, sensors = self.plant, self.sensors
+        i_l, i_r = sensors.currents(plant)
+        cur = self._cur_t.pack(t_ns, i_l, i_r)
+        if k % LQR_DECIMATION == 0:
+            gyro, accel = sensors.imu(plant)
+            c_l, c_r = sensors.encoders(plant)
+            rpc = self._rad_per_count
+            p_l, p_r = self._prev_counts
+            self._prev_counts = (c_l, c_r)
+            w = rpc / LQR_PERIOD
+            enc = self._enc_t.pack(t_ns, c_l * rpc, c_r * rpc, (c_l - p_l) * w,
+                                   (c_r - p_r) * w)
+            imu = self._imu_t.pack(t_ns, float(gyro[0]), float(gyro[1]), float(gyro[2]),
+                                   float(accel[0]), float(accel[1]), float(accel[2]))
+            s = plant.state  # true state (10,) at t_k
+            qx, qy, qz, qw = convert.yaw_pitch_to_quaternion(s[2], s[1])
+            gt = self._gt_t.pack(t_ns, s[8], s[9], qx, qy, qz, qw, s[3], s[4], s[5])
+            self.pub_clock.publish(self._clock_t.pack(t_ns))
+            self._last_msgs = [(self.pub_cur, cur), (self.pub_imu, imu),
+                               (self.pub_enc, enc)]
+            self.pub_imu.publish(imu)
+            self.pub_enc.publish(enc)
+            self.pub_cur.publish(cur)
+            self.pub_gt.publish(gt)
+        else:
+            self._last_msgs = [(self.pub_cur, cur)]
+            self.pub_cur.publish(cur)
+
+    def _finish(self) -> None:
+        self.running = False
+        self.finished = True
+        self.get_logger().info(
+            f"duration reached at t = {self.k * PI_PERIOD:.4f} s ({self.k} steps); stopping")
+        self.context.try_shutdown()
+
+    def destroy_node(self) -> None:
+        if not self.lockstep:
+            self.misses.report(final=True)
+        super().destroy_node()
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Console script twipr-plant."""
+    return run_node(lambda: PlantNode(), args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

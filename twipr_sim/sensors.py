@@ -1,0 +1,202 @@
+"""Sensor models of the robot (paper Sec. 2.2): MPU6050 IMU, encoders, INA219.
+
+- MPU6050 gyro: body angular velocity (−ψ̇ sinθ, θ̇, ψ̇ cosθ) [rad/s] + initial bias +
+  random-walk bias + white noise, quantised to 1/131 deg/s (±250 deg/s, int16).
+- MPU6050 accelerometer: specific force at the IMU point in the body frame (gravity,
+  translation, tangential and centripetal terms, `TwiprPlant.accel_body`) + bias +
+  white noise, quantised to 1/16384 g (±2 g, int16). Tilt: θ ≈ atan2(−a_x, a_z).
+- Quadrature encoders: integer counts floor(φ·1768/2π) of the wheel angle relative to
+  the body (the encoder sits on the motor shaft).
+- INA219: armature current + white noise, clipped to the range, quantised to the LSB.
+
+Each noise source has its own numpy Generator, all derived from one seed through
+`SeedSequence(seed).spawn`, so a run is bit-for-bit reproducible and adding a sample
+of one sensor does not shift another's noise. Normals are drawn in blocks, so the
+per-call cost is an index and a few float operations.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import numpy as np
+
+from twipr_sim.params import STANDARD_GRAVITY, SensorParams, TwiprParams
+
+__all__ = [
+    "Ina219",
+    "Mpu6050",
+    "QuadratureEncoder",
+    "SensorSuite",
+]
+
+_BLOCK = 4096  # normals drawn per refill
+_INT16_MIN, _INT16_MAX = -32768, 32767
+_RAD_PER_DEG = math.pi / 180.0
+
+
+class _PlantLike(Protocol):
+    @property
+    def t(self) -> float: ...
+    def angular_velocity_body(self) -> tuple[float, float, float]: ...
+    def accel_body(self, height: float = 0.0) -> tuple[float, float, float]: ...
+    def wheel_angles(self) -> tuple[float, float]: ...
+    def true_currents(self) -> tuple[float, float]: ...
+
+
+class _Normals:
+    """Standard normals from one Generator, pre-drawn in blocks of `_BLOCK`."""
+
+    __slots__ = ("_buf", "_i", "_rng")
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self._rng = rng
+        self._buf: list[float] = []
+        self._i = 0
+
+    def next(self) -> float:
+        i = self._i
+        if i >= len(self._buf):
+            self._buf = self._rng.standard_normal(_BLOCK).tolist()
+            i = 0
+        self._i = i + 1
+        return self._buf[i]
+
+
+def _quantise16(value: float, lsb: float) -> float:
+    """Round `value` to the int16 code of size `lsb` (saturating), back in units."""
+    code = round(value / lsb)
+    code = _INT16_MAX if code > _INT16_MAX else (_INT16_MIN if code < _INT16_MIN else code)
+    return code * lsb
+
+
+class Mpu6050:
+    """MPU6050 gyro + accelerometer; `sample(plant)` at the IMU rate.
+
+    `rng` is spawned into four independent streams: gyro noise, gyro bias walk, accel
+    noise and the initial biases. The bias walk uses the simulated time between samples.
+    """
+
+    def __init__(self, params: SensorParams, rng: np.random.Generator) -> None:
+        self.params = params
+        g_noise, g_walk, a_noise, init = rng.spawn(4)
+        on = params.noise_enabled
+        bw = params.imu_rate / 2.0  # [Hz] noise bandwidth
+        self.gyro_std = params.gyro_noise_density * math.sqrt(bw) if on else 0.0  # [rad/s]
+        self.accel_std = params.accel_noise_density * math.sqrt(bw) if on else 0.0  # [m/s^2]
+        self._walk = params.gyro_bias_walk if on else 0.0  # [rad/s/sqrt(s)]
+        self._gn = _Normals(g_noise)
+        self._gw = _Normals(g_walk)
+        self._an = _Normals(a_noise)
+        b = init.standard_normal(6)
+        gb = params.gyro_bias_std if on else 0.0
+        ab = params.accel_bias_std if on else 0.0
+        self._gyro_bias = [gb * float(b[0]), gb * float(b[1]), gb * float(b[2])]  # [rad/s]
+        self.accel_bias = (ab * float(b[3]), ab * float(b[4]), ab * float(b[5]))  # [m/s^2]
+        self.gyro_lsb = _RAD_PER_DEG / params.gyro_sensitivity  # [rad/s per LSB]
+        self.accel_lsb = STANDARD_GRAVITY / params.accel_sensitivity  # [m/s^2 per LSB]
+        self._t_last: float | None = None
+
+    @property
+    def gyro_bias(self) -> tuple[float, float, float]:
+        """Current true gyro bias [rad/s] (x, y, z)."""
+        b = self._gyro_bias
+        return (b[0], b[1], b[2])
+
+    def sample(self, plant: _PlantLike) -> tuple[np.ndarray, np.ndarray]:
+        """(gyro (3,) [rad/s], accel (3,) [m/s^2]) in the body frame, quantised."""
+        t = plant.t
+        b = self._gyro_bias
+        if self._t_last is not None and t > self._t_last and self._walk > 0.0:
+            sw = self._walk * math.sqrt(t - self._t_last)
+            gw = self._gw
+            b[0] += sw * gw.next()
+            b[1] += sw * gw.next()
+            b[2] += sw * gw.next()
+        self._t_last = t
+        w = plant.angular_velocity_body()
+        f = plant.accel_body(self.params.imu_height)
+        gs, as_ = self.gyro_std, self.accel_std
+        gn, an = self._gn, self._an
+        glsb, alsb = self.gyro_lsb, self.accel_lsb
+        ab = self.accel_bias
+        gyro = np.array([_quantise16(w[i] + b[i] + gs * gn.next(), glsb) for i in range(3)])
+        accel = np.array([_quantise16(f[i] + ab[i] + as_ * an.next(), alsb) for i in range(3)])
+        return gyro, accel
+
+
+class QuadratureEncoder:
+    """Quadrature encoder: integer counts of an angle, `counts_per_rev` per revolution."""
+
+    def __init__(self, counts_per_rev: int = 1768) -> None:
+        if counts_per_rev < 1:
+            raise ValueError(f"counts_per_rev must be >= 1, got {counts_per_rev}")
+        self.counts_per_rev = int(counts_per_rev)
+        self._scale = counts_per_rev / (2.0 * math.pi)  # [counts/rad]
+
+    def counts(self, angle: float) -> int:
+        """floor(angle·counts_per_rev/2π) for `angle` [rad]."""
+        return math.floor(angle * self._scale)
+
+    def angle(self, counts: int) -> float:
+        """Angle [rad] of a count (its lower edge)."""
+        return counts / self._scale
+
+
+class Ina219:
+    """INA219 current sensor: noise, clip to ±range, quantise to the LSB [A]."""
+
+    def __init__(self, params: SensorParams, rng: np.random.Generator) -> None:
+        self.lsb = params.current_lsb  # [A]
+        self.range = params.current_range  # [A]
+        self.std = params.current_noise_std if params.noise_enabled else 0.0  # [A]
+        self._n = _Normals(rng)
+
+    def sample(self, i: float) -> float:
+        """Measured current [A] for the true current `i` [A]."""
+        v = i + self.std * self._n.next()
+        rng = self.range
+        v = rng if v > rng else (-rng if v < -rng else v)
+        lsb = self.lsb
+        return round(v / lsb) * lsb
+
+
+class SensorSuite:
+    """All sensors of the robot, one Generator per noise source from one seed.
+
+    Streams: SeedSequence(seed).spawn(3) -> [IMU (spawned again into 4), INA219 left,
+    INA219 right]. `SensorSuite(TwiprParams)` takes sensors and seed from it.
+    """
+
+    def __init__(self, params: SensorParams | TwiprParams, seed: int | None = None) -> None:
+        if isinstance(params, TwiprParams):
+            seed = params.seed if seed is None else seed
+            params = params.sensors
+        if not isinstance(params, SensorParams):
+            raise TypeError(f"expected SensorParams or TwiprParams, got {type(params).__name__}")
+        seed = 0 if seed is None else int(seed)
+        if seed < 0:
+            raise ValueError(f"seed must be >= 0, got {seed}")
+        self.params = params
+        self.seed = seed
+        imu_ss, left_ss, right_ss = np.random.SeedSequence(seed).spawn(3)
+        self.mpu = Mpu6050(params, np.random.Generator(np.random.PCG64(imu_ss)))
+        self.ina_left = Ina219(params, np.random.Generator(np.random.PCG64(left_ss)))
+        self.ina_right = Ina219(params, np.random.Generator(np.random.PCG64(right_ss)))
+        self.encoder = QuadratureEncoder(params.encoder_counts_per_rev)
+
+    def imu(self, plant: _PlantLike) -> tuple[np.ndarray, np.ndarray]:
+        """MPU6050 sample: (gyro (3,) [rad/s], accel (3,) [m/s^2]), body frame."""
+        return self.mpu.sample(plant)
+
+    def encoders(self, plant: _PlantLike) -> tuple[int, int]:
+        """(count_L, count_R): integer encoder counts of the wheel angles rel. to the body."""
+        phi_L, phi_R = plant.wheel_angles()
+        enc = self.encoder
+        return enc.counts(phi_L), enc.counts(phi_R)
+
+    def currents(self, plant: _PlantLike) -> tuple[float, float]:
+        """(i_L, i_R) [A] as the two INA219 measure them (called every 0.25 ms)."""
+        i_L, i_R = plant.true_currents()
+        return self.ina_left.sample(i_L), self.ina_right.sample(i_R)
