@@ -54,8 +54,8 @@ def main() -> None:
     it = iter(ts * 1000)
     print(f"sample(t)                {_best(lambda: gen.sample(next(it)), 1600) * 1e6:8.2f} µs")
     smp = gen.sample(1.0)
-    print(f"lqr_state                "
-          f"{_best(lambda: lqr_state(0.1, 0.0, 0.0, 0.2, 0.01, 0.0, 0.0, smp), 20000) * 1e6:8.2f} µs")
+    t_state = _best(lambda: lqr_state(0.1, 0.0, 0.0, 0.2, 0.01, 0.0, 0.0, smp), 20000)
+    print(f"lqr_state                {t_state * 1e6:8.2f} µs")
     q = (0.1, 0.01, 0.0, 0.2, 0.0, 0.0)
     print(f"LqrController.step       "
           f"{_best(lambda: lqr.step(q, smp.q_ref, smp.u_ff), 20000) * 1e6:8.2f} µs")

@@ -98,7 +98,7 @@ def test_plain_rk4_misses_the_electrical_pole_lawson_does_not() -> None:
         exact = 6.0 / p.robot.R * (1 - math.exp(-0.25e-3 / p.robot.T))
         err = abs(plant.true_currents()[0] - exact) / exact
         if tol is None:
-            assert err > 0.05
+            assert err > 0.2  # 25 % short after one step
         else:
             assert err < tol
 

@@ -78,9 +78,12 @@ SOURCE_TOPICS = (topics.CLOCK, topics.MOTOR_CURRENTS, topics.JOINT_STATES, topic
                  topics.ODOM, topics.GOAL_POSE)
 
 
-def publish_traffic(node: Node) -> dict[str, list[tuple[int, bytes]]]:
+def make_pubs(node: Node) -> dict[str, Any]:
+    return {s.name: node.create_publisher(s.msg_class, s.name, s.qos()) for s in SOURCE_TOPICS}
+
+
+def publish_traffic(pubs: dict[str, Any]) -> dict[str, list[tuple[int, bytes]]]:
     """Plant-like traffic for STEPS steps; returns (stamp, serialized bytes) per topic."""
-    pubs = {s.name: node.create_publisher(s.msg_class, s.name, s.qos()) for s in SOURCE_TOPICS}
     sent: dict[str, list[tuple[int, bytes]]] = {s.name: [] for s in SOURCE_TOPICS}
 
     def put(name: str, t: int, msg: Any) -> None:
@@ -130,13 +133,18 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict, dict
                            context=c, expected_topics=expected)
         listener, names = ready_listener(c)
         source = Node("test_source", context=c)
+        pubs = make_pubs(source)
         spin = Spinner(c, rec, listener)
         try:
-            sent = publish_traffic(source)
+            # the recorder announces itself only once every source publisher matched
             wait_until(lambda: "twipr_recorder" in names, what="recorder ready")
-            # the recorder announced itself only once every source publisher matched
-            wait_until(lambda: sum(rec.received.values()) >= sum(map(len, sent.values())),
-                       what="all messages received")
+            sent = publish_traffic(pubs)
+            try:
+                wait_until(lambda: sum(rec.received.values()) > sum(map(len, sent.values())),
+                           what="all messages received")
+            except AssertionError:
+                raise AssertionError(f"{rec.received} vs {({k: len(v) for k, v in sent.items()})}"
+                                     ) from None
         finally:
             spin.stop()
         counts = {"received": rec.received, "written": rec.written}
@@ -168,6 +176,9 @@ def test_recorder_loses_nothing_and_keeps_bytes_and_times(recorded: tuple) -> No
     for name, items in sent.items():
         if name == topics.GOAL_POSE.name:
             continue
+        if got[name] != items:
+            bad = next(i for i, (a, b) in enumerate(zip(got[name], items)) if a != b)
+            print("DBG", name, bad, got[name][bad], items[bad], len(got[name]))
         assert got[name] == items, name  # same bytes, log time = header stamp, in order
     assert len(got[topics.MOTOR_CURRENTS.name]) == STEPS
     # unstamped goal (stamp 0): logged at the recorder's last /clock, about t = 0.25 s

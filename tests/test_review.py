@@ -351,3 +351,61 @@ def test_bad_input_exit_2_one_line(kind: str, bags: dict[str, Path], tmp_path: P
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("twipr-review: error:"), res.stderr
     assert "Traceback" not in res.stderr
+
+
+# -- a real closed-loop run (ROS-free runner) recorded as the graph would publish it ------
+
+
+def test_review_of_runner_run_matches_live_metrics(tmp_path: Path) -> None:
+    """The runner's run written as the graph publishes it (ground truth at 400 Hz, 4 kHz
+    currents and voltages, setpoints stamped at their LQR tick, goal + /plan at t=0):
+    review reports the metrics `twipr-simulate` computes, and its latency-model tracking
+    error equals the one from the setpoints the PIs actually used."""
+    from twipr_bringup.metrics import tracking_rms
+    from twipr_bringup.runner import ClosedLoop
+
+    log = ClosedLoop(seed=3).run(goal=(1.0, 0.0, 0.0), duration=4.5)
+    bag = tmp_path / "runner_bag"
+    with BagWriter(bag) as w:
+        for spec in (tp.GROUND_TRUTH, tp.ODOM, tp.CURRENT_SETPOINTS, tp.GOAL_POSE, tp.PLAN,
+                     tp.MOTOR_CURRENTS, tp.VOLTAGE_LEFT, tp.VOLTAGE_RIGHT):
+            w.add_topic(spec.name, spec.type, [spec.qos()])
+        w.write(tp.GOAL_POSE.name, serialize_message(convert.goal_pose(*log.goal)), 0)
+        path = Path_()
+        path.poses = [convert.goal_pose(*log.goal, stamp_ns=0)]
+        w.write(tp.PLAN.name, serialize_message(path), 0)
+        fast_ns = [round(t * 1e9) for t in log.t_fast]
+        for j, t in enumerate(log.t):
+            ns = round(t * 1e9)
+            s, e = log.state[j], log.estimate[j]
+            w.write(tp.GROUND_TRUTH.name, serialize_message(convert.odometry(
+                ns, s[8], s[9], s[2], s[1], s[3], s[4], s[5])), ns)
+            w.write(tp.ODOM.name, serialize_message(convert.odometry(ns, *e)), ns)
+            w.write(tp.CURRENT_SETPOINTS.name, serialize_message(convert.joint_state(
+                ns, WHEELS, effort=log.setpoints[j])), ns)
+            for k in range(j * N_LQR, min((j + 1) * N_LQR, len(fast_ns))):
+                w.write(tp.MOTOR_CURRENTS.name, serialize_message(convert.joint_state(
+                    fast_ns[k], WHEELS, effort=log.current_meas[k])), fast_ns[k])
+                for side, spec in ((0, tp.VOLTAGE_LEFT), (1, tp.VOLTAGE_RIGHT)):
+                    w.write(spec.name, serialize_message(convert.joint_state(
+                        fast_ns[k], [WHEELS[side]], effort=[log.voltage[k, side]])),
+                        fast_ns[k])
+        w.close({"pi_design": "robust"})
+    r = review.review_bag(bag)
+    live = log.metrics()
+    print("\nrunner run reviewed:", {k: r.metrics[k] for k in review.SIMULATE_KEYS})
+    for k in review.SIMULATE_KEYS:
+        if isinstance(live[k], float):
+            assert r.metrics[k] == pytest.approx(live[k], rel=1e-9, abs=1e-12), k
+        else:
+            assert r.metrics[k] == live[k], k
+    assert r.metrics["reach_time_s"] is not None and r.metrics["reach_time_s"] <= 4.0
+    # setpoints the PIs used (runner) vs the latency model applied to the stamps (review);
+    # the runner's first sample has a setpoint (0) before any LQR tick: skip it
+    for side, col in (("left", 0), ("right", 1)):
+        expect = tracking_rms(log.current_ref[1:, col], log.current_meas[1:, col])
+        assert r.current_loop[side]["tracking_rms_a"] == pytest.approx(expect, rel=1e-12)
+    print("current loop:", {s: {k: r.current_loop[s].get(k) for k in (
+        "tracking_rms_a", "tracking_max_a", "steps", "voltage_saturation",
+        "setpoint_saturation")} for s in ("left", "right")})
+    assert r.estimation is not None and r.estimation["pitch_rms_error_deg"] < 0.5

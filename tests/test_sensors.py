@@ -52,7 +52,8 @@ def test_gyro_bias_starts_random_and_drifts_as_a_random_walk() -> None:
     assert steps.std() == pytest.approx(2e-4 * math.sqrt(2.5e-3), rel=0.05)
     assert np.abs(bias[-1] - bias[0]).max() > 0.0
     # the reading follows the drifting bias (upright at rest: true rate 0)
-    assert np.abs(gyro - bias).std() < 0.005 * math.sqrt(200) * DPS * 1.1
+    assert (gyro - bias).std(axis=0) == pytest.approx([0.005 * math.sqrt(200) * DPS] * 3,
+                                                       rel=0.1)
 
 
 def test_imu_reads_the_motion_of_the_body() -> None:

@@ -5,8 +5,8 @@ with the other nodes, ``RecorderNode(output_dir, topics=None, regex=None, exclud
 
 Log time (what rosbag2 calls the receive time) is simulated time, chosen per message:
 the header stamp when the message has one that is a valid time on the current clock
-(> 0 and at most ``stamp_horizon`` ahead of the last /clock), otherwise the last /clock
-received. /clock itself is logged at its own value. Per topic the log time never goes
+(at most ``stamp_horizon`` ahead of the last /clock; 0 counts as set only on the graph's
+periodic topics), otherwise the last /clock received. /clock itself is logged at its own value. Per topic the log time never goes
 backwards. This keeps the 4 kHz topics exact (the 400 Hz /clock is too coarse for them)
 and makes a replayed-then-re-recorded bag carry the same times. publish_time is the
 header stamp (or the log time). Without sim time the node's system clock replaces /clock.
@@ -90,12 +90,15 @@ def select_topics(
 
 class _Rec:
     __slots__ = ("channel", "is_clock", "last_ns", "name", "received", "record", "spec",
-                 "stamped", "sub", "type", "written")
+                 "stamped", "sub", "type", "written", "zero_ok")
 
     def __init__(self, name: str, type_name: str, record: bool, spec: TopicSpec | None) -> None:
         self.name, self.type, self.record, self.spec = name, type_name, record, spec
         self.stamped = _has_leading_stamp(type_name)
         self.is_clock = name == CLOCK.name
+        # periodic graph topics are stamped with sim time, where 0 is a real instant; on
+        # other topics a zero stamp means "not set" (e.g. a goal typed by hand)
+        self.zero_ok = spec is not None and spec.rate_hz is not None
         self.channel: int | None = None
         self.last_ns = 0
         self.received = 0
@@ -131,8 +134,10 @@ class RecorderNode(Node):
         stamp_horizon: float = 1.0,  # [s] how far ahead of /clock a stamp may be
         discovery_period: float = 0.5,  # [s] wall
         overwrite: bool = False,
+        queue_depth: int = 20000,
         cli_args: list[str] | None = None,
     ) -> None:
+        self._queue_depth = max(int(queue_depth), RELIABLE_DEPTH)
         super().__init__(
             node_name, context=context, cli_args=cli_args,
             parameter_overrides=[Parameter("use_sim_time", value=bool(use_sim_time))],
@@ -203,7 +208,7 @@ class RecorderNode(Node):
         if qos is None:
             base = spec.qos() if spec is not None else QoSProfile(depth=RELIABLE_DEPTH)
             qos = QoSProfile(history=HistoryPolicy.KEEP_LAST,
-                             depth=max(base.depth, RELIABLE_DEPTH),
+                             depth=max(base.depth, self._queue_depth),
                              reliability=base.reliability, durability=base.durability)
         rec = _Rec(name, normalize_type(type_name), record, spec)
         queue_append = self._queue.append
@@ -236,7 +241,7 @@ class RecorderNode(Node):
             latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
                           for i in infos)
             qos = QoSProfile(
-                history=HistoryPolicy.KEEP_LAST, depth=RELIABLE_DEPTH,
+                history=HistoryPolicy.KEEP_LAST, depth=self._queue_depth,
                 reliability=ReliabilityPolicy.RELIABLE if reliable
                 else ReliabilityPolicy.BEST_EFFORT,
                 durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
@@ -277,7 +282,8 @@ class RecorderNode(Node):
                 self._clock_ns = stamp
                 self._seen_clock = True
         now = self._clock_ns if (self._sim or self._seen_clock) else time.time_ns()
-        log = stamp if 0 < stamp <= now + self._horizon_ns else now
+        valid = (0 < stamp or (stamp == 0 and rec.zero_ok)) and stamp <= now + self._horizon_ns
+        log = stamp if valid else now
         if log < rec.last_ns:
             log = rec.last_ns
         rec.last_ns = log
@@ -286,7 +292,7 @@ class RecorderNode(Node):
         if rec.channel is None:
             offered = self._offered.get(rec.name) or ([rec.spec.qos()] if rec.spec else [])
             rec.channel = self.writer.add_topic(rec.name, rec.type, offered)
-        self.writer.write(rec.channel, data, log, stamp if stamp > 0 else log)
+        self.writer.write(rec.channel, data, log, stamp if valid else log)
         rec.written += 1
 
     def _write_inline(self, rec: _Rec, data: bytes) -> None:

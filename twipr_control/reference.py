@@ -77,7 +77,7 @@ class ReferenceParams:
     """The `reference` section of the parameter file (SI units)."""
 
     max_pitch: float = math.radians(2.5)  # |θ_ref| bound (3° limit minus margin)  # [rad]
-    ramp_time: float = 0.1  # smoothstep time of every acceleration ramp  # [s]
+    ramp_time: float = 0.2  # smoothstep time of every acceleration ramp  # [s]
     max_speed: float = 1.0  # cruise speed cap  # [m/s]
     max_yaw_rate: float = 2.0  # [rad/s]
     max_yaw_accel: float = 4.0  # [rad/s²]

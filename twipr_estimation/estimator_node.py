@@ -43,6 +43,10 @@ ESTIMATION_INFO: dict[str, ParamInfo] = {
     "estimation.p0_bias": ParamInfo("prior bias variance [(rad/s)^2]", 0.0, 10.0),
     "estimation.speed_tau": ParamInfo("low-pass time constant on encoder speeds [s] "
                                       "(0 = raw difference)", 0.0, 10.0),
+    "estimation.accel_comp_hz": ParamInfo("encoder-acceleration bandwidth correcting the "
+                                          "accelerometer tilt [Hz] (0 = off)", 0.0, 100.0),
+    "estimation.init_from_accel": ParamInfo("start the filter at the first accelerometer "
+                                            "angle"),
 }
 
 ODOM_FIELDS = (
@@ -76,9 +80,11 @@ class EstimatorNode(Node):
         p = params_from_mapping(values)
         self.counts_per_rev = p.sensors.encoder_counts_per_rev
         self._count_scale = self.counts_per_rev / (2.0 * math.pi)  # [counts/rad]
+        # built exactly as twipr_bringup.runner builds it
         self.estimator = StateEstimator(p.robot.r, p.robot.d, self.counts_per_rev,
                                         LQR_PERIOD,
-                                        EstimationParams.from_mapping(values["estimation"]))
+                                        EstimationParams.from_mapping(values["estimation"]),
+                                        p.robot.g, p.sensors.imu_height)
         self._odom_t = CdrTemplate(convert.odometry(0, 0, 0, 0, 0, 0, 0, 0), ODOM_FIELDS)
         self._imu_t = CdrTemplate(convert.imu(0, (0, 0, 0), (0, 0, 0), pitch=0.0), IMU_FIELDS)
         self._enc = JointStateReader(

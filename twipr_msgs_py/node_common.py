@@ -544,23 +544,60 @@ def make_executor(kind: str | None = None, context: Any = None) -> Any:
 
 
 def spin_nodes(nodes: Sequence[Node], executor: Any, context: Any = None) -> None:
-    """Spin `nodes` on `executor` until the context shuts down (Ctrl-C, SIGTERM, done)."""
+    """Spin `nodes` on `executor` until the context shuts down (Ctrl-C, SIGTERM, done).
+
+    The executor spins in a worker thread while the main thread waits, so SIGINT and
+    SIGTERM are handled at once whatever the executor (the EventsExecutor runs in C++
+    and would not return to Python for a signal); the handler shuts the context down,
+    which wakes and ends the executor.
+    """
+    import signal
+    import threading
+
+    ctx = context if context is not None else rclpy.get_default_context()
     for n in nodes:
         executor.add_node(n)
+    error: list[BaseException] = []
+
+    def work() -> None:
+        try:
+            executor.spin()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        except BaseException as exc:  # re-raised in the main thread
+            error.append(exc)
+
+    def stop(signum: int, frame: Any) -> None:
+        ctx.try_shutdown()
+
+    in_main = threading.current_thread() is threading.main_thread()
+    old = {}
+    if in_main:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, stop)
+    worker = threading.Thread(target=work, name="twipr-executor", daemon=True)
+    worker.start()
     try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        while worker.is_alive():
+            worker.join(0.1)
+            if not ctx.ok() and worker.is_alive():
+                executor.wake() if hasattr(executor, "wake") else None
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    if error:
+        raise error[0]
 
 
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
     """Jazzy main(): init, build the node, spin, clean up. Exit code 0 on Ctrl-C/SIGTERM."""
-    rclpy.init(args=args)
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
         node = factory()
-        executor = make_executor()
-        spin_nodes([node], executor)
+        spin_nodes([node], make_executor())
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -300,6 +300,10 @@ class TwiprParams:
     seed: int = 0
 
     def __post_init__(self) -> None:
+        for key, cls in _SECTIONS.items():
+            if not isinstance(getattr(self, key), cls):
+                raise ParameterError(
+                    f"{key} must be a {cls.__name__}, got {type(getattr(self, key)).__name__}")
         object.__setattr__(self, "seed", _check("", _SEED_FIELD, self.seed))
 
     def as_flat_dict(self) -> dict[str, Any]:
@@ -373,7 +377,3 @@ def load_params(path: str | Path | None = None) -> TwiprParams:
     """
     return params_from_mapping(read_params_file(path))
 
-
-def defaults_of(cls: type[_Section]) -> dict[str, Any]:
-    """Default values of one section's fields, by YAML name."""
-    return {f.name: f.default for f in fields(cls) if f.default is not MISSING}

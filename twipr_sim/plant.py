@@ -253,6 +253,10 @@ class TwiprPlant:
         """Number of steps taken since reset."""
         return self._k
 
+    def is_fallen(self, limit: float = math.pi / 2) -> bool:
+        """True once |θ| exceeds `limit` [rad]: the model has no floor contact for the body."""
+        return abs(self._s[1]) > limit
+
     def true_currents(self) -> tuple[float, float]:
         """True armature currents (i_L, i_R) [A]."""
         return self._s[6], self._s[7]

@@ -74,7 +74,7 @@
       current_limit: 1.5          # current setpoint clip per motor [A]
     reference:
       max_pitch: 0.043633         # |pitch reference| bound [rad] (2.5°: 3° minus margin)
-      ramp_time: 0.1              # smoothstep time of each acceleration ramp [s]
+      ramp_time: 0.2              # smoothstep time of each acceleration ramp [s]
       max_speed: 1.0              # cruise speed cap [m/s]
       max_yaw_rate: 2.0           # [rad/s]
       max_yaw_accel: 4.0          # [rad/s^2]

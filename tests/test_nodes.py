@@ -1,0 +1,330 @@
+"""The ROS 2 nodes on a private rclpy Context with real topics (Fast DDS, loopback).
+
+Each node gets the messages the latency model names and must publish what its core
+computes; the composed graph in lockstep must reproduce the ROS-free runner exactly.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from rclpy.context import Context  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+
+from twipr_msgs_py import convert  # noqa: E402
+from twipr_msgs_py.node_common import (  # noqa: E402
+    PERIOD_NS,
+    CdrTemplate,
+    JointStateReader,
+    make_executor,
+)
+from twipr_msgs_py.params_file import DEFAULT_PARAMS_FILE  # noqa: E402
+from twipr_msgs_py.topics import (  # noqa: E402
+    CURRENT_SETPOINTS,
+    GOAL_POSE,
+    GROUND_TRUTH,
+    IMU_RAW,
+    JOINT_STATES,
+    MOTOR_CURRENTS,
+    ODOM,
+    PLAN,
+    READY,
+    VOLTAGE_LEFT,
+    VOLTAGE_RIGHT,
+)
+
+pytestmark = pytest.mark.ros
+DOMAIN = int(os.environ.get("ROS_DOMAIN_ID", "45"))
+FILE_ARGS = ["--ros-args", "--params-file", str(DEFAULT_PARAMS_FILE)]
+
+
+@pytest.fixture
+def ctx() -> Iterator[Context]:
+    c = Context()
+    rclpy.init(context=c, domain_id=DOMAIN)
+    yield c
+    c.try_shutdown()
+
+
+class Harness:
+    """A test node plus an executor on the private context; records what it hears."""
+
+    def __init__(self, ctx: Context, nodes: list[Node]) -> None:
+        self.ctx = ctx
+        self.node = Node("twipr_test", context=ctx)
+        self.ex = make_executor("events", context=ctx)
+        for n in [*nodes, self.node]:
+            self.ex.add_node(n)
+        self.got: dict[str, list[Any]] = {}
+
+    def pub(self, spec: Any) -> Any:
+        return self.node.create_publisher(spec.msg_class, spec.name, spec.qos())
+
+    def listen(self, spec: Any) -> list[Any]:
+        out: list[Any] = self.got.setdefault(spec.name, [])
+        self.node.create_subscription(spec.msg_class, spec.name, out.append, spec.qos())
+        return out
+
+    def spin_until(self, cond: Callable[[], bool], timeout: float = 10.0) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if cond():
+                return True
+            self.ex.spin_once(timeout_sec=0.01)
+        return cond()
+
+    def spin_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=0.01)
+
+
+def test_cdr_template_is_the_standard_encoding() -> None:
+    m = convert.joint_state(0, convert.WHEEL_JOINTS, effort=[0.0, 0.0])
+    t = CdrTemplate(m, ["effort[0]", "effort[1]"])
+    data = t.pack(3_000_250_000, 0.125, -1.5e-7)
+    ref = convert.joint_state(3_000_250_000, convert.WHEEL_JOINTS, effort=[0.125, -1.5e-7])
+    back = deserialize_message(data, type(m))
+    assert back.header.stamp.sec == 3 and back.header.stamp.nanosec == 250_000
+    assert list(back.effort) == [0.125, -1.5e-7] and list(back.name) == convert.WHEEL_JOINTS
+    assert len(data) == len(serialize_message(ref))
+    r = JointStateReader(m)
+    assert r.read(data) == (3_000_250_000, (0.125, -1.5e-7))
+    # another joint order (any ROS tool) falls back to name matching
+    other = convert.joint_state(7, list(reversed(convert.WHEEL_JOINTS)), effort=[1.0, 2.0])
+    assert r.read(serialize_message(other)) == (7, (2.0, 1.0))
+
+
+def test_pi_node_waits_for_the_setpoint_the_model_names(ctx: Context) -> None:
+    from twipr_control.current_pi import CurrentPiConfig, make_current_pi
+    from twipr_control.current_pi_node import CurrentPiNode
+    from twipr_msgs_py.params_file import read_params_file
+    from twipr_sim.params import load_params
+
+    node = CurrentPiNode("twipr_current_pi_right", context=ctx,
+                         cli_args=[*FILE_ARGS, "-p", "side:=right", "-p", "design:=robust"])
+    h = Harness(ctx, [node])
+    cur, sp = h.pub(MOTOR_CURRENTS), h.pub(CURRENT_SETPOINTS)
+    volts = h.listen(VOLTAGE_RIGHT)
+    assert h.spin_until(lambda: node.ready_gate.ready)
+    robot = load_params().robot
+    cfg = CurrentPiConfig.from_mapping(read_params_file()["current_pi"])
+    core = make_current_pi("robust", robot.k, robot.T, 0.25e-3, robot.supply_voltage,
+                           settling_time=cfg.settling_time, band=cfg.band)
+    meas = [0.0, 0.01, 0.05, 0.08]  # right-motor samples of steps 0..3 [A]
+    expect = [core.step(0.0, meas[0])] + [core.step(0.3, m) for m in meas[1:]]
+    # step 0 needs no setpoint; step 1 needs the one stamped t_0
+    cur.publish(convert.joint_state(0, convert.WHEEL_JOINTS, effort=[9.0, meas[0]]))
+    assert h.spin_until(lambda: len(volts) == 1)
+    cur.publish(convert.joint_state(PERIOD_NS, convert.WHEEL_JOINTS, effort=[9.0, meas[1]]))
+    h.spin_for(0.2)
+    assert len(volts) == 1  # waits: the setpoint of t_0 has not arrived
+    sp.publish(convert.joint_state(0, convert.WHEEL_JOINTS, effort=[-5.0, 0.3]))
+    assert h.spin_until(lambda: len(volts) == 2)
+    for k in (2, 3):
+        cur.publish(convert.joint_state(k * PERIOD_NS, convert.WHEEL_JOINTS,
+                                        effort=[9.0, meas[k]]))
+        assert h.spin_until(lambda k=k: len(volts) == k + 1)
+    got = [v.effort[0] for v in volts]
+    assert got == expect  # bit-identical to the core
+    assert [convert.stamp_to_ns(v.header.stamp) for v in volts] == [0, 250_000, 500_000,
+                                                                      750_000]
+    assert expect[1] > 0.0  # a positive error gives a positive voltage
+    node.destroy_node()
+
+
+def test_estimator_node_publishes_the_core_estimate(ctx: Context) -> None:
+    from twipr_estimation.estimator_node import EstimatorNode
+    from twipr_estimation.odometry import EstimationParams, StateEstimator
+    from twipr_msgs_py.params_file import read_params_file
+    from twipr_sim.params import load_params
+
+    node = EstimatorNode(context=ctx, cli_args=FILE_ARGS)
+    h = Harness(ctx, [node])
+    imu, enc = h.pub(IMU_RAW), h.pub(JOINT_STATES)
+    odom = h.listen(ODOM)
+    assert h.spin_until(lambda: node.ready_gate.ready)
+    p = load_params()
+    core = StateEstimator(p.robot.r, p.robot.d, 1768, 2.5e-3,
+                          EstimationParams.from_mapping(read_params_file()["estimation"]),
+                          p.robot.g, p.sensors.imu_height)
+    rpc = 2 * math.pi / 1768
+    samples = [((0.0, 0.01, 0.0), (-0.2, 0.0, 9.8), 0, 0),
+               ((0.0, -0.05, 0.02), (-0.3, 0.01, 9.79), 3, 5)]
+    for k, (gyro, accel, cl, cr) in enumerate(samples):
+        stamp = k * 10 * PERIOD_NS
+        enc.publish(convert.joint_state(stamp, convert.WHEEL_JOINTS,
+                                        position=[cl * rpc, cr * rpc], velocity=[0.0, 0.0]))
+        imu.publish(convert.imu(stamp, gyro, accel))
+        assert h.spin_until(lambda k=k: len(odom) == k + 1)
+        e = core.update(gyro, accel, cl, cr)
+        X, Y, yaw, pitch, xd, pr, yr = convert.odometry_values(odom[-1])
+        assert (X, Y, xd, pr, yr) == (e.X, e.Y, e.x_dot, e.pitch_rate, e.yaw_rate)
+        assert yaw == pytest.approx(e.yaw, abs=1e-15) and pitch == pytest.approx(e.pitch,
+                                                                                  abs=1e-15)
+        assert convert.stamp_to_ns(odom[-1].header.stamp) == stamp
+        assert odom[-1].header.frame_id == "odom" and odom[-1].child_frame_id == "base_link"
+    assert odom[-1].pose.pose.position.y != 0.0 or samples[1][2] == samples[1][3]
+    assert abs(convert.odometry_values(odom[-1])[2]) > 0.0  # 3 vs 5 counts: a yaw
+    node.destroy_node()
+
+
+def test_lqr_node_answers_a_goal_with_plan_and_setpoints(ctx: Context) -> None:
+    from twipr_control.lqr import LqrController, load_lqr_params
+    from twipr_control.lqr_node import LqrNode
+    from twipr_control.reference import ReferenceGenerator, load_reference_params, lqr_state
+    from twipr_msgs_py.params_file import read_params_file
+    from twipr_sim.params import load_params
+    from twipr_sim.plant import linearize
+
+    node = LqrNode(context=ctx, cli_args=FILE_ARGS)
+    h = Harness(ctx, [node])
+    odom, goal = h.pub(ODOM), h.pub(GOAL_POSE)
+    sps, plans = h.listen(CURRENT_SETPOINTS), h.listen(PLAN)
+    assert h.spin_until(lambda: node.ready_gate.ready and goal.get_subscription_count() > 0)
+    cfg = read_params_file()
+    A, B = linearize(load_params().robot)
+    lp = load_lqr_params(cfg["lqr"])
+    ctrl = LqrController(lp.design(A, B).K, lp.current_limit)
+    ref = ReferenceGenerator(A, B, params=load_reference_params(cfg["reference"]))
+    goal.publish(convert.goal_pose(1.0, 0.0, 0.0))
+    assert h.spin_until(lambda: len(plans) == 1)  # provisional plan: accepted before t=0
+    est = [(0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0), (0.001, 0.0, 0.0, 0.012, 0.02, 0.1, 0.0)]
+    for j, e in enumerate(est):
+        odom.publish(convert.odometry(j * 10 * PERIOD_NS, *e))
+        assert h.spin_until(lambda j=j: len(sps) == j + 1)
+        t = j * 10 * 0.25e-3
+        if j == 0:
+            ref.plan(t, (e[0], e[1], e[2]), (1.0, 0.0, 0.0))
+        X, Y, yaw, pitch, xd, pr, yr = convert.odometry_values(convert.odometry(0, *e))
+        s = ref.sample(t)
+        expect = ctrl.step(lqr_state(X, Y, yaw, xd, pitch, pr, yr, s), s.q_ref, s.u_ff)
+        assert tuple(sps[-1].effort) == expect
+    assert len(plans) == 2  # the real plan, from the estimate of the first tick
+    path = plans[-1]
+    assert path.header.frame_id == "odom" and len(path.poses) > 10
+    assert path.poses[-1].pose.position.x == pytest.approx(1.0, abs=1e-6)
+    i_l, i_r = sps[0].effort  # straight move: equal currents (to rounding), forward
+    assert i_l == pytest.approx(i_r, rel=1e-12) and i_l > 0.0
+    node.destroy_node()
+
+
+def test_plant_node_lockstep_steps_only_on_both_voltages(ctx: Context) -> None:
+    from twipr_sim.plant_node import PlantNode
+
+    node = PlantNode(context=ctx, cli_args=[*FILE_ARGS, "-p",
+                                            "expected_nodes:=[twipr_test]"])
+    h = Harness(ctx, [node])
+    vl, vr = h.pub(VOLTAGE_LEFT), h.pub(VOLTAGE_RIGHT)
+    ready = h.pub(READY)
+    cur, imu, enc, gt = (h.listen(s) for s in (MOTOR_CURRENTS, IMU_RAW, JOINT_STATES,
+                                                 GROUND_TRUTH))
+    assert h.spin_until(lambda: node.ready_gate.ready)
+    h.spin_for(0.1)
+    assert not node.running and cur == []  # waits for twipr_test
+    from std_msgs.msg import String
+
+    ready.publish(String(data="twipr_test"))
+    assert h.spin_until(lambda: len(cur) == 1)
+    n_steps = 25
+    for k in range(n_steps):
+        stamp = k * PERIOD_NS
+        vl.publish(convert.joint_state(stamp, ["left_wheel_joint"], effort=[1.0]))
+        h.spin_for(0.02 if k == 0 else 0.0)
+        if k == 0:
+            assert len(cur) == 1 and node.k == 0  # one voltage is not enough
+        vr.publish(convert.joint_state(stamp, ["right_wheel_joint"], effort=[1.0]))
+        assert h.spin_until(lambda k=k: len(cur) == k + 2)
+    assert node.k == n_steps
+    stamps = [convert.stamp_to_ns(m.header.stamp) for m in cur]
+    assert stamps == [k * PERIOD_NS for k in range(n_steps + 1)]
+    assert h.spin_until(lambda: len(imu) == 3 and len(gt) == 3)
+    assert [convert.stamp_to_ns(m.header.stamp) for m in imu] == [0, 2_500_000, 5_000_000]
+    assert len(enc) == 3
+    # the same core run by hand: the published samples are bit-identical
+    from twipr_sim.params import load_params
+    from twipr_sim.plant import TwiprPlant
+    from twipr_sim.sensors import SensorSuite
+
+    p = load_params()
+    plant, sensors = TwiprPlant(p), SensorSuite(p.sensors, p.seed)
+    expect = []
+    for k in range(n_steps + 1):
+        expect.append(sensors.currents(plant))
+        if k % 10 == 0:
+            sensors.imu(plant)
+            sensors.encoders(plant)
+        plant.step(1.0, 1.0)
+    assert [tuple(m.effort) for m in cur] == expect
+    assert expect[-1][0] > 0.01  # 1 V drives a positive current
+    # encoder angles are whole counts
+    for m in enc:
+        for a in m.position:
+            c = a * 1768 / (2 * math.pi)
+            assert abs(c - round(c)) < 1e-9
+    node.destroy_node()
+
+
+def test_composed_graph_reproduces_the_runner_and_moves_to_the_goal(ctx: Context) -> None:
+    from twipr_bringup.composed import build_nodes
+    from twipr_bringup.runner import ClosedLoop
+
+    duration = 1.0  # [s] of sim time
+    nodes = build_nodes(None, {"twipr_plant": {"duration": duration, "wait_for_goal": True}},
+                        context=ctx)
+    plant = nodes[-1]
+    h = Harness(ctx, nodes)
+    goal = h.pub(GOAL_POSE)
+    gt = h.listen(GROUND_TRUTH)
+    assert h.spin_until(lambda: plant.ready_gate.ready and goal.get_subscription_count() > 0)
+    h.spin_for(0.1)
+    assert not plant.running  # wait_for_goal: time holds at 0
+    goal.publish(convert.goal_pose(1.0, 0.0, 0.0))
+    try:
+        h.spin_until(lambda: plant.finished, timeout=40.0)
+    except Exception:  # the plant shut the context down at `duration`
+        pass
+    assert plant.finished and plant.k == round(duration / 0.25e-3)
+    for n in nodes:
+        n.destroy_node()
+    rec = np.array([(convert.stamp_to_ns(m.header.stamp), m.pose.pose.position.x,
+                     m.pose.pose.position.y, m.twist.twist.linear.x, m.twist.twist.angular.y,
+                     m.twist.twist.angular.z) for m in gt])
+    log = ClosedLoop().run((1.0, 0.0, 0.0), duration)
+    assert len(rec) == len(log.t) == 400
+    assert np.array_equal(rec[:, 0], np.arange(400) * 10 * PERIOD_NS)
+    # same classes, same order, same float64 values through the messages: identical
+    np.testing.assert_array_equal(rec[:, 1:], log.state[:, [8, 9, 3, 4, 5]])
+    X = rec[:, 1]
+    assert X[-1] > 0.05 and rec[-1, 3] > 0.1  # moving towards the 1 m goal
+    pitch = log.state[:, 1]
+    assert np.max(np.abs(pitch)) < math.radians(3.0)  # and balancing within the paper's 3°
+
+
+def test_node_process_exits_cleanly_on_sigterm(tmp_path: Any) -> None:
+    env = dict(os.environ)
+    proc = subprocess.Popen([sys.executable, "-m", "twipr_control.current_pi_node",
+                             *FILE_ARGS, "-p", "side:=left"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        time.sleep(3.0)
+        assert proc.poll() is None, proc.stdout.read().decode() if proc.stdout else ""
+        proc.send_signal(signal.SIGTERM)
+        rc = proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert rc == 0

@@ -1,0 +1,133 @@
+"""The ROS-free closed loop (paper Sec. 5) and the run metrics."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from twipr_bringup.metrics import METRIC_KEYS, MetricsError, run_metrics, saturation_fraction
+from twipr_bringup.runner import ClosedLoop, RunnerError
+
+
+def _fmt(m: dict) -> str:
+    return ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in m.items())
+
+
+# --- metrics on closed-form trajectories ------------------------------------------------
+
+def test_metrics_reach_time_is_last_entry_into_tolerance():
+    t = np.arange(0.0, 5.0, 0.01)
+    X = np.clip(t / 3.0, 0.0, 1.0)  # reaches 1 m at 3 s
+    X[(t > 3.5) & (t < 3.6)] = 0.95  # leaves the 2 cm band once
+    m = run_metrics(t, X, 0 * t, 0 * t, np.radians(2.0) * np.sin(t), (1.0, 0.0, 0.0))
+    assert tuple(m) == METRIC_KEYS
+    assert m["reach_time_s"] == pytest.approx(3.6, abs=1e-9)
+    assert m["final_position_error_m"] == pytest.approx(0.0)
+    assert m["pitch_max_deg"] == pytest.approx(2.0, abs=1e-3)
+    assert m["fallen"] is False
+    # counted from the goal's arrival
+    assert run_metrics(t, X, 0 * t, 0 * t, 0 * t, (1.0, 0.0, 0.0), t_goal=1.0)[
+        "reach_time_s"] == pytest.approx(2.6, abs=1e-9)
+
+
+def test_metrics_yaw_wraps_and_fall():
+    t = np.linspace(0.0, 1.0, 101)
+    yaw = np.linspace(0.0, math.radians(359.5), 101)  # ends 0.5° short of a full turn
+    yaw_wrapped = (yaw + math.pi) % (2 * math.pi) - math.pi
+    m = run_metrics(t, 0 * t, 0 * t, yaw_wrapped, 0 * t, (0.0, 0.0, 0.0))
+    assert m["final_yaw_error_deg"] == pytest.approx(0.5, abs=1e-9)
+    assert m["yaw_max_deg"] == pytest.approx(359.5, abs=1e-9)  # unwrapped
+    assert m["reach_time_s"] == pytest.approx(1.0)
+    pitch = np.where(t > 0.5, math.radians(80.0), 0.0)
+    m = run_metrics(t, 0 * t, 0 * t, 0 * t, pitch, (0.0, 0.0, 0.0))
+    assert m["fallen"] is True and m["reach_time_s"] is None
+
+
+def test_metrics_bad_input():
+    with pytest.raises(MetricsError):
+        run_metrics([], [], [], [], [], (0, 0, 0))
+    with pytest.raises(MetricsError):
+        run_metrics([0, 1], [0], [0, 0], [0, 0], [0, 0], (0, 0, 0))
+    with pytest.raises(MetricsError):
+        run_metrics([0], [0], [0], [0], [0], (math.nan, 0, 0))
+    assert saturation_fraction([11.1, -11.1, 0.0, 5.0], 11.1) == 0.5
+
+
+# --- the closed loop --------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def paper_runs():
+    """The paper's 1 m move with each current-loop design (seed 0)."""
+    return {pi: ClosedLoop(pi=pi, seed=0).run(goal=(1.0, 0.0, 0.0), duration=5.0)
+            for pi in ("robust", "mo", "ga")}
+
+
+def test_paper_sec5_move_headline(paper_runs):
+    log = paper_runs["robust"]
+    m = log.metrics()
+    est_err = np.degrees(np.sqrt(np.mean((log.estimate[:, 3] - log.state[:, 1]) ** 2)))
+    print(f"\nSec. 5 move, robust PI: {_fmt(m)}; pitch-estimate RMS error {est_err:.3f} deg")
+    assert m["fallen"] is False
+    assert m["reach_time_s"] is not None and m["reach_time_s"] <= 4.0
+    assert m["final_position_error_m"] <= 0.02
+    assert max(-m["pitch_min_deg"], m["pitch_max_deg"]) <= 3.0
+    assert max(-m["yaw_min_deg"], m["yaw_max_deg"]) <= 0.3
+    assert m["pitch_max_deg"] > 1.5  # it really moved with the shaped reference
+    assert est_err < 0.5
+
+
+def test_three_pi_designs_balance_and_move(paper_runs):
+    for pi, log in paper_runs.items():
+        m = log.metrics()
+        track = float(np.sqrt(np.mean((log.current_ref - log.current_true) ** 2)))
+        print(f"\n{pi}: {_fmt(m)}; current tracking RMS {track * 1e3:.1f} mA")
+        assert m["fallen"] is False
+        assert m["reach_time_s"] is not None and m["reach_time_s"] <= 4.0
+        assert max(-m["pitch_min_deg"], m["pitch_max_deg"]) <= 3.5
+        assert track < 0.15
+
+
+def test_log_shapes_and_latency(paper_runs):
+    log = paper_runs["robust"]
+    n = log.t.size
+    assert n == 2000 and log.t_fast.size == 20000
+    assert log.state.shape == (n, 10) and log.estimate.shape == (n, 7)
+    assert log.reference.shape == (n, 6) and log.setpoints.shape == (n, 2)
+    assert log.current_meas.shape == (20000, 2) and log.voltage.shape == (20000, 2)
+    # the setpoint computed at t_k acts from step k+1 (one current-loop sample later)
+    fast = log.current_ref
+    assert np.array_equal(fast[1::10][: n], log.setpoints)
+    assert np.array_equal(fast[0], [0.0, 0.0])
+    assert np.array_equal(fast[10], log.setpoints[0])  # held for steps 1 … 10
+
+
+def test_deterministic_for_a_seed():
+    a = ClosedLoop(seed=7).run(duration=0.5)
+    b = ClosedLoop(seed=7).run(duration=0.5)
+    c = ClosedLoop(seed=8).run(duration=0.5)
+    assert np.array_equal(a.state, b.state) and np.array_equal(a.voltage, b.voltage)
+    assert not np.array_equal(a.state, c.state)
+
+
+def test_turn_goal():
+    log = ClosedLoop(seed=0).run(goal=(0.5, 0.5, math.radians(90.0)), duration=7.0)
+    m = log.metrics()
+    print(f"\nturn goal (0.5, 0.5, 90 deg): {_fmt(m)}")
+    assert m["fallen"] is False
+    assert m["final_position_error_m"] <= 0.03
+    assert m["final_yaw_error_deg"] <= 2.0
+    assert m["reach_time_s"] is not None
+
+
+@pytest.mark.parametrize("kw", [{"goal": (math.nan, 0.0, 0.0)}, {"duration": -1.0},
+                                {"goal": (1.0, 0.0)}])
+def test_bad_run_input(kw):
+    with pytest.raises(RunnerError):
+        ClosedLoop(seed=0).run(**kw)
+
+
+def test_unknown_pi():
+    with pytest.raises(RunnerError, match="pid"):
+        ClosedLoop(pi="pid")
