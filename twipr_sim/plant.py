@@ -15,8 +15,10 @@ Motors: L di/dt = v − R i − K_m ω_rel, ω_rel,L = (ẋ − ψ̇d/2)/r − �
 ω_rel,R = (ẋ + ψ̇d/2)/r − θ̇; v clipped to ±supply and held over each step (ZOH).
 
 The per-step code is plain Python floats (no numpy in the loop). The default integrator
-is a Lawson (integrating-factor) RK4 that treats the electrical pole −R/L exactly: one
-step per 0.25 ms is accurate although the step is twice the 0.123 ms time constant.
+is a Lawson (integrating-factor) RK4 on the current's deviation from its quasi-steady
+value, which integrates the electrical pole −R/L and the ZOH voltage exactly; with the
+default 2 substeps per 0.25 ms (twice the 0.123 ms time constant) the current error stays
+below 0.03 mA (measured against solve_ivp, docs/plant.md).
 """
 
 from __future__ import annotations
