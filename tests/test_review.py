@@ -252,7 +252,8 @@ def test_progress_line_throttled() -> None:
 
     now = [0.0]
     buf = io.StringIO()
-    p = review.ProgressLine("bag", buf, delay=1.0, interval=0.5, clock=lambda: now[0])
+    p = review.ProgressLine("bag", buf, delay=1.0, interval=0.5, clock=lambda: now[0],
+                            tty=True)
     p(100, 1000)  # before the delay: silent
     now[0] = 1.2
     p(200, 1000)
@@ -263,6 +264,16 @@ def test_progress_line_throttled() -> None:
     p.done()
     out = buf.getvalue()
     assert out.count("\r") == 2 and "20.0%" in out and "100.0%" in out and out.endswith("\n")
+    # to a log file: whole lines, at most every 5 s, the final count always shown
+    buf, now[0] = io.StringIO(), 0.0
+    p = review.ProgressLine("bag", buf, clock=lambda: now[0], tty=False)
+    for i, t in enumerate((1.5, 3.0, 6.6, 6.8, 7.0)):
+        now[0] = t
+        p((i + 1) * 100, 500)
+    p.done()
+    assert buf.getvalue().splitlines() == [
+        "[twipr-review] bag:  20.0% (100/500 msgs)", "[twipr-review] bag:  60.0% (300/500 msgs)",
+        "[twipr-review] bag: 100.0% (500/500 msgs)"]
 
 
 # -- CLI: JSON, files, overlay, errors ---------------------------------------------------
@@ -334,7 +345,8 @@ def test_truncated_bag_reviews_prefix(bags: dict[str, Path], tmp_path: Path) -> 
 
 
 @pytest.mark.parametrize("kind", ["missing", "garbage", "empty_dir", "cut_header"])
-def test_bad_input_exit_2_one_line(kind: str, bags: dict[str, Path], tmp_path: Path) -> None:
+def test_bad_input_exit_2_one_line(kind: str, bags: dict[str, Path], tmp_path: Path,
+                                   capsys: pytest.CaptureFixture[str]) -> None:
     if kind == "missing":
         arg = tmp_path / "nope"
     elif kind == "garbage":
@@ -346,11 +358,16 @@ def test_bad_input_exit_2_one_line(kind: str, bags: dict[str, Path], tmp_path: P
     else:
         arg = tmp_path / "cut.mcap"
         arg.write_bytes(next(bags["a"].glob("*.mcap")).read_bytes()[:20])
-    res = run_cli(str(arg), "--quiet")
-    assert res.returncode == 2
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("twipr-review: error:"), res.stderr
-    assert "Traceback" not in res.stderr
+    if kind == "garbage":  # as a user runs it: a real process
+        res = run_cli(str(arg), "--quiet")
+        code, err = res.returncode, res.stderr
+    else:
+        code = review.main([str(arg), "--quiet"])
+        err = capsys.readouterr().err
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("twipr-review: error:"), err
+    assert "Traceback" not in err
 
 
 # -- a real closed-loop run (ROS-free runner) recorded as the graph would publish it ------

@@ -113,11 +113,12 @@ def current_figure(run: RunData, side: str, path: Path) -> Path:
     """Fig. 16/17: measured motor current vs the LQR setpoint [A] of one wheel."""
     fig, (ax,) = _new()
     meas, ref = run.currents.get(side), run.setpoints.get(side)
-    if meas is not None:
-        ax.plot(run.seconds(meas.t_ns), meas.y, lw=0.6, label="measured (INA219)")
     if ref is not None:
-        ax.step(run.seconds(ref.t_ns), ref.y, where="post", lw=1, color="tab:red",
-                label="setpoint (LQR)")
+        ax.step(run.seconds(ref.t_ns), ref.y, where="post", lw=0.8, color="tab:red",
+                alpha=0.7, label="setpoint (LQR)")
+    if meas is not None:
+        ax.plot(run.seconds(meas.t_ns), meas.y, lw=0.5, color="tab:blue",
+                label="measured (INA219)")
     ax.set(xlabel="time [s]", ylabel="current [A]",
            title=f"{side.capitalize()} motor current — {run.info.label}")
     ax.legend(loc="best", fontsize=8)
@@ -154,8 +155,10 @@ def step_figure(run: RunData, current_loop: dict[str, Any], path: Path) -> Path 
         ax.plot(tm[sel] * 1e3, meas.y[sel], "o-", ms=3, lw=1, label="measured")
         tr = run.seconds(ref.t_ns) - t0
         selr = (tr >= -3.5e-3) & (tr <= 4e-3)
-        ax.step(tr[selr] * 1e3, ref.y[selr], where="post", color="tab:red", lw=1,
-                label="setpoint (stamp)")
+        tx, ty = tr[selr] * 1e3, ref.y[selr]
+        if tx.size:  # hold the last setpoint to the right edge
+            tx, ty = np.append(tx, 4.0), np.append(ty, ty[-1])
+        ax.step(tx, ty, where="post", color="tab:red", lw=1, label="setpoint (stamp)")
         t2 = "–" if st["t2_ms"] is None else f"{st['t2_ms']:.2f} ms"
         ax.set(ylabel="current [A]",
                title=f"{side}: {st['from_a']:.3f}→{st['to_a']:.3f} A, overshoot "

@@ -211,7 +211,8 @@ def load_run(path: str | Path, progress: ProgressFn | None = None) -> RunData:
                 stamp = stamp_to_ns(msg.header.stamp)
                 if stamp == 0 and len(msg.poses):
                     stamp = stamp_to_ns(msg.poses[0].header.stamp)
-                cols[key].append((log_ns, stamp))
+                end_pose = goal_values(msg.poses[-1]) if len(msg.poses) else None
+                cols[key].append((log_ns, stamp, end_pose))
     except BagError as exc:
         raise ReviewError(str(exc)) from None
     except (KeyError, IndexError, ValueError, AttributeError, TypeError) as exc:
@@ -219,7 +220,10 @@ def load_run(path: str | Path, progress: ProgressFn | None = None) -> RunData:
     if progress is not None:
         progress(read, total)
     info.counts = {t: len(cols[k]) for t, k in key_of.items() if cols[k]}
-    info.start_ns, info.end_ns = start, end
+    if reader.message_count:
+        info.start_ns, info.end_ns = int(reader.start_ns), int(reader.end_ns)
+    else:
+        info.start_ns, info.end_ns = start, end
     gt, odom = _trajectory(cols["gt"]), _trajectory(cols["odom"])
     if gt is None and odom is None:
         raise ReviewError(f"{path}: no {tp.GROUND_TRUTH.name} or {tp.ODOM.name} messages")
@@ -237,7 +241,13 @@ def load_run(path: str | Path, progress: ProgressFn | None = None) -> RunData:
             voltages[side] = _signal([r[0] for r in cols[key]], [r[1] for r in cols[key]])
     goals = []
     for g in cols["goal"]:
-        acc = next((stamp for log, stamp in cols["plan"] if log >= g[0]), None)
+        later = [(stamp, pose) for log, stamp, pose in cols["plan"] if log >= g[0]]
+        # the plan that ends at this goal (as twipr-goal waits for), else the next plan
+        acc = next((stamp for stamp, pose in later if pose is not None
+                    and math.hypot(pose[0] - g[1], pose[1] - g[2]) < 1e-3
+                    and abs(math.remainder(pose[2] - g[3], math.tau)) < 1e-3), None)
+        if acc is None and later:
+            acc = later[0][0]
         goals.append(Goal(int(g[0]), float(g[1]), float(g[2]), float(g[3]), acc))
     return RunData(info, t0, gt, odom, currents, setpoints, voltages, goals)
 
@@ -721,16 +731,24 @@ def html_report(reviews: Sequence[Review], overlay: Sequence[Path] = ()) -> str:
 
 
 class ProgressLine:
-    """Throttled stderr progress line ("name: 42% (12000/28000 messages)").
+    """Throttled stderr progress line ("name: 42% (12000/28000 msgs)").
 
     Silent for short reads: it first prints after `delay` seconds, then at most every
-    `interval` seconds, and ends its line when `done()` is called.
+    `interval` seconds, and ends its line when `done()` is called. On a terminal it
+    rewrites one line (carriage return); otherwise (a log file) it prints whole lines,
+    at most every `log_interval` seconds.
     """
 
     def __init__(self, label: str, stream: TextIO | None = None, delay: float = 1.0,
-                 interval: float = 0.5, clock: Callable[[], float] = time.monotonic) -> None:
+                 interval: float = 0.5, clock: Callable[[], float] = time.monotonic,
+                 tty: bool | None = None, log_interval: float = 5.0) -> None:
         self.label, self.stream = label, stream if stream is not None else sys.stderr
-        self.delay, self.interval, self.clock = delay, interval, clock
+        if tty is None:
+            isatty = getattr(self.stream, "isatty", None)
+            tty = bool(isatty()) if callable(isatty) else False
+        self.tty = tty
+        self.delay, self.clock = delay, clock
+        self.interval = interval if tty else max(interval, log_interval)
         self.t_start = clock()
         self.t_last: float | None = None
         self.shown = False
@@ -754,7 +772,10 @@ class ProgressLine:
             text = f"{self.label}: {min(100.0, 100.0 * read / total):5.1f}% ({read}/{total} msgs)"
         else:
             text = f"{self.label}: {read} msgs"
-        self.stream.write("\r[twipr-review] " + text)
+        if self.tty:
+            self.stream.write("\r[twipr-review] " + text)
+        else:
+            self.stream.write("[twipr-review] " + text + "\n")
         self.stream.flush()
 
     def done(self) -> None:
@@ -762,7 +783,8 @@ class ProgressLine:
         if self.shown:
             if self.final is not None and self.final != self.last:
                 self._write(*self.final)
-            self.stream.write("\n")
+            if self.tty:
+                self.stream.write("\n")
             self.stream.flush()
 
 
