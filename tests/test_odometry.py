@@ -117,3 +117,35 @@ def test_bad_parameters(kw):
     args = {"wheel_radius": R, "track_width": D, "counts_per_rev": N_C, "dt": DT} | kw
     with pytest.raises(OdometryError):
         WheelOdometry(**args)
+
+
+def _lean_into_ramp(est, g: float = 9.81) -> float:
+    """Noise-free quasi-static lean into a 0.2 s smoothstep acceleration ramp (IMU on the
+    axle); worst |θ̂ − θ| [deg] after 0.05 s of 1 s."""
+    a_max, t_ramp = g * math.tan(math.radians(2.5)), 0.2  # [m/s²], [s]
+    x = v = worst = 0.0
+    for k in range(400):
+        t = k * DT
+        s = min(t / t_ramp, 1.0)
+        a = a_max * s * s * (3.0 - 2.0 * s)
+        th = math.atan2(a, g)  # leaning into the specific force
+        th_dot = a_max * 6.0 * s * (1.0 - s) / t_ramp / g / (1.0 + (a / g) ** 2)
+        fx = a * math.cos(th) - g * math.sin(th)  # = 0: the raw tilt reads 0
+        fz = a * math.sin(th) + g * math.cos(th)
+        e = est.update((0.0, th_dot, 0.0), (fx, 0.0, fz), *counts(x, 0.0, th))
+        if t > 0.05:
+            worst = max(worst, abs(math.degrees(e.pitch - th)))
+        x += v * DT + 0.5 * a * DT * DT
+        v += a * DT
+    return worst
+
+
+def test_state_estimator_tilt_has_no_lag_error_in_a_pitch_ramp():
+    """The paper's move starts like this: the raw accelerometer angle stays 0 while the
+    body leans 2.5°, and the encoder acceleration lags the truth by ≈ 0.1 s. Adding
+    that lagged acceleration to the raw tilt left 0.5-0.9° of error in the ramp; the
+    lag-matched measurement keeps θ̂ within 0.15° (the rest is the start-up mean)."""
+    from twipr_estimation.odometry import EstimationParams, StateEstimator
+
+    est = StateEstimator(R, D, N_C, DT, EstimationParams(r_angle=1e-3), 9.81, 0.0)
+    assert _lean_into_ramp(est) < 0.15

@@ -131,3 +131,23 @@ def test_bad_run_input(kw):
 def test_unknown_pi():
     with pytest.raises(RunnerError, match="pid"):
         ClosedLoop(pi="pid")
+
+
+@pytest.mark.parametrize("seed", [2, 4, 8])
+def test_pitch_bar_holds_from_the_start(seed):
+    """Seeds whose start-up was bad (2, 4: first accelerometer sample 0.6-0.9° off;
+    8: 0.016 rad/s gyro bias) keep the paper's ±3° bar with margin, from t = 0 on.
+
+    Before the lag-matched, growing-memory tilt measurement of StateEstimator the pitch
+    peaked at 3.01° / 3.05° 0.2 s into seeds 2 / 4 (estimate 0.7° below the truth)."""
+    log = ClosedLoop(seed=seed).run(goal=(1.0, 0.0, 0.0), duration=4.0)
+    m = log.metrics()
+    err = np.degrees(np.abs(log.estimate[:, 3] - log.state[:, 1]))
+    print(f"\nseed {seed}: {_fmt(m)}; max pitch-estimate error after 0.1 s "
+          f"{err[40:].max():.3f} deg")
+    assert m["fallen"] is False
+    assert max(-m["pitch_min_deg"], m["pitch_max_deg"]) <= 2.8
+    assert max(-m["yaw_min_deg"], m["yaw_max_deg"]) <= 0.3
+    assert m["reach_time_s"] is not None and m["reach_time_s"] <= 3.7
+    assert m["final_position_error_m"] <= 0.02
+    assert err[40:].max() < 0.45  # the start-up error is gone within 0.1 s

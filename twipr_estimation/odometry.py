@@ -179,8 +179,10 @@ class EstimationParams:
     """The `estimation` section of the params file (Kalman tilt filter and odometry).
 
     q_angle [rad²], q_bias [(rad/s)²]: Kalman process-noise variances per step; r_angle
-    [rad²]: accelerometer-tilt variance (dominated by the body's own acceleration, not by
-    sensor noise, hence much larger than the MPU6050's 0.3° white noise); theta0 [rad],
+    [rad²]: variance of the tilt measurement (the raw accelerometer angle's motion error
+    is ~2° during a move, so 1e-2 without compensation; the lag-matched, compensated
+    measurement is good to ~0.1°, and 1e-3 lets the filter correct a start-up error
+    within ~0.1 s without following the remaining noise); theta0 [rad],
     bias0 [rad/s], p0_angle [rad²], p0_bias [(rad/s)²]: prior; speed_tau [s]: speed
     low-pass (0 = raw count difference); accel_comp_hz [Hz]: bandwidth of the encoder
     acceleration estimate that corrects the accelerometer tilt (0 = no correction);
@@ -190,7 +192,7 @@ class EstimationParams:
 
     q_angle: float = 1e-9
     q_bias: float = 1e-9
-    r_angle: float = 1e-2
+    r_angle: float = 1e-3
     theta0: float = 0.0
     bias0: float = 0.0
     p0_angle: float = 1e-4
@@ -242,15 +244,31 @@ class StateEstimator:
     of t_k, so both compute the identical estimate. Gyro/accel axes are the body frame
     (REP-103): the pitch rate is the gyro's y axis, the tilt comes from accel x and z.
 
-    Acceleration compensation. A pendulum that accelerates quasi-statically leans *into*
-    the specific force, so the raw accelerometer angle of the paper's move reads ≈ 0 while
-    the body leans 2.5° (the error is atan(ẍ/g) ≈ 1.9° at 0.33 m/s²) and the Kalman filter
-    follows it. Since f = Ry(θ)ᵀ (a_h, g + a_z) with a_h the horizontal acceleration of
-    the IMU, θ = accel_tilt(f) + atan2(a_h, g) (a_z, second order, neglected): the
-    measurement fed to the filter adds atan2(â_h, g), with â_h the second derivative,
-    from a critically damped second-order state-variable filter of bandwidth
-    `accel_comp_hz`, of the IMU's horizontal position x + h·sin θ̂ = r(φ̄ + θ̂) + h·sin θ̂
-    (encoders, θ̂ of the previous sample, h = `imu_height`).
+    Acceleration compensation (`accel_comp_hz` > 0). A pendulum that accelerates
+    quasi-statically leans *into* the specific force, so the raw accelerometer angle of
+    the paper's move reads ≈ 0 while the body leans 2.5° (the error is atan(ẍ/g) ≈ 1.9°
+    at 0.33 m/s²). Since f = Ry(θ)ᵀ (a_h, g + a_z) with a_h the horizontal acceleration
+    of the IMU, θ = accel_tilt(f) + atan2(a_h, g) (a_z, second order, neglected). â_h is
+    the second derivative, from a critically damped second-order state-variable filter
+    H = ω²/(s + ω)² (ω = 2π·`accel_comp_hz`), of the IMU's horizontal position
+    r(φ̄ + θ_g) + h·sin θ_g (encoders, h = `imu_height`), so â_h = H·a_h lags a_h by
+    about 2/ω (0.1 s at 3 Hz) — adding it to the *unfiltered* tilt would leave an error
+    of ≈ 1° while the pitch reference ramps. The measurement fed to the Kalman filter is
+    therefore built lag-matched, as a complementary filter:
+
+        θy = θ_g + H·(accel_tilt − θ_g) + atan2(â_h, g)
+
+    with θ_g the bias-corrected gyro integral (anchored to θ̂ with a 5 s time constant so
+    it stays near θ̂). Both motion terms pass through the same H, so they cancel without
+    a lag; θ_g carries the fast part exactly and H only averages the slowly varying
+    θ − θ_g and the sensor noise. θy does not depend on θ̂ within H's bandwidth, so the
+    correction loop has no H delay in it and stays stable at high Kalman gains.
+
+    Start-up. The robot starts at rest (`init_from_accel`): the filter starts at the first
+    accelerometer angle, and over H's time constant 1/ω (21 samples at 3 Hz, while the
+    robot has hardly moved) H's state is the running mean of accel_tilt − θ_g (a
+    growing-memory start) instead of a low-pass that would remember the first sample's
+    0.3° noise for 0.2 s.
     """
 
     __slots__ = (
@@ -262,14 +280,21 @@ class StateEstimator:
         "_h",
         "_init_pending",
         "_kf",
+        "_m",
+        "_m_dot",
+        "_n",
+        "_n_start",
         "_odo",
         "_r",
         "_rad_per_count",
-        "_theta_prev",
+        "_theta_g",
         "_x_first",
         "_xf",
         "_xf_dot",
     )
+
+    ANCHOR_TAU = 5.0
+    """Time constant [s] pulling the gyro integral θ_g towards θ̂ (keeps it bounded)."""
 
     def __init__(self, wheel_radius: float, track_width: float, counts_per_rev: int,
                  dt: float, est: EstimationParams | None = None, gravity: float = 9.81,
@@ -293,9 +318,14 @@ class StateEstimator:
         self._r = float(wheel_radius)
         self._h = float(imu_height)
         self._rad_per_count = 2.0 * math.pi / float(counts_per_rev)
-        self._theta_prev = est.theta0
-        self._xf = 0.0  # filtered axle position [m]
+        self._theta_g = est.theta0  # gyro integral θ_g at the next sample [rad]
+        self._xf = 0.0  # H·(IMU horizontal position) [m]
         self._xf_dot = 0.0  # its rate [m/s]
+        self._m = 0.0  # H·(accel tilt − θ_g) [rad]
+        self._m_dot = 0.0  # its rate [rad/s]
+        self._n = 0  # samples seen
+        # growing-memory start over 1/ω (only when starting at rest)
+        self._n_start = round(1.0 / (w * dt)) if self._comp and est.init_from_accel else 0
         self._x_first = True
         self._init_pending = bool(est.init_from_accel)
 
@@ -307,17 +337,25 @@ class StateEstimator:
     def odometry(self) -> WheelOdometry:
         return self._odo
 
+    def _svf(self, u: float, y: float, y_dot: float) -> tuple[float, float, float]:
+        """One step of H = ω²/(s + ω)² on input u from state (y, ẏ) = (H·u, its rate).
+
+        Returns (ÿ, y', ẏ'). Semi-implicit Euler: ÿ is the central second difference of
+        y around this sample, so ÿ (= s²H·u) and the state y passed in (= H·u) belong to
+        the same instant."""
+        acc = self._a_w * (u - y) - self._a_zw * y_dot
+        y_dot += acc * self._dt
+        return acc, y + y_dot * self._dt, y_dot
+
     def _accel_estimate(self, count_L: int, count_R: int) -> float:
-        """Forward acceleration a_h [m/s²] of the IMU from the encoders (filter step)."""
-        th = self._theta_prev
+        """Forward acceleration â_h = H·a_h [m/s²] of the IMU from the encoders."""
+        th = self._theta_g
         x = self._r * (0.5 * (count_L + count_R) * self._rad_per_count + th)
         x += self._h * math.sin(th)  # horizontal position of the IMU [m]
         if self._x_first:
             self._x_first = False
             self._xf = x
-        acc = self._a_w * (x - self._xf) - self._a_zw * self._xf_dot
-        self._xf_dot += acc * self._dt  # semi-implicit Euler
-        self._xf += self._xf_dot * self._dt
+        acc, self._xf, self._xf_dot = self._svf(x, self._xf, self._xf_dot)
         return acc
 
     def update(self, gyro: Sequence[float], accel: Sequence[float], count_L: int,
@@ -328,10 +366,21 @@ class StateEstimator:
         if self._init_pending:
             self._init_pending = False
             kf.reset(theta0=angle)
-            self._theta_prev = angle
+            self._theta_g = angle
         if self._comp:
-            angle += math.atan2(self._accel_estimate(count_L, count_R), self._g)
+            th_g = self._theta_g
+            a_h = self._accel_estimate(count_L, count_R)
+            u = angle - th_g
+            self._n += 1
+            if self._n <= self._n_start:  # growing memory: running mean, H at rest
+                self._m += (u - self._m) / self._n
+                m = self._m
+            else:
+                m = self._m
+                _, self._m, self._m_dot = self._svf(u, m, self._m_dot)
+            angle = th_g + m + math.atan2(a_h, self._g)
         theta = kf.update(float(gyro[1]), angle)
-        self._theta_prev = theta
+        if self._comp:  # θ_g at t_{k+1}: gyro of t_k, bias-corrected, anchored to θ̂
+            self._theta_g += (kf.rate + (theta - self._theta_g) / self.ANCHOR_TAU) * self._dt
         o = self._odo.update(count_L, count_R, theta, kf.rate)
         return StateEstimate(o.X, o.Y, o.psi, theta, o.x_dot, kf.rate, o.psi_dot)

@@ -50,7 +50,7 @@
     estimation:
       q_angle: 1.0e-9           # Kalman Q_k[0,0]: pitch process noise per 2.5 ms step [rad^2]
       q_bias: 1.0e-9            # Kalman Q_k[1,1]: gyro-bias random walk per step [(rad/s)^2]
-      r_angle: 1.0e-2           # Kalman R_k: accelerometer-tilt variance [rad^2] (motion-dominated)
+      r_angle: 1.0e-3           # Kalman R_k: variance of the lag-matched, acceleration-corrected tilt [rad^2]
       theta0: 0.0               # prior pitch [rad] (unless init_from_accel)
       bias0: 0.0                # prior gyro bias [rad/s]
       p0_angle: 1.0e-4          # prior variance of the pitch [rad^2]
