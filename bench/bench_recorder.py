@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import multiprocessing as mp
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -88,21 +89,20 @@ def main() -> None:
                        queue_depth=args.depth)
     ex = SingleThreadedExecutor()
     ex.add_node(rec)
+    spinner = threading.Thread(target=ex.spin, daemon=True)
+    spinner.start()
     start.set()
     t0 = None
-    deadline = time.monotonic() + 30
+    deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
-        ex.spin_once(timeout_sec=0.05)
+        time.sleep(0.002)
         n = sum(rec.received.values())
         if n and t0 is None:
             t0 = time.monotonic()
-        if n >= expected:
-            break
-        if not proc.is_alive() and n < expected:
-            for _ in range(2000):
-                ex.spin_once(timeout_sec=0.01)
+        if n >= expected + 1 or (not proc.is_alive() and time.monotonic() - (t0 or 0) > 2):
             break
     t1 = time.monotonic()
+    ex.shutdown(timeout_sec=2.0)
     info = rec.close()
     wall = t1 - (t0 or t1)
     proc.join(10)

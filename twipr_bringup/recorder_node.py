@@ -6,8 +6,9 @@ with the other nodes, ``RecorderNode(output_dir, topics=None, regex=None, exclud
 Log time (what rosbag2 calls the receive time) is simulated time, chosen per message:
 the header stamp when the message has one that is a valid time on the current clock
 (at most ``stamp_horizon`` ahead of the last /clock; 0 counts as set only on the graph's
-periodic topics), otherwise the last /clock received. /clock itself is logged at its own value. Per topic the log time never goes
-backwards. This keeps the 4 kHz topics exact (the 400 Hz /clock is too coarse for them)
+periodic topics), otherwise the last /clock received. /clock itself is logged at its own
+value. Per topic the log time never goes backwards. This keeps the 4 kHz topics exact
+(the 400 Hz /clock is too coarse for them)
 and makes a replayed-then-re-recorded bag carry the same times. publish_time is the
 header stamp (or the log time). Without sim time the node's system clock replaces /clock.
 
@@ -424,22 +425,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     executor = SingleThreadedExecutor()
     executor.add_node(node)
+    # spin() in a thread: spin_once per callback would rebuild the wait set every message
+    spinner = threading.Thread(target=executor.spin, name="twipr_recorder_spin", daemon=True)
+    spinner.start()
     try:
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=0.1)
-        # take what is still in the DDS queues (up to 0.5 s) before closing
-        deadline = time.monotonic() + 0.5
+        while not stop.wait(0.2):
+            pass
+        # let what is still in the DDS queues arrive (until quiet for 0.2 s, at most 2 s)
+        deadline = time.monotonic() + 2.0
         before = -1
         while time.monotonic() < deadline:
             total = sum(node.received.values())
             if total == before:
                 break
             before = total
-            for _ in range(2000):
-                executor.spin_once(timeout_sec=0.0)
+            time.sleep(0.2)
     finally:
+        executor.shutdown(timeout_sec=2.0)
         node.close()
-        executor.remove_node(node)
         node.destroy_node()
         rclpy.shutdown()
     return 0
