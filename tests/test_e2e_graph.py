@@ -76,10 +76,14 @@ def cdr_stamp_ns(data: bytes) -> int:
 
 
 class Probe:
-    """Raw subscriptions on the graph's topics, spun by an EventsExecutor in a thread."""
+    """Raw subscriptions on the graph's topics, spun in a thread.
+
+    SingleThreadedExecutor: this rclpy's EventsExecutor busy-waits (a full core even when
+    idle), which on a 2-core machine slows the graph under test.
+    """
 
     def __init__(self, domain: int, topics: list[tp.TopicSpec], keep: tuple[str, ...]):
-        from rclpy.experimental import EventsExecutor
+        from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
 
         self.ctx = rclpy.Context()
@@ -96,8 +100,9 @@ class Probe:
                                           qos, raw=True)
         self.node.create_subscription(tp.PLAN.msg_class, tp.PLAN.name, self.plans.append,
                                       tp.PLAN.qos())
-        self.executor = EventsExecutor(context=self.ctx)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
+        self._stop = threading.Event()
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
 
@@ -113,7 +118,8 @@ class Probe:
 
     def _spin(self) -> None:
         try:
-            self.executor.spin()
+            while not self._stop.is_set():
+                self.executor.spin_once(timeout_sec=0.05)
         except Exception:
             pass
 
@@ -122,10 +128,11 @@ class Probe:
         return s[-1] * 1e-9 if s else 0.0
 
     def close(self) -> None:
+        self._stop.set()
+        self.thread.join(timeout=5.0)
         self.executor.shutdown(timeout_sec=2.0)
         self.node.destroy_node()
         rclpy.shutdown(context=self.ctx)
-        self.thread.join(timeout=5.0)
 
     def odometry(self, name: str) -> tuple[list[float], ...]:
         """(t, X, Y, yaw, pitch) lists of an Odometry topic, deserialized now."""

@@ -22,6 +22,7 @@ from twipr_msgs_py.node_common import (
     PI_RIGHT,
     PLANT,
     make_executor,
+    spin_nodes,
 )
 from twipr_msgs_py.params_file import DEFAULT_PARAMS_FILE
 
@@ -86,14 +87,13 @@ def run_composed(params_file: str, overrides: dict[str, dict[str, object]] | Non
 
     overrides: node name -> {parameter: value} on top of the params file. Returns 0.
     """
-    rclpy.init(args=args)
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     nodes: list[Any] = []
     try:
         nodes = build_nodes(params_file, overrides)
-        ex = make_executor(executor)
-        for n in nodes:
-            ex.add_node(n)
-        ex.spin()
+        spin_nodes(nodes, make_executor(executor))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -37,6 +37,7 @@ from twipr_msgs_py.node_common import (
     robot_tree,
     run_node,
     section_infos,
+    use_sim_time,
 )
 from twipr_msgs_py.topics import CURRENT_SETPOINTS, LEFT_JOINT, MOTOR_CURRENTS, RIGHT_JOINT
 from twipr_msgs_py.topics import voltage_topic as _voltage_topic
@@ -56,6 +57,7 @@ class CurrentPiNode(Node):
                  parameter_overrides: Sequence[Any] | None = None) -> None:
         super().__init__(node_name, context=context, cli_args=cli_args,
                          parameter_overrides=parameter_overrides)
+        use_sim_time(self)  # stamps and ROS time follow the plant's /clock
         default_side = "right" if self.get_name().endswith("right") else "left"
         pi_cfg = CurrentPiConfig()
         shared = declare_tree(self, {

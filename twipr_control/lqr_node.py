@@ -43,6 +43,7 @@ from twipr_msgs_py.node_common import (
     robot_tree,
     run_node,
     section_infos,
+    use_sim_time,
 )
 from twipr_msgs_py.topics import CURRENT_SETPOINTS, GOAL_POSE, ODOM, PI_PERIOD, PLAN
 
@@ -79,6 +80,7 @@ class LqrNode(Node):
                  parameter_overrides: Sequence[Any] | None = None) -> None:
         super().__init__(node_name, context=context, cli_args=cli_args,
                          parameter_overrides=parameter_overrides)
+        use_sim_time(self)  # stamps and ROS time follow the plant's /clock
         lp, rp = LqrParams(), ReferenceParams()
         values = declare_tree(self, {
             "robot": robot_tree(),

@@ -29,6 +29,7 @@ from twipr_msgs_py.node_common import (
     run_node,
     section_infos,
     sim_tree,
+    use_sim_time,
 )
 from twipr_msgs_py.topics import IMU_FILTERED, IMU_RAW, JOINT_STATES, LQR_PERIOD, ODOM
 
@@ -69,6 +70,7 @@ class EstimatorNode(Node):
                  parameter_overrides: Sequence[Any] | None = None) -> None:
         super().__init__(node_name, context=context, cli_args=cli_args,
                          parameter_overrides=parameter_overrides)
+        use_sim_time(self)  # stamps and ROS time follow the plant's /clock
         tree = sim_tree()
         e = EstimationParams()
         est_defaults = {f: getattr(e, f) for f in e.__dataclass_fields__}

@@ -212,6 +212,12 @@ def declare_tree(
     return unflatten(out)
 
 
+def use_sim_time(node: Node, default: bool = True) -> None:
+    """Follow /clock (sim time) unless `use_sim_time` was set on the command line/file."""
+    if "use_sim_time" not in node._parameter_overrides:
+        node.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, default)])
+
+
 def sim_tree() -> dict[str, Any]:
     """Nested defaults of the twipr_sim sections: seed, robot, sensors, sim."""
     from twipr_sim.params import TwiprParams
@@ -546,10 +552,11 @@ def make_executor(kind: str | None = None, context: Any = None) -> Any:
 def spin_nodes(nodes: Sequence[Node], executor: Any, context: Any = None) -> None:
     """Spin `nodes` on `executor` until the context shuts down (Ctrl-C, SIGTERM, done).
 
-    The executor spins in a worker thread while the main thread waits, so SIGINT and
-    SIGTERM are handled at once whatever the executor (the EventsExecutor runs in C++
-    and would not return to Python for a signal); the handler shuts the context down,
-    which wakes and ends the executor.
+    Runs `spin_once` in a loop on the calling thread: the EventsExecutor's `spin()`
+    stays in C++ and never lets a Python signal handler run, and its steady-clock
+    timers only fire under `spin_once` here (rclpy 7.1). SIGINT/SIGTERM set a flag; the
+    loop then shuts the context down from this thread (shutting down from another
+    thread deadlocks the EventsExecutor).
     """
     import signal
     import threading
@@ -557,36 +564,24 @@ def spin_nodes(nodes: Sequence[Node], executor: Any, context: Any = None) -> Non
     ctx = context if context is not None else rclpy.get_default_context()
     for n in nodes:
         executor.add_node(n)
-    error: list[BaseException] = []
+    stop: list[int] = []
 
-    def work() -> None:
-        try:
-            executor.spin()
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        except BaseException as exc:  # re-raised in the main thread
-            error.append(exc)
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.append(signum)
 
-    def stop(signum: int, frame: Any) -> None:
-        ctx.try_shutdown()
-
-    in_main = threading.current_thread() is threading.main_thread()
     old = {}
-    if in_main:
+    if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
-            old[sig] = signal.signal(sig, stop)
-    worker = threading.Thread(target=work, name="twipr-executor", daemon=True)
-    worker.start()
+            old[sig] = signal.signal(sig, on_signal)
     try:
-        while worker.is_alive():
-            worker.join(0.1)
-            if not ctx.ok() and worker.is_alive():
-                executor.wake() if hasattr(executor, "wake") else None
+        while ctx.ok() and not stop:
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
     finally:
         for sig, handler in old.items():
             signal.signal(sig, handler)
-    if error:
-        raise error[0]
+        ctx.try_shutdown()
 
 
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:

@@ -82,3 +82,8 @@
       min_distance: 0.005         # closer goals are a pure rotation [m]
       min_turn: 0.0034907         # smaller turns are skipped [rad] (0.2°)
       cross_track_gain: 1.0       # yaw correction per lateral error at full speed [rad/m]
+
+# --- node graph: per-node parameters (clock_mode, wait_for_goal, expected_nodes, side, ...)
+# have their defaults in the node classes and are listed in docs/nodes.md. Do not add a
+# section named after a node here for them: rcl lets a node-name section win over
+# `-p name:=value` on the command line, so bringup could no longer override them.
