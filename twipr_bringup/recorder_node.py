@@ -136,9 +136,11 @@ class RecorderNode(Node):
         discovery_period: float = 0.5,  # [s] wall
         overwrite: bool = False,
         queue_depth: int = 20000,
+        burst: int = 1000,
         cli_args: list[str] | None = None,
     ) -> None:
         self._queue_depth = max(int(queue_depth), RELIABLE_DEPTH)
+        self._burst = max(1, int(burst))  # messages taken per callback (see _add)
         super().__init__(
             node_name, context=context, cli_args=cli_args,
             parameter_overrides=[Parameter("use_sim_time", value=bool(use_sim_time))],
@@ -214,15 +216,40 @@ class RecorderNode(Node):
         rec = _Rec(name, normalize_type(type_name), record, spec)
         queue_append = self._queue.append
         write = self._write_inline
+        burst = self._burst
 
-        if self._threaded:
-            def callback(data: bytes, rec: _Rec = rec) -> None:
-                rec.received += 1
+        # The executor hands over one message per wake-up; across processes its per-message
+        # overhead (wait set rebuilt, task, callback: ~0.2-1 ms in Python on a busy machine)
+        # capped the recorder at 1-5 k msg/s, below the graph's ~15 k. So the callback also
+        # takes whatever else is already queued on this subscription (raw bytes, up to
+        # `burst`), which costs a few us per message. Works with SingleThreadedExecutor and
+        # EventsExecutor (both treat a take that returns None as "nothing there").
+        def callback(data: bytes, rec: _Rec = rec) -> None:
+            handle = rec.sub.handle
+            take = handle.take_message
+            if self._threaded:
                 queue_append((rec, data))
-        else:
-            def callback(data: bytes, rec: _Rec = rec) -> None:
+                n = 1
+                with handle:
+                    while n < burst:
+                        got = take(msg_class, True)
+                        if got is None:
+                            break
+                        queue_append((rec, got[0]))
+                        n += 1
+                rec.received += n
+            else:
                 rec.received += 1
                 write(rec, data)
+                n = 1
+                with handle:
+                    while n < burst:
+                        got = take(msg_class, True)
+                        if got is None:
+                            break
+                        rec.received += 1
+                        write(rec, got[0])
+                        n += 1
 
         rec.sub = self.create_subscription(msg_class, name, callback, qos, raw=True)
         self._recs.append(rec)

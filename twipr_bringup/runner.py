@@ -28,16 +28,15 @@ from typing import Any
 import numpy as np
 
 from twipr_bringup.metrics import run_metrics
-from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig, make_current_pi
-from twipr_control.lqr import LqrController, load_lqr_params
-from twipr_control.reference import ReferenceGenerator, load_reference_params, lqr_state
-from twipr_estimation.odometry import EstimationParams, StateEstimator
+from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig, current_pi_for_robot
+from twipr_control.lqr import make_outer_loop
+from twipr_control.reference import lqr_state
+from twipr_estimation.odometry import EstimationParams, make_state_estimator
 from twipr_msgs_py.convert import quaternion_to_yaw_pitch, yaw_pitch_to_quaternion
 from twipr_msgs_py.params_file import read_params_file
 from twipr_msgs_py.topics import LQR_DECIMATION
 from twipr_sim.params import TwiprParams, params_from_mapping
-from twipr_sim.plant import TwiprPlant, linearize
-from twipr_sim.sensors import SensorSuite
+from twipr_sim.plant import make_sim
 
 __all__ = ["ESTIMATE_NAMES", "ClosedLoop", "RunLog", "RunnerError"]
 
@@ -130,16 +129,14 @@ class ClosedLoop:
                                  or seed < 0):
             raise RunnerError(f"seed must be a non-negative integer, got {seed!r}")
         self.seed = params.seed if seed is None else seed
-        self.estimation = EstimationParams.from_mapping(cfg.get("estimation"))
-        StateEstimator(params.robot.r, params.robot.d, params.sensors.encoder_counts_per_rev,
-                       params.sim.dt * LQR_DECIMATION, self.estimation)  # validates
-        self.lqr_params = load_lqr_params(cfg.get("lqr"))
-        self.reference_params = load_reference_params(cfg.get("reference"))
-        robot = params.robot
-        self.A, self.B = linearize(robot)
-        self.design = self.lqr_params.design(self.A, self.B)
         self.ts = params.sim.dt  # [s] current-loop period
         self.lqr_dt = self.ts * LQR_DECIMATION  # [s] LQR / IMU / encoder period
+        self.estimation = EstimationParams.from_mapping(cfg.get("estimation"))
+        make_state_estimator(params, self.estimation, self.lqr_dt)  # validates
+        # the same factories the nodes call (twipr_control.lqr_node & co.)
+        self.outer = make_outer_loop(params.robot, cfg.get("lqr"), cfg.get("reference"))
+        self.lqr_params, self.reference_params = self.outer.lqr, self.outer.reference
+        self.A, self.B, self.design = self.outer.A, self.outer.B, self.outer.design
 
     @classmethod
     def from_file(cls, path: str | Path | None = None, pi: str | None = None,
@@ -174,17 +171,12 @@ class ClosedLoop:
         n_fast = round(duration / ts)
         k_goal = math.ceil(t_goal / self.lqr_dt - 1e-9) * N  # first LQR tick ≥ t_goal
 
-        plant = TwiprPlant(p)
-        sensors = SensorSuite(p.sensors, self.seed)
-        est = StateEstimator(robot.r, robot.d, p.sensors.encoder_counts_per_rev,
-                             self.lqr_dt, self.estimation, robot.g, p.sensors.imu_height)
-        ref = ReferenceGenerator(self.A, self.B, self.reference_params)
-        lqr = LqrController(self.design.K, self.lqr_params.current_limit)
-        kp = self.pi_config
-        pi_l = make_current_pi(self.pi, robot.k, robot.T, ts, robot.supply_voltage,
-                               settling_time=kp.settling_time, band=kp.band)
-        pi_r = make_current_pi(self.pi, robot.k, robot.T, ts, robot.supply_voltage,
-                               settling_time=kp.settling_time, band=kp.band)
+        plant, sensors = make_sim(p, self.seed)
+        est = make_state_estimator(p, self.estimation, self.lqr_dt)
+        ref = self.outer.generator()
+        lqr = self.outer.controller()
+        pi_l = current_pi_for_robot(robot, self.pi_config, ts, self.pi)
+        pi_r = current_pi_for_robot(robot, self.pi_config, ts, self.pi)
 
         # LQR-rate logs (flat, reshaped at the end) and 4 kHz logs
         L_t, L_state, L_est, L_ref, L_ff, L_sp = (array("d") for _ in range(6))

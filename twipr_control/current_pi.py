@@ -50,6 +50,7 @@ __all__ = [
     "closed_loop_poles",
     "continuous_metrics",
     "continuous_step_response",
+    "current_pi_for_robot",
     "design_by_name",
     "design_ga",
     "design_mo",
@@ -560,6 +561,21 @@ class CurrentPiConfig:
         return cls(design, _positive("current_pi.settling_time",
                                      section.get("settling_time", cls.settling_time)),
                    _band(section.get("band", cls.band)))
+
+
+def current_pi_for_robot(robot: Any, config: CurrentPiConfig | Mapping[str, Any] | None,
+                         Ts: float = DEFAULT_TS, design: str | None = None) -> DiscretePI:
+    """One motor's run-time PI as the current PI node and the ROS-free runner build it.
+
+    robot: the `robot` section (k [A/V], T [s], supply_voltage [V] = the voltage limit);
+    config: the `current_pi` section (CurrentPiConfig or its nested mapping, None =
+    defaults); design: 'robust' | 'mo' | 'ga' (None = config.design).
+    """
+    if not isinstance(config, CurrentPiConfig):
+        config = CurrentPiConfig.from_mapping(config)
+    return make_current_pi(config.design if design is None else design, robot.k, robot.T, Ts,
+                           robot.supply_voltage, settling_time=config.settling_time,
+                           band=config.band)
 
 
 # --------------------------------------------------------------------------- discrete sims

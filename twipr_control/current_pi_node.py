@@ -3,8 +3,8 @@
 Launched twice from this class (parameter `side` = left | right; node names
 twipr_current_pi_left / twipr_current_pi_right). Subscribes /motors/currents (INA219
 samples of both motors, every 0.25 ms step) and /motors/current_setpoints (LQR, every
-2.5 ms); publishes /motors/<side>/voltage. The PI core is
-`twipr_control.current_pi.make_current_pi`, built exactly as the ROS-free runner builds it.
+2.5 ms); publishes /motors/<side>/voltage. The PI core comes from
+`twipr_control.current_pi.current_pi_for_robot`, the factory the ROS-free runner uses.
 
 Latency model (docs/architecture.md): the voltage of step k uses the current sample of
 t_k and the newest setpoint stamped ≤ t_{k−1}. In lockstep the node *waits* for that
@@ -19,9 +19,7 @@ from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
-from rclpy.node import Node
-
-from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig, make_current_pi
+from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig, current_pi_for_robot
 from twipr_msgs_py import convert
 from twipr_msgs_py.node_common import (
     CLOCK_MODES,
@@ -29,17 +27,25 @@ from twipr_msgs_py.node_common import (
     PERIOD_NS,
     PI_LEFT,
     CdrTemplate,
+    GraphNode,
     JointStateReader,
     MissCounter,
     ParamInfo,
     ReadyGate,
     declare_tree,
+    robot_params,
     robot_tree,
     run_node,
+    section_defaults,
     section_infos,
-    use_sim_time,
 )
-from twipr_msgs_py.topics import CURRENT_SETPOINTS, LEFT_JOINT, MOTOR_CURRENTS, RIGHT_JOINT
+from twipr_msgs_py.topics import (
+    CURRENT_SETPOINTS,
+    LEFT_JOINT,
+    MOTOR_CURRENTS,
+    PI_PERIOD,
+    RIGHT_JOINT,
+)
 from twipr_msgs_py.topics import voltage_topic as _voltage_topic
 
 CURRENT_PI_INFO: dict[str, ParamInfo] = {
@@ -49,21 +55,14 @@ CURRENT_PI_INFO: dict[str, ParamInfo] = {
 }
 
 
-class CurrentPiNode(Node):
+class CurrentPiNode(GraphNode):
     """One motor's discrete current PI, driven by /motors/currents (4 kHz)."""
 
-    def __init__(self, node_name: str = PI_LEFT, *, context: Any = None,
-                 cli_args: Sequence[str] | None = None,
-                 parameter_overrides: Sequence[Any] | None = None) -> None:
-        super().__init__(node_name, context=context, cli_args=cli_args,
-                         parameter_overrides=parameter_overrides)
-        use_sim_time(self)  # stamps and ROS time follow the plant's /clock
+    def __init__(self, node_name: str = PI_LEFT, **node_args: Any) -> None:
+        super().__init__(node_name, **node_args)  # sim time from /clock
         default_side = "right" if self.get_name().endswith("right") else "left"
-        pi_cfg = CurrentPiConfig()
         shared = declare_tree(self, {
-            "robot": robot_tree(),
-            "current_pi": {"design": pi_cfg.design, "settling_time": pi_cfg.settling_time,
-                           "band": pi_cfg.band},
+            "robot": robot_tree(), "current_pi": section_defaults(CurrentPiConfig()),
         }, section_infos(CURRENT_PI_INFO))
         mine = declare_tree(self, {
             "side": default_side,
@@ -79,13 +78,9 @@ class CurrentPiNode(Node):
         self.side: str = mine["side"]
         self.design: str = mine["design"]
         self.lockstep = mine["clock_mode"] == "lockstep"
-        robot = _robot(shared)
-        cfg = CurrentPiConfig.from_mapping(shared["current_pi"])
-        from twipr_msgs_py.topics import PI_PERIOD
-
-        self.pi = make_current_pi(self.design, robot.k, robot.T, PI_PERIOD,
-                                  robot.supply_voltage, settling_time=cfg.settling_time,
-                                  band=cfg.band)
+        # the factory twipr_bringup.runner builds its two PIs with
+        self.pi = current_pi_for_robot(robot_params(shared), shared["current_pi"], PI_PERIOD,
+                                       self.design)
         self._index = 0 if self.side == "left" else 1
         joint = LEFT_JOINT if self.side == "left" else RIGHT_JOINT
         vt = _voltage_topic(self.side)
@@ -151,12 +146,6 @@ class CurrentPiNode(Node):
         if not self.lockstep:
             self.late.report(final=True)
         super().destroy_node()
-
-
-def _robot(shared: dict[str, Any]) -> Any:
-    from twipr_sim.params import params_from_mapping
-
-    return params_from_mapping({"robot": shared["robot"]}).robot
 
 
 def main(args: Sequence[str] | None = None) -> int:

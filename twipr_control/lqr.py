@@ -32,6 +32,8 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
+from twipr_control.reference import ReferenceGenerator, ReferenceParams, load_reference_params
+
 __all__ = [
     "DEFAULT_CURRENT_LIMIT",
     "DEFAULT_Q",
@@ -43,8 +45,10 @@ __all__ = [
     "LqrDesignError",
     "LqrParams",
     "LqrParamsError",
+    "OuterLoop",
     "design_lqr",
     "load_lqr_params",
+    "make_outer_loop",
     "wrap_angle",
 ]
 
@@ -292,3 +296,43 @@ class LqrController:
             i_r, sat = -lim, True
         self.saturated = sat
         return float(i_l), float(i_r)
+
+
+@dataclass(frozen=True)
+class OuterLoop:
+    """The designed outer loop: linear model, LQR design and the two sections it came from.
+
+    A (6, 6), B (6, 2): `twipr_sim.plant.linearize(robot)`; design: `lqr.design(A, B)`.
+    `controller()` and `generator()` build fresh run-time objects (the generator holds
+    the plan, so each run / provisional plan gets its own).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    design: LqrDesign
+    lqr: LqrParams
+    reference: ReferenceParams
+
+    def controller(self) -> LqrController:
+        """`LqrController(design.K, lqr.current_limit)`."""
+        return LqrController(self.design.K, self.lqr.current_limit)
+
+    def generator(self) -> ReferenceGenerator:
+        """`ReferenceGenerator(A, B, params=reference)`, holding the origin."""
+        return ReferenceGenerator(self.A, self.B, params=self.reference)
+
+
+def make_outer_loop(robot: Any, lqr: LqrParams | Mapping[str, Any] | None = None,
+                    reference: ReferenceParams | Mapping[str, Any] | None = None) -> OuterLoop:
+    """The outer loop as the LQR node and the ROS-free runner build it.
+
+    robot: the `robot` section (RobotParams or TwiprParams); lqr / reference: the `lqr` and
+    `reference` sections (params objects or their nested mappings, None = defaults).
+    """
+    from twipr_sim.plant import linearize  # the model comes from the simulator's physics
+
+    lqr_p = lqr if isinstance(lqr, LqrParams) else load_lqr_params(lqr)
+    ref_p = (reference if isinstance(reference, ReferenceParams)
+             else load_reference_params(reference))
+    A, B = linearize(robot)
+    return OuterLoop(A, B, lqr_p.design(A, B), lqr_p, ref_p)

@@ -5,7 +5,7 @@ On every /odom estimate stamped t_k it samples the reference r(t_k)
 reference's LQR coordinates (`lqr_state`) and publishes the two current setpoints
 `i = u_ff − K (q − q_ref)` (`LqrController`, u = −K x convention) stamped t_k on
 /motors/current_setpoints. K comes from `lqr.design` on `twipr_sim.plant.linearize` of
-the robot parameters, exactly as in the ROS-free runner.
+the robot parameters, built by `twipr_control.lqr.make_outer_loop` as in the ROS-free runner.
 
 Goals: /goal_pose (geometry_msgs/PoseStamped in frame odom, RViz "2D Goal Pose").
 A goal is accepted at the next estimate: at that tick t_k the generator plans from the
@@ -22,28 +22,22 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from rclpy.node import Node
-
-from twipr_control.lqr import LqrController, LqrParams, load_lqr_params
-from twipr_control.reference import (
-    ReferenceGenerator,
-    ReferenceParams,
-    load_reference_params,
-    lqr_state,
-    plan_path,
-)
+from twipr_control.lqr import LqrParams, make_outer_loop
+from twipr_control.reference import ReferenceParams, lqr_state, plan_path
 from twipr_msgs_py import convert
 from twipr_msgs_py.node_common import (
     LQR,
     PERIOD_NS,
     CdrTemplate,
+    GraphNode,
     ParamInfo,
     ReadyGate,
     declare_tree,
+    robot_params,
     robot_tree,
     run_node,
+    section_defaults,
     section_infos,
-    use_sim_time,
 )
 from twipr_msgs_py.topics import CURRENT_SETPOINTS, GOAL_POSE, ODOM, PI_PERIOD, PLAN
 
@@ -72,34 +66,25 @@ LQR_INFO: dict[str, ParamInfo] = {
 }
 
 
-class LqrNode(Node):
+class LqrNode(GraphNode):
     """Reference generator + LQR, event driven on /odom (400 Hz)."""
 
-    def __init__(self, node_name: str = LQR, *, context: Any = None,
-                 cli_args: Sequence[str] | None = None,
-                 parameter_overrides: Sequence[Any] | None = None) -> None:
-        super().__init__(node_name, context=context, cli_args=cli_args,
-                         parameter_overrides=parameter_overrides)
-        use_sim_time(self)  # stamps and ROS time follow the plant's /clock
-        lp, rp = LqrParams(), ReferenceParams()
+    def __init__(self, node_name: str = LQR, **node_args: Any) -> None:
+        super().__init__(node_name, **node_args)  # sim time from /clock
         values = declare_tree(self, {
             "robot": robot_tree(),
-            "lqr": {"q": list(lp.q), "r": list(lp.r), "current_limit": lp.current_limit},
-            "reference": {f: getattr(rp, f) for f in rp.__dataclass_fields__},
+            "lqr": section_defaults(LqrParams()),
+            "reference": section_defaults(ReferenceParams()),
             "plan_resolution": 0.05,
         }, section_infos({**LQR_INFO, "plan_resolution": ParamInfo(
             "time between the poses of /plan [s]", 1e-3, 10.0)}))
-        from twipr_sim.params import params_from_mapping
-        from twipr_sim.plant import linearize
-
-        robot = params_from_mapping({"robot": values["robot"]}).robot
-        self.lqr_params = load_lqr_params(values["lqr"])
-        self.reference_params = load_reference_params(values["reference"])
+        # the factory twipr_bringup.runner builds its outer loop with
+        self.outer = make_outer_loop(robot_params(values), values["lqr"], values["reference"])
+        self.lqr_params, self.reference_params = self.outer.lqr, self.outer.reference
+        self.A, self.B, self.design = self.outer.A, self.outer.B, self.outer.design
         self.plan_resolution: float = values["plan_resolution"]
-        self.A, self.B = linearize(robot)
-        self.design = self.lqr_params.design(self.A, self.B)
-        self.controller = LqrController(self.design.K, self.lqr_params.current_limit)
-        self.reference = ReferenceGenerator(self.A, self.B, params=self.reference_params)
+        self.controller = self.outer.controller()
+        self.reference = self.outer.generator()
         self._sp_t = CdrTemplate(convert.joint_state(0, convert.WHEEL_JOINTS,
                                                      effort=[0.0, 0.0]),
                                  ["effort[0]", "effort[1]"])
@@ -131,7 +116,7 @@ class LqrNode(Node):
         if self._last_stamp < 0:
             # Sim time has not started: announce acceptance with a provisional plan
             # (from the initial pose) so a plant with wait_for_goal starts.
-            provisional = ReferenceGenerator(self.A, self.B, params=self.reference_params)
+            provisional = self.outer.generator()
             self._publish_plan(0, provisional.plan(0.0, (0.0, 0.0, 0.0), goal))
 
     def _publish_plan(self, stamp_ns: int, plan: Any) -> None:

@@ -2,7 +2,7 @@
 
 Event driven: when the IMU sample (/imu/data_raw) and the encoder angles (/joint_states)
 of the same step t_k have both arrived, it runs `twipr_estimation.odometry.StateEstimator`
-(the class the ROS-free runner runs) and publishes the estimate stamped t_k:
+(built by `make_state_estimator`, as in the ROS-free runner) and publishes the estimate stamped t_k:
 /odom (frame odom, child base_link, orientation = estimated yaw and pitch) and /imu/data
 (Kalman pitch as orientation, bias-corrected pitch rate). Encoder angles carry exact
 integer counts (angle = counts·2π/N_c), recovered here by rounding.
@@ -14,22 +14,22 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from rclpy.node import Node
-
-from twipr_estimation.odometry import EstimationParams, StateEstimator
+from twipr_estimation.odometry import EstimationParams, make_state_estimator
 from twipr_msgs_py import convert
 from twipr_msgs_py.node_common import (
     ESTIMATOR,
+    ODOM_FIELDS,
     CdrTemplate,
+    GraphNode,
     JointStateReader,
     MissCounter,
     ParamInfo,
     ReadyGate,
     declare_tree,
     run_node,
+    section_defaults,
     section_infos,
     sim_tree,
-    use_sim_time,
 )
 from twipr_msgs_py.topics import IMU_FILTERED, IMU_RAW, JOINT_STATES, LQR_PERIOD, ODOM
 
@@ -50,11 +50,6 @@ ESTIMATION_INFO: dict[str, ParamInfo] = {
                                             "angle"),
 }
 
-ODOM_FIELDS = (
-    "pose.pose.position.x", "pose.pose.position.y", "pose.pose.orientation.x",
-    "pose.pose.orientation.y", "pose.pose.orientation.z", "pose.pose.orientation.w",
-    "twist.twist.linear.x", "twist.twist.angular.y", "twist.twist.angular.z",
-)
 IMU_FIELDS = (
     "orientation.x", "orientation.y", "orientation.z", "orientation.w",
     "angular_velocity.x", "angular_velocity.y", "angular_velocity.z",
@@ -62,31 +57,23 @@ IMU_FIELDS = (
 )
 
 
-class EstimatorNode(Node):
+class EstimatorNode(GraphNode):
     """Turns raw IMU + encoder samples of t_k into the state estimate stamped t_k."""
 
-    def __init__(self, node_name: str = ESTIMATOR, *, context: Any = None,
-                 cli_args: Sequence[str] | None = None,
-                 parameter_overrides: Sequence[Any] | None = None) -> None:
-        super().__init__(node_name, context=context, cli_args=cli_args,
-                         parameter_overrides=parameter_overrides)
-        use_sim_time(self)  # stamps and ROS time follow the plant's /clock
+    def __init__(self, node_name: str = ESTIMATOR, **node_args: Any) -> None:
+        super().__init__(node_name, **node_args)  # sim time from /clock
         tree = sim_tree()
-        e = EstimationParams()
-        est_defaults = {f: getattr(e, f) for f in e.__dataclass_fields__}
         values = declare_tree(self, {
-            "robot": tree["robot"], "sensors": tree["sensors"], "estimation": est_defaults,
+            "robot": tree["robot"], "sensors": tree["sensors"],
+            "estimation": section_defaults(EstimationParams()),
         }, section_infos(ESTIMATION_INFO))
         from twipr_sim.params import params_from_mapping
 
         p = params_from_mapping(values)
         self.counts_per_rev = p.sensors.encoder_counts_per_rev
         self._count_scale = self.counts_per_rev / (2.0 * math.pi)  # [counts/rad]
-        # built exactly as twipr_bringup.runner builds it
-        self.estimator = StateEstimator(p.robot.r, p.robot.d, self.counts_per_rev,
-                                        LQR_PERIOD,
-                                        EstimationParams.from_mapping(values["estimation"]),
-                                        p.robot.g, p.sensors.imu_height)
+        # the factory twipr_bringup.runner builds its estimator with
+        self.estimator = make_state_estimator(p, values["estimation"], LQR_PERIOD)
         self._odom_t = CdrTemplate(convert.odometry(0, 0, 0, 0, 0, 0, 0, 0), ODOM_FIELDS)
         self._imu_t = CdrTemplate(convert.imu(0, (0, 0, 0), (0, 0, 0), pitch=0.0), IMU_FIELDS)
         self._enc = JointStateReader(

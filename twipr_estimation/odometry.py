@@ -30,9 +30,12 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from twipr_estimation.kalman import TiltKalman, accel_tilt
+
+if TYPE_CHECKING:  # twipr_sim is only a type here: any object with .robot/.sensors works
+    from twipr_sim.params import TwiprParams
 
 __all__ = [
     "EstimationParams",
@@ -41,6 +44,7 @@ __all__ = [
     "StateEstimate",
     "StateEstimator",
     "WheelOdometry",
+    "make_state_estimator",
 ]
 
 
@@ -384,3 +388,19 @@ class StateEstimator:
             self._theta_g += (kf.rate + (theta - self._theta_g) / self.ANCHOR_TAU) * self._dt
         o = self._odo.update(count_L, count_R, theta, kf.rate)
         return StateEstimate(o.X, o.Y, o.psi, theta, o.x_dot, kf.rate, o.psi_dot)
+
+
+def make_state_estimator(params: TwiprParams,
+                         est: EstimationParams | Mapping[str, Any] | None, dt: float
+                         ) -> StateEstimator:
+    """The estimator as the estimator node and the ROS-free runner build it.
+
+    params: robot (r, d, g) and sensors (encoder_counts_per_rev, imu_height) sections;
+    est: the `estimation` section (EstimationParams or its nested mapping, None =
+    defaults); dt: IMU/encoder sample period [s] (2.5 ms in the graph).
+    """
+    if not isinstance(est, EstimationParams):
+        est = EstimationParams.from_mapping(est)
+    robot, sensors = params.robot, params.sensors
+    return StateEstimator(robot.r, robot.d, sensors.encoder_counts_per_rev, dt, est,
+                          robot.g, sensors.imu_height)

@@ -3,6 +3,8 @@
 Only node modules (``*_node.py``), bringup and bag tooling import this module (it imports
 rclpy). It holds what every node needs and nothing node specific:
 
+- `GraphNode` is the base of the five graph nodes: rclpy's constructor keywords
+  (context, cli_args, parameter_overrides) and sim time from /clock.
 - `declare_tree` declares a nested mapping of parameter defaults (the params
   structures of the cores, flattened to dotted ROS names) with a description and a range
   on every parameter, applies the `--params-file` / `-p` overrides (an integer given for
@@ -27,8 +29,8 @@ import os
 import struct
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar
 
 import rclpy
 from rcl_interfaces.msg import (
@@ -59,6 +61,14 @@ LQR = "twipr_lqr"
 PI_LEFT = "twipr_current_pi_left"
 PI_RIGHT = "twipr_current_pi_right"
 GRAPH_NODES = (PLANT, ESTIMATOR, LQR, PI_LEFT, PI_RIGHT)
+
+# Patched fields of nav_msgs/Odometry (/odom and /ground_truth/odom): X, Y [m],
+# quaternion (yaw, pitch), x_dot [m/s], pitch rate, yaw rate [rad/s].
+ODOM_FIELDS = (
+    "pose.pose.position.x", "pose.pose.position.y", "pose.pose.orientation.x",
+    "pose.pose.orientation.y", "pose.pose.orientation.z", "pose.pose.orientation.w",
+    "twist.twist.linear.x", "twist.twist.angular.y", "twist.twist.angular.z",
+)
 
 
 class NodeParameterError(ValueError):
@@ -216,6 +226,38 @@ def use_sim_time(node: Node, default: bool = True) -> None:
     """Follow /clock (sim time) unless `use_sim_time` was set on the command line/file."""
     if "use_sim_time" not in node._parameter_overrides:
         node.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, default)])
+
+
+class GraphNode(Node):
+    """Base of the graph nodes: rclpy's Node constructor, then sim time.
+
+    Subclasses take `(node_name=<their default>, **node_args)` and pass both on; the
+    keywords are rclpy's `context`, `cli_args`, `parameter_overrides`. With SIM_TIME
+    (default) stamps and ROS time follow the plant's /clock (`use_sim_time`); the plant,
+    which publishes /clock, sets it False.
+    """
+
+    SIM_TIME: ClassVar[bool] = True
+
+    def __init__(self, node_name: str, *, context: Any = None,
+                 cli_args: Sequence[str] | None = None,
+                 parameter_overrides: Sequence[Any] | None = None) -> None:
+        super().__init__(node_name, context=context, cli_args=cli_args,
+                         parameter_overrides=parameter_overrides)
+        if self.SIM_TIME:
+            use_sim_time(self)
+
+
+def section_defaults(section: Any) -> dict[str, Any]:
+    """Field name -> value of a core's params dataclass (the defaults of its section)."""
+    return {f.name: getattr(section, f.name) for f in fields(section)}
+
+
+def robot_params(values: Mapping[str, Any]) -> Any:
+    """`twipr_sim` RobotParams of the declared `robot` section of `values`."""
+    from twipr_sim.params import params_from_mapping
+
+    return params_from_mapping({"robot": values["robot"]}).robot
 
 
 def sim_tree() -> dict[str, Any]:

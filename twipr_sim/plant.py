@@ -25,16 +25,20 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import numpy as np
 
 from twipr_sim.params import RobotParams, SimParams, TwiprParams
+from twipr_sim.sensors import SensorSuite
 
 __all__ = [
     "STATE_NAMES",
+    "SimulatedRobot",
     "TwiprPlant",
     "energy",
     "linearize",
+    "make_sim",
     "mechanics_rhs",
 ]
 
@@ -431,3 +435,20 @@ class TwiprPlant:
         vL = min(max(float(v_L), -vmax), vmax)
         vR = min(max(float(v_R), -vmax), vmax)
         return np.array(self._f(tuple(float(v) for v in state), vL, vR, 0.0))
+
+
+class SimulatedRobot(NamedTuple):
+    """What `make_sim` builds: the plant at its initial state and its sensors."""
+
+    plant: TwiprPlant
+    sensors: SensorSuite
+
+
+def make_sim(params: TwiprParams, seed: int | None = None) -> SimulatedRobot:
+    """The simulated robot as the plant node and the ROS-free runner build it.
+
+    `TwiprPlant(params)` (robot + sim sections, at rest at sim.initial_pitch/initial_yaw)
+    and `SensorSuite(params.sensors, seed)` with seed None = params.seed.
+    """
+    return SimulatedRobot(TwiprPlant(params),
+                          SensorSuite(params.sensors, params.seed if seed is None else seed))

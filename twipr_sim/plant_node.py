@@ -32,18 +32,18 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from rclpy.node import Node
-
 from twipr_msgs_py import convert
 from twipr_msgs_py.node_common import (
     CLOCK_MODES,
     ESTIMATOR,
     LQR,
+    ODOM_FIELDS,
     PERIOD_NS,
     PI_LEFT,
     PI_RIGHT,
     PLANT,
     CdrTemplate,
+    GraphNode,
     JointStateReader,
     MissCounter,
     NodeParameterError,
@@ -86,25 +86,19 @@ PLANT_INFO: dict[str, ParamInfo] = {
                                "without progress [s]", 0.05, 1e3),
 }
 DEFAULT_EXPECTED = [ESTIMATOR, LQR, PI_LEFT, PI_RIGHT]
-GT_FIELDS = (
-    "pose.pose.position.x", "pose.pose.position.y", "pose.pose.orientation.x",
-    "pose.pose.orientation.y", "pose.pose.orientation.z", "pose.pose.orientation.w",
-    "twist.twist.linear.x", "twist.twist.angular.y", "twist.twist.angular.z",
-)
 IMU_FIELDS = (
     "angular_velocity.x", "angular_velocity.y", "angular_velocity.z",
     "linear_acceleration.x", "linear_acceleration.y", "linear_acceleration.z",
 )
 
 
-class PlantNode(Node):
+class PlantNode(GraphNode):
     """The simulated TWIPR: owns sim time, publishes sensors, integrates on voltages."""
 
-    def __init__(self, node_name: str = PLANT, *, context: Any = None,
-                 cli_args: Sequence[str] | None = None,
-                 parameter_overrides: Sequence[Any] | None = None) -> None:
-        super().__init__(node_name, context=context, cli_args=cli_args,
-                         parameter_overrides=parameter_overrides)
+    SIM_TIME = False  # the plant publishes /clock
+
+    def __init__(self, node_name: str = PLANT, **node_args: Any) -> None:
+        super().__init__(node_name, **node_args)
         values = declare_tree(self, {
             **sim_tree(),
             "clock_mode": "lockstep", "wait_for_goal": False,
@@ -112,8 +106,7 @@ class PlantNode(Node):
             "duration": 0.0, "stall_timeout": 1.0,
         }, section_infos(PLANT_INFO))
         from twipr_sim.params import params_from_mapping
-        from twipr_sim.plant import TwiprPlant
-        from twipr_sim.sensors import SensorSuite
+        from twipr_sim.plant import make_sim
 
         self.params = params_from_mapping(values)
         if self.params.sim.dt != PI_PERIOD:
@@ -126,8 +119,7 @@ class PlantNode(Node):
         self.end_step = round(values["duration"] / PI_PERIOD) if values["duration"] else -1
         self.stall_timeout: float = values["stall_timeout"]
 
-        self.plant = TwiprPlant(self.params)
-        self.sensors = SensorSuite(self.params.sensors, self.params.seed)
+        self.plant, self.sensors = make_sim(self.params)  # as twipr_bringup.runner builds them
         self._cpr = self.params.sensors.encoder_counts_per_rev
         self._rad_per_count = 2.0 * math.pi / self._cpr
         self._prev_counts = (0, 0)
@@ -142,7 +134,7 @@ class PlantNode(Node):
             ["position[0]", "position[1]", "velocity[0]", "velocity[1]"])
         self._imu_t = CdrTemplate(convert.imu(0, (0, 0, 0), (0, 0, 0)), IMU_FIELDS)
         self._gt_t = CdrTemplate(convert.odometry(0, 0, 0, 0, 0, 0, 0, 0,
-                                                  child_frame_id="base_link"), GT_FIELDS)
+                                                  child_frame_id="base_link"), ODOM_FIELDS)
         self._clock_t = CdrTemplate(CLOCK.msg_class(), [], stamp="clock")
         self._v_left = JointStateReader(convert.joint_state(0, [LEFT_JOINT], effort=[0.0]))
         self._v_right = JointStateReader(convert.joint_state(0, [RIGHT_JOINT], effort=[0.0]))
