@@ -1,10 +1,24 @@
-"""Recorder throughput: how many graph-like messages per wall second it records losslessly.
+"""Recorder throughput, in-process and cross-process: graph-like traffic recorded losslessly?
 
-Run: ``ROS_DOMAIN_ID=47 ./run python bench/bench_recorder.py [--seconds 2] [--unthreaded]``.
-A source node (own process, like the plant) publishes plant-rate traffic (4 kHz currents and
-voltages, 400 Hz clock/IMU/encoders/odom/ground truth: ~14 k messages per sim second) as
-fast as it can; the recorder runs in this process. Prints messages/s written, the writer
-cost per message and whether anything was lost. Figures, no assertions.
+Run: ``ROS_DOMAIN_ID=47 ./run python bench/bench_recorder.py [--seconds 2] [--speed 0]
+[--mode both|in|cross] [--unthreaded] [--burst 1000]``.
+
+A source node publishes plant-rate traffic (per 0.25 ms step: /motors/currents and both
+voltages; every 10th step /clock, IMU, encoders, odom, ground truth, setpoints, filtered
+IMU: ~14.8 k messages per sim second) with the graph's QoS (reliable, keep-last 1000).
+``--speed S`` paces it at S x real time (0: as fast as it can). It runs
+
+- in-process: a node in this process (its own thread), like ``twipr-bringup --composed``;
+- cross-process: its own process, like the plant under ``twipr-bringup --record``.
+
+The recorder (``RecorderNode``, raw subscriptions, writer thread) spins a
+SingleThreadedExecutor in a thread, as ``twipr-record`` does. Prints, per layout, the
+messages/s published and recorded (wall time from the first to the last message) and
+whether anything was lost. Figures, no assertions.
+
+The source does not call ``wait_for_all_acked`` as a flow control: across processes an
+ACK only follows the writer's periodic HEARTBEAT (Fast DDS default period 3 s), so waiting
+for acks every 100 steps caps any subscriber at ~100 msg/s whatever it does.
 """
 
 from __future__ import annotations
@@ -15,30 +29,30 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 PERIOD_NS = 250_000
 
 
-def source(steps: int, start: mp.Event) -> None:
-    import rclpy
-    from rclpy.duration import Duration
-    from rclpy.node import Node
-
+def _publish(node: Any, steps: int, speed: float) -> float:
+    """Publish the traffic once every spec has a subscriber; returns the wall time used."""
     from twipr_msgs_py import convert, topics
 
-    rclpy.init()
-    node = Node("bench_source")
     specs = (topics.CLOCK, topics.MOTOR_CURRENTS, topics.VOLTAGE_LEFT, topics.VOLTAGE_RIGHT,
              topics.JOINT_STATES, topics.IMU_RAW, topics.ODOM, topics.GROUND_TRUTH,
              topics.CURRENT_SETPOINTS, topics.IMU_FILTERED)
     pubs = {s.name: node.create_publisher(s.msg_class, s.name, s.qos()) for s in specs}
-    start.wait()
     while any(p.get_subscription_count() == 0 for p in pubs.values()):
         time.sleep(0.01)
     time.sleep(0.3)
+    t0 = time.monotonic()
     for k in range(steps):
         t = k * PERIOD_NS
-        js = convert.joint_state(t, convert.WHEEL_JOINTS, effort=[0.1, 0.2])
+        if speed > 0 and k % 40 == 0:  # pace every 10 ms of sim time
+            ahead = t * 1e-9 / speed - (time.monotonic() - t0)
+            if ahead > 0:
+                time.sleep(ahead)
+        js = convert.joint_state(t, convert.WHEEL_JOINTS, effort=[1e-4 * k, 0.2])
         pubs["/motors/currents"].publish(js)
         pubs["/motors/left/voltage"].publish(js)
         pubs["/motors/right/voltage"].publish(js)
@@ -54,69 +68,106 @@ def source(steps: int, start: mp.Event) -> None:
             od = convert.odometry(t, 0, 0, 0, 0, 0, 0, 0)
             pubs["/odom"].publish(od)
             pubs["/ground_truth/odom"].publish(od)
-        if k % 100 == 99:
-            for name, p in pubs.items():
-                if not p.wait_for_all_acked(Duration(seconds=2.0)):
-                    print(f"source: {name} not acked at step {k}", flush=True)
-    for p in pubs.values():
-        p.wait_for_all_acked()
-    time.sleep(0.5)
+    return time.monotonic() - t0
+
+
+def source_process(steps: int, speed: float, start: Any, result: Any) -> None:
+    import rclpy
+    from rclpy.node import Node
+
+    rclpy.init()
+    node = Node("bench_source")
+    start.wait()
+    result.value = _publish(node, steps, speed)
+    time.sleep(3.0)  # keep the writers alive for repairs while the recorder drains
     node.destroy_node()
     rclpy.shutdown()
+
+
+def run(layout: str, steps: int, speed: float, threaded: bool, depth: int, burst: int) -> dict:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    from twipr_bringup.recorder_node import RecorderNode
+
+    expected = steps * 3 + ((steps + 9) // 10) * 7
+    rclpy.init()
+    out = Path(tempfile.mkdtemp()) / "bench"
+    rec = RecorderNode(out, threaded=threaded, expected_topics=[], queue_depth=depth,
+                       burst=burst)
+    ex = SingleThreadedExecutor()
+    ex.add_node(rec)
+    spinner = threading.Thread(target=ex.spin, daemon=True)
+    spinner.start()
+    pub_wall: list[float] = []
+    if layout == "cross":
+        ctx = mp.get_context("spawn")
+        start, result = ctx.Event(), ctx.Value("d", 0.0)
+        proc = ctx.Process(target=source_process, args=(steps, speed, start, result))
+        proc.start()
+        start.set()
+        src = None
+    else:
+        src = Node("bench_source")
+        th = threading.Thread(target=lambda: pub_wall.append(_publish(src, steps, speed)),
+                              daemon=True)
+        th.start()
+    t0 = t_last = None
+    last_n = 0
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        time.sleep(0.002)
+        n = sum(rec.received.values()) - rec.received.get("/twipr/ready", 0)
+        now = time.monotonic()
+        if n and t0 is None:
+            t0 = now
+        if n != last_n:
+            last_n, t_last = n, now
+        if n >= expected or (t_last is not None and now - t_last > 3.0):
+            break
+    ex.shutdown(timeout_sec=2.0)
+    info = rec.close()
+    if layout == "cross":
+        proc.join(10)
+        pub_wall.append(result.value)
+    got = info["message_count"] - rec.written.get("/twipr/ready", 0)
+    wall = (t_last or 0) - (t0 or 0)
+    rec.destroy_node()
+    if src is not None:
+        src.destroy_node()
+    rclpy.shutdown()
+    return {"layout": layout, "expected": expected, "got": got, "wall": wall,
+            "pub_wall": pub_wall[0] if pub_wall else float("nan"),
+            "written": rec.written}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=2.0, help="sim seconds of traffic")
+    ap.add_argument("--speed", type=float, default=0.0,
+                    help="pace the source at this multiple of real time (0: unpaced)")
+    ap.add_argument("--mode", choices=["both", "in", "cross"], default="both")
     ap.add_argument("--unthreaded", action="store_true", help="write in the callback")
     ap.add_argument("--depth", type=int, default=20000, help="recorder queue depth")
+    ap.add_argument("--burst", type=int, default=1000,
+                    help="messages the recorder takes per callback (1: one per executor wake-up)")
     args = ap.parse_args()
     steps = int(args.seconds / (PERIOD_NS * 1e-9))
-    expected = steps * 3 + (steps // 10) * 7
-
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
-    from twipr_bringup.recorder_node import RecorderNode
-
-    ctx = mp.get_context("spawn")
-    start = ctx.Event()
-    proc = ctx.Process(target=source, args=(steps, start))
-    proc.start()
-    rclpy.init()
-    out = Path(tempfile.mkdtemp()) / "bench"
-    rec = RecorderNode(out, threaded=not args.unthreaded, expected_topics=[],
-                       queue_depth=args.depth)
-    ex = SingleThreadedExecutor()
-    ex.add_node(rec)
-    spinner = threading.Thread(target=ex.spin, daemon=True)
-    spinner.start()
-    start.set()
-    t0 = None
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        time.sleep(0.002)
-        n = sum(rec.received.values())
-        if n and t0 is None:
-            t0 = time.monotonic()
-        if n >= expected + 1 or (not proc.is_alive() and time.monotonic() - (t0 or 0) > 2):
-            break
-    t1 = time.monotonic()
-    ex.shutdown(timeout_sec=2.0)
-    info = rec.close()
-    wall = t1 - (t0 or t1)
-    proc.join(10)
-    got = info["message_count"] - rec.written.get("/twipr/ready", 0)
-    size = next(out.glob("*.mcap")).stat().st_size
-    print(f"threaded writer: {not args.unthreaded}; per topic: {rec.written}")
-    print(f"messages published: {expected} ({args.seconds} s sim, ~{expected / args.seconds:.0f}"
-          f" msg per sim s)")
-    print(f"messages recorded:  {got}  lost: {expected - got}")
-    print(f"wall time: {wall:.2f} s -> {got / max(wall, 1e-9):.0f} msg/s "
-          f"({got / max(wall, 1e-9) / (expected / args.seconds):.2f}x the graph's sim rate)")
-    print(f"bag size: {size / 1024:.0f} KiB ({size / max(got, 1):.1f} B/msg, zstd)")
-    rec.destroy_node()
-    rclpy.shutdown()
+    layouts = ["in", "cross"] if args.mode == "both" else [args.mode]
+    results = [run(lay, steps, args.speed, not args.unthreaded, args.depth, args.burst)
+               for lay in layouts]
+    rate = results[0]["expected"] / args.seconds
+    print(f"traffic: {results[0]['expected']} messages ({args.seconds} s sim, ~{rate:.0f} msg "
+          f"per sim s), source speed {'unpaced' if args.speed <= 0 else f'{args.speed}x'}, "
+          f"writer {'inline' if args.unthreaded else 'thread'}, burst {args.burst}")
+    for r in results:
+        name = "in-process   " if r["layout"] == "in" else "cross-process"
+        w = max(r["wall"], 1e-9)
+        print(f"{name}: recorded {r['got']}/{r['expected']} (lost {r['expected'] - r['got']}) "
+              f"in {r['wall']:.2f} s -> {r['got'] / w:.0f} msg/s "
+              f"({r['got'] / w / rate:.2f}x the graph's real-time rate); "
+              f"source published at {r['expected'] / max(r['pub_wall'], 1e-9):.0f} msg/s")
 
 
 if __name__ == "__main__":

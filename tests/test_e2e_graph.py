@@ -304,9 +304,25 @@ def test_separate_processes_shut_down_cleanly_on_sigint(separate):
 def test_topic_rates_in_sim_time_have_no_gaps(separate, spec):
     stamps = separate.probe.stamps[spec.name]
     period_ns = round(1e9 / spec.rate_hz)
+    if spec is tp.CLOCK:
+        # The plant announces /clock = 0 once before time starts (so sim-time clients
+        # have a clock), then publishes every 2.5 ms from step 0 on: drop the rest value.
+        while len(stamps) > 1 and stamps[0] == stamps[1]:
+            stamps = stamps[1:]
+        # /clock has depth 1 (as ROS's clock QoS): a reader that falls behind may miss
+        # ticks by design. So: every tick on the 2.5 ms grid, strictly increasing, and
+        # nearly all delivered (the exact-rate check is on the depth-1000 topics).
+        assert all(s % period_ns == 0 for s in stamps)
+        assert all(b > a for a, b in itertools.pairwise(stamps))
+        span = (stamps[-1] - stamps[0]) // period_ns + 1
+        print(f"/clock: {len(stamps)} of {span} ticks delivered")
+        assert len(stamps) >= 0.9 * span and span >= 0.9 * RUN_END * spec.rate_hz
+        return
     assert len(stamps) >= 0.9 * RUN_END * spec.rate_hz, (spec.name, len(stamps))
-    diffs = {b - a for a, b in itertools.pairwise(stamps)}
-    assert diffs == {period_ns}, (spec.name, sorted(diffs)[:5])
+    odd = [(i, a, b) for i, (a, b) in enumerate(itertools.pairwise(stamps))
+           if b - a != period_ns]
+    assert not odd, f"{spec.name}: {len(odd)} of {len(stamps)} steps off the period, " \
+                    f"first (index, stamp, next stamp) [ns]: {odd[:5]}"
     measured = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) * 1e-9)
     assert math.isclose(measured, spec.rate_hz, rel_tol=1e-9)
 

@@ -311,3 +311,76 @@ def test_offline_reestimation_reproduces_odom(ctx: Context, tmp_path: Path) -> N
         assert max(abs(x - y) for x, y in zip(a, b, strict=True)) <= 1e-9
     for n in (est2, sink, player, listener):
         n.destroy_node()
+
+
+# A publisher in its own process, as under `twipr-bringup --record`: real rclpy, the
+# graph's reliable QoS, as fast as it can (no pacing, no waiting for acks until the end).
+_CROSS_PUBLISHER = r"""
+import sys, time
+import rclpy
+from rclpy.duration import Duration
+from rclpy.node import Node
+from twipr_msgs_py import convert, topics
+
+n_cur, n_odom = int(sys.argv[1]), int(sys.argv[2])
+rclpy.init()
+node = Node("test_cross_source")
+cur = node.create_publisher(topics.MOTOR_CURRENTS.msg_class, topics.MOTOR_CURRENTS.name,
+                            topics.MOTOR_CURRENTS.qos())
+odom = node.create_publisher(topics.ODOM.msg_class, topics.ODOM.name, topics.ODOM.qos())
+deadline = time.monotonic() + 15
+while (cur.get_subscription_count() == 0 or odom.get_subscription_count() == 0) and (
+        time.monotonic() < deadline):
+    time.sleep(0.01)
+time.sleep(0.2)
+step = n_cur // n_odom
+t0 = time.monotonic()
+for k in range(n_cur):
+    t = k * 250_000
+    cur.publish(convert.joint_state(t, convert.WHEEL_JOINTS, effort=[1e-3 * k, -float(k)]))
+    if k % step == 0 and k // step < n_odom:
+        odom.publish(convert.odometry(t, 1e-3 * k, 0.0, 0.0, 0.0, float(k), 0.0, 0.0))
+dt = time.monotonic() - t0
+ok = cur.wait_for_all_acked(Duration(seconds=10)) and odom.wait_for_all_acked(
+    Duration(seconds=10))
+print(f"published {n_cur + n_odom} in {dt:.3f} s, acked {ok}", flush=True)
+node.destroy_node()
+rclpy.shutdown()
+"""
+
+
+def test_recorder_in_other_process_than_publisher_loses_nothing(ctx: Context,
+                                                                tmp_path: Path) -> None:
+    """3000 /motors/currents + 300 /odom from a separate process, unpaced: all in the bag."""
+    import subprocess
+    import sys
+
+    n_cur, n_odom = 3000, 300
+    bag = tmp_path / "cross"
+    names = [topics.MOTOR_CURRENTS.name, topics.ODOM.name]
+    rec = RecorderNode(bag, topics=names, context=ctx, expected_topics=names)
+    spin = Spinner(ctx, rec)
+    t0 = time.monotonic()
+    try:
+        proc = subprocess.run([sys.executable, "-c", _CROSS_PUBLISHER, str(n_cur), str(n_odom)],
+                              capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert "acked True" in proc.stdout, proc.stdout + proc.stderr[-2000:]
+        wait_until(lambda: rec.received[names[0]] >= n_cur and rec.received[names[1]] >= n_odom,
+                   timeout=10, what=f"all messages ({rec.received})")
+    finally:
+        spin.stop()
+    rec.close()
+    wall = time.monotonic() - t0
+    assert rec.received == rec.written == {names[0]: n_cur, names[1]: n_odom}
+    got = bag_by_topic(bag)
+    cur = [deserialize_message(d, topics.MOTOR_CURRENTS.msg_class)
+           for _, d in got[names[0]]]
+    assert [t for t, _ in got[names[0]]] == [k * PERIOD_NS for k in range(n_cur)]
+    assert [tuple(m.effort) for m in cur] == [(1e-3 * k, -float(k)) for k in range(n_cur)]
+    assert all(list(m.name) == list(convert.WHEEL_JOINTS) for m in cur)
+    step = n_cur // n_odom
+    odom = [deserialize_message(d, topics.ODOM.msg_class) for _, d in got[names[1]]]
+    assert [t for t, _ in got[names[1]]] == [k * step * PERIOD_NS for k in range(n_odom)]
+    assert [m.twist.twist.linear.x for m in odom] == [float(k * step) for k in range(n_odom)]
+    assert wall < 30

@@ -12,7 +12,9 @@ value. Per topic the log time never goes backwards. This keeps the 4 kHz topics 
 and makes a replayed-then-re-recorded bag carry the same times. publish_time is the
 header stamp (or the log time). Without sim time the node's system clock replaces /clock.
 
-Subscriptions use ``raw=True``; the callback only appends ``(topic, bytes)`` to a deque and
+Subscriptions use ``raw=True``; the callback only appends ``(topic, bytes)`` to a deque
+(and takes, up to ``burst``, whatever else is already queued on that subscription: one
+executor wake-up per message capped a separate-process recorder at 1-5 k msg/s) and
 a writer thread stamps, writes and flushes (chunks of 1 MiB, flushed at least every
 ``flush_period`` s of wall time). The node joins the graph's ready protocol: once every
 expected topic has a matched publisher it publishes its name on /twipr/ready (latched).
@@ -216,14 +218,18 @@ class RecorderNode(Node):
         rec = _Rec(name, normalize_type(type_name), record, spec)
         queue_append = self._queue.append
         write = self._write_inline
-        burst = self._burst
+        # /clock is taken one per executor cycle, as the executor orders it (first): an
+        # unstamped message is logged at the last /clock processed, and a /clock burst
+        # would let that clock run ahead of the unstamped message's arrival.
+        burst = 1 if name == CLOCK.name else self._burst
 
         # The executor hands over one message per wake-up; across processes its per-message
         # overhead (wait set rebuilt, task, callback: ~0.2-1 ms in Python on a busy machine)
         # capped the recorder at 1-5 k msg/s, below the graph's ~15 k. So the callback also
         # takes whatever else is already queued on this subscription (raw bytes, up to
         # `burst`), which costs a few us per message. Works with SingleThreadedExecutor and
-        # EventsExecutor (both treat a take that returns None as "nothing there").
+        # EventsExecutor (both treat a take that returns None as "nothing there"). Cross-topic
+        # order within a burst is not kept; per topic it is.
         def callback(data: bytes, rec: _Rec = rec) -> None:
             handle = rec.sub.handle
             take = handle.take_message
