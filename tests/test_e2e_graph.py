@@ -3,8 +3,8 @@
 Four graph runs, shared by the assertions through module-scoped fixtures (each run has
 its own ROS_DOMAIN_ID, derived from the pid and a counter):
 
-- separate processes, 1 m goal (seed 7, --wait-for-goal), probed on every periodic
-  topic: Sec. 5 figures, topic rates, clean shutdown on SIGINT;
+- separate processes plus the recorder, 1 m goal (seed 7, --wait-for-goal): Sec. 5
+  figures, every periodic topic's rate (from the bag), clean shutdown on SIGINT;
 - the same in one composed process, stopped with SIGTERM;
 - a goal with a turn (0.5 m, 0.5 m, 90°) in composed mode;
 - separate processes again, same seed, recorded: identical ground truth over the first
@@ -12,7 +12,7 @@ its own ROS_DOMAIN_ID, derived from the pid and a counter):
   exit non-zero (and the recorder must still finalise its bag).
 
 The probe is an rclpy node in this process on its own Context; it subscribes raw (CDR)
-and reads header stamps from the bytes, so the 4 kHz topics cost little.
+to the 400 Hz odometry topics and reads header stamps from the bytes.
 """
 
 from __future__ import annotations
@@ -94,10 +94,11 @@ class Probe:
         self.stamps: dict[str, list[int]] = {s.name: [] for s in topics}
         self.raw: dict[str, list[bytes]] = {name: [] for name in keep}
         self.plans: list[Any] = []
+        self.subs = []
         for spec in topics:
             qos = QoSProfile(depth=tp.RELIABLE_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
-            self.node.create_subscription(spec.msg_class, spec.name, self._callback(spec.name),
-                                          qos, raw=True)
+            self.subs.append(self.node.create_subscription(
+                spec.msg_class, spec.name, self._callback(spec.name), qos, raw=True))
         self.node.create_subscription(tp.PLAN.msg_class, tp.PLAN.name, self.plans.append,
                                       tp.PLAN.qos())
         self.executor = SingleThreadedExecutor(context=self.ctx)
@@ -122,6 +123,15 @@ class Probe:
                 self.executor.spin_once(timeout_sec=0.05)
         except Exception:
             pass
+
+    def wait_matched(self, timeout: float) -> bool:
+        """Until every probed topic has a matched publisher (so nothing is missed)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if all(sub.get_publisher_count() > 0 for sub in self.subs):
+                return True
+            time.sleep(0.05)
+        return False
 
     def sim_time(self) -> float:
         s = self.stamps.get(tp.GROUND_TRUTH.name) or [0]
@@ -156,6 +166,7 @@ class GraphRun:
     keep: tuple[str, ...] = (tp.GROUND_TRUTH.name, tp.ODOM.name)
     domain: int = field(default_factory=fresh_domain)
     lines: list[str] = field(default_factory=list)
+    bag: Any = None
     goal_result: dict[str, Any] | None = None
     goal_rc: int | None = None
     goal_output: str = ""
@@ -181,7 +192,12 @@ class GraphRun:
         return "\n".join(self.lines)
 
     def goal(self, *argv: str, timeout: float = WALL_TIMEOUT) -> None:
-        """Run twipr-goal in its own process (--json) and keep its result."""
+        """Run twipr-goal in its own process (--json) and keep its result.
+
+        Waits first until the probe is matched with the graph's publishers: with
+        --wait-for-goal nothing is published before the goal, so the probe sees all.
+        """
+        assert self.probe.wait_matched(timeout), self.output[-3000:]
         r = subprocess.run([sys.executable, "-m", "twipr_bringup.goal", *argv, "--json",
                             "--timeout", str(timeout)], env=self.env, capture_output=True,
                            text=True, timeout=timeout + 60)
@@ -240,10 +256,32 @@ def one_meter_run(args: list[str], topics: list[tp.TopicSpec], stop_sig: int) ->
 
 
 @pytest.fixture(scope="module")
-def separate():
-    run = one_meter_run([], PERIODIC, signal.SIGINT)
+def separate(tmp_path_factory):
+    bag = tmp_path_factory.mktemp("separate") / "bag"
+    run = one_meter_run(["--record", str(bag)], [tp.GROUND_TRUTH, tp.ODOM], signal.SIGINT)
+    run.bag = bag
     yield run
     run.close()
+
+
+@pytest.fixture(scope="module")
+def bag_stamps(separate) -> dict[str, list[int]]:
+    """Header stamps per topic, in file order, from the separate run's MCAP bag.
+
+    The 4 kHz topics come from the recorder (twipr_recorder, part of the graph), not from
+    a probe in this process: a Python subscriber here cannot keep up with three 4 kHz
+    topics when lockstep runs faster than real time, and would lose samples itself.
+    """
+    from mcap.reader import make_reader
+
+    files = sorted(separate.bag.glob("*.mcap"))
+    assert files, f"no .mcap in {separate.bag}: {separate.output[-2000:]}"
+    out: dict[str, list[int]] = {s.name: [] for s in PERIODIC}
+    with open(files[0], "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            if channel.topic in out:
+                out[channel.topic].append(cdr_stamp_ns(message.data))
+    return out
 
 
 @pytest.fixture(scope="module")
@@ -296,13 +334,13 @@ def test_separate_processes_reach_1m_as_in_the_paper(separate):
 
 
 def test_separate_processes_shut_down_cleanly_on_sigint(separate):
-    assert_clean_shutdown(separate, n_children=5)
-    assert "all 4 nodes ready" in separate.output
+    assert_clean_shutdown(separate, n_children=6)  # 5 nodes + recorder
+    assert "all 5 nodes ready" in separate.output
 
 
 @pytest.mark.parametrize("spec", PERIODIC, ids=[s.name for s in PERIODIC])
-def test_topic_rates_in_sim_time_have_no_gaps(separate, spec):
-    stamps = separate.probe.stamps[spec.name]
+def test_topic_rates_in_sim_time_have_no_gaps(bag_stamps, spec):
+    stamps = bag_stamps[spec.name]
     period_ns = round(1e9 / spec.rate_hz)
     if spec is tp.CLOCK:
         # The plant announces /clock = 0 once before time starts (so sim-time clients

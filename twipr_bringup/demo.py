@@ -152,8 +152,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         gt = client.ground_truth.metrics(goal, ack.t_goal)
         odom = client.odom.metrics(goal, ack.t_goal)
         print()
-        print(f"Sec. 5 figures, {args.distance:.2f} m move ({sim:.2f} s sim time in "
-              f"{wall:.1f} s wall time, real-time factor {sim / max(wall, 1e-9):.2f}):")
+        print(f"Sec. 5 figures, {args.distance:.2f} m move ({sim:.2f} s sim time; "
+              f"{wall:.1f} s wall time including start-up):")
         if gt is not None:
             print(format_figures("ground truth (/ground_truth/odom, run_metrics)", gt))
         if odom is not None:

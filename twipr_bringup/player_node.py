@@ -8,16 +8,27 @@ Wall delay between messages = log-time delay / R. ``--clock`` publishes /clock f
 bag's log time at a fixed rate (400 Hz by default) and at every message, so use_sim_time
 nodes follow replayed time; a recorded /clock is then not replayed.
 
-``--rate 0`` (no pacing) is the lockstep-friendly mode: messages go out as fast as every
-subscriber acknowledges them (``wait_for_all_acked`` after each publish), in log-time
-order, so an offline consumer (e.g. a fresh twipr_estimator fed /imu/data_raw and
-/joint_states) sees exactly the recorded sequence.
+``--rate 0`` (no pacing) publishes in log-time order as fast as it can, with a per-topic
+flow-control window: each writer keeps ``window`` samples (default 1000) and the player
+waits for every subscriber's ACK only when that many are outstanding. A full writer history
+makes Fast DDS piggyback a HEARTBEAT on the sample, so that wait ends after one round trip;
+waiting after *every* message (as before) waited for the periodic HEARTBEAT (3 s) against a
+subscriber in another process. No sample is overwritten before every reliable reader has
+it; a subscriber that processes slower than the player publishes still needs a queue as
+deep as the backlog it builds (or ``--step-ack``).
+
+``--step-ack TOPIC`` is true lockstep: after all messages of one log-time instant t the
+player waits until a message stamped t (header stamp, or later) arrives on TOPIC, e.g.
+/odom from a fresh twipr_estimator fed /imu/data_raw + /joint_states, which then
+re-estimates offline deterministically at full speed, in any process layout. It needs the
+node spun by an executor (``main`` does that).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import struct
 import sys
 import threading
 import time
@@ -28,7 +39,7 @@ from typing import Any
 
 from rclpy.duration import Duration
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile
 
 from twipr_bringup.bag.metadata import qos_from_dict
 from twipr_bringup.bag.reader import BagError, BagReader
@@ -36,6 +47,8 @@ from twipr_msgs_py.topics import CLOCK, READY, RELIABLE_DEPTH, TOPICS
 
 NODE_NAME = "twipr_player"
 _SPECS = {s.name: s for s in TOPICS}
+_STAMP_LE = struct.Struct("<iI")  # header stamp after the 4-byte CDR encapsulation
+_STAMP_BE = struct.Struct(">iI")
 
 
 @dataclass
@@ -47,7 +60,10 @@ class PlayStats:
     loops: int = 0
     wall_time: float = 0.0  # [s]
     bag_time: float = 0.0  # [s] span of log time played
-    unacked: int = 0  # publishes whose ack wait timed out (no-pacing mode)
+    unacked: int = 0  # flow-control (window) ack waits that timed out (no-pacing mode)
+    ack_waits: int = 0  # flow-control ack waits (no-pacing mode)
+    steps: int = 0  # log-time instants confirmed on the step-ack topic
+    step_timeouts: int = 0  # instants whose step ack did not come within step_timeout
 
 
 def parse_remap(items: Sequence[str] | Mapping[str, str] | None) -> dict[str, str]:
@@ -75,12 +91,17 @@ def _msg_class(type_name: str) -> Any:
 class PlayerNode(Node):
     """Node "twipr_player" that replays one bag; call `play` (blocking) from any thread.
 
-    ``rate`` > 0 scales time (1 = recorded speed); ``rate=0`` disables pacing and waits
-    for subscriber acks after each message. ``start_offset`` [s] skips the bag's first
-    seconds; ``clock`` publishes /clock at ``clock_rate`` [Hz] of bag time.
-    ``wait_for_ready`` lists node names that must have announced themselves on
-    /twipr/ready, and ``wait_for_subscribers`` the number of subscribers every played
-    topic must have, before playback starts (both bounded by ``wait_timeout`` [s]).
+    ``rate`` > 0 scales time (1 = recorded speed); ``rate=0`` disables pacing: each
+    topic's writer keeps ``window`` samples and the player waits for acks (at most
+    ``ack_timeout`` [s]) whenever that many are outstanding, and once at the end.
+    ``step_ack`` names a stamped topic: after each log-time instant t, wait (at most
+    ``step_timeout`` [s]) for a message stamped >= t on it (needs the node spun).
+    ``start_offset`` [s] skips the bag's first seconds; ``clock`` publishes /clock at
+    ``clock_rate`` [Hz] of bag time. ``wait_for_ready`` lists node names that must have
+    announced themselves on /twipr/ready, and ``wait_for_subscribers`` the number of
+    subscribers every played topic must have, before playback starts (both bounded by
+    ``wait_timeout`` [s]; ``step_ack`` implies one subscriber per topic and a publisher
+    on the ack topic).
     """
 
     def __init__(
@@ -98,6 +119,9 @@ class PlayerNode(Node):
         wait_for_subscribers: int = 0,
         wait_timeout: float = 30.0,
         ack_timeout: float = 5.0,
+        window: int = RELIABLE_DEPTH,
+        step_ack: str | None = None,
+        step_timeout: float = 5.0,
         context: Any = None,
         node_name: str = NODE_NAME,
         cli_args: list[str] | None = None,
@@ -107,6 +131,9 @@ class PlayerNode(Node):
             raise ValueError(f"rate must be >= 0 (0 = no pacing), got {rate}")
         if clock and clock_rate <= 0:
             raise ValueError(f"clock rate must be > 0 Hz, got {clock_rate}")
+        if int(window) < 1:
+            raise ValueError(f"window must be >= 1 message, got {window}")
+        self.window = int(window)
         self.reader = BagReader(bag)
         self.rate = float(rate)
         self.loop = bool(loop)
@@ -116,7 +143,8 @@ class PlayerNode(Node):
         self.remap = parse_remap(remap)
         self.ack_timeout = Duration(seconds=ack_timeout)
         self.wait_for_ready = list(wait_for_ready)
-        self.wait_for_subscribers = int(wait_for_subscribers)
+        self.wait_for_subscribers = max(int(wait_for_subscribers), 1 if step_ack else 0)
+        self.step_timeout = float(step_timeout)
         self.wait_timeout = float(wait_timeout)
         self._stop = threading.Event()
         self._ready_names: set[str] = set()
@@ -131,6 +159,7 @@ class PlayerNode(Node):
             selected = [t for t in selected if t != CLOCK.name]
         self.topics = selected
         self._pubs: dict[str, Any] = {}
+        self._windows: dict[str, int] = {}  # outstanding samples that trigger an ack wait
         for name in selected:
             info = self.reader.topics[name]
             try:
@@ -138,10 +167,61 @@ class PlayerNode(Node):
             except (ImportError, AttributeError, ValueError):
                 self.get_logger().warning(f"skipping {name}: message type {info.type} unknown")
                 continue
-            self._pubs[name] = self.create_publisher(cls, self.remap.get(name, name),
-                                                     self._qos_for(name))
-        self._clock_pub = (self.create_publisher(CLOCK.msg_class, CLOCK.name, CLOCK.qos())
+            qos = self._qos_for(name)
+            self._pubs[name] = self.create_publisher(cls, self.remap.get(name, name), qos)
+            self._windows[name] = self._window_of(qos)
+        clock_qos = CLOCK.qos()
+        self._clock_pub = (self.create_publisher(CLOCK.msg_class, CLOCK.name, clock_qos)
                            if self.clock else None)
+        self._clock_window = self._window_of(clock_qos)
+        self.step_ack = step_ack
+        self._ack_cond = threading.Condition()
+        self._acked_ns = -1
+        self._ack_sub: Any = None
+        if step_ack:
+            self._ack_sub = self._make_ack_sub(step_ack)
+
+    def _window_of(self, qos: QoSProfile) -> int:
+        # a KEEP_LAST writer drops its oldest sample when full: never have more outstanding
+        if qos.history == HistoryPolicy.KEEP_LAST:
+            return max(1, min(self.window, qos.depth))
+        return self.window
+
+    def _make_ack_sub(self, name: str) -> Any:
+        if name in self.reader.topics:
+            type_name = self.reader.topics[name].type
+        elif name in _SPECS:
+            type_name = _SPECS[name].type
+        else:
+            raise ValueError(f"step-ack topic {name} is neither in the bag nor a graph topic")
+        cls = _msg_class(type_name)
+        if not hasattr(cls, "header"):
+            raise ValueError(f"step-ack topic {name} ({type_name}) has no header stamp")
+        qos = _SPECS[name].qos() if name in _SPECS else QoSProfile(depth=RELIABLE_DEPTH)
+        return self.create_subscription(cls, name, self._on_step_ack, qos, raw=True)
+
+    def _on_step_ack(self, data: bytes) -> None:
+        sec, nsec = (_STAMP_LE if data[1] & 1 else _STAMP_BE).unpack_from(data, 4)
+        t = sec * 1_000_000_000 + nsec
+        with self._ack_cond:
+            if t > self._acked_ns:
+                self._acked_ns = t
+                self._ack_cond.notify_all()
+
+    def _wait_step(self, t_ns: int, stats: PlayStats) -> None:
+        deadline = time.monotonic() + self.step_timeout
+        with self._ack_cond:
+            while self._acked_ns < t_ns and not self._stop.is_set():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    stats.step_timeouts += 1
+                    if stats.step_timeouts == 1:
+                        self.get_logger().warning(
+                            f"no {self.step_ack} stamped {t_ns} ns within "
+                            f"{self.step_timeout} s; going on (counted in step_timeouts)")
+                    return
+                self._ack_cond.wait(min(left, 0.1))
+        stats.steps += 1
 
     def _qos_for(self, name: str) -> QoSProfile:
         offered = self.reader.topics[name].offered_qos_profiles
@@ -151,8 +231,11 @@ class PlayerNode(Node):
             qos = _SPECS[name].qos()
         else:
             qos = QoSProfile(depth=RELIABLE_DEPTH)
-        if self.rate == 0 and qos.depth < RELIABLE_DEPTH and name != CLOCK.name:
-            qos.depth = RELIABLE_DEPTH
+        if self.rate == 0 and name != CLOCK.name:
+            # the writer history is the flow-control window (see the module docstring)
+            qos.history = HistoryPolicy.KEEP_LAST
+            qos.depth = self.window if qos.durability != DurabilityPolicy.TRANSIENT_LOCAL \
+                else max(qos.depth, 1)
         return qos
 
     def stop(self) -> None:
@@ -165,15 +248,17 @@ class PlayerNode(Node):
             ready = set(self.wait_for_ready) <= self._ready_names
             subs = all(p.get_subscription_count() >= self.wait_for_subscribers
                        for p in self._pubs.values())
-            if ready and subs:
+            acker = self._ack_sub is None or self._ack_sub.get_publisher_count() > 0
+            if ready and subs and acker:
                 return
             if time.monotonic() > deadline:
                 raise TimeoutError(
                     "player: still waiting for "
                     + (f"ready from {sorted(set(self.wait_for_ready) - self._ready_names)} "
                        if not ready else "")
-                    + (f"{self.wait_for_subscribers} subscriber(s) per topic" if not subs
+                    + (f"{self.wait_for_subscribers} subscriber(s) per topic " if not subs
                        else "")
+                    + (f"a publisher of {self.step_ack}" if not acker else "")
                 )
             time.sleep(0.02)
 
@@ -187,22 +272,42 @@ class PlayerNode(Node):
         """Publish the bag (once, or until `stop` with loop); returns what went out.
 
         Needs no executor for publishing; spin the node elsewhere only if you use
-        ``wait_for_ready``.
+        ``wait_for_ready`` or ``step_ack``.
         """
         self._wait_start()
         stats = PlayStats(published={self.remap.get(n, n): 0 for n in self._pubs})
         wall0 = time.monotonic()
         first_played: int | None = None
         last_played = 0
+        unpaced = self.rate == 0
+        outstanding = dict.fromkeys(self._pubs, 0)  # samples since the last ack wait
+        clock_outstanding = 0
+
+        def flow(pub: Any, n: int, window: int) -> int:
+            """Count one publish; wait for acks when the window is full (history full)."""
+            n += 1
+            if n < window:
+                return n
+            stats.ack_waits += 1
+            if not pub.wait_for_all_acked(self.ack_timeout):
+                stats.unacked += 1
+            return 0
+
         while not self._stop.is_set():
             start = self.reader.start_ns + self.start_offset_ns
             t0_bag: int | None = None
             t0_wall = 0.0
             last_clock = -1
+            step_t: int | None = None  # instant published but not yet step-acked
+            with self._ack_cond:
+                self._acked_ns = -1
             for m in self.reader.messages(topics=list(self._pubs), decode="raw",
                                           start_ns=start):
                 if self._stop.is_set():
                     break
+                if step_t is not None and m.log_time_ns > step_t:
+                    self._wait_step(step_t, stats)
+                    step_t = None
                 if t0_bag is None:
                     t0_bag, t0_wall = m.log_time_ns, time.monotonic()
                     if self._clock_pub is not None and last_clock < 0:
@@ -222,20 +327,30 @@ class PlayerNode(Node):
                     self._publish_clock(m.log_time_ns)
                     stats.clock_messages += 1
                     last_clock = m.log_time_ns
-                    if self.rate == 0 and not self._clock_pub.wait_for_all_acked(
-                            self.ack_timeout):
-                        stats.unacked += 1
+                    if unpaced:
+                        clock_outstanding = flow(self._clock_pub, clock_outstanding,
+                                                 self._clock_window)
                 pub.publish(m.message)
-                if self.rate == 0 and not pub.wait_for_all_acked(self.ack_timeout):
-                    stats.unacked += 1
+                if unpaced:
+                    outstanding[m.topic] = flow(pub, outstanding[m.topic],
+                                                self._windows[m.topic])
+                if self._ack_sub is not None:
+                    step_t = m.log_time_ns
                 out = self.remap.get(m.topic, m.topic)
                 stats.published[out] += 1
                 if first_played is None:
                     first_played = m.log_time_ns
                 last_played = m.log_time_ns
+            if step_t is not None and not self._stop.is_set():
+                self._wait_step(step_t, stats)
             stats.loops += 1
             if not self.loop or t0_bag is None:
                 break
+        if unpaced and self._ack_sub is None:
+            # drain: the last partial windows (this one may take a HEARTBEAT period)
+            for name, n in outstanding.items():
+                if n and not self._pubs[name].wait_for_all_acked(self.ack_timeout):
+                    stats.unacked += 1
         if first_played is not None:
             stats.bag_time = (last_played - first_played) * 1e-9
         stats.wall_time = time.monotonic() - wall0
@@ -256,8 +371,8 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     )
     p.add_argument("bag", help="bag folder or .mcap file")
     p.add_argument("--rate", "-r", type=float, default=1.0,
-                   help="time factor (1 = recorded speed); 0 = no pacing, as fast as "
-                   "subscribers acknowledge (lockstep-friendly)")
+                   help="time factor (1 = recorded speed); 0 = no pacing: as fast as "
+                   "possible, bounded by the --window flow control")
     p.add_argument("--no-pacing", action="store_true", help="same as --rate 0")
     p.add_argument("--loop", "-l", action="store_true", help="play the bag again and again")
     p.add_argument("--topics", nargs="+", metavar="TOPIC", help="play only these topics")
@@ -266,6 +381,14 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--start-offset", type=float, default=0.0, help="skip the first S seconds")
     p.add_argument("--clock", nargs="?", type=float, const=400.0, default=None, metavar="HZ",
                    help="publish /clock from the bag's time (default 400 Hz + every message)")
+    p.add_argument("--window", type=int, default=RELIABLE_DEPTH, metavar="N",
+                   help="with --rate 0: samples per topic in flight before waiting for "
+                   f"acks (= writer depth; default {RELIABLE_DEPTH})")
+    p.add_argument("--step-ack", metavar="TOPIC", default=None,
+                   help="lockstep: after each log-time instant t wait for a message stamped "
+                   "t on TOPIC (e.g. /odom from a fresh twipr-estimator)")
+    p.add_argument("--step-timeout", type=float, default=5.0, metavar="S",
+                   help="longest wait for one step ack [s] (then go on; default 5)")
     p.add_argument("--wait-for-ready", nargs="+", default=[], metavar="NODE",
                    help="start after these nodes announced themselves on /twipr/ready")
     p.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
@@ -300,7 +423,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 topics=args.topics, remap=args.remap, start_offset=args.start_offset,
                 clock=args.clock is not None, clock_rate=args.clock or 400.0,
                 wait_for_ready=args.wait_for_ready,
-                wait_for_subscribers=args.wait_for_subscribers, cli_args=ros_args or None,
+                wait_for_subscribers=args.wait_for_subscribers, window=args.window,
+                step_ack=args.step_ack, step_timeout=args.step_timeout,
+                cli_args=ros_args or None,
             )
         executor.add_node(node)
         spinner = threading.Thread(target=executor.spin, daemon=True)
@@ -309,7 +434,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         total = sum(stats.published.values())
         print(f"twipr-replay: published {total} messages ({stats.bag_time:.3f} s of bag time "
               f"in {stats.wall_time:.3f} s wall)"
-              + (f", {stats.clock_messages} /clock" if node.clock else ""), file=sys.stderr)
+              + (f", {stats.clock_messages} /clock" if node.clock else "")
+              + (f", {stats.steps} steps acked on {node.step_ack}" if node.step_ack else ""),
+              file=sys.stderr)
+        if stats.unacked or stats.step_timeouts:
+            print(f"twipr-replay: warning: {stats.unacked} ack wait(s) and "
+                  f"{stats.step_timeouts} step ack(s) timed out", file=sys.stderr)
         return 0
     except (BagError, ValueError, TimeoutError) as exc:
         print(f"twipr-replay: error: {exc}", file=sys.stderr)
@@ -318,6 +448,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     finally:
         executor.shutdown(timeout_sec=1.0)
+        if spinner is not None:
+            spinner.join(timeout=2.0)
         if node is not None:
             node.destroy_node()
         if rclpy.ok():
