@@ -384,3 +384,138 @@ def test_recorder_in_other_process_than_publisher_loses_nothing(ctx: Context,
     assert [t for t, _ in got[names[1]]] == [k * step * PERIOD_NS for k in range(n_odom)]
     assert [m.twist.twist.linear.x for m in odom] == [float(k * step) for k in range(n_odom)]
     assert wall < 30
+
+
+def _player_process(bag: Path, *args: str, timeout: float = 60) -> Any:
+    """Run `python -m twipr_bringup.player_node BAG ARGS` in its own process."""
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "twipr_bringup.player_node", str(bag), *args],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_unpaced_replay_from_other_process_loses_nothing(ctx: Context, tmp_path: Path) -> None:
+    """`twipr-replay BAG --rate 0` in a separate process: every message reaches a recorder
+    here, fast (a wait for acks after every message cost ~1.5-3 s each across processes)."""
+    from twipr_bringup.bag.writer import BagWriter
+
+    n_cur, step = 3000, 10
+    bag = tmp_path / "src"
+    with BagWriter(bag) as w:
+        for s in (topics.MOTOR_CURRENTS, topics.IMU_RAW):
+            w.add_topic(s.name, s.type, [s.qos()])
+        for k in range(n_cur):
+            t = k * PERIOD_NS
+            w.write(topics.MOTOR_CURRENTS.name, serialize_message(convert.joint_state(
+                t, convert.WHEEL_JOINTS, effort=[1e-3 * k, -float(k)])), t)
+            if k % step == 0:
+                w.write(topics.IMU_RAW.name, serialize_message(convert.imu(
+                    t, (0.0, 0.1, float(k)), (0.0, 0.0, 9.81))), t)
+    names = [topics.MOTOR_CURRENTS.name, topics.IMU_RAW.name]
+    out = tmp_path / "replayed"
+    rec = RecorderNode(out, topics=names, context=ctx, expected_topics=[])
+    spin = Spinner(ctx, rec)
+    t0 = time.monotonic()
+    try:
+        proc = _player_process(bag, "--rate", "0", "--wait-for-subscribers", "1")
+        wall = time.monotonic() - t0
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert "published 3300 messages" in proc.stderr, proc.stderr[-2000:]
+        assert "timed out" not in proc.stderr, proc.stderr[-2000:]
+        wait_until(lambda: rec.received[names[0]] >= n_cur
+                   and rec.received[names[1]] >= n_cur // step,
+                   timeout=10, what=f"all replayed messages ({rec.received})")
+    finally:
+        spin.stop()
+    rec.close()
+    assert rec.received == rec.written == {names[0]: n_cur, names[1]: n_cur // step}
+    got = bag_by_topic(out)
+    cur = [deserialize_message(d, topics.MOTOR_CURRENTS.msg_class) for _, d in got[names[0]]]
+    assert [t for t, _ in got[names[0]]] == [k * PERIOD_NS for k in range(n_cur)]
+    assert [tuple(m.effort) for m in cur] == [(1e-3 * k, -float(k)) for k in range(n_cur)]
+    imu = [deserialize_message(d, topics.IMU_RAW.msg_class) for _, d in got[names[1]]]
+    assert [m.angular_velocity.z for m in imu] == [float(k) for k in range(0, n_cur, step)]
+    # process start-up + discovery ~1-2 s; before: ~2.5 s per message (3300 -> hours)
+    assert wall < 20, wall
+    rec.destroy_node()
+
+
+def test_step_ack_replay_from_other_process_reestimates_exactly(ctx: Context,
+                                                                 tmp_path: Path) -> None:
+    """`--rate 0 --step-ack /odom` from a separate process into a fresh EstimatorNode here
+    reproduces the /odom of a live lockstep run with the same sensor messages."""
+    estimator_node = pytest.importorskip("twipr_estimation.estimator_node")
+    from twipr_bringup.bag.writer import BagWriter
+
+    n_steps = 400  # 1 s of sim time at 400 Hz
+    sensors = (topics.IMU_RAW, topics.JOINT_STATES)
+    msgs: list[tuple[int, list[tuple[str, Any]]]] = []
+    for k in range(n_steps):
+        t = k * 10 * PERIOD_NS
+        counts = (3 * k, 2 * k + (k % 7))
+        theta = 0.02 * math.sin(0.05 * k)
+        msgs.append((t, [
+            (topics.IMU_RAW.name, convert.imu(t, (0.0, 0.3 * math.cos(0.05 * k), 0.001 * k),
+                                              (9.81 * math.sin(theta), 0.0,
+                                               9.81 * math.cos(theta)))),
+            (topics.JOINT_STATES.name, convert.joint_state(
+                t, convert.WHEEL_JOINTS, [c * 2 * math.pi / 1768 for c in counts], [0.0, 0.0])),
+        ]))
+    bag = tmp_path / "sensors"
+    with BagWriter(bag) as w:
+        for s in sensors:
+            w.add_topic(s.name, s.type, [s.qos()])
+        for t, items in msgs:
+            for name, m in items:
+                w.write(name, serialize_message(m), t)
+
+    def odom_sink(name: str) -> tuple[Node, list[tuple[int, tuple]]]:
+        node = Node(name, context=ctx)
+        out: list[tuple[int, tuple]] = []
+        node.create_subscription(topics.ODOM.msg_class, topics.ODOM.name, lambda m: out.append(
+            (convert.stamp_to_ns(m.header.stamp), convert.odometry_values(m))),
+            topics.ODOM.qos())
+        return node, out
+
+    # 1. reference: the same messages fed live, in lockstep, to an estimator
+    est = estimator_node.EstimatorNode(context=ctx)
+    sink, live = odom_sink("test_odom_live")
+    src = Node("test_sensor_source", context=ctx)
+    pubs = {s.name: src.create_publisher(s.msg_class, s.name, s.qos()) for s in sensors}
+    spin = Spinner(ctx, est, sink)
+    try:
+        wait_until(lambda: all(p.get_subscription_count() >= 1 for p in pubs.values())
+                   and est.pub_odom.get_subscription_count() >= 1, what="live graph matched")
+        for k, (_, items) in enumerate(msgs):
+            for name, m in items:
+                pubs[name].publish(m)
+            wait_until(lambda k=k: len(live) > k, timeout=10, what=f"/odom of step {k}")
+    finally:
+        spin.stop()
+    for n in (est, sink, src):
+        n.destroy_node()
+    assert [t for t, _ in live] == [t for t, _ in msgs]
+    assert len({v for _, v in live}) > n_steps // 2  # the estimate really moves
+
+    # 2. offline: the player in its own process, acked step by step by a fresh estimator
+    est2 = estimator_node.EstimatorNode(context=ctx)
+    sink2, again = odom_sink("test_odom_again")
+    spin = Spinner(ctx, est2, sink2)
+    try:
+        t0 = time.monotonic()
+        proc = _player_process(bag, "--rate", "0", "--step-ack", topics.ODOM.name, "--clock",
+                               "--wait-for-ready", estimator_node.ESTIMATOR)
+        wall = time.monotonic() - t0
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert f"{n_steps} steps acked on /odom" in proc.stderr, proc.stderr[-2000:]
+        assert "timed out" not in proc.stderr, proc.stderr[-2000:]
+        wait_until(lambda: len(again) >= n_steps, timeout=5, what="re-estimated /odom")
+    finally:
+        spin.stop()
+    assert [t for t, _ in again] == [t for t, _ in live]
+    for (_, a), (_, b) in zip(again, live, strict=True):
+        assert max(abs(x - y) for x, y in zip(a, b, strict=True)) <= 1e-9
+    assert wall < 20, wall
+    for n in (est2, sink2):
+        n.destroy_node()

@@ -9,13 +9,14 @@ bag's log time at a fixed rate (400 Hz by default) and at every message, so use_
 nodes follow replayed time; a recorded /clock is then not replayed.
 
 ``--rate 0`` (no pacing) publishes in log-time order as fast as it can, with a per-topic
-flow-control window: each writer keeps ``window`` samples (default 1000) and the player
-waits for every subscriber's ACK only when that many are outstanding. A full writer history
-makes Fast DDS piggyback a HEARTBEAT on the sample, so that wait ends after one round trip;
-waiting after *every* message (as before) waited for the periodic HEARTBEAT (3 s) against a
-subscriber in another process. No sample is overwritten before every reliable reader has
-it; a subscriber that processes slower than the player publishes still needs a queue as
-deep as the backlog it builds (or ``--step-ack``).
+flow-control window: each writer keeps ``window`` samples (default 20000) and the player
+waits for every subscriber's ACK only when that many are outstanding (a full writer
+history makes Fast DDS piggyback a HEARTBEAT, so the wait is short unless a repair
+happened) and once at the end (up to one HEARTBEAT period, 3 s). Waiting after *every*
+message waited for the periodic HEARTBEAT (3 s) each time against a subscriber in another
+process. No sample is evicted before every reliable reader has it; a subscriber that
+processes slower than the player publishes still needs a queue as deep as the backlog it
+builds (the recorder has 20000), or use ``--step-ack``.
 
 ``--step-ack TOPIC`` is true lockstep: after all messages of one log-time instant t the
 player waits until a message stamped t (header stamp, or later) arrives on TOPIC, e.g.
@@ -47,6 +48,12 @@ from twipr_msgs_py.topics import CLOCK, READY, RELIABLE_DEPTH, TOPICS
 
 NODE_NAME = "twipr_player"
 _SPECS = {s.name: s for s in TOPICS}
+# --rate 0: samples per topic in flight before an ack wait (= writer depth, so an
+# unacknowledged sample is never evicted and a lost one can always be repaired). Every ack
+# wait may cost a HEARTBEAT period (3 s) after a repair, so waits must be rare: measured
+# across processes, 3300 msgs into a recorder: window 50 -> 6-36 s, 200 -> 3-9 s,
+# 1000 -> 9 s, 20000 -> 0.08-3 s (no wait while playing, one at the end).
+DEFAULT_WINDOW = 20000
 _STAMP_LE = struct.Struct("<iI")  # header stamp after the 4-byte CDR encapsulation
 _STAMP_BE = struct.Struct(">iI")
 
@@ -119,7 +126,7 @@ class PlayerNode(Node):
         wait_for_subscribers: int = 0,
         wait_timeout: float = 30.0,
         ack_timeout: float = 5.0,
-        window: int = RELIABLE_DEPTH,
+        window: int = DEFAULT_WINDOW,
         step_ack: str | None = None,
         step_timeout: float = 5.0,
         context: Any = None,
@@ -145,6 +152,9 @@ class PlayerNode(Node):
         self.wait_for_ready = list(wait_for_ready)
         self.wait_for_subscribers = max(int(wait_for_subscribers), 1 if step_ack else 0)
         self.step_timeout = float(step_timeout)
+        self.step_ack = step_ack
+        # flow control by ack windows only without step acks (those pace everything)
+        self._windowed = self.rate == 0 and not step_ack
         self.wait_timeout = float(wait_timeout)
         self._stop = threading.Event()
         self._ready_names: set[str] = set()
@@ -174,7 +184,6 @@ class PlayerNode(Node):
         self._clock_pub = (self.create_publisher(CLOCK.msg_class, CLOCK.name, clock_qos)
                            if self.clock else None)
         self._clock_window = self._window_of(clock_qos)
-        self.step_ack = step_ack
         self._ack_cond = threading.Condition()
         self._acked_ns = -1
         self._ack_sub: Any = None
@@ -231,7 +240,9 @@ class PlayerNode(Node):
             qos = _SPECS[name].qos()
         else:
             qos = QoSProfile(depth=RELIABLE_DEPTH)
-        if self.rate == 0 and name != CLOCK.name:
+        if self.rate == 0 and name != CLOCK.name and not self._windowed:
+            qos.depth = max(qos.depth, RELIABLE_DEPTH)  # step acks: room for repairs
+        elif self._windowed and name != CLOCK.name:
             # the writer history is the flow-control window (see the module docstring)
             qos.history = HistoryPolicy.KEEP_LAST
             qos.depth = self.window if qos.durability != DurabilityPolicy.TRANSIENT_LOCAL \
@@ -279,7 +290,7 @@ class PlayerNode(Node):
         wall0 = time.monotonic()
         first_played: int | None = None
         last_played = 0
-        unpaced = self.rate == 0
+        windowed = self._windowed
         outstanding = dict.fromkeys(self._pubs, 0)  # samples since the last ack wait
         clock_outstanding = 0
 
@@ -327,11 +338,11 @@ class PlayerNode(Node):
                     self._publish_clock(m.log_time_ns)
                     stats.clock_messages += 1
                     last_clock = m.log_time_ns
-                    if unpaced:
+                    if windowed:
                         clock_outstanding = flow(self._clock_pub, clock_outstanding,
                                                  self._clock_window)
                 pub.publish(m.message)
-                if unpaced:
+                if windowed:
                     outstanding[m.topic] = flow(pub, outstanding[m.topic],
                                                 self._windows[m.topic])
                 if self._ack_sub is not None:
@@ -346,7 +357,7 @@ class PlayerNode(Node):
             stats.loops += 1
             if not self.loop or t0_bag is None:
                 break
-        if unpaced and self._ack_sub is None:
+        if windowed:
             # drain: the last partial windows (this one may take a HEARTBEAT period)
             for name, n in outstanding.items():
                 if n and not self._pubs[name].wait_for_all_acked(self.ack_timeout):
@@ -381,9 +392,9 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--start-offset", type=float, default=0.0, help="skip the first S seconds")
     p.add_argument("--clock", nargs="?", type=float, const=400.0, default=None, metavar="HZ",
                    help="publish /clock from the bag's time (default 400 Hz + every message)")
-    p.add_argument("--window", type=int, default=RELIABLE_DEPTH, metavar="N",
+    p.add_argument("--window", type=int, default=DEFAULT_WINDOW, metavar="N",
                    help="with --rate 0: samples per topic in flight before waiting for "
-                   f"acks (= writer depth; default {RELIABLE_DEPTH})")
+                   f"acks (= writer depth; default {DEFAULT_WINDOW})")
     p.add_argument("--step-ack", metavar="TOPIC", default=None,
                    help="lockstep: after each log-time instant t wait for a message stamped "
                    "t on TOPIC (e.g. /odom from a fresh twipr-estimator)")

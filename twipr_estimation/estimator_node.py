@@ -48,6 +48,18 @@ ESTIMATION_INFO: dict[str, ParamInfo] = {
                                           "accelerometer tilt [Hz] (0 = off)", 0.0, 100.0),
     "estimation.init_from_accel": ParamInfo("start the filter at the first accelerometer "
                                             "angle"),
+    "estimation.yaw_gyro": ParamInfo("yaw rate and heading from the gyro z axis fused with "
+                                     "the encoder heading (false = encoder differences)"),
+    "estimation.yaw_q_angle": ParamInfo("yaw Kalman heading process noise per step [rad^2]",
+                                        0.0, 1.0),
+    "estimation.yaw_q_bias": ParamInfo("yaw Kalman gyro z-bias random walk per step "
+                                       "[(rad/s)^2]", 0.0, 1.0),
+    "estimation.yaw_r_angle": ParamInfo("yaw Kalman encoder-heading variance [rad^2]",
+                                        1e-12, 10.0),
+    "estimation.yaw_p0_bias": ParamInfo("prior gyro z-bias variance [(rad/s)^2]", 0.0, 10.0),
+    "estimation.speed_accel_hz": ParamInfo("crossover of the accelerometer/encoder forward-"
+                                           "speed filter [Hz] (0 = encoder speed only)",
+                                           0.0, 30.0),
 }
 
 IMU_FIELDS = (

@@ -192,6 +192,15 @@ class EstimationParams:
     acceleration estimate that corrects the accelerometer tilt (0 = no correction);
     init_from_accel: the first accelerometer angle replaces theta0 (the robot starts at
     rest, where that angle is accurate to the 0.3° noise).
+
+    Beyond the paper (docs/estimation.md): yaw_gyro: ψ̇ (and ψ) from the gyro's z axis,
+    ψ̇ = ω_z/cos θ̂, in a second [ψ, b_z] Kalman filter whose measurement is the encoder
+    heading (encoders low-frequency, gyro high-frequency, z-bias tracked); false = the
+    paper's encoder differences. yaw_q_angle [rad²], yaw_q_bias [(rad/s)²]: its process
+    noise per step; yaw_r_angle [rad²]: encoder-heading variance; yaw_p0_bias
+    [(rad/s)²]: prior z-bias variance (the heading prior is the encoder's, exact).
+    speed_accel_hz [Hz]: crossover of the complementary ẋ filter (accelerometer
+    high-frequency, encoder speed low-frequency; 0 = encoder speed only).
     """
 
     q_angle: float = 1e-9
@@ -204,12 +213,19 @@ class EstimationParams:
     speed_tau: float = 0.0
     accel_comp_hz: float = 3.0
     init_from_accel: bool = True
+    yaw_gyro: bool = True
+    yaw_q_angle: float = 1e-10
+    yaw_q_bias: float = 1e-13
+    yaw_r_angle: float = 1e-6
+    yaw_p0_bias: float = 1e-4
+    speed_accel_hz: float = 2.0
 
     @classmethod
     def from_mapping(cls, section: Mapping[str, Any] | None) -> EstimationParams:
         """From the nested `estimation` mapping; unknown keys / non-numbers raise."""
         section = dict(section or {})
         known = {f.name for f in fields(cls)}
+        flags = {f.name for f in fields(cls) if isinstance(f.default, bool)}
         unknown = sorted(set(section) - known)
         if unknown:
             raise OdometryError(f"unknown parameter(s) "
@@ -217,7 +233,7 @@ class EstimationParams:
                                 f"(known: {', '.join(sorted(known))})")
         out: dict[str, Any] = {}
         for name, v in section.items():
-            if name == "init_from_accel":
+            if name in flags:
                 if not isinstance(v, bool):
                     raise OdometryError(f"estimation.{name} must be true or false, got {v!r}")
                 out[name] = v  # type: ignore[assignment]
@@ -292,9 +308,15 @@ class StateEstimator:
         "_r",
         "_rad_per_count",
         "_theta_g",
+        "_u_acc",
+        "_u_alpha",
+        "_u_first",
+        "_u_hat",
         "_x_first",
         "_xf",
         "_xf_dot",
+        "_yaw_first",
+        "_yaw_kf",
     )
 
     ANCHOR_TAU = 5.0
@@ -332,6 +354,22 @@ class StateEstimator:
         self._n_start = round(1.0 / (w * dt)) if self._comp and est.init_from_accel else 0
         self._x_first = True
         self._init_pending = bool(est.init_from_accel)
+        # yaw: [ψ, b_z] Kalman filter on ω_z/cos θ̂ with the encoder heading as measurement
+        self._yaw_kf = (TiltKalman(dt, est.yaw_q_angle, est.yaw_q_bias, est.yaw_r_angle,
+                                   0.0, 0.0, (0.0, est.yaw_p0_bias))
+                        if est.yaw_gyro else None)
+        self._yaw_first = True
+        # ẋ: complementary filter of the IMU's horizontal speed (accelerometer + encoders)
+        if not (math.isfinite(est.speed_accel_hz) and est.speed_accel_hz >= 0.0):
+            raise OdometryError(f"speed_accel_hz must be >= 0 [Hz], got {est.speed_accel_hz!r}")
+        wu = 2.0 * math.pi * est.speed_accel_hz * dt  # [rad per step]
+        if wu > 0.5:
+            raise OdometryError(f"speed_accel_hz = {est.speed_accel_hz} Hz is too high for "
+                                f"dt = {dt} s (needs 2π·f·dt ≤ 0.5)")
+        self._u_alpha = wu / (1.0 + wu)  # 0 = off
+        self._u_hat = 0.0  # IMU horizontal speed estimate [m/s]
+        self._u_acc = 0.0  # previous horizontal acceleration [m/s²]
+        self._u_first = True
 
     @property
     def kalman(self) -> TiltKalman:
@@ -340,6 +378,11 @@ class StateEstimator:
     @property
     def odometry(self) -> WheelOdometry:
         return self._odo
+
+    @property
+    def yaw_kalman(self) -> TiltKalman | None:
+        """The [ψ, b_z] filter (None with yaw_gyro off); `.bias` is the z-bias estimate."""
+        return self._yaw_kf
 
     def _svf(self, u: float, y: float, y_dot: float) -> tuple[float, float, float]:
         """One step of H = ω²/(s + ω)² on input u from state (y, ẏ) = (H·u, its rate).
@@ -386,8 +429,33 @@ class StateEstimator:
         theta = kf.update(float(gyro[1]), angle)
         if self._comp:  # θ_g at t_{k+1}: gyro of t_k, bias-corrected, anchored to θ̂
             self._theta_g += (kf.rate + (theta - self._theta_g) / self.ANCHOR_TAU) * self._dt
-        o = self._odo.update(count_L, count_R, theta, kf.rate)
-        return StateEstimate(o.X, o.Y, o.psi, theta, o.x_dot, kf.rate, o.psi_dot)
+        rate = kf.rate
+        o = self._odo.update(count_L, count_R, theta, rate)
+        psi, psi_dot, x_dot = o.psi, o.psi_dot, o.x_dot
+        c, s = math.cos(theta), math.sin(theta)
+        ykf = self._yaw_kf
+        if ykf is not None:  # body ω_z = ψ̇ cos θ (twipr_sim.sensors)
+            if self._yaw_first:
+                self._yaw_first = False
+                ykf.reset(theta0=psi)  # the encoder heading of the first sample
+            psi = ykf.update(float(gyro[2]) / c, psi)
+            psi_dot = ykf.rate
+        a = self._u_alpha
+        if a > 0.0:
+            # IMU horizontal speed u = ẋ + h cos θ θ̇: its rate is the accelerometer's
+            # horizontal specific force, its low frequencies the encoders'
+            hv = self._h * c * rate
+            acc = c * float(accel[0]) + s * float(accel[2])  # [m/s²]
+            u_enc = x_dot + hv
+            if self._u_first:
+                self._u_first = False
+                self._u_hat = u_enc
+            else:
+                u = self._u_hat + 0.5 * (acc + self._u_acc) * self._dt
+                self._u_hat = u + a * (u_enc - u)
+            self._u_acc = acc
+            x_dot = self._u_hat - hv
+        return StateEstimate(o.X, o.Y, psi, theta, x_dot, rate, psi_dot)
 
 
 def make_state_estimator(params: TwiprParams,

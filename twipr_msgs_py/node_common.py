@@ -19,6 +19,9 @@ rclpy). It holds what every node needs and nothing node specific:
   are the standard CDR encoding (checked against `serialize_message` in the tests), so
   every ROS tool reads them.
 - `MissCounter` counts deadline misses in realtime mode and reports them.
+- `CountingPublisher`: every `GraphNode` publisher counts what it publishes (one int
+  increment per call); the node logs ``published: /topic=N ...`` once at shutdown, so
+  a run's bag can be checked against what the graph actually sent.
 - `run_node` is the Jazzy `main()` pattern (clean exit 0 on Ctrl-C and SIGTERM).
 """
 
@@ -43,6 +46,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
 from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import String
 
@@ -244,8 +248,52 @@ class GraphNode(Node):
                  parameter_overrides: Sequence[Any] | None = None) -> None:
         super().__init__(node_name, context=context, cli_args=cli_args,
                          parameter_overrides=parameter_overrides)
+        # after rclpy's own publishers (/parameter_events): only the node's topics count
+        self.counted_publishers: list[CountingPublisher] = []
         if self.SIM_TIME:
             use_sim_time(self)
+
+    def create_publisher(self, *args: Any, **kwargs: Any) -> Any:
+        """rclpy's create_publisher with a `CountingPublisher` (unless another class is
+        asked for); ReadyGate's /twipr/ready publisher is counted too."""
+        counted = getattr(self, "counted_publishers", None)
+        if counted is None:  # rclpy's Node.__init__ (/parameter_events)
+            return super().create_publisher(*args, **kwargs)
+        kwargs.setdefault("publisher_class", CountingPublisher)
+        pub = super().create_publisher(*args, **kwargs)
+        if isinstance(pub, CountingPublisher):
+            counted.append(pub)
+        return pub
+
+    def published_counts(self) -> dict[str, int]:
+        """Messages published so far per topic (summed over this node's publishers)."""
+        out: dict[str, int] = {}
+        for pub in self.counted_publishers:
+            out[pub.topic_name] = out.get(pub.topic_name, 0) + pub.published
+        return out
+
+    def report_published(self) -> None:
+        """Log ``published: /topic=N ...`` (one line; bringup prefixes it with the node)."""
+        counts = " ".join(f"{t}={n}" for t, n in self.published_counts().items())
+        self.get_logger().info(f"published: {counts}")
+
+    def destroy_node(self) -> None:
+        if getattr(self, "counted_publishers", None):  # once (may be called again)
+            try:
+                self.report_published()
+            finally:
+                self.counted_publishers = []
+        super().destroy_node()
+
+
+class CountingPublisher(Publisher):
+    """An rclpy Publisher counting its successful `publish` calls (`published`)."""
+
+    published = 0
+
+    def publish(self, msg: Any) -> None:
+        super().publish(msg)
+        self.published += 1
 
 
 def section_defaults(section: Any) -> dict[str, Any]:

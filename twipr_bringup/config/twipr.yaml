@@ -58,6 +58,12 @@
       speed_tau: 0.0            # low-pass time constant on encoder speeds [s] (0 = raw difference)
       accel_comp_hz: 3.0        # encoder-acceleration bandwidth correcting the accel tilt [Hz] (0 = off)
       init_from_accel: true     # start the filter at the first accelerometer angle
+      yaw_gyro: true            # ψ̇, ψ from the gyro z axis (ω_z/cos θ̂) fused with the encoder heading (false = encoder differences)
+      yaw_q_angle: 1.0e-10      # yaw Kalman: heading process noise per step [rad^2]
+      yaw_q_bias: 1.0e-13       # yaw Kalman: gyro z-bias random walk per step [(rad/s)^2]
+      yaw_r_angle: 1.0e-6       # yaw Kalman: variance of the encoder heading [rad^2]
+      yaw_p0_bias: 1.0e-4       # yaw Kalman: prior z-bias variance [(rad/s)^2]
+      speed_accel_hz: 2.0       # crossover of the accelerometer/encoder complementary ẋ filter [Hz] (0 = encoder speed only)
 
     # --- twipr_control: current PI loops (paper Sec. 3) -------------------------------
     current_pi:
