@@ -11,6 +11,12 @@ its own ROS_DOMAIN_ID, derived from the pid and a counter):
   second (lockstep determinism), then one node is killed: bringup must stop the rest and
   exit non-zero (and the recorder must still finalise its bag).
 
+The first run's bag is also checked as a file (mcap reader with CRC validation, summary,
+chunk indexes, statistics; every message decoded by mcap-ros2-support), against what the
+nodes say they published (their ``published: /topic=N ...`` shutdown line), against the
+live /odom and /ground_truth/odom values, and reviewed offline (twipr-review) with the
+live run's figures. One short composed run in realtime clock mode checks the pacing.
+
 The probe is an rclpy node in this process on its own Context; it subscribes raw (CDR)
 to the 400 Hz odometry topics and reads header stamps from the bytes.
 """
@@ -28,7 +34,9 @@ import subprocess
 import sys
 import threading
 import time
+from collections import Counter
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -45,7 +53,9 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
 
 from twipr_bringup.metrics import run_metrics  # noqa: E402
+from twipr_bringup.review import SIMULATE_KEYS  # noqa: E402
 from twipr_bringup.supervisor import pid_alive  # noqa: E402
+from twipr_msgs_py.node_common import GRAPH_NODES  # noqa: E402
 from twipr_msgs_py import topics as tp  # noqa: E402
 from twipr_msgs_py.convert import odometry_values, stamp_to_sec  # noqa: E402
 
@@ -363,6 +373,170 @@ def test_topic_rates_in_sim_time_have_no_gaps(bag_stamps, spec):
                     f"first (index, stamp, next stamp) [ns]: {odd[:5]}"
     measured = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) * 1e-9)
     assert math.isclose(measured, spec.rate_hz, rel_tol=1e-9)
+
+
+# --- the recorded bag: file, completeness, values, offline review ------------------------
+
+_PUBLISHED = re.compile(r"\[(\w+)\]: published: (.*)$")
+_MISSES = re.compile(r"\[(\w+)\]: final: (\d+) of (\d+) (.*)$")
+RECORDER = "twipr_recorder"
+
+
+def published_counts(output: str) -> dict[str, dict[str, int]]:
+    """node -> {topic: messages} from the nodes' ``published: /t=N ...`` shutdown lines."""
+    out: dict[str, dict[str, int]] = {}
+    for line in output.splitlines():
+        m = _PUBLISHED.search(line)
+        if m:
+            out[m.group(1)] = {t: int(n) for t, n in
+                               (tok.rsplit("=", 1) for tok in m.group(2).split())}
+    return out
+
+
+def odometry_fields(msg: Any) -> tuple:
+    """Every value of a nav_msgs/Odometry (rclpy message or mcap-ros2 decoded object)."""
+    h, p, t = msg.header, msg.pose, msg.twist
+    return (h.stamp.sec, h.stamp.nanosec, h.frame_id, msg.child_frame_id,
+            p.pose.position.x, p.pose.position.y, p.pose.position.z,
+            p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z,
+            p.pose.orientation.w, *(float(c) for c in p.covariance),
+            t.twist.linear.x, t.twist.linear.y, t.twist.linear.z,
+            t.twist.angular.x, t.twist.angular.y, t.twist.angular.z,
+            *(float(c) for c in t.covariance))
+
+
+@dataclass
+class DecodedBag:
+    file: Path
+    counts: Counter  # topic -> messages (decoded)
+    odometry: dict[str, dict[int, tuple]]  # topic -> stamp [ns] -> odometry_fields
+    ready: list[str]  # /twipr/ready payloads
+    channels: dict[int, str]  # channel id -> topic
+
+
+@pytest.fixture(scope="module")
+def bag_decoded(separate) -> DecodedBag:
+    """One pass over the bag with CRC validation, every message decoded (mcap-ros2)."""
+    from mcap.reader import NonSeekingReader
+    from mcap_ros2.decoder import DecoderFactory
+
+    files = sorted(separate.bag.glob("*.mcap"))
+    assert len(files) == 1, f"{files}: {separate.output[-2000:]}"
+    odo = {tp.GROUND_TRUTH.name: {}, tp.ODOM.name: {}}
+    counts: Counter = Counter()
+    ready: list[str] = []
+    channels: dict[int, str] = {}
+    with open(files[0], "rb") as f:
+        reader = NonSeekingReader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        for _schema, channel, message, msg in reader.iter_decoded_messages():
+            assert msg is not None
+            channels[channel.id] = channel.topic
+            counts[channel.topic] += 1
+            if channel.topic in odo:
+                fields_ = odometry_fields(msg)
+                odo[channel.topic][fields_[0] * 1_000_000_000 + fields_[1]] = fields_
+            elif channel.topic == tp.READY.name:
+                ready.append(msg.data)
+    return DecodedBag(files[0], counts, odo, ready, channels)
+
+
+def test_bag_is_a_valid_indexed_mcap_and_every_message_decodes(bag_decoded):
+    import zlib
+
+    from mcap.reader import make_reader
+
+    data = bag_decoded.file.read_bytes()
+    with open(bag_decoded.file, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        stats = summary.statistics
+        # reading through the chunk indexes (seeking reader) finds the same messages
+        indexed = Counter(ch.topic for _s, ch, _m in reader.iter_messages())
+    assert summary.chunk_indexes and len(summary.chunk_indexes) == stats.chunk_count
+    assert all(ci.message_index_offsets and ci.compressed_size > 0
+               for ci in summary.chunk_indexes)
+    assert stats.message_count == sum(bag_decoded.counts.values()) == sum(indexed.values())
+    assert indexed == bag_decoded.counts
+    assert {bag_decoded.channels[c]: n for c, n in stats.channel_message_counts.items()} \
+        == dict(bag_decoded.counts)
+    assert stats.channel_count == len(summary.channels) == len(bag_decoded.channels)
+    assert stats.schema_count == len(summary.schemas)
+    # summary CRC (the readers do not check it): Footer = opcode, length, summary_start,
+    # summary_offset_start, summary_crc, then the closing magic
+    assert data[-8:] == b"\x89MCAP0\r\n"
+    opcode, _len, summary_start, _off, crc = struct.unpack("<BQQQI", data[-37:-8])
+    assert opcode == 0x02 and summary_start > 0 and crc != 0
+    assert zlib.crc32(data[summary_start:-12]) == crc
+    print("bag:", stats.message_count, "messages,", stats.chunk_count, "chunks,",
+          dict(sorted(bag_decoded.counts.items())))
+
+
+def test_bag_has_every_message_the_nodes_published(separate, bag_decoded, bag_stamps):
+    per_node = published_counts(separate.output)
+    assert set(per_node) == set(GRAPH_NODES), separate.output[-3000:]
+    published: Counter = Counter()
+    for counts in per_node.values():
+        published.update(counts)
+    # not published by the five nodes: the recorder's own ready message, the goal
+    expected = dict(published)
+    expected[tp.READY.name] += 1
+    resends = separate.goal_output.count("sending it again")
+    expected[tp.GOAL_POSE.name] = 1 + resends
+    assert sorted(bag_decoded.ready) == sorted([*GRAPH_NODES, RECORDER])
+    clock_zero = sum(1 for s in bag_stamps[tp.CLOCK.name] if s == 0)
+    if bag_decoded.counts[tp.CLOCK.name] == expected[tp.CLOCK.name] - 1 and clock_zero == 1:
+        # the plant's /clock = 0 announce (sent when its publisher is created, before any
+        # subscription can have matched) did not reach the recorder: volatile QoS
+        print("/clock: the pre-start announce was sent before the recorder matched")
+        expected[tp.CLOCK.name] -= 1
+    print("published:", dict(sorted(expected.items())))
+    assert dict(bag_decoded.counts) == expected
+    assert published[tp.MOTOR_CURRENTS.name] >= RUN_END * tp.MOTOR_CURRENTS.rate_hz
+    assert "nothing lost" in separate.output
+
+
+@pytest.mark.parametrize("topic", [tp.GROUND_TRUTH.name, tp.ODOM.name])
+def test_bag_values_equal_the_live_ones(separate, bag_decoded, topic):
+    cls = tp.GROUND_TRUTH.msg_class
+    live = {}
+    for data in separate.probe.raw[topic]:
+        f_ = odometry_fields(deserialize_message(data, cls))
+        live[f_[0] * 1_000_000_000 + f_[1]] = f_
+    bag = bag_decoded.odometry[topic]
+    assert len(live) == len(separate.probe.raw[topic])  # no stamp twice
+    missing = sorted(set(bag) - set(live))
+    assert set(live) <= set(bag) and not missing, f"{len(missing)} not seen live"
+    differ = [k for k in live if live[k] != bag[k]]  # exact float equality
+    assert not differ, f"{len(differ)} of {len(live)} differ, first at {differ[:3]} ns"
+    print(f"{topic}: {len(live)} samples identical live and in the bag")
+
+
+def test_review_of_the_bag_reports_the_live_figures(separate):
+    r = subprocess.run([sys.executable, "-m", "twipr_bringup.review", str(separate.bag),
+                        "--json", "--no-figures", "--quiet"], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    (review,) = json.loads(r.stdout).values()
+    # the probe's ground truth holds the same samples as the bag (test above): same window
+    live = ground_truth_metrics(separate, (1.0, 0.0, 0.0))
+    print("review:", {k: review[k] for k in SIMULATE_KEYS}, "\nlive:  ", live)
+    for key in SIMULATE_KEYS:
+        if isinstance(live[key], bool) or live[key] is None:
+            assert review[key] == live[key], key
+        else:
+            assert review[key] == pytest.approx(live[key], abs=1e-9), key
+    # what twipr-goal printed: its ground truth ends once it saw the arrival (held 0.5 s),
+    # earlier than the bag, so the final errors are of another instant; the reach time
+    # and the pitch extrema (during the move) are the same, its yaw range lies inside
+    goal = separate.goal_result["ground_truth"]
+    for key in ("reach_time_s", "pitch_min_deg", "pitch_max_deg"):
+        assert review[key] == pytest.approx(goal[key], abs=1e-9), key
+    assert review["fallen"] == goal["fallen"] is False
+    assert review["yaw_min_deg"] <= goal["yaw_min_deg"] + 1e-9
+    assert review["yaw_max_deg"] >= goal["yaw_max_deg"] - 1e-9
+    counts = review["bag"]["counts"]
+    assert counts[tp.GROUND_TRUTH.name] == len(separate.probe.raw[tp.GROUND_TRUTH.name])
 
 
 # --- composed --------------------------------------------------------------------------

@@ -23,6 +23,11 @@ difference (no delay); τ > 0 divides the quantisation noise's RMS by about
 √(2τ/dt + 1) at the cost of a lag of about τ. The pitch part of ẋ (r·θ̇) is taken
 from the bias-corrected gyro rate when `update` gets `theta_rate`, else from the
 difference of θ.
+
+`StateEstimator` replaces these quantised differences where the IMU does better (beyond
+the paper, docs/estimation.md): ψ̇ and ψ from the gyro's z axis fused with the encoder
+heading (`yaw_gyro`), ẋ from a complementary accelerometer/encoder filter
+(`speed_accel_hz`).
 """
 
 from __future__ import annotations
@@ -289,6 +294,13 @@ class StateEstimator:
     robot has hardly moved) H's state is the running mean of accel_tilt − θ_g (a
     growing-memory start) instead of a low-pass that would remember the first sample's
     0.3° noise for 0.2 s.
+
+    Rates beyond the paper. Yaw (`yaw_gyro`): ψ̇ = ω_z/cos θ̂ (body ω_z = ψ̇ cos θ) feeds a
+    second [ψ, b_z] `TiltKalman` whose measurement is the encoder heading; the estimate
+    carries its ψ̂ and ψ̇ = ω_z/cos θ̂ − b̂_z instead of the count difference (steps of
+    0.29 rad/s). Forward speed (`speed_accel_hz` > 0): the IMU's horizontal speed
+    u = ẋ + h cos θ̂ θ̇ integrates a_h = cos θ̂ a_x + sin θ̂ a_z and is pulled towards its
+    encoder value with crossover 2π·speed_accel_hz; ẋ = û − h cos θ̂ θ̇.
     """
 
     __slots__ = (

@@ -18,9 +18,14 @@ Time (parameter clock_mode):
   for stall_timeout [s] (a message lost while endpoints were still matching), the
   step's messages are sent again; every node answers a repeated stamp with its
   previous answer, so this changes nothing but liveness.
-- realtime: paced to the steady clock times real_time_factor; every due step uses the
-  newest voltages, and a step whose voltage command (stamped t_k) is not there yet is
-  counted as a miss (logged every 5 s and at shutdown).
+- realtime: paced to the steady clock times real_time_factor: step k → k+1 never happens
+  before its wall time (k+1)·Ts / real_time_factor. When it is due, it happens as soon as
+  both voltages stamped t_k are there; if they are still missing REALTIME_GRACE_STEPS
+  steps of wall time later, the step uses the newest voltages and counts as a miss
+  (logged every 5 s and at shutdown). Advancing every due step at once (the 1 ms timer
+  makes four due per tick) would run three of four steps on stale voltages even when
+  the graph keeps up: the PIs cannot answer while the plant's callback runs, and the
+  extra delay makes the robot fall on a 0.3 m goal.
 
 duration [s] > 0 ends the run (shuts the context down, exit 0) at that sim time.
 """
@@ -86,6 +91,8 @@ PLANT_INFO: dict[str, ParamInfo] = {
                                "without progress [s]", 0.05, 1e3),
 }
 DEFAULT_EXPECTED = [ESTIMATOR, LQR, PI_LEFT, PI_RIGHT]
+# realtime: how long [steps of wall time, 4 = 1 ms at x1] a due step waits for its voltages
+REALTIME_GRACE_STEPS = 4
 IMU_FIELDS = (
     "angular_velocity.x", "angular_velocity.y", "angular_velocity.z",
     "linear_acceleration.x", "linear_acceleration.y", "linear_acceleration.z",
@@ -220,11 +227,15 @@ class PlantNode(GraphNode):
         self._vl_stamp, (self._vl,) = self._v_left.read(data)
         if self.lockstep:
             self._try_step()
+        elif self.running:
+            self._realtime_tick()
 
     def _on_right(self, data: bytes) -> None:
         self._vr_stamp, (self._vr,) = self._v_right.read(data)
         if self.lockstep:
             self._try_step()
+        elif self.running:
+            self._realtime_tick()
 
     def _try_step(self) -> None:
         t_ns = self.k * PERIOD_NS
@@ -248,19 +259,29 @@ class PlantNode(GraphNode):
 
     # --- realtime -----------------------------------------------------------------------
     def _realtime_tick(self) -> None:
+        """Advance the due steps (timer, and every voltage arrival).
+
+        A due step whose voltages are there advances at once; one still waiting for them
+        waits up to REALTIME_GRACE_STEPS, then advances on the newest voltages (a miss)
+        and returns to the executor, so the PIs can answer the step just published.
+        """
         if not self.running:
             return
         due = int((time.monotonic() - self._rt_start) * self.real_time_factor / PI_PERIOD)
         n = 0
         while self.k < due and self.running:
             t_ns = self.k * PERIOD_NS
+            missed = self._vl_stamp != t_ns or self._vr_stamp != t_ns
+            if missed and due - self.k <= REALTIME_GRACE_STEPS:
+                break  # still within its grace: the voltages are on their way
             self.misses.total += 1
-            if self._vl_stamp != t_ns or self._vr_stamp != t_ns:
-                self.misses.count += 1
+            self.misses.count += missed
             self._advance()
             n += 1
             if n > 400:  # more than 0.1 s behind: drop the backlog rather than spiral
                 self._rt_start += (due - self.k) * PI_PERIOD / self.real_time_factor
+                break
+            if missed:
                 break
 
     # --- publishing ---------------------------------------------------------------------
