@@ -55,9 +55,9 @@ from rclpy.serialization import deserialize_message  # noqa: E402
 from twipr_bringup.metrics import run_metrics  # noqa: E402
 from twipr_bringup.review import SIMULATE_KEYS  # noqa: E402
 from twipr_bringup.supervisor import pid_alive  # noqa: E402
-from twipr_msgs_py.node_common import GRAPH_NODES  # noqa: E402
 from twipr_msgs_py import topics as tp  # noqa: E402
 from twipr_msgs_py.convert import odometry_values, stamp_to_sec  # noqa: E402
+from twipr_msgs_py.node_common import GRAPH_NODES, PI_LEFT, PI_RIGHT, PLANT  # noqa: E402
 
 SEED = 7
 RUN_END = 4.6  # [s] sim time each 1 m run goes to (reach ≤ 4.0 s plus a margin)
@@ -428,7 +428,7 @@ def bag_decoded(separate) -> DecodedBag:
     channels: dict[int, str] = {}
     with open(files[0], "rb") as f:
         reader = NonSeekingReader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
-        for _schema, channel, message, msg in reader.iter_decoded_messages():
+        for _schema, channel, _message, msg in reader.iter_decoded_messages():
             assert msg is not None
             channels[channel.id] = channel.topic
             counts[channel.topic] += 1
@@ -605,5 +605,41 @@ def test_lockstep_is_deterministic_and_a_killed_node_stops_the_graph(separate, t
         for label, pid in pids.items():
             assert not pid_alive(pid), f"{label} (pid {pid}) left behind"
         assert (bag / "metadata.yaml").is_file(), run.output[-3000:]
+    finally:
+        run.close()
+
+
+# --- realtime clock ----------------------------------------------------------------------
+
+REALTIME_WALL = 5.0  # [s] wall time the realtime run is watched after its goal
+
+
+def test_realtime_clock_follows_the_wall_clock_and_balances():
+    """Composed, --clock realtime, 0.3 m goal: sim time at wall pace (a sanity bound, not
+    a benchmark), the robot does not fall, the miss counters are reported at shutdown."""
+    run = GraphRun(["--composed", "--clock", "realtime", "--wait-for-goal",
+                    "--seed", str(SEED)], [tp.GROUND_TRUTH], keep=(tp.GROUND_TRUTH.name,))
+    try:
+        run.goal("0.3", "0.0", timeout=60.0)
+        assert run.goal_rc == 0, run.goal_output + "\n" + run.output[-3000:]
+        w0, s0 = time.monotonic(), run.probe.sim_time()
+        time.sleep(REALTIME_WALL)
+        w1, s1 = time.monotonic(), run.probe.sim_time()
+        assert run.proc.poll() is None, run.output[-3000:]
+        assert run.stop() == 0, run.output[-3000:]
+        ratio = (s1 - s0) / (w1 - w0)
+        t, X, Y, _yaw, pitch = run.probe.odometry(tp.GROUND_TRUTH.name)
+        worst = max(abs(p) for p in pitch) * 180.0 / math.pi
+        misses = {m.group(1): (int(m.group(2)), int(m.group(3)))
+                  for m in map(_MISSES.search, run.lines) if m}
+        sent = published_counts(run.output)[PLANT][tp.GROUND_TRUTH.name]
+        print(f"realtime: sim/wall {ratio:.3f} over {w1 - w0:.1f} s, |pitch| <= {worst:.2f} "
+              f"deg, X = {X[-1]:.3f} m at t = {t[-1]:.2f} s, misses {misses}")
+        assert len(t) >= 0.95 * sent  # the pitch check covers (nearly) the whole run
+        assert worst < 10.0, "the robot fell in realtime mode"
+        assert 0.5 <= ratio <= 1.5
+        assert math.hypot(X[-1] - 0.3, Y[-1]) <= 0.05  # it also went to the goal
+        assert set(misses) >= {PLANT, PI_LEFT, PI_RIGHT}, run.output[-3000:]
+        assert all(0 <= n <= total and total > 0 for n, total in misses.values())
     finally:
         run.close()
