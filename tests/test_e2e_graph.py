@@ -1,6 +1,6 @@
 """End to end, as a user runs it: twipr-bringup, twipr-goal, real processes, real Fast DDS.
 
-Four graph runs, shared by the assertions through module-scoped fixtures (each run has
+Five graph runs, shared by the assertions through module-scoped fixtures (each run has
 its own ROS_DOMAIN_ID, derived from the pid and a counter):
 
 - separate processes plus the recorder, 1 m goal (seed 7, --wait-for-goal): Sec. 5
@@ -9,7 +9,8 @@ its own ROS_DOMAIN_ID, derived from the pid and a counter):
 - a goal with a turn (0.5 m, 0.5 m, 90°) in composed mode;
 - separate processes again, same seed, recorded: identical ground truth over the first
   second (lockstep determinism), then one node is killed: bringup must stop the rest and
-  exit non-zero (and the recorder must still finalise its bag).
+  exit non-zero (and the recorder must still finalise its bag);
+- composed in realtime clock mode, 0.3 m goal, watched for 5 s of wall time.
 
 The first run's bag is also checked as a file (mcap reader with CRC validation, summary,
 chunk indexes, statistics; every message decoded by mcap-ros2-support), against what the

@@ -155,6 +155,11 @@ class EstimatorNode(GraphNode):
         self.pub_odom.publish(odom)
         self.pub_imu.publish(imu_b)
 
+    def destroy_node(self) -> None:
+        if self.dropped.count:
+            self.dropped.report(final=True)
+        super().destroy_node()
+
 
 def main(args: Sequence[str] | None = None) -> int:
     """Console script twipr-estimator."""
