@@ -73,6 +73,10 @@ class Harness:
     def pub(self, spec: Any) -> Any:
         return self.node.create_publisher(spec.msg_class, spec.name, spec.qos())
 
+    def also_subscribe(self, spec: Any) -> None:
+        """One more reader on the topic (standing in for a second consumer)."""
+        self.node.create_subscription(spec.msg_class, spec.name, lambda _m: None, spec.qos())
+
     def listen(self, spec: Any) -> list[Any]:
         out: list[Any] = self.got.setdefault(spec.name, [])
         self.node.create_subscription(spec.msg_class, spec.name, out.append, spec.qos())
@@ -194,6 +198,7 @@ def test_lqr_node_answers_a_goal_with_plan_and_setpoints(ctx: Context) -> None:
     h = Harness(ctx, [node])
     odom, goal = h.pub(ODOM), h.pub(GOAL_POSE)
     sps, plans = h.listen(CURRENT_SETPOINTS), h.listen(PLAN)
+    h.also_subscribe(CURRENT_SETPOINTS)  # the second current loop: the LQR waits for both
     assert h.spin_until(lambda: node.ready_gate.ready and goal.get_subscription_count() > 0)
     cfg = read_params_file()
     A, B = linearize(load_params().robot)
@@ -232,6 +237,7 @@ def test_plant_node_lockstep_steps_only_on_both_voltages(ctx: Context) -> None:
     ready = h.pub(READY)
     cur, imu, enc, gt = (h.listen(s) for s in (MOTOR_CURRENTS, IMU_RAW, JOINT_STATES,
                                                  GROUND_TRUTH))
+    h.also_subscribe(MOTOR_CURRENTS)  # the second current loop: the plant waits for both
     assert h.spin_until(lambda: node.ready_gate.ready)
     h.spin_for(0.1)
     assert not node.running and cur == []  # waits for twipr_test
@@ -275,6 +281,36 @@ def test_plant_node_lockstep_steps_only_on_both_voltages(ctx: Context) -> None:
         for a in m.position:
             c = a * 1768 / (2 * math.pi)
             assert abs(c - round(c)) < 1e-9
+    node.destroy_node()
+
+
+def test_plant_node_resends_a_lost_step_and_the_last_tick_after_the_stall_timeout(
+        ctx: Context) -> None:
+    """A sample lost in lockstep (here: nobody answers step 0) is sent again, with the
+    IMU/encoder samples of the last LQR tick, so the chain recovers instead of hanging."""
+    from std_msgs.msg import String
+
+    from twipr_sim.plant_node import PlantNode
+
+    node = PlantNode(context=ctx, cli_args=[*FILE_ARGS, "-p", "expected_nodes:=[twipr_test]",
+                                            "-p", "stall_timeout:=0.2"])
+    h = Harness(ctx, [node])
+    vl, vr, ready = h.pub(VOLTAGE_LEFT), h.pub(VOLTAGE_RIGHT), h.pub(READY)
+    cur, imu = h.listen(MOTOR_CURRENTS), h.listen(IMU_RAW)
+    h.also_subscribe(MOTOR_CURRENTS)
+    h.also_subscribe(JOINT_STATES)
+    assert h.spin_until(lambda: node.ready_gate.ready)
+    ready.publish(String(data="twipr_test"))
+    assert h.spin_until(lambda: len(cur) == 1)
+    assert h.spin_until(lambda: node.resends >= 2, timeout=5.0)
+    assert node.k == 0
+    assert {convert.stamp_to_ns(m.header.stamp) for m in cur} == {0}
+    assert len(imu) >= 2 and {convert.stamp_to_ns(m.header.stamp) for m in imu} == {0}
+    assert len({tuple(m.effort) for m in cur}) == 1  # the same sample, not a new draw
+    vl.publish(convert.joint_state(0, ["left_wheel_joint"], effort=[0.5]))
+    vr.publish(convert.joint_state(0, ["right_wheel_joint"], effort=[0.5]))
+    assert h.spin_until(lambda: convert.stamp_to_ns(cur[-1].header.stamp) == PERIOD_NS)
+    assert node.k == 1
     node.destroy_node()
 
 

@@ -99,7 +99,7 @@ class LqrNode(GraphNode):
         self._last_stamp = -1
         self._last_bytes = b""
         self.goals_accepted = 0
-        self.ready_gate = ReadyGate(self, [self.pub_sp], [self.sub_odom])
+        self.ready_gate = ReadyGate(self, [(self.pub_sp, 2)], [self.sub_odom])  # both PIs
 
     def _on_goal(self, msg: Any) -> None:
         if msg.header.frame_id not in ("", "odom"):

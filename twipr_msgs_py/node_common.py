@@ -368,9 +368,14 @@ def steady_timer(node: Node, period: float, callback: Callable[[], None]) -> Any
 class ReadyGate:
     """Publish the node's name on /twipr/ready once its endpoints are all matched.
 
-    `publishers` need at least one subscription, `subscriptions` at least one publisher
-    (graph counts, `get_subscription_count` / `get_publisher_count`). Checked every
-    `period` [s] on the steady clock; `on_ready` runs once when the condition holds.
+    `publishers` are publishers or `(publisher, n)` pairs: a publisher needs `n` (default
+    1) matched subscriptions, the number of graph consumers the lockstep chain waits for
+    (the setpoints feed two current loops). On top of that it waits until it has matched
+    every subscription the graph shows on its topic (a recorder, for example), so no
+    first message is sent to a reader that is discovered but not yet matched; a reader
+    that never matches (incompatible QoS) is given up on after `graph_grace` [s].
+    `subscriptions` need at least one matched publisher. Checked every `period` [s] on
+    the steady clock; `on_ready` runs once when the condition holds.
     """
 
     def __init__(
@@ -380,27 +385,45 @@ class ReadyGate:
         subscriptions: Sequence[Any] = (),
         on_ready: Callable[[], None] | None = None,
         period: float = 0.02,
+        graph_grace: float = 5.0,
     ) -> None:
         self._node = node
-        self._pubs = list(publishers)
+        self._pubs = [p if isinstance(p, tuple) else (p, 1) for p in publishers]
         self._subs = list(subscriptions)
         self._on_ready = on_ready
+        self._graph_grace = graph_grace
+        self._since: float | None = None  # when the minimum counts first held [s]
         self.ready = False
         self.publisher = node.create_publisher(String, READY.name, READY.qos())
         self._timer = steady_timer(node, period, self.check)
 
     def missing(self) -> list[str]:
-        """Topics of this node not yet matched (for log messages)."""
-        out = [p.topic_name for p in self._pubs if p.get_subscription_count() == 0]
+        """Topics of this node without their minimum matches (for log messages)."""
+        out = [p.topic_name for p, n in self._pubs if p.get_subscription_count() < n]
         out += [s.topic_name for s in self._subs if s.get_publisher_count() == 0]
         return out
+
+    def _graph_unmatched(self) -> list[str]:
+        node = self._node
+        return [p.topic_name for p, _ in self._pubs
+                if p.get_subscription_count() < node.count_subscribers(p.topic_name)]
 
     def check(self) -> bool:
         """Announce readiness if every endpoint is matched; returns `ready`."""
         if self.ready:
             return True
         if self.missing():
+            self._since = None
             return False
+        now = time.monotonic()
+        if self._since is None:
+            self._since = now
+        unmatched = self._graph_unmatched()
+        if unmatched and now - self._since < self._graph_grace:
+            return False
+        if unmatched:
+            self._node.get_logger().warning(
+                f"subscribers on {', '.join(unmatched)} never matched; starting without them")
         self.ready = True
         self._timer.cancel()
         self._node.destroy_timer(self._timer)

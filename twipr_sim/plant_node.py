@@ -170,13 +170,16 @@ class PlantNode(GraphNode):
         self.plan_seen = False
         self._vl = self._vr = 0.0  # newest voltages [V]
         self._vl_stamp = self._vr_stamp = -1  # their stamps [ns]
-        self._last_msgs: list[tuple[Any, bytes]] = []  # messages of step k (for re-sends)
+        # for re-sends: the current sample of step k, and the IMU/encoder samples of the
+        # last LQR tick (a lost one of those stalls the chain until step k's setpoint)
+        self._last_msgs: list[tuple[Any, bytes]] = []
+        self._tick_msgs: list[tuple[Any, bytes]] = []
         self._progress_k = -1
         self.resends = 0
         self.misses = MissCounter(self, "steps whose voltage command was not there in time",
                                   enabled=not self.lockstep)
         self.pub_clock.publish(self._clock_t.pack(0))
-        self.ready_gate = ReadyGate(self, [self.pub_cur, self.pub_imu, self.pub_enc],
+        self.ready_gate = ReadyGate(self, [(self.pub_cur, 2), self.pub_imu, self.pub_enc],
                                     [self.sub_vl, self.sub_vr], on_ready=self._maybe_start)
         self._wait_log = steady_timer(self, 5.0, self._log_waiting)
         self._stall_timer = steady_timer(self, self.stall_timeout, self._check_stall) \
@@ -253,7 +256,10 @@ class PlantNode(GraphNode):
     def _check_stall(self) -> None:
         if self.running and self.k == self._progress_k:
             self.resends += 1
-            for pub, data in self._last_msgs:
+            self.get_logger().warning(
+                f"lockstep: no progress at step {self.k} for {self.stall_timeout} s; "
+                "re-sending its samples and the last LQR tick's")
+            for pub, data in self._tick_msgs + self._last_msgs:
                 pub.publish(data)
         self._progress_k = self.k
 
@@ -307,8 +313,8 @@ class PlantNode(GraphNode):
             qx, qy, qz, qw = convert.yaw_pitch_to_quaternion(s[2], s[1])
             gt = self._gt_t.pack(t_ns, s[8], s[9], qx, qy, qz, qw, s[3], s[4], s[5])
             self.pub_clock.publish(self._clock_t.pack(t_ns))
-            self._last_msgs = [(self.pub_cur, cur), (self.pub_imu, imu),
-                               (self.pub_enc, enc)]
+            self._tick_msgs = [(self.pub_imu, imu), (self.pub_enc, enc)]
+            self._last_msgs = [(self.pub_cur, cur)]
             self.pub_imu.publish(imu)
             self.pub_enc.publish(enc)
             self.pub_cur.publish(cur)
