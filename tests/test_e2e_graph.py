@@ -461,7 +461,11 @@ def test_bag_is_a_valid_indexed_mcap_and_every_message_decodes(bag_decoded):
     assert indexed == bag_decoded.counts
     assert {bag_decoded.channels[c]: n for c, n in stats.channel_message_counts.items()} \
         == dict(bag_decoded.counts)
-    assert stats.channel_count == len(summary.channels) == len(bag_decoded.channels)
+    assert stats.channel_count == len(summary.channels)
+    # every channel with messages decoded (a recorded topic without messages has a
+    # channel too, as rosbag2 lists it)
+    assert set(bag_decoded.channels.values()) == {
+        summary.channels[c].topic for c, n in stats.channel_message_counts.items() if n > 0}
     assert stats.schema_count == len(summary.schemas)
     # summary CRC (the readers do not check it): Footer = opcode, length, summary_start,
     # summary_offset_start, summary_crc, then the closing magic

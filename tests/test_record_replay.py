@@ -292,13 +292,17 @@ def test_offline_reestimation_reproduces_odom(ctx: Context, tmp_path: Path) -> N
     assert len({v for _, v in live}) > n_steps // 2  # the estimate really moves
 
     # 2. offline: replay only the sensor topics into a fresh estimator
-    est2 = estimator_node.EstimatorNode(context=ctx)
+    # its own name: the first estimator's latched "ready" must not start the player
+    est2 = estimator_node.EstimatorNode("twipr_estimator_offline", context=ctx)
     again: list[tuple[int, tuple]] = []
     sink = Node("test_odom_sink", context=ctx)
     sink.create_subscription(topics.ODOM.msg_class, topics.ODOM.name, lambda m: again.append(
         (convert.stamp_to_ns(m.header.stamp), convert.odometry_values(m))), topics.ODOM.qos())
+    # lockstep replay: after each instant wait for the estimate of it (unpaced bursts
+    # would hand the estimator IMU and encoder samples of different instants)
     player = PlayerNode(bag, rate=0.0, topics=[topics.IMU_RAW.name, topics.JOINT_STATES.name],
-                        context=ctx, wait_for_ready=["twipr_estimator"], clock=True)
+                        context=ctx, wait_for_ready=["twipr_estimator_offline"], clock=True,
+                        step_ack=topics.ODOM.name)
     spin = Spinner(ctx, est2, sink, player)
     try:
         stats = player.play()
@@ -499,13 +503,14 @@ def test_step_ack_replay_from_other_process_reestimates_exactly(ctx: Context,
     assert len({v for _, v in live}) > n_steps // 2  # the estimate really moves
 
     # 2. offline: the player in its own process, acked step by step by a fresh estimator
-    est2 = estimator_node.EstimatorNode(context=ctx)
+    # its own name: the first estimator's latched "ready" must not start the player
+    est2 = estimator_node.EstimatorNode("twipr_estimator_offline", context=ctx)
     sink2, again = odom_sink("test_odom_again")
     spin = Spinner(ctx, est2, sink2)
     try:
         t0 = time.monotonic()
         proc = _player_process(bag, "--rate", "0", "--step-ack", topics.ODOM.name, "--clock",
-                               "--wait-for-ready", estimator_node.ESTIMATOR)
+                               "--wait-for-ready", "twipr_estimator_offline")
         wall = time.monotonic() - t0
         assert proc.returncode == 0, proc.stderr[-2000:]
         assert f"{n_steps} steps acked on /odom" in proc.stderr, proc.stderr[-2000:]

@@ -214,7 +214,9 @@ class GoalClient:
             if (matched >= 1 and matched >= len(infos)
                     and (announced or time.monotonic() - t0 >= ready_grace)):
                 stable_since = stable_since or time.monotonic()
-                if time.monotonic() - stable_since >= 0.3:  # let stragglers match too
+                # Hold a while: our writer may have matched a reader whose side has not
+                # matched us yet (a volatile reader then skips what we send first).
+                if time.monotonic() - stable_since >= 1.0:
                     return names
             else:
                 stable_since = None

@@ -249,6 +249,18 @@ def load_run(path: str | Path, progress: ProgressFn | None = None) -> RunData:
         if acc is None and later:
             acc = later[0][0]
         goals.append(Goal(int(g[0]), float(g[1]), float(g[2]), float(g[3]), acc))
+    if not goals and cols["plan"]:
+        # The goal message itself was not recorded (e.g. sent before the recorder had
+        # matched its publisher): every /plan ends at the goal it answers, and its stamp
+        # is the goal's arrival, so the goals are recovered from the plans.
+        info.warnings.append(f"no {tp.GOAL_POSE.name} in the bag: goals taken from "
+                             f"{tp.PLAN.name}")
+        last = None
+        for log, stamp, pose in cols["plan"]:
+            if pose is not None and pose != last:
+                goals.append(Goal(int(log), float(pose[0]), float(pose[1]), float(pose[2]),
+                                  stamp))
+                last = pose
     return RunData(info, t0, gt, odom, currents, setpoints, voltages, goals)
 
 
