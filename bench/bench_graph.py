@@ -38,6 +38,7 @@ class Watch:
         self.last: tuple[float, int] | None = None
         self.node.create_subscription(CLOCK.msg_class, CLOCK.name, self._on_clock, CLOCK.qos())
         self.sent = False
+        self.sent_at = 0.0  # [s] monotonic time of the last goal sent
 
     def _on_clock(self, msg: Any) -> None:
         ns = convert.stamp_to_ns(msg.clock)
@@ -48,10 +49,13 @@ class Watch:
             self.last = (now, ns)
 
     def poll(self) -> None:
-        if not self.sent and self.goal.get_subscription_count() > 0:
+        # (re-)send the goal until sim time moves: a goal sent while the LQR's reader
+        # has not matched this writer yet is skipped by that volatile reader
+        if self.first is None and self.goal.get_subscription_count() > 0 and (
+                not self.sent or time.monotonic() - self.sent_at > 2.0):
             time.sleep(0.2)
             self.goal.publish(convert.goal_pose(1.0, 0.0, 0.0))
-            self.sent = True
+            self.sent, self.sent_at = True, time.monotonic()
 
     def rtf(self) -> float:
         if self.first is None or self.last is None or self.last[0] <= self.first[0]:

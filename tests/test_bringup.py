@@ -127,13 +127,13 @@ def test_stop_groups_in_order_and_whole_process_groups_are_signalled():
     # group 0 takes 0.3 s to exit after SIGINT; group 1 says when its SIGINT came.
     slow = py("""
         import signal, subprocess, sys, time
-        child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
-        print("grandchild", child.pid, flush=True)
         def bye(*_):
             time.sleep(0.3)
             print("group0 exits", flush=True)
             sys.exit(0)
-        signal.signal(signal.SIGINT, bye)
+        signal.signal(signal.SIGINT, bye)  # before announcing: the stop may follow at once
+        child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+        print("grandchild", child.pid, flush=True)
         time.sleep(60)
     """)
     late = py("""
