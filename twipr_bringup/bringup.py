@@ -28,7 +28,12 @@ from pathlib import Path
 from typing import Any
 
 from twipr_bringup.supervisor import ProcessSpec, Supervisor, SupervisorResult
-from twipr_msgs_py.params_file import DEFAULT_PARAMS_FILE, read_params_file
+from twipr_msgs_py.params_file import (
+    DEFAULT_PARAMS_FILE,
+    format_param,
+    node_args,
+    read_params_file,
+)
 
 __all__ = [
     "COMPOSED_NAME",
@@ -120,24 +125,6 @@ def build_overrides(cfg: BringupConfig) -> dict[str, dict[str, Any]]:
     return out
 
 
-def format_param(value: Any) -> str:
-    """A value as the right-hand side of `-p name:=value` (YAML, as rcl parses it)."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (list, tuple)):
-        return "[" + ",".join(format_param(v) for v in value) + "]"
-    if isinstance(value, float):
-        return repr(value)
-    return str(value)
-
-
-def _ros_args(params_file: Path, name: str, params: Mapping[str, Any]) -> list[str]:
-    args = ["--ros-args", "--params-file", str(params_file), "-r", f"__node:={name}"]
-    for key, value in params.items():
-        args += ["-p", f"{key}:={format_param(value)}"]
-    return args
-
-
 def build_process_specs(cfg: BringupConfig) -> list[ProcessSpec]:
     """The processes bringup starts: the recorder first (it must see everything), then
     the nodes (or one composed process)."""
@@ -161,7 +148,7 @@ def build_process_specs(cfg: BringupConfig) -> list[ProcessSpec]:
     for node in NODES:
         specs.append(ProcessSpec(
             node.name,
-            [cfg.python, "-m", node.module, *_ros_args(params_file, node.name,
+            [cfg.python, "-m", node.module, *node_args(params_file, node.name,
                                                       overrides[node.name])],
             stop_group=node.stop_group,
         ))

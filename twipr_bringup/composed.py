@@ -24,30 +24,12 @@ from twipr_msgs_py.node_common import (
     make_executor,
     spin_nodes,
 )
-from twipr_msgs_py.params_file import DEFAULT_PARAMS_FILE
+from twipr_msgs_py.params_file import DEFAULT_PARAMS_FILE, node_args
 
 __all__ = ["build_nodes", "node_args", "run_composed"]
 
 # Parameters every node declares that follow the plant's value unless set per node.
 _SHARED_FROM_PLANT = ("clock_mode",)
-
-
-def _fmt(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (list, tuple)):
-        return "[" + ",".join(_fmt(v) for v in value) + "]"
-    if isinstance(value, float):
-        return repr(value)
-    return str(value)
-
-
-def node_args(params_file: str, name: str, params: Mapping[str, object]) -> list[str]:
-    """`--ros-args` of one node: params file, node name remap, `-p key:=value` overrides."""
-    args = ["--ros-args", "--params-file", str(params_file), "-r", f"__node:={name}"]
-    for key, value in params.items():
-        args += ["-p", f"{key}:={_fmt(value)}"]
-    return args
 
 
 def build_nodes(params_file: str | None, overrides: Mapping[str, Mapping[str, object]] | None,

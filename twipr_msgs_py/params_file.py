@@ -83,3 +83,26 @@ def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
             node = node.setdefault(part, {})
         node[leaf] = v
     return out
+
+
+def format_param(value: Any) -> str:
+    """A value as the right-hand side of `-p name:=value` (YAML, as rcl parses it)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(format_param(v) for v in value) + "]"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def node_args(params_file: str | Path, name: str, params: Mapping[str, Any]) -> list[str]:
+    """`--ros-args` of one node: params file, node name remap, `-p key:=value` overrides.
+
+    The same arguments serve a node in its own process (bringup) and a node composed in
+    one process (`Node(cli_args=...)`), so both read their parameters the same way.
+    """
+    args = ["--ros-args", "--params-file", str(params_file), "-r", f"__node:={name}"]
+    for key, value in params.items():
+        args += ["-p", f"{key}:={format_param(value)}"]
+    return args
