@@ -358,15 +358,6 @@ def test_topic_rates_in_sim_time_have_no_gaps(bag_stamps, spec):
         # have a clock), then publishes every 2.5 ms from step 0 on: drop the rest value.
         while len(stamps) > 1 and stamps[0] == stamps[1]:
             stamps = stamps[1:]
-        # /clock has depth 1 (as ROS's clock QoS): a reader that falls behind may miss
-        # ticks by design. So: every tick on the 2.5 ms grid, strictly increasing, and
-        # nearly all delivered (the exact-rate check is on the depth-1000 topics).
-        assert all(s % period_ns == 0 for s in stamps)
-        assert all(b > a for a, b in itertools.pairwise(stamps))
-        span = (stamps[-1] - stamps[0]) // period_ns + 1
-        print(f"/clock: {len(stamps)} of {span} ticks delivered")
-        assert len(stamps) >= 0.9 * span and span >= 0.9 * RUN_END * spec.rate_hz
-        return
     assert len(stamps) >= 0.9 * RUN_END * spec.rate_hz, (spec.name, len(stamps))
     odd = [(i, a, b) for i, (a, b) in enumerate(itertools.pairwise(stamps))
            if b - a != period_ns]

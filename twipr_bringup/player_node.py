@@ -414,11 +414,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    args_all = list(sys.argv[1:] if argv is None else argv)
-    ros_args: list[str] = []
-    if "--ros-args" in args_all:
-        i = args_all.index("--ros-args")
-        args_all, ros_args = args_all[:i], args_all[i:]
+    from twipr_msgs_py.params_file import split_ros_args
+
+    args_all, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
     args = _parse(args_all)
     rclpy.init(args=["twipr-replay", *ros_args])
     node: PlayerNode | None = None

@@ -430,12 +430,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from rclpy.signals import SignalHandlerOptions
 
     from twipr_bringup.bag.writer import BagWriteError
+    from twipr_msgs_py.params_file import split_ros_args
 
-    args_all = list(sys.argv[1:] if argv is None else argv)
-    ros_args: list[str] = []
-    if "--ros-args" in args_all:
-        i = args_all.index("--ros-args")
-        args_all, ros_args = args_all[:i], args_all[i:]
+    args_all, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
     args = _parse(args_all)
     stop = threading.Event()
 

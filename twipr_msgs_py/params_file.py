@@ -8,7 +8,7 @@ names (`robot.body_mass`), exactly as `--ros-args --params-file FILE` would give
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -106,3 +106,12 @@ def node_args(params_file: str | Path, name: str, params: Mapping[str, Any]) -> 
     for key, value in params.items():
         args += ["-p", f"{key}:={format_param(value)}"]
     return args
+
+
+def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
+    """Split a command line into the tool's own arguments and `--ros-args ...` (for rclpy)."""
+    args = list(argv)
+    if "--ros-args" in args:
+        i = args.index("--ros-args")
+        return args[:i], args[i:]
+    return args, []

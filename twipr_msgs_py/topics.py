@@ -52,7 +52,8 @@ class TopicSpec:
 
         return QoSProfile(
             history=HistoryPolicy.KEEP_LAST,
-            depth=1 if self.name == "/clock" else (10 if self.latched else RELIABLE_DEPTH),
+            # /clock too: a depth-1 history lets a busy reader (the recorder) lose ticks
+            depth=10 if self.latched else RELIABLE_DEPTH,
             reliability=(
                 ReliabilityPolicy.BEST_EFFORT if self.best_effort else ReliabilityPolicy.RELIABLE
             ),
