@@ -127,9 +127,10 @@ class PlantNode(GraphNode):
         self.stall_timeout: float = values["stall_timeout"]
 
         self.plant, self.sensors = make_sim(self.params)  # as twipr_bringup.runner builds them
-        self._cpr = self.params.sensors.encoder_counts_per_rev
-        self._rad_per_count = 2.0 * math.pi / self._cpr
-        self._prev_counts = (0, 0)
+        self._rad_per_count = 2.0 * math.pi / self.params.sensors.encoder_counts_per_rev
+        # counts at the start pose (not 0 when the robot starts tilted): the first
+        # /joint_states velocity is then a real difference, not a jump from 0
+        self._prev_counts = self.sensors.encoders(self.plant)  # noise-free: no draw
 
         # pre-serialized messages, patched per step
         self._cur_t = CdrTemplate(convert.joint_state(0, convert.WHEEL_JOINTS,
@@ -172,7 +173,7 @@ class PlantNode(GraphNode):
         self._vl_stamp = self._vr_stamp = -1  # their stamps [ns]
         # for re-sends: the current sample of step k, and the IMU/encoder samples of the
         # last LQR tick (a lost one of those stalls the chain until step k's setpoint)
-        self._last_msgs: list[tuple[Any, bytes]] = []
+        self._last_cur = b""
         self._tick_msgs: list[tuple[Any, bytes]] = []
         self._progress_k = -1
         self.resends = 0
@@ -259,8 +260,9 @@ class PlantNode(GraphNode):
             self.get_logger().warning(
                 f"lockstep: no progress at step {self.k} for {self.stall_timeout} s; "
                 "re-sending its samples and the last LQR tick's")
-            for pub, data in self._tick_msgs + self._last_msgs:
+            for pub, data in self._tick_msgs:
                 pub.publish(data)
+            self.pub_cur.publish(self._last_cur)
         self._progress_k = self.k
 
     # --- realtime -----------------------------------------------------------------------
@@ -314,13 +316,13 @@ class PlantNode(GraphNode):
             gt = self._gt_t.pack(t_ns, s[8], s[9], qx, qy, qz, qw, s[3], s[4], s[5])
             self.pub_clock.publish(self._clock_t.pack(t_ns))
             self._tick_msgs = [(self.pub_imu, imu), (self.pub_enc, enc)]
-            self._last_msgs = [(self.pub_cur, cur)]
+            self._last_cur = cur
             self.pub_imu.publish(imu)
             self.pub_enc.publish(enc)
             self.pub_cur.publish(cur)
             self.pub_gt.publish(gt)
         else:
-            self._last_msgs = [(self.pub_cur, cur)]
+            self._last_cur = cur
             self.pub_cur.publish(cur)
 
     def _finish(self) -> None:
