@@ -75,13 +75,14 @@ class Trajectory:
     def __len__(self) -> int:
         return len(self.t)
 
-    def metrics(self, goal: Sequence[float], t_goal: float) -> dict[str, Any] | None:
+    def metrics(self, goal: Sequence[float], t_goal: float, position_tol: float = POSITION_TOL_M,
+                yaw_tol_deg: float = YAW_TOL_DEG) -> dict[str, Any] | None:
         """`run_metrics` over the samples stamped ≥ t_goal (None if there are none)."""
         i = next((k for k, tk in enumerate(self.t) if tk >= t_goal - 1e-9), len(self.t))
         if i >= len(self.t):
             return None
         return run_metrics(self.t[i:], self.X[i:], self.Y[i:], self.yaw[i:], self.pitch[i:],
-                           goal, t_goal)
+                           goal, t_goal, position_tol=position_tol, yaw_tol_deg=yaw_tol_deg)
 
 
 @dataclass(frozen=True)
@@ -337,8 +338,9 @@ def _run(args: argparse.Namespace, client: GoalClient) -> int:
                                   pos_tol=args.tolerance, yaw_tol_deg=args.yaw_tolerance)
     result["arrived"] = arrival is not None
     result["reach_time_s"] = None if arrival is None else arrival.reach_time
-    result["odom"] = client.odom.metrics(goal, ack.t_goal)
-    result["ground_truth"] = client.ground_truth.metrics(goal, ack.t_goal)
+    tol = {"position_tol": args.tolerance, "yaw_tol_deg": args.yaw_tolerance}
+    result["odom"] = client.odom.metrics(goal, ack.t_goal, **tol)
+    result["ground_truth"] = client.ground_truth.metrics(goal, ack.t_goal, **tol)
     if arrival is None:
         print(f"twipr-goal: not arrived within {args.timeout:.0f} s wall time "
               f"(sim time {client.latest_sim_time():.3f} s)", file=sys.stderr)
