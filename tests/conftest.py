@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
+
+import pytest
 
 # Each pytest run picks its own ROS_DOMAIN_ID (unless the caller chose one) so parallel
 # runs on one machine do not hear each other; discovery never leaves the loopback.
@@ -15,3 +19,15 @@ os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture()
+def ctx() -> Iterator[Any]:
+    """A private rclpy Context for one test (node tests never share global rclpy state)."""
+    import rclpy
+    from rclpy.context import Context
+
+    c = Context()
+    rclpy.init(context=c)
+    yield c
+    c.try_shutdown()

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -31,14 +31,6 @@ from twipr_msgs_py import convert, topics
 pytestmark = pytest.mark.ros
 PERIOD_NS = 250_000  # Ts [ns]
 STEPS = 2000  # 0.5 s of sim time
-
-
-@pytest.fixture()
-def ctx() -> Iterator[Context]:
-    c = Context()
-    rclpy.init(context=c)
-    yield c
-    c.try_shutdown()
 
 
 class Spinner:

@@ -14,7 +14,6 @@ import subprocess
 import sys
 import time
 import warnings
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -27,14 +26,6 @@ from twipr_msgs_py import convert, topics
 
 pytestmark = pytest.mark.ros
 PERIOD_NS = 250_000  # Ts [ns]
-
-
-@pytest.fixture()
-def ctx() -> Iterator[Context]:
-    c = Context()
-    rclpy.init(context=c)
-    yield c
-    c.try_shutdown()
 
 
 def test_hard_killed_recorder_leaves_a_readable_prefix(ctx: Context, tmp_path: Path) -> None:

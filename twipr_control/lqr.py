@@ -32,7 +32,12 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from twipr_control.reference import ReferenceGenerator, ReferenceParams, load_reference_params
+from twipr_control.reference import (
+    ReferenceGenerator,
+    ReferenceParams,
+    load_reference_params,
+    wrap_angle,
+)
 
 __all__ = [
     "DEFAULT_CURRENT_LIMIT",
@@ -70,7 +75,6 @@ PAPER_K = np.array(
 #: Current setpoint limit per motor  # [A]
 DEFAULT_CURRENT_LIMIT = 1.5
 
-_TAU = 2.0 * math.pi
 
 
 class LqrDesignError(ValueError):
@@ -238,12 +242,6 @@ def load_lqr_params(mapping: Mapping[str, Any] | None) -> LqrParams:
     if not (math.isfinite(lim) and lim > 0.0):
         raise LqrParamsError(f"lqr.current_limit must be > 0 [A], got {lim}")
     return LqrParams(q=q, r=r, current_limit=lim)
-
-
-def wrap_angle(a: float) -> float:
-    """Angle wrapped to (−π, π]  # [rad]."""
-    w = math.remainder(a, _TAU)
-    return w + _TAU if w <= -math.pi else w
 
 
 class LqrController:

@@ -59,17 +59,21 @@ __all__ = [
 _TAU = 2.0 * math.pi
 
 
+def wrap_angle(a: float) -> float:
+    """Angle wrapped to (−π, π]  # [rad]."""
+    w = math.remainder(a, _TAU)
+    return w + _TAU if w <= -math.pi else w
+
+
+_wrap = wrap_angle
+
+
 class GoalError(ValueError):
     """A goal or start pose is not a finite (X, Y, ψ) triple."""
 
 
 class ReferenceParamsError(ValueError):
     """Invalid `reference` parameters or a model (A, B) the generator cannot use."""
-
-
-def _wrap(a: float) -> float:
-    w = math.remainder(a, _TAU)
-    return w + _TAU if w <= -math.pi else w
 
 
 @dataclass(frozen=True)
