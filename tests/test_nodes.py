@@ -12,7 +12,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -20,8 +20,8 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
+from harness import FILE_ARGS, Harness  # noqa: E402
 from rclpy.context import Context  # noqa: E402
-from rclpy.node import Node  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 
 from twipr_msgs_py import convert  # noqa: E402
@@ -29,9 +29,7 @@ from twipr_msgs_py.node_common import (  # noqa: E402
     PERIOD_NS,
     CdrTemplate,
     JointStateReader,
-    make_executor,
 )
-from twipr_msgs_py.params_file import DEFAULT_PARAMS_FILE  # noqa: E402
 from twipr_msgs_py.topics import (  # noqa: E402
     CURRENT_SETPOINTS,
     GOAL_POSE,
@@ -48,7 +46,6 @@ from twipr_msgs_py.topics import (  # noqa: E402
 
 pytestmark = pytest.mark.ros
 DOMAIN = int(os.environ.get("ROS_DOMAIN_ID", "45"))
-FILE_ARGS = ["--ros-args", "--params-file", str(DEFAULT_PARAMS_FILE)]
 
 
 @pytest.fixture
@@ -57,43 +54,6 @@ def ctx() -> Iterator[Context]:
     rclpy.init(context=c, domain_id=DOMAIN)
     yield c
     c.try_shutdown()
-
-
-class Harness:
-    """A test node plus an executor on the private context; records what it hears."""
-
-    def __init__(self, ctx: Context, nodes: list[Node]) -> None:
-        self.ctx = ctx
-        self.node = Node("twipr_test", context=ctx)
-        self.ex = make_executor("events", context=ctx)
-        for n in [*nodes, self.node]:
-            self.ex.add_node(n)
-        self.got: dict[str, list[Any]] = {}
-
-    def pub(self, spec: Any) -> Any:
-        return self.node.create_publisher(spec.msg_class, spec.name, spec.qos())
-
-    def also_subscribe(self, spec: Any) -> None:
-        """One more reader on the topic (standing in for a second consumer)."""
-        self.node.create_subscription(spec.msg_class, spec.name, lambda _m: None, spec.qos())
-
-    def listen(self, spec: Any) -> list[Any]:
-        out: list[Any] = self.got.setdefault(spec.name, [])
-        self.node.create_subscription(spec.msg_class, spec.name, out.append, spec.qos())
-        return out
-
-    def spin_until(self, cond: Callable[[], bool], timeout: float = 10.0) -> bool:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            if cond():
-                return True
-            self.ex.spin_once(timeout_sec=0.01)
-        return cond()
-
-    def spin_for(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.ex.spin_once(timeout_sec=0.01)
 
 
 def test_cdr_template_is_the_standard_encoding() -> None:

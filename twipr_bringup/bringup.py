@@ -34,6 +34,7 @@ from twipr_msgs_py.params_file import (
     node_args,
     read_params_file,
 )
+from twipr_msgs_py.topics import CLOCK_MODES
 
 __all__ = [
     "COMPOSED_NAME",
@@ -76,7 +77,6 @@ NODES: tuple[NodeSpec, ...] = (
 )
 RECORDER = NodeSpec("twipr_recorder", "twipr_bringup.recorder_node", stop_group=2)
 CURRENT_PI_MODULE = "twipr_control.current_pi_node"
-CLOCK_MODES = ("lockstep", "realtime")
 PI_DESIGNS = ("robust", "mo", "ga")
 
 
@@ -86,6 +86,7 @@ class BringupConfig:
 
     params_file: Path = DEFAULT_PARAMS_FILE
     clock: str = "lockstep"
+    real_time_factor: float | None = None  # realtime/freerun pace (None = params file's)
     composed: bool = False
     pi: str | None = None
     seed: int | None = None
@@ -96,6 +97,12 @@ class BringupConfig:
     def __post_init__(self) -> None:
         if self.clock not in CLOCK_MODES:
             raise BringupError(f"clock must be one of {CLOCK_MODES}, got {self.clock!r}")
+        rtf = self.real_time_factor
+        if rtf is not None and not (isinstance(rtf, (int, float)) and 1e-3 <= rtf <= 1e3):
+            raise BringupError(f"real-time factor must lie in [0.001, 1000], got {rtf!r}")
+        if rtf is not None and self.clock == "lockstep":
+            raise BringupError("--real-time-factor needs --clock realtime or freerun "
+                               "(lockstep runs as fast as the graph allows)")
         if self.pi is not None and self.pi not in PI_DESIGNS:
             raise BringupError(f"pi must be one of {PI_DESIGNS}, got {self.pi!r}")
 
@@ -119,6 +126,8 @@ def build_overrides(cfg: BringupConfig) -> dict[str, dict[str, Any]]:
         if node.name == PLANT:
             p["wait_for_goal"] = bool(cfg.wait_for_goal)
             p["expected_nodes"] = expected_nodes(cfg)
+            if cfg.real_time_factor is not None:
+                p["real_time_factor"] = float(cfg.real_time_factor)
         if node.module == CURRENT_PI_MODULE and cfg.pi is not None:
             p["design"] = cfg.pi
         out[node.name] = p
@@ -242,7 +251,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--clock", choices=CLOCK_MODES, default="lockstep",
                    help="lockstep: deterministic, as fast as the graph allows; realtime: "
-                        "sim time follows the wall clock (default lockstep)")
+                        "the same steps, never ahead of the wall clock (slows down when "
+                        "the host is slow); freerun: steps on the wall-clock schedule, "
+                        "late voltages held and counted (can fall on a slow host) "
+                        "(default lockstep)")
+    p.add_argument("--real-time-factor", type=float, default=None, metavar="F",
+                   help="realtime/freerun: sim seconds per wall second (default: the "
+                        "params file's real_time_factor, 1.0)")
     p.add_argument("--composed", action="store_true",
                    help="run all nodes in one process (faster in lockstep)")
     p.add_argument("--pi", choices=PI_DESIGNS, default=None,
@@ -278,7 +293,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.composed_child is not None:
         return _composed_child(args.composed_child)
     try:
-        cfg = BringupConfig(params_file=args.params, clock=args.clock, composed=args.composed,
+        cfg = BringupConfig(params_file=args.params, clock=args.clock,
+                            real_time_factor=args.real_time_factor, composed=args.composed,
                             pi=args.pi, seed=args.seed, record=args.record,
                             wait_for_goal=args.wait_for_goal)
         read_params_file(cfg.params_file)  # fail early with a clear message

@@ -25,6 +25,7 @@ from twipr_msgs_py.node_common import (
     spin_nodes,
 )
 from twipr_msgs_py.params_file import DEFAULT_PARAMS_FILE, node_args
+from twipr_msgs_py.topics import CLOCK_MODES
 
 __all__ = ["build_nodes", "node_args", "run_composed"]
 
@@ -87,11 +88,11 @@ def run_composed(params_file: str, overrides: dict[str, dict[str, object]] | Non
 
 def main(argv: Sequence[str] | None = None) -> int:
     """`python -m twipr_bringup.composed [--params FILE] [--executor events|single]
-    [--clock lockstep|realtime] [--duration S]`."""
+    [--clock lockstep|realtime|freerun] [--duration S]`."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--params", default=str(DEFAULT_PARAMS_FILE))
     p.add_argument("--executor", choices=EXECUTORS, default="events")
-    p.add_argument("--clock", choices=("lockstep", "realtime"), default=None)
+    p.add_argument("--clock", choices=CLOCK_MODES, default=None)
     p.add_argument("--duration", type=float, default=None, help="sim time to run [s]")
     a = p.parse_args(argv)
     plant: dict[str, object] = {}

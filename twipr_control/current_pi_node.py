@@ -9,8 +9,8 @@ samples of both motors, every 0.25 ms step) and /motors/current_setpoints (LQR, 
 Latency model (docs/architecture.md): the voltage of step k uses the current sample of
 t_k and the newest setpoint stamped ≤ t_{k−1}. In lockstep the node *waits* for that
 setpoint (the one of LQR tick ⌊(k−1)/10⌋·10) if it is not there yet, so the result never
-depends on scheduling; in realtime it uses the newest setpoint it has and counts the step
-as late if that is older than the model says.
+depends on scheduling (so does paced realtime); in freerun it uses the newest setpoint it
+has and counts the step as late if that is older than the model says.
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ from typing import Any
 from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig, current_pi_for_robot
 from twipr_msgs_py import convert
 from twipr_msgs_py.node_common import (
-    CLOCK_MODES,
     LQR_PERIOD_NS,
     PERIOD_NS,
     PI_LEFT,
@@ -40,6 +39,7 @@ from twipr_msgs_py.node_common import (
     section_infos,
 )
 from twipr_msgs_py.topics import (
+    CLOCK_MODES,
     CURRENT_SETPOINTS,
     LEFT_JOINT,
     MOTOR_CURRENTS,
@@ -72,12 +72,14 @@ class CurrentPiNode(GraphNode):
             "side": ParamInfo("which motor this loop drives", choices=("left", "right")),
             "design": ParamInfo("current PI design (default current_pi.design)",
                                 choices=DESIGN_NAMES),
-            "clock_mode": ParamInfo("lockstep: wait for the setpoint the latency model "
-                                    "names; realtime: use the newest", choices=CLOCK_MODES),
+            "clock_mode": ParamInfo("lockstep, realtime: wait for the setpoint the latency "
+                                    "model names; freerun: use the newest",
+                                    choices=CLOCK_MODES),
         })
         self.side: str = mine["side"]
         self.design: str = mine["design"]
-        self.lockstep = mine["clock_mode"] == "lockstep"
+        # lockstep and paced realtime wait for the model's setpoint; freerun takes the newest
+        self.lockstep = mine["clock_mode"] != "freerun"
         # the factory twipr_bringup.runner builds its two PIs with
         self.pi = current_pi_for_robot(robot_params(shared), shared["current_pi"], PI_PERIOD,
                                        self.design)

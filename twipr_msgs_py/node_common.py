@@ -55,7 +55,6 @@ from twipr_msgs_py.topics import LQR_DECIMATION, PI_PERIOD, READY
 
 PERIOD_NS = round(PI_PERIOD * 1e9)  # current-loop step Ts [ns] = 250000
 LQR_PERIOD_NS = PERIOD_NS * LQR_DECIMATION  # LQR / IMU / encoder period [ns] = 2.5 ms
-CLOCK_MODES = ("lockstep", "realtime")
 EXECUTORS = ("events", "single")
 
 # Node names of the graph (the PI class runs twice).

@@ -14,6 +14,11 @@ PI_PERIOD = 0.25e-3  # current-loop sample time Ts [s] (paper Sec. 3)
 LQR_DECIMATION = 10  # LQR, IMU and encoders run every 10th current-loop step
 LQR_PERIOD = PI_PERIOD * LQR_DECIMATION  # [s] 2.5 ms (paper Sec. 4/5)
 
+CLOCK_MODES = ("lockstep", "realtime", "freerun")
+"""How the plant advances sim time (docs/nodes.md): lockstep = each step once its inputs
+are in, as fast as the graph allows; realtime = the same, never ahead of the wall clock
+× real_time_factor; freerun = on the wall-clock schedule, late inputs held and counted."""
+
 LEFT_JOINT = "left_wheel_joint"
 RIGHT_JOINT = "right_wheel_joint"
 

@@ -9,7 +9,7 @@ float accumulation):
 - every 10th step (400 Hz): /imu/data_raw (MPU6050), /joint_states (encoder angle
   counts·2π/N_c [rad] and its difference quotient [rad/s]), /ground_truth/odom, /clock.
 
-Time (parameter clock_mode):
+Time (parameter clock_mode, docs/nodes.md):
 
 - lockstep (default): step k → k+1 happens only when both voltages stamped t_k have
   arrived, so a run is deterministic and as fast as the graph allows. Sim time starts
@@ -18,14 +18,18 @@ Time (parameter clock_mode):
   for stall_timeout [s] (a message lost while endpoints were still matching), the
   step's messages are sent again; every node answers a repeated stamp with its
   previous answer, so this changes nothing but liveness.
-- realtime: paced to the steady clock times real_time_factor: step k → k+1 never happens
-  before its wall time (k+1)·Ts / real_time_factor. When it is due, it happens as soon as
-  both voltages stamped t_k are there; if they are still missing REALTIME_GRACE_STEPS
-  steps of wall time later, the step uses the newest voltages and counts as a miss
-  (logged every 5 s and at shutdown). Advancing every due step at once (the 1 ms timer
-  makes four due per tick) would run three of four steps on stale voltages even when
-  the graph keeps up: the PIs cannot answer while the plant's callback runs, and the
-  extra delay makes the robot fall on a 0.3 m goal.
+- realtime: paced lockstep. Every step waits for its inputs exactly as in lockstep (same
+  seed, same trajectory), and in addition never happens before its wall time
+  (k+1)·Ts / real_time_factor after the start. A graph too slow for that pace falls
+  behind the wall (sim time slows down; the robot does not fall); a lag of more than
+  max_lag [s] of sim time is forgiven, so a graph that speeds up again does not sprint.
+  The achieved factor is logged every 5 s of wall time.
+- freerun: the deadline mode, for studying jitter. Step k → k+1 happens at its wall time
+  whether its voltages arrived or not; a late voltage is held (as a motor driver holds
+  its PWM) and counted, and one older than voltage_timeout [s] of sim time counts as 0 V
+  (a free motor). The plant never steps twice on the same stale inputs in a row; more
+  than max_lag [s] behind the schedule it drops the backlog and says so. It can fall
+  when the host cannot hold the rates.
 
 duration [s] > 0 ends the run (shuts the context down, exit 0) at that sim time.
 """
@@ -39,7 +43,6 @@ from typing import Any
 
 from twipr_msgs_py import convert
 from twipr_msgs_py.node_common import (
-    CLOCK_MODES,
     ESTIMATOR,
     LQR,
     ODOM_FIELDS,
@@ -62,6 +65,7 @@ from twipr_msgs_py.node_common import (
 )
 from twipr_msgs_py.topics import (
     CLOCK,
+    CLOCK_MODES,
     GROUND_TRUTH,
     IMU_RAW,
     JOINT_STATES,
@@ -79,20 +83,27 @@ from twipr_msgs_py.topics import (
 
 PLANT_INFO: dict[str, ParamInfo] = {
     "clock_mode": ParamInfo("lockstep: step when both voltages of the step arrived; "
-                            "realtime: paced to the steady clock", choices=CLOCK_MODES),
+                            "realtime: the same, never ahead of the wall clock; "
+                            "freerun: on the wall-clock schedule, late voltages held",
+                            choices=CLOCK_MODES),
     "wait_for_goal": ParamInfo("hold sim time at 0 until the LQR accepted the first goal "
                                "(/plan)"),
     "expected_nodes": ParamInfo("node names that must report on /twipr/ready before sim "
                                 "time starts"),
-    "real_time_factor": ParamInfo("realtime mode: sim seconds per wall second", 1e-3, 1e3),
+    "real_time_factor": ParamInfo("realtime/freerun: sim seconds per wall second", 1e-3, 1e3),
+    "max_lag": ParamInfo("realtime/freerun: lag behind the wall schedule forgiven (realtime) "
+                         "or dropped (freerun) [s of sim time]", 1e-3, 10.0),
+    "voltage_timeout": ParamInfo("freerun: a voltage older than this counts as 0 V [s of "
+                                 "sim time]", 0.0, 10.0),
     "duration": ParamInfo("sim time at which the run ends [s] (0 = run until stopped)",
                           0.0, 1e7),
     "stall_timeout": ParamInfo("lockstep: re-send the step's messages after this long "
                                "without progress [s]", 0.05, 1e3),
 }
 DEFAULT_EXPECTED = [ESTIMATOR, LQR, PI_LEFT, PI_RIGHT]
-# realtime: how long [steps of wall time, 4 = 1 ms at x1] a due step waits for its voltages
-REALTIME_GRACE_STEPS = 4
+# freerun: how long [steps of wall time, 4 = 1 ms at x1] a due step waits for its voltages
+FREERUN_GRACE_STEPS = 4
+PACE_REPORT_PERIOD = 5.0  # [s] of wall time between real-time-factor log lines
 IMU_FIELDS = (
     "angular_velocity.x", "angular_velocity.y", "angular_velocity.z",
     "linear_acceleration.x", "linear_acceleration.y", "linear_acceleration.z",
@@ -110,7 +121,8 @@ class PlantNode(GraphNode):
             **sim_tree(),
             "clock_mode": "lockstep", "wait_for_goal": False,
             "expected_nodes": list(DEFAULT_EXPECTED), "real_time_factor": 1.0,
-            "duration": 0.0, "stall_timeout": 1.0,
+            "duration": 0.0, "stall_timeout": 1.0, "max_lag": 0.05,
+            "voltage_timeout": 0.01,
         }, section_infos(PLANT_INFO))
         from twipr_sim.params import params_from_mapping
         from twipr_sim.plant import make_sim
@@ -119,7 +131,12 @@ class PlantNode(GraphNode):
         if self.params.sim.dt != PI_PERIOD:
             raise NodeParameterError(
                 f"sim.dt = {self.params.sim.dt} s: the graph runs at Ts = {PI_PERIOD} s")
-        self.lockstep = values["clock_mode"] == "lockstep"
+        self.clock_mode: str = values["clock_mode"]
+        # lockstep and realtime wait for each step's inputs; freerun keeps the wall schedule
+        self.lockstep = self.clock_mode != "freerun"
+        self.paced = self.clock_mode != "lockstep"
+        self.max_lag: float = values["max_lag"]
+        self.voltage_timeout_ns = round(values["voltage_timeout"] * 1e9)
         self.wait_for_goal: bool = values["wait_for_goal"]
         self.expected = set(values["expected_nodes"])
         self.real_time_factor: float = values["real_time_factor"]
@@ -179,13 +196,18 @@ class PlantNode(GraphNode):
         self.resends = 0
         self.misses = MissCounter(self, "steps whose voltage command was not there in time",
                                   enabled=not self.lockstep)
+        self.dropped_steps = 0  # freerun: steps skipped to catch up with the schedule
+        self.lag_forgiven = 0.0  # realtime: sim time [s] the wall schedule was moved on by
         self.pub_clock.publish(self._clock_t.pack(0))
         self.ready_gate = ReadyGate(self, [(self.pub_cur, 2), self.pub_imu, self.pub_enc],
                                     [self.sub_vl, self.sub_vr], on_ready=self._maybe_start)
         self._wait_log = steady_timer(self, 5.0, self._log_waiting)
         self._stall_timer = steady_timer(self, self.stall_timeout, self._check_stall) \
             if self.lockstep else None
-        self._rt_timer: Any = None
+        self._pace_timer: Any = None
+        self._pace_report: Any = None
+        self._wall0 = 0.0  # wall time [s] (steady) at which sim time t_0 = 0 was due
+        self._report_mark = (0.0, 0)  # (wall [s], step) of the last pace report
 
     # --- start ------------------------------------------------------------------------
     def _on_ready(self, msg: Any) -> None:
@@ -218,36 +240,49 @@ class PlantNode(GraphNode):
             return
         self.running = True
         self._wait_log.cancel()
-        mode = "lockstep" if self.lockstep else f"realtime x{self.real_time_factor:g}"
+        mode = self.clock_mode
+        if self.paced:
+            mode += f" x{self.real_time_factor:g}"
         self.get_logger().info(f"sim time starts ({mode})")
+        if self.paced:
+            self._wall0 = time.monotonic()
+            self._report_mark = (self._wall0, 0)
+            period = max(PI_PERIOD / self.real_time_factor, 1e-4)
+            self._pace_timer = steady_timer(self, period, self._on_pace_timer)
+            self._pace_report = steady_timer(self, PACE_REPORT_PERIOD, self.report_pace)
         self._publish_step()
-        if not self.lockstep:
-            self._rt_start = time.monotonic()
-            period = max(PI_PERIOD / self.real_time_factor, 1e-3)
-            self._rt_timer = steady_timer(self, period, self._realtime_tick)
 
-    # --- lockstep -----------------------------------------------------------------------
+    # --- stepping ---------------------------------------------------------------------
     def _on_left(self, data: bytes) -> None:
         self._vl_stamp, (self._vl,) = self._v_left.read(data)
-        if self.lockstep:
-            self._try_step()
-        elif self.running:
-            self._realtime_tick()
+        self._try_step()
 
     def _on_right(self, data: bytes) -> None:
         self._vr_stamp, (self._vr,) = self._v_right.read(data)
-        if self.lockstep:
-            self._try_step()
-        elif self.running:
-            self._realtime_tick()
+        self._try_step()
+
+    def _inputs_in(self) -> bool:
+        """Both voltages of the current step t_k have arrived."""
+        t_ns = self.k * PERIOD_NS
+        return self._vl_stamp == t_ns and self._vr_stamp == t_ns
+
+    def _due(self, now: float) -> int:
+        """Steps whose wall time has come at `now` [s]: step k → k+1 is due once
+        k + 1 <= due (paced modes)."""
+        return int((now - self._wall0) * self.real_time_factor / PI_PERIOD)
 
     def _try_step(self) -> None:
-        t_ns = self.k * PERIOD_NS
-        if self.running and self._vl_stamp == t_ns and self._vr_stamp == t_ns:
-            self._advance()
+        """A voltage arrived: advance if the step's inputs are complete (and it is due)."""
+        if not self.running or not self._inputs_in():
+            return
+        if self.paced and self.k >= self._due(time.monotonic()):
+            return  # ahead of the wall clock: the pace timer advances it when due
+        if not self.lockstep:
+            self.misses.total += 1
+        self._advance(self._vl, self._vr)
 
-    def _advance(self) -> None:
-        self.plant.step(self._vl, self._vr)
+    def _advance(self, v_left: float, v_right: float) -> None:
+        self.plant.step(v_left, v_right)
         self.k += 1
         if self.k == self.end_step:
             self._finish()
@@ -265,32 +300,72 @@ class PlantNode(GraphNode):
             self.pub_cur.publish(self._last_cur)
         self._progress_k = self.k
 
-    # --- realtime -----------------------------------------------------------------------
-    def _realtime_tick(self) -> None:
-        """Advance the due steps (timer, and every voltage arrival).
+    # --- pacing (realtime, freerun) -------------------------------------------------------
+    def _on_pace_timer(self) -> None:
+        """Wall-clock tick of the paced modes.
 
-        A due step whose voltages are there advances at once; one still waiting for them
-        waits up to REALTIME_GRACE_STEPS, then advances on the newest voltages (a miss)
-        and returns to the executor, so the PIs can answer the step just published.
+        realtime: advance the current step if its inputs are in and it is due; forgive a
+        lag beyond max_lag. freerun: a due step whose voltages are missing waits
+        FREERUN_GRACE_STEPS, then advances on the held voltages (one step per tick, so the
+        controllers can answer in between); beyond max_lag the backlog is dropped.
         """
         if not self.running:
             return
-        due = int((time.monotonic() - self._rt_start) * self.real_time_factor / PI_PERIOD)
-        n = 0
-        while self.k < due and self.running:
-            t_ns = self.k * PERIOD_NS
-            missed = self._vl_stamp != t_ns or self._vr_stamp != t_ns
-            if missed and due - self.k <= REALTIME_GRACE_STEPS:
-                break  # still within its grace: the voltages are on their way
+        now = time.monotonic()
+        due = self._due(now)
+        if self.k >= due:
+            return
+        lag_steps = due - self.k
+        max_lag_steps = max(1, round(self.max_lag / PI_PERIOD))
+        if lag_steps > max_lag_steps:
+            # move the schedule on so that only the allowed lag remains
+            shift = (lag_steps - max_lag_steps) * PI_PERIOD / self.real_time_factor
+            self._wall0 += shift
+            if self.lockstep:
+                self.lag_forgiven += (lag_steps - max_lag_steps) * PI_PERIOD
+            else:
+                self.dropped_steps += lag_steps - max_lag_steps
+                self.get_logger().warning(
+                    f"freerun: {lag_steps * PI_PERIOD * 1e3:.1f} ms behind the wall "
+                    f"schedule at t = {self.k * PI_PERIOD:.4f} s; dropped "
+                    f"{lag_steps - max_lag_steps} steps of backlog", throttle_duration_sec=5.0)
+        if self._inputs_in():
+            if not self.lockstep:
+                self.misses.total += 1
+            self._advance(self._vl, self._vr)
+        elif not self.lockstep and lag_steps > FREERUN_GRACE_STEPS:
             self.misses.total += 1
-            self.misses.count += missed
-            self._advance()
-            n += 1
-            if n > 400:  # more than 0.1 s behind: drop the backlog rather than spiral
-                self._rt_start += (due - self.k) * PI_PERIOD / self.real_time_factor
-                break
-            if missed:
-                break
+            self.misses.count += 1
+            self._advance(*self._held_voltages())
+
+    def _held_voltages(self) -> tuple[float, float]:
+        """freerun: the newest voltages, each 0 V once older than voltage_timeout."""
+        oldest = self.k * PERIOD_NS - self.voltage_timeout_ns
+        return (self._vl if self._vl_stamp >= oldest else 0.0,
+                self._vr if self._vr_stamp >= oldest else 0.0)
+
+    def achieved_factor(self) -> float:
+        """Sim seconds per wall second since sim time started (0 before)."""
+        if not self.running or not self.paced:
+            return 0.0
+        wall = time.monotonic() - self._wall0 + self.lag_forgiven / self.real_time_factor
+        return self.k * PI_PERIOD / wall if wall > 0 else 0.0
+
+    def report_pace(self) -> None:
+        """Log the real-time factor achieved since the last report."""
+        if not self.running:
+            return
+        now = time.monotonic()
+        wall0, k0 = self._report_mark
+        self._report_mark = (now, self.k)
+        if now <= wall0:
+            return
+        rtf = (self.k - k0) * PI_PERIOD / (now - wall0)
+        extra = (f", {self.misses.count} of {self.misses.total} steps late, "
+                 f"{self.dropped_steps} dropped") if not self.lockstep else ""
+        self.get_logger().info(
+            f"real-time factor {rtf:.3f} (target {self.real_time_factor:g}) over the last "
+            f"{now - wall0:.1f} s, sim time {self.k * PI_PERIOD:.3f} s{extra}")
 
     # --- publishing ---------------------------------------------------------------------
     def _publish_step(self) -> None:
@@ -333,6 +408,10 @@ class PlantNode(GraphNode):
         self.context.try_shutdown()
 
     def destroy_node(self) -> None:
+        if self.paced and self.k:
+            self.get_logger().info(
+                f"final: real-time factor {self.achieved_factor():.3f} (target "
+                f"{self.real_time_factor:g}) over {self.k * PI_PERIOD:.3f} s of sim time")
         if not self.lockstep:
             self.misses.report(final=True)
         super().destroy_node()
