@@ -276,3 +276,77 @@ def test_plant_constructor_forms_and_errors() -> None:
         TwiprPlant({"robot": {}})  # type: ignore[arg-type]
     st = TwiprPlant(tp).step(0.0, 0.0)
     assert isinstance(st, tuple) and len(st) == 10
+
+
+# --- the compiled kernel (twipr_sim.kernel) against the pure-Python reference ----------
+
+def _hard_voltages(n: int, seed: int) -> np.ndarray:
+    """Voltages [V] that jump every step, sweep both signs and saturate (|v| up to 20 V)."""
+    rng = np.random.default_rng(seed)
+    k = np.arange(n)
+    v = np.stack([14.0 * np.sin(k * 0.011) + rng.uniform(-6.0, 6.0, n),
+                  12.0 * np.cos(k * 0.007) + rng.uniform(-6.0, 6.0, n)], axis=1)
+    v[n // 3: n // 3 + 200] = [20.0, -20.0]  # a long stretch hard on both limits
+    return v
+
+
+@pytest.mark.parametrize("slope", [0.0, 0.06])
+@pytest.mark.parametrize("integrator,substeps", [("lawson_rk4", 2), ("rk4", 1), ("rk4", 3)])
+def test_compiled_step_is_bit_identical_to_the_python_reference(
+        slope: float, integrator: str, substeps: int) -> None:
+    n = 4500
+    p = TwiprParams(robot=RobotParams(floor_slope=slope),
+                    sim=SimParams(integrator=integrator, substeps=substeps))
+    # off-axis start: tilted, turning, yawed (the slope terms depend on ψ)
+    s0 = [0.01, 0.04, 0.7, 0.2, -0.3, 1.5, 0.1, -0.2, 0.3, -0.1]
+    fast, ref = TwiprPlant(p, state0=s0), TwiprPlant(p, state0=s0, compiled=False)
+    assert fast.compiled and not ref.compiled
+    vs = _hard_voltages(n, seed=int(slope * 100) + substeps)
+    saturated = 0
+    for k in range(n):
+        a = fast.step(*vs[k])
+        b = ref.step(*vs[k])
+        assert type(a) is tuple and all(type(v) is float for v in a)
+        assert a == b, (k, [STATE_NAMES[i] for i in range(10) if a[i] != b[i]])
+        assert fast.v_applied == ref.v_applied
+        saturated += abs(fast.v_applied[0]) == p.robot.supply_voltage
+    assert saturated > 300
+    assert np.all(np.isfinite(fast.state)) and fast.steps == ref.steps == n
+    assert fast.t == ref.t
+    # it really moved: pitch, yaw and currents swept a wide range
+    assert abs(fast.state[2] - s0[2]) > 0.1 and abs(fast.state[0]) > 1e-3
+    # the sensor-facing accessors then agree exactly too
+    assert fast.accel_body(0.05) == ref.accel_body(0.05)
+    assert fast.wheel_angles() == ref.wheel_angles()
+
+
+def test_compiled_step_takes_ints_numpy_floats_and_nan_like_python() -> None:
+    fast, ref = TwiprPlant(TwiprParams()), TwiprPlant(TwiprParams(), compiled=False)
+    for v in ((1, -2), (np.float64(3.5), np.float32(-1.25)), (100, -100), (0.0, 0.0)):
+        assert fast.step(*v) == ref.step(*v)
+    a, b = fast.step(math.nan, 0.0), ref.step(math.nan, 0.0)
+    assert np.array_equal(np.array(a), np.array(b), equal_nan=True)
+    assert math.isnan(a[6])
+
+
+def test_kernel_works_without_a_writable_cache(tmp_path) -> None:
+    """No usable numba cache dir (numba would raise "no locator available" at decoration
+    time): the kernel compiles in memory instead and gives the same states."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("from twipr_sim.params import TwiprParams\n"
+            "from twipr_sim.plant import TwiprPlant\n"
+            "a, b = TwiprPlant(TwiprParams()), TwiprPlant(TwiprParams(), compiled=False)\n"
+            "assert all(a.step(3.0, -2.0) == b.step(3.0, -2.0) for _ in range(50))\n"
+            "print('ok')\n")
+    blocker = tmp_path / "not-a-dir"
+    blocker.write_text("")
+    # the only locator allowed is NUMBA_CACHE_DIR's, and that path cannot be created
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(blocker / "cache"),
+               NUMBA_CACHE_LOCATOR_CLASSES="UserProvidedCacheLocator")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "ok"

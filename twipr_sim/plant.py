@@ -14,7 +14,9 @@ m33(θ) = I3+2K+md²/2+Jd²/(2r²) + ΔI sin²θ, α the floor slope, and the wh
 Motors: L di/dt = v − R i − K_m ω_rel, ω_rel,L = (ẋ − ψ̇d/2)/r − θ̇,
 ω_rel,R = (ẋ + ψ̇d/2)/r − θ̇; v clipped to ±supply and held over each step (ZOH).
 
-The per-step code is plain Python floats (no numpy in the loop). The default integrator
+`TwiprPlant.step` runs a numba kernel (twipr_sim.kernel) that repeats the plain-Python
+float code of this module operation for operation, so both give bit-identical states;
+`TwiprPlant(..., compiled=False)` runs the Python code (the reference). The default integrator
 is a Lawson (integrating-factor) RK4 on the current's deviation from its quasi-steady
 value, which integrates the electrical pole −R/L and the ZOH voltage exactly; with the
 default 2 substeps per 0.25 ms (twice the 0.123 ms time constant) the current error stays
@@ -58,11 +60,11 @@ def _robot(params: RobotParams | TwiprParams) -> RobotParams:
     raise TypeError(f"expected RobotParams or TwiprParams, got {type(params).__name__}")
 
 
-def _make_accel(p: RobotParams, slope: float) -> _Accel:
-    """Closure (θ, ψ, ẋ, θ̇, ψ̇, τL, τR) -> (ẍ, θ̈, ψ̈) with the constants pre-computed.
+def _accel_constants(p: RobotParams, slope: float) -> tuple[float, ...]:
+    """(m11, m22, Ml, ΔI, m33_0, 1/r, d/(2r), Mgl cosα, Mgl sinα, (M+2m) g sinα).
 
-    τL, τR [N m] are the net torques the axles apply to the wheels (motor minus
-    friction); the body gets −τ. Floats only: this runs 4 times per 0.25 ms step.
+    The one place these are computed: `_make_accel`'s closures and the compiled kernel
+    (twipr_sim.kernel) use the same floats.
     """
     M, m, l, r, d, g = p.M, p.m, p.l, p.r, p.d, p.g  # noqa: E741 - paper symbols
     m11 = M + 2.0 * m + 2.0 * p.J / r**2  # [kg]
@@ -75,6 +77,16 @@ def _make_accel(p: RobotParams, slope: float) -> _Accel:
     Mgl_c = M * g * l * math.cos(slope)  # [N m]
     Mgl_s = M * g * l * math.sin(slope)  # [N m]
     Fslope = (M + 2.0 * m) * g * math.sin(slope)  # [N]
+    return m11, m22, Ml, dI, m33_0, inv_r, d2r, Mgl_c, Mgl_s, Fslope
+
+
+def _make_accel(p: RobotParams, slope: float) -> _Accel:
+    """Closure (θ, ψ, ẋ, θ̇, ψ̇, τL, τR) -> (ẍ, θ̈, ψ̈) with the constants pre-computed.
+
+    τL, τR [N m] are the net torques the axles apply to the wheels (motor minus
+    friction); the body gets −τ. Floats only: this runs 4 times per 0.25 ms step.
+    """
+    m11, m22, Ml, dI, m33_0, inv_r, d2r, Mgl_c, Mgl_s, Fslope = _accel_constants(p, slope)
     sin, cos = math.sin, math.cos
 
     if slope == 0.0:
@@ -182,10 +194,13 @@ class TwiprPlant:
     `TwiprPlant(TwiprParams)` or `TwiprPlant(RobotParams, SimParams)`. `state0` may be
     the 10-entry STATE_NAMES vector or the 6-entry mechanical q (currents, X, Y = 0);
     None starts at rest at sim.initial_pitch / initial_yaw.
+
+    `compiled` (default True): `step` runs the numba kernel of twipr_sim.kernel; False
+    runs the pure-Python reference integrator below. Both give bit-identical states.
     """
 
     def __init__(self, params: TwiprParams | RobotParams, sim: SimParams | None = None,
-                 state0: Sequence[float] | None = None) -> None:
+                 state0: Sequence[float] | None = None, *, compiled: bool = True) -> None:
         if isinstance(params, TwiprParams):
             robot, sim_p = params.robot, (sim if sim is not None else params.sim)
         elif isinstance(params, RobotParams):
@@ -216,6 +231,17 @@ class TwiprPlant:
         self._k = 0  # steps taken
         self._t0 = 0.0
         self.v_applied = (0.0, 0.0)  # last clipped voltages [V]
+        # the compiled kernel's constants: the same floats as above and in self._accel
+        self._c = np.array((*_accel_constants(robot, robot.floor_slope), self._c_r,
+                            self._c_hd, self._Km, self._C, self._R, self._invL, self._vmax, a,
+                            self._E, self._E2, self._h), dtype=float)
+        self._sloped = robot.floor_slope != 0.0
+        self._kernel: Callable[..., tuple[float, ...]] | None = None
+        if compiled:
+            from twipr_sim.kernel import C_SIZE, plant_step  # numba: imported on demand
+
+            assert self._c.size == C_SIZE
+            self._kernel = plant_step
         self.reset(state0)
 
     # --- state ----------------------------------------------------------------------
@@ -223,8 +249,8 @@ class TwiprPlant:
         """Set the state (see the class docstring) and the time `t` [s]."""
         if state0 is None:
             s = [0.0] * 10
-            s[1] = self.sim.initial_pitch
-            s[2] = self.sim.initial_yaw
+            s[1] = float(self.sim.initial_pitch)
+            s[2] = float(self.sim.initial_yaw)
         else:
             arr = np.asarray(state0, dtype=float).ravel()
             if arr.size == 6:
@@ -258,6 +284,34 @@ class TwiprPlant:
     def steps(self) -> int:
         """Number of steps taken since reset."""
         return self._k
+
+    @property
+    def compiled(self) -> bool:
+        """True if `step` runs the numba kernel (False: the pure-Python reference)."""
+        return self._kernel is not None
+
+    def kernel_config(self) -> tuple[np.ndarray, bool, bool, int]:
+        """(constants c, sloped, lawson, substeps): what twipr_sim.kernel's functions take.
+
+        c is a copy (float64, layout in twipr_sim.kernel's docstring).
+        """
+        return self._c.copy(), self._sloped, self._lawson, self._n
+
+    def advance(self, state: Sequence[float], steps: int, v_applied: tuple[float, float]
+                ) -> None:
+        """Take over `steps` steps integrated outside (twipr_sim.kernel.current_loop).
+
+        state: the new 10-entry state (floats, STATE_NAMES order); v_applied: the clipped
+        voltages [V] of the last of those steps. For the ROS-free runner's fused loop.
+        """
+        s = tuple(float(v) for v in state)
+        if len(s) != 10:
+            raise ValueError(f"state must have 10 entries, got {len(s)}")
+        if steps < 0:
+            raise ValueError(f"steps must be >= 0, got {steps}")
+        self._s = s
+        self._k += int(steps)
+        self.v_applied = (float(v_applied[0]), float(v_applied[1]))
 
     def is_fallen(self, limit: float = math.pi / 2) -> bool:
         """True once |θ| exceeds `limit` [rad]: the model has no floor contact for the body."""
@@ -330,7 +384,9 @@ class TwiprPlant:
         vR = vmax if v_R > vmax else (-vmax if v_R < -vmax else float(v_R))
         self.v_applied = (vL, vR)
         s = self._s
-        if self._lawson:
+        if self._kernel is not None:
+            s = self._kernel(s, vL, vR, self._c, self._sloped, self._lawson, self._n)
+        elif self._lawson:
             for _ in range(self._n):
                 s = self._lawson_rk4(s, vL, vR)
         else:

@@ -1,0 +1,295 @@
+"""Compiled hot path of the simulated robot (numba, no rclpy): the plant step and the
+fused 4 kHz current loop.
+
+`plant_step` is `TwiprPlant.step`'s integrator (Lawson RK4 or plain RK4, `substeps` per
+step) written operation for operation like the pure-Python reference in
+twipr_sim/plant.py (`TwiprPlant(..., compiled=False)`): the same expressions, in the
+same order, with the same constants, so every state entry is bit-identical (tests/
+test_plant.py checks this with ==). No fastmath: numba then emits no fused multiply-add
+and reorders nothing, and math.sin/cos/exp are the C library's, as in CPython.
+
+`current_loop` runs n consecutive 0.25 ms steps of the ROS-free runner in one call: the
+two INA219 samples (noise from pre-drawn arrays of the sensors' own streams), the two
+current PIs (`twipr_control.current_pi.DiscretePI.step`, same operations) and the plant
+step; it logs the 4 kHz signals into a preallocated array.
+
+Everything compiled lives in this one file on purpose: numba's on-disk cache
+(cache=True) is keyed on the file of each function, so a change here recompiles all of
+it. When no cache directory is writable, the functions compile in memory at first use.
+
+Constant vector `c` (float64, built by `TwiprPlant`): 0 m11, 1 m22, 2 Ml, 3 ΔI, 4 m33_0,
+5 1/r, 6 d/(2r), 7 Mgl cosα, 8 Mgl sinα, 9 (M+2m) g sinα, 10 1/r, 11 d/2, 12 K_m, 13 C,
+14 R, 15 1/L, 16 supply voltage, 17 a = −R/L, 18 e^{a h}, 19 e^{a h/2}, 20 h = dt/substeps.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "C_SIZE",
+    "INA_SIZE",
+    "LOG_COLS",
+    "PI_SIZE",
+    "current_loop",
+    "plant_step",
+]
+
+# indices into the constant vector c (float64)
+M11, M22, ML, DI, M33_0, INV_R, D2R, MGL_C, MGL_S, FSLOPE = range(10)
+C_R, C_HD, KM, CV, RES, INV_L, VMAX, A_POLE, E_FULL, E_HALF, H = range(10, 21)
+C_SIZE = 21
+# PI vector (float64): kp, ki·Ts, u_min, u_max of the left then the right PI, then the
+# two integrators (read and written by current_loop)
+PI_SIZE = 10
+# INA219 vector: std, range, lsb of the left then the right sensor
+INA_SIZE = 6
+# columns of current_loop's log: measured L/R, true L/R, setpoint L/R, voltage L/R
+LOG_COLS = 8
+
+
+def _jit(fn):
+    """njit(cache=True), or njit without the disk cache when no cache dir is writable."""
+    try:
+        return njit(cache=True)(fn)
+    except RuntimeError:  # numba: "cannot cache function ...: no locator available"
+        return njit(fn)
+
+
+@_jit
+def _accel(c, sloped, th, psi, xd, thd, psid, tauL, tauR):
+    """(ẍ, θ̈, ψ̈): twipr_sim.plant._make_accel's closures, same operations."""
+    m11 = c[M11]
+    m22 = c[M22]
+    Ml = c[ML]
+    dI = c[DI]
+    s = math.sin(th)
+    co = math.cos(th)
+    psid2 = psid * psid
+    tau = tauL + tauR
+    if sloped:
+        cp = math.cos(psi)
+        Fx = tau * c[INV_R] + Ml * s * (thd * thd + psid2) - c[FSLOPE] * cp
+        Ft = -tau + c[MGL_C] * s - c[MGL_S] * cp * co + dI * s * co * psid2
+        a12 = Ml * co
+        det = m11 * m22 - a12 * a12
+        return ((m22 * Fx - a12 * Ft) / det,
+                (m11 * Ft - a12 * Fx) / det,
+                ((tauR - tauL) * c[D2R] - (2.0 * dI * co * thd + Ml * xd) * psid * s
+                 + c[MGL_S] * math.sin(psi) * s) / (c[M33_0] + dI * s * s))
+    Fx = tau * c[INV_R] + Ml * s * (thd * thd + psid2)
+    Ft = -tau + c[MGL_C] * s + dI * s * co * psid2
+    a12 = Ml * co
+    det = m11 * m22 - a12 * a12
+    return ((m22 * Fx - a12 * Ft) / det,
+            (m11 * Ft - a12 * Fx) / det,
+            ((tauR - tauL) * c[D2R] - (2.0 * dI * co * thd + Ml * xd) * psid * s)
+            / (c[M33_0] + dI * s * s))
+
+
+@_jit
+def _f(c, sloped, s, vL, vR, lawson):
+    """TwiprPlant._f: state derivative; current entries omit a·i when `lawson`."""
+    th = s[1]
+    psi = s[2]
+    xd = s[3]
+    thd = s[4]
+    psid = s[5]
+    iL = s[6]
+    iR = s[7]
+    r_inv = c[C_R]
+    hd = c[C_HD]
+    wL = (xd - psid * hd) * r_inv - thd
+    wR = (xd + psid * hd) * r_inv - thd
+    Km = c[KM]
+    C = c[CV]
+    xdd, thdd, psidd = _accel(c, sloped, th, psi, xd, thd, psid,
+                              Km * iL - C * wL, Km * iR - C * wR)
+    invL = c[INV_L]
+    if lawson:
+        diL = (vL - Km * wL) * invL
+        diR = (vR - Km * wR) * invL
+    else:
+        R = c[RES]
+        diL = (vL - R * iL - Km * wL) * invL
+        diR = (vR - R * iR - Km * wR) * invL
+    return (xd, thd, psid, xdd, thdd, psidd, diL, diR, xd * math.cos(psi), xd * math.sin(psi))
+
+
+@_jit
+def _axpy(s, h, k):
+    return (s[0] + h * k[0], s[1] + h * k[1], s[2] + h * k[2], s[3] + h * k[3],
+            s[4] + h * k[4], s[5] + h * k[5], s[6] + h * k[6], s[7] + h * k[7],
+            s[8] + h * k[8], s[9] + h * k[9])
+
+
+@_jit
+def _rk4(c, sloped, s, vL, vR):
+    """TwiprPlant._rk4."""
+    h = c[H]
+    h2 = 0.5 * h
+    k1 = _f(c, sloped, s, vL, vR, False)
+    k2 = _f(c, sloped, _axpy(s, h2, k1), vL, vR, False)
+    k3 = _f(c, sloped, _axpy(s, h2, k2), vL, vR, False)
+    k4 = _f(c, sloped, _axpy(s, h, k3), vL, vR, False)
+    h6 = h / 6.0
+    return (s[0] + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
+            s[1] + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
+            s[2] + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
+            s[3] + h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
+            s[4] + h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
+            s[5] + h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
+            s[6] + h6 * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]),
+            s[7] + h6 * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]),
+            s[8] + h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
+            s[9] + h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]))
+
+
+@_jit
+def _lawson_rk4(c, sloped, s, vL, vR):
+    """TwiprPlant._lawson_rk4 (see its docstring for the scheme)."""
+    h = c[H]
+    h2 = 0.5 * h
+    E = c[E_FULL]
+    E2 = c[E_HALF]
+    a = c[A_POLE]
+    x, th, psi, xd, thd, psid, iL, iR, X, Y = s
+    k1 = _f(c, sloped, s, vL, vR, True)
+    cL = -k1[6] / a
+    cR = -k1[7] / a
+    jL = iL - cL
+    jR = iR - cR
+    s2 = (x + h2 * k1[0], th + h2 * k1[1], psi + h2 * k1[2], xd + h2 * k1[3],
+          thd + h2 * k1[4], psid + h2 * k1[5], cL + E2 * jL, cR + E2 * jR,
+          X + h2 * k1[8], Y + h2 * k1[9])
+    k2 = _f(c, sloped, s2, vL, vR, True)
+    nL2 = k2[6] + a * cL
+    nR2 = k2[7] + a * cR
+    s3 = (x + h2 * k2[0], th + h2 * k2[1], psi + h2 * k2[2], xd + h2 * k2[3],
+          thd + h2 * k2[4], psid + h2 * k2[5], cL + E2 * jL + h2 * nL2,
+          cR + E2 * jR + h2 * nR2, X + h2 * k2[8], Y + h2 * k2[9])
+    k3 = _f(c, sloped, s3, vL, vR, True)
+    nL3 = k3[6] + a * cL
+    nR3 = k3[7] + a * cR
+    he = h * E2
+    s4 = (x + h * k3[0], th + h * k3[1], psi + h * k3[2], xd + h * k3[3],
+          thd + h * k3[4], psid + h * k3[5], cL + E * jL + he * nL3,
+          cR + E * jR + he * nR3, X + h * k3[8], Y + h * k3[9])
+    k4 = _f(c, sloped, s4, vL, vR, True)
+    nL4 = k4[6] + a * cL
+    nR4 = k4[7] + a * cR
+    h6 = h / 6.0
+    e2 = 2.0 * E2
+    return (x + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
+            th + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
+            psi + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
+            xd + h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
+            thd + h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
+            psid + h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
+            cL + E * jL + h6 * (e2 * (nL2 + nL3) + nL4),
+            cR + E * jR + h6 * (e2 * (nR2 + nR3) + nR4),
+            X + h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
+            Y + h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]))
+
+
+@_jit
+def _substeps(c, sloped, lawson, n, s, vL, vR):
+    if lawson:
+        for _ in range(n):
+            s = _lawson_rk4(c, sloped, s, vL, vR)
+    else:
+        for _ in range(n):
+            s = _rk4(c, sloped, s, vL, vR)
+    return s
+
+
+@_jit
+def plant_step(s, vL, vR, c, sloped, lawson, n):
+    """One plant step: state 10-tuple `s` under already clipped voltages vL, vR [V].
+
+    c: constant vector (see module docstring); sloped: the floor slope is not 0;
+    lawson: Lawson RK4 (else plain RK4); n: substeps. Returns the new 10-tuple.
+    """
+    return _substeps(c, sloped, lawson, n, s, vL, vR)
+
+
+@_jit
+def _clip(v, vmax):
+    return vmax if v > vmax else (-vmax if v < -vmax else v)
+
+
+@_jit
+def _ina(i, std, n, rng, lsb):
+    """twipr_sim.sensors.Ina219.sample with the normal n already drawn."""
+    v = i + std * n
+    v = rng if v > rng else (-rng if v < -rng else v)
+    return np.rint(v / lsb) * lsb  # = round(v/lsb)·lsb: half to even, exact below 2^53
+
+
+@_jit
+def _pi(kp, kits, u_min, u_max, integ, i_ref, i_meas):
+    """twipr_control.current_pi.DiscretePI.step -> (u, new integral)."""
+    e = i_ref - i_meas
+    pe = kp * e
+    integ = integ + kits * e
+    u = pe + integ
+    if u > u_max:
+        u = u_max
+        integ = u - pe
+    elif u < u_min:
+        u = u_min
+        integ = u - pe
+    if integ > u_max:
+        integ = u_max
+    elif integ < u_min:
+        integ = u_min
+    return u, integ
+
+
+@_jit
+def current_loop(s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r,
+                 sp0_l, sp0_r, sp1_l, sp1_r, k0, n, log):
+    """Steps k0 … k0+n−1 of the runner's 4 kHz loop; returns (state, steps done).
+
+    Step k: INA219 samples of the true currents with noise_l[k], noise_r[k]; both PIs
+    on them with the setpoints sp0 at the first step and sp1 after it (the LQR's new
+    setpoint acts from the step after its tick); log[k] = (measured L, R, true L, R,
+    setpoint L, R, voltage L, R); the plant holds the clipped voltages over the step.
+    pi (PI_SIZE,) holds both PIs' gains and their integrators (updated in place).
+    Stops early, returning the steps done, when a measured current is not finite (the
+    Python INA219 model raises there: round(nan)).
+    """
+    integ_l = pi[8]
+    integ_r = pi[9]
+    vmax = c[VMAX]
+    done = n
+    for j in range(n):
+        k = k0 + j
+        i_ml = _ina(s[6], ina[0], noise_l[k], ina[1], ina[2])
+        i_mr = _ina(s[7], ina[3], noise_r[k], ina[4], ina[5])
+        if not (math.isfinite(i_ml) and math.isfinite(i_mr)):
+            done = j
+            break
+        if j == 0:
+            sp_l = sp0_l
+            sp_r = sp0_r
+        else:
+            sp_l = sp1_l
+            sp_r = sp1_r
+        v_l, integ_l = _pi(pi[0], pi[1], pi[2], pi[3], integ_l, sp_l, i_ml)
+        v_r, integ_r = _pi(pi[4], pi[5], pi[6], pi[7], integ_r, sp_r, i_mr)
+        log[k, 0] = i_ml
+        log[k, 1] = i_mr
+        log[k, 2] = s[6]
+        log[k, 3] = s[7]
+        log[k, 4] = sp_l
+        log[k, 5] = sp_r
+        log[k, 6] = v_l
+        log[k, 7] = v_r
+        s = _substeps(c, sloped, lawson, nsub, s, _clip(v_l, vmax), _clip(v_r, vmax))
+    pi[8] = integ_l
+    pi[9] = integ_r
+    return s, done
