@@ -16,8 +16,8 @@ rclpy). It holds what every node needs and nothing node specific:
   fields are patched in place, and a raw-bytes reader for the 4 kHz JointState topics.
   rclpy's Python<->C message conversion costs ~10 µs per message; at 4 kHz and three
   messages per step that decides whether lockstep runs faster than real time. The bytes
-  are the standard CDR encoding (checked against `serialize_message` in the tests), so
-  every ROS tool reads them.
+  are exactly the standard CDR encoding (`twipr_msgs_py.cdr`, checked with the strict
+  rosbags reader in the tests), so every ROS tool reads them.
 - `MissCounter` counts deadline misses in realtime mode and reports them.
 - `CountingPublisher`: every `GraphNode` publisher counts what it publishes (one int
   increment per call); the node logs ``published: /topic=N ...`` once at shutdown, so
@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import math
 import os
-import struct
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, fields
@@ -47,9 +46,16 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
-from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import String
 
+from twipr_msgs_py.cdr import (  # noqa: F401  (re-exported: the Fast messages section)
+    CdrTemplate,
+    JointStateReader,
+    _align,
+    _resolve,
+    _set,
+    joint_state_layout,
+)
 from twipr_msgs_py.params_file import flatten, unflatten
 from twipr_msgs_py.topics import LQR_DECIMATION, PI_PERIOD, READY
 
@@ -435,185 +441,9 @@ class ReadyGate:
 # ---------------------------------------------------------------------------------------
 # Fast messages
 # ---------------------------------------------------------------------------------------
-
-
-def _resolve(msg: Any, path: str) -> tuple[Any, str | int]:
-    """('effort[1]' | 'header.stamp.sec') -> (container object, attribute or index)."""
-    obj = msg
-    parts = path.split(".")
-    for part in parts[:-1]:
-        obj = getattr(obj, part)
-    last = parts[-1]
-    if last.endswith("]"):
-        attr, idx = last[:-1].split("[")
-        return getattr(obj, attr), int(idx)
-    return obj, last
-
-
-def _set(msg: Any, path: str, value: Any) -> None:
-    obj, key = _resolve(msg, path)
-    if isinstance(key, int):
-        obj[key] = value
-    else:
-        setattr(obj, key, value)
-
-
-class CdrTemplate:
-    """A serialized message whose stamp and float64 fields are patched in place.
-
-    `msg` is a fully built message (names, frame ids, array lengths fixed). `fields` are
-    paths of float64 fields ('effort[0]', 'pose.pose.position.x'). Their byte offsets are
-    found by serializing the message with sentinel values, so the layout is whatever
-    rclpy's own serializer produces. `pack(stamp_ns, v0, v1, ...)` returns the bytes to
-    hand to `Publisher.publish` (identical to `serialize_message` of the same message).
-    """
-
-    def __init__(self, msg: Any, fields: Sequence[str], stamp: str | None = "header.stamp"
-                 ) -> None:
-        self.msg_type = type(msg)
-        self.fields = tuple(fields)
-        base = serialize_message(msg)
-        self._float_offsets = [self._locate(msg, f, base, 8) for f in self.fields]
-        self._stamp_offset = None
-        if stamp is not None:
-            sec = self._locate(msg, stamp + ".sec", base, 4)
-            nsec = self._locate(msg, stamp + ".nanosec", base, 4)
-            if nsec != sec + 4:
-                raise RuntimeError("unexpected CDR layout of builtin_interfaces/Time")
-            self._stamp_offset = sec
-        self._buf = bytearray(base)
-        self._d = struct.Struct("<d")
-        self._ts = struct.Struct("<iI")
-
-    @staticmethod
-    def _locate(msg: Any, path: str, base: bytes, size: int) -> int:
-        obj, key = _resolve(msg, path)
-        old = obj[key] if isinstance(key, int) else getattr(obj, key)
-        found = []
-        try:
-            for trial in range(2):
-                if size == 8:
-                    value: Any = -1234567.8912345 - trial
-                    pattern = struct.pack("<d", value)
-                else:
-                    value = 1987654321 - trial
-                    pattern = struct.pack("<i", value)
-                _set(msg, path, value)
-                data = serialize_message(msg)
-                if len(data) != len(base) or data.count(pattern) != 1:
-                    raise RuntimeError(f"cannot locate field {path} in the CDR bytes")
-                found.append(data.index(pattern))
-        finally:
-            _set(msg, path, old)
-        if found[0] != found[1]:
-            raise RuntimeError(f"cannot locate field {path} in the CDR bytes")
-        return found[0]
-
-    def pack(self, stamp_ns: int | None, *values: float) -> bytes:
-        """Serialized message with the stamp [ns] and the float fields set."""
-        buf = self._buf
-        if self._stamp_offset is not None and stamp_ns is not None:
-            sec, nsec = divmod(stamp_ns, 1_000_000_000)
-            self._ts.pack_into(buf, self._stamp_offset, sec, nsec)
-        d = self._d
-        for off, v in zip(self._float_offsets, values, strict=True):
-            d.pack_into(buf, off, v)
-        return bytes(buf)
-
-    def stamp_offset(self) -> int | None:
-        return self._stamp_offset
-
-
-def _align(off: int, n: int) -> int:
-    """CDR alignment; the origin is after the 4-byte encapsulation header."""
-    rel = off - 4
-    return off + (-rel) % n
-
-
-def joint_state_layout(data: bytes) -> tuple[list[tuple[int, bytes]], dict[str, int]]:
-    """Walk the CDR bytes of a JointState.
-
-    Returns the byte segments that fix the layout (string/sequence lengths, frame id and
-    joint names; padding excluded) and the offsets of stamp and of the first element of
-    position, velocity, effort.
-    """
-    u32 = struct.Struct("<I")
-    segs: list[tuple[int, bytes]] = []
-    offs: dict[str, int] = {"stamp": 4}
-    off = 12
-    # frame_id
-    off = _align(off, 4)
-    n = u32.unpack_from(data, off)[0]
-    segs.append((off, bytes(data[off:off + 4 + n])))
-    off += 4 + n
-    # name[]
-    off = _align(off, 4)
-    count = u32.unpack_from(data, off)[0]
-    segs.append((off, bytes(data[off:off + 4])))
-    off += 4
-    for _ in range(count):
-        off = _align(off, 4)
-        n = u32.unpack_from(data, off)[0]
-        segs.append((off, bytes(data[off:off + 4 + n])))
-        off += 4 + n
-    for field in ("position", "velocity", "effort"):
-        off = _align(off, 4)
-        count = u32.unpack_from(data, off)[0]
-        segs.append((off, bytes(data[off:off + 4])))
-        off += 4
-        if count:
-            off = _align(off, 8)
-        offs[field] = off
-        off += 8 * count
-    offs["end"] = off
-    return segs, offs
-
-
-class JointStateReader:
-    """Read (stamp_ns, values) from the raw CDR bytes of a wheel/motor JointState.
-
-    Fast path: the bytes have the layout of `template` (same frame id, joint names and
-    array lengths; checked segment by segment), so the values are read at fixed offsets
-    (about 1 µs instead of about 10 µs for `deserialize_message`). Anything else (another
-    publisher's joint order, extra joints) is deserialized and matched by joint name, so
-    a message from any ROS tool is understood.
-    """
-
-    def __init__(self, template: Any, field: str = "effort") -> None:
-        from sensor_msgs.msg import JointState
-
-        self._type = JointState
-        self._field = field
-        self._names = list(template.name)
-        n = len(getattr(template, field))
-        if n != len(self._names):
-            raise ValueError(f"template needs one {field} value per joint")
-        data = serialize_message(template)
-        self._len = len(data)
-        segs, offs = joint_state_layout(data)
-        self._segs = [(a, a + len(b), b) for a, b in segs]
-        self._off = offs[field]
-        self._ts = struct.Struct("<iI")
-        self._vals = struct.Struct("<" + "d" * n)
-
-    def read(self, data: bytes) -> tuple[int, tuple[float, ...]]:
-        """Raw CDR -> (stamp [ns], values of `field` in template joint order)."""
-        if len(data) == self._len:
-            for a, b, seg in self._segs:
-                if data[a:b] != seg:
-                    break
-            else:
-                sec, nsec = self._ts.unpack_from(data, 4)
-                return sec * 1_000_000_000 + nsec, self._vals.unpack_from(data, self._off)
-        msg = deserialize_message(data, self._type)
-        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-        values = dict(zip(msg.name, getattr(msg, self._field), strict=False))
-        try:
-            return stamp, tuple(float(values[n]) for n in self._names)
-        except KeyError as exc:
-            raise ValueError(
-                f"JointState without joint {exc} in {self._field} (names {list(msg.name)})"
-            ) from exc
+# CdrTemplate, JointStateReader, joint_state_layout (and _resolve, _set, _align) live in
+# twipr_msgs_py.cdr (exact CDR encodings, no rclpy tail) and are re-exported above, so
+# `from twipr_msgs_py.node_common import CdrTemplate` keeps working.
 
 
 # ---------------------------------------------------------------------------------------

@@ -1,0 +1,494 @@
+"""Exact CDR bytes of ROS 2 messages: sizes, trimming, pre-serialized templates.
+
+ROS 2 (rmw_fastrtps) encodes messages as plain CDR (XCDR1): a 4-byte encapsulation
+header (``00 01 00 00`` little endian), then the fields in order, each primitive aligned
+to its own size (at most 8) counted from the end of the header, strings as a uint32
+length (with the NUL) plus the bytes and NUL, sequences as a uint32 count plus the
+elements (no alignment for an empty one), fixed arrays without a count, nested messages
+inline, an empty message as one uint8. There is no trailing padding.
+
+rclpy's ``serialize_message`` in the PyPI Jazzy wheels returns the encoding *plus*
+uninitialised bytes for some types (a two-joint, effort-only JointState: 108 bytes for
+100); rclpy's deserializer and mcap-ros2-support ignore the tail, strict readers (rosbags)
+reject the record. ``Publisher.publish(msg)`` with a message object is exact; bytes are
+published as given. So everything this project makes as bytes goes through here:
+
+- `encoded_size(msg)`: the exact encoded size, by walking the message definition
+  (the classes' rosidl ``SLOT_TYPES``) over the message's values.
+- `serialize(msg)`: ``serialize_message`` trimmed to that size, padding bytes zeroed
+  (rclpy leaves them uninitialised), so equal messages give equal bytes.
+- `CdrLayout(cls).length(data)`: the exact encoded length of raw CDR bytes of that type,
+  walking the bytes (string and sequence lengths); `trim(data)` cuts a tail off. A cache
+  of the last layout (the offsets and values of the length fields) makes repeated
+  messages of the same shape cost a few slice compares. The recorder uses it, so bags are
+  exact whatever publisher made the bytes.
+- `CdrTemplate` / `JointStateReader`: a pre-serialized message whose stamp and float64
+  fields are patched in place, and the raw-bytes reader of the 4 kHz JointState topics
+  (rclpy's Python<->C message conversion costs ~10 µs per message).
+
+No rclpy import at module level (``rclpy.serialization`` is imported when first needed).
+"""
+
+from __future__ import annotations
+
+import importlib
+import struct
+from collections.abc import Sequence
+from functools import cache
+from typing import Any
+
+__all__ = [
+    "CdrError",
+    "CdrLayout",
+    "CdrTemplate",
+    "JointStateReader",
+    "encoded_size",
+    "joint_state_layout",
+    "layout_of",
+    "serialize",
+    "trim",
+]
+
+
+class CdrError(ValueError):
+    """Bytes that are not a CDR encoding of the type (too short, bad lengths), or a type
+    this module cannot size (wide strings)."""
+
+
+# rosidl BasicType.typename -> size [bytes] (= its CDR alignment)
+_PRIM_SIZE = {
+    "boolean": 1, "octet": 1, "char": 1, "uint8": 1, "int8": 1,
+    "int16": 2, "uint16": 2, "short": 2, "unsigned short": 2,
+    "int32": 4, "uint32": 4, "long": 4, "unsigned long": 4, "float": 4,
+    "int64": 8, "uint64": 8, "long long": 8, "unsigned long long": 8, "double": 8,
+}
+_U32 = {True: struct.Struct("<I"), False: struct.Struct(">I")}
+
+# Plan of a message type: a tuple of fields (kind, name, arg, elem)
+#   ("prim", name, size, None)      primitive
+#   ("str", name, None, None)       string
+#   ("msg", name, plan, None)       nested message
+#   ("array", name, count, elem)    fixed array; elem = ("prim", size) | ("str",) | ("msg", plan)
+#   ("seq", name, None, elem)       (bounded or unbounded) sequence
+Plan = tuple[tuple[str, str, Any, Any], ...]
+
+
+def _msg_class(namespaces: Sequence[str], name: str) -> Any:
+    return getattr(importlib.import_module(".".join(namespaces)), name)
+
+
+def _elem(t: Any) -> tuple[Any, ...]:
+    from rosidl_parser import definition as d
+
+    if isinstance(t, d.BasicType):
+        return ("prim", _PRIM_SIZE[t.typename])
+    if isinstance(t, d.AbstractString):
+        return ("str",)
+    if isinstance(t, d.AbstractWString):
+        raise CdrError("wstring fields are not supported")
+    if isinstance(t, d.NamespacedType):
+        return ("msg", plan_of(_msg_class(t.namespaces, t.name)))
+    raise CdrError(f"unsupported field type {t!r}")
+
+
+@cache
+def plan_of(msg_class: type) -> Plan:
+    """The CDR plan of a rosidl-generated message class (from its SLOT_TYPES)."""
+    from rosidl_parser import definition as d
+
+    names = list(msg_class.get_fields_and_field_types())
+    types = list(msg_class.SLOT_TYPES)
+    if not types:  # an empty .msg: rosidl adds one uint8 member
+        return (("prim", "structure_needs_at_least_one_member", 1, None),)
+    out = []
+    for name, t in zip(names, types, strict=True):
+        if isinstance(t, d.Array):
+            out.append(("array", name, int(t.size), _elem(t.value_type)))
+        elif isinstance(t, d.AbstractSequence):
+            out.append(("seq", name, None, _elem(t.value_type)))
+        else:
+            e = _elem(t)
+            out.append(("prim", name, e[1], None) if e[0] == "prim" else
+                       ("str", name, None, None) if e[0] == "str" else ("msg", name, e[1], None))
+    return tuple(out)
+
+
+def _pad(off: int, n: int) -> int:
+    """Offset `off` (counted from the end of the encapsulation header) aligned to n."""
+    return off + (-off) % n
+
+
+# -- sizes of message objects -------------------------------------------------------------
+def _size_elem(elem: tuple[Any, ...], value: Any, off: int) -> int:
+    kind = elem[0]
+    if kind == "prim":
+        return _pad(off, elem[1]) + elem[1]
+    if kind == "str":
+        return _pad(off, 4) + 4 + len(value.encode("utf-8")) + 1
+    return _size_plan(elem[1], value, off)
+
+
+def _size_plan(plan: Plan, msg: Any, off: int) -> int:
+    for kind, name, arg, elem in plan:
+        if kind == "prim":
+            off = _pad(off, arg) + arg
+        elif kind == "str":
+            off = _pad(off, 4) + 4 + len(getattr(msg, name).encode("utf-8")) + 1
+        elif kind == "msg":
+            off = _size_plan(arg, getattr(msg, name), off)
+        else:
+            values = getattr(msg, name)
+            n = len(values)
+            if kind == "seq":
+                off = _pad(off, 4) + 4
+            if n and elem[0] == "prim":
+                off = _pad(off, elem[1]) + n * elem[1]
+            else:
+                for v in values:
+                    off = _size_elem(elem, v, off)
+    return off
+
+
+def encoded_size(msg: Any) -> int:
+    """Exact CDR size of a message object [bytes], the 4-byte encapsulation header included."""
+    return 4 + _size_plan(plan_of(type(msg)), msg, 0)
+
+
+def serialize(msg: Any) -> bytes:
+    """The exact CDR encoding of `msg` (rclpy's serialize_message without its tail)."""
+    from rclpy.serialization import serialize_message
+
+    data = serialize_message(msg)
+    n = encoded_size(msg)
+    out = CdrLayout(type(msg)).canonical(data)
+    if len(out) != n:  # never seen; would mean a size walk is wrong
+        raise CdrError(f"{type(msg).__name__}: encoded size {n} bytes from the message, "
+                       f"{len(out)} from its bytes")
+    return out
+
+
+# -- lengths of raw bytes -----------------------------------------------------------------
+class _Walk:
+    """One walk over raw bytes: reads length fields, records their offsets and the
+    padding."""
+
+    __slots__ = ("data", "lengths", "pads", "size", "u32")
+
+    def __init__(self, data: bytes, little: bool) -> None:
+        self.data = data
+        self.size = len(data) - 4  # bytes after the header
+        self.u32 = _U32[little]
+        self.lengths: list[int] = []  # absolute offsets of the length fields read
+        self.pads: list[tuple[int, int]] = []  # absolute [start, end) of padding bytes
+
+    def align(self, off: int, n: int) -> int:
+        new = off + (-off) % n
+        if new != off:
+            self.pads.append((off + 4, new + 4))
+        return new
+
+    def count(self, off: int) -> tuple[int, int]:
+        off = self.align(off, 4)
+        if off + 4 > self.size:
+            raise CdrError("CDR bytes end inside a length field")
+        self.lengths.append(off + 4)
+        return self.u32.unpack_from(self.data, off + 4)[0], off + 4
+
+    def elem(self, elem: tuple[Any, ...], off: int) -> int:
+        kind = elem[0]
+        if kind == "prim":
+            return self.align(off, elem[1]) + elem[1]
+        if kind == "str":
+            n, off = self.count(off)
+            return off + n
+        return self.plan(elem[1], off)
+
+    def plan(self, plan: Plan, off: int) -> int:
+        for kind, _name, arg, elem in plan:
+            if kind == "prim":
+                off = self.align(off, arg) + arg
+            elif kind == "str":
+                n, off = self.count(off)
+                off += n
+            elif kind == "msg":
+                off = self.plan(arg, off)
+            else:
+                if kind == "seq":
+                    n, off = self.count(off)
+                else:
+                    n = arg
+                if n and elem[0] == "prim":
+                    off = self.align(off, elem[1]) + n * elem[1]
+                else:
+                    if n > self.size:  # each element takes at least one byte
+                        raise CdrError(f"CDR sequence count {n} exceeds the message")
+                    for _ in range(n):
+                        off = self.elem(elem, off)
+            if off > self.size:
+                raise CdrError("CDR bytes end inside the message")
+        return off
+
+
+class CdrLayout:
+    """Exact encoded length of raw CDR bytes of one message type.
+
+    ``CdrLayout(msg_class)``; `length(data)` walks the bytes (lengths of strings and
+    sequences) and returns the length of the encoding, header included; `trim(data)`
+    returns the bytes without any tail. Raises `CdrError` for bytes that cannot be a
+    message of this type. The last walk's layout is cached: bytes whose length fields
+    (offsets and values) match it have the same encoded length, found by a few compares.
+    """
+
+    def __init__(self, msg_class: type) -> None:
+        self.msg_class = msg_class
+        self.plan = plan_of(msg_class)
+        self._head = b""
+        self._checks: tuple[tuple[int, bytes], ...] = ()
+        self._pads: tuple[tuple[int, int], ...] = ()
+        self._length = -1
+        self.walks = 0  # full walks (cache misses), for tests and benchmarks
+
+    def length(self, data: bytes) -> int:
+        n = self._length
+        if n >= 0 and len(data) >= n and data[:2] == self._head:
+            for off, value in self._checks:
+                if data[off:off + 4] != value:
+                    break
+            else:
+                return n
+        if len(data) < 4:
+            raise CdrError(f"{len(data)} bytes: no CDR encapsulation header")
+        head = bytes(data[:2])
+        if head not in (b"\x00\x01", b"\x00\x00"):
+            raise CdrError(f"unknown CDR encapsulation {head.hex()} (plain CDR only)")
+        w = _Walk(data, head == b"\x00\x01")
+        self.walks += 1
+        n = 4 + w.plan(self.plan, 0)
+        self._head = head
+        self._checks = tuple((o, bytes(data[o:o + 4])) for o in w.lengths)
+        self._pads = tuple(w.pads)
+        self._length = n
+        return n
+
+    def trim(self, data: bytes) -> bytes:
+        """`data` without the bytes after its encoding (unchanged if exact)."""
+        n = self.length(data)
+        return data if len(data) == n else data[:n]
+
+    def canonical(self, data: bytes) -> bytes:
+        """`trim(data)` with every padding byte zero (serialize_message leaves them
+        uninitialised, so the same message gave different bytes from run to run)."""
+        n = self.length(data)
+        buf = bytearray(data[:n])
+        for a, b in self._pads:
+            buf[a:b] = bytes(b - a)
+        return bytes(buf)
+
+
+@cache
+def layout_of(msg_class: type) -> CdrLayout:
+    """A shared `CdrLayout` per message class (not thread-safe: one per thread if needed)."""
+    return CdrLayout(msg_class)
+
+
+def trim(data: bytes, msg_class: type) -> bytes:
+    """Raw CDR bytes of `msg_class` without a trailing tail."""
+    return CdrLayout(msg_class).trim(data)
+
+
+# -- fast messages: templates and the JointState reader ------------------------------------
+def _resolve(msg: Any, path: str) -> tuple[Any, str | int]:
+    """('effort[1]' | 'header.stamp.sec') -> (container object, attribute or index)."""
+    obj = msg
+    parts = path.split(".")
+    for part in parts[:-1]:
+        obj = getattr(obj, part)
+    last = parts[-1]
+    if last.endswith("]"):
+        attr, idx = last[:-1].split("[")
+        return getattr(obj, attr), int(idx)
+    return obj, last
+
+
+def _set(msg: Any, path: str, value: Any) -> None:
+    obj, key = _resolve(msg, path)
+    if isinstance(key, int):
+        obj[key] = value
+    else:
+        setattr(obj, key, value)
+
+
+class CdrTemplate:
+    """A serialized message whose stamp and float64 fields are patched in place.
+
+    `msg` is a fully built message (names, frame ids, array lengths fixed). `fields` are
+    paths of float64 fields ('effort[0]', 'pose.pose.position.x'). Their byte offsets are
+    found by serializing the message with sentinel values. `pack(stamp_ns, v0, v1, ...)`
+    returns the bytes to hand to `Publisher.publish`: exactly the CDR encoding of the same
+    message (`serialize`), no tail.
+    """
+
+    def __init__(self, msg: Any, fields: Sequence[str], stamp: str | None = "header.stamp"
+                 ) -> None:
+        self.msg_type = type(msg)
+        self.fields = tuple(fields)
+        base = serialize(msg)
+        self._float_offsets = [self._locate(msg, f, base, 8) for f in self.fields]
+        self._stamp_offset = None
+        if stamp is not None:
+            sec = self._locate(msg, stamp + ".sec", base, 4)
+            nsec = self._locate(msg, stamp + ".nanosec", base, 4)
+            if nsec != sec + 4:
+                raise RuntimeError("unexpected CDR layout of builtin_interfaces/Time")
+            self._stamp_offset = sec
+        self._buf = bytearray(base)
+        self._d = struct.Struct("<d")
+        self._ts = struct.Struct("<iI")
+
+    @property
+    def size(self) -> int:
+        """Length of the packed bytes [bytes] (the exact encoded size)."""
+        return len(self._buf)
+
+    @staticmethod
+    def _locate(msg: Any, path: str, base: bytes, size: int) -> int:
+        obj, key = _resolve(msg, path)
+        old = obj[key] if isinstance(key, int) else getattr(obj, key)
+        found = []
+        try:
+            for trial in range(2):
+                if size == 8:
+                    value: Any = -1234567.8912345 - trial
+                    pattern = struct.pack("<d", value)
+                else:
+                    value = 1987654321 - trial
+                    pattern = struct.pack("<i", value)
+                _set(msg, path, value)
+                data = serialize(msg)
+                if len(data) != len(base) or data.count(pattern) != 1:
+                    raise RuntimeError(f"cannot locate field {path} in the CDR bytes")
+                found.append(data.index(pattern))
+        finally:
+            _set(msg, path, old)
+        if found[0] != found[1]:
+            raise RuntimeError(f"cannot locate field {path} in the CDR bytes")
+        return found[0]
+
+    def pack(self, stamp_ns: int | None, *values: float) -> bytes:
+        """Serialized message with the stamp [ns] and the float fields set."""
+        buf = self._buf
+        if self._stamp_offset is not None and stamp_ns is not None:
+            sec, nsec = divmod(stamp_ns, 1_000_000_000)
+            self._ts.pack_into(buf, self._stamp_offset, sec, nsec)
+        d = self._d
+        for off, v in zip(self._float_offsets, values, strict=True):
+            d.pack_into(buf, off, v)
+        return bytes(buf)
+
+    def stamp_offset(self) -> int | None:
+        return self._stamp_offset
+
+
+def _align(off: int, n: int) -> int:
+    """CDR alignment; the origin is after the 4-byte encapsulation header."""
+    rel = off - 4
+    return off + (-rel) % n
+
+
+def joint_state_layout(data: bytes) -> tuple[list[tuple[int, bytes]], dict[str, int]]:
+    """Walk the CDR bytes of a JointState.
+
+    Returns the byte segments that fix the layout (string/sequence lengths, frame id and
+    joint names; padding excluded) and the offsets of stamp and of the first element of
+    position, velocity, effort, and "end" (the exact encoded length).
+    """
+    u32 = struct.Struct("<I")
+    segs: list[tuple[int, bytes]] = []
+    offs: dict[str, int] = {"stamp": 4}
+    off = 12
+    # frame_id
+    off = _align(off, 4)
+    n = u32.unpack_from(data, off)[0]
+    segs.append((off, bytes(data[off:off + 4 + n])))
+    off += 4 + n
+    # name[]
+    off = _align(off, 4)
+    count = u32.unpack_from(data, off)[0]
+    segs.append((off, bytes(data[off:off + 4])))
+    off += 4
+    for _ in range(count):
+        off = _align(off, 4)
+        n = u32.unpack_from(data, off)[0]
+        segs.append((off, bytes(data[off:off + 4 + n])))
+        off += 4 + n
+    for field in ("position", "velocity", "effort"):
+        off = _align(off, 4)
+        count = u32.unpack_from(data, off)[0]
+        segs.append((off, bytes(data[off:off + 4])))
+        off += 4
+        if count:
+            off = _align(off, 8)
+        offs[field] = off
+        off += 8 * count
+    offs["end"] = off
+    return segs, offs
+
+
+class JointStateReader:
+    """Read (stamp_ns, values) from the raw CDR bytes of a wheel/motor JointState.
+
+    Fast path: the bytes have the layout of `template` (same frame id, joint names and
+    array lengths; checked segment by segment) and at least its exact encoded length
+    (what `CdrTemplate` publishes; a longer message with that layout only has a tail), so
+    the values are read at fixed offsets (about 1 µs instead of about 10 µs for
+    `deserialize_message`). Anything else (another publisher's joint order, extra joints)
+    is deserialized and matched by joint name, so a message from any ROS tool is
+    understood; `slow_reads` counts those.
+    """
+
+    def __init__(self, template: Any, field: str = "effort") -> None:
+        from sensor_msgs.msg import JointState
+
+        self._type = JointState
+        self._field = field
+        self._names = list(template.name)
+        n = len(getattr(template, field))
+        if n != len(self._names):
+            raise ValueError(f"template needs one {field} value per joint")
+        data = serialize(template)
+        self._len = len(data)  # exact encoded length of the template's layout
+        segs, offs = joint_state_layout(data)
+        if offs["end"] != self._len:
+            raise RuntimeError("JointState layout walk disagrees with the encoded size")
+        self._segs = [(a, a + len(b), b) for a, b in segs]
+        self._off = offs[field]
+        self._ts = struct.Struct("<iI")
+        self._vals = struct.Struct("<" + "d" * n)
+        self.slow_reads = 0  # messages that took the deserialize path
+
+    @property
+    def length(self) -> int:
+        """Exact encoded length of the template's layout [bytes]."""
+        return self._len
+
+    def read(self, data: bytes) -> tuple[int, tuple[float, ...]]:
+        """Raw CDR -> (stamp [ns], values of `field` in template joint order)."""
+        if len(data) >= self._len and data[1] == 1:
+            for a, b, seg in self._segs:
+                if data[a:b] != seg:
+                    break
+            else:
+                sec, nsec = self._ts.unpack_from(data, 4)
+                return sec * 1_000_000_000 + nsec, self._vals.unpack_from(data, self._off)
+        from rclpy.serialization import deserialize_message
+
+        self.slow_reads += 1
+        msg = deserialize_message(data, self._type)
+        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        values = dict(zip(msg.name, getattr(msg, self._field), strict=False))
+        try:
+            return stamp, tuple(float(values[n]) for n in self._names)
+        except KeyError as exc:
+            raise ValueError(
+                f"JointState without joint {exc} in {self._field} (names {list(msg.name)})"
+            ) from exc
