@@ -151,3 +151,49 @@ def test_pitch_bar_holds_from_the_start(seed):
     assert m["reach_time_s"] is not None and m["reach_time_s"] <= 3.7
     assert m["final_position_error_m"] <= 0.02
     assert err[40:].max() < 0.45  # the start-up error is gone within 0.1 s
+
+
+# --- the fused (compiled) loop against the plain per-step Python loop --------------------
+
+def _assert_same_log(a, b):
+    for name in ("t", "state", "estimate", "reference", "feedforward", "setpoints", "t_fast",
+                 "current_meas", "current_true", "current_ref", "voltage"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.shape == y.shape and x.dtype == y.dtype, name
+        assert np.array_equal(x, y), (name, np.argwhere(x != y)[:3])
+    assert a.goal == b.goal and a.t_goal == b.t_goal and a.info == b.info
+
+
+@pytest.mark.parametrize("case", [
+    dict(pi="robust", seed=0, goal=(1.0, 0.0, 0.0), duration=2.0, t_goal=0.0, slope=0.0),
+    # goal mid-run, duration not a whole number of LQR ticks, on a 3° slope, turning
+    dict(pi="mo", seed=5, goal=(0.4, -0.3, -1.0), duration=1.23456, t_goal=0.2013,
+         slope=math.radians(3.0)),
+    dict(pi="ga", seed=9, goal=(-0.2, 0.0, 0.5), duration=0.7501, t_goal=0.0, slope=0.0),
+])
+def test_fused_loop_is_bit_identical_to_the_per_step_python_loop(case):
+    from dataclasses import replace
+
+    base = ClosedLoop(seed=case["seed"])
+    params = replace(base.params, robot=replace(base.params.robot, floor_slope=case["slope"]))
+    kw = dict(goal=case["goal"], duration=case["duration"], t_goal=case["t_goal"])
+    fast = ClosedLoop(params, pi=case["pi"], seed=case["seed"]).run(**kw)
+    ref = ClosedLoop(params, pi=case["pi"], seed=case["seed"], compiled=False).run(**kw)
+    _assert_same_log(fast, ref)
+    assert np.abs(fast.voltage).max() > 0.5  # the loops really worked
+
+
+def test_ina_noise_is_the_sensors_own_stream():
+    from twipr_bringup.runner import _ina_noise
+    from twipr_sim.sensors import _BLOCK, SensorSuite
+
+    a, b = SensorSuite(ClosedLoop().params.sensors, 3), SensorSuite(ClosedLoop().params.sensors, 3)
+    for _ in range(17):  # a part-used buffer first
+        assert a.ina_left.sample(0.1) == b.ina_left.sample(0.1)
+    n = 3 * _BLOCK + 5
+    drawn = _ina_noise(a.ina_left, n)
+    assert np.array_equal(drawn, [b.ina_left._n.next() for _ in range(n)])
+    # and the sensor goes on in step afterwards
+    assert [a.ina_left.sample(0.2) for _ in range(_BLOCK)] == [
+        b.ina_left.sample(0.2) for _ in range(_BLOCK)]
+    assert _ina_noise(a.ina_right, 0).size == 0

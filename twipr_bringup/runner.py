@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from array import array
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,7 +28,12 @@ from typing import Any
 import numpy as np
 
 from twipr_bringup.metrics import run_metrics
-from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig, current_pi_for_robot
+from twipr_control.current_pi import (
+    DESIGN_NAMES,
+    CurrentPiConfig,
+    DiscretePI,
+    current_pi_for_robot,
+)
 from twipr_control.lqr import make_outer_loop
 from twipr_control.reference import lqr_state
 from twipr_estimation.odometry import EstimationParams, make_state_estimator
@@ -36,7 +41,8 @@ from twipr_msgs_py.convert import quaternion_to_yaw_pitch, yaw_pitch_to_quaterni
 from twipr_msgs_py.params_file import read_params_file
 from twipr_msgs_py.topics import LQR_DECIMATION
 from twipr_sim.params import TwiprParams, params_from_mapping
-from twipr_sim.plant import make_sim
+from twipr_sim.plant import TwiprPlant, make_sim
+from twipr_sim.sensors import _BLOCK, Ina219, SensorSuite
 
 __all__ = ["ESTIMATE_NAMES", "ClosedLoop", "RunLog", "RunnerError"]
 
@@ -108,11 +114,16 @@ class ClosedLoop:
     params: robot/sensor/sim parameters (None = the default params file's); pi: current
     PI design 'robust' | 'mo' | 'ga' (None = the file's current_pi.design); seed: master
     noise seed (None = params.seed); config: the nested params mapping for the other
-    sections (estimation, current_pi, lqr, reference; None = the default file).
+    sections (estimation, current_pi, lqr, reference; None = the default file);
+    compiled: run each LQR tick's 10 current-loop steps (INA219, PIs, plant) in one call
+    of the numba kernel (twipr_sim.kernel.current_loop; default), or False: the plain
+    per-step Python loop with the pure-Python plant, the reference. Both give the same
+    RunLog bit for bit.
     """
 
     def __init__(self, params: TwiprParams | None = None, pi: str | None = None,
-                 seed: int | None = None, *, config: Mapping[str, Any] | None = None) -> None:
+                 seed: int | None = None, *, config: Mapping[str, Any] | None = None,
+                 compiled: bool = True) -> None:
         cfg = _config_mapping(config)
         if params is None:
             params = params_from_mapping(cfg)
@@ -129,6 +140,7 @@ class ClosedLoop:
                                  or seed < 0):
             raise RunnerError(f"seed must be a non-negative integer, got {seed!r}")
         self.seed = params.seed if seed is None else seed
+        self.compiled = bool(compiled)
         self.ts = params.sim.dt  # [s] current-loop period
         self.lqr_dt = self.ts * LQR_DECIMATION  # [s] LQR / IMU / encoder period
         self.estimation = EstimationParams.from_mapping(cfg.get("estimation"))
@@ -140,10 +152,10 @@ class ClosedLoop:
 
     @classmethod
     def from_file(cls, path: str | Path | None = None, pi: str | None = None,
-                  seed: int | None = None) -> ClosedLoop:
+                  seed: int | None = None, *, compiled: bool = True) -> ClosedLoop:
         """Everything from one params YAML (None = twipr_bringup/config/twipr.yaml)."""
         cfg = read_params_file(path)
-        return cls(params_from_mapping(cfg), pi=pi, seed=seed, config=cfg)
+        return cls(params_from_mapping(cfg), pi=pi, seed=seed, config=cfg, compiled=compiled)
 
     def _check_goal(self, goal: Sequence[float], duration: float, t_goal: float
                     ) -> tuple[float, float, float]:
@@ -171,45 +183,115 @@ class ClosedLoop:
         n_fast = round(duration / ts)
         k_goal = math.ceil(t_goal / self.lqr_dt - 1e-9) * N  # first LQR tick ≥ t_goal
 
-        plant, sensors = make_sim(p, self.seed)
+        plant, sensors = make_sim(p, self.seed, compiled=self.compiled)
         est = make_state_estimator(p, self.estimation, self.lqr_dt)
         ref = self.outer.generator()
         lqr = self.outer.controller()
         pi_l = current_pi_for_robot(robot, self.pi_config, ts, self.pi)
         pi_r = current_pi_for_robot(robot, self.pi_config, ts, self.pi)
 
-        # LQR-rate logs (flat, reshaped at the end) and 4 kHz logs
+        # LQR-rate logs (flat, reshaped at the end)
         L_t, L_state, L_est, L_ref, L_ff, L_sp = (array("d") for _ in range(6))
+        imu, encoders = sensors.imu, sensors.encoders
+        lqr_step, ref_sample, est_update = lqr.step, ref.sample, est.update
+
+        def lqr_tick(k: int, s: tuple[float, ...]) -> tuple[float, float]:
+            """Steps 1-3 at t_k (k % N == 0): IMU, encoders, estimator, /odom round trip,
+            reference and LQR; returns the setpoints that act from step k+1."""
+            t_k = k * ts
+            gyro, accel = imu(plant)
+            c_l, c_r = encoders(plant)
+            e = est_update(gyro, accel, c_l, c_r)
+            # the /odom round trip: orientation travels as a quaternion
+            yaw, pitch = quaternion_to_yaw_pitch(*yaw_pitch_to_quaternion(e.yaw, e.pitch))
+            X, Y, x_dot, pitch_rate, yaw_rate = e.X, e.Y, e.x_dot, e.pitch_rate, e.yaw_rate
+            if k == k_goal:
+                ref.plan(t_k, (X, Y, yaw), goal3)
+            sample = ref_sample(t_k)
+            q = lqr_state(X, Y, yaw, x_dot, pitch, pitch_rate, yaw_rate, sample)
+            q_ref, u_ff = sample.q_ref, sample.u_ff
+            new_l, new_r = lqr_step(q, q_ref, u_ff)
+            L_t.append(t_k)
+            L_state.extend(s)
+            L_est.extend((X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate))
+            L_ref.extend(q_ref)
+            L_ff.extend(u_ff)
+            L_sp.append(new_l)
+            L_sp.append(new_r)
+            return new_l, new_r
+
+        loop = self._fused_loop if self.compiled else self._reference_loop
+        fast = loop(plant, sensors, pi_l, pi_r, lqr_tick, n_fast)
+
+        def mat(a: array, cols: int) -> np.ndarray:
+            return np.frombuffer(a, dtype=float).reshape(-1, cols).copy()
+
+        def cols(j: int) -> np.ndarray:
+            return np.ascontiguousarray(fast[:, j:j + 2])
+
+        return RunLog(
+            t=np.frombuffer(L_t, dtype=float).copy(),
+            state=mat(L_state, 10), estimate=mat(L_est, 7), reference=mat(L_ref, 6),
+            feedforward=mat(L_ff, 2), setpoints=mat(L_sp, 2),
+            t_fast=np.arange(n_fast) * ts,
+            current_meas=cols(0), current_true=cols(2), current_ref=cols(4),
+            voltage=cols(6),
+            goal=goal3, t_goal=k_goal * ts,
+            info={"pi": self.pi, "seed": self.seed, "K": self.design.K.tolist(),
+                  "arrival_time": getattr(ref, "arrival_time", None)},
+        )
+
+    @staticmethod
+    def _fused_loop(plant: TwiprPlant, sensors: SensorSuite, pi_l: DiscretePI,
+                    pi_r: DiscretePI, lqr_tick: _Tick, n_fast: int) -> np.ndarray:
+        """The compiled path: one twipr_sim.kernel.current_loop call per LQR tick runs
+        that tick's N steps 4-5 (INA219 samples, both PIs, plant). Returns the 4 kHz log
+        (n_fast, 8): measured, true, setpoint, voltage (L, R each)."""
+        from twipr_sim.kernel import LOG_COLS, current_loop
+
+        N = LQR_DECIMATION
+        log = np.empty((n_fast, LOG_COLS))
+        il, ir = sensors.ina_left, sensors.ina_right
+        noise_l, noise_r = _ina_noise(il, n_fast), _ina_noise(ir, n_fast)
+        ina = np.array([il.std, il.range, il.lsb, ir.std, ir.range, ir.lsb], dtype=float)
+        pi = np.array([*pi_l.kernel_gains(), *pi_r.kernel_gains(), pi_l.integral,
+                       pi_r.integral], dtype=float)
+        c, sloped, lawson, nsub = plant.kernel_config()
+        s = tuple(map(float, plant.state))
+        advance = plant.advance
+        sp_l = sp_r = 0.0  # setpoint in force (stamped ≤ t_{k−1}) [A]
+        for k in range(0, n_fast, N):
+            new_l, new_r = lqr_tick(k, s)
+            n = min(N, n_fast - k)
+            s, done = current_loop(s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r,
+                                   sp_l, sp_r, new_l, new_r, k, n, log)
+            advance(s, done)
+            if done < n:  # what Ina219.sample raises on a NaN current (round(nan))
+                raise ValueError("cannot convert float NaN to integer")
+            sp_l, sp_r = new_l, new_r  # act from step k+1 (the kernel switched already)
+        if n_fast:
+            plant.advance(s, 0, (float(log[-1, 6]), float(log[-1, 7])))
+        pi_l.reset(float(pi[8]))
+        pi_r.reset(float(pi[9]))
+        return log
+
+    @staticmethod
+    def _reference_loop(plant: TwiprPlant, sensors: SensorSuite, pi_l: DiscretePI,
+                        pi_r: DiscretePI, lqr_tick: _Tick, n_fast: int) -> np.ndarray:
+        """The plain per-step Python loop (compiled=False): the reference of the fused
+        one, step by step in the order of the module docstring."""
+        N = LQR_DECIMATION
         F_im, F_it, F_ir, F_v = (array("d") for _ in range(4))
         sp_l = sp_r = 0.0  # setpoint in force (stamped ≤ t_{k−1}) [A]
         new_l = new_r = 0.0
-        imu, encoders, currents = sensors.imu, sensors.encoders, sensors.currents
+        currents = sensors.currents
         step, pl_step, pr_step = plant.step, pi_l.step, pi_r.step
         s = tuple(float(v) for v in plant.state)  # s_k (step() returns s_{k+1})
         for k in range(n_fast):
-            t_k = k * ts
             i_ml, i_mr = currents(plant)
             tick = k % N == 0
             if tick:
-                gyro, accel = imu(plant)
-                c_l, c_r = encoders(plant)
-                e = est.update(gyro, accel, c_l, c_r)
-                # the /odom round trip: orientation travels as a quaternion
-                yaw, pitch = quaternion_to_yaw_pitch(*yaw_pitch_to_quaternion(e.yaw, e.pitch))
-                X, Y, x_dot, pitch_rate, yaw_rate = e.X, e.Y, e.x_dot, e.pitch_rate, e.yaw_rate
-                if k == k_goal:
-                    ref.plan(t_k, (X, Y, yaw), goal3)
-                sample = ref.sample(t_k)
-                q = lqr_state(X, Y, yaw, x_dot, pitch, pitch_rate, yaw_rate, sample)
-                q_ref, u_ff = sample.q_ref, sample.u_ff
-                new_l, new_r = lqr.step(q, q_ref, u_ff)
-                L_t.append(t_k)
-                L_state.extend(s)
-                L_est.extend((X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate))
-                L_ref.extend(q_ref)
-                L_ff.extend(u_ff)
-                L_sp.append(new_l)
-                L_sp.append(new_r)
+                new_l, new_r = lqr_tick(k, s)
             v_l = pl_step(sp_l, i_ml)
             v_r = pr_step(sp_r, i_mr)
             F_im.append(i_ml)
@@ -223,18 +305,27 @@ class ClosedLoop:
             if tick:
                 sp_l, sp_r = new_l, new_r  # acts from step k+1
             s = step(v_l, v_r)
+        return np.concatenate([np.frombuffer(a, dtype=float).reshape(-1, 2)
+                               for a in (F_im, F_it, F_ir, F_v)], axis=1)
 
-        def mat(a: array, cols: int) -> np.ndarray:
-            return np.frombuffer(a, dtype=float).reshape(-1, cols).copy()
 
-        return RunLog(
-            t=np.frombuffer(L_t, dtype=float).copy(),
-            state=mat(L_state, 10), estimate=mat(L_est, 7), reference=mat(L_ref, 6),
-            feedforward=mat(L_ff, 2), setpoints=mat(L_sp, 2),
-            t_fast=np.arange(n_fast) * ts,
-            current_meas=mat(F_im, 2), current_true=mat(F_it, 2), current_ref=mat(F_ir, 2),
-            voltage=mat(F_v, 2),
-            goal=goal3, t_goal=k_goal * ts,
-            info={"pi": self.pi, "seed": self.seed, "K": self.design.K.tolist(),
-                  "arrival_time": getattr(ref, "arrival_time", None)},
-        )
+_Tick = Callable[[int, tuple[float, ...]], tuple[float, float]]
+
+
+def _ina_noise(ina: Ina219, n: int) -> np.ndarray:
+    """The next n standard normals of an INA219's noise stream, as `Ina219.sample` would
+    draw them: first what its buffer holds, then blocks of the same size from the same
+    Generator (twipr_sim.sensors._Normals). The sensor's buffer is left where n samples
+    would leave it, so the sensor stays usable and in step."""
+    nrm = ina._n  # the one private coupling to twipr_sim.sensors (tests check the values)
+    parts = [np.asarray(nrm._buf[nrm._i:], dtype=float)]
+    have = parts[0].size
+    i = nrm._i + min(n, have)
+    while have < n:
+        parts.append(nrm._rng.standard_normal(_BLOCK))
+        i = min(_BLOCK, n - have)
+        have += _BLOCK
+    if len(parts) > 1:
+        nrm._buf = parts[-1].tolist()
+    nrm._i = i
+    return np.concatenate(parts)[:n] if len(parts) > 1 else parts[0][:n]

@@ -501,6 +501,14 @@ class DiscretePI:
         """Clear (or preset) the integral state  # [V]."""
         self._integ = float(integral)
 
+    def kernel_gains(self) -> tuple[float, float, float, float]:
+        """(kp [V/A], ki·Ts [V/A], u_min [V], u_max [V]): the floats `step` computes with.
+
+        For compiled copies of `step` (twipr_sim.kernel.current_loop, the ROS-free
+        runner's fused 4 kHz loop), which must use exactly these values.
+        """
+        return self._kp, self._kits, self.u_min, self.u_max
+
     def step(self, i_ref: float, i_meas: float) -> float:
         """Voltage ``# [V]`` to hold over ``[t_k, t_k+1)`` from setpoint and sample ``# [A]``."""
         e = i_ref - i_meas

@@ -297,21 +297,25 @@ class TwiprPlant:
         """
         return self._c.copy(), self._sloped, self._lawson, self._n
 
-    def advance(self, state: Sequence[float], steps: int, v_applied: tuple[float, float]
-                ) -> None:
+    def advance(self, state: Sequence[float], steps: int,
+                v_applied: tuple[float, float] | None = None) -> None:
         """Take over `steps` steps integrated outside (twipr_sim.kernel.current_loop).
 
-        state: the new 10-entry state (floats, STATE_NAMES order); v_applied: the clipped
-        voltages [V] of the last of those steps. For the ROS-free runner's fused loop.
+        state: the new 10-entry state (STATE_NAMES order); v_applied: the voltages [V]
+        commanded over the last of those steps, clipped here like `step` does (None =
+        leave `v_applied` as it is). For the ROS-free runner's fused loop.
         """
-        s = tuple(float(v) for v in state)
+        s = tuple(map(float, state))
         if len(s) != 10:
             raise ValueError(f"state must have 10 entries, got {len(s)}")
         if steps < 0:
             raise ValueError(f"steps must be >= 0, got {steps}")
         self._s = s
         self._k += int(steps)
-        self.v_applied = (float(v_applied[0]), float(v_applied[1]))
+        if v_applied is not None:
+            vmax = self._vmax
+            self.v_applied = tuple(  # type: ignore[assignment]
+                vmax if v > vmax else (-vmax if v < -vmax else float(v)) for v in v_applied)
 
     def is_fallen(self, limit: float = math.pi / 2) -> bool:
         """True once |θ| exceeds `limit` [rad]: the model has no floor contact for the body."""
@@ -500,11 +504,13 @@ class SimulatedRobot(NamedTuple):
     sensors: SensorSuite
 
 
-def make_sim(params: TwiprParams, seed: int | None = None) -> SimulatedRobot:
+def make_sim(params: TwiprParams, seed: int | None = None, *, compiled: bool = True
+             ) -> SimulatedRobot:
     """The simulated robot as the plant node and the ROS-free runner build it.
 
     `TwiprPlant(params)` (robot + sim sections, at rest at sim.initial_pitch/initial_yaw)
-    and `SensorSuite(params.sensors, seed)` with seed None = params.seed.
+    and `SensorSuite(params.sensors, seed)` with seed None = params.seed. compiled=False:
+    the plant runs the pure-Python reference step (same states).
     """
-    return SimulatedRobot(TwiprPlant(params),
+    return SimulatedRobot(TwiprPlant(params, compiled=compiled),
                           SensorSuite(params.sensors, params.seed if seed is None else seed))
