@@ -18,6 +18,7 @@ quantities only, via twipr_msgs_py.convert's pure-math helpers).
 
 from __future__ import annotations
 
+import copy
 import math
 from array import array
 from collections.abc import Callable, Mapping, Sequence
@@ -157,6 +158,18 @@ class ClosedLoop:
         cfg = read_params_file(path)
         return cls(params_from_mapping(cfg), pi=pi, seed=seed, config=cfg, compiled=compiled)
 
+    def reseeded(self, seed: int) -> ClosedLoop:
+        """The same loop (params, design, gains: nothing is redone) with another seed."""
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise RunnerError(f"seed must be a non-negative integer, got {seed!r}")
+        other = copy.copy(self)
+        other.seed = seed
+        return other
+
+    def _make_sim(self) -> tuple[TwiprPlant, SensorSuite]:
+        """The plant and its sensors for one run (a hook for other integrators)."""
+        return make_sim(self.params, self.seed, compiled=self.compiled)
+
     def _check_goal(self, goal: Sequence[float], duration: float, t_goal: float
                     ) -> tuple[float, float, float]:
         try:
@@ -183,7 +196,7 @@ class ClosedLoop:
         n_fast = round(duration / ts)
         k_goal = math.ceil(t_goal / self.lqr_dt - 1e-9) * N  # first LQR tick ≥ t_goal
 
-        plant, sensors = make_sim(p, self.seed, compiled=self.compiled)
+        plant, sensors = self._make_sim()
         est = make_state_estimator(p, self.estimation, self.lqr_dt)
         ref = self.outer.generator()
         lqr = self.outer.controller()
