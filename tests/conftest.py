@@ -9,11 +9,12 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from domains import assign_worker_domain
 
-# Each pytest run picks its own ROS_DOMAIN_ID (unless the caller chose one) so parallel
-# runs on one machine do not hear each other; discovery never leaves the loopback.
+# Each pytest process (and xdist worker) gets its own ROS_DOMAIN_ID (tests/domains.py) so
+# parallel runs on one machine do not hear each other; discovery never leaves the loopback.
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 90))
+assign_worker_domain()
 os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 os.environ.setdefault("MPLBACKEND", "Agg")

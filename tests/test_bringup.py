@@ -237,6 +237,22 @@ def test_bad_arguments_fail_clearly(tmp_path):
         bringup.BringupConfig(clock="fast")
     with pytest.raises(bringup.BringupError, match="pi"):
         bringup.BringupConfig(pi="pid")
+    with pytest.raises(bringup.BringupError, match="real-time factor"):
+        bringup.BringupConfig(clock="realtime", real_time_factor=0.0)
+    with pytest.raises(bringup.BringupError, match="needs --clock realtime or freerun"):
+        bringup.BringupConfig(real_time_factor=2.0)
+    r = subprocess.run([sys.executable, "-m", "twipr_bringup.bringup", "--dry-run",
+                        "--real-time-factor", "2"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "needs --clock realtime or freerun" in r.stderr
+
+
+@pytest.mark.parametrize("clock", ["realtime", "freerun"])
+def test_dry_run_paced_clock_modes_pass_the_pace_to_the_plant(clock):
+    lines = dry_run("--clock", clock, "--real-time-factor", "0.5")
+    plant = next(ln for ln in lines if "__node:=twipr_plant" in ln)
+    assert f"-p clock_mode:={clock}" in plant and "-p real_time_factor:=0.5" in plant
+    pis = [ln for ln in lines if "current_pi_node" in ln]
+    assert len(pis) == 2 and all(f"-p clock_mode:={clock}" in ln for ln in pis)
 
 
 # --- twipr-goal's arrival rule and the demo's bar ------------------------------------------

@@ -13,16 +13,13 @@ from __future__ import annotations
 import time
 
 import pytest
+from harness import FILE_ARGS, Harness
+from rclpy.context import Context
+from std_msgs.msg import String
 
-rclpy = pytest.importorskip("rclpy")
-
-from harness import FILE_ARGS, Harness  # noqa: E402
-from rclpy.context import Context  # noqa: E402
-from std_msgs.msg import String  # noqa: E402
-
-from twipr_msgs_py import convert  # noqa: E402
-from twipr_msgs_py.node_common import PERIOD_NS  # noqa: E402
-from twipr_msgs_py.topics import (  # noqa: E402
+from twipr_msgs_py import convert
+from twipr_msgs_py.node_common import PERIOD_NS
+from twipr_msgs_py.topics import (
     IMU_RAW,
     JOINT_STATES,
     LEFT_JOINT,
@@ -33,7 +30,7 @@ from twipr_msgs_py.topics import (  # noqa: E402
     VOLTAGE_LEFT,
     VOLTAGE_RIGHT,
 )
-from twipr_sim.plant_node import PlantNode  # noqa: E402
+from twipr_sim.plant_node import PlantNode
 
 pytestmark = pytest.mark.ros
 

@@ -1,22 +1,23 @@
 """End to end, as a user runs it: twipr-bringup, twipr-goal, real processes, real Fast DDS.
 
-Five graph runs, shared by the assertions through module-scoped fixtures (each run has
+Four graph runs, shared by the assertions through module-scoped fixtures (each run has
 its own ROS_DOMAIN_ID, derived from the pid and a counter):
 
 - separate processes plus the recorder, 1 m goal (seed 7, --wait-for-goal): Sec. 5
   figures, every periodic topic's rate (from the bag), clean shutdown on SIGINT;
-- the same in one composed process, stopped with SIGTERM;
-- a goal with a turn (0.5 m, 0.5 m, 90°) in composed mode;
+- the same in one composed process, then a second goal with a turn, stopped with SIGTERM;
 - separate processes again, same seed, recorded: identical ground truth over the first
   second (lockstep determinism), then one node is killed: bringup must stop the rest and
   exit non-zero (and the recorder must still finalise its bag);
-- composed in realtime clock mode, 0.3 m goal, watched for 5 s of wall time.
+- composed in paced realtime, same seed and goal: the same trajectory as lockstep, never
+  ahead of the wall clock, balanced at whatever pace the host allows.
 
 The first run's bag is also checked as a file (mcap reader with CRC validation, summary,
 chunk indexes, statistics; every message decoded by mcap-ros2-support), against what the
 nodes say they published (their ``published: /topic=N ...`` shutdown line), against the
 live /odom and /ground_truth/odom values, and reviewed offline (twipr-review) with the
-live run's figures. One short composed run in realtime clock mode checks the pacing.
+live run's figures. No assertion depends on the host's speed: every wait is for an
+event, and the realtime bound holds however slow the host is.
 
 The probe is an rclpy node in this process on its own Context; it subscribes raw (CDR)
 to the 400 Hz odometry topics and reads header stamps from the bytes.
@@ -41,15 +42,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from domains import fresh_domain
 
 pytestmark = [pytest.mark.e2e, pytest.mark.ros]
 
-rclpy = pytest.importorskip("rclpy")
-for _mod in ("twipr_sim.plant_node", "twipr_estimation.estimator_node",
-             "twipr_control.lqr_node", "twipr_control.current_pi_node",
-             "twipr_bringup.composed"):
-    pytest.importorskip(_mod)
-
+import rclpy  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
 
@@ -57,23 +54,17 @@ from twipr_bringup.metrics import run_metrics  # noqa: E402
 from twipr_bringup.review import SIMULATE_KEYS  # noqa: E402
 from twipr_bringup.supervisor import pid_alive  # noqa: E402
 from twipr_msgs_py import topics as tp  # noqa: E402
-from twipr_msgs_py.convert import odometry_values, stamp_to_sec  # noqa: E402
-from twipr_msgs_py.node_common import GRAPH_NODES, PI_LEFT, PI_RIGHT, PLANT  # noqa: E402
+from twipr_msgs_py.convert import (  # noqa: E402
+    odometry_values,
+    quaternion_to_yaw_pitch,
+    stamp_to_sec,
+)
+from twipr_msgs_py.node_common import GRAPH_NODES  # noqa: E402
 
 SEED = 7
 RUN_END = 4.6  # [s] sim time each 1 m run goes to (reach ≤ 4.0 s plus a margin)
 WALL_TIMEOUT = 240.0  # [s] per run; generous for a loaded 2-core machine
 PERIODIC = [s for s in tp.TOPICS if s.rate_hz is not None]
-_counter = itertools.count()
-
-
-def fresh_domain() -> int:
-    """A ROS_DOMAIN_ID for one graph run: differs per run in this session (0..101 range)."""
-    session = int(os.environ.get("ROS_DOMAIN_ID", "0"))
-    while True:
-        d = 1 + (os.getpid() * 7 + 13 * next(_counter)) % 100
-        if d != session:
-            return d
 
 
 _STAMP = {b"\x00\x01": struct.Struct("<iI"), b"\x00\x00": struct.Struct(">iI")}
@@ -103,6 +94,7 @@ class Probe:
         self.node = rclpy.create_node("e2e_probe", context=self.ctx,
                                       start_parameter_services=False)
         self.stamps: dict[str, list[int]] = {s.name: [] for s in topics}
+        self.arrivals: dict[str, list[float]] = {s.name: [] for s in topics}  # monotonic [s]
         self.raw: dict[str, list[bytes]] = {name: [] for name in keep}
         self.plans: list[Any] = []
         self.subs = []
@@ -120,9 +112,11 @@ class Probe:
 
     def _callback(self, name: str):
         stamps = self.stamps[name]
+        arrivals = self.arrivals[name]
         raw = self.raw.get(name)
 
         def cb(data: bytes) -> None:
+            arrivals.append(time.monotonic())
             stamps.append(cdr_stamp_ns(data))
             if raw is not None:
                 raw.append(bytes(data))
@@ -181,6 +175,7 @@ class GraphRun:
     goal_result: dict[str, Any] | None = None
     goal_rc: int | None = None
     goal_output: str = ""
+    goal_sent_wall: float = 0.0  # monotonic [s] just before the last twipr-goal started
     rc: int | None = None
 
     def __post_init__(self) -> None:
@@ -209,6 +204,7 @@ class GraphRun:
         --wait-for-goal nothing is published before the goal, so the probe sees all.
         """
         assert self.probe.wait_matched(timeout), self.output[-3000:]
+        self.goal_sent_wall = time.monotonic()
         r = subprocess.run([sys.executable, "-m", "twipr_bringup.goal", *argv, "--json",
                             "--timeout", str(timeout)], env=self.env, capture_output=True,
                            text=True, timeout=timeout + 60)
@@ -295,9 +291,40 @@ def bag_stamps(separate) -> dict[str, list[int]]:
     return out
 
 
+TURN_GOAL = (1.5, 0.5, math.pi / 2)  # [m, m, rad]: the second goal of the composed run
+
+
+@dataclass
+class GoalOutcome:
+    rc: int | None
+    output: str
+    result: dict[str, Any] | None
+    metrics: dict[str, Any] | None = None
+
+
 @pytest.fixture(scope="module")
 def composed():
-    run = one_meter_run(["--composed"], [tp.GROUND_TRUTH, tp.ODOM], signal.SIGTERM)
+    """Composed lockstep: the 1 m goal (as `separate`), then a goal with a turn."""
+    run = GraphRun(["--wait-for-goal", "--seed", str(SEED), "--composed"],
+                   [tp.GROUND_TRUTH, tp.ODOM])
+    try:
+        run.goal("1.0", "0.0", "--wait")
+        first = GoalOutcome(run.goal_rc, run.goal_output, run.goal_result)
+        first.metrics = ground_truth_metrics(run, (1.0, 0.0, 0.0)) if run.goal_rc == 0 \
+            else None
+        run.until_sim(RUN_END)
+        run.goal(*(str(v) for v in (TURN_GOAL[0], TURN_GOAL[1], math.degrees(TURN_GOAL[2]))),
+                 "--wait", "--tolerance", "0.03")
+        run.turn = GoalOutcome(run.goal_rc, run.goal_output, run.goal_result)
+        run.until_sim(run.probe.sim_time() + 0.3)
+        run.stop(signal.SIGTERM)
+        if run.turn.rc == 0:
+            run.turn.metrics = ground_truth_metrics(run, TURN_GOAL)
+        run.goal_rc, run.goal_output, run.goal_result = first.rc, first.output, first.result
+        run.first_metrics = first.metrics
+    except BaseException:
+        run.close()
+        raise
     yield run
     run.close()
 
@@ -310,9 +337,11 @@ def ground_truth_metrics(run: GraphRun, goal: tuple[float, float, float]) -> dic
     return run_metrics(t[i:], X[i:], Y[i:], yaw[i:], pitch[i:], goal, t_goal)
 
 
-def assert_paper_bar(run: GraphRun) -> None:
+def assert_paper_bar(run: GraphRun, m: dict[str, Any] | None = None) -> None:
+    """The paper's Sec. 5 bar on the ground truth (`m`: its metrics, default: computed
+    from the run's probe after its last goal) and on what twipr-goal saw on /odom."""
     assert run.goal_rc == 0, run.goal_output + "\n" + run.output[-3000:]
-    m = ground_truth_metrics(run, (1.0, 0.0, 0.0))
+    m = ground_truth_metrics(run, (1.0, 0.0, 0.0)) if m is None else m
     print("ground truth:", m)
     assert not m["fallen"]
     assert m["reach_time_s"] is not None and m["reach_time_s"] <= 4.0
@@ -370,7 +399,6 @@ def test_topic_rates_in_sim_time_have_no_gaps(bag_stamps, spec):
 # --- the recorded bag: file, completeness, values, offline review ------------------------
 
 _PUBLISHED = re.compile(r"\[(\w+)\]: published: (.*)$")
-_MISSES = re.compile(r"\[(\w+)\]: final: (\d+) of (\d+) (.*)$")
 RECORDER = "twipr_recorder"
 
 
@@ -501,21 +529,36 @@ def test_bag_values_equal_the_live_ones(separate, bag_decoded, topic):
         live[f_[0] * 1_000_000_000 + f_[1]] = f_
     bag = bag_decoded.odometry[topic]
     assert len(live) == len(separate.probe.raw[topic])  # no stamp twice
-    missing = sorted(set(bag) - set(live))
-    assert set(live) <= set(bag) and not missing, f"{len(missing)} not seen live"
+    assert set(live) <= set(bag)
+    # the probe may miss what the plant sent in its last instant before it stopped (the
+    # writer goes away before every reader has acknowledged); nothing before that
+    missing = sorted(k for k in set(bag) - set(live) if k < max(live))
+    assert not missing, f"{len(missing)} not seen live, first at {missing[:3]} ns"
     differ = [k for k in live if live[k] != bag[k]]  # exact float equality
     assert not differ, f"{len(differ)} of {len(live)} differ, first at {differ[:3]} ns"
     print(f"{topic}: {len(live)} samples identical live and in the bag")
 
 
-def test_review_of_the_bag_reports_the_live_figures(separate):
+def bag_ground_truth_metrics(run: GraphRun, bag: DecodedBag,
+                             goal: tuple[float, float, float]) -> dict[str, Any]:
+    """run_metrics of the bag's /ground_truth/odom after the run's goal."""
+    t_goal = run.goal_result["t_goal"]
+    rows = [(k * 1e-9, f[4], f[5], *quaternion_to_yaw_pitch(*f[7:11]))
+            for k, f in sorted(bag.odometry[tp.GROUND_TRUTH.name].items())
+            if k * 1e-9 >= t_goal - 1e-9]
+    t, X, Y, yaw, pitch = (list(c) for c in zip(*rows, strict=True))
+    return run_metrics(t, X, Y, yaw, pitch, goal, t_goal)
+
+
+def test_review_of_the_bag_reports_the_live_figures(separate, bag_decoded):
     r = subprocess.run([sys.executable, "-m", "twipr_bringup.review", str(separate.bag),
                         "--json", "--no-figures", "--quiet"], capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     (review,) = json.loads(r.stdout).values()
-    # the probe's ground truth holds the same samples as the bag (test above): same window
-    live = ground_truth_metrics(separate, (1.0, 0.0, 0.0))
+    # the figures of the bag's ground truth, which equals the live one sample for sample
+    # (test above; the bag may hold the plant's very last sample on top)
+    live = bag_ground_truth_metrics(separate, bag_decoded, (1.0, 0.0, 0.0))
     print("review:", {k: review[k] for k in SIMULATE_KEYS}, "\nlive:  ", live)
     for key in SIMULATE_KEYS:
         if isinstance(live[key], bool) or live[key] is None:
@@ -538,7 +581,7 @@ def test_review_of_the_bag_reports_the_live_figures(separate):
 # --- composed --------------------------------------------------------------------------
 
 def test_composed_reaches_1m_as_in_the_paper(composed):
-    assert_paper_bar(composed)
+    assert_paper_bar(composed, composed.first_metrics)
 
 
 def test_composed_shuts_down_cleanly_on_sigterm(composed):
@@ -550,29 +593,23 @@ def test_composed_and_separate_runs_are_identical(separate, composed):
     b = composed.probe.raw[tp.GROUND_TRUTH.name]
     sa = {cdr_stamp_ns(d): d for d in a}
     sb = {cdr_stamp_ns(d): d for d in b}
-    common = sorted(set(sa) & set(sb))
+    # up to RUN_END: the composed run gets its second goal later
+    common = sorted(k for k in set(sa) & set(sb) if k <= RUN_END * 1e9)
     assert len(common) >= 0.9 * RUN_END * tp.GROUND_TRUTH.rate_hz
     assert all(sa[k] == sb[k] for k in common)
 
 
 # --- a goal with a turn ----------------------------------------------------------------
 
-def test_goal_with_a_turn():
-    run = GraphRun(["--composed", "--wait-for-goal", "--seed", str(SEED)],
-                   [tp.GROUND_TRUTH, tp.ODOM])
-    try:
-        run.goal("0.5", "0.5", "90", "--wait", "--tolerance", "0.03")
-        run.until_sim(run.probe.sim_time() + 0.3, timeout=60.0)
-        assert run.stop() == 0, run.output[-3000:]
-        assert run.goal_rc == 0, run.goal_output + "\n" + run.output[-3000:]
-        m = ground_truth_metrics(run, (0.5, 0.5, math.pi / 2))
-        print("turn, ground truth:", m, "reach (odom, held):", run.goal_result["reach_time_s"])
-        assert not m["fallen"]
-        assert m["final_position_error_m"] <= 0.03
-        assert m["final_yaw_error_deg"] <= 2.0
-        assert m["reach_time_s"] is not None
-    finally:
-        run.close()
+def test_goal_with_a_turn(composed):
+    turn = composed.turn
+    assert turn.rc == 0, turn.output + "\n" + composed.output[-3000:]
+    m = turn.metrics
+    print("turn, ground truth:", m, "reach (odom, held):", turn.result["reach_time_s"])
+    assert not m["fallen"]
+    assert m["final_position_error_m"] <= 0.03
+    assert m["final_yaw_error_deg"] <= 2.0
+    assert m["reach_time_s"] is not None
 
 
 # --- determinism and a dying node --------------------------------------------------------
@@ -605,37 +642,45 @@ def test_lockstep_is_deterministic_and_a_killed_node_stops_the_graph(separate, t
         run.close()
 
 
-# --- realtime clock ----------------------------------------------------------------------
+# --- paced realtime ------------------------------------------------------------------
 
-REALTIME_WALL = 5.0  # [s] wall time the realtime run is watched after its goal
-
-
-def test_realtime_clock_follows_the_wall_clock_and_balances():
-    """Composed, --clock realtime, 0.3 m goal: sim time at wall pace (a sanity bound, not
-    a benchmark), the robot does not fall, the miss counters are reported at shutdown."""
+@pytest.fixture(scope="module")
+def realtime():
     run = GraphRun(["--composed", "--clock", "realtime", "--wait-for-goal",
                     "--seed", str(SEED)], [tp.GROUND_TRUTH], keep=(tp.GROUND_TRUTH.name,))
     try:
-        run.goal("0.3", "0.0", timeout=60.0)
-        assert run.goal_rc == 0, run.goal_output + "\n" + run.output[-3000:]
-        w0, s0 = time.monotonic(), run.probe.sim_time()
-        time.sleep(REALTIME_WALL)
-        w1, s1 = time.monotonic(), run.probe.sim_time()
-        assert run.proc.poll() is None, run.output[-3000:]
-        assert run.stop() == 0, run.output[-3000:]
-        ratio = (s1 - s0) / (w1 - w0)
-        t, X, Y, _yaw, pitch = run.probe.odometry(tp.GROUND_TRUTH.name)
-        worst = max(abs(p) for p in pitch) * 180.0 / math.pi
-        misses = {m.group(1): (int(m.group(2)), int(m.group(3)))
-                  for m in map(_MISSES.search, run.lines) if m}
-        sent = published_counts(run.output)[PLANT][tp.GROUND_TRUTH.name]
-        print(f"realtime: sim/wall {ratio:.3f} over {w1 - w0:.1f} s, |pitch| <= {worst:.2f} "
-              f"deg, X = {X[-1]:.3f} m at t = {t[-1]:.2f} s, misses {misses}")
-        assert len(t) >= 0.95 * sent  # the pitch check covers (nearly) the whole run
-        assert worst < 10.0, "the robot fell in realtime mode"
-        assert 0.5 <= ratio <= 1.5
-        assert math.hypot(X[-1] - 0.3, Y[-1]) <= 0.05  # it also went to the goal
-        assert set(misses) >= {PLANT, PI_LEFT, PI_RIGHT}, run.output[-3000:]
-        assert all(0 <= n <= total and total > 0 for n, total in misses.values())
-    finally:
+        run.goal("1.0", "0.0", "--wait")
+        run.stop()
+    except BaseException:
         run.close()
+        raise
+    yield run
+    run.close()
+
+
+def test_realtime_is_lockstep_paced_the_same_trajectory(realtime, composed):
+    """Same seed, same goal: paced realtime steps exactly as lockstep does."""
+    assert realtime.goal_rc == 0, realtime.goal_output + "\n" + realtime.output[-3000:]
+    a = {cdr_stamp_ns(d): d for d in realtime.probe.raw[tp.GROUND_TRUTH.name]}
+    b = {cdr_stamp_ns(d): d for d in composed.probe.raw[tp.GROUND_TRUTH.name]}
+    common = sorted(k for k in set(a) & set(b) if k <= RUN_END * 1e9)
+    arrival = realtime.goal_result["ground_truth"]["reach_time_s"]
+    assert len(common) >= 0.9 * arrival * tp.GROUND_TRUTH.rate_hz
+    assert all(a[k] == b[k] for k in common), "realtime and lockstep trajectories differ"
+    assert_paper_bar(realtime)
+
+
+def test_realtime_is_never_ahead_of_the_wall_clock(realtime):
+    """Sim time t arrives at the probe no earlier than t / real_time_factor (1) after the
+    goal was sent: sim time cannot start before its goal, and each step waits for its
+    wall time. A slow host only makes sim time later, never earlier."""
+    w0 = realtime.goal_sent_wall
+    stamps = realtime.probe.stamps[tp.GROUND_TRUTH.name]
+    arrivals = realtime.probe.arrivals[tp.GROUND_TRUTH.name]
+    assert len(stamps) > 100
+    ahead = [(s * 1e-9, w - w0) for s, w in zip(stamps, arrivals, strict=True)
+             if s * 1e-9 > w - w0]
+    assert not ahead, f"{len(ahead)} samples ahead of the wall clock: {ahead[:3]}"
+    pace = [ln for ln in realtime.lines if "final: real-time factor" in ln]
+    assert pace, realtime.output[-3000:]
+    print(pace[-1], f"; first sample at {arrivals[0] - w0:.2f} s after the goal was sent")

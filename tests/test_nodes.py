@@ -17,20 +17,19 @@ from typing import Any
 
 import numpy as np
 import pytest
+import rclpy
+from harness import FILE_ARGS, Harness
+from rclpy.context import Context
+from rclpy.serialization import deserialize_message, serialize_message
 
-rclpy = pytest.importorskip("rclpy")
-
-from harness import FILE_ARGS, Harness  # noqa: E402
-from rclpy.context import Context  # noqa: E402
-from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
-
-from twipr_msgs_py import convert  # noqa: E402
-from twipr_msgs_py.node_common import (  # noqa: E402
+from twipr_msgs_py import convert
+from twipr_msgs_py.cdr import encoded_size
+from twipr_msgs_py.node_common import (
     PERIOD_NS,
     CdrTemplate,
     JointStateReader,
 )
-from twipr_msgs_py.topics import (  # noqa: E402
+from twipr_msgs_py.topics import (
     CURRENT_SETPOINTS,
     GOAL_POSE,
     GROUND_TRUTH,
@@ -64,7 +63,7 @@ def test_cdr_template_is_the_standard_encoding() -> None:
     back = deserialize_message(data, type(m))
     assert back.header.stamp.sec == 3 and back.header.stamp.nanosec == 250_000
     assert list(back.effort) == [0.125, -1.5e-7] and list(back.name) == convert.WHEEL_JOINTS
-    assert len(data) == len(serialize_message(ref))
+    assert len(data) == encoded_size(ref)  # exact: no tail of rclpy's serializer
     r = JointStateReader(m)
     assert r.read(data) == (3_000_250_000, (0.125, -1.5e-7))
     # another joint order (any ROS tool) falls back to name matching

@@ -1,0 +1,33 @@
+"""ROS_DOMAIN_IDs for a test run: one per pytest process, fresh ones for graph runs.
+
+A run takes a base domain (the caller's ROS_DOMAIN_ID, else one derived from the pid);
+each pytest-xdist worker gets base + its index, so workers never hear each other; the
+end-to-end graph runs take fresh domains from a range that no worker uses.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+
+WORKER_SLOTS = 8  # workers per run that get a domain of their own
+_FRESH_FIRST, _FRESH_COUNT = 60, 40  # graph runs use domains 60..99
+_counter = itertools.count()
+
+
+def assign_worker_domain() -> int:
+    """Set ROS_DOMAIN_ID of this pytest process (master or xdist worker); returns it."""
+    base = int(os.environ.setdefault(
+        "TWIPR_TEST_DOMAIN_BASE",
+        os.environ.get("ROS_DOMAIN_ID") or str(1 + os.getpid() % (_FRESH_FIRST - WORKER_SLOTS))))
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")  # "gw0", "gw1", ...
+    index = int(worker[2:]) + 1 if worker.startswith("gw") else 0
+    domain = base + index % WORKER_SLOTS
+    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    return domain
+
+
+def fresh_domain() -> int:
+    """A ROS_DOMAIN_ID for one graph run, different for every call in this process and
+    outside the workers' domains."""
+    return _FRESH_FIRST + (os.getpid() * 7 + 13 * next(_counter)) % _FRESH_COUNT
