@@ -242,6 +242,11 @@ class TwiprPlant:
 
             assert self._c.size == C_SIZE
             self._kernel = plant_step
+            if not plant_step.signatures:
+                # compile / load from numba's cache now, not in the first step (a plant
+                # paced to the wall clock would start late); a pure call, result unused
+                plant_step((0.0,) * 10, 0.0, 0.0, self._c, self._sloped, self._lawson,
+                           self._n)
         self.reset(state0)
 
     # --- state ----------------------------------------------------------------------
