@@ -1,6 +1,8 @@
-"""Bag format: rosbag2 MCAP layout, schemas, metadata.yaml, reader, truncation/corruption.
+"""Bag format: rosbag2 MCAP layout, schemas, metadata.yaml, reader, truncation/corruption,
+splitting, reindexing; the strict third-party reader (rosbags) reads what we write.
 
-No ROS graph: messages are real rclpy message classes serialized with serialize_message.
+No ROS graph: messages are real rclpy message classes serialized exactly
+(twipr_msgs_py.cdr.serialize).
 """
 
 from __future__ import annotations
@@ -14,13 +16,13 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
-from rclpy.serialization import serialize_message
 
 from twipr_bringup.bag.metadata import qos_from_dict, qos_to_dict, read_metadata
 from twipr_bringup.bag.reader import BagError, BagReader, BagTruncatedWarning, read_messages
 from twipr_bringup.bag.schema import SchemaError, message_definition, type_description_hash
 from twipr_bringup.bag.writer import BagWriteError, BagWriter
 from twipr_msgs_py import convert, topics
+from twipr_msgs_py.cdr import serialize as serialize_message
 
 N = 4000  # current-loop steps (1 s of sim time)
 PERIOD_NS = 250_000  # Ts [ns]
@@ -148,7 +150,8 @@ def test_metadata_yaml_consistent(bag: tuple[Path, dict]) -> None:
     ready = next(t for t in info["topics_with_message_count"]
                  if t["topic_metadata"]["name"] == topics.READY.name)
     assert ready["topic_metadata"]["offered_qos_profiles"][0]["durability"] == "transient_local"
-    assert info["custom_data"] == {"note": "test"} and info["ros_distro"] == "jazzy"
+    assert info["custom_data"] == {"note": "test", "twipr_bag_status": "complete"}
+    assert info["ros_distro"] == "jazzy"
 
 
 def test_qos_round_trip() -> None:
@@ -248,3 +251,120 @@ def test_bag_info_output(bag: tuple[Path, dict]) -> None:
     assert "Duration:          0.999750000s" in text
     assert "/motors/currents" in text and "Count: 4000" in text and "4000.0 Hz" in text
     assert "zstd" in text
+
+
+def rosbags_read(bag: Path) -> dict[str, list[tuple[int, bytes]]]:
+    """Every message of a bag through rosbags (strict CDR sizes), by topic."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    out: dict[str, list[tuple[int, bytes]]] = {}
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
+        for conn, t, raw in r.messages():
+            r.deserialize(raw, conn.msgtype)  # raises on a size mismatch
+            out.setdefault(conn.topic, []).append((t, bytes(raw)))
+    return out
+
+
+def test_rosbags_decodes_every_message(bag: tuple[Path, dict]) -> None:
+    d, sent = bag
+    got = rosbags_read(d)
+    assert got == sent
+
+
+def test_split_by_size_and_duration_read_as_one(tmp_path: Path) -> None:
+    whole = tmp_path / "whole"
+    with BagWriter(whole, chunk_size=32 * 1024) as w:
+        sent = _fill(w)
+    by_size = tmp_path / "by_size"
+    w = BagWriter(by_size, chunk_size=32 * 1024, max_bag_size=60_000)
+    _fill(w)
+    info = w.close()
+    n_files = len(info["relative_file_paths"])
+    assert n_files >= 3 and info["relative_file_paths"][:2] == ["by_size_0.mcap",
+                                                                "by_size_1.mcap"]
+    assert sum(f["message_count"] for f in info["files"]) == info["message_count"]
+    sizes = [(by_size / f).stat().st_size for f in info["relative_file_paths"]]
+    assert all(s < 60_000 + 40_000 for s in sizes)  # at most one chunk over the limit
+    by_time = tmp_path / "by_time"
+    w = BagWriter(by_time, max_bag_duration=0.3)
+    _fill(w)
+    info_t = w.close()
+    spans = [(f["starting_time"]["nanoseconds_since_epoch"], f["duration"]["nanoseconds"])
+             for f in info_t["files"]]
+    assert [s for s, _ in spans] == [0, 300_000_000, 600_000_000, 900_000_000]
+    assert all(dur < 300_000_000 for _, dur in spans)
+    ref = BagReader(whole)
+    ref_msgs = [(m.topic, m.log_time_ns, m.message) for m in ref.messages(decode="raw")]
+    for d in (by_size, by_time):
+        r = BagReader(d)
+        assert len(r.mcap_paths) > 1 and not r.truncated
+        assert {t: i.message_count for t, i in r.topics.items()} == {
+            t: len(v) for t, v in sent.items()}
+        assert (r.start_ns, r.end_ns, r.message_count) == (ref.start_ns, ref.end_ns,
+                                                           ref.message_count)
+        assert r.topics[topics.MOTOR_CURRENTS.name].rate_hz == pytest.approx(4000.0)
+        msgs = [(m.topic, m.log_time_ns, m.message) for m in r.messages(decode="raw")]
+        assert sorted(msgs) == sorted(ref_msgs)
+        assert [t for _, t, _ in msgs] == [t for _, t, _ in ref_msgs]
+        assert rosbags_read(d) == sent  # rosbags reads the split bag as one, too
+    out = subprocess.run([sys.executable, "-m", "twipr_bringup.bag_info", str(by_time)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "by_time_0.mcap, by_time_1.mcap, by_time_2.mcap, by_time_3.mcap" in out.stdout
+    assert "Messages:          5201" in out.stdout
+
+
+def test_metadata_yaml_is_written_early(tmp_path: Path) -> None:
+    d = tmp_path / "early"
+    w = BagWriter(d, custom_data={"twipr_run.seed": "3"})
+    info = read_metadata(d)
+    assert info["message_count"] == 0 and info["relative_file_paths"] == ["early_0.mcap"]
+    assert info["custom_data"] == {"twipr_run.seed": "3", "twipr_bag_status": "recording"}
+    w.add_topic(topics.CLOCK.name, topics.CLOCK.type, [topics.CLOCK.qos()])
+    w.write(topics.CLOCK.name, serialize_message(topics.CLOCK.msg_class()), 5)
+    w.write_metadata()
+    assert read_metadata(d)["message_count"] == 1
+    w.close()
+    assert read_metadata(d)["custom_data"]["twipr_bag_status"] == "complete"
+
+
+def test_reindex_completes_a_truncated_bag(tmp_path: Path) -> None:
+    from twipr_bringup.bag.reindex import reindex
+    from twipr_bringup.bag.run_info import to_custom_data
+
+    d = tmp_path / "killed"
+    w = BagWriter(d, chunk_size=64 * 1024,
+                  custom_data=to_custom_data({"pi_design": "ga", "seed": 9}))
+    sent = _fill(w)
+    w.flush()
+    w._stream.flush()
+    data = (d / "killed_0.mcap").read_bytes()
+    (d / "killed_0.mcap").write_bytes(data[: int(len(data) * 0.7)])  # hard kill
+    with pytest.warns(BagTruncatedWarning):
+        prefix = list(BagReader(d).messages(decode="raw"))
+    from rosbags.highlevel import AnyReader
+
+    with pytest.raises(Exception, match="magic"):  # rosbags refuses a file without footer
+        with AnyReader([d]) as r:
+            list(r.messages())
+    res = reindex(d)
+    assert res.rewritten == ["killed_0.mcap"] and res.messages["killed_0.mcap"] == len(prefix)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        r = BagReader(d)
+    assert not r.truncated and r.metadata["custom_data"]["twipr_bag_status"] == "reindexed"
+    assert [(m.topic, m.log_time_ns, m.message) for m in r.messages(decode="raw")] == [
+        (m.topic, m.log_time_ns, m.message) for m in prefix]
+    assert r.run_info["pi_design"] == "ga" and r.run_info["seed"] == 9
+    got = rosbags_read(d)
+    assert sum(map(len, got.values())) == len(prefix)
+    for name, items in got.items():
+        assert items == sent[name][: len(items)]
+    counts = {t["topic_metadata"]["name"]: t["message_count"]
+              for t in read_metadata(d)["topics_with_message_count"]}
+    assert counts == {n: len(v) for n, v in got.items()}
+    # a complete bag is left alone
+    before = (d / "killed_0.mcap").read_bytes()
+    assert reindex(d).kept == ["killed_0.mcap"]
+    assert (d / "killed_0.mcap").read_bytes() == before

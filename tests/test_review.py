@@ -1,7 +1,8 @@
 """twipr-review on synthetic but realistic bags whose right answers are known in closed form.
 
-The bags are written the way the recorder writes them: real ROS messages serialized by
-rclpy, stored by twipr_bringup.bag.writer.BagWriter in the rosbag2 MCAP layout. The run
+The bags are written the way the recorder writes them: real ROS messages serialized
+exactly (twipr_msgs_py.cdr), stored by twipr_bringup.bag.writer.BagWriter in the rosbag2
+MCAP layout, with a ``twipr_run`` run context record naming the PI design and seed. The run
 is a 1 m move X(t) = 1 − exp(−(t − t_goal)/τ) after a goal that arrives at t_goal, so the
 2 cm reach time is τ·ln 50 after the goal; pitch and yaw are sine bumps with known peaks.
 Current loops: setpoint steps answered by a discrete first-order (no overshoot) and a
@@ -22,12 +23,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 from nav_msgs.msg import Path as Path_
-from rclpy.serialization import serialize_message
 
 from twipr_bringup import review
+from twipr_bringup.bag.reader import RUN_RECORD
+from twipr_bringup.bag.run_info import to_record
 from twipr_bringup.bag.writer import BagWriter
 from twipr_msgs_py import convert
 from twipr_msgs_py import topics as tp
+from twipr_msgs_py.cdr import serialize as serialize_message
 
 TS_NS = 250_000  # current-loop period [ns]
 N_LQR = 10
@@ -43,6 +46,7 @@ WHEELS = [tp.LEFT_JOINT, tp.RIGHT_JOINT]
 STEPS = {"left": [(1.0, 1.5), (1.1, 0.4), (1.3, 0.0)], "right": [(1.0, -0.8), (1.5, 0.0)]}
 POLE = {"left": math.exp(-1.0), "right": -0.3}  # discrete response pole per wheel
 V_SAT = {"left": (2.0, 140, SUPPLY), "right": (2.5, 70, -SUPPLY)}  # start [s], samples, V
+SEEDS = {"robust": 4, "mo": 5}  # seeds named in the run context of the bags
 
 
 def _x(t: np.ndarray, tau: float) -> np.ndarray:
@@ -132,7 +136,10 @@ def write_bag(folder: Path, tau: float = TAU, pitch_amp: float = PITCH_AMP,
                 sp_new = {s: _setpoint(s, t) for s in ("left", "right")}
                 w.write(tp.CURRENT_SETPOINTS.name, serialize_message(convert.joint_state(
                     ns, WHEELS, effort=[sp_new["left"], sp_new["right"]])), ns)
-        w.close({"pi_design": design} if design else None)
+        if design:
+            w.records[RUN_RECORD] = to_record({"pi_design": design, "seed": SEEDS[design],
+                                               "clock_mode": "lockstep"})
+        w.close()
     return folder
 
 
@@ -190,8 +197,8 @@ def test_counts_and_bag_info(review_a: review.Review) -> None:
     assert info.counts[tp.GROUND_TRUTH.name] == n // N_LQR
     assert info.counts[tp.GOAL_POSE.name] == 1
     assert info.total_messages == 3 * n + 4 * (n // N_LQR) + 2  # incl. /clock, /plan
-    assert info.design == "robust"
-    assert info.label == "run_robust (robust)"
+    assert info.design == "robust" and info.seed == 4  # from the twipr_run record
+    assert info.label == "run_robust (robust, seed 4)"
     assert info.warnings == []
 
 
@@ -296,7 +303,8 @@ def test_cli_json_and_self_contained_html(bags: dict[str, Path], review_a: revie
     # no /plan: counted from the goal's log time; 0.5·ln 50 = 1.956 s -> tick 783
     assert b["reach_time_s"] == pytest.approx(783 * 2.5e-3, abs=1e-9)
     assert b["pitch_max_deg"] == pytest.approx(2.0, abs=1e-9)
-    assert b["bag"]["design"] == "mo"
+    assert b["bag"]["design"] == "mo" and b["bag"]["seed"] == 5
+    assert b["bag"]["run"]["clock_mode"] == "lockstep"
     assert any("current tracking" in w for w in b["bag"]["warnings"])
     # per-bag figures in subfolders, the overlay (Fig. 18-20) and one HTML report
     for name in ("tilt", "heading", "position", "current_left", "current_right", "voltages",
@@ -309,7 +317,7 @@ def test_cli_json_and_self_contained_html(bags: dict[str, Path], review_a: revie
     text = (out / "report.html").read_text()
     assert not re.search(r"""(src|href)\s*=\s*["'](?!data:)""", text, re.I)
     assert text.count('src="data:image/png;base64,') == len(list(out.rglob("*.png")))
-    assert "run_robust (robust)" in text and "run_mo (mo)" in text
+    assert "run_robust (robust, seed 4)" in text and "run_mo (mo, seed 5)" in text  # overlay labels
     assert "/motors/currents" in text
 
 
@@ -407,7 +415,8 @@ def test_review_of_runner_run_matches_live_metrics(tmp_path: Path) -> None:
                     w.write(spec.name, serialize_message(convert.joint_state(
                         fast_ns[k], [WHEELS[side]], effort=[log.voltage[k, side]])),
                         fast_ns[k])
-        w.close({"pi_design": "robust"})
+        w.records[RUN_RECORD] = to_record({"pi_design": "robust", "seed": 3})
+        w.close()
     r = review.review_bag(bag)
     live = log.metrics()
     print("\nrunner run reviewed:", {k: r.metrics[k] for k in review.SIMULATE_KEYS})

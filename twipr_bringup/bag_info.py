@@ -1,8 +1,10 @@
 """twipr-bag-info BAG: what ``ros2 bag info`` prints, for our MCAP bags (folder or file).
 
-Prints file, size, storage, duration, start/end, message count, chunk compression and,
-per topic, type, count, rate and serialization format. ``--check`` also reads and
-CRC-checks every chunk. Bad bags give one error line and exit code 2, never a traceback.
+Prints files (all files of a split bag), size, storage, duration, start/end, message
+count, chunk compression, the run context (PI design, seed, clock, layout, goals, version,
+command line: the ``twipr_run`` record) and, per topic, type, count, rate and
+serialization format. ``--check`` also reads and CRC-checks every chunk. Bad bags give
+one error line and exit code 2, never a traceback.
 """
 
 from __future__ import annotations
@@ -13,7 +15,9 @@ import warnings
 from collections.abc import Sequence
 from datetime import UTC, datetime
 
-from twipr_bringup.bag.reader import BagError, BagReader
+from twipr_bringup.bag.reader import BagError, BagReader, BagTruncatedWarning
+from twipr_bringup.bag.run_info import describe
+from twipr_bringup.bag.writer import STATUS_KEY, STATUS_RECORDING
 
 
 def _size(n: float) -> str:
@@ -35,7 +39,7 @@ def _time(ns: int) -> str:
 def format_info(r: BagReader) -> str:
     """The info text of an opened bag."""
     lines = [
-        f"Files:             {r.mcap_path.name}",
+        f"Files:             {', '.join(p.name for p in r.mcap_paths)}",
         f"Bag size:          {_size(r.size_bytes)}",
         "Storage id:        mcap",
         f"Duration:          {r.duration_ns // 1_000_000_000}."
@@ -51,7 +55,13 @@ def format_info(r: BagReader) -> str:
     ]
     if r.truncated:
         lines.append("Status:            TRUNCATED (recorder did not finish the file); "
-                     "showing the readable prefix")
+                     "showing the readable prefix (twipr-bag-reindex completes it)")
+    elif ((r.metadata or {}).get("custom_data") or {}).get(STATUS_KEY) == STATUS_RECORDING:
+        lines.append("Status:            metadata.yaml is from while recording (recorder "
+                     "still running, or killed: twipr-bag-reindex)")
+    run = describe(r.run_info)
+    for i, text in enumerate(run):
+        lines.append(("Run:               " if i == 0 else "                   ") + text)
     width = max((len(t) for t in r.topics), default=0)
     for i, (name, t) in enumerate(sorted(r.topics.items())):
         rate = f"{t.rate_hz:.1f} Hz" if t.rate_hz is not None else "-"
@@ -63,6 +73,9 @@ def format_info(r: BagReader) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from twipr_bringup.cli_warnings import is_project_warning, quiet_dependency_warnings
+
+    quiet_dependency_warnings()
     p = argparse.ArgumentParser(prog="twipr-bag-info", description=__doc__.splitlines()[0])
     p.add_argument("bag", help="bag folder or .mcap file")
     p.add_argument("--check", action="store_true",
@@ -71,10 +84,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     caught: list[warnings.WarningMessage] = []
     try:
         with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
+            warnings.simplefilter("always", BagTruncatedWarning)
             r = BagReader(args.bag)
         for w in caught:
-            print(f"twipr-bag-info: warning: {w.message}", file=sys.stderr)
+            if issubclass(w.category, BagTruncatedWarning) or is_project_warning(w):
+                print(f"twipr-bag-info: warning: {w.message}", file=sys.stderr)
         print(format_info(r))
         if args.check:
             n = sum(1 for _ in r.messages(decode="raw"))

@@ -411,6 +411,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Console script twipr-replay (exit 2 on a bad bag or arguments)."""
     import warnings
 
+    from twipr_bringup.cli_warnings import is_project_warning, quiet_dependency_warnings
+
+    quiet_dependency_warnings()
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -423,10 +426,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     executor = SingleThreadedExecutor()
     spinner: threading.Thread | None = None
     try:
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            warnings.showwarning = lambda msg, *a, **k: print(f"twipr-replay: warning: {msg}",
-                                                             file=sys.stderr)
             node = PlayerNode(
                 args.bag, rate=0.0 if args.no_pacing else args.rate, loop=args.loop,
                 topics=args.topics, remap=args.remap, start_offset=args.start_offset,
@@ -436,6 +437,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 step_ack=args.step_ack, step_timeout=args.step_timeout,
                 cli_args=ros_args or None,
             )
+        for w in caught:  # the bag's own warnings (truncated ...), not its dependencies'
+            if is_project_warning(w):
+                print(f"twipr-replay: warning: {w.message}", file=sys.stderr)
         executor.add_node(node)
         spinner = threading.Thread(target=executor.spin, daemon=True)
         spinner.start()

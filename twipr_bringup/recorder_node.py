@@ -19,6 +19,14 @@ a writer thread stamps, writes and flushes (chunks of 1 MiB, flushed at least ev
 ``flush_period`` s of wall time). The node joins the graph's ready protocol: once every
 expected topic has a matched publisher it publishes its name on /twipr/ready (latched).
 On Ctrl-C / SIGTERM it drains the queues and finalises the MCAP and metadata.yaml.
+
+What is written is exactly the CDR encoding: bytes with a tail after the encoding (rclpy's
+``serialize_message`` adds one for some types) are trimmed to the length computed from
+the bytes and the type's definition (`twipr_msgs_py.cdr.CdrLayout`), so a strict reader
+(rosbags) decodes every record whatever publisher made it. The bag carries the run
+context (``--run-info``, see `twipr_bringup.bag.run_info`) plus the goals it recorded, as
+the MCAP metadata record ``twipr_run`` and in metadata.yaml's custom_data. With
+``--max-bag-size`` / ``--max-bag-duration`` the bag is split into several files.
 """
 
 from __future__ import annotations
@@ -41,9 +49,20 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from twipr_bringup.bag import run_info as ri
+from twipr_bringup.bag.reader import RUN_RECORD
 from twipr_bringup.bag.schema import SchemaError, message_definition, normalize_type
 from twipr_bringup.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
-from twipr_msgs_py.topics import CLOCK, READY, RELIABLE_DEPTH, TOPICS, TopicSpec
+from twipr_msgs_py.cdr import CdrError, CdrLayout
+from twipr_msgs_py.topics import (
+    CLOCK,
+    GOAL_POSE,
+    PLAN,
+    READY,
+    RELIABLE_DEPTH,
+    TOPICS,
+    TopicSpec,
+)
 
 NODE_NAME = "twipr_recorder"
 _SPECS = {s.name: s for s in TOPICS}
@@ -92,11 +111,18 @@ def select_topics(
 
 
 class _Rec:
-    __slots__ = ("channel", "is_clock", "last_ns", "name", "received", "record", "spec",
-                 "stamped", "sub", "type", "written", "zero_ok")
+    __slots__ = ("channel", "is_clock", "last_ns", "layout", "msg_class", "name", "received",
+                 "record", "spec", "stamped", "sub", "trimmed", "type", "untrimmable",
+                 "written", "zero_ok")
 
-    def __init__(self, name: str, type_name: str, record: bool, spec: TopicSpec | None) -> None:
+    def __init__(self, name: str, type_name: str, record: bool, spec: TopicSpec | None,
+                 msg_class: Any = None) -> None:
         self.name, self.type, self.record, self.spec = name, type_name, record, spec
+        self.msg_class = msg_class
+        # exact encoded length of what arrives (used by the writer thread only)
+        self.layout = CdrLayout(msg_class) if msg_class is not None else None
+        self.trimmed = 0  # messages that arrived with bytes after their encoding
+        self.untrimmable = 0  # messages whose length could not be computed (written as is)
         self.stamped = _has_leading_stamp(type_name)
         self.is_clock = name == CLOCK.name
         # periodic graph topics are stamped with sim time, where 0 is a real instant; on
@@ -140,6 +166,9 @@ class RecorderNode(Node):
         queue_depth: int = 20000,
         burst: int = 1000,
         cli_args: list[str] | None = None,
+        run_info: dict[str, Any] | None = None,
+        max_bag_size: int = 0,
+        max_bag_duration: float = 0.0,
     ) -> None:
         self._queue_depth = max(int(queue_depth), RELIABLE_DEPTH)
         self._burst = max(1, int(burst))  # messages taken per callback (see _add)
@@ -153,8 +182,23 @@ class RecorderNode(Node):
         self._regex, self._exclude = regex, exclude
         self._names = list(topics) if topics else None
         self._discover = bool(all_topics or regex)
+        # run context: what bringup says (or nothing), plus what this recorder knows
+        self.run_info: dict[str, Any] = dict(run_info or {})
+        self.run_info.setdefault("version", ri.project_version())
+        self.run_info["recorder"] = node_name
+        self.run_info.setdefault("goals", [])
+        self._goals: list[dict[str, Any]] = []
+        self._plan_goals: list[dict[str, Any]] = []
+        custom = {
+            "twipr_recorder": node_name,
+            "twipr_log_time": "sim time: header stamp if valid, else last /clock",
+            **ri.to_custom_data(self.run_info),
+        }
         self.writer = BagWriter(output_dir, chunk_size=chunk_size, compression=compression,
-                                overwrite=overwrite, library=f"{node_name} (twipr)")
+                                overwrite=overwrite, library=f"{node_name} (twipr)",
+                                max_bag_size=max_bag_size, max_bag_duration=max_bag_duration,
+                                custom_data=custom,
+                                records={RUN_RECORD: ri.to_record(self.run_info)})
         self.output_dir = Path(output_dir)
         self._recs: list[_Rec] = []
         self._by_name: dict[str, _Rec] = {}
@@ -215,7 +259,7 @@ class RecorderNode(Node):
             qos = QoSProfile(history=HistoryPolicy.KEEP_LAST,
                              depth=max(base.depth, self._queue_depth),
                              reliability=base.reliability, durability=base.durability)
-        rec = _Rec(name, normalize_type(type_name), record, spec)
+        rec = _Rec(name, normalize_type(type_name), record, spec, msg_class)
         queue_append = self._queue.append
         write = self._write_inline
         # /clock is taken one per executor cycle, as the executor orders it (first): an
@@ -326,8 +370,43 @@ class RecorderNode(Node):
         if rec.channel is None:
             offered = self._offered.get(rec.name) or ([rec.spec.qos()] if rec.spec else [])
             rec.channel = self.writer.add_topic(rec.name, rec.type, offered)
+        if rec.layout is not None:
+            try:
+                n = rec.layout.length(data)
+            except CdrError as exc:
+                rec.untrimmable += 1
+                if rec.untrimmable == 1:
+                    self.get_logger().warning(f"{rec.name}: cannot size a message ({exc}); "
+                                              "writing it as received")
+            else:
+                if n != len(data):
+                    data = data[:n]
+                    rec.trimmed += 1
         self.writer.write(rec.channel, data, log, stamp if valid else log)
         rec.written += 1
+        if rec.name in (GOAL_POSE.name, PLAN.name):
+            self._note_goal(rec, data, log)
+
+    def _note_goal(self, rec: _Rec, data: bytes, log_ns: int) -> None:
+        """Keep the goals for the run context (/goal_pose; /plan end poses as fallback)."""
+        from rclpy.serialization import deserialize_message
+
+        try:
+            msg = deserialize_message(data, rec.msg_class)
+            if rec.name == GOAL_POSE.name:
+                self._goals.append(ri.goal_entry(log_ns, msg))
+            elif len(msg.poses):
+                entry = ri.goal_entry(log_ns, msg.poses[-1], PLAN.name)
+                last = self._plan_goals[-1] if self._plan_goals else None
+                if last is None or (last["x"], last["y"], last["yaw_deg"]) != (
+                        entry["x"], entry["y"], entry["yaw_deg"]):
+                    self._plan_goals.append(entry)
+        except Exception as exc:  # a goal we cannot read must not stop the recording
+            self.get_logger().warning(f"cannot read a {rec.name} message: {exc}")
+            return
+        self.run_info["goals"] = self._goals or self._plan_goals
+        self.writer.records[RUN_RECORD] = ri.to_record(self.run_info)
+        self.writer.custom_data.update(ri.to_custom_data(self.run_info))
 
     def _write_inline(self, rec: _Rec, data: bytes) -> None:
         if not self._closed:
@@ -383,18 +462,20 @@ class RecorderNode(Node):
             if rec.record and rec.channel is None:
                 offered = self._offered.get(rec.name) or ([rec.spec.qos()] if rec.spec else [])
                 rec.channel = self.writer.add_topic(rec.name, rec.type, offered)
-        custom = {
-            "twipr_recorder": self.get_name(),
-            "twipr_received_counts": json.dumps(self.received, sort_keys=True),
-            "twipr_log_time": "sim time: header stamp if valid, else last /clock",
-        }
+        custom = {"twipr_received_counts": json.dumps(self.received, sort_keys=True)}
+        trimmed = {r.name: r.trimmed for r in self._recs if r.trimmed}
+        if trimmed:
+            custom["twipr_trimmed_counts"] = json.dumps(trimmed, sort_keys=True)
         info = self.writer.close(custom)
         lost = {n: self.received[n] - w for n, w in self.written.items()
                 if self.received[n] != w}
         lines = ", ".join(f"{n}: {w}" for n, w in sorted(self.written.items()))
+        files = len(info["relative_file_paths"])
         self.get_logger().info(
-            f"bag {self.output_dir} closed: {info['message_count']} messages ({lines})"
+            f"bag {self.output_dir} closed: {info['message_count']} messages"
+            + (f" in {files} files" if files > 1 else "") + f" ({lines})"
             + (f"; NOT written: {lost}" if lost else "; nothing lost")
+            + (f"; trimmed to the exact CDR length: {trimmed}" if trimmed else "")
         )
         return info
 
@@ -420,11 +501,22 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--chunk-size", type=int, default=DEFAULT_CHUNK_SIZE, help="bytes")
     p.add_argument("--compression", choices=["zstd", "lz4", "none"], default="zstd")
     p.add_argument("--overwrite", action="store_true", help="replace a bag already in DIR")
+    p.add_argument("--max-bag-size", type=int, default=0, metavar="BYTES",
+                   help="split the bag into files of about this size (0 = no limit)")
+    p.add_argument("--max-bag-duration", type=float, default=0.0, metavar="S",
+                   help="split the bag into files of at most S seconds of log time "
+                   "(0 = no limit)")
+    p.add_argument("--run-info", default=None, metavar="JSON_OR_FILE",
+                   help="run context to store in the bag (JSON object or a file holding "
+                   "one; twipr-bringup passes it)")
     return p.parse_args(argv)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script twipr-record."""
+    from twipr_bringup.cli_warnings import quiet_dependency_warnings
+
+    quiet_dependency_warnings()
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
@@ -434,6 +526,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     args_all, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
     args = _parse(args_all)
+    try:
+        run_info = ri.load_run_info(args.run_info) if args.run_info else {}
+    except ValueError as exc:
+        print(f"twipr-record: error: {exc}", file=sys.stderr)
+        return 2
+    run_info.setdefault("command_line", ri.command_line(
+        ["twipr-record", *(sys.argv[1:] if argv is None else argv)]))
     stop = threading.Event()
 
     def on_signal(signum: int, frame: Any) -> None:
@@ -447,7 +546,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.output, args.topics, args.regex, args.exclude, all_topics=args.all,
             use_sim_time=not args.wall_time, chunk_size=args.chunk_size,
             compression=args.compression, overwrite=args.overwrite,
-            cli_args=ros_args or None,
+            cli_args=ros_args or None, run_info=run_info, max_bag_size=args.max_bag_size,
+            max_bag_duration=args.max_bag_duration,
         )
     except (BagWriteError, re.error, SchemaError) as exc:
         print(f"twipr-record: error: {exc}", file=sys.stderr)

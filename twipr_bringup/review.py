@@ -44,8 +44,6 @@ SIMULATE_KEYS = (
     "reach_time_s", "final_position_error_m", "final_yaw_error_deg", "pitch_min_deg",
     "pitch_max_deg", "yaw_min_deg", "yaw_max_deg", "fallen",
 )
-# Keys of the bag's custom metadata that name the PI design (legend of overlays).
-DESIGN_KEYS = ("pi_design", "pi", "design", "current_pi.design", "current_pi_design")
 
 
 class ReviewError(ValueError):
@@ -114,19 +112,27 @@ class BagInfo:
     end_ns: int | None  # last log time [ns]
     custom: dict[str, str]
     warnings: list[str] = field(default_factory=list)
+    run: dict[str, Any] = field(default_factory=dict)  # the bag's twipr_run context
 
     @property
     def design(self) -> str | None:
-        """The PI design recorded in the metadata, if any (robust / mo / ga)."""
-        for key in DESIGN_KEYS:
-            if self.custom.get(key):
-                return str(self.custom[key])
-        return None
+        """The PI design of the run context (robust / mo / ga), if the bag has one."""
+        v = self.run.get("pi_design")
+        return str(v) if v else None
+
+    @property
+    def seed(self) -> int | None:
+        """The noise seed of the run context, if the bag has one."""
+        v = self.run.get("seed")
+        return int(v) if isinstance(v, int | float) and not isinstance(v, bool) else None
 
     @property
     def label(self) -> str:
-        """Legend label: bag name, plus the PI design if recorded."""
-        return f"{self.name} ({self.design})" if self.design else self.name
+        """Legend label: bag name, plus PI design and seed from the run context."""
+        from twipr_bringup.bag.run_info import run_label
+
+        extra = run_label(self.run)
+        return f"{self.name} ({extra})" if extra else self.name
 
 
 @dataclass
@@ -171,15 +177,17 @@ def load_run(path: str | Path, progress: ProgressFn | None = None) -> RunData:
         raise ReviewError(str(exc)) from None
     folder = reader.bag_dir
     name = folder.name if folder is not None else reader.mcap_path.stem
-    info = BagInfo(path=str(path), name=name, files=[str(reader.mcap_path)],
+    info = BagInfo(path=str(path), name=name, files=[str(p) for p in reader.mcap_paths],
                    topic_types={t: ti.type for t, ti in reader.topics.items()}, counts={},
-                   total_messages=reader.message_count, start_ns=None, end_ns=None, custom={})
+                   total_messages=reader.message_count, start_ns=None, end_ns=None, custom={},
+                   run=dict(reader.run_info))
     for w in caught:
         if issubclass(w.category, BagTruncatedWarning):
             info.warnings.append(f"{w.message}; reviewing the readable prefix")
     custom = (reader.metadata or {}).get("custom_data") or {}
-    if isinstance(custom, dict):
-        info.custom.update({str(k): str(v) for k, v in custom.items()})
+    if isinstance(custom, dict):  # the run context is shown from `run`, not twice
+        info.custom.update({str(k): str(v) for k, v in custom.items()
+                            if not str(k).startswith("twipr_run.")})
     total = sum(reader.topics[t].message_count for t in REVIEW_TOPICS if t in reader.topics)
     cols: dict[str, list[Any]] = {k: [] for k in (
         "gt", "odom", "cur", "sp", "vl", "vr", "goal", "plan")}
@@ -532,7 +540,8 @@ class Review:
         out["current_loop"] = self.current_loop
         out["estimation"] = self.estimation
         out["bag"] = {
-            "name": info.name, "files": info.files, "design": info.design,
+            "name": info.name, "files": info.files, "design": info.design, "seed": info.seed,
+            "run": info.run,
             "counts": info.counts, "total_messages": info.total_messages,
             "duration_s": None if info.start_ns is None or info.end_ns is None
             else (info.end_ns - info.start_ns) * 1e-9,
@@ -652,8 +661,11 @@ def current_rows(r: Review) -> list[tuple[str, str, str]]:
 
 def text_report(r: Review) -> str:
     """Human-readable summary of one bag (what `twipr-review` prints)."""
+    from twipr_bringup.bag.run_info import describe
+
     info = r.run.info
     lines = [f"bag {info.path}" + (f"  (PI design: {info.design})" if info.design else "")]
+    lines += [f"  run: {text}" for text in describe(info.run)]
     for w in info.warnings:
         lines.append(f"  warning: {w}")
     width = max(len(k) for k, _ in metrics_rows(r))
@@ -715,10 +727,14 @@ def html_report(reviews: Sequence[Review], overlay: Sequence[Path] = ()) -> str:
         parts += [f'<p class="warn">warning: {html.escape(w)}</p>' for w in info.warnings]
         dur = (None if info.start_ns is None or info.end_ns is None
                else (info.end_ns - info.start_ns) * 1e-9)
+        from twipr_bringup.bag.run_info import describe
+
         bag_rows = [["path", info.path], ["files", ", ".join(info.files)],
                     ["PI design", info.design or "not recorded"],
+                    ["seed", _fmt(info.seed) if info.seed is not None else "not recorded"],
                     ["duration (log time) [s]", _fmt(dur, 3)],
                     ["messages in bag", _fmt(info.total_messages)]]
+        bag_rows += [["run", text] for text in describe(info.run)]
         bag_rows += [[f"{k} = {v}", "custom metadata"] for k, v in sorted(info.custom.items())]
         bag_rows += [[g_row, ""] for g_row in (
             f"goal ({g.X:.3f} m, {g.Y:.3f} m, {math.degrees(g.yaw):.1f}°) logged at "
@@ -839,6 +855,9 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point `twipr-review`; exit 0 on success, 2 on bad input."""
+    from twipr_bringup.cli_warnings import quiet_dependency_warnings
+
+    quiet_dependency_warnings()
     args = _parser().parse_args(argv)
     try:
         if not (args.step_min > 0 and math.isfinite(args.step_min)):

@@ -1,6 +1,7 @@
 """rosbag2 ``metadata.yaml`` (version 9, Jazzy) and QoS profiles in rosbag2's YAML form.
 
-A bag folder is ``DIR/metadata.yaml`` + ``DIR/DIR_0.mcap``. The YAML layout matches what
+A bag folder is ``DIR/metadata.yaml`` + ``DIR/DIR_0.mcap`` (+ ``DIR_1.mcap`` ... when
+split). The YAML layout matches what
 rosbag2 (rosbag2_storage/yaml.hpp, qos.cpp) writes for version 9: the top key
 ``rosbag2_bagfile_information``, ``storage_identifier: mcap``, times in integer nanoseconds,
 ``topics_with_message_count[].topic_metadata`` with ``offered_qos_profiles`` (a list of
@@ -148,22 +149,39 @@ def topic_entry(
     }
 
 
+def file_entry(path: str, start_ns: int, end_ns: int, message_count: int) -> dict[str, Any]:
+    """One element of ``files``: a bag file's first log time, span and message count."""
+    n = int(message_count)
+    return {
+        "path": path,
+        "starting_time": {"nanoseconds_since_epoch": int(start_ns) if n else 0},
+        "duration": {"nanoseconds": max(0, int(end_ns) - int(start_ns)) if n else 0},
+        "message_count": n,
+    }
+
+
 def build_metadata(
-    file_name: str,
+    files: str | Sequence[Mapping[str, Any]],
     topics: Sequence[Mapping[str, Any]],
     start_ns: int,
     end_ns: int,
     custom_data: Mapping[str, str] | None = None,
 ) -> dict[str, Any]:
-    """The ``rosbag2_bagfile_information`` mapping for a one-file MCAP bag.
+    """The ``rosbag2_bagfile_information`` mapping of an MCAP bag.
 
-    ``topics`` are `topic_entry` mappings; start/end are the first/last log time [ns].
-    Chunk compression lives inside the MCAP file, so compression_format/mode stay '' (as
-    rosbag2 writes them for MCAP storage-level compression).
+    ``files`` is the one file's name, or `file_entry` mappings of every file of a split
+    bag, in order; ``topics`` are `topic_entry` mappings; start/end are the first/last log
+    time [ns] of the whole bag. Chunk compression lives inside the MCAP file, so
+    compression_format/mode stay '' (as rosbag2 writes them for MCAP storage-level
+    compression).
     """
     count = sum(int(t["message_count"]) for t in topics)
     duration = max(0, int(end_ns) - int(start_ns)) if count else 0
     start = int(start_ns) if count else 0
+    if isinstance(files, str):
+        entries = [file_entry(files, start, start + duration, count)]
+    else:
+        entries = [dict(f) for f in files]
     return {
         "version": METADATA_VERSION,
         "storage_identifier": STORAGE_ID,
@@ -173,29 +191,27 @@ def build_metadata(
         "topics_with_message_count": [dict(t) for t in topics],
         "compression_format": "",
         "compression_mode": "",
-        "relative_file_paths": [file_name],
-        "files": [{
-            "path": file_name,
-            "starting_time": {"nanoseconds_since_epoch": start},
-            "duration": {"nanoseconds": duration},
-            "message_count": count,
-        }],
+        "relative_file_paths": [f["path"] for f in entries],
+        "files": entries,
         "custom_data": {str(k): str(v) for k, v in (custom_data or {}).items()},
         "ros_distro": ROS_DISTRO,
     }
 
 
+_Dumper: Any = getattr(yaml, "CSafeDumper", yaml.SafeDumper)  # libyaml when available
+
+
 def dump_metadata(info: Mapping[str, Any]) -> str:
     """YAML text of ``rosbag2_bagfile_information`` without the top key (MCAP record)."""
-    return yaml.safe_dump(dict(info), sort_keys=False, default_flow_style=False)
+    return yaml.dump(dict(info), Dumper=_Dumper, sort_keys=False, default_flow_style=False)
 
 
 def write_metadata(bag_dir: str | Path, info: Mapping[str, Any]) -> Path:
     """Write ``bag_dir/metadata.yaml`` atomically (temp file + rename)."""
     path = Path(bag_dir) / METADATA_FILE
     tmp = path.with_suffix(".yaml.tmp")
-    tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": dict(info)}, sort_keys=False,
-                                  default_flow_style=False))
+    tmp.write_text(yaml.dump({"rosbag2_bagfile_information": dict(info)}, Dumper=_Dumper,
+                             sort_keys=False, default_flow_style=False))
     tmp.replace(path)
     return path
 

@@ -1,21 +1,29 @@
-"""Read rosbag2 MCAP bags: topics, counts, times and messages (raw CDR or decoded).
+"""Read rosbag2 MCAP bags: topics, counts, times, run context and messages (raw or decoded).
 
-``BagReader(path)`` takes the bag folder or the ``.mcap`` file. A complete file is read
-through its summary (chunk indexes, statistics) with chunk CRCs checked. A file without a
-usable summary (the recorder was killed) is scanned record by record: the readable prefix
-(every complete chunk) is returned with a `BagTruncatedWarning`. A file whose records are
-damaged (bad magic, CRC mismatch, undecodable chunk) raises `BagError` with a message that
-says so. Used by ``twipr-bag-info``, ``twipr-replay`` and ``twipr-review``. Decoding uses
+``BagReader(path)`` takes the bag folder or one ``.mcap`` file. A folder of a split bag
+(``DIR_0.mcap``, ``DIR_1.mcap``, ... listed in metadata.yaml, or found by name without
+it) is read as one bag: topics and counts summed, messages merged in log-time order. A
+complete file is read through its summary (chunk indexes, statistics) with chunk CRCs
+checked. A file without a usable summary (the recorder was killed) is scanned record by
+record: the readable prefix (every complete chunk) is returned with a
+`BagTruncatedWarning` (``twipr-bag-reindex`` makes it complete again). A file whose
+records are damaged (bad magic, CRC mismatch, undecodable chunk) raises `BagError` with a
+message that says so. `run_info` is the run context the recorder stored (the ``twipr_run``
+metadata record, else metadata.yaml's ``custom_data``). Used by ``twipr-bag-info``,
+``twipr-replay``, ``twipr-review`` and ``twipr-bag-reindex``. Decoding uses
 ``mcap-ros2-support`` (no rclpy) unless ``decode="rclpy"`` asks for real message classes.
 """
 
 from __future__ import annotations
 
+import heapq
 import io
+import json
 import os
+import re
 import struct
 import warnings
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -31,6 +39,7 @@ from twipr_bringup.bag.metadata import MetadataError, parse_qos_profiles, read_m
 
 MAGIC = b"\x89MCAP0\r\n"
 _FOOTER_LEN = 1 + 8 + 20  # opcode + length + (summary_start, summary_offset_start, crc)
+RUN_RECORD = "twipr_run"  # MCAP metadata record (and custom_data prefix) of the run context
 
 
 class BagError(ValueError):
@@ -73,8 +82,14 @@ class TopicInfo:
         return (self.message_count - 1) / span if span > 0 else None
 
 
-def resolve_bag(path: str | Path) -> tuple[Path, Path | None]:
-    """Bag folder or .mcap file -> (mcap file, bag folder with metadata.yaml or None)."""
+def _split_index(path: Path) -> tuple[int, str]:
+    m = re.search(r"_(\d+)\.mcap$", path.name)
+    return (int(m.group(1)) if m else -1, path.name)
+
+
+def resolve_bag(path: str | Path) -> tuple[list[Path], Path | None]:
+    """Bag folder or .mcap file -> (its mcap files in order, bag folder with metadata.yaml
+    or None)."""
     p = Path(path)
     if not p.exists():
         raise BagError(f"bag not found: {p}")
@@ -90,20 +105,21 @@ def resolve_bag(path: str | Path) -> tuple[Path, Path | None]:
                     f"{p}: storage {meta.get('storage_identifier')!r} is not supported "
                     "(only MCAP bags)"
                 )
-            for rel in meta.get("relative_file_paths") or []:
-                if (p / rel).is_file() and str(rel).endswith(".mcap"):
-                    return p / rel, p
-        files = sorted(p.glob("*.mcap"))
+            listed = [p / rel for rel in meta.get("relative_file_paths") or []
+                      if str(rel).endswith(".mcap") and (p / rel).is_file()]
+            if listed:
+                # files written after the last metadata.yaml update (killed recorder)
+                extra = [f for f in sorted(p.glob("*.mcap"), key=_split_index)
+                         if f not in listed and _split_index(f) > _split_index(listed[-1])]
+                return listed + extra, p
+        files = sorted(p.glob("*.mcap"), key=_split_index)
         if not files:
             raise BagError(f"{p}: no .mcap file in this folder")
-        if len(files) > 1:
-            raise BagError(f"{p}: several .mcap files ({', '.join(f.name for f in files)}); "
-                           "split bags are not supported, pass one file")
-        return files[0], p if (p / "metadata.yaml").is_file() else None
+        return files, p if (p / "metadata.yaml").is_file() else None
     if p.suffix != ".mcap":
         raise BagError(f"{p}: expected a bag folder or a .mcap file")
     folder = p.parent if (p.parent / "metadata.yaml").is_file() else None
-    return p, folder
+    return [p], folder
 
 
 class _Scan(NamedTuple):
@@ -175,59 +191,56 @@ def _scan_records(f: io.BufferedReader, size: int) -> tuple[_Scan, bool]:
     return _Scan(schemas, channels, messages, metadata, chunks, pos), truncated
 
 
-class BagReader:
-    """A rosbag2 MCAP bag opened for reading (folder or .mcap file).
+class McapFile:
+    """One MCAP file of a bag, opened for reading (see the module docstring)."""
 
-    Attributes: ``mcap_path``, ``bag_dir`` (None for a lone file), ``metadata`` (the
-    metadata.yaml mapping or None), ``topics`` (name -> TopicInfo), ``start_ns``,
-    ``end_ns``, ``message_count``, ``chunk_count``, ``compression``, ``size_bytes``,
-    ``truncated`` (summary missing: only the readable prefix is used), ``profile``,
-    ``library``.
-    """
-
-    def __init__(self, path: str | Path) -> None:
-        self.mcap_path, self.bag_dir = resolve_bag(path)
-        self.metadata: dict[str, Any] | None = None
-        if self.bag_dir is not None:
-            try:
-                self.metadata = read_metadata(self.bag_dir)
-            except MetadataError as exc:
-                raise BagError(str(exc)) from exc
-        self.size_bytes = os.path.getsize(self.mcap_path)
+    def __init__(self, path: Path, metadata: Mapping[str, Any] | None = None) -> None:
+        self.path = path
+        self.size_bytes = os.path.getsize(path)
         self.truncated = False
         self._scan: _Scan | None = None
-        with open(self.mcap_path, "rb") as f:
+        self._summary: Any = None
+        with open(path, "rb") as f:
             magic = f.read(len(MAGIC))
             if magic != MAGIC:
-                raise BagError(f"{self.mcap_path}: not an MCAP file (bad magic {magic[:8]!r})")
+                raise BagError(f"{path}: not an MCAP file (bad magic {magic[:8]!r})")
             f.seek(0)
             reader = SeekingReader(f, validate_crcs=True)
             try:
                 header = reader.get_header()
             except Exception as exc:
-                raise BagError(f"{self.mcap_path}: corrupted MCAP header: {exc}") from exc
+                raise BagError(f"{path}: corrupted MCAP header: {exc}") from exc
             self.profile, self.library = header.profile, header.library
             summary = None
             if self._footer_ok(f):
                 try:
                     summary = reader.get_summary()
                 except Exception as exc:
-                    raise BagError(f"{self.mcap_path}: corrupted summary section: {exc}"
-                                   ) from exc
+                    raise BagError(f"{path}: corrupted summary section: {exc}") from exc
             if summary is None or summary.statistics is None:
                 scan, truncated = _scan_records(f, self.size_bytes)  # type: ignore[arg-type]
                 self._scan = scan
                 self.truncated = truncated
                 if truncated:
                     warnings.warn(
-                        f"{self.mcap_path} is truncated (recorder stopped without finishing "
+                        f"{path} is truncated (recorder stopped without finishing "
                         f"it): using the readable first {scan.good_bytes} of "
-                        f"{self.size_bytes} bytes, {len(scan.messages)} messages",
-                        BagTruncatedWarning, stacklevel=2,
+                        f"{self.size_bytes} bytes, {len(scan.messages)} messages "
+                        "(twipr-bag-reindex completes it)",
+                        BagTruncatedWarning, stacklevel=3,
                     )
-                self._init_from_scan(scan)
+                self._init_from_scan(scan, metadata)
+                self.metadata_records = [(m.name, dict(m.metadata)) for m in scan.metadata]
             else:
                 self._init_from_summary(summary)
+                self.metadata_records = self._read_metadata_records(f, reader)
+
+    @staticmethod
+    def _read_metadata_records(f: Any, reader: SeekingReader) -> list[tuple[str, dict]]:
+        try:
+            return [(m.name, dict(m.metadata)) for m in reader.iter_metadata()]
+        except Exception as exc:
+            raise BagError(f"corrupted metadata record: {exc}") from exc
 
     @staticmethod
     def _footer_ok(f: Any) -> bool:
@@ -284,7 +297,7 @@ class BagReader:
         for ci in self._summary.chunk_indexes:
             for cid in ci.message_index_offsets:
                 by_channel.setdefault(cid, []).append(ci)
-        with open(self.mcap_path, "rb") as f:
+        with open(self.path, "rb") as f:
             for cid, cis in by_channel.items():
                 ch = self._channels.get(cid)
                 if ch is None:
@@ -301,7 +314,7 @@ class BagReader:
                     self.topics[ch.topic].first_ns = min(times)
                     self.topics[ch.topic].last_ns = max(times)
 
-    def _init_from_scan(self, scan: _Scan) -> None:
+    def _init_from_scan(self, scan: _Scan, metadata: Mapping[str, Any] | None) -> None:
         self._summary = None
         self._channels = dict(scan.channels)
         self._schemas = dict(scan.schemas)
@@ -328,26 +341,25 @@ class BagReader:
         self.compressed_bytes = 0
         self.uncompressed_bytes = 0
         # QoS from metadata.yaml when the channel had none
-        for t in (self.metadata or {}).get("topics_with_message_count") or []:
+        for t in (metadata or {}).get("topics_with_message_count") or []:
             tm = t.get("topic_metadata", {})
             info = self.topics.get(tm.get("name"))
             if info is not None and not info.offered_qos_profiles:
                 info.offered_qos_profiles = parse_qos_profiles(tm.get("offered_qos_profiles"))
 
-    @property
-    def duration_ns(self) -> int:
-        return max(0, self.end_ns - self.start_ns)
+    def schema_of(self, channel: Channel) -> Schema | None:
+        return self._schemas.get(channel.schema_id)
 
-    def message_definition(self, topic: str) -> str:
-        """The stored ros2msg schema text of a topic."""
-        for ch in self._channels.values():
-            if ch.topic == topic:
-                return self._schemas[ch.schema_id].data.decode()
-        raise BagError(f"topic {topic} is not in {self.mcap_path}")
+    def channels(self) -> dict[int, Channel]:
+        return dict(self._channels)
 
-    # -- messages ----------------------------------------------------------------------
-    def _raw(self, topics: set[str] | None, start_ns: int | None, end_ns: int | None
-             ) -> Iterator[tuple[Channel, Message]]:
+    def scanned(self) -> _Scan | None:
+        """The records read by a scan (a file without a usable summary), else None."""
+        return self._scan
+
+    def raw(self, topics: set[str] | None, start_ns: int | None, end_ns: int | None
+            ) -> Iterator[tuple[Channel, Message]]:
+        """(channel, message) in log-time order (ties in file order)."""
         if self._scan is not None:
             ids = {cid for cid, ch in self._channels.items() if topics is None or
                    ch.topic in topics}
@@ -358,7 +370,7 @@ class BagReader:
             for m in msgs:
                 yield self._channels[m.channel_id], m
             return
-        with open(self.mcap_path, "rb") as f:
+        with open(self.path, "rb") as f:
             reader = SeekingReader(f, validate_crcs=True)
             it = reader.iter_messages(
                 topics=sorted(topics) if topics is not None else None,
@@ -370,16 +382,113 @@ class BagReader:
                 except StopIteration:
                     return
                 except CRCValidationError as exc:
-                    raise BagError(f"corrupted bag {self.mcap_path}: a chunk fails its CRC "
+                    raise BagError(f"corrupted bag {self.path}: a chunk fails its CRC "
                                    f"check ({exc})") from exc
                 except (McapError, struct.error, ValueError, EOFError, OSError) as exc:
-                    raise BagError(f"corrupted bag {self.mcap_path}: {exc}") from exc
+                    raise BagError(f"corrupted bag {self.path}: {exc}") from exc
                 except Exception as exc:
-                    raise BagError(f"corrupted bag {self.mcap_path}: {type(exc).__name__}: "
+                    raise BagError(f"corrupted bag {self.path}: {type(exc).__name__}: "
                                    f"{exc}") from exc
                 _, channel, message = item
                 yield channel, message
 
+
+def _parse_run_value(v: str) -> Any:
+    try:
+        return json.loads(v)
+    except (TypeError, ValueError):
+        return v
+
+
+def parse_run_info(record: Mapping[str, str]) -> dict[str, Any]:
+    """A ``twipr_run`` record (key -> text; JSON where it parses) -> values."""
+    return {str(k): _parse_run_value(v) for k, v in record.items()}
+
+
+class BagReader:
+    """A rosbag2 MCAP bag opened for reading (folder, split folder or one .mcap file).
+
+    Attributes: ``mcap_paths`` (every file, in order), ``mcap_path`` (the first),
+    ``files`` (`McapFile` per file), ``bag_dir`` (None for a lone file), ``metadata`` (the
+    metadata.yaml mapping or None), ``topics`` (name -> TopicInfo, summed over the
+    files), ``start_ns``, ``end_ns``, ``message_count``, ``chunk_count``,
+    ``compression``, ``size_bytes``, ``truncated`` (a file without summary: only its
+    readable prefix is used), ``profile``, ``library``, ``run_info`` (dict, empty if the
+    bag has none).
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.mcap_paths, self.bag_dir = resolve_bag(path)
+        self.mcap_path = self.mcap_paths[0]
+        self.metadata: dict[str, Any] | None = None
+        if self.bag_dir is not None:
+            try:
+                self.metadata = read_metadata(self.bag_dir)
+            except MetadataError as exc:
+                raise BagError(str(exc)) from exc
+        self.files = [McapFile(p, self.metadata) for p in self.mcap_paths]
+        first = self.files[0]
+        self.profile, self.library = first.profile, first.library
+        self.size_bytes = sum(f.size_bytes for f in self.files)
+        self.truncated = any(f.truncated for f in self.files)
+        self.topics: dict[str, TopicInfo] = {}
+        for f in self.files:
+            for name, t in f.topics.items():
+                agg = self.topics.get(name)
+                if agg is None:
+                    self.topics[name] = TopicInfo(
+                        t.name, t.type, t.message_count, list(t.offered_qos_profiles),
+                        t.type_description_hash, t.serialization_format, t.first_ns,
+                        t.last_ns)
+                    continue
+                agg.message_count += t.message_count
+                if t.first_ns is not None:
+                    agg.first_ns = t.first_ns if agg.first_ns is None else min(agg.first_ns,
+                                                                               t.first_ns)
+                if t.last_ns is not None:
+                    agg.last_ns = t.last_ns if agg.last_ns is None else max(agg.last_ns,
+                                                                            t.last_ns)
+                if not agg.offered_qos_profiles:
+                    agg.offered_qos_profiles = list(t.offered_qos_profiles)
+        with_msgs = [f for f in self.files if f.message_count]
+        self.message_count = sum(f.message_count for f in self.files)
+        self.start_ns = min((f.start_ns for f in with_msgs), default=0)
+        self.end_ns = max((f.end_ns for f in with_msgs), default=0)
+        self.chunk_count = sum(f.chunk_count for f in self.files)
+        comps = {c for f in self.files for c in f.compression.split(",") if f.chunk_count}
+        self.compression = ",".join(sorted(comps)) or "none"
+        self.compressed_bytes = sum(f.compressed_bytes for f in self.files)
+        self.uncompressed_bytes = sum(f.uncompressed_bytes for f in self.files)
+        self._summary = first._summary  # the first file's (tests poke at chunk indexes)
+        self.run_info = self._run_info()
+
+    def _run_info(self) -> dict[str, Any]:
+        """The last ``twipr_run`` record of any file, else metadata.yaml's custom_data."""
+        for f in reversed(self.files):
+            recs = [r for name, r in f.metadata_records if name == RUN_RECORD]
+            if recs:
+                return parse_run_info(recs[-1])
+        custom = (self.metadata or {}).get("custom_data") or {}
+        prefix = RUN_RECORD + "."
+        if isinstance(custom, Mapping):
+            return parse_run_info({k[len(prefix):]: v for k, v in custom.items()
+                                   if str(k).startswith(prefix)})
+        return {}
+
+    @property
+    def duration_ns(self) -> int:
+        return max(0, self.end_ns - self.start_ns)
+
+    def message_definition(self, topic: str) -> str:
+        """The stored ros2msg schema text of a topic."""
+        for f in self.files:
+            for ch in f.channels().values():
+                schema = f.schema_of(ch)
+                if ch.topic == topic and schema is not None:
+                    return schema.data.decode()
+        raise BagError(f"topic {topic} is not in {self.mcap_path}")
+
+    # -- messages ----------------------------------------------------------------------
     def messages(
         self,
         topics: Iterable[str] | None = None,
@@ -387,7 +496,7 @@ class BagReader:
         start_ns: int | None = None,
         end_ns: int | None = None,
     ) -> Iterator[BagMessage]:
-        """Messages in log-time order (ties in file order).
+        """Messages in log-time order (ties in file order), over every file of the bag.
 
         ``decode``: "raw" (CDR bytes), "mcap" (mcap-ros2-support objects, attribute access
         like ROS messages, no rclpy) or "rclpy" (real message classes). ``start_ns``/
@@ -396,27 +505,39 @@ class BagReader:
         if decode not in ("raw", "mcap", "rclpy"):
             raise BagError(f"decode must be 'raw', 'mcap' or 'rclpy', got {decode!r}")
         wanted = set(topics) if topics is not None else None
-        decoders: dict[int, Any] = {}
-        types = {cid: self._schemas[ch.schema_id].name if ch.schema_id in self._schemas else ""
-                 for cid, ch in self._channels.items()}
-        for channel, m in self._raw(wanted, start_ns, end_ns):
-            tname = types.get(channel.id, "")
-            if decode == "raw":
-                payload: Any = m.data
-            else:
-                dec = decoders.get(channel.id)
-                if dec is None:
-                    dec = self._decoder(channel, decode)
-                    decoders[channel.id] = dec
-                try:
-                    payload = dec(m.data)
-                except Exception as exc:
-                    raise BagError(f"cannot decode a {tname} message on {channel.topic} at "
-                                   f"{m.log_time} ns: {exc}") from exc
-            yield BagMessage(channel.topic, m.log_time, payload, m.publish_time, tname)
+        decoders: dict[str, Any] = {}
 
-    def _decoder(self, channel: Channel, decode: str) -> Any:
-        schema = self._schemas.get(channel.schema_id)
+        def one(i: int, f: McapFile) -> Iterator[BagMessage]:
+            types: dict[int, str] = {}
+            for cid, ch in f.channels().items():
+                schema = f.schema_of(ch)
+                types[cid] = schema.name if schema is not None else ""
+            for channel, m in f.raw(wanted, start_ns, end_ns):
+                tname = types.get(channel.id, "")
+                if decode == "raw":
+                    payload: Any = m.data
+                else:
+                    key = f"{channel.topic}\0{tname}"
+                    dec = decoders.get(key)
+                    if dec is None:
+                        dec = self._decoder(f, channel, decode)
+                        decoders[key] = dec
+                    try:
+                        payload = dec(m.data)
+                    except Exception as exc:
+                        raise BagError(f"cannot decode a {tname} message on {channel.topic} "
+                                       f"at {m.log_time} ns: {exc}") from exc
+                yield BagMessage(channel.topic, m.log_time, payload, m.publish_time, tname)
+
+        its = [one(i, f) for i, f in enumerate(self.files)]
+        if len(its) == 1:
+            yield from its[0]
+        else:  # split files may overlap a little in time: merge (stable across files)
+            yield from heapq.merge(*its, key=lambda bm: bm.log_time_ns)
+
+    @staticmethod
+    def _decoder(f: McapFile, channel: Channel, decode: str) -> Any:
+        schema = f.schema_of(channel)
         if schema is None:
             raise BagError(f"topic {channel.topic} has no schema; only raw reading works")
         if decode == "rclpy":

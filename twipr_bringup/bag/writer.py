@@ -2,10 +2,19 @@
 
 ``BagWriter(DIR)`` creates ``DIR/<name>_0.mcap`` (profile ``ros2``, schemas ``ros2msg``,
 message encoding ``cdr``, zstd-compressed chunks with message indexes, chunk index,
-statistics and summary offsets) and, on `close`, ``DIR/metadata.yaml`` (rosbag2 version 9)
-plus the ``rosbag2`` metadata record inside the MCAP. Chunks are small (1 MiB by default)
-and `flush` finishes the open chunk, so after a hard kill every finished chunk stays
-readable. Not thread-safe: one thread writes. No rclpy import here.
+statistics and summary offsets) and ``DIR/metadata.yaml`` (rosbag2 version 9), written at
+once, rewritten at every split and every `metadata_period` seconds of flushing, and final
+on `close`, together with the ``rosbag2`` metadata record inside the MCAP. Chunks are
+small (1 MiB by default) and `flush` finishes the open chunk, so after a hard kill every
+finished chunk stays readable (``twipr-bag-reindex`` then completes the file).
+
+Splitting, like ``ros2 bag record``: with ``max_bag_size`` [bytes] a file is finished and
+``<name>_1.mcap`` ... started once the file has reached that size (checked before each
+message; chunks are written whole, so a file can exceed it by up to one compressed
+chunk); with ``max_bag_duration`` [s] a message whose log time is that much after the
+file's first message starts a new file. Every file is a complete MCAP with all schemas
+and channels, and the metadata records (`records`) of the bag as known when it was
+finished. Not thread-safe: one thread writes. No rclpy import here.
 """
 
 from __future__ import annotations
@@ -22,6 +31,7 @@ from twipr_bringup.bag.metadata import (
     build_metadata,
     dump_metadata,
     dump_qos_profiles,
+    file_entry,
     topic_entry,
     write_metadata,
 )
@@ -38,17 +48,24 @@ _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE, "": CompressionType.NONE}
 
 
+# custom_data key of the bag's state: "recording" in the metadata.yaml written while the
+# bag is open (a bag left so was not finished: twipr-bag-reindex), "complete" once closed.
+STATUS_KEY = "twipr_bag_status"
+STATUS_RECORDING = "recording"
+
+
 class BagWriteError(ValueError):
     """The bag cannot be created or a write is invalid (unknown topic, closed bag...)."""
 
 
-def mcap_file_name(bag_dir: str | Path) -> str:
-    """rosbag2's file name for the first (only) file of bag folder DIR: ``DIR_0.mcap``."""
-    return f"{Path(bag_dir).resolve().name}_0.mcap"
+def mcap_file_name(bag_dir: str | Path, index: int = 0) -> str:
+    """rosbag2's name for file `index` of bag folder DIR: ``DIR_<index>.mcap``."""
+    return f"{Path(bag_dir).resolve().name}_{int(index)}.mcap"
 
 
 class _Topic:
-    __slots__ = ("channel_id", "count", "first_ns", "last_ns", "name", "qos", "type", "type_hash")
+    __slots__ = ("channel_id", "count", "first_ns", "last_ns", "name", "qos", "schema",
+                 "type", "type_hash")
 
     def __init__(self, name: str, type_name: str, channel_id: int, qos: list[Any],
                  type_hash: str) -> None:
@@ -59,13 +76,31 @@ class _Topic:
         self.last_ns = -1
 
 
+class _File:
+    """One MCAP file of the bag: path, writer, and what was written into it."""
+
+    __slots__ = ("count", "first_ns", "last_ns", "name", "path", "stream", "writer")
+
+    def __init__(self, name: str, path: Path, stream: Any, writer: Writer) -> None:
+        self.name, self.path, self.stream, self.writer = name, path, stream, writer
+        self.count = 0
+        self.first_ns = -1
+        self.last_ns = -1
+
+    def entry(self) -> dict[str, Any]:
+        return file_entry(self.name, max(self.first_ns, 0), max(self.last_ns, 0), self.count)
+
+
 class BagWriter:
     """rosbag2-compatible MCAP bag writer.
 
-    ``BagWriter(bag_dir, chunk_size=1 MiB, compression="zstd", overwrite=False)``; then
-    `add_topic` for each topic, `write` serialized CDR bytes with log/publish times [ns],
-    and `close` (or use it as a context manager). ``bag_dir`` may exist only if empty (or
-    with ``overwrite=True``, which replaces an earlier bag there).
+    ``BagWriter(bag_dir, chunk_size=1 MiB, compression="zstd", overwrite=False,
+    max_bag_size=0, max_bag_duration=0)``; then `add_topic` for each topic, `write`
+    serialized CDR bytes with log/publish times [ns], and `close` (or use it as a context
+    manager). ``bag_dir`` may exist only if empty (or with ``overwrite=True``, which
+    replaces an earlier bag there). ``custom_data`` (metadata.yaml) and ``records`` (MCAP
+    metadata records, name -> {key: value}, written into every file when it is finished)
+    may be changed until `close`.
     """
 
     def __init__(
@@ -76,12 +111,19 @@ class BagWriter:
         compression: str = "zstd",
         overwrite: bool = False,
         library: str = "twipr",
+        max_bag_size: int = 0,
+        max_bag_duration: float = 0.0,
+        metadata_period: float = 5.0,
+        custom_data: Mapping[str, str] | None = None,
+        records: Mapping[str, Mapping[str, str]] | None = None,
     ) -> None:
         self.bag_dir = Path(bag_dir)
         if compression not in _COMPRESSION:
             raise BagWriteError(f"compression must be one of zstd, lz4, none; got {compression!r}")
         if int(chunk_size) <= 0:
             raise BagWriteError(f"chunk_size must be > 0 bytes, got {chunk_size}")
+        if int(max_bag_size) < 0 or not float(max_bag_duration) >= 0:
+            raise BagWriteError("max_bag_size and max_bag_duration must be >= 0 (0 = no limit)")
         if self.bag_dir.exists():
             if not self.bag_dir.is_dir():
                 raise BagWriteError(f"{self.bag_dir} exists and is not a directory")
@@ -91,35 +133,103 @@ class BagWriter:
                         f"{self.bag_dir} already contains files; choose a new folder "
                         "(bags are never overwritten silently)"
                     )
-                for name in (mcap_file_name(self.bag_dir), "metadata.yaml"):
-                    (self.bag_dir / name).unlink(missing_ok=True)
+                for old in self.bag_dir.glob("*.mcap"):
+                    old.unlink()
+                (self.bag_dir / "metadata.yaml").unlink(missing_ok=True)
         try:
             self.bag_dir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise BagWriteError(f"cannot create bag folder {self.bag_dir}: {exc}") from exc
-        self.file_name = mcap_file_name(self.bag_dir)
-        self.path = self.bag_dir / self.file_name
         self.compression = compression if compression != "" else "none"
-        self._stream = open(self.path, "wb")
-        self._writer = Writer(
-            self._stream,
-            chunk_size=int(chunk_size),
-            compression=_COMPRESSION[compression],
-        )
-        self._writer.start(profile="ros2", library=library)
+        self._chunk_size = int(chunk_size)
+        self._library = library
+        self.max_bag_size = int(max_bag_size)
+        self._max_ns = round(float(max_bag_duration) * 1e9)
+        self._metadata_period = float(metadata_period)
+        self.custom_data: dict[str, str] = dict(custom_data or {})
+        self.records: dict[str, dict[str, str]] = {k: dict(v) for k, v in (records or {}
+                                                                              ).items()}
         self._schemas: dict[str, int] = {}
         self._topics: dict[str, _Topic] = {}
         self._by_channel: dict[int, _Topic] = {}
+        self._done: list[_File] = []
         self._start_ns = -1
         self._end_ns = -1
         self._closed = False
         self.wall_start = time.time()
+        self._file = self._open_file(0)
+        self._last_metadata = time.monotonic()
+        self.write_metadata()
+
+    # -- files --------------------------------------------------------------------------
+    def _open_file(self, index: int) -> _File:
+        name = mcap_file_name(self.bag_dir, index)
+        path = self.bag_dir / name
+        stream = open(path, "wb")
+        writer = Writer(stream, chunk_size=self._chunk_size,
+                        compression=_COMPRESSION[self.compression])
+        writer.start(profile="ros2", library=self._library)
+        f = _File(name, path, stream, writer)
         # rosbag2 reads the bag's metadata version from this record when it opens a lone
         # .mcap; without it, it would parse the v9 QoS strings as v8 integers.
-        self._writer.add_metadata("rosbag2", {"serialized_metadata": dump_metadata(
-            build_metadata(self.file_name, [], 0, 0))})
+        writer.add_metadata("rosbag2", {"serialized_metadata": dump_metadata(
+            build_metadata(name, [], 0, 0))})
+        schemas: dict[str, int] = {}
+        for t in self._topics.values():  # every file knows every topic (as rosbag2)
+            if t.type not in schemas:
+                schemas[t.type] = writer.register_schema(
+                    name=t.type, encoding=SCHEMA_ENCODING,
+                    data=message_definition(t.type).encode())
+            cid = writer.register_channel(
+                topic=t.name, message_encoding=MESSAGE_ENCODING, schema_id=schemas[t.type],
+                metadata=self._channel_metadata(t))
+            if cid != t.channel_id:  # registration order is the same in every file
+                raise BagWriteError(f"channel id of {t.name} changed across split files")
+        if self._topics:
+            self._schemas = schemas
+        return f
+
+    def _finish_file(self, final_info: Mapping[str, Any]) -> None:
+        f = self._file
+        f.writer.add_metadata("rosbag2", {"serialized_metadata": dump_metadata(final_info)})
+        for name, rec in self.records.items():
+            f.writer.add_metadata(name, {str(k): str(v) for k, v in rec.items()})
+        f.writer.finish()
+        f.stream.flush()
+        os.fsync(f.stream.fileno())
+        f.stream.close()
+        self._done.append(f)
+
+    def split(self) -> None:
+        """Finish the current file and continue in the next one (``DIR_<n+1>.mcap``)."""
+        self._check_open()
+        self._finish_file(self.metadata())
+        self._file = self._open_file(len(self._done))
+        self.write_metadata()
+
+    @property
+    def path(self) -> Path:
+        """The file being written."""
+        return self._file.path
+
+    @property
+    def file_name(self) -> str:
+        return self._file.name
+
+    @property
+    def paths(self) -> list[Path]:
+        """Every file of the bag so far, in order."""
+        return [f.path for f in self._done] + ([] if self._closed else [self._file.path])
+
+    @property
+    def _stream(self) -> Any:  # the current file's stream (tests simulate crashes with it)
+        return self._file.stream
 
     # -- topics -------------------------------------------------------------------------
+    @staticmethod
+    def _channel_metadata(t: _Topic) -> dict[str, str]:
+        return {"offered_qos_profiles": dump_qos_profiles(t.qos), "topic_type_hash": t.type_hash}
+
     def add_topic(
         self,
         name: str,
@@ -142,23 +252,24 @@ class BagWriter:
                     f"topic {name} already recorded as {known.type}, not {type_name}"
                 )
             return known.channel_id
+        writer = self._file.writer
         schema_id = self._schemas.get(type_name)
         if schema_id is None:
-            schema_id = self._writer.register_schema(
+            schema_id = writer.register_schema(
                 name=type_name, encoding=SCHEMA_ENCODING,
                 data=message_definition(type_name).encode(),
             )
             self._schemas[type_name] = schema_id
         qos = list(offered_qos_profiles)
         th = type_description_hash(type_name) if type_hash is None else type_hash
-        channel_id = self._writer.register_channel(
+        topic = _Topic(name, type_name, 0, qos, th)
+        topic.channel_id = writer.register_channel(
             topic=name, message_encoding=MESSAGE_ENCODING, schema_id=schema_id,
-            metadata={"offered_qos_profiles": dump_qos_profiles(qos), "topic_type_hash": th},
+            metadata=self._channel_metadata(topic),
         )
-        topic = _Topic(name, type_name, channel_id, qos, th)
         self._topics[name] = topic
-        self._by_channel[channel_id] = topic
-        return channel_id
+        self._by_channel[topic.channel_id] = topic
+        return topic.channel_id
 
     def has_topic(self, name: str) -> bool:
         return name in self._topics
@@ -181,11 +292,23 @@ class BagWriter:
         log_time_ns = int(log_time_ns)
         if log_time_ns < 0:
             raise BagWriteError(f"log time must be >= 0 ns, got {log_time_ns}")
-        self._writer.add_message(
+        f = self._file
+        if f.count and (
+            (self._max_ns and log_time_ns - f.first_ns >= self._max_ns)
+            or (self.max_bag_size and f.stream.tell() >= self.max_bag_size)
+        ):
+            self.split()
+            f = self._file
+        f.writer.add_message(
             channel_id=t.channel_id, log_time=log_time_ns, data=data,
             publish_time=log_time_ns if publish_time_ns is None else int(publish_time_ns),
             sequence=sequence,
         )
+        f.count += 1
+        if f.first_ns < 0 or log_time_ns < f.first_ns:
+            f.first_ns = log_time_ns
+        if log_time_ns > f.last_ns:
+            f.last_ns = log_time_ns
         t.count += 1
         if t.first_ns < 0:
             t.first_ns = log_time_ns
@@ -205,30 +328,46 @@ class BagWriter:
         return sum(t.count for t in self._topics.values())
 
     def flush(self) -> None:
-        """Finish the open chunk and push it to the OS (readable after a crash from here)."""
+        """Finish the open chunk and push it to the OS (readable after a crash from here);
+        every `metadata_period` seconds also rewrite metadata.yaml."""
         self._check_open()
-        self._writer.flush()
-        self._stream.flush()
+        self._file.writer.flush()
+        self._file.stream.flush()
+        if self._metadata_period > 0 and (
+            time.monotonic() - self._last_metadata >= self._metadata_period
+        ):
+            self.write_metadata()
 
     def metadata(self, custom_data: Mapping[str, str] | None = None) -> dict[str, Any]:
         """The rosbag2 metadata mapping for what has been written so far."""
         topics = [
             topic_entry(t.name, t.type, t.count, t.qos, t.type_hash) for t in self._topics.values()
         ]
-        return build_metadata(self.file_name, topics, max(self._start_ns, 0),
-                              max(self._end_ns, 0), custom_data)
+        files = [f.entry() for f in self._done]
+        if not self._closed:
+            files.append(self._file.entry())
+        custom = dict(self.custom_data)
+        custom.update(custom_data or {})
+        custom.setdefault(STATUS_KEY, "complete" if self._closed else STATUS_RECORDING)
+        return build_metadata(files, topics, max(self._start_ns, 0), max(self._end_ns, 0),
+                              custom)
+
+    def write_metadata(self) -> dict[str, Any]:
+        """Write metadata.yaml for what has been written so far (cheap: one small file)."""
+        info = self.metadata()
+        write_metadata(self.bag_dir, info)
+        self._last_metadata = time.monotonic()
+        return info
 
     def close(self, custom_data: Mapping[str, str] | None = None) -> dict[str, Any]:
         """Finish the MCAP (summary, indexes, statistics), write metadata.yaml; idempotent."""
         if self._closed:
             return self.metadata(custom_data)
-        info = self.metadata(custom_data)
-        self._writer.add_metadata("rosbag2", {"serialized_metadata": dump_metadata(info)})
-        self._writer.finish()
-        self._stream.flush()
-        os.fsync(self._stream.fileno())
-        self._stream.close()
+        if custom_data:
+            self.custom_data.update(custom_data)
+        self._finish_file(self.metadata())
         self._closed = True
+        info = self.metadata()
         write_metadata(self.bag_dir, info)
         return info
 
