@@ -310,6 +310,9 @@ def test_compiled_step_is_bit_identical_to_the_python_reference(
         assert a == b, (k, [STATE_NAMES[i] for i in range(10) if a[i] != b[i]])
         assert fast.v_applied == ref.v_applied
         saturated += abs(fast.v_applied[0]) == p.robot.supply_voltage
+        if k % 25 == 0:  # what the IMU model reads (compiled too)
+            for h in (0.0, 0.05):
+                assert fast.accel_body(h) == ref.accel_body(h), (k, h)
     assert saturated > 300
     assert np.all(np.isfinite(fast.state)) and fast.steps == ref.steps == n
     assert fast.t == ref.t
@@ -317,7 +320,9 @@ def test_compiled_step_is_bit_identical_to_the_python_reference(
     assert abs(fast.state[2] - s0[2]) > 0.1 and abs(fast.state[0]) > 1e-3
     # the sensor-facing accessors then agree exactly too
     assert fast.accel_body(0.05) == ref.accel_body(0.05)
+    assert fast.accel_body(1) == ref.accel_body(1.0)  # an int height is a float
     assert fast.wheel_angles() == ref.wheel_angles()
+    assert fast.angular_velocity_body() == ref.angular_velocity_body()
 
 
 def test_compiled_step_takes_ints_numpy_floats_and_nan_like_python() -> None:

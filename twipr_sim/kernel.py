@@ -34,6 +34,7 @@ __all__ = [
     "INA_SIZE",
     "LOG_COLS",
     "PI_SIZE",
+    "accel_body",
     "current_loop",
     "plant_step",
 ]
@@ -214,6 +215,34 @@ def plant_step(s, vL, vR, c, sloped, lawson, n):
     lawson: Lawson RK4 (else plain RK4); n: substeps. Returns the new 10-tuple.
     """
     return _substeps(c, sloped, lawson, n, s, vL, vR)
+
+
+@_jit
+def accel_body(s, c, sloped, height, g, sa, ca):
+    """TwiprPlant.accel_body: specific force [m/s²] in the body frame at `height` [m]
+    above the axle; g [m/s²], sa, ca = sin α, cos α of the floor slope."""
+    th = s[1]
+    psi = s[2]
+    xd = s[3]
+    thd = s[4]
+    psid = s[5]
+    hd = c[C_HD]
+    r_inv = c[C_R]
+    wL = (xd - psid * hd) * r_inv - thd
+    wR = (xd + psid * hd) * r_inv - thd
+    tauL = c[KM] * s[6] - c[CV] * wL
+    tauR = c[KM] * s[7] - c[CV] * wR
+    xdd, thdd, psidd = _accel(c, sloped, th, psi, xd, thd, psid, tauL, tauR)
+    sn = math.sin(th)
+    co = math.cos(th)
+    h = height
+    a_h = xdd + h * (thdd * co - (thd * thd + psid * psid) * sn)
+    a_n = xd * psid + h * (2.0 * thd * psid * co + psidd * sn)
+    a_z = -h * (thdd * sn + thd * thd * co)
+    f_h = a_h + g * sa * math.cos(psi)
+    f_n = a_n - g * sa * math.sin(psi)
+    f_z = a_z + g * ca
+    return (f_h * co - f_z * sn, f_n, f_h * sn + f_z * co)
 
 
 @_jit

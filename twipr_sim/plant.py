@@ -236,17 +236,24 @@ class TwiprPlant:
                             self._c_hd, self._Km, self._C, self._R, self._invL, self._vmax, a,
                             self._E, self._E2, self._h), dtype=float)
         self._sloped = robot.floor_slope != 0.0
+        self._g = p.g
+        self._sa, self._ca = math.sin(p.floor_slope), math.cos(p.floor_slope)
         self._kernel: Callable[..., tuple[float, ...]] | None = None
+        self._accel_body_kernel: Callable[..., tuple[float, float, float]] | None = None
         if compiled:
-            from twipr_sim.kernel import C_SIZE, plant_step  # numba: imported on demand
+            from twipr_sim import kernel  # numba: imported on demand
 
-            assert self._c.size == C_SIZE
-            self._kernel = plant_step
-            if not plant_step.signatures:
+            assert self._c.size == kernel.C_SIZE
+            self._kernel = kernel.plant_step
+            self._accel_body_kernel = kernel.accel_body
+            if not kernel.plant_step.signatures:
                 # compile / load from numba's cache now, not in the first step (a plant
-                # paced to the wall clock would start late); a pure call, result unused
-                plant_step((0.0,) * 10, 0.0, 0.0, self._c, self._sloped, self._lawson,
-                           self._n)
+                # paced to the wall clock would start late); pure calls, results unused
+                zero = (0.0,) * 10
+                kernel.plant_step(zero, 0.0, 0.0, self._c, self._sloped, self._lawson,
+                                  self._n)
+                kernel.accel_body(zero, self._c, self._sloped, 0.0, self._g, self._sa,
+                                  self._ca)
         self.reset(state0)
 
     # --- state ----------------------------------------------------------------------
@@ -364,18 +371,20 @@ class TwiprPlant:
         (translation, tangential θ̈/ψ̈ and centripetal terms) minus gravity. Upright at
         rest this is (0, 0, +g); tilted by θ at rest (−g sinθ, 0, g cosθ).
         """
-        p = self.robot
         s = self._s
+        if self._accel_body_kernel is not None:  # the same operations, compiled
+            return self._accel_body_kernel(s, self._c, self._sloped, float(height),
+                                           self._g, self._sa, self._ca)
         th, psi, xd, thd, psid = s[1], s[2], s[3], s[4], s[5]
         xdd, thdd, psidd = self.accelerations()
         sn, c = math.sin(th), math.cos(th)
-        h = height
+        h = float(height)
         # acceleration in the heading frame (h: forward, n: left, z: floor normal)
         a_h = xdd + h * (thdd * c - (thd * thd + psid * psid) * sn)
         a_n = xd * psid + h * (2.0 * thd * psid * c + psidd * sn)
         a_z = -h * (thdd * sn + thd * thd * c)
-        sa, ca = math.sin(p.floor_slope), math.cos(p.floor_slope)
-        g = p.g
+        sa, ca = self._sa, self._ca
+        g = self._g
         # minus gravity: g_vec = −g sinα (cosψ ĥ − sinψ n̂) − g cosα ẑ
         f_h = a_h + g * sa * math.cos(psi)
         f_n = a_n - g * sa * math.sin(psi)
