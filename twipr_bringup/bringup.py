@@ -140,9 +140,12 @@ def build_process_specs(cfg: BringupConfig) -> list[ProcessSpec]:
     specs: list[ProcessSpec] = []
     params_file = Path(cfg.params_file).resolve()
     if cfg.record is not None:
+        from twipr_bringup.bag.run_info import bringup_run_info  # the bag names its run
+
         specs.append(ProcessSpec(
             RECORDER.name,
-            [cfg.python, "-m", RECORDER.module, str(Path(cfg.record).resolve())],
+            [cfg.python, "-m", RECORDER.module, str(Path(cfg.record).resolve()),
+             "--run-info", json.dumps(bringup_run_info(cfg, build_overrides(cfg)))],
             stop_group=RECORDER.stop_group,
         ))
     overrides = build_overrides(cfg)
