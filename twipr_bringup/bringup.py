@@ -91,6 +91,8 @@ class BringupConfig:
     pi: str | None = None
     seed: int | None = None
     record: Path | None = None
+    max_bag_size: int = 0  # [bytes] split the recorded bag (0 = one file)
+    max_bag_duration: float = 0.0  # [s] split the recorded bag by log time (0 = one file)
     wait_for_goal: bool = False
     python: str = sys.executable
 
@@ -145,7 +147,9 @@ def build_process_specs(cfg: BringupConfig) -> list[ProcessSpec]:
         specs.append(ProcessSpec(
             RECORDER.name,
             [cfg.python, "-m", RECORDER.module, str(Path(cfg.record).resolve()),
-             "--run-info", json.dumps(bringup_run_info(cfg, build_overrides(cfg)))],
+             "--run-info", json.dumps(bringup_run_info(cfg, build_overrides(cfg))),
+             "--max-bag-size", str(cfg.max_bag_size),
+             "--max-bag-duration", str(cfg.max_bag_duration)],
             stop_group=RECORDER.stop_group,
         ))
     overrides = build_overrides(cfg)
@@ -270,6 +274,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="noise seed (default: params file)")
     p.add_argument("--record", type=Path, default=None, metavar="DIR",
                    help="record every topic to an MCAP bag in DIR (twipr_recorder)")
+    p.add_argument("--max-bag-size", type=int, default=0, metavar="BYTES",
+                   help="with --record: split the bag into files of about this size")
+    p.add_argument("--max-bag-duration", type=float, default=0.0, metavar="S",
+                   help="with --record: split the bag into files of S seconds of sim time")
     p.add_argument("--wait-for-goal", action="store_true",
                    help="hold sim time at 0 until the first goal arrives (reproducible runs)")
     p.add_argument("--sigint-timeout", type=float, default=10.0, metavar="S",
@@ -299,6 +307,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = BringupConfig(params_file=args.params, clock=args.clock,
                             real_time_factor=args.real_time_factor, composed=args.composed,
                             pi=args.pi, seed=args.seed, record=args.record,
+                            max_bag_size=args.max_bag_size,
+                            max_bag_duration=args.max_bag_duration,
                             wait_for_goal=args.wait_for_goal)
         read_params_file(cfg.params_file)  # fail early with a clear message
     except ValueError as exc:
