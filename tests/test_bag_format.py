@@ -16,6 +16,7 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
+from strict_bag import rosbags_read
 
 from twipr_bringup.bag.metadata import qos_from_dict, qos_to_dict, read_metadata
 from twipr_bringup.bag.reader import BagError, BagReader, BagTruncatedWarning, read_messages
@@ -251,19 +252,6 @@ def test_bag_info_output(bag: tuple[Path, dict]) -> None:
     assert "Duration:          0.999750000s" in text
     assert "/motors/currents" in text and "Count: 4000" in text and "4000.0 Hz" in text
     assert "zstd" in text
-
-
-def rosbags_read(bag: Path) -> dict[str, list[tuple[int, bytes]]]:
-    """Every message of a bag through rosbags (strict CDR sizes), by topic."""
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
-
-    out: dict[str, list[tuple[int, bytes]]] = {}
-    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
-        for conn, t, raw in r.messages():
-            r.deserialize(raw, conn.msgtype)  # raises on a size mismatch
-            out.setdefault(conn.topic, []).append((t, bytes(raw)))
-    return out
 
 
 def test_rosbags_decodes_every_message(bag: tuple[Path, dict]) -> None:
