@@ -494,19 +494,23 @@ def make_executor(kind: str | None = None, context: Any = None) -> Any:
 def spin_nodes(nodes: Sequence[Node], executor: Any, context: Any = None) -> None:
     """Spin `nodes` on `executor` until the context shuts down (Ctrl-C, SIGTERM, done).
 
-    Runs `spin_once` in a loop on the calling thread: the EventsExecutor's `spin()`
-    stays in C++ and never lets a Python signal handler run, and its steady-clock
-    timers only fire under `spin_once` here (rclpy 7.1). SIGINT/SIGTERM set a flag; the
-    loop then shuts the context down from this thread (shutting down from another
-    thread deadlocks the EventsExecutor).
+    The executor runs in C++ for 0.1 s at a time (`spin_until_future_complete` on a
+    future that the context's shutdown completes), so no Python runs between events;
+    between those slices SIGINT/SIGTERM handlers run and set a flag, and the loop shuts
+    the context down from this thread (shutting down from another thread deadlocks the
+    EventsExecutor). `spin()` itself would never return to Python for a signal.
     """
     import signal
     import threading
+
+    from rclpy.task import Future
 
     ctx = context if context is not None else rclpy.get_default_context()
     for n in nodes:
         executor.add_node(n)
     stop: list[int] = []
+    shut_down = Future()
+    ctx.on_shutdown(lambda: shut_down.set_result(True))
 
     def on_signal(signum: int, frame: Any) -> None:
         stop.append(signum)
@@ -517,7 +521,7 @@ def spin_nodes(nodes: Sequence[Node], executor: Any, context: Any = None) -> Non
             old[sig] = signal.signal(sig, on_signal)
     try:
         while ctx.ok() and not stop:
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_until_future_complete(shut_down, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
