@@ -2,8 +2,10 @@
 
     ./run python bench/bench_plant.py [--steps N] [--horizon SECONDS]
 
-Prints µs per 0.25 ms plant step for each integrator setting, µs per sensor call, and
-the worst error of each setting over `horizon` seconds of open-loop motion under
+Prints µs per 0.25 ms plant step for each integrator setting, pure Python
+(`compiled=False`) against the numba kernel (the default, bit-identical), µs per sensor
+call, the kernel's compile and cache-load times (fresh processes), and the worst error of
+each setting over `horizon` seconds of open-loop motion under
 voltages that jump every step (like a PI output), against scipy's DOP853 at
 rtol 1e-10 integrated over each zero-order-hold interval. Figures only, no assertions.
 """
@@ -12,6 +14,10 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
@@ -45,24 +51,52 @@ def _cost(fn, n: int, repeats: int = 5) -> float:
     return best
 
 
+_FIRST_PLANT = (
+    "import time; t0 = time.perf_counter()\n"
+    "from twipr_sim.params import TwiprParams\n"
+    "from twipr_sim.plant import TwiprPlant\n"
+    "t1 = time.perf_counter(); TwiprPlant(TwiprParams()); print(time.perf_counter() - t1)\n")
+
+
+def compile_times() -> tuple[float, float]:
+    """(cold, cached) seconds of the first compiled TwiprPlant in a fresh process: with an
+    empty numba cache (NUMBA_CACHE_DIR of a new temp dir), then with that cache filled."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        out = [float(subprocess.run([sys.executable, "-c", _FIRST_PLANT], env=env, check=True,
+                                    capture_output=True, text=True).stdout)
+               for _ in range(2)]
+    return out[0], out[1]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=20000, help="steps per timing run")
     ap.add_argument("--horizon", type=float, default=0.2, help="accuracy horizon [s]")
     args = ap.parse_args()
 
-    print("cost per call (plain Python floats, best of 5):")
+    print("cost per call (best of 5):            python   kernel  speed-up")
     for integ, sub in SETTINGS:
-        plant = TwiprPlant(TwiprParams(sim=SimParams(integrator=integ, substeps=sub)),
-                           state0=S0)
-        us = _cost(lambda plant=plant: plant.step(1.0, 1.2), args.steps)
-        print(f"  step {integ:10s} substeps={sub}: {us:6.2f} us")
+        us = []
+        for compiled in (False, True):
+            plant = TwiprPlant(TwiprParams(sim=SimParams(integrator=integ, substeps=sub)),
+                               state0=S0, compiled=compiled)
+            us.append(_cost(lambda plant=plant: plant.step(1.0, 1.2), args.steps))
+        print(f"  step {integ:10s} substeps={sub}:  {us[0]:6.2f} us {us[1]:6.2f} us"
+              f"  {us[0] / us[1]:5.1f}x")
     p = TwiprParams()
-    plant = TwiprPlant(p, state0=S0)
+    for compiled in (False, True):
+        plant = TwiprPlant(p, state0=S0, compiled=compiled)
+        print(f"  accel_body ({'kernel' if compiled else 'python'}): "
+              f"{_cost(lambda plant=plant: plant.accel_body(0.05), args.steps):6.2f} us")
     suite = SensorSuite(p)
     print(f"  sensors.currents:  {_cost(lambda: suite.currents(plant), args.steps):6.2f} us")
     print(f"  sensors.encoders:  {_cost(lambda: suite.encoders(plant), args.steps):6.2f} us")
     print(f"  sensors.imu:       {_cost(lambda: suite.imu(plant), args.steps // 4):6.2f} us")
+    cold, cached = compile_times()
+    print(f"\nnumba kernel, first TwiprPlant in a fresh process: {cold:.2f} s with an empty "
+          f"cache (compiles), {cached:.2f} s from the cache (numba import and start-up "
+          f"included)")
 
     n = round(args.horizon / 0.25e-3)
     vs = _voltages(n)
