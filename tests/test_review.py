@@ -47,6 +47,8 @@ STEPS = {"left": [(1.0, 1.5), (1.1, 0.4), (1.3, 0.0)], "right": [(1.0, -0.8), (1
 POLE = {"left": math.exp(-1.0), "right": -0.3}  # discrete response pole per wheel
 V_SAT = {"left": (2.0, 140, SUPPLY), "right": (2.5, 70, -SUPPLY)}  # start [s], samples, V
 SEEDS = {"robust": 4, "mo": 5}  # seeds named in the run context of the bags
+VOLTAGES = "/motors/voltages"  # both motors' voltage commands (effort by wheel joint)
+LEGACY_VOLTAGES = {"left": "/motors/left/voltage", "right": "/motors/right/voltage"}
 
 
 def _x(t: np.ndarray, tau: float) -> np.ndarray:
@@ -68,11 +70,14 @@ def _setpoint(side: str, t: float) -> float:
 
 def write_bag(folder: Path, tau: float = TAU, pitch_amp: float = PITCH_AMP,
               currents: bool = True, design: str | None = "robust",
-              duration: float = DURATION, plan: bool = True) -> Path:
+              duration: float = DURATION, plan: bool = True,
+              legacy_voltages: bool = False) -> Path:
     """A bag of a synthetic 1 m run (see module docstring).
 
     With `plan`, the LQR's /plan acknowledges the goal one LQR tick after it was logged
     (stamp T_GOAL + 2.5 ms), and a 2.8° pitch wobble before the goal must not count.
+    Voltages go on /motors/voltages (both wheels), or with `legacy_voltages` on one topic
+    per motor, as bags recorded before that have them.
     """
     n_steps = round(duration / (TS_NS * 1e-9))
     k_lqr = np.arange(0, n_steps, N_LQR)
@@ -84,8 +89,10 @@ def write_bag(folder: Path, tau: float = TAU, pitch_amp: float = PITCH_AMP,
     yaw = _bump(t_lqr, YAW_AMP, T_GOAL + 0.5, 1.0)
     with BagWriter(folder) as w:
         for spec in (tp.GROUND_TRUTH, tp.ODOM, tp.CURRENT_SETPOINTS, tp.GOAL_POSE, tp.CLOCK,
-                     tp.MOTOR_CURRENTS, tp.VOLTAGE_LEFT, tp.VOLTAGE_RIGHT, tp.PLAN):
+                     tp.MOTOR_CURRENTS, tp.PLAN):
             w.add_topic(spec.name, spec.type, [spec.qos()])
+        for name in LEGACY_VOLTAGES.values() if legacy_voltages else [VOLTAGES]:
+            w.add_topic(name, tp.MOTOR_CURRENTS.type, [tp.MOTOR_CURRENTS.qos()])
         goal = convert.goal_pose(1.0, 0.0, 0.0, stamp_ns=0)  # header unstamped, like a user
         goal_written = False
         from rosgraph_msgs.msg import Clock
@@ -116,13 +123,19 @@ def write_bag(folder: Path, tau: float = TAU, pitch_amp: float = PITCH_AMP,
                         i_meas[side] = sp_prev[side] + (i_meas[side] - sp_prev[side]) * POLE[side]
                 w.write(tp.MOTOR_CURRENTS.name, serialize_message(convert.joint_state(
                     ns, WHEELS, effort=[i_meas["left"], i_meas["right"]])), ns)
-                for side, spec in (("left", tp.VOLTAGE_LEFT), ("right", tp.VOLTAGE_RIGHT)):
+                v = {}
+                for side in ("left", "right"):
                     t0, count, vsat = V_SAT[side]
                     at_limit = t >= t0 - 1e-12 and v_count[side] < count
-                    v = vsat if at_limit else 0.5 * vsat / SUPPLY
+                    v[side] = vsat if at_limit else 0.5 * vsat / SUPPLY
                     v_count[side] += at_limit
-                    w.write(spec.name, serialize_message(convert.joint_state(
-                        ns, [spec.name.split("/")[2] + "_wheel_joint"], effort=[v])), ns)
+                if legacy_voltages:
+                    for side, name in LEGACY_VOLTAGES.items():
+                        w.write(name, serialize_message(convert.joint_state(
+                            ns, [f"{side}_wheel_joint"], effort=[v[side]])), ns)
+                else:
+                    w.write(VOLTAGES, serialize_message(convert.joint_state(
+                        ns, WHEELS, effort=[v["left"], v["right"]])), ns)
             if k % N_LQR == 0:
                 j = k // N_LQR
                 gt = convert.odometry(ns, X[j], 0.0, yaw[j], pitch[j], 0.0, 0.0, 0.0)
@@ -193,10 +206,10 @@ def test_counts_and_bag_info(review_a: review.Review) -> None:
     info = review_a.run.info
     n = round(DURATION / 0.25e-3)
     assert info.counts[tp.MOTOR_CURRENTS.name] == n
-    assert info.counts[tp.VOLTAGE_LEFT.name] == n
+    assert info.counts[VOLTAGES] == n
     assert info.counts[tp.GROUND_TRUTH.name] == n // N_LQR
     assert info.counts[tp.GOAL_POSE.name] == 1
-    assert info.total_messages == 3 * n + 4 * (n // N_LQR) + 2  # incl. /clock, /plan
+    assert info.total_messages == 2 * n + 4 * (n // N_LQR) + 2  # incl. /clock, /plan
     assert info.design == "robust" and info.seed == 4  # from the twipr_run record
     assert info.label == "run_robust (robust, seed 4)"
     assert info.warnings == []
@@ -393,8 +406,9 @@ def test_review_of_runner_run_matches_live_metrics(tmp_path: Path) -> None:
     bag = tmp_path / "runner_bag"
     with BagWriter(bag) as w:
         for spec in (tp.GROUND_TRUTH, tp.ODOM, tp.CURRENT_SETPOINTS, tp.GOAL_POSE, tp.PLAN,
-                     tp.MOTOR_CURRENTS, tp.VOLTAGE_LEFT, tp.VOLTAGE_RIGHT):
+                     tp.MOTOR_CURRENTS):
             w.add_topic(spec.name, spec.type, [spec.qos()])
+        w.add_topic(VOLTAGES, tp.MOTOR_CURRENTS.type, [tp.MOTOR_CURRENTS.qos()])
         w.write(tp.GOAL_POSE.name, serialize_message(convert.goal_pose(*log.goal)), 0)
         path = Path_()
         path.poses = [convert.goal_pose(*log.goal, stamp_ns=0)]
@@ -411,10 +425,9 @@ def test_review_of_runner_run_matches_live_metrics(tmp_path: Path) -> None:
             for k in range(j * N_LQR, min((j + 1) * N_LQR, len(fast_ns))):
                 w.write(tp.MOTOR_CURRENTS.name, serialize_message(convert.joint_state(
                     fast_ns[k], WHEELS, effort=log.current_meas[k])), fast_ns[k])
-                for side, spec in ((0, tp.VOLTAGE_LEFT), (1, tp.VOLTAGE_RIGHT)):
-                    w.write(spec.name, serialize_message(convert.joint_state(
-                        fast_ns[k], [WHEELS[side]], effort=[log.voltage[k, side]])),
-                        fast_ns[k])
+                w.write(VOLTAGES, serialize_message(convert.joint_state(
+                    fast_ns[k], WHEELS, effort=[log.voltage[k, 0], log.voltage[k, 1]])),
+                    fast_ns[k])
         w.records[RUN_RECORD] = to_record({"pi_design": "robust", "seed": 3})
         w.close()
     r = review.review_bag(bag)
@@ -435,3 +448,14 @@ def test_review_of_runner_run_matches_live_metrics(tmp_path: Path) -> None:
         "tracking_rms_a", "tracking_max_a", "steps", "voltage_saturation",
         "setpoint_saturation")} for s in ("left", "right")})
     assert r.estimation is not None and r.estimation["pitch_rms_error_deg"] < 0.5
+
+
+def test_bags_with_one_voltage_topic_per_motor_review_alike(tmp_path: Path) -> None:
+    """Bags recorded before /motors/voltages (one topic per motor) give the same figures."""
+    new = review.review_bag(write_bag(tmp_path / "new", duration=2.6), SUPPLY, LIMIT)
+    old = review.review_bag(write_bag(tmp_path / "old", duration=2.6, legacy_voltages=True),
+                            SUPPLY, LIMIT)
+    assert old.current_loop == new.current_loop and old.metrics == new.metrics
+    for side in ("left", "right"):
+        assert np.array_equal(old.run.voltages[side].y, new.run.voltages[side].y)
+        assert new.current_loop[side]["voltage_saturation"] > 0

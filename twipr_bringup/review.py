@@ -33,9 +33,13 @@ from twipr_msgs_py.convert import goal_values, odometry_values, stamp_to_ns, whe
 from twipr_msgs_py.params_file import ParamsFileError, read_params_file
 
 WHEELS = ("left", "right")
+# Voltage commands: both motors on one topic (effort by wheel joint name); bags recorded
+# before that have one topic per motor (effort[0]), and are reviewed as well.
+VOLTAGES_TOPIC = "/motors/voltages"
+LEGACY_VOLTAGE_TOPICS = {"left": "/motors/left/voltage", "right": "/motors/right/voltage"}
 REVIEW_TOPICS = (
     tp.GROUND_TRUTH.name, tp.ODOM.name, tp.MOTOR_CURRENTS.name, tp.CURRENT_SETPOINTS.name,
-    tp.VOLTAGE_LEFT.name, tp.VOLTAGE_RIGHT.name, tp.GOAL_POSE.name, tp.PLAN.name,
+    VOLTAGES_TOPIC, *LEGACY_VOLTAGE_TOPICS.values(), tp.GOAL_POSE.name, tp.PLAN.name,
 )
 DEFAULT_SUPPLY_VOLTAGE = 11.1  # [V] three 3.7 V cells (paper Sec. 2.2)
 DEFAULT_CURRENT_LIMIT = 1.5  # [A] LQR setpoint limit (lqr.current_limit)
@@ -190,10 +194,11 @@ def load_run(path: str | Path, progress: ProgressFn | None = None) -> RunData:
                             if not str(k).startswith("twipr_run.")})
     total = sum(reader.topics[t].message_count for t in REVIEW_TOPICS if t in reader.topics)
     cols: dict[str, list[Any]] = {k: [] for k in (
-        "gt", "odom", "cur", "sp", "vl", "vr", "goal", "plan")}
+        "gt", "odom", "cur", "sp", "v", "vl", "vr", "goal", "plan")}
     key_of = {tp.GROUND_TRUTH.name: "gt", tp.ODOM.name: "odom", tp.MOTOR_CURRENTS.name: "cur",
-              tp.CURRENT_SETPOINTS.name: "sp", tp.VOLTAGE_LEFT.name: "vl",
-              tp.VOLTAGE_RIGHT.name: "vr", tp.GOAL_POSE.name: "goal", tp.PLAN.name: "plan"}
+              tp.CURRENT_SETPOINTS.name: "sp", VOLTAGES_TOPIC: "v",
+              LEGACY_VOLTAGE_TOPICS["left"]: "vl", LEGACY_VOLTAGE_TOPICS["right"]: "vr",
+              tp.GOAL_POSE.name: "goal", tp.PLAN.name: "plan"}
     start = end = None
     read = 0
     try:
@@ -208,7 +213,7 @@ def load_run(path: str | Path, progress: ProgressFn | None = None) -> RunData:
             if key in ("gt", "odom"):
                 X, Y, yaw, pitch = odometry_values(msg)[:4]
                 cols[key].append((stamp_to_ns(msg.header.stamp), X, Y, yaw, pitch))
-            elif key in ("cur", "sp"):
+            elif key in ("cur", "sp", "v"):
                 left, right = wheel_efforts(msg)
                 cols[key].append((stamp_to_ns(msg.header.stamp), left, right))
             elif key in ("vl", "vr"):
@@ -243,9 +248,9 @@ def load_run(path: str | Path, progress: ProgressFn | None = None) -> RunData:
     t0 = int(ref.t_ns[0])
     currents = _wheels(cols["cur"])
     setpoints = _wheels(cols["sp"])
-    voltages = {}
+    voltages = _wheels(cols["v"])
     for side, key in (("left", "vl"), ("right", "vr")):
-        if cols[key]:
+        if cols[key] and side not in voltages:
             voltages[side] = _signal([r[0] for r in cols[key]], [r[1] for r in cols[key]])
     goals = []
     for g in cols["goal"]:
