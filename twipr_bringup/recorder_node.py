@@ -206,6 +206,7 @@ class RecorderNode(Node):
         self._queue: collections.deque[tuple[_Rec, bytes]] = collections.deque()
         self._clock_ns = 0
         self._seen_clock = False
+        self._stamp_clock = 0  # newest valid stamp of a periodic graph topic [ns]
         self._closed = False
         self._stop = threading.Event()
         self._lock = threading.Lock()
@@ -360,7 +361,14 @@ class RecorderNode(Node):
                 self._clock_ns = stamp
                 self._seen_clock = True
         now = self._clock_ns if (self._sim or self._seen_clock) else time.time_ns()
-        valid = (0 < stamp or (stamp == 0 and rec.zero_ok)) and stamp <= now + self._horizon_ns
+        # A stamp is valid up to `horizon` ahead of the newest time known: /clock, or a
+        # valid stamp of a periodic graph topic (when /clock, taken one per executor
+        # cycle, lags behind a busy recorder's other queues, stamps stay valid; a bogus
+        # jump of more than the horizon still is not).
+        ref = now if now > self._stamp_clock else self._stamp_clock
+        valid = (0 < stamp or (stamp == 0 and rec.zero_ok)) and stamp <= ref + self._horizon_ns
+        if valid and rec.zero_ok and stamp > self._stamp_clock:
+            self._stamp_clock = stamp
         log = stamp if valid else now
         if log < rec.last_ns:
             log = rec.last_ns
@@ -397,9 +405,8 @@ class RecorderNode(Node):
                 self._goals.append(ri.goal_entry(log_ns, msg))
             elif len(msg.poses):
                 entry = ri.goal_entry(log_ns, msg.poses[-1], PLAN.name)
-                last = self._plan_goals[-1] if self._plan_goals else None
-                if last is None or (last["x"], last["y"], last["yaw_deg"]) != (
-                        entry["x"], entry["y"], entry["yaw_deg"]):
+                if not ri.same_goal(self._plan_goals[-1] if self._plan_goals else None,
+                                    entry):
                     self._plan_goals.append(entry)
         except Exception as exc:  # a goal we cannot read must not stop the recording
             self.get_logger().warning(f"cannot read a {rec.name} message: {exc}")

@@ -122,8 +122,7 @@ def _goals(files: Sequence[McapFile]) -> list[dict[str, Any]]:
     for t, m in _decoded(files, PLAN_TOPIC):
         if len(m.poses):
             e = ri.goal_entry(t, m.poses[-1], PLAN_TOPIC)
-            if not out or (out[-1]["x"], out[-1]["y"], out[-1]["yaw_deg"]) != (
-                    e["x"], e["y"], e["yaw_deg"]):
+            if not ri.same_goal(out[-1] if out else None, e):
                 out.append(e)
     return out
 

@@ -162,6 +162,12 @@ def goal_entry(log_ns: int, msg: Any, source: str = "/goal_pose") -> dict[str, A
             "source": source}
 
 
+def same_goal(a: Mapping[str, Any] | None, b: Mapping[str, Any]) -> bool:
+    """Two goal entries name the same pose (within 1 µm and 1e-6°)."""
+    return a is not None and abs(a["x"] - b["x"]) < 1e-6 and abs(a["y"] - b["y"]) < 1e-6 \
+        and abs(math.remainder(a["yaw_deg"] - b["yaw_deg"], 360.0)) < 1e-6
+
+
 def describe(info: Mapping[str, Any]) -> list[str]:
     """Human-readable lines of a run context (bag info, review)."""
     if not info:
