@@ -163,9 +163,9 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict, dict
 def test_select_topics() -> None:
     names = [s.name for s in topics.TOPICS]
     assert select_topics(names) == names
-    assert select_topics(names, regex="^/motors/") == [
-        "/motors/currents", "/motors/left/voltage", "/motors/right/voltage",
-        "/motors/current_setpoints"]
+    motors = select_topics(names, regex="^/motors/")
+    assert motors == [n for n in names if n.startswith("/motors/")]
+    assert "/motors/currents" in motors and "/motors/current_setpoints" in motors
     assert "/clock" not in select_topics(names, exclude="clock|ready")
     assert select_topics(names, topics=["/odom", "/x"]) == ["/odom", "/x"]
 
