@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from twipr_bringup.batch import available_cores, run_batch, specs_for_seeds
+from twipr_bringup.batch import run_batch, specs_for_seeds
 from twipr_bringup.runner import ClosedLoop
 from twipr_sim.params import TwiprParams
 from twipr_sim.plant import TwiprPlant
@@ -116,8 +116,3 @@ def solve_ivp_baseline_rtf(duration: float = 0.5, seed: int = 0, **ivp: Any) -> 
     if not np.all(np.isfinite(log.state)):
         raise RuntimeError("the solve_ivp baseline diverged")
     return duration / wall
-
-
-def cores() -> int:
-    """Cores the batch figures use (`available_cores()`)."""
-    return available_cores()
