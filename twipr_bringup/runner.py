@@ -14,6 +14,12 @@ timing/latency model of docs/architecture.md. Step k (t_k = k·Ts, Ts = 0.25 ms,
 
 So the ROS graph in lockstep reproduces this trajectory. No rclpy here (message
 quantities only, via twipr_msgs_py.convert's pure-math helpers).
+
+Speed (docs/performance.md): steps 1-3 at the LQR ticks run in Python on the nodes'
+own objects; steps 4-5 and the INA219 samples of a tick's N steps run in one call of
+the compiled `twipr_sim.kernel.current_loop` (same operations as the classes, same
+noise values, bit-identical RunLog; `compiled=False` runs everything step by step in
+Python). Many runs: `twipr_bringup.batch.run_batch`.
 """
 
 from __future__ import annotations
