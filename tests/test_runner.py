@@ -197,3 +197,38 @@ def test_ina_noise_is_the_sensors_own_stream():
     assert [a.ina_left.sample(0.2) for _ in range(_BLOCK)] == [
         b.ina_left.sample(0.2) for _ in range(_BLOCK)]
     assert _ina_noise(a.ina_right, 0).size == 0
+
+
+def test_fused_pi_and_ina219_match_the_classes_at_their_limits():
+    """The kernel's copies of DiscretePI.step and Ina219.sample, on inputs that saturate
+    the PI (both anti-windup branches) and the INA219 range, and on half-LSB ties."""
+    from twipr_bringup.runner import _ina_noise
+    from twipr_control.current_pi import DESIGN_NAMES, current_pi_for_robot
+    from twipr_sim import kernel
+    from twipr_sim.sensors import SensorSuite
+
+    p = ClosedLoop().params
+    rng = np.random.default_rng(12)
+    for design in DESIGN_NAMES:
+        pi = current_pi_for_robot(p.robot, None, p.sim.dt, design)
+        kp, kits, lo, hi = pi.kernel_gains()
+        integ, clipped = 0.0, 0
+        for _ in range(3000):
+            r, m = rng.uniform(-4.0, 4.0), rng.uniform(-4.0, 4.0) * rng.integers(0, 2)
+            u_ref = pi.step(r, m)
+            u, integ = kernel._pi(kp, kits, lo, hi, integ, r, m)
+            assert (u, integ) == (u_ref, pi.integral), design
+            clipped += abs(u) == hi
+        assert clipped > 100, design
+    for std in (None, 0.0):  # the sensor's own noise, and none (exact ties reach round)
+        a, b = SensorSuite(p.sensors, 2), SensorSuite(p.sensors, 2)
+        ina, twin = a.ina_right, b.ina_right
+        if std is not None:
+            ina.std = twin.std = std
+        currents = np.concatenate([rng.uniform(-1.2, 1.2, 2000) * ina.range,
+                                   (np.arange(-50, 50) + 0.5) * ina.lsb,
+                                   [ina.range, -ina.range, 2 * ina.range, 0.0, -0.0]])
+        noise = _ina_noise(twin, currents.size)
+        for i, n in zip(currents, noise, strict=True):
+            assert ina.sample(float(i)) == kernel._ina(float(i), twin.std, n, twin.range,
+                                                      twin.lsb)
