@@ -604,8 +604,11 @@ def lockstep_run(args: Sequence[str], sim: float, domain: int, listeners: int = 
         startup = (first[0] - run.t_start) if first else None
         sim_seen = ((obs.last[2] - first[2]) * 1e-9) if first and obs.last else 0.0
         goals = obs.goals_sent
+    shutdown = [ln.split("] ", 1)[-1] for ln in run.lines if ln.startswith("[twipr-bringup]")
+                and ("SIGTERM" in ln or "SIGKILL" in ln or "died" in ln)]
     det = {"sim_s": round(sim_seen, 4), "startup_s": startup, "goals_sent": goals,
-           "reached": ok, "exit_code": run.rc}
+           "reached": ok, "exit_code": run.rc, "stopped_cleanly": run.rc == 0,
+           "shutdown": shutdown}
     if not ok:
         det["tail"] = run.output[-1500:]
     return rtf, run, det
@@ -855,8 +858,13 @@ def write_review_bag(folder: Path, duration: float = 60.0, run_sim: float | None
 
         from std_msgs.msg import String
 
-        for node in ("twipr_plant", "twipr_current_pi_left", "twipr_current_pi_right",
-                     "twipr_estimator", "twipr_lqr", "twipr_recorder"):
+        try:
+            from twipr_bringup.graph import NODES, RECORDER
+            ready = [n.name for n in (*NODES, RECORDER)]
+        except ImportError:
+            ready = ["twipr_plant", "twipr_current_pi_left", "twipr_current_pi_right",
+                     "twipr_estimator", "twipr_lqr", "twipr_recorder"]
+        for node in ready:
             put(tp.READY.name, serialize_message(String(data=node)), 0)
         put(tp.GOAL_POSE.name, serialize_message(convert.goal_pose(*GOAL)), 0)
         from nav_msgs.msg import Path as PathMsg
@@ -865,10 +873,11 @@ def write_review_bag(folder: Path, duration: float = 60.0, run_sim: float | None
         path.header.frame_id = "odom"
         path.poses = [convert.goal_pose(0.0, 0.0, 0.0), convert.goal_pose(*GOAL)]
         put(tp.PLAN.name, serialize_message(path), 0)
-        volt_names = [("left", tp.VOLTAGE_LEFT.name, 0), ("right", tp.VOLTAGE_RIGHT.name, 1)] \
-            if hasattr(tp, "VOLTAGE_LEFT") else []
-        both = getattr(tp, "VOLTAGES", None)  # one dual-channel current-PI node, if so
-        both_name = both.name if both is not None and both.name in specs else None
+        # the voltage topics the graph has: one per motor, or both wheels in one message
+        volt_names = [(side, name, col) for name in specs for side, col in
+                      (("left", 0), ("right", 1))
+                      if name.endswith("/voltage") and f"/{side}/" in name]
+        both_name = next((n for n in specs if n.endswith("/voltages")), None)
         m_fast = log.t_fast.size
         for j in range(n_out):
             js = src(j)
@@ -947,11 +956,13 @@ def review_figure(mode: Mode, tmp: Path) -> tuple[float, dict[str, Any]]:
 
 def graph_layout() -> dict[str, Any]:
     """How the graph's current loops are laid out today (for the matching skeleton row)."""
-    from twipr_bringup import bringup
-
-    module = getattr(bringup, "CURRENT_PI_MODULE", "twipr_control.current_pi_node")
-    n_pi = sum(1 for n in bringup.NODES if n.module == module) or 2
-    return {"pis": 1 if n_pi == 1 else 2, "pipelined": False}
+    try:
+        from twipr_bringup.graph import NODES
+    except ImportError:  # older layout: the table lived in bringup
+        from twipr_bringup.bringup import NODES
+    n_pi = sum(1 for n in NODES if "current_pi" in n.module) or 2
+    return {"pis": 1 if n_pi == 1 else 2, "pipelined": False,
+            "current_pi_nodes": [n.name for n in NODES if "current_pi" in n.module]}
 
 
 def skeleton_figures(mode: Mode, domains: Domains, layout: Mapping[str, Any]
@@ -1053,11 +1064,21 @@ def measure_all(mode: Mode) -> dict[str, Any]:
                 if bag:
                     loss = recorder_loss(run, bag_dir) if bag_dir.exists() else {
                         "lost": None, "error": "no bag written"}
+                    if loss.get("lost") is None and not d["stopped_cleanly"]:
+                        loss["error"] = (f"{loss.get('error')}: the graph did not stop "
+                                         "cleanly on SIGINT (" + "; ".join(
+                                             d["shutdown"]) + ")")
+                    if loss.get("lost") is None:
+                        errors["recorder_lost"] = str(loss.get("error"))
                     d["recorder"] = loss
                     losses.append(loss.get("lost"))
                     shutil.rmtree(bag_dir.parent, ignore_errors=True)
                 rtfs.append(rtf)
                 runs.append(d)
+                if not d["stopped_cleanly"]:
+                    errors[f"{key}_shutdown"] = (
+                        f"run {i + 1}: twipr-bringup exit code {d['exit_code']}: "
+                        + ("; ".join(d["shutdown"]) or "see details"))
                 _log(f"{key} run {i + 1}/{mode.repeats}: {rtf:.3f}x"
                      + (f", recorder lost {losses[-1]}" if bag else ""))
             figs[key] = _median(rtfs)
