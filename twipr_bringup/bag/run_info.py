@@ -64,7 +64,14 @@ def command_line(argv: Sequence[str] | None = None) -> str:
     argv = list(sys.argv if argv is None else argv)
     if not argv:
         return ""
-    return shlex.join([Path(argv[0]).name, *argv[1:]])
+    prog = Path(argv[0])
+    if prog.suffix == ".py":  # python -m package.module
+        try:
+            mod = prog.resolve().relative_to(REPO).with_suffix("")
+            return shlex.join(["python", "-m", ".".join(mod.parts), *argv[1:]])
+        except ValueError:
+            pass
+    return shlex.join([prog.name, *argv[1:]])
 
 
 def _deep_update(dst: dict[str, Any], src: Mapping[str, Any]) -> None:

@@ -12,9 +12,11 @@ Splitting, like ``ros2 bag record``: with ``max_bag_size`` [bytes] a file is fin
 ``<name>_1.mcap`` ... started once the file has reached that size (checked before each
 message; chunks are written whole, so a file can exceed it by up to one compressed
 chunk); with ``max_bag_duration`` [s] a message whose log time is that much after the
-file's first message starts a new file. Every file is a complete MCAP with all schemas
-and channels, and the metadata records (`records`) of the bag as known when it was
-finished. Not thread-safe: one thread writes. No rclpy import here.
+log time of the file's first message starts a new file (messages of a topic whose queue
+lags behind, with earlier log times, still go into the open file, so neighbouring files
+may overlap a little in time; the reader merges them). Every file is a complete MCAP
+with all schemas and channels, and the metadata records (`records`) of the bag as known
+when it was finished. Not thread-safe: one thread writes. No rclpy import here.
 """
 
 from __future__ import annotations
@@ -79,12 +81,14 @@ class _Topic:
 class _File:
     """One MCAP file of the bag: path, writer, and what was written into it."""
 
-    __slots__ = ("count", "first_ns", "last_ns", "name", "path", "stream", "writer")
+    __slots__ = ("count", "first_ns", "last_ns", "name", "path", "start_ns", "stream",
+                 "writer")
 
     def __init__(self, name: str, path: Path, stream: Any, writer: Writer) -> None:
         self.name, self.path, self.stream, self.writer = name, path, stream, writer
         self.count = 0
-        self.first_ns = -1
+        self.start_ns = -1  # log time of the first message written (the duration split)
+        self.first_ns = -1  # earliest log time in the file
         self.last_ns = -1
 
     def entry(self) -> dict[str, Any]:
@@ -294,11 +298,13 @@ class BagWriter:
             raise BagWriteError(f"log time must be >= 0 ns, got {log_time_ns}")
         f = self._file
         if f.count and (
-            (self._max_ns and log_time_ns - f.first_ns >= self._max_ns)
+            (self._max_ns and log_time_ns - f.start_ns >= self._max_ns)
             or (self.max_bag_size and f.stream.tell() >= self.max_bag_size)
         ):
             self.split()
             f = self._file
+        if not f.count:
+            f.start_ns = log_time_ns
         f.writer.add_message(
             channel_id=t.channel_id, log_time=log_time_ns, data=data,
             publish_time=log_time_ns if publish_time_ns is None else int(publish_time_ns),
