@@ -191,22 +191,20 @@ def dry_run(*args: str) -> list[str]:
 def test_dry_run_one_process_per_node_with_params_file_and_overrides(tmp_path):
     lines = dry_run("--clock", "realtime", "--pi", "ga", "--seed", "5",
                     "--record", str(tmp_path / "bag"), "--wait-for-goal")
-    assert len(lines) == 6  # recorder + 5 nodes
-    assert lines[0].endswith(f"-m twipr_bringup.recorder_node {tmp_path / 'bag'}")
+    assert len(lines) == 5  # recorder + 4 nodes
+    assert f"-m twipr_bringup.recorder_node {tmp_path / 'bag'}" in lines[0]
     names = [re.search(r"__node:=(\S+)", ln).group(1) for ln in lines[1:]]
-    assert names == ["twipr_plant", "twipr_current_pi_left", "twipr_current_pi_right",
-                     "twipr_estimator", "twipr_lqr"]
+    assert names == ["twipr_plant", "twipr_current_pi", "twipr_estimator", "twipr_lqr"]
     default = str(bringup.DEFAULT_PARAMS_FILE.resolve())
     for ln in lines[1:]:
         assert f"--ros-args --params-file {default} " in ln
         assert "-p seed:=5" in ln
     plant = lines[1]
     assert "-p clock_mode:=realtime" in plant and "-p wait_for_goal:=true" in plant
-    assert ("-p expected_nodes:=[twipr_current_pi_left,twipr_current_pi_right,"
-            "twipr_estimator,twipr_lqr,twipr_recorder]") in plant
-    assert "-p side:=left -p seed:=5 -p clock_mode:=realtime -p design:=ga" in lines[2]
-    assert "-p side:=right" in lines[3] and "-p design:=ga" in lines[3]
-    assert "design" not in lines[4] and "design" not in lines[5]
+    assert ("-p expected_nodes:=[twipr_current_pi,twipr_estimator,twipr_lqr,"
+            "twipr_recorder]") in plant
+    assert "-p seed:=5 -p clock_mode:=realtime -p design:=ga" in lines[2]
+    assert "design" not in lines[3] and "design" not in lines[4]
 
 
 def test_dry_run_composed_is_one_process():
@@ -217,8 +215,8 @@ def test_dry_run_composed_is_one_process():
     assert ov["twipr_plant"]["clock_mode"] == "lockstep"
     assert ov["twipr_plant"]["wait_for_goal"] is False
     assert ov["twipr_plant"]["expected_nodes"] == [
-        "twipr_current_pi_left", "twipr_current_pi_right", "twipr_estimator", "twipr_lqr"]
-    assert "design" not in ov["twipr_current_pi_left"]  # params file decides
+        "twipr_current_pi", "twipr_estimator", "twipr_lqr"]
+    assert "design" not in ov["twipr_current_pi"]  # params file decides
 
 
 def test_format_param_is_what_rcl_parses():
@@ -252,7 +250,7 @@ def test_dry_run_paced_clock_modes_pass_the_pace_to_the_plant(clock):
     plant = next(ln for ln in lines if "__node:=twipr_plant" in ln)
     assert f"-p clock_mode:={clock}" in plant and "-p real_time_factor:=0.5" in plant
     pis = [ln for ln in lines if "current_pi_node" in ln]
-    assert len(pis) == 2 and all(f"-p clock_mode:={clock}" in ln for ln in pis)
+    assert len(pis) == 1 and f"-p clock_mode:={clock}" in pis[0]
 
 
 # --- twipr-goal's arrival rule and the demo's bar ------------------------------------------

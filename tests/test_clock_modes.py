@@ -22,13 +22,10 @@ from twipr_msgs_py.node_common import PERIOD_NS
 from twipr_msgs_py.topics import (
     IMU_RAW,
     JOINT_STATES,
-    LEFT_JOINT,
     MOTOR_CURRENTS,
+    MOTOR_VOLTAGES,
     PI_PERIOD,
     READY,
-    RIGHT_JOINT,
-    VOLTAGE_LEFT,
-    VOLTAGE_RIGHT,
 )
 from twipr_sim.plant_node import PlantNode
 
@@ -47,7 +44,7 @@ def start_plant(ctx: Context, *params: str, voltages: tuple[float, float] | None
     node = PlantNode(context=ctx, cli_args=[*FILE_ARGS, "-p", "expected_nodes:=[twipr_test]",
                                             *(a for p in params for a in ("-p", p))])
     h = Harness(ctx, [node])
-    h.vl, h.vr = h.pub(VOLTAGE_LEFT), h.pub(VOLTAGE_RIGHT)
+    h.volts = h.pub(MOTOR_VOLTAGES)
     ready = h.pub(READY)
     samples: list[tuple[float, int]] = []
 
@@ -55,21 +52,20 @@ def start_plant(ctx: Context, *params: str, voltages: tuple[float, float] | None
         samples.append((time.monotonic(), convert.stamp_to_ns(msg.header.stamp)))
     h.node.create_subscription(MOTOR_CURRENTS.msg_class, MOTOR_CURRENTS.name, on_current,
                                MOTOR_CURRENTS.qos())
-    h.also_subscribe(MOTOR_CURRENTS)
     h.also_subscribe(IMU_RAW)
     h.also_subscribe(JOINT_STATES)
     assert h.spin_until(lambda: node.ready_gate.ready)
     if voltages is not None:
         answer(h, 0, *voltages)
-        assert h.spin_until(lambda: node._vl_stamp == node._vr_stamp == 0)
+        assert h.spin_until(lambda: node._voltage_stamp == 0)
     t_start = time.monotonic()
     ready.publish(String(data="twipr_test"))
     return node, h, samples, t_start
 
 
 def answer(h: Harness, stamp_ns: int, v_left: float, v_right: float) -> None:
-    h.vl.publish(convert.joint_state(stamp_ns, [LEFT_JOINT], effort=[v_left]))
-    h.vr.publish(convert.joint_state(stamp_ns, [RIGHT_JOINT], effort=[v_right]))
+    h.volts.publish(convert.joint_state(stamp_ns, convert.WHEEL_JOINTS,
+                                        effort=[v_left, v_right]))
 
 
 def test_realtime_waits_for_every_step_and_is_never_ahead_of_the_wall(ctx: Context) -> None:

@@ -50,6 +50,8 @@ import rclpy  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
 
+from twipr_bringup import graph  # noqa: E402
+from twipr_bringup.graph import NODES  # noqa: E402
 from twipr_bringup.metrics import run_metrics  # noqa: E402
 from twipr_bringup.review import SIMULATE_KEYS  # noqa: E402
 from twipr_bringup.supervisor import pid_alive  # noqa: E402
@@ -59,7 +61,6 @@ from twipr_msgs_py.convert import (  # noqa: E402
     quaternion_to_yaw_pitch,
     stamp_to_sec,
 )
-from twipr_msgs_py.node_common import GRAPH_NODES  # noqa: E402
 
 SEED = 7
 RUN_END = 4.6  # [s] sim time each 1 m run goes to (reach ≤ 4.0 s plus a margin)
@@ -374,8 +375,9 @@ def test_separate_processes_reach_1m_as_in_the_paper(separate):
 
 
 def test_separate_processes_shut_down_cleanly_on_sigint(separate):
-    assert_clean_shutdown(separate, n_children=6)  # 5 nodes + recorder
-    assert "all 5 nodes ready" in separate.output
+    assert_clean_shutdown(separate, n_children=len(NODES) + 1)  # nodes + recorder
+    # the watcher counts what the plant waits for: the other nodes and the recorder
+    assert f"all {len(NODES) - 1 + 1} nodes ready" in separate.output
 
 
 @pytest.mark.parametrize("spec", PERIODIC, ids=[s.name for s in PERIODIC])
@@ -399,7 +401,7 @@ def test_topic_rates_in_sim_time_have_no_gaps(bag_stamps, spec):
 # --- the recorded bag: file, completeness, values, offline review ------------------------
 
 _PUBLISHED = re.compile(r"\[(\w+)\]: published: (.*)$")
-RECORDER = "twipr_recorder"
+RECORDER = graph.RECORDER.name
 
 
 def published_counts(output: str) -> dict[str, dict[str, int]]:
@@ -498,7 +500,7 @@ def test_bag_is_a_valid_indexed_mcap_and_every_message_decodes(bag_decoded):
 
 def test_bag_has_every_message_the_nodes_published(separate, bag_decoded, bag_stamps):
     per_node = published_counts(separate.output)
-    assert set(per_node) == set(GRAPH_NODES), separate.output[-3000:]
+    assert set(per_node) == {n.name for n in NODES}, separate.output[-3000:]
     published: Counter = Counter()
     for counts in per_node.values():
         published.update(counts)
@@ -507,7 +509,7 @@ def test_bag_has_every_message_the_nodes_published(separate, bag_decoded, bag_st
     expected[tp.READY.name] += 1
     resends = separate.goal_output.count("sending it again")
     expected[tp.GOAL_POSE.name] = 1 + resends
-    assert sorted(bag_decoded.ready) == sorted([*GRAPH_NODES, RECORDER])
+    assert sorted(bag_decoded.ready) == sorted([*(n.name for n in NODES), RECORDER])
     clock_zero = sum(1 for s in bag_stamps[tp.CLOCK.name] if s == 0)
     if bag_decoded.counts[tp.CLOCK.name] == expected[tp.CLOCK.name] - 1 and clock_zero == 1:
         # the plant's /clock = 0 announce (sent when its publisher is created, before any

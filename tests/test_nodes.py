@@ -36,11 +36,10 @@ from twipr_msgs_py.topics import (
     IMU_RAW,
     JOINT_STATES,
     MOTOR_CURRENTS,
+    MOTOR_VOLTAGES,
     ODOM,
     PLAN,
     READY,
-    VOLTAGE_LEFT,
-    VOLTAGE_RIGHT,
 )
 
 pytestmark = pytest.mark.ros
@@ -71,41 +70,46 @@ def test_cdr_template_is_the_standard_encoding() -> None:
     assert r.read(serialize_message(other)) == (7, (2.0, 1.0))
 
 
-def test_pi_node_waits_for_the_setpoint_the_model_names(ctx: Context) -> None:
+def test_pi_node_drives_both_motors_and_waits_for_the_setpoint_the_model_names(
+        ctx: Context) -> None:
     from twipr_control.current_pi import CurrentPiConfig, make_current_pi
     from twipr_control.current_pi_node import CurrentPiNode
     from twipr_msgs_py.params_file import read_params_file
     from twipr_sim.params import load_params
 
-    node = CurrentPiNode("twipr_current_pi_right", context=ctx,
-                         cli_args=[*FILE_ARGS, "-p", "side:=right", "-p", "design:=robust"])
+    node = CurrentPiNode(context=ctx, cli_args=[*FILE_ARGS, "-p", "design:=robust"])
     h = Harness(ctx, [node])
     cur, sp = h.pub(MOTOR_CURRENTS), h.pub(CURRENT_SETPOINTS)
-    volts = h.listen(VOLTAGE_RIGHT)
+    volts = h.listen(MOTOR_VOLTAGES)
     assert h.spin_until(lambda: node.ready_gate.ready)
     robot = load_params().robot
     cfg = CurrentPiConfig.from_mapping(read_params_file()["current_pi"])
-    core = make_current_pi("robust", robot.k, robot.T, 0.25e-3, robot.supply_voltage,
-                           settling_time=cfg.settling_time, band=cfg.band)
-    meas = [0.0, 0.01, 0.05, 0.08]  # right-motor samples of steps 0..3 [A]
-    expect = [core.step(0.0, meas[0])] + [core.step(0.3, m) for m in meas[1:]]
+    cores = [make_current_pi("robust", robot.k, robot.T, 0.25e-3, robot.supply_voltage,
+                             settling_time=cfg.settling_time, band=cfg.band) for _ in "lr"]
+    left = [0.0, -0.02, -0.04, -0.05]  # left-motor samples of steps 0..3 [A]
+    meas = [0.0, 0.01, 0.05, 0.08]  # right-motor samples [A]
+    expect = [(cores[0].step(0.0, left[0]), cores[1].step(0.0, meas[0]))]
+    expect += [(cores[0].step(-0.1, a), cores[1].step(0.3, b))
+               for a, b in zip(left[1:], meas[1:], strict=True)]
     # step 0 needs no setpoint; step 1 needs the one stamped t_0
-    cur.publish(convert.joint_state(0, convert.WHEEL_JOINTS, effort=[9.0, meas[0]]))
+    cur.publish(convert.joint_state(0, convert.WHEEL_JOINTS, effort=[left[0], meas[0]]))
     assert h.spin_until(lambda: len(volts) == 1)
-    cur.publish(convert.joint_state(PERIOD_NS, convert.WHEEL_JOINTS, effort=[9.0, meas[1]]))
+    cur.publish(convert.joint_state(PERIOD_NS, convert.WHEEL_JOINTS,
+                                    effort=[left[1], meas[1]]))
     h.spin_for(0.2)
     assert len(volts) == 1  # waits: the setpoint of t_0 has not arrived
-    sp.publish(convert.joint_state(0, convert.WHEEL_JOINTS, effort=[-5.0, 0.3]))
+    sp.publish(convert.joint_state(0, convert.WHEEL_JOINTS, effort=[-0.1, 0.3]))
     assert h.spin_until(lambda: len(volts) == 2)
     for k in (2, 3):
         cur.publish(convert.joint_state(k * PERIOD_NS, convert.WHEEL_JOINTS,
-                                        effort=[9.0, meas[k]]))
+                                        effort=[left[k], meas[k]]))
         assert h.spin_until(lambda k=k: len(volts) == k + 1)
-    got = [v.effort[0] for v in volts]
-    assert got == expect  # bit-identical to the core
+    assert all(list(v.name) == convert.WHEEL_JOINTS for v in volts)
+    got = [tuple(v.effort) for v in volts]
+    assert got == expect  # bit-identical to the cores, each wheel its own
     assert [convert.stamp_to_ns(v.header.stamp) for v in volts] == [0, 250_000, 500_000,
                                                                       750_000]
-    assert expect[1] > 0.0  # a positive error gives a positive voltage
+    assert expect[1][1] > 0.0 > expect[1][0]  # the error's sign gives the voltage's
     node.destroy_node()
 
 
@@ -186,17 +190,16 @@ def test_lqr_node_answers_a_goal_with_plan_and_setpoints(ctx: Context) -> None:
     node.destroy_node()
 
 
-def test_plant_node_lockstep_steps_only_on_both_voltages(ctx: Context) -> None:
+def test_plant_node_lockstep_steps_only_on_the_voltages_of_its_step(ctx: Context) -> None:
     from twipr_sim.plant_node import PlantNode
 
     node = PlantNode(context=ctx, cli_args=[*FILE_ARGS, "-p",
                                             "expected_nodes:=[twipr_test]"])
     h = Harness(ctx, [node])
-    vl, vr = h.pub(VOLTAGE_LEFT), h.pub(VOLTAGE_RIGHT)
+    volts = h.pub(MOTOR_VOLTAGES)
     ready = h.pub(READY)
     cur, imu, enc, gt = (h.listen(s) for s in (MOTOR_CURRENTS, IMU_RAW, JOINT_STATES,
                                                  GROUND_TRUTH))
-    h.also_subscribe(MOTOR_CURRENTS)  # the second current loop: the plant waits for both
     assert h.spin_until(lambda: node.ready_gate.ready)
     h.spin_for(0.1)
     assert not node.running and cur == []  # waits for twipr_test
@@ -207,11 +210,12 @@ def test_plant_node_lockstep_steps_only_on_both_voltages(ctx: Context) -> None:
     n_steps = 25
     for k in range(n_steps):
         stamp = k * PERIOD_NS
-        vl.publish(convert.joint_state(stamp, ["left_wheel_joint"], effort=[1.0]))
-        h.spin_for(0.02 if k == 0 else 0.0)
-        if k == 0:
-            assert len(cur) == 1 and node.k == 0  # one voltage is not enough
-        vr.publish(convert.joint_state(stamp, ["right_wheel_joint"], effort=[1.0]))
+        if k == 0:  # voltages of another step are not enough
+            volts.publish(convert.joint_state(stamp + PERIOD_NS, convert.WHEEL_JOINTS,
+                                              effort=[1.0, 1.0]))
+            h.spin_for(0.02)
+            assert len(cur) == 1 and node.k == 0
+        volts.publish(convert.joint_state(stamp, convert.WHEEL_JOINTS, effort=[1.0, 1.0]))
         assert h.spin_until(lambda k=k: len(cur) == k + 2)
     assert node.k == n_steps
     stamps = [convert.stamp_to_ns(m.header.stamp) for m in cur]
@@ -254,7 +258,7 @@ def test_plant_node_resends_a_lost_step_and_the_last_tick_after_the_stall_timeou
     node = PlantNode(context=ctx, cli_args=[*FILE_ARGS, "-p", "expected_nodes:=[twipr_test]",
                                             "-p", "stall_timeout:=0.2"])
     h = Harness(ctx, [node])
-    vl, vr, ready = h.pub(VOLTAGE_LEFT), h.pub(VOLTAGE_RIGHT), h.pub(READY)
+    volts, ready = h.pub(MOTOR_VOLTAGES), h.pub(READY)
     cur, imu = h.listen(MOTOR_CURRENTS), h.listen(IMU_RAW)
     h.also_subscribe(MOTOR_CURRENTS)
     h.also_subscribe(JOINT_STATES)
@@ -266,8 +270,7 @@ def test_plant_node_resends_a_lost_step_and_the_last_tick_after_the_stall_timeou
     assert {convert.stamp_to_ns(m.header.stamp) for m in cur} == {0}
     assert len(imu) >= 2 and {convert.stamp_to_ns(m.header.stamp) for m in imu} == {0}
     assert len({tuple(m.effort) for m in cur}) == 1  # the same sample, not a new draw
-    vl.publish(convert.joint_state(0, ["left_wheel_joint"], effort=[0.5]))
-    vr.publish(convert.joint_state(0, ["right_wheel_joint"], effort=[0.5]))
+    volts.publish(convert.joint_state(0, convert.WHEEL_JOINTS, effort=[0.5, 0.5]))
     assert h.spin_until(lambda: convert.stamp_to_ns(cur[-1].header.stamp) == PERIOD_NS)
     assert node.k == 1
     node.destroy_node()
@@ -312,7 +315,7 @@ def test_composed_graph_reproduces_the_runner_and_moves_to_the_goal(ctx: Context
 def test_node_process_exits_cleanly_on_sigterm(tmp_path: Any) -> None:
     env = dict(os.environ)
     proc = subprocess.Popen([sys.executable, "-m", "twipr_control.current_pi_node",
-                             *FILE_ARGS, "-p", "side:=left"], env=env,
+                             *FILE_ARGS], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
         time.sleep(3.0)

@@ -22,19 +22,21 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from twipr_bringup.graph import NODES, PLANT, RECORDER, NodeSpec
 from twipr_bringup.supervisor import ProcessSpec, Supervisor, SupervisorResult
+from twipr_control.current_pi import DESIGN_NAMES
 from twipr_msgs_py.params_file import (
     DEFAULT_PARAMS_FILE,
     format_param,
     node_args,
     read_params_file,
 )
-from twipr_msgs_py.topics import CLOCK_MODES
+from twipr_msgs_py.topics import CLOCK_MODES, CURRENT_PI
 
 __all__ = [
     "COMPOSED_NAME",
@@ -57,27 +59,7 @@ class BringupError(ValueError):
     """Invalid bringup configuration (unknown clock mode / PI design, bad params file)."""
 
 
-@dataclass(frozen=True)
-class NodeSpec:
-    """One node of the graph: ROS node name, Python module, fixed parameters, stop group."""
-
-    name: str
-    module: str
-    params: Mapping[str, Any] = field(default_factory=dict)
-    stop_group: int = 1
-
-
-PLANT = "twipr_plant"
-NODES: tuple[NodeSpec, ...] = (
-    NodeSpec(PLANT, "twipr_sim.plant_node", stop_group=0),
-    NodeSpec("twipr_current_pi_left", "twipr_control.current_pi_node", {"side": "left"}),
-    NodeSpec("twipr_current_pi_right", "twipr_control.current_pi_node", {"side": "right"}),
-    NodeSpec("twipr_estimator", "twipr_estimation.estimator_node"),
-    NodeSpec("twipr_lqr", "twipr_control.lqr_node"),
-)
-RECORDER = NodeSpec("twipr_recorder", "twipr_bringup.recorder_node", stop_group=2)
-CURRENT_PI_MODULE = "twipr_control.current_pi_node"
-PI_DESIGNS = ("robust", "mo", "ga")
+PI_DESIGNS = DESIGN_NAMES  # --pi choices
 
 
 @dataclass(frozen=True)
@@ -124,13 +106,13 @@ def build_overrides(cfg: BringupConfig) -> dict[str, dict[str, Any]]:
         p: dict[str, Any] = dict(node.params)
         if cfg.seed is not None:
             p["seed"] = int(cfg.seed)
-        p["clock_mode"] = cfg.clock  # the plant and the current PIs both honour it
+        p["clock_mode"] = cfg.clock  # the plant and the current PI both honour it
         if node.name == PLANT:
             p["wait_for_goal"] = bool(cfg.wait_for_goal)
             p["expected_nodes"] = expected_nodes(cfg)
             if cfg.real_time_factor is not None:
                 p["real_time_factor"] = float(cfg.real_time_factor)
-        if node.module == CURRENT_PI_MODULE and cfg.pi is not None:
+        if node.name == CURRENT_PI and cfg.pi is not None:
             p["design"] = cfg.pi
         out[node.name] = p
     return out

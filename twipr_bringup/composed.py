@@ -14,16 +14,8 @@ from typing import Any
 import rclpy
 from rclpy.executors import ExternalShutdownException
 
-from twipr_msgs_py.node_common import (
-    ESTIMATOR,
-    EXECUTORS,
-    LQR,
-    PI_LEFT,
-    PI_RIGHT,
-    PLANT,
-    make_executor,
-    spin_nodes,
-)
+from twipr_bringup.graph import NODES, PLANT
+from twipr_msgs_py.node_common import EXECUTORS, make_executor, spin_nodes
 from twipr_msgs_py.params_file import DEFAULT_PARAMS_FILE, node_args
 from twipr_msgs_py.topics import CLOCK_MODES
 
@@ -35,28 +27,23 @@ _SHARED_FROM_PLANT = ("clock_mode",)
 
 def build_nodes(params_file: str | None, overrides: Mapping[str, Mapping[str, object]] | None,
                 context: Any = None) -> list[Any]:
-    """The five graph nodes, configured like separate processes would be."""
-    from twipr_control.current_pi_node import CurrentPiNode
-    from twipr_control.lqr_node import LqrNode
-    from twipr_estimation.estimator_node import EstimatorNode
-    from twipr_sim.plant_node import PlantNode
-
+    """The graph's nodes (twipr_bringup.graph.NODES, the plant last), configured like
+    separate processes would be."""
     pf = str(params_file or DEFAULT_PARAMS_FILE)
     ov = {k: dict(v) for k, v in (overrides or {}).items()}
     plant_ov = ov.get(PLANT, {})
-    specs = [(PI_LEFT, CurrentPiNode, {"side": "left"}),
-             (PI_RIGHT, CurrentPiNode, {"side": "right"}),
-             (ESTIMATOR, EstimatorNode, {}), (LQR, LqrNode, {}), (PLANT, PlantNode, {})]
+    specs = [s for s in NODES if s.name != PLANT] + [s for s in NODES if s.name == PLANT]
     nodes = []
     try:
-        for name, cls, fixed in specs:
-            params: dict[str, object] = dict(fixed)
-            if name != PLANT:
+        for spec in specs:
+            params: dict[str, object] = dict(spec.params)
+            if spec.name != PLANT:
                 for key in _SHARED_FROM_PLANT:
                     if key in plant_ov:
                         params[key] = plant_ov[key]
-            params.update(ov.get(name, {}))
-            nodes.append(cls(name, context=context, cli_args=node_args(pf, name, params)))
+            params.update(ov.get(spec.name, {}))
+            nodes.append(spec.node_class()(spec.name, context=context,
+                                           cli_args=node_args(pf, spec.name, params)))
     except BaseException:
         for n in nodes:
             n.destroy_node()

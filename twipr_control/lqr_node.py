@@ -26,7 +26,6 @@ from twipr_control.lqr import LqrParams, make_outer_loop
 from twipr_control.reference import ReferenceParams, lqr_state, plan_path
 from twipr_msgs_py import convert
 from twipr_msgs_py.node_common import (
-    LQR,
     PERIOD_NS,
     CdrTemplate,
     GraphNode,
@@ -39,7 +38,7 @@ from twipr_msgs_py.node_common import (
     section_defaults,
     section_infos,
 )
-from twipr_msgs_py.topics import CURRENT_SETPOINTS, GOAL_POSE, ODOM, PI_PERIOD, PLAN
+from twipr_msgs_py.topics import CURRENT_SETPOINTS, GOAL_POSE, LQR, ODOM, PI_PERIOD, PLAN
 
 _DEG = math.pi / 180.0
 LQR_INFO: dict[str, ParamInfo] = {
@@ -99,7 +98,7 @@ class LqrNode(GraphNode):
         self._last_stamp = -1
         self._last_bytes = b""
         self.goals_accepted = 0
-        self.ready_gate = ReadyGate(self, [(self.pub_sp, 2)], [self.sub_odom])  # both PIs
+        self.ready_gate = ReadyGate(self, [self.pub_sp], [self.sub_odom])
 
     def _on_goal(self, msg: Any) -> None:
         if msg.header.frame_id not in ("", "odom"):

@@ -17,7 +17,6 @@ from typing import Any
 from twipr_estimation.odometry import EstimationParams, make_state_estimator
 from twipr_msgs_py import convert
 from twipr_msgs_py.node_common import (
-    ESTIMATOR,
     ODOM_FIELDS,
     CdrTemplate,
     GraphNode,
@@ -31,7 +30,7 @@ from twipr_msgs_py.node_common import (
     section_infos,
     sim_tree,
 )
-from twipr_msgs_py.topics import IMU_FILTERED, IMU_RAW, JOINT_STATES, LQR_PERIOD, ODOM
+from twipr_msgs_py.topics import ESTIMATOR, IMU_FILTERED, IMU_RAW, JOINT_STATES, LQR_PERIOD, ODOM
 
 ESTIMATION_INFO: dict[str, ParamInfo] = {
     "estimation.q_angle": ParamInfo("Kalman pitch process noise per step [rad^2]", 0.0, 1.0),

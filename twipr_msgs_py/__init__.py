@@ -17,16 +17,14 @@ from twipr_msgs_py.topics import (
     LQR_DECIMATION,
     LQR_PERIOD,
     MOTOR_CURRENTS,
+    MOTOR_VOLTAGES,
     ODOM,
     PI_PERIOD,
     PLAN,
     READY,
     RIGHT_JOINT,
     TOPICS,
-    VOLTAGE_LEFT,
-    VOLTAGE_RIGHT,
     TopicSpec,
-    voltage_topic,
 )
 
 __all__ = [
@@ -41,14 +39,12 @@ __all__ = [
     "LQR_DECIMATION",
     "LQR_PERIOD",
     "MOTOR_CURRENTS",
+    "MOTOR_VOLTAGES",
     "ODOM",
     "PI_PERIOD",
     "PLAN",
     "READY",
     "RIGHT_JOINT",
     "TOPICS",
-    "VOLTAGE_LEFT",
-    "VOLTAGE_RIGHT",
     "TopicSpec",
-    "voltage_topic",
 ]

@@ -63,13 +63,6 @@ PERIOD_NS = round(PI_PERIOD * 1e9)  # current-loop step Ts [ns] = 250000
 LQR_PERIOD_NS = PERIOD_NS * LQR_DECIMATION  # LQR / IMU / encoder period [ns] = 2.5 ms
 EXECUTORS = ("events", "single")
 
-# Node names of the graph (the PI class runs twice).
-PLANT = "twipr_plant"
-ESTIMATOR = "twipr_estimator"
-LQR = "twipr_lqr"
-PI_LEFT = "twipr_current_pi_left"
-PI_RIGHT = "twipr_current_pi_right"
-GRAPH_NODES = (PLANT, ESTIMATOR, LQR, PI_LEFT, PI_RIGHT)
 
 # Patched fields of nav_msgs/Odometry (/odom and /ground_truth/odom): X, Y [m],
 # quaternion (yaw, pitch), x_dot [m/s], pitch rate, yaw rate [rad/s].
@@ -494,11 +487,11 @@ def make_executor(kind: str | None = None, context: Any = None) -> Any:
 def spin_nodes(nodes: Sequence[Node], executor: Any, context: Any = None) -> None:
     """Spin `nodes` on `executor` until the context shuts down (Ctrl-C, SIGTERM, done).
 
-    The executor runs in C++ for 0.1 s at a time (`spin_until_future_complete` on a
-    future that the context's shutdown completes), so no Python runs between events;
-    between those slices SIGINT/SIGTERM handlers run and set a flag, and the loop shuts
-    the context down from this thread (shutting down from another thread deadlocks the
-    EventsExecutor). `spin()` itself would never return to Python for a signal.
+    The executor runs in C++ (`spin_until_future_complete` on a future that the
+    context's shutdown completes, in slices of 0.1 s), so no Python runs between events.
+    SIGINT/SIGTERM handlers run inside the next Python callback and complete the future
+    too; the loop then shuts the context down from this thread (shutting down from
+    another thread deadlocks the EventsExecutor).
     """
     import signal
     import threading
@@ -513,7 +506,11 @@ def spin_nodes(nodes: Sequence[Node], executor: Any, context: Any = None) -> Non
     ctx.on_shutdown(lambda: shut_down.set_result(True))
 
     def on_signal(signum: int, frame: Any) -> None:
+        # runs between two bytecodes of whatever callback is running; completing the
+        # future ends the C++ slice even when events never let it idle
         stop.append(signum)
+        if not shut_down.done():
+            shut_down.set_result(False)
 
     old = {}
     if threading.current_thread() is threading.main_thread():

@@ -19,6 +19,12 @@ CLOCK_MODES = ("lockstep", "realtime", "freerun")
 are in, as fast as the graph allows; realtime = the same, never ahead of the wall clock
 × real_time_factor; freerun = on the wall-clock schedule, late inputs held and counted."""
 
+# ROS names of the graph's nodes (twipr_bringup.graph describes the graph with them).
+PLANT = "twipr_plant"
+CURRENT_PI = "twipr_current_pi"  # both motors' current loops (one dual-channel driver)
+ESTIMATOR = "twipr_estimator"
+LQR = "twipr_lqr"
+
 LEFT_JOINT = "left_wheel_joint"
 RIGHT_JOINT = "right_wheel_joint"
 
@@ -73,45 +79,40 @@ def _hz(period: float) -> float:
 
 
 CLOCK = TopicSpec(
-    "/clock", "rosgraph_msgs/msg/Clock", _hz(LQR_PERIOD), "twipr_plant",
+    "/clock", "rosgraph_msgs/msg/Clock", _hz(LQR_PERIOD), PLANT,
     "Simulated time, published by the plant (use_sim_time clients follow it).",
 )
 MOTOR_CURRENTS = TopicSpec(
-    "/motors/currents", "sensor_msgs/msg/JointState", _hz(PI_PERIOD), "twipr_plant",
+    "/motors/currents", "sensor_msgs/msg/JointState", _hz(PI_PERIOD), PLANT,
     "INA219 armature-current samples [A] of both motors in `effort` (names = wheel joints).",
 )
-VOLTAGE_LEFT = TopicSpec(
-    "/motors/left/voltage", "sensor_msgs/msg/JointState", _hz(PI_PERIOD),
-    "twipr_current_pi_left",
-    "Left motor voltage command [V] in `effort[0]` (joint left_wheel_joint).",
-)
-VOLTAGE_RIGHT = TopicSpec(
-    "/motors/right/voltage", "sensor_msgs/msg/JointState", _hz(PI_PERIOD),
-    "twipr_current_pi_right",
-    "Right motor voltage command [V] in `effort[0]` (joint right_wheel_joint).",
+MOTOR_VOLTAGES = TopicSpec(
+    "/motors/voltages", "sensor_msgs/msg/JointState", _hz(PI_PERIOD), CURRENT_PI,
+    "Current-loop output: voltage commands [V] of both motors in `effort` (names = wheel "
+    "joints), as one dual-channel motor driver takes them.",
 )
 CURRENT_SETPOINTS = TopicSpec(
-    "/motors/current_setpoints", "sensor_msgs/msg/JointState", _hz(LQR_PERIOD), "twipr_lqr",
+    "/motors/current_setpoints", "sensor_msgs/msg/JointState", _hz(LQR_PERIOD), LQR,
     "LQR output: current setpoints [A] of both motors in `effort`.",
 )
 IMU_RAW = TopicSpec(
-    "/imu/data_raw", "sensor_msgs/msg/Imu", _hz(LQR_PERIOD), "twipr_plant",
+    "/imu/data_raw", "sensor_msgs/msg/Imu", _hz(LQR_PERIOD), PLANT,
     "MPU6050 gyro [rad/s] and accelerometer [m/s^2], frame imu_link; no orientation.",
 )
 JOINT_STATES = TopicSpec(
-    "/joint_states", "sensor_msgs/msg/JointState", _hz(LQR_PERIOD), "twipr_plant",
+    "/joint_states", "sensor_msgs/msg/JointState", _hz(LQR_PERIOD), PLANT,
     "Wheel encoders: angle [rad] from 1768-count quadrature counts and its rate [rad/s].",
 )
 GROUND_TRUTH = TopicSpec(
-    "/ground_truth/odom", "nav_msgs/msg/Odometry", _hz(LQR_PERIOD), "twipr_plant",
+    "/ground_truth/odom", "nav_msgs/msg/Odometry", _hz(LQR_PERIOD), PLANT,
     "True plant state for review: pose (X, Y, yaw, pitch) and twist (x_dot, pitch/yaw rate).",
 )
 IMU_FILTERED = TopicSpec(
-    "/imu/data", "sensor_msgs/msg/Imu", _hz(LQR_PERIOD), "twipr_estimator",
+    "/imu/data", "sensor_msgs/msg/Imu", _hz(LQR_PERIOD), ESTIMATOR,
     "Kalman tilt estimate: orientation (pitch), bias-corrected angular velocity.",
 )
 ODOM = TopicSpec(
-    "/odom", "nav_msgs/msg/Odometry", _hz(LQR_PERIOD), "twipr_estimator",
+    "/odom", "nav_msgs/msg/Odometry", _hz(LQR_PERIOD), ESTIMATOR,
     "State estimate, frame odom, child base_link: orientation = estimated yaw and pitch.",
 )
 GOAL_POSE = TopicSpec(
@@ -119,7 +120,7 @@ GOAL_POSE = TopicSpec(
     "Goal position and yaw in frame odom (as RViz's 2D Goal Pose sends it).",
 )
 PLAN = TopicSpec(
-    "/plan", "nav_msgs/msg/Path", None, "twipr_lqr",
+    "/plan", "nav_msgs/msg/Path", None, LQR,
     "The reference the LQR follows for the current goal (latched), for RViz.",
     latched=True,
 )
@@ -131,14 +132,7 @@ READY = TopicSpec(
 )
 
 
-def voltage_topic(side: str) -> TopicSpec:
-    """The voltage-command topic of one motor ("left" or "right")."""
-    if side not in ("left", "right"):
-        raise ValueError(f"side must be 'left' or 'right', got {side!r}")
-    return VOLTAGE_LEFT if side == "left" else VOLTAGE_RIGHT
-
-
 TOPICS: tuple[TopicSpec, ...] = (
-    CLOCK, MOTOR_CURRENTS, VOLTAGE_LEFT, VOLTAGE_RIGHT, CURRENT_SETPOINTS, IMU_RAW,
+    CLOCK, MOTOR_CURRENTS, MOTOR_VOLTAGES, CURRENT_SETPOINTS, IMU_RAW,
     JOINT_STATES, GROUND_TRUTH, IMU_FILTERED, ODOM, GOAL_POSE, PLAN, READY,
 )

@@ -1,7 +1,7 @@
 """Plant node: the simulated robot, its sensors and the simulated time.
 
 Integrates `twipr_sim.plant.TwiprPlant` one Ts = 0.25 ms step at a time under the two
-motor voltages (/motors/left/voltage, /motors/right/voltage, zero-order hold), samples
+motor voltages (/motors/voltages, both wheels, zero-order hold), samples
 `twipr_sim.sensors.SensorSuite` and publishes, stamped t_k = k·250000 ns (integers, no
 float accumulation):
 
@@ -11,7 +11,7 @@ float accumulation):
 
 Time (parameter clock_mode, docs/nodes.md):
 
-- lockstep (default): step k → k+1 happens only when both voltages stamped t_k have
+- lockstep (default): step k → k+1 happens only when the voltages stamped t_k have
   arrived, so a run is deterministic and as fast as the graph allows. Sim time starts
   when every name in expected_nodes has said ready on /twipr/ready (and, with
   wait_for_goal, once /plan shows the LQR accepted the first goal). If no voltage comes
@@ -43,13 +43,8 @@ from typing import Any
 
 from twipr_msgs_py import convert
 from twipr_msgs_py.node_common import (
-    ESTIMATOR,
-    LQR,
     ODOM_FIELDS,
     PERIOD_NS,
-    PI_LEFT,
-    PI_RIGHT,
-    PLANT,
     CdrTemplate,
     GraphNode,
     JointStateReader,
@@ -66,19 +61,20 @@ from twipr_msgs_py.node_common import (
 from twipr_msgs_py.topics import (
     CLOCK,
     CLOCK_MODES,
+    CURRENT_PI,
+    ESTIMATOR,
     GROUND_TRUTH,
     IMU_RAW,
     JOINT_STATES,
-    LEFT_JOINT,
+    LQR,
     LQR_DECIMATION,
     LQR_PERIOD,
     MOTOR_CURRENTS,
+    MOTOR_VOLTAGES,
     PI_PERIOD,
     PLAN,
+    PLANT,
     READY,
-    RIGHT_JOINT,
-    VOLTAGE_LEFT,
-    VOLTAGE_RIGHT,
 )
 
 PLANT_INFO: dict[str, ParamInfo] = {
@@ -100,7 +96,7 @@ PLANT_INFO: dict[str, ParamInfo] = {
     "stall_timeout": ParamInfo("lockstep: re-send the step's messages after this long "
                                "without progress [s]", 0.05, 1e3),
 }
-DEFAULT_EXPECTED = [ESTIMATOR, LQR, PI_LEFT, PI_RIGHT]
+DEFAULT_EXPECTED = [ESTIMATOR, LQR, CURRENT_PI]
 # freerun: how long [steps of wall time, 4 = 1 ms at x1] a due step waits for its voltages
 FREERUN_GRACE_STEPS = 4
 PACE_REPORT_PERIOD = 5.0  # [s] of wall time between real-time-factor log lines
@@ -161,8 +157,8 @@ class PlantNode(GraphNode):
         self._gt_t = CdrTemplate(convert.odometry(0, 0, 0, 0, 0, 0, 0, 0,
                                                   child_frame_id="base_link"), ODOM_FIELDS)
         self._clock_t = CdrTemplate(CLOCK.msg_class(), [], stamp="clock")
-        self._v_left = JointStateReader(convert.joint_state(0, [LEFT_JOINT], effort=[0.0]))
-        self._v_right = JointStateReader(convert.joint_state(0, [RIGHT_JOINT], effort=[0.0]))
+        self._voltage_reader = JointStateReader(
+            convert.joint_state(0, convert.WHEEL_JOINTS, effort=[0.0, 0.0]))
 
         self.pub_cur = self.create_publisher(MOTOR_CURRENTS.msg_class, MOTOR_CURRENTS.name,
                                              MOTOR_CURRENTS.qos())
@@ -172,10 +168,9 @@ class PlantNode(GraphNode):
         self.pub_gt = self.create_publisher(GROUND_TRUTH.msg_class, GROUND_TRUTH.name,
                                             GROUND_TRUTH.qos())
         self.pub_clock = self.create_publisher(CLOCK.msg_class, CLOCK.name, CLOCK.qos())
-        self.sub_vl = self.create_subscription(VOLTAGE_LEFT.msg_class, VOLTAGE_LEFT.name,
-                                               self._on_left, VOLTAGE_LEFT.qos(), raw=True)
-        self.sub_vr = self.create_subscription(VOLTAGE_RIGHT.msg_class, VOLTAGE_RIGHT.name,
-                                               self._on_right, VOLTAGE_RIGHT.qos(), raw=True)
+        self.sub_voltages = self.create_subscription(
+            MOTOR_VOLTAGES.msg_class, MOTOR_VOLTAGES.name, self._on_voltages,
+            MOTOR_VOLTAGES.qos(), raw=True)
         self.sub_ready = self.create_subscription(READY.msg_class, READY.name, self._on_ready,
                                                   READY.qos())
         self.sub_plan = self.create_subscription(PLAN.msg_class, PLAN.name, self._on_plan,
@@ -186,8 +181,8 @@ class PlantNode(GraphNode):
         self.finished = False
         self.ready_nodes: set[str] = set()
         self.plan_seen = False
-        self._vl = self._vr = 0.0  # newest voltages [V]
-        self._vl_stamp = self._vr_stamp = -1  # their stamps [ns]
+        self._voltages: tuple[float, ...] = (0.0, 0.0)  # newest (left, right) [V]
+        self._voltage_stamp = -1  # their stamp [ns]
         # for re-sends: the current sample of step k, and the IMU/encoder samples of the
         # last LQR tick (a lost one of those stalls the chain until step k's setpoint)
         self._last_cur = b""
@@ -199,8 +194,8 @@ class PlantNode(GraphNode):
         self.dropped_steps = 0  # freerun: steps skipped to catch up with the schedule
         self.lag_forgiven = 0.0  # realtime: sim time [s] the wall schedule was moved on by
         self.pub_clock.publish(self._clock_t.pack(0))
-        self.ready_gate = ReadyGate(self, [(self.pub_cur, 2), self.pub_imu, self.pub_enc],
-                                    [self.sub_vl, self.sub_vr], on_ready=self._maybe_start)
+        self.ready_gate = ReadyGate(self, [self.pub_cur, self.pub_imu, self.pub_enc],
+                                    [self.sub_voltages], on_ready=self._maybe_start)
         self._wait_log = steady_timer(self, 5.0, self._log_waiting)
         self._stall_timer = steady_timer(self, self.stall_timeout, self._check_stall) \
             if self.lockstep else None
@@ -253,18 +248,13 @@ class PlantNode(GraphNode):
         self._publish_step()
 
     # --- stepping ---------------------------------------------------------------------
-    def _on_left(self, data: bytes) -> None:
-        self._vl_stamp, (self._vl,) = self._v_left.read(data)
-        self._try_step()
-
-    def _on_right(self, data: bytes) -> None:
-        self._vr_stamp, (self._vr,) = self._v_right.read(data)
+    def _on_voltages(self, data: bytes) -> None:
+        self._voltage_stamp, self._voltages = self._voltage_reader.read(data)
         self._try_step()
 
     def _inputs_in(self) -> bool:
-        """Both voltages of the current step t_k have arrived."""
-        t_ns = self.k * PERIOD_NS
-        return self._vl_stamp == t_ns and self._vr_stamp == t_ns
+        """The voltages of the current step t_k have arrived."""
+        return self._voltage_stamp == self.k * PERIOD_NS
 
     def _due(self, now: float) -> int:
         """Steps whose wall time has come at `now` [s]: step k → k+1 is due once
@@ -279,7 +269,7 @@ class PlantNode(GraphNode):
             return  # ahead of the wall clock: the pace timer advances it when due
         if not self.lockstep:
             self.misses.total += 1
-        self._advance(self._vl, self._vr)
+        self._advance(*self._voltages)
 
     def _advance(self, v_left: float, v_right: float) -> None:
         self.plant.step(v_left, v_right)
@@ -332,7 +322,7 @@ class PlantNode(GraphNode):
         if self._inputs_in():
             if not self.lockstep:
                 self.misses.total += 1
-            self._advance(self._vl, self._vr)
+            self._advance(*self._voltages)
         elif not self.lockstep and lag_steps > FREERUN_GRACE_STEPS:
             self.misses.total += 1
             self.misses.count += 1
@@ -341,8 +331,9 @@ class PlantNode(GraphNode):
     def _held_voltages(self) -> tuple[float, float]:
         """freerun: the newest voltages, each 0 V once older than voltage_timeout."""
         oldest = self.k * PERIOD_NS - self.voltage_timeout_ns
-        return (self._vl if self._vl_stamp >= oldest else 0.0,
-                self._vr if self._vr_stamp >= oldest else 0.0)
+        if self._voltage_stamp >= oldest:
+            return self._voltages  # type: ignore[return-value]
+        return (0.0, 0.0)
 
     def achieved_factor(self) -> float:
         """Sim seconds per wall second since sim time started (0 before)."""

@@ -1,0 +1,62 @@
+"""The TWIPR node graph described once: its nodes, where they live, how they stop.
+
+Bringup (one process per node), composed mode (one process) and the tools that name
+nodes all read this table; nothing else lists the graph's nodes.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from twipr_msgs_py.topics import CURRENT_PI, ESTIMATOR, LQR, PLANT
+
+__all__ = ["NODES", "PLANT", "RECORDER", "NodeSpec", "node_spec"]
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node of the graph.
+
+    Parameters
+    ----------
+    name : ROS node name.
+    module : Python module with the node class and a `main()` console entry.
+    cls : name of the node class in `module`.
+    params : parameters fixed for this node on top of the params file.
+    stop_group : shutdown order, lowest first (the plant first: sim time freezes).
+    """
+
+    name: str
+    module: str
+    cls: str
+    params: Mapping[str, Any] = field(default_factory=dict)
+    stop_group: int = 1
+
+    def node_class(self) -> type:
+        """The node class (imported on demand: importing rclpy is not free)."""
+        return getattr(importlib.import_module(self.module), self.cls)
+
+
+NODES: tuple[NodeSpec, ...] = (
+    NodeSpec(PLANT, "twipr_sim.plant_node", "PlantNode", stop_group=0),
+    NodeSpec(CURRENT_PI, "twipr_control.current_pi_node", "CurrentPiNode"),
+    NodeSpec(ESTIMATOR, "twipr_estimation.estimator_node", "EstimatorNode"),
+    NodeSpec(LQR, "twipr_control.lqr_node", "LqrNode"),
+)
+"""The control graph, in bringup's start order (composed mode builds the plant last)."""
+
+RECORDER = NodeSpec("twipr_recorder", "twipr_bringup.recorder_node", "RecorderNode",
+                    stop_group=2)
+"""The recorder, started with `--record` (it stops last, after every publisher)."""
+
+
+def node_spec(name: str) -> NodeSpec:
+    """The spec of the graph node `name` (recorder included); KeyError if unknown."""
+    for spec in (*NODES, RECORDER):
+        if spec.name == name:
+            return spec
+    raise KeyError(f"no node {name!r} in the graph; nodes: "
+                   f"{', '.join(s.name for s in (*NODES, RECORDER))}")
