@@ -14,6 +14,7 @@ over each zero-order-hold step. Figures, not assertions: the tests never time an
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 from twipr_bringup.batch import available_cores
@@ -69,6 +70,8 @@ def main() -> None:
         print(f"solve_ivp baseline (RK45, scipy's default tolerances, per 0.25 ms step), "
               f"{args.baseline:g} s: real-time factor {base:.2f}; "
               f"fused runner = {rtf / base:.0f}x the baseline")
+    print("load average (1, 5, 15 min) at the end: "
+          + ", ".join(f"{v:.2f}" for v in os.getloadavg()) + f" on {os.cpu_count()} cores")
 
 
 if __name__ == "__main__":
