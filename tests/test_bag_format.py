@@ -246,6 +246,7 @@ def test_bag_info_output(bag: tuple[Path, dict]) -> None:
     out = subprocess.run([sys.executable, "-m", "twipr_bringup.bag_info", str(bag[0])],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
+    assert out.stderr == ""  # no warnings from inside dependencies
     text = out.stdout
     assert "Storage id:        mcap" in text
     assert "Messages:          5201" in text

@@ -435,6 +435,8 @@ def test_unpaced_replay_from_other_process_loses_nothing(ctx: Context, tmp_path:
         assert proc.returncode == 0, proc.stderr[-2000:]
         assert "published 3300 messages" in proc.stderr, proc.stderr[-2000:]
         assert "timed out" not in proc.stderr, proc.stderr[-2000:]
+        # the user sees the tool's messages, not its dependencies' (lark's sre_parse ...)
+        assert "warning" not in proc.stderr.lower(), proc.stderr[-2000:]
         wait_until(lambda: rec.received[names[0]] >= n_cur
                    and rec.received[names[1]] >= n_cur // step,
                    timeout=10, what=f"all replayed messages ({rec.received})")

@@ -304,6 +304,7 @@ def test_cli_json_and_self_contained_html(bags: dict[str, Path], review_a: revie
     out = tmp_path / "rep"
     res = run_cli(str(bags["a"]), str(bags["b"]), "--out", str(out), "--json", "--quiet")
     assert res.returncode == 0, res.stderr
+    assert "Deprecation" not in res.stderr and "sre_parse" not in res.stderr
     data = json.loads(res.stdout)
     assert list(data) == [str(bags["a"]), str(bags["b"])]
     for v in data.values():
