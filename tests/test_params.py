@@ -100,10 +100,13 @@ def test_bad_mass_is_a_clear_parameter_error(tmp_path: Path, mass: str, match: s
         load_params(_write(tmp_path, ROBOT_YAML.format(M=mass)))
 
 
-def test_missing_mass_is_reported_by_name(tmp_path: Path) -> None:
-    text = ROBOT_YAML.format(M=0.5).replace("      body_mass: 0.5\n", "")
-    with pytest.raises(ParameterError, match=r"missing parameter\(s\) robot\.body_mass$"):
-        load_params(_write(tmp_path, text))
+def test_a_params_file_overrides_only_what_it_names(tmp_path: Path) -> None:
+    text = ROBOT_YAML.format(M=0.7).replace("      imu_rate: 200.0\n", "")
+    p = load_params(_write(tmp_path, text))
+    assert p.robot.body_mass == 0.7 and p.sensors.imu_rate == SensorParams().imu_rate
+    partial = _write(tmp_path, "/**:\n  ros__parameters:\n    robot:\n      floor_slope: 0.05\n")
+    p = load_params(partial)
+    assert p.robot.floor_slope == 0.05 and p.robot == RobotParams(floor_slope=0.05)
 
 
 def test_unknown_key_is_a_typo_error(tmp_path: Path) -> None:

@@ -29,9 +29,12 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
+
+from twipr_msgs_py.errors import ParameterError
+from twipr_msgs_py.schema import Section, param
 
 __all__ = [
     "DESIGN_NAMES",
@@ -545,30 +548,20 @@ def make_current_pi(
     return DiscretePI(discretize(design, k, T, Ts), -v_max, v_max)
 
 
+class CurrentPiParamsError(DesignError, ParameterError):
+    """The `current_pi` section of the params file is invalid."""
+
+
 @dataclass(frozen=True)
-class CurrentPiConfig:
+class CurrentPiConfig(Section):
     """The ``current_pi`` section of the params file."""
 
-    design: str = "robust"  # 'robust' | 'mo' | 'ga'
-    settling_time: float = 1e-3  # [s] robust PI target T_2%
-    band: float = 0.02  # settling band (0.02 = 2 %)
+    SECTION: ClassVar[str] = "current_pi"
+    ERROR: ClassVar[type[ParameterError]] = CurrentPiParamsError
 
-    @classmethod
-    def from_mapping(cls, section: Any) -> CurrentPiConfig:
-        """Build from the nested ``current_pi`` mapping (missing keys keep the defaults)."""
-        if section is None:
-            section = {}
-        if not isinstance(section, Mapping):
-            raise DesignError(f"current_pi must be a mapping, got {type(section).__name__}")
-        unknown = set(section) - {"design", "settling_time", "band"}
-        if unknown:
-            raise DesignError(f"current_pi: unknown keys {sorted(unknown)}")
-        design = str(section.get("design", cls.design))
-        if design not in DESIGN_NAMES:
-            raise DesignError(f"current_pi.design must be one of {DESIGN_NAMES}, got {design!r}")
-        return cls(design, _positive("current_pi.settling_time",
-                                     section.get("settling_time", cls.settling_time)),
-                   _band(section.get("band", cls.band)))
+    design: str = param("robust", "", "current PI design of both loops", choices=DESIGN_NAMES)
+    settling_time: float = param(1e-3, "s", "robust PI target 2 % settling time", 1e-5, 1.0)
+    band: float = param(0.02, "", "settling band of the robust PI (0.02 = 2 %)", 1e-4, 0.5)
 
 
 def current_pi_for_robot(robot: Any, config: CurrentPiConfig | Mapping[str, Any] | None,

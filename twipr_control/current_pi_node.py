@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig, current_pi_for_robot
@@ -28,15 +29,11 @@ from twipr_msgs_py.node_common import (
     GraphNode,
     JointStateReader,
     MissCounter,
-    ParamInfo,
     ReadyGate,
-    declare_tree,
-    robot_params,
-    robot_tree,
+    declare_sections,
     run_node,
-    section_defaults,
-    section_infos,
 )
+from twipr_msgs_py.schema import Section, param
 from twipr_msgs_py.topics import (
     CLOCK_MODES,
     CURRENT_PI,
@@ -45,12 +42,17 @@ from twipr_msgs_py.topics import (
     MOTOR_VOLTAGES,
     PI_PERIOD,
 )
+from twipr_sim.params import RobotParams
 
-CURRENT_PI_INFO: dict[str, ParamInfo] = {
-    "current_pi.design": ParamInfo("current PI design of both loops", choices=DESIGN_NAMES),
-    "current_pi.settling_time": ParamInfo("robust PI target 2 % settling time [s]", 1e-5, 1.0),
-    "current_pi.band": ParamInfo("settling band of the robust PI (0.02 = 2 %)", 1e-4, 0.5),
-}
+
+@dataclass(frozen=True)
+class CurrentPiNodeParams(Section):
+    """Parameters of the current-PI node itself."""
+
+    design: str = param("", "", "current PI design (empty: current_pi.design)",
+                        choices=("", *DESIGN_NAMES))
+    clock_mode: str = param("lockstep", "", "lockstep, realtime: wait for the setpoint the "
+                            "latency model names; freerun: use the newest", choices=CLOCK_MODES)
 
 
 class CurrentPiNode(GraphNode):
@@ -58,26 +60,15 @@ class CurrentPiNode(GraphNode):
 
     def __init__(self, node_name: str = CURRENT_PI, **node_args: Any) -> None:
         super().__init__(node_name, **node_args)  # sim time from /clock
-        shared = declare_tree(self, {
-            "robot": robot_tree(), "current_pi": section_defaults(CurrentPiConfig()),
-        }, section_infos(CURRENT_PI_INFO))
-        mine = declare_tree(self, {
-            "design": shared["current_pi"]["design"],
-            "clock_mode": "lockstep",
-        }, {
-            "design": ParamInfo("current PI design (default current_pi.design)",
-                                choices=DESIGN_NAMES),
-            "clock_mode": ParamInfo("lockstep, realtime: wait for the setpoint the latency "
-                                    "model names; freerun: use the newest",
-                                    choices=CLOCK_MODES),
-        })
-        self.design: str = mine["design"]
+        values = declare_sections(self, [RobotParams, CurrentPiConfig, CurrentPiNodeParams])
+        config = CurrentPiConfig.from_mapping(values["current_pi"])
+        self.design: str = values["design"] or config.design
         # lockstep and paced realtime wait for the model's setpoint; freerun takes the newest
-        self.lockstep = mine["clock_mode"] != "freerun"
-        robot = robot_params(shared)
+        self.lockstep = values["clock_mode"] != "freerun"
+        robot = RobotParams.from_mapping(values["robot"])
         # the factory twipr_bringup.runner builds its two PIs with (left, right)
-        self.pis = tuple(current_pi_for_robot(robot, shared["current_pi"], PI_PERIOD,
-                                              self.design) for _ in range(2))
+        self.pis = tuple(current_pi_for_robot(robot, config, PI_PERIOD, self.design)
+                         for _ in range(2))
         wheels = convert.joint_state(0, convert.WHEEL_JOINTS, effort=[0.0, 0.0])
         self._template = CdrTemplate(wheels, ["effort[0]", "effort[1]"])
         self._reader = JointStateReader(wheels)

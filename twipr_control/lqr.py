@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import scipy.linalg
@@ -38,6 +38,8 @@ from twipr_control.reference import (
     load_reference_params,
     wrap_angle,
 )
+from twipr_msgs_py.errors import ParameterError
+from twipr_msgs_py.schema import Section, param
 
 __all__ = [
     "DEFAULT_CURRENT_LIMIT",
@@ -81,7 +83,7 @@ class LqrDesignError(ValueError):
     """The LQR problem is ill-posed (shapes, Q, R, stabilisability)."""
 
 
-class LqrParamsError(ValueError):
+class LqrParamsError(ParameterError):
     """The `lqr` section of the parameter file is invalid."""
 
 
@@ -186,30 +188,25 @@ def design_lqr(A: Any, B: Any, Q: Any = DEFAULT_Q, R: Any = DEFAULT_R) -> LqrDes
 
 
 @dataclass(frozen=True)
-class LqrParams:
+class LqrParams(Section):
     """The `lqr` section of the parameter file."""
 
-    q: tuple[float, ...] = tuple(float(v) for v in np.diag(DEFAULT_Q))  # diag Q
-    r: tuple[float, ...] = (1.0, 1.0)  # diag R  # [1/A²]
-    current_limit: float = DEFAULT_CURRENT_LIMIT  # setpoint clip per motor  # [A]
+    SECTION: ClassVar[str] = "lqr"
+    ERROR: ClassVar[type[ParameterError]] = LqrParamsError
+
+    q: tuple[float, ...] = param(
+        tuple(float(v) for v in np.diag(DEFAULT_Q)), "",
+        "diagonal of the LQR state weight Q for [x, theta, psi, x_dot, theta_dot, psi_dot] "
+        "(>= 0)", 0.0, 1e9, length=6)
+    r: tuple[float, ...] = param((1.0, 1.0), "1/A^2",
+                                 "diagonal of the LQR input weight R for [i_L, i_R] (> 0)",
+                                 1e-12, 1e9, length=2)
+    current_limit: float = param(DEFAULT_CURRENT_LIMIT, "A", "current setpoint clip per motor",
+                                 1e-3, 100.0)
 
     def design(self, A: Any, B: Any) -> LqrDesign:
         """`design_lqr(A, B, diag(q), diag(r))`."""
         return design_lqr(A, B, np.diag(self.q), np.diag(self.r))
-
-
-def _floats(value: Any, n: int, name: str) -> tuple[float, ...]:
-    if isinstance(value, str | bytes) or not isinstance(value, Sequence | np.ndarray):
-        raise LqrParamsError(f"lqr.{name} must be a list of {n} numbers, got {value!r}")
-    try:
-        out = tuple(float(v) for v in value)
-    except (TypeError, ValueError) as exc:
-        raise LqrParamsError(f"lqr.{name} must be a list of {n} numbers, got {value!r}") from exc
-    if len(out) != n:
-        raise LqrParamsError(f"lqr.{name} must have {n} entries, got {len(out)}")
-    if not all(math.isfinite(v) for v in out):
-        raise LqrParamsError(f"lqr.{name} entries must be finite, got {out}")
-    return out
 
 
 def load_lqr_params(mapping: Mapping[str, Any] | None) -> LqrParams:
@@ -217,31 +214,7 @@ def load_lqr_params(mapping: Mapping[str, Any] | None) -> LqrParams:
 
     Missing keys take the defaults (DEFAULT_Q, R = I, 1.5 A). Raises `LqrParamsError`.
     """
-    if mapping is None:
-        return LqrParams()
-    if not isinstance(mapping, Mapping):
-        raise LqrParamsError(f"lqr section must be a mapping, got {type(mapping).__name__}")
-    known = {"q", "r", "current_limit"}
-    unknown = sorted(set(mapping) - known)
-    if unknown:
-        raise LqrParamsError(f"unknown lqr parameter(s) {unknown}; known: {sorted(known)}")
-    d = LqrParams()
-    q = _floats(mapping["q"], 6, "q") if "q" in mapping else d.q
-    r = _floats(mapping["r"], 2, "r") if "r" in mapping else d.r
-    if min(q) < 0.0:
-        raise LqrParamsError(f"lqr.q entries must be >= 0, got {q}")
-    if min(r) <= 0.0:
-        raise LqrParamsError(f"lqr.r entries must be > 0, got {r}")
-    lim = mapping.get("current_limit", d.current_limit)
-    if isinstance(lim, bool):
-        raise LqrParamsError(f"lqr.current_limit must be a number [A], got {lim!r}")
-    try:
-        lim = float(lim)
-    except (TypeError, ValueError) as exc:
-        raise LqrParamsError(f"lqr.current_limit must be a number [A], got {lim!r}") from exc
-    if not (math.isfinite(lim) and lim > 0.0):
-        raise LqrParamsError(f"lqr.current_limit must be > 0 [A], got {lim}")
-    return LqrParams(q=q, r=r, current_limit=lim)
+    return LqrParams.from_mapping(mapping)
 
 
 class LqrController:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from twipr_control.lqr import LqrParams, make_outer_loop
@@ -29,40 +30,20 @@ from twipr_msgs_py.node_common import (
     PERIOD_NS,
     CdrTemplate,
     GraphNode,
-    ParamInfo,
     ReadyGate,
-    declare_tree,
-    robot_params,
-    robot_tree,
+    declare_sections,
     run_node,
-    section_defaults,
-    section_infos,
 )
+from twipr_msgs_py.schema import Section, param
 from twipr_msgs_py.topics import CURRENT_SETPOINTS, GOAL_POSE, LQR, ODOM, PI_PERIOD, PLAN
+from twipr_sim.params import RobotParams
 
 _DEG = math.pi / 180.0
-LQR_INFO: dict[str, ParamInfo] = {
-    "lqr.q": ParamInfo("diagonal of the LQR state weight Q for [x, theta, psi, x_dot, "
-                       "theta_dot, psi_dot] (6 values, >= 0)", 0.0, 1e9),
-    "lqr.r": ParamInfo("diagonal of the LQR input weight R for [i_L, i_R] [1/A^2] "
-                       "(2 values, > 0)", 1e-12, 1e9),
-    "lqr.current_limit": ParamInfo("current setpoint clip per motor [A]", 1e-3, 100.0),
-    "reference.max_pitch": ParamInfo("|theta_ref| bound of the planned moves [rad]",
-                                     1e-4, 20 * _DEG),
-    "reference.ramp_time": ParamInfo("smoothstep time of every acceleration ramp [s]",
-                                     1e-3, 10.0),
-    "reference.max_speed": ParamInfo("cruise speed cap [m/s]", 1e-3, 10.0),
-    "reference.max_yaw_rate": ParamInfo("yaw-rate cap of turns [rad/s]", 1e-3, 100.0),
-    "reference.max_yaw_accel": ParamInfo("yaw acceleration cap of turns [rad/s^2]",
-                                         1e-3, 1000.0),
-    "reference.max_feedforward_current": ParamInfo("feedforward current cap per motor [A]",
-                                                   1e-3, 100.0),
-    "reference.min_distance": ParamInfo("goals closer than this are a pure rotation [m]",
-                                        0.0, 10.0),
-    "reference.min_turn": ParamInfo("turns smaller than this are skipped [rad]", 0.0, 1.0),
-    "reference.cross_track_gain": ParamInfo("yaw correction per lateral error at full "
-                                            "speed [rad/m]", 0.0, 100.0),
-}
+@dataclass(frozen=True)
+class LqrNodeParams(Section):
+    """Parameters of the LQR node itself."""
+
+    plan_resolution: float = param(0.05, "s", "time between the poses of /plan", 1e-3, 10.0)
 
 
 class LqrNode(GraphNode):
@@ -70,15 +51,11 @@ class LqrNode(GraphNode):
 
     def __init__(self, node_name: str = LQR, **node_args: Any) -> None:
         super().__init__(node_name, **node_args)  # sim time from /clock
-        values = declare_tree(self, {
-            "robot": robot_tree(),
-            "lqr": section_defaults(LqrParams()),
-            "reference": section_defaults(ReferenceParams()),
-            "plan_resolution": 0.05,
-        }, section_infos({**LQR_INFO, "plan_resolution": ParamInfo(
-            "time between the poses of /plan [s]", 1e-3, 10.0)}))
+        values = declare_sections(self, [RobotParams, LqrParams, ReferenceParams,
+                                         LqrNodeParams])
         # the factory twipr_bringup.runner builds its outer loop with
-        self.outer = make_outer_loop(robot_params(values), values["lqr"], values["reference"])
+        self.outer = make_outer_loop(RobotParams.from_mapping(values["robot"]), values["lqr"],
+                                     values["reference"])
         self.lqr_params, self.reference_params = self.outer.lqr, self.outer.reference
         self.A, self.B, self.design = self.outer.A, self.outer.B, self.outer.design
         self.plan_resolution: float = values["plan_resolution"]

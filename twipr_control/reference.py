@@ -38,10 +38,13 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
+
+from twipr_msgs_py.errors import ParameterError
+from twipr_msgs_py.schema import Section, param
 
 __all__ = [
     "GoalError",
@@ -72,67 +75,40 @@ class GoalError(ValueError):
     """A goal or start pose is not a finite (X, Y, ψ) triple."""
 
 
-class ReferenceParamsError(ValueError):
+class ReferenceParamsError(ParameterError):
     """Invalid `reference` parameters or a model (A, B) the generator cannot use."""
 
 
 @dataclass(frozen=True)
-class ReferenceParams:
+class ReferenceParams(Section):
     """The `reference` section of the parameter file (SI units)."""
 
-    max_pitch: float = math.radians(2.5)  # |θ_ref| bound (3° limit minus margin)  # [rad]
-    ramp_time: float = 0.2  # smoothstep time of every acceleration ramp  # [s]
-    max_speed: float = 1.0  # cruise speed cap  # [m/s]
-    max_yaw_rate: float = 2.0  # [rad/s]
-    max_yaw_accel: float = 4.0  # [rad/s²]
-    max_feedforward_current: float = 0.75  # per motor, leaves room for feedback  # [A]
-    min_distance: float = 0.005  # goals closer than this are a pure rotation  # [m]
-    min_turn: float = math.radians(0.2)  # turns smaller than this are skipped  # [rad]
-    cross_track_gain: float = 1.0  # yaw correction per lateral error at full speed  # [rad/m]
+    SECTION: ClassVar[str] = "reference"
+    ERROR: ClassVar[type[ParameterError]] = ReferenceParamsError
 
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise ReferenceParamsError(
-                    f"reference.{f.name} must be a finite number, got {v!r}")
-        positive = ("max_pitch", "ramp_time", "max_speed", "max_yaw_rate", "max_yaw_accel",
-                    "max_feedforward_current")
-        for name in positive:
-            if getattr(self, name) <= 0.0:
-                raise ReferenceParamsError(
-                    f"reference.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("min_distance", "min_turn", "cross_track_gain"):
-            if getattr(self, name) < 0.0:
-                raise ReferenceParamsError(
-                    f"reference.{name} must be >= 0, got {getattr(self, name)}")
-        if self.max_pitch >= math.radians(20.0):
-            raise ReferenceParamsError(
-                f"reference.max_pitch = {self.max_pitch} rad is far outside the linear model"
-            )
+    max_pitch: float = param(math.radians(2.5), "rad",
+                             "|theta_ref| bound of the planned moves (3 deg limit minus "
+                             "margin; the linear model holds well below 20 deg)",
+                             1e-4, math.radians(20.0))
+    ramp_time: float = param(0.2, "s", "smoothstep time of every acceleration ramp",
+                             1e-3, 10.0)
+    max_speed: float = param(1.0, "m/s", "cruise speed cap", 1e-3, 10.0)
+    max_yaw_rate: float = param(2.0, "rad/s", "yaw-rate cap of turns", 1e-3, 100.0)
+    max_yaw_accel: float = param(4.0, "rad/s^2", "yaw acceleration cap of turns",
+                                 1e-3, 1000.0)
+    max_feedforward_current: float = param(0.75, "A", "feedforward current cap per motor "
+                                           "(leaves room for feedback)", 1e-3, 100.0)
+    min_distance: float = param(0.005, "m", "goals closer than this are a pure rotation",
+                                0.0, 10.0)
+    min_turn: float = param(math.radians(0.2), "rad", "turns smaller than this are skipped",
+                            0.0, 1.0)
+    cross_track_gain: float = param(1.0, "rad/m", "yaw correction per lateral error at full "
+                                    "speed", 0.0, 100.0)
 
 
 def load_reference_params(mapping: Mapping[str, Any] | None) -> ReferenceParams:
     """Validate the `reference` section; missing keys take the defaults."""
-    if mapping is None:
-        return ReferenceParams()
-    if not isinstance(mapping, Mapping):
-        raise ReferenceParamsError(
-            f"reference section must be a mapping, got {type(mapping).__name__}")
-    known = {f.name for f in fields(ReferenceParams)}
-    unknown = sorted(set(mapping) - known)
-    if unknown:
-        raise ReferenceParamsError(
-            f"unknown reference parameter(s) {unknown}; known: {sorted(known)}")
-    kwargs: dict[str, float] = {}
-    for k, v in mapping.items():
-        if isinstance(v, bool):
-            raise ReferenceParamsError(f"reference.{k} must be a number, got {v!r}")
-        try:
-            kwargs[k] = float(v)
-        except (TypeError, ValueError) as exc:
-            raise ReferenceParamsError(f"reference.{k} must be a number, got {v!r}") from exc
-    return ReferenceParams(**kwargs)
+    return ReferenceParams.from_mapping(mapping)
 
 
 # --------------------------------------------------------------------------------------

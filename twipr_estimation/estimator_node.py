@@ -22,44 +22,12 @@ from twipr_msgs_py.node_common import (
     GraphNode,
     JointStateReader,
     MissCounter,
-    ParamInfo,
     ReadyGate,
-    declare_tree,
+    declare_sections,
     run_node,
-    section_defaults,
-    section_infos,
-    sim_tree,
 )
 from twipr_msgs_py.topics import ESTIMATOR, IMU_FILTERED, IMU_RAW, JOINT_STATES, LQR_PERIOD, ODOM
-
-ESTIMATION_INFO: dict[str, ParamInfo] = {
-    "estimation.q_angle": ParamInfo("Kalman pitch process noise per step [rad^2]", 0.0, 1.0),
-    "estimation.q_bias": ParamInfo("Kalman gyro-bias random walk per step [(rad/s)^2]",
-                                   0.0, 1.0),
-    "estimation.r_angle": ParamInfo("Kalman accelerometer-tilt variance [rad^2]", 1e-12, 10.0),
-    "estimation.theta0": ParamInfo("prior pitch [rad]", -math.pi / 2, math.pi / 2),
-    "estimation.bias0": ParamInfo("prior gyro bias [rad/s]", -10.0, 10.0),
-    "estimation.p0_angle": ParamInfo("prior pitch variance [rad^2]", 0.0, 10.0),
-    "estimation.p0_bias": ParamInfo("prior bias variance [(rad/s)^2]", 0.0, 10.0),
-    "estimation.speed_tau": ParamInfo("low-pass time constant on encoder speeds [s] "
-                                      "(0 = raw difference)", 0.0, 10.0),
-    "estimation.accel_comp_hz": ParamInfo("encoder-acceleration bandwidth correcting the "
-                                          "accelerometer tilt [Hz] (0 = off)", 0.0, 100.0),
-    "estimation.init_from_accel": ParamInfo("start the filter at the first accelerometer "
-                                            "angle"),
-    "estimation.yaw_gyro": ParamInfo("yaw rate and heading from the gyro z axis fused with "
-                                     "the encoder heading (false = encoder differences)"),
-    "estimation.yaw_q_angle": ParamInfo("yaw Kalman heading process noise per step [rad^2]",
-                                        0.0, 1.0),
-    "estimation.yaw_q_bias": ParamInfo("yaw Kalman gyro z-bias random walk per step "
-                                       "[(rad/s)^2]", 0.0, 1.0),
-    "estimation.yaw_r_angle": ParamInfo("yaw Kalman encoder-heading variance [rad^2]",
-                                        1e-12, 10.0),
-    "estimation.yaw_p0_bias": ParamInfo("prior gyro z-bias variance [(rad/s)^2]", 0.0, 10.0),
-    "estimation.speed_accel_hz": ParamInfo("crossover of the accelerometer/encoder forward-"
-                                           "speed filter [Hz] (0 = encoder speed only)",
-                                           0.0, 30.0),
-}
+from twipr_sim.params import RobotParams, SensorParams, params_from_mapping
 
 IMU_FIELDS = (
     "orientation.x", "orientation.y", "orientation.z", "orientation.w",
@@ -73,13 +41,7 @@ class EstimatorNode(GraphNode):
 
     def __init__(self, node_name: str = ESTIMATOR, **node_args: Any) -> None:
         super().__init__(node_name, **node_args)  # sim time from /clock
-        tree = sim_tree()
-        values = declare_tree(self, {
-            "robot": tree["robot"], "sensors": tree["sensors"],
-            "estimation": section_defaults(EstimationParams()),
-        }, section_infos(ESTIMATION_INFO))
-        from twipr_sim.params import params_from_mapping
-
+        values = declare_sections(self, [RobotParams, SensorParams, EstimationParams])
         p = params_from_mapping(values)
         self.counts_per_rev = p.sensors.encoder_counts_per_rev
         self._count_scale = self.counts_per_rev / (2.0 * math.pi)  # [counts/rad]

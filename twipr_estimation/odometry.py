@@ -34,10 +34,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from twipr_estimation.kalman import TiltKalman, accel_tilt
+from twipr_msgs_py.errors import ParameterError
+from twipr_msgs_py.schema import Section, param
 
 if TYPE_CHECKING:  # twipr_sim is only a type here: any object with .robot/.sensors works
     from twipr_sim.params import TwiprParams
@@ -55,6 +57,10 @@ __all__ = [
 
 class OdometryError(ValueError):
     """Invalid odometry parameters."""
+
+
+class EstimationParamsError(OdometryError, ParameterError):
+    """The `estimation` section of the params file is invalid."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -184,7 +190,7 @@ class WheelOdometry:
 
 
 @dataclass(frozen=True)
-class EstimationParams:
+class EstimationParams(Section):
     """The `estimation` section of the params file (Kalman tilt filter and odometry).
 
     q_angle [rad²], q_bias [(rad/s)²]: Kalman process-noise variances per step; r_angle
@@ -208,45 +214,34 @@ class EstimationParams:
     high-frequency, encoder speed low-frequency; 0 = encoder speed only).
     """
 
-    q_angle: float = 1e-9
-    q_bias: float = 1e-9
-    r_angle: float = 1e-3
-    theta0: float = 0.0
-    bias0: float = 0.0
-    p0_angle: float = 1e-4
-    p0_bias: float = 1e-4
-    speed_tau: float = 0.0
-    accel_comp_hz: float = 3.0
-    init_from_accel: bool = True
-    yaw_gyro: bool = True
-    yaw_q_angle: float = 1e-10
-    yaw_q_bias: float = 1e-13
-    yaw_r_angle: float = 1e-6
-    yaw_p0_bias: float = 1e-4
-    speed_accel_hz: float = 2.0
+    SECTION: ClassVar[str] = "estimation"
+    ERROR: ClassVar[type[ParameterError]] = EstimationParamsError
 
-    @classmethod
-    def from_mapping(cls, section: Mapping[str, Any] | None) -> EstimationParams:
-        """From the nested `estimation` mapping; unknown keys / non-numbers raise."""
-        section = dict(section or {})
-        known = {f.name for f in fields(cls)}
-        flags = {f.name for f in fields(cls) if isinstance(f.default, bool)}
-        unknown = sorted(set(section) - known)
-        if unknown:
-            raise OdometryError(f"unknown parameter(s) "
-                                f"{', '.join('estimation.' + u for u in unknown)} "
-                                f"(known: {', '.join(sorted(known))})")
-        out: dict[str, Any] = {}
-        for name, v in section.items():
-            if name in flags:
-                if not isinstance(v, bool):
-                    raise OdometryError(f"estimation.{name} must be true or false, got {v!r}")
-                out[name] = v  # type: ignore[assignment]
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise OdometryError(f"estimation.{name} must be a finite number, got {v!r}")
-            out[name] = float(v)
-        return cls(**out)
+    q_angle: float = param(1e-9, "rad^2", "Kalman pitch process noise per step", 0.0, 1.0)
+    q_bias: float = param(1e-9, "(rad/s)^2", "Kalman gyro-bias random walk per step",
+                          0.0, 1.0)
+    r_angle: float = param(1e-3, "rad^2", "Kalman accelerometer-tilt variance", 1e-12, 10.0)
+    theta0: float = param(0.0, "rad", "prior pitch", -math.pi / 2, math.pi / 2)
+    bias0: float = param(0.0, "rad/s", "prior gyro bias", -10.0, 10.0)
+    p0_angle: float = param(1e-4, "rad^2", "prior pitch variance", 0.0, 10.0)
+    p0_bias: float = param(1e-4, "(rad/s)^2", "prior bias variance", 0.0, 10.0)
+    speed_tau: float = param(0.0, "s", "low-pass time constant on encoder speeds "
+                             "(0 = raw difference)", 0.0, 10.0)
+    accel_comp_hz: float = param(3.0, "Hz", "encoder-acceleration bandwidth correcting the "
+                                 "accelerometer tilt (0 = off)", 0.0, 100.0)
+    init_from_accel: bool = param(True, "", "start the filter at the first accelerometer "
+                                  "angle")
+    yaw_gyro: bool = param(True, "", "yaw rate and heading from the gyro z axis fused with "
+                           "the encoder heading (false = encoder differences)")
+    yaw_q_angle: float = param(1e-10, "rad^2", "yaw Kalman heading process noise per step",
+                               0.0, 1.0)
+    yaw_q_bias: float = param(1e-13, "(rad/s)^2", "yaw Kalman gyro z-bias random walk per "
+                              "step", 0.0, 1.0)
+    yaw_r_angle: float = param(1e-6, "rad^2", "yaw Kalman encoder-heading variance",
+                               1e-12, 10.0)
+    yaw_p0_bias: float = param(1e-4, "(rad/s)^2", "prior gyro z-bias variance", 0.0, 10.0)
+    speed_accel_hz: float = param(2.0, "Hz", "crossover of the accelerometer/encoder "
+                                  "forward-speed filter (0 = encoders only)", 0.0, 30.0)
 
 
 @dataclass(frozen=True, slots=True)

@@ -27,11 +27,9 @@ rclpy). It holds what every node needs and nothing node specific:
 
 from __future__ import annotations
 
-import math
 import os
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, fields
+from collections.abc import Callable, Sequence
 from typing import Any, ClassVar
 
 import rclpy
@@ -56,7 +54,9 @@ from twipr_msgs_py.cdr import (  # noqa: F401  (re-exported: the Fast messages s
     _set,
     joint_state_layout,
 )
-from twipr_msgs_py.params_file import flatten, unflatten
+from twipr_msgs_py.errors import ParameterError
+from twipr_msgs_py.params_file import unflatten
+from twipr_msgs_py.schema import ParamSpec, Section
 from twipr_msgs_py.topics import LQR_DECIMATION, PI_PERIOD, READY
 
 PERIOD_NS = round(PI_PERIOD * 1e9)  # current-loop step Ts [ns] = 250000
@@ -73,24 +73,13 @@ ODOM_FIELDS = (
 )
 
 
-class NodeParameterError(ValueError):
+class NodeParameterError(ParameterError):
     """A node parameter is missing, of the wrong type or out of its range."""
 
 
 # ---------------------------------------------------------------------------------------
 # Parameters
 # ---------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class ParamInfo:
-    """Description and allowed range of one parameter (ranges are inclusive)."""
-
-    description: str
-    min: float | None = None
-    max: float | None = None
-    choices: tuple[str, ...] = ()  # allowed values of a string parameter
-    read_only: bool = True
 
 
 def _float_range(lo: float | None, hi: float | None) -> FloatingPointRange:
@@ -110,21 +99,22 @@ def _int_range(lo: float | None, hi: float | None) -> IntegerRange:
     )
 
 
-def descriptor(name: str, default: Any, info: ParamInfo) -> ParameterDescriptor:
-    """ParameterDescriptor with description and range for a parameter of `default`'s type."""
-    desc = ParameterDescriptor(name=name, description=info.description, read_only=info.read_only)
+def descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    """The ROS ParameterDescriptor of a declared parameter (type, description, range)."""
+    default = spec.default
+    desc = ParameterDescriptor(name=spec.name, description=spec.summary, read_only=True)
     if isinstance(default, bool):
         desc.type = ParameterType.PARAMETER_BOOL
     elif isinstance(default, int):
         desc.type = ParameterType.PARAMETER_INTEGER
-        desc.integer_range = [_int_range(info.min, info.max)]
+        desc.integer_range = [_int_range(spec.min, spec.max)]
     elif isinstance(default, float):
         desc.type = ParameterType.PARAMETER_DOUBLE
-        desc.floating_point_range = [_float_range(info.min, info.max)]
+        desc.floating_point_range = [_float_range(spec.min, spec.max)]
     elif isinstance(default, str):
         desc.type = ParameterType.PARAMETER_STRING
-        if info.choices:
-            desc.additional_constraints = "one of: " + ", ".join(info.choices)
+        if spec.choices:
+            desc.additional_constraints = "one of: " + ", ".join(spec.choices)
     elif isinstance(default, (list, tuple)):
         if all(isinstance(v, str) for v in default):
             desc.type = ParameterType.PARAMETER_STRING_ARRAY
@@ -134,10 +124,14 @@ def descriptor(name: str, default: Any, info: ParamInfo) -> ParameterDescriptor:
             desc.type = ParameterType.PARAMETER_INTEGER_ARRAY
         else:
             desc.type = ParameterType.PARAMETER_DOUBLE_ARRAY
-        if info.min is not None or info.max is not None:
-            desc.additional_constraints = f"every element in [{info.min}, {info.max}]"
+        limits = []
+        if spec.length is not None:
+            limits.append(f"{spec.length} elements")
+        if spec.min is not None or spec.max is not None:
+            limits.append(f"every element in [{spec.min}, {spec.max}]")
+        desc.additional_constraints = ", ".join(limits)
     else:
-        raise NodeParameterError(f"parameter {name}: unsupported default {default!r}")
+        raise NodeParameterError(f"parameter {spec.name}: unsupported default {default!r}")
     return desc
 
 
@@ -170,57 +164,37 @@ def _coerce_override(node: Node, name: str, desc: ParameterDescriptor) -> None:
         overrides[name] = Parameter(name, Parameter.Type.DOUBLE_ARRAY, [float(x) for x in v])
 
 
-def _check_value(name: str, value: Any, info: ParamInfo) -> None:
-    vals = value if isinstance(value, (list, tuple)) else [value]
-    for v in vals:
-        if isinstance(v, str):
-            if info.choices and v not in info.choices:
-                raise NodeParameterError(
-                    f"parameter {name}={v!r} must be one of {', '.join(info.choices)}"
-                )
-        elif isinstance(v, (int, float)) and not isinstance(v, bool):
-            if not math.isfinite(v) or (info.min is not None and v < info.min) or (
-                info.max is not None and v > info.max
-            ):
-                raise NodeParameterError(
-                    f"parameter {name}={v!r} out of range [{info.min}, {info.max}]"
-                )
+def declare_sections(node: Node, sections: Sequence[type[Section]]) -> dict[str, Any]:
+    """Declare every parameter of `sections` (twipr_msgs_py.schema) on `node`.
 
+    Each gets the descriptor of its spec (type, description with unit, range, choices);
+    `--params-file` / `-p` overrides apply (an integer given for a float parameter is
+    accepted). Returns the values as a nested mapping ({"robot": {...}, "seed": 0, ...}),
+    ready for the cores' own `from_mapping` loaders.
 
-def declare_tree(
-    node: Node,
-    defaults: Mapping[str, Any],
-    infos: Mapping[str, ParamInfo] | Callable[[str, Any], ParamInfo],
-) -> dict[str, Any]:
-    """Declare every leaf of the nested `defaults` as a dotted ROS parameter.
-
-    `infos` gives the description and range per dotted name (a mapping or a function of
-    (name, default)). Overrides from `--params-file` / `-p` apply. Returns the declared
-    values as a nested mapping (`unflatten` of the dotted names). Values outside their
-    range raise `NodeParameterError`.
+    Raises
+    ------
+    NodeParameterError : a value of the wrong type or out of its range, naming it.
     """
-    flat = flatten(defaults)
     out: dict[str, Any] = {}
-    for name, default in flat.items():
-        info = infos(name, default) if callable(infos) else infos.get(name)
-        if info is None:
-            raise NodeParameterError(f"parameter {name}: no description/range given")
-        if isinstance(default, tuple):
-            default = list(default)
-        desc = descriptor(name, default, info)
-        _coerce_override(node, name, desc)
-        if isinstance(default, list) and not default:
-            value_default: Any = _ARRAY_TYPES[desc.type]
-        else:
-            value_default = default
-        try:
-            value = node.declare_parameter(name, value_default, desc).value
-        except Exception as exc:  # rclpy raises several unrelated exception types
-            raise NodeParameterError(f"parameter {name}: {exc}") from exc
-        if value is None:
-            value = []
-        _check_value(name, value, info)
-        out[name] = list(value) if isinstance(value, (list, tuple)) else value
+    for section in sections:
+        for spec in section.specs():
+            desc = descriptor(spec)
+            _coerce_override(node, spec.name, desc)
+            default = list(spec.default) if spec.is_array else spec.default
+            value_default = _ARRAY_TYPES[desc.type] if spec.is_array and not default \
+                else default
+            try:
+                value = node.declare_parameter(spec.name, value_default, desc).value
+            except Exception as exc:  # rclpy raises several unrelated exception types
+                raise NodeParameterError(f"parameter {spec.name}: {exc}") from exc
+            if spec.is_array:
+                value = list(value or [])
+            try:
+                clean = spec.check(value)
+            except ParameterError as exc:
+                raise NodeParameterError(f"parameter {exc}") from exc
+            out[spec.name] = list(clean) if isinstance(clean, tuple) else clean
     return unflatten(out)
 
 
@@ -292,65 +266,6 @@ class CountingPublisher(Publisher):
     def publish(self, msg: Any) -> None:
         super().publish(msg)
         self.published += 1
-
-
-def section_defaults(section: Any) -> dict[str, Any]:
-    """Field name -> value of a core's params dataclass (the defaults of its section)."""
-    return {f.name: getattr(section, f.name) for f in fields(section)}
-
-
-def robot_params(values: Mapping[str, Any]) -> Any:
-    """`twipr_sim` RobotParams of the declared `robot` section of `values`."""
-    from twipr_sim.params import params_from_mapping
-
-    return params_from_mapping({"robot": values["robot"]}).robot
-
-
-def sim_tree() -> dict[str, Any]:
-    """Nested defaults of the twipr_sim sections: seed, robot, sensors, sim."""
-    from twipr_sim.params import TwiprParams
-
-    return unflatten(TwiprParams().as_flat_dict())
-
-
-def robot_tree() -> dict[str, Any]:
-    """Nested defaults of the `robot` section (paper values)."""
-    return sim_tree()["robot"]
-
-
-def section_infos(extra: Mapping[str, ParamInfo] | None = None
-                  ) -> Callable[[str, Any], ParamInfo]:
-    """Description/range lookup: `extra` first, then twipr_sim's PARAMETER_INFO."""
-    from twipr_sim.params import PARAMETER_INFO
-
-    extra = dict(extra or {})
-
-    def lookup(name: str, default: Any) -> ParamInfo:
-        if name in extra:
-            return extra[name]
-        if name in PARAMETER_INFO:
-            desc, lo, hi = PARAMETER_INFO[name]
-            choices: tuple[str, ...] = ()
-            if isinstance(default, str) and "(one of " in desc:
-                choices = tuple(c.strip() for c in desc.rsplit("(one of ", 1)[1]
-                                .rstrip(")").split(","))
-            return ParamInfo(desc, lo, hi, choices)
-        # A field a core added after this node was written: still declared, with a
-        # generic description and no range (the core's own loader validates it).
-        section = name.split(".", 1)[0]
-        return ParamInfo(f"{name} (see the `{section}` section of the params file)")
-
-    return lookup
-
-
-def undeclared_overrides(node: Node, declared: Iterable[str]) -> list[str]:
-    """Names given on the command line / params file that this node did not declare.
-
-    Shared `/**` values of other nodes are expected here; nodes log them at debug level
-    so a misspelt node-specific parameter can still be found.
-    """
-    known = set(declared) | {"use_sim_time"}
-    return sorted(n for n in node._parameter_overrides if n not in known)
 
 
 # ---------------------------------------------------------------------------------------

@@ -5,9 +5,10 @@ the paper's values as defaults. Field names are the descriptive YAML/ROS names
 (`robot.body_mass`); the paper's symbols (M, m, l, d, r, g, C, K_m, R, L, J, K, I1..I3,
 k, T) are read-only properties, so the plant code reads like the paper.
 
-Every field carries a unit, a description and a valid range (`PARAMETER_INFO`), which
-validation uses and which a node passes on when it declares the parameter. Bad values
-raise `ParameterError` (a `ValueError`) with a one-line message naming the parameter.
+Every field is declared with `twipr_msgs_py.schema.param` (unit, description, valid
+range), which validation uses and which a node passes on when it declares the parameter.
+Bad values raise `ParameterError` (a `ValueError`) with a one-line message naming the
+parameter; a params file names only what it changes.
 """
 
 from __future__ import annotations
@@ -18,7 +19,9 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, ClassVar
 
+from twipr_msgs_py.errors import ParameterError
 from twipr_msgs_py.params_file import flatten, read_params_file, unflatten
+from twipr_msgs_py.schema import Section, param
 
 __all__ = [
     "PARAMETER_INFO",
@@ -36,68 +39,8 @@ _DEG = math.pi / 180.0  # [rad/deg]
 SEED_MAX = 2**63 - 1  # ROS integer parameters are int64
 
 
-class ParameterError(ValueError):
-    """A parameter is missing, unknown, of the wrong type or out of its valid range."""
-
-
-def _p(default: Any, unit: str, desc: str, lo: float | None = None, hi: float | None = None,
-       choices: tuple[str, ...] | None = None) -> Any:
-    """Dataclass field with unit, description and inclusive valid range [lo, hi]."""
-    meta = {"unit": unit, "description": desc, "min": lo, "max": hi, "choices": choices}
-    return field(default=default, metadata=meta)
-
-
-class _Section:
-    """Validation shared by the section dataclasses (runs in __post_init__)."""
-
-    SECTION: ClassVar[str] = ""
-
-    def __post_init__(self) -> None:
-        for f in fields(self):  # type: ignore[arg-type]
-            object.__setattr__(self, f.name, _check(self.SECTION, f, getattr(self, f.name)))
-
-
-def _check(section: str, f: Any, value: Any) -> Any:
-    """Coerce `value` to the field's type and check its range; return the clean value."""
-    name = f"{section}.{f.name}" if section else f.name
-    kind = type(f.default)
-    meta = f.metadata
-    if kind is bool:
-        if not isinstance(value, bool):
-            raise ParameterError(f"{name} must be true or false, got {value!r}")
-        return value
-    if kind is str:
-        if not isinstance(value, str):
-            raise ParameterError(f"{name} must be a string, got {value!r}")
-        if meta.get("choices") and value not in meta["choices"]:
-            raise ParameterError(f"{name} must be one of {list(meta['choices'])}, got {value!r}")
-        return value
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ParameterError(
-            f"{name} must be a number [{meta['unit']}], got {type(value).__name__} {value!r}")
-    if kind is int:
-        if isinstance(value, float):
-            if not value.is_integer():
-                raise ParameterError(f"{name} must be an integer, got {value!r}")
-            value = int(value)
-    else:
-        value = float(value)
-        if not math.isfinite(value):
-            raise ParameterError(f"{name} must be finite, got {value!r}")
-    lo, hi = meta["min"], meta["max"]
-    unit = f" {meta['unit']}" if meta["unit"] else ""
-    if lo is not None and lo > 0 and value <= 0:
-        raise ParameterError(
-            f"{name} = {value!r}{unit} must be positive ({meta['description']})")
-    if (lo is not None and value < lo) or (hi is not None and value > hi):
-        raise ParameterError(
-            f"{name} = {value!r}{unit} is out of its valid range [{lo}, {hi}]"
-            f" ({meta['description']})")
-    return value
-
-
 @dataclass(frozen=True)
-class RobotParams(_Section):
+class RobotParams(Section):
     """Physical parameters of the robot; defaults are the paper's (Sec. 4.2, eq. 16).
 
     YAML name -> paper symbol: body_mass M, wheel_mass m, com_height l (axle to body
@@ -112,24 +55,24 @@ class RobotParams(_Section):
 
     SECTION: ClassVar[str] = "robot"
 
-    body_mass: float = _p(0.5, "kg", "pendulum body mass M", 1e-3, 1e4)
-    wheel_mass: float = _p(0.04, "kg", "mass m of one wheel", 1e-4, 1e4)
-    com_height: float = _p(0.08, "m", "axle to body centre of mass l", 1e-4, 10.0)
-    track_width: float = _p(0.16, "m", "distance d between the wheels", 1e-4, 10.0)
-    wheel_radius: float = _p(0.033, "m", "wheel radius r", 1e-4, 10.0)
-    gravity: float = _p(9.81, "m/s^2", "gravitational acceleration g", 0.0, 100.0)
-    viscous_friction: float = _p(
+    body_mass: float = param(0.5, "kg", "pendulum body mass M", 1e-3, 1e4)
+    wheel_mass: float = param(0.04, "kg", "mass m of one wheel", 1e-4, 1e4)
+    com_height: float = param(0.08, "m", "axle to body centre of mass l", 1e-4, 10.0)
+    track_width: float = param(0.16, "m", "distance d between the wheels", 1e-4, 10.0)
+    wheel_radius: float = param(0.033, "m", "wheel radius r", 1e-4, 10.0)
+    gravity: float = param(9.81, "m/s^2", "gravitational acceleration g", 0.0, 100.0)
+    viscous_friction: float = param(
         0.005, "N m s/rad", "viscous friction C on each wheel axle", 0.0, 100.0)
-    torque_constant: float = _p(
+    torque_constant: float = param(
         0.41202, "N m/A", "motor torque constant K_m at the wheel", 1e-6, 100.0)
-    armature_resistance: float = _p(
+    armature_resistance: float = param(
         1.0 / 0.13919, "ohm", "armature resistance R (eq. 16)", 1e-6, 1e6)
-    armature_inductance: float = _p(
+    armature_inductance: float = param(
         1.23e-4 / 0.13919, "H", "armature inductance L (eq. 16)", 1e-9, 10.0)
-    supply_voltage: float = _p(11.1, "V", "battery voltage, motor voltage limit", 0.1, 1000.0)
-    payload_mass: float = _p(0.0, "kg", "extra point mass on the body axis", 0.0, 1e4)
-    payload_height: float = _p(0.0, "m", "height of the payload above the axle", 0.0, 10.0)
-    floor_slope: float = _p(
+    supply_voltage: float = param(11.1, "V", "battery voltage, motor voltage limit", 0.1, 1000.0)
+    payload_mass: float = param(0.0, "kg", "extra point mass on the body axis", 0.0, 1e4)
+    payload_height: float = param(0.0, "m", "height of the payload above the axle", 0.0, 10.0)
+    floor_slope: float = param(
         0.0, "rad", "floor inclination, rising along odom +X", -math.pi / 4, math.pi / 4)
 
     # --- paper symbols (effective values include the payload) -----------------------
@@ -227,7 +170,7 @@ class RobotParams(_Section):
 
 
 @dataclass(frozen=True)
-class SensorParams(_Section):
+class SensorParams(Section):
     """Sensor models of Sec. 2.2: MPU6050 IMU, 1768-count encoders, INA219 current sensors.
 
     Noise densities are the MPU6050 datasheet's (gyro 0.005 deg/s/sqrt(Hz), accel
@@ -236,58 +179,61 @@ class SensorParams(_Section):
 
     SECTION: ClassVar[str] = "sensors"
 
-    imu_rate: float = _p(400.0, "Hz", "IMU output data rate (noise bandwidth = rate/2)",
+    imu_rate: float = param(400.0, "Hz", "IMU output data rate (noise bandwidth = rate/2)",
                          1.0, 1e4)
-    imu_height: float = _p(0.10, "m", "IMU position on the body axis above the axle",
+    imu_height: float = param(0.10, "m", "IMU position on the body axis above the axle",
                            -1.0, 1.0)
-    gyro_noise_density: float = _p(0.005 * _DEG, "rad/s/sqrt(Hz)", "gyro white-noise density",
+    gyro_noise_density: float = param(0.005 * _DEG, "rad/s/sqrt(Hz)", "gyro white-noise density",
                                    0.0, 1.0)
-    gyro_bias_std: float = _p(0.01, "rad/s", "std of the gyro's initial bias per axis",
+    gyro_bias_std: float = param(0.01, "rad/s", "std of the gyro's initial bias per axis",
                               0.0, 1.0)
-    gyro_bias_walk: float = _p(1e-4, "rad/s/sqrt(s)", "gyro bias random-walk intensity",
+    gyro_bias_walk: float = param(1e-4, "rad/s/sqrt(s)", "gyro bias random-walk intensity",
                                0.0, 1.0)
-    gyro_sensitivity: float = _p(131.0, "LSB/(deg/s)", "gyro scale (+-250 deg/s range)",
+    gyro_sensitivity: float = param(131.0, "LSB/(deg/s)", "gyro scale (+-250 deg/s range)",
                                  1.0, 1e5)
-    accel_noise_density: float = _p(400e-6 * STANDARD_GRAVITY, "m/s^2/sqrt(Hz)",
+    accel_noise_density: float = param(400e-6 * STANDARD_GRAVITY, "m/s^2/sqrt(Hz)",
                                     "accelerometer white-noise density", 0.0, 10.0)
-    accel_bias_std: float = _p(0.02, "m/s^2", "std of the accelerometer's bias per axis",
+    accel_bias_std: float = param(0.02, "m/s^2", "std of the accelerometer's bias per axis",
                                0.0, 10.0)
-    accel_sensitivity: float = _p(16384.0, "LSB/g", "accelerometer scale (+-2 g range)",
+    accel_sensitivity: float = param(16384.0, "LSB/g", "accelerometer scale (+-2 g range)",
                                   1.0, 1e6)
-    encoder_counts_per_rev: int = _p(1768, "counts/rev",
+    encoder_counts_per_rev: int = param(1768, "counts/rev",
                                      "quadrature counts per wheel revolution (4*13*34)",
                                      1, 10**7)
-    current_lsb: float = _p(1e-4, "A", "INA219 current LSB (10 uV on a 0.1 ohm shunt)",
+    current_lsb: float = param(1e-4, "A", "INA219 current LSB (10 uV on a 0.1 ohm shunt)",
                             1e-7, 1.0)
-    current_noise_std: float = _p(1e-3, "A", "INA219 current noise std per sample", 0.0, 10.0)
-    current_range: float = _p(3.2, "A", "INA219 full scale (320 mV on 0.1 ohm)", 1e-3, 1000.0)
-    noise_enabled: bool = _p(True, "", "false: no noise and no biases (quantisation stays)")
+    current_noise_std: float = param(1e-3, "A", "INA219 current noise std per sample", 0.0, 10.0)
+    current_range: float = param(3.2, "A", "INA219 full scale (320 mV on 0.1 ohm)", 1e-3, 1000.0)
+    noise_enabled: bool = param(True, "", "false: no noise and no biases (quantisation stays)")
 
 
 @dataclass(frozen=True)
-class SimParams(_Section):
+class SimParams(Section):
     """Integrator and initial condition of the simulated plant."""
 
     SECTION: ClassVar[str] = "sim"
 
-    dt: float = _p(0.25e-3, "s", "plant step = current-loop period Ts", 1e-6, 1e-2)
-    integrator: str = _p("lawson_rk4", "", "fixed-step method per substep", None, None,
-                         ("lawson_rk4", "rk4"))
-    substeps: int = _p(2, "", "integrator substeps per plant step", 1, 1000)
-    initial_pitch: float = _p(0.0, "rad", "initial pitch theta(0)", -math.pi / 2, math.pi / 2)
-    initial_yaw: float = _p(0.0, "rad", "initial yaw psi(0)", -math.pi, math.pi)
+    dt: float = param(0.25e-3, "s", "plant step = current-loop period Ts", 1e-6, 1e-2)
+    integrator: str = param("lawson_rk4", "", "fixed-step method per substep",
+                            choices=("lawson_rk4", "rk4"))
+    substeps: int = param(2, "", "integrator substeps per plant step", 1, 1000)
+    initial_pitch: float = param(0.0, "rad", "initial pitch theta(0)", -math.pi / 2, math.pi / 2)
+    initial_yaw: float = param(0.0, "rad", "initial yaw psi(0)", -math.pi, math.pi)
 
 
-_SECTIONS: dict[str, type[_Section]] = {
+@dataclass(frozen=True)
+class SeedParams(Section):
+    """The top-level `seed` of the params file."""
+
+    seed: int = param(0, "", "master seed of every noise source (same seed = same run)",
+                      0, SEED_MAX)
+
+
+_SECTIONS: dict[str, type[Section]] = {
     "robot": RobotParams, "sensors": SensorParams, "sim": SimParams,
 }
-# Robot keys a params file may omit (everything else in `robot` is required: a typo or a
-# deleted line must not silently fall back to a default).
-_ROBOT_OPTIONAL = frozenset({"payload_mass", "payload_height", "floor_slope"})
-_SEED_FIELD = field(default=0, metadata={
-    "unit": "", "description": "master seed of every noise source", "min": 0, "max": SEED_MAX,
-    "choices": None})
-_SEED_FIELD.name = "seed"
+SECTIONS: tuple[type[Section], ...] = (SeedParams, RobotParams, SensorParams, SimParams)
+"""The sections twipr_sim declares (the plant node declares exactly these)."""
 
 
 @dataclass(frozen=True)
@@ -304,7 +250,7 @@ class TwiprParams:
             if not isinstance(getattr(self, key), cls):
                 raise ParameterError(
                     f"{key} must be a {cls.__name__}, got {type(getattr(self, key)).__name__}")
-        object.__setattr__(self, "seed", _check("", _SEED_FIELD, self.seed))
+        object.__setattr__(self, "seed", SeedParams(seed=self.seed).seed)
 
     def as_flat_dict(self) -> dict[str, Any]:
         """{'seed': 0, 'robot.body_mass': 0.5, ...}: ROS parameter names -> values."""
@@ -315,58 +261,25 @@ class TwiprParams:
         return flatten(nested)
 
     @classmethod
-    def from_flat_dict(cls, flat: Mapping[str, Any], *, require_robot: bool = False
-                       ) -> TwiprParams:
+    def from_flat_dict(cls, flat: Mapping[str, Any]) -> TwiprParams:
         """Inverse of `as_flat_dict` (e.g. from a node's declared parameters)."""
-        return params_from_mapping(unflatten(flat), require_robot=require_robot)
+        return params_from_mapping(unflatten(flat))
 
 
-def _info() -> dict[str, tuple[str, float | None, float | None]]:
-    out: dict[str, tuple[str, float | None, float | None]] = {
-        "seed": ("master seed of every noise source (same seed = same run)", 0, SEED_MAX)}
-    for key, cls in _SECTIONS.items():
-        for f in fields(cls):
-            meta = f.metadata
-            unit = f" [{meta['unit']}]" if meta["unit"] else ""
-            desc = meta["description"] + unit
-            if meta.get("choices"):
-                desc += f" (one of {', '.join(meta['choices'])})"
-            out[f"{key}.{f.name}"] = (desc, meta["min"], meta["max"])
-    return out
+PARAMETER_INFO: dict[str, tuple[str, float | None, float | None]] = {
+    spec.name: (spec.summary, spec.min, spec.max) for sec in SECTIONS for spec in sec.specs()}
+"""ROS parameter name -> (description with unit, min, max), from the sections' specs."""
 
 
-PARAMETER_INFO: dict[str, tuple[str, float | None, float | None]] = _info()
-"""ROS parameter name -> (description with unit, min, max); None = unbounded/not numeric."""
-
-
-def params_from_mapping(data: Mapping[str, Any], *, require_robot: bool = True) -> TwiprParams:
+def params_from_mapping(data: Mapping[str, Any]) -> TwiprParams:
     """TwiprParams from the nested mapping of a params file (`read_params_file` output).
 
     Sections other than robot/sensors/sim belong to other packages and are ignored.
-    Unknown keys inside our sections are errors (typo protection). With
-    `require_robot`, every robot key except payload_* and floor_slope must be given.
+    Missing keys take the declared defaults (the paper's robot); unknown keys inside our
+    sections are errors (typo protection).
     """
-    kwargs: dict[str, Any] = {}
-    for key, cls in _SECTIONS.items():
-        sec = data.get(key, {})
-        if sec is None:
-            sec = {}
-        if not isinstance(sec, Mapping):
-            raise ParameterError(f"{key} must be a mapping of parameters, got {sec!r}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(sec) - known)
-        if unknown:
-            raise ParameterError(
-                f"unknown parameter(s) {', '.join(f'{key}.{u}' for u in unknown)}"
-                f" (known: {', '.join(sorted(known))})")
-        if key == "robot" and require_robot:
-            missing = sorted(n for n in known - _ROBOT_OPTIONAL if n not in sec)
-            if missing:
-                raise ParameterError(
-                    f"missing parameter(s) {', '.join(f'robot.{m}' for m in missing)}")
-        kwargs[key] = cls(**dict(sec))
-    seed = data.get("seed", 0)
-    return TwiprParams(seed=seed, **kwargs)
+    kwargs = {key: cls.from_mapping(data.get(key)) for key, cls in _SECTIONS.items()}
+    return TwiprParams(seed=data.get("seed", 0), **kwargs)
 
 
 def load_params(path: str | Path | None = None) -> TwiprParams:

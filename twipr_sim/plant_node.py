@@ -39,6 +39,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from twipr_msgs_py import convert
@@ -50,14 +51,12 @@ from twipr_msgs_py.node_common import (
     JointStateReader,
     MissCounter,
     NodeParameterError,
-    ParamInfo,
     ReadyGate,
-    declare_tree,
+    declare_sections,
     run_node,
-    section_infos,
-    sim_tree,
     steady_timer,
 )
+from twipr_msgs_py.schema import Section, param
 from twipr_msgs_py.topics import (
     CLOCK,
     CLOCK_MODES,
@@ -76,30 +75,38 @@ from twipr_msgs_py.topics import (
     PLANT,
     READY,
 )
+from twipr_sim.params import SECTIONS, params_from_mapping
+from twipr_sim.plant import make_sim
 
-PLANT_INFO: dict[str, ParamInfo] = {
-    "clock_mode": ParamInfo("lockstep: step when both voltages of the step arrived; "
-                            "realtime: the same, never ahead of the wall clock; "
-                            "freerun: on the wall-clock schedule, late voltages held",
-                            choices=CLOCK_MODES),
-    "wait_for_goal": ParamInfo("hold sim time at 0 until the LQR accepted the first goal "
-                               "(/plan)"),
-    "expected_nodes": ParamInfo("node names that must report on /twipr/ready before sim "
-                                "time starts"),
-    "real_time_factor": ParamInfo("realtime/freerun: sim seconds per wall second", 1e-3, 1e3),
-    "max_lag": ParamInfo("realtime/freerun: lag behind the wall schedule forgiven (realtime) "
-                         "or dropped (freerun) [s of sim time]", 1e-3, 10.0),
-    "voltage_timeout": ParamInfo("freerun: a voltage older than this counts as 0 V [s of "
-                                 "sim time]", 0.0, 10.0),
-    "duration": ParamInfo("sim time at which the run ends [s] (0 = run until stopped)",
-                          0.0, 1e7),
-    "stall_timeout": ParamInfo("lockstep: re-send the step's messages after this long "
-                               "without progress [s]", 0.05, 1e3),
-}
 DEFAULT_EXPECTED = [ESTIMATOR, LQR, CURRENT_PI]
 # freerun: how long [steps of wall time, 4 = 1 ms at x1] a due step waits for its voltages
 FREERUN_GRACE_STEPS = 4
 PACE_REPORT_PERIOD = 5.0  # [s] of wall time between real-time-factor log lines
+
+
+@dataclass(frozen=True)
+class PlantNodeParams(Section):
+    """Parameters of the plant node itself (top-level names; docs/nodes.md)."""
+
+    clock_mode: str = param("lockstep", "", "lockstep: step when the voltages of the step "
+                            "arrived; realtime: the same, never ahead of the wall clock; "
+                            "freerun: on the wall-clock schedule, late voltages held",
+                            choices=CLOCK_MODES)
+    wait_for_goal: bool = param(False, "", "hold sim time at 0 until the LQR accepted the "
+                                "first goal (/plan)")
+    expected_nodes: tuple[str, ...] = param(tuple(DEFAULT_EXPECTED), "", "node names that "
+                                            "must report on /twipr/ready before sim time "
+                                            "starts")
+    real_time_factor: float = param(1.0, "", "realtime/freerun: sim seconds per wall second",
+                                    1e-3, 1e3)
+    max_lag: float = param(0.05, "s", "realtime/freerun: lag behind the wall schedule "
+                           "forgiven (realtime) or dropped (freerun), in sim time", 1e-3, 10.0)
+    voltage_timeout: float = param(0.01, "s", "freerun: a voltage older than this (sim time) "
+                                   "counts as 0 V", 0.0, 10.0)
+    duration: float = param(0.0, "s", "sim time at which the run ends (0 = run until "
+                            "stopped)", 0.0, 1e7)
+    stall_timeout: float = param(1.0, "s", "lockstep: re-send the step's messages after this "
+                                 "long (wall time) without progress", 0.05, 1e3)
 IMU_FIELDS = (
     "angular_velocity.x", "angular_velocity.y", "angular_velocity.z",
     "linear_acceleration.x", "linear_acceleration.y", "linear_acceleration.z",
@@ -113,16 +120,7 @@ class PlantNode(GraphNode):
 
     def __init__(self, node_name: str = PLANT, **node_args: Any) -> None:
         super().__init__(node_name, **node_args)
-        values = declare_tree(self, {
-            **sim_tree(),
-            "clock_mode": "lockstep", "wait_for_goal": False,
-            "expected_nodes": list(DEFAULT_EXPECTED), "real_time_factor": 1.0,
-            "duration": 0.0, "stall_timeout": 1.0, "max_lag": 0.05,
-            "voltage_timeout": 0.01,
-        }, section_infos(PLANT_INFO))
-        from twipr_sim.params import params_from_mapping
-        from twipr_sim.plant import make_sim
-
+        values = declare_sections(self, [*SECTIONS, PlantNodeParams])
         self.params = params_from_mapping(values)
         if self.params.sim.dt != PI_PERIOD:
             raise NodeParameterError(
