@@ -21,13 +21,14 @@ import pytest
 
 from twipr_bringup import bringup
 from twipr_bringup.demo import PaperBar, check_bar
-from twipr_bringup.goal import ArrivalTracker, Trajectory, wrap_angle
+from twipr_bringup.goal import ArrivalTracker, Trajectory
 from twipr_bringup.supervisor import (
     ProcessSpec,
     Supervisor,
     SupervisorError,
     pid_alive,
 )
+from twipr_msgs_py.geometry import wrap_angle
 
 
 def py(code: str) -> list[str]:
@@ -283,7 +284,7 @@ def test_arrival_checks_yaw_with_wrapping_and_ignores_samples_before_the_goal():
     tr2 = ArrivalTracker((0.0, 0.0, 0.0), t_goal=0.0, hold=0.1)
     for k in range(100):  # 2.5 deg off: never arrives
         assert tr2.update(k * 0.01, 0.0, 0.0, math.radians(2.5)) is None
-    assert math.isclose(wrap_angle(3 * math.pi), -math.pi)
+    assert math.isclose(wrap_angle(3 * math.pi), math.pi)  # (−π, π]
 
 
 def test_trajectory_metrics_use_samples_from_the_goal_on():

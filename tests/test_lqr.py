@@ -18,7 +18,6 @@ from twipr_control.lqr import (
     LqrParamsError,
     design_lqr,
     load_lqr_params,
-    wrap_angle,
 )
 from twipr_msgs_py.params_file import read_params_file
 from twipr_sim.params import RobotParams
@@ -145,14 +144,6 @@ def test_load_lqr_params_errors(section, match):
 def test_params_design_matches_direct(model):
     A, B = model
     assert np.allclose(LqrParams().design(A, B).K, design_lqr(A, B, DEFAULT_Q).K)
-
-
-def test_wrap_angle():
-    assert wrap_angle(math.pi) == pytest.approx(math.pi)
-    assert wrap_angle(-math.pi) == pytest.approx(math.pi)
-    assert wrap_angle(3 * math.pi / 2) == pytest.approx(-math.pi / 2)
-    assert wrap_angle(-0.25) == pytest.approx(-0.25)
-    assert wrap_angle(4 * math.pi + 0.1) == pytest.approx(0.1)
 
 
 def test_controller_law_matches_numpy(model):

@@ -31,6 +31,7 @@ from rclpy.utilities import remove_ros_args
 
 from twipr_bringup.metrics import POSITION_TOL_M, YAW_TOL_DEG, run_metrics
 from twipr_msgs_py.convert import goal_pose, goal_values, odometry_values, stamp_to_sec
+from twipr_msgs_py.geometry import wrap_angle
 from twipr_msgs_py.topics import GOAL_POSE, GROUND_TRUTH, ODOM, PLAN, READY
 
 __all__ = [
@@ -42,17 +43,11 @@ __all__ = [
     "Trajectory",
     "format_figures",
     "main",
-    "wrap_angle",
 ]
 
 
 class GoalError(RuntimeError):
     """The goal could not be delivered / acknowledged in time."""
-
-
-def wrap_angle(a: float) -> float:
-    """Angle wrapped to [−π, π) [rad]."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @dataclass

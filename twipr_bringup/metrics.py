@@ -14,6 +14,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from twipr_msgs_py.geometry import wrap_angles
+
 __all__ = [
     "FALL_PITCH_DEG",
     "METRIC_KEYS",
@@ -43,11 +45,6 @@ METRIC_KEYS = (
 
 class MetricsError(ValueError):
     """Arrays of a run that cannot be evaluated (empty, ragged, bad goal)."""
-
-
-def _wrap(a: np.ndarray | float) -> Any:
-    """Angle(s) wrapped to [−π, π) [rad]."""
-    return (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def run_metrics(
@@ -94,7 +91,7 @@ def run_metrics(
 
     fallen = bool(np.any(~np.isfinite(pp)) or np.any(np.abs(pp) > math.radians(fall_deg)))
     pos_err = np.hypot(XX - gx, YY - gy)  # [m]
-    yaw_err = np.abs(_wrap(yy - gyaw))  # [rad]
+    yaw_err = np.abs(wrap_angles(yy - gyaw))  # [rad]
     inside = (pos_err <= position_tol) & (yaw_err <= math.radians(yaw_tol_deg))
     inside &= tt >= t_goal
     reach: float | None = None

@@ -44,7 +44,7 @@ from twipr_control.current_pi import (
 from twipr_control.lqr import make_outer_loop
 from twipr_control.reference import lqr_state
 from twipr_estimation.odometry import EstimationParams, make_state_estimator
-from twipr_msgs_py.convert import quaternion_to_yaw_pitch, yaw_pitch_to_quaternion
+from twipr_msgs_py.geometry import quaternion_to_yaw_pitch, yaw_pitch_to_quaternion
 from twipr_msgs_py.params_file import read_params_file
 from twipr_msgs_py.topics import LQR_DECIMATION
 from twipr_sim.params import TwiprParams, params_from_mapping

@@ -36,9 +36,9 @@ from twipr_control.reference import (
     ReferenceGenerator,
     ReferenceParams,
     load_reference_params,
-    wrap_angle,
 )
 from twipr_msgs_py.errors import ParameterError
+from twipr_msgs_py.geometry import wrap_angle
 from twipr_msgs_py.schema import Section, param
 
 __all__ = [
@@ -56,7 +56,6 @@ __all__ = [
     "design_lqr",
     "load_lqr_params",
     "make_outer_loop",
-    "wrap_angle",
 ]
 
 STATE_NAMES = ("x", "theta", "psi", "x_dot", "theta_dot", "psi_dot")

@@ -44,6 +44,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from twipr_msgs_py.errors import ParameterError
+from twipr_msgs_py.geometry import wrap_angle
 from twipr_msgs_py.schema import Section, param
 
 __all__ = [
@@ -59,16 +60,6 @@ __all__ = [
     "plan_path",
 ]
 
-_TAU = 2.0 * math.pi
-
-
-def wrap_angle(a: float) -> float:
-    """Angle wrapped to (−π, π]  # [rad]."""
-    w = math.remainder(a, _TAU)
-    return w + _TAU if w <= -math.pi else w
-
-
-_wrap = wrap_angle
 
 
 class GoalError(ValueError):
@@ -354,7 +345,7 @@ def lqr_state(X: float, Y: float, psi: float, x_dot: float, theta: float, theta_
     ch, sh = math.cos(h), math.sin(h)
     x = dX * ch + dY * sh
     psi_ref = sample.q_ref[2]
-    q_psi = psi_ref + _wrap(psi - psi_ref)
+    q_psi = psi_ref + wrap_angle(psi - psi_ref)
     if sample.cross_track_gain:
         q_psi += sample.cross_track_gain * (dY * ch - dX * sh)
     return (x, theta, q_psi, x_dot, theta_dot, psi_dot)
@@ -448,7 +439,7 @@ class ReferenceGenerator:
         cur = self._plan
         p = self.params
         if (t0 < cur.arrival_time and math.hypot(gX - cur.goal[0], gY - cur.goal[1])
-                < p.min_distance and abs(_wrap(gpsi - cur.goal[2])) < max(p.min_turn, 1e-9)):
+                < p.min_distance and abs(wrap_angle(gpsi - cur.goal[2])) < max(p.min_turn, 1e-9)):
             return cur
         kind, fs = cur.flat_state(t0)
         phases: list[Phase] = []
@@ -456,7 +447,7 @@ class ReferenceGenerator:
             ref = cur.sample(t0).pose()
             start = _pose(pose0, "pose0") if pose0 is not None else ref
             # keep the reference yaw continuous: same angle, unwrapped near the old reference
-            start = (start[0], start[1], ref[2] + _wrap(start[2] - ref[2]))
+            start = (start[0], start[1], ref[2] + wrap_angle(start[2] - ref[2]))
             t_start = t0
         else:
             ph = cur.phase_at(t0)
@@ -468,7 +459,7 @@ class ReferenceGenerator:
         end = phases[-1].end_pose() if phases else start
         phases.append(Phase("hold", phases[-1].t_end if phases else t0, math.inf,
                             (end[0], end[1]), end[2]))
-        gpsi_u = end[2] + _wrap(gpsi - end[2])
+        gpsi_u = end[2] + wrap_angle(gpsi - end[2])
         self._plan = Plan(t0, start, (gX, gY, gpsi_u), tuple(phases),
                           tuple(ph.t_start for ph in phases))
         return self._plan
@@ -572,7 +563,7 @@ class ReferenceGenerator:
         out: list[Phase] = []
         origin = (X0, Y0)
         if dist >= p.min_distance:
-            d1 = _wrap(math.atan2(gY - Y0, gX - X0) - psi)
+            d1 = wrap_angle(math.atan2(gY - Y0, gX - X0) - psi)
             if abs(d1) >= p.min_turn:
                 out.append(self._turn(t, origin, psi, d1))
                 t = out[-1].t_end
@@ -580,7 +571,7 @@ class ReferenceGenerator:
             out.append(self._drive(t, origin, psi, dist))
             t = out[-1].t_end
             origin = (gX, gY)
-        d2 = _wrap(gpsi - psi)
+        d2 = wrap_angle(gpsi - psi)
         if abs(d2) >= p.min_turn:
             out.append(self._turn(t, origin, psi, d2))
         return out

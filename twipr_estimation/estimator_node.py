@@ -16,6 +16,7 @@ from typing import Any
 
 from twipr_estimation.odometry import EstimationParams, make_state_estimator
 from twipr_msgs_py import convert
+from twipr_msgs_py.geometry import yaw_pitch_to_quaternion
 from twipr_msgs_py.node_common import (
     ODOM_FIELDS,
     CdrTemplate,
@@ -105,10 +106,10 @@ class EstimatorNode(GraphNode):
         stamp, gyro, accel = imu
         self._imu = self._counts = None
         e = self.estimator.update(gyro, accel, cnt[1], cnt[2])
-        qx, qy, qz, qw = convert.yaw_pitch_to_quaternion(e.yaw, e.pitch)
+        qx, qy, qz, qw = yaw_pitch_to_quaternion(e.yaw, e.pitch)
         odom = self._odom_t.pack(stamp, e.X, e.Y, qx, qy, qz, qw, e.x_dot, e.pitch_rate,
                                  e.yaw_rate)
-        px, py, pz, pw = convert.yaw_pitch_to_quaternion(0.0, e.pitch)
+        px, py, pz, pw = yaw_pitch_to_quaternion(0.0, e.pitch)
         imu_b = self._imu_t.pack(stamp, px, py, pz, pw, gyro[0],
                                  e.pitch_rate, gyro[2], accel[0], accel[1], accel[2])
         self._last_stamp = stamp

@@ -6,7 +6,6 @@ are radians. Conversions are exact where the message allows (float64 fields).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -15,6 +14,7 @@ from geometry_msgs.msg import PoseStamped, Quaternion
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Imu, JointState
 
+from twipr_msgs_py.geometry import quaternion_to_yaw_pitch, yaw_pitch_to_quaternion
 from twipr_msgs_py.topics import LEFT_JOINT, RIGHT_JOINT
 
 WHEEL_JOINTS = [LEFT_JOINT, RIGHT_JOINT]
@@ -39,21 +39,6 @@ def stamp_to_sec(stamp: TimeMsg) -> float:
 def step_to_ns(k: int, period_ns: int) -> int:
     """Time of current-loop step k in integer nanoseconds (no float drift)."""
     return int(k) * int(period_ns)
-
-
-def yaw_pitch_to_quaternion(yaw: float, pitch: float) -> tuple[float, float, float, float]:
-    """(yaw, pitch) [rad] -> quaternion (x, y, z, w) of R = Rz(yaw)·Ry(pitch), roll 0."""
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    return (-sy * sp, cy * sp, sy * cp, cy * cp)
-
-
-def quaternion_to_yaw_pitch(x: float, y: float, z: float, w: float) -> tuple[float, float]:
-    """Quaternion (x, y, z, w) -> (yaw, pitch) [rad] (ZYX Euler angles, roll ignored)."""
-    sinp = 2.0 * (w * y - z * x)
-    pitch = math.copysign(math.pi / 2, sinp) if abs(sinp) >= 1.0 else math.asin(sinp)
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return yaw, pitch
 
 
 def quaternion_msg(yaw: float, pitch: float) -> Quaternion:

@@ -6,9 +6,10 @@ spells a topic name. Rates are in simulated time.
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass
 from typing import Any
+
+from twipr_msgs_py.msg_types import message_class
 
 PI_PERIOD = 0.25e-3  # current-loop sample time Ts [s] (paper Sec. 3)
 LQR_DECIMATION = 10  # LQR, IMU and encoders run every 10th current-loop step
@@ -48,9 +49,8 @@ class TopicSpec:
 
     @property
     def msg_class(self) -> Any:
-        """The Python message class (imported by module name; no rosidl_runtime_py)."""
-        pkg, _, cls = self.type.split("/")
-        return getattr(importlib.import_module(f"{pkg}.msg"), cls)
+        """The Python message class (`twipr_msgs_py.msg_types.message_class`)."""
+        return message_class(self.type)
 
     def qos(self) -> Any:
         """The rclpy QoSProfile publishers and subscribers of this topic use."""
