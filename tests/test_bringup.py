@@ -20,8 +20,8 @@ import time
 import pytest
 
 from twipr_bringup import bringup
-from twipr_bringup.demo import PaperBar, check_bar
 from twipr_bringup.goal import ArrivalTracker, Trajectory
+from twipr_bringup.metrics import PAPER_BAR, check_bar
 from twipr_bringup.supervisor import (
     ProcessSpec,
     Supervisor,
@@ -301,11 +301,12 @@ def test_trajectory_metrics_use_samples_from_the_goal_on():
 
 
 def test_paper_bar():
-    good = {"reach_time_s": 3.6, "final_position_error_m": 0.004, "final_yaw_error_deg": 0.0,
+    good = {"reach_time_s": 3.55, "final_position_error_m": 0.004, "final_yaw_error_deg": 0.0,
             "pitch_min_deg": -2.9, "pitch_max_deg": 2.95, "yaw_min_deg": -0.1,
             "yaw_max_deg": 0.29, "fallen": False}
     assert check_bar(good) == []
-    assert PaperBar().reach_time_s == 4.0
+    assert PAPER_BAR.reach_time_s == 3.6 and PAPER_BAR.pitch_abs_deg == 3.0
+    assert len(check_bar(dict(good, reach_time_s=3.7))) == 1  # a regression to 3.7 s fails
     bad = dict(good, reach_time_s=None, pitch_min_deg=-3.2, yaw_max_deg=0.31)
     fails = check_bar(bad)
     assert len(fails) == 3

@@ -52,7 +52,7 @@ from rclpy.serialization import deserialize_message  # noqa: E402
 
 from twipr_bringup import graph  # noqa: E402
 from twipr_bringup.graph import NODES  # noqa: E402
-from twipr_bringup.metrics import run_metrics  # noqa: E402
+from twipr_bringup.metrics import PAPER_BAR, check_bar, run_metrics  # noqa: E402
 from twipr_bringup.review import SIMULATE_KEYS  # noqa: E402
 from twipr_bringup.supervisor import pid_alive  # noqa: E402
 from twipr_msgs_py import topics as tp  # noqa: E402
@@ -339,22 +339,17 @@ def ground_truth_metrics(run: GraphRun, goal: tuple[float, float, float]) -> dic
 
 
 def assert_paper_bar(run: GraphRun, m: dict[str, Any] | None = None) -> None:
-    """The paper's Sec. 5 bar on the ground truth (`m`: its metrics, default: computed
-    from the run's probe after its last goal) and on what twipr-goal saw on /odom."""
+    """The paper's bar (metrics.PAPER_BAR) on the ground truth (`m`: its metrics, default:
+    computed from the run's probe after its last goal) and on what twipr-goal saw."""
     assert run.goal_rc == 0, run.goal_output + "\n" + run.output[-3000:]
     m = ground_truth_metrics(run, (1.0, 0.0, 0.0)) if m is None else m
     print("ground truth:", m)
-    assert not m["fallen"]
-    assert m["reach_time_s"] is not None and m["reach_time_s"] <= 4.0
-    assert m["final_position_error_m"] <= 0.02
-    assert max(abs(m["pitch_min_deg"]), abs(m["pitch_max_deg"])) <= 3.0
-    assert max(abs(m["yaw_min_deg"]), abs(m["yaw_max_deg"])) <= 0.3
+    assert check_bar(m) == [], m
     odom = run.goal_result["odom"]  # what twipr-goal saw on /odom
     print("odom:", odom, "reach (held):", run.goal_result["reach_time_s"])
-    assert run.goal_result["arrived"] and run.goal_result["reach_time_s"] <= 4.0
-    assert odom["final_position_error_m"] <= 0.02
-    assert max(abs(odom["pitch_min_deg"]), abs(odom["pitch_max_deg"])) <= 3.0
-    assert max(abs(odom["yaw_min_deg"]), abs(odom["yaw_max_deg"])) <= 0.3
+    assert run.goal_result["arrived"]
+    assert check_bar(odom) == [], odom
+    assert run.goal_result["reach_time_s"] <= PAPER_BAR.reach_time_s
 
 
 def assert_clean_shutdown(run: GraphRun, n_children: int) -> None:

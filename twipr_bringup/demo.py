@@ -8,8 +8,8 @@
    /odom (the robot's own estimate);
 5. stop the graph with SIGINT (clean shutdown), then run `twipr-review` on the bag.
 
-Exit 0 only if the paper's bar is met on the ground truth: reached within 2 cm by
-4.0 s, |pitch| ≤ 3°, |yaw| ≤ 0.3°, not fallen, and the graph shut down cleanly.
+Exit 0 only if the paper's bar (`twipr_bringup.metrics.PAPER_BAR`) is met on the ground
+truth and the graph shut down cleanly.
 """
 
 from __future__ import annotations
@@ -23,41 +23,15 @@ import subprocess
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["PaperBar", "check_bar", "main"]
+from twipr_bringup.metrics import PAPER_BAR, check_bar
+from twipr_control.current_pi import DESIGN_NAMES
+
+__all__ = ["main"]
 
 
-@dataclass(frozen=True)
-class PaperBar:
-    """The paper's Sec. 5 result, used as a pass/fail bar."""
-
-    reach_time_s: float = 4.0  # reached (within 2 cm) by [s]; paper: ~3.5 s
-    position_tol_m: float = 0.02  # [m]
-    pitch_abs_deg: float = 3.0  # |pitch| ≤ [deg]
-    yaw_abs_deg: float = 0.3  # |yaw| ≤ [deg]
-
-
-def check_bar(m: dict[str, Any], bar: PaperBar = PaperBar()) -> list[str]:
-    """Reasons why the `run_metrics` result `m` misses the bar (empty list = met)."""
-    fails = []
-    if m["fallen"]:
-        fails.append("the robot fell")
-    reach = m["reach_time_s"]
-    if reach is None or not reach <= bar.reach_time_s:
-        fails.append(f"reach time {reach} s > {bar.reach_time_s} s")
-    if not m["final_position_error_m"] <= bar.position_tol_m:
-        fails.append(f"final error {100 * m['final_position_error_m']:.2f} cm "
-                     f"> {100 * bar.position_tol_m:.1f} cm")
-    pitch = max(abs(m["pitch_min_deg"]), abs(m["pitch_max_deg"]))
-    if not pitch <= bar.pitch_abs_deg:
-        fails.append(f"|pitch| reached {pitch:.2f} deg > {bar.pitch_abs_deg} deg")
-    yaw = max(abs(m["yaw_min_deg"]), abs(m["yaw_max_deg"]))
-    if not yaw <= bar.yaw_abs_deg:
-        fails.append(f"|yaw| reached {yaw:.3f} deg > {bar.yaw_abs_deg} deg")
-    return fails
 
 
 def _say(text: str) -> None:
@@ -83,7 +57,7 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="twipr-demo", description=__doc__.split("\n")[0])
     p.add_argument("--distance", type=float, default=1.0, help="goal distance ahead [m]")
     p.add_argument("--composed", action="store_true", help="all nodes in one process")
-    p.add_argument("--pi", choices=("robust", "mo", "ga"), default=None,
+    p.add_argument("--pi", choices=DESIGN_NAMES, default=None,
                    help="current-loop design (default: the params file's)")
     p.add_argument("--seed", type=int, default=None, help="noise seed")
     p.add_argument("--params", type=Path, default=None, help="ROS params file")
@@ -185,8 +159,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if fails:
         _say("paper's bar NOT met: " + "; ".join(fails))
         return 1
-    _say("paper's bar met: reached 1 m within 2 cm by 4.0 s, |pitch| <= 3 deg, "
-         "|yaw| <= 0.3 deg" if math.isclose(args.distance, 1.0) else "bar met")
+    bar = PAPER_BAR
+    _say(f"paper's bar met: reached 1 m within {100 * bar.position_tol_m:g} cm by "
+         f"{bar.reach_time_s:g} s, |pitch| <= {bar.pitch_abs_deg:g} deg, |yaw| <= "
+         f"{bar.yaw_abs_deg:g} deg" if math.isclose(args.distance, 1.0) else "bar met")
     return 0
 
 

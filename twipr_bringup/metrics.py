@@ -8,7 +8,8 @@ radians and come out in degrees (the keys say so); positions in metres.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -19,9 +20,12 @@ from twipr_msgs_py.geometry import wrap_angles
 __all__ = [
     "FALL_PITCH_DEG",
     "METRIC_KEYS",
+    "PAPER_BAR",
     "POSITION_TOL_M",
     "YAW_TOL_DEG",
     "MetricsError",
+    "PaperBar",
+    "check_bar",
     "run_metrics",
     "saturation_fraction",
     "tracking_rms",
@@ -45,6 +49,40 @@ METRIC_KEYS = (
 
 class MetricsError(ValueError):
     """Arrays of a run that cannot be evaluated (empty, ragged, bad goal)."""
+
+
+@dataclass(frozen=True)
+class PaperBar:
+    """The paper's Sec. 5 result as a pass/fail bar (the demo, the review and the tests
+    all judge a 1 m move by it)."""
+
+    reach_time_s: float = 3.6  # reached (within 2 cm) by [s]; paper: ~3.5 s
+    position_tol_m: float = POSITION_TOL_M  # [m]
+    pitch_abs_deg: float = 3.0  # |pitch| ≤ [deg]
+    yaw_abs_deg: float = 0.3  # |yaw| ≤ [deg]
+
+
+
+PAPER_BAR = PaperBar()
+
+def check_bar(m: Mapping[str, Any], bar: PaperBar = PAPER_BAR) -> list[str]:
+    """Reasons why the `run_metrics` result `m` misses the bar (empty list = met)."""
+    fails = []
+    if m["fallen"]:
+        fails.append("the robot fell")
+    reach = m["reach_time_s"]
+    if reach is None or not reach <= bar.reach_time_s:
+        fails.append(f"reach time {reach} s > {bar.reach_time_s} s")
+    if not m["final_position_error_m"] <= bar.position_tol_m:
+        fails.append(f"final error {100 * m['final_position_error_m']:.2f} cm "
+                     f"> {100 * bar.position_tol_m:.1f} cm")
+    pitch = max(abs(m["pitch_min_deg"]), abs(m["pitch_max_deg"]))
+    if not pitch <= bar.pitch_abs_deg:
+        fails.append(f"|pitch| reached {pitch:.2f} deg > {bar.pitch_abs_deg} deg")
+    yaw = max(abs(m["yaw_min_deg"]), abs(m["yaw_max_deg"]))
+    if not yaw <= bar.yaw_abs_deg:
+        fails.append(f"|yaw| reached {yaw:.3f} deg > {bar.yaw_abs_deg} deg")
+    return fails
 
 
 def run_metrics(

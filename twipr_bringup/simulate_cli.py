@@ -18,8 +18,9 @@ import sys
 from collections.abc import Sequence
 
 from twipr_bringup.metrics import METRIC_KEYS
+from twipr_control.current_pi import DESIGN_NAMES
 
-PI_CHOICES = ("robust", "mo", "ga")
+PI_CHOICES = DESIGN_NAMES
 EXIT_USAGE = 2
 
 
