@@ -30,6 +30,7 @@ from typing import Any
 from twipr_bringup.graph import NODES, PLANT, RECORDER, NodeSpec
 from twipr_bringup.supervisor import ProcessSpec, Supervisor, SupervisorResult
 from twipr_control.current_pi import DESIGN_NAMES
+from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.params_file import (
     DEFAULT_PARAMS_FILE,
     format_param,
@@ -55,7 +56,7 @@ __all__ = [
 COMPOSED_NAME = "twipr_composed"  # label of the single process in --composed mode
 
 
-class BringupError(ValueError):
+class BringupError(TwiprError, ValueError):
     """Invalid bringup configuration (unknown clock mode / PI design, bad params file)."""
 
 

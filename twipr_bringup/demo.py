@@ -79,7 +79,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    from twipr_bringup.goal import GoalClient, GoalError, format_figures
+    from twipr_bringup.goal import GoalClient, GoalDeliveryError, format_figures
 
     record: Path | None = None
     if not args.no_record and importlib.util.find_spec("twipr_bringup.recorder_node"):
@@ -109,7 +109,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         try:
             ack = client.send(*goal, timeout=120.0)
-        except GoalError as exc:
+        except GoalDeliveryError as exc:
             _say(f"FAILED: {exc}")
             return 3
         _say(f"goal {args.distance:.2f} m ahead acknowledged (plan of {ack.plan_poses} "

@@ -31,6 +31,7 @@ from rclpy.utilities import remove_ros_args
 
 from twipr_bringup.metrics import POSITION_TOL_M, YAW_TOL_DEG, run_metrics
 from twipr_msgs_py.convert import goal_pose, goal_values, odometry_values, stamp_to_sec
+from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.geometry import wrap_angle
 from twipr_msgs_py.topics import GOAL_POSE, GROUND_TRUTH, ODOM, PLAN, READY
 
@@ -39,14 +40,14 @@ __all__ = [
     "ArrivalTracker",
     "GoalAck",
     "GoalClient",
-    "GoalError",
+    "GoalDeliveryError",
     "Trajectory",
     "format_figures",
     "main",
 ]
 
 
-class GoalError(RuntimeError):
+class GoalDeliveryError(TwiprError, RuntimeError):
     """The goal could not be delivered / acknowledged in time."""
 
 
@@ -216,7 +217,7 @@ class GoalClient:
                     return names
             else:
                 stable_since = None
-        raise GoalError(f"no subscriber matched {GOAL_POSE.name} within {timeout:.0f} s "
+        raise GoalDeliveryError(f"no subscriber matched {GOAL_POSE.name} within {timeout:.0f} s "
                         "(is twipr-bringup running on this ROS_DOMAIN_ID?)")
 
     def send(self, X: float, Y: float, yaw: float, frame: str = "odom",
@@ -241,7 +242,7 @@ class GoalClient:
                         return GoalAck(t, n, subs, sends)
             self.node.get_logger().warning(
                 f"no /plan for the goal yet (sent {sends}x); sending it again")
-        raise GoalError(f"goal not acknowledged on {PLAN.name} within {timeout:.0f} s")
+        raise GoalDeliveryError(f"goal not acknowledged on {PLAN.name} within {timeout:.0f} s")
 
     def wait_arrival(self, goal: Sequence[float], t_goal: float, timeout: float,
                      hold: float = 0.5, pos_tol: float = POSITION_TOL_M,
@@ -316,7 +317,7 @@ def _run(args: argparse.Namespace, client: GoalClient) -> int:
     start = time.monotonic()
     try:
         ack = client.send(args.x, args.y, yaw, frame=args.frame, timeout=args.timeout)
-    except GoalError as exc:
+    except GoalDeliveryError as exc:
         print(f"twipr-goal: {exc}", file=sys.stderr)
         return 3
     print(f"twipr-goal: goal ({args.x:.3f} m, {args.y:.3f} m, {args.yaw_deg:.1f} deg) in "

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.geometry import wrap_angles
 
 __all__ = [
@@ -47,7 +48,7 @@ METRIC_KEYS = (
 )
 
 
-class MetricsError(ValueError):
+class MetricsError(TwiprError, ValueError):
     """Arrays of a run that cannot be evaluated (empty, ragged, bad goal)."""
 
 

@@ -27,6 +27,8 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TextIO
 
+from twipr_msgs_py.errors import TwiprError
+
 __all__ = [
     "ProcessSpec",
     "Supervisor",
@@ -38,7 +40,7 @@ __all__ = [
 _PR_SET_PDEATHSIG = 1
 
 
-class SupervisorError(ValueError):
+class SupervisorError(TwiprError, ValueError):
     """Bad process specs (empty argv, duplicate names) or misuse (start twice)."""
 
 

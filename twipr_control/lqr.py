@@ -37,7 +37,7 @@ from twipr_control.reference import (
     ReferenceParams,
     load_reference_params,
 )
-from twipr_msgs_py.errors import ParameterError
+from twipr_msgs_py.errors import ParameterError, TwiprError
 from twipr_msgs_py.geometry import wrap_angle
 from twipr_msgs_py.schema import Section, param
 
@@ -78,7 +78,7 @@ DEFAULT_CURRENT_LIMIT = 1.5
 
 
 
-class LqrDesignError(ValueError):
+class LqrDesignError(TwiprError, ValueError):
     """The LQR problem is ill-posed (shapes, Q, R, stabilisability)."""
 
 

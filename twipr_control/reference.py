@@ -43,7 +43,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from twipr_msgs_py.errors import ParameterError
+from twipr_msgs_py.errors import ParameterError, TwiprError
 from twipr_msgs_py.geometry import wrap_angle
 from twipr_msgs_py.schema import Section, param
 
@@ -62,7 +62,7 @@ __all__ = [
 
 
 
-class GoalError(ValueError):
+class GoalError(TwiprError, ValueError):
     """A goal or start pose is not a finite (X, Y, ψ) triple."""
 
 

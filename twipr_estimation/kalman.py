@@ -25,10 +25,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+from twipr_msgs_py.errors import TwiprError
+
 __all__ = ["KalmanError", "TiltKalman", "accel_tilt"]
 
 
-class KalmanError(ValueError):
+class KalmanError(TwiprError, ValueError):
     """Invalid filter parameters (non-positive period or variances)."""
 
 

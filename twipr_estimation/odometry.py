@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from twipr_estimation.kalman import TiltKalman, accel_tilt
-from twipr_msgs_py.errors import ParameterError
+from twipr_msgs_py.errors import ParameterError, TwiprError
 from twipr_msgs_py.schema import Section, param
 
 if TYPE_CHECKING:  # twipr_sim is only a type here: any object with .robot/.sensors works
@@ -55,7 +55,7 @@ __all__ = [
 ]
 
 
-class OdometryError(ValueError):
+class OdometryError(TwiprError, ValueError):
     """Invalid odometry parameters."""
 
 

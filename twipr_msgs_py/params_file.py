@@ -14,12 +14,14 @@ from typing import Any
 
 import yaml
 
+from twipr_msgs_py.errors import TwiprError
+
 DEFAULT_PARAMS_FILE = Path(__file__).resolve().parent.parent / "twipr_bringup" / "config" / (
     "twipr.yaml"
 )
 
 
-class ParamsFileError(ValueError):
+class ParamsFileError(TwiprError, ValueError):
     """The parameter file is missing, unreadable or not in ROS params layout."""
 
 
