@@ -1168,12 +1168,23 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+_MAIN_PID: list[int] = []
+
+
 def _on_term(signum: int, _frame: Any) -> None:
+    """SIGTERM/SIGHUP in the bench: unwind like Ctrl-C, so every graph gets stopped. In a
+    forked child (a multiprocessing worker of the batch figure) the default action: its
+    pool stops workers with SIGTERM and deadlocks if one of them raises instead."""
+    if not _MAIN_PID or os.getpid() != _MAIN_PID[0]:
+        signal.signal(signum, signal.SIG_DFL)
+        os.kill(os.getpid(), signum)
+        return
     raise KeyboardInterrupt(f"signal {signum}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    _MAIN_PID[:] = [os.getpid()]
     old = {s: signal.signal(s, _on_term) for s in (signal.SIGTERM, signal.SIGHUP)}
     try:
         report = measure_all(QUICK if args.quick else FULL)
