@@ -28,3 +28,14 @@ def rosbags_read(bag: Path) -> dict[str, list[tuple[int, bytes]]]:
                                      f"{len(again)}")
             out.setdefault(conn.topic, []).append((t, bytes(raw)))
     return out
+
+
+_domains = iter(range(10**6))
+
+
+def private_domain() -> int:
+    """A ROS_DOMAIN_ID no other test uses at the same time: 101..200 (conftest's per-run
+    domains are 10..99 and shared by the xdist workers; the e2e runs use 1..100)."""
+    import os
+
+    return 101 + (os.getpid() * 7 + 13 * next(_domains)) % 100

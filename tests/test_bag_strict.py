@@ -34,7 +34,7 @@ rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("twipr_bringup.composed")
 
 from rclpy.serialization import deserialize_message  # noqa: E402
-from strict_bag import rosbags_read  # noqa: E402
+from strict_bag import private_domain, rosbags_read  # noqa: E402
 
 from twipr_bringup.bag.metadata import read_metadata  # noqa: E402
 from twipr_bringup.bag.reader import BagReader  # noqa: E402
@@ -109,7 +109,7 @@ def graph_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("strict")
     bag = root / "graph"
     log = root / "bringup.log"
-    domain = int(os.environ["ROS_DOMAIN_ID"])
+    domain = private_domain()  # a graph of its own: nothing else publishes /clock there
     client = Client(domain)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
     with log.open("w") as out:

@@ -18,13 +18,14 @@ import subprocess
 import sys
 import time
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
-from strict_bag import rosbags_read
+from strict_bag import private_domain, rosbags_read
 
 from twipr_bringup.bag.metadata import read_metadata
 from twipr_bringup.bag.reader import BagReader, BagTruncatedWarning
@@ -34,14 +35,26 @@ pytestmark = pytest.mark.ros
 PERIOD_NS = 250_000  # Ts [ns]
 
 
-def test_hard_killed_recorder_leaves_a_readable_prefix(ctx: Context, tmp_path: Path) -> None:
+@pytest.fixture()
+def own_domain() -> Iterator[tuple[Context, int]]:
+    """A Context on a domain of its own: no other test's /motors/currents gets recorded."""
+    domain = private_domain()
+    c = Context()
+    rclpy.init(context=c, domain_id=domain)
+    yield c, domain
+    c.try_shutdown()
+
+
+def test_hard_killed_recorder_leaves_a_readable_prefix(own_domain: tuple[Context, int],
+                                                       tmp_path: Path) -> None:
+    ctx, domain = own_domain
     bag = tmp_path / "killed"
     log = (tmp_path / "recorder.log").open("w")
     rec = subprocess.Popen(
         [sys.executable, "-m", "twipr_bringup.recorder_node", str(bag), "--topics",
          topics.MOTOR_CURRENTS.name, topics.CLOCK.name, "--chunk-size", "32768",
          "--run-info", '{"pi_design": "mo", "seed": 11}'],
-        stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
+        stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ, ROS_DOMAIN_ID=str(domain)))
     node = rclpy.create_node("kill_test_source", context=ctx)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)

@@ -18,6 +18,7 @@ from datetime import UTC, datetime
 from twipr_bringup.bag.reader import BagError, BagReader, BagTruncatedWarning
 from twipr_bringup.bag.run_info import describe
 from twipr_bringup.bag.writer import STATUS_KEY, STATUS_RECORDING
+from twipr_bringup.cli_warnings import quiet_cli
 
 
 def _size(n: float) -> str:
@@ -72,10 +73,10 @@ def format_info(r: BagReader) -> str:
     return "\n".join(lines)
 
 
+@quiet_cli
 def main(argv: Sequence[str] | None = None) -> int:
-    from twipr_bringup.cli_warnings import is_project_warning, quiet_dependency_warnings
+    from twipr_bringup.cli_warnings import is_project_warning
 
-    quiet_dependency_warnings()
     p = argparse.ArgumentParser(prog="twipr-bag-info", description=__doc__.splitlines()[0])
     p.add_argument("bag", help="bag folder or .mcap file")
     p.add_argument("--check", action="store_true",

@@ -1,22 +1,28 @@
 """Quiet command-line tools: the user sees the project's messages, not its dependencies'.
 
-`quiet_dependency_warnings()` is called first thing in a console script's ``main``. It
-hides DeprecationWarning and PendingDeprecationWarning (e.g. lark's "module 'sre_parse'
-is deprecated", raised when rclpy loads a message type support) and any other warning
+`@quiet_cli` decorates a console script's ``main``: while it runs (and only then, so a
+test calling ``main()`` in-process keeps its own warning filters),
+`quiet_dependency_warnings()` is in force. That hides DeprecationWarning and
+PendingDeprecationWarning (e.g. lark's "module 'sre_parse' is deprecated", raised when
+rclpy loads a message type support) and any other warning
 raised inside a third-party module, and keeps every warning of the project's own code
 (``twipr_*``: e.g. "bag is truncated"). A user who asks for warnings with ``python -W
 ...`` or ``PYTHONWARNINGS`` gets exactly what they asked for. Tests do not call it (a
 test sees every warning, as pytest shows them).
 
-`show_project_warnings(prog)` prints the project's warnings as ``prog: warning: ...``
-lines instead of Python's two-line format.
+`is_project_warning(w)` tells a recorded warning of the project's own code from a
+dependency's (the tools print the former as ``tool: warning: ...`` lines).
 """
 
 from __future__ import annotations
 
+import functools
 import sys
 import warnings
-from typing import Any
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+_F = TypeVar("_F", bound=Callable[..., Any])
 
 PROJECT_PREFIX = "twipr"
 
@@ -32,6 +38,18 @@ def quiet_dependency_warnings() -> None:
     warnings.filterwarnings("default", module=PROJECT_PREFIX)
 
 
+def quiet_cli(main: _F) -> _F:
+    """Decorator of a CLI ``main``: dependency warnings hidden while it runs."""
+
+    @functools.wraps(main)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        with warnings.catch_warnings():
+            quiet_dependency_warnings()
+            return main(*args, **kwargs)
+
+    return wrapper  # type: ignore[return-value]
+
+
 def is_project_warning(w: warnings.WarningMessage) -> bool:
     """A recorded warning raised by the project's own code (not a dependency's)."""
     if w.category.__module__.startswith(PROJECT_PREFIX):  # e.g. BagTruncatedWarning
@@ -40,13 +58,3 @@ def is_project_warning(w: warnings.WarningMessage) -> bool:
         return False
     name = str(w.filename).replace("\\", "/")
     return f"/{PROJECT_PREFIX}_" in name or "/tests/" in name
-
-
-def show_project_warnings(prog: str) -> None:
-    """Print warnings as one ``prog: warning: message`` line each."""
-
-    def show(message: Any, category: type, filename: str, lineno: int, file: Any = None,
-             line: str | None = None) -> None:
-        print(f"{prog}: warning: {message}", file=sys.stderr)
-
-    warnings.showwarning = show

@@ -44,6 +44,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile
 
 from twipr_bringup.bag.metadata import qos_from_dict
 from twipr_bringup.bag.reader import BagError, BagReader
+from twipr_bringup.cli_warnings import quiet_cli
 from twipr_msgs_py.topics import CLOCK, READY, RELIABLE_DEPTH, TOPICS
 
 NODE_NAME = "twipr_player"
@@ -407,16 +408,15 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+@quiet_cli
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script twipr-replay (exit 2 on a bad bag or arguments)."""
     import warnings
 
-    from twipr_bringup.cli_warnings import is_project_warning, quiet_dependency_warnings
-
-    quiet_dependency_warnings()
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
+    from twipr_bringup.cli_warnings import is_project_warning
     from twipr_msgs_py.params_file import split_ros_args
 
     args_all, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)

@@ -53,6 +53,7 @@ from twipr_bringup.bag import run_info as ri
 from twipr_bringup.bag.reader import RUN_RECORD
 from twipr_bringup.bag.schema import SchemaError, message_definition, normalize_type
 from twipr_bringup.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
+from twipr_bringup.cli_warnings import quiet_cli
 from twipr_msgs_py.cdr import CdrError, CdrLayout
 from twipr_msgs_py.topics import (
     CLOCK,
@@ -519,11 +520,9 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+@quiet_cli
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script twipr-record."""
-    from twipr_bringup.cli_warnings import quiet_dependency_warnings
-
-    quiet_dependency_warnings()
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions

@@ -28,6 +28,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from twipr_bringup.cli_warnings import quiet_cli
 from twipr_msgs_py import topics as tp
 from twipr_msgs_py.convert import goal_values, odometry_values, stamp_to_ns, wheel_efforts
 from twipr_msgs_py.params_file import ParamsFileError, read_params_file
@@ -858,11 +859,9 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
+@quiet_cli
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point `twipr-review`; exit 0 on success, 2 on bad input."""
-    from twipr_bringup.cli_warnings import quiet_dependency_warnings
-
-    quiet_dependency_warnings()
     args = _parser().parse_args(argv)
     try:
         if not (args.step_min > 0 and math.isfinite(args.step_min)):

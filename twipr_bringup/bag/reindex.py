@@ -43,6 +43,7 @@ from twipr_bringup.bag.reader import (
     resolve_bag,
 )
 from twipr_bringup.bag.writer import DEFAULT_CHUNK_SIZE, STATUS_KEY
+from twipr_bringup.cli_warnings import quiet_cli
 
 GOAL_TOPIC = "/goal_pose"
 PLAN_TOPIC = "/plan"
@@ -210,11 +211,9 @@ def _run_info(files: Sequence[McapFile], custom: dict[str, str]) -> dict[str, An
                            if k.startswith(prefix)})
 
 
+@quiet_cli
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script twipr-bag-reindex."""
-    from twipr_bringup.cli_warnings import quiet_dependency_warnings
-
-    quiet_dependency_warnings()
     p = argparse.ArgumentParser(prog="twipr-bag-reindex",
                                 description=__doc__.splitlines()[0].split(": ", 1)[1])
     p.add_argument("bag", help="bag folder (DIR with DIR_0.mcap ...)")
