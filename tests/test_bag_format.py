@@ -357,3 +357,31 @@ def test_reindex_completes_a_truncated_bag(tmp_path: Path) -> None:
     before = (d / "killed_0.mcap").read_bytes()
     assert reindex(d).kept == ["killed_0.mcap"]
     assert (d / "killed_0.mcap").read_bytes() == before
+
+
+def test_reindex_of_a_split_bag_killed_in_its_last_file(tmp_path: Path) -> None:
+    from twipr_bringup.bag.reindex import reindex
+
+    d = tmp_path / "split_killed"
+    w = BagWriter(d, chunk_size=16 * 1024, max_bag_duration=0.3)
+    sent = _fill(w)
+    w.flush()
+    w._stream.flush()
+    last = w.path
+    assert last.name == "split_killed_3.mcap"
+    data = last.read_bytes()
+    last.write_bytes(data[: int(len(data) * 0.6)])  # killed while writing the 4th file
+    (d / "split_killed_4.mcap").write_bytes(b"\x89MC")  # and a 5th begun, header cut
+    with pytest.warns(BagTruncatedWarning):
+        before = BagReader(d)
+    res = reindex(d)
+    assert res.kept == [f"split_killed_{i}.mcap" for i in range(3)]
+    assert res.rewritten == ["split_killed_3.mcap"] and res.dropped == ["split_killed_4.mcap"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        after = BagReader(d)
+    assert len(after.mcap_paths) == 4 and after.message_count == before.message_count
+    got = rosbags_read(d)
+    for name, items in got.items():
+        assert items == sent[name][: len(items)]
+    assert sum(map(len, got.values())) == after.message_count

@@ -191,6 +191,27 @@ def _scan_records(f: io.BufferedReader, size: int) -> tuple[_Scan, bool]:
     return _Scan(schemas, channels, messages, metadata, chunks, pos), truncated
 
 
+_STUB_MAX = 4096  # [bytes] a file this small without a readable header holds no message
+
+
+def is_stub(path: Path) -> bool:
+    """A file cut before its MCAP header was complete (recorder killed right after it
+    created the file, e.g. at a split): nothing in it can be read."""
+    size = os.path.getsize(path)
+    if size >= _STUB_MAX:
+        return False
+    with open(path, "rb") as f:
+        data = f.read()
+    if len(data) < len(MAGIC):
+        return MAGIC.startswith(data)
+    if not data.startswith(MAGIC):
+        return False
+    if len(data) < len(MAGIC) + 9:
+        return True
+    opcode, length = struct.unpack_from("<BQ", data, len(MAGIC))
+    return opcode == Opcode.HEADER and len(MAGIC) + 9 + length > len(data)
+
+
 class McapFile:
     """One MCAP file of a bag, opened for reading (see the module docstring)."""
 
@@ -426,11 +447,19 @@ class BagReader:
                 self.metadata = read_metadata(self.bag_dir)
             except MetadataError as exc:
                 raise BagError(str(exc)) from exc
+        stubs = [p for p in self.mcap_paths[1:] if is_stub(p)]
+        for p in stubs:
+            warnings.warn(f"{p} was cut before its header was written (recorder killed): "
+                          "skipped (twipr-bag-reindex removes it)", BagTruncatedWarning,
+                          stacklevel=2)
+        self.mcap_paths = [p for p in self.mcap_paths if p not in stubs]
+        self.mcap_path = self.mcap_paths[0]
         self.files = [McapFile(p, self.metadata) for p in self.mcap_paths]
+        self.truncated_stubs = [p.name for p in stubs]
         first = self.files[0]
         self.profile, self.library = first.profile, first.library
         self.size_bytes = sum(f.size_bytes for f in self.files)
-        self.truncated = any(f.truncated for f in self.files)
+        self.truncated = any(f.truncated for f in self.files) or bool(stubs)
         self.topics: dict[str, TopicInfo] = {}
         for f in self.files:
             for name, t in f.topics.items():

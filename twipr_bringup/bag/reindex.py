@@ -34,11 +34,11 @@ from twipr_bringup.bag.metadata import (
     write_metadata,
 )
 from twipr_bringup.bag.reader import (
-    MAGIC,
     RUN_RECORD,
     BagError,
     BagTruncatedWarning,
     McapFile,
+    is_stub,
     parse_run_info,
     resolve_bag,
 )
@@ -145,11 +145,7 @@ def reindex(bag_dir: str | Path, chunk_size: int = DEFAULT_CHUNK_SIZE) -> Reinde
             old_meta = {}  # a half-written or foreign metadata.yaml: rebuilt from the files
     files: list[McapFile] = []
     for p in paths:
-        if p.stat().st_size < len(MAGIC) + 16:  # killed before the header was written
-            with open(p, "rb") as fh:
-                head = fh.read(len(MAGIC))
-            if head != MAGIC[:len(head)]:
-                raise BagError(f"{p}: not an MCAP file")
+        if is_stub(p):  # killed before the header was written: nothing to keep
             p.unlink()
             result.dropped.append(p.name)
             continue
