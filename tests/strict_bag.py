@@ -30,12 +30,10 @@ def rosbags_read(bag: Path) -> dict[str, list[tuple[int, bytes]]]:
     return out
 
 
-_domains = iter(range(10**6))
-
 
 def private_domain() -> int:
-    """A ROS_DOMAIN_ID no other test uses at the same time: 101..200 (conftest's per-run
-    domains are 10..99 and shared by the xdist workers; the e2e runs use 1..100)."""
-    import os
+    """A ROS_DOMAIN_ID no other test uses at the same time (tests/domains.py: a fresh
+    graph-run domain, outside every xdist worker's)."""
+    from domains import fresh_domain
 
-    return 101 + (os.getpid() * 7 + 13 * next(_domains)) % 100
+    return fresh_domain()
