@@ -641,6 +641,10 @@ def recorder_loss(run: GraphRun, bag: Path) -> dict[str, Any]:
     diff = {t: expected[t] - in_bag.get(t, 0) for t in expected
             if expected[t] != in_bag.get(t, 0)}
     lost = sum(max(0, d) for d in diff.values())
+    says = [ln.split("]: ", 1)[-1] for ln in run.lines
+            if "[twipr_recorder]" in ln and " closed: " in ln]
+    if says:
+        notes.append("the recorder says: " + says[-1])
     return {"lost": lost, "published": sum(expected.values()),
             "recorded": sum(in_bag.get(t, 0) for t in expected), "differences": diff,
             "notes": notes}
