@@ -205,7 +205,10 @@ def test_dry_run_one_process_per_node_with_params_file_and_overrides(tmp_path):
     assert ("-p expected_nodes:=[twipr_current_pi,twipr_estimator,twipr_lqr,"
             "twipr_recorder]") in plant
     assert "-p seed:=5 -p clock_mode:=realtime -p design:=ga" in lines[2]
-    assert "design" not in lines[3] and "design" not in lines[4]
+    assert "-p design:=" not in lines[3] and "-p design:=" not in lines[4]
+    # every node carries the run config the host with the plant publishes
+    assert all("""-p run_config:='{"clock_mode": "realtime", "design": "ga", "seed": 5}'"""
+               in ln for ln in lines[1:])
 
 
 def test_dry_run_composed_is_one_process():
@@ -221,6 +224,9 @@ def test_dry_run_composed_is_one_process():
 
 
 def test_format_param_is_what_rcl_parses():
+    assert bringup.format_param('{"a": 1}') == """'{"a": 1}'"""  # quoted: not a mapping
+    assert bringup.format_param("it's") == "'it''s'" and bringup.format_param("true") == "'true'"
+    assert bringup.format_param("lockstep") == "lockstep"
     assert bringup.format_param(True) == "true"
     assert bringup.format_param(["a", "b"]) == "[a,b]"
     assert bringup.format_param(0.1) == "0.1"

@@ -29,7 +29,7 @@ from typing import Any
 
 from twipr_bringup.graph import NODES, PLANT, RECORDER, NodeSpec
 from twipr_bringup.supervisor import ProcessSpec, Supervisor, SupervisorResult
-from twipr_control.current_pi import DESIGN_NAMES
+from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.params_file import (
     DEFAULT_PARAMS_FILE,
@@ -61,6 +61,46 @@ class BringupError(TwiprError, ValueError):
 
 
 PI_DESIGNS = DESIGN_NAMES  # --pi choices
+NETWORKS = ("localhost", "subnet")
+
+
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(n.strip() for n in text.split(",") if n.strip())
+
+
+def network_env(network: str | None, peers: Sequence[str], env: dict[str, str]) -> None:
+    """Set the DDS discovery environment the nodes inherit (REFERENCE §3, §3b).
+
+    localhost (the default): this host only, unless the user set the variables
+    themselves. subnet: discovery across the subnet by multicast. Peers: unicast
+    discovery of those hosts (ROS_STATIC_PEERS; works with either range). Across hosts
+    Fast DDS uses UDPv4 only (FASTDDS_BUILTIN_TRANSPORTS): its shared-memory locators
+    carry a host id that can collide between hosts, and then data silently goes nowhere.
+
+    Raises
+    ------
+    BringupError : a peer that is not an IPv4 address or host name.
+    """
+    import ipaddress
+    import re
+
+    for peer in peers:
+        try:
+            ipaddress.ip_address(peer)
+        except ValueError:
+            if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9.-]*", peer):
+                raise BringupError(f"--peer {peer!r} is not an IP address or host name"
+                                   ) from None
+    if network == "subnet":
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
+    elif network == "localhost":
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    else:
+        env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if peers:
+        env["ROS_STATIC_PEERS"] = ";".join(peers)
+    if network == "subnet" or peers:
+        env.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
 
 
 @dataclass(frozen=True)
@@ -77,6 +117,8 @@ class BringupConfig:
     max_bag_size: int = 0  # [bytes] split the recorded bag (0 = one file)
     max_bag_duration: float = 0.0  # [s] split the recorded bag by log time (0 = one file)
     wait_for_goal: bool = False
+    nodes: tuple[str, ...] | None = None  # graph nodes to start here (None = all)
+    expect: tuple[str, ...] = ()  # nodes started elsewhere beyond the graph (a recorder)
     python: str = sys.executable
 
     def __post_init__(self) -> None:
@@ -90,12 +132,36 @@ class BringupConfig:
                                "(lockstep runs as fast as the graph allows)")
         if self.pi is not None and self.pi not in PI_DESIGNS:
             raise BringupError(f"pi must be one of {PI_DESIGNS}, got {self.pi!r}")
+        graph = [n.name for n in NODES]
+        if self.nodes is not None:
+            unknown = [n for n in self.nodes if n not in graph]
+            if unknown or not self.nodes:
+                raise BringupError(f"--nodes: unknown node(s) {', '.join(unknown) or '(none)'}"
+                                   f"; the graph's nodes are {', '.join(graph)}")
+        extra = [n for n in self.expect if n != RECORDER.name]
+        if extra:
+            raise BringupError(f"--expect: unknown node(s) {', '.join(extra)}; only "
+                               f"{RECORDER.name} may run beside the graph")
+
+    def local_nodes(self) -> list[NodeSpec]:
+        """The graph nodes this host starts."""
+        return [n for n in NODES if self.nodes is None or n.name in self.nodes]
+
+    def run_config(self) -> dict[str, Any]:
+        """What every node of the graph must agree on, wherever it runs: the host with
+        the plant publishes it and a node configured differently refuses to start."""
+        cfg = read_params_file(self.params_file)
+        design = self.pi or CurrentPiConfig.from_mapping(cfg.get("current_pi")).design
+        seed = cfg.get("seed", 0) if self.seed is None else int(self.seed)
+        return {"clock_mode": self.clock, "design": design, "seed": seed}
 
 
 def expected_nodes(cfg: BringupConfig) -> list[str]:
-    """Names the plant waits for on /twipr/ready before it starts simulated time."""
+    """Names the plant waits for on /twipr/ready before it starts simulated time: every
+    graph node but the plant, wherever it runs, and the recorder if one runs (here with
+    --record, elsewhere with --expect)."""
     names = [n.name for n in NODES if n.name != PLANT]
-    if cfg.record is not None:
+    if cfg.record is not None or RECORDER.name in cfg.expect:
         names.append(RECORDER.name)
     return names
 
@@ -103,8 +169,10 @@ def expected_nodes(cfg: BringupConfig) -> list[str]:
 def build_overrides(cfg: BringupConfig) -> dict[str, dict[str, Any]]:
     """Per-node parameter overrides: node name -> {parameter: value} (on top of the file)."""
     out: dict[str, dict[str, Any]] = {}
-    for node in NODES:
+    run_config = json.dumps(cfg.run_config(), sort_keys=True)
+    for node in cfg.local_nodes():
         p: dict[str, Any] = dict(node.params)
+        p["run_config"] = run_config
         if cfg.seed is not None:
             p["seed"] = int(cfg.seed)
         p["clock_mode"] = cfg.clock  # the plant and the current PI both honour it
@@ -140,11 +208,12 @@ def build_process_specs(cfg: BringupConfig) -> list[ProcessSpec]:
         specs.append(ProcessSpec(
             COMPOSED_NAME,
             [cfg.python, "-m", "twipr_bringup.bringup", "--composed-child",
-             json.dumps({"params_file": str(params_file), "overrides": overrides})],
+             json.dumps({"params_file": str(params_file), "overrides": overrides,
+                         "nodes": [n.name for n in cfg.local_nodes()]})],
             stop_group=0,
         ))
         return specs
-    for node in NODES:
+    for node in cfg.local_nodes():
         specs.append(ProcessSpec(
             node.name,
             [cfg.python, "-m", node.module, *node_args(params_file, node.name,
@@ -267,6 +336,21 @@ def _parser() -> argparse.ArgumentParser:
                    help="grace [s] after SIGINT before SIGTERM, per stop group")
     p.add_argument("--sigterm-timeout", type=float, default=5.0, metavar="S",
                    help="grace [s] after SIGTERM before SIGKILL, per stop group")
+    p.add_argument("--nodes", default=None, metavar="NAME[,NAME...]",
+                   help="start only these nodes of the graph (see --list-nodes); the "
+                        "others are expected on other hosts of the same ROS_DOMAIN_ID")
+    p.add_argument("--expect", default="", metavar="NAME[,NAME...]",
+                   help=f"nodes beside the graph that run elsewhere and must be ready "
+                        f"before sim time starts ({RECORDER.name})")
+    p.add_argument("--list-nodes", action="store_true",
+                   help="print the graph's node names, one a line, and exit")
+    p.add_argument("--network", choices=NETWORKS, default=None,
+                   help="DDS discovery: localhost (default, this host only) or subnet "
+                        "(other hosts too; UDP transport). Sets ROS_AUTOMATIC_DISCOVERY_"
+                        "RANGE and FASTDDS_BUILTIN_TRANSPORTS for the nodes")
+    p.add_argument("--peer", action="append", default=[], metavar="IP",
+                   help="a host to discover by unicast (ROS_STATIC_PEERS), repeatable; "
+                        "works without multicast")
     p.add_argument("--dry-run", action="store_true",
                    help="print the commands that would be started and exit")
     p.add_argument("--composed-child", default=None, help=argparse.SUPPRESS)
@@ -278,7 +362,8 @@ def _composed_child(payload: str) -> int:
     from twipr_bringup.composed import run_composed
 
     data = json.loads(payload)
-    return int(run_composed(data["params_file"], data["overrides"]) or 0)
+    return int(run_composed(data["params_file"], data["overrides"],
+                            nodes=data.get("nodes")) or 0)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -286,18 +371,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.composed_child is not None:
         return _composed_child(args.composed_child)
+    if args.list_nodes:
+        for name in [*(n.name for n in NODES), RECORDER.name]:
+            print(name)
+        return 0
     try:
         cfg = BringupConfig(params_file=args.params, clock=args.clock,
                             real_time_factor=args.real_time_factor, composed=args.composed,
                             pi=args.pi, seed=args.seed, record=args.record,
                             max_bag_size=args.max_bag_size,
                             max_bag_duration=args.max_bag_duration,
-                            wait_for_goal=args.wait_for_goal)
+                            wait_for_goal=args.wait_for_goal,
+                            nodes=_names(args.nodes) if args.nodes is not None else None,
+                            expect=_names(args.expect))
         read_params_file(cfg.params_file)  # fail early with a clear message
+        network_env(args.network, args.peer, os.environ)
     except ValueError as exc:
         print(f"twipr-bringup: error: {exc}", file=sys.stderr)
         return 2
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     specs = build_process_specs(cfg)
     if args.dry_run:
         for spec in specs:
@@ -309,9 +400,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     sup = Supervisor(specs, sigint_timeout=args.sigint_timeout,
                      sigterm_timeout=args.sigterm_timeout)
     domain = os.environ.get("ROS_DOMAIN_ID", "0")
-    sup.log(f"starting {len(specs)} process(es): clock={cfg.clock}, "
+    here = "" if cfg.nodes is None else f" ({', '.join(cfg.nodes)}; the rest elsewhere)"
+    peers = os.environ.get("ROS_STATIC_PEERS")
+    sup.log(f"starting {len(specs)} process(es){here}: clock={cfg.clock}, "
             f"{'composed' if cfg.composed else 'one process per node'}, "
-            f"ROS_DOMAIN_ID={domain}, params {cfg.params_file}")
+            f"ROS_DOMAIN_ID={domain}, discovery {os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']}"
+            f"{', peers ' + peers if peers else ''}, params {cfg.params_file}")
 
     def on_signal(signum: int, _frame: Any) -> None:
         name = signal.Signals(signum).name

@@ -26,14 +26,15 @@ _SHARED_FROM_PLANT = ("clock_mode",)
 
 
 def build_nodes(params_file: str | None, overrides: Mapping[str, Mapping[str, object]] | None,
-                context: Any = None) -> list[Any]:
-    """The graph's nodes (twipr_bringup.graph.NODES, the plant last), configured like
-    separate processes would be."""
+                context: Any = None, nodes: Sequence[str] | None = None) -> list[Any]:
+    """The graph's nodes (twipr_bringup.graph.NODES, or those named in `nodes`; the plant
+    last), configured like separate processes would be."""
     pf = str(params_file or DEFAULT_PARAMS_FILE)
     ov = {k: dict(v) for k, v in (overrides or {}).items()}
     plant_ov = ov.get(PLANT, {})
     specs = [s for s in NODES if s.name != PLANT] + [s for s in NODES if s.name == PLANT]
-    nodes = []
+    specs = [s for s in specs if nodes is None or s.name in nodes]
+    built: list[Any] = []
     try:
         for spec in specs:
             params: dict[str, object] = dict(spec.params)
@@ -42,35 +43,38 @@ def build_nodes(params_file: str | None, overrides: Mapping[str, Mapping[str, ob
                     if key in plant_ov:
                         params[key] = plant_ov[key]
             params.update(ov.get(spec.name, {}))
-            nodes.append(spec.node_class()(spec.name, context=context,
+            built.append(spec.node_class()(spec.name, context=context,
                                            cli_args=node_args(pf, spec.name, params)))
     except BaseException:
-        for n in nodes:
+        for n in built:
             n.destroy_node()
         raise
-    return nodes
+    return built
 
 
 def run_composed(params_file: str, overrides: dict[str, dict[str, object]] | None = None,
-                 executor: str = "events", args: Sequence[str] | None = None) -> int:
-    """Run the whole graph in this process until Ctrl-C, SIGTERM or the plant's duration.
+                 executor: str = "events", args: Sequence[str] | None = None,
+                 nodes: Sequence[str] | None = None) -> int:
+    """Run the graph (or the nodes named in `nodes`) in this process until Ctrl-C,
+    SIGTERM or the plant's duration.
 
-    overrides: node name -> {parameter: value} on top of the params file. Returns 0.
+    overrides: node name -> {parameter: value} on top of the params file. Returns 0, or 2
+    if a node refused to start (run config other than the plant's host's).
     """
     from rclpy.signals import SignalHandlerOptions
 
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    nodes: list[Any] = []
+    built: list[Any] = []
     try:
-        nodes = build_nodes(params_file, overrides)
-        spin_nodes(nodes, make_executor(executor))
+        built = build_nodes(params_file, overrides, nodes=nodes)
+        spin_nodes(built, make_executor(executor))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        for n in nodes:
+        for n in built:
             n.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return 2 if any(getattr(n, "refused", None) for n in built) else 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -27,6 +27,7 @@ rclpy). It holds what every node needs and nothing node specific:
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -57,7 +58,7 @@ from twipr_msgs_py.cdr import (  # noqa: F401  (re-exported: the Fast messages s
 from twipr_msgs_py.errors import ParameterError
 from twipr_msgs_py.params_file import unflatten
 from twipr_msgs_py.schema import ParamSpec, Section
-from twipr_msgs_py.topics import LQR_DECIMATION, PI_PERIOD, READY
+from twipr_msgs_py.topics import LQR_DECIMATION, PI_PERIOD, READY, RUN_CONFIG
 
 PERIOD_NS = round(PI_PERIOD * 1e9)  # current-loop step Ts [ns] = 250000
 LQR_PERIOD_NS = PERIOD_NS * LQR_DECIMATION  # LQR / IMU / encoder period [ns] = 2.5 ms
@@ -205,15 +206,22 @@ def use_sim_time(node: Node, default: bool = True) -> None:
 
 
 class GraphNode(Node):
-    """Base of the graph nodes: rclpy's Node constructor, then sim time.
+    """Base of the graph nodes: rclpy's Node constructor, then sim time and run config.
 
     Subclasses take `(node_name=<their default>, **node_args)` and pass both on; the
     keywords are rclpy's `context`, `cli_args`, `parameter_overrides`. With SIM_TIME
     (default) stamps and ROS time follow the plant's /clock (`use_sim_time`); the plant,
     which publishes /clock, sets it False.
+
+    Run config (parameter `run_config`, JSON, set by bringup): the plant
+    (PUBLISHES_RUN_CONFIG) publishes it latched on /twipr/run_config; every other node
+    compares its own with it before it announces itself ready, and refuses to start (one
+    error line, context shut down, `refused` set) if a shared key differs: the host with
+    the plant decides. Nodes started without one skip the check.
     """
 
     SIM_TIME: ClassVar[bool] = True
+    PUBLISHES_RUN_CONFIG: ClassVar[bool] = False
 
     def __init__(self, node_name: str, *, context: Any = None,
                  cli_args: Sequence[str] | None = None,
@@ -224,6 +232,29 @@ class GraphNode(Node):
         self.counted_publishers: list[CountingPublisher] = []
         if self.SIM_TIME:
             use_sim_time(self)
+        self.run_config: str = self.declare_parameter(
+            "run_config", "", ParameterDescriptor(
+                description="JSON of what every node must agree on (set by bringup)",
+                read_only=True)).value
+        self.refused: str | None = None  # why this node refused to start
+        self.run_config_ok = not self.run_config or self.PUBLISHES_RUN_CONFIG
+        if self.run_config and self.PUBLISHES_RUN_CONFIG:
+            self.create_publisher(String, RUN_CONFIG.name, RUN_CONFIG.qos()).publish(
+                String(data=self.run_config))
+        elif self.run_config:
+            self.create_subscription(String, RUN_CONFIG.name, self._on_run_config,
+                                     RUN_CONFIG.qos())
+
+    def _on_run_config(self, msg: Any) -> None:
+        mine, theirs = json.loads(self.run_config), json.loads(msg.data)
+        differ = [f"{k}={mine[k]} here, {theirs[k]} on the plant's host"
+                  for k in sorted(set(mine) & set(theirs)) if mine[k] != theirs[k]]
+        if not differ:
+            self.run_config_ok = True
+            return
+        self.refused = "configured differently from the plant's host: " + "; ".join(differ)
+        self.get_logger().error(f"refusing to start: {self.refused}")
+        self.context.try_shutdown()
 
     def create_publisher(self, *args: Any, **kwargs: Any) -> Any:
         """rclpy's create_publisher with a `CountingPublisher` (unless another class is
@@ -314,6 +345,8 @@ class ReadyGate:
         """Topics of this node without their minimum matches (for log messages)."""
         out = [p.topic_name for p, n in self._pubs if p.get_subscription_count() < n]
         out += [s.topic_name for s in self._subs if s.get_publisher_count() == 0]
+        if not getattr(self._node, "run_config_ok", True):
+            out.append(RUN_CONFIG.name)
         return out
 
     def _graph_unmatched(self) -> list[str]:
@@ -443,7 +476,8 @@ def spin_nodes(nodes: Sequence[Node], executor: Any, context: Any = None) -> Non
 
 
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
-    """Jazzy main(): init, build the node, spin, clean up. Exit code 0 on Ctrl-C/SIGTERM."""
+    """Jazzy main(): init, build the node, spin, clean up. Exit code 0 on Ctrl-C/SIGTERM,
+    2 if the node refused to start (a run config other than the plant's host's)."""
     from rclpy.signals import SignalHandlerOptions
 
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -457,7 +491,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return 2 if getattr(node, "refused", None) else 0
 
 
 def steady_ns() -> int:

@@ -8,6 +8,7 @@ names (`robot.body_mass`), exactly as `--ros-args --params-file FILE` would give
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -95,7 +96,15 @@ def format_param(value: Any) -> str:
         return "[" + ",".join(format_param(v) for v in value) + "]"
     if isinstance(value, float):
         return repr(value)
+    if (isinstance(value, str) and not _PLAIN.fullmatch(value)) or value in _YAML_WORDS:
+        return "'" + str(value).replace("'", "''") + "'"  # a YAML single-quoted string
     return str(value)
+
+
+# strings rcl's YAML reads back as the same string without quotes
+_PLAIN = re.compile(r"[A-Za-z_/][A-Za-z0-9_./-]*")
+_YAML_WORDS = {"true", "false", "yes", "no", "on", "off", "null", "~", "True", "False",
+               "TRUE", "FALSE", "Null", "NULL", "y", "n", "Y", "N"}
 
 
 def node_args(params_file: str | Path, name: str, params: Mapping[str, Any]) -> list[str]:

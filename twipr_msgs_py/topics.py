@@ -124,6 +124,12 @@ PLAN = TopicSpec(
     "The reference the LQR follows for the current goal (latched), for RViz.",
     latched=True,
 )
+RUN_CONFIG = TopicSpec(
+    "/twipr/run_config", "std_msgs/msg/String", None, PLANT,
+    "JSON of what every node must agree on (clock mode, PI design, seed), from the host "
+    "with the plant (latched); a node configured differently refuses to start.",
+    latched=True,
+)
 READY = TopicSpec(
     "/twipr/ready", "std_msgs/msg/String", None, "every node",
     "Each node's name once all its publishers and subscriptions are matched (latched); "
@@ -134,5 +140,5 @@ READY = TopicSpec(
 
 TOPICS: tuple[TopicSpec, ...] = (
     CLOCK, MOTOR_CURRENTS, MOTOR_VOLTAGES, CURRENT_SETPOINTS, IMU_RAW,
-    JOINT_STATES, GROUND_TRUTH, IMU_FILTERED, ODOM, GOAL_POSE, PLAN, READY,
+    JOINT_STATES, GROUND_TRUTH, IMU_FILTERED, ODOM, GOAL_POSE, PLAN, RUN_CONFIG, READY,
 )

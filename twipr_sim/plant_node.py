@@ -117,6 +117,7 @@ class PlantNode(GraphNode):
     """The simulated TWIPR: owns sim time, publishes sensors, integrates on voltages."""
 
     SIM_TIME = False  # the plant publishes /clock
+    PUBLISHES_RUN_CONFIG = True  # the host with the plant decides clock, design, seed
 
     def __init__(self, node_name: str = PLANT, **node_args: Any) -> None:
         super().__init__(node_name, **node_args)

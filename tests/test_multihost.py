@@ -1,0 +1,275 @@
+"""The graph split over hosts: node subsets, run config, network options, two namespaces.
+
+The end-to-end test emulates two hosts with network namespaces joined by a veth pair
+(REFERENCE §3b): the plant and the current PI on host A, the estimator, the LQR and the
+recorder on host B, each started by its own `twipr-bringup --nodes ...`. It needs root for
+`ip netns`; elsewhere it skips and says so. It builds and deletes its own namespaces and
+uses only the two addresses of its own veth pair.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+from collections import Counter
+
+import numpy as np
+import pytest
+from domains import fresh_domain
+from harness import FILE_ARGS, Harness
+from rclpy.context import Context
+from rclpy.executors import ExternalShutdownException
+
+from twipr_bringup import bringup
+from twipr_bringup.graph import NODES, RECORDER
+from twipr_msgs_py import topics as tp
+
+pytestmark = pytest.mark.ros
+SEED = 7
+
+
+# --- command line ---------------------------------------------------------------------
+
+def run_bringup(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "twipr_bringup.bringup", *args],
+                          capture_output=True, text=True, timeout=60, env=env)
+
+
+def test_list_nodes_prints_the_graph_one_a_line():
+    r = run_bringup("--list-nodes")
+    assert r.returncode == 0
+    assert r.stdout.split() == [*(n.name for n in NODES), RECORDER.name]
+
+
+def test_nodes_subset_starts_only_those_and_expects_the_rest():
+    r = run_bringup("--dry-run", "--nodes", "twipr_plant,twipr_current_pi",
+                    "--expect", "twipr_recorder")
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.strip().splitlines()
+    assert [re.search(r"__node:=(\S+)", ln).group(1) for ln in lines] == [
+        "twipr_plant", "twipr_current_pi"]
+    # the plant waits for every node of the graph, wherever it runs, and the recorder
+    assert ("-p expected_nodes:=[twipr_current_pi,twipr_estimator,twipr_lqr,"
+            "twipr_recorder]") in lines[0]
+    r = run_bringup("--dry-run", "--composed", "--nodes", "twipr_estimator,twipr_lqr")
+    (line,) = r.stdout.strip().splitlines()
+    assert '"nodes": ["twipr_estimator", "twipr_lqr"]' in line
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--nodes", "twipr_plant,twipr_pid"], "unknown node(s) twipr_pid"),
+    (["--nodes", ""], "unknown node(s) (none)"),
+    (["--expect", "twipr_lqr2"], "--expect: unknown node(s) twipr_lqr2"),
+    (["--peer", "10.0.0.1;rm"], "is not an IP address or host name"),
+])
+def test_bad_host_options_fail_with_one_line(args, message):
+    r = run_bringup("--dry-run", *args)
+    assert r.returncode == 2 and message in r.stderr and r.stderr.count("\n") == 1, r.stderr
+
+
+def test_network_options_set_the_discovery_environment():
+    env: dict[str, str] = {}
+    bringup.network_env(None, [], env)
+    assert env == {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}  # the user's own choice stays
+    bringup.network_env(None, [], env)
+    assert env == {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}
+    env = {}
+    bringup.network_env("subnet", ["10.1.2.3", "robot.local"], env)
+    assert env == {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET",
+                   "ROS_STATIC_PEERS": "10.1.2.3;robot.local",
+                   "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
+    env = {}
+    bringup.network_env("localhost", ["10.1.2.3"], env)
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert env["FASTDDS_BUILTIN_TRANSPORTS"] == "UDPv4"
+
+
+# --- run config: the host with the plant decides ----------------------------------------
+
+def _node_pair(ctx: Context, mine: dict, theirs: dict):
+    from twipr_control.current_pi_node import CurrentPiNode
+    from twipr_sim.plant_node import PlantNode
+
+    plant = PlantNode(context=ctx, cli_args=[*FILE_ARGS, "-p",
+                                             f"run_config:='{json.dumps(theirs)}'"])
+    pi = CurrentPiNode(context=ctx, cli_args=[*FILE_ARGS, "-p",
+                                              f"run_config:='{json.dumps(mine)}'"])
+    return plant, pi, Harness(ctx, [plant, pi])
+
+
+def test_a_node_configured_like_the_plants_host_gets_ready(ctx: Context):
+    cfg = {"clock_mode": "lockstep", "design": "robust", "seed": 3}
+    plant, pi, h = _node_pair(ctx, cfg, cfg)
+    h.pub(tp.CURRENT_SETPOINTS)  # standing in for the LQR
+    assert h.spin_until(lambda: pi.ready_gate.ready, timeout=20.0)
+    assert pi.run_config_ok and pi.refused is None
+    pi.destroy_node()
+    plant.destroy_node()
+
+
+def test_a_node_configured_differently_refuses_to_start(ctx: Context):
+    _plant, pi, h = _node_pair(ctx, {"clock_mode": "realtime", "design": "mo", "seed": 3},
+                              {"clock_mode": "lockstep", "design": "mo", "seed": 3})
+    h.pub(tp.CURRENT_SETPOINTS)
+    try:
+        h.spin_until(lambda: pi.refused is not None, timeout=20.0)
+    except ExternalShutdownException:
+        pass  # what a refusing node does: it shuts its context down
+    assert pi.refused == ("configured differently from the plant's host: "
+                          "clock_mode=realtime here, lockstep on the plant's host")
+    assert not pi.ready_gate.ready and not ctx.ok()
+
+
+# --- two hosts: network namespaces ------------------------------------------------------
+
+def _can_build_namespaces() -> str | None:
+    if os.geteuid() != 0:
+        return "needs root for ip netns (CI runs as root)"
+    for tool in ("ip", "unshare", "mount"):
+        if shutil.which(tool) is None:
+            return f"needs {tool}"
+    return None
+
+
+class Host:
+    """One emulated host: a network namespace with its end of the veth pair."""
+
+    def __init__(self, name: str, veth: str, address: str, peer: str) -> None:
+        self.name, self.veth, self.address, self.peer = name, veth, address, peer
+
+    def argv(self, *cmd: str) -> list[str]:
+        """`cmd` inside this namespace, with a /dev/shm of its own (REFERENCE §3b)."""
+        return ["ip", "netns", "exec", self.name, "unshare", "--mount", "--propagation",
+                "private", "sh", "-c", 'mount -t tmpfs tmpfs /dev/shm && exec "$@"', "sh",
+                *cmd]
+
+
+@pytest.fixture
+def two_hosts():
+    reason = _can_build_namespaces()
+    if reason:
+        pytest.skip(reason)
+    tag = f"{os.getpid() % 100000}"
+    octet = os.getpid() % 250 + 1
+    a = Host(f"twipr_a{tag}", f"vta{tag}", f"10.213.{octet}.1", f"10.213.{octet}.2")
+    b = Host(f"twipr_b{tag}", f"vtb{tag}", f"10.213.{octet}.2", f"10.213.{octet}.1")
+
+    def ip(*args: str) -> None:
+        subprocess.run(["ip", *args], check=True, capture_output=True, timeout=20)
+    try:
+        for h in (a, b):
+            ip("netns", "add", h.name)
+        ip("link", "add", a.veth, "type", "veth", "peer", "name", b.veth)
+        for h in (a, b):
+            ip("link", "set", h.veth, "netns", h.name)
+            ip("-n", h.name, "addr", "add", f"{h.address}/30", "dev", h.veth)
+            ip("-n", h.name, "link", "set", "lo", "up")
+            ip("-n", h.name, "link", "set", h.veth, "up")
+        yield a, b
+    finally:
+        for h in (a, b):  # deleting a namespace deletes its end of the veth, and the pair
+            subprocess.run(["ip", "netns", "del", h.name], capture_output=True, timeout=20)
+
+
+class Bringup:
+    """A twipr-bringup on one host, its output collected."""
+
+    def __init__(self, host: Host, env: dict[str, str], *args: str) -> None:
+        self.proc = subprocess.Popen(
+            host.argv(sys.executable, "-m", "twipr_bringup.bringup", "--network", "subnet",
+                      "--peer", host.peer, *args),
+            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            start_new_session=True)
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip("\n"))
+
+    @property
+    def output(self) -> str:
+        return "\n".join(self.lines)
+
+    def stop(self, timeout: float = 60.0) -> int:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGINT)
+        try:
+            rc = self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            rc = self.proc.wait()
+        self._reader.join(timeout=5.0)
+        return rc
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait()
+
+
+def published(output: str) -> Counter:
+    out: Counter = Counter()
+    for m in re.finditer(r"\]: published: (.*)$", output, re.M):
+        out.update({t: int(n) for t, n in (tok.rsplit("=", 1) for tok in m.group(1).split())})
+    return out
+
+
+@pytest.mark.e2e
+def test_the_graph_split_over_two_hosts_moves_1m_as_on_one(two_hosts, tmp_path):
+    from twipr_bringup.bag import BagReader
+    from twipr_bringup.runner import ClosedLoop
+
+    a, b = two_hosts
+    env = dict(os.environ, ROS_DOMAIN_ID=str(fresh_domain()))
+    bag = tmp_path / "bag"
+    common = ["--wait-for-goal", "--seed", str(SEED)]
+    host_a = Bringup(a, env, "--nodes", "twipr_plant,twipr_current_pi",
+                     "--expect", RECORDER.name, *common)
+    host_b = Bringup(b, env, "--nodes", "twipr_estimator,twipr_lqr", "--record", str(bag),
+                     *common)
+    try:
+        goal_env = dict(env, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET", ROS_STATIC_PEERS=b.peer,
+                        FASTDDS_BUILTIN_TRANSPORTS="UDPv4")
+        r = subprocess.run(b.argv(sys.executable, "-m", "twipr_bringup.goal", "1.0", "0.0",
+                                  "--wait", "--json", "--timeout", "150"),
+                           env=goal_env, capture_output=True, text=True, timeout=240)
+        outputs = f"{r.stdout}{r.stderr}\n--- A ---\n{host_a.output}\n--- B ---\n" \
+                  f"{host_b.output}"
+        assert r.returncode == 0, outputs[-6000:]
+        result = json.loads([ln for ln in r.stdout.splitlines() if ln.startswith("{")][-1])
+        assert result["arrived"]
+        rc_a, rc_b = host_a.stop(), host_b.stop()  # the plant's host first: time freezes
+    finally:
+        host_a.kill()
+        host_b.kill()
+    assert rc_a == 0 and rc_b == 0, (host_a.output + host_b.output)[-6000:]
+    for out in (host_a.output, host_b.output):
+        assert "all 4 nodes ready" in out  # each host waited for the whole graph
+    # the same trajectory as on one host: the graph in lockstep is the runner, bit for bit
+    gt = [(m.log_time_ns, m.message) for m in
+          BagReader(bag).messages([tp.GROUND_TRUTH.name], decode="mcap")]
+    assert len(gt) > 400
+    stamps = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in gt])
+    got = np.array([(m.pose.pose.position.x, m.pose.pose.position.y, m.twist.twist.linear.x,
+                     m.twist.twist.angular.y, m.twist.twist.angular.z) for _, m in gt])
+    log = ClosedLoop(seed=SEED).run((1.0, 0.0, 0.0), len(gt) * tp.LQR_PERIOD)
+    assert np.array_equal(stamps, np.round(log.t * 1e9).astype(np.int64)[: len(gt)])
+    np.testing.assert_array_equal(got, log.state[: len(gt)][:, [8, 9, 3, 4, 5]])
+    # the bag on host B is complete: everything both hosts' nodes published
+    counts = Counter(m.topic for m in BagReader(bag).messages(decode="raw"))
+    sent = published(host_a.output) + published(host_b.output)
+    sent[tp.READY.name] += 1  # the recorder's own
+    sent[tp.GOAL_POSE.name] += r.stdout.count("sending it again") + 1
+    if counts[tp.CLOCK.name] == sent[tp.CLOCK.name] - 1:
+        sent[tp.CLOCK.name] -= 1  # the plant's /clock = 0 announce before anyone matched
+    assert {t: counts[t] for t in sent} == dict(sent)
