@@ -385,3 +385,25 @@ def test_reindex_of_a_split_bag_killed_in_its_last_file(tmp_path: Path) -> None:
     for name, items in got.items():
         assert items == sent[name][: len(items)]
     assert sum(map(len, got.values())) == after.message_count
+
+
+def test_writer_stores_exactly_the_encoding_of_tailed_bytes(tmp_path: Path) -> None:
+    from rclpy.serialization import serialize_message as rclpy_serialize
+
+    d = tmp_path / "tails"
+    msgs = [convert.joint_state(k * PERIOD_NS, convert.WHEEL_JOINTS, effort=[0.1 * k, -1.0])
+            for k in range(50)]
+    with BagWriter(d) as w:
+        w.add_topic(topics.MOTOR_CURRENTS.name, topics.MOTOR_CURRENTS.type)
+        for k, m in enumerate(msgs):
+            w.write(topics.MOTOR_CURRENTS.name, rclpy_serialize(m) + b"\0" * (k % 3), k)
+        assert w.trimmed == {topics.MOTOR_CURRENTS.name: 50} and w.untrimmable == {}
+    got = rosbags_read(d)[topics.MOTOR_CURRENTS.name]
+    assert [len(b) for _, b in got] == [100] * 50
+    assert [deserialize(b) for _, b in got] == msgs
+
+
+def deserialize(data: bytes) -> object:
+    from rclpy.serialization import deserialize_message
+
+    return deserialize_message(data, topics.MOTOR_CURRENTS.msg_class)

@@ -21,9 +21,10 @@ expected topic has a matched publisher it publishes its name on /twipr/ready (la
 On Ctrl-C / SIGTERM it drains the queues and finalises the MCAP and metadata.yaml.
 
 What is written is exactly the CDR encoding: bytes with a tail after the encoding (rclpy's
-``serialize_message`` adds one for some types) are trimmed to the length computed from
-the bytes and the type's definition (`twipr_msgs_py.cdr.CdrLayout`), so a strict reader
-(rosbags) decodes every record whatever publisher made it. The bag carries the run
+``serialize_message`` adds one for some types, Fast DDS pads to 4 bytes across processes)
+are trimmed by the BagWriter to the length computed from the bytes and the type's
+definition (`twipr_msgs_py.cdr.CdrLayout`), so a strict reader (rosbags) decodes every
+record whatever publisher made it. The bag carries the run
 context (``--run-info``, see `twipr_bringup.bag.run_info`) plus the goals it recorded, as
 the MCAP metadata record ``twipr_run`` and in metadata.yaml's custom_data. With
 ``--max-bag-size`` / ``--max-bag-duration`` the bag is split into several files.
@@ -54,7 +55,6 @@ from twipr_bringup.bag.reader import RUN_RECORD
 from twipr_bringup.bag.schema import SchemaError, message_definition, normalize_type
 from twipr_bringup.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
 from twipr_bringup.cli_warnings import quiet_cli
-from twipr_msgs_py.cdr import CdrError, CdrLayout
 from twipr_msgs_py.topics import (
     CLOCK,
     GOAL_POSE,
@@ -112,18 +112,13 @@ def select_topics(
 
 
 class _Rec:
-    __slots__ = ("channel", "is_clock", "last_ns", "layout", "msg_class", "name", "received",
-                 "record", "spec", "stamped", "sub", "trimmed", "type", "untrimmable",
-                 "written", "zero_ok")
+    __slots__ = ("channel", "is_clock", "last_ns", "msg_class", "name", "received",
+                 "record", "spec", "stamped", "sub", "type", "written", "zero_ok")
 
     def __init__(self, name: str, type_name: str, record: bool, spec: TopicSpec | None,
                  msg_class: Any = None) -> None:
         self.name, self.type, self.record, self.spec = name, type_name, record, spec
         self.msg_class = msg_class
-        # exact encoded length of what arrives (used by the writer thread only)
-        self.layout = CdrLayout(msg_class) if msg_class is not None else None
-        self.trimmed = 0  # messages that arrived with bytes after their encoding
-        self.untrimmable = 0  # messages whose length could not be computed (written as is)
         self.stamped = _has_leading_stamp(type_name)
         self.is_clock = name == CLOCK.name
         # periodic graph topics are stamped with sim time, where 0 is a real instant; on
@@ -379,18 +374,6 @@ class RecorderNode(Node):
         if rec.channel is None:
             offered = self._offered.get(rec.name) or ([rec.spec.qos()] if rec.spec else [])
             rec.channel = self.writer.add_topic(rec.name, rec.type, offered)
-        if rec.layout is not None:
-            try:
-                n = rec.layout.length(data)
-            except CdrError as exc:
-                rec.untrimmable += 1
-                if rec.untrimmable == 1:
-                    self.get_logger().warning(f"{rec.name}: cannot size a message ({exc}); "
-                                              "writing it as received")
-            else:
-                if n != len(data):
-                    data = data[:n]
-                    rec.trimmed += 1
         self.writer.write(rec.channel, data, log, stamp if valid else log)
         rec.written += 1
         if rec.name in (GOAL_POSE.name, PLAN.name):
@@ -471,7 +454,10 @@ class RecorderNode(Node):
                 offered = self._offered.get(rec.name) or ([rec.spec.qos()] if rec.spec else [])
                 rec.channel = self.writer.add_topic(rec.name, rec.type, offered)
         custom = {"twipr_received_counts": json.dumps(self.received, sort_keys=True)}
-        trimmed = {r.name: r.trimmed for r in self._recs if r.trimmed}
+        trimmed = self.writer.trimmed  # bytes after the CDR encoding, cut by the writer
+        if self.writer.untrimmable:
+            self.get_logger().warning(f"written as received (encoded length unknown): "
+                                      f"{self.writer.untrimmable}")
         if trimmed:
             custom["twipr_trimmed_counts"] = json.dumps(trimmed, sort_keys=True)
         info = self.writer.close(custom)

@@ -17,6 +17,12 @@ lags behind, with earlier log times, still go into the open file, so neighbourin
 may overlap a little in time; the reader merges them). Every file is a complete MCAP
 with all schemas and channels, and the metadata records (`records`) of the bag as known
 when it was finished. Not thread-safe: one thread writes. No rclpy import here.
+
+Exact CDR: with ``exact_cdr`` (default) each message is written as exactly its CDR
+encoding: bytes after it (rclpy's ``serialize_message`` leaves a tail for some types,
+Fast DDS pads payloads to 4 bytes across processes) are cut, at the length computed from
+the bytes and the type's definition (`twipr_msgs_py.cdr.CdrLayout`, about 1 µs per
+message of a known shape); `trimmed` counts them per topic.
 """
 
 from __future__ import annotations
@@ -66,8 +72,8 @@ def mcap_file_name(bag_dir: str | Path, index: int = 0) -> str:
 
 
 class _Topic:
-    __slots__ = ("channel_id", "count", "first_ns", "last_ns", "name", "qos", "schema",
-                 "type", "type_hash")
+    __slots__ = ("channel_id", "count", "first_ns", "last_ns", "layout", "name", "qos",
+                 "trimmed", "type", "type_hash", "untrimmable")
 
     def __init__(self, name: str, type_name: str, channel_id: int, qos: list[Any],
                  type_hash: str) -> None:
@@ -76,6 +82,22 @@ class _Topic:
         self.count = 0
         self.first_ns = -1
         self.last_ns = -1
+        self.layout: Any = None  # CdrLayout of the type (exact CDR), None: written as given
+        self.trimmed = 0  # messages written without the bytes after their encoding
+        self.untrimmable = 0  # messages whose encoded length could not be computed
+
+
+def _layout(type_name: str) -> Any:
+    """CdrLayout of a message type, None if its Python class is not installed."""
+    import importlib
+
+    from twipr_msgs_py.cdr import CdrError, CdrLayout
+
+    pkg, _, cls = type_name.split("/")
+    try:
+        return CdrLayout(getattr(importlib.import_module(f"{pkg}.msg"), cls))
+    except (ImportError, AttributeError, CdrError):
+        return None
 
 
 class _File:
@@ -120,8 +142,10 @@ class BagWriter:
         metadata_period: float = 5.0,
         custom_data: Mapping[str, str] | None = None,
         records: Mapping[str, Mapping[str, str]] | None = None,
+        exact_cdr: bool = True,
     ) -> None:
         self.bag_dir = Path(bag_dir)
+        self.exact_cdr = bool(exact_cdr)
         if compression not in _COMPRESSION:
             raise BagWriteError(f"compression must be one of zstd, lz4, none; got {compression!r}")
         if int(chunk_size) <= 0:
@@ -267,6 +291,8 @@ class BagWriter:
         qos = list(offered_qos_profiles)
         th = type_description_hash(type_name) if type_hash is None else type_hash
         topic = _Topic(name, type_name, 0, qos, th)
+        if self.exact_cdr and type_name.count("/") == 2:
+            topic.layout = _layout(type_name)
         topic.channel_id = writer.register_channel(
             topic=name, message_encoding=MESSAGE_ENCODING, schema_id=schema_id,
             metadata=self._channel_metadata(topic),
@@ -296,6 +322,15 @@ class BagWriter:
         log_time_ns = int(log_time_ns)
         if log_time_ns < 0:
             raise BagWriteError(f"log time must be >= 0 ns, got {log_time_ns}")
+        if t.layout is not None:  # write exactly the encoding, whoever made the bytes
+            try:
+                n = t.layout.length(data)
+            except ValueError:  # CdrError: not sizeable, written as given
+                t.untrimmable += 1
+            else:
+                if n != len(data):
+                    data = data[:n]
+                    t.trimmed += 1
         f = self._file
         if f.count and (
             (self._max_ns and log_time_ns - f.start_ns >= self._max_ns)
@@ -328,6 +363,16 @@ class BagWriter:
     def counts(self) -> dict[str, int]:
         """Messages written per topic."""
         return {name: t.count for name, t in self._topics.items()}
+
+    @property
+    def trimmed(self) -> dict[str, int]:
+        """Messages per topic that came with bytes after their CDR encoding (cut off)."""
+        return {name: t.trimmed for name, t in self._topics.items() if t.trimmed}
+
+    @property
+    def untrimmable(self) -> dict[str, int]:
+        """Messages per topic whose encoded length could not be computed (written as is)."""
+        return {name: t.untrimmable for name, t in self._topics.items() if t.untrimmable}
 
     @property
     def message_count(self) -> int:
