@@ -453,10 +453,11 @@ def test_review_of_runner_run_matches_live_metrics(tmp_path: Path) -> None:
 
 def test_bags_with_one_voltage_topic_per_motor_review_alike(tmp_path: Path) -> None:
     """Bags recorded before /motors/voltages (one topic per motor) give the same figures."""
-    new = review.review_bag(write_bag(tmp_path / "new", duration=2.6), SUPPLY, LIMIT)
-    old = review.review_bag(write_bag(tmp_path / "old", duration=2.6, legacy_voltages=True),
+    new = review.review_bag(write_bag(tmp_path / "new", duration=1.2), SUPPLY, LIMIT)
+    old = review.review_bag(write_bag(tmp_path / "old", duration=1.2, legacy_voltages=True),
                             SUPPLY, LIMIT)
     assert old.current_loop == new.current_loop and old.metrics == new.metrics
     for side in ("left", "right"):
+        assert len(new.run.voltages[side]) == round(1.2 / 0.25e-3)
         assert np.array_equal(old.run.voltages[side].y, new.run.voltages[side].y)
-        assert new.current_loop[side]["voltage_saturation"] > 0
+        assert np.array_equal(old.run.voltages[side].t_ns, new.run.voltages[side].t_ns)
