@@ -189,6 +189,12 @@ def test_bag_names_its_run(graph_bag: Path) -> None:
     assert run["version"].startswith(("0.", "1.", "unknown"))
     assert "--record" in run["command_line"] and "twipr" in run["command_line"]
     assert run["goals"] and run["goals"][0]["x"] == pytest.approx(0.3)
+    from mcap.reader import make_reader
+
+    for path in r.mcap_paths:  # indexed in every file's summary: what mcap info lists
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+        assert "twipr_run" in [m.name for m in summary.metadata_indexes], path
     custom = r.metadata["custom_data"]
     assert custom["twipr_run.pi_design"] == "robust" and custom["twipr_run.seed"] == str(SEED)
     assert custom["twipr_bag_status"] == "complete"
