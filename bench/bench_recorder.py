@@ -3,9 +3,11 @@
 Run: ``ROS_DOMAIN_ID=47 ./run python bench/bench_recorder.py [--seconds 2] [--speed 0]
 [--mode both|in|cross] [--unthreaded] [--burst 1000]``.
 
-A source node publishes plant-rate traffic (per 0.25 ms step: /motors/currents and both
-voltages; every 10th step /clock, IMU, encoders, odom, ground truth, setpoints, filtered
-IMU: ~14.8 k messages per sim second) with the graph's QoS (reliable, keep-last 1000).
+A source node publishes the graph's traffic: every periodic topic of
+``twipr_msgs_py.topics.TOPICS`` at its rate (the 4 kHz current-loop topics every 0.25 ms
+step, the 400 Hz ones every 10th step), with the graph's QoS (reliable, keep-last 1000).
+The graph-level figure (the real graph recorded, published minus recorded) is
+``twipr-bench``'s ``recorder_lost``.
 ``--speed S`` paces it at S x real time (0: as fast as it can). It runs
 
 - in-process: a node in this process (its own thread), like ``twipr-bringup --composed``;
@@ -34,15 +36,48 @@ from typing import Any
 PERIOD_NS = 250_000
 
 
-def _publish(node: Any, steps: int, speed: float) -> float:
-    """Publish the traffic once every spec has a subscriber; returns the wall time used."""
+def _traffic() -> list[tuple[Any, int, Any]]:
+    """(topic spec, every how many 0.25 ms steps, message builder) for every periodic topic
+    of the graph (twipr_msgs_py.topics.TOPICS), at its rate."""
     from twipr_msgs_py import convert, topics
 
-    specs = (topics.CLOCK, topics.MOTOR_CURRENTS, topics.VOLTAGE_LEFT, topics.VOLTAGE_RIGHT,
-             topics.JOINT_STATES, topics.IMU_RAW, topics.ODOM, topics.GROUND_TRUTH,
-             topics.CURRENT_SETPOINTS, topics.IMU_FILTERED)
-    pubs = {s.name: node.create_publisher(s.msg_class, s.name, s.qos()) for s in specs}
-    while any(p.get_subscription_count() == 0 for p in pubs.values()):
+    def build(spec: Any) -> Any:
+        t = spec.type.rsplit("/", 1)[-1]
+        if t == "JointState":
+            return lambda ns, k: convert.joint_state(ns, convert.WHEEL_JOINTS,
+                                                     effort=[1e-4 * k, 0.2])
+        if t == "Imu":
+            return lambda ns, k: convert.imu(ns, (0, 0, 0), (0, 0, 9.81))
+        if t == "Odometry":
+            return lambda ns, k: convert.odometry(ns, 0, 0, 0, 0, 0, 0, 0)
+        if t == "Clock":
+            def clock(ns: int, k: int) -> Any:
+                msg = spec.msg_class()
+                msg.clock = convert.ns_to_stamp(ns)
+                return msg
+            return clock
+
+        def other(ns: int, k: int) -> Any:
+            msg = spec.msg_class()
+            if hasattr(msg, "header"):
+                msg.header.stamp = convert.ns_to_stamp(ns)
+            return msg
+        return other
+
+    return [(s, max(1, round(1e9 / s.rate_hz / PERIOD_NS)), build(s))
+            for s in topics.TOPICS if s.rate_hz]
+
+
+def expected_messages(steps: int) -> int:
+    return sum((steps + every - 1) // every for _s, every, _b in _traffic())
+
+
+def _publish(node: Any, steps: int, speed: float) -> float:
+    """Publish the traffic once every spec has a subscriber; returns the wall time used."""
+    traffic = _traffic()
+    pubs = [(node.create_publisher(s.msg_class, s.name, s.qos()), every, b)
+            for s, every, b in traffic]
+    while any(p.get_subscription_count() == 0 for p, _e, _b in pubs):
         time.sleep(0.01)
     time.sleep(0.3)
     t0 = time.monotonic()
@@ -52,22 +87,9 @@ def _publish(node: Any, steps: int, speed: float) -> float:
             ahead = t * 1e-9 / speed - (time.monotonic() - t0)
             if ahead > 0:
                 time.sleep(ahead)
-        js = convert.joint_state(t, convert.WHEEL_JOINTS, effort=[1e-4 * k, 0.2])
-        pubs["/motors/currents"].publish(js)
-        pubs["/motors/left/voltage"].publish(js)
-        pubs["/motors/right/voltage"].publish(js)
-        if k % 10 == 0:
-            clk = topics.CLOCK.msg_class()
-            clk.clock = convert.ns_to_stamp(t)
-            pubs["/clock"].publish(clk)
-            pubs["/joint_states"].publish(js)
-            pubs["/motors/current_setpoints"].publish(js)
-            imu = convert.imu(t, (0, 0, 0), (0, 0, 9.81))
-            pubs["/imu/data_raw"].publish(imu)
-            pubs["/imu/data"].publish(imu)
-            od = convert.odometry(t, 0, 0, 0, 0, 0, 0, 0)
-            pubs["/odom"].publish(od)
-            pubs["/ground_truth/odom"].publish(od)
+        for pub, every, b in pubs:
+            if k % every == 0:
+                pub.publish(b(t, k))
     return time.monotonic() - t0
 
 
@@ -91,7 +113,7 @@ def run(layout: str, steps: int, speed: float, threaded: bool, depth: int, burst
 
     from twipr_bringup.recorder_node import RecorderNode
 
-    expected = steps * 3 + ((steps + 9) // 10) * 7
+    expected = expected_messages(steps)
     rclpy.init()
     out = Path(tempfile.mkdtemp()) / "bench"
     rec = RecorderNode(out, threaded=threaded, expected_topics=[], queue_depth=depth,

@@ -103,7 +103,7 @@ class Mode:
 
 QUICK = Mode(quick=True, graph_sim=2.0, repeats=1, realtime_window=5.0, runner_sim=2.0,
              runner_repeats=1, batch_runs=20, batch_sim=2.0, fallback_batch_runs=3,
-             baseline_sim=0.5, review_bag_s=10.0, review_run_sim=5.0, skeleton_sim=1.0,
+             baseline_sim=0.5, review_bag_s=60.0, review_run_sim=5.0, skeleton_sim=1.0,
              skeleton_all=False, skeleton_repeats=1)
 FULL = Mode(quick=False, graph_sim=5.0, repeats=3, realtime_window=15.0, runner_sim=5.0,
             runner_repeats=3, batch_runs=200, batch_sim=5.0, fallback_batch_runs=20,
@@ -983,7 +983,8 @@ def skeleton_figures(mode: Mode, domains: Domains, layout: Mapping[str, Any]
     det: dict[str, Any] = {"sim_s": mode.skeleton_sim}
     for lay, pis, pipe in variants:
         name = sk.variant_name(lay, pis, pipe)
-        key_row = pis == 2 and not pipe
+        key_row = (pis == 2 and not pipe) or (pis == layout["pis"]
+                                              and pipe == layout["pipelined"])
         n = mode.skeleton_repeats if key_row else 1
         runs = []
         for _ in range(n):
@@ -1023,13 +1024,14 @@ def measure_all(mode: Mode) -> dict[str, Any]:
         notes.append(f"--quick: graph runs {mode.graph_sim:g} s sim, once each; realtime "
                      f"window {mode.realtime_window:g} s; runner {mode.runner_sim:g} s; batch "
                      f"{mode.batch_runs} x {mode.batch_sim:g} s (fallback "
-                     f"{mode.fallback_batch_runs}); review on a {mode.review_bag_s:g} s bag, "
-                     f"scaled linearly to 60 s; skeleton {mode.skeleton_sim:g} s, 2-PI rows "
-                     "and the graph's layout only")
+                     f"{mode.fallback_batch_runs}); review bag: a {mode.review_run_sim:g} s "
+                     f"run, its last second repeated to {mode.review_bag_s:g} s; skeleton "
+                     f"{mode.skeleton_sim:g} s, 2-PI rows and the graph's layout only")
     else:
         notes.append(f"full: graph runs {mode.graph_sim:g} s sim, median of {mode.repeats}; "
                      f"realtime window {mode.realtime_window:g} s; skeleton {mode.skeleton_sim:g}"
-                     f" s, median of {mode.skeleton_repeats} for the 2-PI rows")
+                     f" s, median of {mode.skeleton_repeats} for the 2-PI rows and the graph's "
+                     "layout")
     tmp = Path(tempfile.mkdtemp(prefix="twipr-bench-"))
     _log(f"{'quick' if mode.quick else 'full'} run; ROS_DOMAIN_ID "
          f"{domains.fixed if domains.fixed is not None else 'chosen per run'}; "
