@@ -233,3 +233,102 @@ def test_config_section_of_the_params_file() -> None:
     for bad in ({"design": "pid"}, {"settling_time": -1}, {"band": 2.0}, {"gain": 1}):
         with pytest.raises(DesignError):
             CurrentPiConfig.from_mapping(bad)
+
+
+# --------------------------------------------------------------------------- delayed loop
+
+
+def test_delayed_zoh_matches_the_delayed_transfer_function() -> None:
+    """G(z) = k (b0 z + b1) / (z^(n+1) (z − p)) against the step simulation, which holds
+    u_{j−n−1} until f·Ts into each interval and u_{j−n} after it."""
+    from twipr_control.current_pi import DelayedZoh
+
+    g = discretize(design_mo(K, T), K, T, TS)
+    z = ct.tf([1.0, 0.0], [1.0], TS)
+    cz = g.kp + g.ki * TS * z / (z - 1)
+    for delay in (0.3, 0.5, 1.0, 1.75):
+        d = DelayedZoh(K, T, TS, delay)
+        b0, b1 = d.b
+        assert b0 + b1 == pytest.approx(1.0 - d.p)  # the same DC gain as without delay
+        gz = K * (b0 * z + b1) / (z ** (d.n + 1) * (z - d.p))
+        n = 41
+        resp = ct.step_response(ct.feedback(cz * gz, 1), np.arange(n) * TS)
+        r = discrete_step_response(DiscretePI(g, -1e9, 1e9), K, T,  # linear: no limits
+                                   duration=(n - 1) * TS, delay=delay)
+        assert np.max(np.abs(np.asarray(resp.outputs).reshape(-1) - r.i)) < 1e-9, delay
+
+
+def test_between_samples_current_with_delay_matches_lsim() -> None:
+    ctrl = make_current_pi("ga", K, T, TS, V_MAX)
+    sub, delay = 20, 0.5
+    r = discrete_step_response(ctrl, K, T, duration=3e-3, substeps=sub, delay=delay)
+    # the voltage in force on the fine grid: u_{j−1} for the first half, then u_j
+    u_prev = np.r_[0.0, r.u[:-1]]
+    u_fine = np.where(np.tile(np.arange(sub) < sub * delay, r.u.size),
+                      np.repeat(u_prev, sub), np.repeat(r.u, sub))
+    _, y, _ = lsim(([K], [T, 1.0]), u_fine, r.t_fine[:-1], interp=False)
+    assert np.max(np.abs(y - r.i_fine[:-1])) < 1e-9
+
+
+def test_delay_design_is_the_cancel_design_at_zero_delay() -> None:
+    d = design_robust_pi(K, T)
+    a, b = discretize(d, K, T, TS, "cancel"), discretize(d, K, T, TS, "delay", 0.0)
+    assert (a.kp, a.ki) == (b.kp, b.ki)
+    assert discretize(d, K, T, TS).method == "cancel"
+    assert discretize(d, K, T, TS, delay=0.5).method == "delay"
+    pi = make_current_pi("robust", K, T, TS, V_MAX, delay=0.0)
+    assert (pi.gains.kp, pi.gains.ki) == (a.kp, a.ki)
+
+
+@pytest.mark.parametrize("delay", [0.1, 0.25, 0.4, 0.5, 0.75, 1.0, 1.5, 2.0])
+def test_delay_design_keeps_the_robust_pi_free_of_overshoot(delay: float) -> None:
+    """The paper's method on the delayed sampled plant: the PI zero cancels p, the gain
+    is the zero-delay one unless that overshoots, else the largest that does not."""
+    from twipr_control.current_pi import gains_metrics
+
+    d = design_robust_pi(K, T)
+    cancel = discretize(d, K, T, TS, "cancel")
+    g = discretize(d, K, T, TS, "delay", delay)
+    assert g.zero == pytest.approx(math.exp(-TS / T), rel=1e-12)  # still cancels p
+    assert g.kp <= cancel.kp
+    m = gains_metrics(DiscretePI(g, -V_MAX, V_MAX), K, T, delay=delay, duration=0.05)
+    assert m["continuous"].overshoot_pct < 1e-6 and m["sampled"].overshoot_pct < 1e-6
+    assert m["continuous"].t_settle < (1.0 + 1.5 * delay) * 1e-3  # slower, not stuck
+    base = gains_metrics(DiscretePI(cancel, -V_MAX, V_MAX), K, T, delay=delay, duration=0.05)
+    if base["continuous"].overshoot_pct > 1e-6:  # the zero-delay gain overshoots here
+        assert g.kp < cancel.kp
+        # ... and the gain is the largest without overshoot: 1 % more overshoots
+        bigger = type(g)(g.name, g.kp * 1.01, g.ki * 1.01, g.ts, g.method)
+        mb = gains_metrics(DiscretePI(bigger, -V_MAX, V_MAX), K, T, delay=delay,
+                           duration=0.05)
+        assert mb["continuous"].overshoot_pct > 0.0
+    else:
+        assert (g.kp, g.ki) == (cancel.kp, cancel.ki)
+
+
+def test_one_sample_of_delay_as_reference_section_5_says() -> None:
+    """REFERENCE §5: with one full sample of delay the same gains overshoot 48 % (robust,
+    cancel), 53 % (MO, does not settle in 20 ms) and 8 % (GA)."""
+    figs = {name: discrete_metrics(design_by_name(name, K, T), K, T, TS,
+                                   method="cancel" if name == "robust" else None,
+                                   delay=1.0)["continuous"] for name in ("robust", "mo", "ga")}
+    assert figs["robust"].overshoot_pct == pytest.approx(48.25, abs=0.1)
+    assert figs["mo"].overshoot_pct == pytest.approx(53.4, abs=0.1)
+    assert math.isnan(figs["mo"].t_settle)
+    assert figs["ga"].overshoot_pct == pytest.approx(8.1, abs=0.1)
+
+
+def test_robust_method_and_delay_inputs() -> None:
+    for method in ("delay", "cancel", "backward_euler"):
+        pi = make_current_pi("robust", K, T, TS, V_MAX, delay=0.5, robust_method=method)
+        assert pi.gains.method == method
+    assert make_current_pi("mo", K, T, TS, V_MAX, delay=0.5).gains.method == "backward_euler"
+    assert CurrentPiConfig().robust_method == "delay"
+    with pytest.raises(DesignError):
+        make_current_pi("robust", K, T, TS, V_MAX, robust_method="tustin")
+    with pytest.raises(DesignError):
+        make_current_pi("robust", K, T, TS, V_MAX, delay=-0.1)
+    with pytest.raises(DesignError):
+        discretize(design_robust_pi(K, T), K, T, TS, "delay", 9.0)
+    with pytest.raises(DesignError):
+        CurrentPiConfig.from_mapping({"robust_method": "exact"})

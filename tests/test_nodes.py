@@ -84,8 +84,12 @@ def test_pi_node_drives_both_motors_and_waits_for_the_setpoint_the_model_names(
     assert h.spin_until(lambda: node.ready_gate.ready)
     robot = load_params().robot
     cfg = CurrentPiConfig.from_mapping(read_params_file()["current_pi"])
+    # the robust PI designed for the modelled current-loop delay (robot section)
     cores = [make_current_pi("robust", robot.k, robot.T, 0.25e-3, robot.supply_voltage,
-                             settling_time=cfg.settling_time, band=cfg.band) for _ in "lr"]
+                             settling_time=cfg.settling_time, band=cfg.band,
+                             delay=robot.current_loop_delay_samples,
+                             robust_method=cfg.robust_method) for _ in "lr"]
+    assert cores[0].gains.method == ("delay" if robot.current_loop_delay_samples else "cancel")
     left = [0.0, -0.02, -0.04, -0.05]  # left-motor samples of steps 0..3 [A]
     meas = [0.0, 0.01, 0.05, 0.08]  # right-motor samples [A]
     expect = [(cores[0].step(0.0, left[0]), cores[1].step(0.0, meas[0]))]
@@ -247,6 +251,63 @@ def test_plant_node_lockstep_steps_only_on_the_voltages_of_its_step(ctx: Context
     node.destroy_node()
 
 
+@pytest.mark.parametrize("delay", [0.5, 1.0, 1.5, 2.0])
+def test_plant_node_takes_the_voltages_the_delay_names_and_pipelines_from_one_sample(
+        ctx: Context, delay: float) -> None:
+    """Delay n + f: step k takes the voltages stamped t_{k−n} (none before step n, so
+    the plant runs n steps ahead of the PI's answers: the pipeline), switching to them
+    at f·Ts into the step; voltages sent ahead wait their turn. The published samples
+    equal the core run by hand with the same shift."""
+    from std_msgs.msg import String
+
+    from twipr_sim.params import load_params
+    from twipr_sim.plant import TwiprPlant
+    from twipr_sim.plant_node import PlantNode
+    from twipr_sim.sensors import SensorSuite
+
+    node = PlantNode(context=ctx, cli_args=[*FILE_ARGS, "-p", "expected_nodes:=[twipr_test]",
+                                            "-p", f"robot.current_loop_delay_samples:={delay}"])
+    n = int(delay)
+    assert node.delay_steps == n and node.plant.switch_fraction == delay - n
+    h = Harness(ctx, [node])
+    volts, ready = h.pub(MOTOR_VOLTAGES), h.pub(READY)
+    cur = h.listen(MOTOR_CURRENTS)
+    h.also_subscribe(IMU_RAW)
+    h.also_subscribe(JOINT_STATES)
+    assert h.spin_until(lambda: node.ready_gate.ready)
+    ready.publish(String(data="twipr_test"))
+    # steps 0 … n−1 need no voltages: the plant publishes the samples up to t_n at once
+    assert h.spin_until(lambda: len(cur) == n + 1)
+    h.spin_for(0.05)
+    assert node.k == n and len(cur) == n + 1
+    u = [(0.5 + 0.1 * j, -0.3 * j) for j in range(30)]  # the PI's answer to sample j
+    for j, v in enumerate(u):
+        if j == 3:  # two answers at once (the second one before it is needed): queued
+            volts.publish(convert.joint_state(j * PERIOD_NS, convert.WHEEL_JOINTS,
+                                              effort=list(v)))
+            continue
+        volts.publish(convert.joint_state(j * PERIOD_NS, convert.WHEEL_JOINTS,
+                                          effort=list(v)))
+        assert h.spin_until(lambda j=j: node.k == j + n + 1 and len(cur) == j + n + 2)
+    h.spin_for(0.05)
+    assert node.k == len(u) + n  # never a step ahead of the voltages it needs
+    stamps = [convert.stamp_to_ns(m.header.stamp) for m in cur]
+    assert stamps == [k * PERIOD_NS for k in range(len(u) + n + 1)]
+    p = load_params()
+    p = type(p)(robot=node.params.robot, sensors=p.sensors, sim=p.sim, seed=p.seed)
+    plant, sensors = TwiprPlant(p), SensorSuite(p.sensors, p.seed)
+    expect = []
+    for k in range(len(u) + n + 1):
+        expect.append(sensors.currents(plant))
+        if k % 10 == 0:
+            sensors.imu(plant)
+            sensors.encoders(plant)
+        if k < len(u) + n:
+            plant.step(*(u[k - n] if k >= n else (0.0, 0.0)))
+    assert [tuple(m.effort) for m in cur] == expect
+    node.destroy_node()
+
+
 def test_plant_node_resends_a_lost_step_and_the_last_tick_after_the_stall_timeout(
         ctx: Context) -> None:
     """A sample lost in lockstep (here: nobody answers step 0) is sent again, with the
@@ -277,12 +338,30 @@ def test_plant_node_resends_a_lost_step_and_the_last_tick_after_the_stall_timeou
 
 
 def test_composed_graph_reproduces_the_runner_and_moves_to_the_goal(ctx: Context) -> None:
+    _composed_equals_runner(ctx, 1.0, None)
+
+
+@pytest.mark.parametrize("delay", [1.0, 1.5])
+def test_pipelined_composed_graph_reproduces_the_runner(ctx: Context, delay: float) -> None:
+    """Current-loop delay >= 1 sample: the plant steps without waiting for the answer to
+    the sample it just published; still the runner's trajectory, bit for bit."""
+    _composed_equals_runner(ctx, 0.5, delay)
+
+
+def _composed_equals_runner(ctx: Context, duration: float, delay: float | None) -> None:
+    """The composed graph (default params file; `delay` set on the plant and the PI node
+    when not None) for `duration` [s] with the 1 m goal equals ClosedLoop's run."""
+    from dataclasses import replace
+
     from twipr_bringup.composed import build_nodes
     from twipr_bringup.runner import ClosedLoop
 
-    duration = 1.0  # [s] of sim time
-    nodes = build_nodes(None, {"twipr_plant": {"duration": duration, "wait_for_goal": True}},
-                        context=ctx)
+    over: dict[str, dict[str, object]] = {
+        "twipr_plant": {"duration": duration, "wait_for_goal": True}, "twipr_current_pi": {}}
+    if delay is not None:
+        for node_over in over.values():
+            node_over["robot.current_loop_delay_samples"] = delay
+    nodes = build_nodes(None, over, context=ctx)
     plant = nodes[-1]
     h = Harness(ctx, nodes)
     goal = h.pub(GOAL_POSE)
@@ -296,18 +375,25 @@ def test_composed_graph_reproduces_the_runner_and_moves_to_the_goal(ctx: Context
     except Exception:  # the plant shut the context down at `duration`
         pass
     assert plant.finished and plant.k == round(duration / 0.25e-3)
+    if delay is not None:
+        assert plant.plant.delay_samples == delay and plant.delay_steps == int(delay)
     for n in nodes:
         n.destroy_node()
     rec = np.array([(convert.stamp_to_ns(m.header.stamp), m.pose.pose.position.x,
                      m.pose.pose.position.y, m.twist.twist.linear.x, m.twist.twist.angular.y,
                      m.twist.twist.angular.z) for m in gt])
-    log = ClosedLoop().run((1.0, 0.0, 0.0), duration)
-    assert len(rec) == len(log.t) == 400
-    assert np.array_equal(rec[:, 0], np.arange(400) * 10 * PERIOD_NS)
+    loop = ClosedLoop()
+    if delay is not None:
+        robot = replace(loop.params.robot, current_loop_delay_samples=delay)
+        loop = ClosedLoop(replace(loop.params, robot=robot))
+    log = loop.run((1.0, 0.0, 0.0), duration)
+    ticks = round(duration / 2.5e-3)
+    assert len(rec) == len(log.t) == ticks
+    assert np.array_equal(rec[:, 0], np.arange(ticks) * 10 * PERIOD_NS)
     # same classes, same order, same float64 values through the messages: identical
     np.testing.assert_array_equal(rec[:, 1:], log.state[:, [8, 9, 3, 4, 5]])
     X = rec[:, 1]
-    assert X[-1] > 0.05 and rec[-1, 3] > 0.1  # moving towards the 1 m goal
+    assert X[-1] > 0.01 and rec[-1, 3] > 0.1  # moving towards the 1 m goal
     pitch = log.state[:, 1]
     assert np.max(np.abs(pitch)) < math.radians(3.0)  # and balancing within the paper's 3°
 

@@ -68,17 +68,28 @@ def test_linearisation_is_consistent_with_the_closed_form_lambda() -> None:
     assert B[3, 0] == pytest.approx(p.Km * r * ((M * l**2 + I2) + M * l * r) / lam, rel=1e-7)
 
 
-def test_integrator_error_against_a_fine_reference() -> None:
+@pytest.mark.parametrize("delay", [0.0, 0.5, 1.3])
+def test_integrator_error_against_a_fine_reference(delay: float) -> None:
+    """Against DOP853 on each zero-order-hold segment: with the current loop's delay
+    n + f the step's voltage takes over at f·Ts, the previous one holds before."""
     n = 400  # 0.1 s of 0.25 ms steps, voltages jumping every step
     vs = _wiggly_voltages(n)
     s0 = [0.0, 0.05, 0.0, 0.2, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0]
-    plant = TwiprPlant(TwiprParams(), state0=s0)  # default: Lawson RK4, 2 substeps
+    p = TwiprParams(robot=RobotParams(current_loop_delay_samples=delay))
+    plant = TwiprPlant(p, state0=s0)  # default: Lawson RK4, 2 substeps
+    f = delay - math.floor(delay)
+    assert plant.switch_fraction == pytest.approx(f) and plant.delay_steps == int(delay)
     y = np.array(s0)
     worst = np.zeros(10)
+    v_prev = np.zeros(2)
     for k in range(n):
-        sol = solve_ivp(lambda _t, s, v=vs[k]: plant.rhs(s, *v), (0.0, 0.25e-3), y,
-                        method="DOP853", rtol=1e-10, atol=1e-12)
-        y = sol.y[:, -1]
+        t_sw = f * 0.25e-3
+        for (t0, t1), v in (((0.0, t_sw), v_prev), ((t_sw, 0.25e-3), vs[k])):
+            if t1 > t0:
+                sol = solve_ivp(lambda _t, s, v=v: plant.rhs(s, *v), (t0, t1), y,
+                                method="DOP853", rtol=1e-10, atol=1e-12)
+                y = sol.y[:, -1]
+        v_prev = vs[k]
         plant.step(*vs[k])
         worst = np.maximum(worst, np.abs(plant.state - y))
     i_peak = np.abs(y[6:8]).max()
@@ -88,10 +99,31 @@ def test_integrator_error_against_a_fine_reference() -> None:
     assert worst[6:8].max() < 5e-5  # currents [A], well below the INA219 LSB of 0.1 mA
 
 
+def test_the_delayed_voltage_takes_over_at_its_instant() -> None:
+    """Locked rotor, 6 V from the first command on: with the delay 0.5 the current rises
+    from t = 0.5·Ts, i(kTs) = v/R (1 − e^{−(k − 0.5)Ts/T}); a delay of 1.5 in the plant
+    is the 0.5 switch plus one whole step, which the caller provides (0 V at step 0)."""
+    base = dict(body_mass=1e4, wheel_mass=1e4)
+    for delay, first in ((0.5, 0), (1.5, 1)):
+        p = TwiprParams(robot=RobotParams(**base, current_loop_delay_samples=delay))
+        plant = TwiprPlant(p)
+        assert plant.delay_steps == first and plant.switch_fraction == 0.5
+        R, T, ts = p.robot.R, p.robot.T, 0.25e-3
+        i_l = []
+        for k in range(12):
+            plant.step(6.0 if k >= first else 0.0, 0.0)
+            i_l.append(plant.true_currents()[0])
+        t_on = (np.arange(1, 13) - 0.5 - first) * ts
+        expect = np.where(t_on > 0, 6.0 / R * (1 - np.exp(-np.maximum(t_on, 0) / T)), 0.0)
+        assert np.array(i_l) == pytest.approx(expect, rel=1e-5, abs=1e-12)
+        assert plant.v_applied == (6.0, 0.0)
+
+
 def test_plain_rk4_misses_the_electrical_pole_lawson_does_not() -> None:
     # one 0.25 ms step is 2 electrical time constants: plain RK4 cannot follow it
     for integrator, tol in (("rk4", None), ("lawson_rk4", 1e-4)):
-        p = TwiprParams(robot=RobotParams(body_mass=1e4, wheel_mass=1e4),
+        p = TwiprParams(robot=RobotParams(body_mass=1e4, wheel_mass=1e4,
+                                          current_loop_delay_samples=0.0),
                         sim=SimParams(integrator=integrator, substeps=1))
         plant = TwiprPlant(p)
         plant.step(6.0, 6.0)
@@ -157,8 +189,10 @@ def test_energy_never_grows_with_shorted_motors() -> None:
 
 
 def test_locked_rotor_current_and_time_constant() -> None:
-    # a 10 t robot does not move in 3 ms: the motor sees a locked rotor
-    p = TwiprParams(robot=RobotParams(body_mass=1e4, wheel_mass=1e4))
+    # a 10 t robot does not move in 3 ms: the motor sees a locked rotor (ideal loop:
+    # each step's voltage from the step's start)
+    p = TwiprParams(robot=RobotParams(body_mass=1e4, wheel_mass=1e4,
+                                      current_loop_delay_samples=0.0))
     plant = TwiprPlant(p)
     R, T = p.robot.R, p.robot.T
     currents = []
@@ -218,7 +252,7 @@ def _body_axes(theta: float, psi: float) -> np.ndarray:
 def test_accelerometer_and_gyro_match_finite_differences(slope: float) -> None:
     # IMU point 0.1 m up the body axis; its world position differenced twice
     h, dt = 0.1, 5e-6
-    robot = RobotParams(floor_slope=slope)
+    robot = RobotParams(floor_slope=slope, current_loop_delay_samples=0.0)
     sim = SimParams(dt=dt, substeps=1)
     q0 = [0, 0.3, 0.5, 0.4, -1.5, 2.0]
     v = (2.0, 1.0)  # [V]; currents start at their quasi-steady value (v − K_m ω)/R
@@ -290,12 +324,13 @@ def _hard_voltages(n: int, seed: int) -> np.ndarray:
     return v
 
 
-@pytest.mark.parametrize("slope", [0.0, 0.06])
+@pytest.mark.parametrize("slope,delay", [(0.0, 0.0), (0.06, 0.0), (0.0, 0.5), (0.06, 0.3),
+                                         (0.0, 1.5), (0.06, 2.0)])
 @pytest.mark.parametrize("integrator,substeps", [("lawson_rk4", 2), ("rk4", 1), ("rk4", 3)])
 def test_compiled_step_is_bit_identical_to_the_python_reference(
-        slope: float, integrator: str, substeps: int) -> None:
+        slope: float, delay: float, integrator: str, substeps: int) -> None:
     n = 4500
-    p = TwiprParams(robot=RobotParams(floor_slope=slope),
+    p = TwiprParams(robot=RobotParams(floor_slope=slope, current_loop_delay_samples=delay),
                     sim=SimParams(integrator=integrator, substeps=substeps))
     # off-axis start: tilted, turning, yawed (the slope terms depend on ψ)
     s0 = [0.01, 0.04, 0.7, 0.2, -0.3, 1.5, 0.1, -0.2, 0.3, -0.1]

@@ -165,17 +165,25 @@ def _assert_same_log(a, b):
 
 
 @pytest.mark.parametrize("case", [
-    dict(pi="robust", seed=0, goal=(1.0, 0.0, 0.0), duration=2.0, t_goal=0.0, slope=0.0),
+    dict(pi="robust", seed=0, goal=(1.0, 0.0, 0.0), duration=2.0, t_goal=0.0, slope=0.0,
+         delay=0.5),
     # goal mid-run, duration not a whole number of LQR ticks, on a 3° slope, turning
     dict(pi="mo", seed=5, goal=(0.4, -0.3, -1.0), duration=1.23456, t_goal=0.2013,
-         slope=math.radians(3.0)),
-    dict(pi="ga", seed=9, goal=(-0.2, 0.0, 0.5), duration=0.7501, t_goal=0.0, slope=0.0),
+         slope=math.radians(3.0), delay=0.0),
+    dict(pi="ga", seed=9, goal=(-0.2, 0.0, 0.5), duration=0.7501, t_goal=0.0, slope=0.0,
+         delay=1.5),
+    dict(pi="robust", seed=2, goal=(0.5, 0.1, 0.0), duration=0.8, t_goal=0.0, slope=0.0,
+         delay=1.0),
+    dict(pi="robust", seed=3, goal=(0.5, 0.0, 0.0), duration=0.5, t_goal=0.1, slope=0.02,
+         delay=2.25),
 ])
 def test_fused_loop_is_bit_identical_to_the_per_step_python_loop(case):
     from dataclasses import replace
 
     base = ClosedLoop(seed=case["seed"])
-    params = replace(base.params, robot=replace(base.params.robot, floor_slope=case["slope"]))
+    robot = replace(base.params.robot, floor_slope=case["slope"],
+                    current_loop_delay_samples=case["delay"])
+    params = replace(base.params, robot=robot)
     kw = dict(goal=case["goal"], duration=case["duration"], t_goal=case["t_goal"])
     fast = ClosedLoop(params, pi=case["pi"], seed=case["seed"]).run(**kw)
     ref = ClosedLoop(params, pi=case["pi"], seed=case["seed"], compiled=False).run(**kw)
@@ -232,3 +240,67 @@ def test_fused_pi_and_ina219_match_the_classes_at_their_limits():
         for i, n in zip(currents, noise, strict=True):
             assert ina.sample(float(i)) == kernel._ina(float(i), twin.std, n, twin.range,
                                                       twin.lsb)
+
+
+# --- the current loop's delay (robot.current_loop_delay_samples) ------------------------
+
+def _with_delay(delay: float) -> ClosedLoop:
+    from dataclasses import replace
+
+    base = ClosedLoop(seed=0)
+    robot = replace(base.params.robot, current_loop_delay_samples=delay)
+    return ClosedLoop(replace(base.params, robot=robot), seed=0)
+
+
+def test_default_run_uses_the_hardware_model():
+    loop = ClosedLoop()
+    assert loop.params.robot.current_loop_delay_samples == 0.5
+    from twipr_control.current_pi import current_pi_for_robot
+
+    pi = current_pi_for_robot(loop.params.robot, loop.pi_config, loop.ts)
+    assert pi.gains.method == "delay"  # the robust PI designed for that delay
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.5, 1.0, 1.5])
+def test_the_plant_runs_on_the_logged_voltages_shifted_by_the_delay(delay):
+    """Replaying the log: the plant fed u_{k−n} (0 V before) at step k reproduces the
+    run's true states and currents exactly, and the PI's voltages are those of t_k."""
+    from twipr_sim.plant import TwiprPlant
+
+    loop = _with_delay(delay)
+    log = loop.run(goal=(1.0, 0.0, 0.0), duration=0.3)
+    plant = TwiprPlant(loop.params)
+    n = int(delay)
+    assert plant.delay_steps == n
+    states, currents = [], []
+    for k in range(log.t_fast.size):
+        if k % 10 == 0:
+            states.append(plant.state)
+        currents.append(plant.true_currents())
+        plant.step(*(log.voltage[k - n] if k >= n else (0.0, 0.0)))
+    assert np.array_equal(np.array(states), log.state)
+    assert np.array_equal(np.array(currents), log.current_true)
+
+
+def test_delays_differ_and_zero_is_the_ideal_loop():
+    logs = {d: _with_delay(d).run(duration=0.3) for d in (0.0, 0.5, 1.0)}
+    assert not np.array_equal(logs[0.0].current_true, logs[0.5].current_true)
+    assert not np.array_equal(logs[0.5].current_true, logs[1.0].current_true)
+    # delay 0: each voltage acts on its own step, the PI output = what the plant held
+    ideal = logs[0.0]
+    from twipr_sim.plant import TwiprPlant
+
+    plant = TwiprPlant(_with_delay(0.0).params)
+    for k in range(20):
+        assert plant.true_currents() == tuple(ideal.current_true[k])
+        plant.step(*ideal.voltage[k])
+
+
+@pytest.mark.parametrize("delay", [1.0, 1.5])
+def test_pipelined_model_meets_the_paper_bar(delay):
+    m = _with_delay(delay).run(goal=(1.0, 0.0, 0.0), duration=5.0).metrics()
+    print(f"\ndelay {delay}: {_fmt(m)}")
+    assert m["fallen"] is False
+    assert m["reach_time_s"] is not None and m["reach_time_s"] <= 4.0
+    assert max(-m["pitch_min_deg"], m["pitch_max_deg"]) <= 3.0
+    assert m["final_position_error_m"] <= 0.02

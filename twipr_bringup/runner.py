@@ -9,8 +9,10 @@ timing/latency model of docs/architecture.md. Step k (t_k = k·Ts, Ts = 0.25 ms,
    the /odom message's quantities (X, Y, quaternion(yaw, pitch) → yaw, pitch, ẋ, θ̇, ψ̇);
 3. k % N == 0: reference r(t_k) and LQR on that estimate → setpoints stamped t_k;
 4. both PIs on the current sample of t_k and the newest setpoint stamped ≤ t_{k−1}
-   (the one computed in 3 acts from step k+1);
-5. the plant holds the voltages over [t_k, t_{k+1}) and integrates to s_{k+1}.
+   (the one computed in 3 acts from step k+1); their voltages u_k are stamped t_k;
+5. the plant integrates to s_{k+1} under the voltages in force: with the current loop's
+   delay D = n + f (robot.current_loop_delay_samples), u_{k−n} takes over at t_k + f·Ts
+   and u_{k−n−1} holds until then (D = 0: u_k over [t_k, t_{k+1}); u_j = 0 for j < 0).
 
 So the ROS graph in lockstep reproduces this trajectory. No rclpy here (message
 quantities only, via twipr_msgs_py.convert's pure-math helpers).
@@ -27,6 +29,7 @@ from __future__ import annotations
 import copy
 import math
 from array import array
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -278,18 +281,21 @@ class ClosedLoop:
         c, sloped, lawson, nsub = plant.kernel_config()
         s = tuple(map(float, plant.state))
         advance = plant.advance
+        nd = plant.delay_steps  # whole samples of the current loop's delay
+        ring = np.zeros((max(nd, 1), 2))  # PI voltages not yet in force (u_j at j % nd)
+        vin = np.array(plant.v_applied, dtype=float)  # voltages in force [V]
         sp_l = sp_r = 0.0  # setpoint in force (stamped ≤ t_{k−1}) [A]
         for k in range(0, n_fast, N):
             new_l, new_r = lqr_tick(k, s)
             n = min(N, n_fast - k)
             s, done = current_loop(s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r,
-                                   sp_l, sp_r, new_l, new_r, k, n, log)
+                                   sp_l, sp_r, new_l, new_r, k, n, log, nd, ring, vin)
             advance(s, done)
             if done < n:  # what Ina219.sample raises on a NaN current (round(nan))
                 raise ValueError("cannot convert float NaN to integer")
             sp_l, sp_r = new_l, new_r  # act from step k+1 (the kernel switched already)
         if n_fast:
-            plant.advance(s, 0, (float(log[-1, 6]), float(log[-1, 7])))
+            plant.advance(s, 0, (float(vin[0]), float(vin[1])))
         pi_l.reset(float(pi[8]))
         pi_r.reset(float(pi[9]))
         return log
@@ -306,6 +312,9 @@ class ClosedLoop:
         currents = sensors.currents
         step, pl_step, pr_step = plant.step, pi_l.step, pi_r.step
         s = tuple(float(v) for v in plant.state)  # s_k (step() returns s_{k+1})
+        # the PI voltages not yet in force: u_{k−n} … u_{k−1} (zeros before the first);
+        # the plant itself switches from the previous ones at f·Ts into the step
+        waiting = deque([(0.0, 0.0)] * plant.delay_steps)
         for k in range(n_fast):
             i_ml, i_mr = currents(plant)
             tick = k % N == 0
@@ -323,7 +332,8 @@ class ClosedLoop:
             F_v.append(v_r)
             if tick:
                 sp_l, sp_r = new_l, new_r  # acts from step k+1
-            s = step(v_l, v_r)
+            waiting.append((v_l, v_r))
+            s = step(*waiting.popleft())  # u_{k−n} takes over in this step
         return np.concatenate([np.frombuffer(a, dtype=float).reshape(-1, 2)
                                for a in (F_im, F_it, F_ir, F_v)], axis=1)
 

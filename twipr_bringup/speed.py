@@ -66,7 +66,9 @@ def batch_rtf(n_runs: int = 200, duration: float = 5.0, *, processes: int | None
 
 class SolveIvpPlant(TwiprPlant):
     """A TwiprPlant whose `step` integrates the ODE with scipy's solve_ivp over each ZOH
-    step (the baseline; rtol/atol/method as given, scipy's defaults otherwise)."""
+    segment (the baseline; rtol/atol/method as given, scipy's defaults otherwise): the
+    previous voltages until the current loop's delay fraction f·dt, then the new ones,
+    as `TwiprPlant.step` does."""
 
     def __init__(self, params: TwiprParams, *, method: str = "RK45", rtol: float = 1e-3,
                  atol: float = 1e-6) -> None:
@@ -79,9 +81,13 @@ class SolveIvpPlant(TwiprPlant):
         vmax = self._vmax
         vL = min(max(float(v_L), -vmax), vmax)
         vR = min(max(float(v_R), -vmax), vmax)
-        sol = solve_ivp(lambda _t, y: self.rhs(y, vL, vR), (0.0, self.dt), self.state,
-                        **self._ivp)
-        self.advance(sol.y[:, -1], 1, (vL, vR))
+        t_sw = self.switch_fraction * self.dt
+        y = self.state
+        for (t0, t1), (a, b) in (((0.0, t_sw), self.v_applied), ((t_sw, self.dt), (vL, vR))):
+            if t1 > t0:
+                y = solve_ivp(lambda _t, s, a=a, b=b: self.rhs(s, a, b), (t0, t1), y,
+                              **self._ivp).y[:, -1]
+        self.advance(y, 1, (vL, vR))
         return self._s
 
 

@@ -26,6 +26,7 @@ No rclpy here: plain floats on the 4 kHz hot path, numpy/scipy/python-control fo
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -41,8 +42,10 @@ __all__ = [
     "GA_BOUNDS",
     "PAPER_GA_KI",
     "PAPER_GA_KP",
+    "ROBUST_METHODS",
     "WIDE_GA_BOUNDS",
     "CurrentPiConfig",
+    "DelayedZoh",
     "DesignError",
     "DiscretePI",
     "DiscretePiGains",
@@ -61,6 +64,7 @@ __all__ = [
     "discrete_metrics",
     "discrete_step_response",
     "discretize",
+    "gains_metrics",
     "itae",
     "make_current_pi",
     "paper_ga",
@@ -429,34 +433,146 @@ class DiscretePiGains:
                 "method": self.method}
 
 
-DISCRETE_METHODS = ("cancel", "backward_euler", "tustin", "forward_euler")
+DISCRETE_METHODS = ("delay", "cancel", "backward_euler", "tustin", "forward_euler")
+ROBUST_METHODS = ("delay", "cancel", "backward_euler")
+"""What `current_pi.robust_method` may choose for the robust PI that runs (docs/current_loop.md)."""
+MAX_DELAY_SAMPLES = 8.0  # [samples of Ts] largest modelled sensing + computation delay
+
+
+def _delay(value: Any) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise DesignError(f"delay must be a number of samples, got {value!r}") from exc
+    if not (math.isfinite(v) and 0.0 <= v <= MAX_DELAY_SAMPLES):
+        raise DesignError(f"delay must lie in [0, {MAX_DELAY_SAMPLES:g}] samples, got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class DelayedZoh:
+    """The current plant ``k/(Ts+1)`` sampled at ``ts`` with the voltage applied ``delay``
+    samples after the sample it was computed from (sensing + computation).
+
+    With ``delay = n + f`` (``n`` whole samples, ``0 <= f < 1``) the voltage in force over
+    ``[t_j, t_j + f·ts)`` is ``u_{j−n−1}`` and over ``[t_j + f·ts, t_{j+1})`` it is
+    ``u_{j−n}``, so ``i_{j+1} = p·i_j + k·(b0·u_{j−n} + b1·u_{j−n−1})`` with
+    ``p = e^(−ts/T)``, ``b0 = 1 − p^(1−f)``, ``b1 = p^(1−f) − p``, i.e.
+    ``G(z) = k (b0 z + b1) / (z^(n+1) (z − p))`` (the modified z-transform).
+    """
+
+    k: float
+    T: float
+    ts: float
+    delay: float
+
+    @property
+    def n(self) -> int:
+        """Whole samples of delay."""
+        return math.floor(self.delay)
+
+    @property
+    def f(self) -> float:
+        """Fraction of a sample after which the new voltage takes over."""
+        return self.delay - self.n
+
+    @property
+    def p(self) -> float:
+        return math.exp(-self.ts / self.T)
+
+    @property
+    def b(self) -> tuple[float, float]:
+        """(b0, b1): the shares of the new and of the previous voltage in one interval."""
+        q = math.exp(-(1.0 - self.f) * self.ts / self.T)  # p^(1−f)
+        return 1.0 - q, q - self.p
+
+
+def _peak(kp: float, kits: float, plant: DelayedZoh, n_samples: int) -> float:
+    """Largest current [A] of the unsaturated loop's 1 A step on `plant` (exact: within
+    each constant-voltage segment the current is monotonic, so the peak is at a segment
+    end, a sample or a switching instant)."""
+    k, n, f = plant.k, plant.n, plant.f
+    e_a = math.exp(-f * plant.ts / plant.T)
+    e_b = math.exp(-(1.0 - f) * plant.ts / plant.T)
+    hist = [0.0] * (n + 2)  # u_{j}, u_{j−1}, …, u_{j−n−1}
+    i = integ = peak = 0.0
+    for _ in range(n_samples):
+        e = 1.0 - i
+        integ += kits * e
+        hist = [kp * e + integ, *hist[:-1]]
+        u_new, u_old = hist[n], hist[n + 1]
+        if f > 0.0:
+            i = k * u_old + (i - k * u_old) * e_a
+            peak = max(peak, i)
+        i = k * u_new + (i - k * u_new) * e_b
+        peak = max(peak, i)
+    return peak
+
+
+@functools.lru_cache(maxsize=64)
+def _delay_design(k: float, T: float, Ts: float, delay: float, s1: float
+                  ) -> tuple[float, float, float]:
+    """(kp, ki, Kc) of the delay-aware robust PI (see `discretize`, method 'delay')."""
+    plant = DelayedZoh(k, T, Ts, delay)
+    p = plant.p
+    z1 = math.exp(s1 * Ts)
+    kc = (1.0 - z1) / (k * (1.0 - p))  # [V/A] the zero-delay gain: closed-loop pole z1
+    if delay > 0.0:
+        horizon = 400 + 100 * plant.n  # samples: the slowest no-overshoot loop settles in ~40
+
+        def overshoots(gain: float) -> bool:
+            return _peak(gain * p, gain * (1.0 - p), plant, horizon) > 1.0 + 1e-9
+
+        if overshoots(kc):  # lower the gain to the largest one without overshoot
+            lo, hi = 0.0, kc
+            for _ in range(60):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (lo, mid) if overshoots(mid) else (mid, hi)
+            kc = lo
+    return kc * p, kc * (1.0 - p) / Ts, kc
 
 
 def discretize(
-    design: PiDesign, k: float, T: float, Ts: float = DEFAULT_TS, method: str | None = None
+    design: PiDesign, k: float, T: float, Ts: float = DEFAULT_TS, method: str | None = None,
+    delay: float = 0.0,
 ) -> DiscretePiGains:
     """Discrete gains for period ``Ts  # [s]`` of the plant ``k/(Ts+1)`` under ZOH.
 
     Methods (all land in the one backward-Euler structure of ``DiscretePI``):
 
-    - ``cancel`` (default for 'robust'): ZOH plant ``k(1−p)/(z−p)``, ``p = exp(−Ts/T)``.
-      ``C(z) = Kc (z − p)/(z − 1)`` cancels p; the closed loop is ``(1 − z1)/(z − z1)`` with
-      ``z1 = exp(s1·Ts)``, s1 the slowest continuous closed-loop pole, i.e. for the robust
-      design ``z1 = band^(Ts/T_set)``. ``Kc = (1 − z1)/(k(1 − p))``, ``kp = Kc·p``,
-      ``ki·Ts = Kc(1 − p)``.
+    - ``cancel`` (default for 'robust' at ``delay = 0``): ZOH plant ``k(1−p)/(z−p)``,
+      ``p = exp(−Ts/T)``. ``C(z) = Kc (z − p)/(z − 1)`` cancels p; the closed loop is
+      ``(1 − z1)/(z − z1)`` with ``z1 = exp(s1·Ts)``, s1 the slowest continuous
+      closed-loop pole, i.e. for the robust design ``z1 = band^(Ts/T_set)``.
+      ``Kc = (1 − z1)/(k(1 − p))``, ``kp = Kc·p``, ``ki·Ts = Kc(1 − p)``.
+    - ``delay`` (default for 'robust' at ``delay > 0``): the paper's method on the
+      sampled plant with ``delay`` samples of sensing + computation (`DelayedZoh`): the
+      same zero cancels p, and the gain is the cancel design's ``Kc`` unless that
+      overshoots on the delayed loop, in which case it is the largest ``Kc`` whose unit
+      step does not overshoot (bisection; exact between samples). At ``delay = 0`` it
+      is ``cancel``, to the bit.
     - ``backward_euler`` (default for 'mo', 'ga'): the continuous kp, ki as a microcontroller
       runs them (integral += ki·Ts·e, then u = kp·e + integral).
     - ``tustin``: ``kp − ki·Ts/2``; ``forward_euler``: ``kp − ki·Ts`` (integral after use).
+
+    delay  # [samples of Ts] only the ``delay`` method uses it.
     """
     kp, ki = _check_design(design)
     k, T, Ts = _positive("k", k), _positive("T", T), _positive("Ts", Ts)
+    delay = _delay(delay)
     if method is None:
-        method = "cancel" if design.name == "robust" else "backward_euler"
-    if method == "cancel":
+        if design.name != "robust":
+            method = "backward_euler"
+        else:
+            method = "delay" if delay > 0.0 else "cancel"
+    if method in ("cancel", "delay"):
         poles = closed_loop_poles(design, k, T)
         s1 = float(np.max(poles.real))
         if np.any(np.abs(poles.imag) > 1e-9 * np.abs(poles.real)) or s1 >= 0.0:
-            raise DesignError(f"'cancel' needs a design with real stable poles, got {poles}")
+            raise DesignError(f"{method!r} needs a design with real stable poles, got {poles}")
+        if method == "delay":
+            dkp, dki, _ = _delay_design(k, T, Ts, delay, s1)
+            return DiscretePiGains(design.name, dkp, dki, Ts, method)
         p = math.exp(-Ts / T)
         z1 = math.exp(s1 * Ts)
         kc = (1.0 - z1) / (k * (1.0 - p))  # [V/A]
@@ -541,11 +657,24 @@ def make_current_pi(
     *,
     settling_time: float = 1e-3,
     band: float = 0.02,
+    delay: float = 0.0,
+    robust_method: str = "delay",
 ) -> DiscretePI:
-    """Run-time PI for 'robust' | 'mo' | 'ga' with limits ``±v_max  # [V]`` (runner, node)."""
+    """Run-time PI for 'robust' | 'mo' | 'ga' with limits ``±v_max  # [V]`` (runner, node).
+
+    delay  # [samples] the loop's sensing + computation delay, which the robust PI is
+    designed for (``robust_method`` 'delay', the default; 'cancel' ignores the delay,
+    'backward_euler' runs the paper's continuous gains). MO and GA run their published
+    gains whatever the delay.
+    """
     design = design_by_name(design_name, k, T, settling_time, band)
     v_max = _positive("v_max", v_max)
-    return DiscretePI(discretize(design, k, T, Ts), -v_max, v_max)
+    if robust_method not in ROBUST_METHODS:
+        raise DesignError(f"robust_method must be one of {ROBUST_METHODS}, got {robust_method!r}")
+    method = None
+    if design_name == "robust":
+        method = "cancel" if robust_method == "delay" and _delay(delay) == 0.0 else robust_method
+    return DiscretePI(discretize(design, k, T, Ts, method, delay), -v_max, v_max)
 
 
 class CurrentPiParamsError(DesignError, ParameterError):
@@ -562,13 +691,18 @@ class CurrentPiConfig(Section):
     design: str = param("robust", "", "current PI design of both loops", choices=DESIGN_NAMES)
     settling_time: float = param(1e-3, "s", "robust PI target 2 % settling time", 1e-5, 1.0)
     band: float = param(0.02, "", "settling band of the robust PI (0.02 = 2 %)", 1e-4, 0.5)
+    robust_method: str = param(
+        "delay", "", "how the robust PI is discretised: delay (designed for "
+        "robot.current_loop_delay_samples), cancel (zero-delay pole cancellation), "
+        "backward_euler (the paper's continuous gains)", choices=ROBUST_METHODS)
 
 
 def current_pi_for_robot(robot: Any, config: CurrentPiConfig | Mapping[str, Any] | None,
                          Ts: float = DEFAULT_TS, design: str | None = None) -> DiscretePI:
     """One motor's run-time PI as the current PI node and the ROS-free runner build it.
 
-    robot: the `robot` section (k [A/V], T [s], supply_voltage [V] = the voltage limit);
+    robot: the `robot` section (k [A/V], T [s], supply_voltage [V] = the voltage limit,
+    current_loop_delay_samples = the delay the robust PI is designed for);
     config: the `current_pi` section (CurrentPiConfig or its nested mapping, None =
     defaults); design: 'robust' | 'mo' | 'ga' (None = config.design).
     """
@@ -576,7 +710,9 @@ def current_pi_for_robot(robot: Any, config: CurrentPiConfig | Mapping[str, Any]
         config = CurrentPiConfig.from_mapping(config)
     return make_current_pi(config.design if design is None else design, robot.k, robot.T, Ts,
                            robot.supply_voltage, settling_time=config.settling_time,
-                           band=config.band)
+                           band=config.band, delay=getattr(robot, "current_loop_delay_samples",
+                                                           0.0),
+                           robust_method=config.robust_method)
 
 
 # --------------------------------------------------------------------------- discrete sims
@@ -604,28 +740,56 @@ def discrete_step_response(
     duration: float = 10e-3,
     amplitude: float = 1.0,
     substeps: int = 50,
+    delay: float = 0.0,
 ) -> DiscreteStepResponse:
     """Run ``controller`` on the exact ZOH plant ``k/(Ts+1)`` for a current step ``# [A]``.
 
-    Between samples the voltage is constant, so ``i(t_k + τ) = k u_k + (i_k − k u_k)e^(−τ/T)``.
+    Between switches the voltage is constant, so ``i(t + τ) = k u + (i(t) − k u)e^(−τ/T)``.
+    ``delay  # [samples]``: the voltage computed from the sample of ``t_j`` takes over at
+    ``t_j + delay·Ts`` (`DelayedZoh`); 0 = at ``t_j``. ``u`` holds the computed voltages.
     The back-EMF is left out (shaft held, as in the paper's Table 2 test).
     """
     k, T = _positive("k", k), _positive("T", T)
+    delay = _delay(delay)
     Ts = controller.gains.ts
     n = round(duration / Ts)
     p = math.exp(-Ts / T)
+    tau = np.linspace(0.0, Ts, substeps, endpoint=False)
     i_s = np.zeros(n + 1)
     u_s = np.zeros(n)
     i = 0.0
-    for j in range(n):
-        u = controller.step(amplitude, i)
-        u_s[j] = u
-        i = k * u + (i - k * u) * p
-        i_s[j + 1] = i
-    tau = np.linspace(0.0, Ts, substeps, endpoint=False)
-    decay = np.exp(-tau / T)
-    ku = (k * u_s)[:, None]
-    i_fine = (ku + (i_s[:-1, None] - ku) * decay[None, :]).reshape(-1)
+    if delay == 0.0:
+        for j in range(n):
+            u = controller.step(amplitude, i)
+            u_s[j] = u
+            i = k * u + (i - k * u) * p
+            i_s[j + 1] = i
+        decay = np.exp(-tau / T)
+        ku = (k * u_s)[:, None]
+        i_fine = (ku + (i_s[:-1, None] - ku) * decay[None, :]).reshape(-1)
+    else:
+        plant = DelayedZoh(k, T, Ts, delay)
+        nd, f = plant.n, plant.f
+        e_a = math.exp(-f * Ts / T)
+        e_b = math.exp(-(1.0 - f) * Ts / T)
+        u_new = np.zeros(n)  # voltage in force after the switch of each interval
+        u_old = np.zeros(n)  # ... before it
+        i_sw = np.zeros(n)  # current at the switch
+        for j in range(n):
+            u_s[j] = controller.step(amplitude, i)
+            un = u_s[j - nd] if j >= nd else 0.0
+            uo = u_s[j - nd - 1] if j >= nd + 1 else 0.0
+            u_new[j], u_old[j] = un, uo
+            if f > 0.0:
+                i = k * uo + (i - k * uo) * e_a
+            i_sw[j] = i
+            i = k * un + (i - k * un) * e_b
+            i_s[j + 1] = i
+        before = tau[None, :] < f * Ts
+        kuo, kun = (k * u_old)[:, None], (k * u_new)[:, None]
+        i_a = kuo + (i_s[:-1, None] - kuo) * np.exp(-tau / T)[None, :]
+        i_b = kun + (i_sw[:, None] - kun) * np.exp(-(tau - f * Ts) / T)[None, :]
+        i_fine = np.where(before, i_a, i_b).reshape(-1)
     t_fine = (np.arange(n)[:, None] * Ts + tau[None, :]).reshape(-1)
     return DiscreteStepResponse(np.arange(n + 1) * Ts, i_s, u_s,
                                 np.append(t_fine, n * Ts), np.append(i_fine, i_s[-1]))
@@ -639,10 +803,27 @@ def discrete_metrics(
     v_max: float = DEFAULT_V_MAX,
     method: str | None = None,
     band: float = 0.02,
+    delay: float = 0.0,
+    design_delay: float | None = None,
 ) -> dict[str, StepMetrics]:
-    """{'sampled': metrics at the samples, 'continuous': of the true current}, 1 A step."""
-    ctrl = DiscretePI(discretize(design, k, T, Ts, method), -v_max, v_max)
-    r = discrete_step_response(ctrl, k, T)
+    """{'sampled': metrics at the samples, 'continuous': of the true current}, 1 A step.
+
+    delay  # [samples] of the loop the step runs on; design_delay: the delay the
+    'delay' method designs for (None = ``delay``).
+    """
+    dd = delay if design_delay is None else design_delay
+    ctrl = DiscretePI(discretize(design, k, T, Ts, method, dd), -v_max, v_max)
+    return gains_metrics(ctrl, k, T, band=band, delay=delay)
+
+
+def gains_metrics(controller: DiscretePI, k: float, T: float, band: float = 0.02,
+                  delay: float = 0.0, duration: float = 30e-3) -> dict[str, StepMetrics]:
+    """{'sampled', 'continuous'} step metrics of `controller` (reset first) on the loop
+    with ``delay  # [samples]``; ``duration  # [s]`` long enough to settle."""
+    controller.reset()
+    r = discrete_step_response(controller, k, T, duration=duration if delay else 10e-3,
+                               delay=delay)
+    controller.reset()
     return {
         "sampled": step_metrics(r.t, r.i, final=1.0, band=band),
         "continuous": step_metrics(r.t_fine, r.i_fine, final=1.0, band=band),

@@ -19,7 +19,13 @@ it. When no cache directory is writable, the functions compile in memory at firs
 
 Constant vector `c` (float64, built by `TwiprPlant`): 0 m11, 1 m22, 2 Ml, 3 ΔI, 4 m33_0,
 5 1/r, 6 d/(2r), 7 Mgl cosα, 8 Mgl sinα, 9 (M+2m) g sinα, 10 1/r, 11 d/2, 12 K_m, 13 C,
-14 R, 15 1/L, 16 supply voltage, 17 a = −R/L, 18 e^{a h}, 19 e^{a h/2}, 20 h = dt/substeps.
+14 R, 15 1/L, 16 supply voltage, 17 a = −R/L, 18 e^{a h}, 19 e^{a h/2}, 20 h = dt/substeps;
+the current loop's delay (robot.current_loop_delay_samples = n + f, docs/current_loop.md):
+21 f, the fraction of the step after which the new voltage takes over (0: at the step's
+start, one segment as above); for f > 0 the step is two zero-order-hold segments, the
+previous voltage over [0, f·dt) and the new one over [f·dt, dt), each with its own
+substeps: 22 h_a, 23 e^{a h_a}, 24 e^{a h_a/2}, 25 substeps of the first segment, 26 h_b,
+27 e^{a h_b}, 28 e^{a h_b/2}, 29 substeps of the second (counts stored as floats).
 """
 
 from __future__ import annotations
@@ -37,12 +43,14 @@ __all__ = [
     "accel_body",
     "current_loop",
     "plant_step",
+    "plant_step_switched",
 ]
 
 # indices into the constant vector c (float64)
 M11, M22, ML, DI, M33_0, INV_R, D2R, MGL_C, MGL_S, FSLOPE = range(10)
 C_R, C_HD, KM, CV, RES, INV_L, VMAX, A_POLE, E_FULL, E_HALF, H = range(10, 21)
-C_SIZE = 21
+F_SW, H_A, E_A, E2_A, M_A, H_B, E_B, E2_B, M_B = range(21, 30)
+C_SIZE = 30
 # PI vector (float64): kp, ki·Ts, u_min, u_max of the left then the right PI, then the
 # two integrators (read and written by current_loop)
 PI_SIZE = 10
@@ -128,9 +136,8 @@ def _axpy(s, h, k):
 
 
 @_jit
-def _rk4(c, sloped, s, vL, vR):
-    """TwiprPlant._rk4."""
-    h = c[H]
+def _rk4(c, sloped, s, vL, vR, h):
+    """TwiprPlant._rk4 with substep h [s]."""
     h2 = 0.5 * h
     k1 = _f(c, sloped, s, vL, vR, False)
     k2 = _f(c, sloped, _axpy(s, h2, k1), vL, vR, False)
@@ -150,12 +157,10 @@ def _rk4(c, sloped, s, vL, vR):
 
 
 @_jit
-def _lawson_rk4(c, sloped, s, vL, vR):
-    """TwiprPlant._lawson_rk4 (see its docstring for the scheme)."""
-    h = c[H]
+def _lawson_rk4(c, sloped, s, vL, vR, h, E, E2):
+    """TwiprPlant._lawson_rk4 (see its docstring for the scheme): substep h [s],
+    E = e^{a h}, E2 = e^{a h/2}."""
     h2 = 0.5 * h
-    E = c[E_FULL]
-    E2 = c[E_HALF]
     a = c[A_POLE]
     x, th, psi, xd, thd, psid, iL, iR, X, Y = s
     k1 = _f(c, sloped, s, vL, vR, True)
@@ -197,14 +202,32 @@ def _lawson_rk4(c, sloped, s, vL, vR):
 
 
 @_jit
-def _substeps(c, sloped, lawson, n, s, vL, vR):
+def _segment(c, sloped, lawson, n, s, vL, vR, h, E, E2):
+    """n substeps of h [s] under constant voltages (E, E2: Lawson's e^{a h}, e^{a h/2})."""
     if lawson:
         for _ in range(n):
-            s = _lawson_rk4(c, sloped, s, vL, vR)
+            s = _lawson_rk4(c, sloped, s, vL, vR, h, E, E2)
     else:
         for _ in range(n):
-            s = _rk4(c, sloped, s, vL, vR)
+            s = _rk4(c, sloped, s, vL, vR, h)
     return s
+
+
+@_jit
+def _substeps(c, sloped, lawson, n, s, vL, vR):
+    """One whole step under constant voltages: n substeps of c[H]."""
+    return _segment(c, sloped, lawson, n, s, vL, vR, c[H], c[E_FULL], c[E_HALF])
+
+
+@_jit
+def _step(c, sloped, lawson, n, s, v0L, v0R, v1L, v1R):
+    """One step with the current loop's delay: v0 until f·dt, then v1 (c[F_SW] = f);
+    f = 0: v1 over the whole step (`_substeps`)."""
+    if c[F_SW] > 0.0:
+        s = _segment(c, sloped, lawson, int(c[M_A]), s, v0L, v0R, c[H_A], c[E_A], c[E2_A])
+        return _segment(c, sloped, lawson, int(c[M_B]), s, v1L, v1R, c[H_B], c[E_B],
+                        c[E2_B])
+    return _substeps(c, sloped, lawson, n, s, v1L, v1R)
 
 
 @_jit
@@ -215,6 +238,13 @@ def plant_step(s, vL, vR, c, sloped, lawson, n):
     lawson: Lawson RK4 (else plain RK4); n: substeps. Returns the new 10-tuple.
     """
     return _substeps(c, sloped, lawson, n, s, vL, vR)
+
+
+@_jit
+def plant_step_switched(s, v0L, v0R, v1L, v1R, c, sloped, lawson, n):
+    """One plant step of the delayed current loop: the previous voltages v0 [V] until
+    c[F_SW]·dt, then v1 [V] (both already clipped); see the module docstring."""
+    return _step(c, sloped, lawson, n, s, v0L, v0R, v1L, v1R)
 
 
 @_jit
@@ -280,20 +310,27 @@ def _pi(kp, kits, u_min, u_max, integ, i_ref, i_meas):
 
 @_jit
 def current_loop(s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r,
-                 sp0_l, sp0_r, sp1_l, sp1_r, k0, n, log):
+                 sp0_l, sp0_r, sp1_l, sp1_r, k0, n, log, nd, ring, vin):
     """Steps k0 … k0+n−1 of the runner's 4 kHz loop; returns (state, steps done).
 
     Step k: INA219 samples of the true currents with noise_l[k], noise_r[k]; both PIs
     on them with the setpoints sp0 at the first step and sp1 after it (the LQR's new
     setpoint acts from the step after its tick); log[k] = (measured L, R, true L, R,
-    setpoint L, R, voltage L, R); the plant holds the clipped voltages over the step.
-    pi (PI_SIZE,) holds both PIs' gains and their integrators (updated in place).
+    setpoint L, R, voltage L, R) with the voltages the PIs computed at t_k. The current
+    loop's delay n_d + f (robot.current_loop_delay_samples): the voltages of step k − nd
+    take over at f·dt into step k (`_step`, f = c[F_SW]), the ones in force before stay
+    until then. ring (max(nd, 1), 2): the PI voltages not yet in force, u_j in row
+    j % nd (zeros before the first); vin (2,): the clipped voltages in force at the
+    start of step k0. Both are updated in place, like pi (PI_SIZE,), which holds both
+    PIs' gains and their integrators.
     Stops early, returning the steps done, when a measured current is not finite (the
     Python INA219 model raises there: round(nan)).
     """
     integ_l = pi[8]
     integ_r = pi[9]
     vmax = c[VMAX]
+    in_l = vin[0]
+    in_r = vin[1]
     done = n
     for j in range(n):
         k = k0 + j
@@ -318,7 +355,22 @@ def current_loop(s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r,
         log[k, 5] = sp_r
         log[k, 6] = v_l
         log[k, 7] = v_r
-        s = _substeps(c, sloped, lawson, nsub, s, _clip(v_l, vmax), _clip(v_r, vmax))
+        if nd == 0:
+            a_l = v_l
+            a_r = v_r
+        else:  # u_{k−nd} takes over now; u_k waits in its place
+            slot = k % nd
+            a_l = ring[slot, 0]
+            a_r = ring[slot, 1]
+            ring[slot, 0] = v_l
+            ring[slot, 1] = v_r
+        a_l = _clip(a_l, vmax)
+        a_r = _clip(a_r, vmax)
+        s = _step(c, sloped, lawson, nsub, s, in_l, in_r, a_l, a_r)
+        in_l = a_l
+        in_r = a_r
     pi[8] = integ_l
     pi[9] = integ_r
+    vin[0] = in_l
+    vin[1] = in_r
     return s, done

@@ -37,6 +37,7 @@ __all__ = [
 STANDARD_GRAVITY = 9.80665  # [m/s^2] the "g" of the MPU6050 accelerometer sensitivity
 _DEG = math.pi / 180.0  # [rad/deg]
 SEED_MAX = 2**63 - 1  # ROS integer parameters are int64
+MAX_DELAY_SAMPLES = 8.0  # [samples] largest current-loop delay modelled (< one LQR period)
 
 
 @dataclass(frozen=True)
@@ -50,7 +51,10 @@ class RobotParams(Section):
     armature_resistance R, armature_inductance L (eq. 16: 1/R = 0.13919 S,
     L/R = 1.23e-4 s). An optional point payload of payload_mass at payload_height above
     the axle is folded into the effective M, l and body inertias; floor_slope tilts the
-    floor (rising along the odom +X axis).
+    floor (rising along the odom +X axis). current_loop_delay_samples is the motor
+    driver's sensing + computation delay D [samples of the 0.25 ms current-loop period]:
+    the voltage computed from the current sample of t_k is applied from t_k + D·Ts
+    (default 0.5, chosen from the paper's Table 2 test column; docs/current_loop.md).
     """
 
     SECTION: ClassVar[str] = "robot"
@@ -74,6 +78,10 @@ class RobotParams(Section):
     payload_height: float = param(0.0, "m", "height of the payload above the axle", 0.0, 10.0)
     floor_slope: float = param(
         0.0, "rad", "floor inclination, rising along odom +X", -math.pi / 4, math.pi / 4)
+    current_loop_delay_samples: float = param(
+        0.5, "samples of Ts", "current loops' sensing + computation delay: the voltage "
+        "computed from the INA219 sample of t_k takes over at t_k + delay*Ts (0 = the ideal "
+        "loop; >= 1 lets the graph pipeline; docs/current_loop.md)", 0.0, MAX_DELAY_SAMPLES)
 
     # --- paper symbols (effective values include the payload) -----------------------
     @property

@@ -12,7 +12,10 @@ with m11 = M+2m+2J/r², m22 = Ml²+I2, ΔI = Ml²+I1−I3,
 m33(θ) = I3+2K+md²/2+Jd²/(2r²) + ΔI sin²θ, α the floor slope, and the wheel torques
 τ = K_m i − C ω_rel (viscous friction on the wheel speed relative to the body).
 Motors: L di/dt = v − R i − K_m ω_rel, ω_rel,L = (ẋ − ψ̇d/2)/r − θ̇,
-ω_rel,R = (ẋ + ψ̇d/2)/r − θ̇; v clipped to ±supply and held over each step (ZOH).
+ω_rel,R = (ẋ + ψ̇d/2)/r − θ̇; v clipped to ±supply and held (ZOH) from the instant it
+takes over: with the current loop's delay robot.current_loop_delay_samples = n + f, the
+command computed from the sample of t_k acts from t_k + (n + f)·Ts, so a step with f > 0
+is two ZOH segments (previous command, then the new one), each integrated on its own.
 
 `TwiprPlant.step` runs a numba kernel (twipr_sim.kernel) that repeats the plain-Python
 float code of this module operation for operation, so both give bit-identical states;
@@ -228,32 +231,54 @@ class TwiprPlant:
         self._a = a
         self._E = math.exp(a * self._h)
         self._E2 = math.exp(a * self._h / 2.0)
+        # the current loop's delay D = n + f [samples]: the voltages of step k − n take
+        # over at f·dt into step k (docs/current_loop.md); n is the caller's business
+        # (which command it passes to `step`), f the plant's (two ZOH segments)
+        delay = float(robot.current_loop_delay_samples)
+        self.delay_samples = delay
+        self.delay_steps = math.floor(delay)
+        f = delay - self.delay_steps
+        self.switch_fraction = f
+        # segments [0, f·dt) and [f·dt, dt), each with substeps no longer than dt/substeps
+        m_a = max(1, math.ceil(sim_p.substeps * f - 1e-9)) if f else 0
+        m_b = max(1, math.ceil(sim_p.substeps * (1.0 - f) - 1e-9)) if f else 0
+        h_a = f * sim_p.dt / m_a if f else 0.0
+        h_b = (1.0 - f) * sim_p.dt / m_b if f else 0.0
+        self._seg = ((m_a, h_a, math.exp(a * h_a), math.exp(a * h_a / 2.0)),
+                     (m_b, h_b, math.exp(a * h_b), math.exp(a * h_b / 2.0)))
         self._k = 0  # steps taken
         self._t0 = 0.0
-        self.v_applied = (0.0, 0.0)  # last clipped voltages [V]
+        self.v_applied = (0.0, 0.0)  # last clipped voltages [V] (in force at the step's end)
         # the compiled kernel's constants: the same floats as above and in self._accel
+        (_, h_a, e_a, e2_a), (_, h_b, e_b, e2_b) = self._seg
         self._c = np.array((*_accel_constants(robot, robot.floor_slope), self._c_r,
                             self._c_hd, self._Km, self._C, self._R, self._invL, self._vmax, a,
-                            self._E, self._E2, self._h), dtype=float)
+                            self._E, self._E2, self._h, f, h_a, e_a, e2_a, float(m_a), h_b,
+                            e_b, e2_b, float(m_b)), dtype=float)
         self._sloped = robot.floor_slope != 0.0
         self._g = p.g
         self._sa, self._ca = math.sin(p.floor_slope), math.cos(p.floor_slope)
         self._kernel: Callable[..., tuple[float, ...]] | None = None
+        self._switched_kernel: Callable[..., tuple[float, ...]] | None = None
         self._accel_body_kernel: Callable[..., tuple[float, float, float]] | None = None
         if compiled:
             from twipr_sim import kernel  # numba: imported on demand
 
             assert self._c.size == kernel.C_SIZE
             self._kernel = kernel.plant_step
+            self._switched_kernel = kernel.plant_step_switched
             self._accel_body_kernel = kernel.accel_body
+            zero = (0.0,) * 10
+            # compile / load from numba's cache now, not in the first step (a plant
+            # paced to the wall clock would start late); pure calls, results unused
             if not kernel.plant_step.signatures:
-                # compile / load from numba's cache now, not in the first step (a plant
-                # paced to the wall clock would start late); pure calls, results unused
-                zero = (0.0,) * 10
                 kernel.plant_step(zero, 0.0, 0.0, self._c, self._sloped, self._lawson,
                                   self._n)
                 kernel.accel_body(zero, self._c, self._sloped, 0.0, self._g, self._sa,
                                   self._ca)
+            if f and not kernel.plant_step_switched.signatures:
+                kernel.plant_step_switched(zero, 0.0, 0.0, 0.0, 0.0, self._c, self._sloped,
+                                           self._lawson, self._n)
         self.reset(state0)
 
     # --- state ----------------------------------------------------------------------
@@ -393,25 +418,46 @@ class TwiprPlant:
 
     # --- integration -----------------------------------------------------------------
     def step(self, v_L: float, v_R: float) -> tuple[float, ...]:
-        """Advance one dt under zero-order-hold voltages [V] (clipped to ±supply).
+        """Advance one dt; v_L, v_R [V] (clipped to ±supply) are the newest commands in
+        force during the step.
 
-        Returns the new state as an immutable 10-tuple (STATE_NAMES order).
+        With the current loop's delay fraction f = `switch_fraction` > 0 they take over
+        only at f·dt: the previous ones (`v_applied`) hold over [0, f·dt), these over
+        [f·dt, dt) (zero-order hold per segment). f = 0: held over the whole step. The
+        whole samples of the delay (`delay_steps`) are the caller's: it passes the
+        commands computed `delay_steps` steps earlier. Returns the new state as an
+        immutable 10-tuple (STATE_NAMES order).
         """
         vmax = self._vmax
         vL = vmax if v_L > vmax else (-vmax if v_L < -vmax else float(v_L))
         vR = vmax if v_R > vmax else (-vmax if v_R < -vmax else float(v_R))
+        v0L, v0R = self.v_applied
         self.v_applied = (vL, vR)
         s = self._s
-        if self._kernel is not None:
+        if self.switch_fraction:
+            if self._switched_kernel is not None:
+                s = self._switched_kernel(s, v0L, v0R, vL, vR, self._c, self._sloped,
+                                          self._lawson, self._n)
+            else:
+                s = self._segment(s, v0L, v0R, *self._seg[0])
+                s = self._segment(s, vL, vR, *self._seg[1])
+        elif self._kernel is not None:
             s = self._kernel(s, vL, vR, self._c, self._sloped, self._lawson, self._n)
-        elif self._lawson:
-            for _ in range(self._n):
-                s = self._lawson_rk4(s, vL, vR)
         else:
-            for _ in range(self._n):
-                s = self._rk4(s, vL, vR)
+            s = self._segment(s, vL, vR, self._n, self._h, self._E, self._E2)
         self._s = s
         self._k += 1
+        return s
+
+    def _segment(self, s: tuple[float, ...], vL: float, vR: float, n: int, h: float,
+                 E: float, E2: float) -> tuple[float, ...]:
+        """n substeps of h [s] under constant voltages (E, E2 = e^{a h}, e^{a h/2})."""
+        if self._lawson:
+            for _ in range(n):
+                s = self._lawson_rk4(s, vL, vR, h, E, E2)
+        else:
+            for _ in range(n):
+                s = self._rk4(s, vL, vR, h)
         return s
 
     def _f(self, s: tuple[float, ...], vL: float, vR: float, lin: float
@@ -435,8 +481,8 @@ class TwiprPlant:
             diR = (vR - R * iR - Km * wR) * invL
         return (xd, thd, psid, xdd, thdd, psidd, diL, diR, xd * math.cos(psi), xd * math.sin(psi))
 
-    def _rk4(self, s: tuple[float, ...], vL: float, vR: float) -> tuple[float, ...]:
-        h = self._h
+    def _rk4(self, s: tuple[float, ...], vL: float, vR: float, h: float
+             ) -> tuple[float, ...]:
         h2 = 0.5 * h
         f = self._f
         k1 = f(s, vL, vR, 0.0)
@@ -447,7 +493,8 @@ class TwiprPlant:
         return tuple([a + h6 * (b1 + 2.0 * (b2 + b3) + b4)
                       for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=True)])
 
-    def _lawson_rk4(self, s: tuple[float, ...], vL: float, vR: float) -> tuple[float, ...]:
+    def _lawson_rk4(self, s: tuple[float, ...], vL: float, vR: float, h: float, E: float,
+                    E2: float) -> tuple[float, ...]:
         """Lawson RK4 on the current's deviation j = i − c from its frozen steady value.
 
         c = (v − K_m ω_rel(t_n))/R is the current the motor would settle to if the wheel
@@ -457,10 +504,7 @@ class TwiprPlant:
         j2 = E2 (j + h/2 k1), j3 = E2 j + h/2 k2, j4 = E j + h E2 k3,
         j' = E j + h/6 (E k1 + 2 E2 (k2 + k3) + k4).
         """
-        h = self._h
         h2 = 0.5 * h
-        E = self._E
-        E2 = self._E2
         a = self._a
         f = self._f
         x, th, psi, xd, thd, psid, iL, iR, X, Y = s

@@ -9,9 +9,17 @@ float accumulation):
 - every 10th step (400 Hz): /imu/data_raw (MPU6050), /joint_states (encoder angle
   counts·2π/N_c [rad] and its difference quotient [rad/s]), /ground_truth/odom, /clock.
 
+The current loop's delay (robot.current_loop_delay_samples = n + f, docs/current_loop.md):
+the voltages computed from the sample of t_j take over at t_j + (n + f)·Ts, so step k
+needs the voltages stamped t_{k−n} (none for k < n: 0 V), which take over at f·Ts into
+the step, the ones in force before holding until then (the plant's two ZOH segments).
+Voltages that arrive before they are needed wait in a queue. With n >= 1 the plant
+needs nothing computed from the sample it has just published, so it steps while the
+current PI answers: the graph pipelines.
+
 Time (parameter clock_mode, docs/nodes.md):
 
-- lockstep (default): step k → k+1 happens only when the voltages stamped t_k have
+- lockstep (default): step k → k+1 happens only when the voltages stamped t_{k−n} have
   arrived, so a run is deterministic and as fast as the graph allows. Sim time starts
   when every name in expected_nodes has said ready on /twipr/ready (and, with
   wait_for_goal, once /plan shows the LQR accepted the first goal). If no voltage comes
@@ -26,10 +34,11 @@ Time (parameter clock_mode, docs/nodes.md):
   The achieved factor is logged every 5 s of wall time.
 - freerun: the deadline mode, for studying jitter. Step k → k+1 happens at its wall time
   whether its voltages arrived or not; a late voltage is held (as a motor driver holds
-  its PWM) and counted, and one older than voltage_timeout [s] of sim time counts as 0 V
-  (a free motor). The plant never steps twice on the same stale inputs in a row; more
-  than max_lag [s] behind the schedule it drops the backlog and says so. It can fall
-  when the host cannot hold the rates.
+  its PWM: the newest one stamped <= t_{k−n}) and counted, and one older than
+  voltage_timeout [s] of sim time (against t_{k−n}) counts as 0 V (a free motor). The
+  plant never steps twice on the same stale inputs in a row; more than max_lag [s]
+  behind the schedule it drops the backlog and says so. It can fall when the host
+  cannot hold the rates.
 
 duration [s] > 0 ends the run (shuts the context down, exit 0) at that sim time.
 """
@@ -38,6 +47,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -180,11 +190,19 @@ class PlantNode(GraphNode):
         self.finished = False
         self.ready_nodes: set[str] = set()
         self.plan_seen = False
-        self._voltages: tuple[float, ...] = (0.0, 0.0)  # newest (left, right) [V]
+        # step k takes the voltages stamped t_{k−n} (n whole samples of the current
+        # loop's delay; the plant switches to them at f·Ts into the step)
+        self.delay_steps = self.plant.delay_steps
+        self._voltages: tuple[float, ...] = (0.0, 0.0)  # newest arrived (left, right) [V]
         self._voltage_stamp = -1  # their stamp [ns]
-        # for re-sends: the current sample of step k, and the IMU/encoder samples of the
-        # last LQR tick (a lost one of those stalls the chain until step k's setpoint)
-        self._last_cur = b""
+        # arrived voltages not yet taken, oldest first: (stamp [ns], (left, right) [V])
+        self._waiting: deque[tuple[int, tuple[float, ...]]] = deque()
+        # the newest voltages taken or superseded (freerun holds them): (stamp, values)
+        self._held: tuple[int, tuple[float, ...]] = (-1, (0.0, 0.0))
+        # for re-sends: the current samples of steps k−n … k (the oldest of them is the
+        # one whose answer step k waits for), and the IMU/encoder samples of the last LQR
+        # tick (a lost one of those stalls the chain until step k's setpoint)
+        self._recent_cur: deque[bytes] = deque(maxlen=self.delay_steps + 1)
         self._tick_msgs: list[tuple[Any, bytes]] = []
         self._progress_k = -1
         self.resends = 0
@@ -212,6 +230,10 @@ class PlantNode(GraphNode):
         self.plan_seen = True
         self._maybe_start()
 
+    def sim_time(self) -> float:
+        """Sim time t_k = k·Ts [s] (the plant owns it; its ROS clock is the wall)."""
+        return getattr(self, "k", 0) * PI_PERIOD
+
     def waiting_for(self) -> list[str]:
         """What keeps sim time from starting (empty once running)."""
         if self.running or self.finished:
@@ -237,7 +259,10 @@ class PlantNode(GraphNode):
         mode = self.clock_mode
         if self.paced:
             mode += f" x{self.real_time_factor:g}"
-        self.get_logger().info(f"sim time starts ({mode})")
+        delay = self.plant.delay_samples
+        self.get_logger().info(
+            f"sim time starts ({mode}; current-loop delay {delay:g} samples"
+            f"{', pipelined' if self.delay_steps else ''})")
         if self.paced:
             self._wall0 = time.monotonic()
             self._report_mark = (self._wall0, 0)
@@ -245,15 +270,42 @@ class PlantNode(GraphNode):
             self._pace_timer = steady_timer(self, period, self._on_pace_timer)
             self._pace_report = steady_timer(self, PACE_REPORT_PERIOD, self.report_pace)
         self._publish_step()
+        self._try_step()  # steps 0 … n−1 need no voltages (lockstep: go on at once)
 
     # --- stepping ---------------------------------------------------------------------
     def _on_voltages(self, data: bytes) -> None:
-        self._voltage_stamp, self._voltages = self._voltage_reader.read(data)
+        stamp, values = self._voltage_reader.read(data)
+        q = self._waiting
+        if stamp <= self._held[0]:
+            pass  # older than the ones in force, or repeated: nothing new
+        elif not q or stamp > q[-1][0]:
+            q.append((stamp, values))
+        elif all(st != stamp for st, _ in q):  # out of order (not from one PI node)
+            q.insert(next(i for i, (st, _) in enumerate(q) if st > stamp), (stamp, values))
+        if stamp > self._voltage_stamp:
+            self._voltage_stamp, self._voltages = stamp, values
         self._try_step()
 
+    def _need(self) -> int:
+        """Stamp [ns] of the voltages that take over in step k (< 0: none, 0 V)."""
+        return (self.k - self.delay_steps) * PERIOD_NS
+
     def _inputs_in(self) -> bool:
-        """The voltages of the current step t_k have arrived."""
-        return self._voltage_stamp == self.k * PERIOD_NS
+        """The voltages step k needs (stamped t_{k−n}) have arrived, or it needs none."""
+        need = self._need()
+        if need < 0:
+            return True
+        q = self._waiting
+        while q and q[0][0] < need:  # late ones of steps already taken (freerun)
+            self._held = q.popleft()
+        return bool(q) and q[0][0] == need
+
+    def _take(self) -> tuple[float, ...]:
+        """The voltages that take over in step k (call only when `_inputs_in`)."""
+        if self._need() < 0:
+            return (0.0, 0.0)
+        self._held = self._waiting.popleft()
+        return self._held[1]
 
     def _due(self, now: float) -> int:
         """Steps whose wall time has come at `now` [s]: step k → k+1 is due once
@@ -261,14 +313,14 @@ class PlantNode(GraphNode):
         return int((now - self._wall0) * self.real_time_factor / PI_PERIOD)
 
     def _try_step(self) -> None:
-        """A voltage arrived: advance if the step's inputs are complete (and it is due)."""
-        if not self.running or not self._inputs_in():
-            return
-        if self.paced and self.k >= self._due(time.monotonic()):
-            return  # ahead of the wall clock: the pace timer advances it when due
-        if not self.lockstep:
-            self.misses.total += 1
-        self._advance(*self._voltages)
+        """Advance while the step's inputs are complete (and, paced, it is due): one step
+        per arrival without delay, several when voltages were queued (delay >= 1)."""
+        while self.running and self._inputs_in():
+            if self.paced and self.k >= self._due(time.monotonic()):
+                return  # ahead of the wall clock: the pace timer advances it when due
+            if not self.lockstep:
+                self.misses.total += 1
+            self._advance(*self._take())
 
     def _advance(self, v_left: float, v_right: float) -> None:
         self.plant.step(v_left, v_right)
@@ -286,7 +338,8 @@ class PlantNode(GraphNode):
                 "re-sending its samples and the last LQR tick's")
             for pub, data in self._tick_msgs:
                 pub.publish(data)
-            self.pub_cur.publish(self._last_cur)
+            for data in self._recent_cur:  # oldest first; the PI answers what it can
+                self.pub_cur.publish(data)
         self._progress_k = self.k
 
     # --- pacing (realtime, freerun) -------------------------------------------------------
@@ -319,19 +372,18 @@ class PlantNode(GraphNode):
                     f"schedule at t = {self.k * PI_PERIOD:.4f} s; dropped "
                     f"{lag_steps - max_lag_steps} steps of backlog", throttle_duration_sec=5.0)
         if self._inputs_in():
-            if not self.lockstep:
-                self.misses.total += 1
-            self._advance(*self._voltages)
+            self._try_step()  # due: at least this step, and any queued ones due too
         elif not self.lockstep and lag_steps > FREERUN_GRACE_STEPS:
             self.misses.total += 1
             self.misses.count += 1
             self._advance(*self._held_voltages())
 
     def _held_voltages(self) -> tuple[float, float]:
-        """freerun: the newest voltages, each 0 V once older than voltage_timeout."""
-        oldest = self.k * PERIOD_NS - self.voltage_timeout_ns
-        if self._voltage_stamp >= oldest:
-            return self._voltages  # type: ignore[return-value]
+        """freerun: the newest voltages stamped <= t_{k−n}, 0 V once older than
+        voltage_timeout (against t_{k−n}) or before any arrived."""
+        stamp, values = self._held
+        if stamp >= 0 and stamp >= self._need() - self.voltage_timeout_ns:
+            return values  # type: ignore[return-value]
         return (0.0, 0.0)
 
     def achieved_factor(self) -> float:
@@ -381,13 +433,13 @@ class PlantNode(GraphNode):
             gt = self._gt_t.pack(t_ns, s[8], s[9], qx, qy, qz, qw, s[3], s[4], s[5])
             self.pub_clock.publish(self._clock_t.pack(t_ns))
             self._tick_msgs = [(self.pub_imu, imu), (self.pub_enc, enc)]
-            self._last_cur = cur
+            self._recent_cur.append(cur)
             self.pub_imu.publish(imu)
             self.pub_enc.publish(enc)
             self.pub_cur.publish(cur)
             self.pub_gt.publish(gt)
         else:
-            self._last_cur = cur
+            self._recent_cur.append(cur)
             self.pub_cur.publish(cur)
 
     def _finish(self) -> None:

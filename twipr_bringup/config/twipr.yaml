@@ -20,6 +20,11 @@
       payload_mass: 0.0         # optional point mass on the body axis [kg]
       payload_height: 0.0       # its height above the axle [m]
       floor_slope: 0.0          # floor rises by this angle along odom +X [rad]
+      # current loops' sensing + computation delay [samples of Ts = 0.25 ms]: the voltage
+      # computed from the INA219 sample of t_k takes over at t_k + delay*Ts. 0.5 (125 us)
+      # fits the paper's Table 2 test column; 0 = the ideal loop; >= 1 lets the graph
+      # pipeline (docs/current_loop.md)
+      current_loop_delay_samples: 0.5
 
     # --- twipr_sim: sensors (paper Sec. 2.2) ------------------------------------------
     sensors:
@@ -70,6 +75,7 @@
       design: robust            # robust (discrete pole-cancelling PI) | mo | ga (paper's 0.064 + 9936/s)
       settling_time: 0.001      # robust PI target 2 % settling time T_a% (eq. 21) [s]
       band: 0.02                # settling band of that target (0.02 = 2 %)
+      robust_method: delay      # delay (designed for robot.current_loop_delay_samples) | cancel (zero-delay design) | backward_euler (paper's continuous gains)
 
     # --- twipr_control: LQR and reference generator (paper Sec. 4) --------------------
     lqr:
