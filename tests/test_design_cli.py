@@ -47,6 +47,50 @@ def test_json_current_pi_reproduces_table2(report: dict) -> None:
     assert s["wide_bounds"]["u_peak_v"] > report["plant"]["v_max"]
 
 
+def test_json_hardware_figures_of_each_design(report: dict) -> None:
+    """`current_pi.<design>.hardware`: the unit step of what runs, on the loop with the
+    default sensing + computation delay (0.5 samples); Table 2's test column lies
+    between the zero- and one-sample figures (REFERENCE §5)."""
+    pi = report["current_pi"]
+    for name in ("robust", "mo", "ga"):
+        h = pi[name]["hardware"]
+        assert h["delay_samples"] == 0.5
+        assert h["t2_ms"] is not None and h["overshoot_pct"] >= 0.0
+        assert set(h["sampled"]) == {"t2_ms", "overshoot_pct"}
+        assert set(h["paper_test"]) == {"t2_ms", "overshoot_pct"}
+    rob = pi["robust"]["hardware"]
+    assert rob["method"] == "delay" and rob["overshoot_pct"] < 1e-6  # designed for it
+    assert rob["kp"] < pi["robust"]["discrete"]["kp"] and 1.0 < rob["t2_ms"] < 1.5
+    assert rob["compare"]["cancel"]["overshoot_pct"] == pytest.approx(4.18, abs=0.05)
+    assert rob["compare"]["continuous_gains"]["overshoot_pct"] > 20.0
+    assert pi["mo"]["hardware"]["overshoot_pct"] == pytest.approx(30.93, abs=0.05)
+    assert pi["ga"]["hardware"]["overshoot_pct"] < 0.1
+    hm = report["hardware_model"]
+    assert hm["delay_s"] == pytest.approx(125e-6)
+    one = hm["at_delay"]["1.0"]
+    assert one["robust"]["overshoot_pct"] == pytest.approx(48.25, abs=0.1)
+    assert one["mo"]["overshoot_pct"] == pytest.approx(53.4, abs=0.1)
+    assert one["ga"]["overshoot_pct"] == pytest.approx(8.1, abs=0.1)
+    assert hm["at_delay"]["0.0"]["mo"]["overshoot_pct"] == pytest.approx(10.2, abs=0.05)
+    fit = hm["delay_for_test_overshoot"]
+    assert 0.35 < fit["robust"] < 0.45 and 0.45 < fit["mo"] < 0.55 and 0.7 < fit["ga"] < 0.85
+
+
+def test_json_hardware_with_the_ideal_loop_is_the_discrete_loop(tmp_path: Path) -> None:
+    path = tmp_path / "ideal.yaml"
+    path.write_text("/**:\n  ros__parameters:\n    robot:\n"
+                    "      current_loop_delay_samples: 0.0\n")
+    proc = _run("--params", str(path), "--json")
+    assert proc.returncode == 0, proc.stderr
+    pi = json.loads(proc.stdout)["current_pi"]
+    for name in ("robust", "mo", "ga"):
+        h, d = pi[name]["hardware"], pi[name]["discrete"]
+        assert (h["method"], h["kp"], h["ki"]) == (d["method"], d["kp"], d["ki"])
+        assert h["sampled"]["overshoot_pct"] == pytest.approx(d["overshoot_pct"], abs=1e-9)
+        assert h["overshoot_pct"] == pytest.approx(d["between_samples"]["overshoot_pct"],
+                                                   abs=1e-9)
+
+
 def test_json_linearization_and_lqr(report: dict) -> None:
     A = np.array(report["linearization"]["A"])
     B = np.array(report["linearization"]["B"])
@@ -66,7 +110,8 @@ def test_human_readable_default() -> None:
     proc = _run()
     assert proc.returncode == 0, proc.stderr
     out = proc.stdout
-    for word in ("robust", "mo", "ga", "GA search", "Linearisation", "LQR", "cancel"):
+    for word in ("robust", "mo", "ga", "GA search", "Linearisation", "LQR", "cancel",
+                 "modelled hardware", "paper test"):
         assert word in out
     with pytest.raises(json.JSONDecodeError):
         json.loads(out)

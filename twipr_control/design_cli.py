@@ -6,7 +6,12 @@ Reads k = 1/R and T = L/R from the `robot` section, Ts from `sim.dt`, the voltag
 from `robot.supply_voltage`, the `current_pi` and `lqr` sections, and prints:
 
 - the three current PIs (robust, MO, GA) with their continuous metrics (Table 2
-  "Simulation") and the metrics of the discrete loop that actually runs at Ts;
+  "Simulation"), the metrics of the ideal discrete loop at Ts (no delay) and, as
+  `hardware`, each design's unit step as it runs on the modelled hardware: the gains
+  that run (the robust PI designed for the delay) on the loop with
+  robot.current_loop_delay_samples of sensing + computation delay (docs/current_loop.md);
+  for the robust PI also today's zero-delay design and the paper's continuous gains on
+  that hardware, and for all three the delays that reproduce the paper's test overshoots;
 - the evolutionary ITAE search beside the paper's GA gains (about 0.5 s, so it always
   runs): once with the bound ki <= 1e4 the paper's result suggests, once with wide bounds;
 - the linearisation (A, B) of the project's own plant and the LQR gain K (u = −K q).
@@ -26,13 +31,52 @@ from twipr_control.current_pi import (
     DESIGN_NAMES,
     WIDE_GA_BOUNDS,
     CurrentPiConfig,
+    DiscretePI,
+    DiscretePiGains,
+    StepMetrics,
+    current_pi_for_robot,
     design_by_name,
     design_ga,
     discrete_metrics,
     discretize,
+    gains_metrics,
 )
 
-__all__ = ["build_report", "format_report", "main"]
+__all__ = ["PAPER_TABLE2", "build_report", "format_report", "main"]
+
+PAPER_TABLE2 = {  # Table 2: (T2% [ms], overshoot [%]) in simulation and on the motor
+    "robust": {"simulation": (1.0, 0.0), "test": (1.1, 1.36)},
+    "mo": {"simulation": (1.04, 4.32), "test": (3.0, 29.92)},
+    "ga": {"simulation": (2.42, 0.0), "test": (2.5, 1.0)},
+}
+HARDWARE_HORIZON = 30e-3  # [s] unit-step length for the hardware figures
+
+
+def _figures(gains: DiscretePiGains, k: float, T: float, v_max: float, band: float,
+             delay: float) -> dict[str, Any]:
+    """{t2_ms, overshoot_pct} of the true current, plus `sampled` (what the INA219 sees),
+    of `gains` on the loop with `delay` samples."""
+    m: dict[str, StepMetrics] = gains_metrics(DiscretePI(gains, -v_max, v_max), k, T,
+                                              band=band, delay=delay,
+                                              duration=HARDWARE_HORIZON)
+    return {**m["continuous"].to_dict(), "sampled": m["sampled"].to_dict()}
+
+
+def _delay_for_overshoot(gains: DiscretePiGains, k: float, T: float, v_max: float,
+                         target_pct: float) -> float | None:
+    """The delay [samples] in [0, 1] at which `gains`' true-current overshoot reaches
+    `target_pct` (bisection; overshoot grows with the delay there), None if outside."""
+    def os_(d: float) -> float:
+        return gains_metrics(DiscretePI(gains, -v_max, v_max), k, T, delay=d,
+                             duration=HARDWARE_HORIZON)["continuous"].overshoot_pct
+
+    lo, hi = 0.0, 1.0
+    if not os_(lo) <= target_pct <= os_(hi):
+        return None
+    for _ in range(20):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if os_(mid) < target_pct else (lo, mid)
+    return round(0.5 * (lo + hi), 4)
 
 
 def build_report(params_path: str | None = None, ga_seed: int = 0) -> dict[str, Any]:
@@ -78,6 +122,40 @@ def build_report(params_path: str | None = None, ga_seed: int = 0) -> dict[str, 
                              k, T, Ts, v_max, method="backward_euler", band=cfg.band)
     pis["robust"]["discrete"]["naive_backward_euler"] = naive["continuous"].to_dict()
 
+    # the modelled hardware: sensing + computation delay (robot section)
+    delay = robot.current_loop_delay_samples
+    robust = design_by_name("robust", k, T, cfg.settling_time, cfg.band)
+    for name in DESIGN_NAMES:
+        g = current_pi_for_robot(robot, cfg, Ts, name).gains  # what runs
+        pis[name]["hardware"] = {"delay_samples": delay, "method": g.method, "kp": g.kp,
+                                 "ki": g.ki, **_figures(g, k, T, v_max, cfg.band, delay),
+                                 "paper_test": dict(zip(("t2_ms", "overshoot_pct"),
+                                                        PAPER_TABLE2[name]["test"],
+                                                        strict=True))}
+    compare = {}
+    for key, method in (("cancel", "cancel"), ("continuous_gains", "backward_euler")):
+        g = discretize(robust, k, T, Ts, method)
+        compare[key] = {"method": method, "kp": g.kp, "ki": g.ki,
+                        **_figures(g, k, T, v_max, cfg.band, delay)}
+    pis["robust"]["hardware"]["compare"] = compare
+    reference = {  # the gains as a designer who ignores the delay runs them
+        "robust": discretize(robust, k, T, Ts, "cancel"),
+        "mo": discretize(design_by_name("mo", k, T), k, T, Ts),
+        "ga": discretize(design_by_name("ga", k, T), k, T, Ts),
+    }
+    hardware_model = {
+        "delay_samples": delay,
+        "delay_s": delay * Ts,
+        "at_delay": {str(d): {name: _figures(g, k, T, v_max, cfg.band, d)
+                              for name, g in reference.items()} for d in (0.0, 1.0)},
+        "delay_for_test_overshoot": {
+            name: _delay_for_overshoot(g, k, T, v_max, PAPER_TABLE2[name]["test"][1])
+            for name, g in reference.items()},
+        "note": ("robust = the zero-delay pole-cancelling design, mo and ga their "
+                 "published gains (backward Euler), true current; delay_for_test_overshoot: "
+                 "the delay at which each reproduces the paper's test overshoot"),
+    }
+
     ga = design_ga(k, T, seed=ga_seed)
     wide = design_ga(k, T, seed=ga_seed, bounds=WIDE_GA_BOUNDS)
     search = ga.to_dict()
@@ -99,6 +177,7 @@ def build_report(params_path: str | None = None, ga_seed: int = 0) -> dict[str, 
     return {
         "plant": {"k": k, "T": T, "ts": Ts, "v_max": v_max, "pi_in_loop": cfg.design},
         "current_pi": pis,
+        "hardware_model": hardware_model,
         "linearization": {"A": np.asarray(A).tolist(), "B": np.asarray(B).tolist()},
         "lqr": {"Q": list(lqr_params.q), "R": list(lqr_params.r),
                 "K": np.asarray(lqr.K).tolist()},
@@ -134,6 +213,29 @@ def format_report(rep: dict[str, Any]) -> str:
     nv = pis["robust"]["discrete"]["naive_backward_euler"]
     out.append(f"(robust PI run with its continuous gains, backward Euler: T2% "
                f"{_ms(nv['t2_ms'])} ms, overshoot {nv['overshoot_pct']:.1f} %)")
+    hm = rep["hardware_model"]
+    out += [
+        "",
+        f"On the modelled hardware: voltage applied {hm['delay_samples']:g} samples "
+        f"({hm['delay_s'] * 1e6:.0f} us) after its current sample "
+        "(robot.current_loop_delay_samples); true current (sampled) against the paper's test:",
+        "design                   method          kp [V/A]  ki [V/(A s)] | T2% true  OS%"
+        "   | T2% sampled OS%  | paper test T2%  OS%",
+    ]
+    rows = [(name, pis[name]["hardware"]) for name in DESIGN_NAMES]
+    rows += [(f"robust, {key}", h) for key, h in pis["robust"]["hardware"]["compare"].items()]
+    for name, h in rows:
+        pt = h.get("paper_test")
+        paper = f"{pt['t2_ms']:6.2f} ms {pt['overshoot_pct']:6.2f}" if pt else ""
+        sm = h["sampled"]
+        out.append(
+            f"{name:<24} {h['method']:<15} {h['kp']:9.4f} {h['ki']:12.1f}  | "
+            f"{_ms(h['t2_ms'])} ms {h['overshoot_pct']:6.2f} | {_ms(sm['t2_ms'])} ms "
+            f"{sm['overshoot_pct']:6.2f} | {paper}")
+    fit = hm["delay_for_test_overshoot"]
+    out.append("delay that reproduces the paper's test overshoot with the delay-unaware "
+               "gains: " + ", ".join(f"{n} {'n/a' if v is None else f'{v:.2f}'}"
+                                     for n, v in fit.items()) + " samples")
     s = pis["ga_search"]
     w = s["wide_bounds"]
     out += [
