@@ -641,6 +641,15 @@ def recorder_loss(run: GraphRun, bag: Path) -> dict[str, Any]:
     diff = {t: expected[t] - in_bag.get(t, 0) for t in expected
             if expected[t] != in_bag.get(t, 0)}
     lost = sum(max(0, d) for d in diff.values())
+    if diff:  # where the missing ones are: a topic that ends early lost its tail
+        ends = [t.last_ns for t in reader.topics.values() if t.last_ns is not None]
+        end = max(ends) if ends else 0
+        short = {t: round((end - reader.topics[t].last_ns) * 1e-9, 4) for t in diff
+                 if t in reader.topics and reader.topics[t].last_ns is not None
+                 and end - reader.topics[t].last_ns > 10_000_000}
+        if short:
+            notes.append("topics ending before the bag does (sim s short: the missing "
+                         f"messages are their tail, lost at shutdown): {short}")
     says = [ln.split("]: ", 1)[-1] for ln in run.lines
             if "[twipr_recorder]" in ln and " closed: " in ln]
     if says:
