@@ -269,7 +269,11 @@ def test_the_graph_split_over_two_hosts_moves_1m_as_on_one(two_hosts, tmp_path):
     counts = Counter(m.topic for m in BagReader(bag).messages(decode="raw"))
     sent = published(host_a.output) + published(host_b.output)
     sent[tp.READY.name] += 1  # the recorder's own
-    sent[tp.GOAL_POSE.name] += r.stdout.count("sending it again") + 1
+    sent[tp.GOAL_POSE.name] += (r.stdout + r.stderr).count("sending it again") + 1
     if counts[tp.CLOCK.name] == sent[tp.CLOCK.name] - 1:
         sent[tp.CLOCK.name] -= 1  # the plant's /clock = 0 announce before anyone matched
+    # /diagnostics runs on the wall clock from each node's start, before the recorder on
+    # the other host has matched it: those early arrays are volatile and not in the bag
+    diagnostics = sent.pop(tp.DIAGNOSTICS.name)
+    assert 0 < counts[tp.DIAGNOSTICS.name] <= diagnostics
     assert {t: counts[t] for t in sent} == dict(sent)

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from twipr_bringup.graph import NODES, PLANT, RECORDER, NodeSpec
-from twipr_bringup.supervisor import ProcessSpec, Supervisor, SupervisorResult
+from twipr_bringup.supervisor import ProcessSpec, StallDetector, Supervisor, SupervisorResult
 from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.params_file import (
@@ -223,14 +223,18 @@ def build_process_specs(cfg: BringupConfig) -> list[ProcessSpec]:
     return specs
 
 
-class ReadyWatcher:
-    """Prints when all expected nodes are ready (/twipr/ready) and when /clock moves.
+class GraphWatcher:
+    """Prints when all expected nodes are ready (/twipr/ready) and when /clock moves, then
+    watches /diagnostics: a node of the graph (here or elsewhere) silent for more than
+    `stall_timeout` [s] of wall time is hung, stopped or gone; it is logged and reported
+    as STALE on /diagnostics (`twipr_bringup: <node>`), and OK again once it answers.
 
-    Runs its own rclpy Context (no signal handlers) in a daemon thread and shuts it down
-    as soon as both lines are printed, or on `stop()`.
+    Runs its own rclpy Context (no signal handlers) in a daemon thread until `stop()`.
     """
 
-    def __init__(self, expected: Sequence[str], log: Any, wait_for_goal: bool) -> None:
+    def __init__(self, expected: Sequence[str], log: Any, wait_for_goal: bool,
+                 graph: Sequence[str] = (), stall_timeout: float = 3.0) -> None:
+        self.stalls = StallDetector(graph, stall_timeout)
         self.expected = set(expected)
         self.log = log
         self.wait_for_goal = wait_for_goal
@@ -248,6 +252,14 @@ class ReadyWatcher:
         self._stop.set()
         self._thread.join(timeout=5.0)
 
+    @staticmethod
+    def _report(pub: Any, name: str, level: int, message: str) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+        pub.publish(DiagnosticArray(status=[DiagnosticStatus(
+            level=bytes([level]), name=f"twipr_bringup: {name}", message=message,
+            hardware_id="twipr_bringup")]))
+
     def _run(self) -> None:
         try:
             import rclpy
@@ -255,7 +267,7 @@ class ReadyWatcher:
             from rclpy.signals import SignalHandlerOptions
 
             from twipr_msgs_py.convert import stamp_to_sec
-            from twipr_msgs_py.topics import CLOCK, READY
+            from twipr_msgs_py.topics import CLOCK, DIAGNOSTICS, READY
         except ImportError as exc:  # pragma: no cover - rclpy is a dependency
             self.log(f"ready watcher disabled: {exc}")
             return
@@ -288,13 +300,37 @@ class ReadyWatcher:
                 self.log(f"ready: sim time started (/clock at {stamp_to_sec(msg.clock):.4f} s)")
 
             node.create_subscription(READY.msg_class, READY.name, on_ready, READY.qos())
-            node.create_subscription(CLOCK.msg_class, CLOCK.name, on_clock, CLOCK.qos())
-            while not self._stop.is_set() and not self.clock_started.is_set():
+            clock_sub = node.create_subscription(CLOCK.msg_class, CLOCK.name, on_clock,
+                                                 CLOCK.qos())
+            diag_pub = node.create_publisher(DIAGNOSTICS.msg_class, DIAGNOSTICS.name,
+                                             DIAGNOSTICS.qos())
+
+            def on_diagnostics(msg: Any) -> None:
+                now = time.monotonic()
+                for name in {st.hardware_id for st in msg.status}:
+                    if self.stalls.heard(name, now) == "back":
+                        self.log(f"node {name} answers again")
+                        self._report(diag_pub, name, 0, "answering again")
+
+            node.create_subscription(DIAGNOSTICS.msg_class, DIAGNOSTICS.name, on_diagnostics,
+                                     DIAGNOSTICS.qos())
+            next_check = time.monotonic() + 1.0
+            while not self._stop.is_set():
                 executor.spin_once(timeout_sec=0.1)
+                if self.clock_started.is_set() and clock_sub is not None:
+                    node.destroy_subscription(clock_sub)  # 400 Hz: not needed any more
+                    clock_sub = None
+                if time.monotonic() >= next_check:
+                    next_check += 1.0
+                    for name, silent in self.stalls.check(time.monotonic()):
+                        self.log(f"node {name} has not answered for {silent:.1f} s of wall "
+                                 "time: hung, stopped or gone")
+                        self._report(diag_pub, name, 3,
+                                     f"no /diagnostics for {silent:.1f} s: hung or gone")
             executor.shutdown()
             node.destroy_node()
-        except Exception as exc:  # the watcher is cosmetic; never take bringup down
-            self.log(f"ready watcher stopped: {exc!r}")
+        except Exception as exc:  # the watcher must never take bringup down
+            self.log(f"graph watcher stopped: {exc!r}")
         finally:
             try:
                 rclpy.shutdown(context=ctx)
@@ -351,6 +387,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--peer", action="append", default=[], metavar="IP",
                    help="a host to discover by unicast (ROS_STATIC_PEERS), repeatable; "
                         "works without multicast")
+    p.add_argument("--stall-timeout", type=float, default=3.0, metavar="S",
+                   help="a node silent on /diagnostics this long [s, wall time] is reported "
+                        "as hung or gone (default 3)")
     p.add_argument("--dry-run", action="store_true",
                    help="print the commands that would be started and exit")
     p.add_argument("--composed-child", default=None, help=argparse.SUPPRESS)
@@ -416,7 +455,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     sup.start()
-    watcher = ReadyWatcher(expected_nodes(cfg), sup.log, cfg.wait_for_goal)
+    watcher = GraphWatcher(expected_nodes(cfg), sup.log, cfg.wait_for_goal,
+                           graph=[n.name for n in NODES], stall_timeout=args.stall_timeout)
     watcher.start()
     result: SupervisorResult = sup.run()
     watcher.stop()

@@ -30,10 +30,18 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.utilities import remove_ros_args
 
 from twipr_bringup.metrics import POSITION_TOL_M, YAW_TOL_DEG, run_metrics
-from twipr_msgs_py.convert import goal_pose, goal_values, odometry_values, stamp_to_sec
+from twipr_control.goals import goal_fields
+from twipr_msgs_py.convert import (
+    goal_pose,
+    goal_values,
+    odometry_values,
+    pose_stamped_fields,
+    stamp_to_sec,
+)
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.geometry import wrap_angle
-from twipr_msgs_py.topics import GOAL_POSE, GROUND_TRUTH, ODOM, PLAN, READY
+from twipr_msgs_py.health import WARN
+from twipr_msgs_py.topics import DIAGNOSTICS, GOAL_POSE, GROUND_TRUTH, LQR, ODOM, PLAN, READY
 
 __all__ = [
     "Arrival",
@@ -45,6 +53,10 @@ __all__ = [
     "format_figures",
     "main",
 ]
+
+
+class GoalRejectedByGraphError(TwiprError, ValueError):
+    """The LQR rejected the goal at the door (reported on /diagnostics)."""
 
 
 class GoalDeliveryError(TwiprError, RuntimeError):
@@ -150,6 +162,9 @@ class GoalClient:
         self.node.create_subscription(GROUND_TRUTH.msg_class, GROUND_TRUTH.name,
                                       self._on_ground_truth, GROUND_TRUTH.qos())
         self.node.create_subscription(PLAN.msg_class, PLAN.name, self._on_plan, PLAN.qos())
+        self.verdicts: list[tuple[int, str, dict[str, str]]] = []  # LQR goal statuses
+        self.node.create_subscription(DIAGNOSTICS.msg_class, DIAGNOSTICS.name,
+                                      self._on_diagnostics, DIAGNOSTICS.qos())
         self.ready: set[str] = set()  # node names announced on /twipr/ready
         self.node.create_subscription(READY.msg_class, READY.name,
                                       lambda m: self.ready.add(str(m.data).lstrip("/")),
@@ -177,6 +192,21 @@ class GoalClient:
         else:
             X = Y = yaw = math.nan
         self.plans.append((t, n, X, Y, yaw))
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        for st in msg.status:
+            if st.name == f"{LQR}: goal":
+                self.verdicts.append((st.level[0] if isinstance(st.level, bytes) else
+                                      int(st.level), st.message,
+                                      {kv.key: kv.value for kv in st.values}))
+
+    def rejection(self, msg: Any) -> str | None:
+        """The LQR's reason if it rejected exactly this goal message, else None."""
+        mine = goal_fields(*pose_stamped_fields(msg))
+        for level, message, values in self.verdicts:
+            if level == WARN and all(values.get(k) == v for k, v in mine.items()):
+                return message
+        return None
 
     # -- helpers ----------------------------------------------------------------------
     def spin_for(self, seconds: float) -> None:
@@ -236,6 +266,9 @@ class GoalClient:
             resend_at = time.monotonic() + resend_after
             while time.monotonic() < min(resend_at, deadline):
                 self.executor.spin_once(timeout_sec=0.05)
+                reason = self.rejection(msg)
+                if reason is not None:
+                    raise GoalRejectedByGraphError(reason)
                 for t, n, pX, pY, pyaw in self.plans[n_before:]:
                     if (n and t >= t_pub - 1e-9 and math.hypot(pX - X, pY - Y) <= 0.01
                             and abs(wrap_angle(pyaw - yaw)) <= math.radians(1.0)):
@@ -317,6 +350,9 @@ def _run(args: argparse.Namespace, client: GoalClient) -> int:
     start = time.monotonic()
     try:
         ack = client.send(args.x, args.y, yaw, frame=args.frame, timeout=args.timeout)
+    except GoalRejectedByGraphError as exc:
+        print(f"twipr-goal: {exc}", file=sys.stderr)
+        return 2
     except GoalDeliveryError as exc:
         print(f"twipr-goal: {exc}", file=sys.stderr)
         return 3

@@ -304,3 +304,39 @@ class Supervisor:
         for t in self._readers:
             t.join(timeout=2.0)
         return result
+
+
+class StallDetector:
+    """Which nodes have gone silent on /diagnostics (hung, stopped or gone), and which
+    came back. Pure bookkeeping on wall times [s]; `GraphWatcher` feeds it.
+
+    Parameters
+    ----------
+    names : the nodes to watch.
+    timeout : silence [s] of wall time after which a node counts as not answering.
+    """
+
+    def __init__(self, names: Sequence[str], timeout: float = 3.0) -> None:
+        self.timeout = float(timeout)
+        self.last: dict[str, float] = {}
+        self.stale: set[str] = set()
+        self.names = set(names)
+
+    def heard(self, name: str, now: float) -> str | None:
+        """`name` published at `now`; returns "back" if it had been silent."""
+        if name not in self.names:
+            return None
+        self.last[name] = now
+        if name in self.stale:
+            self.stale.discard(name)
+            return "back"
+        return None
+
+    def check(self, now: float) -> list[tuple[str, float]]:
+        """Nodes that turned silent since the last check, with their silence [s]."""
+        out = []
+        for name, t in sorted(self.last.items()):
+            if name not in self.stale and now - t > self.timeout:
+                self.stale.add(name)
+                out.append((name, now - t))
+        return out

@@ -23,9 +23,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from twipr_control.goals import GoalRejectedError, goal_fields, validate_goal
 from twipr_control.lqr import LqrParams, make_outer_loop
 from twipr_control.reference import ReferenceParams, lqr_state, plan_path
 from twipr_msgs_py import convert
+from twipr_msgs_py.health import OK, WARN, Status
 from twipr_msgs_py.node_common import (
     PERIOD_NS,
     CdrTemplate,
@@ -44,6 +46,8 @@ class LqrNodeParams(Section):
     """Parameters of the LQR node itself."""
 
     plan_resolution: float = param(0.05, "s", "time between the poses of /plan", 1e-3, 10.0)
+    plan_max_poses: int = param(2000, "", "most poses in one /plan (long plans get a coarser "
+                                "resolution)", 2, 100000)
 
 
 class LqrNode(GraphNode):
@@ -59,6 +63,7 @@ class LqrNode(GraphNode):
         self.lqr_params, self.reference_params = self.outer.lqr, self.outer.reference
         self.A, self.B, self.design = self.outer.A, self.outer.B, self.outer.design
         self.plan_resolution: float = values["plan_resolution"]
+        self.plan_max_poses: int = values["plan_max_poses"]
         self.controller = self.outer.controller()
         self.reference = self.outer.generator()
         self._sp_t = CdrTemplate(convert.joint_state(0, convert.WHEEL_JOINTS,
@@ -75,17 +80,29 @@ class LqrNode(GraphNode):
         self._last_stamp = -1
         self._last_bytes = b""
         self.goals_accepted = 0
+        self.goals_rejected = 0
+        self._robot_xy = (0.0, 0.0)  # newest estimated position [m] (goals are measured from it)
+        self._goal_status = Status("goal", OK, "no goal yet")
+        self.health.add(lambda: self._goal_status)
         self.ready_gate = ReadyGate(self, [self.pub_sp], [self.sub_odom])
 
     def _on_goal(self, msg: Any) -> None:
-        if msg.header.frame_id not in ("", "odom"):
-            self.get_logger().warning(
-                f"goal in frame {msg.header.frame_id!r} ignored: goals must be in 'odom'")
+        """Validate a goal at the door; a rejected one leaves the robot doing what it did
+        and is reported on /diagnostics at once (twipr-goal waits for that)."""
+        frame, position, orientation = convert.pose_stamped_fields(msg)
+        try:
+            goal = validate_goal(frame, position, orientation, self._robot_xy,
+                                 self.reference_params.max_goal_distance)
+        except GoalRejectedError as exc:
+            self.goals_rejected += 1
+            self.get_logger().warning(f"goal rejected: {exc}")
+            self._goal_status = Status("goal", WARN, f"goal rejected: {exc}",
+                                       goal_fields(frame, position, orientation))
+            self.health.publish()
             return
-        goal = convert.goal_values(msg)
-        if not all(math.isfinite(v) for v in goal):
-            self.get_logger().warning(f"non-finite goal {goal} ignored")
-            return
+        self._goal_status = Status("goal", OK, f"goal X={goal[0]:.3f} m, Y={goal[1]:.3f} m, "
+                                   f"yaw={goal[2]:.3f} rad accepted",
+                                   goal_fields(frame, position, orientation))
         self._goal = goal
         self.get_logger().info(f"goal X={goal[0]:.3f} m, Y={goal[1]:.3f} m, "
                                f"yaw={goal[2]:.3f} rad received")
@@ -96,7 +113,9 @@ class LqrNode(GraphNode):
             self._publish_plan(0, provisional.plan(0.0, (0.0, 0.0, 0.0), goal))
 
     def _publish_plan(self, stamp_ns: int, plan: Any) -> None:
-        poses = plan_path(plan, self.plan_resolution)
+        span = max(plan.arrival_time - plan.t0, 0.0)
+        resolution = max(self.plan_resolution, span / (self.plan_max_poses - 1))
+        poses = plan_path(plan, resolution)
         self.pub_plan.publish(convert.path(stamp_ns, poses))
 
     def _on_odom(self, msg: Any) -> None:
@@ -105,7 +124,11 @@ class LqrNode(GraphNode):
             if stamp == self._last_stamp:  # re-sent by a stalled plant: answer again
                 self.pub_sp.publish(self._last_bytes)
             return
-        X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate = convert.odometry_values(msg)
+        values = convert.odometry_values(msg)
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError(f"non-finite estimate {values}")
+        X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate = values
+        self._robot_xy = (X, Y)
         t = (stamp // PERIOD_NS) * PI_PERIOD  # t_k = k·Ts [s], the runner's float
         ref = self.reference
         if self._goal is not None:

@@ -95,6 +95,8 @@ class ReferenceParams(Section):
                             0.0, 1.0)
     cross_track_gain: float = param(1.0, "rad/m", "yaw correction per lateral error at full "
                                     "speed", 0.0, 100.0)
+    max_goal_distance: float = param(50.0, "m", "goals farther than this from the robot are "
+                                     "rejected", 1e-3, 1e4)
 
 
 def load_reference_params(mapping: Mapping[str, Any] | None) -> ReferenceParams:

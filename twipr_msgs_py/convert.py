@@ -142,6 +142,14 @@ def goal_values(msg: PoseStamped) -> tuple[float, float, float]:
     return p.x, p.y, yaw
 
 
+def pose_stamped_fields(msg: PoseStamped
+                        ) -> tuple[str, tuple[float, float, float],
+                                   tuple[float, float, float, float]]:
+    """PoseStamped -> (frame_id, position (x, y, z) [m], orientation (x, y, z, w)), raw."""
+    p, q = msg.pose.position, msg.pose.orientation
+    return msg.header.frame_id, (p.x, p.y, p.z), (q.x, q.y, q.z, q.w)
+
+
 def goal_pose(X: float, Y: float, yaw: float, stamp_ns: int = 0, frame_id: str = "odom"
               ) -> PoseStamped:
     """PoseStamped goal as RViz's "2D Goal Pose" tool sends it (frame odom)."""

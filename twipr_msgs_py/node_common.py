@@ -56,6 +56,7 @@ from twipr_msgs_py.cdr import (  # noqa: F401  (re-exported: the Fast messages s
     joint_state_layout,
 )
 from twipr_msgs_py.errors import ParameterError
+from twipr_msgs_py.health import REPORT_PERIOD, Health
 from twipr_msgs_py.params_file import unflatten
 from twipr_msgs_py.schema import ParamSpec, Section
 from twipr_msgs_py.topics import LQR_DECIMATION, PI_PERIOD, READY, RUN_CONFIG
@@ -236,6 +237,8 @@ class GraphNode(Node):
             "run_config", "", ParameterDescriptor(
                 description="JSON of what every node must agree on (set by bringup)",
                 read_only=True)).value
+        self.health = Health(self, self.sim_time)
+        self._health_timer = steady_timer(self, REPORT_PERIOD, self.health.publish)
         self.refused: str | None = None  # why this node refused to start
         self.run_config_ok = not self.run_config or self.PUBLISHES_RUN_CONFIG
         if self.run_config and self.PUBLISHES_RUN_CONFIG:
@@ -255,6 +258,35 @@ class GraphNode(Node):
         self.refused = "configured differently from the plant's host: " + "; ".join(differ)
         self.get_logger().error(f"refusing to start: {self.refused}")
         self.context.try_shutdown()
+
+    def sim_time(self) -> float:
+        """The node's sim time [s] (its ROS clock, /clock for use_sim_time nodes)."""
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def create_subscription(self, msg_type: Any, topic: str, callback: Callable[[Any], None],
+                            qos_profile: Any, **kwargs: Any) -> Any:
+        """rclpy's create_subscription with the callback guarded at the door.
+
+        Each message is counted for /diagnostics; one whose callback raises (a malformed
+        or out-of-range message the node rejects) is counted as rejected and reported,
+        and the node goes on. rclpy's own subscriptions (/clock of the time source) are
+        left alone.
+        """
+        health = getattr(self, "health", None)
+        if health is None:
+            return super().create_subscription(msg_type, topic, callback, qos_profile,
+                                               **kwargs)
+        entry = health.watch(topic)
+        reject = health.reject
+
+        def guarded(msg: Any) -> None:
+            entry.received += 1
+            try:
+                callback(msg)
+            except Exception as exc:  # the door: nothing from outside kills a node
+                reject(topic, f"{type(exc).__name__}: {exc}")
+
+        return super().create_subscription(msg_type, topic, guarded, qos_profile, **kwargs)
 
     def create_publisher(self, *args: Any, **kwargs: Any) -> Any:
         """rclpy's create_publisher with a `CountingPublisher` (unless another class is

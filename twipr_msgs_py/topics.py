@@ -130,6 +130,11 @@ RUN_CONFIG = TopicSpec(
     "with the plant (latched); a node configured differently refuses to start.",
     latched=True,
 )
+DIAGNOSTICS = TopicSpec(
+    "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", None, "every node",
+    "Each node's health once a second of wall time: statuses named '<node>: <aspect>' "
+    "with levels OK/WARN/ERROR/STALE (twipr-status prints them).",
+)
 READY = TopicSpec(
     "/twipr/ready", "std_msgs/msg/String", None, "every node",
     "Each node's name once all its publishers and subscriptions are matched (latched); "
@@ -139,6 +144,6 @@ READY = TopicSpec(
 
 
 TOPICS: tuple[TopicSpec, ...] = (
-    CLOCK, MOTOR_CURRENTS, MOTOR_VOLTAGES, CURRENT_SETPOINTS, IMU_RAW,
-    JOINT_STATES, GROUND_TRUTH, IMU_FILTERED, ODOM, GOAL_POSE, PLAN, RUN_CONFIG, READY,
+    CLOCK, MOTOR_CURRENTS, MOTOR_VOLTAGES, CURRENT_SETPOINTS, IMU_RAW, JOINT_STATES,
+    GROUND_TRUTH, IMU_FILTERED, ODOM, GOAL_POSE, PLAN, RUN_CONFIG, READY, DIAGNOSTICS,
 )
