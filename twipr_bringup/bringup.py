@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from twipr_bringup.cli_warnings import quiet_cli
 from twipr_bringup.graph import NODES, PLANT, RECORDER, NodeSpec
 from twipr_bringup.supervisor import ProcessSpec, StallDetector, Supervisor, SupervisorResult
 from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig
@@ -405,6 +406,7 @@ def _composed_child(payload: str) -> int:
                             nodes=data.get("nodes")) or 0)
 
 
+@quiet_cli
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point of `twipr-bringup`; returns the process exit code."""
     args = _parser().parse_args(argv)
