@@ -29,6 +29,7 @@ from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.utilities import remove_ros_args
 
+from twipr_bringup.cli_warnings import quiet_cli
 from twipr_bringup.metrics import POSITION_TOL_M, YAW_TOL_DEG, run_metrics
 from twipr_control.goals import goal_fields
 from twipr_msgs_py.convert import (
@@ -389,6 +390,7 @@ def _run(args: argparse.Namespace, client: GoalClient) -> int:
     return 0 if arrival is not None else 1
 
 
+@quiet_cli
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point of `twipr-goal` (Jazzy main() pattern)."""
     ros_argv = list(sys.argv if argv is None else ["twipr-goal", *argv])
