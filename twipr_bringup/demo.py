@@ -26,6 +26,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from twipr_bringup.cli_warnings import quiet_cli
 from twipr_bringup.metrics import PAPER_BAR, check_bar
 from twipr_control.current_pi import DESIGN_NAMES
 
@@ -71,6 +72,7 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+@quiet_cli
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the demo; exit code 0 only if the paper's bar is met."""
     args = _parser().parse_args(argv)
