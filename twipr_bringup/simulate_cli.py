@@ -17,6 +17,7 @@ import math
 import sys
 from collections.abc import Sequence
 
+from twipr_bringup.cli_warnings import quiet_cli
 from twipr_bringup.metrics import METRIC_KEYS
 from twipr_control.current_pi import DESIGN_NAMES
 
@@ -95,6 +96,7 @@ def _summary(m: dict, goal: Sequence[float], pi: str, duration: float, rtf: floa
     ])
 
 
+@quiet_cli
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `twipr-simulate` console script; returns the exit status."""
     args = build_parser().parse_args(argv)
