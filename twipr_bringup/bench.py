@@ -52,6 +52,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from twipr_bringup.cli_warnings import quiet_cli
+
 __all__ = [
     "FIGURE_KEYS",
     "FULL",
@@ -1197,6 +1199,7 @@ def _on_term(signum: int, _frame: Any) -> None:
     raise KeyboardInterrupt(f"signal {signum}")
 
 
+@quiet_cli
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     _MAIN_PID[:] = [os.getpid()]
