@@ -425,7 +425,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                             wait_for_goal=args.wait_for_goal,
                             nodes=_names(args.nodes) if args.nodes is not None else None,
                             expect=_names(args.expect))
-        read_params_file(cfg.params_file)  # fail early with a clear message
+        # every section against its schema, before any node starts: one line naming the
+        # file, the key and the reason (twipr_bringup.params_check)
+        from twipr_bringup.params_check import check_params_file
+
+        check_params_file(cfg.params_file)
         network_env(args.network, args.peer, os.environ)
     except ValueError as exc:
         print(f"twipr-bringup: error: {exc}", file=sys.stderr)
