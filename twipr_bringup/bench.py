@@ -532,7 +532,6 @@ class GraphRun:
             except subprocess.TimeoutExpired:
                 _log(f"twipr-bringup {' '.join(self.args)} did not stop: killing it")
         self.kill()
-        self._reader.join(timeout=5.0)
         self.rc = self.proc.returncode
         return self.rc
 
@@ -545,6 +544,9 @@ class GraphRun:
         with contextlib.suppress(subprocess.TimeoutExpired):
             self.proc.wait(timeout=5.0)
         _LIVE.discard(self)
+        self._reader.join(timeout=5.0)
+        if self.proc.stdout is not None and not self._reader.is_alive():
+            self.proc.stdout.close()
 
     def published(self) -> dict[str, int]:
         return published_counts(self.lines)
