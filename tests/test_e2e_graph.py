@@ -49,6 +49,7 @@ pytestmark = [pytest.mark.e2e, pytest.mark.ros]
 import rclpy  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
+from rclpy.task import Future  # noqa: E402
 
 from twipr_bringup import graph  # noqa: E402
 from twipr_bringup.graph import NODES  # noqa: E402
@@ -61,6 +62,7 @@ from twipr_msgs_py.convert import (  # noqa: E402
     quaternion_to_yaw_pitch,
     stamp_to_sec,
 )
+from twipr_msgs_py.node_common import make_executor  # noqa: E402
 
 SEED = 7
 RUN_END = 4.6  # [s] sim time each 1 m run goes to (reach ≤ 4.0 s plus a margin)
@@ -81,12 +83,10 @@ def cdr_stamp_ns(data: bytes) -> int:
 class Probe:
     """Raw subscriptions on the graph's topics, spun in a thread.
 
-    SingleThreadedExecutor: this rclpy's EventsExecutor busy-waits (a full core even when
-    idle), which on a 2-core machine slows the graph under test.
+    EventsExecutor, spun in C++ between 0.1 s slices, so it keeps up with a fast graph.
     """
 
     def __init__(self, domain: int, topics: list[tp.TopicSpec], keep: tuple[str, ...]):
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
 
         self.ctx = rclpy.Context()
@@ -105,9 +105,11 @@ class Probe:
                 spec.msg_class, spec.name, self._callback(spec.name), qos, raw=True))
         self.node.create_subscription(tp.PLAN.msg_class, tp.PLAN.name, self.plans.append,
                                       tp.PLAN.qos())
-        self.executor = SingleThreadedExecutor(context=self.ctx)
+        # EventsExecutor: the SingleThreadedExecutor rebuilds its wait set in Python for
+        # every callback (~0.4 ms), too slow for two 400 Hz topics of a graph at 4x
+        self.executor = make_executor("events", context=self.ctx)
         self.executor.add_node(self.node)
-        self._stop = threading.Event()
+        self._done = Future()
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
 
@@ -125,8 +127,8 @@ class Probe:
 
     def _spin(self) -> None:
         try:
-            while not self._stop.is_set():
-                self.executor.spin_once(timeout_sec=0.05)
+            while not self._done.done():
+                self.executor.spin_until_future_complete(self._done, timeout_sec=0.1)
         except Exception:
             pass
 
@@ -144,7 +146,8 @@ class Probe:
         return s[-1] * 1e-9 if s else 0.0
 
     def close(self) -> None:
-        self._stop.set()
+        if not self._done.done():
+            self._done.set_result(True)
         self.thread.join(timeout=5.0)
         self.executor.shutdown(timeout_sec=2.0)
         self.node.destroy_node()

@@ -26,7 +26,7 @@ from typing import Any
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.utilities import remove_ros_args
 
 from twipr_bringup.cli_warnings import quiet_cli
@@ -42,6 +42,7 @@ from twipr_msgs_py.convert import (
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.geometry import wrap_angle
 from twipr_msgs_py.health import WARN
+from twipr_msgs_py.node_common import make_executor
 from twipr_msgs_py.topics import DIAGNOSTICS, GOAL_POSE, GROUND_TRUTH, LQR, ODOM, PLAN, READY
 
 __all__ = [
@@ -151,7 +152,9 @@ class GoalClient:
     def __init__(self, context: Context | None = None, name: str = "twipr_goal") -> None:
         self.context = context
         self.node = rclpy.create_node(name, context=context, start_parameter_services=False)
-        self.executor = SingleThreadedExecutor(context=context)
+        # EventsExecutor: keeps up with two 400 Hz topics of a graph several times faster
+        # than real time (the SingleThreadedExecutor costs ~0.4 ms per callback)
+        self.executor = make_executor("events", context=context)
         self.executor.add_node(self.node)
         self.pub = self.node.create_publisher(GOAL_POSE.msg_class, GOAL_POSE.name,
                                               GOAL_POSE.qos())
