@@ -1,28 +1,15 @@
-"""Shared plumbing of the TWIPR nodes: parameters, ready protocol, fast messages, main().
+"""Shared plumbing of the TWIPR nodes (rclpy side): parameters, base class, ready
+protocol, counters, main().
 
-Only node modules (``*_node.py``), bringup and bag tooling import this module (it imports
-rclpy). It holds what every node needs and nothing node specific:
+- `declare_sections` declares a node's ROS parameters from the schema of the cores
+  (`twipr_msgs_py.schema`) and returns the values for the cores' own loaders.
+- `GraphNode`: the base of the graph's nodes: sim time from /clock, the run config
+  check, `Health` on /diagnostics and the guard on every subscription.
+- `ReadyGate`: announces the node on /twipr/ready once its endpoints are matched.
+- `MissCounter`, `CountingPublisher`: late-step and published-message counters.
+- `make_executor`, `spin_nodes`, `run_node`: the Jazzy `main()` pattern.
 
-- `GraphNode` is the base of the five graph nodes: rclpy's constructor keywords
-  (context, cli_args, parameter_overrides) and sim time from /clock.
-- `declare_tree` declares a nested mapping of parameter defaults (the params
-  structures of the cores, flattened to dotted ROS names) with a description and a range
-  on every parameter, applies the `--params-file` / `-p` overrides (an integer given for
-  a float parameter is accepted) and returns the values as a nested mapping again, ready
-  for the same loader the ROS-free runner uses.
-- `ReadyGate` implements the ready protocol: once every publisher and subscription the
-  node needs is matched it publishes the node's name on ``/twipr/ready`` (latched).
-- `CdrTemplate` / `JointStateReader`: pre-serialized messages whose float64 and stamp
-  fields are patched in place, and a raw-bytes reader for the 4 kHz JointState topics.
-  rclpy's Python<->C message conversion costs ~10 µs per message; at 4 kHz and three
-  messages per step that decides whether lockstep runs faster than real time. The bytes
-  are exactly the standard CDR encoding (`twipr_msgs_py.cdr`, checked with the strict
-  rosbags reader in the tests), so every ROS tool reads them.
-- `MissCounter` counts deadline misses in realtime mode and reports them.
-- `CountingPublisher`: every `GraphNode` publisher counts what it publishes (one int
-  increment per call); the node logs ``published: /topic=N ...`` once at shutdown, so
-  a run's bag can be checked against what the graph actually sent.
-- `run_node` is the Jazzy `main()` pattern (clean exit 0 on Ctrl-C and SIGTERM).
+The exact-CDR fast path lives in `twipr_msgs_py.cdr` (re-exported here).
 """
 
 from __future__ import annotations
