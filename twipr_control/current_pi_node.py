@@ -18,6 +18,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
+from math import isfinite as _isfinite
 from typing import Any
 
 from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig, current_pi_for_robot
@@ -53,6 +54,14 @@ class CurrentPiNodeParams(Section):
                         choices=("", *DESIGN_NAMES))
     clock_mode: str = param("lockstep", "", "lockstep, realtime: wait for the setpoint the "
                             "latency model names; freerun: use the newest", choices=CLOCK_MODES)
+
+
+def _check_finite(what: str, values: tuple[float, ...]) -> None:
+    """Reject a message with a non-finite value at the door (ValueError: the subscription
+    guard counts it and reports it on /diagnostics; the PI state is left untouched)."""
+    left, right = values  # both wheels, in template order (4 kHz: no generator here)
+    if not (_isfinite(left) and _isfinite(right)):
+        raise ValueError(f"non-finite {what} {tuple(values)}")
 
 
 class CurrentPiNode(GraphNode):
@@ -93,6 +102,7 @@ class CurrentPiNode(GraphNode):
 
     def _on_current(self, data: bytes) -> None:
         stamp, values = self._reader.read(data)
+        _check_finite("current sample", values)  # the door: a NaN would poison the PI
         if stamp <= self._last_stamp:
             if stamp == self._last_stamp:  # the plant re-sent its step: answer again
                 self.pub.publish(self._last_bytes)
@@ -102,6 +112,7 @@ class CurrentPiNode(GraphNode):
 
     def _on_setpoint(self, data: bytes) -> None:
         stamp, values = self._sp_reader.read(data)
+        _check_finite("current setpoint", values)
         if (self._queue and stamp <= self._queue[-1][0]) or stamp <= self._sp_stamp:
             return  # duplicate (re-sent) setpoint
         self._queue.append((stamp, values))

@@ -73,11 +73,16 @@ class EstimatorNode(GraphNode):
         if self._duplicate(stamp):
             return
         gyro, accel = convert.imu_values(msg)
+        # the door: a NaN would poison the Kalman filters for good
+        if not all(math.isfinite(v) for v in (*gyro, *accel)):
+            raise ValueError(f"non-finite IMU sample gyro={gyro} accel={accel}")
         self._imu = (stamp, gyro, accel)
         self._try()
 
     def _on_encoders(self, data: bytes) -> None:
         stamp, (phi_l, phi_r) = self._enc.read(data)
+        if not (math.isfinite(phi_l) and math.isfinite(phi_r)):
+            raise ValueError(f"non-finite encoder angles ({phi_l}, {phi_r})")
         if self._duplicate(stamp):
             return
         s = self._count_scale
