@@ -101,16 +101,17 @@ class Mode:
     skeleton_sim: float  # [s] per skeleton run
     skeleton_all: bool  # all eight variants (else the 2-PI rows and the graph's layout)
     skeleton_repeats: int
+    pipelined_run: bool = False  # also one process per node with a 1-sample PI delay
 
 
 QUICK = Mode(quick=True, graph_sim=2.0, repeats=1, realtime_window=5.0, runner_sim=2.0,
              runner_repeats=1, batch_runs=20, batch_sim=2.0, fallback_batch_runs=3,
              baseline_sim=0.5, review_bag_s=60.0, review_run_sim=5.0, skeleton_sim=1.0,
-             skeleton_all=False, skeleton_repeats=1)
+             skeleton_all=False, skeleton_repeats=1, pipelined_run=False)
 FULL = Mode(quick=False, graph_sim=5.0, repeats=3, realtime_window=15.0, runner_sim=5.0,
             runner_repeats=3, batch_runs=200, batch_sim=5.0, fallback_batch_runs=20,
             baseline_sim=2.0, review_bag_s=60.0, review_run_sim=60.0, skeleton_sim=2.0,
-            skeleton_all=True, skeleton_repeats=3)
+            skeleton_all=True, skeleton_repeats=3, pipelined_run=True)
 
 
 # ---------------------------------------------------------------------------------------
@@ -211,6 +212,10 @@ _ROWS = (  # (key, label, unit, target text)
     ("rtf_graph_processes", "graph lockstep, one process per node", "x",
      ">= 1x or >= 85 % of skeleton", "processes_lockstep"),
     ("rtf_graph_processes_vs_skeleton", "  ... as a fraction of the skeleton limit", "",
+     "", None),
+    ("rtf_graph_processes_pipelined", "  ... with a 1-sample PI delay (pipelined)", "x", "",
+     None),
+    ("rtf_graph_processes_pipelined_vs_skeleton", "  ... as a fraction of its skeleton", "",
      "", None),
     ("rtf_graph_composed_recording", "graph lockstep, composed + recorder", "x", "", None),
     ("recorder_lost", "recorder: messages lost", "", "0", "recorder"),
@@ -971,15 +976,40 @@ def review_figure(mode: Mode, tmp: Path) -> tuple[float, dict[str, Any]]:
 # The skeleton limit
 # ---------------------------------------------------------------------------------------
 
+_DELAY_RE = re.compile(r"^(\s*current_loop_delay_samples:\s*)([-+0-9.eE]+)", re.M)
+
+
+def _params_file() -> Path:
+    from twipr_msgs_py.params_file import DEFAULT_PARAMS_FILE
+
+    return Path(DEFAULT_PARAMS_FILE)
+
+
 def graph_layout() -> dict[str, Any]:
-    """How the graph's current loops are laid out today (for the matching skeleton row)."""
+    """How the graph's current loops are laid out today (for the matching skeleton row):
+    PI nodes, and whether the default current-loop delay (robot.current_loop_delay_samples
+    in the params file) is one sample or more, which lets the graph pipeline."""
     try:
         from twipr_bringup.graph import NODES
     except ImportError:  # older layout: the table lived in bringup
         from twipr_bringup.bringup import NODES
     n_pi = sum(1 for n in NODES if "current_pi" in n.module) or 2
-    return {"pis": 1 if n_pi == 1 else 2, "pipelined": False,
+    m = _DELAY_RE.search(_params_file().read_text())
+    delay = float(m.group(2)) if m else None
+    return {"pis": 1 if n_pi == 1 else 2, "pipelined": bool(delay is not None and delay >= 1),
+            "current_loop_delay_samples": delay,
             "current_pi_nodes": [n.name for n in NODES if "current_pi" in n.module]}
+
+
+def pipelined_params(folder: Path) -> Path | None:
+    """A copy of the default params file with current_loop_delay_samples = 1 (None if
+    the file has no such parameter)."""
+    text = _params_file().read_text()
+    if not _DELAY_RE.search(text):
+        return None
+    out = folder / "params_delay_1.yaml"
+    out.write_text(_DELAY_RE.sub(lambda m: m.group(1) + "1.0", text))
+    return out
 
 
 def skeleton_figures(mode: Mode, domains: Domains, layout: Mapping[str, Any]
@@ -996,8 +1026,8 @@ def skeleton_figures(mode: Mode, domains: Domains, layout: Mapping[str, Any]
     det: dict[str, Any] = {"sim_s": mode.skeleton_sim}
     for lay, pis, pipe in variants:
         name = sk.variant_name(lay, pis, pipe)
-        key_row = (pis == 2 and not pipe) or (pis == layout["pis"]
-                                              and pipe == layout["pipelined"])
+        key_row = (pis == 2 and not pipe) or (pis == layout["pis"] and (
+            pipe == layout["pipelined"] or mode.pipelined_run))
         n = mode.skeleton_repeats if key_row else 1
         runs = []
         for _ in range(n):
@@ -1123,6 +1153,22 @@ def measure_all(mode: Mode) -> dict[str, Any]:
             det["rtf_graph_processes_vs_skeleton"] = {"skeleton_row": ref}
             how["rtf_graph_processes_vs_skeleton"] = f"vs skeleton {ref}"
 
+        def pipelined() -> None:
+            from twipr_bringup.bench_skeleton import variant_name
+
+            params = pipelined_params(tmp)
+            if params is None:
+                notes.append("no current_loop_delay_samples in the params file: no "
+                             "pipelined run")
+                return
+            key = "rtf_graph_processes_pipelined"
+            lockstep(key, ["--params", str(params)])
+            how[key] += ", current_loop_delay_samples = 1"
+            ref = variant_name("processes", layout["pis"], True)
+            p, sk = _num(figs.get(key)), _num((figs.get("skeleton") or {}).get(ref))
+            figs[f"{key}_vs_skeleton"] = p / sk if p is not None and sk else None
+            how[f"{key}_vs_skeleton"] = f"vs skeleton {ref}"
+
         def realtime() -> None:
             r = realtime_run(mode.realtime_window, domains.next())
             figs["realtime_achieved_factor"] = r["realtime_achieved_factor"]
@@ -1160,6 +1206,8 @@ def measure_all(mode: Mode) -> dict[str, Any]:
         section("rtf_graph_composed", lambda: lockstep("rtf_graph_composed", ["--composed"]))
         section("rtf_graph_processes", lambda: lockstep("rtf_graph_processes", []))
         section("rtf_graph_processes_vs_skeleton", processes_fraction)
+        if mode.pipelined_run and not layout["pipelined"]:
+            section("rtf_graph_processes_pipelined", pipelined)
         section("rtf_graph_composed_recording",
                 lambda: lockstep("rtf_graph_composed_recording", ["--composed"], 2, True))
         section("realtime", realtime)
