@@ -308,6 +308,47 @@ def test_plant_node_takes_the_voltages_the_delay_names_and_pipelines_from_one_sa
     node.destroy_node()
 
 
+def test_pipelined_plant_and_pi_node_wait_for_a_late_setpoint_without_losing_a_step(
+        ctx: Context) -> None:
+    """Delay 1.0 with the real PI node: at sample j·10+1 the PI waits for the setpoint of
+    tick j·10 (it holds one waiting sample); the plant then holds sample j·10+2 back
+    until the PI has answered j·10+1, so no step's voltages are skipped however late
+    the setpoint comes (here: the test sends it by hand, long after)."""
+    from std_msgs.msg import String
+
+    from twipr_control.current_pi_node import CurrentPiNode
+    from twipr_sim.plant_node import PlantNode
+
+    delay = ["-p", "robot.current_loop_delay_samples:=1.0"]
+    pi = CurrentPiNode(context=ctx, cli_args=[*FILE_ARGS, *delay])
+    plant = PlantNode(context=ctx, cli_args=[*FILE_ARGS, *delay,
+                                             "-p", "expected_nodes:=[twipr_test]"])
+    h = Harness(ctx, [pi, plant])
+    sp, ready = h.pub(CURRENT_SETPOINTS), h.pub(READY)
+    cur, volts = h.listen(MOTOR_CURRENTS), h.listen(MOTOR_VOLTAGES)
+    h.also_subscribe(MOTOR_CURRENTS)  # the second consumer the plant's gate asks for
+    h.also_subscribe(IMU_RAW)
+    h.also_subscribe(JOINT_STATES)
+    assert h.spin_until(lambda: plant.ready_gate.ready and pi.ready_gate.ready)
+    ready.publish(String(data="twipr_test"))
+
+    def stamps(msgs: list) -> list[int]:
+        return [convert.stamp_to_ns(m.header.stamp) // PERIOD_NS for m in msgs]
+
+    for tick in (0, 10, 20):
+        # the PI answered every sample up to the tick's first step minus one, then waits
+        assert h.spin_until(lambda t=tick: plant.k == t + 2 and len(volts) == t + 1)
+        h.spin_for(0.2)
+        assert plant.k == tick + 2 and plant._deferred  # sample t+2 held back
+        assert stamps(cur) == list(range(tick + 2)) and stamps(volts) == list(range(tick + 1))
+        sp.publish(convert.joint_state(tick * PERIOD_NS, convert.WHEEL_JOINTS,
+                                       effort=[0.05, 0.05]))
+    assert h.spin_until(lambda: plant.k == 32 and len(volts) == 31)
+    assert stamps(volts) == list(range(31)) and stamps(cur) == list(range(32))
+    for n in (plant, pi):
+        n.destroy_node()
+
+
 def test_plant_node_resends_a_lost_step_and_the_last_tick_after_the_stall_timeout(
         ctx: Context) -> None:
     """A sample lost in lockstep (here: nobody answers step 0) is sent again, with the

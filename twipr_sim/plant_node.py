@@ -15,7 +15,8 @@ needs the voltages stamped t_{k−n} (none for k < n: 0 V), which take over at f
 the step, the ones in force before holding until then (the plant's two ZOH segments).
 Voltages that arrive before they are needed wait in a queue. With n >= 1 the plant
 needs nothing computed from the sample it has just published, so it steps while the
-current PI answers: the graph pipelines.
+current PI answers: the graph pipelines (in lockstep and realtime the sample after an
+LQR tick's first PI step waits for that step's answer, `_gate_open`).
 
 Time (parameter clock_mode, docs/nodes.md):
 
@@ -203,6 +204,7 @@ class PlantNode(GraphNode):
         # one whose answer step k waits for), and the IMU/encoder samples of the last LQR
         # tick (a lost one of those stalls the chain until step k's setpoint)
         self._recent_cur: deque[bytes] = deque(maxlen=self.delay_steps + 1)
+        self._deferred = False  # the sample of step k waits for the PI (`_gate_open`)
         self._tick_msgs: list[tuple[Any, bytes]] = []
         self._progress_k = -1
         self.resends = 0
@@ -284,6 +286,9 @@ class PlantNode(GraphNode):
             q.insert(next(i for i, (st, _) in enumerate(q) if st > stamp), (stamp, values))
         if stamp > self._voltage_stamp:
             self._voltage_stamp, self._voltages = stamp, values
+        if self._deferred and self._gate_open():
+            self._deferred = False
+            self._publish_step()
         self._try_step()
 
     def _need(self) -> int:
@@ -315,7 +320,7 @@ class PlantNode(GraphNode):
     def _try_step(self) -> None:
         """Advance while the step's inputs are complete (and, paced, it is due): one step
         per arrival without delay, several when voltages were queued (delay >= 1)."""
-        while self.running and self._inputs_in():
+        while self.running and not self._deferred and self._inputs_in():
             if self.paced and self.k >= self._due(time.monotonic()):
                 return  # ahead of the wall clock: the pace timer advances it when due
             if not self.lockstep:
@@ -328,7 +333,23 @@ class PlantNode(GraphNode):
         if self.k == self.end_step:
             self._finish()
             return
-        self._publish_step()
+        if self._gate_open():
+            self._publish_step()
+        else:
+            self._deferred = True  # published by _on_voltages once the gate opens
+
+    def _gate_open(self) -> bool:
+        """Whether the sample of step k may go out now (pipelined lockstep/realtime).
+
+        The current PI waits at sample j·10+1 for the setpoint of LQR tick j·10 and
+        holds one waiting sample only; a pipelined plant (delay >= 1 sample) would send
+        it sample j·10+2 meanwhile. So that one sample waits until the PI's answer to
+        j·10+1 has arrived. Scheduling only: the states and messages stay the same.
+        """
+        k = self.k
+        if not self.lockstep or not self.delay_steps or k % LQR_DECIMATION != 2:
+            return True
+        return self._voltage_stamp >= (k - 1) * PERIOD_NS
 
     def _check_stall(self) -> None:
         if self.running and self.k == self._progress_k:
