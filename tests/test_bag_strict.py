@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import os
 import signal
-import struct
 import subprocess
 import sys
 import threading
@@ -40,12 +39,12 @@ from twipr_bringup.bag.metadata import read_metadata  # noqa: E402
 from twipr_bringup.bag.reader import BagReader  # noqa: E402
 from twipr_msgs_py import cdr, convert  # noqa: E402
 from twipr_msgs_py import topics as tp  # noqa: E402
+from twipr_msgs_py.cdr import leading_stamp_ns  # noqa: E402
 
 SIM_END = 0.6  # [s] sim time to run after the goal
 SPLIT_S = 0.2  # [s] --max-bag-duration
 SEED = 5
 WALL_TIMEOUT = 120.0  # [s] bound of every wait (a loaded 2-core machine)
-_STAMP = struct.Struct("<iI")
 
 
 class Client:
@@ -75,8 +74,7 @@ class Client:
         self.thread.start()
 
     def _on_clock(self, data: bytes) -> None:
-        sec, nsec = _STAMP.unpack_from(data, 4)
-        self.clock_ns = max(self.clock_ns, sec * 1_000_000_000 + nsec)
+        self.clock_ns = max(self.clock_ns, leading_stamp_ns(data))
 
     def _spin(self) -> None:
         while not self._stop.is_set():

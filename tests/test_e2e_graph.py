@@ -57,6 +57,7 @@ from twipr_bringup.metrics import PAPER_BAR, check_bar, run_metrics  # noqa: E40
 from twipr_bringup.review import SIMULATE_KEYS  # noqa: E402
 from twipr_bringup.supervisor import pid_alive  # noqa: E402
 from twipr_msgs_py import topics as tp  # noqa: E402
+from twipr_msgs_py.cdr import leading_stamp_ns  # noqa: E402
 from twipr_msgs_py.convert import (  # noqa: E402
     odometry_values,
     quaternion_to_yaw_pitch,
@@ -70,15 +71,9 @@ WALL_TIMEOUT = 240.0  # [s] per run; generous for a loaded 2-core machine
 PERIODIC = [s for s in tp.TOPICS if s.rate_hz is not None]
 
 
-_STAMP = {b"\x00\x01": struct.Struct("<iI"), b"\x00\x00": struct.Struct(">iI")}
 
 
-def cdr_stamp_ns(data: bytes) -> int:
-    """Header stamp (or Clock.clock) of a raw CDR message: the first field after the
-    4-byte encapsulation header."""
-    sec, nsec = _STAMP[bytes(data[:2])].unpack_from(data, 4)
-    return sec * 1_000_000_000 + nsec
-
+cdr_stamp_ns = leading_stamp_ns
 
 class Probe:
     """Raw subscriptions on the graph's topics, spun in a thread.

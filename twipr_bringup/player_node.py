@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import struct
 import sys
 import threading
 import time
@@ -45,6 +44,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile
 from twipr_bringup.bag.metadata import qos_from_dict
 from twipr_bringup.bag.reader import BagError, BagReader
 from twipr_bringup.cli_warnings import quiet_cli
+from twipr_msgs_py.cdr import leading_stamp_ns
 from twipr_msgs_py.topics import CLOCK, READY, RELIABLE_DEPTH, TOPICS
 
 NODE_NAME = "twipr_player"
@@ -55,8 +55,6 @@ _SPECS = {s.name: s for s in TOPICS}
 # across processes, 3300 msgs into a recorder: window 50 -> 6-36 s, 200 -> 3-9 s,
 # 1000 -> 9 s, 20000 -> 0.08-3 s (no wait while playing, one at the end).
 DEFAULT_WINDOW = 20000
-_STAMP_LE = struct.Struct("<iI")  # header stamp after the 4-byte CDR encapsulation
-_STAMP_BE = struct.Struct(">iI")
 
 
 @dataclass
@@ -211,8 +209,7 @@ class PlayerNode(Node):
         return self.create_subscription(cls, name, self._on_step_ack, qos, raw=True)
 
     def _on_step_ack(self, data: bytes) -> None:
-        sec, nsec = (_STAMP_LE if data[1] & 1 else _STAMP_BE).unpack_from(data, 4)
-        t = sec * 1_000_000_000 + nsec
+        t = leading_stamp_ns(data)
         with self._ack_cond:
             if t > self._acked_ns:
                 self._acked_ns = t

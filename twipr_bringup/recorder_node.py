@@ -37,7 +37,6 @@ import collections
 import json
 import re
 import signal
-import struct
 import sys
 import threading
 import time
@@ -55,6 +54,7 @@ from twipr_bringup.bag.reader import RUN_RECORD
 from twipr_bringup.bag.schema import SchemaError, message_definition, normalize_type
 from twipr_bringup.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
 from twipr_bringup.cli_warnings import quiet_cli
+from twipr_msgs_py.cdr import leading_stamp_ns
 from twipr_msgs_py.topics import (
     CLOCK,
     GOAL_POSE,
@@ -68,8 +68,6 @@ from twipr_msgs_py.topics import (
 NODE_NAME = "twipr_recorder"
 _SPECS = {s.name: s for s in TOPICS}
 _NOT_GRAPH_PUBLISHERS = ("user", "every node")  # topics the recorder does not wait for
-_STAMP_LE = struct.Struct("<iI")
-_STAMP_BE = struct.Struct(">iI")
 
 
 def _has_leading_stamp(type_name: str) -> bool:
@@ -351,8 +349,7 @@ class RecorderNode(Node):
     def _write(self, rec: _Rec, data: bytes) -> None:
         stamp = -1
         if rec.stamped and len(data) >= 12:
-            sec, nsec = (_STAMP_LE if data[1] & 1 else _STAMP_BE).unpack_from(data, 4)
-            stamp = sec * 1_000_000_000 + nsec
+            stamp = leading_stamp_ns(data)
             if rec.is_clock:
                 self._clock_ns = stamp
                 self._seen_clock = True

@@ -297,6 +297,18 @@ def trim(data: bytes, msg_class: type) -> bytes:
 
 
 # -- fast messages: templates and the JointState reader ------------------------------------
+_STAMP_LE = struct.Struct("<iI")
+_STAMP_BE = struct.Struct(">iI")
+
+
+def leading_stamp_ns(data: bytes) -> int:
+    """The first field of a raw CDR message as a time [ns]: the header stamp of any
+    stamped message, or `clock` of rosgraph_msgs/Clock (byte order from the 4-byte
+    encapsulation header)."""
+    sec, nsec = (_STAMP_LE if data[1] & 1 else _STAMP_BE).unpack_from(data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
 def _resolve(msg: Any, path: str) -> tuple[Any, str | int]:
     """('effort[1]' | 'header.stamp.sec') -> (container object, attribute or index)."""
     obj = msg
