@@ -277,32 +277,36 @@ def test_plant_node_takes_the_voltages_the_delay_names_and_pipelines_from_one_sa
     assert h.spin_until(lambda: node.ready_gate.ready)
     ready.publish(String(data="twipr_test"))
     # steps 0 … n−1 need no voltages: the plant publishes the samples up to t_n at once
-    assert h.spin_until(lambda: len(cur) == n + 1)
+    # (but for t_2, which waits for the answer to t_1: see below)
+    assert h.spin_until(lambda: node.k == n and len(cur) == n + 1 - node._deferred)
     h.spin_for(0.05)
-    assert node.k == n and len(cur) == n + 1
+    assert node.k == n and len(cur) == n + 1 - (n == 2) and node._deferred == (n == 2)
     u = [(0.5 + 0.1 * j, -0.3 * j) for j in range(30)]  # the PI's answer to sample j
     for j, v in enumerate(u):
-        if j == 3:  # two answers at once (the second one before it is needed): queued
-            volts.publish(convert.joint_state(j * PERIOD_NS, convert.WHEEL_JOINTS,
-                                              effort=list(v)))
-            continue
         volts.publish(convert.joint_state(j * PERIOD_NS, convert.WHEEL_JOINTS,
                                           effort=list(v)))
-        assert h.spin_until(lambda j=j: node.k == j + n + 1 and len(cur) == j + n + 2)
-    h.spin_for(0.05)
-    assert node.k == len(u) + n  # never a step ahead of the voltages it needs
+        if j == 3:  # two answers at once (the second one before it is needed): queued
+            continue
+        # as far as u_0 … u_j take it; pipelined, the sample after a tick's first PI
+        # step (t_2, t_12, …) waits for that step's answer, and the plant with it
+        gated = [g for g in range(2, j + n + 2) if n and g % 10 == 2 and g - 1 > j]
+        k_exp = gated[0] if gated else j + n + 1
+        assert h.spin_until(lambda k=k_exp: node.k == k)
+        h.spin_for(0.02)
+        assert node.k == k_exp and node._deferred == bool(gated)  # never a step ahead
+        assert h.spin_until(lambda: len(cur) == node.k + 1 - node._deferred)
     stamps = [convert.stamp_to_ns(m.header.stamp) for m in cur]
-    assert stamps == [k * PERIOD_NS for k in range(len(u) + n + 1)]
+    assert stamps == [k * PERIOD_NS for k in range(len(cur))]
     p = load_params()
     p = type(p)(robot=node.params.robot, sensors=p.sensors, sim=p.sim, seed=p.seed)
     plant, sensors = TwiprPlant(p), SensorSuite(p.sensors, p.seed)
     expect = []
-    for k in range(len(u) + n + 1):
+    for k in range(len(cur)):
         expect.append(sensors.currents(plant))
         if k % 10 == 0:
             sensors.imu(plant)
             sensors.encoders(plant)
-        if k < len(u) + n:
+        if k - n < len(u):
             plant.step(*(u[k - n] if k >= n else (0.0, 0.0)))
     assert [tuple(m.effort) for m in cur] == expect
     node.destroy_node()
