@@ -1132,7 +1132,8 @@ def measure_all(mode: Mode) -> dict[str, Any]:
                      + (f", recorder lost {losses[-1]}" if bag else ""))
             figs[key] = _median(rtfs)
             how[key] = (f"{mode.graph_sim:g} s sim, 1 m goal"
-                        + (f", median of {mode.repeats}" if mode.repeats > 1 else ""))
+                        + (f", median of {mode.repeats} (runs " + ", ".join(
+                            f"{x:.2f}" for x in rtfs) + ")" if mode.repeats > 1 else ""))
             det[key] = {"args": ["--wait-for-goal", *args], "sim_s": mode.graph_sim,
                         "runs": runs, "rtfs": rtfs}
             if bag:
