@@ -7,7 +7,8 @@ The `ros2` CLI is not part of this project's environment, so this is its `ros2 t
 message.
 
 Once (default): it collects until every node of the graph (`twipr_bringup.graph.NODES`)
-has reported, or for `--window` (2 s) after the first report, and never longer than
+has reported, or, once something was heard, until nothing new (no new node, no newly
+discovered publisher) has happened for `--window` (2 s), and never longer than
 `--timeout` (10 s). A node of the graph that has not reported by then is listed as
 `twipr_status: <node>` with level STALE ("not heard"): it is hung, stopped or not
 running. With `--follow` it prints the table again every second until Ctrl-C (or
@@ -157,14 +158,33 @@ class StatusCollector:
         return all(n in self.node_last for n in self.graph)
 
     def collect(self, window: float = 2.0, timeout: float = 10.0) -> StatusReport:
-        """Listen until every graph node has reported, or `window` [s] after the first
-        report, never beyond `timeout` [s]; return the report."""
-        start = self.clock()
+        """Listen until every graph node has reported, never beyond `timeout` [s].
+
+        Before that it stops once something was heard and nothing new has happened for
+        `window` [s]: no new node heard, no new publisher of /diagnostics discovered, and
+        every discovered publisher either heard or discovered more than `window` ago (a
+        hung node stays discovered but never reports). Discovery on a busy host can take
+        seconds, so the window counts from the last news, not from the start."""
+        from twipr_msgs_py.topics import DIAGNOSTICS
+
+        start = last_news = self.clock()
+        discovered: dict[str, float] = {}  # publisher node -> when first seen [s]
+        heard = 0
+        next_poll = start
         while True:
             now = self.clock()
             if self.all_graph_heard() or now - start >= timeout:
                 break
-            if self.first_heard is not None and now - self.first_heard >= window:
+            if now >= next_poll:  # the graph API walks the discovery cache: not too often
+                next_poll = now + 0.1
+                for info in self.node.get_publishers_info_by_topic(DIAGNOSTICS.name):
+                    if info.node_name not in discovered:
+                        discovered[info.node_name] = last_news = now
+            if len(self.node_last) != heard:
+                heard, last_news = len(self.node_last), now
+            pending = [n for n, t in discovered.items()
+                       if n not in self.node_last and now - t < window]
+            if self.first_heard is not None and not pending and now - last_news >= window:
                 break
             self.spin_once(0.05)
         return self.report(missing_after=None)
@@ -211,8 +231,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="give up after S wall-clock seconds (default: 10 once, none with "
                         "--follow)")
     p.add_argument("--window", type=float, default=2.0, metavar="S",
-                   help="once: collect this long after the first report if not every node "
-                        "of the graph has reported (default 2)")
+                   help="once: if not every node of the graph has reported, stop after S "
+                        "seconds without news (default 2)")
     p.add_argument("--stale-after", type=float, default=3.0, metavar="S",
                    help="--follow: a node silent this long [s, wall time] is STALE "
                         "(default 3, as bringup's --stall-timeout)")
