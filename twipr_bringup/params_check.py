@@ -79,7 +79,7 @@ def check_mapping(data: Mapping[str, Any]) -> None:
         sections = sorted(k for k in known if k in {"robot", "sensors", "sim", *loaders})
         raise ParamsCheckError(f"unknown parameter(s) {', '.join(unknown)} (sections: "
                                f"{', '.join(sections)}; the nodes' own parameters are "
-                               "listed in docs/nodes.md)")
+                               "listed in docs/parameters.md)")
 
 
 def check_params_file(path: str | Path) -> None:
