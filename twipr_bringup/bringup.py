@@ -63,6 +63,9 @@ class BringupError(TwiprError, ValueError):
 
 PI_DESIGNS = DESIGN_NAMES  # --pi choices
 NETWORKS = ("localhost", "subnet")
+# [s of sim time] how far the plant may run ahead of the recorder: 800 samples of a 4 kHz
+# topic, inside the writers' keep-last 1000 history, so a recording loses nothing
+RECORDER_LAG = 0.2
 
 
 def _names(text: str) -> tuple[str, ...]:
@@ -180,6 +183,8 @@ def build_overrides(cfg: BringupConfig) -> dict[str, dict[str, Any]]:
         if node.name == PLANT:
             p["wait_for_goal"] = bool(cfg.wait_for_goal)
             p["expected_nodes"] = expected_nodes(cfg)
+            if RECORDER.name in p["expected_nodes"]:
+                p["recorder_lag"] = RECORDER_LAG
             if cfg.real_time_factor is not None:
                 p["real_time_factor"] = float(cfg.real_time_factor)
         if node.name == CURRENT_PI and cfg.pi is not None:

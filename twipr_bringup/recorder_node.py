@@ -60,6 +60,7 @@ from twipr_msgs_py.topics import (
     GOAL_POSE,
     PLAN,
     READY,
+    RECORDER_PROGRESS,
     RELIABLE_DEPTH,
     TOPICS,
     TopicSpec,
@@ -67,6 +68,7 @@ from twipr_msgs_py.topics import (
 
 NODE_NAME = "twipr_recorder"
 _SPECS = {s.name: s for s in TOPICS}
+PROGRESS_STEP_NS = 10_000_000  # [ns] sim time between two progress reports
 _NOT_GRAPH_PUBLISHERS = ("user", "every node")  # topics the recorder does not wait for
 
 
@@ -110,8 +112,9 @@ def select_topics(
 
 
 class _Rec:
-    __slots__ = ("channel", "is_clock", "last_ns", "msg_class", "name", "received",
-                 "record", "spec", "stamped", "sub", "type", "written", "zero_ok")
+    __slots__ = ("channel", "gates", "is_clock", "last_ns", "msg_class", "name", "newest_ns",
+                 "received", "record", "spec", "stamped", "sub", "type", "written",
+                 "zero_ok")
 
     def __init__(self, name: str, type_name: str, record: bool, spec: TopicSpec | None,
                  msg_class: Any = None) -> None:
@@ -122,6 +125,9 @@ class _Rec:
         # periodic graph topics are stamped with sim time, where 0 is a real instant; on
         # other topics a zero stamp means "not set" (e.g. a goal typed by hand)
         self.zero_ok = spec is not None and spec.rate_hz is not None
+        # periodic graph topics gate the progress the recorder reports to the plant
+        self.gates = self.zero_ok and self.stamped
+        self.newest_ns = -1  # newest stamp received [ns] (gating topics)
         self.channel: int | None = None
         self.last_ns = 0
         self.received = 0
@@ -207,7 +213,9 @@ class RecorderNode(Node):
         self._threaded = bool(threaded)
         self._last_flush = time.monotonic()
 
-        wanted = select_topics([s.name for s in TOPICS], self._names, regex, exclude)
+        # its own progress reports are not part of the run
+        wanted = select_topics([s.name for s in TOPICS if s is not RECORDER_PROGRESS],
+                               self._names, regex, exclude)
         # /clock first: in each executor cycle it is handled before the other topics.
         if self._sim:
             self._add(CLOCK.name, CLOCK.type, record=CLOCK.name in wanted)
@@ -221,6 +229,11 @@ class RecorderNode(Node):
         self._expected = list(expected_topics)
         self.ready_sent = False
         self._ready_pub = self.create_publisher(READY.msg_class, READY.name, READY.qos())
+        self._progress_pub = self.create_publisher(RECORDER_PROGRESS.msg_class,
+                                                   RECORDER_PROGRESS.name,
+                                                   RECORDER_PROGRESS.qos())
+        self._progress_ns = -1  # last progress published [ns]
+        self._progress_cls = RECORDER_PROGRESS.msg_class
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = self.create_timer(0.05, self._on_timer, clock=wall)
         self._discovery_period = discovery_period
@@ -280,9 +293,13 @@ class RecorderNode(Node):
                         got = take(msg_class, True)
                         if got is None:
                             break
-                        queue_append((rec, got[0]))
+                        data = got[0]
+                        queue_append((rec, data))
                         n += 1
                 rec.received += n
+                if rec.gates:
+                    rec.newest_ns = leading_stamp_ns(data)
+                    self._report_progress()
             else:
                 rec.received += 1
                 write(rec, data)
@@ -292,13 +309,27 @@ class RecorderNode(Node):
                         got = take(msg_class, True)
                         if got is None:
                             break
+                        data = got[0]
                         rec.received += 1
-                        write(rec, got[0])
+                        write(rec, data)
                         n += 1
+                if rec.gates:
+                    rec.newest_ns = leading_stamp_ns(data)
+                    self._report_progress()
 
         rec.sub = self.create_subscription(msg_class, name, callback, qos, raw=True)
         self._recs.append(rec)
         self._by_name[name] = rec
+
+    def _report_progress(self) -> None:
+        """Publish the sim time up to which every gating topic seen so far has arrived,
+        when it moved on by 10 ms of sim time or more (the plant's recorder_lag gate)."""
+        progress = min((r.newest_ns for r in self._recs if r.gates and r.newest_ns >= 0),
+                       default=-1)
+        if progress >= self._progress_ns + PROGRESS_STEP_NS:
+            self._progress_ns = progress
+            sec, nanosec = divmod(progress, 1_000_000_000)
+            self._progress_pub.publish(self._progress_cls(sec=sec, nanosec=nanosec))
 
     def _discover_topics(self) -> None:
         for name, types in self.get_topic_names_and_types():

@@ -130,6 +130,13 @@ RUN_CONFIG = TopicSpec(
     "with the plant (latched); a node configured differently refuses to start.",
     latched=True,
 )
+RECORDER_PROGRESS = TopicSpec(
+    "/twipr/recorder/progress", "builtin_interfaces/msg/Time", None, "twipr_recorder",
+    "Sim time up to which the recorder has received every periodic topic; a lockstep "
+    "plant with recorder_lag > 0 never runs further ahead, so a recording loses nothing "
+    "(latched: a late-matching plant still gets the newest).",
+    latched=True,
+)
 DIAGNOSTICS = TopicSpec(
     "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", None, "every node",
     "Each node's health once a second of wall time: statuses named '<node>: <aspect>' "
@@ -146,4 +153,5 @@ READY = TopicSpec(
 TOPICS: tuple[TopicSpec, ...] = (
     CLOCK, MOTOR_CURRENTS, MOTOR_VOLTAGES, CURRENT_SETPOINTS, IMU_RAW, JOINT_STATES,
     GROUND_TRUTH, IMU_FILTERED, ODOM, GOAL_POSE, PLAN, RUN_CONFIG, READY, DIAGNOSTICS,
+    RECORDER_PROGRESS,
 )

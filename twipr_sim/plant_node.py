@@ -85,6 +85,7 @@ from twipr_msgs_py.topics import (
     PLAN,
     PLANT,
     READY,
+    RECORDER_PROGRESS,
 )
 from twipr_sim.params import SECTIONS, params_from_mapping
 from twipr_sim.plant import make_sim
@@ -118,6 +119,10 @@ class PlantNodeParams(Section):
                             "stopped)", 0.0, 1e7)
     stall_timeout: float = param(1.0, "s", "lockstep: re-send the step's messages after this "
                                  "long (wall time) without progress", 0.05, 1e3)
+    recorder_lag: float = param(0.0, "s", "lockstep/realtime: never run more than this far "
+                                "(sim time) ahead of what the recorder has received "
+                                "(/twipr/recorder/progress), so a recording loses nothing; "
+                                "0 = do not wait for a recorder", 0.0, 10.0)
 IMU_FIELDS = (
     "angular_velocity.x", "angular_velocity.y", "angular_velocity.z",
     "linear_acceleration.x", "linear_acceleration.y", "linear_acceleration.z",
@@ -148,6 +153,8 @@ class PlantNode(GraphNode):
         self.real_time_factor: float = values["real_time_factor"]
         self.end_step = round(values["duration"] / PI_PERIOD) if values["duration"] else -1
         self.stall_timeout: float = values["stall_timeout"]
+        self._recorder_lag_ns = round(values["recorder_lag"] * 1e9)
+        self._recorder_ns = -1  # sim time up to which the recorder has everything [ns]
 
         self.plant, self.sensors = make_sim(self.params)  # as twipr_bringup.runner builds them
         self._rad_per_count = 2.0 * math.pi / self.params.sensors.encoder_counts_per_rev
@@ -185,6 +192,10 @@ class PlantNode(GraphNode):
                                                   READY.qos())
         self.sub_plan = self.create_subscription(PLAN.msg_class, PLAN.name, self._on_plan,
                                                  PLAN.qos())
+        if self._recorder_lag_ns:
+            self.sub_progress = self.create_subscription(
+                RECORDER_PROGRESS.msg_class, RECORDER_PROGRESS.name, self._on_recorder,
+                RECORDER_PROGRESS.qos())
 
         self.k = 0  # current step: the plant state is s_k, t_k = k·Ts
         self.running = False
@@ -295,8 +306,16 @@ class PlantNode(GraphNode):
         """Stamp [ns] of the voltages that take over in step k (< 0: none, 0 V)."""
         return (self.k - self.delay_steps) * PERIOD_NS
 
+    def _on_recorder(self, msg: Any) -> None:
+        self._recorder_ns = max(self._recorder_ns, msg.sec * 1_000_000_000 + msg.nanosec)
+        self._try_step()
+
     def _inputs_in(self) -> bool:
-        """The voltages step k needs (stamped t_{k−n}) have arrived, or it needs none."""
+        """The voltages step k needs (stamped t_{k−n}) have arrived, or it needs none; and
+        a recorder that must keep up (recorder_lag) is not too far behind."""
+        if (self._recorder_lag_ns
+                and (self.k + 1) * PERIOD_NS - self._recorder_ns > self._recorder_lag_ns):
+            return False
         need = self._need()
         if need < 0:
             return True
