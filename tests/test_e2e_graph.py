@@ -53,8 +53,12 @@ from rclpy.task import Future  # noqa: E402
 
 from twipr_bringup import graph  # noqa: E402
 from twipr_bringup.graph import NODES  # noqa: E402
-from twipr_bringup.metrics import PAPER_BAR, check_bar, run_metrics  # noqa: E402
-from twipr_bringup.review import SIMULATE_KEYS  # noqa: E402
+from twipr_bringup.metrics import (  # noqa: E402
+    METRIC_KEYS,
+    PAPER_BAR,
+    check_bar,
+    run_metrics,
+)
 from twipr_bringup.supervisor import pid_alive  # noqa: E402
 from twipr_msgs_py import topics as tp  # noqa: E402
 from twipr_msgs_py.cdr import leading_stamp_ns  # noqa: E402
@@ -559,8 +563,8 @@ def test_review_of_the_bag_reports_the_live_figures(separate, bag_decoded):
     # the figures of the bag's ground truth, which equals the live one sample for sample
     # (test above; the bag may hold the plant's very last sample on top)
     live = bag_ground_truth_metrics(separate, bag_decoded, (1.0, 0.0, 0.0))
-    print("review:", {k: review[k] for k in SIMULATE_KEYS}, "\nlive:  ", live)
-    for key in SIMULATE_KEYS:
+    print("review:", {k: review[k] for k in METRIC_KEYS}, "\nlive:  ", live)
+    for key in METRIC_KEYS:
         if isinstance(live[key], bool) or live[key] is None:
             assert review[key] == live[key], key
         else:

@@ -16,11 +16,13 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from twipr_bringup.metrics import PAPER_BAR
+
 if TYPE_CHECKING:
     from twipr_bringup.review import RunData
 
-PITCH_BAND_DEG = 3.0  # [deg] the paper's pitch interval (Sec. 5.1)
-YAW_BAND_DEG = 0.3  # [deg] the paper's yaw interval (Sec. 5.1)
+PITCH_BAND_DEG = PAPER_BAR.pitch_abs_deg  # [deg] the paper's pitch interval (Sec. 5.1)
+YAW_BAND_DEG = PAPER_BAR.yaw_abs_deg  # [deg] the paper's yaw interval (Sec. 5.1)
 DPI = 110
 SIZE = (7.0, 3.6)  # [in]
 COLORS = ("tab:blue", "black", "tab:red", "tab:green", "tab:purple", "tab:orange")

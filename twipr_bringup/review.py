@@ -29,9 +29,13 @@ from typing import Any, TextIO
 import numpy as np
 
 from twipr_bringup.cli_warnings import quiet_cli
+from twipr_bringup.metrics import METRIC_KEYS
+from twipr_control.current_pi import step_metrics
+from twipr_control.lqr import LqrParams
 from twipr_msgs_py import topics as tp
 from twipr_msgs_py.convert import goal_values, odometry_values, stamp_to_ns, wheel_efforts
 from twipr_msgs_py.params_file import ParamsFileError, read_params_file
+from twipr_sim.params import RobotParams
 
 WHEELS = ("left", "right")
 # Voltage commands: both motors on one topic (effort by wheel joint name); bags recorded
@@ -42,13 +46,11 @@ REVIEW_TOPICS = (
     tp.GROUND_TRUTH.name, tp.ODOM.name, tp.MOTOR_CURRENTS.name, tp.CURRENT_SETPOINTS.name,
     VOLTAGES_TOPIC, *LEGACY_VOLTAGE_TOPICS.values(), tp.GOAL_POSE.name, tp.PLAN.name,
 )
-DEFAULT_SUPPLY_VOLTAGE = 11.1  # [V] three 3.7 V cells (paper Sec. 2.2)
-DEFAULT_CURRENT_LIMIT = 1.5  # [A] LQR setpoint limit (lqr.current_limit)
+# the declared defaults, for bags that do not carry their parameters
+DEFAULT_SUPPLY_VOLTAGE = RobotParams().supply_voltage  # [V]
+DEFAULT_CURRENT_LIMIT = LqrParams().current_limit  # [A]
 DEFAULT_STEP_MIN = 0.05  # [A] smallest setpoint change analysed as a step
-SIMULATE_KEYS = (
-    "reach_time_s", "final_position_error_m", "final_yaw_error_deg", "pitch_min_deg",
-    "pitch_max_deg", "yaw_min_deg", "yaw_max_deg", "fallen",
-)
+SIMULATE_KEYS = METRIC_KEYS  # the figures twipr-simulate and twipr-goal report
 
 
 class ReviewError(ValueError):
@@ -404,23 +406,20 @@ def step_response(t_s: np.ndarray, y: np.ndarray, target: float, band: float = 0
                   ) -> tuple[float, float | None]:
     """(overshoot [%], T_band [s]) of samples y(t_s) of a step response to `target`.
 
-    t_s[0] is the step instant and y[0] the starting value; the band is relative to the
-    step size. T_band is the time of the first sample after which all samples stay in the
-    band (at sample resolution); None if the last sample is still outside.
+    t_s[0] is the step instant and y[0] the starting value. The response is normalised to
+    a unit step and measured with `twipr_control.current_pi.step_metrics`, the definition
+    Table 2 uses (band and overshoot relative to the step size); T_band is None if the
+    last sample is still outside the band.
     """
     y0 = float(y[0])
     size = target - y0
     if size == 0.0:
         return 0.0, 0.0
-    yn = (y - y0) / size
-    overshoot = max(0.0, float(np.max(yn)) - 1.0) * 100.0
-    outside = np.flatnonzero(np.abs(y - target) > band * abs(size))
-    if outside.size == 0:
-        return overshoot, 0.0
-    last = int(outside[-1])
-    if last + 1 >= y.size:
-        return overshoot, None
-    return overshoot, float(t_s[last + 1] - t_s[0])
+    if len(y) < 2:
+        return 0.0, None
+    m = step_metrics(np.asarray(t_s, dtype=float), (np.asarray(y, dtype=float) - y0) / size,
+                     final=1.0, band=band)
+    return m.overshoot_pct, (None if math.isnan(m.t_settle) else m.t_settle)
 
 
 def current_steps(meas: Signal, ref: Signal, step_min: float = DEFAULT_STEP_MIN,
