@@ -519,7 +519,15 @@ def test_bag_has_every_message_the_nodes_published(separate, bag_decoded, bag_st
     diagnostics = expected.pop(tp.DIAGNOSTICS.name)
     counts = dict(bag_decoded.counts)
     assert 0 < counts.pop(tp.DIAGNOSTICS.name) <= diagnostics
-    assert counts == expected
+    if counts.get(tp.GOAL_POSE.name, 0) == expected[tp.GOAL_POSE.name] - 1:
+        # /goal_pose is volatile (RViz's is): a goal sent while the recorder's reader had
+        # not yet matched twipr-goal's writer is not delivered to it (REFERENCE §10); the
+        # goal is still in the bag as the end of the latched /plan
+        print("/goal_pose: sent before the recorder's reader matched")
+        expected[tp.GOAL_POSE.name] -= 1
+        assert any(ready == "twipr_recorder" for ready in bag_decoded.ready)
+        assert counts[tp.PLAN.name] >= 1
+    assert {t: n for t, n in counts.items() if n} == {t: n for t, n in expected.items() if n}
     assert published[tp.MOTOR_CURRENTS.name] >= RUN_END * tp.MOTOR_CURRENTS.rate_hz
     assert "nothing lost" in separate.output
 

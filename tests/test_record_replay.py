@@ -17,6 +17,7 @@ from typing import Any
 
 import pytest
 import rclpy
+from domains import fresh_domain
 from mcap.reader import make_reader
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -128,7 +129,7 @@ def bag_by_topic(path: Path) -> dict[str, list[tuple[int, bytes]]]:
 def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict, dict]:
     """Record the synthetic traffic once; return (bag dir, sent, recorder counts)."""
     c = Context()
-    rclpy.init(context=c)
+    rclpy.init(context=c, domain_id=fresh_domain())  # nobody else's latched messages
     try:
         bag = tmp_path_factory.mktemp("rec") / "live"
         expected = [s.name for s in SOURCE_TOPICS if s is not topics.GOAL_POSE]
@@ -352,6 +353,8 @@ for k in range(n_cur):
     cur.publish(convert.joint_state(t, convert.WHEEL_JOINTS, effort=[1e-3 * k, -float(k)]))
     if k % step == 0 and k // step < n_odom:
         odom.publish(convert.odometry(t, 1e-3 * k, 0.0, 0.0, 0.0, float(k), 0.0, 0.0))
+    if k % 500 == 499:  # never more unacknowledged than the keep-last history holds
+        cur.wait_for_all_acked(Duration(seconds=10))
 dt = time.monotonic() - t0
 ok = cur.wait_for_all_acked(Duration(seconds=10)) and odom.wait_for_all_acked(
     Duration(seconds=10))
@@ -363,7 +366,10 @@ rclpy.shutdown()
 
 def test_recorder_in_other_process_than_publisher_loses_nothing(ctx: Context,
                                                                 tmp_path: Path) -> None:
-    """3000 /motors/currents + 300 /odom from a separate process, unpaced: all in the bag."""
+    """3000 /motors/currents + 300 /odom from a separate process, as fast as it can
+    publish, acknowledged every 500 (a keep-last writer overwrites what no reader has
+    acknowledged, as the graph's plant is paced by the recorder's progress): all in the
+    bag, whatever the speed of either process."""
     import subprocess
     import sys
 
