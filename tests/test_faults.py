@@ -180,7 +180,9 @@ def test_lqr_node_rejects_malformed_odometry_and_goes_on(ctx: Context) -> None:
     assert h.spin_until(lambda: node.ready_gate.ready and goal.get_subscription_count() > 0)
     bad = [convert.odometry(0, NAN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
            convert.odometry(0, 0.0, 0.0, 0.0, 0.0, INF, 0.0, 0.0),
-           convert.odometry(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -INF)]
+           convert.odometry(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -INF),
+           # stamped far in the future: taken, it would make every later estimate look old
+           convert.odometry(10**15, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)]
     for msg in bad:
         odom.publish(msg)
     for data in GARBAGE:  # typed subscriptions: rmw drops them before the node
@@ -188,7 +190,8 @@ def test_lqr_node_rejects_malformed_odometry_and_goes_on(ctx: Context) -> None:
         goal.publish(data)
     assert h.spin_until(lambda: node.health.inputs[ODOM.name].rejected == len(bad))
     st = _inputs_warning(h, diags, node.get_name(), [ODOM.name])
-    assert "non-finite estimate" in st.message
+    assert "rejected on /odom" in st.message  # with the last reason (the stamp)
+    assert "ahead of sim time" in st.message
     _check_counted(node, st, {ODOM.name: len(bad), GOAL_POSE.name: 0})
     assert sps == []
     odom.publish(convert.odometry(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))

@@ -103,6 +103,7 @@ class CurrentPiNode(GraphNode):
     def _on_current(self, data: bytes) -> None:
         stamp, values = self._reader.read(data)
         _check_finite("current sample", values)  # the door: a NaN would poison the PI
+        self.check_stamp(stamp, "current sample")
         if stamp <= self._last_stamp:
             if stamp == self._last_stamp:  # the plant re-sent its step: answer again
                 self.pub.publish(self._last_bytes)
@@ -113,6 +114,7 @@ class CurrentPiNode(GraphNode):
     def _on_setpoint(self, data: bytes) -> None:
         stamp, values = self._sp_reader.read(data)
         _check_finite("current setpoint", values)
+        self.check_stamp(stamp, "current setpoint")
         if (self._queue and stamp <= self._queue[-1][0]) or stamp <= self._sp_stamp:
             return  # duplicate (re-sent) setpoint
         self._queue.append((stamp, values))

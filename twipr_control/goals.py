@@ -56,7 +56,7 @@ def validate_goal(frame_id: str, position: Sequence[float], orientation: Sequenc
     for name, v in zip("xyzw", orientation, strict=True):
         if not math.isfinite(v):
             raise GoalRejectedError(f"pose.orientation.{name}", f"not finite ({v!r})")
-    norm = math.sqrt(sum(v * v for v in orientation))
+    norm = math.hypot(*orientation)  # no overflow for huge components
     if not norm > 1e-9:
         raise GoalRejectedError("pose.orientation", "zero quaternion: no heading")
     qx, qy, qz, qw = (v / norm for v in orientation)

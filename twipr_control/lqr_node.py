@@ -120,6 +120,7 @@ class LqrNode(GraphNode):
 
     def _on_odom(self, msg: Any) -> None:
         stamp = convert.stamp_to_ns(msg.header.stamp)
+        self.check_stamp(stamp, "estimate")
         if stamp <= self._last_stamp:
             if stamp == self._last_stamp:  # re-sent by a stalled plant: answer again
                 self.pub_sp.publish(self._last_bytes)

@@ -70,6 +70,7 @@ class EstimatorNode(GraphNode):
 
     def _on_imu(self, msg: Any) -> None:
         stamp = convert.stamp_to_ns(msg.header.stamp)
+        self.check_stamp(stamp, "IMU sample")
         if self._duplicate(stamp):
             return
         gyro, accel = convert.imu_values(msg)
@@ -83,6 +84,7 @@ class EstimatorNode(GraphNode):
         stamp, (phi_l, phi_r) = self._enc.read(data)
         if not (math.isfinite(phi_l) and math.isfinite(phi_r)):
             raise ValueError(f"non-finite encoder angles ({phi_l}, {phi_r})")
+        self.check_stamp(stamp, "encoder sample")
         if self._duplicate(stamp):
             return
         s = self._count_scale

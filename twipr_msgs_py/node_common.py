@@ -62,6 +62,9 @@ ODOM_FIELDS = (
 )
 
 
+STAMP_HORIZON = 1.0  # [s] of sim time a message may be stamped ahead of the receiver
+
+
 class NodeParameterError(ParameterError):
     """A node parameter is missing, of the wrong type or out of its range."""
 
@@ -249,6 +252,13 @@ class GraphNode(Node):
     def sim_time(self) -> float:
         """The node's sim time [s] (its ROS clock, /clock for use_sim_time nodes)."""
         return self.get_clock().now().nanoseconds * 1e-9
+
+    def check_stamp(self, stamp_ns: int, what: str) -> None:
+        """The door for stamps: one more than STAMP_HORIZON ahead of the node's sim time
+        would make every later message look old; raises ValueError (the guard counts it)."""
+        if stamp_ns > (self.sim_time() + STAMP_HORIZON) * 1e9:
+            raise ValueError(f"{what} stamped {stamp_ns * 1e-9:.6g} s, more than "
+                             f"{STAMP_HORIZON:g} s ahead of sim time {self.sim_time():.6g} s")
 
     def create_subscription(self, msg_type: Any, topic: str, callback: Callable[[Any], None],
                             qos_profile: Any, **kwargs: Any) -> Any:

@@ -288,6 +288,9 @@ class PlantNode(GraphNode):
     # --- stepping ---------------------------------------------------------------------
     def _on_voltages(self, data: bytes) -> None:
         stamp, values = self._voltage_reader.read(data)
+        if not all(math.isfinite(v) for v in values):  # the door: NaN would poison the plant
+            raise ValueError(f"non-finite voltages {values}")
+        self.check_stamp(stamp, "voltages")
         q = self._waiting
         if stamp <= self._held[0]:
             pass  # older than the ones in force, or repeated: nothing new
