@@ -12,11 +12,8 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
-import signal
 import subprocess
 import sys
-import threading
 from collections import Counter
 
 import numpy as np
@@ -28,6 +25,8 @@ from rclpy.executors import ExternalShutdownException
 
 from twipr_bringup import bringup
 from twipr_bringup.graph import NODES, RECORDER
+from twipr_bringup.netns import Bringup, cannot_build
+from twipr_bringup.netns import two_hosts as netns_hosts
 from twipr_msgs_py import topics as tp
 
 pytestmark = pytest.mark.ros
@@ -129,92 +128,13 @@ def test_a_node_configured_differently_refuses_to_start(ctx: Context):
 
 # --- two hosts: network namespaces ------------------------------------------------------
 
-def _can_build_namespaces() -> str | None:
-    if os.geteuid() != 0:
-        return "needs root for ip netns (CI runs as root)"
-    for tool in ("ip", "unshare", "mount"):
-        if shutil.which(tool) is None:
-            return f"needs {tool}"
-    return None
-
-
-class Host:
-    """One emulated host: a network namespace with its end of the veth pair."""
-
-    def __init__(self, name: str, veth: str, address: str, peer: str) -> None:
-        self.name, self.veth, self.address, self.peer = name, veth, address, peer
-
-    def argv(self, *cmd: str) -> list[str]:
-        """`cmd` inside this namespace, with a /dev/shm of its own (REFERENCE §3b)."""
-        return ["ip", "netns", "exec", self.name, "unshare", "--mount", "--propagation",
-                "private", "sh", "-c", 'mount -t tmpfs tmpfs /dev/shm && exec "$@"', "sh",
-                *cmd]
-
-
 @pytest.fixture
 def two_hosts():
-    reason = _can_build_namespaces()
+    reason = cannot_build()
     if reason:
-        pytest.skip(reason)
-    tag = f"{os.getpid() % 100000}"
-    octet = os.getpid() % 250 + 1
-    a = Host(f"twipr_a{tag}", f"vta{tag}", f"10.213.{octet}.1", f"10.213.{octet}.2")
-    b = Host(f"twipr_b{tag}", f"vtb{tag}", f"10.213.{octet}.2", f"10.213.{octet}.1")
-
-    def ip(*args: str) -> None:
-        subprocess.run(["ip", *args], check=True, capture_output=True, timeout=20)
-    try:
-        for h in (a, b):
-            ip("netns", "add", h.name)
-        ip("link", "add", a.veth, "type", "veth", "peer", "name", b.veth)
-        for h in (a, b):
-            ip("link", "set", h.veth, "netns", h.name)
-            ip("-n", h.name, "addr", "add", f"{h.address}/30", "dev", h.veth)
-            ip("-n", h.name, "link", "set", "lo", "up")
-            ip("-n", h.name, "link", "set", h.veth, "up")
-        yield a, b
-    finally:
-        for h in (a, b):  # deleting a namespace deletes its end of the veth, and the pair
-            subprocess.run(["ip", "netns", "del", h.name], capture_output=True, timeout=20)
-
-
-class Bringup:
-    """A twipr-bringup on one host, its output collected."""
-
-    def __init__(self, host: Host, env: dict[str, str], *args: str) -> None:
-        self.proc = subprocess.Popen(
-            host.argv(sys.executable, "-m", "twipr_bringup.bringup", "--network", "subnet",
-                      "--peer", host.peer, *args),
-            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-            start_new_session=True)
-        self.lines: list[str] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip("\n"))
-
-    @property
-    def output(self) -> str:
-        return "\n".join(self.lines)
-
-    def stop(self, timeout: float = 60.0) -> int:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGINT)
-        try:
-            rc = self.proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            rc = self.proc.wait()
-        self._reader.join(timeout=5.0)
-        return rc
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            self.proc.wait()
+        pytest.skip(f"{reason} (CI runs as root)")
+    with netns_hosts() as hosts:
+        yield hosts
 
 
 def published(output: str) -> Counter:
@@ -238,8 +158,7 @@ def test_the_graph_split_over_two_hosts_moves_1m_as_on_one(two_hosts, tmp_path):
     host_b = Bringup(b, env, "--nodes", "twipr_estimator,twipr_lqr", "--record", str(bag),
                      *common)
     try:
-        goal_env = dict(env, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET", ROS_STATIC_PEERS=b.peer,
-                        FASTDDS_BUILTIN_TRANSPORTS="UDPv4")
+        goal_env = b.env(env)
         r = subprocess.run(b.argv(sys.executable, "-m", "twipr_bringup.goal", "1.0", "0.0",
                                   "--wait", "--json", "--timeout", "150"),
                            env=goal_env, capture_output=True, text=True, timeout=240)

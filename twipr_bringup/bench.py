@@ -218,6 +218,8 @@ _ROWS = (  # (key, label, unit, target text)
     ("rtf_graph_processes_pipelined_vs_skeleton", "  ... as a fraction of its skeleton", "",
      "", None),
     ("rtf_graph_composed_recording", "graph lockstep, composed + recorder", "x", "", None),
+    ("rtf_graph_two_hosts", "graph lockstep over two hosts (network namespaces)", "x", "",
+     None),
     ("recorder_lost", "recorder: messages lost", "", "0", "recorder"),
     ("realtime_achieved_factor", "--clock realtime, composed: sim s / wall s", "x",
      ">= 0.95x", "realtime"),
@@ -1212,6 +1214,9 @@ def measure_all(mode: Mode) -> dict[str, Any]:
         section("rtf_graph_composed_recording",
                 lambda: lockstep("rtf_graph_composed_recording", ["--composed"], 2, True))
         section("realtime", realtime)
+        if not mode.quick:
+            section("rtf_graph_two_hosts", lambda: two_hosts_figure(figs, det, how, notes,
+                                                                    domains.next()))
         section("runner", runner)
         section("review_60s_bag_s", review)
     finally:
@@ -1220,6 +1225,45 @@ def measure_all(mode: Mode) -> dict[str, Any]:
     return build_report(figs, quick=mode.quick, machine=machine, date=date, details=det,
                         notes=notes, errors=errors, measured_as=how,
                         wall_s=round(time.monotonic() - t_bench, 1))
+
+
+_FINAL_RTF = re.compile(r"\[twipr_plant\]: final: ([0-9.]+) s of sim time in ([0-9.]+) s "
+                        r"of wall time")
+
+
+def two_hosts_figure(figs: dict[str, Any], det: dict[str, Any], how: dict[str, str],
+                     notes: list[str], domain: int) -> None:
+    """Lockstep over two emulated hosts: plant and current PI in one network namespace,
+    estimator and LQR in the other (UDP over a veth pair), the 1 m goal; the plant's own
+    closing line gives sim s per wall s. Needs root; otherwise a note says why not."""
+    from twipr_bringup.netns import Bringup, cannot_build, two_hosts
+
+    reason = cannot_build()
+    if reason:
+        notes.append(f"no two-host row: {reason}")
+        return
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    with two_hosts() as (a, b):
+        host_a = Bringup(a, env, "--nodes", "twipr_plant,twipr_current_pi", "--wait-for-goal")
+        host_b = Bringup(b, env, "--nodes", "twipr_estimator,twipr_lqr", "--wait-for-goal")
+        try:
+            r = subprocess.run(b.argv(sys.executable, "-m", "twipr_bringup.goal", "1.0", "0.0",
+                                      "--wait", "--timeout", "150"), env=b.env(env),
+                               capture_output=True, text=True, timeout=240)
+            host_a.stop()
+            host_b.stop()
+        finally:
+            host_a.kill()
+            host_b.kill()
+    m = _FINAL_RTF.search(host_a.output)
+    if r.returncode != 0 or m is None:
+        raise RuntimeError(f"two-host run failed (twipr-goal exit {r.returncode}): "
+                           f"{(r.stderr + host_a.output)[-800:]}")
+    figs["rtf_graph_two_hosts"] = float(m.group(1)) / float(m.group(2))
+    how["rtf_graph_two_hosts"] = ("plant + PI | estimator + LQR over a veth pair, 1 m goal, "
+                                  "from the goal to the stop")
+    det["rtf_graph_two_hosts"] = {"sim_s": float(m.group(1)), "wall_s": float(m.group(2))}
+    _log(f"two hosts: {figs['rtf_graph_two_hosts']:.3f}x")
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -232,6 +232,7 @@ class PlantNode(GraphNode):
         self._pace_timer: Any = None
         self._pace_report: Any = None
         self._wall0 = 0.0  # wall time [s] (steady) at which sim time t_0 = 0 was due
+        self._start_wall: float | None = None  # wall time [s] (steady) sim time started
         self._report_mark = (0.0, 0)  # (wall [s], step) of the last pace report
 
     # --- start ------------------------------------------------------------------------
@@ -276,8 +277,9 @@ class PlantNode(GraphNode):
         self.get_logger().info(
             f"sim time starts ({mode}; current-loop delay {delay:g} samples"
             f"{', pipelined' if self.delay_steps else ''})")
+        self._start_wall = time.monotonic()
         if self.paced:
-            self._wall0 = time.monotonic()
+            self._wall0 = self._start_wall
             self._report_mark = (self._wall0, 0)
             period = max(PI_PERIOD / self.real_time_factor, 1e-4)
             self._pace_timer = steady_timer(self, period, self._on_pace_timer)
@@ -497,6 +499,11 @@ class PlantNode(GraphNode):
             self.get_logger().info(
                 f"final: real-time factor {self.achieved_factor():.3f} (target "
                 f"{self.real_time_factor:g}) over {self.k * PI_PERIOD:.3f} s of sim time")
+        elif self.k and self._start_wall is not None:
+            wall = time.monotonic() - self._start_wall
+            self.get_logger().info(
+                f"final: {self.k * PI_PERIOD:.3f} s of sim time in {wall:.3f} s of wall time "
+                f"(real-time factor {self.k * PI_PERIOD / wall:.3f})")
         if not self.lockstep:
             self.misses.report(final=True)
         super().destroy_node()
