@@ -17,9 +17,11 @@ The loop runs at ``Ts = 0.25 ms``, about twice ``T``. ``discretize`` turns a des
 gains of one run-time structure (backward-Euler PI, ``DiscretePI``); for the robust design
 it re-designs in discrete time: the PI zero cancels the ZOH plant pole ``p = exp(−Ts/T)``
 and the remaining closed-loop pole is the continuous one mapped by ``z = exp(s·Ts)``, so the
-sampled step response equals the continuous design's at every sample. The computation model
-follows docs/architecture.md: the voltage computed from the sample at ``t_k`` is held over
-``[t_k, t_k+1)`` (no extra delay inside the current loop).
+sampled step response equals the continuous design's at every sample (``cancel``, the
+ideal loop). The hardware applies the voltage computed from the sample at ``t_k`` only at
+``t_k + D·Ts`` (sensing + computation, robot.current_loop_delay_samples, default 0.5;
+`DelayedZoh`), and the robust PI that runs is designed for that delayed loop (``delay``:
+same zero, the largest gain without overshoot). docs/current_loop.md.
 
 No rclpy here: plain floats on the 4 kHz hot path, numpy/scipy/python-control for design.
 """
@@ -629,7 +631,8 @@ class DiscretePI:
         return self._kp, self._kits, self.u_min, self.u_max
 
     def step(self, i_ref: float, i_meas: float) -> float:
-        """Voltage ``# [V]`` to hold over ``[t_k, t_k+1)`` from setpoint and sample ``# [A]``."""
+        """Voltage ``# [V]`` computed from setpoint and sample ``# [A]`` of ``t_k`` (it acts
+        from ``t_k + delay``, see `DelayedZoh`)."""
         e = i_ref - i_meas
         pe = self._kp * e
         integ = self._integ + self._kits * e
