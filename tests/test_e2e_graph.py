@@ -59,7 +59,7 @@ from twipr_bringup.metrics import (  # noqa: E402
     check_bar,
     run_metrics,
 )
-from twipr_bringup.supervisor import pid_alive  # noqa: E402
+from twipr_bringup.supervisor import LineCollector, pid_alive  # noqa: E402
 from twipr_msgs_py import topics as tp  # noqa: E402
 from twipr_msgs_py.cdr import leading_stamp_ns  # noqa: E402
 from twipr_msgs_py.convert import (  # noqa: E402
@@ -188,17 +188,12 @@ class GraphRun:
             [sys.executable, "-m", "twipr_bringup.bringup", *self.args], env=self.env,
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             start_new_session=True)
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip("\n"))
+        self.collected = LineCollector(self.proc)
+        self.lines = self.collected.lines
 
     @property
     def output(self) -> str:
-        return "\n".join(self.lines)
+        return self.collected.output
 
     def goal(self, *argv: str, timeout: float = WALL_TIMEOUT) -> None:
         """Run twipr-goal in its own process (--json) and keep its result.
@@ -239,7 +234,7 @@ class GraphRun:
         except subprocess.TimeoutExpired:
             os.killpg(self.proc.pid, signal.SIGKILL)
             self.rc = self.proc.wait()
-        self._reader.join(timeout=5.0)
+        self.collected.join()
         return self.rc
 
     def close(self) -> None:

@@ -45,7 +45,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
@@ -53,6 +52,7 @@ from pathlib import Path
 from typing import Any
 
 from twipr_bringup.cli_warnings import quiet_cli
+from twipr_bringup.supervisor import LineCollector
 
 __all__ = [
     "FIGURE_KEYS",
@@ -477,7 +477,6 @@ class GraphRun:
                 _LIBC = ctypes.CDLL(None, use_errno=True)
         self.args = list(args)
         self.domain = domain
-        self.lines: list[str] = []
         env = dict(os.environ, **(env or {}), ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
         _ros_env_defaults()
         env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -488,8 +487,8 @@ class GraphRun:
             text=True, errors="replace", process_group=0,
             preexec_fn=_pdeathsig if _LIBC is not None else None)
         _LIVE.add(self)
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
+        self.collected = LineCollector(self.proc)
+        self.lines = self.collected.lines
         self.obs: Observer | None = None
         try:
             self.obs = Observer(domain, ground_truth)
@@ -498,14 +497,9 @@ class GraphRun:
             raise
         self.rc: int | None = None
 
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip("\n"))
-
     @property
     def output(self) -> str:
-        return "\n".join(self.lines)
+        return self.collected.output
 
     def child_pids(self) -> list[int]:
         return [int(m.group(1)) for ln in list(self.lines) if (m := _PID.search(ln))]
@@ -551,8 +545,7 @@ class GraphRun:
         with contextlib.suppress(subprocess.TimeoutExpired):
             self.proc.wait(timeout=5.0)
         _LIVE.discard(self)
-        self._reader.join(timeout=5.0)
-        if self.proc.stdout is not None and not self._reader.is_alive():
+        if self.proc.stdout is not None and self.collected.join():
             self.proc.stdout.close()
 
     def published(self) -> dict[str, int]:

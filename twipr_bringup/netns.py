@@ -14,10 +14,10 @@ import shutil
 import signal
 import subprocess
 import sys
-import threading
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
+from twipr_bringup.supervisor import LineCollector
 from twipr_msgs_py.errors import TwiprError
 
 __all__ = ["Bringup", "Host", "NetnsError", "cannot_build", "two_hosts"]
@@ -102,18 +102,12 @@ class Bringup:
                       "--peer", host.peer, *args),
             env=dict(env), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             start_new_session=True)
-        self.lines: list[str] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip("\n"))
+        self.collected = LineCollector(self.proc)
+        self.lines = self.collected.lines
 
     @property
     def output(self) -> str:
-        return "\n".join(self.lines)
+        return self.collected.output
 
     def stop(self, timeout: float = 60.0) -> int:
         """SIGINT to its process group, SIGKILL after `timeout` [s]; the exit code."""
@@ -124,7 +118,7 @@ class Bringup:
         except subprocess.TimeoutExpired:
             os.killpg(self.proc.pid, signal.SIGKILL)
             rc = self.proc.wait()
-        self._reader.join(timeout=5.0)
+        self.collected.join()
         return rc
 
     def kill(self) -> None:

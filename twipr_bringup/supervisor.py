@@ -340,3 +340,28 @@ class StallDetector:
                 self.stale.add(name)
                 out.append((name, now - t))
         return out
+
+
+class LineCollector:
+    """The merged stdout/stderr of a child process, line by line, read in a daemon thread
+    (so the child never blocks on a full pipe). `lines` grows while it runs."""
+
+    def __init__(self, proc: subprocess.Popen) -> None:
+        self.proc = proc
+        self.lines: list[str] = []
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip("\n"))
+
+    @property
+    def output(self) -> str:
+        return "\n".join(self.lines)
+
+    def join(self, timeout: float = 5.0) -> bool:
+        """Wait until the child closed its output; True if it did."""
+        self._thread.join(timeout=timeout)
+        return not self._thread.is_alive()
