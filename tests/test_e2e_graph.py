@@ -376,11 +376,10 @@ def test_separate_processes_shut_down_cleanly_on_sigint(separate):
 def test_topic_rates_in_sim_time_have_no_gaps(bag_stamps, spec):
     stamps = bag_stamps[spec.name]
     period_ns = round(1e9 / spec.rate_hz)
-    if spec is tp.CLOCK:
-        # The plant announces /clock = 0 once before time starts (so sim-time clients
-        # have a clock), then publishes every 2.5 ms from step 0 on: drop the rest value.
-        while len(stamps) > 1 and stamps[0] == stamps[1]:
-            stamps = stamps[1:]
+    # The plant announces /clock = 0 once before time starts (so sim-time clients have a
+    # clock), and a lockstep stall re-sends a step's messages (every node answers a
+    # repeated stamp with its previous answer): a repeated stamp is not a gap.
+    stamps = [t for i, t in enumerate(stamps) if i == 0 or t != stamps[i - 1]]
     assert len(stamps) >= 0.9 * RUN_END * spec.rate_hz, (spec.name, len(stamps))
     odd = [(i, a, b) for i, (a, b) in enumerate(itertools.pairwise(stamps))
            if b - a != period_ns]

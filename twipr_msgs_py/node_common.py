@@ -28,6 +28,7 @@ from rcl_interfaces.msg import (
     ParameterType,
 )
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -63,6 +64,7 @@ ODOM_FIELDS = (
 
 
 STAMP_HORIZON = 1.0  # [s] of sim time a message may be stamped ahead of the receiver
+SHUTDOWN_ACK_TIMEOUT = 2.0  # [s] wall time a stopping node waits for its readers' acks
 
 
 class NodeParameterError(ParameterError):
@@ -309,6 +311,16 @@ class GraphNode(Node):
         counts = " ".join(f"{t}={n}" for t, n in self.published_counts().items())
         self.get_logger().info(f"published: {counts}")
 
+    def flush(self, deadline: float) -> None:
+        """Wait (until the monotonic `deadline` [s]) until every reader has acknowledged
+        what this node published: a reliable writer that goes away drops what is still
+        unacknowledged, and a recorder would lose the run's last instants."""
+        for pub in getattr(self, "counted_publishers", ()):
+            left = deadline - time.monotonic()
+            if left <= 0 or not self.context.ok():
+                return
+            pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+
     def destroy_node(self) -> None:
         if getattr(self, "counted_publishers", None):  # once (may be called again)
             try:
@@ -501,6 +513,10 @@ def spin_nodes(nodes: Sequence[Node], executor: Any, context: Any = None) -> Non
     finally:
         for sig, handler in old.items():
             signal.signal(sig, handler)
+        deadline = time.monotonic() + SHUTDOWN_ACK_TIMEOUT
+        for n in nodes:
+            if isinstance(n, GraphNode):
+                n.flush(deadline)
         ctx.try_shutdown()
 
 

@@ -57,6 +57,7 @@ from twipr_msgs_py import convert
 from twipr_msgs_py.node_common import (
     ODOM_FIELDS,
     PERIOD_NS,
+    SHUTDOWN_ACK_TIMEOUT,
     CdrTemplate,
     GraphNode,
     JointStateReader,
@@ -318,8 +319,7 @@ class PlantNode(GraphNode):
     def _inputs_in(self) -> bool:
         """The voltages step k needs (stamped t_{k−n}) have arrived, or it needs none; and
         a recorder that must keep up (recorder_lag) is not too far behind."""
-        if (self._recorder_lag_ns
-                and (self.k + 1) * PERIOD_NS - self._recorder_ns > self._recorder_lag_ns):
+        if self._waiting_for_recorder():
             return False
         need = self._need()
         if need < 0:
@@ -375,8 +375,17 @@ class PlantNode(GraphNode):
             return True
         return self._voltage_stamp >= (k - 1) * PERIOD_NS
 
+    def _waiting_for_recorder(self) -> bool:
+        """The step is held back only by a recorder that has not caught up."""
+        return bool(self._recorder_lag_ns) and (
+            (self.k + 1) * PERIOD_NS - self._recorder_ns > self._recorder_lag_ns)
+
     def _check_stall(self) -> None:
-        if self.running and self.k == self._progress_k:
+        if self.running and self.k == self._progress_k and self._waiting_for_recorder():
+            self.get_logger().info(
+                f"step {self.k} waits for the recorder (it has everything up to "
+                f"{self._recorder_ns * 1e-9:.3f} s)", throttle_duration_sec=5.0)
+        elif self.running and self.k == self._progress_k:
             self.resends += 1
             self.get_logger().warning(
                 f"lockstep: no progress at step {self.k} for {self.stall_timeout} s; "
@@ -492,6 +501,7 @@ class PlantNode(GraphNode):
         self.finished = True
         self.get_logger().info(
             f"duration reached at t = {self.k * PI_PERIOD:.4f} s ({self.k} steps); stopping")
+        self.flush(time.monotonic() + SHUTDOWN_ACK_TIMEOUT)
         self.context.try_shutdown()
 
     def destroy_node(self) -> None:
