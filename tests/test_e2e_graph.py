@@ -1,16 +1,15 @@
 """End to end, as a user runs it: twipr-bringup, twipr-goal, real processes, real Fast DDS.
 
-Four graph runs, shared by the assertions through module-scoped fixtures (each run has
+Three graph runs, shared by the assertions through module-scoped fixtures (each run has
 its own ROS_DOMAIN_ID, derived from the pid and a counter):
 
 - separate processes plus the recorder, 1 m goal (seed 7, --wait-for-goal): Sec. 5
   figures, every periodic topic's rate (from the bag), clean shutdown on SIGINT;
 - the same in one composed process, then a second goal with a turn, stopped with SIGTERM;
-- separate processes again, same seed, recorded: identical ground truth over the first
-  second (lockstep determinism), then one node is killed: bringup must stop the rest and
-  exit non-zero (and the recorder must still finalise its bag);
 - composed in paced realtime, same seed and goal: the same trajectory as lockstep, never
   ahead of the wall clock, balanced at whatever pace the host allows.
+
+Killed and hung nodes are tests/test_faults.py's (one graph for all of them).
 
 The first run's bag is also checked as a file (mcap reader with CRC validation, summary,
 chunk indexes, statistics; every message decoded by mcap-ros2-support), against what the
@@ -512,7 +511,7 @@ def test_bag_has_every_message_the_nodes_published(separate, bag_decoded, bag_st
     # recorder has matched it (volatile); the rest must be there
     diagnostics = expected.pop(tp.DIAGNOSTICS.name)
     counts = dict(bag_decoded.counts)
-    assert 0 < counts.pop(tp.DIAGNOSTICS.name) <= diagnostics
+    assert counts.pop(tp.DIAGNOSTICS.name) > 0 and diagnostics > 0  # + bringup's own
     if counts.get(tp.GOAL_POSE.name, 0) == expected[tp.GOAL_POSE.name] - 1:
         # /goal_pose is volatile (RViz's is): a goal sent while the recorder's reader had
         # not yet matched twipr-goal's writer is not delivered to it (REFERENCE §10); the
@@ -616,36 +615,6 @@ def test_goal_with_a_turn(composed):
     assert m["final_position_error_m"] <= 0.03
     assert m["final_yaw_error_deg"] <= 2.0
     assert m["reach_time_s"] is not None
-
-
-# --- determinism and a dying node --------------------------------------------------------
-
-def test_lockstep_is_deterministic_and_a_killed_node_stops_the_graph(separate, tmp_path):
-    bag = tmp_path / "bag"
-    run = GraphRun(["--wait-for-goal", "--seed", str(SEED), "--record", str(bag)],
-                   [tp.GROUND_TRUTH])
-    try:
-        run.goal("1.0", "0.0")
-        assert run.goal_rc == 0, run.goal_output + "\n" + run.output[-3000:]
-        assert run.until_sim(1.0), run.output[-3000:]
-        a = {cdr_stamp_ns(d): d for d in separate.probe.raw[tp.GROUND_TRUTH.name]}
-        b = {cdr_stamp_ns(d): d for d in run.probe.raw[tp.GROUND_TRUTH.name]}
-        common = sorted(k for k in set(a) & set(b) if k <= 1_000_000_000)
-        assert len(common) >= 0.9 * tp.GROUND_TRUTH.rate_hz  # a full second, 400 samples
-        assert all(a[k] == b[k] for k in common), "same seed, different trajectory"
-
-        pids = run.child_pids()
-        victim = next(label for label in pids if label.startswith("twipr_lqr"))
-        os.kill(pids[victim], signal.SIGKILL)
-        rc = run.proc.wait(timeout=60.0)
-        run.stop()
-        assert rc != 0
-        assert f"node {victim} died with exit code -9" in run.output
-        for label, pid in pids.items():
-            assert not pid_alive(pid), f"{label} (pid {pid}) left behind"
-        assert (bag / "metadata.yaml").is_file(), run.output[-3000:]
-    finally:
-        run.close()
 
 
 # --- paced realtime ------------------------------------------------------------------

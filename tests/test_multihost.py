@@ -153,10 +153,11 @@ def test_the_graph_split_over_two_hosts_moves_1m_as_on_one(two_hosts, tmp_path):
     env = dict(os.environ, ROS_DOMAIN_ID=str(fresh_domain()))
     bag = tmp_path / "bag"
     common = ["--wait-for-goal", "--seed", str(SEED)]
-    host_a = Bringup(a, env, "--nodes", "twipr_plant,twipr_current_pi",
+    # each host's nodes composed in one process (fewer processes to start on 2 cores)
+    host_a = Bringup(a, env, "--composed", "--nodes", "twipr_plant,twipr_current_pi",
                      "--expect", RECORDER.name, *common)
-    host_b = Bringup(b, env, "--nodes", "twipr_estimator,twipr_lqr", "--record", str(bag),
-                     *common)
+    host_b = Bringup(b, env, "--composed", "--nodes", "twipr_estimator,twipr_lqr",
+                     "--record", str(bag), *common)
     try:
         goal_env = b.env(env)
         r = subprocess.run(b.argv(sys.executable, "-m", "twipr_bringup.goal", "1.0", "0.0",
@@ -194,5 +195,5 @@ def test_the_graph_split_over_two_hosts_moves_1m_as_on_one(two_hosts, tmp_path):
     # /diagnostics runs on the wall clock from each node's start, before the recorder on
     # the other host has matched it: those early arrays are volatile and not in the bag
     diagnostics = sent.pop(tp.DIAGNOSTICS.name)
-    assert 0 < counts[tp.DIAGNOSTICS.name] <= diagnostics
+    assert counts[tp.DIAGNOSTICS.name] > 0 and diagnostics > 0  # bringup's own come on top
     assert {t: counts[t] for t in sent} == dict(sent)

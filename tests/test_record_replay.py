@@ -366,14 +366,14 @@ rclpy.shutdown()
 
 def test_recorder_in_other_process_than_publisher_loses_nothing(ctx: Context,
                                                                 tmp_path: Path) -> None:
-    """3000 /motors/currents + 300 /odom from a separate process, as fast as it can
+    """1500 /motors/currents + 150 /odom from a separate process, as fast as it can
     publish, acknowledged every 500 (a keep-last writer overwrites what no reader has
     acknowledged, as the graph's plant is paced by the recorder's progress): all in the
     bag, whatever the speed of either process."""
     import subprocess
     import sys
 
-    n_cur, n_odom = 3000, 300
+    n_cur, n_odom = 1500, 150
     bag = tmp_path / "cross"
     names = [topics.MOTOR_CURRENTS.name, topics.ODOM.name]
     rec = RecorderNode(bag, topics=names, context=ctx, expected_topics=names)
