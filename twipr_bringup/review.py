@@ -33,8 +33,10 @@ from twipr_bringup.metrics import METRIC_KEYS
 from twipr_control.current_pi import step_metrics
 from twipr_control.lqr import LqrParams
 from twipr_msgs_py import topics as tp
-from twipr_msgs_py.convert import goal_values, odometry_values, stamp_to_ns, wheel_efforts
+from twipr_msgs_py.cdr import JointEffortReader
+from twipr_msgs_py.convert import goal_values, odometry_values, stamp_to_ns
 from twipr_msgs_py.params_file import ParamsFileError, read_params_file
+from twipr_msgs_py.topics import LEFT_JOINT, RIGHT_JOINT
 from twipr_sim.params import RobotParams
 
 WHEELS = ("left", "right")
@@ -204,11 +206,28 @@ def load_run(path: str | Path, progress: ProgressFn | None = None) -> RunData:
               tp.GOAL_POSE.name: "goal", tp.PLAN.name: "plan"}
     start = end = None
     read = 0
+    # the 4 kHz JointState topics raw (a few us a message instead of a generic decode)
+    wheel_topics = [t for t, k in key_of.items() if k in ("cur", "sp", "v", "vl", "vr")]
+    efforts = JointEffortReader()
     try:
-        for topic, log_ns, msg, _, _ in reader.messages(topics=REVIEW_TOPICS, decode="mcap"):
+        for topic, log_ns, data, _, _ in reader.messages(topics=wheel_topics, decode="raw"):
             if start is None:
                 start = log_ns
             end = log_ns
+            read += 1
+            if progress is not None and read % 20000 == 0:
+                progress(read, total)
+            key = key_of[topic]
+            stamp, names, values = efforts.read(data)
+            if key in ("vl", "vr"):
+                cols[key].append((stamp, float(values[0])))
+                continue
+            by_name = dict(zip(names, values, strict=True))
+            cols[key].append((stamp, float(by_name[LEFT_JOINT]), float(by_name[RIGHT_JOINT])))
+        other_topics = [t for t in REVIEW_TOPICS if t not in wheel_topics]
+        for topic, log_ns, msg, _, _ in reader.messages(topics=other_topics, decode="mcap"):
+            start = log_ns if start is None else min(start, log_ns)
+            end = log_ns if end is None else max(end, log_ns)
             read += 1
             if progress is not None and read % 2000 == 0:
                 progress(read, total)
@@ -216,11 +235,6 @@ def load_run(path: str | Path, progress: ProgressFn | None = None) -> RunData:
             if key in ("gt", "odom"):
                 X, Y, yaw, pitch = odometry_values(msg)[:4]
                 cols[key].append((stamp_to_ns(msg.header.stamp), X, Y, yaw, pitch))
-            elif key in ("cur", "sp", "v"):
-                left, right = wheel_efforts(msg)
-                cols[key].append((stamp_to_ns(msg.header.stamp), left, right))
-            elif key in ("vl", "vr"):
-                cols[key].append((stamp_to_ns(msg.header.stamp), float(msg.effort[0])))
             elif key == "goal":
                 cols[key].append((log_ns, *goal_values(msg)))
             else:  # /plan: stamped with the time the LQR accepted the goal

@@ -446,6 +446,38 @@ def joint_state_layout(data: bytes) -> tuple[list[tuple[int, bytes]], dict[str, 
     return segs, offs
 
 
+class JointEffortReader:
+    """(stamp [ns], names, efforts) from the raw CDR bytes of any sensor_msgs/JointState,
+    without rclpy (for offline readers such as the review). The layout of the last message
+    shape is kept, so a stream of one shape costs a few µs a message; any other shape is
+    walked again. Little-endian CDR only (what rclpy writes); raises ValueError otherwise.
+    """
+
+    def __init__(self) -> None:
+        self._shape: tuple[int, list[tuple[int, int, bytes]]] | None = None
+        self._names: tuple[str, ...] = ()
+        self._effort: tuple[int, struct.Struct] = (0, struct.Struct("<"))
+
+    def read(self, data: bytes) -> tuple[int, tuple[str, ...], tuple[float, ...]]:
+        if not data[1] & 1:
+            raise ValueError("big-endian CDR is not supported here")
+        shape = self._shape
+        if shape is None or len(data) != shape[0] or any(
+                data[a:b] != seg for a, b, seg in shape[1]):
+            self._learn(data)
+        off, vals = self._effort
+        return leading_stamp_ns(data), self._names, vals.unpack_from(data, off)
+
+    def _learn(self, data: bytes) -> None:
+        segs, offs = joint_state_layout(data)
+        n_names = struct.unpack_from("<I", segs[1][1])[0]
+        names = tuple(bytes(seg[4:]).rstrip(b"\0").decode() for _, seg in segs[2:2 + n_names])
+        n_effort = struct.unpack_from("<I", segs[-1][1])[0]
+        self._names = names
+        self._effort = (offs["effort"], struct.Struct("<" + "d" * n_effort))
+        self._shape = (len(data), [(a, a + len(b), b) for a, b in segs])
+
+
 class JointStateReader:
     """Read (stamp_ns, values) from the raw CDR bytes of a wheel/motor JointState.
 
