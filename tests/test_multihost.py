@@ -194,6 +194,11 @@ def test_the_graph_split_over_two_hosts_moves_1m_as_on_one(two_hosts, tmp_path):
         sent[tp.CLOCK.name] -= 1  # the plant's /clock = 0 announce before anyone matched
     # /diagnostics runs on the wall clock from each node's start, before the recorder on
     # the other host has matched it: those early arrays are volatile and not in the bag
+    if counts[tp.GOAL_POSE.name] == sent[tp.GOAL_POSE.name] - 1:
+        # volatile /goal_pose (as RViz's): sent before the recorder's reader had matched
+        # twipr-goal's writer across the hosts (REFERENCE §10); /plan holds the goal
+        sent[tp.GOAL_POSE.name] -= 1
+        assert counts[tp.PLAN.name] >= 1
     diagnostics = sent.pop(tp.DIAGNOSTICS.name)
     assert counts[tp.DIAGNOSTICS.name] > 0 and diagnostics > 0  # bringup's own come on top
-    assert {t: counts[t] for t in sent} == dict(sent)
+    assert {t: counts[t] for t in sent if sent[t]} == {t: n for t, n in sent.items() if n}
