@@ -7,6 +7,7 @@ test_e2e_graph.py. Everything here takes a few seconds.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import math
 import os
@@ -183,9 +184,18 @@ def test_pid_alive():
 
 # --- bringup command lines ----------------------------------------------------------------
 
+def run_main(*args: str) -> tuple[int, str, str]:
+    """twipr-bringup's main() in this process: (exit code, stdout, stderr). Only for runs
+    that start nothing (--dry-run, bad arguments)."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = bringup.main(list(args))
+    return rc, out.getvalue(), err.getvalue()
+
+
 def dry_run(*args: str) -> list[str]:
-    out = subprocess.run([sys.executable, "-m", "twipr_bringup.bringup", "--dry-run", *args],
-                         capture_output=True, text=True, timeout=60, check=True).stdout
+    rc, out, err = run_main("--dry-run", *args)
+    assert rc == 0, err
     return out.strip().splitlines()
 
 
@@ -234,10 +244,8 @@ def test_format_param_is_what_rcl_parses():
 
 
 def test_bad_arguments_fail_clearly(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "twipr_bringup.bringup", "--dry-run",
-                        "--params", str(tmp_path / "missing.yaml")],
-                       capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "parameter file not found" in r.stderr
+    rc, _out, err = run_main("--dry-run", "--params", str(tmp_path / "missing.yaml"))
+    assert rc == 2 and "parameter file not found" in err
     with pytest.raises(bringup.BringupError, match="clock"):
         bringup.BringupConfig(clock="fast")
     with pytest.raises(bringup.BringupError, match="pi"):
@@ -246,9 +254,8 @@ def test_bad_arguments_fail_clearly(tmp_path):
         bringup.BringupConfig(clock="realtime", real_time_factor=0.0)
     with pytest.raises(bringup.BringupError, match="needs --clock realtime or freerun"):
         bringup.BringupConfig(real_time_factor=2.0)
-    r = subprocess.run([sys.executable, "-m", "twipr_bringup.bringup", "--dry-run",
-                        "--real-time-factor", "2"], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "needs --clock realtime or freerun" in r.stderr
+    rc, _out, err = run_main("--dry-run", "--real-time-factor", "2")
+    assert rc == 2 and "needs --clock realtime or freerun" in err
 
 
 @pytest.mark.parametrize("clock", ["realtime", "freerun"])

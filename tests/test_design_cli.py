@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import subprocess
 import sys
@@ -16,15 +18,23 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 def _run(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "twipr_control.design_cli", *args],
-        cwd=REPO, capture_output=True, text=True, timeout=120, check=False,
-    )
+    """twipr-design's main() in this process (argparse's exit included); the report
+    fixture runs it as a subprocess, as a user does."""
+    from twipr_control.design_cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            rc = main(list(args))
+        except SystemExit as exc:
+            rc = exc.code if isinstance(exc.code, int) else 2
+    return subprocess.CompletedProcess(args, rc, out.getvalue(), err.getvalue())
 
 
 @pytest.fixture(scope="module")
 def report() -> dict:
-    proc = _run("--json")
+    proc = subprocess.run([sys.executable, "-m", "twipr_control.design_cli", "--json"],
+                          cwd=REPO, capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 0, proc.stderr
     return json.loads(proc.stdout)  # exactly one JSON object, nothing else on stdout
 

@@ -9,6 +9,8 @@ uses only the two addresses of its own veth pair.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
 import re
@@ -35,9 +37,13 @@ SEED = 7
 
 # --- command line ---------------------------------------------------------------------
 
-def run_bringup(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "twipr_bringup.bringup", *args],
-                          capture_output=True, text=True, timeout=60, env=env)
+def run_bringup(*args: str) -> subprocess.CompletedProcess:
+    """twipr-bringup's main() in this process, for runs that start nothing (--dry-run,
+    --list-nodes, bad arguments); the result as a CompletedProcess."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = bringup.main(list(args))
+    return subprocess.CompletedProcess(args, rc, out.getvalue(), err.getvalue())
 
 
 def test_list_nodes_prints_the_graph_one_a_line():

@@ -1,7 +1,10 @@
-"""`twipr-simulate` as a user runs it: a subprocess, its stdout, stderr and exit status."""
+"""`twipr-simulate`: its stdout, stderr and exit status (one run as a subprocess, the rest
+through its main() in this process)."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import subprocess
 import sys
@@ -16,13 +19,25 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 def simulate(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "twipr_bringup.simulate_cli", *args],
-                          cwd=REPO, capture_output=True, text=True, timeout=300)
+    """twipr-simulate's main() in this process (argparse's exit included); the first test
+    runs it as a subprocess, as a user does."""
+    from twipr_bringup.simulate_cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            rc = main(list(args))
+        except SystemExit as exc:
+            rc = exc.code if isinstance(exc.code, int) else 2
+    return subprocess.CompletedProcess(args, rc, out.getvalue(), err.getvalue())
 
 
 def test_json_output_short_run():
-    # short run: balancing and the start of the 1 m move (the full move is test_runner's)
-    out = simulate("--json", "--duration", "1.0", "--seed", "3")
+    # short run: balancing and the start of the 1 m move (the full move is test_runner's),
+    # in its own process as a user runs it
+    out = subprocess.run([sys.executable, "-m", "twipr_bringup.simulate_cli", "--json",
+                          "--duration", "1.0", "--seed", "3"], cwd=REPO, capture_output=True,
+                         text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     lines = [ln for ln in out.stdout.splitlines() if ln.strip()]
     assert len(lines) == 1
