@@ -174,7 +174,9 @@ def test_the_graph_split_over_two_hosts_moves_1m_as_on_one(two_hosts, tmp_path):
         assert r.returncode == 0, outputs[-6000:]
         result = json.loads([ln for ln in r.stdout.splitlines() if ln.startswith("{")][-1])
         assert result["arrived"]
-        rc_a, rc_b = host_a.stop(), host_b.stop()  # the plant's host first: time freezes
+        # the recorder's host first: sim time freezes as soon as its estimator and LQR stop
+        # (lockstep), and its recorder, stopped last, takes everything still in flight
+        rc_b, rc_a = host_b.stop(), host_a.stop()
     finally:
         host_a.kill()
         host_b.kill()

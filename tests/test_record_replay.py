@@ -191,10 +191,11 @@ def test_recorder_loses_nothing_and_keeps_bytes_and_times(recorded: tuple) -> No
         assert [deserialize_message(d, cls) for _, d in got[name]] == [
             deserialize_message(d, cls) for _, d in items], name
     assert len(got[topics.MOTOR_CURRENTS.name]) == STEPS
-    # unstamped goal (stamp 0): logged at the last /clock the recorder had processed (a
-    # clock tick, not later than when it was sent; earlier when the recorder lags)
+    # unstamped goal (stamp 0): logged at the newest sim time the recorder knew (a clock
+    # tick; topics from different writers arrive in no guaranteed order, so not
+    # necessarily the tick before it was sent)
     (t_goal, data), = got[topics.GOAL_POSE.name]
-    assert t_goal % (10 * PERIOD_NS) == 0 and 0 <= t_goal <= 1000 * PERIOD_NS
+    assert t_goal % (10 * PERIOD_NS) == 0 and 0 <= t_goal < STEPS * PERIOD_NS
     assert deserialize_message(data, topics.GOAL_POSE.msg_class) == deserialize_message(
         sent[topics.GOAL_POSE.name][0][1], topics.GOAL_POSE.msg_class)
     assert deserialize_message(got[topics.READY.name][0][1], topics.READY.msg_class).data == (
