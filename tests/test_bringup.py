@@ -7,7 +7,6 @@ test_e2e_graph.py. Everything here takes a few seconds.
 
 from __future__ import annotations
 
-import contextlib
 import io
 import math
 import os
@@ -19,6 +18,7 @@ import threading
 import time
 
 import pytest
+from cli import run_main
 
 from twipr_bringup import bringup
 from twipr_bringup.goal import ArrivalTracker, Trajectory
@@ -184,17 +184,14 @@ def test_pid_alive():
 
 # --- bringup command lines ----------------------------------------------------------------
 
-def run_main(*args: str) -> tuple[int, str, str]:
+def run_bringup(*args: str) -> tuple[int, str, str]:
     """twipr-bringup's main() in this process: (exit code, stdout, stderr). Only for runs
     that start nothing (--dry-run, bad arguments)."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = bringup.main(list(args))
-    return rc, out.getvalue(), err.getvalue()
-
+    r = run_main(bringup.main, *args)
+    return r.returncode, r.stdout, r.stderr
 
 def dry_run(*args: str) -> list[str]:
-    rc, out, err = run_main("--dry-run", *args)
+    rc, out, err = run_bringup("--dry-run", *args)
     assert rc == 0, err
     return out.strip().splitlines()
 
@@ -244,7 +241,7 @@ def test_format_param_is_what_rcl_parses():
 
 
 def test_bad_arguments_fail_clearly(tmp_path):
-    rc, _out, err = run_main("--dry-run", "--params", str(tmp_path / "missing.yaml"))
+    rc, _out, err = run_bringup("--dry-run", "--params", str(tmp_path / "missing.yaml"))
     assert rc == 2 and "parameter file not found" in err
     with pytest.raises(bringup.BringupError, match="clock"):
         bringup.BringupConfig(clock="fast")
@@ -254,7 +251,7 @@ def test_bad_arguments_fail_clearly(tmp_path):
         bringup.BringupConfig(clock="realtime", real_time_factor=0.0)
     with pytest.raises(bringup.BringupError, match="needs --clock realtime or freerun"):
         bringup.BringupConfig(real_time_factor=2.0)
-    rc, _out, err = run_main("--dry-run", "--real-time-factor", "2")
+    rc, _out, err = run_bringup("--dry-run", "--real-time-factor", "2")
     assert rc == 2 and "needs --clock realtime or freerun" in err
 
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import subprocess
 import sys
@@ -11,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli import run_main
 
 from twipr_msgs_py.params_file import DEFAULT_PARAMS_FILE
 
@@ -18,18 +17,10 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 def _run(*args: str) -> subprocess.CompletedProcess[str]:
-    """twipr-design's main() in this process (argparse's exit included); the report
-    fixture runs it as a subprocess, as a user does."""
+    """twipr-design's main() in this process; the report fixture runs it as a subprocess."""
     from twipr_control.design_cli import main
 
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            rc = main(list(args))
-        except SystemExit as exc:
-            rc = exc.code if isinstance(exc.code, int) else 2
-    return subprocess.CompletedProcess(args, rc, out.getvalue(), err.getvalue())
-
+    return run_main(main, *args)
 
 @pytest.fixture(scope="module")
 def report() -> dict:

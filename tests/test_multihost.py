@@ -9,8 +9,6 @@ uses only the two addresses of its own veth pair.
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import os
 import re
@@ -20,6 +18,7 @@ from collections import Counter
 
 import numpy as np
 import pytest
+from cli import run_main
 from domains import fresh_domain
 from harness import FILE_ARGS, Harness
 from rclpy.context import Context
@@ -39,12 +38,8 @@ SEED = 7
 
 def run_bringup(*args: str) -> subprocess.CompletedProcess:
     """twipr-bringup's main() in this process, for runs that start nothing (--dry-run,
-    --list-nodes, bad arguments); the result as a CompletedProcess."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = bringup.main(list(args))
-    return subprocess.CompletedProcess(args, rc, out.getvalue(), err.getvalue())
-
+    --list-nodes, bad arguments)."""
+    return run_main(bringup.main, *args)
 
 def test_list_nodes_prints_the_graph_one_a_line():
     r = run_bringup("--list-nodes")

@@ -3,8 +3,6 @@ through its main() in this process)."""
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import subprocess
 import sys
@@ -12,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from cli import run_main
 
 from twipr_bringup.metrics import METRIC_KEYS
 
@@ -19,18 +18,10 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 def simulate(*args: str) -> subprocess.CompletedProcess:
-    """twipr-simulate's main() in this process (argparse's exit included); the first test
-    runs it as a subprocess, as a user does."""
+    """twipr-simulate's main() in this process; the first test runs it as a subprocess."""
     from twipr_bringup.simulate_cli import main
 
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            rc = main(list(args))
-        except SystemExit as exc:
-            rc = exc.code if isinstance(exc.code, int) else 2
-    return subprocess.CompletedProcess(args, rc, out.getvalue(), err.getvalue())
-
+    return run_main(main, *args)
 
 def test_json_output_short_run():
     # short run: balancing and the start of the 1 m move (the full move is test_runner's),
