@@ -9,6 +9,7 @@ uses only the two addresses of its own veth pair.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import re
@@ -29,9 +30,11 @@ from twipr_bringup.graph import NODES, RECORDER
 from twipr_bringup.netns import Bringup, cannot_build
 from twipr_bringup.netns import two_hosts as netns_hosts
 from twipr_msgs_py import topics as tp
+from twipr_msgs_py.cdr import leading_stamp_ns
 
 pytestmark = pytest.mark.ros
 SEED = 7
+PERIODIC = {s.name: s.rate_hz for s in tp.TOPICS if s.rate_hz is not None}
 
 
 # --- command line ---------------------------------------------------------------------
@@ -189,7 +192,17 @@ def test_the_graph_split_over_two_hosts_moves_1m_as_on_one(two_hosts, tmp_path):
     assert np.array_equal(stamps, np.round(log.t * 1e9).astype(np.int64)[: len(gt)])
     np.testing.assert_array_equal(got, log.state[: len(gt)][:, [8, 9, 3, 4, 5]])
     # the bag on host B is complete: everything both hosts' nodes published
-    counts = Counter(m.topic for m in BagReader(bag).messages(decode="raw"))
+    stamps: dict[str, list[int]] = {}
+    counts: Counter = Counter()
+    for m in BagReader(bag).messages(decode="raw"):
+        counts[m.topic] += 1
+        if m.topic in PERIODIC:
+            stamps.setdefault(m.topic, []).append(leading_stamp_ns(m.message))
+    # every periodic topic is in the bag without a gap (a repeated stamp is a re-send)
+    for topic, got in stamps.items():
+        got = sorted(set(got))
+        period = round(1e9 / PERIODIC[topic])
+        assert all(b - a == period for a, b in itertools.pairwise(got)), topic
     sent = published(host_a.output) + published(host_b.output)
     sent[tp.READY.name] += 1  # the recorder's own
     sent[tp.GOAL_POSE.name] += (r.stdout + r.stderr).count("sending it again") + 1
@@ -204,4 +217,9 @@ def test_the_graph_split_over_two_hosts_moves_1m_as_on_one(two_hosts, tmp_path):
         assert counts[tp.PLAN.name] >= 1
     diagnostics = sent.pop(tp.DIAGNOSTICS.name)
     assert counts[tp.DIAGNOSTICS.name] > 0 and diagnostics > 0  # bringup's own come on top
-    assert {t: counts[t] for t in sent if sent[t]} == {t: n for t, n in sent.items() if n}
+    # what the plant's host published after the recorder's host stopped (at most one LQR
+    # period: the chain stops at the next tick) may be missing at the end; nothing else
+    tail = {t: 0 for t in sent}
+    tail.update({t: round(hz * tp.LQR_PERIOD) for t, hz in PERIODIC.items()})
+    short = {t: sent[t] - counts[t] for t in sent if sent[t]}
+    assert all(0 <= short[t] <= tail[t] for t in short), (short, dict(counts), dict(sent))
