@@ -229,6 +229,7 @@ class GraphNode(Node):
             "run_config", "", ParameterDescriptor(
                 description="JSON of what every node must agree on (set by bringup)",
                 read_only=True)).value
+        self._stamp_limit_ns = -1  # stamps up to this passed the door (check_stamp) [ns]
         self.health = Health(self, self.sim_time)
         self._health_timer = steady_timer(self, REPORT_PERIOD, self.health.publish)
         self.refused: str | None = None  # why this node refused to start
@@ -258,7 +259,11 @@ class GraphNode(Node):
     def check_stamp(self, stamp_ns: int, what: str) -> None:
         """The door for stamps: one more than STAMP_HORIZON ahead of the node's sim time
         would make every later message look old; raises ValueError (the guard counts it)."""
-        if stamp_ns > (self.sim_time() + STAMP_HORIZON) * 1e9:
+        if stamp_ns <= self._stamp_limit_ns:
+            return  # the common case on the 4 kHz path: one integer compare
+        # sim time only moves forward, so an older limit is a safe lower bound: recompute
+        self._stamp_limit_ns = int((self.sim_time() + STAMP_HORIZON) * 1e9)
+        if stamp_ns > self._stamp_limit_ns:
             raise ValueError(f"{what} stamped {stamp_ns * 1e-9:.6g} s, more than "
                              f"{STAMP_HORIZON:g} s ahead of sim time {self.sim_time():.6g} s")
 
