@@ -217,9 +217,11 @@ def test_the_graph_split_over_two_hosts_moves_1m_as_on_one(two_hosts, tmp_path):
         assert counts[tp.PLAN.name] >= 1
     diagnostics = sent.pop(tp.DIAGNOSTICS.name)
     assert counts[tp.DIAGNOSTICS.name] > 0 and diagnostics > 0  # bringup's own come on top
-    # what the plant's host published after the recorder's host stopped (at most one LQR
-    # period: the chain stops at the next tick) may be missing at the end; nothing else
+    # what the plant's host published after the recorder's host stopped may be missing at
+    # the end: at most one LQR period (the chain stops at the next tick), plus the plant's
+    # lockstep re-sends of its last step while it waited for its own stop; nothing else
+    resends = host_a.output.count("re-sending its samples")
     tail = {t: 0 for t in sent}
-    tail.update({t: round(hz * tp.LQR_PERIOD) for t, hz in PERIODIC.items()})
+    tail.update({t: (1 + resends) * round(hz * tp.LQR_PERIOD) for t, hz in PERIODIC.items()})
     short = {t: sent[t] - counts[t] for t in sent if sent[t]}
     assert all(0 <= short[t] <= tail[t] for t in short), (short, dict(counts), dict(sent))
