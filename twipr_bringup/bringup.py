@@ -292,6 +292,7 @@ class GraphWatcher:
                 self.seen.add(name)
                 if self.expected <= self.seen and not self.all_ready.is_set():
                     self.all_ready.set()
+                    self.stalls.expect_all(time.monotonic())
                     dt = time.monotonic() - self._t0
                     self.log(f"all {len(self.expected)} nodes ready after {dt:.1f} s: "
                              f"{', '.join(sorted(self.expected))}")

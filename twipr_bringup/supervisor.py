@@ -322,6 +322,12 @@ class StallDetector:
         self.stale: set[str] = set()
         self.names = set(names)
 
+    def expect_all(self, now: float) -> None:
+        """Every watched node is up (all announced ready) at `now`: one never heard on
+        /diagnostics from here on goes stale after `timeout` like one that fell silent."""
+        for name in self.names:
+            self.last.setdefault(name, now)
+
     def heard(self, name: str, now: float) -> str | None:
         """`name` published at `now`; returns "back" if it had been silent."""
         if name not in self.names:
