@@ -224,4 +224,5 @@ def test_the_graph_split_over_two_hosts_moves_1m_as_on_one(two_hosts, tmp_path):
     tail = {t: 0 for t in sent}
     tail.update({t: (1 + resends) * round(hz * tp.LQR_PERIOD) for t, hz in PERIODIC.items()})
     short = {t: sent[t] - counts[t] for t in sent if sent[t]}
-    assert all(0 <= short[t] <= tail[t] for t in short), (short, dict(counts), dict(sent))
+    off = {t: (short[t], tail[t]) for t in short if not 0 <= short[t] <= tail[t]}
+    assert not off, f"missing (count, allowed) per topic: {off}"
