@@ -528,12 +528,13 @@ def test_bag_has_every_message_the_nodes_published(separate, bag_decoded, bag_st
 @pytest.mark.parametrize("topic", [tp.GROUND_TRUTH.name, tp.ODOM.name])
 def test_bag_values_equal_the_live_ones(separate, bag_decoded, topic):
     cls = tp.GROUND_TRUTH.msg_class
-    live = {}
+    live: dict[int, tuple] = {}
     for data in separate.probe.raw[topic]:
         f_ = odometry_fields(deserialize_message(data, cls))
-        live[f_[0] * 1_000_000_000 + f_[1]] = f_
+        stamp = f_[0] * 1_000_000_000 + f_[1]
+        # a stamp twice only as a lockstep re-send: the same answer again, value for value
+        assert live.setdefault(stamp, f_) == f_, f"stamp {stamp} twice with other values"
     bag = bag_decoded.odometry[topic]
-    assert len(live) == len(separate.probe.raw[topic])  # no stamp twice
     assert set(live) <= set(bag)
     # the probe may miss what the plant sent in its last instant before it stopped (the
     # writer goes away before every reader has acknowledged); nothing before that
