@@ -217,12 +217,14 @@ def test_the_graph_split_over_two_hosts_moves_1m_as_on_one(two_hosts, tmp_path):
         assert counts[tp.PLAN.name] >= 1
     diagnostics = sent.pop(tp.DIAGNOSTICS.name)
     assert counts[tp.DIAGNOSTICS.name] > 0 and diagnostics > 0  # bringup's own come on top
-    # what the plant's host published after the recorder's host stopped may be missing at
-    # the end: at most one LQR period (the chain stops at the next tick), plus the plant's
-    # lockstep re-sends of its last step while it waited for its own stop; nothing else
-    resends = host_a.output.count("re-sending its samples")
-    tail = {t: 0 for t in sent}
-    tail.update({t: (1 + resends) * round(hz * tp.LQR_PERIOD) for t, hz in PERIODIC.items()})
-    short = {t: sent[t] - counts[t] for t in sent if sent[t]}
-    off = {t: (short[t], tail[t]) for t in short if not 0 <= short[t] <= tail[t]}
+    # the periodic topics: complete (no gap, checked above) up to the plant's last step;
+    # what the robot's host sent after the recorder's host stopped (the last LQR period,
+    # lockstep re-sends of the last step while it waited for its own stop) may be missing
+    m = re.search(r"final: ([0-9.]+) s of sim time", host_a.output)
+    assert m, host_a.output[-3000:]
+    last = round(float(m.group(1)) * 1e9)
+    for topic, got in stamps.items():
+        assert max(got) >= last - 2 * round(tp.LQR_PERIOD * 1e9), (topic, max(got), last)
+    short = {t: sent[t] - counts[t] for t in sent if sent[t] and t not in PERIODIC}
+    off = {t: (n, 0) for t, n in short.items() if n != 0}
     assert not off, f"missing (count, allowed) per topic: {off}"
