@@ -2,7 +2,7 @@
 
     ./run python bench/bench_graph.py [--sim 2.0] [--skip-processes] [--skip-single]
 
-A thin wrapper over `twipr_bringup.bench` (what `twipr-bench` measures): each row starts
+A thin wrapper over `twipr_bringup.bench.cli` (what `twipr-bench` measures): each row starts
 the graph as a user does (`twipr-bringup --wait-for-goal [--composed]`, own process
 group, own ROS_DOMAIN_ID unless set), sends the 1 m goal and times the /clock ticks from
 the first to the last one it sees (the plant's source timestamps), so start-up and
@@ -19,7 +19,7 @@ import os
 import time
 from typing import Any
 
-from twipr_bringup.bench import Domains, lockstep_run
+from twipr_bringup.bench.cli import Domains, lockstep_run
 from twipr_msgs_py.topics import PI_PERIOD
 
 
@@ -29,10 +29,10 @@ def composed_single(sim: float, domain: int) -> float:
     from rclpy.context import Context
     from rclpy.node import Node
 
-    from twipr_bringup.composed import build_nodes
+    from twipr_bringup.launch.composed import build_nodes
     from twipr_msgs_py import convert
-    from twipr_msgs_py.node_common import PLANT, make_executor
-    from twipr_msgs_py.topics import CLOCK, GOAL_POSE
+    from twipr_msgs_py.node import make_executor
+    from twipr_msgs_py.topics import CLOCK, GOAL_POSE, PLANT
 
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)

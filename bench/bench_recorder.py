@@ -111,7 +111,7 @@ def run(layout: str, steps: int, speed: float, threaded: bool, depth: int, burst
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
-    from twipr_bringup.recorder_node import RecorderNode
+    from twipr_bringup.rosbag.recorder_node import RecorderNode
 
     expected = expected_messages(steps)
     rclpy.init()

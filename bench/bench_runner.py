@@ -1,4 +1,4 @@
-"""Real-time factors of the ROS-free closed loop (`twipr_bringup.runner.ClosedLoop`).
+"""Real-time factors of the ROS-free closed loop (`twipr_bringup.offline.runner.ClosedLoop`).
 
     ./run python bench/bench_runner.py [--duration S] [--pi robust|mo|ga] [--repeat N]
                                        [--batch N] [--baseline S] [--processes P]
@@ -17,9 +17,9 @@ import argparse
 import os
 import time
 
-from twipr_bringup.batch import available_cores
-from twipr_bringup.runner import ClosedLoop
-from twipr_bringup.speed import batch_rtf, solve_ivp_baseline_rtf
+from twipr_bringup.offline.batch import available_cores
+from twipr_bringup.offline.runner import ClosedLoop
+from twipr_bringup.offline.speed import batch_rtf, solve_ivp_baseline_rtf
 
 
 def _best(loop: ClosedLoop, duration: float, repeat: int, label: str) -> float:

@@ -9,8 +9,8 @@ from typing import Any
 from rclpy.context import Context
 from rclpy.node import Node
 
-from twipr_msgs_py.node_common import make_executor
-from twipr_msgs_py.params_file import DEFAULT_PARAMS_FILE
+from twipr_bringup.graph import DEFAULT_PARAMS_FILE
+from twipr_msgs_py.node import make_executor
 
 FILE_ARGS = ["--ros-args", "--params-file", str(DEFAULT_PARAMS_FILE)]
 

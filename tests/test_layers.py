@@ -68,7 +68,7 @@ class Block(importlib.abc.MetaPathFinder):
         if name.split(".")[0] in BLOCKED:
             raise ImportError(f"{{name}} is blocked: the simulator must not need ROS")
 sys.meta_path.insert(0, Block())
-from twipr_bringup.simulate_cli import main
+from twipr_bringup.offline.simulate import main
 rc = main(["--json", "--duration", "0.5"])
 print(json.dumps({{"rc": rc, "ros": sorted(m for m in sys.modules
                                        if m.split(".")[0] in BLOCKED)}}))
@@ -86,7 +86,7 @@ def test_the_ros_free_simulator_runs_with_no_ros_package_importable():
 
 def test_the_block_can_fail():
     code = BLOCK_ROS.format(blocked=ROS_PACKAGES).replace(
-        "from twipr_bringup.simulate_cli import main", "import std_msgs.msg")
+        "from twipr_bringup.offline.simulate import main", "import std_msgs.msg")
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True,
                          text=True, timeout=120)
     assert out.returncode != 0 and "blocked" in out.stderr

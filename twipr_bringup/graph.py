@@ -9,11 +9,15 @@ from __future__ import annotations
 import importlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from twipr_msgs_py.topics import CURRENT_PI, ESTIMATOR, LQR, PLANT
 
-__all__ = ["NODES", "PLANT", "RECORDER", "NodeSpec", "node_spec"]
+__all__ = ["DEFAULT_PARAMS_FILE", "NODES", "PLANT", "RECORDER", "NodeSpec", "node_spec"]
+
+# the project's params file: what bringup, the runner and the tools read by default
+DEFAULT_PARAMS_FILE = Path(__file__).resolve().parent / "config" / "twipr.yaml"
 
 
 @dataclass(frozen=True)
@@ -48,7 +52,7 @@ NODES: tuple[NodeSpec, ...] = (
 )
 """The control graph, in bringup's start order (composed mode builds the plant last)."""
 
-RECORDER = NodeSpec("twipr_recorder", "twipr_bringup.recorder_node", "RecorderNode",
+RECORDER = NodeSpec("twipr_recorder", "twipr_bringup.rosbag.recorder_node", "RecorderNode",
                     stop_group=2)
 """The recorder, started with `--record` (it stops last, after every publisher)."""
 

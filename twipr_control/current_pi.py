@@ -37,7 +37,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from twipr_msgs_py.errors import ParameterError
-from twipr_msgs_py.schema import Section, param
+from twipr_msgs_py.params.schema import Section, param
 
 __all__ = [
     "DESIGN_NAMES",

@@ -23,18 +23,17 @@ from typing import Any
 
 from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig, current_pi_for_robot
 from twipr_msgs_py import convert
-from twipr_msgs_py.node_common import (
+from twipr_msgs_py.cdr import CdrTemplate, JointStateReader
+from twipr_msgs_py.node import (
     LQR_PERIOD_NS,
     PERIOD_NS,
-    CdrTemplate,
     GraphNode,
-    JointStateReader,
     MissCounter,
     ReadyGate,
     declare_sections,
     run_node,
 )
-from twipr_msgs_py.schema import Section, param
+from twipr_msgs_py.params.schema import Section, param
 from twipr_msgs_py.topics import (
     CLOCK_MODES,
     CURRENT_PI,
@@ -75,7 +74,7 @@ class CurrentPiNode(GraphNode):
         # lockstep and paced realtime wait for the model's setpoint; freerun takes the newest
         self.lockstep = values["clock_mode"] != "freerun"
         robot = RobotParams.from_mapping(values["robot"])
-        # the factory twipr_bringup.runner builds its two PIs with (left, right)
+        # the factory twipr_bringup.offline.runner builds its two PIs with (left, right)
         self.pis = tuple(current_pi_for_robot(robot, config, PI_PERIOD, self.design)
                          for _ in range(2))
         wheels = convert.joint_state(0, convert.WHEEL_JOINTS, effort=[0.0, 0.0])

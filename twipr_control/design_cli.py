@@ -85,7 +85,7 @@ def build_report(params_path: str | None = None, ga_seed: int = 0) -> dict[str, 
 
     from twipr_control.current_pi import continuous_metrics
     from twipr_control.lqr import load_lqr_params
-    from twipr_msgs_py.params_file import read_params_file
+    from twipr_msgs_py.params.file import read_params_file
     from twipr_sim.params import params_from_mapping
     from twipr_sim.plant import linearize
 
@@ -269,7 +269,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point; returns the exit status (0 ok, 2 bad input)."""
     ap = argparse.ArgumentParser(prog="twipr-design", description=__doc__.split("\n")[0])
     ap.add_argument("--params", metavar="FILE", default=None,
-                    help="ROS params YAML (default: the project's twipr_bringup/config/twipr.yaml)")
+                    help="ROS params YAML (default: none, every parameter at its declared default)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--ga-seed", type=int, default=0, help="seed of the GA search (default 0)")
     args = ap.parse_args(argv)

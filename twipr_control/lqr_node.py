@@ -27,16 +27,16 @@ from twipr_control.goals import GoalRejectedError, goal_fields, validate_goal
 from twipr_control.lqr import LqrParams, make_outer_loop
 from twipr_control.reference import ReferenceParams, lqr_state, plan_path
 from twipr_msgs_py import convert
+from twipr_msgs_py.cdr import CdrTemplate
 from twipr_msgs_py.health import OK, WARN, Status
-from twipr_msgs_py.node_common import (
+from twipr_msgs_py.node import (
     PERIOD_NS,
-    CdrTemplate,
     GraphNode,
     ReadyGate,
     declare_sections,
     run_node,
 )
-from twipr_msgs_py.schema import Section, param
+from twipr_msgs_py.params.schema import Section, param
 from twipr_msgs_py.topics import CURRENT_SETPOINTS, GOAL_POSE, LQR, ODOM, PI_PERIOD, PLAN
 from twipr_sim.params import RobotParams
 
@@ -57,7 +57,7 @@ class LqrNode(GraphNode):
         super().__init__(node_name, **node_args)  # sim time from /clock
         values = declare_sections(self, [RobotParams, LqrParams, ReferenceParams,
                                          LqrNodeParams])
-        # the factory twipr_bringup.runner builds its outer loop with
+        # the factory twipr_bringup.offline.runner builds its outer loop with
         self.outer = make_outer_loop(RobotParams.from_mapping(values["robot"]), values["lqr"],
                                      values["reference"])
         self.lqr_params, self.reference_params = self.outer.lqr, self.outer.reference

@@ -45,7 +45,7 @@ import numpy as np
 
 from twipr_msgs_py.errors import ParameterError, TwiprError
 from twipr_msgs_py.geometry import wrap_angle
-from twipr_msgs_py.schema import Section, param
+from twipr_msgs_py.params.schema import Section, param
 
 __all__ = [
     "GoalError",

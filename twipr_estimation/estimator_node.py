@@ -16,12 +16,11 @@ from typing import Any
 
 from twipr_estimation.odometry import EstimationParams, make_state_estimator
 from twipr_msgs_py import convert
+from twipr_msgs_py.cdr import CdrTemplate, JointStateReader
 from twipr_msgs_py.geometry import yaw_pitch_to_quaternion
-from twipr_msgs_py.node_common import (
+from twipr_msgs_py.node import (
     ODOM_FIELDS,
-    CdrTemplate,
     GraphNode,
-    JointStateReader,
     MissCounter,
     ReadyGate,
     declare_sections,
@@ -46,7 +45,7 @@ class EstimatorNode(GraphNode):
         p = params_from_mapping(values)
         self.counts_per_rev = p.sensors.encoder_counts_per_rev
         self._count_scale = self.counts_per_rev / (2.0 * math.pi)  # [counts/rad]
-        # the factory twipr_bringup.runner builds its estimator with
+        # the factory twipr_bringup.offline.runner builds its estimator with
         self.estimator = make_state_estimator(p, values["estimation"], LQR_PERIOD)
         self._odom_t = CdrTemplate(convert.odometry(0, 0, 0, 0, 0, 0, 0, 0), ODOM_FIELDS)
         self._imu_t = CdrTemplate(convert.imu(0, (0, 0, 0), (0, 0, 0), pitch=0.0), IMU_FIELDS)

@@ -39,7 +39,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 from twipr_estimation.kalman import TiltKalman, accel_tilt
 from twipr_msgs_py.errors import ParameterError, TwiprError
-from twipr_msgs_py.schema import Section, param
+from twipr_msgs_py.params.schema import Section, param
 
 if TYPE_CHECKING:  # twipr_sim is only a type here: any object with .robot/.sensors works
     from twipr_sim.params import TwiprParams

@@ -5,7 +5,7 @@ the paper's values as defaults. Field names are the descriptive YAML/ROS names
 (`robot.body_mass`); the paper's symbols (M, m, l, d, r, g, C, K_m, R, L, J, K, I1..I3,
 k, T) are read-only properties, so the plant code reads like the paper.
 
-Every field is declared with `twipr_msgs_py.schema.param` (unit, description, valid
+Every field is declared with `twipr_msgs_py.params.schema.param` (unit, description, valid
 range), which validation uses and which a node passes on when it declares the parameter.
 Bad values raise `ParameterError` (a `ValueError`) with a one-line message naming the
 parameter; a params file names only what it changes.
@@ -20,8 +20,8 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from twipr_msgs_py.errors import ParameterError
-from twipr_msgs_py.params_file import flatten, read_params_file, unflatten
-from twipr_msgs_py.schema import Section, param
+from twipr_msgs_py.params.file import flatten, read_params_file, unflatten
+from twipr_msgs_py.params.schema import Section, param
 
 __all__ = [
     "PARAMETER_INFO",
@@ -291,7 +291,7 @@ def params_from_mapping(data: Mapping[str, Any]) -> TwiprParams:
 
 
 def load_params(path: str | Path | None = None) -> TwiprParams:
-    """Read robot/sensors/sim/seed from a ROS params YAML (None = the project's default).
+    """Read robot/sensors/sim/seed from a ROS params YAML (None = the declared defaults).
 
     Raises `ParameterError` for bad values and `ParamsFileError` (also a ValueError)
     for an unreadable file.

@@ -54,13 +54,12 @@ from dataclasses import dataclass
 from typing import Any
 
 from twipr_msgs_py import convert
-from twipr_msgs_py.node_common import (
+from twipr_msgs_py.cdr import CdrTemplate, JointStateReader
+from twipr_msgs_py.node import (
     ODOM_FIELDS,
     PERIOD_NS,
     SHUTDOWN_ACK_TIMEOUT,
-    CdrTemplate,
     GraphNode,
-    JointStateReader,
     MissCounter,
     NodeParameterError,
     ReadyGate,
@@ -68,7 +67,7 @@ from twipr_msgs_py.node_common import (
     run_node,
     steady_timer,
 )
-from twipr_msgs_py.schema import Section, param
+from twipr_msgs_py.params.schema import Section, param
 from twipr_msgs_py.topics import (
     CLOCK,
     CLOCK_MODES,
@@ -157,7 +156,7 @@ class PlantNode(GraphNode):
         self._recorder_lag_ns = round(values["recorder_lag"] * 1e9)
         self._recorder_ns = -1  # sim time up to which the recorder has everything [ns]
 
-        self.plant, self.sensors = make_sim(self.params)  # as twipr_bringup.runner builds them
+        self.plant, self.sensors = make_sim(self.params)  # as the offline runner does
         self._rad_per_count = 2.0 * math.pi / self.params.sensors.encoder_counts_per_rev
         # counts at the start pose (not 0 when the robot starts tilted): the first
         # /joint_states velocity is then a real difference, not a jump from 0

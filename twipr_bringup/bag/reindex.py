@@ -43,7 +43,7 @@ from twipr_bringup.bag.reader import (
     resolve_bag,
 )
 from twipr_bringup.bag.writer import DEFAULT_CHUNK_SIZE, STATUS_KEY
-from twipr_bringup.cli_warnings import quiet_cli
+from twipr_msgs_py.cli import quiet_cli
 
 GOAL_TOPIC = "/goal_pose"
 PLAN_TOPIC = "/plan"

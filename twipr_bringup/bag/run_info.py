@@ -102,7 +102,7 @@ def bringup_run_info(cfg: Any, overrides: Mapping[str, Mapping[str, Any]],
                      argv: Sequence[str] | None = None) -> dict[str, Any]:
     """The run context of a bringup: `cfg` is a BringupConfig (params_file, clock, composed,
     pi, seed), `overrides` its per-node parameter overrides (build_overrides)."""
-    from twipr_msgs_py.params_file import read_params_file
+    from twipr_msgs_py.params.file import read_params_file
 
     params_file = Path(cfg.params_file).resolve()
     shared = read_params_file(params_file)

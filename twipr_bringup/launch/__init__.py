@@ -1,0 +1,1 @@
+"""Launching the graph: what `twipr_bringup.graph` lists, as processes or composed."""

@@ -1,0 +1,485 @@
+"""`twipr-bringup`: start the whole TWIPR node graph and supervise it (a small `ros2 launch`).
+
+By default one process per node (`python -m MODULE --ros-args --params-file FILE
+-r __node:=NAME -p key:=value`), each in its own process group; `--composed` runs all
+nodes in one process through `twipr_bringup.launch.composed.run_composed`. Logs are printed
+line by line as `[twipr_plant-1] ...`. Ctrl-C or SIGTERM stops the nodes in order
+(plant first, so simulated time freezes, the recorder last) with SIGINT, then SIGTERM,
+then SIGKILL after timeouts, and exits 0; a node that dies on its own stops the rest
+and makes bringup exit 1, naming the node and its exit code.
+
+A small watcher node (its own rclpy Context) prints a ready line when every expected
+node has announced itself on /twipr/ready and another when /clock starts moving, then
+goes away so it costs nothing while the simulation runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from twipr_bringup.graph import DEFAULT_PARAMS_FILE, NODES, PLANT, RECORDER, NodeSpec
+from twipr_bringup.launch.supervisor import ProcessSpec, StallDetector, Supervisor, SupervisorResult
+from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig
+from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.errors import TwiprError
+from twipr_msgs_py.params.file import (
+    format_param,
+    node_args,
+    read_params_file,
+)
+from twipr_msgs_py.topics import CLOCK_MODES, CURRENT_PI
+
+__all__ = [
+    "COMPOSED_NAME",
+    "NODES",
+    "RECORDER",
+    "BringupConfig",
+    "BringupError",
+    "NodeSpec",
+    "build_overrides",
+    "build_process_specs",
+    "expected_nodes",
+    "format_param",
+    "main",
+]
+
+COMPOSED_NAME = "twipr_composed"  # label of the single process in --composed mode
+
+
+class BringupError(TwiprError, ValueError):
+    """Invalid bringup configuration (unknown clock mode / PI design, bad params file)."""
+
+
+PI_DESIGNS = DESIGN_NAMES  # --pi choices
+NETWORKS = ("localhost", "subnet")
+# [s of sim time] how far the plant may run ahead of the recorder: 800 samples of a 4 kHz
+# topic, inside the writers' keep-last 1000 history, so a recording loses nothing
+RECORDER_LAG = 0.2
+
+
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(n.strip() for n in text.split(",") if n.strip())
+
+
+def network_env(network: str | None, peers: Sequence[str], env: dict[str, str]) -> None:
+    """Set the DDS discovery environment the nodes inherit (REFERENCE §3, §3b).
+
+    localhost (the default): this host only, unless the user set the variables
+    themselves. subnet: discovery across the subnet by multicast. Peers: unicast
+    discovery of those hosts (ROS_STATIC_PEERS; works with either range). Across hosts
+    Fast DDS uses UDPv4 only (FASTDDS_BUILTIN_TRANSPORTS): its shared-memory locators
+    carry a host id that can collide between hosts, and then data silently goes nowhere.
+
+    Raises
+    ------
+    BringupError : a peer that is not an IPv4 address or host name.
+    """
+    import ipaddress
+    import re
+
+    for peer in peers:
+        try:
+            ipaddress.ip_address(peer)
+        except ValueError:
+            if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9.-]*", peer):
+                raise BringupError(f"--peer {peer!r} is not an IP address or host name"
+                                   ) from None
+    if network == "subnet":
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
+    elif network == "localhost":
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    else:
+        env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if peers:
+        env["ROS_STATIC_PEERS"] = ";".join(peers)
+    if network == "subnet" or peers:
+        env.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
+
+
+@dataclass(frozen=True)
+class BringupConfig:
+    """What the command line asks for (None = leave the params file's value)."""
+
+    params_file: Path = DEFAULT_PARAMS_FILE
+    clock: str = "lockstep"
+    real_time_factor: float | None = None  # realtime/freerun pace (None = params file's)
+    composed: bool = False
+    pi: str | None = None
+    seed: int | None = None
+    record: Path | None = None
+    max_bag_size: int = 0  # [bytes] split the recorded bag (0 = one file)
+    max_bag_duration: float = 0.0  # [s] split the recorded bag by log time (0 = one file)
+    wait_for_goal: bool = False
+    nodes: tuple[str, ...] | None = None  # graph nodes to start here (None = all)
+    expect: tuple[str, ...] = ()  # nodes started elsewhere beyond the graph (a recorder)
+    python: str = sys.executable
+
+    def __post_init__(self) -> None:
+        if self.clock not in CLOCK_MODES:
+            raise BringupError(f"clock must be one of {CLOCK_MODES}, got {self.clock!r}")
+        rtf = self.real_time_factor
+        if rtf is not None and not (isinstance(rtf, (int, float)) and 1e-3 <= rtf <= 1e3):
+            raise BringupError(f"real-time factor must lie in [0.001, 1000], got {rtf!r}")
+        if rtf is not None and self.clock == "lockstep":
+            raise BringupError("--real-time-factor needs --clock realtime or freerun "
+                               "(lockstep runs as fast as the graph allows)")
+        if self.pi is not None and self.pi not in PI_DESIGNS:
+            raise BringupError(f"pi must be one of {PI_DESIGNS}, got {self.pi!r}")
+        graph = [n.name for n in NODES]
+        if self.nodes is not None:
+            unknown = [n for n in self.nodes if n not in graph]
+            if unknown or not self.nodes:
+                raise BringupError(f"--nodes: unknown node(s) {', '.join(unknown) or '(none)'}"
+                                   f"; the graph's nodes are {', '.join(graph)}")
+        extra = [n for n in self.expect if n != RECORDER.name]
+        if extra:
+            raise BringupError(f"--expect: unknown node(s) {', '.join(extra)}; only "
+                               f"{RECORDER.name} may run beside the graph")
+
+    def local_nodes(self) -> list[NodeSpec]:
+        """The graph nodes this host starts."""
+        return [n for n in NODES if self.nodes is None or n.name in self.nodes]
+
+    def run_config(self) -> dict[str, Any]:
+        """What every node of the graph must agree on, wherever it runs: the host with
+        the plant publishes it and a node configured differently refuses to start."""
+        cfg = read_params_file(self.params_file)
+        design = self.pi or CurrentPiConfig.from_mapping(cfg.get("current_pi")).design
+        seed = cfg.get("seed", 0) if self.seed is None else int(self.seed)
+        return {"clock_mode": self.clock, "design": design, "seed": seed}
+
+
+def expected_nodes(cfg: BringupConfig) -> list[str]:
+    """Names the plant waits for on /twipr/ready before it starts simulated time: every
+    graph node but the plant, wherever it runs, and the recorder if one runs (here with
+    --record, elsewhere with --expect)."""
+    names = [n.name for n in NODES if n.name != PLANT]
+    if cfg.record is not None or RECORDER.name in cfg.expect:
+        names.append(RECORDER.name)
+    return names
+
+
+def build_overrides(cfg: BringupConfig) -> dict[str, dict[str, Any]]:
+    """Per-node parameter overrides: node name -> {parameter: value} (on top of the file)."""
+    out: dict[str, dict[str, Any]] = {}
+    run_config = json.dumps(cfg.run_config(), sort_keys=True)
+    for node in cfg.local_nodes():
+        p: dict[str, Any] = dict(node.params)
+        p["run_config"] = run_config
+        if cfg.seed is not None:
+            p["seed"] = int(cfg.seed)
+        p["clock_mode"] = cfg.clock  # the plant and the current PI both honour it
+        if node.name == PLANT:
+            p["wait_for_goal"] = bool(cfg.wait_for_goal)
+            p["expected_nodes"] = expected_nodes(cfg)
+            if RECORDER.name in p["expected_nodes"]:
+                p["recorder_lag"] = RECORDER_LAG
+            if cfg.real_time_factor is not None:
+                p["real_time_factor"] = float(cfg.real_time_factor)
+        if node.name == CURRENT_PI and cfg.pi is not None:
+            p["design"] = cfg.pi
+        out[node.name] = p
+    return out
+
+
+def build_process_specs(cfg: BringupConfig) -> list[ProcessSpec]:
+    """The processes bringup starts: the recorder first (it must see everything), then
+    the nodes (or one composed process)."""
+    specs: list[ProcessSpec] = []
+    params_file = Path(cfg.params_file).resolve()
+    if cfg.record is not None:
+        from twipr_bringup.bag.run_info import bringup_run_info  # the bag names its run
+
+        specs.append(ProcessSpec(
+            RECORDER.name,
+            [cfg.python, "-m", RECORDER.module, str(Path(cfg.record).resolve()),
+             "--run-info", json.dumps(bringup_run_info(cfg, build_overrides(cfg))),
+             "--max-bag-size", str(cfg.max_bag_size),
+             "--max-bag-duration", str(cfg.max_bag_duration)],
+            stop_group=RECORDER.stop_group,
+        ))
+    overrides = build_overrides(cfg)
+    if cfg.composed:
+        specs.append(ProcessSpec(
+            COMPOSED_NAME,
+            [cfg.python, "-m", "twipr_bringup.launch.bringup", "--composed-child",
+             json.dumps({"params_file": str(params_file), "overrides": overrides,
+                         "nodes": [n.name for n in cfg.local_nodes()]})],
+            stop_group=0,
+        ))
+        return specs
+    for node in cfg.local_nodes():
+        specs.append(ProcessSpec(
+            node.name,
+            [cfg.python, "-m", node.module, *node_args(params_file, node.name,
+                                                      overrides[node.name])],
+            stop_group=node.stop_group,
+        ))
+    return specs
+
+
+class GraphWatcher:
+    """Prints when all expected nodes are ready (/twipr/ready) and when /clock moves, then
+    watches /diagnostics: a node of the graph (here or elsewhere) silent for more than
+    `stall_timeout` [s] of wall time is hung, stopped or gone; it is logged and reported
+    as STALE on /diagnostics (`twipr_bringup: <node>`), and OK again once it answers.
+
+    Runs its own rclpy Context (no signal handlers) in a daemon thread until `stop()`.
+    """
+
+    def __init__(self, expected: Sequence[str], log: Any, wait_for_goal: bool,
+                 graph: Sequence[str] = (), stall_timeout: float = 3.0) -> None:
+        self.stalls = StallDetector(graph, stall_timeout)
+        self.expected = set(expected)
+        self.log = log
+        self.wait_for_goal = wait_for_goal
+        self.seen: set[str] = set()
+        self.all_ready = threading.Event()
+        self.clock_started = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="ready-watcher", daemon=True)
+        self._t0 = time.monotonic()
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+
+    @staticmethod
+    def _report(pub: Any, name: str, level: int, message: str) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+        pub.publish(DiagnosticArray(status=[DiagnosticStatus(
+            level=bytes([level]), name=f"twipr_bringup: {name}", message=message,
+            hardware_id="twipr_bringup")]))
+
+    def _run(self) -> None:
+        try:
+            import rclpy
+            from rclpy.executors import SingleThreadedExecutor
+            from rclpy.signals import SignalHandlerOptions
+
+            from twipr_msgs_py.convert import stamp_to_sec
+            from twipr_msgs_py.topics import CLOCK, DIAGNOSTICS, READY
+        except ImportError as exc:  # pragma: no cover - rclpy is a dependency
+            self.log(f"ready watcher disabled: {exc}")
+            return
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            node = rclpy.create_node("twipr_bringup_watcher", context=ctx,
+                                     start_parameter_services=False)
+            executor = SingleThreadedExecutor(context=ctx)
+            executor.add_node(node)
+
+            def on_ready(msg: Any) -> None:
+                name = str(msg.data).lstrip("/")
+                if name in self.seen:
+                    return
+                self.seen.add(name)
+                if self.expected <= self.seen and not self.all_ready.is_set():
+                    self.all_ready.set()
+                    self.stalls.expect_all(time.monotonic())
+                    dt = time.monotonic() - self._t0
+                    self.log(f"all {len(self.expected)} nodes ready after {dt:.1f} s: "
+                             f"{', '.join(sorted(self.expected))}")
+                    if self.wait_for_goal:
+                        self.log("waiting for a goal on /goal_pose "
+                                 "(e.g. twipr-goal 1.0 0.0); sim time starts with it")
+
+            def on_clock(msg: Any) -> None:
+                if self.clock_started.is_set() or stamp_to_sec(msg.clock) <= 0.0:
+                    return
+                self.clock_started.set()
+                self.log(f"ready: sim time started (/clock at {stamp_to_sec(msg.clock):.4f} s)")
+
+            node.create_subscription(READY.msg_class, READY.name, on_ready, READY.qos())
+            clock_sub = node.create_subscription(CLOCK.msg_class, CLOCK.name, on_clock,
+                                                 CLOCK.qos())
+            diag_pub = node.create_publisher(DIAGNOSTICS.msg_class, DIAGNOSTICS.name,
+                                             DIAGNOSTICS.qos())
+
+            def on_diagnostics(msg: Any) -> None:
+                now = time.monotonic()
+                for name in {st.hardware_id for st in msg.status}:
+                    if self.stalls.heard(name, now) == "back":
+                        self.log(f"node {name} answers again")
+                        self._report(diag_pub, name, 0, "answering again")
+
+            node.create_subscription(DIAGNOSTICS.msg_class, DIAGNOSTICS.name, on_diagnostics,
+                                     DIAGNOSTICS.qos())
+            next_check = time.monotonic() + 1.0
+            while not self._stop.is_set():
+                executor.spin_once(timeout_sec=0.1)
+                if self.clock_started.is_set() and clock_sub is not None:
+                    node.destroy_subscription(clock_sub)  # 400 Hz: not needed any more
+                    clock_sub = None
+                if time.monotonic() >= next_check:
+                    next_check += 1.0
+                    for name, silent in self.stalls.check(time.monotonic()):
+                        self.log(f"node {name} has not answered for {silent:.1f} s of wall "
+                                 "time: hung, stopped or gone")
+                        self._report(diag_pub, name, 3,
+                                     f"no /diagnostics for {silent:.1f} s: hung or gone")
+            executor.shutdown()
+            node.destroy_node()
+        except Exception as exc:  # the watcher must never take bringup down
+            self.log(f"graph watcher stopped: {exc!r}")
+        finally:
+            try:
+                rclpy.shutdown(context=ctx)
+            except Exception:
+                pass
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="twipr-bringup",
+        description="Start the TWIPR node graph (plant, estimator, LQR, two current PIs) "
+                    "and supervise it until Ctrl-C.",
+    )
+    p.add_argument("--clock", choices=CLOCK_MODES, default="lockstep",
+                   help="lockstep: deterministic, as fast as the graph allows; realtime: "
+                        "the same steps, never ahead of the wall clock (slows down when "
+                        "the host is slow); freerun: steps on the wall-clock schedule, "
+                        "late voltages held and counted (can fall on a slow host) "
+                        "(default lockstep)")
+    p.add_argument("--real-time-factor", type=float, default=None, metavar="F",
+                   help="realtime/freerun: sim seconds per wall second (default: the "
+                        "params file's real_time_factor, 1.0)")
+    p.add_argument("--composed", action="store_true",
+                   help="run all nodes in one process (faster in lockstep)")
+    p.add_argument("--pi", choices=PI_DESIGNS, default=None,
+                   help="current-loop design (default: the params file's, i.e. robust)")
+    p.add_argument("--params", type=Path, default=DEFAULT_PARAMS_FILE,
+                   help="ROS params file (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=None, help="noise seed (default: params file)")
+    p.add_argument("--record", type=Path, default=None, metavar="DIR",
+                   help="record every topic to an MCAP bag in DIR (twipr_recorder)")
+    p.add_argument("--max-bag-size", type=int, default=0, metavar="BYTES",
+                   help="with --record: split the bag into files of about this size")
+    p.add_argument("--max-bag-duration", type=float, default=0.0, metavar="S",
+                   help="with --record: split the bag into files of S seconds of sim time")
+    p.add_argument("--wait-for-goal", action="store_true",
+                   help="hold sim time at 0 until the first goal arrives (reproducible runs)")
+    p.add_argument("--sigint-timeout", type=float, default=10.0, metavar="S",
+                   help="grace [s] after SIGINT before SIGTERM, per stop group")
+    p.add_argument("--sigterm-timeout", type=float, default=5.0, metavar="S",
+                   help="grace [s] after SIGTERM before SIGKILL, per stop group")
+    p.add_argument("--nodes", default=None, metavar="NAME[,NAME...]",
+                   help="start only these nodes of the graph (see --list-nodes); the "
+                        "others are expected on other hosts of the same ROS_DOMAIN_ID")
+    p.add_argument("--expect", default="", metavar="NAME[,NAME...]",
+                   help=f"nodes beside the graph that run elsewhere and must be ready "
+                        f"before sim time starts ({RECORDER.name})")
+    p.add_argument("--list-nodes", action="store_true",
+                   help="print the graph's node names, one a line, and exit")
+    p.add_argument("--network", choices=NETWORKS, default=None,
+                   help="DDS discovery: localhost (default, this host only) or subnet "
+                        "(other hosts too; UDP transport). Sets ROS_AUTOMATIC_DISCOVERY_"
+                        "RANGE and FASTDDS_BUILTIN_TRANSPORTS for the nodes")
+    p.add_argument("--peer", action="append", default=[], metavar="IP",
+                   help="a host to discover by unicast (ROS_STATIC_PEERS), repeatable; "
+                        "works without multicast")
+    p.add_argument("--stall-timeout", type=float, default=3.0, metavar="S",
+                   help="a node silent on /diagnostics this long [s, wall time] is reported "
+                        "as hung or gone (default 3)")
+    p.add_argument("--dry-run", action="store_true",
+                   help="print the commands that would be started and exit")
+    p.add_argument("--composed-child", default=None, help=argparse.SUPPRESS)
+    return p
+
+
+def _composed_child(payload: str) -> int:
+    """Inside the single --composed process: hand over to run_composed."""
+    from twipr_bringup.launch.composed import run_composed
+
+    data = json.loads(payload)
+    return int(run_composed(data["params_file"], data["overrides"],
+                            nodes=data.get("nodes")) or 0)
+
+
+@quiet_cli
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console entry point of `twipr-bringup`; returns the process exit code."""
+    args = _parser().parse_args(argv)
+    if args.composed_child is not None:
+        return _composed_child(args.composed_child)
+    if args.list_nodes:
+        for name in [*(n.name for n in NODES), RECORDER.name]:
+            print(name)
+        return 0
+    try:
+        cfg = BringupConfig(params_file=args.params, clock=args.clock,
+                            real_time_factor=args.real_time_factor, composed=args.composed,
+                            pi=args.pi, seed=args.seed, record=args.record,
+                            max_bag_size=args.max_bag_size,
+                            max_bag_duration=args.max_bag_duration,
+                            wait_for_goal=args.wait_for_goal,
+                            nodes=_names(args.nodes) if args.nodes is not None else None,
+                            expect=_names(args.expect))
+        # every section against its schema, before any node starts: one line naming the
+        # file, the key and the reason (twipr_bringup.launch.params_check)
+        from twipr_bringup.launch.params_check import check_params_file
+
+        check_params_file(cfg.params_file)
+        network_env(args.network, args.peer, os.environ)
+    except ValueError as exc:
+        print(f"twipr-bringup: error: {exc}", file=sys.stderr)
+        return 2
+    specs = build_process_specs(cfg)
+    if args.dry_run:
+        for spec in specs:
+            print(" ".join(spec.argv))
+        return 0
+    if cfg.record is not None:
+        Path(cfg.record).mkdir(parents=True, exist_ok=True)
+
+    sup = Supervisor(specs, sigint_timeout=args.sigint_timeout,
+                     sigterm_timeout=args.sigterm_timeout)
+    domain = os.environ.get("ROS_DOMAIN_ID", "0")
+    here = "" if cfg.nodes is None else f" ({', '.join(cfg.nodes)}; the rest elsewhere)"
+    peers = os.environ.get("ROS_STATIC_PEERS")
+    sup.log(f"starting {len(specs)} process(es){here}: clock={cfg.clock}, "
+            f"{'composed' if cfg.composed else 'one process per node'}, "
+            f"ROS_DOMAIN_ID={domain}, discovery {os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']}"
+            f"{', peers ' + peers if peers else ''}, params {cfg.params_file}")
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        name = signal.Signals(signum).name
+        sup.log(f"{name} received: shutting down" if not sup._stop_requested
+                else f"{name} received again: skipping grace periods")
+        sup.request_stop()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    sup.start()
+    watcher = GraphWatcher(expected_nodes(cfg), sup.log, cfg.wait_for_goal,
+                           graph=[n.name for n in NODES], stall_timeout=args.stall_timeout)
+    watcher.start()
+    result: SupervisorResult = sup.run()
+    watcher.stop()
+    if result.died is not None:
+        sup.log(f"node {result.died} died with exit code {result.died_code}; "
+                "the graph was stopped")
+    elif result.killed:
+        sup.log(f"shutdown needed SIGKILL for: {', '.join(result.killed)}")
+    else:
+        sup.log("all processes stopped cleanly")
+    return result.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,101 @@
+"""A params file checked before any node starts: one line naming the file, key and reason.
+
+`twipr-bringup --params FILE` hands FILE to every node (`--ros-args --params-file`), and
+a bad value would otherwise surface as a traceback from whichever node declares it
+first. `check_params_file` loads every section with the schema the nodes and the
+ROS-free runner use (`twipr_msgs_py.params.schema`): robot, sensors, sim and seed
+(`twipr_sim.params.params_from_mapping`), lqr, reference, current_pi, estimation, and
+the nodes' own top-level parameters (clock_mode, plan_max_poses, ...), for the `/**`
+section and for each graph node's view of the file (`/**`, then a section named after
+the node, as rcl merges them). A top-level key that no section and no node declares is
+an error too: a misspelt section name never passes silently.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+from twipr_bringup.graph import NODES
+from twipr_msgs_py.errors import TwiprError
+from twipr_msgs_py.params.file import read_params_file
+
+__all__ = ["ParamsCheckError", "check_params_file"]
+
+
+class ParamsCheckError(TwiprError, ValueError):
+    """A params file with a bad value, a wrong type or an unknown key (one line)."""
+
+
+# Parameters every graph node has beyond its sections: rclpy's own and bringup's.
+_NODE_BUILTINS = ("use_sim_time", "run_config")
+
+
+def _loaders() -> dict[str, Callable[[Any], Any]]:
+    """Section name -> loader of its mapping (raises ParameterError naming the key)."""
+    from twipr_control.current_pi import CurrentPiConfig
+    from twipr_control.lqr import LqrParams
+    from twipr_control.reference import ReferenceParams
+    from twipr_estimation.odometry import EstimationParams
+
+    return {"lqr": LqrParams.from_mapping, "reference": ReferenceParams.from_mapping,
+            "current_pi": CurrentPiConfig.from_mapping,
+            "estimation": EstimationParams.from_mapping}
+
+
+def _node_sections() -> list[Any]:
+    """The nodes' own Section classes (top-level names such as clock_mode)."""
+    from twipr_control.current_pi_node import CurrentPiNodeParams
+    from twipr_control.lqr_node import LqrNodeParams
+    from twipr_sim.plant_node import PlantNodeParams
+
+    return [PlantNodeParams, CurrentPiNodeParams, LqrNodeParams]
+
+
+def check_mapping(data: Mapping[str, Any]) -> None:
+    """Validate one merged view of a params file (`read_params_file` output).
+
+    Raises
+    ------
+    ParameterError : the first bad value, naming its key.
+    ParamsCheckError : a top-level key nothing declares.
+    """
+    from twipr_sim.params import SECTIONS, params_from_mapping
+
+    params_from_mapping(data)  # robot, sensors, sim, seed
+    loaders = _loaders()
+    for key, load in loaders.items():
+        load(data.get(key))
+    node_sections = _node_sections()
+    for section in node_sections:  # each node's own top-level parameters
+        names = {s.name for s in section.specs()}
+        section.from_mapping({k: v for k, v in data.items() if k in names})
+    known = {"robot", "sensors", "sim", *loaders, *_NODE_BUILTINS}
+    known |= {s.name.split(".")[0] for sec in (*SECTIONS, *node_sections)
+              for s in sec.specs()}
+    unknown = sorted(str(k) for k in data if k not in known)
+    if unknown:
+        sections = sorted(k for k in known if k in {"robot", "sensors", "sim", *loaders})
+        raise ParamsCheckError(f"unknown parameter(s) {', '.join(unknown)} (sections: "
+                               f"{', '.join(sections)}; the nodes' own parameters are "
+                               "listed in docs/parameters.md)")
+
+
+def check_params_file(path: str | Path) -> None:
+    """Raise `ParamsCheckError` with one line `FILE: [node section: ]key ... reason` if
+    any value of the params file at `path` is bad, of the wrong type or unknown.
+
+    Also raises `ParamsFileError` (a ValueError) for a missing or unreadable file.
+    """
+    views: list[tuple[str, dict[str, Any]]] = [("", read_params_file(path))]
+    views += [(f"section {n.name}: ", read_params_file(path, n.name)) for n in NODES]
+    seen: list[dict[str, Any]] = []
+    for where, data in views:
+        if data in seen:  # a node without a section of its own: the /** view again
+            continue
+        seen.append(data)
+        try:
+            check_mapping(data)
+        except (ValueError, TypeError) as exc:
+            raise ParamsCheckError(f"{path}: {where}{exc}") from exc

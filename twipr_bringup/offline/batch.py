@@ -1,0 +1,144 @@
+"""Many ROS-free runs at once (Monte Carlo over seeds, parameter sets, goals).
+
+    from twipr_bringup.offline.batch import RunSpec, run_batch
+    logs = run_batch([RunSpec(seed=s) for s in range(200)])            # RunLog each
+    rows = run_batch([{"seed": s, "pi": "mo"} for s in range(200)], metrics_only=True)
+
+Each spec is run by `ClosedLoop(params, pi, seed, config=config).run(goal, duration,
+t_goal)`, so every result is exactly what that single run gives (tests/bringup/test_speed.py).
+Runs are spread over worker processes (default: one per available core); loops with the
+same params/config/pi are built once per process and only re-seeded. Workers are forked
+after the compiled kernel is loaded, so they neither compile nor read the numba cache.
+No rclpy here.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, fields
+from typing import Any
+
+from twipr_bringup.offline.runner import ClosedLoop, RunLog, RunnerError
+from twipr_sim.params import TwiprParams
+
+__all__ = ["RunSpec", "available_cores", "run_batch", "specs_for_seeds"]
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a batch: the `ClosedLoop` arguments and the `run` arguments.
+
+    params None = the default params file's; config None = the default file's other
+    sections; pi None = the file's current_pi.design; seed None = params.seed.
+    """
+
+    seed: int | None = 0
+    pi: str | None = None
+    goal: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    duration: float = 5.0  # [s] simulated
+    t_goal: float = 0.0  # [s]
+    params: TwiprParams | None = None
+    config: Mapping[str, Any] | None = None
+
+
+def _spec(item: RunSpec | Mapping[str, Any]) -> RunSpec:
+    if isinstance(item, RunSpec):
+        return item
+    if isinstance(item, Mapping):
+        known = {f.name for f in fields(RunSpec)}
+        unknown = sorted(set(item) - known)
+        if unknown:
+            raise RunnerError(f"unknown run spec key(s) {unknown}; known: {sorted(known)}")
+        return RunSpec(**item)
+    raise RunnerError(f"a run spec must be a RunSpec or a mapping, got {type(item).__name__}")
+
+
+def available_cores() -> int:
+    """Cores this process may run on (affinity), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+class _Runner:
+    """Runs specs in one process, building each distinct loop once."""
+
+    def __init__(self, metrics_only: bool) -> None:
+        self.metrics_only = metrics_only
+        self._loops: dict[str, ClosedLoop] = {}
+
+    def loop(self, spec: RunSpec) -> ClosedLoop:
+        key = json.dumps([repr(spec.params), spec.pi, spec.config], sort_keys=True,
+                         default=repr)
+        base = self._loops.get(key)
+        if base is None:
+            base = ClosedLoop(spec.params, pi=spec.pi, seed=None, config=spec.config)
+            self._loops[key] = base
+        return base if spec.seed is None else base.reseeded(spec.seed)
+
+    def __call__(self, spec: RunSpec) -> RunLog | dict[str, Any]:
+        log = self.loop(spec).run(goal=spec.goal, duration=spec.duration, t_goal=spec.t_goal)
+        return log.metrics() if self.metrics_only else log
+
+
+# state a forked worker inherits (set just before the pool forks)
+_WORK: tuple[list[RunSpec], _Runner] | None = None
+
+
+def _forked_worker(i: int) -> RunLog | dict[str, Any]:
+    assert _WORK is not None
+    specs, runner = _WORK
+    return runner(specs[i])
+
+
+def _spawned_worker(args: tuple[RunSpec, bool]) -> RunLog | dict[str, Any]:
+    spec, metrics_only = args
+    return _Runner(metrics_only)(spec)
+
+
+def run_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int | None = None,
+              metrics_only: bool = False) -> list[RunLog] | list[dict[str, Any]]:
+    """Run every spec; results in the order of `specs`.
+
+    processes: worker processes (None = available cores, 1 = in this process, no pool);
+    metrics_only: return `RunLog.metrics()` of each run instead of the whole RunLog (a
+    RunLog of 5 s is about 1.5 MB to send back from a worker). Raises RunnerError on a bad
+    spec before anything runs.
+    """
+    global _WORK
+    todo = [_spec(s) for s in specs]
+    if processes is not None and (isinstance(processes, bool) or not isinstance(processes, int)
+                                  or processes < 1):
+        raise RunnerError(f"processes must be a positive integer or None, got {processes!r}")
+    n_proc = min(available_cores() if processes is None else processes, max(len(todo), 1))
+    runner = _Runner(metrics_only)
+    for spec in todo:  # validate all (and build the loops) before any run
+        loop = runner.loop(spec)
+        loop._check_goal(spec.goal, float(spec.duration), float(spec.t_goal))
+    if n_proc <= 1 or len(todo) <= 1:
+        return [runner(spec) for spec in todo]  # type: ignore[return-value]
+    _warm_up(runner, todo[0])
+    chunk = max(1, len(todo) // (4 * n_proc))
+    if "fork" in mp.get_all_start_methods():
+        _WORK = (todo, runner)
+        try:
+            with mp.get_context("fork").Pool(n_proc) as pool:
+                return pool.map(_forked_worker, range(len(todo)), chunksize=chunk)
+        finally:
+            _WORK = None
+    with mp.get_context("spawn").Pool(n_proc) as pool:
+        return pool.map(_spawned_worker, [(s, metrics_only) for s in todo], chunksize=chunk)
+
+
+def _warm_up(runner: _Runner, spec: RunSpec) -> None:
+    """Load the compiled kernel in this process, so forked workers inherit it."""
+    runner.loop(spec).run(goal=spec.goal, duration=0.0025)
+
+
+def specs_for_seeds(seeds: Sequence[int], **common: Any) -> list[RunSpec]:
+    """[RunSpec(seed=s, **common) for s in seeds] (a Monte Carlo over the noise)."""
+    return [RunSpec(seed=int(s), **common) for s in seeds]

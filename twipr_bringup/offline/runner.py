@@ -1,0 +1,361 @@
+"""The ROS-free closed loop: the graph's cores wired in the graph's order, in one loop.
+
+`ClosedLoop` runs the same classes the nodes run — `twipr_sim` plant and sensors, the
+`twipr_estimation` estimator, `twipr_control` reference, LQR and current PIs — in the
+timing/latency model of docs/architecture.md. Step k (t_k = k·Ts, Ts = 0.25 ms, N = 10):
+
+1. sample the INA219 currents of t_k; if k % N == 0 also the IMU and encoders of t_k;
+2. k % N == 0: estimator update on the samples of t_k, then the estimate goes through
+   the /odom message's quantities (X, Y, quaternion(yaw, pitch) → yaw, pitch, ẋ, θ̇, ψ̇);
+3. k % N == 0: reference r(t_k) and LQR on that estimate → setpoints stamped t_k;
+4. both PIs on the current sample of t_k and the newest setpoint stamped ≤ t_{k−1}
+   (the one computed in 3 acts from step k+1); their voltages u_k are stamped t_k;
+5. the plant integrates to s_{k+1} under the voltages in force: with the current loop's
+   delay D = n + f (robot.current_loop_delay_samples), u_{k−n} takes over at t_k + f·Ts
+   and u_{k−n−1} holds until then (D = 0: u_k over [t_k, t_{k+1}); u_j = 0 for j < 0).
+
+So the ROS graph in lockstep reproduces this trajectory. No rclpy here (message
+quantities only, via twipr_msgs_py.convert's pure-math helpers).
+
+Speed (docs/performance.md): steps 1-3 at the LQR ticks run in Python on the nodes'
+own objects; steps 4-5 and the INA219 samples of a tick's N steps run in one call of
+the compiled `twipr_sim.kernel.current_loop` (same operations as the classes, same
+noise values, bit-identical RunLog; `compiled=False` runs everything step by step in
+Python). Many runs: `twipr_bringup.offline.batch.run_batch`.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from array import array
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from twipr_bringup.graph import DEFAULT_PARAMS_FILE
+from twipr_bringup.offline.metrics import run_metrics
+from twipr_control.current_pi import (
+    DESIGN_NAMES,
+    CurrentPiConfig,
+    DiscretePI,
+    current_pi_for_robot,
+)
+from twipr_control.lqr import make_outer_loop
+from twipr_control.reference import lqr_state
+from twipr_estimation.odometry import EstimationParams, make_state_estimator
+from twipr_msgs_py.geometry import quaternion_to_yaw_pitch, yaw_pitch_to_quaternion
+from twipr_msgs_py.params.file import read_params_file
+from twipr_msgs_py.topics import LQR_DECIMATION
+from twipr_sim.params import TwiprParams, params_from_mapping
+from twipr_sim.plant import TwiprPlant, make_sim
+from twipr_sim.sensors import _BLOCK, Ina219, SensorSuite
+
+__all__ = ["ESTIMATE_NAMES", "ClosedLoop", "RunLog", "RunnerError"]
+
+ESTIMATE_NAMES = ("X", "Y", "yaw", "pitch", "x_dot", "pitch_rate", "yaw_rate")
+"""Columns of `RunLog.estimate`: what /odom carries [m, m, rad, rad, m/s, rad/s, rad/s]."""
+
+
+class RunnerError(ValueError):
+    """Bad runner input: unknown PI design, non-finite goal, non-positive duration."""
+
+
+@dataclass
+class RunLog:
+    """One run, sampled at the LQR rate (2.5 ms) plus the 4 kHz current-loop signals.
+
+    LQR rate (n samples, at t_k with k % 10 == 0, before the plant steps):
+      t (n,) [s]; state (n, 10) true plant state (STATE_NAMES); estimate (n, 7)
+      (ESTIMATE_NAMES, after the /odom round trip); reference (n, 6) q_ref in the LQR's
+      segment coordinates; feedforward (n, 2) [A]; setpoints (n, 2) [A] computed at t_k.
+    Current-loop rate (m samples at every t_k):
+      t_fast (m,) [s]; current_meas (m, 2) INA219 samples [A]; current_true (m, 2) [A];
+      current_ref (m, 2) setpoint the PI used [A]; voltage (m, 2) PI output [V].
+    goal (X [m], Y [m], yaw [rad]) given at t_goal [s].
+    """
+
+    t: np.ndarray
+    state: np.ndarray
+    estimate: np.ndarray
+    reference: np.ndarray
+    feedforward: np.ndarray
+    setpoints: np.ndarray
+    t_fast: np.ndarray
+    current_meas: np.ndarray
+    current_true: np.ndarray
+    current_ref: np.ndarray
+    voltage: np.ndarray
+    goal: tuple[float, float, float]
+    t_goal: float = 0.0
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def current_setpoints(self) -> np.ndarray:
+        """Alias of `setpoints` (n, 2) [A]."""
+        return self.setpoints
+
+    @property
+    def measured_currents(self) -> np.ndarray:
+        """INA219 samples at the LQR rate (n, 2) [A] (every 10th fast sample)."""
+        return self.current_meas[::LQR_DECIMATION][: self.t.size]
+
+    @property
+    def voltages(self) -> np.ndarray:
+        """PI voltages at the LQR rate (n, 2) [V] (every 10th fast sample)."""
+        return self.voltage[::LQR_DECIMATION][: self.t.size]
+
+    def metrics(self) -> dict[str, Any]:
+        """`run_metrics` on the true X, Y, yaw, pitch (what /ground_truth/odom carries)."""
+        s = self.state
+        return run_metrics(self.t, s[:, 8], s[:, 9], s[:, 2], s[:, 1], self.goal, self.t_goal)
+
+
+def _config_mapping(config: Mapping[str, Any] | None) -> dict[str, Any]:
+    return dict(read_params_file(DEFAULT_PARAMS_FILE) if config is None else config)
+
+
+class ClosedLoop:
+    """The paper's control system around the nonlinear plant, without ROS.
+
+    params: robot/sensor/sim parameters (None = the default params file's); pi: current
+    PI design 'robust' | 'mo' | 'ga' (None = the file's current_pi.design); seed: master
+    noise seed (None = params.seed); config: the nested params mapping for the other
+    sections (estimation, current_pi, lqr, reference; None = the default file);
+    compiled: run each LQR tick's 10 current-loop steps (INA219, PIs, plant) in one call
+    of the numba kernel (twipr_sim.kernel.current_loop; default), or False: the plain
+    per-step Python loop with the pure-Python plant, the reference. Both give the same
+    RunLog bit for bit.
+    """
+
+    def __init__(self, params: TwiprParams | None = None, pi: str | None = None,
+                 seed: int | None = None, *, config: Mapping[str, Any] | None = None,
+                 compiled: bool = True) -> None:
+        cfg = _config_mapping(config)
+        if params is None:
+            params = params_from_mapping(cfg)
+        if not isinstance(params, TwiprParams):
+            raise RunnerError(f"params must be TwiprParams, got {type(params).__name__}")
+        self.params = params
+        self.pi_config = CurrentPiConfig.from_mapping(cfg.get("current_pi"))
+        pi = self.pi_config.design if pi is None else pi
+        if pi not in DESIGN_NAMES:
+            raise RunnerError(f"unknown current PI design {pi!r}; expected one of "
+                              f"{', '.join(DESIGN_NAMES)}")
+        self.pi = pi
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)
+                                 or seed < 0):
+            raise RunnerError(f"seed must be a non-negative integer, got {seed!r}")
+        self.seed = params.seed if seed is None else seed
+        self.compiled = bool(compiled)
+        self.ts = params.sim.dt  # [s] current-loop period
+        self.lqr_dt = self.ts * LQR_DECIMATION  # [s] LQR / IMU / encoder period
+        self.estimation = EstimationParams.from_mapping(cfg.get("estimation"))
+        make_state_estimator(params, self.estimation, self.lqr_dt)  # validates
+        # the same factories the nodes call (twipr_control.lqr_node & co.)
+        self.outer = make_outer_loop(params.robot, cfg.get("lqr"), cfg.get("reference"))
+        self.lqr_params, self.reference_params = self.outer.lqr, self.outer.reference
+        self.A, self.B, self.design = self.outer.A, self.outer.B, self.outer.design
+
+    @classmethod
+    def from_file(cls, path: str | Path | None = None, pi: str | None = None,
+                  seed: int | None = None, *, compiled: bool = True) -> ClosedLoop:
+        """Everything from one params YAML (None = twipr_bringup/config/twipr.yaml)."""
+        cfg = read_params_file(DEFAULT_PARAMS_FILE if path is None else path)
+        return cls(params_from_mapping(cfg), pi=pi, seed=seed, config=cfg, compiled=compiled)
+
+    def reseeded(self, seed: int) -> ClosedLoop:
+        """The same loop (params, design, gains: nothing is redone) with another seed."""
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise RunnerError(f"seed must be a non-negative integer, got {seed!r}")
+        other = copy.copy(self)
+        other.seed = seed
+        return other
+
+    def _make_sim(self) -> tuple[TwiprPlant, SensorSuite]:
+        """The plant and its sensors for one run (a hook for other integrators)."""
+        return make_sim(self.params, self.seed, compiled=self.compiled)
+
+    def _check_goal(self, goal: Sequence[float], duration: float, t_goal: float
+                    ) -> tuple[float, float, float]:
+        try:
+            gx, gy, gyaw = (float(v) for v in goal)
+        except (TypeError, ValueError) as exc:
+            raise RunnerError(f"goal must be (X [m], Y [m], yaw [rad]), got {goal!r}") from exc
+        if not all(math.isfinite(v) for v in (gx, gy, gyaw)):
+            raise RunnerError(f"goal must be finite, got {goal!r}")
+        if not (math.isfinite(duration) and duration > 0.0):
+            raise RunnerError(f"duration must be positive and finite [s], got {duration!r}")
+        if not (math.isfinite(t_goal) and 0.0 <= t_goal < duration):
+            raise RunnerError(f"t_goal must lie in [0, duration) [s], got {t_goal!r}")
+        return gx, gy, gyaw
+
+    def run(self, goal: Sequence[float] = (1.0, 0.0, 0.0), duration: float = 5.0,
+            t_goal: float = 0.0) -> RunLog:
+        """Balance from rest, accept `goal` (X [m], Y [m], yaw [rad]) at `t_goal` [s], run
+        `duration` [s] of simulated time. Deterministic for a given seed."""
+        goal3 = self._check_goal(goal, float(duration), float(t_goal))
+        p = self.params
+        robot = p.robot
+        N = LQR_DECIMATION
+        ts = self.ts
+        n_fast = round(duration / ts)
+        k_goal = math.ceil(t_goal / self.lqr_dt - 1e-9) * N  # first LQR tick ≥ t_goal
+
+        plant, sensors = self._make_sim()
+        est = make_state_estimator(p, self.estimation, self.lqr_dt)
+        ref = self.outer.generator()
+        lqr = self.outer.controller()
+        pi_l = current_pi_for_robot(robot, self.pi_config, ts, self.pi)
+        pi_r = current_pi_for_robot(robot, self.pi_config, ts, self.pi)
+
+        # LQR-rate logs (flat, reshaped at the end)
+        L_t, L_state, L_est, L_ref, L_ff, L_sp = (array("d") for _ in range(6))
+        imu, encoders = sensors.imu, sensors.encoders
+        lqr_step, ref_sample, est_update = lqr.step, ref.sample, est.update
+
+        def lqr_tick(k: int, s: tuple[float, ...]) -> tuple[float, float]:
+            """Steps 1-3 at t_k (k % N == 0): IMU, encoders, estimator, /odom round trip,
+            reference and LQR; returns the setpoints that act from step k+1."""
+            t_k = k * ts
+            gyro, accel = imu(plant)
+            c_l, c_r = encoders(plant)
+            e = est_update(gyro, accel, c_l, c_r)
+            # the /odom round trip: orientation travels as a quaternion
+            yaw, pitch = quaternion_to_yaw_pitch(*yaw_pitch_to_quaternion(e.yaw, e.pitch))
+            X, Y, x_dot, pitch_rate, yaw_rate = e.X, e.Y, e.x_dot, e.pitch_rate, e.yaw_rate
+            if k == k_goal:
+                ref.plan(t_k, (X, Y, yaw), goal3)
+            sample = ref_sample(t_k)
+            q = lqr_state(X, Y, yaw, x_dot, pitch, pitch_rate, yaw_rate, sample)
+            q_ref, u_ff = sample.q_ref, sample.u_ff
+            new_l, new_r = lqr_step(q, q_ref, u_ff)
+            L_t.append(t_k)
+            L_state.extend(s)
+            L_est.extend((X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate))
+            L_ref.extend(q_ref)
+            L_ff.extend(u_ff)
+            L_sp.append(new_l)
+            L_sp.append(new_r)
+            return new_l, new_r
+
+        loop = self._fused_loop if self.compiled else self._reference_loop
+        fast = loop(plant, sensors, pi_l, pi_r, lqr_tick, n_fast)
+
+        def mat(a: array, cols: int) -> np.ndarray:
+            return np.frombuffer(a, dtype=float).reshape(-1, cols).copy()
+
+        def cols(j: int) -> np.ndarray:
+            return np.ascontiguousarray(fast[:, j:j + 2])
+
+        return RunLog(
+            t=np.frombuffer(L_t, dtype=float).copy(),
+            state=mat(L_state, 10), estimate=mat(L_est, 7), reference=mat(L_ref, 6),
+            feedforward=mat(L_ff, 2), setpoints=mat(L_sp, 2),
+            t_fast=np.arange(n_fast) * ts,
+            current_meas=cols(0), current_true=cols(2), current_ref=cols(4),
+            voltage=cols(6),
+            goal=goal3, t_goal=k_goal * ts,
+            info={"pi": self.pi, "seed": self.seed, "K": self.design.K.tolist(),
+                  "arrival_time": getattr(ref, "arrival_time", None)},
+        )
+
+    @staticmethod
+    def _fused_loop(plant: TwiprPlant, sensors: SensorSuite, pi_l: DiscretePI,
+                    pi_r: DiscretePI, lqr_tick: _Tick, n_fast: int) -> np.ndarray:
+        """The compiled path: one twipr_sim.kernel.current_loop call per LQR tick runs
+        that tick's N steps 4-5 (INA219 samples, both PIs, plant). Returns the 4 kHz log
+        (n_fast, 8): measured, true, setpoint, voltage (L, R each)."""
+        from twipr_sim.kernel import LOG_COLS, current_loop
+
+        N = LQR_DECIMATION
+        log = np.empty((n_fast, LOG_COLS))
+        il, ir = sensors.ina_left, sensors.ina_right
+        noise_l, noise_r = _ina_noise(il, n_fast), _ina_noise(ir, n_fast)
+        ina = np.array([il.std, il.range, il.lsb, ir.std, ir.range, ir.lsb], dtype=float)
+        pi = np.array([*pi_l.kernel_gains(), *pi_r.kernel_gains(), pi_l.integral,
+                       pi_r.integral], dtype=float)
+        c, sloped, lawson, nsub = plant.kernel_config()
+        s = tuple(map(float, plant.state))
+        advance = plant.advance
+        nd = plant.delay_steps  # whole samples of the current loop's delay
+        ring = np.zeros((max(nd, 1), 2))  # PI voltages not yet in force (u_j at j % nd)
+        vin = np.array(plant.v_applied, dtype=float)  # voltages in force [V]
+        sp_l = sp_r = 0.0  # setpoint in force (stamped ≤ t_{k−1}) [A]
+        for k in range(0, n_fast, N):
+            new_l, new_r = lqr_tick(k, s)
+            n = min(N, n_fast - k)
+            s, done = current_loop(s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r,
+                                   sp_l, sp_r, new_l, new_r, k, n, log, nd, ring, vin)
+            advance(s, done)
+            if done < n:  # what Ina219.sample raises on a NaN current (round(nan))
+                raise ValueError("cannot convert float NaN to integer")
+            sp_l, sp_r = new_l, new_r  # act from step k+1 (the kernel switched already)
+        if n_fast:
+            plant.advance(s, 0, (float(vin[0]), float(vin[1])))
+        pi_l.reset(float(pi[8]))
+        pi_r.reset(float(pi[9]))
+        return log
+
+    @staticmethod
+    def _reference_loop(plant: TwiprPlant, sensors: SensorSuite, pi_l: DiscretePI,
+                        pi_r: DiscretePI, lqr_tick: _Tick, n_fast: int) -> np.ndarray:
+        """The plain per-step Python loop (compiled=False): the reference of the fused
+        one, step by step in the order of the module docstring."""
+        N = LQR_DECIMATION
+        F_im, F_it, F_ir, F_v = (array("d") for _ in range(4))
+        sp_l = sp_r = 0.0  # setpoint in force (stamped ≤ t_{k−1}) [A]
+        new_l = new_r = 0.0
+        currents = sensors.currents
+        step, pl_step, pr_step = plant.step, pi_l.step, pi_r.step
+        s = tuple(float(v) for v in plant.state)  # s_k (step() returns s_{k+1})
+        # the PI voltages not yet in force: u_{k−n} … u_{k−1} (zeros before the first);
+        # the plant itself switches from the previous ones at f·Ts into the step
+        waiting = deque([(0.0, 0.0)] * plant.delay_steps)
+        for k in range(n_fast):
+            i_ml, i_mr = currents(plant)
+            tick = k % N == 0
+            if tick:
+                new_l, new_r = lqr_tick(k, s)
+            v_l = pl_step(sp_l, i_ml)
+            v_r = pr_step(sp_r, i_mr)
+            F_im.append(i_ml)
+            F_im.append(i_mr)
+            F_it.append(s[6])
+            F_it.append(s[7])
+            F_ir.append(sp_l)
+            F_ir.append(sp_r)
+            F_v.append(v_l)
+            F_v.append(v_r)
+            if tick:
+                sp_l, sp_r = new_l, new_r  # acts from step k+1
+            waiting.append((v_l, v_r))
+            s = step(*waiting.popleft())  # u_{k−n} takes over in this step
+        return np.concatenate([np.frombuffer(a, dtype=float).reshape(-1, 2)
+                               for a in (F_im, F_it, F_ir, F_v)], axis=1)
+
+
+_Tick = Callable[[int, tuple[float, ...]], tuple[float, float]]
+
+
+def _ina_noise(ina: Ina219, n: int) -> np.ndarray:
+    """The next n standard normals of an INA219's noise stream, as `Ina219.sample` would
+    draw them: first what its buffer holds, then blocks of the same size from the same
+    Generator (twipr_sim.sensors._Normals). The sensor's buffer is left where n samples
+    would leave it, so the sensor stays usable and in step."""
+    nrm = ina._n  # the one private coupling to twipr_sim.sensors (tests check the values)
+    parts = [np.asarray(nrm._buf[nrm._i:], dtype=float)]
+    have = parts[0].size
+    i = nrm._i + min(n, have)
+    while have < n:
+        parts.append(nrm._rng.standard_normal(_BLOCK))
+        i = min(_BLOCK, n - have)
+        have += _BLOCK
+    if len(parts) > 1:
+        nrm._buf = parts[-1].tolist()
+    nrm._i = i
+    return np.concatenate(parts)[:n] if len(parts) > 1 else parts[0][:n]

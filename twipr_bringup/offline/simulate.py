@@ -1,0 +1,130 @@
+"""`twipr-simulate`: the closed loop without ROS (same cores, same timing as the graph).
+
+    twipr-simulate [--goal X Y YAW_DEG] [--pi robust|mo|ga] [--seed N] [--duration S]
+                   [--params FILE] [--json]
+
+Default: the paper's Sec. 5 move, 1 m straight ahead, robust PI, 5 s. Prints a short
+human-readable summary, or with --json one JSON object with the keys of
+`twipr_bringup.offline.metrics.METRIC_KEYS`. Bad input exits with status 2 and one line on
+stderr (no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+
+from twipr_bringup.offline.metrics import METRIC_KEYS
+from twipr_control.current_pi import DESIGN_NAMES
+from twipr_msgs_py.cli import quiet_cli
+
+PI_CHOICES = DESIGN_NAMES
+EXIT_USAGE = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports errors as one line and exits with status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"twipr-simulate: error: {message}\n")
+        raise SystemExit(EXIT_USAGE)
+
+
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return v
+
+
+def _duration(text: str) -> float:
+    v = _finite(text)
+    if v <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be positive [s], got {text!r}")
+    if v > 3600.0:
+        raise argparse.ArgumentTypeError(f"must be at most 3600 s, got {text!r}")
+    return v
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="twipr-simulate", description=(
+        "Simulate the TWIPR closed loop (nonlinear plant, sensor noise, Kalman filter and "
+        "odometry, LQR with reference, two current PIs) without ROS and print the metrics."))
+    p.add_argument("--goal", nargs=3, type=_finite, metavar=("X", "Y", "YAW_DEG"),
+                   default=(1.0, 0.0, 0.0),
+                   help="goal in the odom frame: X [m], Y [m], yaw [deg] (default 1 0 0)")
+    p.add_argument("--pi", choices=PI_CHOICES, default="robust",
+                   help="current-loop PI design: robust (paper), mo, ga (default robust)")
+    p.add_argument("--seed", type=_seed, default=None,
+                   help="master seed of the sensor noise (default: the params file's seed)")
+    p.add_argument("--duration", type=_duration, default=5.0,
+                   help="simulated time [s] (default 5)")
+    p.add_argument("--params", metavar="FILE", default=None,
+                   help="ROS params YAML (default: twipr_bringup/config/twipr.yaml)")
+    p.add_argument("--json", action="store_true", help="print one JSON object of the metrics")
+    return p
+
+
+def _summary(m: dict, goal: Sequence[float], pi: str, duration: float, rtf: float) -> str:
+    reach = m["reach_time_s"]
+    reach_s = f"{reach:.3f} s" if reach is not None else "not reached"
+    return "\n".join([
+        f"twipr-simulate: goal X={goal[0]:.3f} m Y={goal[1]:.3f} m yaw={goal[2]:.1f} deg, "
+        f"{pi} PI, {duration:g} s simulated ({rtf:.1f}x real time)",
+        f"  reached (2 cm, 2 deg):  {reach_s}",
+        f"  final position error:  {m['final_position_error_m'] * 100:.2f} cm",
+        f"  final yaw error:       {m['final_yaw_error_deg']:.3f} deg",
+        f"  pitch range:           [{m['pitch_min_deg']:.2f}, {m['pitch_max_deg']:.2f}] deg",
+        f"  yaw range:             [{m['yaw_min_deg']:.3f}, {m['yaw_max_deg']:.3f}] deg",
+        f"  fallen:                {'yes' if m['fallen'] else 'no'}",
+    ])
+
+
+@quiet_cli
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the `twipr-simulate` console script; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    import time
+
+    from twipr_bringup.offline.runner import ClosedLoop
+
+    try:
+        loop = ClosedLoop.from_file(args.params, pi=args.pi, seed=args.seed)
+    except (ValueError, OSError) as exc:
+        sys.stderr.write(f"twipr-simulate: error: {exc}\n".replace("\n", " ").rstrip() + "\n")
+        return EXIT_USAGE
+    gx, gy, gyaw_deg = args.goal
+    goal = (gx, gy, math.radians(gyaw_deg))
+    try:
+        t0 = time.perf_counter()
+        log = loop.run(goal=goal, duration=args.duration)
+        wall = time.perf_counter() - t0
+    except ValueError as exc:  # e.g. a goal the reference generator rejects
+        sys.stderr.write(f"twipr-simulate: error: {exc}\n".replace("\n", " ").rstrip() + "\n")
+        return EXIT_USAGE
+    m = log.metrics()
+    if args.json:
+        print(json.dumps({k: m[k] for k in METRIC_KEYS}))
+    else:
+        print(_summary(m, args.goal, args.pi, args.duration, args.duration / max(wall, 1e-9)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

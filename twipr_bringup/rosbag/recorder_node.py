@@ -1,0 +1,602 @@
+"""twipr_recorder: record graph topics (raw CDR, no deserialization) to a rosbag2 MCAP bag.
+
+``twipr-record DIR [--topics T ...] [--regex R] [--exclude R] [--all]`` or, in one process
+with the other nodes, ``RecorderNode(output_dir, topics=None, regex=None, exclude=None)``.
+
+Log time (what rosbag2 calls the receive time) is simulated time, chosen per message:
+the header stamp when the message has one that is a valid time on the current clock
+(at most ``stamp_horizon`` ahead of the last /clock; 0 counts as set only on the graph's
+periodic topics), otherwise the last /clock received. /clock itself is logged at its own
+value. Per topic the log time never goes backwards. This keeps the 4 kHz topics exact
+(the 400 Hz /clock is too coarse for them)
+and makes a replayed-then-re-recorded bag carry the same times. publish_time is the
+header stamp (or the log time). Without sim time the node's system clock replaces /clock.
+
+Subscriptions use ``raw=True``; the callback only appends ``(topic, bytes)`` to a deque
+(and takes, up to ``burst``, whatever else is already queued on that subscription: one
+executor wake-up per message capped a separate-process recorder at 1-5 k msg/s) and
+a writer thread stamps, writes and flushes (chunks of 1 MiB, flushed at least every
+``flush_period`` s of wall time). The node joins the graph's ready protocol: once every
+expected topic has a matched publisher it publishes its name on /twipr/ready (latched).
+On Ctrl-C / SIGTERM it drains the queues and finalises the MCAP and metadata.yaml.
+
+What is written is exactly the CDR encoding: bytes with a tail after the encoding (rclpy's
+``serialize_message`` adds one for some types, Fast DDS pads to 4 bytes across processes)
+are trimmed by the BagWriter to the length computed from the bytes and the type's
+definition (`twipr_msgs_py.cdr.CdrLayout`), so a strict reader (rosbags) decodes every
+record whatever publisher made it. The bag carries the run
+context (``--run-info``, see `twipr_bringup.bag.run_info`) plus the goals it recorded, as
+the MCAP metadata record ``twipr_run`` and in metadata.yaml's custom_data. With
+``--max-bag-size`` / ``--max-bag-duration`` the bag is split into several files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import re
+import signal
+import sys
+import threading
+import time
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from twipr_bringup.bag import run_info as ri
+from twipr_bringup.bag.reader import RUN_RECORD
+from twipr_bringup.bag.schema import SchemaError, message_definition, normalize_type
+from twipr_bringup.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
+from twipr_msgs_py.cdr import leading_stamp_ns
+from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.topics import (
+    CLOCK,
+    GOAL_POSE,
+    PLAN,
+    READY,
+    RECORDER_PROGRESS,
+    RELIABLE_DEPTH,
+    TOPICS,
+    TopicSpec,
+)
+
+NODE_NAME = "twipr_recorder"
+_SPECS = {s.name: s for s in TOPICS}
+PROGRESS_STEP_NS = 10_000_000  # [ns] sim time between two progress reports
+_NOT_GRAPH_PUBLISHERS = ("user", "every node")  # topics the recorder does not wait for
+
+
+def _has_leading_stamp(type_name: str) -> bool:
+    """True if the CDR payload starts with a Time (std_msgs/Header first, or Clock)."""
+    try:
+        text = message_definition(type_name)
+    except SchemaError:
+        return False
+    for line in text.splitlines():
+        s = line.split("#", 1)[0].strip()
+        if s:
+            first = s.split()[0]
+            return first in ("std_msgs/Header", "Header", "builtin_interfaces/Time")
+    return False
+
+
+def select_topics(
+    candidates: Iterable[str],
+    topics: Sequence[str] | None = None,
+    regex: str | None = None,
+    exclude: str | None = None,
+) -> list[str]:
+    """Topic selection like ``ros2 bag record``: explicit names and/or a regex (search),
+    minus names matching ``exclude``; with neither names nor regex, every candidate."""
+    inc = re.compile(regex) if regex else None
+    exc = re.compile(exclude) if exclude else None
+    chosen = []
+    names = set(topics or ())
+    for name in candidates:
+        if names or inc:
+            if name not in names and not (inc and inc.search(name)):
+                continue
+        if exc and exc.search(name):
+            continue
+        chosen.append(name)
+    for name in topics or ():
+        if name not in chosen and not (exc and exc.search(name)):
+            chosen.append(name)
+    return chosen
+
+
+class _Rec:
+    __slots__ = ("channel", "gates", "is_clock", "last_ns", "msg_class", "name", "newest_ns",
+                 "received", "record", "spec", "stamped", "sub", "type", "written",
+                 "zero_ok")
+
+    def __init__(self, name: str, type_name: str, record: bool, spec: TopicSpec | None,
+                 msg_class: Any = None) -> None:
+        self.name, self.type, self.record, self.spec = name, type_name, record, spec
+        self.msg_class = msg_class
+        self.stamped = _has_leading_stamp(type_name)
+        self.is_clock = name == CLOCK.name
+        # periodic graph topics are stamped with sim time, where 0 is a real instant; on
+        # other topics a zero stamp means "not set" (e.g. a goal typed by hand)
+        self.zero_ok = spec is not None and spec.rate_hz is not None
+        # periodic graph topics gate the progress the recorder reports to the plant
+        self.gates = self.zero_ok and self.stamped
+        self.newest_ns = -1  # newest stamp received [ns] (gating topics)
+        self.channel: int | None = None
+        self.last_ns = 0
+        self.received = 0
+        self.written = 0
+        self.sub: Any = None
+
+
+class RecorderNode(Node):
+    """Node "twipr_recorder" writing the selected topics to ``output_dir`` (rosbag2 layout).
+
+    ``topics``/``regex``/``exclude`` select among the graph's topics (twipr_msgs_py TOPICS);
+    ``all_topics=True`` (or a regex) also records topics discovered at run time.
+    ``expected_topics`` (default: every selected graph topic with a graph publisher) gate
+    the ready message. Call `close` (or destroy the node) to finalise the bag.
+    """
+
+    def __init__(
+        self,
+        output_dir: str | Path,
+        topics: Sequence[str] | None = None,
+        regex: str | None = None,
+        exclude: str | None = None,
+        *,
+        all_topics: bool = False,
+        context: Any = None,
+        node_name: str = NODE_NAME,
+        use_sim_time: bool = True,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        compression: str = "zstd",
+        flush_period: float = 1.0,  # [s] wall time between forced chunk flushes
+        threaded: bool = True,
+        expected_topics: Sequence[str] | None = None,
+        stamp_horizon: float = 1.0,  # [s] how far ahead of /clock a stamp may be
+        discovery_period: float = 0.5,  # [s] wall
+        overwrite: bool = False,
+        queue_depth: int = 20000,
+        burst: int = 1000,
+        cli_args: list[str] | None = None,
+        run_info: dict[str, Any] | None = None,
+        max_bag_size: int = 0,
+        max_bag_duration: float = 0.0,
+    ) -> None:
+        self._queue_depth = max(int(queue_depth), RELIABLE_DEPTH)
+        self._burst = max(1, int(burst))  # messages taken per callback (see _add)
+        super().__init__(
+            node_name, context=context, cli_args=cli_args,
+            parameter_overrides=[Parameter("use_sim_time", value=bool(use_sim_time))],
+        )
+        self._sim = bool(use_sim_time)
+        self._horizon_ns = int(stamp_horizon * 1e9)
+        self._flush_period = float(flush_period)
+        self._regex, self._exclude = regex, exclude
+        self._names = list(topics) if topics else None
+        self._discover = bool(all_topics or regex)
+        # run context: what bringup says (or nothing), plus what this recorder knows
+        self.run_info: dict[str, Any] = dict(run_info or {})
+        self.run_info.setdefault("version", ri.project_version())
+        self.run_info["recorder"] = node_name
+        self.run_info.setdefault("goals", [])
+        self._goals: list[dict[str, Any]] = []
+        self._plan_goals: list[dict[str, Any]] = []
+        custom = {
+            "twipr_recorder": node_name,
+            "twipr_log_time": "sim time: header stamp if valid, else last /clock",
+            **ri.to_custom_data(self.run_info),
+        }
+        self.writer = BagWriter(output_dir, chunk_size=chunk_size, compression=compression,
+                                overwrite=overwrite, library=f"{node_name} (twipr)",
+                                max_bag_size=max_bag_size, max_bag_duration=max_bag_duration,
+                                custom_data=custom,
+                                records={RUN_RECORD: ri.to_record(self.run_info)})
+        self.output_dir = Path(output_dir)
+        self._recs: list[_Rec] = []
+        self._by_name: dict[str, _Rec] = {}
+        self._offered: dict[str, list[Any]] = {}
+        self._queue: collections.deque[tuple[_Rec, bytes]] = collections.deque()
+        self._clock_ns = 0
+        self._seen_clock = False
+        self._stamp_clock = 0  # newest valid stamp of a periodic graph topic [ns]
+        self._closed = False
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._threaded = bool(threaded)
+        self._last_flush = time.monotonic()
+
+        # its own progress reports are not part of the run
+        wanted = select_topics([s.name for s in TOPICS if s is not RECORDER_PROGRESS],
+                               self._names, regex, exclude)
+        # /clock first: in each executor cycle it is handled before the other topics.
+        if self._sim:
+            self._add(CLOCK.name, CLOCK.type, record=CLOCK.name in wanted)
+        for name in wanted:
+            spec = _SPECS.get(name)
+            if spec is not None:
+                self._add(name, spec.type, record=True)
+        if expected_topics is None:
+            expected_topics = [r.name for r in self._recs if r.record and r.spec is not None
+                               and r.spec.publisher not in _NOT_GRAPH_PUBLISHERS]
+        self._expected = list(expected_topics)
+        self.ready_sent = False
+        self._ready_pub = self.create_publisher(READY.msg_class, READY.name, READY.qos())
+        self._progress_pub = self.create_publisher(RECORDER_PROGRESS.msg_class,
+                                                   RECORDER_PROGRESS.name,
+                                                   RECORDER_PROGRESS.qos())
+        self._progress_ns = -1  # last progress published [ns]
+        self._progress_cls = RECORDER_PROGRESS.msg_class
+        wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self._timer = self.create_timer(0.05, self._on_timer, clock=wall)
+        self._discovery_period = discovery_period
+        self._last_discovery = 0.0
+        self._thread: threading.Thread | None = None
+        if threaded:
+            self._thread = threading.Thread(target=self._run, name="twipr_recorder_writer",
+                                            daemon=True)
+            self._thread.start()
+        self.get_logger().info(
+            f"recording {len([r for r in self._recs if r.record])} topics to {self.writer.path}"
+        )
+
+    # -- subscriptions -------------------------------------------------------------------
+    def _add(self, name: str, type_name: str, record: bool, qos: QoSProfile | None = None
+             ) -> None:
+        if name in self._by_name:
+            self._by_name[name].record = self._by_name[name].record or record
+            return
+        spec = _SPECS.get(name)
+        try:
+            pkg, _, cls = normalize_type(type_name).split("/")
+            import importlib
+
+            msg_class = getattr(importlib.import_module(f"{pkg}.msg"), cls)
+        except (ImportError, AttributeError, SchemaError) as exc:
+            self.get_logger().warning(f"not recording {name}: type {type_name} unknown ({exc})")
+            return
+        if qos is None:
+            base = spec.qos() if spec is not None else QoSProfile(depth=RELIABLE_DEPTH)
+            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST,
+                             depth=max(base.depth, self._queue_depth),
+                             reliability=base.reliability, durability=base.durability)
+        rec = _Rec(name, normalize_type(type_name), record, spec, msg_class)
+        queue_append = self._queue.append
+        write = self._write_inline
+        # /clock is taken one per executor cycle, as the executor orders it (first): an
+        # unstamped message is logged at the last /clock processed, and a /clock burst
+        # would let that clock run ahead of the unstamped message's arrival.
+        burst = 1 if name == CLOCK.name else self._burst
+
+        # The executor hands over one message per wake-up; across processes its per-message
+        # overhead (wait set rebuilt, task, callback: ~0.2-1 ms in Python on a busy machine)
+        # capped the recorder at 1-5 k msg/s, below the graph's ~15 k. So the callback also
+        # takes whatever else is already queued on this subscription (raw bytes, up to
+        # `burst`), which costs a few us per message. Works with SingleThreadedExecutor and
+        # EventsExecutor (both treat a take that returns None as "nothing there"). Cross-topic
+        # order within a burst is not kept; per topic it is.
+        def callback(data: bytes, rec: _Rec = rec) -> None:
+            handle = rec.sub.handle
+            take = handle.take_message
+            if self._threaded:
+                queue_append((rec, data))
+                n = 1
+                with handle:
+                    while n < burst:
+                        got = take(msg_class, True)
+                        if got is None:
+                            break
+                        data = got[0]
+                        queue_append((rec, data))
+                        n += 1
+                rec.received += n
+                if rec.gates:
+                    rec.newest_ns = leading_stamp_ns(data)
+                    self._report_progress()
+            else:
+                rec.received += 1
+                write(rec, data)
+                n = 1
+                with handle:
+                    while n < burst:
+                        got = take(msg_class, True)
+                        if got is None:
+                            break
+                        data = got[0]
+                        rec.received += 1
+                        write(rec, data)
+                        n += 1
+                if rec.gates:
+                    rec.newest_ns = leading_stamp_ns(data)
+                    self._report_progress()
+
+        rec.sub = self.create_subscription(msg_class, name, callback, qos, raw=True)
+        self._recs.append(rec)
+        self._by_name[name] = rec
+
+    def _report_progress(self) -> None:
+        """Publish the sim time up to which every gating topic seen so far has arrived,
+        when it moved on by 10 ms of sim time or more (the plant's recorder_lag gate)."""
+        progress = min((r.newest_ns for r in self._recs if r.gates and r.newest_ns >= 0),
+                       default=-1)
+        if progress >= self._progress_ns + PROGRESS_STEP_NS:
+            self._progress_ns = progress
+            sec, nanosec = divmod(progress, 1_000_000_000)
+            self._progress_pub.publish(self._progress_cls(sec=sec, nanosec=nanosec))
+
+    def _discover_topics(self) -> None:
+        for name, types in self.get_topic_names_and_types():
+            if name in self._by_name or not types:
+                continue
+            if not select_topics([name], self._names, self._regex, self._exclude):
+                continue
+            infos = self.get_publishers_info_by_topic(name)
+            if not infos:
+                continue
+            reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+                           for i in infos)
+            latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                          for i in infos)
+            qos = QoSProfile(
+                history=HistoryPolicy.KEEP_LAST, depth=self._queue_depth,
+                reliability=ReliabilityPolicy.RELIABLE if reliable
+                else ReliabilityPolicy.BEST_EFFORT,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
+                else DurabilityPolicy.VOLATILE,
+            )
+            self._add(name, types[0], record=True, qos=qos)
+            self.get_logger().info(f"discovered {name} [{types[0]}], recording it")
+
+    def _on_timer(self) -> None:
+        for rec in self._recs:
+            if rec.name not in self._offered and rec.sub.get_publisher_count() > 0:
+                infos = self.get_publishers_info_by_topic(rec.name)
+                if infos:
+                    self._offered[rec.name] = [i.qos_profile for i in infos]
+        if self._discover and time.monotonic() - self._last_discovery > self._discovery_period:
+            self._last_discovery = time.monotonic()
+            self._discover_topics()
+        if not self.ready_sent and all(
+            self._by_name[n].sub.get_publisher_count() > 0
+            for n in self._expected if n in self._by_name
+        ):
+            self._ready_pub.publish(READY.msg_class(data=self.get_name()))
+            self.ready_sent = True
+            self.get_logger().info("all recorded topics matched: ready")
+        if not self._threaded and not self._closed and (
+            time.monotonic() - self._last_flush > self._flush_period
+        ):
+            self.writer.flush()
+            self._last_flush = time.monotonic()
+
+    # -- writing -------------------------------------------------------------------------
+    def _write(self, rec: _Rec, data: bytes) -> None:
+        stamp = -1
+        if rec.stamped and len(data) >= 12:
+            stamp = leading_stamp_ns(data)
+            if rec.is_clock:
+                self._clock_ns = stamp
+                self._seen_clock = True
+        now = self._clock_ns if (self._sim or self._seen_clock) else time.time_ns()
+        # A stamp is valid up to `horizon` ahead of the newest time known: /clock, or a
+        # valid stamp of a periodic graph topic (when /clock, taken one per executor
+        # cycle, lags behind a busy recorder's other queues, stamps stay valid; a bogus
+        # jump of more than the horizon still is not).
+        ref = now if now > self._stamp_clock else self._stamp_clock
+        valid = (0 < stamp or (stamp == 0 and rec.zero_ok)) and stamp <= ref + self._horizon_ns
+        if valid and rec.zero_ok and stamp > self._stamp_clock:
+            self._stamp_clock = stamp
+        log = stamp if valid else now
+        if log < rec.last_ns:
+            log = rec.last_ns
+        rec.last_ns = log
+        if not rec.record:
+            return
+        if rec.channel is None:
+            offered = self._offered.get(rec.name) or ([rec.spec.qos()] if rec.spec else [])
+            rec.channel = self.writer.add_topic(rec.name, rec.type, offered)
+        self.writer.write(rec.channel, data, log, stamp if valid else log)
+        rec.written += 1
+        if rec.name in (GOAL_POSE.name, PLAN.name):
+            self._note_goal(rec, data, log)
+
+    def _note_goal(self, rec: _Rec, data: bytes, log_ns: int) -> None:
+        """Keep the goals for the run context (/goal_pose; /plan end poses as fallback)."""
+        from rclpy.serialization import deserialize_message
+
+        try:
+            msg = deserialize_message(data, rec.msg_class)
+            if rec.name == GOAL_POSE.name:
+                self._goals.append(ri.goal_entry(log_ns, msg))
+            elif len(msg.poses):
+                entry = ri.goal_entry(log_ns, msg.poses[-1], PLAN.name)
+                if not ri.same_goal(self._plan_goals[-1] if self._plan_goals else None,
+                                    entry):
+                    self._plan_goals.append(entry)
+        except Exception as exc:  # a goal we cannot read must not stop the recording
+            self.get_logger().warning(f"cannot read a {rec.name} message: {exc}")
+            return
+        self.run_info["goals"] = self._goals or self._plan_goals
+        self.writer.records[RUN_RECORD] = ri.to_record(self.run_info)
+        self.writer.custom_data.update(ri.to_custom_data(self.run_info))
+
+    def _write_inline(self, rec: _Rec, data: bytes) -> None:
+        if not self._closed:
+            self._write(rec, data)
+
+    def drain(self) -> int:
+        """Write everything queued so far (from the writer thread, or inline if unthreaded)."""
+        n = 0
+        q = self._queue
+        with self._lock:
+            if self.writer.closed:
+                return 0
+            while True:
+                try:
+                    rec, data = q.popleft()
+                except IndexError:
+                    break
+                self._write(rec, data)
+                n += 1
+            if n and time.monotonic() - self._last_flush > self._flush_period:
+                self.writer.flush()
+                self._last_flush = time.monotonic()
+        return n
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if not self.drain():
+                time.sleep(0.001)
+        self.drain()
+
+    # -- results and shutdown --------------------------------------------------------------
+    @property
+    def received(self) -> dict[str, int]:
+        """Messages received per recorded topic."""
+        return {r.name: r.received for r in self._recs if r.record}
+
+    @property
+    def written(self) -> dict[str, int]:
+        """Messages written per recorded topic."""
+        return {r.name: r.written for r in self._recs if r.record}
+
+    def close(self) -> dict[str, Any]:
+        """Drain, finalise the MCAP (summary, indexes, statistics) and write metadata.yaml."""
+        if self._closed:
+            return self.writer.metadata()
+        self._closed = True
+        self._timer.cancel()
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+        self.drain()
+        for rec in self._recs:  # topics without messages still appear in the bag
+            if rec.record and rec.channel is None:
+                offered = self._offered.get(rec.name) or ([rec.spec.qos()] if rec.spec else [])
+                rec.channel = self.writer.add_topic(rec.name, rec.type, offered)
+        custom = {"twipr_received_counts": json.dumps(self.received, sort_keys=True)}
+        trimmed = self.writer.trimmed  # bytes after the CDR encoding, cut by the writer
+        if self.writer.untrimmable:
+            self.get_logger().warning(f"written as received (encoded length unknown): "
+                                      f"{self.writer.untrimmable}")
+        if trimmed:
+            custom["twipr_trimmed_counts"] = json.dumps(trimmed, sort_keys=True)
+        info = self.writer.close(custom)
+        lost = {n: self.received[n] - w for n, w in self.written.items()
+                if self.received[n] != w}
+        lines = ", ".join(f"{n}: {w}" for n, w in sorted(self.written.items()))
+        files = len(info["relative_file_paths"])
+        self.get_logger().info(
+            f"bag {self.output_dir} closed: {info['message_count']} messages"
+            + (f" in {files} files" if files > 1 else "") + f" ({lines})"
+            + (f"; NOT written: {lost}" if lost else "; nothing lost")
+            + (f"; trimmed to the exact CDR length: {trimmed}" if trimmed else "")
+        )
+        return info
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
+
+def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="twipr-record",
+        description="Record the TWIPR graph to a rosbag2 MCAP bag folder (DIR/metadata.yaml "
+        "+ DIR/DIR_0.mcap) readable by ros2 bag, Foxglove and PlotJuggler.",
+    )
+    p.add_argument("output", help="bag folder to create (must be new or empty)")
+    p.add_argument("--topics", nargs="+", metavar="TOPIC", help="record only these topics")
+    p.add_argument("--regex", "-e", help="record topics whose name matches this regex")
+    p.add_argument("--exclude", "-x", help="do not record topics matching this regex")
+    p.add_argument("--all", "-a", action="store_true",
+                   help="also record topics discovered at run time (not only the graph's)")
+    p.add_argument("--wall-time", action="store_true",
+                   help="use the system clock instead of /clock (use_sim_time false)")
+    p.add_argument("--chunk-size", type=int, default=DEFAULT_CHUNK_SIZE, help="bytes")
+    p.add_argument("--compression", choices=["zstd", "lz4", "none"], default="zstd")
+    p.add_argument("--overwrite", action="store_true", help="replace a bag already in DIR")
+    p.add_argument("--max-bag-size", type=int, default=0, metavar="BYTES",
+                   help="split the bag into files of about this size (0 = no limit)")
+    p.add_argument("--max-bag-duration", type=float, default=0.0, metavar="S",
+                   help="split the bag into files of at most S seconds of log time "
+                   "(0 = no limit)")
+    p.add_argument("--run-info", default=None, metavar="JSON_OR_FILE",
+                   help="run context to store in the bag (JSON object or a file holding "
+                   "one; twipr-bringup passes it)")
+    return p.parse_args(argv)
+
+
+@quiet_cli
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console script twipr-record."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    from twipr_bringup.bag.writer import BagWriteError
+    from twipr_msgs_py.params.file import split_ros_args
+
+    args_all, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
+    args = _parse(args_all)
+    try:
+        run_info = ri.load_run_info(args.run_info) if args.run_info else {}
+    except ValueError as exc:
+        print(f"twipr-record: error: {exc}", file=sys.stderr)
+        return 2
+    run_info.setdefault("command_line", ri.command_line(
+        ["twipr-record", *(sys.argv[1:] if argv is None else argv)]))
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+
+    rclpy.init(args=["twipr-record", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        node = RecorderNode(
+            args.output, args.topics, args.regex, args.exclude, all_topics=args.all,
+            use_sim_time=not args.wall_time, chunk_size=args.chunk_size,
+            compression=args.compression, overwrite=args.overwrite,
+            cli_args=ros_args or None, run_info=run_info, max_bag_size=args.max_bag_size,
+            max_bag_duration=args.max_bag_duration,
+        )
+    except (BagWriteError, re.error, SchemaError) as exc:
+        print(f"twipr-record: error: {exc}", file=sys.stderr)
+        rclpy.shutdown()
+        return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    # spin() in a thread: spin_once per callback would rebuild the wait set every message
+    spinner = threading.Thread(target=executor.spin, name="twipr_recorder_spin", daemon=True)
+    spinner.start()
+    try:
+        while not stop.wait(0.2):
+            pass
+        # let what is still in the DDS queues arrive (until quiet for 0.2 s, at most 2 s)
+        deadline = time.monotonic() + 2.0
+        before = -1
+        while time.monotonic() < deadline:
+            total = sum(node.received.values())
+            if total == before:
+                break
+            before = total
+            time.sleep(0.2)
+    finally:
+        executor.shutdown(timeout_sec=2.0)
+        node.close()
+        node.destroy_node()
+        rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,172 @@
+"""`./run demo`: the paper's 1 m move through the full ROS 2 node graph, end to end.
+
+1. `twipr-bringup --clock lockstep --wait-for-goal [--record runs/demo-<time>]`: every
+   node in its own process, simulated time held at 0 until the goal arrives;
+2. the 1 m goal straight ahead on /goal_pose (delivery acknowledged by /plan);
+3. wait for arrival (2 cm, 2°) plus `--settle` seconds of simulated time;
+4. print the Sec. 5 figures from /ground_truth/odom (`metrics.run_metrics`) and from
+   /odom (the robot's own estimate);
+5. stop the graph with SIGINT (clean shutdown), then run `twipr-review` on the bag.
+
+Exit 0 only if the paper's bar (`twipr_bringup.offline.metrics.PAPER_BAR`) is met on the ground
+truth and the graph shut down cleanly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from twipr_bringup.offline.metrics import PAPER_BAR, check_bar
+from twipr_control.current_pi import DESIGN_NAMES
+from twipr_msgs_py.cli import quiet_cli
+
+__all__ = ["main"]
+
+
+
+
+def _say(text: str) -> None:
+    print(f"[demo] {text}", flush=True)
+
+
+def _stop(proc: subprocess.Popen[bytes], timeout: float = 40.0) -> int | None:
+    """SIGINT to bringup (it stops its nodes in order); SIGKILL its group if it hangs."""
+    if proc.poll() is None:
+        try:
+            os.kill(proc.pid, signal.SIGINT)
+            return proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+            return None
+        except ProcessLookupError:
+            pass
+    return proc.returncode
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="twipr-demo", description=__doc__.split("\n")[0])
+    p.add_argument("--distance", type=float, default=1.0, help="goal distance ahead [m]")
+    p.add_argument("--composed", action="store_true", help="all nodes in one process")
+    p.add_argument("--pi", choices=DESIGN_NAMES, default=None,
+                   help="current-loop design (default: the params file's)")
+    p.add_argument("--seed", type=int, default=None, help="noise seed")
+    p.add_argument("--params", type=Path, default=None, help="ROS params file")
+    p.add_argument("--runs", type=Path, default=Path("runs"),
+                   help="parent folder of the recorded bag (default ./runs)")
+    p.add_argument("--no-record", action="store_true", help="do not record a bag")
+    p.add_argument("--settle", type=float, default=1.0,
+                   help="sim-time seconds to keep running after arrival (default 1)")
+    p.add_argument("--timeout", type=float, default=300.0,
+                   help="wall-clock seconds to wait for arrival (default 300)")
+    return p
+
+
+@quiet_cli
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the demo; exit code 0 only if the paper's bar is met."""
+    args = _parser().parse_args(argv)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    from twipr_bringup.tools.goal import GoalClient, GoalDeliveryError, format_figures
+
+    record: Path | None = None
+    if not args.no_record and importlib.util.find_spec("twipr_bringup.rosbag.recorder_node"):
+        record = args.runs / f"demo-{time.strftime('%Y%m%d-%H%M%S')}"
+    cmd = [sys.executable, "-m", "twipr_bringup.launch.bringup", "--clock", "lockstep",
+           "--wait-for-goal"]
+    if args.composed:
+        cmd.append("--composed")
+    if args.pi:
+        cmd += ["--pi", args.pi]
+    if args.seed is not None:
+        cmd += ["--seed", str(args.seed)]
+    if args.params is not None:
+        cmd += ["--params", str(args.params)]
+    if record is not None:
+        cmd += ["--record", str(record)]
+    _say(f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}: " + " ".join(cmd[1:]))
+    wall0 = time.monotonic()
+    bringup = subprocess.Popen(cmd, process_group=0)
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    client = GoalClient(context=ctx, name="twipr_demo")
+    goal = (args.distance, 0.0, 0.0)
+    fails: list[str] = []
+    gt: dict[str, Any] | None = None
+    try:
+        try:
+            ack = client.send(*goal, timeout=120.0)
+        except GoalDeliveryError as exc:
+            _say(f"FAILED: {exc}")
+            return 3
+        _say(f"goal {args.distance:.2f} m ahead acknowledged (plan of {ack.plan_poses} "
+             f"poses, t_goal = {ack.t_goal:.3f} s sim time)")
+        arrival = client.wait_arrival(goal, ack.t_goal, timeout=args.timeout)
+        if arrival is None:
+            _say(f"not arrived within {args.timeout:.0f} s wall time "
+                 f"(sim time {client.latest_sim_time():.2f} s)")
+        else:
+            end = arrival.t_enter + args.settle
+            client.spin_until_sim_time(max(end, ack.t_goal + 4.0), timeout=60.0)
+        wall = time.monotonic() - wall0
+        sim = client.latest_sim_time()
+        gt = client.ground_truth.metrics(goal, ack.t_goal)
+        odom = client.odom.metrics(goal, ack.t_goal)
+        print()
+        print(f"Sec. 5 figures, {args.distance:.2f} m move ({sim:.2f} s sim time; "
+              f"{wall:.1f} s wall time including start-up):")
+        if gt is not None:
+            print(format_figures("ground truth (/ground_truth/odom, run_metrics)", gt))
+        if odom is not None:
+            print(format_figures("estimate (/odom)", odom))
+        print("  paper: ~3.5 s to 1 m, pitch within [-3, 3] deg, yaw within [-0.3, 0.3] deg")
+        print(flush=True)
+        fails = ["no ground truth received"] if gt is None else check_bar(gt)
+    except KeyboardInterrupt:
+        _say("interrupted")
+        fails = ["interrupted"]
+    finally:
+        client.destroy()
+        rclpy.shutdown(context=ctx)
+        rc = _stop(bringup)
+        _say(f"twipr-bringup exited with code {rc}")
+        if rc != 0 and not fails:
+            fails.append(f"twipr-bringup did not shut down cleanly (exit code {rc})")
+
+    if record is not None and importlib.util.find_spec("twipr_bringup.review.cli"):
+        _say(f"reviewing the bag in {record}")
+        review = subprocess.run([sys.executable, "-m", "twipr_bringup.review.cli", str(record)],
+                                check=False)
+        if review.returncode != 0:
+            _say(f"twipr-review exited with code {review.returncode}")
+        _say(f"bag and review report: {record.resolve()}")
+    elif record is not None:
+        _say(f"bag recorded in {record.resolve()}")
+
+    if fails:
+        _say("paper's bar NOT met: " + "; ".join(fails))
+        return 1
+    bar = PAPER_BAR
+    _say(f"paper's bar met: reached 1 m within {100 * bar.position_tol_m:g} cm by "
+         f"{bar.reach_time_s:g} s, |pitch| <= {bar.pitch_abs_deg:g} deg, |yaw| <= "
+         f"{bar.yaw_abs_deg:g} deg" if math.isclose(args.distance, 1.0) else "bar met")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

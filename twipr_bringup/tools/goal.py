@@ -1,0 +1,415 @@
+"""`twipr-goal X Y [YAW_DEG]`: send one goal to the running graph and (optionally) wait.
+
+Delivery is made sure of, not hoped for: the goal (geometry_msgs/PoseStamped on
+/goal_pose, reliable) is published only once the graph's subscribers are matched, and
+the node stays alive until the LQR acknowledges it by publishing a /plan that ends at
+the goal (it is re-sent if no such plan comes within a few seconds). The goal's arrival
+time in simulated time is the plan's stamp.
+
+With `--wait` it then follows /odom (the robot's own estimate) and exits 0 once the
+robot is within 2 cm and 2° of the goal and has stayed there for `--hold` seconds of
+simulated time, printing the paper's Sec. 5 figures (reach time, pitch and yaw range,
+final error; from /odom and, in simulation, from /ground_truth/odom). It exits 1 if that
+does not happen within `--timeout` wall-clock seconds, 3 if the goal cannot be delivered.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import ExternalShutdownException
+from rclpy.utilities import remove_ros_args
+
+from twipr_bringup.offline.metrics import POSITION_TOL_M, YAW_TOL_DEG, run_metrics
+from twipr_control.goals import goal_fields
+from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.convert import (
+    goal_pose,
+    goal_values,
+    odometry_values,
+    pose_stamped_fields,
+    stamp_to_sec,
+)
+from twipr_msgs_py.errors import TwiprError
+from twipr_msgs_py.geometry import wrap_angle
+from twipr_msgs_py.health import WARN
+from twipr_msgs_py.node import make_executor
+from twipr_msgs_py.topics import DIAGNOSTICS, GOAL_POSE, GROUND_TRUTH, LQR, ODOM, PLAN, READY
+
+__all__ = [
+    "Arrival",
+    "ArrivalTracker",
+    "GoalAck",
+    "GoalClient",
+    "GoalDeliveryError",
+    "Trajectory",
+    "format_figures",
+    "main",
+]
+
+
+class GoalRejectedByGraphError(TwiprError, ValueError):
+    """The LQR rejected the goal at the door (reported on /diagnostics)."""
+
+
+class GoalDeliveryError(TwiprError, RuntimeError):
+    """The goal could not be delivered / acknowledged in time."""
+
+
+@dataclass
+class Trajectory:
+    """Samples of one Odometry topic: t [s, sim time], X, Y [m], yaw, pitch [rad]."""
+
+    t: list[float] = field(default_factory=list)
+    X: list[float] = field(default_factory=list)
+    Y: list[float] = field(default_factory=list)
+    yaw: list[float] = field(default_factory=list)
+    pitch: list[float] = field(default_factory=list)
+
+    def append(self, t: float, X: float, Y: float, yaw: float, pitch: float) -> None:
+        self.t.append(t)
+        self.X.append(X)
+        self.Y.append(Y)
+        self.yaw.append(yaw)
+        self.pitch.append(pitch)
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def metrics(self, goal: Sequence[float], t_goal: float, position_tol: float = POSITION_TOL_M,
+                yaw_tol_deg: float = YAW_TOL_DEG) -> dict[str, Any] | None:
+        """`run_metrics` over the samples stamped ≥ t_goal (None if there are none)."""
+        i = next((k for k, tk in enumerate(self.t) if tk >= t_goal - 1e-9), len(self.t))
+        if i >= len(self.t):
+            return None
+        return run_metrics(self.t[i:], self.X[i:], self.Y[i:], self.yaw[i:], self.pitch[i:],
+                           goal, t_goal, position_tol=position_tol, yaw_tol_deg=yaw_tol_deg)
+
+
+@dataclass(frozen=True)
+class Arrival:
+    """The robot entered the goal tolerance at `t_enter` [s] and stayed `hold` [s]."""
+
+    t_enter: float  # [s] sim time
+    reach_time: float  # [s] t_enter − t_goal
+
+
+class ArrivalTracker:
+    """Incremental arrival test: within `pos_tol` [m] and `yaw_tol` [rad] for `hold` [s].
+
+    Feed samples in time order with `update`; it returns an `Arrival` once the last
+    `hold` seconds (sim time, from the goal's arrival on) were all inside the tolerance.
+    """
+
+    def __init__(self, goal: Sequence[float], t_goal: float, pos_tol: float = POSITION_TOL_M,
+                 yaw_tol: float = math.radians(YAW_TOL_DEG), hold: float = 0.5) -> None:
+        self.gx, self.gy, self.gyaw = (float(v) for v in goal)
+        self.t_goal = float(t_goal)
+        self.pos_tol, self.yaw_tol, self.hold = float(pos_tol), float(yaw_tol), float(hold)
+        self.inside_since: float | None = None
+        self.arrival: Arrival | None = None
+
+    def update(self, t: float, X: float, Y: float, yaw: float) -> Arrival | None:
+        if self.arrival is not None or t < self.t_goal - 1e-9:
+            return self.arrival
+        inside = (math.hypot(X - self.gx, Y - self.gy) <= self.pos_tol
+                  and abs(wrap_angle(yaw - self.gyaw)) <= self.yaw_tol)
+        if not inside:
+            self.inside_since = None
+        elif self.inside_since is None:
+            self.inside_since = t
+        if self.inside_since is not None and t - self.inside_since >= self.hold - 1e-9:
+            self.arrival = Arrival(self.inside_since, max(0.0, self.inside_since - self.t_goal))
+        return self.arrival
+
+
+@dataclass(frozen=True)
+class GoalAck:
+    """The LQR acknowledged the goal with a plan stamped `t_goal` [s, sim time]."""
+
+    t_goal: float
+    plan_poses: int
+    subscribers: tuple[str, ...]
+    sends: int  # how many times the goal was published
+
+
+class GoalClient:
+    """A small rclpy node that sends goals and records /odom and /ground_truth/odom.
+
+    Pass a Context to run it next to other rclpy code (the demo and the tests do);
+    without one it uses rclpy's default context, which the caller must have initialised.
+    """
+
+    def __init__(self, context: Context | None = None, name: str = "twipr_goal") -> None:
+        self.context = context
+        self.node = rclpy.create_node(name, context=context, start_parameter_services=False)
+        # EventsExecutor: keeps up with two 400 Hz topics of a graph several times faster
+        # than real time (the SingleThreadedExecutor costs ~0.4 ms per callback)
+        self.executor = make_executor("events", context=context)
+        self.executor.add_node(self.node)
+        self.pub = self.node.create_publisher(GOAL_POSE.msg_class, GOAL_POSE.name,
+                                              GOAL_POSE.qos())
+        self.odom = Trajectory()
+        self.ground_truth = Trajectory()
+        self.plans: list[tuple[float, int, float, float, float]] = []  # t, n, X, Y, yaw
+        self._tracker: ArrivalTracker | None = None
+        self.node.create_subscription(ODOM.msg_class, ODOM.name, self._on_odom, ODOM.qos())
+        self.node.create_subscription(GROUND_TRUTH.msg_class, GROUND_TRUTH.name,
+                                      self._on_ground_truth, GROUND_TRUTH.qos())
+        self.node.create_subscription(PLAN.msg_class, PLAN.name, self._on_plan, PLAN.qos())
+        self.verdicts: list[tuple[int, str, dict[str, str]]] = []  # LQR goal statuses
+        self.node.create_subscription(DIAGNOSTICS.msg_class, DIAGNOSTICS.name,
+                                      self._on_diagnostics, DIAGNOSTICS.qos())
+        self.ready: set[str] = set()  # node names announced on /twipr/ready
+        self.node.create_subscription(READY.msg_class, READY.name,
+                                      lambda m: self.ready.add(str(m.data).lstrip("/")),
+                                      READY.qos())
+
+    # -- callbacks --------------------------------------------------------------------
+    def _on_odom(self, msg: Any) -> None:
+        X, Y, yaw, pitch, *_ = odometry_values(msg)
+        t = stamp_to_sec(msg.header.stamp)
+        self.odom.append(t, X, Y, yaw, pitch)
+        if self._tracker is not None:
+            self._tracker.update(t, X, Y, yaw)
+
+    def _on_ground_truth(self, msg: Any) -> None:
+        X, Y, yaw, pitch, *_ = odometry_values(msg)
+        self.ground_truth.append(stamp_to_sec(msg.header.stamp), X, Y, yaw, pitch)
+
+    def _on_plan(self, msg: Any) -> None:
+        t = stamp_to_sec(msg.header.stamp)
+        n = len(msg.poses)
+        if n:
+            if t == 0.0:
+                t = stamp_to_sec(msg.poses[0].header.stamp)
+            X, Y, yaw = goal_values(msg.poses[-1])
+        else:
+            X = Y = yaw = math.nan
+        self.plans.append((t, n, X, Y, yaw))
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        for st in msg.status:
+            if st.name == f"{LQR}: goal":
+                self.verdicts.append((st.level[0] if isinstance(st.level, bytes) else
+                                      int(st.level), st.message,
+                                      {kv.key: kv.value for kv in st.values}))
+
+    def rejection(self, msg: Any) -> str | None:
+        """The LQR's reason if it rejected exactly this goal message, else None."""
+        mine = goal_fields(*pose_stamped_fields(msg))
+        for level, message, values in self.verdicts:
+            if level == WARN and all(values.get(k) == v for k, v in mine.items()):
+                return message
+        return None
+
+    # -- helpers ----------------------------------------------------------------------
+    def spin_for(self, seconds: float) -> None:
+        """Process callbacks for `seconds` of wall time."""
+        end = time.monotonic() + seconds
+        while (left := end - time.monotonic()) > 0.0:
+            self.executor.spin_once(timeout_sec=min(left, 0.05))
+
+    def latest_sim_time(self) -> float:
+        """Newest stamp seen on /odom or /ground_truth/odom [s] (0 before any)."""
+        return max(self.odom.t[-1] if self.odom.t else 0.0,
+                   self.ground_truth.t[-1] if self.ground_truth.t else 0.0)
+
+    def wait_for_subscribers(self, timeout: float, ready_grace: float = 10.0
+                             ) -> tuple[str, ...]:
+        """Block until /goal_pose has matched subscribers (all that the graph shows).
+
+        Graph nodes that speak the ready protocol must also have announced themselves on
+        /twipr/ready (their own subscriptions matched), so that with --wait-for-goal every
+        node sees the goal at the same simulated instant. A subscriber that never
+        announces itself (a foreign tool) is waited for at most `ready_grace` [s].
+        """
+        t0 = time.monotonic()
+        deadline = t0 + timeout
+        stable_since: float | None = None
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+            matched = self.pub.get_subscription_count()
+            infos = self.node.get_subscriptions_info_by_topic(GOAL_POSE.name)
+            names = tuple(sorted({i.node_name for i in infos}))
+            announced = all(n in self.ready for n in names)
+            if (matched >= 1 and matched >= len(infos)
+                    and (announced or time.monotonic() - t0 >= ready_grace)):
+                stable_since = stable_since or time.monotonic()
+                # Hold a while: our writer may have matched a reader whose side has not
+                # matched us yet (a volatile reader then skips what we send first).
+                if time.monotonic() - stable_since >= 1.0:
+                    return names
+            else:
+                stable_since = None
+        raise GoalDeliveryError(f"no subscriber matched {GOAL_POSE.name} within {timeout:.0f} s "
+                        "(is twipr-bringup running on this ROS_DOMAIN_ID?)")
+
+    def send(self, X: float, Y: float, yaw: float, frame: str = "odom",
+             timeout: float = 30.0, resend_after: float = 3.0) -> GoalAck:
+        """Publish the goal (X, Y [m], yaw [rad]) and wait for a /plan that ends there."""
+        deadline = time.monotonic() + timeout
+        subs = self.wait_for_subscribers(max(0.1, deadline - time.monotonic()))
+        self.spin_for(0.2)  # take the latched plan of an earlier goal first
+        n_before = len(self.plans)
+        t_pub = self.latest_sim_time()
+        msg = goal_pose(X, Y, yaw, stamp_ns=round(t_pub * 1e9), frame_id=frame)
+        sends = 0
+        while time.monotonic() < deadline:
+            self.pub.publish(msg)
+            sends += 1
+            resend_at = time.monotonic() + resend_after
+            while time.monotonic() < min(resend_at, deadline):
+                self.executor.spin_once(timeout_sec=0.05)
+                reason = self.rejection(msg)
+                if reason is not None:
+                    raise GoalRejectedByGraphError(reason)
+                for t, n, pX, pY, pyaw in self.plans[n_before:]:
+                    if (n and t >= t_pub - 1e-9 and math.hypot(pX - X, pY - Y) <= 0.01
+                            and abs(wrap_angle(pyaw - yaw)) <= math.radians(1.0)):
+                        return GoalAck(t, n, subs, sends)
+            self.node.get_logger().warning(
+                f"no /plan for the goal yet (sent {sends}x); sending it again")
+        raise GoalDeliveryError(f"goal not acknowledged on {PLAN.name} within {timeout:.0f} s")
+
+    def wait_arrival(self, goal: Sequence[float], t_goal: float, timeout: float,
+                     hold: float = 0.5, pos_tol: float = POSITION_TOL_M,
+                     yaw_tol_deg: float = YAW_TOL_DEG) -> Arrival | None:
+        """Follow /odom until arrival (see ArrivalTracker) or `timeout` wall seconds."""
+        tracker = ArrivalTracker(goal, t_goal, pos_tol, math.radians(yaw_tol_deg), hold)
+        for t, X, Y, yaw in zip(self.odom.t, self.odom.X, self.odom.Y, self.odom.yaw,
+                                strict=True):
+            tracker.update(t, X, Y, yaw)
+        self._tracker = tracker
+        deadline = time.monotonic() + timeout
+        try:
+            while tracker.arrival is None and time.monotonic() < deadline:
+                self.executor.spin_once(timeout_sec=0.05)
+        finally:
+            self._tracker = None
+        return tracker.arrival
+
+    def spin_until_sim_time(self, t: float, timeout: float) -> bool:
+        """Collect samples until /ground_truth/odom (or /odom) reaches sim time t [s]."""
+        deadline = time.monotonic() + timeout
+        while self.latest_sim_time() < t - 1e-9 and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+        return self.latest_sim_time() >= t - 1e-9
+
+    def destroy(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+def format_figures(title: str, m: dict[str, Any]) -> str:
+    """The Sec. 5 figures of one `run_metrics` result as a few aligned lines."""
+    reach = m["reach_time_s"]
+    lines = [
+        f"  {title}:",
+        f"    reach time            {'not reached' if reach is None else f'{reach:.3f} s'}",
+        f"    final position error  {100.0 * m['final_position_error_m']:.2f} cm",
+        f"    final yaw error       {m['final_yaw_error_deg']:.3f} deg",
+        f"    pitch range           [{m['pitch_min_deg']:+.2f}, {m['pitch_max_deg']:+.2f}] deg",
+        f"    yaw range             [{m['yaw_min_deg']:+.3f}, {m['yaw_max_deg']:+.3f}] deg",
+    ]
+    if m.get("fallen"):
+        lines.append("    FALLEN")
+    return "\n".join(lines)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="twipr-goal",
+                                description="Send one goal pose to the TWIPR graph.")
+    p.add_argument("x", type=float, help="goal X in the odom frame [m]")
+    p.add_argument("y", type=float, help="goal Y in the odom frame [m]")
+    p.add_argument("yaw_deg", type=float, nargs="?", default=0.0,
+                   help="goal yaw [deg], counter-clockwise (default 0)")
+    p.add_argument("--wait", action="store_true",
+                   help="wait until the robot has arrived and print the Sec. 5 figures")
+    p.add_argument("--timeout", type=float, default=60.0, metavar="S",
+                   help="give up after S wall-clock seconds (default 60)")
+    p.add_argument("--hold", type=float, default=0.5, metavar="S",
+                   help="sim-time seconds the robot must stay within tolerance (default 0.5)")
+    p.add_argument("--tolerance", type=float, default=POSITION_TOL_M, metavar="M",
+                   help="position tolerance [m] (default 0.02)")
+    p.add_argument("--yaw-tolerance", type=float, default=YAW_TOL_DEG, metavar="DEG",
+                   help="yaw tolerance [deg] (default 2)")
+    p.add_argument("--frame", default="odom", help="frame_id of the goal (default odom)")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON line")
+    return p
+
+
+def _run(args: argparse.Namespace, client: GoalClient) -> int:
+    yaw = math.radians(args.yaw_deg)
+    goal = (args.x, args.y, yaw)
+    start = time.monotonic()
+    try:
+        ack = client.send(args.x, args.y, yaw, frame=args.frame, timeout=args.timeout)
+    except GoalRejectedByGraphError as exc:
+        print(f"twipr-goal: {exc}", file=sys.stderr)
+        return 2
+    except GoalDeliveryError as exc:
+        print(f"twipr-goal: {exc}", file=sys.stderr)
+        return 3
+    print(f"twipr-goal: goal ({args.x:.3f} m, {args.y:.3f} m, {args.yaw_deg:.1f} deg) in "
+          f"frame {args.frame} acknowledged by /plan ({ack.plan_poses} poses, "
+          f"t_goal = {ack.t_goal:.4f} s sim time; subscribers: {', '.join(ack.subscribers)})",
+          flush=True)
+    result: dict[str, Any] = {"goal": [args.x, args.y, args.yaw_deg], "t_goal": ack.t_goal}
+    if not args.wait:
+        if args.json:
+            print(json.dumps(result))
+        return 0
+    left = args.timeout - (time.monotonic() - start)
+    arrival = client.wait_arrival(goal, ack.t_goal, max(0.0, left), hold=args.hold,
+                                  pos_tol=args.tolerance, yaw_tol_deg=args.yaw_tolerance)
+    result["arrived"] = arrival is not None
+    result["reach_time_s"] = None if arrival is None else arrival.reach_time
+    tol = {"position_tol": args.tolerance, "yaw_tol_deg": args.yaw_tolerance}
+    result["odom"] = client.odom.metrics(goal, ack.t_goal, **tol)
+    result["ground_truth"] = client.ground_truth.metrics(goal, ack.t_goal, **tol)
+    if arrival is None:
+        print(f"twipr-goal: not arrived within {args.timeout:.0f} s wall time "
+              f"(sim time {client.latest_sim_time():.3f} s)", file=sys.stderr)
+    else:
+        print(f"twipr-goal: arrived {arrival.reach_time:.3f} s after the goal (within "
+              f"{100 * args.tolerance:.1f} cm and {args.yaw_tolerance:.1f} deg, held "
+              f"{args.hold:.2f} s sim time)")
+    for key, title in (("odom", "from /odom (estimate)"),
+                       ("ground_truth", "from /ground_truth/odom (simulation truth)")):
+        if result[key] is not None:
+            print(format_figures(title, result[key]))
+    if args.json:
+        print(json.dumps(result))
+    return 0 if arrival is not None else 1
+
+
+@quiet_cli
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console entry point of `twipr-goal` (Jazzy main() pattern)."""
+    ros_argv = list(sys.argv if argv is None else ["twipr-goal", *argv])
+    args = _parser().parse_args(remove_ros_args(ros_argv)[1:])
+    rclpy.init(args=ros_argv)
+    client: GoalClient | None = None
+    try:
+        client = GoalClient()
+        return _run(args, client)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 130
+    finally:
+        if client is not None:
+            client.destroy()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
