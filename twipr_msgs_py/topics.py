@@ -148,10 +148,28 @@ READY = TopicSpec(
     "the plant starts sim time in lockstep when every expected node is ready.",
     latched=True,
 )
+DISTURBANCE = TopicSpec(
+    "/disturbance", "geometry_msgs/msg/WrenchStamped", None, "user",
+    "A push on the body: force.x [N] along the body's forward axis, held from the "
+    "message's stamp (sim time) until the next /disturbance message (a zero wrench ends "
+    "it). twipr-push sends a force stamped t0, then a zero wrench stamped t0 + D.",
+)
+RESET_EVENT = TopicSpec(
+    "/twipr/reset_event", "std_msgs/msg/Header", None, PLANT,
+    "The plant stood the robot up at rest at sim time header.stamp (latched): the "
+    "estimator, the LQR and the current loops re-arm before the plant steps on.",
+    latched=True,
+)
+RESET_ACK = TopicSpec(
+    "/twipr/reset_ack", "std_msgs/msg/String", None, "every node",
+    "A node's name once it applied the latest /twipr/reset_event; the plant steps on "
+    "when every expected node has acknowledged.",
+)
+RESET_SERVICE = "/twipr/reset"  # std_srvs/srv/Trigger, served by the plant
 
 
 TOPICS: tuple[TopicSpec, ...] = (
     CLOCK, MOTOR_CURRENTS, MOTOR_VOLTAGES, CURRENT_SETPOINTS, IMU_RAW, JOINT_STATES,
     GROUND_TRUTH, IMU_FILTERED, ODOM, GOAL_POSE, PLAN, RUN_CONFIG, READY, DIAGNOSTICS,
-    RECORDER_PROGRESS,
+    RECORDER_PROGRESS, DISTURBANCE, RESET_EVENT, RESET_ACK,
 )
