@@ -1,32 +1,6 @@
 """Exact CDR bytes of ROS 2 messages: sizes, trimming, pre-serialized templates.
 
-ROS 2 (rmw_fastrtps) encodes messages as plain CDR (XCDR1): a 4-byte encapsulation
-header (``00 01 00 00`` little endian), then the fields in order, each primitive aligned
-to its own size (at most 8) counted from the end of the header, strings as a uint32
-length (with the NUL) plus the bytes and NUL, sequences as a uint32 count plus the
-elements (no alignment for an empty one), fixed arrays without a count, nested messages
-inline, an empty message as one uint8. There is no trailing padding.
-
-rclpy's ``serialize_message`` in the PyPI Jazzy wheels returns the encoding *plus*
-uninitialised bytes for some types (a two-joint, effort-only JointState: 108 bytes for
-100); rclpy's deserializer and mcap-ros2-support ignore the tail, strict readers (rosbags)
-reject the record. ``Publisher.publish(msg)`` with a message object is exact; bytes are
-published as given. So everything this project makes as bytes goes through here:
-
-- `encoded_size(msg)`: the exact encoded size, by walking the message definition
-  (the classes' rosidl ``SLOT_TYPES``) over the message's values.
-- `serialize(msg)`: ``serialize_message`` trimmed to that size, padding bytes zeroed
-  (rclpy leaves them uninitialised), so equal messages give equal bytes.
-- `CdrLayout(cls).length(data)`: the exact encoded length of raw CDR bytes of that type,
-  walking the bytes (string and sequence lengths); `trim(data)` cuts a tail off. A cache
-  of the last layout (the offsets and values of the length fields) makes repeated
-  messages of the same shape cost a few slice compares. The recorder uses it, so bags are
-  exact whatever publisher made the bytes.
-- `CdrTemplate` / `JointStateReader`: a pre-serialized message whose stamp and float64
-  fields are patched in place, and the raw-bytes reader of the 4 kHz JointState topics
-  (rclpy's Python<->C message conversion costs ~10 µs per message).
-
-No rclpy import at module level (``rclpy.serialization`` is imported when first needed).
+Design notes: docs/internals.md (twipr_msgs_py.cdr).
 """
 
 from __future__ import annotations
@@ -36,6 +10,8 @@ import struct
 from collections.abc import Sequence
 from functools import cache
 from typing import Any
+
+from twipr_msgs_py.errors import TwiprError
 
 __all__ = [
     "CdrError",
@@ -50,7 +26,7 @@ __all__ = [
 ]
 
 
-class CdrError(ValueError):
+class CdrError(TwiprError, ValueError):
     """Bytes that are not a CDR encoding of the type (too short, bad lengths), or a type
     this module cannot size (wide strings)."""
 

@@ -1,17 +1,6 @@
 """Quiet command-line tools: the user sees the project's messages, not its dependencies'.
 
-`@quiet_cli` decorates a console script's ``main``: while it runs (and only then, so a
-test calling ``main()`` in-process keeps its own warning filters),
-`quiet_dependency_warnings()` is in force. That hides DeprecationWarning and
-PendingDeprecationWarning (e.g. lark's "module 'sre_parse' is deprecated", raised when
-rclpy loads a message type support) and any other warning
-raised inside a third-party module, and keeps every warning of the project's own code
-(``twipr_*``: e.g. "bag is truncated"). A user who asks for warnings with ``python -W
-...`` or ``PYTHONWARNINGS`` gets exactly what they asked for. Tests do not call it (a
-test sees every warning, as pytest shows them).
-
-`is_project_warning(w)` tells a recorded warning of the project's own code from a
-dependency's (the tools print the former as ``tool: warning: ...`` lines).
+Design notes: docs/internals.md (twipr_msgs_py.cli).
 """
 
 from __future__ import annotations

@@ -19,6 +19,8 @@ from typing import Any
 
 import yaml
 
+from twipr_msgs_py.errors import TwiprError
+
 METADATA_FILE = "metadata.yaml"
 METADATA_VERSION = 9
 STORAGE_ID = "mcap"
@@ -26,7 +28,7 @@ ROS_DISTRO = "jazzy"
 _INFINITE_NS = 9223372036854775807  # RMW_DURATION_INFINITE [ns]
 
 
-class MetadataError(ValueError):
+class MetadataError(TwiprError, ValueError):
     """metadata.yaml is missing, unreadable or not a rosbag2 bag description."""
 
 

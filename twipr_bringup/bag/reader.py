@@ -1,17 +1,6 @@
 """Read rosbag2 MCAP bags: topics, counts, times, run context and messages (raw or decoded).
 
-``BagReader(path)`` takes the bag folder or one ``.mcap`` file. A folder of a split bag
-(``DIR_0.mcap``, ``DIR_1.mcap``, ... listed in metadata.yaml, or found by name without
-it) is read as one bag: topics and counts summed, messages merged in log-time order. A
-complete file is read through its summary (chunk indexes, statistics) with chunk CRCs
-checked. A file without a usable summary (the recorder was killed) is scanned record by
-record: the readable prefix (every complete chunk) is returned with a
-`BagTruncatedWarning` (``twipr-bag-reindex`` makes it complete again). A file whose
-records are damaged (bad magic, CRC mismatch, undecodable chunk) raises `BagError` with a
-message that says so. `run_info` is the run context the recorder stored (the ``twipr_run``
-metadata record, else metadata.yaml's ``custom_data``). Used by ``twipr-bag-info``,
-``twipr-replay``, ``twipr-review`` and ``twipr-bag-reindex``. Decoding uses
-``mcap-ros2-support`` (no rclpy) unless ``decode="rclpy"`` asks for real message classes.
+Design notes: docs/internals.md (twipr_bringup.bag.reader).
 """
 
 from __future__ import annotations
@@ -36,13 +25,14 @@ from mcap.records import Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, breakup_chunk
 
 from twipr_bringup.bag.metadata import MetadataError, parse_qos_profiles, read_metadata
+from twipr_msgs_py.errors import TwiprError
 
 MAGIC = b"\x89MCAP0\r\n"
 _FOOTER_LEN = 1 + 8 + 20  # opcode + length + (summary_start, summary_offset_start, crc)
 RUN_RECORD = "twipr_run"  # MCAP metadata record (and custom_data prefix) of the run context
 
 
-class BagError(ValueError):
+class BagError(TwiprError, ValueError):
     """The bag is missing, not an MCAP/rosbag2 bag, or corrupted."""
 
 

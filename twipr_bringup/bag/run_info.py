@@ -1,22 +1,6 @@
 """The run context stored in every bag: what run it holds, so the next reader knows.
 
-One MCAP metadata record ``twipr_run`` per file (Foxglove's and ``mcap info``'s metadata
-lists show it), mirrored in metadata.yaml's ``custom_data`` as ``twipr_run.<key>``. Keys
-(values are text: strings as they are, everything else JSON):
-
-- ``pi_design``, ``seed``, ``clock_mode``, ``layout`` (``processes`` | ``composed``);
-- ``parameters``: the shared parameters (the params file's ``/**`` section after the
-  command line's seed and PI design), ``node_parameters``: per node, its own section of the
-  file plus bringup's overrides (a node's values = parameters, then its entry);
-  ``params_file``;
-- ``goals``: every goal recorded on /goal_pose (log time [s], X, Y [m], yaw [deg]); if none
-  was recorded, the end poses of the recorded /plan messages (``source`` says which);
-- ``version`` (package version and ``git describe`` where available), ``command_line``,
-  ``started`` (wall time, ISO 8601), ``recorder`` (what wrote the bag).
-
-Bringup builds the context (`bringup_run_info`) and hands it to the recorder
-(``twipr-record --run-info JSON_OR_FILE``); the recorder adds the goals when it finishes
-each file. No rclpy import here.
+Design notes: docs/internals.md (twipr_bringup.bag.run_info).
 """
 
 from __future__ import annotations

@@ -17,6 +17,8 @@ import sys
 from functools import cache
 from pathlib import Path
 
+from twipr_msgs_py.errors import TwiprError
+
 SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
 DELIMITER = "=" * 80 + "\n"
@@ -31,7 +33,7 @@ _PRIMITIVES = frozenset({
 _MAX_DEPTH = 50
 
 
-class SchemaError(ValueError):
+class SchemaError(TwiprError, ValueError):
     """A message type name is malformed or its .msg definition cannot be found."""
 
 

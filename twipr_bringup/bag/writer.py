@@ -1,28 +1,6 @@
 """Write serialized (CDR) messages into a rosbag2-layout MCAP bag folder.
 
-``BagWriter(DIR)`` creates ``DIR/<name>_0.mcap`` (profile ``ros2``, schemas ``ros2msg``,
-message encoding ``cdr``, zstd-compressed chunks with message indexes, chunk index,
-statistics and summary offsets) and ``DIR/metadata.yaml`` (rosbag2 version 9), written at
-once, rewritten at every split and every `metadata_period` seconds of flushing, and final
-on `close`, together with the ``rosbag2`` metadata record inside the MCAP. Chunks are
-small (1 MiB by default) and `flush` finishes the open chunk, so after a hard kill every
-finished chunk stays readable (``twipr-bag-reindex`` then completes the file).
-
-Splitting, like ``ros2 bag record``: with ``max_bag_size`` [bytes] a file is finished and
-``<name>_1.mcap`` ... started once the file has reached that size (checked before each
-message; chunks are written whole, so a file can exceed it by up to one compressed
-chunk); with ``max_bag_duration`` [s] a message whose log time is that much after the
-log time of the file's first message starts a new file (messages of a topic whose queue
-lags behind, with earlier log times, still go into the open file, so neighbouring files
-may overlap a little in time; the reader merges them). Every file is a complete MCAP
-with all schemas and channels, and the metadata records (`records`) of the bag as known
-when it was finished. Not thread-safe: one thread writes. No rclpy import here.
-
-Exact CDR: with ``exact_cdr`` (default) each message is written as exactly its CDR
-encoding: bytes after it (rclpy's ``serialize_message`` leaves a tail for some types,
-Fast DDS pads payloads to 4 bytes across processes) are cut, at the length computed from
-the bytes and the type's definition (`twipr_msgs_py.cdr.CdrLayout`, about 1 µs per
-message of a known shape); `trimmed` counts them per topic.
+Design notes: docs/internals.md (twipr_bringup.bag.writer).
 """
 
 from __future__ import annotations
@@ -50,6 +28,7 @@ from twipr_bringup.bag.schema import (
     normalize_type,
     type_description_hash,
 )
+from twipr_msgs_py.errors import TwiprError
 
 DEFAULT_CHUNK_SIZE = 1024 * 1024  # [bytes] uncompressed chunk size before it is written
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
@@ -62,7 +41,7 @@ STATUS_KEY = "twipr_bag_status"
 STATUS_RECORDING = "recording"
 
 
-class BagWriteError(ValueError):
+class BagWriteError(TwiprError, ValueError):
     """The bag cannot be created or a write is invalid (unknown topic, closed bag...)."""
 
 

@@ -1,28 +1,6 @@
 """`twipr-bench [--quick] [--json] [--out FILE]`: the project's speed figures, in one run.
 
-Measures on this machine, one after the other (never in parallel, so they do not slow
-each other down):
-
-- the lockstep node graph, started as a user starts it (`twipr-bringup --wait-for-goal`,
-  1 m goal): all nodes composed in one process, one process per node, and composed with
-  the recorder process (`--record`); real-time factor = sim s / wall s from the first to
-  the last /clock tick the bench sees (start-up and discovery excluded);
-- `recorder_lost`: what the nodes say they published (their ``published: /topic=N``
-  shutdown lines) minus what is in the recorded bag;
-- `--clock realtime`, composed, 1 m goal: sim seconds per wall second over a fixed wall
-  window, and the largest |pitch| on /ground_truth/odom (did the robot stay up?);
-- the ROS-free runner: one run, a batch of Monte Carlo runs, and a plain `solve_ivp`
-  baseline (from `twipr_bringup.offline.speed` when it exists, else a fallback here);
-- `twipr-review` of a 60 s bag (wall seconds of the command, interpreter start included);
-- the skeleton limit of this machine (`twipr_bringup.bench.skeleton`): plant → PIs →
-  plant with raw CDR bytes and no compute; the process-per-node graph is compared with it.
-
-The bench listens to the graph without an executor: a best-effort, depth-1 /clock reader
-polled every 20 ms, timed by the publisher's source timestamps, so it costs the graph
-almost nothing. Every graph runs in its own process group and is stopped (SIGINT, then
-SIGKILL) however the bench ends; each uses a ROS_DOMAIN_ID of the bench's choosing
-(unless ROS_DOMAIN_ID is set) and discovery stays on the loopback (unless
-ROS_AUTOMATIC_DISCOVERY_RANGE is set). Figures are printed, never asserted.
+Design notes: docs/internals.md (twipr_bringup.bench.cli).
 """
 
 from __future__ import annotations

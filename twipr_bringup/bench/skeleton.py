@@ -1,25 +1,6 @@
 """The skeleton limit of the lockstep loop: plant → current PIs → plant, and nothing else.
 
-The speed a lockstep graph can reach on this host at best (issue 12, item 3): a 'plant'
-publishes the motor currents of step k; the 'PIs' answer each with a voltage stamped
-with the same step; the plant steps once every voltage it needs is in. No compute at all:
-pre-serialized sensor_msgs/JointState CDR bytes with the stamp patched in, raw
-subscriptions (``raw=True``), the EventsExecutor in every process, the graph's QoS
-(reliable, keep-last 1000, volatile). Variants:
-
-- ``pis=2``: a left and a right PI node (the graph's layout), each on its own topic;
-  ``pis=1``: one node for both wheels, both voltages in one message;
-- ``pipelined``: step k uses the voltages computed from the current of step k−1 (a
-  one-sample computation delay), so two steps are in flight;
-- ``layout="one"``: all nodes in one process on one executor; ``"processes"``: the plant
-  in one process, every PI node in its own.
-
-``measure(...)`` runs one variant in child processes of its own (own process groups,
-killed at the end even on Ctrl-C) and returns the real-time factor, sim s / wall s, over
-the steps after the first answer (start-up and discovery excluded). Command line:
-
-    python -m twipr_bringup.bench.skeleton [--layout one|processes] [--pis 1|2]
-        [--pipelined] [--sim S] [--domain D]
+Design notes: docs/internals.md (twipr_bringup.bench.skeleton).
 """
 
 from __future__ import annotations

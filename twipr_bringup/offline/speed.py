@@ -1,16 +1,6 @@
 """Speed figures of the ROS-free simulation, as real-time factors (no rclpy).
 
-A real-time factor (RTF) is simulated seconds per wall-clock second. The functions time
-what they say and return the figure; bench/bench_runner.py and `twipr-bench` print them.
-Tests never assert them (tests/bringup/test_speed.py only checks that they run and agree).
-
-- `runner_rtf(duration, seed)`: one `ClosedLoop.run` of the paper's 1 m move (robust PI),
-  best of a few runs after a warm-up (the kernel's compile / cache load is not counted).
-- `batch_rtf(n_runs, duration)`: `run_batch` of n_runs seeds over all available cores,
-  aggregate (n_runs·duration / wall time of the whole batch, pool start-up included).
-- `solve_ivp_baseline_rtf(duration)`: the issue's baseline, a plain cascade of the same
-  loop (same sensors, estimator, reference, LQR, PIs, per-step order) whose plant ODE is
-  integrated by scipy's `solve_ivp` over each 0.25 ms zero-order-hold step.
+Design notes: docs/internals.md (twipr_bringup.offline.speed).
 """
 
 from __future__ import annotations

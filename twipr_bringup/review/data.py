@@ -14,6 +14,7 @@ import numpy as np
 from twipr_msgs_py import topics as tp
 from twipr_msgs_py.cdr import JointEffortReader
 from twipr_msgs_py.convert import goal_values, odometry_values, stamp_to_ns
+from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.topics import LEFT_JOINT, RIGHT_JOINT
 
 WHEELS = ("left", "right")
@@ -34,7 +35,7 @@ REVIEW_TOPICS = (
 # the declared defaults, for bags that do not carry their parameters
 
 
-class ReviewError(ValueError):
+class ReviewError(TwiprError, ValueError):
     """A bag cannot be reviewed (missing, unreadable, or without any trajectory)."""
 
 

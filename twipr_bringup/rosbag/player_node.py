@@ -1,28 +1,6 @@
 """twipr_player: republish a bag's messages (raw CDR) with their recorded timing.
 
-``twipr-replay BAG [--rate R] [--loop] [--topics ...] [--remap FROM:=TO] [--start-offset S]
-[--clock [HZ]]`` works like ``ros2 bag play``: each message goes out on a publisher of its
-recorded type (``publish(bytes)``, nothing is deserialized) with the QoS the original
-publishers offered (metadata/channel ``offered_qos_profiles``, else the graph's TopicSpec).
-Wall delay between messages = log-time delay / R. ``--clock`` publishes /clock from the
-bag's log time at a fixed rate (400 Hz by default) and at every message, so use_sim_time
-nodes follow replayed time; a recorded /clock is then not replayed.
-
-``--rate 0`` (no pacing) publishes in log-time order as fast as it can, with a per-topic
-flow-control window: each writer keeps ``window`` samples (default 20000) and the player
-waits for every subscriber's ACK only when that many are outstanding (a full writer
-history makes Fast DDS piggyback a HEARTBEAT, so the wait is short unless a repair
-happened) and once at the end (up to one HEARTBEAT period, 3 s). Waiting after *every*
-message waited for the periodic HEARTBEAT (3 s) each time against a subscriber in another
-process. No sample is evicted before every reliable reader has it; a subscriber that
-processes slower than the player publishes still needs a queue as deep as the backlog it
-builds (the recorder has 20000), or use ``--step-ack``.
-
-``--step-ack TOPIC`` is true lockstep: after all messages of one log-time instant t the
-player waits until a message stamped t (header stamp, or later) arrives on TOPIC, e.g.
-/odom from a fresh twipr_estimator fed /imu/data_raw + /joint_states, which then
-re-estimates offline deterministically at full speed, in any process layout. It needs the
-node spun by an executor (``main`` does that).
+Design notes: docs/internals.md (twipr_bringup.rosbag.player_node).
 """
 
 from __future__ import annotations

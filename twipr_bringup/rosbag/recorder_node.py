@@ -3,31 +3,7 @@
 ``twipr-record DIR [--topics T ...] [--regex R] [--exclude R] [--all]`` or, in one process
 with the other nodes, ``RecorderNode(output_dir, topics=None, regex=None, exclude=None)``.
 
-Log time (what rosbag2 calls the receive time) is simulated time, chosen per message:
-the header stamp when the message has one that is a valid time on the current clock
-(at most ``stamp_horizon`` ahead of the last /clock; 0 counts as set only on the graph's
-periodic topics), otherwise the last /clock received. /clock itself is logged at its own
-value. Per topic the log time never goes backwards. This keeps the 4 kHz topics exact
-(the 400 Hz /clock is too coarse for them)
-and makes a replayed-then-re-recorded bag carry the same times. publish_time is the
-header stamp (or the log time). Without sim time the node's system clock replaces /clock.
-
-Subscriptions use ``raw=True``; the callback only appends ``(topic, bytes)`` to a deque
-(and takes, up to ``burst``, whatever else is already queued on that subscription: one
-executor wake-up per message capped a separate-process recorder at 1-5 k msg/s) and
-a writer thread stamps, writes and flushes (chunks of 1 MiB, flushed at least every
-``flush_period`` s of wall time). The node joins the graph's ready protocol: once every
-expected topic has a matched publisher it publishes its name on /twipr/ready (latched).
-On Ctrl-C / SIGTERM it drains the queues and finalises the MCAP and metadata.yaml.
-
-What is written is exactly the CDR encoding: bytes with a tail after the encoding (rclpy's
-``serialize_message`` adds one for some types, Fast DDS pads to 4 bytes across processes)
-are trimmed by the BagWriter to the length computed from the bytes and the type's
-definition (`twipr_msgs_py.cdr.CdrLayout`), so a strict reader (rosbags) decodes every
-record whatever publisher made it. The bag carries the run
-context (``--run-info``, see `twipr_bringup.bag.run_info`) plus the goals it recorded, as
-the MCAP metadata record ``twipr_run`` and in metadata.yaml's custom_data. With
-``--max-bag-size`` / ``--max-bag-duration`` the bag is split into several files.
+Design notes: docs/internals.md (twipr_bringup.rosbag.recorder_node).
 """
 
 from __future__ import annotations

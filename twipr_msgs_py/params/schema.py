@@ -1,17 +1,6 @@
 """One declarative parameter schema for every core (no ROS imports).
 
-A section of the params file (`robot`, `lqr`, `estimation`, ...) is a frozen dataclass
-deriving from `Section`, whose fields are declared with `param(default, unit,
-description, min, max, ...)`, as ros2_controllers' generate_parameter_library YAML
-declares them. The same declaration
-
-- validates values in the core (`Section.__post_init__`, `Section.from_mapping`),
-- gives each ROS parameter its descriptor when a node declares it
-  (`twipr_msgs_py.node.declare_sections`),
-- and documents it (`Section.specs`, the docs tables).
-
-A params file names only what it changes: missing keys take the declared defaults,
-unknown keys are errors (a typo never passes silently).
+Design notes: docs/internals.md (twipr_msgs_py.params.schema).
 """
 
 from __future__ import annotations
