@@ -19,6 +19,7 @@ from typing import Any
 import yaml
 
 from twipr_bringup.bag.reader import RUN_RECORD
+from twipr_msgs_py.geometry import wrap_angle
 
 CUSTOM_PREFIX = RUN_RECORD + "."
 REPO = Path(__file__).resolve().parents[2]
@@ -156,7 +157,7 @@ def goal_entry(log_ns: int, msg: Any, source: str = "/goal_pose") -> dict[str, A
 def same_goal(a: Mapping[str, Any] | None, b: Mapping[str, Any]) -> bool:
     """Two goal entries name the same pose (within 1 µm and 1e-6°)."""
     return a is not None and abs(a["x"] - b["x"]) < 1e-6 and abs(a["y"] - b["y"]) < 1e-6 \
-        and abs(math.remainder(a["yaw_deg"] - b["yaw_deg"], 360.0)) < 1e-6
+        and abs(wrap_angle(math.radians(a["yaw_deg"] - b["yaw_deg"]))) < math.radians(1e-6)
 
 
 def describe(info: Mapping[str, Any]) -> list[str]:

@@ -15,6 +15,7 @@ from twipr_msgs_py import topics as tp
 from twipr_msgs_py.cdr import JointEffortReader
 from twipr_msgs_py.convert import goal_values, odometry_values, stamp_to_ns
 from twipr_msgs_py.errors import TwiprError
+from twipr_msgs_py.geometry import wrap_angle
 from twipr_msgs_py.topics import LEFT_JOINT, RIGHT_JOINT
 
 WHEELS = ("left", "right")
@@ -265,7 +266,7 @@ def load_run(path: str | Path, progress: ProgressFn | None = None) -> RunData:
         # the plan that ends at this goal (as twipr-goal waits for), else the next plan
         acc = next((stamp for stamp, pose in later if pose is not None
                     and math.hypot(pose[0] - g[1], pose[1] - g[2]) < 1e-3
-                    and abs(math.remainder(pose[2] - g[3], math.tau)) < 1e-3), None)
+                    and abs(wrap_angle(pose[2] - g[3])) < 1e-3), None)
         if acc is None and later:
             acc = later[0][0]
         goals.append(Goal(int(g[0]), float(g[1]), float(g[2]), float(g[3]), acc))
