@@ -560,12 +560,11 @@ class BagReader:
         if schema is None:
             raise BagError(f"topic {channel.topic} has no schema; only raw reading works")
         if decode == "rclpy":
-            import importlib
-
             from rclpy.serialization import deserialize_message
 
-            pkg, _, cls = schema.name.split("/")
-            msg_class = getattr(importlib.import_module(f"{pkg}.msg"), cls)
+            from twipr_msgs_py.msg_types import message_class
+
+            msg_class = message_class(schema.name)
             return lambda data: deserialize_message(data, msg_class)
         from mcap_ros2.decoder import DecoderFactory
 

@@ -68,14 +68,12 @@ class _Topic:
 
 def _layout(type_name: str) -> Any:
     """CdrLayout of a message type, None if its Python class is not installed."""
-    import importlib
-
     from twipr_msgs_py.cdr import CdrError, CdrLayout
+    from twipr_msgs_py.msg_types import MessageTypeError, message_class
 
-    pkg, _, cls = type_name.split("/")
     try:
-        return CdrLayout(getattr(importlib.import_module(f"{pkg}.msg"), cls))
-    except (ImportError, AttributeError, CdrError):
+        return CdrLayout(message_class(type_name))
+    except (MessageTypeError, CdrError):
         return None
 
 

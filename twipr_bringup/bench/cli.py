@@ -374,13 +374,12 @@ class Observer:
             return sub.handle.take_message(sub.msg_type, True)
 
     def poll(self) -> None:
-        import struct
+        from twipr_msgs_py.cdr import leading_stamp_ns
 
         got = self._take(self.clock)
         if got is not None:
             data, info = got
-            sec, nsec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
-            stamp = sec * 1_000_000_000 + nsec
+            stamp = leading_stamp_ns(data)
             if stamp > 0:
                 tick = (time.perf_counter(), int(info["source_timestamp"]), stamp)
                 if self.first is None:

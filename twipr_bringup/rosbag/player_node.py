@@ -6,7 +6,6 @@ Design notes: docs/internals.md (twipr_bringup.rosbag.player_node).
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 import threading
 import time
@@ -23,6 +22,7 @@ from twipr_bringup.bag.metadata import qos_from_dict
 from twipr_bringup.bag.reader import BagError, BagReader
 from twipr_msgs_py.cdr import leading_stamp_ns
 from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.msg_types import MessageTypeError, message_class
 from twipr_msgs_py.topics import CLOCK, READY, RELIABLE_DEPTH, TOPICS
 
 NODE_NAME = "twipr_player"
@@ -65,11 +65,6 @@ def parse_remap(items: Sequence[str] | Mapping[str, str] | None) -> dict[str, st
             raise ValueError(f"remap topics must be absolute (/name), got {item!r}")
         out[src] = dst
     return out
-
-
-def _msg_class(type_name: str) -> Any:
-    pkg, _, cls = type_name.split("/")
-    return getattr(importlib.import_module(f"{pkg}.msg"), cls)
 
 
 class PlayerNode(Node):
@@ -150,8 +145,8 @@ class PlayerNode(Node):
         for name in selected:
             info = self.reader.topics[name]
             try:
-                cls = _msg_class(info.type)
-            except (ImportError, AttributeError, ValueError):
+                cls = message_class(info.type)
+            except (MessageTypeError, ValueError):
                 self.get_logger().warning(f"skipping {name}: message type {info.type} unknown")
                 continue
             qos = self._qos_for(name)
@@ -180,7 +175,7 @@ class PlayerNode(Node):
             type_name = _SPECS[name].type
         else:
             raise ValueError(f"step-ack topic {name} is neither in the bag nor a graph topic")
-        cls = _msg_class(type_name)
+        cls = message_class(type_name)
         if not hasattr(cls, "header"):
             raise ValueError(f"step-ack topic {name} ({type_name}) has no header stamp")
         qos = _SPECS[name].qos() if name in _SPECS else QoSProfile(depth=RELIABLE_DEPTH)

@@ -31,6 +31,7 @@ from twipr_bringup.bag.schema import SchemaError, message_definition, normalize_
 from twipr_bringup.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
 from twipr_msgs_py.cdr import leading_stamp_ns
 from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.msg_types import MessageTypeError, message_class
 from twipr_msgs_py.topics import (
     CLOCK,
     GOAL_POSE,
@@ -231,11 +232,8 @@ class RecorderNode(Node):
             return
         spec = _SPECS.get(name)
         try:
-            pkg, _, cls = normalize_type(type_name).split("/")
-            import importlib
-
-            msg_class = getattr(importlib.import_module(f"{pkg}.msg"), cls)
-        except (ImportError, AttributeError, SchemaError) as exc:
+            msg_class = message_class(normalize_type(type_name))
+        except (MessageTypeError, SchemaError) as exc:
             self.get_logger().warning(f"not recording {name}: type {type_name} unknown ({exc})")
             return
         if qos is None:
