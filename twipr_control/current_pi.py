@@ -36,7 +36,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from twipr_msgs_py.errors import ParameterError
+from twipr_msgs_py.errors import ParameterError, TwiprError
 from twipr_msgs_py.params.schema import Section, param
 
 __all__ = [
@@ -53,11 +53,13 @@ __all__ = [
     "DiscretePiGains",
     "DiscreteStepResponse",
     "GaSearchResult",
+    "InputWatchdog",
     "PiDesign",
     "StepMetrics",
     "closed_loop_poles",
     "continuous_metrics",
     "continuous_step_response",
+    "current_pi_for_model",
     "current_pi_for_robot",
     "design_by_name",
     "design_ga",
@@ -82,7 +84,7 @@ GA_BOUNDS = ((0.0, 10.0), (1.0, 1.0e4))  # (kp [V/A], ki [V/(A·s)]) default sea
 WIDE_GA_BOUNDS = ((0.0, 100.0), (1.0, 1.0e6))  # a box wide enough to show the bound effect
 
 
-class DesignError(ValueError):
+class DesignError(TwiprError, ValueError):
     """Invalid design input (non-positive k, T, settling time, bad band, unknown design...)."""
 
 
@@ -702,8 +704,10 @@ class CurrentPiConfig(Section):
 
 def current_pi_for_robot(robot: Any, config: CurrentPiConfig | Mapping[str, Any] | None,
                          Ts: float = DEFAULT_TS, design: str | None = None) -> DiscretePI:
-    """One motor's run-time PI as the current PI node and the ROS-free runner build it.
+    """One motor's run-time PI designed from a RobotParams-like `robot` and its own delay.
 
+    The node and the runner use `current_pi_for_model` (the design from the `model`
+    section); this one designs for a given robot, e.g. in studies and tests.
     robot: the `robot` section (k [A/V], T [s], supply_voltage [V] = the voltage limit,
     current_loop_delay_samples = the delay the robust PI is designed for);
     config: the `current_pi` section (CurrentPiConfig or its nested mapping, None =
@@ -715,6 +719,37 @@ def current_pi_for_robot(robot: Any, config: CurrentPiConfig | Mapping[str, Any]
                            robot.supply_voltage, settling_time=config.settling_time,
                            band=config.band, delay=getattr(robot, "current_loop_delay_samples",
                                                            0.0),
+                           robust_method=config.robust_method)
+
+
+def current_pi_for_model(model: Any, config: CurrentPiConfig | Mapping[str, Any] | None,
+                         Ts: float = DEFAULT_TS, design: str | None = None, *,
+                         driver_delay: float = 0.0) -> DiscretePI:
+    """One motor's run-time PI designed from the controller's model (the `model` section).
+
+    Parameters
+    ----------
+    model : twipr_sim.model.ModelParams
+        What the design assumes: k = 1/R [A/V], T = L/R [s], supply_voltage [V] (the
+        voltage limit), current_loop_delay_samples (−1 = the driver's delay).
+    config : the `current_pi` section (CurrentPiConfig or its mapping, None = defaults).
+    Ts : float
+        Current-loop period [s].
+    design : 'robust' | 'mo' | 'ga' (None = config.design).
+    driver_delay : float
+        The motor driver's configured sensing + computation delay [samples]
+        (robot.current_loop_delay_samples), used when the model's delay is −1.
+
+    Returns
+    -------
+    DiscretePI
+        What the current PI node and the ROS-free runner run, one per wheel.
+    """
+    if not isinstance(config, CurrentPiConfig):
+        config = CurrentPiConfig.from_mapping(config)
+    return make_current_pi(config.design if design is None else design, model.k, model.T, Ts,
+                           model.supply_voltage, settling_time=config.settling_time,
+                           band=config.band, delay=model.design_delay(driver_delay),
                            robust_method=config.robust_method)
 
 
@@ -831,3 +866,51 @@ def gains_metrics(controller: DiscretePI, k: float, T: float, band: float = 0.02
         "sampled": step_metrics(r.t, r.i, final=1.0, band=band),
         "continuous": step_metrics(r.t_fine, r.i_fine, final=1.0, band=band),
     }
+
+
+# --- stale inputs and disarm (docs/safety.md) -------------------------------------------
+
+
+class InputWatchdog:
+    """What a current loop outputs when its inputs are stale or the LQR disarmed.
+
+    Per step k (stamp t_k of the current sample) the node decides:
+
+    - disarmed (the setpoint in force is NaN, the ros2_control "no command"): 0 V, and
+      the PI's integral is cleared;
+    - stale (the setpoint in force is older than `timeout` [s] at t_k): the last output
+      ramped towards 0 V by `rate`·Ts per step (`rate` [V/s], `ramp`), the integral
+      cleared;
+    - otherwise: the PI's own voltage.
+
+    Fresh input re-arms at once (the PI starts from a cleared integral). Pure floats on
+    the 4 kHz path; no clock but the stamps, so lockstep stays deterministic.
+
+    Parameters
+    ----------
+    timeout : setpoint age [s] (sim time) beyond which it is stale (> 0).
+    rate : ramp rate of the voltage to 0 [V/s] (> 0).
+    ts : current-loop period Ts [s].
+    """
+
+    __slots__ = ("_step", "_timeout_ns", "state")
+
+    ARMED, STALE, DISARMED = "armed", "stale", "disarmed"
+
+    def __init__(self, timeout: float, rate: float, ts: float) -> None:
+        for name, v in (("timeout", timeout), ("rate", rate), ("ts", ts)):
+            if not (math.isfinite(float(v)) and float(v) > 0.0):
+                raise DesignError(f"watchdog {name} must be finite and positive, got {v!r}")
+        self._timeout_ns = round(float(timeout) * 1e9)  # [ns]
+        self._step = float(rate) * float(ts)  # [V per step]
+        self.state = self.ARMED  # of the last step: ARMED, STALE or DISARMED
+
+    def stale(self, stamp_ns: int, setpoint_ns: int) -> bool:
+        """The setpoint stamped `setpoint_ns` is too old for the sample of `stamp_ns`
+        (a setpoint stamp < 0, none yet, counts from t = 0) [ns]."""
+        return stamp_ns - max(setpoint_ns, 0) > self._timeout_ns
+
+    def ramp(self, v: float) -> float:
+        """`v` [V] moved one step (rate·Ts) towards 0 V, never past it [V]."""
+        step = self._step
+        return v - step if v > step else v + step if v < -step else 0.0

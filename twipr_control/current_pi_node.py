@@ -4,13 +4,21 @@ One dual-channel node, as one motor-driver board runs both H-bridges: it subscri
 /motors/currents (INA219 samples of both motors, every 0.25 ms step) and
 /motors/current_setpoints (LQR, every 2.5 ms) and publishes both voltage commands in one
 JointState on /motors/voltages. Each wheel has its own PI core from
-`twipr_control.current_pi.current_pi_for_robot`, the factory the ROS-free runner uses.
+`twipr_control.current_pi.current_pi_for_model`, the factory the ROS-free runner uses.
 
 Latency model (docs/architecture.md): the voltages of step k use the current samples of
 t_k and the newest setpoints stamped ≤ t_{k−1}. In lockstep (and paced realtime) the node
 *waits* for that setpoint (the one of LQR tick ⌊(k−1)/10⌋·10) if it is not there yet, so
 the result never depends on scheduling; in freerun it uses the newest setpoint it has and
 counts the step as late if that is older than the model says.
+
+Safety (docs/safety.md): a setpoint pair of NaN is the LQR's "no command" (disarmed,
+after a fall; the ros2_control convention): it passes the door, and while it is in force
+the node outputs 0 V with the integrals cleared. A setpoint older than `stale_timeout`
+[s, sim time] at a step (freerun, or an LQR that died) ramps the voltages to 0 at
+`stale_ramp_rate` [V/s]; fresh input re-arms. On /twipr/reset_event the integrals are
+cleared and setpoints from before the reset void (0 A) from the first sample stamped at
+or after the reset on, and the node acknowledges on /twipr/reset_ack.
 """
 
 from __future__ import annotations
@@ -19,11 +27,18 @@ from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from math import isfinite as _isfinite
+from math import isnan as _isnan
 from typing import Any
 
-from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig, current_pi_for_robot
+from twipr_control.current_pi import (
+    DESIGN_NAMES,
+    CurrentPiConfig,
+    InputWatchdog,
+    current_pi_for_model,
+)
 from twipr_msgs_py import convert
 from twipr_msgs_py.cdr import CdrTemplate, JointStateReader
+from twipr_msgs_py.health import OK, WARN, Status
 from twipr_msgs_py.node import (
     LQR_PERIOD_NS,
     PERIOD_NS,
@@ -33,6 +48,7 @@ from twipr_msgs_py.node import (
     declare_sections,
     run_node,
 )
+from twipr_msgs_py.node.reset import ResetHook
 from twipr_msgs_py.params.schema import Section, param
 from twipr_msgs_py.topics import (
     CLOCK_MODES,
@@ -42,6 +58,7 @@ from twipr_msgs_py.topics import (
     MOTOR_VOLTAGES,
     PI_PERIOD,
 )
+from twipr_sim.model import ModelParams
 from twipr_sim.params import RobotParams
 
 
@@ -53,6 +70,10 @@ class CurrentPiNodeParams(Section):
                         choices=("", *DESIGN_NAMES))
     clock_mode: str = param("lockstep", "", "lockstep, realtime: wait for the setpoint the "
                             "latency model names; freerun: use the newest", choices=CLOCK_MODES)
+    stale_timeout: float = param(0.02, "s", "a setpoint older than this (sim time) at a "
+                                 "step is stale: the voltages ramp to 0 V", 1e-3, 10.0)
+    stale_ramp_rate: float = param(100.0, "V/s", "rate at which stale input ramps the "
+                                   "voltages to 0 V", 1e-3, 1e6)
 
 
 def _check_finite(what: str, values: tuple[float, ...]) -> None:
@@ -63,20 +84,32 @@ def _check_finite(what: str, values: tuple[float, ...]) -> None:
         raise ValueError(f"non-finite {what} {tuple(values)}")
 
 
+def _check_setpoint(values: tuple[float, ...]) -> None:
+    """The door of the setpoints: finite, or NaN on both wheels (the LQR disarmed: "no
+    command"); ±inf and a single NaN are garbage (ValueError)."""
+    left, right = values
+    if not (_isfinite(left) and _isfinite(right)) and not (_isnan(left) and _isnan(right)):
+        raise ValueError(f"non-finite current setpoint {tuple(values)} (only NaN on both "
+                         "wheels means disarmed)")
+
+
 class CurrentPiNode(GraphNode):
     """Both motors' discrete current PIs, driven by /motors/currents (4 kHz)."""
 
     def __init__(self, node_name: str = CURRENT_PI, **node_args: Any) -> None:
         super().__init__(node_name, **node_args)  # sim time from /clock
-        values = declare_sections(self, [RobotParams, CurrentPiConfig, CurrentPiNodeParams])
+        values = declare_sections(self, [ModelParams, RobotParams, CurrentPiConfig,
+                                         CurrentPiNodeParams])
         config = CurrentPiConfig.from_mapping(values["current_pi"])
         self.design: str = values["design"] or config.design
         # lockstep and paced realtime wait for the model's setpoint; freerun takes the newest
         self.lockstep = values["clock_mode"] != "freerun"
-        robot = RobotParams.from_mapping(values["robot"])
-        # the factory twipr_bringup.offline.runner builds its two PIs with (left, right)
-        self.pis = tuple(current_pi_for_robot(robot, config, PI_PERIOD, self.design)
-                         for _ in range(2))
+        # the factory twipr_bringup.offline.runner builds its two PIs with (left, right):
+        # designed from the model; of `robot` only the driver's own delay (model: -1)
+        model = ModelParams.from_mapping(values["model"])
+        delay = RobotParams.from_mapping(values["robot"]).current_loop_delay_samples
+        self.pis = tuple(current_pi_for_model(model, config, PI_PERIOD, self.design,
+                                              driver_delay=delay) for _ in range(2))
         wheels = convert.joint_state(0, convert.WHEEL_JOINTS, effort=[0.0, 0.0])
         self._template = CdrTemplate(wheels, ["effort[0]", "effort[1]"])
         self._reader = JointStateReader(wheels)
@@ -97,7 +130,39 @@ class CurrentPiNode(GraphNode):
         self._last_bytes = b""
         self.late = MissCounter(self, "steps computed with a setpoint older than the model's",
                                 enabled=not self.lockstep)
-        self.ready_gate = ReadyGate(self, [self.pub], [self.sub_i, self.sub_sp])
+        self.watchdog = InputWatchdog(values["stale_timeout"], values["stale_ramp_rate"],
+                                      PI_PERIOD)
+        self._v = (0.0, 0.0)  # last voltages published [V]
+        self._cur_stamp = -1  # newest current sample's stamp [ns]
+        self.stale_steps = 0  # steps computed on a stale setpoint (ramped)
+        self.disarmed_steps = 0  # steps at 0 V because the LQR disarmed
+        self.reset_hook = ResetHook(self)
+        self.health.add(self._output_status)
+        self.ready_gate = ReadyGate(self, [self.pub, (self.reset_hook.pub, 0)],
+                                    [self.sub_i, self.sub_sp])
+
+    def _setpoint_age(self) -> str:
+        if self._sp_stamp < 0:
+            return "no setpoint in force yet"
+        return f"newest setpoint from {self._sp_stamp * 1e-9:.4f} s"
+
+    def _output_status(self) -> Status:
+        """`<node>: output` on /diagnostics: armed, stale (ramping to 0 V) or disarmed."""
+        wd = self.watchdog
+        values = {"stale steps": self.stale_steps, "disarmed steps": self.disarmed_steps,
+                  "resets": self.reset_hook.applied,
+                  "setpoint stamp [s]": self._sp_stamp * 1e-9,
+                  "current sample stamp [s]": self._cur_stamp * 1e-9}
+        age = self.sim_time() - max(self._cur_stamp, 0) * 1e-9
+        if self._cur_stamp >= 0 and age > wd._timeout_ns * 1e-9:
+            return Status("output", WARN, f"stale: no current sample for {age:.3f} s of sim "
+                          "time (the plant holds the voltage, then 0 V)", values)
+        if wd.state == wd.STALE:
+            return Status("output", WARN, f"stale: {self._setpoint_age()}; voltages ramped "
+                          "to 0 V", values)
+        if wd.state == wd.DISARMED:
+            return Status("output", WARN, "disarmed by the LQR (NaN setpoints): 0 V", values)
+        return Status("output", OK, "armed", values)
 
     def _on_current(self, data: bytes) -> None:
         stamp, values = self._reader.read(data)
@@ -112,7 +177,7 @@ class CurrentPiNode(GraphNode):
 
     def _on_setpoint(self, data: bytes) -> None:
         stamp, values = self._sp_reader.read(data)
-        _check_finite("current setpoint", values)
+        _check_setpoint(values)
         self.check_stamp(stamp, "current setpoint")
         if (self._queue and stamp <= self._queue[-1][0]) or stamp <= self._sp_stamp:
             return  # duplicate (re-sent) setpoint
@@ -129,18 +194,55 @@ class CurrentPiNode(GraphNode):
         if prev >= 0:
             need = (prev // LQR_PERIOD_NS) * LQR_PERIOD_NS  # LQR tick the model names
             if self._sp_stamp < need:
-                if self.lockstep:
-                    return  # wait for it (arrives via _on_setpoint)
+                # lockstep waits for it (it arrives via _on_setpoint), unless a newer one
+                # is queued: then it was published before this node joined (a respawn)
+                if self.lockstep and not (q and q[0][0] > need):
+                    return
                 self.late.count += 1
         self.late.total += 1
         self._pending = None
+        if stamp >= self.reset_hook.pending_ns:
+            self._apply_reset()
         sp_left, sp_right = self._sp
         pi_left, pi_right = self.pis
-        v_left = pi_left.step(sp_left, i_left)
-        v_right = pi_right.step(sp_right, i_right)
+        wd = self.watchdog
+        if sp_left != sp_left:  # NaN (both, checked at the door): the LQR disarmed
+            v_left = v_right = 0.0
+            pi_left.reset()
+            pi_right.reset()
+            wd.state = wd.DISARMED
+            self.disarmed_steps += 1
+        elif wd.stale(stamp, self._sp_stamp):
+            v_left, v_right = wd.ramp(self._v[0]), wd.ramp(self._v[1])
+            pi_left.reset()
+            pi_right.reset()
+            if wd.state != wd.STALE:
+                self.get_logger().warning(
+                    f"setpoint stale at t = {stamp * 1e-9:.4f} s ({self._setpoint_age()}): "
+                    "ramping the voltages to 0 V")
+            wd.state = wd.STALE
+            self.stale_steps += 1
+        else:
+            v_left = pi_left.step(sp_left, i_left)
+            v_right = pi_right.step(sp_right, i_right)
+            wd.state = wd.ARMED
+        self._v = (v_left, v_right)
+        self._cur_stamp = stamp
         self._last_stamp = stamp
         self._last_bytes = self._template.pack(stamp, v_left, v_right)
         self.pub.publish(self._last_bytes)
+
+    def _apply_reset(self) -> None:
+        """The first step stamped at or after a reset: integrals cleared, setpoints from
+        before the reset void (0 A) until the LQR's next ones."""
+        t_reset = self.reset_hook.apply()
+        for pi in self.pis:
+            pi.reset()
+        self._queue = deque((st, (0.0, 0.0)) if st < t_reset else (st, v)
+                            for st, v in self._queue)
+        if self._sp_stamp < t_reset:
+            self._sp = (0.0, 0.0)
+        self._v = (0.0, 0.0)
 
     def destroy_node(self) -> None:
         if not self.lockstep:

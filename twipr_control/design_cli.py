@@ -2,8 +2,10 @@
 
     twipr-design [--params FILE] [--json]
 
-Reads k = 1/R and T = L/R from the `robot` section, Ts from `sim.dt`, the voltage limit
-from `robot.supply_voltage`, the `current_pi` and `lqr` sections, and prints:
+Designs from the controller's model (the `model` section, twipr_sim.model: k = 1/R,
+T = L/R, the voltage limit `supply_voltage`, the linearisation), Ts from `sim.dt`, the
+`current_pi` and `lqr` sections; the `hardware` figures run the designs on the
+simulated robot (the `robot` section: its k, T and current_loop_delay_samples). Prints:
 
 - the three current PIs (robust, MO, GA) with their continuous metrics (Table 2
   "Simulation"), the metrics of the ideal discrete loop at Ts (no delay) and, as
@@ -14,7 +16,8 @@ from `robot.supply_voltage`, the `current_pi` and `lqr` sections, and prints:
   that hardware, and for all three the delays that reproduce the paper's test overshoots;
 - the evolutionary ITAE search beside the paper's GA gains (about 0.5 s, so it always
   runs): once with the bound ki <= 1e4 the paper's result suggests, once with wide bounds;
-- the linearisation (A, B) of the project's own plant and the LQR gain K (u = −K q).
+- the linearisation (A, B) of the model and the LQR gains (u = −K q − K_i ξ, K_i the
+  integral action's gain on ξ = ∫(x − x_ref) dt; 0 with lqr.integral_weight 0).
 
 `--json` prints exactly one JSON object. Bad input: exit status 2, one line on stderr.
 """
@@ -34,7 +37,7 @@ from twipr_control.current_pi import (
     DiscretePI,
     DiscretePiGains,
     StepMetrics,
-    current_pi_for_robot,
+    current_pi_for_model,
     design_by_name,
     design_ga,
     discrete_metrics,
@@ -84,8 +87,9 @@ def build_report(params_path: str | None = None, ga_seed: int = 0) -> dict[str, 
     import numpy as np
 
     from twipr_control.current_pi import continuous_metrics
-    from twipr_control.lqr import load_lqr_params
+    from twipr_control.lqr import design_lqr, load_lqr_params
     from twipr_msgs_py.params.file import read_params_file
+    from twipr_sim.model import load_model
     from twipr_sim.params import params_from_mapping
     from twipr_sim.plant import linearize
 
@@ -93,10 +97,12 @@ def build_report(params_path: str | None = None, ga_seed: int = 0) -> dict[str, 
     params = params_from_mapping(data)
     cfg = CurrentPiConfig.from_mapping(data.get("current_pi"))
     lqr_params = load_lqr_params(data.get("lqr"))
-    robot = params.robot
-    k, T = robot.k, robot.T  # [A/V], [s]
+    robot = params.robot  # the simulated truth: the hardware figures run on it
+    model = load_model(data)  # what the designs assume
+    k, T = model.k, model.T  # [A/V], [s]
     Ts = params.sim.dt  # [s]
-    v_max = robot.supply_voltage  # [V]
+    v_max = model.supply_voltage  # [V]
+    k_hw, T_hw = robot.k, robot.T  # the robot's motor [A/V], [s]
 
     pis: dict[str, Any] = {}
     for name in DESIGN_NAMES:
@@ -122,13 +128,13 @@ def build_report(params_path: str | None = None, ga_seed: int = 0) -> dict[str, 
                              k, T, Ts, v_max, method="backward_euler", band=cfg.band)
     pis["robust"]["discrete"]["naive_backward_euler"] = naive["continuous"].to_dict()
 
-    # the modelled hardware: sensing + computation delay (robot section)
+    # the modelled hardware: the robot's motor with its sensing + computation delay
     delay = robot.current_loop_delay_samples
     robust = design_by_name("robust", k, T, cfg.settling_time, cfg.band)
     for name in DESIGN_NAMES:
-        g = current_pi_for_robot(robot, cfg, Ts, name).gains  # what runs
+        g = current_pi_for_model(model, cfg, Ts, name, driver_delay=delay).gains  # what runs
         pis[name]["hardware"] = {"delay_samples": delay, "method": g.method, "kp": g.kp,
-                                 "ki": g.ki, **_figures(g, k, T, v_max, cfg.band, delay),
+                                 "ki": g.ki, **_figures(g, k_hw, T_hw, v_max, cfg.band, delay),
                                  "paper_test": dict(zip(("t2_ms", "overshoot_pct"),
                                                         PAPER_TABLE2[name]["test"],
                                                         strict=True))}
@@ -136,7 +142,7 @@ def build_report(params_path: str | None = None, ga_seed: int = 0) -> dict[str, 
     for key, method in (("cancel", "cancel"), ("continuous_gains", "backward_euler")):
         g = discretize(robust, k, T, Ts, method)
         compare[key] = {"method": method, "kp": g.kp, "ki": g.ki,
-                        **_figures(g, k, T, v_max, cfg.band, delay)}
+                        **_figures(g, k_hw, T_hw, v_max, cfg.band, delay)}
     pis["robust"]["hardware"]["compare"] = compare
     reference = {  # the gains as a designer who ignores the delay runs them
         "robust": discretize(robust, k, T, Ts, "cancel"),
@@ -146,10 +152,10 @@ def build_report(params_path: str | None = None, ga_seed: int = 0) -> dict[str, 
     hardware_model = {
         "delay_samples": delay,
         "delay_s": delay * Ts,
-        "at_delay": {str(d): {name: _figures(g, k, T, v_max, cfg.band, d)
+        "at_delay": {str(d): {name: _figures(g, k_hw, T_hw, v_max, cfg.band, d)
                               for name, g in reference.items()} for d in (0.0, 1.0)},
         "delay_for_test_overshoot": {
-            name: _delay_for_overshoot(g, k, T, v_max, PAPER_TABLE2[name]["test"][1])
+            name: _delay_for_overshoot(g, k_hw, T_hw, v_max, PAPER_TABLE2[name]["test"][1])
             for name, g in reference.items()},
         "note": ("robust = the zero-delay pole-cancelling design, mo and ga their "
                  "published gains (backward Euler), true current; delay_for_test_overshoot: "
@@ -172,15 +178,21 @@ def build_report(params_path: str | None = None, ga_seed: int = 0) -> dict[str, 
     )
     pis["ga_search"] = search
 
-    A, B = linearize(robot)
+    A, B = linearize(model.as_robot())
     lqr = lqr_params.design(A, B)
+    paper = design_lqr(A, B, np.diag(lqr_params.q), np.diag(lqr_params.r))  # eq. (32)
     return {
         "plant": {"k": k, "T": T, "ts": Ts, "v_max": v_max, "pi_in_loop": cfg.design},
         "current_pi": pis,
         "hardware_model": hardware_model,
         "linearization": {"A": np.asarray(A).tolist(), "B": np.asarray(B).tolist()},
         "lqr": {"Q": list(lqr_params.q), "R": list(lqr_params.r),
-                "K": np.asarray(lqr.K).tolist()},
+                "K": np.asarray(lqr.K).tolist(), "integral_weight": lqr.integral_weight,
+                "K_i": np.asarray(lqr.K_i).tolist(),
+                "integral_limit_a": lqr_params.integral_limit,
+                "without_integral": {"K": np.asarray(paper.K).tolist(),
+                                     "note": "the paper's LQR (eq. 32): the same Q, R "
+                                             "with lqr.integral_weight 0"}},
     }
 
 
@@ -258,10 +270,18 @@ def format_report(rep: dict[str, Any]) -> str:
             lead = f"  {name} =" if j == 0 else "     "
             out.append(lead + " [" + " ".join(f"{v:9.3f}" for v in row) + "]")
     lq = rep["lqr"]
-    out.append(f"LQR (u = -K q), Q = diag{tuple(lq['Q'])}, R = diag{tuple(lq['R'])}:")
+    out.append(f"LQR (u = -K q), Q = diag{tuple(lq['Q'])}, R = diag{tuple(lq['R'])}, the "
+               "paper's (eq. 32):")
+    for j, row in enumerate(lq["without_integral"]["K"]):
+        lead = "  K =" if j == 0 else "     "
+        out.append(lead + " [" + " ".join(f"{v:7.3f}" for v in row) + "]")
+    out.append("what runs (u = -K q - K_i xi, augmented LQR, docs/robustness.md):")
     for j, row in enumerate(lq["K"]):
         lead = "  K =" if j == 0 else "     "
         out.append(lead + " [" + " ".join(f"{v:7.3f}" for v in row) + "]")
+    out.append(f"  integral action: q_xi = {lq['integral_weight']:g}, K_i = "
+               f"[{lq['K_i'][0]:.3f} {lq['K_i'][1]:.3f}] A/(m s) on xi = int(x - x_ref) dt, "
+               f"|K_i xi| <= {lq['integral_limit_a']:g} A")
     return "\n".join(out)
 
 

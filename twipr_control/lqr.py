@@ -20,6 +20,22 @@ typesetting slip. The ψ̇ gain does not decide it (0.659 for Q_ψ = 20, 0.648 f
 0.65). We therefore take eq. (32) as the truth and eq. (30) as misprinted:
 `DEFAULT_Q = diag(4, 3, 20, 3.5, 0.001, 0.9)` reproduces all twelve entries of eq. (32)
 within 0.012; `PAPER_Q` (the literal eq. 30) is kept for comparison.
+
+Integral action (beyond the paper, docs/robustness.md)
+-----------------------------------------------------
+A slope, a body whose balance point is off the model's, or an accelerometer bias need a
+steady current or a steady lean; state feedback alone pays for it with a steady position
+error (3° of slope: 4.7 cm). With `lqr.integral_weight` q_ξ > 0 the LQR is designed on
+the model augmented with ξ = ∫(x − x_ref) dt [m·s]:
+
+    [ξ̇]   [0  e₁ᵀ] [ξ]   [0]
+    [q̇] = [0   A ] [q] + [B] u,     Q_a = diag(q_ξ, Q),  R as before,
+
+(the ARE of `design_lqr`; the same K as python-control's `lqr`, which a test checks),
+giving `u = −K q − k_ξ ξ`. The regulator integrates the
+along-track error of the LQR coordinates every LQR period, and stops integrating
+(conditional integration) while a setpoint is clipped, with |k_ξ ξ| clamped to
+`lqr.integral_limit` [A] (anti-windup). q_ξ = 0 is the paper's LQR exactly.
 """
 
 from __future__ import annotations
@@ -40,9 +56,12 @@ from twipr_control.reference import (
 from twipr_msgs_py.errors import ParameterError, TwiprError
 from twipr_msgs_py.geometry import wrap_angle
 from twipr_msgs_py.params.schema import Section, param
+from twipr_msgs_py.topics import LQR_PERIOD
 
 __all__ = [
     "DEFAULT_CURRENT_LIMIT",
+    "DEFAULT_INTEGRAL_LIMIT",
+    "DEFAULT_INTEGRAL_WEIGHT",
     "DEFAULT_Q",
     "DEFAULT_R",
     "PAPER_K",
@@ -53,7 +72,9 @@ __all__ = [
     "LqrParams",
     "LqrParamsError",
     "OuterLoop",
+    "augment_integral",
     "design_lqr",
+    "design_lqr_integral",
     "load_lqr_params",
     "make_outer_loop",
 ]
@@ -75,6 +96,10 @@ PAPER_K = np.array(
 )
 #: Current setpoint limit per motor  # [A]
 DEFAULT_CURRENT_LIMIT = 1.5
+#: Weight q_ξ on ξ = ∫(x − x_ref) dt in the augmented LQR (docs/robustness.md)  # [1/(m² s²)]
+DEFAULT_INTEGRAL_WEIGHT = 4.0
+#: Anti-windup: largest |k_ξ ξ| per motor  # [A]
+DEFAULT_INTEGRAL_LIMIT = 0.3
 
 
 
@@ -92,6 +117,9 @@ class LqrDesign:
 
     K: (m, n) state-feedback gain; S: (n, n) stabilising solution of the Riccati
     equation (paper P_c, eq. 27); poles: (n,) closed-loop eigenvalues of A − B K [1/s].
+    With integral action (`design_lqr_integral`): K_i (m,) gain on ξ = ∫(x − x_ref) dt
+    [A/(m·s)] (the regulator is u = −K q − K_i ξ), integral_weight q_ξ, and S, Q, poles
+    those of the augmented (n+1)-state problem. Without: K_i = 0, integral_weight 0.
     """
 
     K: np.ndarray
@@ -99,6 +127,12 @@ class LqrDesign:
     poles: np.ndarray
     Q: np.ndarray
     R: np.ndarray
+    K_i: np.ndarray | None = None
+    integral_weight: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.K_i is None:
+            object.__setattr__(self, "K_i", np.zeros(self.K.shape[0]))
 
 
 def _as_weight(W: Any, n: int, name: str) -> np.ndarray:
@@ -186,6 +220,60 @@ def design_lqr(A: Any, B: Any, Q: Any = DEFAULT_Q, R: Any = DEFAULT_R) -> LqrDes
     return LqrDesign(K=K, S=S, poles=poles, Q=Q, R=R)
 
 
+def design_lqr_integral(A: Any, B: Any, Q: Any = DEFAULT_Q, R: Any = DEFAULT_R,
+                        integral_weight: float = DEFAULT_INTEGRAL_WEIGHT) -> LqrDesign:
+    """LQR with integral action on the position x (state 0), designed as an augmented LQR.
+
+    Parameters
+    ----------
+    A, B, Q, R : as `design_lqr` (n = 6 states [x, θ, ψ, ẋ, θ̇, ψ̇], m = 2 inputs [A]).
+    integral_weight : q_ξ ≥ 0, the weight on ξ = ∫(x − x_ref) dt [1/(m² s²)]; 0 gives
+        `design_lqr(A, B, Q, R)` with K_i = 0.
+
+    Returns
+    -------
+    LqrDesign
+        K (m, n) on q, K_i (m,) on ξ [A/(m·s)]; S, Q, poles of the (n+1)-state problem
+        `[ξ̇; q̇] = [[0, e₁ᵀ], [0, A]] [ξ; q] + [0; B] u` (`augment_integral`),
+        Q_a = diag(q_ξ, Q): the design python-control's `lqr(A_a, B_a, Q_a, R)` gives,
+        solved with scipy's ARE like `design_lqr`.
+
+    Raises
+    ------
+    LqrDesignError
+        Bad shapes or weights, or a problem without a stabilising solution.
+    """
+    base = design_lqr(A, B, Q, R)  # validates A, B, Q, R
+    q_i = float(integral_weight)
+    if not (np.isfinite(q_i) and q_i >= 0.0):
+        raise LqrDesignError(f"integral_weight must be finite and >= 0, got {integral_weight!r}")
+    if q_i == 0.0:
+        return base
+    Aa, Ba = augment_integral(A, B)
+    Qa = np.zeros(Aa.shape)
+    Qa[0, 0] = q_i
+    Qa[1:, 1:] = base.Q
+    # the same ARE as python-control's `lqr` (tests/control/test_lqr.py checks that), with
+    # scipy: importing python-control costs ~2.5 s, at every LQR node start
+    d = design_lqr(Aa, Ba, Qa, base.R)
+    return LqrDesign(K=d.K[:, 1:].copy(), S=d.S, poles=d.poles, Q=Qa, R=base.R,
+                     K_i=d.K[:, 0].copy(), integral_weight=q_i)
+
+
+def augment_integral(A: Any, B: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The model with the integrator ξ̇ = x in front: (A_a (n+1, n+1), B_a (n+1, m)).
+
+    State [ξ, x, θ, ψ, ẋ, θ̇, ψ̇], ξ = ∫(x − x_ref) dt [m s]; the reference's part of ξ̇
+    is an input the regulator does not see, as x_ref is in `LqrController`."""
+    A = np.atleast_2d(np.asarray(A, dtype=float))
+    B = np.asarray(B, dtype=float).reshape(A.shape[0], -1)
+    n, m = B.shape
+    Aa = np.zeros((n + 1, n + 1))
+    Aa[0, 1] = 1.0  # ξ̇ = x
+    Aa[1:, 1:] = A
+    return Aa, np.vstack([np.zeros((1, m)), B])
+
+
 @dataclass(frozen=True)
 class LqrParams(Section):
     """The `lqr` section of the parameter file."""
@@ -202,10 +290,20 @@ class LqrParams(Section):
                                  1e-12, 1e9, length=2)
     current_limit: float = param(DEFAULT_CURRENT_LIMIT, "A", "current setpoint clip per motor",
                                  1e-3, 100.0)
+    integral_weight: float = param(
+        DEFAULT_INTEGRAL_WEIGHT, "1/(m^2 s^2)", "weight q_xi on the integrated position error "
+        "xi = int(x - x_ref) dt of the augmented LQR (0 = no integral action, the paper's "
+        "LQR; docs/robustness.md)", 0.0, 1e6)
+    integral_limit: float = param(
+        DEFAULT_INTEGRAL_LIMIT, "A", "anti-windup: the integral term k_xi*xi is clamped to "
+        "+-this per motor (the integrator also stops while a setpoint is clipped)",
+        0.0, 100.0)
 
     def design(self, A: Any, B: Any) -> LqrDesign:
-        """`design_lqr(A, B, diag(q), diag(r))`."""
-        return design_lqr(A, B, np.diag(self.q), np.diag(self.r))
+        """`design_lqr_integral(A, B, diag(q), diag(r), integral_weight)` (q_ξ = 0: the
+        plain `design_lqr`)."""
+        return design_lqr_integral(A, B, np.diag(self.q), np.diag(self.r),
+                                   self.integral_weight)
 
 
 def load_lqr_params(mapping: Mapping[str, Any] | None) -> LqrParams:
@@ -217,29 +315,62 @@ def load_lqr_params(mapping: Mapping[str, Any] | None) -> LqrParams:
 
 
 class LqrController:
-    """`i = u_ff − K (q − q_ref)`, clipped to ±current_limit per motor (plain floats).
+    """`i = u_ff − K (q − q_ref) − k_ξ ξ`, clipped to ±current_limit per motor (plain floats).
 
     Runs every 2.5 ms in the LQR node and the ROS-free runner. The yaw error is wrapped to
     (−π, π] so a goal yaw of +179° seen from −179° turns 2°, not 358°.
+
+    Integral action (`K_i` ≠ 0, `design_lqr_integral`): after each step ξ += dt·(x − x_ref)
+    unless a setpoint was clipped (conditional integration), then |k_ξ ξ| is clamped to
+    `integral_limit` [A] per motor (anti-windup). `reset()` empties the integrator.
     """
 
-    __slots__ = ("_k", "current_limit", "saturated")
+    __slots__ = ("_k", "_ki", "_xi_max", "current_limit", "dt", "integral_limit",
+                 "saturated", "xi")
 
-    def __init__(self, K: Any, current_limit: float = DEFAULT_CURRENT_LIMIT) -> None:
+    def __init__(self, K: Any, current_limit: float = DEFAULT_CURRENT_LIMIT,
+                 K_i: Any = None, dt: float = 0.0,
+                 integral_limit: float = DEFAULT_INTEGRAL_LIMIT) -> None:
+        if K_i is None:
+            K_i = getattr(K, "K_i", None)
         K = np.asarray(getattr(K, "K", K), dtype=float)
         if K.shape != (2, 6) or not np.all(np.isfinite(K)):
             raise LqrDesignError(f"K must be a finite 2x6 gain, got shape {K.shape}")
         current_limit = float(current_limit)
         if not (math.isfinite(current_limit) and current_limit > 0.0):
             raise LqrDesignError(f"current_limit must be > 0 [A], got {current_limit}")
+        ki = np.zeros(2) if K_i is None else np.asarray(K_i, dtype=float).reshape(-1)
+        if ki.shape != (2,) or not np.all(np.isfinite(ki)):
+            raise LqrDesignError(f"K_i must be 2 finite gains [A/(m s)], got {K_i!r}")
+        dt, integral_limit = float(dt), float(integral_limit)
+        if np.any(ki != 0.0) and not (math.isfinite(dt) and dt > 0.0):
+            raise LqrDesignError(f"integral action needs the LQR period dt > 0 [s], got {dt}")
+        if not (math.isfinite(integral_limit) and integral_limit >= 0.0):
+            raise LqrDesignError(f"integral_limit must be >= 0 [A], got {integral_limit}")
         self._k = tuple(tuple(float(v) for v in row) for row in K)
+        self._ki = (float(ki[0]), float(ki[1]))
+        kmax = float(np.abs(ki).max())
+        self._xi_max = integral_limit / kmax if kmax > 0.0 else 0.0  # [m s]
         self.current_limit = current_limit  # [A]
+        self.integral_limit = integral_limit  # [A]
+        self.dt = dt  # LQR period [s]
+        self.xi = 0.0  # ξ = ∫(x − x_ref) dt  # [m s]
         self.saturated = False  # last step clipped at least one setpoint
 
     @property
     def K(self) -> np.ndarray:
         """The gain (2, 6) as a fresh array."""
         return np.array(self._k)
+
+    @property
+    def K_i(self) -> np.ndarray:
+        """The integral gain (2,) [A/(m s)] as a fresh array (zeros: no integral action)."""
+        return np.array(self._ki)
+
+    def reset(self, xi: float = 0.0) -> None:
+        """Set the integrator ξ [m s] (0: empty, e.g. after the robot was stood up)."""
+        self.xi = float(xi)
+        self.saturated = False
 
     def step(
         self, q: Sequence[float], q_ref: Sequence[float], u_ff: Sequence[float] = (0.0, 0.0)
@@ -254,6 +385,11 @@ class LqrController:
         (a0, a1, a2, a3, a4, a5), (b0, b1, b2, b3, b4, b5) = self._k
         i_l = u_ff[0] - (a0 * e0 + a1 * e1 + a2 * e2 + a3 * e3 + a4 * e4 + a5 * e5)
         i_r = u_ff[1] - (b0 * e0 + b1 * e1 + b2 * e2 + b3 * e3 + b4 * e4 + b5 * e5)
+        xi_max = self._xi_max
+        if xi_max > 0.0:
+            xi = self.xi
+            i_l -= self._ki[0] * xi
+            i_r -= self._ki[1] * xi
         lim = self.current_limit
         sat = False
         if i_l > lim:
@@ -265,6 +401,9 @@ class LqrController:
         elif i_r < -lim:
             i_r, sat = -lim, True
         self.saturated = sat
+        if xi_max > 0.0 and not sat:  # conditional integration, then the clamp
+            xi += self.dt * e0
+            self.xi = xi_max if xi > xi_max else (-xi_max if xi < -xi_max else xi)
         return float(i_l), float(i_r)
 
 
@@ -272,7 +411,8 @@ class LqrController:
 class OuterLoop:
     """The designed outer loop: linear model, LQR design and the two sections it came from.
 
-    A (6, 6), B (6, 2): `twipr_sim.plant.linearize(robot)`; design: `lqr.design(A, B)`.
+    A (6, 6), B (6, 2): `twipr_sim.plant.linearize` of the controller's model; design:
+    `lqr.design(A, B)`.
     `controller()` and `generator()` build fresh run-time objects (the generator holds
     the plan, so each run / provisional plan gets its own).
     """
@@ -283,26 +423,30 @@ class OuterLoop:
     lqr: LqrParams
     reference: ReferenceParams
 
-    def controller(self) -> LqrController:
-        """`LqrController(design.K, lqr.current_limit)`."""
-        return LqrController(self.design.K, self.lqr.current_limit)
+    def controller(self, dt: float = LQR_PERIOD) -> LqrController:
+        """`LqrController` of the design (K, K_i) with lqr.current_limit and
+        lqr.integral_limit; dt: the LQR period [s] the integrator steps with."""
+        return LqrController(self.design.K, self.lqr.current_limit, self.design.K_i, dt,
+                             self.lqr.integral_limit)
 
     def generator(self) -> ReferenceGenerator:
         """`ReferenceGenerator(A, B, params=reference)`, holding the origin."""
         return ReferenceGenerator(self.A, self.B, params=self.reference)
 
 
-def make_outer_loop(robot: Any, lqr: LqrParams | Mapping[str, Any] | None = None,
+def make_outer_loop(model: Any, lqr: LqrParams | Mapping[str, Any] | None = None,
                     reference: ReferenceParams | Mapping[str, Any] | None = None) -> OuterLoop:
     """The outer loop as the LQR node and the ROS-free runner build it.
 
-    robot: the `robot` section (RobotParams or TwiprParams); lqr / reference: the `lqr` and
+    model: the controller's model (`twipr_sim.model.ModelParams`, the `model`
+    section; a RobotParams is taken as the model too); lqr / reference: the `lqr` and
     `reference` sections (params objects or their nested mappings, None = defaults).
+    A, B are `twipr_sim.plant.linearize` of the model on a flat floor.
     """
-    from twipr_sim.plant import linearize  # the model comes from the simulator's physics
+    from twipr_sim.plant import linearize  # the model's physics are the simulator's
 
     lqr_p = lqr if isinstance(lqr, LqrParams) else load_lqr_params(lqr)
     ref_p = (reference if isinstance(reference, ReferenceParams)
              else load_reference_params(reference))
-    A, B = linearize(robot)
+    A, B = linearize(model.as_robot() if hasattr(model, "as_robot") else model)
     return OuterLoop(A, B, lqr_p.design(A, B), lqr_p, ref_p)

@@ -5,7 +5,8 @@ On every /odom estimate stamped t_k it samples the reference r(t_k)
 reference's LQR coordinates (`lqr_state`) and publishes the two current setpoints
 `i = u_ff − K (q − q_ref)` (`LqrController`, u = −K x convention) stamped t_k on
 /motors/current_setpoints. K comes from `lqr.design` on `twipr_sim.plant.linearize` of
-the robot parameters, built by `twipr_control.lqr.make_outer_loop` as in the ROS-free runner.
+the controller's model (the `model` section), built by
+`twipr_control.lqr.make_outer_loop` as in the ROS-free runner.
 
 Goals: /goal_pose (geometry_msgs/PoseStamped in frame odom, RViz "2D Goal Pose").
 A goal is accepted at the next estimate: at that tick t_k the generator plans from the
@@ -14,6 +15,15 @@ on /plan (nav_msgs/Path, latched, stamped t_k = the plan's start). If no estimat
 arrived yet (the plant holds time at 0 until the first goal with wait_for_goal), a
 provisional plan from the initial pose is published at once so the plant can start;
 it is replaced by the real plan at the first tick.
+
+Falls (docs/safety.md): when the estimated |pitch| passes `safety.crash_angle` the node
+disarms: it publishes NaN setpoints (the ros2_control "no command": the current loops
+output 0 V), reports `twipr_lqr: fall` ERROR "fallen ..." on /diagnostics at once,
+rejects goals, and stays so until /twipr/reset_event. The estimated pitch is measured
+from gravity (the estimator's tilt is the accelerometer's), so it needs no floor slope.
+On a reset it clears the goal and, at the first estimate stamped at or after the reset,
+holds where the robot stands and arms again. A node that joins a running graph (its
+first estimate is stamped after t = 0, a respawn) also holds where the robot stands.
 """
 
 from __future__ import annotations
@@ -28,7 +38,7 @@ from twipr_control.lqr import LqrParams, make_outer_loop
 from twipr_control.reference import ReferenceParams, lqr_state, plan_path
 from twipr_msgs_py import convert
 from twipr_msgs_py.cdr import CdrTemplate
-from twipr_msgs_py.health import OK, WARN, Status
+from twipr_msgs_py.health import ERROR, OK, WARN, Status
 from twipr_msgs_py.node import (
     PERIOD_NS,
     GraphNode,
@@ -36,11 +46,16 @@ from twipr_msgs_py.node import (
     declare_sections,
     run_node,
 )
+from twipr_msgs_py.node.reset import NEVER, ResetHook
 from twipr_msgs_py.params.schema import Section, param
 from twipr_msgs_py.topics import CURRENT_SETPOINTS, GOAL_POSE, LQR, ODOM, PI_PERIOD, PLAN
-from twipr_sim.params import RobotParams
+from twipr_sim.model import ModelParams
+from twipr_sim.safety import SafetyParams
 
 _DEG = math.pi / 180.0
+_NAN = math.nan
+
+
 @dataclass(frozen=True)
 class LqrNodeParams(Section):
     """Parameters of the LQR node itself."""
@@ -55,10 +70,12 @@ class LqrNode(GraphNode):
 
     def __init__(self, node_name: str = LQR, **node_args: Any) -> None:
         super().__init__(node_name, **node_args)  # sim time from /clock
-        values = declare_sections(self, [RobotParams, LqrParams, ReferenceParams,
-                                         LqrNodeParams])
-        # the factory twipr_bringup.offline.runner builds its outer loop with
-        self.outer = make_outer_loop(RobotParams.from_mapping(values["robot"]), values["lqr"],
+        values = declare_sections(self, [ModelParams, LqrParams, ReferenceParams,
+                                         LqrNodeParams, SafetyParams])
+        self.crash_angle: float = SafetyParams.from_mapping(values["safety"]).crash_angle
+        # the factory twipr_bringup.offline.runner builds its outer loop with, from the
+        # controller's model (the `model` section), never from the simulated `robot`
+        self.outer = make_outer_loop(ModelParams.from_mapping(values["model"]), values["lqr"],
                                      values["reference"])
         self.lqr_params, self.reference_params = self.outer.lqr, self.outer.reference
         self.A, self.B, self.design = self.outer.A, self.outer.B, self.outer.design
@@ -84,7 +101,15 @@ class LqrNode(GraphNode):
         self._robot_xy = (0.0, 0.0)  # newest estimated position [m] (goals are measured from it)
         self._goal_status = Status("goal", OK, "no goal yet")
         self.health.add(lambda: self._goal_status)
-        self.ready_gate = ReadyGate(self, [self.pub_sp], [self.sub_odom])
+        self.armed = True
+        self.fallen_at: float | None = None  # sim time [s] of the fall that disarmed it
+        self._fall_status = Status("fall", OK, "armed: upright")
+        self.health.add(lambda: self._fall_status)
+        self.reset_hook = ResetHook(self)
+        self._hold_next = False  # hold where the robot stands at the next estimate
+        self._goal_reset_ns = -1  # reset_hook.last_ns when the waiting goal was accepted
+        self.ready_gate = ReadyGate(self, [self.pub_sp, (self.reset_hook.pub, 0)],
+                                    [self.sub_odom])
 
     def _on_goal(self, msg: Any) -> None:
         """Validate a goal at the door; a rejected one leaves the robot doing what it did
@@ -93,6 +118,9 @@ class LqrNode(GraphNode):
         try:
             goal = validate_goal(frame, position, orientation, self._robot_xy,
                                  self.reference_params.max_goal_distance)
+            if not self.armed and self.reset_hook.pending_ns == NEVER:
+                raise GoalRejectedError("controller", "disarmed: the robot has fallen; "
+                                        "reset it first (twipr-reset)")
         except GoalRejectedError as exc:
             self.goals_rejected += 1
             self.get_logger().warning(f"goal rejected: {exc}")
@@ -104,6 +132,7 @@ class LqrNode(GraphNode):
                                    f"yaw={goal[2]:.3f} rad accepted",
                                    goal_fields(frame, position, orientation))
         self._goal = goal
+        self._goal_reset_ns = self.reset_hook.last_ns  # the newest reset it came after
         self.get_logger().info(f"goal X={goal[0]:.3f} m, Y={goal[1]:.3f} m, "
                                f"yaw={goal[2]:.3f} rad received")
         if self._last_stamp < 0:
@@ -132,6 +161,24 @@ class LqrNode(GraphNode):
         self._robot_xy = (X, Y)
         t = (stamp // PERIOD_NS) * PI_PERIOD  # t_k = k·Ts [s], the runner's float
         ref = self.reference
+        if stamp >= self.reset_hook.pending_ns:
+            self._rearm(stamp)
+        elif self._last_stamp < 0 and stamp > 0:
+            self._hold_next = True  # joined a running graph (respawned)
+            self.get_logger().info(f"joined at t = {t:.4f} s: holding where the robot stands")
+        if self._hold_next:
+            self._hold_next = False
+            ref.reset(t, (X, Y, yaw))
+            reset_integral = getattr(self.controller, "reset", None)
+            if reset_integral is not None:
+                reset_integral()
+        if self.armed and abs(pitch) > self.crash_angle:
+            self._disarm(t, pitch)
+        if not self.armed:
+            self._last_stamp = stamp
+            self._last_bytes = self._sp_t.pack(stamp, _NAN, _NAN)  # "no command"
+            self.pub_sp.publish(self._last_bytes)
+            return
         if self._goal is not None:
             goal, self._goal = self._goal, None
             try:
@@ -150,6 +197,39 @@ class LqrNode(GraphNode):
         self._last_stamp = stamp
         self._last_bytes = self._sp_t.pack(stamp, i_l, i_r)
         self.pub_sp.publish(self._last_bytes)
+
+
+    def _disarm(self, t: float, pitch: float) -> None:
+        """The robot fell: NaN setpoints from now on, ERROR "fallen" on /diagnostics."""
+        self.armed = False
+        self.fallen_at = t
+        self._goal = None
+        text = (f"fallen: |pitch| {abs(pitch) / _DEG:.2f} deg > crash angle "
+                f"{self.crash_angle / _DEG:.2f} deg at t = {t:.4f} s; disarmed (0 A, motors "
+                "0 V) until a reset (twipr-reset)")
+        self._fall_status = Status("fall", ERROR, text, {
+            "fallen at [s]": repr(t), "pitch [rad]": repr(pitch),
+            "crash angle [rad]": repr(self.crash_angle)})
+        self.get_logger().error(text)
+        self.health.publish()
+
+    def _rearm(self, stamp: int) -> None:
+        """The first estimate stamped at or after a reset: goal cleared, hold where the
+        robot stands, armed."""
+        t_reset = self.reset_hook.apply()
+        if self._goal_reset_ns < t_reset:  # sent before the reset: cleared
+            self._goal = None
+        self._hold_next = True
+        was = self.armed
+        self.armed = True
+        self.fallen_at = None
+        self._fall_status = Status("fall", OK, f"armed again by the reset at "
+                                   f"t = {t_reset * 1e-9:.4f} s", {"reset at [s]":
+                                                                    repr(t_reset * 1e-9)})
+        self.get_logger().info(f"reset at t = {t_reset * 1e-9:.4f} s applied: "
+                               f"{'re-armed, ' if not was else ''}holding where the robot "
+                               "stands")
+        self.health.publish()
 
 
 def main(args: Sequence[str] | None = None) -> int:

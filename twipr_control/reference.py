@@ -10,13 +10,17 @@ controllable with one input, hence differentially flat: with `c = e₄ᵀ [b, Ab
 the flat output `y ∝ c z` (scaled so y = x at rest; for the paper's numbers
 `y = x + 0.101 θ`) gives every state and the input as linear combinations of
 y, ẏ, ÿ, y⃛, y⁗. In particular `θ = κ ÿ` (κ = 0.154 rad per m/s²), so the pitch limit
-is a bound on ÿ and the time-optimal rest-to-rest move is bang-bang in ÿ. We use a
-smoothed bang-bang: ÿ ramps between 0 and ±a_max with quintic smoothsteps of
-`ramp_time` (ÿ ∈ C², so the feedforward current is continuous), holds, and (for long
-moves) cruises at `max_speed`. `a_max = max_pitch/κ`, lowered if the feedforward current
-would exceed `max_feedforward_current`. The state reference and feedforward are exact
-for the linear model, so the linear closed loop follows with zero error; the LQR only
-corrects noise and model error.
+is a bound on ÿ, and a bang-bang ÿ at the limit would be the quickest quasi-static
+rest-to-rest move. The profile is not that: it is a smoothed bang-bang with a margin.
+ÿ ramps between 0 and ±a_max with quintic smoothsteps of `ramp_time` (ÿ ∈ C², so the
+feedforward current is continuous), holds, and (for long moves) cruises at `max_speed`;
+`a_max = max_pitch/κ` with `max_pitch` 2.5° (the 3° bar minus 0.5° of margin), lowered
+if the feedforward current would exceed `max_feedforward_current`. For the paper's 1 m
+move the reference comes to rest at the goal 3.96 s after the goal, against an LP floor
+of ≈3.45 s for resting at 1 m, and the robot enters the 2 cm band at ≈3.47 s, against
+a floor of ≈3.0 s (`FLOOR_1M_REST_S`, `FLOOR_1M_BAND_S`; docs/lqr_reference.md).
+The state reference and feedforward are exact for the linear model, so the linear
+closed loop follows with zero error; the LQR only corrects noise and model error.
 
 Turn phases. Yaw is the chain `ψ̈ = a66 ψ̇ + b_d i_d` (i_L = −i_d, i_R = +i_d,
 `b_d = b62 − b61`): the same smoothed bang-bang on ψ within `max_yaw_accel` and
@@ -48,6 +52,8 @@ from twipr_msgs_py.geometry import wrap_angle
 from twipr_msgs_py.params.schema import Section, param
 
 __all__ = [
+    "FLOOR_1M_BAND_S",
+    "FLOOR_1M_REST_S",
     "GoalError",
     "Phase",
     "Plan",
@@ -60,6 +66,16 @@ __all__ = [
     "plan_path",
 ]
 
+
+
+FLOOR_1M_REST_S = 3.45
+"""[s] The 1 m move's floor for coming to rest exactly at 1 m: a linear program on the
+LQR-stabilised linear model with |θ| ≤ 3° and |i| ≤ 1.5 A per wheel is infeasible at
+3.4 s and feasible at 3.5 s (REFERENCE.md §7). Compare the plan's rest time with it."""
+
+FLOOR_1M_BAND_S = 3.0
+"""[s] The same LP's floor for entering and staying in the 2 cm band (infeasible at
+2.9 s, feasible at 3.0 s). Compare the reach (band-entry) time with it."""
 
 
 class GoalError(TwiprError, ValueError):

@@ -6,6 +6,14 @@ of the same step t_k have both arrived, it runs `twipr_estimation.odometry.State
 /odom (frame odom, child base_link, orientation = estimated yaw and pitch) and /imu/data
 (Kalman pitch as orientation, bias-corrected pitch rate). Encoder angles carry exact
 integer counts (angle = counts·2π/N_c), recovered here by rounding.
+
+Reset (/twipr/reset_event, docs/safety.md): the plant stood the robot up at rest where
+it lies, keeping its position and heading. From the first IMU/encoder pair stamped at or
+after the reset the node runs a fresh estimator (the filters start as at start-up: the
+Kalman tilt at the accelerometer angle of the robot at rest, speeds 0) on the counts
+relative to those of that pair, and places its output in the frame of the last estimate
+before the reset: X, Y and yaw go on from where they were. The node acknowledges on
+/twipr/reset_ack.
 """
 
 from __future__ import annotations
@@ -26,8 +34,10 @@ from twipr_msgs_py.node import (
     declare_sections,
     run_node,
 )
+from twipr_msgs_py.node.reset import ResetHook
 from twipr_msgs_py.topics import ESTIMATOR, IMU_FILTERED, IMU_RAW, JOINT_STATES, LQR_PERIOD, ODOM
-from twipr_sim.params import RobotParams, SensorParams, params_from_mapping
+from twipr_sim.model import ModelParams
+from twipr_sim.params import SensorParams, params_from_mapping
 
 IMU_FIELDS = (
     "orientation.x", "orientation.y", "orientation.z", "orientation.w",
@@ -41,12 +51,16 @@ class EstimatorNode(GraphNode):
 
     def __init__(self, node_name: str = ESTIMATOR, **node_args: Any) -> None:
         super().__init__(node_name, **node_args)  # sim time from /clock
-        values = declare_sections(self, [RobotParams, SensorParams, EstimationParams])
+        values = declare_sections(self, [ModelParams, SensorParams, EstimationParams])
         p = params_from_mapping(values)
         self.counts_per_rev = p.sensors.encoder_counts_per_rev
         self._count_scale = self.counts_per_rev / (2.0 * math.pi)  # [counts/rad]
         # the factory twipr_bringup.offline.runner builds its estimator with
-        self.estimator = make_state_estimator(p, values["estimation"], LQR_PERIOD)
+        # r, d, g from the controller's model (the `model` section), never the robot's
+        model = ModelParams.from_mapping(values["model"])
+        self._make = lambda: make_state_estimator(p, values["estimation"], LQR_PERIOD,
+                                                  model=model)
+        self.estimator = self._make()
         self._odom_t = CdrTemplate(convert.odometry(0, 0, 0, 0, 0, 0, 0, 0), ODOM_FIELDS)
         self._imu_t = CdrTemplate(convert.imu(0, (0, 0, 0), (0, 0, 0), pitch=0.0), IMU_FIELDS)
         self._enc = JointStateReader(
@@ -65,7 +79,14 @@ class EstimatorNode(GraphNode):
         self._last_stamp = -1
         self._last: tuple[bytes, bytes] = (b"", b"")
         self.dropped = MissCounter(self, "IMU/encoder samples without a partner (dropped)")
-        self.ready_gate = ReadyGate(self, [self.pub_odom], [self.sub_imu, self.sub_enc])
+        self._pose = (0.0, 0.0, 0.0)  # (X [m], Y [m], yaw [rad]) of the last estimate
+        # after a reset: counts at the first pair, and the frame of the estimate before
+        # it (X, Y, yaw, cos yaw, sin yaw, X and Y of the fresh estimator's first estimate)
+        self._count0 = (0, 0)
+        self._shift: list[float] | None = None
+        self.reset_hook = ResetHook(self)
+        self.ready_gate = ReadyGate(self, [self.pub_odom, (self.reset_hook.pub, 0)],
+                                    [self.sub_imu, self.sub_enc])
 
     def _on_imu(self, msg: Any) -> None:
         stamp = convert.stamp_to_ns(msg.header.stamp)
@@ -111,9 +132,21 @@ class EstimatorNode(GraphNode):
             return
         stamp, gyro, accel = imu
         self._imu = self._counts = None
-        e = self.estimator.update(gyro, accel, cnt[1], cnt[2])
-        qx, qy, qz, qw = yaw_pitch_to_quaternion(e.yaw, e.pitch)
-        odom = self._odom_t.pack(stamp, e.X, e.Y, qx, qy, qz, qw, e.x_dot, e.pitch_rate,
+        if stamp >= self.reset_hook.pending_ns:
+            self._rearm(cnt[1], cnt[2])
+        c0 = self._count0
+        e = self.estimator.update(gyro, accel, cnt[1] - c0[0], cnt[2] - c0[1])
+        X, Y, yaw = e.X, e.Y, e.yaw
+        sh = self._shift
+        if sh is not None:  # after a reset: go on from the estimate before it
+            X0, Y0, yaw0, c, s, x1, y1 = sh
+            if x1 != x1:  # NaN: the first estimate after the reset is the origin
+                sh[5], sh[6] = x1, y1 = X, Y
+            dx, dy = X - x1, Y - y1
+            X, Y, yaw = X0 + c * dx - s * dy, Y0 + s * dx + c * dy, yaw0 + yaw
+        self._pose = (X, Y, yaw)
+        qx, qy, qz, qw = yaw_pitch_to_quaternion(yaw, e.pitch)
+        odom = self._odom_t.pack(stamp, X, Y, qx, qy, qz, qw, e.x_dot, e.pitch_rate,
                                  e.yaw_rate)
         px, py, pz, pw = yaw_pitch_to_quaternion(0.0, e.pitch)
         imu_b = self._imu_t.pack(stamp, px, py, pz, pw, gyro[0],
@@ -122,6 +155,19 @@ class EstimatorNode(GraphNode):
         self._last = (odom, imu_b)
         self.pub_odom.publish(odom)
         self.pub_imu.publish(imu_b)
+
+    def _rearm(self, count_l: int, count_r: int) -> None:
+        """A reset: a fresh estimator from this pair on, in the frame of the last estimate
+        (position and heading kept, as the plant keeps them)."""
+        self.reset_hook.apply()
+        if self._last_stamp < 0:  # a fresh node (a respawn): nothing to re-initialise
+            return
+        X0, Y0, yaw0 = self._pose
+        self.estimator = self._make()
+        self._count0 = (count_l, count_r)
+        self._shift = [X0, Y0, yaw0, math.cos(yaw0), math.sin(yaw0), math.nan, math.nan]
+        self.get_logger().info(f"reset applied: filters re-initialised at X = {X0:.3f} m, "
+                               f"Y = {Y0:.3f} m, yaw = {yaw0:.3f} rad")
 
     def destroy_node(self) -> None:
         if self.dropped.count:

@@ -466,16 +466,21 @@ class StateEstimator:
 
 
 def make_state_estimator(params: TwiprParams,
-                         est: EstimationParams | Mapping[str, Any] | None, dt: float
-                         ) -> StateEstimator:
+                         est: EstimationParams | Mapping[str, Any] | None, dt: float, *,
+                         model: Any = None) -> StateEstimator:
     """The estimator as the estimator node and the ROS-free runner build it.
 
-    params: robot (r, d, g) and sensors (encoder_counts_per_rev, imu_height) sections;
-    est: the `estimation` section (EstimationParams or its nested mapping, None =
-    defaults); dt: IMU/encoder sample period [s] (2.5 ms in the graph).
+    params: its sensors section (encoder_counts_per_rev, imu_height), and its robot
+    section (r, d, g) when no model is given; est: the `estimation` section
+    (EstimationParams or its nested mapping, None = defaults); dt: IMU/encoder sample
+    period [s] (2.5 ms in the graph); model: the controller's model
+    (twipr_sim.model.ModelParams: r, d, g as the estimator assumes them; the node and
+    the runner pass it, so a wrong wheel radius in `robot` only is unknown here too).
     """
     if not isinstance(est, EstimationParams):
         est = EstimationParams.from_mapping(est)
-    robot, sensors = params.robot, params.sensors
-    return StateEstimator(robot.r, robot.d, sensors.encoder_counts_per_rev, dt, est,
-                          robot.g, sensors.imu_height)
+    robot = params.robot if model is None else model
+    sensors = params.sensors
+    return StateEstimator(robot.wheel_radius, robot.track_width,
+                          sensors.encoder_counts_per_rev, dt, est, robot.gravity,
+                          sensors.imu_height)

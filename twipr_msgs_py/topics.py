@@ -93,7 +93,9 @@ MOTOR_VOLTAGES = TopicSpec(
 )
 CURRENT_SETPOINTS = TopicSpec(
     "/motors/current_setpoints", "sensor_msgs/msg/JointState", _hz(LQR_PERIOD), LQR,
-    "LQR output: current setpoints [A] of both motors in `effort`.",
+    "LQR output: current setpoints [A] of both motors in `effort`. NaN on both wheels "
+    "is \"no command\" (the ros2_control convention): the LQR disarmed after a fall, "
+    "the current loops output 0 V with their integrals cleared (docs/safety.md).",
 )
 IMU_RAW = TopicSpec(
     "/imu/data_raw", "sensor_msgs/msg/Imu", _hz(LQR_PERIOD), PLANT,

@@ -38,6 +38,7 @@ STANDARD_GRAVITY = 9.80665  # [m/s^2] the "g" of the MPU6050 accelerometer sensi
 _DEG = math.pi / 180.0  # [rad/deg]
 SEED_MAX = 2**63 - 1  # ROS integer parameters are int64
 MAX_DELAY_SAMPLES = 8.0  # [samples] largest current-loop delay modelled (< one LQR period)
+MOTOR_SCALE_MIN, MOTOR_SCALE_MAX = 0.5, 2.0  # per-motor parameter error factors [1]
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,9 @@ class RobotParams(Section):
     driver's sensing + computation delay D [samples of the 0.25 ms current-loop period]:
     the voltage computed from the current sample of t_k is applied from t_k + D·Ts
     (default 0.5, chosen from the paper's Table 2 test column; docs/current_loop.md).
+    The per-motor *_scale factors give the simulated left and right motors their own
+    errors of R and K_m (only the plant uses them: the properties R, Km stay nominal);
+    body_contact_pitch is where the body rests on the floor (docs/plant.md).
     """
 
     SECTION: ClassVar[str] = "robot"
@@ -82,6 +86,22 @@ class RobotParams(Section):
         0.5, "samples of Ts", "current loops' sensing + computation delay: the voltage "
         "computed from the INA219 sample of t_k takes over at t_k + delay*Ts (0 = the ideal "
         "loop; >= 1 lets the graph pipeline; docs/current_loop.md)", 0.0, MAX_DELAY_SAMPLES)
+    left_motor_resistance_scale: float = param(
+        1.0, "", "simulated truth: left armature resistance = R * this (the controllers keep "
+        "designing from the nominal R)", MOTOR_SCALE_MIN, MOTOR_SCALE_MAX)
+    right_motor_resistance_scale: float = param(
+        1.0, "", "simulated truth: right armature resistance = R * this",
+        MOTOR_SCALE_MIN, MOTOR_SCALE_MAX)
+    left_torque_constant_scale: float = param(
+        1.0, "", "simulated truth: left torque (and back-EMF) constant = K_m * this",
+        MOTOR_SCALE_MIN, MOTOR_SCALE_MAX)
+    right_torque_constant_scale: float = param(
+        1.0, "", "simulated truth: right torque (and back-EMF) constant = K_m * this",
+        MOTOR_SCALE_MIN, MOTOR_SCALE_MAX)
+    body_contact_pitch: float = param(
+        math.pi / 2, "rad", "pitch from the floor normal at which the body rests on the floor "
+        "(inelastic contact); pi/2: a body as deep as the wheels, lying flat on its face "
+        "(docs/plant.md)", 0.2, 3.0)
 
     # --- paper symbols (effective values include the payload) -----------------------
     @property
@@ -129,6 +149,26 @@ class RobotParams(Section):
     def R(self) -> float:
         """Armature resistance R [ohm]."""
         return self.armature_resistance
+
+    @property
+    def R_L(self) -> float:
+        """Left armature resistance of the simulated motor [ohm] (R · scale)."""
+        return self.R * self.left_motor_resistance_scale
+
+    @property
+    def R_R(self) -> float:
+        """Right armature resistance of the simulated motor [ohm] (R · scale)."""
+        return self.R * self.right_motor_resistance_scale
+
+    @property
+    def Km_L(self) -> float:
+        """Left torque / back-EMF constant of the simulated motor [N m/A] (K_m · scale)."""
+        return self.Km * self.left_torque_constant_scale
+
+    @property
+    def Km_R(self) -> float:
+        """Right torque / back-EMF constant of the simulated motor [N m/A] (K_m · scale)."""
+        return self.Km * self.right_torque_constant_scale
 
     @property
     def L(self) -> float:

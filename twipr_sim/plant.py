@@ -28,6 +28,7 @@ below 0.03 mA (measured against solve_ivp, docs/plant.md).
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
@@ -35,16 +36,22 @@ from typing import NamedTuple
 import numpy as np
 
 from twipr_sim.params import RobotParams, SimParams, TwiprParams
+from twipr_sim.safety import SafetyParams, pitch_from_gravity, upright_pitch
 from twipr_sim.sensors import SensorSuite
 
 __all__ = [
     "STATE_NAMES",
+    "Push",
     "SimulatedRobot",
     "TwiprPlant",
+    "check_pushes",
     "energy",
+    "first_step",
+    "force_per_step",
     "linearize",
     "make_sim",
     "mechanics_rhs",
+    "push_messages",
 ]
 
 STATE_NAMES: tuple[str, ...] = (
@@ -52,7 +59,8 @@ STATE_NAMES: tuple[str, ...] = (
 """Full state: path x [m], pitch θ [rad], yaw ψ [rad], their rates [m/s, rad/s, rad/s],
 armature currents [A], position X, Y [m] in the odom frame."""
 
-_Accel = Callable[[float, float, float, float, float, float, float], tuple[float, float, float]]
+_Accel = Callable[[float, float, float, float, float, float, float, float],
+                  tuple[float, float, float]]
 
 
 def _robot(params: RobotParams | TwiprParams) -> RobotParams:
@@ -64,7 +72,9 @@ def _robot(params: RobotParams | TwiprParams) -> RobotParams:
 
 
 def _accel_constants(p: RobotParams, slope: float) -> tuple[float, ...]:
-    """(m11, m22, Ml, ΔI, m33_0, 1/r, d/(2r), Mgl cosα, Mgl sinα, (M+2m) g sinα).
+    """(m11, m22, Ml, ΔI, m33_0, 1/r, d/(2r), Mgl cosα, Mgl sinα, (M+2m) g sinα, l).
+
+    l [m] is the lever of a push at the body's centre of mass (Q_θ = F l cosθ).
 
     The one place these are computed: `_make_accel`'s closures and the compiled kernel
     (twipr_sim.kernel) use the same floats.
@@ -80,27 +90,45 @@ def _accel_constants(p: RobotParams, slope: float) -> tuple[float, ...]:
     Mgl_c = M * g * l * math.cos(slope)  # [N m]
     Mgl_s = M * g * l * math.sin(slope)  # [N m]
     Fslope = (M + 2.0 * m) * g * math.sin(slope)  # [N]
-    return m11, m22, Ml, dI, m33_0, inv_r, d2r, Mgl_c, Mgl_s, Fslope
+    return m11, m22, Ml, dI, m33_0, inv_r, d2r, Mgl_c, Mgl_s, Fslope, l
+
+
+def _contact_constants(p: RobotParams) -> tuple[float, float]:
+    """(θ_c, k): the body's contact pitch [rad] and k = Ml cosθ_c / m11 [m].
+
+    k carries the body's pitch rate into the path speed where the floor stops the body:
+    the impact conserves the x momentum m11 ẋ + Ml cosθ θ̇ (ẋ⁺ = ẋ⁻ + k θ̇⁻), and while
+    it rests there ẍ = ẍ_free + k θ̈_free (the x equation with θ̈ = 0).
+    """
+    thc = p.body_contact_pitch
+    m11 = p.M + 2.0 * p.m + 2.0 * p.J / p.r**2
+    return thc, p.M * p.l * math.cos(thc) / m11
 
 
 def _make_accel(p: RobotParams, slope: float) -> _Accel:
-    """Closure (θ, ψ, ẋ, θ̇, ψ̇, τL, τR) -> (ẍ, θ̈, ψ̈) with the constants pre-computed.
+    """Closure (θ, ψ, ẋ, θ̇, ψ̇, τL, τR, F) -> (ẍ, θ̈, ψ̈) with the constants pre-computed.
 
     τL, τR [N m] are the net torques the axles apply to the wheels (motor minus
-    friction); the body gets −τ. Floats only: this runs 4 times per 0.25 ms step.
+    friction); the body gets −τ. F [N] is a push along the heading at the body's centre
+    of mass: Q_x = F, Q_θ = F l cosθ (docs/plant.md); F = 0 adds no operation. Floats
+    only: this runs 4 times per 0.25 ms step. Free body (no floor contact).
     """
-    m11, m22, Ml, dI, m33_0, inv_r, d2r, Mgl_c, Mgl_s, Fslope = _accel_constants(p, slope)
+    m11, m22, Ml, dI, m33_0, inv_r, d2r, Mgl_c, Mgl_s, Fslope, l_arm = _accel_constants(
+        p, slope)
     sin, cos = math.sin, math.cos
 
     if slope == 0.0:
         def accel(th: float, psi: float, xd: float, thd: float, psid: float,
-                  tauL: float, tauR: float) -> tuple[float, float, float]:
+                  tauL: float, tauR: float, F: float) -> tuple[float, float, float]:
             s = sin(th)
             c = cos(th)
             psid2 = psid * psid
             tau = tauL + tauR
             Fx = tau * inv_r + Ml * s * (thd * thd + psid2)
             Ft = -tau + Mgl_c * s + dI * s * c * psid2
+            if F:
+                Fx = Fx + F
+                Ft = Ft + F * l_arm * c
             a12 = Ml * c
             det = m11 * m22 - a12 * a12
             return ((m22 * Fx - a12 * Ft) / det,
@@ -110,7 +138,7 @@ def _make_accel(p: RobotParams, slope: float) -> _Accel:
         return accel
 
     def accel_slope(th: float, psi: float, xd: float, thd: float, psid: float,
-                    tauL: float, tauR: float) -> tuple[float, float, float]:
+                    tauL: float, tauR: float, F: float) -> tuple[float, float, float]:
         s = sin(th)
         c = cos(th)
         cp = cos(psi)
@@ -118,6 +146,9 @@ def _make_accel(p: RobotParams, slope: float) -> _Accel:
         tau = tauL + tauR
         Fx = tau * inv_r + Ml * s * (thd * thd + psid2) - Fslope * cp
         Ft = -tau + Mgl_c * s - Mgl_s * cp * c + dI * s * c * psid2
+        if F:
+            Fx = Fx + F
+            Ft = Ft + F * l_arm * c
         a12 = Ml * c
         det = m11 * m22 - a12 * a12
         return ((m22 * Fx - a12 * Ft) / det,
@@ -128,20 +159,24 @@ def _make_accel(p: RobotParams, slope: float) -> _Accel:
 
 
 def mechanics_rhs(params: RobotParams | TwiprParams, q: Sequence[float], i_L: float,
-                  i_R: float, slope: float | None = None) -> np.ndarray:
+                  i_R: float, slope: float | None = None, force: float = 0.0) -> np.ndarray:
     """q̇ (6,) of the mechanics for q = [x, θ, ψ, ẋ, θ̇, ψ̇] with currents as inputs.
 
-    i_L, i_R [A] are the armature currents (the paper's inputs u, eq. 5). `slope` [rad]
-    overrides the robot's floor_slope (None = use it). Not for the hot loop.
+    i_L, i_R [A] are the armature currents (the paper's inputs u, eq. 5), acting through
+    each motor's own torque constant (K_m · *_torque_constant_scale). `slope` [rad]
+    overrides the robot's floor_slope (None = use it); `force` [N] pushes the body along
+    the heading at its centre of mass. The free body: no floor contact. Not for the hot
+    loop.
     """
     p = _robot(params)
     alpha = p.floor_slope if slope is None else float(slope)
     _x, th, psi, xd, thd, psid = (float(v) for v in np.asarray(q, dtype=float).reshape(6))
     wL = (xd - psid * p.d / 2.0) / p.r - thd  # [rad/s] wheel speeds relative to the body
     wR = (xd + psid * p.d / 2.0) / p.r - thd
-    tauL = p.Km * float(i_L) - p.C * wL
-    tauR = p.Km * float(i_R) - p.C * wR
-    xdd, thdd, psidd = _make_accel(p, alpha)(th, psi, xd, thd, psid, tauL, tauR)
+    tauL = p.Km_L * float(i_L) - p.C * wL
+    tauR = p.Km_R * float(i_R) - p.C * wR
+    xdd, thdd, psidd = _make_accel(p, alpha)(th, psi, xd, thd, psid, tauL, tauR,
+                                             float(force))
     return np.array([xd, thd, psid, xdd, thdd, psidd])
 
 
@@ -219,18 +254,26 @@ class TwiprPlant:
         self._n = sim_p.substeps
         self._lawson = sim_p.integrator == "lawson_rk4"
         self._accel = _make_accel(robot, robot.floor_slope)
+        self._thc, self._kc = _contact_constants(robot)  # floor contact of the body
+        self._force = 0.0  # [N] push along the heading at the body's centre of mass
         p = robot
         self._c_r = 1.0 / p.r
         self._c_hd = p.d / 2.0
-        self._Km = p.Km
+        # each simulated motor has its own R and K_m (robot.*_scale; nominal by default)
+        self._KmL, self._KmR = p.Km_L, p.Km_R
         self._C = p.C
-        self._R = p.R
+        self._RL, self._RR = p.R_L, p.R_R
         self._invL = 1.0 / p.L
         self._vmax = p.supply_voltage
-        a = -p.R / p.L  # [1/s] electrical pole
-        self._a = a
-        self._E = math.exp(a * self._h)
-        self._E2 = math.exp(a * self._h / 2.0)
+        aL = -p.R_L / p.L  # [1/s] electrical poles
+        aR = -p.R_R / p.L
+        self._aL, self._aR = aL, aR
+
+        def exps(h: float) -> tuple[float, float, float, float]:
+            """Lawson's (e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}) for a substep h [s]."""
+            return (math.exp(aL * h), math.exp(aL * h / 2.0), math.exp(aR * h),
+                    math.exp(aR * h / 2.0))
+        self._ex = exps(self._h)
         # the current loop's delay D = n + f [samples]: the voltages of step k − n take
         # over at f·dt into step k (docs/current_loop.md); n is the caller's business
         # (which command it passes to `step`), f the plant's (two ZOH segments)
@@ -244,17 +287,17 @@ class TwiprPlant:
         m_b = max(1, math.ceil(sim_p.substeps * (1.0 - f) - 1e-9)) if f else 0
         h_a = f * sim_p.dt / m_a if f else 0.0
         h_b = (1.0 - f) * sim_p.dt / m_b if f else 0.0
-        self._seg = ((m_a, h_a, math.exp(a * h_a), math.exp(a * h_a / 2.0)),
-                     (m_b, h_b, math.exp(a * h_b), math.exp(a * h_b / 2.0)))
+        self._seg = ((m_a, h_a, exps(h_a)), (m_b, h_b, exps(h_b)))
         self._k = 0  # steps taken
         self._t0 = 0.0
         self.v_applied = (0.0, 0.0)  # last clipped voltages [V] (in force at the step's end)
         # the compiled kernel's constants: the same floats as above and in self._accel
-        (_, h_a, e_a, e2_a), (_, h_b, e_b, e2_b) = self._seg
-        self._c = np.array((*_accel_constants(robot, robot.floor_slope), self._c_r,
-                            self._c_hd, self._Km, self._C, self._R, self._invL, self._vmax, a,
-                            self._E, self._E2, self._h, f, h_a, e_a, e2_a, float(m_a), h_b,
-                            e_b, e2_b, float(m_b)), dtype=float)
+        (_, h_a, ex_a), (_, h_b, ex_b) = self._seg
+        self._c = np.array((*_accel_constants(robot, robot.floor_slope), self._thc,
+                            self._kc, self._c_r, self._c_hd, self._KmL, self._KmR, self._C,
+                            self._RL, self._RR, self._invL, self._vmax, aL, aR, self._h,
+                            *self._ex, f, h_a, float(m_a), *ex_a, h_b, float(m_b), *ex_b),
+                           dtype=float)
         self._sloped = robot.floor_slope != 0.0
         self._g = p.g
         self._sa, self._ca = math.sin(p.floor_slope), math.cos(p.floor_slope)
@@ -273,12 +316,12 @@ class TwiprPlant:
             # paced to the wall clock would start late); pure calls, results unused
             if not kernel.plant_step.signatures:
                 kernel.plant_step(zero, 0.0, 0.0, self._c, self._sloped, self._lawson,
-                                  self._n)
+                                  self._n, 0.0)
                 kernel.accel_body(zero, self._c, self._sloped, 0.0, self._g, self._sa,
-                                  self._ca)
+                                  self._ca, 0.0)
             if f and not kernel.plant_step_switched.signatures:
                 kernel.plant_step_switched(zero, 0.0, 0.0, 0.0, 0.0, self._c, self._sloped,
-                                           self._lawson, self._n)
+                                           self._lawson, self._n, 0.0)
         self.reset(state0)
 
     # --- state ----------------------------------------------------------------------
@@ -301,6 +344,44 @@ class TwiprPlant:
         self._k = 0
         self._t0 = float(t)
         self.v_applied = (0.0, 0.0)
+        self._force = 0.0
+
+    def stand_up(self) -> tuple[float, ...]:
+        """Stand the robot up at rest where it lies; returns the new state.
+
+        x, ψ, X, Y are kept; θ becomes upright against gravity
+        (`twipr_sim.safety.upright_pitch`: pitch_from_gravity is then exactly 0); the
+        rates, the currents, the voltages in force and the push become 0. Time and the
+        step count go on.
+        """
+        s = self._s
+        theta = upright_pitch(s[2], self.robot.floor_slope)
+        self._s = (s[0], theta, s[2], 0.0, 0.0, 0.0, 0.0, 0.0, s[8], s[9])
+        self.v_applied = (0.0, 0.0)
+        self._force = 0.0
+        return self._s
+
+    @property
+    def force(self) -> float:
+        """Push on the body [N]: along the heading, at the body's centre of mass, held
+        until changed (0 = none). Acts in every step from the next one on."""
+        return self._force
+
+    @force.setter
+    def force(self, value: float) -> None:
+        f = float(value)
+        if not math.isfinite(f):
+            raise ValueError(f"force must be finite [N], got {value!r}")
+        self._force = f
+
+    @property
+    def contact_pitch(self) -> float:
+        """Pitch from the floor normal at which the body rests on the floor [rad]."""
+        return self._thc
+
+    def on_floor(self) -> bool:
+        """True while the body lies on the floor (|θ| at the contact pitch)."""
+        return abs(self._s[1]) >= self._thc
 
     @property
     def state(self) -> np.ndarray:
@@ -354,9 +435,12 @@ class TwiprPlant:
             self.v_applied = tuple(  # type: ignore[assignment]
                 vmax if v > vmax else (-vmax if v < -vmax else float(v)) for v in v_applied)
 
-    def is_fallen(self, limit: float = math.pi / 2) -> bool:
-        """True once |θ| exceeds `limit` [rad]: the model has no floor contact for the body."""
-        return abs(self._s[1]) > limit
+    def is_fallen(self, crash_angle: float | None = None) -> bool:
+        """True when the body leans from upright (against gravity) by more than
+        `crash_angle` [rad] (None = `SafetyParams().crash_angle`). The body never passes
+        through the floor: it rests at ±robot.body_contact_pitch (`on_floor`)."""
+        limit = SafetyParams().crash_angle if crash_angle is None else float(crash_angle)
+        return abs(pitch_from_gravity(self._s[1], self._s[2], self.robot.floor_slope)) > limit
 
     def true_currents(self) -> tuple[float, float]:
         """True armature currents (i_L, i_R) [A]."""
@@ -374,12 +458,44 @@ class TwiprPlant:
                 (xd + psid * self._c_hd) * self._c_r - thd)
 
     def accelerations(self) -> tuple[float, float, float]:
-        """(ẍ [m/s²], θ̈ [rad/s²], ψ̈ [rad/s²]) at the current state and currents."""
+        """(ẍ [m/s²], θ̈ [rad/s²], ψ̈ [rad/s²]) at the current state, currents and push
+        (with the floor's contact when the body lies on it)."""
         s = self._s
         wL, wR = self.wheel_rates()
-        tauL = self._Km * s[6] - self._C * wL
-        tauR = self._Km * s[7] - self._C * wR
-        return self._accel(s[1], s[2], s[3], s[4], s[5], tauL, tauR)
+        tauL = self._KmL * s[6] - self._C * wL
+        tauR = self._KmR * s[7] - self._C * wR
+        return self._mech(s[1], s[2], s[3], s[4], s[5], tauL, tauR)
+
+    def _mech(self, th: float, psi: float, xd: float, thd: float, psid: float, tauL: float,
+              tauR: float) -> tuple[float, float, float]:
+        """The accelerations, with the floor's contact: where the body lies on the floor
+        (|θ| >= θ_c, not moving away) and is pressed into it, θ̈ = 0 and the x equation
+        alone gives ẍ = ẍ_free + k θ̈_free (frictionless contact: its force does work on θ
+        only)."""
+        xdd, thdd, psidd = self._accel(th, psi, xd, thd, psid, tauL, tauR, self._force)
+        thc = self._thc
+        if th >= thc or th <= -thc:
+            sg = 1.0 if th > 0.0 else -1.0
+            if sg * thd >= 0.0 and sg * thdd > 0.0:
+                xdd = xdd + self._kc * thdd
+                thdd = 0.0
+        return xdd, thdd, psidd
+
+    def _touch(self, s: tuple[float, ...]) -> tuple[float, ...]:
+        """After a substep: a body at or past the floor is put on it (θ = ±θ_c); a pitch
+        rate into the floor is removed by an inelastic impact that keeps the x momentum
+        m11 ẋ + Ml cosθ θ̇ (ẋ += k θ̇). A body away from the floor is left alone."""
+        th = s[1]
+        thc = self._thc
+        if th < thc and th > -thc:
+            return s
+        sg = 1.0 if th > 0.0 else -1.0
+        thd = s[4]
+        xd = s[3]
+        if sg * thd > 0.0:
+            xd = xd + self._kc * thd
+            thd = 0.0
+        return (s[0], sg * thc, s[2], xd, thd, s[5], s[6], s[7], s[8], s[9])
 
     def angular_velocity_body(self) -> tuple[float, float, float]:
         """Body angular velocity in the body frame (x fwd, y left, z up) [rad/s].
@@ -399,7 +515,7 @@ class TwiprPlant:
         s = self._s
         if self._accel_body_kernel is not None:  # the same operations, compiled
             return self._accel_body_kernel(s, self._c, self._sloped, float(height),
-                                           self._g, self._sa, self._ca)
+                                           self._g, self._sa, self._ca, self._force)
         th, psi, xd, thd, psid = s[1], s[2], s[3], s[4], s[5]
         xdd, thdd, psidd = self.accelerations()
         sn, c = math.sin(th), math.cos(th)
@@ -437,64 +553,69 @@ class TwiprPlant:
         if self.switch_fraction:
             if self._switched_kernel is not None:
                 s = self._switched_kernel(s, v0L, v0R, vL, vR, self._c, self._sloped,
-                                          self._lawson, self._n)
+                                          self._lawson, self._n, self._force)
             else:
                 s = self._segment(s, v0L, v0R, *self._seg[0])
                 s = self._segment(s, vL, vR, *self._seg[1])
         elif self._kernel is not None:
-            s = self._kernel(s, vL, vR, self._c, self._sloped, self._lawson, self._n)
+            s = self._kernel(s, vL, vR, self._c, self._sloped, self._lawson, self._n,
+                             self._force)
         else:
-            s = self._segment(s, vL, vR, self._n, self._h, self._E, self._E2)
+            s = self._segment(s, vL, vR, self._n, self._h, self._ex)
         self._s = s
         self._k += 1
         return s
 
     def _segment(self, s: tuple[float, ...], vL: float, vR: float, n: int, h: float,
-                 E: float, E2: float) -> tuple[float, ...]:
-        """n substeps of h [s] under constant voltages (E, E2 = e^{a h}, e^{a h/2})."""
+                 ex: tuple[float, float, float, float]) -> tuple[float, ...]:
+        """n substeps of h [s] under constant voltages (ex: Lawson's e^{a h}, e^{a h/2} of
+        the left then the right motor), each followed by the floor contact (`_touch`)."""
         if self._lawson:
+            EL, E2L, ER, E2R = ex
             for _ in range(n):
-                s = self._lawson_rk4(s, vL, vR, h, E, E2)
+                s = self._touch(self._lawson_rk4(s, vL, vR, h, EL, E2L, ER, E2R))
         else:
             for _ in range(n):
-                s = self._rk4(s, vL, vR, h)
+                s = self._touch(self._rk4(s, vL, vR, h))
         return s
 
-    def _f(self, s: tuple[float, ...], vL: float, vR: float, lin: float
+    def _f(self, s: tuple[float, ...], vL: float, vR: float, lawson: bool
            ) -> tuple[float, ...]:
-        """State derivative; current entries omit lin·i (lin = a for Lawson, 0 for RK4)."""
+        """State derivative; the current entries omit a·i when `lawson` (a = −R/L of
+        each motor)."""
         _x, th, psi, xd, thd, psid, iL, iR, _X, _Y = s
         r_inv = self._c_r
         hd = self._c_hd
         wL = (xd - psid * hd) * r_inv - thd
         wR = (xd + psid * hd) * r_inv - thd
-        Km = self._Km
+        KmL = self._KmL
+        KmR = self._KmR
         C = self._C
-        xdd, thdd, psidd = self._accel(th, psi, xd, thd, psid, Km * iL - C * wL, Km * iR - C * wR)
+        xdd, thdd, psidd = self._mech(th, psi, xd, thd, psid, KmL * iL - C * wL,
+                                      KmR * iR - C * wR)
         invL = self._invL
-        if lin:
-            diL = (vL - Km * wL) * invL
-            diR = (vR - Km * wR) * invL
+        if lawson:
+            diL = (vL - KmL * wL) * invL
+            diR = (vR - KmR * wR) * invL
         else:
-            R = self._R
-            diL = (vL - R * iL - Km * wL) * invL
-            diR = (vR - R * iR - Km * wR) * invL
+            diL = (vL - self._RL * iL - KmL * wL) * invL
+            diR = (vR - self._RR * iR - KmR * wR) * invL
         return (xd, thd, psid, xdd, thdd, psidd, diL, diR, xd * math.cos(psi), xd * math.sin(psi))
 
     def _rk4(self, s: tuple[float, ...], vL: float, vR: float, h: float
              ) -> tuple[float, ...]:
         h2 = 0.5 * h
         f = self._f
-        k1 = f(s, vL, vR, 0.0)
-        k2 = f(tuple([a + h2 * b for a, b in zip(s, k1, strict=True)]), vL, vR, 0.0)
-        k3 = f(tuple([a + h2 * b for a, b in zip(s, k2, strict=True)]), vL, vR, 0.0)
-        k4 = f(tuple([a + h * b for a, b in zip(s, k3, strict=True)]), vL, vR, 0.0)
+        k1 = f(s, vL, vR, False)
+        k2 = f(tuple([a + h2 * b for a, b in zip(s, k1, strict=True)]), vL, vR, False)
+        k3 = f(tuple([a + h2 * b for a, b in zip(s, k2, strict=True)]), vL, vR, False)
+        k4 = f(tuple([a + h * b for a, b in zip(s, k3, strict=True)]), vL, vR, False)
         h6 = h / 6.0
         return tuple([a + h6 * (b1 + 2.0 * (b2 + b3) + b4)
                       for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=True)])
 
-    def _lawson_rk4(self, s: tuple[float, ...], vL: float, vR: float, h: float, E: float,
-                    E2: float) -> tuple[float, ...]:
+    def _lawson_rk4(self, s: tuple[float, ...], vL: float, vR: float, h: float, EL: float,
+                    E2L: float, ER: float, E2R: float) -> tuple[float, ...]:
         """Lawson RK4 on the current's deviation j = i − c from its frozen steady value.
 
         c = (v − K_m ω_rel(t_n))/R is the current the motor would settle to if the wheel
@@ -502,47 +623,51 @@ class TwiprPlant:
         slow N_j = −K_m (ω_rel − ω_rel(t_n))/L. RK4 on e^{−a t} j integrates the pole a
         exactly (E = e^{a h}, E2 = e^{a h/2}); the mechanical entries follow classic RK4:
         j2 = E2 (j + h/2 k1), j3 = E2 j + h/2 k2, j4 = E j + h E2 k3,
-        j' = E j + h/6 (E k1 + 2 E2 (k2 + k3) + k4).
+        j' = E j + h/6 (E k1 + 2 E2 (k2 + k3) + k4). Each motor has its own pole
+        (aL, aR) and factors (EL, E2L, ER, E2R).
         """
         h2 = 0.5 * h
-        a = self._a
+        aL = self._aL
+        aR = self._aR
         f = self._f
         x, th, psi, xd, thd, psid, iL, iR, X, Y = s
-        k1 = f(s, vL, vR, a)
+        k1 = f(s, vL, vR, True)
         # frozen steady currents: a·c = −N(t_n), so N_j = N + a·c vanishes at stage 1
-        cL = -k1[6] / a
-        cR = -k1[7] / a
+        cL = -k1[6] / aL
+        cR = -k1[7] / aR
         jL = iL - cL
         jR = iR - cR
         s2 = (x + h2 * k1[0], th + h2 * k1[1], psi + h2 * k1[2], xd + h2 * k1[3],
-              thd + h2 * k1[4], psid + h2 * k1[5], cL + E2 * jL, cR + E2 * jR,
+              thd + h2 * k1[4], psid + h2 * k1[5], cL + E2L * jL, cR + E2R * jR,
               X + h2 * k1[8], Y + h2 * k1[9])
-        k2 = f(s2, vL, vR, a)
-        nL2 = k2[6] + a * cL
-        nR2 = k2[7] + a * cR
+        k2 = f(s2, vL, vR, True)
+        nL2 = k2[6] + aL * cL
+        nR2 = k2[7] + aR * cR
         s3 = (x + h2 * k2[0], th + h2 * k2[1], psi + h2 * k2[2], xd + h2 * k2[3],
-              thd + h2 * k2[4], psid + h2 * k2[5], cL + E2 * jL + h2 * nL2,
-              cR + E2 * jR + h2 * nR2, X + h2 * k2[8], Y + h2 * k2[9])
-        k3 = f(s3, vL, vR, a)
-        nL3 = k3[6] + a * cL
-        nR3 = k3[7] + a * cR
-        he = h * E2
+              thd + h2 * k2[4], psid + h2 * k2[5], cL + E2L * jL + h2 * nL2,
+              cR + E2R * jR + h2 * nR2, X + h2 * k2[8], Y + h2 * k2[9])
+        k3 = f(s3, vL, vR, True)
+        nL3 = k3[6] + aL * cL
+        nR3 = k3[7] + aR * cR
+        heL = h * E2L
+        heR = h * E2R
         s4 = (x + h * k3[0], th + h * k3[1], psi + h * k3[2], xd + h * k3[3],
-              thd + h * k3[4], psid + h * k3[5], cL + E * jL + he * nL3,
-              cR + E * jR + he * nR3, X + h * k3[8], Y + h * k3[9])
-        k4 = f(s4, vL, vR, a)
-        nL4 = k4[6] + a * cL
-        nR4 = k4[7] + a * cR
+              thd + h * k3[4], psid + h * k3[5], cL + EL * jL + heL * nL3,
+              cR + ER * jR + heR * nR3, X + h * k3[8], Y + h * k3[9])
+        k4 = f(s4, vL, vR, True)
+        nL4 = k4[6] + aL * cL
+        nR4 = k4[7] + aR * cR
         h6 = h / 6.0
-        e2 = 2.0 * E2
+        e2L = 2.0 * E2L
+        e2R = 2.0 * E2R
         return (x + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
                 th + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
                 psi + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
                 xd + h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
                 thd + h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
                 psid + h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
-                cL + E * jL + h6 * (e2 * (nL2 + nL3) + nL4),
-                cR + E * jR + h6 * (e2 * (nR2 + nR3) + nR4),
+                cL + EL * jL + h6 * (e2L * (nL2 + nL3) + nL4),
+                cR + ER * jR + h6 * (e2R * (nR2 + nR3) + nR4),
                 X + h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
                 Y + h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]))
 
@@ -552,7 +677,76 @@ class TwiprPlant:
         vmax = self._vmax
         vL = min(max(float(v_L), -vmax), vmax)
         vR = min(max(float(v_R), -vmax), vmax)
-        return np.array(self._f(tuple(float(v) for v in state), vL, vR, 0.0))
+        return np.array(self._f(tuple(float(v) for v in state), vL, vR, False))
+
+
+class Push(NamedTuple):
+    """A push on the body: `force` [N] along the heading at the body's centre of mass,
+    during the plant steps whose start time lies in [t, t + duration) [s]."""
+
+    t: float  # [s] sim time it starts
+    force: float  # [N]
+    duration: float  # [s]
+
+
+def check_pushes(pushes: Sequence[Sequence[float]]) -> tuple[Push, ...]:
+    """The pushes ((t [s], force [N], duration [s]), ...) checked and sorted by t.
+
+    Raises
+    ------
+    ValueError
+        A push that is not three finite numbers, t < 0, duration <= 0, or two pushes that
+        overlap in time (one /disturbance force is in force at a time).
+    """
+    out = []
+    for item in pushes:
+        try:
+            t, f, d = (float(v) for v in item)
+        except (TypeError, ValueError):
+            raise ValueError(f"a push is (t [s], force [N], duration [s]), got {item!r}"
+                             ) from None
+        if not all(math.isfinite(v) for v in (t, f, d)):
+            raise ValueError(f"push {item!r}: every value must be finite")
+        if t < 0.0 or d <= 0.0:
+            raise ValueError(f"push {item!r}: needs t >= 0 s and duration > 0 s")
+        out.append(Push(t, f, d))
+    out.sort(key=lambda p: p.t)
+    for a, b in itertools.pairwise(out):
+        if b.t < a.t + a.duration:
+            raise ValueError(f"pushes at t = {a.t:g} s and {b.t:g} s overlap")
+    return tuple(out)
+
+
+def push_messages(pushes: Sequence[Sequence[float]]) -> list[tuple[int, float]]:
+    """The /disturbance messages (stamp [ns], force [N]) that carry `pushes`: the force
+    stamped t, then 0 N stamped t + duration (in time order)."""
+    msgs = []
+    for p in check_pushes(pushes):
+        msgs.append((round(p.t * 1e9), p.force))
+        msgs.append((round((p.t + p.duration) * 1e9), 0.0))
+    msgs.sort(key=lambda m: (m[0], m[1] != 0.0))  # a push that starts as one ends: after
+    return msgs
+
+
+def first_step(stamp_ns: int, period_ns: int) -> int:
+    """Index of the first plant step whose start time k·period is >= `stamp_ns` (a
+    /disturbance message stamped then acts from that step on)."""
+    return -(-int(stamp_ns) // int(period_ns))
+
+
+def force_per_step(pushes: Sequence[Sequence[float]], n_steps: int, dt: float
+                   ) -> np.ndarray:
+    """The push [N] acting during each of the steps 0 … n_steps−1 of `dt` [s]: each
+    message of `push_messages` holds from its `first_step` until the next one's, as
+    the plant node applies /disturbance."""
+    period_ns = round(dt * 1e9)
+    out = np.zeros(max(0, int(n_steps)))
+    msgs = push_messages(pushes)
+    for i, (stamp, force) in enumerate(msgs):
+        k0 = first_step(stamp, period_ns)
+        k1 = first_step(msgs[i + 1][0], period_ns) if i + 1 < len(msgs) else out.size
+        out[max(k0, 0):max(k1, 0)] = force
+    return out
 
 
 class SimulatedRobot(NamedTuple):

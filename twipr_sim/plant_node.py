@@ -42,6 +42,29 @@ Time (parameter clock_mode, docs/nodes.md):
   cannot hold the rates.
 
 duration [s] > 0 ends the run (shuts the context down, exit 0) at that sim time.
+
+Pushes (/disturbance, geometry_msgs/WrenchStamped): force.x [N] along the body's heading
+at its centre of mass, held from header.stamp until the next message's stamp. Checked at
+the door (finite, only force.x non-zero, |force.x| <= max_disturbance_force, frame empty
+or base_link, 0 <= stamp <= sim time + max_disturbance_lead); a rejected one is counted
+and reported. A message acts from the first step k with t_k >= its stamp (the same rule
+as the ROS-free runner's pushes, `twipr_sim.plant.force_per_step`); one stamped in the
+past acts from the next step; one stamped before the message already in force is
+superseded and ignored. Every verdict goes out on /diagnostics at once
+(`twipr_plant: disturbance`, the stamp and force echoed), which is how twipr-push knows
+its messages arrived.
+
+Reset (std_srvs/Trigger on /twipr/reset): scheduled at the next step boundary t_r; there
+the robot stands up at rest where it lies (`TwiprPlant.stand_up`), the push and every
+voltage computed before t_r are dropped (steps that would need one run on 0 V, as at the
+start), /twipr/reset_event (std_msgs/Header stamped t_r, frame odom, latched) goes out,
+and in lockstep and realtime the plant waits, before it publishes the samples of t_r,
+until every expected node has acknowledged on /twipr/reset_ack (at most
+reset_ack_timeout [s] of wall time; then it reports the silent ones, WARN, and steps on).
+freerun steps on at once.
+
+Fall state (`twipr_plant: fall` on /diagnostics): ERROR "fallen" while the true pitch from
+gravity exceeds safety.crash_angle, OK otherwise (published at once when it changes).
 """
 
 from __future__ import annotations
@@ -55,6 +78,7 @@ from typing import Any
 
 from twipr_msgs_py import convert
 from twipr_msgs_py.cdr import CdrTemplate, JointStateReader
+from twipr_msgs_py.health import ERROR, OK, WARN, Status
 from twipr_msgs_py.node import (
     ODOM_FIELDS,
     PERIOD_NS,
@@ -72,6 +96,7 @@ from twipr_msgs_py.topics import (
     CLOCK,
     CLOCK_MODES,
     CURRENT_PI,
+    DISTURBANCE,
     ESTIMATOR,
     GROUND_TRUTH,
     IMU_RAW,
@@ -86,14 +111,25 @@ from twipr_msgs_py.topics import (
     PLANT,
     READY,
     RECORDER_PROGRESS,
+    RESET_ACK,
+    RESET_EVENT,
+    RESET_SERVICE,
 )
 from twipr_sim.params import SECTIONS, params_from_mapping
 from twipr_sim.plant import make_sim
+from twipr_sim.safety import SafetyParams, pitch_from_gravity
 
 DEFAULT_EXPECTED = [ESTIMATOR, LQR, CURRENT_PI]
 # freerun: how long [steps of wall time, 4 = 1 ms at x1] a due step waits for its voltages
 FREERUN_GRACE_STEPS = 4
 PACE_REPORT_PERIOD = 5.0  # [s] of wall time between real-time-factor log lines
+DISTURBANCE_FRAMES = ("", "base_link")  # frames a /disturbance may be given in
+
+
+def disturbance_values(stamp_ns: int, force_x: float) -> dict[str, str]:
+    """The values of `twipr_plant: disturbance` that echo one /disturbance message (its
+    stamp [ns] and force.x [N], exactly), so a sender can find the verdict on its own."""
+    return {"stamp [ns]": str(int(stamp_ns)), "force.x [N]": repr(float(force_x))}
 
 
 @dataclass(frozen=True)
@@ -123,6 +159,15 @@ class PlantNodeParams(Section):
                                 "(sim time) ahead of what the recorder has received "
                                 "(/twipr/recorder/progress), so a recording loses nothing; "
                                 "0 = do not wait for a recorder", 0.0, 10.0)
+    max_disturbance_force: float = param(100.0, "N", "largest |force.x| a /disturbance may "
+                                         "carry (a larger one is rejected at the door)",
+                                         0.0, 1e4)
+    max_disturbance_lead: float = param(60.0, "s", "a /disturbance may be stamped at most "
+                                        "this far ahead of sim time", 0.0, 1e6)
+    reset_ack_timeout: float = param(5.0, "s", "lockstep/realtime: after a reset, wait at "
+                                     "most this long (wall time) for every expected node's "
+                                     "/twipr/reset_ack, then report the silent ones (WARN) "
+                                     "and step on", 0.01, 600.0)
 IMU_FIELDS = (
     "angular_velocity.x", "angular_velocity.y", "angular_velocity.z",
     "linear_acceleration.x", "linear_acceleration.y", "linear_acceleration.z",
@@ -137,8 +182,9 @@ class PlantNode(GraphNode):
 
     def __init__(self, node_name: str = PLANT, **node_args: Any) -> None:
         super().__init__(node_name, **node_args)
-        values = declare_sections(self, [*SECTIONS, PlantNodeParams])
+        values = declare_sections(self, [*SECTIONS, PlantNodeParams, SafetyParams])
         self.params = params_from_mapping(values)
+        self.safety = SafetyParams.from_mapping(values.get("safety"))
         if self.params.sim.dt != PI_PERIOD:
             raise NodeParameterError(
                 f"sim.dt = {self.params.sim.dt} s: the graph runs at Ts = {PI_PERIOD} s")
@@ -155,6 +201,9 @@ class PlantNode(GraphNode):
         self.stall_timeout: float = values["stall_timeout"]
         self._recorder_lag_ns = round(values["recorder_lag"] * 1e9)
         self._recorder_ns = -1  # sim time up to which the recorder has everything [ns]
+        self.max_disturbance_force: float = values["max_disturbance_force"]
+        self._disturbance_lead_ns = round(values["max_disturbance_lead"] * 1e9)
+        self.reset_ack_timeout: float = values["reset_ack_timeout"]
 
         self.plant, self.sensors = make_sim(self.params)  # as the offline runner does
         self._rad_per_count = 2.0 * math.pi / self.params.sensors.encoder_counts_per_rev
@@ -196,6 +245,16 @@ class PlantNode(GraphNode):
             self.sub_progress = self.create_subscription(
                 RECORDER_PROGRESS.msg_class, RECORDER_PROGRESS.name, self._on_recorder,
                 RECORDER_PROGRESS.qos())
+        self.sub_disturbance = self.create_subscription(
+            DISTURBANCE.msg_class, DISTURBANCE.name, self._on_disturbance, DISTURBANCE.qos())
+        self.sub_reset_ack = self.create_subscription(
+            RESET_ACK.msg_class, RESET_ACK.name, self._on_reset_ack, RESET_ACK.qos())
+        self.pub_reset = self.create_publisher(RESET_EVENT.msg_class, RESET_EVENT.name,
+                                               RESET_EVENT.qos())
+        from std_srvs.srv import Trigger
+
+        self.reset_service = self.create_service(Trigger, RESET_SERVICE,
+                                                 self._on_reset_request)
 
         self.k = 0  # current step: the plant state is s_k, t_k = k·Ts
         self.running = False
@@ -231,6 +290,24 @@ class PlantNode(GraphNode):
             if self.lockstep else None
         self._pace_timer: Any = None
         self._pace_report: Any = None
+        # pushes: queued /disturbance messages (stamp [ns], force.x [N]) by stamp, and the
+        # stamp of the one in force (-1: none yet)
+        self._pushes: list[tuple[int, float]] = []
+        self._push_stamp = -1
+        self.pushes_applied = 0
+        self._disturbance_status = Status("disturbance", OK, "no push yet")
+        # reset: requested (applied at the next step boundary), nodes whose ack is missing
+        self._reset_pending = False
+        self._reset_waiting: set[str] = set()
+        self._reset_hold = False  # the samples of the reset's step wait for the acks
+        self._reset_ns = 0  # sim time of the latest reset [ns]; older voltages are void
+        self._reset_timer: Any = None
+        self.resets = 0
+        self._reset_status = Status("reset", OK, "no reset yet")
+        self._fallen = False
+        for provider in (self._fall_status, lambda: self._disturbance_status,
+                         lambda: self._reset_status):
+            self.health.add(provider)
         self._wall0 = 0.0  # wall time [s] (steady) at which sim time t_0 = 0 was due
         self._start_wall: float | None = None  # wall time [s] (steady) sim time started
         self._report_mark = (0.0, 0)  # (wall [s], step) of the last pace report
@@ -294,22 +371,24 @@ class PlantNode(GraphNode):
             raise ValueError(f"non-finite voltages {values}")
         self.check_stamp(stamp, "voltages")
         q = self._waiting
-        if stamp <= self._held[0]:
-            pass  # older than the ones in force, or repeated: nothing new
+        if stamp <= self._held[0] or stamp < self._reset_ns:
+            pass  # older than the ones in force, repeated, or from before a reset
         elif not q or stamp > q[-1][0]:
             q.append((stamp, values))
         elif all(st != stamp for st, _ in q):  # out of order (not from one PI node)
             q.insert(next(i for i, (st, _) in enumerate(q) if st > stamp), (stamp, values))
         if stamp > self._voltage_stamp:
             self._voltage_stamp, self._voltages = stamp, values
-        if self._deferred and self._gate_open():
+        if self._deferred and not self._reset_hold and self._gate_open():
             self._deferred = False
             self._publish_step()
         self._try_step()
 
     def _need(self) -> int:
-        """Stamp [ns] of the voltages that take over in step k (< 0: none, 0 V)."""
-        return (self.k - self.delay_steps) * PERIOD_NS
+        """Stamp [ns] of the voltages that take over in step k (< 0: none, 0 V; also for
+        a stamp before the latest reset)."""
+        need = (self.k - self.delay_steps) * PERIOD_NS
+        return need if need >= self._reset_ns else -1
 
     def _on_recorder(self, msg: Any) -> None:
         self._recorder_ns = max(self._recorder_ns, msg.sec * 1_000_000_000 + msg.nanosec)
@@ -343,18 +422,35 @@ class PlantNode(GraphNode):
     def _try_step(self) -> None:
         """Advance while the step's inputs are complete (and, paced, it is due): one step
         per arrival without delay, several when voltages were queued (delay >= 1)."""
-        while self.running and not self._deferred and self._inputs_in():
+        while self.running and not self._deferred and not self._reset_hold \
+                and self._inputs_in():
             if self.paced and self.k >= self._due(time.monotonic()):
                 return  # ahead of the wall clock: the pace timer advances it when due
             if not self.lockstep:
                 self.misses.total += 1
             self._advance(*self._take())
 
+    def _apply_pushes(self) -> None:
+        """Put the /disturbance messages stamped <= t_k in force (the newest wins): at the
+        samples of t_k (the IMU feels the push of step k) and again before step k (for
+        one that arrived in between, late)."""
+        pushes = self._pushes
+        if pushes and pushes[0][0] <= self.k * PERIOD_NS:
+            t_k = self.k * PERIOD_NS
+            while pushes and pushes[0][0] <= t_k:
+                self._push_stamp, force = pushes.pop(0)
+                self.plant.force = force
+                self.pushes_applied += 1
+
     def _advance(self, v_left: float, v_right: float) -> None:
+        self._apply_pushes()
         self.plant.step(v_left, v_right)
         self.k += 1
         if self.k == self.end_step:
             self._finish()
+            return
+        if self._reset_pending:
+            self._apply_reset()
             return
         if self._gate_open():
             self._publish_step()
@@ -380,10 +476,23 @@ class PlantNode(GraphNode):
             (self.k + 1) * PERIOD_NS - self._recorder_ns > self._recorder_lag_ns)
 
     def _check_stall(self) -> None:
-        if self.running and self.k == self._progress_k and self._waiting_for_recorder():
+        if self._reset_hold:
+            pass  # waiting for reset acknowledgements: bounded by reset_ack_timeout
+        elif self.running and self.k == self._progress_k and self._waiting_for_recorder():
             self.get_logger().info(
                 f"step {self.k} waits for the recorder (it has everything up to "
                 f"{self._recorder_ns * 1e-9:.3f} s)", throttle_duration_sec=5.0)
+            # no progress at all for 3 checks: a recorder that missed messages (a
+            # respawned one, or a respawned publisher it matched late); the re-sent step
+            # and its answers give it something to report
+            mark = getattr(self, "_recorder_mark", (-2, 0))
+            n = mark[1] + 1 if mark[0] == self._recorder_ns else 0
+            self._recorder_mark = (self._recorder_ns, n)
+            if n >= 3:
+                for pub, data in self._tick_msgs:
+                    pub.publish(data)
+                for data in self._recent_cur:
+                    self.pub_cur.publish(data)
         elif self.running and self.k == self._progress_k:
             self.resends += 1
             self.get_logger().warning(
@@ -404,7 +513,7 @@ class PlantNode(GraphNode):
         FREERUN_GRACE_STEPS, then advances on the held voltages (one step per tick, so the
         controllers can answer in between); beyond max_lag the backlog is dropped.
         """
-        if not self.running:
+        if not self.running or self._reset_hold:
             return
         now = time.monotonic()
         due = self._due(now)
@@ -465,6 +574,7 @@ class PlantNode(GraphNode):
     # --- publishing ---------------------------------------------------------------------
     def _publish_step(self) -> None:
         """Sensor messages of t_k (the runner's sampling order: currents, IMU, encoders)."""
+        self._apply_pushes()
         k = self.k
         t_ns = k * PERIOD_NS
         plant, sensors = self.plant, self.sensors
@@ -482,10 +592,16 @@ class PlantNode(GraphNode):
             imu = self._imu_t.pack(t_ns, float(gyro[0]), float(gyro[1]), float(gyro[2]),
                                    float(accel[0]), float(accel[1]), float(accel[2]))
             s = plant.state  # true state (10,) at t_k
+            fallen = self._is_fallen()
+            if fallen != self._fallen:  # say it at once, not at the next 1 Hz report
+                self._fallen = fallen
+                self.health.publish()
             qx, qy, qz, qw = convert.yaw_pitch_to_quaternion(s[2], s[1])
             gt = self._gt_t.pack(t_ns, s[8], s[9], qx, qy, qz, qw, s[3], s[4], s[5])
             self.pub_clock.publish(self._clock_t.pack(t_ns))
-            self._tick_msgs = [(self.pub_imu, imu), (self.pub_enc, enc)]
+            # /clock too: a node that joins later (a respawn) learns sim time from it
+            self._tick_msgs = [(self.pub_clock, self._clock_t.pack(t_ns)), (self.pub_imu, imu),
+                               (self.pub_enc, enc)]
             self._recent_cur.append(cur)
             self.pub_imu.publish(imu)
             self.pub_enc.publish(enc)
@@ -494,6 +610,176 @@ class PlantNode(GraphNode):
         else:
             self._recent_cur.append(cur)
             self.pub_cur.publish(cur)
+
+    # --- fall state ------------------------------------------------------------------------
+    def pitch_from_gravity(self) -> float:
+        """The true body's lean from upright against gravity [rad] (ground truth)."""
+        s = self.plant.q
+        return pitch_from_gravity(float(s[1]), float(s[2]), self.params.robot.floor_slope)
+
+    def _is_fallen(self) -> bool:
+        return abs(self.pitch_from_gravity()) > self.safety.crash_angle
+
+    def _fall_status(self) -> Status:
+        pitch = math.degrees(self.pitch_from_gravity())
+        crash = math.degrees(self.safety.crash_angle)
+        values = {"pitch from gravity [deg]": round(pitch, 3), "crash angle [deg]": crash,
+                  "on the floor": self.plant.on_floor()}
+        if abs(pitch) > crash:
+            where = ", resting on the floor" if self.plant.on_floor() else ""
+            return Status("fall", ERROR, f"fallen: pitch {pitch:+.1f} deg from upright "
+                          f"(gravity), beyond the crash angle {crash:g} deg{where}", values)
+        return Status("fall", OK, f"upright: pitch {pitch:+.1f} deg from upright (gravity), "
+                      f"within the crash angle {crash:g} deg", values)
+
+    # --- pushes ------------------------------------------------------------------------------
+    def _on_disturbance(self, msg: Any) -> None:
+        """The door of /disturbance: check, then queue by stamp (see the module docstring).
+        Raises ValueError for a message it rejects (the guard counts it)."""
+        stamp = convert.stamp_to_ns(msg.header.stamp)
+        force = float(msg.wrench.force.x)
+        values = disturbance_values(stamp, force)
+        try:
+            self._check_disturbance(msg, stamp, force)
+        except ValueError as exc:
+            self._disturbance_status = Status("disturbance", WARN,
+                                              f"disturbance rejected: {exc}", values)
+            self.health.publish()
+            raise
+        if stamp < self._push_stamp:
+            verdict = (f"superseded: stamped {stamp * 1e-9:.6f} s, before the push in force "
+                       f"(stamped {self._push_stamp * 1e-9:.6f} s); ignored")
+        elif stamp == self._push_stamp:
+            verdict = f"repeated: {force:g} N from {stamp * 1e-9:.6f} s is in force"
+            if force != self.plant.force:
+                verdict = (f"too late to change the push in force since "
+                           f"{stamp * 1e-9:.6f} s; ignored")
+        else:
+            q = [p for p in self._pushes if p[0] != stamp]  # a repeat replaces its stamp
+            q.append((stamp, force))
+            q.sort()
+            self._pushes = q
+            late = " (stamped in the past: from the next step)" if (
+                stamp < self.k * PERIOD_NS) else ""
+            verdict = f"accepted: {force:g} N from {stamp * 1e-9:.6f} s{late}"
+        self._disturbance_status = Status("disturbance", OK, verdict, values)
+        self.health.publish()
+
+    def _check_disturbance(self, msg: Any, stamp: int, force: float) -> None:
+        w = msg.wrench
+        comps = {"force.x": w.force.x, "force.y": w.force.y, "force.z": w.force.z,
+                 "torque.x": w.torque.x, "torque.y": w.torque.y, "torque.z": w.torque.z}
+        bad = [k for k, v in comps.items() if not math.isfinite(v)]
+        if bad:
+            raise ValueError(f"{', '.join(bad)} not finite")
+        other = [k for k, v in comps.items() if k != "force.x" and v != 0.0]
+        if other:
+            raise ValueError(f"only force.x is modelled (a push along the heading); got "
+                             f"non-zero {', '.join(other)}")
+        if abs(force) > self.max_disturbance_force:
+            raise ValueError(f"force.x = {force:g} N, more than max_disturbance_force = "
+                             f"{self.max_disturbance_force:g} N")
+        if msg.header.frame_id not in DISTURBANCE_FRAMES:
+            raise ValueError(f"frame {msg.header.frame_id!r}: expected base_link or empty")
+        now = self.k * PERIOD_NS
+        if stamp < 0 or stamp > now + self._disturbance_lead_ns:
+            raise ValueError(f"stamped {stamp * 1e-9:.6g} s, more than max_disturbance_lead "
+                             f"= {self._disturbance_lead_ns * 1e-9:g} s ahead of sim time "
+                             f"{now * 1e-9:.6g} s")
+
+    # --- reset -------------------------------------------------------------------------------
+    def _on_reset_request(self, request: Any, response: Any) -> Any:
+        """/twipr/reset: schedule a reset at the next step boundary (see the module
+        docstring); refuse one while another is pending or sim time is not running."""
+        t_next = (self.k + 1) * PI_PERIOD
+        if self._reset_pending or self._reset_hold:
+            response.success = False
+            response.message = (f"a reset is already pending (at t={self._reset_ns * 1e-9:.4f}"
+                                " s)" if self._reset_hold else "a reset is already pending")
+        elif not self.running:
+            response.success = False
+            response.message = ("sim time has ended" if self.finished else
+                                "sim time has not started: nothing to reset")
+        else:
+            self._reset_pending = True
+            response.success = True
+            response.message = f"reset at t={t_next:.4f} s"
+            self.get_logger().info(f"reset requested: at t = {t_next:.4f} s")
+        return response
+
+    def _apply_reset(self) -> None:
+        """At the boundary t_k: stand the robot up, void what came before, announce."""
+        self._reset_pending = False
+        t_ns = self.k * PERIOD_NS
+        self.plant.stand_up()
+        self._pushes.clear()
+        self._push_stamp = t_ns  # /disturbance stamped before the reset is superseded
+        self._reset_ns = t_ns
+        self._waiting.clear()
+        self._held = (-1, (0.0, 0.0))
+        self._recent_cur.clear()
+        self._tick_msgs = []
+        self._deferred = False
+        self._prev_counts = self.sensors.encoders(self.plant)  # no velocity jump
+        self._fallen = self._is_fallen()
+        self.resets += 1
+        event = RESET_EVENT.msg_class()
+        event.stamp = convert.ns_to_stamp(t_ns)
+        event.frame_id = "odom"
+        self._reset_waiting = (self.expected - {self.get_name()}) if self.lockstep else set()
+        self._reset_hold = True
+        self.pub_reset.publish(event)
+        self.get_logger().info(
+            f"reset at t = {t_ns * 1e-9:.4f} s: robot stood up at rest"
+            + (f"; waiting for {', '.join(sorted(self._reset_waiting))}"
+               if self._reset_waiting else ""))
+        if self._reset_waiting:
+            self._reset_status = Status(
+                "reset", OK, f"reset at t={t_ns * 1e-9:.4f} s; waiting for "
+                f"{', '.join(sorted(self._reset_waiting))}", {"resets": self.resets})
+            self._reset_timer = steady_timer(self, self.reset_ack_timeout,
+                                             self._on_reset_timeout)
+        else:
+            self._resume_after_reset("nothing to wait for" if self.lockstep else "freerun")
+
+    def _on_reset_ack(self, msg: Any) -> None:
+        name = str(msg.data).lstrip("/")
+        if not self._reset_hold or name not in self._reset_waiting:
+            return  # not waited for (a late or foreign acknowledgement)
+        self._reset_waiting.discard(name)
+        if not self._reset_waiting:
+            self._resume_after_reset("acknowledged by every expected node")
+
+    def _on_reset_timeout(self) -> None:
+        if self._reset_timer is not None:
+            self._reset_timer.cancel()
+        if not self._reset_hold:
+            return
+        silent = ", ".join(sorted(self._reset_waiting))
+        self.get_logger().warning(
+            f"reset at t = {self._reset_ns * 1e-9:.4f} s: no /twipr/reset_ack from {silent} "
+            f"within {self.reset_ack_timeout:g} s; stepping on")
+        self._resume_after_reset(f"no acknowledgement from {silent} within "
+                                 f"{self.reset_ack_timeout:g} s; stepped on", level=WARN)
+
+    def _resume_after_reset(self, how: str, level: int = OK) -> None:
+        if self._reset_timer is not None:
+            self._reset_timer.cancel()
+            self.destroy_timer(self._reset_timer)
+            self._reset_timer = None
+        self._reset_waiting = set()
+        self._reset_hold = False
+        self._reset_status = Status("reset", level,
+                                    f"reset at t={self._reset_ns * 1e-9:.4f} s: {how}",
+                                    {"resets": self.resets})
+        self.health.publish()
+        if not self.running:
+            return
+        if self._gate_open():
+            self._publish_step()
+        else:
+            self._deferred = True
+        self._try_step()
 
     def _finish(self) -> None:
         self.running = False

@@ -25,6 +25,23 @@ class SafetyParams(Section):
         0.05, math.pi / 2)
 
 
+def upright_pitch(yaw: float, floor_slope: float) -> float:
+    """The pitch from the floor normal at which the body stands upright [rad].
+
+    The world's up direction projected into the body's pitch plane (heading ĥ, floor
+    normal ẑ) has the components (sin α cos ψ, cos α), so upright is
+    θ = atan(tan α cos ψ): +α facing uphill, −α downhill, 0 across the slope.
+
+    Parameters
+    ----------
+    yaw : float
+        Heading ψ [rad] in odom.
+    floor_slope : float
+        Floor angle α rising along odom +X [rad].
+    """
+    return math.atan(math.tan(floor_slope) * math.cos(yaw))
+
+
 def pitch_from_gravity(theta: float, yaw: float, floor_slope: float) -> float:
     """The body's lean from upright in its pitch plane [rad].
 
@@ -40,6 +57,6 @@ def pitch_from_gravity(theta: float, yaw: float, floor_slope: float) -> float:
     Returns
     -------
     float
-        θ minus the floor's slope along the heading, atan(tan α cos ψ) [rad].
+        θ minus the floor's slope along the heading, `upright_pitch` [rad].
     """
-    return theta - math.atan(math.tan(floor_slope) * math.cos(yaw))
+    return theta - upright_pitch(yaw, floor_slope)

@@ -28,7 +28,7 @@ from twipr_bringup import review
 from twipr_bringup.bag.reader import RUN_RECORD
 from twipr_bringup.bag.run_info import to_record
 from twipr_bringup.bag.writer import BagWriter
-from twipr_bringup.offline.metrics import METRIC_KEYS
+from twipr_bringup.offline.metrics import METRIC_KEYS, PAPER_BAR
 from twipr_bringup.review import cli as review_cli
 from twipr_msgs_py import convert
 from twipr_msgs_py import topics as tp
@@ -441,7 +441,8 @@ def test_review_of_runner_run_matches_live_metrics(tmp_path: Path) -> None:
             assert r.metrics[k] == pytest.approx(live[k], rel=1e-9, abs=1e-12), k
         else:
             assert r.metrics[k] == live[k], k
-    assert r.metrics["reach_time_s"] is not None and r.metrics["reach_time_s"] <= 4.0
+    assert (r.metrics["reach_time_s"] is not None
+            and r.metrics["reach_time_s"] <= PAPER_BAR.reach_time_s)
     # setpoints the PIs used (runner) vs the latency model applied to the stamps (review);
     # the runner's first sample has a setpoint (0) before any LQR tick: skip it
     for side, col in (("left", 0), ("right", 1)):

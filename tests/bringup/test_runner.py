@@ -9,7 +9,9 @@ import pytest
 
 from twipr_bringup.offline.metrics import (
     METRIC_KEYS,
+    PAPER_BAR,
     MetricsError,
+    check_bar,
     run_metrics,
     saturation_fraction,
 )
@@ -74,11 +76,7 @@ def test_paper_sec5_move_headline(paper_runs):
     m = log.metrics()
     est_err = np.degrees(np.sqrt(np.mean((log.estimate[:, 3] - log.state[:, 1]) ** 2)))
     print(f"\nSec. 5 move, robust PI: {_fmt(m)}; pitch-estimate RMS error {est_err:.3f} deg")
-    assert m["fallen"] is False
-    assert m["reach_time_s"] is not None and m["reach_time_s"] <= 4.0
-    assert m["final_position_error_m"] <= 0.02
-    assert max(-m["pitch_min_deg"], m["pitch_max_deg"]) <= 3.0
-    assert max(-m["yaw_min_deg"], m["yaw_max_deg"]) <= 0.3
+    assert check_bar(m) == []  # the paper's bar: 2 cm by 3.6 s, |pitch| 3°, |yaw| 0.3°
     assert m["pitch_max_deg"] > 1.5  # it really moved with the shaped reference
     assert est_err < 0.5
 
@@ -89,8 +87,8 @@ def test_three_pi_designs_balance_and_move(paper_runs):
         track = float(np.sqrt(np.mean((log.current_ref - log.current_true) ** 2)))
         print(f"\n{pi}: {_fmt(m)}; current tracking RMS {track * 1e3:.1f} mA")
         assert m["fallen"] is False
-        assert m["reach_time_s"] is not None and m["reach_time_s"] <= 4.0
-        assert max(-m["pitch_min_deg"], m["pitch_max_deg"]) <= 3.5
+        assert m["reach_time_s"] is not None and m["reach_time_s"] <= PAPER_BAR.reach_time_s
+        assert max(-m["pitch_min_deg"], m["pitch_max_deg"]) <= PAPER_BAR.pitch_abs_deg
         assert track < 0.15
 
 
@@ -306,6 +304,6 @@ def test_pipelined_model_meets_the_paper_bar(delay):
     m = _with_delay(delay).run(goal=(1.0, 0.0, 0.0), duration=5.0).metrics()
     print(f"\ndelay {delay}: {_fmt(m)}")
     assert m["fallen"] is False
-    assert m["reach_time_s"] is not None and m["reach_time_s"] <= 4.0
-    assert max(-m["pitch_min_deg"], m["pitch_max_deg"]) <= 3.0
-    assert m["final_position_error_m"] <= 0.02
+    assert m["reach_time_s"] is not None and m["reach_time_s"] <= PAPER_BAR.reach_time_s
+    assert max(-m["pitch_min_deg"], m["pitch_max_deg"]) <= PAPER_BAR.pitch_abs_deg
+    assert m["final_position_error_m"] <= PAPER_BAR.position_tol_m

@@ -12,7 +12,8 @@ import pytest
 import yaml
 from cli import run_main
 
-from twipr_bringup.offline.metrics import METRIC_KEYS
+from twipr_bringup.offline.metrics import METRIC_KEYS, PAPER_BAR, PLAN_KEYS
+from twipr_control.reference import FLOOR_1M_REST_S
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -33,11 +34,13 @@ def test_json_output_short_run():
     lines = [ln for ln in out.stdout.splitlines() if ln.strip()]
     assert len(lines) == 1
     m = json.loads(lines[0])
-    assert tuple(m) == METRIC_KEYS
+    assert tuple(m) == (*METRIC_KEYS, *PLAN_KEYS)
     assert m["fallen"] is False
     assert m["reach_time_s"] is None  # 1 m is not reachable in 1 s
     assert 0.3 < m["final_position_error_m"] < 1.0  # but it has started to move
-    assert -4.0 < m["pitch_min_deg"] <= m["pitch_max_deg"] < 4.0
+    assert max(-m["pitch_min_deg"], m["pitch_max_deg"]) <= PAPER_BAR.pitch_abs_deg
+    # the plan's rest time lies above the LP floor of resting at 1 m (REFERENCE §7)
+    assert FLOOR_1M_REST_S <= m["rest_time_s"] < FLOOR_1M_REST_S + 1.0
 
 
 def test_human_summary():

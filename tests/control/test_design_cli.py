@@ -102,9 +102,21 @@ def test_json_linearization_and_lqr(report: dict) -> None:
     assert A[4, 3] == pytest.approx(403.48, abs=0.01)
     assert B[4, 0] == pytest.approx(-548.598, abs=0.01)
     assert len(report["lqr"]["Q"]) == 6 and len(report["lqr"]["R"]) == 2
-    # the LQR stabilises the linearisation (u = −K q)
-    assert np.max(np.linalg.eigvals(A - B @ K).real) < 0.0
-    assert K[0, 1] == pytest.approx(-3.09, abs=0.02)  # eq. (32) pitch gain
+    # the paper's LQR (eq. 32) stabilises the linearisation (u = −K q)
+    K32 = np.array(report["lqr"]["without_integral"]["K"])
+    assert np.max(np.linalg.eigvals(A - B @ K32).real) < 0.0
+    assert K32[0, 1] == pytest.approx(-3.09, abs=0.02)  # eq. (32) pitch gain
+    # what runs: the augmented LQR's K and K_i on ξ = ∫(x − x_ref) dt stabilise the
+    # linearisation with the integrator
+    lq = report["lqr"]
+    Ki = np.array(lq["K_i"])
+    assert lq["integral_weight"] > 0.0 and Ki.shape == (2,)
+    Aa = np.zeros((7, 7))
+    Aa[0, 1] = 1.0
+    Aa[1:, 1:] = A - B @ K
+    Aa[1:, 0] = -B @ Ki
+    assert np.max(np.linalg.eigvals(Aa).real) < 0.0
+    assert Ki == pytest.approx(-np.sqrt(lq["integral_weight"] / 2.0) * np.ones(2), rel=1e-6)
 
 
 def test_human_readable_default() -> None:

@@ -144,7 +144,8 @@ def test_load_lqr_params_errors(section, match):
 
 def test_params_design_matches_direct(model):
     A, B = model
-    assert np.allclose(LqrParams().design(A, B).K, design_lqr(A, B, DEFAULT_Q).K)
+    plain = LqrParams(integral_weight=0.0).design(A, B)
+    assert np.allclose(plain.K, design_lqr(A, B, DEFAULT_Q).K) and not plain.K_i.any()
 
 
 def test_controller_law_matches_numpy(model):
@@ -191,3 +192,55 @@ def test_continuous_gain_is_stable_at_the_2_5ms_lqr_rate(model):
     Ad, Bd = E[:6, :6], E[:6, 6:]
     rho = np.abs(np.linalg.eigvals(Ad - Bd @ K)).max()
     assert rho < 0.999
+
+
+# --- integral action: the augmented LQR and its anti-windup ------------------------------
+
+def test_augmented_lqr_is_the_lqr_of_the_model_with_the_integrator(model):
+    """design_lqr_integral = python-control's `lqr` of the 7-state model
+    [ξ̇; q̇] = [[0, e₁ᵀ], [0, A]] [ξ; q] + [0; B] u with Q_a = diag(q_ξ, Q)."""
+    import control
+
+    from twipr_control.lqr import DEFAULT_INTEGRAL_WEIGHT, design_lqr_integral
+
+    A, B = model
+    d = design_lqr_integral(A, B, DEFAULT_Q, np.eye(2), DEFAULT_INTEGRAL_WEIGHT)
+    Aa = np.zeros((7, 7))
+    Aa[0, 1] = 1.0
+    Aa[1:, 1:] = A
+    Ba = np.vstack([np.zeros((1, 2)), B])
+    Ka, _, poles = control.lqr(Aa, Ba, np.diag([DEFAULT_INTEGRAL_WEIGHT,
+                                                *np.diag(DEFAULT_Q)]), np.eye(2))
+    assert np.allclose(np.column_stack([d.K_i, d.K]), Ka, rtol=1e-6, atol=1e-9)
+    assert np.allclose(np.sort_complex(d.poles), np.sort_complex(poles), rtol=1e-6)
+    assert np.all(d.poles.real < 0.0) and d.poles.size == 7
+    # like the yaw gain, the integral gain is sqrt(q_ξ / (R_L + R_R)) (ARE constant term)
+    assert d.K_i == pytest.approx([-math.sqrt(DEFAULT_INTEGRAL_WEIGHT / 2.0)] * 2, rel=1e-6)
+    assert d.K[0, 2] == pytest.approx(-math.sqrt(10.0), rel=1e-6)  # yaw untouched
+    # weight 0 is the paper's LQR exactly
+    plain = design_lqr_integral(A, B, DEFAULT_Q, np.eye(2), 0.0)
+    assert np.array_equal(plain.K, design_lqr(A, B, DEFAULT_Q).K) and not plain.K_i.any()
+    with pytest.raises(LqrDesignError):
+        design_lqr_integral(A, B, DEFAULT_Q, np.eye(2), -1.0)
+
+
+def test_integrator_steps_clamps_and_stops_while_clipped():
+    K = np.zeros((2, 6))
+    c = LqrController(K, current_limit=1.0, K_i=[-2.0, -2.0], dt=0.01, integral_limit=0.5)
+    q_ref = (0.0,) * 6
+    # ξ += dt·(x − x_ref) after the step: the first output has no integral part
+    assert c.step((0.1, 0, 0, 0, 0, 0), q_ref) == (0.0, 0.0)
+    assert c.xi == pytest.approx(0.001)
+    i_l, i_r = c.step((0.1, 0, 0, 0, 0, 0), q_ref)
+    assert i_l == pytest.approx(2.0 * 0.001) and i_r == i_l
+    for _ in range(1000):  # clamped at |K_i ξ| = 0.5 A
+        c.step((0.1, 0, 0, 0, 0, 0), q_ref)
+    assert c.xi == pytest.approx(0.25) and c.step((0, 0, 0, 0, 0, 0), q_ref)[0] == 0.5
+    # a clipped setpoint stops the integrator (conditional integration)
+    xi = c.xi
+    assert c.step((0.1, 0, 0, 0, 0, 0), q_ref, (0.9, 0.9)) == (1.0, 1.0) and c.saturated
+    assert c.xi == xi
+    c.reset()
+    assert c.xi == 0.0 and c.step((0, 0, 0, 0, 0, 0), q_ref) == (0.0, 0.0)
+    with pytest.raises(LqrDesignError):
+        LqrController(K, K_i=[-1.0, -1.0], dt=0.0)  # integral action needs the period

@@ -10,6 +10,7 @@ import pytest
 import scipy.linalg
 
 from twipr_bringup.graph import DEFAULT_PARAMS_FILE
+from twipr_bringup.offline.metrics import PAPER_BAR
 from twipr_control.lqr import LqrController, design_lqr
 from twipr_control.reference import (
     GoalError,
@@ -77,7 +78,8 @@ def test_one_metre_move_on_the_linear_closed_loop(model):
     gen = ReferenceGenerator(A, B)
     plan = gen.plan(0.0, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0))
     assert [ph.kind for ph in plan.phases] == ["drive", "hold"]  # straight ahead: no turns
-    # near time-optimal: bang-bang floor 2·sqrt(D κ / θ_max) plus about one ramp time
+    # a smoothed bang-bang: the bang-bang floor 2·sqrt(D κ / θ_max) plus about one ramp
+    # time (not time-optimal: 2.5° of 3°, and the ramps; the LP floors are in REFERENCE §7)
     p = gen.params
     t_bb = 2.0 * math.sqrt(1.0 * gen.kappa / p.max_pitch)
     assert gen.kappa == pytest.approx(0.154, abs=0.001)  # REFERENCE §7
@@ -103,7 +105,7 @@ def test_reference_is_feasible_and_consistent(model):
     pose = np.array([s.pose() for s in S])
     p = gen.params
     assert np.abs(q[:, 1]).max() <= p.max_pitch * (1 + 1e-9)
-    assert np.abs(q[:, 1]).max() >= 0.999 * p.max_pitch  # the limit is used (time-optimal)
+    assert np.abs(q[:, 1]).max() >= 0.999 * p.max_pitch  # the pitch limit is used
     assert np.abs(u).max() <= p.max_feedforward_current
     assert pose[0] == pytest.approx((0.0, 0.0, 0.0)) and pose[-1] == pytest.approx((1.0, 0, 0))
     # the state reference and feedforward satisfy the linear model: ż = A z + B u
@@ -267,9 +269,9 @@ def test_nonlinear_mechanics_with_ideal_current_loops(model):
         ths.append(q[1])
         psis.append(q[2])
     t = np.arange(len(xs)) * TS + TS
-    assert arrival(t, np.abs(np.array(xs) - 1.0)) <= 4.0
-    assert np.abs(ths).max() <= 3.0 * DEG
-    assert np.abs(psis).max() <= 0.3 * DEG
+    assert arrival(t, np.abs(np.array(xs) - 1.0)) <= PAPER_BAR.reach_time_s
+    assert np.abs(ths).max() <= PAPER_BAR.pitch_abs_deg * DEG
+    assert np.abs(psis).max() <= PAPER_BAR.yaw_abs_deg * DEG
     assert abs(xs[-1] - 1.0) < 0.005
 
 

@@ -69,7 +69,7 @@ from twipr_msgs_py.convert import (  # noqa: E402
 from twipr_msgs_py.node import make_executor  # noqa: E402
 
 SEED = 7
-RUN_END = 4.6  # [s] sim time each 1 m run goes to (reach ≤ 4.0 s plus a margin)
+RUN_END = 4.6  # [s] sim time each 1 m run goes to (reach ≤ PAPER_BAR.reach_time_s + margin)
 WALL_TIMEOUT = 240.0  # [s] per run; generous for a loaded 2-core machine
 PERIODIC = [s for s in tp.TOPICS if s.rate_hz is not None]
 

@@ -147,13 +147,14 @@ def test_estimator_node_rejects_malformed_imu_and_encoders_and_goes_on(ctx: Cont
         imu.publish(msg)
     for msg in bad_enc:
         enc.publish(msg)
-    for data in GARBAGE:  # typed subscription: rmw drops what it cannot deserialize
+    for data in GARBAGE:  # typed subscription: deserialized at the door, counted too
         imu.publish(data)
-    assert h.spin_until(lambda: node.health.inputs[IMU_RAW.name].rejected == len(bad_imu)
+    n_imu = len(bad_imu) + len(GARBAGE)
+    assert h.spin_until(lambda: node.health.inputs[IMU_RAW.name].rejected == n_imu
                         and node.health.inputs[JOINT_STATES.name].rejected == len(bad_enc))
     assert odom == []
     st = _inputs_warning(h, diags, node.get_name(), [IMU_RAW.name, JOINT_STATES.name])
-    _check_counted(node, st, {IMU_RAW.name: len(bad_imu), JOINT_STATES.name: len(bad_enc)})
+    _check_counted(node, st, {IMU_RAW.name: n_imu, JOINT_STATES.name: len(bad_enc)})
     # the next good pair: the estimate of a fresh core (the filters never saw a NaN)
     cfg = read_params_file(DEFAULT_PARAMS_FILE)
     core = make_state_estimator(params_from_mapping(cfg), cfg["estimation"], 2.5e-3)
@@ -186,14 +187,23 @@ def test_lqr_node_rejects_malformed_odometry_and_goes_on(ctx: Context) -> None:
            convert.odometry(10**15, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)]
     for msg in bad:
         odom.publish(msg)
-    for data in GARBAGE:  # typed subscriptions: rmw drops them before the node
-        odom.publish(data)
-        goal.publish(data)
     assert h.spin_until(lambda: node.health.inputs[ODOM.name].rejected == len(bad))
     st = _inputs_warning(h, diags, node.get_name(), [ODOM.name])
     assert "rejected on /odom" in st.message  # with the last reason (the stamp)
     assert "ahead of sim time" in st.message
-    _check_counted(node, st, {ODOM.name: len(bad), GOAL_POSE.name: 0})
+    for data in GARBAGE:  # typed subscriptions: deserialized at the door, counted too
+        odom.publish(data)
+        goal.publish(data)
+    n = len(bad) + len(GARBAGE)
+    inputs = node.health.inputs
+    # a garbage PoseStamped that happens to deserialize is judged as a goal (a verdict)
+    assert h.spin_until(lambda: inputs[ODOM.name].rejected == n
+                        and inputs[GOAL_POSE.name].received == len(GARBAGE))
+    n_goal = inputs[GOAL_POSE.name].rejected
+    assert n_goal >= 1 and n_goal + node.goals_rejected == len(GARBAGE)
+    st = _inputs_warning(h, diags, node.get_name(), [ODOM.name, GOAL_POSE.name])
+    assert "RMWError" in st.message and "failed to deserialize" in st.message
+    _check_counted(node, st, {ODOM.name: n, GOAL_POSE.name: n_goal})
     assert sps == []
     odom.publish(convert.odometry(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
     assert h.spin_until(lambda: len(sps) == 1)
@@ -368,6 +378,51 @@ def test_a_bad_params_file_stops_bringup_with_one_line(tmp_path: Path,
     assert key in lines[0] and reason in lines[0], lines[0]
 
 
+# --- --respawn: the supervisor restarts a dead child (ROS-free) -----------------------
+
+def test_the_supervisor_respawns_a_dead_child_and_gives_up_after_max_respawns(
+        tmp_path: Path) -> None:
+    import io
+    import threading
+
+    from twipr_bringup.launch.supervisor import ProcessSpec, Supervisor
+
+    once = tmp_path / "died-once"
+    # dies (exit 3) the first time, then runs until stopped; the restart gets "--again"
+    dies_once = [sys.executable, "-c",
+                 "import pathlib, sys, time; p = pathlib.Path(sys.argv[1]); print(sys.argv[2:]);"
+                 " sys.exit(3) if not p.exists() and not p.touch() else time.sleep(60)",
+                 str(once)]
+    always = [sys.executable, "-c", "import sys; sys.exit(5)"]
+    sleeper = [sys.executable, "-c", "import time; time.sleep(60)"]
+    out = io.StringIO()
+    calls: list[tuple[str, int]] = []
+    sup = Supervisor([ProcessSpec("plant", sleeper), ProcessSpec("node", dies_once)], out=out,
+                     respawn=["node"], respawn_delay=0.05, sigint_timeout=5.0,
+                     respawn_argv=lambda spec: [*spec.argv, "--again"],
+                     on_respawn=lambda name, rc: calls.append((name, rc)))
+    sup.start()
+    results: list[Any] = []
+    t = threading.Thread(target=lambda: results.append(sup.run()))
+    t.start()
+    assert _wait(lambda: "['--again']" in out.getvalue(), 30.0), out.getvalue()
+    sup.request_stop()
+    t.join(timeout=30.0)
+    res = results[0]
+    assert calls == [("node", 3)] and res.respawned == {"node-2": 1}
+    assert res.died is None and res.exit_code == 0, out.getvalue()
+    text = out.getvalue()
+    assert "exit code 3]: node-2; respawning it (1 of at most 10)" in text
+    assert text.count("process started with pid") == 3  # the same label, started again
+    # a child that keeps dying: respawned max_respawns times, then the graph stops
+    sup = Supervisor([ProcessSpec("plant", sleeper), ProcessSpec("node", always)],
+                     out=io.StringIO(), respawn=["node"], respawn_delay=0.01, max_respawns=2)
+    sup.start()
+    res = sup.run()
+    assert res.respawned == {"node-2": 2} and res.died == "node-2" and res.died_code == 5
+    assert res.exit_code == 1
+
+
 # --- the real graph: bad goals, a hung node, killed nodes ------------------------------
 
 def _wait(cond: Any, timeout: float) -> bool:
@@ -514,3 +569,119 @@ def test_bad_goals_a_hung_node_and_killed_nodes_on_the_real_graph() -> None:
         run.close()
         if other is not None:
             other.close()
+
+
+# --- the real graph: a fall, a reset, and respawned nodes -------------------------------
+
+def _bag_motors(bag: Path) -> tuple[list[tuple[int, tuple[float, ...]]],
+                                    list[tuple[int, tuple[float, ...]]], list[int]]:
+    """(setpoints, voltages) as (stamp [ns], effort) and the reset stamps [ns] of a bag."""
+    from twipr_bringup.bag.reader import read_messages
+    from twipr_msgs_py.topics import RESET_EVENT
+
+    sps: list[tuple[int, tuple[float, ...]]] = []
+    volts: list[tuple[int, tuple[float, ...]]] = []
+    resets: list[int] = []
+    names = [CURRENT_SETPOINTS.name, MOTOR_VOLTAGES.name, RESET_EVENT.name]
+    with pytest.warns() as _truncated:  # the killed recorder's file is read up to its end
+        for topic, _t, m in read_messages(bag, topics=names):
+            if topic == RESET_EVENT.name:
+                resets.append(convert.stamp_to_ns(m.stamp))
+            else:
+                out = sps if topic == CURRENT_SETPOINTS.name else volts
+                out.append((convert.stamp_to_ns(m.header.stamp), tuple(m.effort)))
+    return sps, volts, resets
+
+
+RESPAWNED = ("twipr_lqr", "twipr_estimator", "twipr_current_pi", "twipr_recorder")
+
+
+@pytest.mark.e2e
+def test_a_fall_a_reset_and_killed_nodes_respawned_on_the_real_graph(tmp_path: Path) -> None:
+    """With --respawn --record: a push far too large during the 1 m move tips the robot
+    over; the LQR disarms (twipr-goal --wait exits 4 at once, /diagnostics says fallen),
+    the motors get exactly 0 V; twipr-reset stands it up and the next goal is reached.
+    Then one process of each kind but the plant is SIGKILLed: each is respawned, answers
+    again, and lockstep goes on; the recorder goes on in the next file of the same bag.
+    The plant killed stops the graph (it owns sim time)."""
+    from test_e2e_graph import GraphRun
+
+    from twipr_bringup.launch.supervisor import pid_alive
+    from twipr_msgs_py.topics import DISTURBANCE, GROUND_TRUTH
+
+    t_start = time.monotonic()
+
+    def phase(what: str) -> None:
+        print(f"[{time.monotonic() - t_start:6.1f} s] {what}", flush=True)
+
+    bag = tmp_path / "bag"
+    run = GraphRun(["--respawn", "--wait-for-goal", "--record", str(bag)], [GROUND_TRUTH],
+                   keep=(GROUND_TRUTH.name,))
+    try:
+        push = run.probe.node.create_publisher(DISTURBANCE.msg_class, DISTURBANCE.name,
+                                               DISTURBANCE.qos())
+        goal = _goal(run, "1.0", "0", "--wait")
+        assert _wait(lambda: run.probe.sim_time() > 0.5, 120.0), run.output[-3000:]
+        assert _wait(lambda: push.get_subscription_count() > 0, 30.0)
+        time.sleep(1.0)  # the plant's reader matches us too (REFERENCE §10)
+        t0 = round((run.probe.sim_time() + 0.1) / 2.5e-3) * 2.5e-3  # [s] sim time
+        for stamp, force in ((t0, 5.0), (t0 + 0.2, 0.0)):  # 5 N for 0.2 s: it falls
+            msg = DISTURBANCE.msg_class()
+            msg.header.stamp = convert.ns_to_stamp(round(stamp * 1e9))
+            msg.wrench.force.x = force
+            push.publish(msg)
+        out = goal.communicate(timeout=120)[0]
+        phase(f"twipr-goal --wait: exit {goal.returncode}")
+        assert goal.returncode == 4, out
+        assert "the robot fell on the way" in out and "fallen" in out, out
+        reset = subprocess.run([sys.executable, "-m", "twipr_bringup.tools.reset"],
+                               env=run.env, capture_output=True, text=True, timeout=60)
+        assert reset.returncode == 0 and "twipr-reset: reset at t=" in reset.stdout, reset
+        phase("reset")
+        t_reset = float(re.search(r"reset at t=([0-9.]+)", reset.stdout).group(1))
+        assert run.until_sim(t_reset + 0.05, timeout=60.0), run.output[-3000:]
+        X, Y, *_ = convert.odometry_values(deserialize_ground_truth(run))
+        run.goal(f"{X + 0.1:.4f}", f"{Y:.4f}", "--wait", "--hold", "0.2")
+        assert run.goal_rc == 0 and run.goal_result["arrived"], run.goal_output
+        phase("the next goal reached")
+        # one process of each kind but the plant, SIGKILLed at once: all respawned
+        before = run.output.count("respawning it")
+        t_kill = run.probe.sim_time()
+        for node in RESPAWNED:
+            os.kill(_pid(run, node), signal.SIGKILL)
+        assert _wait(lambda: run.output.count("respawning it") == before + len(RESPAWNED),
+                     30.0), run.output[-3000:]
+        assert run.until_sim(t_kill + 0.3, timeout=90.0), run.output[-3000:]
+        phase("respawned; sim time moved on")
+        for node in RESPAWNED[:3]:  # the graph nodes report on /diagnostics again
+            assert _wait(lambda n=node: f"node {n} answers again" in run.output, 30.0), \
+                run.output[-3000:]
+        # the plant killed: the graph stops, naming it
+        os.kill(_pid(run, "twipr_plant"), signal.SIGKILL)
+        rc = run.proc.wait(timeout=60)
+        run.stop()
+        phase(f"plant killed: bringup exit {rc}")
+        assert rc != 0
+        assert re.search(r"node twipr_plant(-\d+)? died with exit code -9", run.output), \
+            run.output[-3000:]
+        assert not any(pid_alive(p) for p in run.child_pids().values())
+    finally:
+        run.close()
+    # the bag: two files read as one; exactly 0 V from the disarm until the reset
+    assert len(sorted(bag.glob("*.mcap"))) >= 2
+    sps, volts, resets = _bag_motors(bag)
+    disarm = next(s for s, sp in sps if math.isnan(sp[0]))
+    assert resets and resets[0] > disarm
+    between = [v for s, v in volts if disarm < s < resets[0]]
+    assert len(between) > 100 and all(v == (0.0, 0.0) for v in between)
+    assert any(v != (0.0, 0.0) for s, v in volts if s > resets[0])  # armed again
+    assert max(s for s, _ in volts) > t_kill * 1e9  # the respawned recorder's file
+
+
+def deserialize_ground_truth(run: Any) -> Any:
+    """The newest /ground_truth/odom the probe kept, as a message."""
+    from rclpy.serialization import deserialize_message
+
+    from twipr_msgs_py.topics import GROUND_TRUTH
+
+    return deserialize_message(run.probe.raw[GROUND_TRUTH.name][-1], GROUND_TRUTH.msg_class)

@@ -149,3 +149,25 @@ def test_state_estimator_tilt_has_no_lag_error_in_a_pitch_ramp():
 
     est = StateEstimator(R, D, N_C, DT, EstimationParams(r_angle=1e-3), 9.81, 0.0)
     assert _lean_into_ramp(est) < 0.15
+
+
+def test_state_estimator_takes_r_d_g_from_the_model_when_given():
+    """The node and the runner pass the controllers' model: a wheel radius or track width
+    in `robot` only is unknown to the odometry (docs/robustness.md)."""
+    from dataclasses import replace
+
+    from twipr_estimation.odometry import make_state_estimator
+    from twipr_sim.model import ModelParams
+    from twipr_sim.params import TwiprParams
+
+    p = TwiprParams()
+    truth = replace(p, robot=replace(p.robot, wheel_radius=0.035, track_width=0.2))
+    est = make_state_estimator(truth, None, 2.5e-3, model=ModelParams())
+    ref = make_state_estimator(p, None, 2.5e-3)  # the nominal robot itself
+    wrong = make_state_estimator(truth, None, 2.5e-3)  # without a model: the robot's
+    counts = [(0, 0), (177, 120), (400, 350)]
+    for c in counts:
+        a = est.update((0.0, 0.0, 0.0), (0.0, 0.0, 9.81), *c)
+        b = ref.update((0.0, 0.0, 0.0), (0.0, 0.0, 9.81), *c)
+        w = wrong.update((0.0, 0.0, 0.0), (0.0, 0.0, 9.81), *c)
+    assert a == b and a.X != w.X

@@ -103,7 +103,10 @@ class BagWriter:
     manager). ``bag_dir`` may exist only if empty (or with ``overwrite=True``, which
     replaces an earlier bag there). ``custom_data`` (metadata.yaml) and ``records`` (MCAP
     metadata records, name -> {key: value}, written into every file when it is finished)
-    may be changed until `close`.
+    may be changed until `close`. ``resume=True`` goes on in a bag folder that already
+    holds files (a respawned recorder): the new files are numbered after the last one
+    there, and metadata.yaml lists the earlier files first (with their entries from the
+    old metadata.yaml where it has them).
     """
 
     def __init__(
@@ -120,8 +123,11 @@ class BagWriter:
         custom_data: Mapping[str, str] | None = None,
         records: Mapping[str, Mapping[str, str]] | None = None,
         exact_cdr: bool = True,
+        resume: bool = False,
     ) -> None:
         self.bag_dir = Path(bag_dir)
+        self._previous: list[dict[str, Any]] = []  # file entries of an earlier recorder
+        self._first_index = 0  # index of this writer's first file
         self.exact_cdr = bool(exact_cdr)
         if compression not in _COMPRESSION:
             raise BagWriteError(f"compression must be one of zstd, lz4, none; got {compression!r}")
@@ -132,7 +138,9 @@ class BagWriter:
         if self.bag_dir.exists():
             if not self.bag_dir.is_dir():
                 raise BagWriteError(f"{self.bag_dir} exists and is not a directory")
-            if any(self.bag_dir.iterdir()):
+            if resume and any(self.bag_dir.glob("*.mcap")):
+                self._resume_entries()
+            elif any(self.bag_dir.iterdir()):
                 if not overwrite:
                     raise BagWriteError(
                         f"{self.bag_dir} already contains files; choose a new folder "
@@ -162,11 +170,28 @@ class BagWriter:
         self._end_ns = -1
         self._closed = False
         self.wall_start = time.time()
-        self._file = self._open_file(0)
+        self._file = self._open_file(self._first_index)
         self._last_metadata = time.monotonic()
         self.write_metadata()
 
     # -- files --------------------------------------------------------------------------
+    def _resume_entries(self) -> None:
+        """Entries of the files already in the folder; this writer numbers on after them."""
+        from twipr_bringup.bag.metadata import MetadataError, read_metadata
+
+        def index(p: Path) -> int:
+            tail = p.stem.rsplit("_", 1)[-1]
+            return int(tail) if tail.isdigit() else -1
+
+        old = sorted(self.bag_dir.glob("*.mcap"), key=index)
+        try:
+            listed = {f.get("path"): dict(f) for f in read_metadata(self.bag_dir).get(
+                "files") or [] if isinstance(f, Mapping)}
+        except MetadataError:
+            listed = {}
+        self._previous = [listed.get(p.name) or file_entry(p.name, 0, 0, 0) for p in old]
+        self._first_index = max(index(p) for p in old) + 1
+
     def _open_file(self, index: int) -> _File:
         name = mcap_file_name(self.bag_dir, index)
         path = self.bag_dir / name
@@ -209,7 +234,7 @@ class BagWriter:
         """Finish the current file and continue in the next one (``DIR_<n+1>.mcap``)."""
         self._check_open()
         self._finish_file(self.metadata())
-        self._file = self._open_file(len(self._done))
+        self._file = self._open_file(self._first_index + len(self._done))
         self.write_metadata()
 
     @property
@@ -371,7 +396,7 @@ class BagWriter:
         topics = [
             topic_entry(t.name, t.type, t.count, t.qos, t.type_hash) for t in self._topics.values()
         ]
-        files = [f.entry() for f in self._done]
+        files = [*self._previous, *(f.entry() for f in self._done)]
         if not self._closed:
             files.append(self._file.entry())
         custom = dict(self.custom_data)

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from twipr_bringup.launch.supervisor import LineCollector
+from twipr_bringup.offline.metrics import FALL_PITCH_DEG  # the crash angle [deg]
 from twipr_msgs_py.cli import quiet_cli
 
 __all__ = [
@@ -56,7 +57,6 @@ FIGURE_KEYS = (
     "review_60s_bag_s", "skeleton", "rtf_graph_processes_vs_skeleton",
 )
 GOAL = (1.0, 0.0, 0.0)  # the paper's 1 m move
-FALL_PITCH_DEG = 45.0  # as twipr_bringup.offline.metrics: beyond this the robot has fallen
 DOMAIN_RANGE = (120, 200)  # ROS_DOMAIN_IDs the bench picks from when none is set
 
 

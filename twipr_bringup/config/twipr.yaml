@@ -26,6 +26,15 @@
       # pipeline (docs/current_loop.md)
       current_loop_delay_samples: 0.5
 
+    # --- the controllers' model of the robot (twipr_sim.model, docs/robustness.md) -------
+    # `robot` above is the simulated truth. The LQR, the reference, the current-PI designs
+    # and the estimator are built from the `model` section, which has robot's physical
+    # fields with the same defaults (the paper's robot). Name a value here to change
+    # what the controllers assume; a value in `robot` only is unknown to them, e.g.
+    #   robot: {payload_mass: 0.25, payload_height: 0.12}   # an unknown payload
+    #   model: {payload_mass: 0.25, payload_height: 0.12}   # ... made known to the designs
+    # model.current_loop_delay_samples: -1 (default) = design for the driver's delay above.
+
     # --- twipr_sim: sensors (paper Sec. 2.2) ------------------------------------------
     sensors:
       imu_rate: 400.0           # MPU6050 output rate; white-noise bandwidth = rate/2 [Hz]
@@ -84,6 +93,10 @@
       q: [4.0, 3.0, 20.0, 3.5, 0.001, 0.9]
       r: [1.0, 1.0]               # diag R on [i_L, i_R] (eq. 31) [1/A^2]
       current_limit: 1.5          # current setpoint clip per motor [A]
+      # integral action (beyond the paper, docs/robustness.md): weight on xi = int(x - x_ref) dt
+      # in the augmented LQR (0 = the paper's LQR); 4 = Q_x, giving k_xi = -1.414 A/(m s)
+      integral_weight: 4.0        # [1/(m^2 s^2)]
+      integral_limit: 0.3         # anti-windup: largest |k_xi xi| per motor [A]
     reference:
       max_pitch: 0.043633         # |pitch reference| bound [rad] (2.5°: 3° minus margin)
       ramp_time: 0.2              # smoothstep time of each acceleration ramp [s]

@@ -6,7 +6,9 @@ nodes in one process through `twipr_bringup.launch.composed.run_composed`. Logs 
 line by line as `[twipr_plant-1] ...`. Ctrl-C or SIGTERM stops the nodes in order
 (plant first, so simulated time freezes, the recorder last) with SIGINT, then SIGTERM,
 then SIGKILL after timeouts, and exits 0; a node that dies on its own stops the rest
-and makes bringup exit 1, naming the node and its exit code.
+and makes bringup exit 1, naming the node and its exit code. With `--respawn` a dead
+node other than the plant (which owns sim time) is started again instead and rejoins
+the running graph; a respawned recorder goes on in the next file of the same bag.
 
 A small watcher node (its own rclpy Context) prints a ready line when every expected
 node has announced itself on /twipr/ready and another when /clock starts moving, then
@@ -122,6 +124,7 @@ class BringupConfig:
     wait_for_goal: bool = False
     nodes: tuple[str, ...] | None = None  # graph nodes to start here (None = all)
     expect: tuple[str, ...] = ()  # nodes started elsewhere beyond the graph (a recorder)
+    respawn: bool = False  # restart a dead node (not the plant) instead of stopping
     python: str = sys.executable
 
     def __post_init__(self) -> None:
@@ -192,6 +195,23 @@ def build_overrides(cfg: BringupConfig) -> dict[str, dict[str, Any]]:
     return out
 
 
+def respawnable(cfg: BringupConfig, specs: Sequence[ProcessSpec]) -> list[str]:
+    """Processes `--respawn` restarts: every one but the plant's (it owns sim time: if it
+    dies the graph stops) and the composed process (it holds the plant)."""
+    if not cfg.respawn:
+        return []
+    return [s.name for s in specs if s.name not in (PLANT, COMPOSED_NAME)]
+
+
+def respawn_argv(spec: ProcessSpec) -> list[str]:
+    """The command line of a restart: the same, and for the recorder `--resume` (the next
+    file of the same bag)."""
+    argv = list(spec.argv)
+    if spec.name == RECORDER.name:
+        argv.append("--resume")
+    return argv
+
+
 def build_process_specs(cfg: BringupConfig) -> list[ProcessSpec]:
     """The processes bringup starts: the recorder first (it must see everything), then
     the nodes (or one composed process)."""
@@ -249,6 +269,14 @@ class GraphWatcher:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="ready-watcher", daemon=True)
         self._t0 = time.monotonic()
+        self._died: list[tuple[str, int]] = []  # (node, exit code) to report (any thread)
+        self._lock = threading.Lock()
+
+    def died(self, name: str, code: int) -> None:
+        """Node `name` died with exit `code` and is being respawned (thread-safe): report
+        it ERROR on /diagnostics, and OK again once it answers."""
+        with self._lock:
+            self._died.append((name, code))
 
     def start(self) -> None:
         self._thread.start()
@@ -323,6 +351,12 @@ class GraphWatcher:
             next_check = time.monotonic() + 1.0
             while not self._stop.is_set():
                 executor.spin_once(timeout_sec=0.1)
+                with self._lock:
+                    died, self._died = self._died, []
+                for name, code in died:
+                    self.stalls.gone(name)
+                    self._report(diag_pub, name, 2, f"process died (exit code {code}); "
+                                 "respawning it")
                 if self.clock_started.is_set() and clock_sub is not None:
                     node.destroy_subscription(clock_sub)  # 400 Hz: not needed any more
                     clock_sub = None
@@ -396,6 +430,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--stall-timeout", type=float, default=3.0, metavar="S",
                    help="a node silent on /diagnostics this long [s, wall time] is reported "
                         "as hung or gone (default 3)")
+    p.add_argument("--respawn", action="store_true",
+                   help="restart a node that dies (not the plant, which owns sim time: "
+                        "then the graph stops) instead of stopping the graph; it rejoins "
+                        "the running graph, a recorder goes on in the next bag file")
     p.add_argument("--dry-run", action="store_true",
                    help="print the commands that would be started and exit")
     p.add_argument("--composed-child", default=None, help=argparse.SUPPRESS)
@@ -429,7 +467,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                             max_bag_duration=args.max_bag_duration,
                             wait_for_goal=args.wait_for_goal,
                             nodes=_names(args.nodes) if args.nodes is not None else None,
-                            expect=_names(args.expect))
+                            expect=_names(args.expect), respawn=args.respawn)
         # every section against its schema, before any node starts: one line naming the
         # file, the key and the reason (twipr_bringup.launch.params_check)
         from twipr_bringup.launch.params_check import check_params_file
@@ -447,8 +485,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if cfg.record is not None:
         Path(cfg.record).mkdir(parents=True, exist_ok=True)
 
+    watcher = GraphWatcher(expected_nodes(cfg), None, cfg.wait_for_goal,
+                           graph=[n.name for n in NODES], stall_timeout=args.stall_timeout)
     sup = Supervisor(specs, sigint_timeout=args.sigint_timeout,
-                     sigterm_timeout=args.sigterm_timeout)
+                     sigterm_timeout=args.sigterm_timeout, respawn=respawnable(cfg, specs),
+                     respawn_argv=respawn_argv, on_respawn=watcher.died)
+    watcher.log = sup.log
     domain = os.environ.get("ROS_DOMAIN_ID", "0")
     here = "" if cfg.nodes is None else f" ({', '.join(cfg.nodes)}; the rest elsewhere)"
     peers = os.environ.get("ROS_STATIC_PEERS")
@@ -465,12 +507,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    if cfg.respawn and cfg.composed:
+        sup.log("--respawn: the composed process holds the plant; it is not respawned")
     sup.start()
-    watcher = GraphWatcher(expected_nodes(cfg), sup.log, cfg.wait_for_goal,
-                           graph=[n.name for n in NODES], stall_timeout=args.stall_timeout)
     watcher.start()
     result: SupervisorResult = sup.run()
     watcher.stop()
+    if result.respawned:
+        sup.log("respawned: " + ", ".join(f"{lb} {n}x" for lb, n in result.respawned.items()))
     if result.died is not None:
         sup.log(f"node {result.died} died with exit code {result.died_code}; "
                 "the graph was stopped")

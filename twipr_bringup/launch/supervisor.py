@@ -7,7 +7,9 @@ What `ros2 launch` does for a list of nodes, in plain `subprocess`:
 - stdout and stderr of each child are printed line by line with the prefix
   `[name-N] ` (N counts processes from 1, as `ros2 launch` numbers them);
 - a child that exits on its own makes the supervisor stop all the others and report
-  which one died and its exit code;
+  which one died and its exit code, unless it may be respawned (`respawn`): then it is
+  started again with the same command line and label (as `ros2 launch`'s respawn=True),
+  after `respawn_delay`, at most `max_respawns` times;
 - stopping escalates per stop group: SIGINT, then SIGTERM after `sigint_timeout`
   seconds, then SIGKILL after `sigterm_timeout` seconds. Signals go to the child's whole
   process group, so nothing a node spawned is left behind.
@@ -67,6 +69,7 @@ class SupervisorResult:
     died_code: int | None = None
     killed: list[str] = field(default_factory=list)  # labels that needed SIGKILL
     requested: bool = False  # stop requested by a signal / request_stop()
+    respawned: dict[str, int] = field(default_factory=dict)  # label -> times respawned
 
     @property
     def clean(self) -> bool:
@@ -120,6 +123,11 @@ class Supervisor:
         sigterm_timeout: float = 5.0,  # [s] grace after SIGTERM, per stop group
         on_line: Callable[[str, str], None] | None = None,
         log_prefix: str = "[twipr-bringup] ",
+        respawn: Sequence[str] = (),
+        respawn_delay: float = 0.5,  # [s] between a child's death and its restart
+        max_respawns: int = 10,  # per child; one more death stops everything
+        respawn_argv: Callable[[ProcessSpec], Sequence[str]] | None = None,
+        on_respawn: Callable[[str, int], None] | None = None,
     ) -> None:
         if not specs:
             raise SupervisorError("nothing to supervise: no process specs given")
@@ -136,6 +144,15 @@ class Supervisor:
         self.sigterm_timeout = float(sigterm_timeout)
         self.on_line = on_line
         self.log_prefix = log_prefix
+        self.respawn = set(respawn)  # spec names that are restarted when they die
+        unknown = self.respawn - set(names)
+        if unknown:
+            raise SupervisorError(f"respawn: no process named {', '.join(sorted(unknown))}")
+        self.respawn_delay = float(respawn_delay)
+        self.max_respawns = int(max_respawns)
+        self.respawn_argv = respawn_argv  # the command line of a restart (None: the same)
+        self.on_respawn = on_respawn  # called with (spec name, exit code) before a restart
+        self._pdeath: Callable[[], None] | None = None
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self._readers: list[threading.Thread] = []
         self._lock = threading.RLock()  # re-entrant: signal handlers log too
@@ -178,42 +195,79 @@ class Supervisor:
         """Start every child (in spec order) in its own process group.
 
         All children are forked before any relay thread starts, so the fork happens in a
-        single-threaded process (the pre-exec hook only calls prctl).
+        single-threaded process (the pre-exec hook only calls prctl). A respawn forks from
+        the running supervisor; its pre-exec hook is the same single prctl call.
         """
         global _LIBC
         if self.procs:
             raise SupervisorError("Supervisor.start() called twice")
-        pdeath = None
         if sys.platform.startswith("linux"):
             try:
                 _LIBC = _LIBC or ctypes.CDLL(None, use_errno=True)
-                pdeath = _set_pdeathsig
+                self._pdeath = _set_pdeathsig
             except OSError:
-                pdeath = None
+                self._pdeath = None
         for spec, label in zip(self.specs, self.labels, strict=True):
-            env = dict(os.environ if spec.env is None else spec.env)
-            env.setdefault("PYTHONUNBUFFERED", "1")
-            try:
-                proc = subprocess.Popen(
-                    list(spec.argv),
-                    stdin=subprocess.DEVNULL,
-                    stdout=subprocess.PIPE,
-                    stderr=subprocess.STDOUT,
-                    env=env,
-                    process_group=0,
-                    preexec_fn=pdeath,  # only prctl, in a single-threaded parent
-                )
-            except OSError as exc:
-                self.log(f"cannot start {label}: {exc}")
+            proc = self._spawn(spec, label, spec.argv)
+            if proc is None:
                 self.request_stop()
                 break
             self.procs[label] = proc
         for label, proc in self.procs.items():
-            self.log(f"process started with pid [{proc.pid}]: {label}")
-            t = threading.Thread(target=self._relay, args=(label, proc.stdout),
-                                 name=f"relay-{label}", daemon=True)
-            t.start()
-            self._readers.append(t)
+            self._watch(label, proc)
+
+    def _spawn(self, spec: ProcessSpec, label: str, argv: Sequence[str]
+               ) -> subprocess.Popen[bytes] | None:
+        env = dict(os.environ if spec.env is None else spec.env)
+        env.setdefault("PYTHONUNBUFFERED", "1")
+        try:
+            return subprocess.Popen(
+                list(argv),
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                env=env,
+                process_group=0,
+                preexec_fn=self._pdeath,  # only prctl (async-signal-safe)
+            )
+        except OSError as exc:
+            self.log(f"cannot start {label}: {exc}")
+            return None
+
+    def _watch(self, label: str, proc: subprocess.Popen[bytes]) -> None:
+        self.log(f"process started with pid [{proc.pid}]: {label}")
+        t = threading.Thread(target=self._relay, args=(label, proc.stdout),
+                             name=f"relay-{label}", daemon=True)
+        t.start()
+        self._readers.append(t)
+
+    def _respawn(self, label: str, rc: int, result: SupervisorResult) -> bool:
+        """Restart the child `label` that died with `rc`; False if it may not be."""
+        spec = self.specs[self.labels.index(label)]
+        n = result.respawned.get(label, 0)
+        if spec.name not in self.respawn or n >= self.max_respawns:
+            return False
+        self.log(f"process has died [pid {self.procs[label].pid}, exit code {rc}]: {label}; "
+                 f"respawning it ({n + 1} of at most {self.max_respawns})")
+        if self.on_respawn is not None:
+            try:
+                self.on_respawn(spec.name, rc)
+            except Exception as exc:  # a faulty callback must not stop the respawn
+                self.log(f"respawn callback failed: {exc!r}")
+        deadline = time.monotonic() + self.respawn_delay
+        while not self._stop_requested and (left := deadline - time.monotonic()) > 0:
+            self._wake.wait(left)
+            self._wake.clear()
+        if self._stop_requested:
+            return True  # stopping anyway: nothing to restart
+        argv = spec.argv if self.respawn_argv is None else self.respawn_argv(spec)
+        proc = self._spawn(spec, label, argv)
+        if proc is None:
+            return False
+        result.respawned[label] = n + 1
+        self.procs[label] = proc
+        self._watch(label, proc)
+        return True
 
     def request_stop(self) -> None:
         """Ask `run()` to stop everything (safe to call from a signal handler)."""
@@ -234,6 +288,8 @@ class Supervisor:
         result = SupervisorResult()
         while not self._stop_requested:
             exited = self._first_exited()
+            if exited is not None and self._respawn(*exited, result):
+                continue
             if exited is not None:
                 result.died, result.died_code = exited
                 self.log(f"process has died [pid {self.procs[exited[0]].pid}, exit code "
@@ -327,6 +383,11 @@ class StallDetector:
         /diagnostics from here on goes stale after `timeout` like one that fell silent."""
         for name in self.names:
             self.last.setdefault(name, now)
+
+    def gone(self, name: str) -> None:
+        """`name`'s process died (and is being respawned): "back" once it is heard."""
+        if name in self.names:
+            self.stale.add(name)
 
     def heard(self, name: str, now: float) -> str | None:
         """`name` published at `now`; returns "back" if it had been silent."""

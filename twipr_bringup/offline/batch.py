@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -42,6 +42,9 @@ class RunSpec:
     t_goal: float = 0.0  # [s]
     params: TwiprParams | None = None
     config: Mapping[str, Any] | None = None
+    goals: tuple[tuple[float, tuple[float, float, float]], ...] = ()  # several goals
+    # ((t [s], (X, Y, yaw)), ...) instead of goal/t_goal (ClosedLoop.run's goals)
+    pushes: tuple[tuple[float, float, float], ...] = ()  # ClosedLoop.run's pushes, if any
 
 
 def _spec(item: RunSpec | Mapping[str, Any]) -> RunSpec:
@@ -81,7 +84,13 @@ class _Runner:
         return base if spec.seed is None else base.reseeded(spec.seed)
 
     def __call__(self, spec: RunSpec) -> RunLog | dict[str, Any]:
-        log = self.loop(spec).run(goal=spec.goal, duration=spec.duration, t_goal=spec.t_goal)
+        extra: dict[str, Any] = {}
+        if spec.goals:
+            extra["goals"] = spec.goals
+        if spec.pushes:
+            extra["pushes"] = spec.pushes
+        log = self.loop(spec).run(goal=spec.goal, duration=spec.duration, t_goal=spec.t_goal,
+                                  **extra)
         return log.metrics() if self.metrics_only else log
 
 
@@ -101,13 +110,16 @@ def _spawned_worker(args: tuple[RunSpec, bool]) -> RunLog | dict[str, Any]:
 
 
 def run_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int | None = None,
-              metrics_only: bool = False) -> list[RunLog] | list[dict[str, Any]]:
+              metrics_only: bool = False,
+              progress: Callable[[int, int], None] | None = None
+              ) -> list[RunLog] | list[dict[str, Any]]:
     """Run every spec; results in the order of `specs`.
 
     processes: worker processes (None = available cores, 1 = in this process, no pool);
     metrics_only: return `RunLog.metrics()` of each run instead of the whole RunLog (a
-    RunLog of 5 s is about 1.5 MB to send back from a worker). Raises RunnerError on a bad
-    spec before anything runs.
+    RunLog of 5 s is about 1.5 MB to send back from a worker); progress: called as
+    progress(done, total) in this process after each finished run. Raises RunnerError on
+    a bad spec before anything runs.
     """
     global _WORK
     todo = [_spec(s) for s in specs]
@@ -120,18 +132,39 @@ def run_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int | 
         loop = runner.loop(spec)
         loop._check_goal(spec.goal, float(spec.duration), float(spec.t_goal))
     if n_proc <= 1 or len(todo) <= 1:
-        return [runner(spec) for spec in todo]  # type: ignore[return-value]
+        out = []
+        for spec in todo:
+            out.append(runner(spec))
+            if progress is not None:
+                progress(len(out), len(todo))
+        return out  # type: ignore[return-value]
     _warm_up(runner, todo[0])
     chunk = max(1, len(todo) // (4 * n_proc))
     if "fork" in mp.get_all_start_methods():
         _WORK = (todo, runner)
         try:
             with mp.get_context("fork").Pool(n_proc) as pool:
-                return pool.map(_forked_worker, range(len(todo)), chunksize=chunk)
+                if progress is None:
+                    return pool.map(_forked_worker, range(len(todo)), chunksize=chunk)
+                return _collect(pool.imap(_forked_worker, range(len(todo)), chunksize=chunk),
+                                len(todo), progress)
         finally:
             _WORK = None
     with mp.get_context("spawn").Pool(n_proc) as pool:
-        return pool.map(_spawned_worker, [(s, metrics_only) for s in todo], chunksize=chunk)
+        args = [(s, metrics_only) for s in todo]
+        if progress is None:
+            return pool.map(_spawned_worker, args, chunksize=chunk)
+        return _collect(pool.imap(_spawned_worker, args, chunksize=chunk), len(todo), progress)
+
+
+def _collect(results: Iterable[Any], total: int, progress: Callable[[int, int], None]
+             ) -> list[Any]:
+    """The results of an ordered `imap`, calling progress(done, total) after each."""
+    out = []
+    for r in results:
+        out.append(r)
+        progress(len(out), total)
+    return out
 
 
 def _warm_up(runner: _Runner, spec: RunSpec) -> None:

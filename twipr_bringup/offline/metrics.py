@@ -17,11 +17,13 @@ from numpy.typing import ArrayLike
 
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.geometry import wrap_angles
+from twipr_sim.safety import SafetyParams
 
 __all__ = [
     "FALL_PITCH_DEG",
     "METRIC_KEYS",
     "PAPER_BAR",
+    "PLAN_KEYS",
     "POSITION_TOL_M",
     "YAW_TOL_DEG",
     "MetricsError",
@@ -34,7 +36,9 @@ __all__ = [
 
 POSITION_TOL_M = 0.02  # "reached": within 2 cm of the goal position [m] ...
 YAW_TOL_DEG = 2.0  # ... and within 2° of the goal yaw [deg]
-FALL_PITCH_DEG = 45.0  # |pitch| beyond this counts as fallen [deg]
+# |pitch from gravity| beyond this counts as fallen [deg]: the crash angle at which the
+# controllers disarm (twipr_sim.safety, the one owner)
+FALL_PITCH_DEG = math.degrees(SafetyParams().crash_angle)
 
 METRIC_KEYS = (
     "reach_time_s",
@@ -45,7 +49,15 @@ METRIC_KEYS = (
     "yaw_min_deg",
     "yaw_max_deg",
     "fallen",
+    # --- pitch from gravity (docs/robustness.md) -----------------------------------------
+    "pitch_gravity_min_deg",
+    "pitch_gravity_max_deg",
 )
+
+PLAN_KEYS = ("rest_time_s",)
+"""Keys a run with its plan adds (`RunLog.metrics`, twipr-simulate): rest_time_s = when the
+planned reference comes to rest at the goal, from the goal [s] (compare it with
+twipr_control.reference.FLOOR_1M_REST_S, and reach_time_s with FLOOR_1M_BAND_S)."""
 
 
 class MetricsError(TwiprError, ValueError):
@@ -77,7 +89,9 @@ def check_bar(m: Mapping[str, Any], bar: PaperBar = PAPER_BAR) -> list[str]:
     if not m["final_position_error_m"] <= bar.position_tol_m:
         fails.append(f"final error {100 * m['final_position_error_m']:.2f} cm "
                      f"> {100 * bar.position_tol_m:.1f} cm")
-    pitch = max(abs(m["pitch_min_deg"]), abs(m["pitch_max_deg"]))
+    # the lean from gravity (= from the floor on a flat floor), as the crash angle
+    pitch = max(abs(m.get("pitch_gravity_min_deg", m["pitch_min_deg"])),
+                abs(m.get("pitch_gravity_max_deg", m["pitch_max_deg"])))
     if not pitch <= bar.pitch_abs_deg:
         fails.append(f"|pitch| reached {pitch:.2f} deg > {bar.pitch_abs_deg} deg")
     yaw = max(abs(m["yaw_min_deg"]), abs(m["yaw_max_deg"]))
@@ -98,11 +112,14 @@ def run_metrics(
     position_tol: float = POSITION_TOL_M,
     yaw_tol_deg: float = YAW_TOL_DEG,
     fall_deg: float = FALL_PITCH_DEG,
+    floor_slope: float = 0.0,
 ) -> dict[str, Any]:
     """Metrics of one run; keys `METRIC_KEYS`, values float / None / bool (JSON-ready).
 
-    t [s], X, Y [m], yaw, pitch [rad]: samples of the (true) trajectory; goal = (X [m],
-    Y [m], yaw [rad]) given at t_goal [s].
+    t [s], X, Y [m], yaw, pitch [rad]: samples of the (true) trajectory, pitch measured
+    from the floor normal as the plant's θ (ground truth); goal = (X [m], Y [m], yaw
+    [rad]) given at t_goal [s]; floor_slope [rad]: the floor's angle rising along odom +X
+    (`robot.floor_slope`; 0 = flat, where the floor normal is gravity's up).
 
     - reach_time_s: time from t_goal to the first sample after which the robot stays
       within `position_tol` (2 cm) and `yaw_tol_deg` (2°) of the goal up to the end of
@@ -111,7 +128,16 @@ def run_metrics(
     - final_yaw_error_deg: |yaw − goal yaw| of the last sample, wrapped [deg].
     - pitch_min/max_deg, yaw_min/max_deg: extremes over all samples [deg]; yaw is
       unwrapped (a 360° turn reads 360).
-    - fallen: |pitch| > `fall_deg` (45°) at any sample, or a non-finite pitch.
+    - fallen: |pitch from gravity| > `fall_deg` (the crash angle, 30° by default) at any
+      sample, or a non-finite pitch; pitch from gravity is θ − atan(tan α cos ψ)
+      (`twipr_sim.safety.pitch_from_gravity`, α = floor_slope). pitch_min/max_deg stay
+      the plant's θ (from the floor normal).
+
+    Pitch from the floor or from gravity: `pitch` is the plant's θ, measured from the
+    floor normal (what /ground_truth/odom carries), and pitch_min/max_deg report it;
+    pitch_gravity_min/max_deg are the lean from upright, θ − atan(tan α cos ψ)
+    (`twipr_sim.safety.pitch_from_gravity`, `floor_slope` α [rad]), the same on a flat
+    floor.
     """
     arrays = [np.asarray(a, dtype=float).ravel() for a in (t, X, Y, yaw, pitch)]
     n = arrays[0].size
@@ -128,7 +154,10 @@ def run_metrics(
     if not all(math.isfinite(v) for v in (gx, gy, gyaw, float(t_goal))):
         raise MetricsError(f"goal and t_goal must be finite, got {goal!r}, {t_goal!r}")
 
-    fallen = bool(np.any(~np.isfinite(pp)) or np.any(np.abs(pp) > math.radians(fall_deg)))
+    lean = pp - np.arctan(math.tan(float(floor_slope)) * np.cos(yy))  # pitch_from_gravity
+    with np.errstate(invalid="ignore"):
+        fallen = bool(np.any(~np.isfinite(lean))
+                      or np.any(np.abs(lean) > math.radians(fall_deg)))
     pos_err = np.hypot(XX - gx, YY - gy)  # [m]
     yaw_err = np.abs(wrap_angles(yy - gyaw))  # [rad]
     inside = (pos_err <= position_tol) & (yaw_err <= math.radians(yaw_tol_deg))
@@ -140,6 +169,7 @@ def run_metrics(
         reach = max(0.0, float(tt[first] - t_goal))
 
     yaw_unwrapped = np.unwrap(yy) if np.all(np.isfinite(yy)) else yy
+    finite = bool(np.any(np.isfinite(lean)))
     with np.errstate(invalid="ignore"):
         return {
             "reach_time_s": reach,
@@ -152,6 +182,10 @@ def run_metrics(
             "yaw_min_deg": float(np.degrees(np.nanmin(yaw_unwrapped))),
             "yaw_max_deg": float(np.degrees(np.nanmax(yaw_unwrapped))),
             "fallen": fallen,
+            "pitch_gravity_min_deg": float(np.degrees(np.nanmin(lean))) if finite
+            else math.nan,
+            "pitch_gravity_max_deg": float(np.degrees(np.nanmax(lean))) if finite
+            else math.nan,
         }
 
 

@@ -43,16 +43,18 @@ from twipr_control.current_pi import (
     DESIGN_NAMES,
     CurrentPiConfig,
     DiscretePI,
-    current_pi_for_robot,
+    current_pi_for_model,
 )
 from twipr_control.lqr import make_outer_loop
 from twipr_control.reference import lqr_state
 from twipr_estimation.odometry import EstimationParams, make_state_estimator
+from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.geometry import quaternion_to_yaw_pitch, yaw_pitch_to_quaternion
 from twipr_msgs_py.params.file import read_params_file
 from twipr_msgs_py.topics import LQR_DECIMATION
+from twipr_sim.model import load_model
 from twipr_sim.params import TwiprParams, params_from_mapping
-from twipr_sim.plant import TwiprPlant, make_sim
+from twipr_sim.plant import TwiprPlant, force_per_step, make_sim
 from twipr_sim.sensors import _BLOCK, Ina219, SensorSuite
 
 __all__ = ["ESTIMATE_NAMES", "ClosedLoop", "RunLog", "RunnerError"]
@@ -61,7 +63,7 @@ ESTIMATE_NAMES = ("X", "Y", "yaw", "pitch", "x_dot", "pitch_rate", "yaw_rate")
 """Columns of `RunLog.estimate`: what /odom carries [m, m, rad, rad, m/s, rad/s, rad/s]."""
 
 
-class RunnerError(ValueError):
+class RunnerError(TwiprError, ValueError):
     """Bad runner input: unknown PI design, non-finite goal, non-positive duration."""
 
 
@@ -110,9 +112,15 @@ class RunLog:
         return self.voltage[::LQR_DECIMATION][: self.t.size]
 
     def metrics(self) -> dict[str, Any]:
-        """`run_metrics` on the true X, Y, yaw, pitch (what /ground_truth/odom carries)."""
+        """`run_metrics` on the true X, Y, yaw, pitch (what /ground_truth/odom carries),
+        with the floor slope (pitch from gravity), plus `PLAN_KEYS`: rest_time_s, when the
+        last plan's reference comes to rest at its goal, from t_goal [s]."""
         s = self.state
-        return run_metrics(self.t, s[:, 8], s[:, 9], s[:, 2], s[:, 1], self.goal, self.t_goal)
+        m = run_metrics(self.t, s[:, 8], s[:, 9], s[:, 2], s[:, 1], self.goal, self.t_goal,
+                        floor_slope=self.info.get("floor_slope", 0.0))
+        arrival = self.info.get("arrival_time")
+        m["rest_time_s"] = None if arrival is None else float(arrival) - self.t_goal
+        return m
 
 
 def _config_mapping(config: Mapping[str, Any] | None) -> dict[str, Any]:
@@ -125,7 +133,8 @@ class ClosedLoop:
     params: robot/sensor/sim parameters (None = the default params file's); pi: current
     PI design 'robust' | 'mo' | 'ga' (None = the file's current_pi.design); seed: master
     noise seed (None = params.seed); config: the nested params mapping for the other
-    sections (estimation, current_pi, lqr, reference; None = the default file);
+    sections (model, estimation, current_pi, lqr, reference; None = the default file;
+    the controllers are built from `model`, the plant from `params.robot`);
     compiled: run each LQR tick's 10 current-loop steps (INA219, PIs, plant) in one call
     of the numba kernel (twipr_sim.kernel.current_loop; default), or False: the plain
     per-step Python loop with the pure-Python plant, the reference. Both give the same
@@ -155,9 +164,11 @@ class ClosedLoop:
         self.ts = params.sim.dt  # [s] current-loop period
         self.lqr_dt = self.ts * LQR_DECIMATION  # [s] LQR / IMU / encoder period
         self.estimation = EstimationParams.from_mapping(cfg.get("estimation"))
-        make_state_estimator(params, self.estimation, self.lqr_dt)  # validates
+        # the controllers' side is built from the `model` section, never from `robot`
+        self.model = load_model(cfg)
+        make_state_estimator(params, self.estimation, self.lqr_dt, model=self.model)  # validates
         # the same factories the nodes call (twipr_control.lqr_node & co.)
-        self.outer = make_outer_loop(params.robot, cfg.get("lqr"), cfg.get("reference"))
+        self.outer = make_outer_loop(self.model, cfg.get("lqr"), cfg.get("reference"))
         self.lqr_params, self.reference_params = self.outer.lqr, self.outer.reference
         self.A, self.B, self.design = self.outer.A, self.outer.B, self.outer.design
 
@@ -195,23 +206,46 @@ class ClosedLoop:
         return gx, gy, gyaw
 
     def run(self, goal: Sequence[float] = (1.0, 0.0, 0.0), duration: float = 5.0,
-            t_goal: float = 0.0) -> RunLog:
+            t_goal: float = 0.0, *,
+            goals: Sequence[tuple[float, Sequence[float]]] | None = None,
+            pushes: Sequence[Sequence[float]] = ()) -> RunLog:
         """Balance from rest, accept `goal` (X [m], Y [m], yaw [rad]) at `t_goal` [s], run
-        `duration` [s] of simulated time. Deterministic for a given seed."""
-        goal3 = self._check_goal(goal, float(duration), float(t_goal))
+        `duration` [s] of simulated time. Deterministic for a given seed.
+
+        goals: several goals instead of goal/t_goal, ((t [s], (X, Y, yaw)), ...); each is
+        taken at the first LQR tick ≥ its t, as the LQR node takes a new /goal_pose (a
+        goal mid-motion brakes to rest first). The RunLog's goal is the last one, its
+        t_goal the first one's tick (so `metrics()` times the whole sequence).
+
+        pushes: ((t [s], force [N], duration [s]), ...): a force on the body along its
+        heading at its centre of mass during the plant steps whose start time lies in
+        [t, t + duration) (`twipr_sim.plant.force_per_step`, as the plant node applies
+        /disturbance); they must not overlap.
+        """
+        sched = ([(float(tg), self._check_goal(g, float(duration), float(tg)))
+                  for tg, g in sorted(goals, key=lambda item: float(item[0]))] if goals else
+                 [(float(t_goal), self._check_goal(goal, float(duration), float(t_goal)))])
+        goal3 = sched[-1][1]
         p = self.params
         robot = p.robot
         N = LQR_DECIMATION
         ts = self.ts
         n_fast = round(duration / ts)
-        k_goal = math.ceil(t_goal / self.lqr_dt - 1e-9) * N  # first LQR tick ≥ t_goal
+        try:
+            forces = force_per_step(pushes, n_fast, ts)  # [N] during each plant step
+        except ValueError as exc:
+            raise RunnerError(str(exc)) from None
+        # first LQR tick ≥ each goal's time -> that goal
+        plans = {math.ceil(tg / self.lqr_dt - 1e-9) * N: g for tg, g in sched}
+        k_goal = min(plans)
 
         plant, sensors = self._make_sim()
-        est = make_state_estimator(p, self.estimation, self.lqr_dt)
+        est = make_state_estimator(p, self.estimation, self.lqr_dt, model=self.model)
         ref = self.outer.generator()
-        lqr = self.outer.controller()
-        pi_l = current_pi_for_robot(robot, self.pi_config, ts, self.pi)
-        pi_r = current_pi_for_robot(robot, self.pi_config, ts, self.pi)
+        lqr = self.outer.controller(self.lqr_dt)
+        delay = robot.current_loop_delay_samples  # the driver's own timing (model: -1)
+        pi_l = current_pi_for_model(self.model, self.pi_config, ts, self.pi, driver_delay=delay)
+        pi_r = current_pi_for_model(self.model, self.pi_config, ts, self.pi, driver_delay=delay)
 
         # LQR-rate logs (flat, reshaped at the end)
         L_t, L_state, L_est, L_ref, L_ff, L_sp = (array("d") for _ in range(6))
@@ -228,8 +262,9 @@ class ClosedLoop:
             # the /odom round trip: orientation travels as a quaternion
             yaw, pitch = quaternion_to_yaw_pitch(*yaw_pitch_to_quaternion(e.yaw, e.pitch))
             X, Y, x_dot, pitch_rate, yaw_rate = e.X, e.Y, e.x_dot, e.pitch_rate, e.yaw_rate
-            if k == k_goal:
-                ref.plan(t_k, (X, Y, yaw), goal3)
+            g = plans.get(k)
+            if g is not None:
+                ref.plan(t_k, (X, Y, yaw), g)
             sample = ref_sample(t_k)
             q = lqr_state(X, Y, yaw, x_dot, pitch, pitch_rate, yaw_rate, sample)
             q_ref, u_ff = sample.q_ref, sample.u_ff
@@ -244,7 +279,7 @@ class ClosedLoop:
             return new_l, new_r
 
         loop = self._fused_loop if self.compiled else self._reference_loop
-        fast = loop(plant, sensors, pi_l, pi_r, lqr_tick, n_fast)
+        fast = loop(plant, sensors, pi_l, pi_r, lqr_tick, n_fast, forces)
 
         def mat(a: array, cols: int) -> np.ndarray:
             return np.frombuffer(a, dtype=float).reshape(-1, cols).copy()
@@ -261,12 +296,14 @@ class ClosedLoop:
             voltage=cols(6),
             goal=goal3, t_goal=k_goal * ts,
             info={"pi": self.pi, "seed": self.seed, "K": self.design.K.tolist(),
-                  "arrival_time": getattr(ref, "arrival_time", None)},
+                  "arrival_time": getattr(ref, "arrival_time", None),
+                  "K_i": self.design.K_i.tolist(), "floor_slope": robot.floor_slope},
         )
 
     @staticmethod
     def _fused_loop(plant: TwiprPlant, sensors: SensorSuite, pi_l: DiscretePI,
-                    pi_r: DiscretePI, lqr_tick: _Tick, n_fast: int) -> np.ndarray:
+                    pi_r: DiscretePI, lqr_tick: _Tick, n_fast: int, forces: np.ndarray
+                    ) -> np.ndarray:
         """The compiled path: one twipr_sim.kernel.current_loop call per LQR tick runs
         that tick's N steps 4-5 (INA219 samples, both PIs, plant). Returns the 4 kHz log
         (n_fast, 8): measured, true, setpoint, voltage (L, R each)."""
@@ -287,10 +324,12 @@ class ClosedLoop:
         vin = np.array(plant.v_applied, dtype=float)  # voltages in force [V]
         sp_l = sp_r = 0.0  # setpoint in force (stamped ≤ t_{k−1}) [A]
         for k in range(0, n_fast, N):
+            plant.force = forces[k]  # the IMU sample of t_k feels the push of step k
             new_l, new_r = lqr_tick(k, s)
             n = min(N, n_fast - k)
             s, done = current_loop(s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r,
-                                   sp_l, sp_r, new_l, new_r, k, n, log, nd, ring, vin)
+                                   sp_l, sp_r, new_l, new_r, k, n, log, nd, ring, vin,
+                                   forces)
             advance(s, done)
             if done < n:  # what Ina219.sample raises on a NaN current (round(nan))
                 raise ValueError("cannot convert float NaN to integer")
@@ -303,7 +342,8 @@ class ClosedLoop:
 
     @staticmethod
     def _reference_loop(plant: TwiprPlant, sensors: SensorSuite, pi_l: DiscretePI,
-                        pi_r: DiscretePI, lqr_tick: _Tick, n_fast: int) -> np.ndarray:
+                        pi_r: DiscretePI, lqr_tick: _Tick, n_fast: int, forces: np.ndarray
+                        ) -> np.ndarray:
         """The plain per-step Python loop (compiled=False): the reference of the fused
         one, step by step in the order of the module docstring."""
         N = LQR_DECIMATION
@@ -317,6 +357,7 @@ class ClosedLoop:
         # the plant itself switches from the previous ones at f·Ts into the step
         waiting = deque([(0.0, 0.0)] * plant.delay_steps)
         for k in range(n_fast):
+            plant.force = forces[k]  # the push during step k [N] (felt by the IMU at t_k)
             i_ml, i_mr = currents(plant)
             tick = k % N == 0
             if tick:

@@ -1,12 +1,14 @@
 """`twipr-simulate`: the closed loop without ROS (same cores, same timing as the graph).
 
     twipr-simulate [--goal X Y YAW_DEG] [--pi robust|mo|ga] [--seed N] [--duration S]
-                   [--params FILE] [--json]
+                   [--params FILE] [--set KEY=VALUE ...] [--push T_S FORCE_N DURATION_S ...]
+                   [--json]
 
 Default: the paper's Sec. 5 move, 1 m straight ahead, robust PI, 5 s. Prints a short
 human-readable summary, or with --json one JSON object with the keys of
-`twipr_bringup.offline.metrics.METRIC_KEYS`. Bad input exits with status 2 and one line on
-stderr (no traceback).
+`twipr_bringup.offline.metrics.METRIC_KEYS` and `PLAN_KEYS` (the band-entry and rest
+times beside their floors in the summary). Bad input exits with status 2 and one line
+on stderr (no traceback).
 """
 
 from __future__ import annotations
@@ -17,8 +19,9 @@ import math
 import sys
 from collections.abc import Sequence
 
-from twipr_bringup.offline.metrics import METRIC_KEYS
+from twipr_bringup.offline.metrics import METRIC_KEYS, PLAN_KEYS
 from twipr_control.current_pi import DESIGN_NAMES
+from twipr_control.reference import FLOOR_1M_BAND_S, FLOOR_1M_REST_S
 from twipr_msgs_py.cli import quiet_cli
 
 PI_CHOICES = DESIGN_NAMES
@@ -77,8 +80,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated time [s] (default 5)")
     p.add_argument("--params", metavar="FILE", default=None,
                    help="ROS params YAML (default: twipr_bringup/config/twipr.yaml)")
+    p.add_argument("--push", nargs=3, type=_finite, action="append", default=[],
+                   metavar=("T_S", "FORCE_N", "DURATION_S"),
+                   help="push the body along its heading with FORCE_N [N] during the plant "
+                   "steps starting in [T_S, T_S + DURATION_S) [s] (repeatable, no overlap)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one parameter of the params file, dotted key, YAML value "
+                   "(e.g. robot.payload_mass=0.25; repeatable)")
     p.add_argument("--json", action="store_true", help="print one JSON object of the metrics")
     return p
+
+
+def _secs(v: float | None) -> str:
+    return "none" if v is None else f"{v:.3f} s"
 
 
 def _summary(m: dict, goal: Sequence[float], pi: str, duration: float, rtf: float) -> str:
@@ -87,10 +101,16 @@ def _summary(m: dict, goal: Sequence[float], pi: str, duration: float, rtf: floa
     return "\n".join([
         f"twipr-simulate: goal X={goal[0]:.3f} m Y={goal[1]:.3f} m yaw={goal[2]:.1f} deg, "
         f"{pi} PI, {duration:g} s simulated ({rtf:.1f}x real time)",
-        f"  reached (2 cm, 2 deg):  {reach_s}",
+        f"  reached (2 cm, 2 deg):  {reach_s}  (band entry; 1 m LP floor "
+        f"{FLOOR_1M_BAND_S:.2f} s)",
+        f"  plan at rest at goal:  {_secs(m['rest_time_s'])}  (1 m LP floor "
+        f"{FLOOR_1M_REST_S:.2f} s)",
         f"  final position error:  {m['final_position_error_m'] * 100:.2f} cm",
         f"  final yaw error:       {m['final_yaw_error_deg']:.3f} deg",
-        f"  pitch range:           [{m['pitch_min_deg']:.2f}, {m['pitch_max_deg']:.2f}] deg",
+        f"  pitch range:           [{m['pitch_min_deg']:.2f}, {m['pitch_max_deg']:.2f}] deg "
+        "from the floor",
+        f"  pitch from gravity:    [{m['pitch_gravity_min_deg']:.2f}, "
+        f"{m['pitch_gravity_max_deg']:.2f}] deg",
         f"  yaw range:             [{m['yaw_min_deg']:.3f}, {m['yaw_max_deg']:.3f}] deg",
         f"  fallen:                {'yes' if m['fallen'] else 'no'}",
     ])
@@ -102,10 +122,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     import time
 
+    from twipr_bringup.graph import DEFAULT_PARAMS_FILE
     from twipr_bringup.offline.runner import ClosedLoop
+    from twipr_msgs_py.params.file import read_params_file
+    from twipr_msgs_py.params.overrides import apply_sets
+    from twipr_sim.params import params_from_mapping
+    from twipr_sim.plant import check_pushes
 
     try:
-        loop = ClosedLoop.from_file(args.params, pi=args.pi, seed=args.seed)
+        pushes = check_pushes(args.push)
+    except ValueError as exc:
+        sys.stderr.write(f"twipr-simulate: error: --push: {exc}\n")
+        return EXIT_USAGE
+    try:
+        cfg = apply_sets(read_params_file(args.params or DEFAULT_PARAMS_FILE), args.set)
+        loop = ClosedLoop(params_from_mapping(cfg), pi=args.pi, seed=args.seed, config=cfg)
     except (ValueError, OSError) as exc:
         sys.stderr.write(f"twipr-simulate: error: {exc}\n".replace("\n", " ").rstrip() + "\n")
         return EXIT_USAGE
@@ -113,14 +144,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     goal = (gx, gy, math.radians(gyaw_deg))
     try:
         t0 = time.perf_counter()
-        log = loop.run(goal=goal, duration=args.duration)
+        log = loop.run(goal=goal, duration=args.duration, pushes=pushes)
         wall = time.perf_counter() - t0
     except ValueError as exc:  # e.g. a goal the reference generator rejects
         sys.stderr.write(f"twipr-simulate: error: {exc}\n".replace("\n", " ").rstrip() + "\n")
         return EXIT_USAGE
     m = log.metrics()
     if args.json:
-        print(json.dumps({k: m[k] for k in METRIC_KEYS}))
+        print(json.dumps({k: m[k] for k in (*METRIC_KEYS, *PLAN_KEYS)}))
     else:
         print(_summary(m, args.goal, args.pi, args.duration, args.duration / max(wall, 1e-9)))
     return 0

@@ -213,3 +213,26 @@ def overlay_figures(runs: Sequence[RunData], out_dir: Path) -> list[Path]:
         ax.legend(loc="best", fontsize=8)
         paths.append(_save(fig, out_dir / fname))
     return paths
+
+
+def box_figure(panels: Sequence[tuple[str, dict[str, Sequence[float]]]], path: Path,
+               title: str = "") -> Path:
+    """Box plots side by side: per panel (y label, {group: values}), one box per group
+    (e.g. per PI design) with every value drawn as a dot over it (Monte Carlo reports)."""
+    fig = Figure(figsize=(3.2 * max(len(panels), 1), 3.6), dpi=DPI)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, max(len(panels), 1), squeeze=False)[0]
+    for ax, (ylabel, groups) in zip(axes, panels, strict=False):
+        names = list(groups)
+        data = [np.asarray(groups[n], dtype=float) for n in names]
+        shown = [(n, d) for n, d in zip(names, data, strict=True) if d.size]
+        if shown:
+            ax.boxplot([d for _, d in shown], tick_labels=[n for n, _ in shown])
+            for j, (_, d) in enumerate(shown, start=1):
+                jitter = np.linspace(-0.12, 0.12, d.size) if d.size > 1 else np.zeros(1)
+                ax.plot(j + jitter, d, ".", ms=3, alpha=0.5, color=COLORS[(j - 1) % len(COLORS)])
+        ax.set(ylabel=ylabel)
+        ax.grid(True, alpha=0.3)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return _save(fig, path)

@@ -39,6 +39,8 @@ from twipr_msgs_py.topics import (
     READY,
     RECORDER_PROGRESS,
     RELIABLE_DEPTH,
+    RESET_ACK,
+    RESET_EVENT,
     TOPICS,
     TopicSpec,
 )
@@ -146,6 +148,7 @@ class RecorderNode(Node):
         run_info: dict[str, Any] | None = None,
         max_bag_size: int = 0,
         max_bag_duration: float = 0.0,
+        resume: bool = False,
     ) -> None:
         self._queue_depth = max(int(queue_depth), RELIABLE_DEPTH)
         self._burst = max(1, int(burst))  # messages taken per callback (see _add)
@@ -174,7 +177,7 @@ class RecorderNode(Node):
         self.writer = BagWriter(output_dir, chunk_size=chunk_size, compression=compression,
                                 overwrite=overwrite, library=f"{node_name} (twipr)",
                                 max_bag_size=max_bag_size, max_bag_duration=max_bag_duration,
-                                custom_data=custom,
+                                custom_data=custom, resume=resume,
                                 records={RUN_RECORD: ri.to_record(self.run_info)})
         self.output_dir = Path(output_dir)
         self._recs: list[_Rec] = []
@@ -210,6 +213,14 @@ class RecorderNode(Node):
                                                    RECORDER_PROGRESS.name,
                                                    RECORDER_PROGRESS.qos())
         self._progress_ns = -1  # last progress published [ns]
+        # a reset: the plant waits for every expected node's acknowledgement, the
+        # recorder's included (it has recorded the event; nothing to re-arm)
+        self._reset_ack = self.create_publisher(RESET_ACK.msg_class, RESET_ACK.name,
+                                                RESET_ACK.qos())
+        self.create_subscription(RESET_EVENT.msg_class, RESET_EVENT.name,
+                                 lambda _msg: self._reset_ack.publish(
+                                     RESET_ACK.msg_class(data=self.get_name())),
+                                 RESET_EVENT.qos())
         self._progress_cls = RECORDER_PROGRESS.msg_class
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = self.create_timer(0.05, self._on_timer, clock=wall)
@@ -502,6 +513,9 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--max-bag-duration", type=float, default=0.0, metavar="S",
                    help="split the bag into files of at most S seconds of log time "
                    "(0 = no limit)")
+    p.add_argument("--resume", action="store_true",
+                   help="go on in DIR after the files already there (a respawned recorder: "
+                   "the next file of the same bag)")
     p.add_argument("--run-info", default=None, metavar="JSON_OR_FILE",
                    help="run context to store in the bag (JSON object or a file holding "
                    "one; twipr-bringup passes it)")
@@ -541,7 +555,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             use_sim_time=not args.wall_time, chunk_size=args.chunk_size,
             compression=args.compression, overwrite=args.overwrite,
             cli_args=ros_args or None, run_info=run_info, max_bag_size=args.max_bag_size,
-            max_bag_duration=args.max_bag_duration,
+            max_bag_duration=args.max_bag_duration, resume=args.resume,
         )
     except (BagWriteError, re.error, SchemaError) as exc:
         print(f"twipr-record: error: {exc}", file=sys.stderr)

@@ -10,7 +10,10 @@ With `--wait` it then follows /odom (the robot's own estimate) and exits 0 once 
 robot is within 2 cm and 2° of the goal and has stayed there for `--hold` seconds of
 simulated time, printing the paper's Sec. 5 figures (reach time, pitch and yaw range,
 final error; from /odom and, in simulation, from /ground_truth/odom). It exits 1 if that
-does not happen within `--timeout` wall-clock seconds, 3 if the goal cannot be delivered.
+does not happen within `--timeout` wall-clock seconds, 3 if the goal cannot be delivered,
+and 4 at once when the robot falls on the way: the LQR reports `twipr_lqr: fall` ERROR
+"fallen ..." on /diagnostics (stamped with the sim time of the fall, after the goal) and
+disarms (docs/safety.md; `twipr-reset` re-arms it).
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ from twipr_msgs_py.convert import (
 )
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.geometry import wrap_angle
-from twipr_msgs_py.health import WARN
+from twipr_msgs_py.health import ERROR, WARN
 from twipr_msgs_py.node import make_executor
 from twipr_msgs_py.topics import DIAGNOSTICS, GOAL_POSE, GROUND_TRUTH, LQR, ODOM, PLAN, READY
 
@@ -167,6 +170,7 @@ class GoalClient:
                                       self._on_ground_truth, GROUND_TRUTH.qos())
         self.node.create_subscription(PLAN.msg_class, PLAN.name, self._on_plan, PLAN.qos())
         self.verdicts: list[tuple[int, str, dict[str, str]]] = []  # LQR goal statuses
+        self.falls: list[tuple[float, str]] = []  # (sim time [s], message) of LQR falls
         self.node.create_subscription(DIAGNOSTICS.msg_class, DIAGNOSTICS.name,
                                       self._on_diagnostics, DIAGNOSTICS.qos())
         self.ready: set[str] = set()  # node names announced on /twipr/ready
@@ -199,10 +203,25 @@ class GoalClient:
 
     def _on_diagnostics(self, msg: Any) -> None:
         for st in msg.status:
+            level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
             if st.name == f"{LQR}: goal":
-                self.verdicts.append((st.level[0] if isinstance(st.level, bytes) else
-                                      int(st.level), st.message,
+                self.verdicts.append((level, st.message,
                                       {kv.key: kv.value for kv in st.values}))
+            elif st.name == f"{LQR}: fall" and level == ERROR and "fallen" in st.message:
+                values = {kv.key: kv.value for kv in st.values}
+                try:
+                    t = float(values.get("fallen at [s]", "nan"))
+                except ValueError:
+                    t = math.nan
+                if not self.falls or self.falls[-1] != (t, st.message):
+                    self.falls.append((t, st.message))
+
+    def fall_since(self, t_goal: float) -> str | None:
+        """The LQR's message if it reported a fall at or after sim time `t_goal` [s]."""
+        for t, message in self.falls:
+            if t >= t_goal - 1e-9:
+                return message
+        return None
 
     def rejection(self, msg: Any) -> str | None:
         """The LQR's reason if it rejected exactly this goal message, else None."""
@@ -292,7 +311,8 @@ class GoalClient:
         self._tracker = tracker
         deadline = time.monotonic() + timeout
         try:
-            while tracker.arrival is None and time.monotonic() < deadline:
+            while (tracker.arrival is None and time.monotonic() < deadline
+                   and self.fall_since(t_goal) is None):
                 self.executor.spin_once(timeout_sec=0.05)
         finally:
             self._tracker = None
@@ -372,12 +392,17 @@ def _run(args: argparse.Namespace, client: GoalClient) -> int:
     left = args.timeout - (time.monotonic() - start)
     arrival = client.wait_arrival(goal, ack.t_goal, max(0.0, left), hold=args.hold,
                                   pos_tol=args.tolerance, yaw_tol_deg=args.yaw_tolerance)
+    fall = client.fall_since(ack.t_goal) if arrival is None else None
     result["arrived"] = arrival is not None
+    result["fallen"] = fall is not None
     result["reach_time_s"] = None if arrival is None else arrival.reach_time
     tol = {"position_tol": args.tolerance, "yaw_tol_deg": args.yaw_tolerance}
     result["odom"] = client.odom.metrics(goal, ack.t_goal, **tol)
     result["ground_truth"] = client.ground_truth.metrics(goal, ack.t_goal, **tol)
-    if arrival is None:
+    if fall is not None:
+        print(f"twipr-goal: the robot fell on the way: twipr_lqr reports {fall}",
+              file=sys.stderr)
+    elif arrival is None:
         print(f"twipr-goal: not arrived within {args.timeout:.0f} s wall time "
               f"(sim time {client.latest_sim_time():.3f} s)", file=sys.stderr)
     else:
@@ -390,7 +415,7 @@ def _run(args: argparse.Namespace, client: GoalClient) -> int:
             print(format_figures(title, result[key]))
     if args.json:
         print(json.dumps(result))
-    return 0 if arrival is not None else 1
+    return 4 if fall is not None else 0 if arrival is not None else 1
 
 
 @quiet_cli

@@ -20,6 +20,7 @@ from twipr_control.lqr import LqrParams
 from twipr_control.reference import ReferenceParams
 from twipr_estimation.odometry import EstimationParams
 from twipr_msgs_py.params.schema import ParamSpec, Section
+from twipr_sim.model import ModelParams
 from twipr_sim.params import SECTIONS as SIM_SECTIONS
 
 __all__ = ["DOC_PATH", "render", "sections"]
@@ -34,7 +35,7 @@ def sections() -> list[tuple[str, type[Section]]]:
     from twipr_sim.plant_node import PlantNodeParams
 
     cores = [(f"`{s.SECTION}`" if s.SECTION else "top level", s)
-             for s in (*SIM_SECTIONS, EstimationParams, CurrentPiConfig, LqrParams,
+             for s in (*SIM_SECTIONS, ModelParams, EstimationParams, CurrentPiConfig, LqrParams,
                        ReferenceParams)]
     nodes = [("node twipr_plant (`-p`, not in the file)", PlantNodeParams),
              ("node twipr_current_pi", CurrentPiNodeParams),

@@ -13,6 +13,7 @@ from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.publisher import Publisher
+from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 
 from twipr_msgs_py.health import REPORT_PERIOD, Health
@@ -123,8 +124,10 @@ class GraphNode(Node):
 
         Each message is counted for /diagnostics; one whose callback raises (a malformed
         or out-of-range message the node rejects) is counted as rejected and reported,
-        and the node goes on. rclpy's own subscriptions (/clock of the time source) are
-        left alone.
+        and the node goes on. A typed subscription takes the serialized bytes and
+        deserializes them inside the guard, so bytes that are no message of the type
+        (rclpy's RMWError) are rejected and counted as well. rclpy's own subscriptions
+        (/clock of the time source) are left alone.
         """
         health = getattr(self, "health", None)
         if health is None:
@@ -134,13 +137,25 @@ class GraphNode(Node):
         reject = health.reject
         kwargs.setdefault("event_callbacks",
                           SubscriptionEventCallbacks(matched=self._notify_matched))
+        if kwargs.get("raw"):
+            def guarded(msg: Any) -> None:
+                entry.received += 1
+                try:
+                    callback(msg)
+                except Exception as exc:  # the door: nothing from outside kills a node
+                    reject(topic, f"{type(exc).__name__}: {exc}")
+        else:
+            # typed: take the bytes and deserialize here, so that bytes which are not a
+            # message of this type are counted and reported too (rmw would drop them
+            # silently before the callback); the same cost as rmw's own deserialization
+            kwargs["raw"] = True
 
-        def guarded(msg: Any) -> None:
-            entry.received += 1
-            try:
-                callback(msg)
-            except Exception as exc:  # the door: nothing from outside kills a node
-                reject(topic, f"{type(exc).__name__}: {exc}")
+            def guarded(msg: Any) -> None:
+                entry.received += 1
+                try:
+                    callback(deserialize_message(msg, msg_type))
+                except Exception as exc:  # the door: nothing from outside kills a node
+                    reject(topic, f"{type(exc).__name__}: {exc}")
 
         return super().create_subscription(msg_type, topic, guarded, qos_profile, **kwargs)
 

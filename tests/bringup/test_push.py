@@ -1,0 +1,110 @@
+"""Pushes from the user's side: the ROS-free runner's `pushes`, `twipr-simulate --push /
+--set`, and `twipr-push` against a real plant node."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+from cli import run_main
+
+from twipr_bringup.offline.runner import ClosedLoop, RunnerError
+from twipr_bringup.offline.simulate import main as simulate_main
+
+
+@pytest.fixture(scope="module")
+def loop() -> ClosedLoop:
+    return ClosedLoop()
+
+
+def test_a_push_changes_the_run_only_from_its_first_step(loop: ClosedLoop) -> None:
+    push = (0.1025, 2.0, 0.05)  # starts at an LQR tick (t_k = 0.1025 s, k = 410)
+    calm = loop.run((1.0, 0.0, 0.0), 0.25)
+    pushed = loop.run((1.0, 0.0, 0.0), 0.25, pushes=[push])
+    k = 41  # the LQR-rate row of t = 0.1025 s: sampled before the pushed step
+    np.testing.assert_array_equal(pushed.state[: k + 1], calm.state[: k + 1])
+    np.testing.assert_array_equal(pushed.current_true[:410], calm.current_true[:410])
+    assert pushed.state[k + 1, 4] > calm.state[k + 1, 4]  # pitched forward by it
+    # the IMU at t_k already feels it: the estimate differs from that row on
+    assert not np.array_equal(pushed.estimate[k], calm.estimate[k])
+
+
+def test_pushes_are_bit_identical_in_the_fused_and_the_per_step_loop() -> None:
+    pushes = [(0.0203, -1.5, 0.0101), (0.05, 3.0, 0.002)]  # mid-tick starts and ends
+    fused = ClosedLoop(compiled=True).run((0.3, 0.0, 0.0), 0.08, pushes=pushes)
+    ref = ClosedLoop(compiled=False).run((0.3, 0.0, 0.0), 0.08, pushes=pushes)
+    for name in ("state", "estimate", "setpoints", "current_meas", "current_true", "voltage"):
+        np.testing.assert_array_equal(getattr(fused, name), getattr(ref, name), err_msg=name)
+
+
+@pytest.mark.parametrize("pushes, needle", [
+    ([(0.1, 1.0, 0.2), (0.2, 1.0, 0.1)], "overlap"),
+    ([(0.1, float("nan"), 0.2)], "finite"),
+    ([(0.1, 1.0)], "a push is"),
+])
+def test_bad_pushes_are_a_runner_error(loop: ClosedLoop, pushes: Any, needle: str) -> None:
+    with pytest.raises(RunnerError, match=needle):
+        loop.run((1.0, 0.0, 0.0), 0.1, pushes=pushes)
+
+
+def test_simulate_push_and_set() -> None:
+    out = run_main(simulate_main, "--duration", "0.3", "--goal", "0", "0", "0", "--json",
+                   "--push", "0.05", "30", "0.2", "--set", "robot.body_contact_pitch=1.2")
+    assert out.returncode == 0, out.stderr
+    assert '"fallen": true' in out.stdout  # 30 N for 0.2 s throws it onto the floor
+    for args, needle in ((["--push", "0.1", "1", "0"], "--push"),
+                         (["--push", "0.1", "1", "0.2", "--push", "0.2", "1", "0.1"],
+                          "overlap"),
+                         (["--push", "x", "1", "0.1"], "not a number"),
+                         (["--set", "robot.left_motor_resistance_scale=9"], "valid range"),
+                         (["--set", "robot.no_such_key=1"], "no_such_key"),
+                         (["--set", "robot"], "KEY=VALUE")):
+        bad = run_main(simulate_main, "--duration", "0.1", *args)
+        assert bad.returncode == 2, (args, bad.stderr)
+        lines = bad.stderr.strip().splitlines()
+        assert len(lines) == 1 and needle in lines[0], (args, bad.stderr)
+
+
+@pytest.fixture
+def plant(ctx: Any) -> Iterator[Any]:
+    """A real plant node, spinning in a thread on a private context. No other node runs,
+    so sim time stands still at 0 (its start waits for a current PI): the push must be
+    read and stamped from the plant's /diagnostics."""
+    from twipr_bringup.graph import DEFAULT_PARAMS_FILE
+    from twipr_msgs_py.node import make_executor
+    from twipr_sim.plant_node import PlantNode
+
+    node = PlantNode(context=ctx, cli_args=["--ros-args", "--params-file",
+                                            str(DEFAULT_PARAMS_FILE)])
+    ex = make_executor("events", context=ctx)
+    ex.add_node(node)
+    thread = threading.Thread(target=ex.spin, daemon=True)
+    thread.start()
+    yield node
+    ex.shutdown()
+    thread.join(timeout=5.0)
+    node.destroy_node()
+
+
+@pytest.mark.ros
+def test_twipr_push_is_acknowledged_by_the_plant(plant: Any) -> None:
+    from twipr_bringup.tools.push import main
+
+    out = run_main(main, "2.5", "0.2", "--timeout", "20")
+    assert out.returncode == 0, out.stderr
+    assert "2.5 N from t = 0.0025 s to 0.2025 s" in out.stdout
+    assert plant._pushes == [(2_500_000, 2.5), (202_500_000, 0.0)]  # queued, stamped
+    out = run_main(main, "500", "--timeout", "20")  # more than max_disturbance_force
+    assert out.returncode == 2 and "max_disturbance_force" in out.stderr
+
+
+@pytest.mark.ros
+def test_twipr_push_without_a_plant_exits_3() -> None:
+    from twipr_bringup.tools.push import main
+
+    out = run_main(main, "1.0", "--timeout", "0.5")
+    assert out.returncode == 3 and "no plant" in out.stderr
+    assert run_main(main, "1.0", "-0.1").returncode == 2  # argparse: not a duration

@@ -1,0 +1,948 @@
+"""Scenario files: a run (or a batch of runs) and its expected outcome in one YAML file.
+
+    twipr-scenario FILE|NAME [--runs N] [--graph [--composed]] [--out DIR] [--json]
+                   [--processes P]
+
+A scenario names goals with times, pushes, `set` overrides on the params file, seeds,
+the current-PI design(s), the duration and what must come out (`expect`). It runs
+ROS-free by default (`ClosedLoop`, through `twipr_bringup.offline.batch.run_batch`); with
+`--graph` through the real node graph (`twipr-bringup --record`, one bag per run).
+`--runs N` turns it into a Monte Carlo batch over the scenario's `spread` block.
+Exit 0 if every run meets `expect`, 1 if one does not, 2 on a bad file or option (one
+line naming the file, the key and the reason). Format reference: docs/scenarios.md.
+Shipped scenarios live in twipr_bringup/scenarios/ and can be named without the path
+(`twipr-scenario line_1m`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+import yaml
+
+from twipr_bringup.graph import DEFAULT_PARAMS_FILE
+from twipr_bringup.offline.batch import RunSpec, run_batch
+from twipr_bringup.offline.metrics import PAPER_BAR
+from twipr_control.current_pi import DESIGN_NAMES
+from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.errors import TwiprError
+from twipr_msgs_py.params.file import read_params_file
+from twipr_msgs_py.params.overrides import apply_sets
+
+__all__ = [
+    "SCENARIO_DIR",
+    "Expect",
+    "Goal",
+    "Push",
+    "RunResult",
+    "Scenario",
+    "ScenarioError",
+    "Spread",
+    "load_scenario",
+    "main",
+    "run_scenario",
+    "scenario_path",
+    "shipped_scenarios",
+    "summarize",
+]
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+MAX_RUNS = 100_000  # --runs bound (a typo guard)
+MAX_DURATION = 3600.0  # [s] simulated
+EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
+
+TOP_KEYS = ("name", "description", "params", "pi", "seeds", "duration", "goals", "pushes",
+            "set", "expect", "spread", "spread_seed")
+GOAL_KEYS = ("t", "x", "y", "yaw", "yaw_deg")
+PUSH_KEYS = ("t", "force", "duration")
+EXPECT_KEYS = ("reached", "fallen", "final_error_max", "reach_time_max", "pitch_max_deg",
+               "yaw_max_deg")
+DISTRIBUTIONS = ("uniform", "normal")
+
+
+class ScenarioError(TwiprError, ValueError):
+    """A scenario file that cannot run: one line 'FILE: key: reason'."""
+
+
+# --------------------------------------------------------------------------- the format
+
+
+@dataclass(frozen=True)
+class Goal:
+    """A goal pose sent at sim time t [s]: X, Y [m], yaw [rad] in odom."""
+
+    t: float
+    x: float
+    y: float
+    yaw: float = 0.0
+
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        return (self.x, self.y, self.yaw)
+
+
+@dataclass(frozen=True)
+class Push:
+    """A horizontal push on the body: force [N] along its forward axis from t [s] for
+    duration [s] (the /disturbance convention of twipr_msgs_py.topics.DISTURBANCE)."""
+
+    t: float
+    force: float
+    duration: float
+
+    def as_tuple(self) -> tuple[float, float, float]:
+        return (self.t, self.force, self.duration)
+
+
+@dataclass(frozen=True)
+class Expect:
+    """What one run must show; None = not checked. Angles in degrees, as the metrics.
+
+    reached: the robot ends (and stays) within 2 cm / 2° of the last goal (True) or not
+    (False); fallen: |pitch| passed 45° (metrics.FALL_PITCH_DEG); final_error_max [m]:
+    distance from the last goal at the end; reach_time_max [s]: from the first goal to
+    entering the 2 cm band of the last one for good; pitch_max_deg: |pitch| bound over the
+    whole run (from the floor normal, as the plant's θ); yaw_max_deg: |yaw| bound.
+    """
+
+    reached: bool | None = None
+    fallen: bool | None = None
+    final_error_max: float | None = None
+    reach_time_max: float | None = None
+    pitch_max_deg: float | None = None
+    yaw_max_deg: float | None = None
+
+    def failures(self, m: Mapping[str, Any]) -> list[str]:
+        """Reasons why the `run_metrics` result `m` misses this expectation ([] = met)."""
+        out = []
+        reach = m["reach_time_s"]
+        if self.fallen is not None and bool(m["fallen"]) != self.fallen:
+            out.append("the robot fell" if m["fallen"] else "the robot did not fall")
+        if self.reached is not None and (reach is not None) != self.reached:
+            out.append("the goal was not reached" if self.reached else "the goal was reached")
+        err = m["final_position_error_m"]
+        if self.final_error_max is not None and not err <= self.final_error_max:
+            out.append(f"final error {100 * err:.2f} cm > {100 * self.final_error_max:g} cm")
+        if self.reach_time_max is not None and not (reach is not None
+                                                    and reach <= self.reach_time_max):
+            out.append(f"reach time {'none' if reach is None else f'{reach:.3f} s'} > "
+                       f"{self.reach_time_max:g} s")
+        pitch = max(abs(m["pitch_min_deg"]), abs(m["pitch_max_deg"]))
+        if self.pitch_max_deg is not None and not pitch <= self.pitch_max_deg:
+            out.append(f"|pitch| {pitch:.2f} deg > {self.pitch_max_deg:g} deg")
+        yaw = max(abs(m["yaw_min_deg"]), abs(m["yaw_max_deg"]))
+        if self.yaw_max_deg is not None and not yaw <= self.yaw_max_deg:
+            out.append(f"|yaw| {yaw:.3f} deg > {self.yaw_max_deg:g} deg")
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in EXPECT_KEYS if getattr(self, k) is not None}
+
+
+@dataclass(frozen=True)
+class Spread:
+    """One Monte Carlo spread: `key` (a dotted parameter) drawn per run.
+
+    uniform: a, b = low, high; normal: a, b = mean, std. relative: the draw multiplies the
+    nominal value (the params file's after `set`) instead of replacing it.
+    """
+
+    key: str
+    dist: str
+    a: float
+    b: float
+    relative: bool = False
+
+    def draw(self, rng: np.random.Generator, nominal: float | None) -> float:
+        v = float(rng.uniform(self.a, self.b) if self.dist == "uniform"
+                  else rng.normal(self.a, self.b))
+        if self.relative:
+            assert nominal is not None
+            v *= nominal
+        return v
+
+    def to_dict(self) -> dict[str, Any]:
+        return {self.dist: [self.a, self.b], **({"relative": True} if self.relative else {})}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario file (see `load_scenario`)."""
+
+    path: Path
+    name: str
+    description: str
+    designs: tuple[str, ...]
+    seeds: tuple[int, ...]
+    duration: float  # [s]
+    goals: tuple[Goal, ...]
+    pushes: tuple[Push, ...]
+    sets: tuple[tuple[str, Any], ...]
+    config: dict[str, Any] = field(repr=False)  # the merged, validated params mapping
+    expect: Expect = Expect()
+    spread: tuple[Spread, ...] = ()
+    spread_seed: int = 0
+    params_file: Path | None = None
+
+    def error(self, key: str, reason: str) -> ScenarioError:
+        return ScenarioError(f"{self.path}: {key}: {reason}")
+
+    def draws(self, n: int) -> list[dict[str, float]]:
+        """n parameter draws of `spread`, reproducible from `spread_seed` (the same for
+        every design: a paired comparison)."""
+        rng = np.random.default_rng(self.spread_seed)
+        out = []
+        for _ in range(n):
+            out.append({s.key: s.draw(rng, _lookup(self.config, s.key) if s.relative
+                                      else None) for s in self.spread})
+        return out
+
+    def plan(self, runs: int | None = None) -> list[tuple[str, int, dict[str, float]]]:
+        """(design, seed, parameter draw) of every run: without `runs` each design × each
+        seed; with `runs` N per design, seed = first seed + i and draw i of `spread`."""
+        if runs is None:
+            return [(d, s, {}) for d in self.designs for s in self.seeds]
+        draws = self.draws(runs)
+        return [(d, self.seeds[0] + i, draws[i]) for d in self.designs for i in range(runs)]
+
+    def config_for(self, draw: Mapping[str, float], where: str = "spread") -> dict[str, Any]:
+        """The params mapping of one run: `config` with the draw applied, validated."""
+        if not draw:
+            return self.config
+        cfg = apply_sets(self.config, [f"{k}={json.dumps(v)}" for k, v in draw.items()])
+        _validate_config(cfg, self.path, where)
+        return cfg
+
+    def run_spec(self, design: str, seed: int, draw: Mapping[str, float] | None = None,
+                 where: str = "spread") -> RunSpec:
+        """The batch runner's spec of one run."""
+        from twipr_sim.params import params_from_mapping
+
+        cfg = self.config_for(draw or {}, where)
+        return RunSpec(seed=seed, pi=design, goal=self.goals[-1].pose, duration=self.duration,
+                       t_goal=self.goals[0].t, params=params_from_mapping(cfg), config=cfg,
+                       goals=tuple((g.t, g.pose) for g in self.goals),
+                       pushes=tuple(p.as_tuple() for p in self.pushes))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "file": str(self.path), "description": self.description,
+                "pi": list(self.designs), "seeds": list(self.seeds),
+                "duration": self.duration,
+                "goals": [{"t": g.t, "x": g.x, "y": g.y, "yaw": g.yaw} for g in self.goals],
+                "pushes": [{"t": p.t, "force": p.force, "duration": p.duration}
+                           for p in self.pushes],
+                "set": dict(self.sets), "expect": self.expect.to_dict(),
+                "spread": {s.key: s.to_dict() for s in self.spread},
+                "spread_seed": self.spread_seed}
+
+
+def _lookup(cfg: Mapping[str, Any], key: str) -> Any:
+    node: Any = cfg
+    for part in key.split("."):
+        if not isinstance(node, Mapping) or part not in node:
+            return None
+        node = node[part]
+    return node
+
+
+def _validate_config(cfg: Mapping[str, Any], path: Path, where: str) -> None:
+    """Every section checked as bringup checks a params file (one line on error).
+
+    The nodes' own top-level parameters are declared in the node modules, which need
+    ROS; where ROS is not importable the sections the runner reads are checked by
+    building the runner's loop from them (unknown top-level keys then pass).
+    """
+    from twipr_bringup.launch.params_check import check_mapping
+
+    try:
+        check_mapping(cfg)
+    except ImportError:
+        from twipr_bringup.offline.runner import ClosedLoop
+        from twipr_sim.params import params_from_mapping
+
+        try:
+            ClosedLoop(params_from_mapping(cfg), config=cfg)
+        except (ValueError, TypeError) as exc:
+            raise ScenarioError(f"{path}: {where}: {_one_line(exc)}") from exc
+    except (ValueError, TypeError) as exc:
+        raise ScenarioError(f"{path}: {where}: {_one_line(exc)}") from exc
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc) or type(exc).__name__
+    return " ".join(text.split())
+
+
+class _Reader:
+    """Typed access to the scenario mapping, raising ScenarioError naming file and key."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def fail(self, key: str, reason: str) -> ScenarioError:
+        return ScenarioError(f"{self.path}: {key}: {reason}")
+
+    def mapping(self, value: Any, key: str, known: Sequence[str]) -> Mapping[str, Any]:
+        if not isinstance(value, Mapping):
+            raise self.fail(key, f"must be a mapping, got {_show(value)}")
+        unknown = [str(k) for k in value if k not in known]
+        if unknown:
+            raise self.fail(f"{key}.{unknown[0]}" if key else unknown[0],
+                            f"unknown key (known: {', '.join(known)})")
+        return value
+
+    def number(self, value: Any, key: str, low: float = -math.inf, high: float = math.inf,
+               low_open: bool = False) -> float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise self.fail(key, f"must be a number, got {_show(value)}")
+        v = float(value)
+        if not math.isfinite(v):
+            raise self.fail(key, f"must be finite, got {value!r}")
+        if v < low or (low_open and v == low) or v > high:
+            lo = "(" if low_open else "["
+            raise self.fail(key, f"{v:g} is outside {lo}{low:g}, {high:g}]")
+        return v
+
+    def integer(self, value: Any, key: str, low: int = 0) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.fail(key, f"must be an integer, got {_show(value)}")
+        if value < low:
+            raise self.fail(key, f"must be >= {low}, got {value}")
+        return int(value)
+
+    def boolean(self, value: Any, key: str) -> bool:
+        if not isinstance(value, bool):
+            raise self.fail(key, f"must be true or false, got {_show(value)}")
+        return value
+
+    def text(self, value: Any, key: str) -> str:
+        if not isinstance(value, str):
+            raise self.fail(key, f"must be a string, got {_show(value)}")
+        return value
+
+    def items(self, value: Any, key: str) -> list[Any]:
+        if not isinstance(value, list):
+            raise self.fail(key, f"must be a list, got {_show(value)}")
+        return value
+
+
+def _show(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def scenario_path(name: str | Path) -> Path:
+    """A scenario file: a path, or the name of a shipped one (`line_1m`, `line_1m.yaml`)."""
+    p = Path(name)
+    if p.exists() or (p.suffix in (".yaml", ".yml") and p.parent != Path(".")):
+        return p
+    shipped = SCENARIO_DIR / (p.name if p.suffix else f"{p.name}.yaml")
+    return shipped if shipped.exists() else p
+
+
+def shipped_scenarios() -> list[Path]:
+    """The scenario files shipped in twipr_bringup/scenarios/, sorted by name."""
+    return sorted(SCENARIO_DIR.glob("*.yaml"))
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file.
+
+    Raises
+    ------
+    ScenarioError
+        One line naming the file, the key and the reason: a missing or unreadable file,
+        YAML that is not a mapping, an unknown key, a value of the wrong type or out of
+        range, a `set` or `spread` key the params sections reject.
+    """
+    path = scenario_path(path)
+    rd = _Reader(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read the file ({exc.strerror or exc})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}" if mark is not None else "yaml"
+        raise ScenarioError(f"{path}: {where}: not valid YAML "
+                            f"({getattr(exc, 'problem', None) or 'syntax error'})") from None
+    if data is None:
+        raise ScenarioError(f"{path}: the file is empty")
+    data = rd.mapping(data, "", TOP_KEYS)
+
+    name = rd.text(data.get("name", path.stem), "name")
+    description = rd.text(data.get("description", ""), "description")
+    duration = rd.number(data.get("duration", 5.0), "duration", 0.0, MAX_DURATION,
+                         low_open=True)
+
+    # params file + set overrides, validated as bringup validates a params file
+    params_file = None
+    if "params" in data:
+        params_file = Path(rd.text(data["params"], "params"))
+        if not params_file.is_absolute():
+            params_file = path.parent / params_file
+    try:
+        base = read_params_file(DEFAULT_PARAMS_FILE if params_file is None else params_file)
+    except (ValueError, OSError) as exc:
+        raise rd.fail("params", _one_line(exc)) from None
+    sets_raw = data.get("set") or {}
+    sets_map = rd.mapping(sets_raw, "set", list(sets_raw) if isinstance(sets_raw, Mapping)
+                          else [])
+    sets = tuple((str(k), v) for k, v in sets_map.items())
+    try:
+        config = apply_sets(base, [f"{k}={json.dumps(v)}" for k, v in sets])
+    except (ValueError, TypeError) as exc:
+        raise rd.fail("set", _one_line(exc)) from None
+    _validate_config(config, path, "set" if sets else "params")
+
+    # designs
+    pi = data.get("pi", config.get("current_pi", {}).get("design", "robust"))
+    pis = pi if isinstance(pi, list) else [pi]
+    if not pis:
+        raise rd.fail("pi", "must name at least one design")
+    for j, d in enumerate(pis):
+        key = f"pi[{j}]" if isinstance(pi, list) else "pi"
+        if d not in DESIGN_NAMES:
+            raise rd.fail(key, f"unknown design {_show(d)} (expected one of "
+                               f"{', '.join(DESIGN_NAMES)})")
+    if len(set(pis)) != len(pis):
+        raise rd.fail("pi", "names a design twice")
+
+    # seeds
+    seeds_raw = data.get("seeds", config.get("seed", 0))
+    if isinstance(seeds_raw, list):
+        if not seeds_raw:
+            raise rd.fail("seeds", "must hold at least one seed")
+        seeds = tuple(rd.integer(s, f"seeds[{j}]") for j, s in enumerate(seeds_raw))
+    else:
+        seeds = (rd.integer(seeds_raw, "seeds"),)
+
+    # goals
+    if "goals" not in data:
+        raise rd.fail("goals", "missing (a list of {t, x, y, yaw})")
+    goals_raw = rd.items(data["goals"], "goals")
+    if not goals_raw:
+        raise rd.fail("goals", "must hold at least one goal")
+    goals: list[Goal] = []
+    for j, g in enumerate(goals_raw):
+        key = f"goals[{j}]"
+        g = rd.mapping(g, key, GOAL_KEYS)
+        for need in ("x", "y"):
+            if need not in g:
+                raise rd.fail(f"{key}.{need}", "missing")
+        if "yaw" in g and "yaw_deg" in g:
+            raise rd.fail(f"{key}.yaw_deg", "give yaw [rad] or yaw_deg [deg], not both")
+        yaw = (math.radians(rd.number(g["yaw_deg"], f"{key}.yaw_deg")) if "yaw_deg" in g
+               else rd.number(g.get("yaw", 0.0), f"{key}.yaw"))
+        t = rd.number(g.get("t", 0.0), f"{key}.t", 0.0, duration)
+        if t >= duration:
+            raise rd.fail(f"{key}.t", f"{t:g} s is not before the end of the run "
+                                      f"(duration {duration:g} s)")
+        if goals and t <= goals[-1].t:
+            raise rd.fail(f"{key}.t", f"{t:g} s is not after the previous goal's "
+                                      f"{goals[-1].t:g} s")
+        goals.append(Goal(t, rd.number(g["x"], f"{key}.x"), rd.number(g["y"], f"{key}.y"),
+                          yaw))
+
+    # pushes
+    pushes: list[Push] = []
+    for j, p in enumerate(rd.items(data.get("pushes") or [], "pushes")):
+        key = f"pushes[{j}]"
+        p = rd.mapping(p, key, PUSH_KEYS)
+        for need in PUSH_KEYS:
+            if need not in p:
+                raise rd.fail(f"{key}.{need}", "missing")
+        t = rd.number(p["t"], f"{key}.t", 0.0, duration)
+        if t >= duration:
+            raise rd.fail(f"{key}.t", f"{t:g} s is not before the end of the run "
+                                      f"(duration {duration:g} s)")
+        pushes.append(Push(t, rd.number(p["force"], f"{key}.force"),
+                           rd.number(p["duration"], f"{key}.duration", 0.0, duration,
+                                     low_open=True)))
+
+    # expectation
+    if "expect" not in data:
+        raise rd.fail("expect", "missing (what counts as success, e.g. {reached: true, "
+                                "final_error_max: 0.02})")
+    ex = rd.mapping(data["expect"], "expect", EXPECT_KEYS)
+    if not ex:
+        raise rd.fail("expect", "must check at least one of " + ", ".join(EXPECT_KEYS))
+    kw: dict[str, Any] = {}
+    for k in ("reached", "fallen"):
+        if k in ex:
+            kw[k] = rd.boolean(ex[k], f"expect.{k}")
+    for k in ("final_error_max", "reach_time_max", "pitch_max_deg", "yaw_max_deg"):
+        if k in ex:
+            kw[k] = rd.number(ex[k], f"expect.{k}", 0.0, low_open=True)
+    expect = Expect(**kw)
+
+    # Monte Carlo spread
+    spread: list[Spread] = []
+    sp_raw = data.get("spread") or {}
+    if not isinstance(sp_raw, Mapping):
+        raise rd.fail("spread", f"must be a mapping of parameter -> distribution, got "
+                                f"{_show(sp_raw)}")
+    for k, spec in sp_raw.items():
+        key = f"spread.{k}"
+        spec = rd.mapping(spec, key, (*DISTRIBUTIONS, "relative"))
+        dists = [d for d in DISTRIBUTIONS if d in spec]
+        if len(dists) != 1:
+            raise rd.fail(key, "give exactly one of uniform: [low, high] or normal: "
+                               "[mean, std]")
+        dist = dists[0]
+        pair = spec[dist]
+        if not isinstance(pair, list) or len(pair) != 2:
+            raise rd.fail(f"{key}.{dist}", f"must be a list of two numbers, got {_show(pair)}")
+        a = rd.number(pair[0], f"{key}.{dist}[0]")
+        b = rd.number(pair[1], f"{key}.{dist}[1]")
+        if dist == "uniform" and not a <= b:
+            raise rd.fail(f"{key}.uniform", f"low {a:g} is above high {b:g}")
+        if dist == "normal" and b < 0.0:
+            raise rd.fail(f"{key}.normal", f"std {b:g} is negative")
+        relative = rd.boolean(spec.get("relative", False), f"{key}.relative")
+        nominal = _lookup(config, str(k))
+        if nominal is None or isinstance(nominal, Mapping):
+            raise rd.fail(key, "not a parameter of the params file (after set); spread "
+                               "keys are dotted parameter names such as robot.body_mass")
+        if relative and (isinstance(nominal, bool) or not isinstance(nominal, int | float)):
+            raise rd.fail(f"{key}.relative", f"the nominal value {_show(nominal)} is not "
+                                             "a number")
+        spread.append(Spread(str(k), dist, a, b, relative))
+    spread_seed = rd.integer(data.get("spread_seed", 0), "spread_seed")
+
+    return Scenario(path=path, name=name, description=description, designs=tuple(pis),
+                    seeds=seeds, duration=duration, goals=tuple(goals), pushes=tuple(pushes),
+                    sets=sets, config=config, expect=expect, spread=tuple(spread),
+                    spread_seed=spread_seed, params_file=params_file)
+
+
+# --------------------------------------------------------------------------- running
+
+
+@dataclass
+class RunResult:
+    """One run of a scenario: what ran, its metrics and the expectation's verdict."""
+
+    design: str
+    seed: int
+    draw: dict[str, float]
+    metrics: dict[str, Any]
+    failures: list[str]
+    bag: str | None = None
+
+    @property
+    def met(self) -> bool:
+        return not self.failures
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {"pi": self.design, "seed": self.seed, "draw": self.draw,
+             "metrics": self.metrics, "met": self.met, "failures": self.failures}
+        if self.bag is not None:
+            d["bag"] = self.bag
+        return d
+
+
+def pushes_supported() -> bool:
+    """Whether this build's ROS-free runner takes pushes (ClosedLoop.run(pushes=...))."""
+    from twipr_bringup.offline.runner import ClosedLoop
+
+    return "pushes" in inspect.signature(ClosedLoop.run).parameters
+
+
+def run_scenario(sc: Scenario, runs: int | None = None, *, processes: int | None = None,
+                 progress: Callable[[int, int], None] | None = None) -> list[RunResult]:
+    """Run the scenario ROS-free (the batch runner, one process per core); one RunResult
+    per run in the order of `Scenario.plan(runs)`.
+
+    Raises ScenarioError before anything runs: pushes on a runner without them, a draw
+    outside a parameter's range.
+    """
+    if sc.pushes and not pushes_supported():
+        raise sc.error("pushes", "this build's runner has no pushes yet (ClosedLoop.run("
+                                 "pushes=...), issue 8)")
+    plan = sc.plan(runs)
+    specs = [sc.run_spec(d, s, draw, where=f"spread (run {i})")
+             for i, (d, s, draw) in enumerate(plan)]
+    rows = run_batch(specs, processes=processes, metrics_only=True, progress=progress)
+    return [RunResult(d, s, dict(draw), dict(m), sc.expect.failures(m))
+            for (d, s, draw), m in zip(plan, rows, strict=True)]
+
+
+def _stats(values: Sequence[float]) -> dict[str, float | None]:
+    if not values:
+        return {"n": 0, "min": None, "median": None, "max": None, "mean": None, "std": None}
+    a = np.asarray(values, dtype=float)
+    return {"n": int(a.size), "min": float(a.min()), "median": float(np.median(a)),
+            "max": float(a.max()), "mean": float(a.mean()), "std": float(a.std())}
+
+
+def summarize(results: Sequence[RunResult]) -> dict[str, dict[str, Any]]:
+    """Per design: runs, met, success_rate, fallen, worst |pitch| [deg], and the spread of
+    the reach (arrival) times [s] and final errors [m] (min, median, max, mean, std)."""
+    out: dict[str, dict[str, Any]] = {}
+    for design in dict.fromkeys(r.design for r in results):
+        rs = [r for r in results if r.design == design]
+        pitch = [max(abs(r.metrics["pitch_min_deg"]), abs(r.metrics["pitch_max_deg"]))
+                 for r in rs]
+        reach = [r.metrics["reach_time_s"] for r in rs if r.metrics["reach_time_s"] is not None]
+        out[design] = {
+            "runs": len(rs),
+            "met": sum(r.met for r in rs),
+            "success_rate": sum(r.met for r in rs) / len(rs),
+            "reached": len(reach),
+            "fallen": sum(bool(r.metrics["fallen"]) for r in rs),
+            "pitch_abs_max_deg": float(max(pitch)),
+            "reach_time_s": _stats(reach),
+            "final_error_m": _stats([r.metrics["final_position_error_m"] for r in rs]),
+        }
+    return out
+
+
+# --------------------------------------------------------------------------- reporting
+
+
+def format_run(sc: Scenario, r: RunResult) -> str:
+    """One line per run."""
+    m = r.metrics
+    reach = m["reach_time_s"]
+    what = [f"reached {reach:.3f} s" if reach is not None else "not reached",
+            f"final {100 * m['final_position_error_m']:.2f} cm",
+            f"pitch {m['pitch_min_deg']:.2f}..{m['pitch_max_deg']:.2f} deg",
+            f"yaw {m['yaw_min_deg']:.2f}..{m['yaw_max_deg']:.2f} deg"]
+    if m["fallen"]:
+        what.insert(0, "FELL")
+    draw = ""
+    if r.draw:
+        draw = " [" + ", ".join(f"{k}={v:.4g}" for k, v in r.draw.items()) + "]"
+    verdict = "met" if r.met else "NOT met: " + "; ".join(r.failures)
+    bag = f" (bag {r.bag})" if r.bag else ""
+    return f"{sc.name} {r.design} seed {r.seed}{draw}: {', '.join(what)} -- {verdict}{bag}"
+
+
+def _fmt(v: float | None, f: str) -> str:
+    return "–" if v is None else format(v, f)
+
+
+def summary_table(summary: Mapping[str, Mapping[str, Any]]) -> str:
+    """The per-design Monte Carlo table (Markdown)."""
+    rows = ["| design | runs | met | success | fallen | worst \\|pitch\\| [deg] | "
+            "reach time min / median / max [s] | reach std [s] | final error max [cm] |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    for d, s in summary.items():
+        rt, fe = s["reach_time_s"], s["final_error_m"]
+        rows.append(f"| {d} | {s['runs']} | {s['met']} | {100 * s['success_rate']:.0f} % | "
+                    f"{s['fallen']} | {s['pitch_abs_max_deg']:.2f} | "
+                    f"{_fmt(rt['min'], '.3f')} / {_fmt(rt['median'], '.3f')} / "
+                    f"{_fmt(rt['max'], '.3f')} | {_fmt(rt['std'], '.3f')} | "
+                    f"{_fmt(None if fe['max'] is None else 100 * fe['max'], '.2f')} |")
+    return "\n".join(rows)
+
+
+def sweep_figure(sc: Scenario, results: Sequence[RunResult], path: Path) -> Path:
+    """Box plots per design: reach time, worst |pitch| and final error of every run."""
+    from twipr_bringup.review.figures import box_figure
+
+    designs = list(dict.fromkeys(r.design for r in results))
+
+    def by(get: Callable[[RunResult], float | None]) -> dict[str, list[float]]:
+        return {d: [v for r in results if r.design == d and (v := get(r)) is not None]
+                for d in designs}
+
+    return box_figure(
+        [("reach time [s]", by(lambda r: r.metrics["reach_time_s"])),
+         ("max |pitch| [deg]", by(lambda r: max(abs(r.metrics["pitch_min_deg"]),
+                                                abs(r.metrics["pitch_max_deg"])))),
+         ("final error [cm]", by(lambda r: 100 * r.metrics["final_position_error_m"]))],
+        path, title=f"Monte Carlo: {sc.name}, {len(results) // max(len(designs), 1)} runs "
+                    "per design")
+
+
+class Progress:
+    """Throttled progress on stderr for long batches ("[twipr-scenario] 12/200 runs").
+
+    Silent for the first `delay` seconds; then at most every `interval` seconds (one
+    whole line each, so a log file reads well), and a last line when the batch is done.
+    """
+
+    def __init__(self, label: str, stream: TextIO | None = None, delay: float = 2.0,
+                 interval: float = 5.0, clock: Callable[[], float] = time.monotonic) -> None:
+        self.label, self.stream = label, stream if stream is not None else sys.stderr
+        self.delay, self.interval, self.clock = delay, interval, clock
+        self.t0 = clock()
+        self.t_last: float | None = None
+
+    def __call__(self, done: int, total: int) -> None:
+        now = self.clock()
+        last = done >= total
+        if not last and (now - self.t0 < self.delay or
+                         (self.t_last is not None and now - self.t_last < self.interval)):
+            return
+        if last and self.t_last is None:
+            return  # short batch: nothing was shown, so nothing to finish
+        self.t_last = now
+        self.stream.write(f"[twipr-scenario] {self.label}: {done}/{total} runs "
+                          f"({now - self.t0:.0f} s)\n")
+        self.stream.flush()
+
+
+# --------------------------------------------------------------------------- the graph
+
+
+def _send_pushes(client: Any, pushes: Sequence[Push], timeout: float) -> None:
+    """Queue every push at the plant as two /disturbance messages stamped with its sim
+    times (force at t, zero at t + duration), before sim time starts, and wait until the
+    plant has acknowledged each one on /diagnostics (as twipr-push does)."""
+    from twipr_bringup.tools.push import PushError, PushRejectedError
+    from twipr_msgs_py.health import OK, WARN
+
+    deadline = time.monotonic() + timeout
+    client.wait_for_plant(deadline)
+    pending = []
+    for p in pushes:
+        pending += [(round(p.t * 1e9), p.force), (round((p.t + p.duration) * 1e9), 0.0)]
+    acked: set[int] = set()
+    while time.monotonic() < deadline:
+        for n, (stamp, f) in enumerate(pending):
+            if n not in acked:
+                client.pub.publish(client._message(stamp, f))
+        resend_at = min(deadline, time.monotonic() + 2.0)
+        while time.monotonic() < resend_at and len(acked) < len(pending):
+            client.executor.spin_once(timeout_sec=0.05)
+            for n, (stamp, f) in enumerate(pending):
+                v = client._verdict(stamp, f)
+                if v is not None and v[0] >= WARN:
+                    raise PushRejectedError(v[1])
+                if v is not None and v[0] == OK:
+                    acked.add(n)
+        if len(acked) == len(pending):
+            return
+    raise PushError(f"the plant did not acknowledge the pushes within {timeout:g} s")
+
+
+def run_graph(sc: Scenario, out: Path, *, timeout: float = 600.0, composed: bool = False,
+              say: Callable[[str], None] | None = None) -> list[RunResult]:
+    """Every run of the scenario through the real node graph (`twipr-bringup --record`,
+    one process per node or all in one with `composed`, lockstep), one bag per run under
+    `out`. timeout: wall seconds to wait for each goal's sim time and the end.
+
+    Sim time starts with the first goal (--wait-for-goal; a first goal after t = 0 is
+    preceded by a goal at the start pose). Later goals are sent on /goal_pose when the
+    graph's sim time reaches their t, so each lands at the first LQR tick after its t
+    that the client sees, not exactly at it (the runner takes it at its t). Pushes are
+    queued at the plant before sim time starts, stamped with their sim times, so they act
+    from exactly the steps they act from in the runner.
+    """
+    import os
+    import subprocess
+
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    from twipr_bringup.tools.demo import _stop
+    from twipr_bringup.tools.goal import GoalClient
+    from twipr_bringup.tools.push import PushClient
+
+    say = say or (lambda text: None)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    out.mkdir(parents=True, exist_ok=True)
+    params = out / "params.yaml"
+    params.write_text(yaml.safe_dump({"/**": {"ros__parameters": sc.config}},
+                                     sort_keys=False), encoding="utf-8")
+    yaw0 = float(_lookup(sc.config, "sim.initial_yaw") or 0.0)
+    results = []
+    last = sc.goals[-1]
+    for i, (design, seed, _draw) in enumerate(sc.plan()):
+        bag = out / f"run-{i:02d}-{design}-seed{seed}"
+        cmd = [sys.executable, "-m", "twipr_bringup.launch.bringup", "--clock", "lockstep",
+               "--wait-for-goal", "--params", str(params), "--pi", design, "--seed",
+               str(seed), "--record", str(bag), *(["--composed"] if composed else [])]
+        say(" ".join(cmd[2:]))
+        log = (out / f"{bag.name}.log").open("wb")
+        proc = subprocess.Popen(cmd, process_group=0, stdout=log, stderr=subprocess.STDOUT)
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+        client = GoalClient(context=ctx, name="twipr_scenario")
+        m = None
+        fails: list[str] = []
+        try:
+            if sc.pushes:
+                pusher = PushClient(context=ctx, name="twipr_scenario_push")
+                try:
+                    _send_pushes(pusher, sc.pushes, timeout=120.0)
+                finally:
+                    pusher.destroy()
+            if sc.goals[0].t > 0.0:
+                client.send(0.0, 0.0, yaw0, timeout=120.0)  # starts sim time, holds
+            t_first = None
+            for g in sc.goals:
+                if g.t > 0.0:
+                    client.spin_until_sim_time(g.t, timeout=timeout)
+                ack = client.send(*g.pose, timeout=120.0)
+                t_first = ack.t_goal if t_first is None else t_first
+            client.spin_until_sim_time(sc.duration, timeout=timeout)
+            m = client.ground_truth.metrics(last.pose, t_first or 0.0)
+        except (TwiprError, RuntimeError, ValueError) as exc:
+            fails.append(f"graph run failed: {_one_line(exc)}")
+        finally:
+            client.destroy()
+            rclpy.shutdown(context=ctx)
+            rc = _stop(proc)
+            log.close()
+        if m is None and not fails:
+            fails.append("no ground truth received")
+        if m is not None:
+            fails += sc.expect.failures(m)
+        if rc != 0:
+            fails.append(f"twipr-bringup exited with code {rc} (log {bag.name}.log)")
+        results.append(RunResult(design, seed, {}, dict(m or _NO_METRICS), fails, str(bag)))
+    return results
+
+
+_NO_METRICS = {"reach_time_s": None, "final_position_error_m": math.nan,
+               "final_yaw_error_deg": math.nan, "pitch_min_deg": math.nan,
+               "pitch_max_deg": math.nan, "yaw_min_deg": math.nan, "yaw_max_deg": math.nan,
+               "fallen": False}
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(EXIT_USAGE)
+
+
+def _runs(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 1 <= v <= MAX_RUNS:
+        raise argparse.ArgumentTypeError(f"must be in [1, {MAX_RUNS}], got {v}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="twipr-scenario", description=(
+        "Run a scenario file (goals, pushes, parameter overrides, seeds, PI designs, "
+        "expected outcome) and check the outcome; --runs N makes it a Monte Carlo batch."))
+    p.add_argument("scenario", metavar="FILE",
+                   help="scenario YAML, or the name of a shipped one (--list)")
+    p.add_argument("--runs", type=_runs, default=None, metavar="N",
+                   help="Monte Carlo: N runs per design over the scenario's spread block "
+                        "(noise seed = first seed + i)")
+    p.add_argument("--graph", action="store_true",
+                   help="run through the real node graph (twipr-bringup --record), one bag "
+                        "per run under --out")
+    p.add_argument("--composed", action="store_true",
+                   help="with --graph: all nodes in one process (faster in lockstep)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="write results.json (and, for --runs, summary.md and sweep.png) "
+                        "here; --graph's bags too (default runs/scenario-NAME-TIME)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--processes", type=_runs, default=None, metavar="P",
+                   help="worker processes of the batch runner (default: one per core)")
+    return p
+
+
+def _list_lines() -> list[str]:
+    out = []
+    for f in shipped_scenarios():
+        try:
+            sc = load_scenario(f)
+            out.append(f"{f.stem:<22} {sc.description.splitlines()[0] if sc.description else ''}")
+        except ScenarioError as exc:
+            out.append(f"{f.stem:<22} (invalid: {exc})")
+    return out
+
+
+@quiet_cli
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of `twipr-scenario`; returns the exit status (0 met, 1 not, 2 bad)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv in (["--list"], ["list"]):
+        print("\n".join(_list_lines()))
+        return EXIT_OK
+    args = build_parser().parse_args(argv)
+    if args.graph and args.runs is not None:
+        sys.stderr.write("twipr-scenario: error: --graph runs the scenario's own seeds; "
+                         "--runs is ROS-free only\n")
+        return EXIT_USAGE
+    try:
+        sc = load_scenario(args.scenario)
+        if args.graph:
+            out = args.out or Path("runs") / f"scenario-{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+            results = run_graph(sc, out, composed=args.composed, say=lambda t: sys.stderr.write(
+                f"[twipr-scenario] {t}\n"))
+        else:
+            prog = Progress(sc.name) if (args.runs or 0) > 1 else None
+            results = run_scenario(sc, args.runs, processes=args.processes, progress=prog)
+            out = args.out
+    except ScenarioError as exc:
+        sys.stderr.write(f"twipr-scenario: error: {_one_line(exc)}\n")
+        return EXIT_USAGE
+    except (ValueError, TypeError) as exc:  # e.g. a goal the reference rejects
+        sys.stderr.write(f"twipr-scenario: error: {args.scenario}: {_one_line(exc)}\n")
+        return EXIT_USAGE
+    summary = summarize(results)
+    n_met = sum(r.met for r in results)
+    report = {"scenario": sc.to_dict(), "mode": "graph" if args.graph else "runner",
+              "runs": [r.to_dict() for r in results], "summary": summary,
+              "met": n_met == len(results), "bar": PAPER_BAR.__dict__}
+    report = _clean(report)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "results.json").write_text(json.dumps(report, indent=1, allow_nan=False) + "\n",
+                                          encoding="utf-8")
+        if args.runs is not None:
+            (out / "summary.md").write_text(summary_table(summary) + "\n", encoding="utf-8")
+            sweep_figure(sc, results, out / "sweep.png")
+    if args.json:
+        print(json.dumps(report, allow_nan=False))
+    else:
+        if args.runs is None or len(results) <= 20:
+            for r in results:
+                print(format_run(sc, r))
+        else:
+            for r in results:
+                if not r.met:
+                    print(format_run(sc, r))
+        if args.runs is not None:
+            print(summary_table(summary))
+        where = f"; results in {out}" if out is not None else ""
+        print(f"twipr-scenario: {sc.name}: {n_met}/{len(results)} runs met the expectation"
+              f"{where}")
+    return EXIT_OK if n_met == len(results) else EXIT_FAIL
+
+
+def _clean(v: Any) -> Any:
+    """JSON-ready: non-finite floats become None (a graph run that produced no data)."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, Mapping):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_clean(x) for x in v]
+    return v
+
+
+def scenario_names(paths: Iterable[Path] | None = None) -> list[str]:
+    """Names (file stems) of the shipped scenarios."""
+    return [p.stem for p in (shipped_scenarios() if paths is None else paths)]
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
