@@ -299,26 +299,26 @@ class StateEstimator:
     """
 
     __slots__ = (
-        "_a_w",
-        "_a_zw",
         "_comp",
         "_dt",
+        "_filter_2w",
+        "_filter_w2",
         "_g",
         "_h",
         "_init_pending",
         "_kf",
-        "_m",
-        "_m_dot",
-        "_n",
-        "_n_start",
         "_odo",
         "_r",
         "_rad_per_count",
+        "_samples_seen",
         "_theta_g",
+        "_tilt_gap",
+        "_tilt_gap_rate",
         "_u_acc",
         "_u_alpha",
         "_u_first",
         "_u_hat",
+        "_warmup_samples",
         "_x_first",
         "_xf",
         "_xf_dot",
@@ -344,8 +344,8 @@ class StateEstimator:
             raise OdometryError(f"accel_comp_hz = {est.accel_comp_hz} Hz is too high for "
                                 f"dt = {dt} s (needs 2π·f·dt ≤ 0.5)")
         self._comp = w > 0.0
-        self._a_w = w * w  # [1/s²]
-        self._a_zw = 2.0 * w  # critically damped: 2ζω with ζ = 1  # [1/s]
+        self._filter_w2 = w * w  # [1/s²]
+        self._filter_2w = 2.0 * w  # critically damped: 2ζω with ζ = 1  # [1/s]
         self._dt = float(dt)
         self._g = float(gravity)
         self._r = float(wheel_radius)
@@ -354,11 +354,11 @@ class StateEstimator:
         self._theta_g = est.theta0  # gyro integral θ_g at the next sample [rad]
         self._xf = 0.0  # H·(IMU horizontal position) [m]
         self._xf_dot = 0.0  # its rate [m/s]
-        self._m = 0.0  # H·(accel tilt − θ_g) [rad]
-        self._m_dot = 0.0  # its rate [rad/s]
-        self._n = 0  # samples seen
+        self._tilt_gap = 0.0  # H·(accel tilt − θ_g) [rad]
+        self._tilt_gap_rate = 0.0  # its rate [rad/s]
+        self._samples_seen = 0  # samples seen
         # growing-memory start over 1/ω (only when starting at rest)
-        self._n_start = round(1.0 / (w * dt)) if self._comp and est.init_from_accel else 0
+        self._warmup_samples = round(1.0 / (w * dt)) if self._comp and est.init_from_accel else 0
         self._x_first = True
         self._init_pending = bool(est.init_from_accel)
         # yaw: [ψ, b_z] Kalman filter on ω_z/cos θ̂ with the encoder heading as measurement
@@ -397,7 +397,7 @@ class StateEstimator:
         Returns (ÿ, y', ẏ'). Semi-implicit Euler: ÿ is the central second difference of
         y around this sample, so ÿ (= s²H·u) and the state y passed in (= H·u) belong to
         the same instant."""
-        acc = self._a_w * (u - y) - self._a_zw * y_dot
+        acc = self._filter_w2 * (u - y) - self._filter_2w * y_dot
         y_dot += acc * self._dt
         return acc, y + y_dot * self._dt, y_dot
 
@@ -425,13 +425,14 @@ class StateEstimator:
             th_g = self._theta_g
             a_h = self._accel_estimate(count_L, count_R)
             u = angle - th_g
-            self._n += 1
-            if self._n <= self._n_start:  # growing memory: running mean, H at rest
-                self._m += (u - self._m) / self._n
-                m = self._m
+            self._samples_seen += 1
+            # growing memory: running mean, H at rest
+            if self._samples_seen <= self._warmup_samples:
+                self._tilt_gap += (u - self._tilt_gap) / self._samples_seen
+                m = self._tilt_gap
             else:
-                m = self._m
-                _, self._m, self._m_dot = self._svf(u, m, self._m_dot)
+                m = self._tilt_gap
+                _, self._tilt_gap, self._tilt_gap_rate = self._svf(u, m, self._tilt_gap_rate)
             angle = th_g + m + math.atan2(a_h, self._g)
         theta = kf.update(float(gyro[1]), angle)
         if self._comp:  # θ_g at t_{k+1}: gyro of t_k, bias-corrected, anchored to θ̂
