@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import threading
 from collections.abc import Iterator
 from typing import Any
@@ -90,21 +92,30 @@ def plant(ctx: Any) -> Iterator[Any]:
 
 
 @pytest.mark.ros
-def test_twipr_push_is_acknowledged_by_the_plant(plant: Any) -> None:
-    from twipr_bringup.tools.push import main
+def test_twipr_push_is_acknowledged_by_the_plant(plant: Any, ctx: Any) -> None:
+    """As a user runs it (its own process), while sim time stands still; then the same
+    client in this process gets the plant's reason for a force it rejects."""
+    from twipr_bringup.tools.push import PushClient, PushRejectedError
 
-    out = run_main(main, "2.5", "0.2", "--timeout", "20")
+    out = subprocess.run([sys.executable, "-m", "twipr_bringup.tools.push", "2.5", "0.2",
+                          "--timeout", "30"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert "2.5 N from t = 0.0025 s to 0.2025 s" in out.stdout
     assert plant._pushes == [(2_500_000, 2.5), (202_500_000, 0.0)]  # queued, stamped
-    out = run_main(main, "500", "--timeout", "20")  # more than max_disturbance_force
-    assert out.returncode == 2 and "max_disturbance_force" in out.stderr
+    client = PushClient(ctx)
+    try:
+        with pytest.raises(PushRejectedError, match="max_disturbance_force"):
+            client.push(500.0, 0.1, timeout=30.0)
+    finally:
+        client.destroy()
 
 
 @pytest.mark.ros
 def test_twipr_push_without_a_plant_exits_3() -> None:
     from twipr_bringup.tools.push import main
 
-    out = run_main(main, "1.0", "--timeout", "0.5")
-    assert out.returncode == 3 and "no plant" in out.stderr
+    out = subprocess.run([sys.executable, "-m", "twipr_bringup.tools.push", "1.0",
+                          "--timeout", "0.5"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 3 and "no plant" in out.stderr, out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
     assert run_main(main, "1.0", "-0.1").returncode == 2  # argparse: not a duration

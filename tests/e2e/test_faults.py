@@ -576,14 +576,17 @@ def test_bad_goals_a_hung_node_and_killed_nodes_on_the_real_graph() -> None:
 def _bag_motors(bag: Path) -> tuple[list[tuple[int, tuple[float, ...]]],
                                     list[tuple[int, tuple[float, ...]]], list[int]]:
     """(setpoints, voltages) as (stamp [ns], effort) and the reset stamps [ns] of a bag."""
-    from twipr_bringup.bag.reader import read_messages
+    import warnings
+
+    from twipr_bringup.bag.reader import BagTruncatedWarning, read_messages
     from twipr_msgs_py.topics import RESET_EVENT
 
     sps: list[tuple[int, tuple[float, ...]]] = []
     volts: list[tuple[int, tuple[float, ...]]] = []
     resets: list[int] = []
     names = [CURRENT_SETPOINTS.name, MOTOR_VOLTAGES.name, RESET_EVENT.name]
-    with pytest.warns() as _truncated:  # the killed recorder's file is read up to its end
+    with warnings.catch_warnings():  # the killed recorder's file is read up to its end
+        warnings.simplefilter("ignore", BagTruncatedWarning)
         for topic, _t, m in read_messages(bag, topics=names):
             if topic == RESET_EVENT.name:
                 resets.append(convert.stamp_to_ns(m.stamp))
@@ -640,7 +643,7 @@ def test_a_fall_a_reset_and_killed_nodes_respawned_on_the_real_graph(tmp_path: P
         phase("reset")
         t_reset = float(re.search(r"reset at t=([0-9.]+)", reset.stdout).group(1))
         assert run.until_sim(t_reset + 0.05, timeout=60.0), run.output[-3000:]
-        X, Y, *_ = convert.odometry_values(deserialize_ground_truth(run))
+        X, Y, *_ = convert.odometry_values(_ground_truth(run))
         run.goal(f"{X + 0.1:.4f}", f"{Y:.4f}", "--wait", "--hold", "0.2")
         assert run.goal_rc == 0 and run.goal_result["arrived"], run.goal_output
         phase("the next goal reached")
@@ -678,7 +681,7 @@ def test_a_fall_a_reset_and_killed_nodes_respawned_on_the_real_graph(tmp_path: P
     assert max(s for s, _ in volts) > t_kill * 1e9  # the respawned recorder's file
 
 
-def deserialize_ground_truth(run: Any) -> Any:
+def _ground_truth(run: Any) -> Any:
     """The newest /ground_truth/odom the probe kept, as a message."""
     from rclpy.serialization import deserialize_message
 

@@ -731,6 +731,25 @@ def _send_pushes(client: Any, pushes: Sequence[Push], timeout: float) -> None:
     raise PushError(f"the plant did not acknowledge the pushes within {timeout:g} s")
 
 
+def _publish_goal(client: Any, g: Goal, timeout: float) -> float:
+    """Publish goal `g` on /goal_pose at once (the subscribers matched for the first goal)
+    and wait for the LQR's /plan ending there; returns the plan's stamp [s, sim time]."""
+    from twipr_bringup.tools.goal import GoalDeliveryError
+    from twipr_msgs_py.convert import goal_pose
+
+    n_before = len(client.plans)
+    msg = goal_pose(*g.pose, stamp_ns=round(client.latest_sim_time() * 1e9), frame_id="odom")
+    client.pub.publish(msg)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        client.executor.spin_once(timeout_sec=0.05)
+        for t, n, x, y, _yaw in client.plans[n_before:]:
+            if n and math.hypot(x - g.x, y - g.y) <= 0.01:
+                return t
+    raise GoalDeliveryError(f"goal at t = {g.t:g} s not acknowledged on /plan within "
+                            f"{timeout:g} s")
+
+
 def run_graph(sc: Scenario, out: Path, *, timeout: float = 600.0, composed: bool = False,
               say: Callable[[str], None] | None = None) -> list[RunResult]:
     """Every run of the scenario through the real node graph (`twipr-bringup --record`,
@@ -787,10 +806,13 @@ def run_graph(sc: Scenario, out: Path, *, timeout: float = 600.0, composed: bool
                 client.send(0.0, 0.0, yaw0, timeout=120.0)  # starts sim time, holds
             t_first = None
             for g in sc.goals:
-                if g.t > 0.0:
+                if t_first is None:  # waits until every graph node has matched /goal_pose
+                    if g.t > 0.0:
+                        client.spin_until_sim_time(g.t, timeout=timeout)
+                    t_first = client.send(*g.pose, timeout=120.0).t_goal
+                else:  # the graph runs on: publish the moment sim time reaches g.t
                     client.spin_until_sim_time(g.t, timeout=timeout)
-                ack = client.send(*g.pose, timeout=120.0)
-                t_first = ack.t_goal if t_first is None else t_first
+                    _publish_goal(client, g, timeout=60.0)
             client.spin_until_sim_time(sc.duration, timeout=timeout)
             m = client.ground_truth.metrics(last.pose, t_first or 0.0)
         except (TwiprError, RuntimeError, ValueError) as exc:

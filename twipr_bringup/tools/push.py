@@ -34,6 +34,7 @@ from typing import Any
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 
 from twipr_msgs_py.cli import quiet_cli
@@ -76,7 +77,9 @@ class PushClient:
         self.clock_ns = -1  # newest /clock [ns]
         self.plant_sim_ns = -1  # the plant's sim time on /diagnostics [ns]
         self.verdicts: list[tuple[int, str, dict[str, str]]] = []
-        self.node.create_subscription(CLOCK.msg_class, CLOCK.name, self._on_clock, CLOCK.qos())
+        # /clock: only the newest matters; best effort, depth 1 (never slows the plant)
+        clock_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.node.create_subscription(CLOCK.msg_class, CLOCK.name, self._on_clock, clock_qos)
         self.node.create_subscription(DIAGNOSTICS.msg_class, DIAGNOSTICS.name,
                                       self._on_diagnostics, DIAGNOSTICS.qos())
 
