@@ -893,7 +893,7 @@ class InputWatchdog:
     ts : current-loop period Ts [s].
     """
 
-    __slots__ = ("_step", "_timeout_ns", "state")
+    __slots__ = ("_step", "state", "timeout_ns")
 
     ARMED, STALE, DISARMED = "armed", "stale", "disarmed"
 
@@ -901,14 +901,14 @@ class InputWatchdog:
         for name, v in (("timeout", timeout), ("rate", rate), ("ts", ts)):
             if not (math.isfinite(float(v)) and float(v) > 0.0):
                 raise DesignError(f"watchdog {name} must be finite and positive, got {v!r}")
-        self._timeout_ns = round(float(timeout) * 1e9)  # [ns]
+        self.timeout_ns = round(float(timeout) * 1e9)  # [ns]
         self._step = float(rate) * float(ts)  # [V per step]
         self.state = self.ARMED  # of the last step: ARMED, STALE or DISARMED
 
     def stale(self, stamp_ns: int, setpoint_ns: int) -> bool:
         """The setpoint stamped `setpoint_ns` is too old for the sample of `stamp_ns`
         (a setpoint stamp < 0, none yet, counts from t = 0) [ns]."""
-        return stamp_ns - max(setpoint_ns, 0) > self._timeout_ns
+        return stamp_ns - max(setpoint_ns, 0) > self.timeout_ns
 
     def ramp(self, v: float) -> float:
         """`v` [V] moved one step (rate·Ts) towards 0 V, never past it [V]."""

@@ -61,6 +61,8 @@ from twipr_msgs_py.topics import (
 from twipr_sim.model import ModelParams
 from twipr_sim.params import RobotParams
 
+ARMED = InputWatchdog.ARMED
+
 
 @dataclass(frozen=True)
 class CurrentPiNodeParams(Section):
@@ -154,7 +156,7 @@ class CurrentPiNode(GraphNode):
                   "setpoint stamp [s]": self._sp_stamp * 1e-9,
                   "current sample stamp [s]": self._cur_stamp * 1e-9}
         age = self.sim_time() - max(self._cur_stamp, 0) * 1e-9
-        if self._cur_stamp >= 0 and age > wd._timeout_ns * 1e-9:
+        if self._cur_stamp >= 0 and age > wd.timeout_ns * 1e-9:
             return Status("output", WARN, f"stale: no current sample for {age:.3f} s of sim "
                           "time (the plant holds the voltage, then 0 V)", values)
         if wd.state == wd.STALE:
@@ -206,13 +208,18 @@ class CurrentPiNode(GraphNode):
         sp_left, sp_right = self._sp
         pi_left, pi_right = self.pis
         wd = self.watchdog
-        if sp_left != sp_left:  # NaN (both, checked at the door): the LQR disarmed
+        if sp_left == sp_left and (stamp - self._sp_stamp <= wd.timeout_ns
+                                   or not wd.stale(stamp, self._sp_stamp)):
+            v_left = pi_left.step(sp_left, i_left)  # the common case: armed, fresh
+            v_right = pi_right.step(sp_right, i_right)
+            wd.state = ARMED
+        elif sp_left != sp_left:  # NaN (both, checked at the door): the LQR disarmed
             v_left = v_right = 0.0
             pi_left.reset()
             pi_right.reset()
             wd.state = wd.DISARMED
             self.disarmed_steps += 1
-        elif wd.stale(stamp, self._sp_stamp):
+        else:  # stale: ramp the last voltages to 0 V
             v_left, v_right = wd.ramp(self._v[0]), wd.ramp(self._v[1])
             pi_left.reset()
             pi_right.reset()
@@ -222,10 +229,6 @@ class CurrentPiNode(GraphNode):
                     "ramping the voltages to 0 V")
             wd.state = wd.STALE
             self.stale_steps += 1
-        else:
-            v_left = pi_left.step(sp_left, i_left)
-            v_right = pi_right.step(sp_right, i_right)
-            wd.state = wd.ARMED
         self._v = (v_left, v_right)
         self._cur_stamp = stamp
         self._last_stamp = stamp

@@ -166,9 +166,9 @@ class LqrNode(GraphNode):
         elif self._last_stamp < 0 and stamp > 0:
             self._hold_next = True  # joined a running graph (respawned)
             self.get_logger().info(f"joined at t = {t:.4f} s: holding where the robot stands")
-        if self._hold_next:
+        if self._hold_next:  # a reset or a respawn: the new (empty) plan goes on /plan
             self._hold_next = False
-            ref.reset(t, (X, Y, yaw))
+            self._publish_plan(stamp, ref.reset(t, (X, Y, yaw)))
             reset_integral = getattr(self.controller, "reset", None)
             if reset_integral is not None:
                 reset_integral()
@@ -197,7 +197,6 @@ class LqrNode(GraphNode):
         self._last_stamp = stamp
         self._last_bytes = self._sp_t.pack(stamp, i_l, i_r)
         self.pub_sp.publish(self._last_bytes)
-
 
     def _disarm(self, t: float, pitch: float) -> None:
         """The robot fell: NaN setpoints from now on, ERROR "fallen" on /diagnostics."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import threading
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -72,22 +72,15 @@ def test_simulate_push_and_set() -> None:
 
 @pytest.fixture
 def plant(ctx: Any) -> Iterator[Any]:
-    """A real plant node, spinning in a thread on a private context. No other node runs,
-    so sim time stands still at 0 (its start waits for a current PI): the push must be
-    read and stamped from the plant's /diagnostics."""
+    """A real plant node on a private context (spun by the test). No other node runs,
+    so sim time stands still at 0 (its start waits for a current PI): the push is read
+    and stamped from the plant's /diagnostics."""
     from twipr_bringup.graph import DEFAULT_PARAMS_FILE
-    from twipr_msgs_py.node import make_executor
     from twipr_sim.plant_node import PlantNode
 
     node = PlantNode(context=ctx, cli_args=["--ros-args", "--params-file",
                                             str(DEFAULT_PARAMS_FILE)])
-    ex = make_executor("events", context=ctx)
-    ex.add_node(node)
-    thread = threading.Thread(target=ex.spin, daemon=True)
-    thread.start()
     yield node
-    ex.shutdown()
-    thread.join(timeout=5.0)
     node.destroy_node()
 
 
@@ -97,16 +90,23 @@ def test_twipr_push_is_acknowledged_by_the_plant(plant: Any, ctx: Any) -> None:
     client in this process gets the plant's reason for a force it rejects."""
     from twipr_bringup.tools.push import PushClient, PushRejectedError
 
-    out = subprocess.run([sys.executable, "-m", "twipr_bringup.tools.push", "2.5", "0.2",
-                          "--timeout", "30"], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert "2.5 N from t = 0.0025 s to 0.2025 s" in out.stdout
-    assert plant._pushes == [(2_500_000, 2.5), (202_500_000, 0.0)]  # queued, stamped
     client = PushClient(ctx)
+    client.executor.add_node(plant)  # one executor spins the plant and the client
     try:
+        proc = subprocess.Popen([sys.executable, "-m", "twipr_bringup.tools.push", "2.5",
+                                 "0.2", "--timeout", "30"], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        end = time.monotonic() + 120.0
+        while proc.poll() is None and time.monotonic() < end:
+            client.executor.spin_once(timeout_sec=0.05)
+        out, err = proc.communicate(timeout=10)
+        assert proc.returncode == 0, err
+        assert "2.5 N from t = 0.0025 s to 0.2025 s" in out and "accepted" in out
+        assert plant._pushes == [(2_500_000, 2.5), (202_500_000, 0.0)]  # queued, stamped
         with pytest.raises(PushRejectedError, match="max_disturbance_force"):
             client.push(500.0, 0.1, timeout=30.0)
     finally:
+        client.executor.remove_node(plant)
         client.destroy()
 
 

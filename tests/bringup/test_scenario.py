@@ -238,8 +238,9 @@ def test_sweep_statistics_match_the_individual_runs(tmp_path):
         rs = [r for r in results if r.design == d]
         assert s["runs"] == len(rs) and s["met"] == sum(r.met for r in rs)
         assert s["success_rate"] == s["met"] / len(rs)
-        assert s["pitch_abs_max_deg"] == max(max(abs(r.metrics["pitch_min_deg"]),
-                                                 abs(r.metrics["pitch_max_deg"])) for r in rs)
+        assert s["pitch_abs_max_deg"] == max(  # from gravity: the sweep spreads the slope
+            max(abs(r.metrics["pitch_gravity_min_deg"]), abs(r.metrics["pitch_gravity_max_deg"]))
+            for r in rs)
         reach = [r.metrics["reach_time_s"] for r in rs if r.metrics["reach_time_s"] is not None]
         assert s["reach_time_s"]["n"] == len(reach)
         if reach:

@@ -14,8 +14,13 @@ a hung or killed node is named.
   2 naming the field, a good goal after them is reached; twipr-status names the rejected
   goal and a stopped node; a node stopped with SIGSTOP for 10 s is reported as not
   answering and again as answering after SIGCONT, and sim time moves on; a SIGKILLed
-  current PI stops the graph with a non-zero exit naming it. Beside it, a second graph
-  whose plant is SIGKILLed once all nodes are ready stops the same way.
+  current PI stops the graph with a non-zero exit naming it.
+- ROS-free: bringup's supervisor respawns a dead child and gives up after max_respawns.
+- A second real graph with --respawn --record: a push far too large during the 1 m move
+  makes it fall (twipr-goal --wait exits 4, the motors get exactly 0 V), twipr-reset
+  stands it up and the next goal is reached; the LQR, the estimator, the current PI and
+  the recorder SIGKILLed are respawned and lockstep goes on (the bag reads as one across
+  the recorder's two files); the plant SIGKILLed stops the graph naming it.
 """
 
 from __future__ import annotations
@@ -489,15 +494,7 @@ def test_bad_goals_a_hung_node_and_killed_nodes_on_the_real_graph() -> None:
     def phase(what: str) -> None:  # shown with the output of a failing run
         print(f"[{time.monotonic() - t_start:6.1f} s] {what}", flush=True)
 
-    def kill_plant(graph: Any) -> int:
-        os.kill(_pid(graph, "twipr_plant"), signal.SIGKILL)
-        rc = graph.proc.wait(timeout=60)
-        graph.stop()
-        phase(f"second graph: plant killed, bringup exit {rc}")
-        return rc
-
     run = GraphRun([], [GROUND_TRUTH], keep=())  # sim time starts once all are ready
-    other, other_rc = None, None
     try:
         assert _wait(lambda: run.probe.sim_time() > 0.05, 120.0), run.output[-3000:]
         phase("sim time runs")
@@ -511,7 +508,6 @@ def test_bad_goals_a_hung_node_and_killed_nodes_on_the_real_graph() -> None:
         t0 = time.monotonic()
         phase(f"{HUNG} stopped")
         try:
-            other = GraphRun([], [], keep=())  # a second graph: its plant gets killed
             # while it is stopped: twipr-status names it, the LQR still judges goals
             status = subprocess.run([sys.executable, "-m", "twipr_bringup.tools.status", "--json",
                                      "--timeout", "8"], env=run.env, capture_output=True,
@@ -523,9 +519,6 @@ def test_bad_goals_a_hung_node_and_killed_nodes_on_the_real_graph() -> None:
                 run.output[-3000:]
             phase("bringup reported it")
             frozen = run.probe.sim_time()
-            # meanwhile the second graph: its plant killed once every node is ready
-            if _wait(lambda: "nodes ready after" in other.output, t0 + HUNG_FOR - time.monotonic()):
-                other_rc = kill_plant(other)
             time.sleep(max(0.0, t0 + HUNG_FOR - time.monotonic()))  # hung for 10 s
             assert run.probe.sim_time() - frozen <= 0.0025 + 1e-9  # lockstep waits for it
         finally:
@@ -546,13 +539,6 @@ def test_bad_goals_a_hung_node_and_killed_nodes_on_the_real_graph() -> None:
         phase("answers again")
         assert run.until_sim(t_cont + 0.1, timeout=120.0), run.output[-3000:]
         phase("sim time moved on")
-        if other_rc is None:  # the second graph was slower than the stop
-            assert _wait(lambda: "nodes ready after" in other.output, 120.0), other.output
-            other_rc = kill_plant(other)
-        assert other_rc != 0
-        assert re.search(r"node twipr_plant(-\d+)? died with exit code -9", other.output), \
-            other.output
-        assert not any(pid_alive(p) for p in other.child_pids().values())
         # a good goal after the bad ones is reached
         run.goal("0.1", "0", "--wait", "--hold", "0.2")
         assert run.goal_rc == 0 and run.goal_result["arrived"], run.goal_output
@@ -567,8 +553,6 @@ def test_bad_goals_a_hung_node_and_killed_nodes_on_the_real_graph() -> None:
         phase("graph stopped")
     finally:
         run.close()
-        if other is not None:
-            other.close()
 
 
 # --- the real graph: a fall, a reset, and respawned nodes -------------------------------
@@ -646,7 +630,7 @@ def test_a_fall_a_reset_and_killed_nodes_respawned_on_the_real_graph(tmp_path: P
         X, Y, *_ = convert.odometry_values(_ground_truth(run))
         run.goal(f"{X + 0.1:.4f}", f"{Y:.4f}", "--wait", "--hold", "0.2")
         assert run.goal_rc == 0 and run.goal_result["arrived"], run.goal_output
-        phase("the next goal reached")
+        phase(f"the next goal reached ({run.goal_result['reach_time_s']:.2f} s sim time)")
         # one process of each kind but the plant, SIGKILLed at once: all respawned
         before = run.output.count("respawning it")
         t_kill = run.probe.sim_time()

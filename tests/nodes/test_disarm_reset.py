@@ -123,11 +123,15 @@ def test_lqr_disarms_past_the_crash_angle_and_a_reset_rearms_it(ctx: Context) ->
     q = lqr_state(*pose[:2], pose[2], 0.0, 0.01, 0.0, 0.0, sample)
     assert tuple(sps[5].effort) == ctrl.step(q, sample.q_ref, sample.u_ff)
     assert h.spin_until(lambda: _status(diags, "twipr_lqr: fall").level[0] == OK)
+    # /plan shows the hold at the robot (RViz no longer shows the goal of before the fall)
+    assert h.spin_until(lambda: len(plans) == 1)
+    assert [convert.goal_values(p) for p in plans[0].poses] == [pytest.approx(pose)]
     # and the next goal is served
     goal.publish(convert.goal_pose(0.5, 0.0, 0.0, frame_id="odom"))
     assert h.spin_until(lambda: node._goal is not None)
     odom.publish(_odom(6, *pose))
-    assert h.spin_until(lambda: node.goals_accepted == 1 and len(plans) >= 1)
+    assert h.spin_until(lambda: node.goals_accepted == 1 and len(plans) == 2)
+    assert convert.goal_values(plans[1].poses[-1]) == pytest.approx((0.5, 0.0, 0.0), abs=1e-6)
     node.destroy_node()
 
 
@@ -297,3 +301,16 @@ def test_every_consumer_rejects_and_counts_a_bad_reset_event(ctx: Context) -> No
     assert acks == [] and all(n.reset_hook.last_ns == -1 for n in nodes)
     for n in nodes:
         n.destroy_node()
+
+
+def test_twipr_reset_without_a_plant_exits_3_with_a_clear_line() -> None:
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "twipr_bringup.tools.reset", "--timeout", "0.5"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 3, r
+    assert r.stdout == ""
+    assert r.stderr.strip().splitlines()[-1] == (
+        "twipr-reset: no /twipr/reset service within 0.5 s (is twipr-bringup running on "
+        "this ROS_DOMAIN_ID?)")

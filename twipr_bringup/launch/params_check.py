@@ -39,8 +39,9 @@ def _loaders() -> dict[str, Callable[[Any], Any]]:
     from twipr_control.reference import ReferenceParams
     from twipr_estimation.odometry import EstimationParams
     from twipr_sim.model import ModelParams
+    from twipr_sim.safety import SafetyParams
 
-    return {"model": ModelParams.from_mapping,
+    return {"model": ModelParams.from_mapping, "safety": SafetyParams.from_mapping,
             "lqr": LqrParams.from_mapping, "reference": ReferenceParams.from_mapping,
             "current_pi": CurrentPiConfig.from_mapping,
             "estimation": EstimationParams.from_mapping}

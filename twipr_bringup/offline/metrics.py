@@ -78,6 +78,13 @@ class PaperBar:
 
 PAPER_BAR = PaperBar()
 
+def lean_abs_max_deg(m: Mapping[str, Any]) -> float:
+    """Largest |pitch| of a run [deg], measured from gravity where the metrics know it
+    (`pitch_gravity_*`), else from the floor (the same on a flat floor)."""
+    return max(abs(m.get("pitch_gravity_min_deg", m["pitch_min_deg"])),
+               abs(m.get("pitch_gravity_max_deg", m["pitch_max_deg"])))
+
+
 def check_bar(m: Mapping[str, Any], bar: PaperBar = PAPER_BAR) -> list[str]:
     """Reasons why the `run_metrics` result `m` misses the bar (empty list = met)."""
     fails = []
@@ -89,9 +96,7 @@ def check_bar(m: Mapping[str, Any], bar: PaperBar = PAPER_BAR) -> list[str]:
     if not m["final_position_error_m"] <= bar.position_tol_m:
         fails.append(f"final error {100 * m['final_position_error_m']:.2f} cm "
                      f"> {100 * bar.position_tol_m:.1f} cm")
-    # the lean from gravity (= from the floor on a flat floor), as the crash angle
-    pitch = max(abs(m.get("pitch_gravity_min_deg", m["pitch_min_deg"])),
-                abs(m.get("pitch_gravity_max_deg", m["pitch_max_deg"])))
+    pitch = lean_abs_max_deg(m)
     if not pitch <= bar.pitch_abs_deg:
         fails.append(f"|pitch| reached {pitch:.2f} deg > {bar.pitch_abs_deg} deg")
     yaw = max(abs(m["yaw_min_deg"]), abs(m["yaw_max_deg"]))

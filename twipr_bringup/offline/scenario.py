@@ -32,7 +32,7 @@ import yaml
 
 from twipr_bringup.graph import DEFAULT_PARAMS_FILE
 from twipr_bringup.offline.batch import RunSpec, run_batch
-from twipr_bringup.offline.metrics import PAPER_BAR
+from twipr_bringup.offline.metrics import PAPER_BAR, lean_abs_max_deg
 from twipr_control.current_pi import DESIGN_NAMES
 from twipr_msgs_py.cli import quiet_cli
 from twipr_msgs_py.errors import TwiprError
@@ -109,10 +109,11 @@ class Expect:
     """What one run must show; None = not checked. Angles in degrees, as the metrics.
 
     reached: the robot ends (and stays) within 2 cm / 2° of the last goal (True) or not
-    (False); fallen: |pitch| passed 45° (metrics.FALL_PITCH_DEG); final_error_max [m]:
-    distance from the last goal at the end; reach_time_max [s]: from the first goal to
-    entering the 2 cm band of the last one for good; pitch_max_deg: |pitch| bound over the
-    whole run (from the floor normal, as the plant's θ); yaw_max_deg: |yaw| bound.
+    (False); fallen: |pitch from gravity| passed the crash angle (safety.crash_angle);
+    final_error_max [m]: distance from the last goal at the end; reach_time_max [s]: from
+    the first goal to entering the 2 cm band of the last one for good; pitch_max_deg:
+    |pitch| bound over the whole run, measured from gravity (`lean_abs_max_deg`);
+    yaw_max_deg: |yaw| bound.
     """
 
     reached: bool | None = None
@@ -137,7 +138,7 @@ class Expect:
                                                     and reach <= self.reach_time_max):
             out.append(f"reach time {'none' if reach is None else f'{reach:.3f} s'} > "
                        f"{self.reach_time_max:g} s")
-        pitch = max(abs(m["pitch_min_deg"]), abs(m["pitch_max_deg"]))
+        pitch = lean_abs_max_deg(m)
         if self.pitch_max_deg is not None and not pitch <= self.pitch_max_deg:
             out.append(f"|pitch| {pitch:.2f} deg > {self.pitch_max_deg:g} deg")
         yaw = max(abs(m["yaw_min_deg"]), abs(m["yaw_max_deg"]))
@@ -594,7 +595,7 @@ def summarize(results: Sequence[RunResult]) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
     for design in dict.fromkeys(r.design for r in results):
         rs = [r for r in results if r.design == design]
-        pitch = [max(abs(r.metrics["pitch_min_deg"]), abs(r.metrics["pitch_max_deg"]))
+        pitch = [lean_abs_max_deg(r.metrics)
                  for r in rs]
         reach = [r.metrics["reach_time_s"] for r in rs if r.metrics["reach_time_s"] is not None]
         out[design] = {
@@ -662,8 +663,7 @@ def sweep_figure(sc: Scenario, results: Sequence[RunResult], path: Path) -> Path
 
     return box_figure(
         [("reach time [s]", by(lambda r: r.metrics["reach_time_s"])),
-         ("max |pitch| [deg]", by(lambda r: max(abs(r.metrics["pitch_min_deg"]),
-                                                abs(r.metrics["pitch_max_deg"])))),
+         ("max |pitch from gravity| [deg]", by(lambda r: lean_abs_max_deg(r.metrics))),
          ("final error [cm]", by(lambda r: 100 * r.metrics["final_position_error_m"]))],
         path, title=f"Monte Carlo: {sc.name}, {len(results) // max(len(designs), 1)} runs "
                     "per design")

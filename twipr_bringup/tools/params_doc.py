@@ -22,6 +22,7 @@ from twipr_estimation.odometry import EstimationParams
 from twipr_msgs_py.params.schema import ParamSpec, Section
 from twipr_sim.model import ModelParams
 from twipr_sim.params import SECTIONS as SIM_SECTIONS
+from twipr_sim.safety import SafetyParams
 
 __all__ = ["DOC_PATH", "render", "sections"]
 
@@ -36,7 +37,7 @@ def sections() -> list[tuple[str, type[Section]]]:
 
     cores = [(f"`{s.SECTION}`" if s.SECTION else "top level", s)
              for s in (*SIM_SECTIONS, ModelParams, EstimationParams, CurrentPiConfig, LqrParams,
-                       ReferenceParams)]
+                       ReferenceParams, SafetyParams)]
     nodes = [("node twipr_plant (`-p`, not in the file)", PlantNodeParams),
              ("node twipr_current_pi", CurrentPiNodeParams),
              ("node twipr_lqr", LqrNodeParams)]
@@ -83,8 +84,9 @@ def render() -> str:
                 "|---|---|---|---|---|"]
         for spec in section.specs():
             unit = spec.unit.replace("|", "\\|")
+            text = spec.description.replace("|", "\\|")
             out.append(f"| `{spec.name}` | {_value(spec.default)} | {unit} | "
-                       f"{_limits(spec)} | {spec.description} |")
+                       f"{_limits(spec)} | {text} |")
         out.append("")
     return "\n".join(out)
 

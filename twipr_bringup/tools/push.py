@@ -51,6 +51,7 @@ EXIT_REJECTED = 2
 EXIT_NO_PLANT = 3
 DISTURBANCE_STATUS = f"{PLANT}: disturbance"
 INPUTS_STATUS = f"{PLANT}: inputs"
+UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"  # rmw's name for an endpoint of an unknown node
 
 
 class PushError(TwiprError, RuntimeError):
@@ -108,11 +109,14 @@ class PushClient:
         return True
 
     def plant_matched(self) -> bool:
-        """The plant's /disturbance subscription is matched with this publisher."""
+        """A /disturbance subscription, the plant's or one whose node is not known yet
+        (rmw may report endpoints before the node names), is matched with this
+        publisher. The plant's verdict on /diagnostics is the real proof of delivery."""
         if self.pub.get_subscription_count() < 1:
             return False
-        infos = self.node.get_subscriptions_info_by_topic(DISTURBANCE.name)
-        return any(i.node_name == PLANT for i in infos)
+        names = {i.node_name for i in self.node.get_subscriptions_info_by_topic(
+            DISTURBANCE.name)}
+        return PLANT in names or UNKNOWN_NODE in names
 
     def wait_for_plant(self, deadline: float) -> None:
         """Block until the plant subscribes /disturbance (PushError at the monotonic
