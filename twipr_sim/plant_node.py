@@ -76,6 +76,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from std_srvs.srv import Trigger
+
 from twipr_msgs_py import convert
 from twipr_msgs_py.cdr import CdrTemplate, JointStateReader
 from twipr_msgs_py.health import ERROR, OK, WARN, Status
@@ -251,8 +253,6 @@ class PlantNode(GraphNode):
             RESET_ACK.msg_class, RESET_ACK.name, self._on_reset_ack, RESET_ACK.qos())
         self.pub_reset = self.create_publisher(RESET_EVENT.msg_class, RESET_EVENT.name,
                                                RESET_EVENT.qos())
-        from std_srvs.srv import Trigger
-
         self.reset_service = self.create_service(Trigger, RESET_SERVICE,
                                                  self._on_reset_request)
 

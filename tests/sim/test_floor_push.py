@@ -137,7 +137,7 @@ def test_on_the_floor_the_wheels_follow_the_reduced_model() -> None:
     r, Km, C, R, L = robot.r, robot.Km, robot.C, robot.R, robot.L
 
     def rhs(_t: float, y: np.ndarray) -> list[float]:
-        x, xd, i = y
+        _x, xd, i = y
         w = xd / r
         return [xd, 2 * (Km * i - C * w) / r / m11, (v - R * i - Km * w) / L]
     sol = solve_ivp(rhs, (0.0, n * TS), [0.0, 0.0, 0.0], method="DOP853", rtol=1e-11,
