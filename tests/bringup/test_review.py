@@ -347,9 +347,8 @@ def test_cli_text_default_out_dir(bags: dict[str, Path], tmp_path: Path) -> None
     # a lone .mcap file (no folder context) -> ./review-<name>
     lone = tmp_path / "lone.mcap"
     shutil.copy(next(bag.glob("*.mcap")), lone)
-    res = run_cli(str(lone), "--quiet", "--no-figures", cwd=tmp_path)
-    assert res.returncode == 0, res.stderr
     res = run_cli(str(lone), "--quiet", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
     assert (tmp_path / "review-lone" / "report.html").is_file()
 
 

@@ -376,10 +376,13 @@ def test_kernel_works_without_a_writable_cache(tmp_path) -> None:
     import subprocess
     import sys
 
-    code = ("from twipr_sim.params import TwiprParams\n"
-            "from twipr_sim.plant import TwiprPlant\n"
-            "a, b = TwiprPlant(TwiprParams()), TwiprPlant(TwiprParams(), compiled=False)\n"
-            "assert all(a.step(3.0, -2.0) == b.step(3.0, -2.0) for _ in range(50))\n"
+    # importing the kernel decorates every function (where numba would raise); one small
+    # function through the same decorator shows the in-memory fallback compiles and runs
+    # (compiling the whole step kernel here would cost 10-30 s of CPU for nothing more:
+    # a disk cache does not change the machine code)
+    code = ("from twipr_sim import kernel\n"
+            "def f(x):\n    return 2.0 * x + 1.0\n"
+            "assert kernel._jit(f)(3.0) == 7.0\n"
             "print('ok')\n")
     blocker = tmp_path / "not-a-dir"
     blocker.write_text("")

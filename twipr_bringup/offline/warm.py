@@ -1,0 +1,36 @@
+"""Compile the numba step kernel once, into its disk cache (`./run` does it before tests
+and the demo; a no-op of about a second when the cache is current).
+
+``python -m twipr_bringup.offline.warm``
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+from twipr_bringup.offline.runner import ClosedLoop
+from twipr_sim.params import TwiprParams
+from twipr_sim.plant import TwiprPlant
+
+
+def warm() -> float:
+    """Run every compiled entry point once (plant steps with and without a split step,
+    the runner's fused current loop); returns the wall time it took [s]."""
+    t0 = time.monotonic()
+    base = TwiprParams()
+    for delay in (0.0, 0.5):
+        robot = dataclasses.replace(base.robot, current_loop_delay_samples=delay)
+        TwiprPlant(dataclasses.replace(base, robot=robot)).step(1.0, -1.0)
+    ClosedLoop().run(duration=0.01)
+    return time.monotonic() - t0
+
+
+def main() -> int:
+    """Console entry: warm the kernel, one line on how long it took."""
+    print(f"[run] numba step kernel ready ({warm():.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
