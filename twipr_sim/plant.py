@@ -251,7 +251,7 @@ class TwiprPlant:
         self.sim = sim_p
         self.dt = sim_p.dt  # [s] one plant step
         self._h = sim_p.dt / sim_p.substeps  # [s] integrator step
-        self._n = sim_p.substeps
+        self._substeps = sim_p.substeps
         self._lawson = sim_p.integrator == "lawson_rk4"
         self._accel = _make_accel(robot, robot.floor_slope)
         self._thc, self._kc = _contact_constants(robot)  # floor contact of the body
@@ -316,12 +316,12 @@ class TwiprPlant:
             # paced to the wall clock would start late); pure calls, results unused
             if not kernel.plant_step.signatures:
                 kernel.plant_step(zero, 0.0, 0.0, self._c, self._sloped, self._lawson,
-                                  self._n, 0.0)
+                                  self._substeps, 0.0)
                 kernel.accel_body(zero, self._c, self._sloped, 0.0, self._g, self._sa,
                                   self._ca, 0.0)
             if f and not kernel.plant_step_switched.signatures:
                 kernel.plant_step_switched(zero, 0.0, 0.0, 0.0, 0.0, self._c, self._sloped,
-                                           self._lawson, self._n, 0.0)
+                                           self._lawson, self._substeps, 0.0)
         self.reset(state0)
 
     # --- state ----------------------------------------------------------------------
@@ -413,7 +413,7 @@ class TwiprPlant:
 
         c is a copy (float64, layout in twipr_sim.kernel's docstring).
         """
-        return self._c.copy(), self._sloped, self._lawson, self._n
+        return self._c.copy(), self._sloped, self._lawson, self._substeps
 
     def advance(self, state: Sequence[float], steps: int,
                 v_applied: tuple[float, float] | None = None) -> None:
@@ -553,15 +553,15 @@ class TwiprPlant:
         if self.switch_fraction:
             if self._switched_kernel is not None:
                 s = self._switched_kernel(s, v0L, v0R, vL, vR, self._c, self._sloped,
-                                          self._lawson, self._n, self._force)
+                                          self._lawson, self._substeps, self._force)
             else:
                 s = self._segment(s, v0L, v0R, *self._seg[0])
                 s = self._segment(s, vL, vR, *self._seg[1])
         elif self._kernel is not None:
-            s = self._kernel(s, vL, vR, self._c, self._sloped, self._lawson, self._n,
+            s = self._kernel(s, vL, vR, self._c, self._sloped, self._lawson, self._substeps,
                              self._force)
         else:
-            s = self._segment(s, vL, vR, self._n, self._h, self._ex)
+            s = self._segment(s, vL, vR, self._substeps, self._h, self._ex)
         self._s = s
         self._k += 1
         return s

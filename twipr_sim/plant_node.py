@@ -214,15 +214,15 @@ class PlantNode(GraphNode):
         self._prev_counts = self.sensors.encoders(self.plant)  # noise-free: no draw
 
         # pre-serialized messages, patched per step
-        self._cur_t = CdrTemplate(convert.joint_state(0, convert.WHEEL_JOINTS,
+        self._currents_msg = CdrTemplate(convert.joint_state(0, convert.WHEEL_JOINTS,
                                                       effort=[0.0, 0.0]),
                                   ["effort[0]", "effort[1]"])
-        self._enc_t = CdrTemplate(
+        self._joints_msg = CdrTemplate(
             convert.joint_state(0, convert.WHEEL_JOINTS, position=[0.0, 0.0],
                                 velocity=[0.0, 0.0]),
             ["position[0]", "position[1]", "velocity[0]", "velocity[1]"])
         self._imu_t = CdrTemplate(convert.imu(0, (0, 0, 0), (0, 0, 0)), IMU_FIELDS)
-        self._gt_t = CdrTemplate(convert.odometry(0, 0, 0, 0, 0, 0, 0, 0,
+        self._ground_truth_msg = CdrTemplate(convert.odometry(0, 0, 0, 0, 0, 0, 0, 0,
                                                   child_frame_id="base_link"), ODOM_FIELDS)
         self._clock_t = CdrTemplate(CLOCK.msg_class(), [], stamp="clock")
         self._voltage_reader = JointStateReader(
@@ -579,7 +579,7 @@ class PlantNode(GraphNode):
         t_ns = k * PERIOD_NS
         plant, sensors = self.plant, self.sensors
         i_l, i_r = sensors.currents(plant)
-        cur = self._cur_t.pack(t_ns, i_l, i_r)
+        cur = self._currents_msg.pack(t_ns, i_l, i_r)
         if k % LQR_DECIMATION == 0:
             gyro, accel = sensors.imu(plant)
             c_l, c_r = sensors.encoders(plant)
@@ -587,7 +587,7 @@ class PlantNode(GraphNode):
             p_l, p_r = self._prev_counts
             self._prev_counts = (c_l, c_r)
             w = rpc / LQR_PERIOD
-            enc = self._enc_t.pack(t_ns, c_l * rpc, c_r * rpc, (c_l - p_l) * w,
+            enc = self._joints_msg.pack(t_ns, c_l * rpc, c_r * rpc, (c_l - p_l) * w,
                                    (c_r - p_r) * w)
             imu = self._imu_t.pack(t_ns, float(gyro[0]), float(gyro[1]), float(gyro[2]),
                                    float(accel[0]), float(accel[1]), float(accel[2]))
@@ -597,7 +597,7 @@ class PlantNode(GraphNode):
                 self._fallen = fallen
                 self.health.publish()
             qx, qy, qz, qw = convert.yaw_pitch_to_quaternion(s[2], s[1])
-            gt = self._gt_t.pack(t_ns, s[8], s[9], qx, qy, qz, qw, s[3], s[4], s[5])
+            gt = self._ground_truth_msg.pack(t_ns, s[8], s[9], qx, qy, qz, qw, s[3], s[4], s[5])
             self.pub_clock.publish(self._clock_t.pack(t_ns))
             # /clock too: a node that joins later (a respawn) learns sim time from it
             self._tick_msgs = [(self.pub_clock, self._clock_t.pack(t_ns)), (self.pub_imu, imu),

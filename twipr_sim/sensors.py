@@ -151,11 +151,11 @@ class Ina219:
         self.lsb = params.current_lsb  # [A]
         self.range = params.current_range  # [A]
         self.std = params.current_noise_std if params.noise_enabled else 0.0  # [A]
-        self._n = _Normals(rng)
+        self._normals = _Normals(rng)
 
     def sample(self, i: float) -> float:
         """Measured current [A] for the true current `i` [A]."""
-        v = i + self.std * self._n.next()
+        v = i + self.std * self._normals.next()
         rng = self.range
         v = rng if v > rng else (-rng if v < -rng else v)
         lsb = self.lsb

@@ -203,7 +203,7 @@ def test_ina_noise_is_the_sensors_own_stream():
         assert a.ina_left.sample(0.1) == b.ina_left.sample(0.1)
     n = 3 * _BLOCK + 5
     drawn = _ina_noise(a.ina_left, n)
-    assert np.array_equal(drawn, [b.ina_left._n.next() for _ in range(n)])
+    assert np.array_equal(drawn, [b.ina_left._normals.next() for _ in range(n)])
     # and the sensor goes on in step afterwards
     assert [a.ina_left.sample(0.2) for _ in range(_BLOCK)] == [
         b.ina_left.sample(0.2) for _ in range(_BLOCK)]

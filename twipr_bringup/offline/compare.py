@@ -107,15 +107,18 @@ def hardware_step_figure(cfg: Mapping[str, Any], path: Path) -> Path:
     """Each design's unit current step on the modelled hardware (true current between the
     samples as lines, the INA219 samples as dots), overlaid."""
     from twipr_bringup.review.figures import COLORS, _new, _save
-    from twipr_control.current_pi import current_pi_for_robot, discrete_step_response
+    from twipr_control.current_pi import current_pi_for_model, discrete_step_response
+    from twipr_sim.model import load_model
     from twipr_sim.params import params_from_mapping
 
     p = params_from_mapping(cfg)
-    robot = p.robot
+    robot = p.robot  # the motor as simulated; the PIs are designed from the model
+    model = load_model(cfg)
     delay = robot.current_loop_delay_samples
     fig, (ax,) = _new()
     for n, design in enumerate(DESIGN_NAMES):
-        pi = current_pi_for_robot(robot, cfg.get("current_pi"), p.sim.dt, design)
+        pi = current_pi_for_model(model, cfg.get("current_pi"), p.sim.dt, design,
+                                  driver_delay=delay)
         r = discrete_step_response(pi, robot.k, robot.T, duration=6e-3, delay=delay)
         c = COLORS[n % len(COLORS)]
         ax.plot(r.t_fine * 1e3, r.i_fine, lw=1.2, color=c, label=f"{design} ({pi.gains.method})")

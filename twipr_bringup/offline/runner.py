@@ -388,7 +388,7 @@ def _ina_noise(ina: Ina219, n: int) -> np.ndarray:
     draw them: first what its buffer holds, then blocks of the same size from the same
     Generator (twipr_sim.sensors._Normals). The sensor's buffer is left where n samples
     would leave it, so the sensor stays usable and in step."""
-    nrm = ina._n  # the one private coupling to twipr_sim.sensors (tests check the values)
+    nrm = ina._normals  # the one private coupling to twipr_sim.sensors (tests check the values)
     parts = [np.asarray(nrm._buf[nrm._i:], dtype=float)]
     have = parts[0].size
     i = nrm._i + min(n, have)
