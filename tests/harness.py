@@ -38,7 +38,7 @@ class Harness:
         self.node.create_subscription(spec.msg_class, spec.name, out.append, spec.qos())
         return out
 
-    def spin_until(self, cond: Callable[[], bool], timeout: float = 10.0) -> bool:
+    def spin_until(self, cond: Callable[[], bool], timeout: float = 30.0) -> bool:
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             if cond():

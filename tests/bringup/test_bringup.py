@@ -240,6 +240,17 @@ def test_format_param_is_what_rcl_parses():
     assert bringup.format_param(3) == "3"
 
 
+def test_set_overrides_reach_every_node_and_are_checked_first():
+    lines = dry_run("--set", "robot.payload_mass=0.25", "--set", "model.payload_mass=0.1")
+    for ln in lines:
+        assert "-p robot.payload_mass:=0.25 -p model.payload_mass:=0.1 " in ln
+    for bad, why in (("robot.payload_mass=-1", "robot.payload_mass = -1.0 kg is out of"),
+                     ("robot.nope=1", "unknown parameter(s) robot.nope"),
+                     ("seed", "expected KEY=VALUE")):
+        rc, _out, err = run_bringup("--dry-run", "--set", bad)
+        assert rc == 2 and why in err and len(err.strip().splitlines()) == 1, err
+
+
 def test_bad_arguments_fail_clearly(tmp_path):
     rc, _out, err = run_bringup("--dry-run", "--params", str(tmp_path / "missing.yaml"))
     assert rc == 2 and "parameter file not found" in err

@@ -323,3 +323,13 @@ def test_scenarios_run_with_no_ros_package_importable(tmp_path):
     assert out.returncode == 0, out.stderr[-3000:]
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert result == {"rc": 0, "ros": []}
+
+
+def test_set_on_the_command_line_goes_on_top_of_the_file(tmp_path, capsys):
+    p = _write(tmp_path, GOOD + "set: {robot.payload_mass: 0.1}\n")
+    sc = load_scenario(p, ["robot.payload_mass=0.2", "seed=4"])
+    assert sc.config["robot"]["payload_mass"] == 0.2 and sc.config["seed"] == 4
+    assert load_scenario(p).config["robot"]["payload_mass"] == 0.1
+    assert scn.main([str(p), "--set", "robot.payload_mass=-1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "robot.payload_mass" in err, err

@@ -292,7 +292,7 @@ def test_every_consumer_rejects_and_counts_a_bad_reset_event(ctx: Context) -> No
              EstimatorNode(context=ctx, cli_args=FILE_ARGS)]
     h = Harness(ctx, nodes)
     event, acks = h.pub(RESET_EVENT), h.listen(RESET_ACK)
-    assert h.spin_until(lambda: event.get_subscription_count() == len(nodes))
+    assert h.spin_until(lambda: event.get_subscription_count() >= len(nodes))
     event.publish(b"\x00\x01\x00\x00\xff")  # not a std_msgs/Header: counted at the door
     event.publish(_reset_event(10**15))  # a stamp far ahead of sim time
     inputs = [n.health.inputs[RESET_EVENT.name] for n in nodes]

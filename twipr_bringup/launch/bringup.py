@@ -39,6 +39,7 @@ from twipr_msgs_py.params.file import (
     node_args,
     read_params_file,
 )
+from twipr_msgs_py.params.overrides import sets_as_params
 from twipr_msgs_py.topics import CLOCK_MODES, CURRENT_PI
 
 __all__ = [
@@ -125,6 +126,7 @@ class BringupConfig:
     nodes: tuple[str, ...] | None = None  # graph nodes to start here (None = all)
     expect: tuple[str, ...] = ()  # nodes started elsewhere beyond the graph (a recorder)
     respawn: bool = False  # restart a dead node (not the plant) instead of stopping
+    sets: tuple[str, ...] = ()  # --set KEY=VALUE overrides, on every node
     python: str = sys.executable
 
     def __post_init__(self) -> None:
@@ -177,7 +179,7 @@ def build_overrides(cfg: BringupConfig) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
     run_config = json.dumps(cfg.run_config(), sort_keys=True)
     for node in cfg.local_nodes():
-        p: dict[str, Any] = dict(node.params)
+        p: dict[str, Any] = {**sets_as_params(cfg.sets), **node.params}
         p["run_config"] = run_config
         if cfg.seed is not None:
             p["seed"] = int(cfg.seed)
@@ -267,6 +269,7 @@ class GraphWatcher:
         self.all_ready = threading.Event()
         self.clock_started = threading.Event()
         self._stop = threading.Event()
+        self._stopping = threading.Event()  # the graph is being stopped: no stall reports
         self._thread = threading.Thread(target=self._run, name="ready-watcher", daemon=True)
         self._t0 = time.monotonic()
         self._died: list[tuple[str, int]] = []  # (node, exit code) to report (any thread)
@@ -280,6 +283,10 @@ class GraphWatcher:
 
     def start(self) -> None:
         self._thread.start()
+
+    def stopping(self) -> None:
+        """The graph is being stopped on purpose: nodes going quiet now are not stalls."""
+        self._stopping.set()
 
     def stop(self) -> None:
         self._stop.set()
@@ -360,7 +367,7 @@ class GraphWatcher:
                 if self.clock_started.is_set() and clock_sub is not None:
                     node.destroy_subscription(clock_sub)  # 400 Hz: not needed any more
                     clock_sub = None
-                if time.monotonic() >= next_check:
+                if time.monotonic() >= next_check and not self._stopping.is_set():
                     next_check += 1.0
                     for name, silent in self.stalls.check(time.monotonic()):
                         self.log(f"node {name} has not answered for {silent:.1f} s of wall "
@@ -400,6 +407,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--params", type=Path, default=DEFAULT_PARAMS_FILE,
                    help="ROS params file (default: %(default)s)")
     p.add_argument("--seed", type=int, default=None, help="noise seed (default: params file)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
+                   help="override one parameter of the params file on every node, dotted "
+                        "key, YAML value (repeatable), e.g. --set robot.payload_mass=0.25")
     p.add_argument("--record", type=Path, default=None, metavar="DIR",
                    help="record every topic to an MCAP bag in DIR (twipr_recorder)")
     p.add_argument("--max-bag-size", type=int, default=0, metavar="BYTES",
@@ -467,12 +477,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                             max_bag_duration=args.max_bag_duration,
                             wait_for_goal=args.wait_for_goal,
                             nodes=_names(args.nodes) if args.nodes is not None else None,
-                            expect=_names(args.expect), respawn=args.respawn)
+                            expect=_names(args.expect), respawn=args.respawn,
+                            sets=tuple(args.sets))
         # every section against its schema, before any node starts: one line naming the
         # file, the key and the reason (twipr_bringup.launch.params_check)
         from twipr_bringup.launch.params_check import check_params_file
 
-        check_params_file(cfg.params_file)
+        check_params_file(cfg.params_file, cfg.sets)
         network_env(args.network, args.peer, os.environ)
     except ValueError as exc:
         print(f"twipr-bringup: error: {exc}", file=sys.stderr)
@@ -503,6 +514,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         name = signal.Signals(signum).name
         sup.log(f"{name} received: shutting down" if not sup._stop_requested
                 else f"{name} received again: skipping grace periods")
+        watcher.stopping()
         sup.request_stop()
 
     signal.signal(signal.SIGINT, on_signal)

@@ -13,13 +13,14 @@ an error too: a misspelt section name never passes silently.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from twipr_bringup.graph import NODES
-from twipr_msgs_py.errors import TwiprError
+from twipr_msgs_py.errors import ParameterError, TwiprError
 from twipr_msgs_py.params.file import read_params_file
+from twipr_msgs_py.params.overrides import apply_sets
 
 __all__ = ["ParamsCheckError", "check_params_file"]
 
@@ -85,14 +86,21 @@ def check_mapping(data: Mapping[str, Any]) -> None:
                                "listed in docs/parameters.md)")
 
 
-def check_params_file(path: str | Path) -> None:
+def check_params_file(path: str | Path, sets: Sequence[str] = ()) -> None:
     """Raise `ParamsCheckError` with one line `FILE: [node section: ]key ... reason` if
-    any value of the params file at `path` is bad, of the wrong type or unknown.
+    any value of the params file at `path`, with the ``KEY=VALUE`` overrides `sets`
+    applied (``--set``), is bad, of the wrong type or unknown.
 
     Also raises `ParamsFileError` (a ValueError) for a missing or unreadable file.
     """
     views: list[tuple[str, dict[str, Any]]] = [("", read_params_file(path))]
     views += [(f"section {n.name}: ", read_params_file(path, n.name)) for n in NODES]
+    if sets:
+        try:
+            views = [(where, apply_sets(data, sets)) for where, data in views]
+        except ParameterError as exc:
+            raise ParamsCheckError(str(exc)) from exc
+        path = f"{path} with --set"
     seen: list[dict[str, Any]] = []
     for where, data in views:
         if data in seen:  # a node without a section of its own: the /** view again

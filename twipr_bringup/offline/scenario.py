@@ -37,7 +37,7 @@ from twipr_control.current_pi import DESIGN_NAMES
 from twipr_msgs_py.cli import quiet_cli
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.params.file import read_params_file
-from twipr_msgs_py.params.overrides import apply_sets
+from twipr_msgs_py.params.overrides import apply_sets, parse_set
 
 __all__ = [
     "SCENARIO_DIR",
@@ -356,8 +356,9 @@ def shipped_scenarios() -> list[Path]:
     return sorted(SCENARIO_DIR.glob("*.yaml"))
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario file.
+def load_scenario(path: str | Path, extra_sets: Sequence[str] = ()) -> Scenario:
+    """Read and validate a scenario file; `extra_sets` (``KEY=VALUE``, the command line's
+    ``--set``) apply on top of the file's `set`.
 
     Raises
     ------
@@ -403,6 +404,7 @@ def load_scenario(path: str | Path) -> Scenario:
                           else [])
     sets = tuple((str(k), v) for k, v in sets_map.items())
     try:
+        sets += tuple(parse_set(item) for item in extra_sets)
         config = apply_sets(base, [f"{k}={json.dumps(v)}" for k, v in sets])
     except (ValueError, TypeError) as exc:
         raise rd.fail("set", _one_line(exc)) from None
@@ -875,6 +877,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write results.json (and, for --runs, summary.md and sweep.png) "
                         "here; --graph's bags too (default runs/scenario-NAME-TIME)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
+                   help="override one parameter on top of the scenario's set: dotted key, "
+                        "YAML value (repeatable), e.g. --set robot.payload_mass=0.25")
     p.add_argument("--processes", type=_runs, default=None, metavar="P",
                    help="worker processes of the batch runner (default: one per core)")
     return p
@@ -904,7 +909,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                          "--runs is ROS-free only\n")
         return EXIT_USAGE
     try:
-        sc = load_scenario(args.scenario)
+        sc = load_scenario(args.scenario, args.sets)
         if args.graph:
             out = args.out or Path("runs") / f"scenario-{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
             results = run_graph(sc, out, composed=args.composed, say=lambda t: sys.stderr.write(
