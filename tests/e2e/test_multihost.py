@@ -148,8 +148,13 @@ def published(output: str) -> Counter:
     return out
 
 
+GOAL_X = 0.4  # [m]
+
+
 @pytest.mark.e2e
-def test_the_graph_split_over_two_hosts_moves_1m_as_on_one(two_hosts, tmp_path):
+def test_the_graph_split_over_two_hosts_moves_as_on_one(two_hosts, tmp_path):
+    # a 0.4 m move (half the sim time of the 1 m one): the point is the equality
+    # with the runner and the complete bag, which any move shows
     from twipr_bringup.bag import BagReader
     from twipr_bringup.offline.runner import ClosedLoop
 
@@ -164,7 +169,8 @@ def test_the_graph_split_over_two_hosts_moves_1m_as_on_one(two_hosts, tmp_path):
                      "--record", str(bag), *common)
     try:
         goal_env = b.env(env)
-        r = subprocess.run(b.argv(sys.executable, "-m", "twipr_bringup.tools.goal", "1.0", "0.0",
+        r = subprocess.run(b.argv(sys.executable, "-m", "twipr_bringup.tools.goal",
+                                  str(GOAL_X), "0.0",
                                   "--wait", "--json", "--timeout", "150"),
                            env=goal_env, capture_output=True, text=True, timeout=240)
         outputs = f"{r.stdout}{r.stderr}\n--- A ---\n{host_a.output}\n--- B ---\n" \
@@ -188,7 +194,7 @@ def test_the_graph_split_over_two_hosts_moves_1m_as_on_one(two_hosts, tmp_path):
     stamps = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in gt])
     got = np.array([(m.pose.pose.position.x, m.pose.pose.position.y, m.twist.twist.linear.x,
                      m.twist.twist.angular.y, m.twist.twist.angular.z) for _, m in gt])
-    log = ClosedLoop(seed=SEED).run((1.0, 0.0, 0.0), len(gt) * tp.LQR_PERIOD)
+    log = ClosedLoop(seed=SEED).run((GOAL_X, 0.0, 0.0), len(gt) * tp.LQR_PERIOD)
     assert np.array_equal(stamps, np.round(log.t * 1e9).astype(np.int64)[: len(gt)])
     np.testing.assert_array_equal(got, log.state[: len(gt)][:, [8, 9, 3, 4, 5]])
     # the bag on host B is complete: everything both hosts' nodes published
