@@ -340,10 +340,10 @@ def test_cli_json_and_self_contained_html(bags: dict[str, Path], review_a: revie
 def test_cli_text_default_out_dir(bags: dict[str, Path], tmp_path: Path) -> None:
     bag = tmp_path / "copy"
     shutil.copytree(bags["b"], bag)
-    res = run_cli(str(bag), "--quiet")
+    res = run_cli(str(bag), "--quiet", "--no-figures")  # the figures: the lone run below
     assert res.returncode == 0, res.stderr
     assert "time to reach the goal [s]" in res.stdout and "pitch range [deg]" in res.stdout
-    assert (bag / "review" / "report.html").is_file()
+    assert review_cli.default_out_dir([str(bag)]) == bag / "review"
     # a lone .mcap file (no folder context) -> ./review-<name>
     lone = tmp_path / "lone.mcap"
     shutil.copy(next(bag.glob("*.mcap")), lone)
