@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from domains import assign_worker_domain
+from domains import assign_worker_domain, node_test_domain
 
 # Each pytest process (and xdist worker) gets its own ROS_DOMAIN_ID (tests/domains.py) so
 # parallel runs on one machine do not hear each other; discovery never leaves the loopback.
@@ -23,12 +23,16 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 @pytest.fixture()
-def ctx() -> Iterator[Any]:
-    """A private rclpy Context for one test (node tests never share global rclpy state)."""
+def ctx(monkeypatch: pytest.MonkeyPatch) -> Iterator[Any]:
+    """A private rclpy Context for one test, on a ROS_DOMAIN_ID of its own (node tests
+    never share global rclpy state, nor hear an earlier test's processes); the processes
+    the test starts inherit that domain."""
     import rclpy
     from rclpy.context import Context
 
+    domain = node_test_domain()
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     c = Context()
-    rclpy.init(context=c)
+    rclpy.init(context=c, domain_id=domain)
     yield c
     c.try_shutdown()

@@ -27,6 +27,20 @@ def assign_worker_domain() -> int:
     return domain
 
 
+_NODE_FIRST, _NODE_PER_WORKER = 100, 16  # node tests: 100 + 16 per worker slot (..227)
+_node_counter = itertools.count()
+
+
+def node_test_domain() -> int:
+    """A ROS_DOMAIN_ID for one node test: its worker's own block of 16, cycled, so a
+    process a previous test left behind (still shutting down on a loaded host) is never
+    heard by the next test."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    index = int(worker[2:]) + 1 if worker.startswith("gw") else 0
+    slot = index % (WORKER_SLOTS)
+    return _NODE_FIRST + slot * _NODE_PER_WORKER + next(_node_counter) % _NODE_PER_WORKER
+
+
 def fresh_domain() -> int:
     """A ROS_DOMAIN_ID for one graph run, different for every call in this process and
     outside the workers' domains."""
