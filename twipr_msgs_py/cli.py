@@ -5,7 +5,9 @@ Design notes: docs/internals.md (twipr_msgs_py.cli).
 
 from __future__ import annotations
 
+import argparse
 import functools
+import math
 import sys
 import warnings
 from collections.abc import Callable
@@ -47,3 +49,51 @@ def is_project_warning(w: warnings.WarningMessage) -> bool:
         return False
     name = str(w.filename).replace("\\", "/")
     return f"/{PROJECT_PREFIX}_" in name or "/tests/" in name
+
+
+# --- argument types and the parser every console script uses --------------------------
+
+EXIT_USAGE = 2  # a bad command line or input file
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse that reports an error as one line ``PROG: error: ...`` and exits 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(EXIT_USAGE)
+
+
+def finite(text: str) -> float:
+    """An argparse type: a finite float."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return v
+
+
+def positive(text: str) -> float:
+    """An argparse type: a finite float > 0 (a time [s], a timeout)."""
+    v = finite(text)
+    if v <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be positive [s], got {text!r}")
+    return v
+
+
+def integer_in(lo: int, hi: int | None = None) -> Callable[[str], int]:
+    """An argparse type: an integer in [lo, hi] (hi None = no upper bound)."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        if v < lo or (hi is not None and v > hi):
+            bound = f"must be >= {lo}" if hi is None else f"must be in [{lo}, {hi}]"
+            raise argparse.ArgumentTypeError(f"{bound}, got {v}")
+        return v
+
+    return parse

@@ -22,7 +22,6 @@ Exit 0 when the three runs ran (whatever they show), 2 on a bad scenario or opti
 
 from __future__ import annotations
 
-import argparse
 import html
 import json
 import math
@@ -47,7 +46,7 @@ from twipr_bringup.offline.scenario import (
     pushes_supported,
 )
 from twipr_control.current_pi import DESIGN_NAMES
-from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.cli import OneLineParser, integer_in, quiet_cli
 
 __all__ = ["compare", "format_table", "main", "run_data", "smoothness"]
 
@@ -293,26 +292,13 @@ def _html(table: Mapping[str, Any], md: str, paths: Sequence[Path], out: Path) -
             f"</style>{''.join(body)}{imgs}")
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(EXIT_USAGE)
-
-
-def _seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
-    return v
+_seed = integer_in(0)
 
 
 @quiet_cli
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of `twipr-compare`; returns the exit status."""
-    p = _Parser(prog="twipr-compare", description=(
+    p = OneLineParser(prog="twipr-compare", description=(
         "Run the robust, MO and GA current PIs on one scenario (ROS-free) and write the "
         "Fig. 18-20 overlays, the current-loop figures and one table (Table 2, Sec. 5.2)."))
     p.add_argument("scenario", metavar="SCENARIO",

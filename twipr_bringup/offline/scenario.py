@@ -34,7 +34,7 @@ from twipr_bringup.graph import DEFAULT_PARAMS_FILE
 from twipr_bringup.offline.batch import RunSpec, run_batch
 from twipr_bringup.offline.metrics import PAPER_BAR, lean_abs_max_deg
 from twipr_control.current_pi import DESIGN_NAMES
-from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.cli import OneLineParser, integer_in, quiet_cli
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.params.file import read_params_file
 from twipr_msgs_py.params.overrides import apply_sets, parse_set
@@ -843,24 +843,11 @@ _NO_METRICS = {"reach_time_s": None, "final_position_error_m": math.nan,
 # --------------------------------------------------------------------------- CLI
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(EXIT_USAGE)
-
-
-def _runs(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not 1 <= v <= MAX_RUNS:
-        raise argparse.ArgumentTypeError(f"must be in [1, {MAX_RUNS}], got {v}")
-    return v
+_runs = integer_in(1, MAX_RUNS)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="twipr-scenario", description=(
+    p = OneLineParser(prog="twipr-scenario", description=(
         "Run a scenario file (goals, pushes, parameter overrides, seeds, PI designs, "
         "expected outcome) and check the outcome; --runs N makes it a Monte Carlo batch."))
     p.add_argument("scenario", metavar="FILE",

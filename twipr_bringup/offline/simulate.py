@@ -22,32 +22,11 @@ from collections.abc import Sequence
 from twipr_bringup.offline.metrics import METRIC_KEYS, PLAN_KEYS
 from twipr_control.current_pi import DESIGN_NAMES
 from twipr_control.reference import FLOOR_1M_BAND_S, FLOOR_1M_REST_S
-from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.cli import EXIT_USAGE, OneLineParser, finite, integer_in, quiet_cli
 
 PI_CHOICES = DESIGN_NAMES
-EXIT_USAGE = 2
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse that reports errors as one line and exits with status 2."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        sys.stderr.write(f"twipr-simulate: error: {message}\n")
-        raise SystemExit(EXIT_USAGE)
-
-
-def _finite(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
-    return v
-
-
 def _duration(text: str) -> float:
-    v = _finite(text)
+    v = finite(text)
     if v <= 0.0:
         raise argparse.ArgumentTypeError(f"must be positive [s], got {text!r}")
     if v > 3600.0:
@@ -55,21 +34,14 @@ def _duration(text: str) -> float:
     return v
 
 
-def _seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return v
+_seed = integer_in(0)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="twipr-simulate", description=(
+    p = OneLineParser(prog="twipr-simulate", description=(
         "Simulate the TWIPR closed loop (nonlinear plant, sensor noise, Kalman filter and "
         "odometry, LQR with reference, two current PIs) without ROS and print the metrics."))
-    p.add_argument("--goal", nargs=3, type=_finite, metavar=("X", "Y", "YAW_DEG"),
+    p.add_argument("--goal", nargs=3, type=finite, metavar=("X", "Y", "YAW_DEG"),
                    default=(1.0, 0.0, 0.0),
                    help="goal in the odom frame: X [m], Y [m], yaw [deg] (default 1 0 0)")
     p.add_argument("--pi", choices=PI_CHOICES, default="robust",
@@ -80,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated time [s] (default 5)")
     p.add_argument("--params", metavar="FILE", default=None,
                    help="ROS params YAML (default: twipr_bringup/config/twipr.yaml)")
-    p.add_argument("--push", nargs=3, type=_finite, action="append", default=[],
+    p.add_argument("--push", nargs=3, type=finite, action="append", default=[],
                    metavar=("T_S", "FORCE_N", "DURATION_S"),
                    help="push the body along its heading with FORCE_N [N] during the plant "
                    "steps starting in [T_S, T_S + DURATION_S) [s] (repeatable, no overlap)")

@@ -24,7 +24,6 @@ ROS_AUTOMATIC_DISCOVERY_RANGE is set.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 import time
@@ -37,7 +36,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 
-from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.cli import finite, positive, quiet_cli
 from twipr_msgs_py.convert import ns_to_stamp, stamp_to_ns
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.health import OK, WARN
@@ -182,32 +181,15 @@ class PushClient:
         self.node.destroy_node()
 
 
-def _positive(text: str) -> float:
-    v = _finite(text)
-    if v <= 0.0:
-        raise argparse.ArgumentTypeError(f"must be positive [s], got {text!r}")
-    return v
-
-
-def _finite(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
-    return v
-
-
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="twipr-push", description=(
         "Push the robot's body along its heading (at its centre of mass) for a while of "
         "sim time, through /disturbance."))
-    p.add_argument("force", type=_finite, metavar="FORCE_N",
+    p.add_argument("force", type=finite, metavar="FORCE_N",
                    help="force [N], positive = forward")
-    p.add_argument("duration", type=_positive, nargs="?", default=0.1, metavar="DURATION_S",
+    p.add_argument("duration", type=positive, nargs="?", default=0.1, metavar="DURATION_S",
                    help="how long [s of sim time] (default 0.1)")
-    p.add_argument("--timeout", type=_positive, default=10.0, metavar="S",
+    p.add_argument("--timeout", type=positive, default=10.0, metavar="S",
                    help="give up after S wall-clock seconds (default 10)")
     return p
 
