@@ -98,6 +98,8 @@ class LqrNode(GraphNode):
         self._last_bytes = b""
         self.goals_accepted = 0
         self.goals_rejected = 0
+        self.goals_duplicate = 0  # re-deliveries of the goal last taken, ignored
+        self._last_goal_msg: tuple[Any, ...] | None = None  # (stamp, frame, pose) taken
         self._robot_xy = (0.0, 0.0)  # newest estimated position [m] (goals are measured from it)
         self._goal_status = Status("goal", OK, "no goal yet")
         self.health.add(lambda: self._goal_status)
@@ -115,6 +117,13 @@ class LqrNode(GraphNode):
         """Validate a goal at the door; a rejected one leaves the robot doing what it did
         and is reported on /diagnostics at once (twipr-goal waits for that)."""
         frame, position, orientation = convert.pose_stamped_fields(msg)
+        key = (convert.stamp_to_ns(msg.header.stamp), frame, tuple(position),
+               tuple(orientation))
+        if key == self._last_goal_msg:
+            # the same message again (a sender re-sends until it sees /plan): taking it
+            # would replan mid-move, so the trajectory would depend on the host's speed
+            self.goals_duplicate += 1
+            return
         try:
             goal = validate_goal(frame, position, orientation, self._robot_xy,
                                  self.reference_params.max_goal_distance)
@@ -132,6 +141,7 @@ class LqrNode(GraphNode):
                                    f"yaw={goal[2]:.3f} rad accepted",
                                    goal_fields(frame, position, orientation))
         self._goal = goal
+        self._last_goal_msg = key
         self._goal_reset_ns = self.reset_hook.last_ns  # the newest reset it came after
         self.get_logger().info(f"goal X={goal[0]:.3f} m, Y={goal[1]:.3f} m, "
                                f"yaw={goal[2]:.3f} rad received")

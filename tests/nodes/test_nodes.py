@@ -191,6 +191,14 @@ def test_lqr_node_answers_a_goal_with_plan_and_setpoints(ctx: Context) -> None:
     assert path.poses[-1].pose.position.x == pytest.approx(1.0, abs=1e-6)
     i_l, i_r = sps[0].effort  # straight move: equal currents (to rounding), forward
     assert i_l == pytest.approx(i_r, rel=1e-12) and i_l > 0.0
+    # the same goal message again (twipr-goal re-sends until it sees /plan): ignored, no
+    # replanning mid-move; the next tick follows the first plan
+    goal.publish(convert.goal_pose(1.0, 0.0, 0.0))
+    assert h.spin_until(lambda: node.goals_duplicate == 1)
+    odom.publish(convert.odometry(2 * 10 * PERIOD_NS, *est[1]))
+    assert h.spin_until(lambda: len(sps) == 3)
+    h.spin_for(0.2)
+    assert len(plans) == 2
     node.destroy_node()
 
 
