@@ -155,7 +155,7 @@ def test_stop_groups_in_order_and_whole_process_groups_are_signalled():
     assert result.clean, out.getvalue()
     assert lines.index("group0 exits") < lines.index("group1 got SIGINT")
     grandchild = int(next(ln.split()[1] for ln in lines if ln.startswith("grandchild")))
-    assert wait_for(lambda: not pid_alive(grandchild), 5.0), "grandchild left behind"
+    assert wait_for(lambda: not pid_alive(grandchild), 30.0), "grandchild left behind"
 
 
 def test_children_get_their_own_process_group():

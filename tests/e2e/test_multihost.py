@@ -156,6 +156,7 @@ def test_the_graph_split_over_two_hosts_moves_as_on_one(two_hosts, tmp_path):
     # a 0.4 m move (half the sim time of the 1 m one): the point is the equality
     # with the runner and the complete bag, which any move shows
     from twipr_bringup.bag import BagReader
+    from twipr_bringup.launch.bringup import RECORDER_LAG
     from twipr_bringup.offline.runner import ClosedLoop
 
     a, b = two_hosts
@@ -230,7 +231,10 @@ def test_the_graph_split_over_two_hosts_moves_as_on_one(two_hosts, tmp_path):
     assert m, host_a.output[-3000:]
     last = round(float(m.group(1)) * 1e9)
     for topic, got in stamps.items():
-        assert max(got) >= last - 2 * round(tp.LQR_PERIOD * 1e9), (topic, max(got), last)
+        # by design at most the recorder lag (the plant never runs further ahead of what
+        # the recorder has) plus one LQR period can be in flight when host B stops
+        tail = round((RECORDER_LAG + tp.LQR_PERIOD) * 1e9)
+        assert max(got) >= last - tail, (topic, max(got), last)
     short = {t: sent[t] - counts[t] for t in sent if sent[t] and t not in PERIODIC}
     off = {t: (n, 0) for t, n in short.items() if n != 0}
     assert not off, f"missing (count, allowed) per topic: {off}"
