@@ -14,7 +14,8 @@ from typing import Any
 
 from twipr_msgs_py.topics import CURRENT_PI, ESTIMATOR, LQR, PLANT
 
-__all__ = ["DEFAULT_PARAMS_FILE", "NODES", "PLANT", "RECORDER", "NodeSpec", "node_spec"]
+__all__ = ["CONFIGURATIONS", "DEFAULT_PARAMS_FILE", "NODES", "PLANT", "RECORDER", "NodeSpec",
+           "configuration_name", "node_spec"]
 
 # the project's params file: what bringup, the runner and the tools read by default
 DEFAULT_PARAMS_FILE = Path(__file__).resolve().parent / "config" / "twipr.yaml"
@@ -64,3 +65,23 @@ def node_spec(name: str) -> NodeSpec:
             return spec
     raise KeyError(f"no node {name!r} in the graph; nodes: "
                    f"{', '.join(s.name for s in (*NODES, RECORDER))}")
+
+
+CONFIGURATIONS: dict[str, str] = {
+    "twipr": "the project's default: the paper's robot, the paper's LQR with integral "
+             "action, the robust PI designed for the current loop's delay, the "
+             "acceleration-corrected estimator",
+    "paper": "the paper's controller as printed: eq. (32) without integral action, the "
+             "robust PI's printed gains, the Kalman filter of eq. 7-12 on the raw "
+             "accelerometer tilt",
+}
+"""The params files shipped in twipr_bringup/config/, by name, with what each one runs."""
+
+
+def configuration_name(params_file: str | Path | None) -> str:
+    """Which configuration a params file is: 'twipr' or 'paper' for the shipped files,
+    else the file's path (None: the default file)."""
+    path = Path(DEFAULT_PARAMS_FILE if params_file is None else params_file).resolve()
+    if path.parent == Path(DEFAULT_PARAMS_FILE).resolve().parent and path.stem in CONFIGURATIONS:
+        return path.stem
+    return str(path)

@@ -49,6 +49,7 @@ import numpy as np
 import scipy.linalg
 
 from twipr_control.reference import (
+    MotorEnvelope,
     ReferenceGenerator,
     ReferenceParams,
     load_reference_params,
@@ -422,6 +423,7 @@ class OuterLoop:
     design: LqrDesign
     lqr: LqrParams
     reference: ReferenceParams
+    motor: MotorEnvelope | None = None
 
     def controller(self, dt: float = LQR_PERIOD) -> LqrController:
         """`LqrController` of the design (K, K_i) with lqr.current_limit and
@@ -430,8 +432,8 @@ class OuterLoop:
                              self.lqr.integral_limit)
 
     def generator(self) -> ReferenceGenerator:
-        """`ReferenceGenerator(A, B, params=reference)`, holding the origin."""
-        return ReferenceGenerator(self.A, self.B, params=self.reference)
+        """`ReferenceGenerator(A, B, params=reference, motor=motor)`, holding the origin."""
+        return ReferenceGenerator(self.A, self.B, params=self.reference, motor=self.motor)
 
 
 def make_outer_loop(model: Any, lqr: LqrParams | Mapping[str, Any] | None = None,
@@ -448,5 +450,8 @@ def make_outer_loop(model: Any, lqr: LqrParams | Mapping[str, Any] | None = None
     lqr_p = lqr if isinstance(lqr, LqrParams) else load_lqr_params(lqr)
     ref_p = (reference if isinstance(reference, ReferenceParams)
              else load_reference_params(reference))
-    A, B = linearize(model.as_robot() if hasattr(model, "as_robot") else model)
-    return OuterLoop(A, B, lqr_p.design(A, B), lqr_p, ref_p)
+    robot = model.as_robot() if hasattr(model, "as_robot") else model
+    A, B = linearize(robot)
+    motor = MotorEnvelope.from_model(robot)
+    motor.check(ref_p)
+    return OuterLoop(A, B, lqr_p.design(A, B), lqr_p, ref_p, motor)

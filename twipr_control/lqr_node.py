@@ -35,7 +35,8 @@ from typing import Any
 
 from twipr_control.goals import GoalRejectedError, goal_fields, validate_goal
 from twipr_control.lqr import LqrParams, make_outer_loop
-from twipr_control.reference import ReferenceParams, lqr_state, plan_path
+from twipr_control.outer_loop import BalanceParams, OuterLoopCore, TickEvents
+from twipr_control.reference import ReferenceParams, plan_path
 from twipr_msgs_py import convert
 from twipr_msgs_py.cdr import CdrTemplate
 from twipr_msgs_py.health import ERROR, OK, WARN, Status
@@ -53,7 +54,6 @@ from twipr_sim.model import ModelParams
 from twipr_sim.safety import SafetyParams
 
 _DEG = math.pi / 180.0
-_NAN = math.nan
 
 
 @dataclass(frozen=True)
@@ -71,7 +71,7 @@ class LqrNode(GraphNode):
     def __init__(self, node_name: str = LQR, **node_args: Any) -> None:
         super().__init__(node_name, **node_args)  # sim time from /clock
         values = declare_sections(self, [ModelParams, LqrParams, ReferenceParams,
-                                         LqrNodeParams, SafetyParams])
+                                         BalanceParams, LqrNodeParams, SafetyParams])
         self.crash_angle: float = SafetyParams.from_mapping(values["safety"]).crash_angle
         # the factory twipr_bringup.offline.runner builds its outer loop with, from the
         # controller's model (the `model` section), never from the simulated `robot`
@@ -81,8 +81,11 @@ class LqrNode(GraphNode):
         self.A, self.B, self.design = self.outer.A, self.outer.B, self.outer.design
         self.plan_resolution: float = values["plan_resolution"]
         self.plan_max_poses: int = values["plan_max_poses"]
-        self.controller = self.outer.controller()
-        self.reference = self.outer.generator()
+        # goals, plan, balance first, LQR and disarm: the runner's own core
+        self.core = OuterLoopCore(self.outer, self.crash_angle,
+                                  BalanceParams.from_mapping(values["balance"]))
+        self.controller = self.core.controller
+        self.reference = self.core.generator
         self._sp_t = CdrTemplate(convert.joint_state(0, convert.WHEEL_JOINTS,
                                                      effort=[0.0, 0.0]),
                                  ["effort[0]", "effort[1]"])
@@ -93,7 +96,6 @@ class LqrNode(GraphNode):
                                                  ODOM.qos())
         self.sub_goal = self.create_subscription(GOAL_POSE.msg_class, GOAL_POSE.name,
                                                  self._on_goal, GOAL_POSE.qos())
-        self._goal: tuple[float, float, float] | None = None  # waiting for the next tick
         self._last_stamp = -1
         self._last_bytes = b""
         self.goals_accepted = 0
@@ -103,10 +105,10 @@ class LqrNode(GraphNode):
         self._robot_xy = (0.0, 0.0)  # newest estimated position [m] (goals are measured from it)
         self._goal_status = Status("goal", OK, "no goal yet")
         self.health.add(lambda: self._goal_status)
-        self.armed = True
-        self.fallen_at: float | None = None  # sim time [s] of the fall that disarmed it
         self._fall_status = Status("fall", OK, "armed: upright")
         self.health.add(lambda: self._fall_status)
+        self._balance_status = Status("balance", OK, "following the plan")
+        self.health.add(lambda: self._balance_status)
         self.reset_hook = ResetHook(self)
         self._hold_next = False  # hold where the robot stands at the next estimate
         self._goal_reset_ns = -1  # reset_hook.last_ns when the waiting goal was accepted
@@ -140,7 +142,7 @@ class LqrNode(GraphNode):
         self._goal_status = Status("goal", OK, f"goal X={goal[0]:.3f} m, Y={goal[1]:.3f} m, "
                                    f"yaw={goal[2]:.3f} rad accepted",
                                    goal_fields(frame, position, orientation))
-        self._goal = goal
+        self.core.take_goal(goal)
         self._last_goal_msg = key
         self._goal_reset_ns = self.reset_hook.last_ns  # the newest reset it came after
         self.get_logger().info(f"goal X={goal[0]:.3f} m, Y={goal[1]:.3f} m, "
@@ -170,7 +172,6 @@ class LqrNode(GraphNode):
         X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate = values
         self._robot_xy = (X, Y)
         t = (stamp // PERIOD_NS) * PI_PERIOD  # t_k = k·Ts [s], the runner's float
-        ref = self.reference
         if stamp >= self.reset_hook.pending_ns:
             self._rearm(stamp)
         elif self._last_stamp < 0 and stamp > 0:
@@ -178,41 +179,59 @@ class LqrNode(GraphNode):
             self.get_logger().info(f"joined at t = {t:.4f} s: holding where the robot stands")
         if self._hold_next:  # a reset or a respawn: the new (empty) plan goes on /plan
             self._hold_next = False
-            self._publish_plan(stamp, ref.reset(t, (X, Y, yaw)))
-            reset_integral = getattr(self.controller, "reset", None)
-            if reset_integral is not None:
-                reset_integral()
-        if self.armed and abs(pitch) > self.crash_angle:
-            self._disarm(t, pitch)
-        if not self.armed:
-            self._last_stamp = stamp
-            self._last_bytes = self._sp_t.pack(stamp, _NAN, _NAN)  # "no command"
-            self.pub_sp.publish(self._last_bytes)
-            return
-        if self._goal is not None:
-            goal, self._goal = self._goal, None
-            try:
-                plan = ref.plan(t, (X, Y, yaw), goal)
-            except ValueError as exc:
-                self.get_logger().error(f"goal {goal} rejected: {exc}")
-            else:
-                self.goals_accepted += 1
-                self._publish_plan(stamp, plan)
-                self.get_logger().info(
-                    f"planned to {goal} from t={t:.4f} s, arrival at "
-                    f"t={plan.arrival_time:.3f} s")
-        sample = ref.sample(t)
-        q = lqr_state(X, Y, yaw, x_dot, pitch, pitch_rate, yaw_rate, sample)
-        i_l, i_r = self.controller.step(q, sample.q_ref, sample.u_ff)
+            self._publish_plan(stamp, self.core.hold(t, (X, Y, yaw)))
+        taking_goal = self.core.goal_waiting and self.core.armed
+        i_l, i_r, ev = self.core.tick(t, X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate)
         self._last_stamp = stamp
-        self._last_bytes = self._sp_t.pack(stamp, i_l, i_r)
+        self._last_bytes = self._sp_t.pack(stamp, i_l, i_r)  # NaN, NaN: "no command"
         self.pub_sp.publish(self._last_bytes)
+        self._report(stamp, t, ev, taking_goal)
+
+    def _report(self, stamp: int, t: float, ev: TickEvents, taking_goal: bool) -> None:
+        """Publish a new plan, log and put on /diagnostics what the core's tick did."""
+        if ev.fell is not None:
+            self._disarm(t, ev.fell)
+        if ev.rejected:
+            self.get_logger().error(f"goal rejected: {ev.rejected}")
+        if ev.plan is not None:
+            self._publish_plan(stamp, ev.plan)
+            plan = ev.plan
+            if ev.retimed:
+                text = (f"balance first: plan stopped at t = {t:.4f} s ({ev.retimed}); "
+                        f"the goal is planned anew once the robot is balanced")
+                self._balance_status = Status("balance", WARN, text,
+                                              {"stops": str(self.core.retimes)})
+                self.get_logger().warning(text)
+                self.health.publish()
+            elif ev.resumed:
+                text = f"balanced again at t = {t:.4f} s: goal planned anew"
+                self._balance_status = Status("balance", OK, text,
+                                              {"stops": str(self.core.retimes)})
+                self.get_logger().info(text + f", arrival at t={plan.arrival_time:.3f} s")
+                self.health.publish()
+            elif taking_goal:
+                self.goals_accepted += 1
+                self.get_logger().info(
+                    f"planned to {plan.goal} from t={t:.4f} s, arrival at "
+                    f"t={plan.arrival_time:.3f} s")
+
+    @property
+    def armed(self) -> bool:
+        """The outer loop commands the motors (False: fallen, disarmed until a reset)."""
+        return self.core.armed
+
+    @property
+    def fallen_at(self) -> float | None:
+        """Sim time [s] of the fall that disarmed it (None: armed)."""
+        return self.core.fallen_at
+
+    @property
+    def _goal(self) -> bool | None:
+        """True while a goal waits for the next estimate (None: none)."""
+        return True if self.core.goal_waiting else None
 
     def _disarm(self, t: float, pitch: float) -> None:
-        """The robot fell: NaN setpoints from now on, ERROR "fallen" on /diagnostics."""
-        self.armed = False
-        self.fallen_at = t
-        self._goal = None
+        """The robot fell (the core disarmed): ERROR "fallen" on /diagnostics."""
         text = (f"fallen: |pitch| {abs(pitch) / _DEG:.2f} deg > crash angle "
                 f"{self.crash_angle / _DEG:.2f} deg at t = {t:.4f} s; disarmed (0 A, motors "
                 "0 V) until a reset (twipr-reset)")
@@ -227,11 +246,9 @@ class LqrNode(GraphNode):
         robot stands, armed."""
         t_reset = self.reset_hook.apply()
         if self._goal_reset_ns < t_reset:  # sent before the reset: cleared
-            self._goal = None
+            self.core.take_goal(None)
         self._hold_next = True
         was = self.armed
-        self.armed = True
-        self.fallen_at = None
         self._fall_status = Status("fall", OK, f"armed again by the reset at "
                                    f"t = {t_reset * 1e-9:.4f} s", {"reset at [s]":
                                                                     repr(t_reset * 1e-9)})

@@ -55,6 +55,7 @@ __all__ = [
     "FLOOR_1M_BAND_S",
     "FLOOR_1M_REST_S",
     "GoalError",
+    "MotorEnvelope",
     "Phase",
     "Plan",
     "RefSample",
@@ -93,13 +94,20 @@ class ReferenceParams(Section):
     SECTION: ClassVar[str] = "reference"
     ERROR: ClassVar[type[ParameterError]] = ReferenceParamsError
 
-    max_pitch: float = param(math.radians(2.5), "rad",
+    max_pitch: float = param(math.radians(2.6), "rad",
                              "|theta_ref| bound of the planned moves (3 deg limit minus "
-                             "margin; the linear model holds well below 20 deg)",
+                             "margin for noise; the linear model holds well below 20 deg)",
                              1e-4, math.radians(20.0))
     ramp_time: float = param(0.2, "s", "smoothstep time of every acceleration ramp",
                              1e-3, 10.0)
-    max_speed: float = param(1.0, "m/s", "cruise speed cap", 1e-3, 10.0)
+    max_speed: float = param(1.0, "m/s", "cruise speed cap (the motors' voltage envelope "
+                             "usually binds first: voltage_margin)", 1e-3, 10.0)
+    voltage_margin: float = param(
+        0.38, "", "fraction of the supply voltage every plan leaves to the feedback: per "
+        "wheel |R i + L di/dt + K_m (x_dot/r -+ psi_dot d/(2r) - theta_dot)| <= (1 - margin) "
+        "V_supply along the plan (model section's motor)", 0.0, 0.95)
+    min_speed: float = param(0.05, "m/s", "slowest cruise speed the envelope may impose; a "
+                             "model whose supply cannot drive it is refused", 1e-3, 10.0)
     max_yaw_rate: float = param(2.0, "rad/s", "yaw-rate cap of turns", 1e-3, 100.0)
     max_yaw_accel: float = param(4.0, "rad/s^2", "yaw acceleration cap of turns",
                                  1e-3, 1000.0)
@@ -118,6 +126,63 @@ class ReferenceParams(Section):
 def load_reference_params(mapping: Mapping[str, Any] | None) -> ReferenceParams:
     """Validate the `reference` section; missing keys take the defaults."""
     return ReferenceParams.from_mapping(mapping)
+
+
+@dataclass(frozen=True)
+class MotorEnvelope:
+    """What one wheel's motor can give: the driver's supply against R i + L di/dt + K_m ω.
+
+    ω is the wheel's speed relative to the body (the motor shaft is fixed to the body),
+    ω = (ẋ ± ψ̇ d/2)/r − θ̇, and K_m (at the wheel) is both the torque and the back-EMF
+    constant. Built from the controllers' `model` (`from_model`), never from the simulated
+    robot. Plain floats; `limit(margin)` is the voltage a plan may use per wheel.
+    """
+
+    resistance: float  # R  # [ohm]
+    inductance: float  # L  # [H]
+    torque_constant: float  # K_m  # [N m/A] = [V s/rad]
+    wheel_radius: float  # r  # [m]
+    track_width: float  # d  # [m]
+    viscous_friction: float  # C  # [N m s/rad]
+    supply_voltage: float  # [V]
+
+    @classmethod
+    def from_model(cls, model: Any) -> MotorEnvelope:
+        """From a `ModelParams` or `RobotParams` (fields armature_resistance, ...)."""
+        return cls(float(model.armature_resistance), float(model.armature_inductance),
+                   float(model.torque_constant), float(model.wheel_radius),
+                   float(model.track_width), float(model.viscous_friction),
+                   float(model.supply_voltage))
+
+    def limit(self, margin: float) -> float:
+        """(1 − margin)·V_supply  # [V]: what a plan may ask of one wheel."""
+        return (1.0 - margin) * self.supply_voltage
+
+    def cruise_voltage(self, speed: float) -> float:
+        """Voltage [V] that holds a steady straight `speed` [m/s]: back-EMF plus the
+        current that balances the viscous friction C·ω."""
+        w = speed / self.wheel_radius
+        return (self.torque_constant + self.resistance * self.viscous_friction
+                / self.torque_constant) * w
+
+    def wheel_voltage(self, current: float, current_rate: float, wheel_rate: float) -> float:
+        """R i + L di/dt + K_m ω  # [V] for i [A], di/dt [A/s], ω [rad/s]."""
+        return (self.resistance * current + self.inductance * current_rate
+                + self.torque_constant * wheel_rate)
+
+    def check(self, params: ReferenceParams) -> None:
+        """Raise `ReferenceParamsError` (one line naming the parameters) when the envelope
+        leaves no feasible motion: the slowest cruise speed needs more than the plan's
+        share of the supply."""
+        lim = self.limit(params.voltage_margin)
+        need = self.cruise_voltage(params.min_speed)
+        if not need < 0.5 * lim:
+            raise ReferenceParamsError(
+                f"no feasible motion: cruising at reference.min_speed = {params.min_speed:g} "
+                f"m/s needs {need:.2f} V per wheel, more than half of (1 - "
+                f"reference.voltage_margin) * model.supply_voltage = (1 - "
+                f"{params.voltage_margin:g}) * {self.supply_voltage:g} V = {lim:.2f} V "
+                "(raise the supply, lower the margin or the minimum speed)")
 
 
 # --------------------------------------------------------------------------------------
@@ -262,6 +327,7 @@ class Phase:
     pieces: tuple[tuple[float, float, np.ndarray, tuple[tuple[float, ...], ...]], ...] = ()
     v_scale: float = 0.0  # drive: peak speed of the move, for the cross-track gain  # [m/s]
     braking: bool = False
+    forward: bool = True  # drive: the robot moves along its heading (False: backwards)
 
     def end_pose(self) -> tuple[float, float, float]:
         """(X, Y, ψ) at the end of the phase (at rest)."""
@@ -318,7 +384,10 @@ class Plan:
         s = min(max(t - t_a, 0.0), t_b - t_a)
         if ph.kind == "drive":
             x, th, xd, thd, ic = (_horner(c, s) for c in ch)
-            g = ct_gain * max(xd, 0.0) / ph.v_scale if ph.v_scale > 0.0 else 0.0
+            if ph.v_scale > 0.0:  # steer with the speed; backwards the lateral error flips
+                g = ct_gain * (max(xd, 0.0) if ph.forward else min(xd, 0.0)) / ph.v_scale
+            else:
+                g = 0.0
             return RefSample(t, (x, th, ph.heading, xd, thd, 0.0), (ic, ic),
                              (X0, Y0, ph.heading), "drive", g)
         psi, psid, i_d = (_horner(c, s) for c in ch)
@@ -384,10 +453,14 @@ class ReferenceGenerator:
 
     A (6, 6), B (6, 2): the linearised model in the paper's state/input order (e.g.
     `twipr_sim.plant.linearize(params)`). Before any goal it holds `pose0`.
+    motor: the motors' voltage envelope (`MotorEnvelope.from_model`); every plan then
+    keeps each wheel's voltage within (1 − voltage_margin)·V_supply (None: no voltage
+    bound, only pitch and current). Raises `ReferenceParamsError`.
     """
 
     def __init__(self, A: Any, B: Any, params: ReferenceParams | None = None,
-                 pose0: Sequence[float] = (0.0, 0.0, 0.0), t0: float = 0.0) -> None:
+                 pose0: Sequence[float] = (0.0, 0.0, 0.0), t0: float = 0.0,
+                 motor: MotorEnvelope | None = None) -> None:
         A = np.asarray(A, dtype=float)
         B = np.asarray(B, dtype=float)
         if A.shape != (6, 6) or B.shape != (6, 2):
@@ -395,6 +468,9 @@ class ReferenceGenerator:
         if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
             raise ReferenceParamsError("A and B must be finite")
         self.params = params if params is not None else ReferenceParams()
+        self.motor = motor
+        if motor is not None:
+            motor.check(self.params)
         idx = [0, 1, 3, 4]
         A4 = A[np.ix_(idx, idx)]
         b4 = B[idx] @ np.array([1.0, 1.0])
@@ -482,6 +558,26 @@ class ReferenceGenerator:
                           tuple(ph.t_start for ph in phases))
         return self._plan
 
+    def stop(self, t: float) -> Plan:
+        """Stop the plan at t [s]: brake to rest from the reference state (continuous
+        q_ref and feedforward, within the pitch limit), then hold there.
+
+        The plan keeps its goal (`Plan.goal`), so a caller can plan to it again once the
+        robot is balanced (`twipr_control.outer_loop`). A stopped reference asks for no
+        more speed, so the motors' whole headroom goes to balancing. (Braking from the
+        *estimated* state instead was tried and measured worse: after a push the flat
+        output of the estimate asks for a violent catch that the motors cannot give.)
+        """
+        cur = self._plan
+        kind, fs = cur.flat_state(t)
+        if kind == "hold":
+            return cur
+        brake = self._brake(cur.phase_at(t), t, fs)
+        end = brake.end_pose()
+        hold = Phase("hold", brake.t_end, math.inf, (end[0], end[1]), end[2])
+        self._plan = Plan(t, end, cur.goal, (brake, hold), (brake.t_start, hold.t_start))
+        return self._plan
+
     # -- internals -----------------------------------------------------------------------
 
     def _hold_plan(self, t: float, pose: tuple[float, float, float]) -> Plan:
@@ -505,7 +601,7 @@ class ReferenceGenerator:
 
     def _make_phase(self, kind: str, t0: float, origin: tuple[float, float], heading: float,
                     pcs: list[tuple[float, np.ndarray]], braking: bool = False,
-                    v_scale: float | None = None) -> Phase:
+                    v_scale: float | None = None, forward: bool = True) -> Phase:
         chan = self._drive_channels if kind == "drive" else self._turn_channels
         out = []
         t = t0
@@ -515,7 +611,7 @@ class ReferenceGenerator:
         if v_scale is None:
             v_scale = max((abs(_poly_at(y, 0.5 * d, 1)) for d, y in pcs), default=0.0)
             v_scale = max(v_scale, max((abs(_poly_at(y, 0.0, 1)) for _, y in pcs), default=0.0))
-        return Phase(kind, t0, t, origin, heading, tuple(out), v_scale, braking)
+        return Phase(kind, t0, t, origin, heading, tuple(out), v_scale, braking, forward)
 
     @staticmethod
     def _peaks(ph: Phase, n_per_piece: int = 60) -> np.ndarray:
@@ -528,30 +624,88 @@ class ReferenceGenerator:
             peaks = vals if peaks is None else np.maximum(peaks, vals)
         return peaks if peaks is not None else np.zeros(5)
 
+    def voltage_peak(self, ph: Phase, n_per_piece: int = 60) -> float:
+        """max |V| [V] of one wheel along a drive or turn phase (the envelope's
+        R i + L di/dt + K_m ω of the feedforward; 0 without a `motor`)."""
+        env = self.motor
+        if env is None or not ph.pieces:
+            return 0.0
+        P = np.polynomial.polynomial
+        peak = 0.0
+        for t_a, t_b, _, ch in ph.pieces:
+            if ph.kind == "drive":
+                i = np.array(ch[4])
+                w = (np.array(ch[2]) / env.wheel_radius - np.array(ch[3]))
+            else:
+                i = np.array(ch[2])
+                w = np.array(ch[1]) * (0.5 * env.track_width / env.wheel_radius)
+            di = np.pad(P.polyder(i), (0, 1))
+            n = max(len(i), len(w))
+            v = (env.resistance * np.pad(i, (0, n - len(i)))
+                 + env.inductance * np.pad(di, (0, n - len(di)))
+                 + env.torque_constant * np.pad(w, (0, n - len(w))))
+            s = np.linspace(0.0, t_b - t_a, n_per_piece)
+            peak = max(peak, float(np.abs(P.polyval(s, v)).max()))
+        return peak
+
+    def _rate_cap(self, cap: float, volts_per_unit: float) -> float:
+        """A speed cap lowered to what the envelope can hold steadily (95 % of the
+        plan's voltage share), never below `min_speed`'s role: the caller's floor."""
+        env = self.motor
+        if env is None:
+            return cap
+        return min(cap, 0.95 * env.limit(self.params.voltage_margin) / volts_per_unit)
+
     def _drive(self, t0: float, origin: tuple[float, float], heading: float, D: float) -> Phase:
         p = self.params
+        env = self.motor
         a = p.max_pitch / abs(self.kappa)
-        for _ in range(40):
+        v = p.max_speed
+        lim = math.inf
+        if env is not None:
+            lim = env.limit(p.voltage_margin)
+            v = max(min(p.min_speed, v), self._rate_cap(v, env.cruise_voltage(1.0)))
+        for _ in range(80):
             ph = self._make_phase("drive", t0, origin, heading,
-                                  _rest_to_rest(D, a, p.max_speed, p.ramp_time))
+                                  _rest_to_rest(D, a, v, p.ramp_time), forward=D >= 0.0)
             pk = self._peaks(ph)
             ratio = max(pk[1] / p.max_pitch, pk[4] / p.max_feedforward_current)
-            if ratio <= 1.0 + 1e-9:
+            ratio_v = self.voltage_peak(ph) / lim
+            if ratio <= 1.0 + 1e-9 and ratio_v <= 1.0 + 1e-9:
                 return ph
-            a *= min(0.99, 0.995 / ratio)
+            if ratio > 1.0 + 1e-9:
+                a *= min(0.99, 0.995 / ratio)
+            elif v > p.min_speed:  # the back-EMF binds: cruise slower
+                v = max(p.min_speed, v * min(0.99, 0.995 / ratio_v))
+            else:  # slow already: accelerate more gently
+                a *= min(0.99, 0.995 / ratio_v)
         return ph
 
     def _turn(self, t0: float, origin: tuple[float, float], psi0: float, dpsi: float) -> Phase:
         p = self.params
+        env = self.motor
         a = p.max_yaw_accel
-        for _ in range(40):
+        w = p.max_yaw_rate
+        lim = math.inf
+        if env is not None:
+            lim = env.limit(p.voltage_margin)
+            w = self._rate_cap(w, env.torque_constant * 0.5 * env.track_width
+                               / env.wheel_radius)
+        w_min = p.min_speed * 2.0 / (env.track_width if env is not None else 1.0)
+        for _ in range(80):
             pcs = [(d, y + np.eye(len(y))[0] * psi0)
-                   for d, y in _rest_to_rest(dpsi, a, p.max_yaw_rate, p.ramp_time)]
+                   for d, y in _rest_to_rest(dpsi, a, w, p.ramp_time)]
             ph = self._make_phase("turn", t0, origin, psi0, pcs)
             ratio = self._peaks(ph)[2] / p.max_feedforward_current
-            if ratio <= 1.0 + 1e-9:
+            ratio_v = self.voltage_peak(ph) / lim
+            if ratio <= 1.0 + 1e-9 and ratio_v <= 1.0 + 1e-9:
                 return ph
-            a *= min(0.99, 0.995 / ratio)
+            if ratio > 1.0 + 1e-9:
+                a *= min(0.99, 0.995 / ratio)
+            elif w > w_min:
+                w = max(w_min, w * min(0.99, 0.995 / ratio_v))
+            else:
+                a *= min(0.99, 0.995 / ratio_v)
         return ph
 
     def _brake(self, ph: Phase, t0: float, fs: tuple[float, ...]) -> Phase:
@@ -564,7 +718,7 @@ class ReferenceGenerator:
         for _ in range(6):
             pcs = _to_rest(*fs, a_max=a_max, tau=tau)
             out = self._make_phase(ph.kind, t0, ph.origin, ph.heading, pcs, braking=True,
-                                   v_scale=ph.v_scale)
+                                   v_scale=ph.v_scale, forward=ph.forward)
             pk = self._peaks(out)
             over = pk[1] / p.max_pitch if ph.kind == "drive" else pk[2] / p.max_feedforward_current
             if over <= 1.05:
@@ -574,6 +728,22 @@ class ReferenceGenerator:
 
     def _phases(self, t: float, start: tuple[float, float, float],
                 goal: tuple[float, float, float]) -> list[Phase]:
+        """Turn, drive, turn: forwards, or backwards when that ends sooner (a goal behind
+        the robot is reached by rolling back, as a differential-drive planner does)."""
+        X0, Y0, psi = start
+        gX, gY = goal[0], goal[1]
+        if math.hypot(gX - X0, gY - Y0) < self.params.min_distance:
+            return self._route(t, start, goal, 1.0)
+        bearing = wrap_angle(math.atan2(gY - Y0, gX - X0) - psi)
+        if abs(bearing) <= 0.5 * math.pi:  # ahead: forwards (the paper's moves)
+            return self._route(t, start, goal, 1.0)
+        ahead = self._route(t, start, goal, 1.0)
+        back = self._route(t, start, goal, -1.0)
+        return back if back[-1].t_end < ahead[-1].t_end else ahead
+
+    def _route(self, t: float, start: tuple[float, float, float],
+               goal: tuple[float, float, float], direction: float) -> list[Phase]:
+        """The phases driving forwards (direction +1) or backwards (−1) to `goal`."""
         p = self.params
         X0, Y0, psi = start
         gX, gY, gpsi = goal
@@ -581,12 +751,15 @@ class ReferenceGenerator:
         out: list[Phase] = []
         origin = (X0, Y0)
         if dist >= p.min_distance:
-            d1 = wrap_angle(math.atan2(gY - Y0, gX - X0) - psi)
+            bearing = math.atan2(gY - Y0, gX - X0)
+            if direction < 0.0:
+                bearing += math.pi  # the robot faces away from the goal
+            d1 = wrap_angle(bearing - psi)
             if abs(d1) >= p.min_turn:
                 out.append(self._turn(t, origin, psi, d1))
                 t = out[-1].t_end
             psi += d1  # below min_turn the drive heading steps by < min_turn
-            out.append(self._drive(t, origin, psi, dist))
+            out.append(self._drive(t, origin, psi, direction * dist))
             t = out[-1].t_end
             origin = (gX, gY)
         d2 = wrap_angle(gpsi - psi)

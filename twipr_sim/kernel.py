@@ -343,7 +343,10 @@ def _ina(i, std, n, rng, lsb):
 
 @_jit
 def _pi(kp, kits, u_min, u_max, integ, i_ref, i_meas):
-    """twipr_control.current_pi.DiscretePI.step -> (u, new integral)."""
+    """twipr_control.current_pi.DiscretePI.step -> (u, new integral); a NaN setpoint is
+    the outer loop's "no command" (disarmed): 0 V and the integral cleared."""
+    if i_ref != i_ref:
+        return 0.0, 0.0
     e = i_ref - i_meas
     pe = kp * e
     integ = integ + kits * e

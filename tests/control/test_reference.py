@@ -316,7 +316,7 @@ def test_bad_goals(model, goal):
 def test_params_loading_and_errors(model):
     assert load_reference_params(None) == ReferenceParams()
     p = load_reference_params(read_params_file(DEFAULT_PARAMS_FILE).get("reference"))
-    assert p.max_pitch == pytest.approx(2.5 * DEG, rel=1e-4)
+    assert p.max_pitch == pytest.approx(2.6 * DEG, rel=1e-4)
     assert p.ramp_time == 0.2
     for bad, match in [({"max_pitch": -1}, "> 0"), ({"ramp_time": "x"}, "number"),
                        ({"nope": 1}, "unknown"), ({"max_pitch": 1.0}, "linear"),

@@ -19,6 +19,7 @@ from typing import Any
 import yaml
 
 from twipr_bringup.bag.reader import RUN_RECORD
+from twipr_bringup.graph import configuration_name
 from twipr_msgs_py.geometry import wrap_angle
 
 CUSTOM_PREFIX = RUN_RECORD + "."
@@ -103,6 +104,7 @@ def bringup_run_info(cfg: Any, overrides: Mapping[str, Mapping[str, Any]],
         node_params[name] = p
     design = cfg.pi or (shared.get("current_pi") or {}).get("design")
     return {
+        "configuration": configuration_name(params_file),
         "pi_design": design,
         "seed": shared.get("seed"),
         "clock_mode": cfg.clock,
@@ -165,7 +167,8 @@ def describe(info: Mapping[str, Any]) -> list[str]:
     if not info:
         return []
     head = ", ".join(f"{label} {info[k]}" for k, label in (
-        ("pi_design", "PI"), ("seed", "seed"), ("clock_mode", "clock"), ("layout", "layout"))
+        ("configuration", "configuration"), ("pi_design", "PI"), ("seed", "seed"),
+        ("clock_mode", "clock"), ("layout", "layout"))
         if info.get(k) is not None)
     lines = [head] if head else []
     goals = info.get("goals")

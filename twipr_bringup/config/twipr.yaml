@@ -98,9 +98,11 @@
       integral_weight: 4.0        # [1/(m^2 s^2)]
       integral_limit: 0.3         # anti-windup: largest |k_xi xi| per motor [A]
     reference:
-      max_pitch: 0.043633         # |pitch reference| bound [rad] (2.5°: 3° minus margin)
+      max_pitch: 0.0453786        # |pitch reference| bound [rad] (2.6°: 3° minus margin for noise)
       ramp_time: 0.2              # smoothstep time of each acceleration ramp [s]
-      max_speed: 1.0              # cruise speed cap [m/s]
+      max_speed: 1.0              # cruise speed cap [m/s] (the voltage envelope binds first)
+      voltage_margin: 0.38        # share of the supply every plan leaves to the feedback
+      min_speed: 0.05             # slowest cruise speed the envelope may impose [m/s]
       max_yaw_rate: 2.0           # [rad/s]
       max_yaw_accel: 4.0          # [rad/s^2]
       max_feedforward_current: 0.75  # per motor, leaves room for the LQR feedback [A]

@@ -37,6 +37,7 @@ def _loaders() -> dict[str, Callable[[Any], Any]]:
     """Section name -> loader of its mapping (raises ParameterError naming the key)."""
     from twipr_control.current_pi import CurrentPiConfig
     from twipr_control.lqr import LqrParams
+    from twipr_control.outer_loop import BalanceParams
     from twipr_control.reference import ReferenceParams
     from twipr_estimation.odometry import EstimationParams
     from twipr_sim.model import ModelParams
@@ -44,6 +45,7 @@ def _loaders() -> dict[str, Callable[[Any], Any]]:
 
     return {"model": ModelParams.from_mapping, "safety": SafetyParams.from_mapping,
             "lqr": LqrParams.from_mapping, "reference": ReferenceParams.from_mapping,
+            "balance": BalanceParams.from_mapping,
             "current_pi": CurrentPiConfig.from_mapping,
             "estimation": EstimationParams.from_mapping}
 
@@ -69,8 +71,11 @@ def check_mapping(data: Mapping[str, Any]) -> None:
 
     params_from_mapping(data)  # robot, sensors, sim, seed
     loaders = _loaders()
-    for key, load in loaders.items():
-        load(data.get(key))
+    loaded = {key: load(data.get(key)) for key, load in loaders.items()}
+    # across sections: the plans must fit in what the model's motors can give
+    from twipr_control.reference import MotorEnvelope
+
+    MotorEnvelope.from_model(loaded["model"]).check(loaded["reference"])
     node_sections = _node_sections()
     for section in node_sections:  # each node's own top-level parameters
         names = {s.name for s in section.specs()}

@@ -46,7 +46,8 @@ from twipr_control.current_pi import (
     current_pi_for_model,
 )
 from twipr_control.lqr import make_outer_loop
-from twipr_control.reference import lqr_state
+from twipr_control.outer_loop import BalanceParams, OuterLoopCore
+from twipr_control.reference import RefSample
 from twipr_estimation.odometry import EstimationParams, make_state_estimator
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.geometry import quaternion_to_yaw_pitch, yaw_pitch_to_quaternion
@@ -55,6 +56,7 @@ from twipr_msgs_py.topics import LQR_DECIMATION
 from twipr_sim.model import load_model
 from twipr_sim.params import TwiprParams, params_from_mapping
 from twipr_sim.plant import TwiprPlant, force_per_step, make_sim
+from twipr_sim.safety import SafetyParams
 from twipr_sim.sensors import _BLOCK, Ina219, SensorSuite
 
 __all__ = ["ESTIMATE_NAMES", "ClosedLoop", "RunLog", "RunnerError"]
@@ -171,6 +173,9 @@ class ClosedLoop:
         self.outer = make_outer_loop(self.model, cfg.get("lqr"), cfg.get("reference"))
         self.lqr_params, self.reference_params = self.outer.lqr, self.outer.reference
         self.A, self.B, self.design = self.outer.A, self.outer.B, self.outer.design
+        self.balance = BalanceParams.from_mapping(cfg.get("balance"))
+        self.crash_angle = SafetyParams.from_mapping(cfg.get("safety")).crash_angle
+        self.events: list[tuple[float, str]] = []  # of the last run
 
     @classmethod
     def from_file(cls, path: str | Path | None = None, pi: str | None = None,
@@ -241,8 +246,8 @@ class ClosedLoop:
 
         plant, sensors = self._make_sim()
         est = make_state_estimator(p, self.estimation, self.lqr_dt, model=self.model)
-        ref = self.outer.generator()
-        lqr = self.outer.controller(self.lqr_dt)
+        core = OuterLoopCore(self.outer, self.crash_angle, self.balance, self.lqr_dt)
+        ref = core.generator
         delay = robot.current_loop_delay_samples  # the driver's own timing (model: -1)
         pi_l = current_pi_for_model(self.model, self.pi_config, ts, self.pi, driver_delay=delay)
         pi_r = current_pi_for_model(self.model, self.pi_config, ts, self.pi, driver_delay=delay)
@@ -250,7 +255,8 @@ class ClosedLoop:
         # LQR-rate logs (flat, reshaped at the end)
         L_t, L_state, L_est, L_ref, L_ff, L_sp = (array("d") for _ in range(6))
         imu, encoders = sensors.imu, sensors.encoders
-        lqr_step, ref_sample, est_update = lqr.step, ref.sample, est.update
+        tick, est_update = core.tick, est.update
+        events = self.events = []  # (t [s], what) of the outer loop: stops, resumes, a fall
 
         def lqr_tick(k: int, s: tuple[float, ...]) -> tuple[float, float]:
             """Steps 1-3 at t_k (k % N == 0): IMU, encoders, estimator, /odom round trip,
@@ -264,11 +270,12 @@ class ClosedLoop:
             X, Y, x_dot, pitch_rate, yaw_rate = e.X, e.Y, e.x_dot, e.pitch_rate, e.yaw_rate
             g = plans.get(k)
             if g is not None:
-                ref.plan(t_k, (X, Y, yaw), g)
-            sample = ref_sample(t_k)
-            q = lqr_state(X, Y, yaw, x_dot, pitch, pitch_rate, yaw_rate, sample)
+                core.take_goal(g)
+            new_l, new_r, ev = tick(t_k, X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate)
+            if ev.retimed or ev.resumed or ev.fell is not None:
+                events.append((t_k, ev.retimed or ("resumed" if ev.resumed else "fallen")))
+            sample = core.sample if core.armed else _DISARMED
             q_ref, u_ff = sample.q_ref, sample.u_ff
-            new_l, new_r = lqr_step(q, q_ref, u_ff)
             L_t.append(t_k)
             L_state.extend(s)
             L_est.extend((X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate))
@@ -297,6 +304,7 @@ class ClosedLoop:
             goal=goal3, t_goal=k_goal * ts,
             info={"pi": self.pi, "seed": self.seed, "K": self.design.K.tolist(),
                   "arrival_time": getattr(ref, "arrival_time", None),
+                  "events": list(events),
                   "K_i": self.design.K_i.tolist(), "floor_slope": robot.floor_slope},
         )
 
@@ -362,8 +370,13 @@ class ClosedLoop:
             tick = k % N == 0
             if tick:
                 new_l, new_r = lqr_tick(k, s)
-            v_l = pl_step(sp_l, i_ml)
-            v_r = pr_step(sp_r, i_mr)
+            if sp_l == sp_l:
+                v_l = pl_step(sp_l, i_ml)
+                v_r = pr_step(sp_r, i_mr)
+            else:  # NaN: the outer loop disarmed ("no command"): 0 V, integrals cleared
+                v_l = v_r = 0.0
+                pi_l.reset()
+                pi_r.reset()
             F_im.append(i_ml)
             F_im.append(i_mr)
             F_it.append(s[6])
@@ -381,6 +394,10 @@ class ClosedLoop:
 
 
 _Tick = Callable[[int, tuple[float, ...]], tuple[float, float]]
+
+_NAN = math.nan
+_DISARMED = RefSample(0.0, (_NAN,) * 6, (_NAN, _NAN), (_NAN,) * 3, "disarmed")
+"""What the reference log holds while the loop is disarmed (NaN: no command)."""
 
 
 def _ina_noise(ina: Ina219, n: int) -> np.ndarray:

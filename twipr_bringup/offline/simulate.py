@@ -67,12 +67,15 @@ def _secs(v: float | None) -> str:
     return "none" if v is None else f"{v:.3f} s"
 
 
-def _summary(m: dict, goal: Sequence[float], pi: str, duration: float, rtf: float) -> str:
+def _summary(m: dict, goal: Sequence[float], pi: str, duration: float, rtf: float,
+             configuration: str, events: Sequence[tuple[float, str]]) -> str:
     reach = m["reach_time_s"]
     reach_s = f"{reach:.3f} s" if reach is not None else "not reached"
+    stops = [f"{t:.3f} s: {what}" for t, what in events]
     return "\n".join([
         f"twipr-simulate: goal X={goal[0]:.3f} m Y={goal[1]:.3f} m yaw={goal[2]:.1f} deg, "
         f"{pi} PI, {duration:g} s simulated ({rtf:.1f}x real time)",
+        f"  configuration:         {configuration}",
         f"  reached (2 cm, 2 deg):  {reach_s}  (band entry; 1 m LP floor "
         f"{FLOOR_1M_BAND_S:.2f} s)",
         f"  plan at rest at goal:  {_secs(m['rest_time_s'])}  (1 m LP floor "
@@ -85,6 +88,7 @@ def _summary(m: dict, goal: Sequence[float], pi: str, duration: float, rtf: floa
         f"{m['pitch_gravity_max_deg']:.2f}] deg",
         f"  yaw range:             [{m['yaw_min_deg']:.3f}, {m['yaw_max_deg']:.3f}] deg",
         f"  fallen:                {'yes' if m['fallen'] else 'no'}",
+        f"  balance first:         {'; '.join(stops) if stops else 'never needed'}",
     ])
 
 
@@ -94,7 +98,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     import time
 
-    from twipr_bringup.graph import DEFAULT_PARAMS_FILE
+    from twipr_bringup.graph import DEFAULT_PARAMS_FILE, configuration_name
     from twipr_bringup.offline.runner import ClosedLoop
     from twipr_msgs_py.params.file import read_params_file
     from twipr_msgs_py.params.overrides import apply_sets
@@ -122,10 +126,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write(f"twipr-simulate: error: {exc}\n".replace("\n", " ").rstrip() + "\n")
         return EXIT_USAGE
     m = log.metrics()
+    configuration = configuration_name(args.params)
     if args.json:
-        print(json.dumps({k: m[k] for k in (*METRIC_KEYS, *PLAN_KEYS)}))
+        print(json.dumps({**{k: m[k] for k in (*METRIC_KEYS, *PLAN_KEYS)},
+                          "configuration": configuration,
+                          "balance_events": [list(e) for e in loop.events]}))
     else:
-        print(_summary(m, args.goal, args.pi, args.duration, args.duration / max(wall, 1e-9)))
+        print(_summary(m, args.goal, args.pi, args.duration, args.duration / max(wall, 1e-9),
+                       configuration, loop.events))
     return 0
 
 

@@ -26,6 +26,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from twipr_bringup.graph import configuration_name
 from twipr_bringup.offline.metrics import PAPER_BAR, check_bar
 from twipr_control.current_pi import DESIGN_NAMES
 from twipr_msgs_py.cli import quiet_cli
@@ -129,7 +130,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         odom = client.odom.metrics(goal, ack.t_goal)
         print()
         print(f"Sec. 5 figures, {args.distance:.2f} m move ({sim:.2f} s sim time; "
-              f"{wall:.1f} s wall time including start-up):")
+              f"{wall:.1f} s wall time including start-up), configuration "
+              f"{configuration_name(args.params)}:")
         if gt is not None:
             print(format_figures("ground truth (/ground_truth/odom, run_metrics)", gt))
         if odom is not None:
