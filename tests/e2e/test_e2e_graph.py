@@ -288,7 +288,9 @@ def bag_stamps(separate) -> dict[str, list[int]]:
     return out
 
 
-TURN_GOAL = (1.5, 0.5, math.pi / 2)  # [m, m, rad]: the second goal of the composed run
+# [m, m, rad]: the second goal of the composed run, 2 m behind the robot at (1, 0, 0) and a
+# quarter turn: the plan rolls back within the motors' envelope, then turns
+TURN_GOAL = (-1.0, 0.0, math.pi / 2)
 
 
 @dataclass
@@ -613,9 +615,12 @@ def test_goal_with_a_turn(composed):
     m = turn.metrics
     print("turn, ground truth:", m, "reach (odom, held):", turn.result["reach_time_s"])
     assert not m["fallen"]
-    assert m["final_position_error_m"] <= 0.03
+    assert m["final_position_error_m"] <= 0.02
     assert m["final_yaw_error_deg"] <= 2.0
     assert m["reach_time_s"] is not None
+    assert max(-m["pitch_gravity_min_deg"], m["pitch_gravity_max_deg"]) <= 3.0
+    # reversed, never turned around: the heading stays between the start's and the goal's
+    assert -2.0 <= m["yaw_min_deg"] and m["yaw_max_deg"] <= 92.0
 
 
 # --- paced realtime ------------------------------------------------------------------
