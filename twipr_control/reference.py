@@ -14,11 +14,15 @@ is a bound on ÿ, and a bang-bang ÿ at the limit would be the quickest quasi-st
 rest-to-rest move. The profile is not that: it is a smoothed bang-bang with a margin.
 ÿ ramps between 0 and ±a_max with quintic smoothsteps of `ramp_time` (ÿ ∈ C², so the
 feedforward current is continuous), holds, and (for long moves) cruises at `max_speed`;
-`a_max = max_pitch/κ` with `max_pitch` 2.5° (the 3° bar minus 0.5° of margin), lowered
-if the feedforward current would exceed `max_feedforward_current`. For the paper's 1 m
-move the reference comes to rest at the goal 3.96 s after the goal, against an LP floor
-of ≈3.45 s for resting at 1 m, and the robot enters the 2 cm band at ≈3.47 s, against
-a floor of ≈3.0 s (`FLOOR_1M_REST_S`, `FLOOR_1M_BAND_S`; docs/lqr_reference.md).
+`a_max = max_pitch/κ` with `max_pitch` 2.6° (the 3° bar minus 0.4° for noise), lowered
+if the feedforward current would exceed `max_feedforward_current`. The motors' voltage
+envelope (`MotorEnvelope`, with `voltage_margin`) bounds every plan per wheel: where
+R i + L di/dt + K_m ω would exceed (1 − margin)·V_supply the cruise speed comes down
+(long moves cruise near 0.42 m/s on 11.1 V), then the acceleration. For the paper's 1 m
+move the reference comes to rest at the goal 4.06 s after the goal, against an LP floor
+of 3.45 s for resting at 1 m, and the robot enters the 2 cm band at ≈3.57 s, against
+a floor of 2.97 s (`FLOOR_1M_REST_S`, `FLOOR_1M_BAND_S`; docs/lqr_reference.md).
+A goal behind the robot is reached rolling back when that ends sooner than turning.
 The state reference and feedforward are exact for the linear model, so the linear
 closed loop follows with zero error; the LQR only corrects noise and model error.
 
@@ -70,13 +74,15 @@ __all__ = [
 
 
 FLOOR_1M_REST_S = 3.45
-"""[s] The 1 m move's floor for coming to rest exactly at 1 m: a linear program on the
-LQR-stabilised linear model with |θ| ≤ 3° and |i| ≤ 1.5 A per wheel is infeasible at
-3.4 s and feasible at 3.5 s (REFERENCE.md §7). Compare the plan's rest time with it."""
+"""[s] The 1 m move's floor for coming to rest exactly at 1 m: the linear program of
+`twipr_control.floors` on the linear model with |θ| ≤ 3°, |i| ≤ 1.5 A and the motors'
+voltage |R i + K_m ω| ≤ 11.1 V per wheel gives 3.445 s (the voltage does not bind at
+1 m; REFERENCE.md §7, §7c; tests/control/test_floors.py checks it). Compare the plan's
+rest time with it."""
 
-FLOOR_1M_BAND_S = 3.0
-"""[s] The same LP's floor for entering and staying in the 2 cm band (infeasible at
-2.9 s, feasible at 3.0 s). Compare the reach (band-entry) time with it."""
+FLOOR_1M_BAND_S = 2.97
+"""[s] The same LP's floor for entering and staying in the 2 cm band (2.969 s). Compare
+the reach (band-entry) time with it."""
 
 
 class GoalError(TwiprError, ValueError):

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from twipr_bringup.graph import CONFIGURATIONS, DEFAULT_PARAMS_FILE, configuration_name
 from twipr_bringup.offline.batch import run_batch
 from twipr_bringup.offline.runner import RunLog
 from twipr_bringup.offline.scenario import (
@@ -43,7 +44,6 @@ from twipr_bringup.offline.scenario import (
     ScenarioError,
     _clean,
     load_scenario,
-    pushes_supported,
 )
 from twipr_control.current_pi import DESIGN_NAMES
 from twipr_msgs_py.cli import OneLineParser, integer_in, quiet_cli
@@ -152,39 +152,63 @@ def tracking_figure(logs: Sequence[RunLog], labels: Sequence[str], path: Path,
     return _save(fig, path)
 
 
+def with_params(sc: Scenario, params_file: str | Path) -> Scenario:
+    """The scenario on another params file (its `set` overrides applied on top), e.g. the
+    paper's configuration (twipr_bringup/config/paper.yaml). Raises ScenarioError."""
+    import dataclasses
+
+    from twipr_bringup.launch.params_check import check_mapping
+    from twipr_msgs_py.params.file import read_params_file
+    from twipr_msgs_py.params.overrides import apply_sets
+
+    try:
+        cfg = apply_sets(read_params_file(params_file),
+                         [f"{k}={json.dumps(v)}" for k, v in sc.sets])
+        check_mapping(cfg)
+    except (ValueError, OSError) as exc:
+        raise sc.error("params", f"{params_file}: {' '.join(str(exc).split())}") from None
+    return dataclasses.replace(sc, config=cfg)
+
+
 def compare(sc: Scenario, out: Path, seed: int | None = None,
-            processes: int | None = None) -> dict[str, Any]:
+            processes: int | None = None,
+            beside: Mapping[str, Scenario] | None = None) -> dict[str, Any]:
     """Run the three designs on `sc`, write the figures and tables to `out`, return the
-    table as a JSON-ready dict. Raises ScenarioError (pushes without runner support)."""
+    table as a JSON-ready dict. beside: more configurations by name (`with_params`), each
+    run with the three designs too and labelled "NAME: design". Raises ScenarioError."""
     from twipr_bringup.review import figures
     from twipr_bringup.review.current_loop import current_loop_metrics
     from twipr_control.design_cli import PAPER_TABLE2
 
-    if sc.pushes and not pushes_supported():
-        raise sc.error("pushes", "this build's runner has no pushes yet (ClosedLoop.run("
-                                 "pushes=...), issue 8)")
     seed = sc.seeds[0] if seed is None else seed
     out.mkdir(parents=True, exist_ok=True)
-    logs: list[RunLog] = run_batch([sc.run_spec(d, seed) for d in DESIGN_NAMES],
+    cases = [("", sc), *(beside or {}).items()]
+    specs = [(name, c, d) for name, c in cases for d in DESIGN_NAMES]
+    labels = [f"{name}: {d}" if name else d for name, _, d in specs]
+    logs: list[RunLog] = run_batch([c.run_spec(d, seed) for _, c, d in specs],
                                    processes=processes)  # type: ignore[assignment]
-    rep = _design_report(sc.config, out)
+    reports = {}
+    for name, c in cases:
+        (out / name).mkdir(parents=True, exist_ok=True)
+        reports[name] = _design_report(c.config, out / name)
+    rep = reports[""]
     robot = sc.config.get("robot", {})
     supply = float(robot.get("supply_voltage", 11.1))
     limit = float(sc.config.get("lqr", {}).get("current_limit", 1.5))
-    runs = [run_data(log, d) for d, log in zip(DESIGN_NAMES, logs, strict=True)]
+    runs = [run_data(log, label) for label, log in zip(labels, logs, strict=True)]
     paths = figures.overlay_figures(runs, out)
     paths.append(hardware_step_figure(sc.config, out / "hardware_steps.png"))
-    paths.append(tracking_figure(logs, DESIGN_NAMES, out / "current_tracking.png"))
+    paths.append(tracking_figure(logs, labels, out / "current_tracking.png"))
     designs: dict[str, Any] = {}
-    for d, log, run in zip(DESIGN_NAMES, logs, runs, strict=True):
+    for (name, c, d), label, log, run in zip(specs, labels, logs, runs, strict=True):
         m = log.metrics()
         cl = current_loop_metrics(run, supply, limit)
-        hw = rep["current_pi"][d]["hardware"]
+        hw = reports[name]["current_pi"][d]["hardware"]
         wheels = [cl[w] for w in ("left", "right")]
         rms = [w["tracking_rms_a"] for w in wheels if w.get("tracking_rms_a") is not None]
         mx = [w["tracking_max_a"] for w in wheels if w.get("tracking_max_a") is not None]
         os_ = [w["max_overshoot_pct"] for w in wheels if "max_overshoot_pct" in w]
-        designs[d] = {
+        designs[label] = {
             "table2": {
                 "paper_simulation": dict(zip(("t2_ms", "overshoot_pct"),
                                              PAPER_TABLE2[d]["simulation"], strict=True)),
@@ -203,11 +227,12 @@ def compare(sc: Scenario, out: Path, seed: int | None = None,
                 "current_step_min_a": cl["step_min_a"],
                 "setpoint_change_max_a": float(np.max(np.abs(np.diff(log.setpoints, axis=0))))
                 if log.t.size > 1 else 0.0,
-                "met": not sc.expect.failures(m),
-                "failures": sc.expect.failures(m),
+                "met": not c.expect.failures(m),
+                "failures": c.expect.failures(m),
             },
         }
     table = _clean({"scenario": sc.to_dict(), "seed": seed, "designs": designs,
+                    "configurations": [name or "default" for name, _ in cases],
                     "delay_samples": rep["hardware_model"]["delay_samples"],
                     "figures": [str(p) for p in paths]})
     (out / "compare.json").write_text(json.dumps(table, indent=1, allow_nan=False) + "\n",
@@ -308,11 +333,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=_seed, default=None,
                    help="noise seed (default: the scenario's first seed)")
     p.add_argument("--json", action="store_true", help="print the table as one JSON object")
+    p.add_argument("--beside", action="append", default=[], metavar="CONFIG",
+                   help="also run the designs on another configuration: a shipped one by "
+                   f"name ({', '.join(CONFIGURATIONS)}) or a params file (repeatable), e.g. "
+                   "--beside paper puts the paper's controller beside the default")
     args = p.parse_args(argv)
     try:
         sc = load_scenario(args.scenario)
         out = args.out or Path("runs") / f"compare-{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-        table = compare(sc, out, seed=args.seed)
+        beside = {}
+        for ref in args.beside:
+            path = (DEFAULT_PARAMS_FILE.parent / f"{ref}.yaml" if ref in CONFIGURATIONS
+                    else Path(ref))
+            beside[configuration_name(path) if ref in CONFIGURATIONS else path.stem] = \
+                with_params(sc, path)
+        table = compare(sc, out, seed=args.seed, beside=beside)
     except ScenarioError as exc:
         sys.stderr.write(f"twipr-compare: error: {' '.join(str(exc).split())}\n")
         return EXIT_USAGE
