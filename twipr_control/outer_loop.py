@@ -49,7 +49,7 @@ class BalanceParams(Section):
 
     enabled: bool = param(True, "", "re-time the plan when the motors saturate or the "
                           "tracking error leaves its bound (false: always follow the plan)")
-    pitch_error: float = param(math.radians(3.0), "rad", "|theta - theta_ref| beyond which "
+    pitch_error: float = param(math.radians(5.0), "rad", "|theta - theta_ref| beyond which "
                                "the plan is stopped (balance first)", 1e-3, 1.0)
     position_error: float = param(0.1, "m", "|x - x_ref| along the path beyond which the "
                                   "plan is stopped (balance first)", 1e-3, 100.0)
