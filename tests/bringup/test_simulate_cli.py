@@ -34,7 +34,8 @@ def test_json_output_short_run():
     lines = [ln for ln in out.stdout.splitlines() if ln.strip()]
     assert len(lines) == 1
     m = json.loads(lines[0])
-    assert tuple(m) == (*METRIC_KEYS, *PLAN_KEYS)
+    assert tuple(m) == (*METRIC_KEYS, *PLAN_KEYS, "configuration", "balance_events")
+    assert m["configuration"] == "twipr" and m["balance_events"] == []
     assert m["fallen"] is False
     assert m["reach_time_s"] is None  # 1 m is not reachable in 1 s
     assert 0.3 < m["final_position_error_m"] < 1.0  # but it has started to move
