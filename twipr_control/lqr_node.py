@@ -1,6 +1,9 @@
 """LQR node (paper Sec. 4): reference + state feedback every 2.5 ms on each /odom.
 
-On every /odom estimate stamped t_k it samples the reference r(t_k)
+Each estimate goes through `twipr_control.outer_loop.OuterLoopCore`, the ROS-free
+runner's own per-tick logic (goals, plan, balance first, LQR, disarm); this node maps
+messages onto it and reports what it did. On every /odom estimate stamped t_k it samples
+the reference r(t_k)
 (`twipr_control.reference.ReferenceGenerator`), expresses the estimate in the
 reference's LQR coordinates (`lqr_state`) and publishes the two current setpoints
 `i = u_ff − K (q − q_ref)` (`LqrController`, u = −K x convention) stamped t_k on
@@ -24,6 +27,10 @@ from gravity (the estimator's tilt is the accelerometer's), so it needs no floor
 On a reset it clears the goal and, at the first estimate stamped at or after the reset,
 holds where the robot stands and arms again. A node that joins a running graph (its
 first estimate is stamped after t = 0, a respawn) also holds where the robot stands.
+
+Balance first (docs/lqr_reference.md): when the motors saturate or the tracking error
+leaves its bound the plan stops (a new /plan), `twipr_lqr: balance` turns WARN with the
+reason, and the goal is planned anew (OK again) once the robot is balanced.
 """
 
 from __future__ import annotations
@@ -224,11 +231,6 @@ class LqrNode(GraphNode):
     def fallen_at(self) -> float | None:
         """Sim time [s] of the fall that disarmed it (None: armed)."""
         return self.core.fallen_at
-
-    @property
-    def _goal(self) -> bool | None:
-        """True while a goal waits for the next estimate (None: none)."""
-        return True if self.core.goal_waiting else None
 
     def _disarm(self, t: float, pitch: float) -> None:
         """The robot fell (the core disarmed): ERROR "fallen" on /diagnostics."""

@@ -128,7 +128,7 @@ def test_lqr_disarms_past_the_crash_angle_and_a_reset_rearms_it(ctx: Context) ->
     assert [convert.goal_values(p) for p in plans[0].poses] == [pytest.approx(pose)]
     # and the next goal is served
     goal.publish(convert.goal_pose(0.5, 0.0, 0.0, frame_id="odom"))
-    assert h.spin_until(lambda: node._goal is not None)
+    assert h.spin_until(lambda: node.core.goal_waiting)
     odom.publish(_odom(6, *pose))
     assert h.spin_until(lambda: node.goals_accepted == 1 and len(plans) == 2)
     assert convert.goal_values(plans[1].poses[-1]) == pytest.approx((0.5, 0.0, 0.0), abs=1e-6)

@@ -319,7 +319,7 @@ def test_1000_random_and_malformed_goals_are_judged_at_the_door(ctx: Context) ->
     # and the next good goal is served: a /plan from the next tick that ends at it
     n_plans, n_accepted = len(plans), node.goals_accepted
     goal.publish(_pose("odom", (1.0, 0.5, 0.0), (0.0, 0.0, math.sin(0.15), math.cos(0.15))))
-    assert h.spin_until(lambda: node._goal is not None)
+    assert h.spin_until(lambda: node.core.goal_waiting)
     tick()
     assert h.spin_until(lambda: len(plans) > n_plans)
     assert node.goals_accepted == n_accepted + 1
