@@ -2,6 +2,7 @@
 
     from twipr_bringup.offline.batch import RunSpec, run_batch
     logs = run_batch([RunSpec(seed=s) for s in range(200)])            # RunLog each
+    for i, row in iter_batch(specs, metrics_only=True): ...             # as they finish
     rows = run_batch([{"seed": s, "pi": "mo"} for s in range(200)], metrics_only=True)
 
 Each spec is run by `ClosedLoop(params, pi, seed, config=config).run(goal, duration,
@@ -17,14 +18,14 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import os
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, fields
 from typing import Any
 
 from twipr_bringup.offline.runner import ClosedLoop, RunLog, RunnerError
 from twipr_sim.params import TwiprParams
 
-__all__ = ["RunSpec", "available_cores", "run_batch", "specs_for_seeds"]
+__all__ = ["RunSpec", "available_cores", "iter_batch", "run_batch", "specs_for_seeds"]
 
 
 @dataclass(frozen=True)
@@ -98,15 +99,60 @@ class _Runner:
 _WORK: tuple[list[RunSpec], _Runner] | None = None
 
 
-def _forked_worker(i: int) -> RunLog | dict[str, Any]:
+def _forked_worker(i: int) -> tuple[int, RunLog | dict[str, Any]]:
     assert _WORK is not None
     specs, runner = _WORK
-    return runner(specs[i])
+    return i, runner(specs[i])
 
 
-def _spawned_worker(args: tuple[RunSpec, bool]) -> RunLog | dict[str, Any]:
-    spec, metrics_only = args
-    return _Runner(metrics_only)(spec)
+def _spawned_worker(args: tuple[int, RunSpec, bool]) -> tuple[int, RunLog | dict[str, Any]]:
+    i, spec, metrics_only = args
+    return i, _Runner(metrics_only)(spec)
+
+
+def _prepare(specs: Iterable[RunSpec | Mapping[str, Any]], processes: int | None,
+             metrics_only: bool) -> tuple[list[RunSpec], _Runner, int]:
+    """The specs checked (all, and their loops built, before any run), the runner and the
+    number of worker processes."""
+    todo = [_spec(s) for s in specs]
+    if processes is not None and (isinstance(processes, bool) or not isinstance(processes, int)
+                                  or processes < 1):
+        raise RunnerError(f"processes must be a positive integer or None, got {processes!r}")
+    n_proc = min(available_cores() if processes is None else processes, max(len(todo), 1))
+    runner = _Runner(metrics_only)
+    for spec in todo:  # validate all (and build the loops) before any run
+        loop = runner.loop(spec)
+        loop._check_goal(spec.goal, float(spec.duration), float(spec.t_goal))
+    return todo, runner, n_proc
+
+
+def iter_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int | None = None,
+               metrics_only: bool = False) -> Iterator[tuple[int, RunLog | dict[str, Any]]]:
+    """Run every spec; yields (index into `specs`, result) as each run finishes (in this
+    process: in order; in a pool: in the order they finish). Arguments as `run_batch`.
+    Stopping the iteration early (an exception in the consumer, `close()`) ends the pool.
+    """
+    global _WORK
+    todo, runner, n_proc = _prepare(specs, processes, metrics_only)
+    if n_proc <= 1 or len(todo) <= 1:
+        for i, spec in enumerate(todo):
+            yield i, runner(spec)
+        return
+    _warm_up(runner, todo[0])
+    chunk = max(1, len(todo) // (4 * n_proc))
+    if "fork" in mp.get_all_start_methods():
+        _WORK = (todo, runner)
+        try:
+            with mp.get_context("fork").Pool(n_proc) as pool:
+                yield from pool.imap_unordered(_forked_worker, range(len(todo)),
+                                               chunksize=chunk)
+        finally:
+            _WORK = None
+        return
+    with mp.get_context("spawn").Pool(n_proc) as pool:
+        yield from pool.imap_unordered(_spawned_worker,
+                                       [(i, s, metrics_only) for i, s in enumerate(todo)],
+                                       chunksize=chunk)
 
 
 def run_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int | None = None,
@@ -121,49 +167,13 @@ def run_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int | 
     progress(done, total) in this process after each finished run. Raises RunnerError on
     a bad spec before anything runs.
     """
-    global _WORK
     todo = [_spec(s) for s in specs]
-    if processes is not None and (isinstance(processes, bool) or not isinstance(processes, int)
-                                  or processes < 1):
-        raise RunnerError(f"processes must be a positive integer or None, got {processes!r}")
-    n_proc = min(available_cores() if processes is None else processes, max(len(todo), 1))
-    runner = _Runner(metrics_only)
-    for spec in todo:  # validate all (and build the loops) before any run
-        loop = runner.loop(spec)
-        loop._check_goal(spec.goal, float(spec.duration), float(spec.t_goal))
-    if n_proc <= 1 or len(todo) <= 1:
-        out = []
-        for spec in todo:
-            out.append(runner(spec))
-            if progress is not None:
-                progress(len(out), len(todo))
-        return out  # type: ignore[return-value]
-    _warm_up(runner, todo[0])
-    chunk = max(1, len(todo) // (4 * n_proc))
-    if "fork" in mp.get_all_start_methods():
-        _WORK = (todo, runner)
-        try:
-            with mp.get_context("fork").Pool(n_proc) as pool:
-                if progress is None:
-                    return pool.map(_forked_worker, range(len(todo)), chunksize=chunk)
-                return _collect(pool.imap(_forked_worker, range(len(todo)), chunksize=chunk),
-                                len(todo), progress)
-        finally:
-            _WORK = None
-    with mp.get_context("spawn").Pool(n_proc) as pool:
-        args = [(s, metrics_only) for s in todo]
-        if progress is None:
-            return pool.map(_spawned_worker, args, chunksize=chunk)
-        return _collect(pool.imap(_spawned_worker, args, chunksize=chunk), len(todo), progress)
-
-
-def _collect(results: Iterable[Any], total: int, progress: Callable[[int, int], None]
-             ) -> list[Any]:
-    """The results of an ordered `imap`, calling progress(done, total) after each."""
-    out = []
-    for r in results:
-        out.append(r)
-        progress(len(out), total)
+    out: list[Any] = [None] * len(todo)
+    for done, (i, result) in enumerate(iter_batch(todo, processes=processes,
+                                                  metrics_only=metrics_only), start=1):
+        out[i] = result
+        if progress is not None:
+            progress(done, len(todo))
     return out
 
 

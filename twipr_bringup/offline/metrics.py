@@ -21,6 +21,7 @@ from twipr_sim.safety import SafetyParams
 
 __all__ = [
     "FALL_PITCH_DEG",
+    "LEAN_NAME",
     "METRIC_KEYS",
     "PAPER_BAR",
     "PLAN_KEYS",
@@ -29,6 +30,8 @@ __all__ = [
     "MetricsError",
     "PaperBar",
     "check_bar",
+    "lean_abs_max_deg",
+    "lean_range_deg",
     "run_metrics",
     "saturation_fraction",
     "tracking_rms",
@@ -78,11 +81,24 @@ class PaperBar:
 
 PAPER_BAR = PaperBar()
 
+LEAN_NAME = "pitch from gravity"
+"""What "pitch" means wherever a run is judged or summarised (the bar, scenarios, sweeps):
+the body's lean from upright, θ − atan(tan α cos ψ) on a floor sloping by α
+(`pitch_gravity_*` keys); the same as the plant's θ (from the floor normal) on a flat
+floor. Every line that prints a judged pitch names it so."""
+
+
+def lean_range_deg(m: Mapping[str, Any]) -> tuple[float, float]:
+    """(min, max) of the pitch from gravity of a run [deg] (`LEAN_NAME`), else from the
+    floor where the metrics lack it (the same on a flat floor)."""
+    return (m.get("pitch_gravity_min_deg", m["pitch_min_deg"]),
+            m.get("pitch_gravity_max_deg", m["pitch_max_deg"]))
+
+
 def lean_abs_max_deg(m: Mapping[str, Any]) -> float:
     """Largest |pitch| of a run [deg], measured from gravity where the metrics know it
     (`pitch_gravity_*`), else from the floor (the same on a flat floor)."""
-    return max(abs(m.get("pitch_gravity_min_deg", m["pitch_min_deg"])),
-               abs(m.get("pitch_gravity_max_deg", m["pitch_max_deg"])))
+    return max(abs(v) for v in lean_range_deg(m))
 
 
 def check_bar(m: Mapping[str, Any], bar: PaperBar = PAPER_BAR) -> list[str]:
@@ -98,7 +114,7 @@ def check_bar(m: Mapping[str, Any], bar: PaperBar = PAPER_BAR) -> list[str]:
                      f"> {100 * bar.position_tol_m:.1f} cm")
     pitch = lean_abs_max_deg(m)
     if not pitch <= bar.pitch_abs_deg:
-        fails.append(f"|pitch| reached {pitch:.2f} deg > {bar.pitch_abs_deg} deg")
+        fails.append(f"|{LEAN_NAME}| reached {pitch:.2f} deg > {bar.pitch_abs_deg} deg")
     yaw = max(abs(m["yaw_min_deg"]), abs(m["yaw_max_deg"]))
     if not yaw <= bar.yaw_abs_deg:
         fails.append(f"|yaw| reached {yaw:.3f} deg > {bar.yaw_abs_deg} deg")

@@ -25,14 +25,19 @@ import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 import numpy as np
 import yaml
 
 from twipr_bringup.graph import DEFAULT_PARAMS_FILE
 from twipr_bringup.offline.batch import RunSpec, run_batch
-from twipr_bringup.offline.metrics import PAPER_BAR, lean_abs_max_deg
+from twipr_bringup.offline.metrics import (
+    LEAN_NAME,
+    PAPER_BAR,
+    lean_abs_max_deg,
+    lean_range_deg,
+)
 from twipr_control.current_pi import DESIGN_NAMES
 from twipr_msgs_py.cli import OneLineParser, integer_in, quiet_cli
 from twipr_msgs_py.errors import TwiprError
@@ -60,6 +65,7 @@ SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 MAX_RUNS = 100_000  # --runs bound (a typo guard)
 MAX_DURATION = 3600.0  # [s] simulated
 EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
+EXIT_INTERRUPTED = 130  # Ctrl-C: the shell's code for SIGINT
 
 TOP_KEYS = ("name", "description", "params", "pi", "seeds", "duration", "goals", "pushes",
             "set", "expect", "spread", "spread_seed")
@@ -140,7 +146,7 @@ class Expect:
                        f"{self.reach_time_max:g} s")
         pitch = lean_abs_max_deg(m)
         if self.pitch_max_deg is not None and not pitch <= self.pitch_max_deg:
-            out.append(f"|pitch| {pitch:.2f} deg > {self.pitch_max_deg:g} deg")
+            out.append(f"|{LEAN_NAME}| {pitch:.2f} deg > {self.pitch_max_deg:g} deg")
         yaw = max(abs(m["yaw_min_deg"]), abs(m["yaw_max_deg"]))
         if self.yaw_max_deg is not None and not yaw <= self.yaw_max_deg:
             out.append(f"|yaw| {yaw:.3f} deg > {self.yaw_max_deg:g} deg")
@@ -620,9 +626,10 @@ def format_run(sc: Scenario, r: RunResult) -> str:
     """One line per run."""
     m = r.metrics
     reach = m["reach_time_s"]
+    lo, hi = lean_range_deg(m)
     what = [f"reached {reach:.3f} s" if reach is not None else "not reached",
             f"final {100 * m['final_position_error_m']:.2f} cm",
-            f"pitch {m['pitch_min_deg']:.2f}..{m['pitch_max_deg']:.2f} deg",
+            f"{LEAN_NAME} {lo:.2f}..{hi:.2f} deg",
             f"yaw {m['yaw_min_deg']:.2f}..{m['yaw_max_deg']:.2f} deg"]
     if m["fallen"]:
         what.insert(0, "FELL")
@@ -640,7 +647,7 @@ def _fmt(v: float | None, f: str) -> str:
 
 def summary_table(summary: Mapping[str, Mapping[str, Any]]) -> str:
     """The per-design Monte Carlo table (Markdown)."""
-    rows = ["| design | runs | met | success | fallen | worst \\|pitch\\| [deg] | "
+    rows = [f"| design | runs | met | success | fallen | worst \\|{LEAN_NAME}\\| [deg] | "
             "reach time min / median / max [s] | reach std [s] | final error max [cm] |",
             "|---|---|---|---|---|---|---|---|---|"]
     for d, s in summary.items():
@@ -669,34 +676,6 @@ def sweep_figure(sc: Scenario, results: Sequence[RunResult], path: Path) -> Path
          ("final error [cm]", by(lambda r: 100 * r.metrics["final_position_error_m"]))],
         path, title=f"Monte Carlo: {sc.name}, {len(results) // max(len(designs), 1)} runs "
                     "per design")
-
-
-class Progress:
-    """Throttled progress on stderr for long batches ("[twipr-scenario] 12/200 runs").
-
-    Silent for the first `delay` seconds; then at most every `interval` seconds (one
-    whole line each, so a log file reads well), and a last line when the batch is done.
-    """
-
-    def __init__(self, label: str, stream: TextIO | None = None, delay: float = 2.0,
-                 interval: float = 5.0, clock: Callable[[], float] = time.monotonic) -> None:
-        self.label, self.stream = label, stream if stream is not None else sys.stderr
-        self.delay, self.interval, self.clock = delay, interval, clock
-        self.t0 = clock()
-        self.t_last: float | None = None
-
-    def __call__(self, done: int, total: int) -> None:
-        now = self.clock()
-        last = done >= total
-        if not last and (now - self.t0 < self.delay or
-                         (self.t_last is not None and now - self.t_last < self.interval)):
-            return
-        if last and self.t_last is None:
-            return  # short batch: nothing was shown, so nothing to finish
-        self.t_last = now
-        self.stream.write(f"[twipr-scenario] {self.label}: {done}/{total} runs "
-                          f"({now - self.t0:.0f} s)\n")
-        self.stream.flush()
 
 
 # --------------------------------------------------------------------------- the graph
@@ -869,6 +848,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "YAML value (repeatable), e.g. --set robot.payload_mass=0.25")
     p.add_argument("--processes", type=_runs, default=None, metavar="P",
                    help="worker processes of the batch runner (default: one per core)")
+    p.add_argument("--cluster", default=None, metavar="ADDRESS",
+                   help="run on a Dask cluster: the scheduler's address, e.g. "
+                        "tcp://host:8786 (docs/sweeps.md); the results are the local ones")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the interrupted sweep in --out DIR (its runs.jsonl): "
+                        "only the runs it lacks are run")
     return p
 
 
@@ -883,18 +868,44 @@ def _list_lines() -> list[str]:
     return out
 
 
+def _sweep(sc: Scenario, args: argparse.Namespace) -> Any:
+    """The ROS-free runs of the command line, streamed to --out DIR/runs.jsonl, with a
+    progress bar (a terminal only, not under --json)."""
+    from twipr_bringup.offline.sweep import STREAM_FILE, run_sweep
+    from twipr_bringup.progress import progress_bar
+
+    total = len(sc.plan(args.runs))
+    with progress_bar(total, sc.name, unit="run", quiet=args.json or total < 2) as bar:
+        def on_row(row: Mapping[str, Any], done: int, total: int) -> None:
+            bar.update(done - bar.n)
+
+        return run_sweep(sc, args.runs, out_file=None if args.out is None
+                         else args.out / STREAM_FILE, resume=args.resume,
+                         cluster=args.cluster, processes=args.processes, on_row=on_row)
+
+
 @quiet_cli
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of `twipr-scenario`; returns the exit status (0 met, 1 not, 2 bad)."""
+    """Entry point of `twipr-scenario`; returns the exit status (0 met, 1 not, 2 bad,
+    130 interrupted)."""
+    from twipr_bringup.offline.sweep import STREAM_FILE, SweepError  # it builds on this module
+
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv in (["--list"], ["list"]):
         print("\n".join(_list_lines()))
         return EXIT_OK
     args = build_parser().parse_args(argv)
+    usage = None
     if args.graph and args.runs is not None:
-        sys.stderr.write("twipr-scenario: error: --graph runs the scenario's own seeds; "
-                         "--runs is ROS-free only\n")
+        usage = "--graph runs the scenario's own seeds; --runs is ROS-free only"
+    elif args.graph and (args.cluster or args.resume):
+        usage = "--cluster and --resume are for ROS-free runs, not --graph"
+    elif args.resume and args.out is None:
+        usage = "--resume needs the --out DIR of the sweep to continue"
+    if usage is not None:
+        sys.stderr.write(f"twipr-scenario: error: {usage}\n")
         return EXIT_USAGE
+    sweep = None
     try:
         sc = load_scenario(args.scenario, args.sets)
         if args.graph:
@@ -902,15 +913,25 @@ def main(argv: Sequence[str] | None = None) -> int:
             results = run_graph(sc, out, composed=args.composed, say=lambda t: sys.stderr.write(
                 f"[twipr-scenario] {t}\n"))
         else:
-            prog = Progress(sc.name) if (args.runs or 0) > 1 else None
-            results = run_scenario(sc, args.runs, processes=args.processes, progress=prog)
             out = args.out
-    except ScenarioError as exc:
+            sweep = _sweep(sc, args)
+            results = sweep.results
+    except (ScenarioError, SweepError) as exc:
         sys.stderr.write(f"twipr-scenario: error: {_one_line(exc)}\n")
         return EXIT_USAGE
     except (ValueError, TypeError) as exc:  # e.g. a goal the reference rejects
         sys.stderr.write(f"twipr-scenario: error: {args.scenario}: {_one_line(exc)}\n")
         return EXIT_USAGE
+    except KeyboardInterrupt:
+        sys.stderr.write("twipr-scenario: interrupted before any run finished\n")
+        return EXIT_INTERRUPTED
+    if sweep is not None and not sweep.complete:
+        where = (f"; the {len(sweep.rows)} finished runs are in {out / STREAM_FILE}, continue "
+                 f"with the same command and --resume" if out is not None else
+                 " (nothing kept: give --out DIR to keep finished runs and --resume)")
+        sys.stderr.write(f"twipr-scenario: {sc.name}: interrupted after {len(sweep.rows)} of "
+                         f"{sweep.total} runs, no result{where}\n")
+        return EXIT_INTERRUPTED
     summary = summarize(results)
     n_met = sum(r.met for r in results)
     report = {"scenario": sc.to_dict(), "mode": "graph" if args.graph else "runner",

@@ -1,0 +1,293 @@
+"""Sweeps: the runs of a scenario streamed to a JSON-lines file, resumable, local or on Dask.
+
+    from twipr_bringup.offline.sweep import run_sweep
+    sweep = run_sweep(load_scenario("monte_carlo_1m"), runs=500, out_file=Path("mc/runs.jsonl"),
+                      cluster="tcp://127.0.0.1:8786")      # None = local processes
+    sweep.complete, sweep.results                          # RunResult per run, plan order
+
+The runs are `Scenario.plan(runs)`, each one `Scenario.run_spec` run by the batch runner
+(`twipr_bringup.offline.batch`): in local processes, or as one task per run on a Dask
+`distributed` cluster (`cluster` = the scheduler's address). A run is deterministic, so
+both give the same rows, run for run. Each finished run is appended at once to the
+stream file as one JSON line (the first line is the sweep's header: the scenario, the
+number of runs and a digest of the plan):
+
+    {"i": 7, "pi": "robust", "seed": 7, "draw": {...}, "metrics": {...}, "met": true,
+     "failures": []}
+
+`resume=True` reads the file, keeps every complete row of the same sweep (a last line
+cut short by a kill is dropped) and runs only the rest. Rows are keyed by the run's index
+in the plan, so none appears twice: a run that a dying Dask worker did not finish is
+redone by the scheduler on another worker, and a result arriving for a run already
+written is ignored. Ctrl-C stops the sweep after the rows written so far
+(`Sweep.complete` False).
+
+Errors (`SweepError`, one line): an unreachable scheduler, no workers, a stream file of
+another sweep, a file that exists without resume.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import uuid
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from twipr_bringup.offline.batch import RunSpec, _Runner, iter_batch
+from twipr_bringup.offline.scenario import RunResult, Scenario
+from twipr_msgs_py.errors import TwiprError
+
+__all__ = ["STREAM_FILE", "Sweep", "SweepError", "read_stream", "run_sweep"]
+
+STREAM_FILE = "runs.jsonl"  # the stream's name in a sweep's --out directory
+FORMAT = 1  # the stream's format version (its header says it)
+CLUSTER_TIMEOUT = 10.0  # [s] wall time to reach a scheduler and see a worker
+
+
+class SweepError(TwiprError, ValueError):
+    """A sweep that cannot start or go on: one line saying why."""
+
+
+@dataclass
+class Sweep:
+    """A sweep's outcome: the rows written (plan order), and whether every run is in."""
+
+    header: dict[str, Any]
+    rows: list[dict[str, Any]]
+    total: int
+    resumed: int = 0  # rows taken from the file at the start
+    interrupted: bool = False
+
+    @property
+    def complete(self) -> bool:
+        return len(self.rows) == self.total
+
+    @property
+    def results(self) -> list[RunResult]:
+        return [RunResult(r["pi"], r["seed"], dict(r["draw"]), dict(r["metrics"]),
+                          list(r["failures"])) for r in self.rows]
+
+
+def _clean(v: Any) -> Any:
+    """JSON-ready: non-finite floats become None."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, Mapping):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_clean(x) for x in v]
+    return v
+
+
+def sweep_header(sc: Scenario, runs: int | None,
+                 plan: Sequence[tuple[str, int, Mapping[str, float]]]) -> dict[str, Any]:
+    """The stream's first line: what the sweep is; `digest` identifies it on resume."""
+    scenario = {k: v for k, v in sc.to_dict().items() if k != "file"}
+    body = json.dumps({"scenario": scenario, "runs": runs,
+                       "plan": [[d, s, dict(w)] for d, s, w in plan]}, sort_keys=True)
+    return {"twipr_sweep": FORMAT, "scenario": sc.name, "file": str(sc.path), "runs": runs,
+            "total": len(plan), "digest": hashlib.sha256(body.encode()).hexdigest()}
+
+
+def read_stream(path: Path) -> tuple[dict[str, Any], list[dict[str, Any]], int]:
+    """(header, complete rows, byte length of the complete lines) of a stream file.
+
+    A last line without its newline (a process killed while writing it) is left out;
+    any other line that is not a JSON object raises SweepError.
+    """
+    data = path.read_bytes()
+    end = data.rfind(b"\n") + 1
+    lines = data[:end].splitlines()
+    if not lines:
+        raise SweepError(f"{path}: empty sweep file (no header line)")
+    parsed = []
+    for n, line in enumerate(lines, start=1):
+        try:
+            obj = json.loads(line)
+        except ValueError:
+            raise SweepError(f"{path}: line {n} is not JSON") from None
+        if not isinstance(obj, dict):
+            raise SweepError(f"{path}: line {n} is not a JSON object")
+        parsed.append(obj)
+    header = parsed[0]
+    if header.get("twipr_sweep") != FORMAT:
+        raise SweepError(f"{path}: not a twipr sweep file (no twipr_sweep: {FORMAT} header)")
+    return header, parsed[1:], end
+
+
+class _Stream:
+    """The stream file: rows appended one JSON line each, flushed as they come."""
+
+    def __init__(self, path: Path, header: dict[str, Any], plan: Sequence[Any],
+                 resume: bool) -> None:
+        self.path = path
+        self.done: dict[int, dict[str, Any]] = {}
+        if path.exists() and not resume:
+            raise SweepError(f"{path} exists: pass --resume to continue that sweep, or "
+                             "choose another --out")
+        if path.exists():
+            old, rows, end = read_stream(path)
+            if old.get("digest") != header["digest"]:
+                raise SweepError(f"{path} holds another sweep (scenario {old.get('scenario')},"
+                                 f" {old.get('runs')} runs, or other settings): resume it with "
+                                 "the same scenario, --set and --runs, or choose another --out")
+            for row in rows:
+                i = row.get("i")
+                if not (isinstance(i, int) and 0 <= i < len(plan)
+                        and [row.get("pi"), row.get("seed")] == list(plan[i][:2])):
+                    raise SweepError(f"{path}: row {row.get('i')!r} does not belong to the "
+                                     "plan of this sweep")
+                self.done.setdefault(i, row)
+            with path.open("r+b") as f:  # drop a half-written last line
+                f.truncate(end)
+            self.file = path.open("a", encoding="utf-8")
+        else:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.file = path.open("w", encoding="utf-8")
+            self.write(header)
+
+    def write(self, obj: Mapping[str, Any]) -> None:
+        self.file.write(json.dumps(obj, allow_nan=False) + "\n")
+        self.file.flush()
+
+    def close(self) -> None:
+        self.file.close()
+
+
+# --------------------------------------------------------------------------- executors
+
+
+def _local_results(specs: Sequence[RunSpec], processes: int | None,
+                   ) -> Iterator[tuple[int, dict[str, Any]]]:
+    yield from iter_batch(specs, processes=processes, metrics_only=True)  # type: ignore[misc]
+
+
+_WORKER_RUNNER: _Runner | None = None  # one per Dask worker process (its loops are kept)
+
+
+def run_on_worker(spec: RunSpec) -> dict[str, Any]:
+    """One run's metrics (a Dask task; `twipr_bringup` must be importable on the worker)."""
+    global _WORKER_RUNNER
+    if _WORKER_RUNNER is None:
+        _WORKER_RUNNER = _Runner(metrics_only=True)
+    return _WORKER_RUNNER(spec)  # type: ignore[return-value]
+
+
+def check_address(address: str) -> str:
+    """A scheduler address `tcp://HOST:PORT` (or `HOST:PORT`), checked for its form."""
+    text = address.strip()
+    rest = text.split("://", 1)[1] if "://" in text else text
+    host, _, port = rest.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise SweepError(f"--cluster {address!r}: not a scheduler address such as "
+                         "tcp://HOST:8786")
+    return text if "://" in text else f"tcp://{text}"
+
+
+def connect(address: str, timeout: float = CLUSTER_TIMEOUT) -> Any:
+    """A `distributed.Client` on the scheduler at `address` that has a worker.
+
+    Raises SweepError (one line) if `distributed` is missing, the scheduler does not
+    answer within `timeout` [s] or has no worker by then.
+    """
+    try:
+        from distributed import Client
+    except ImportError:
+        raise SweepError("--cluster needs Dask distributed: pip install 'twipr[cluster]'"
+                         ) from None
+    address = check_address(address)
+    try:
+        client = Client(address, timeout=f"{timeout}s", set_as_default=False)
+    except (OSError, TimeoutError) as exc:
+        raise SweepError(f"cannot reach the Dask scheduler at {address} within {timeout:g} s"
+                         f" ({' '.join(str(exc).split()) or type(exc).__name__})") from None
+    try:
+        client.wait_for_workers(1, timeout=timeout)
+    except (OSError, TimeoutError):
+        client.close()
+        raise SweepError(f"the Dask scheduler at {address} has no worker after {timeout:g} s "
+                         "(start one: dask worker ADDRESS --nthreads 1)") from None
+    return client
+
+
+def _cluster_results(specs: Sequence[RunSpec], address: str, timeout: float,
+                     ) -> Iterator[tuple[int, dict[str, Any]]]:
+    """One task per run on the cluster; yields (index, metrics) as they finish.
+
+    The scheduler reschedules the tasks of a worker that dies on the others (up to its
+    `allowed-failures`, then the run's future raises KilledWorker).
+    """
+    from distributed import as_completed
+    from distributed.scheduler import KilledWorker
+
+    client = connect(address, timeout)
+    tag = uuid.uuid4().hex[:12]
+    try:
+        futures = {client.submit(run_on_worker, spec, key=f"twipr-run-{tag}-{i}", pure=False): i
+                   for i, spec in enumerate(specs)}
+        try:
+            for fut in as_completed(futures):
+                yield futures[fut], fut.result()
+                fut.release()
+        except KilledWorker as exc:
+            raise SweepError(f"a run killed every worker it was given ({exc})") from None
+        finally:
+            client.cancel(list(futures))
+    finally:
+        client.close()
+
+
+# --------------------------------------------------------------------------- the sweep
+
+
+def run_sweep(sc: Scenario, runs: int | None = None, *, out_file: Path | None = None,
+              resume: bool = False, cluster: str | None = None, processes: int | None = None,
+              cluster_timeout: float = CLUSTER_TIMEOUT,
+              on_row: Callable[[dict[str, Any], int, int], None] | None = None) -> Sweep:
+    """Run the scenario's plan (`Scenario.plan(runs)`), streaming rows to `out_file`.
+
+    resume: continue the sweep `out_file` holds (only the runs it lacks are run);
+    cluster: a Dask scheduler address (None = local processes, `processes` of them);
+    on_row(row, done, total): after each new row is written. Ctrl-C returns the rows so
+    far with `interrupted` set. Raises ScenarioError/SweepError before anything runs.
+    """
+    plan = sc.plan(runs)
+    header = sweep_header(sc, runs, plan)
+    stream = _Stream(out_file, header, plan, resume) if out_file is not None else None
+    done: dict[int, dict[str, Any]] = dict(stream.done) if stream is not None else {}
+    sweep = Sweep(header, [], len(plan), resumed=len(done))
+    try:
+        todo = [i for i in range(len(plan)) if i not in done]
+        specs = [sc.run_spec(*plan[i], where=f"spread (run {i})") for i in todo]
+        results = (_cluster_results(specs, cluster, cluster_timeout) if cluster is not None
+                   else _local_results(specs, processes))
+        try:
+            for j, metrics in results:
+                i = todo[j]
+                if i in done:
+                    continue  # a run reported twice counts once
+                design, seed, draw = plan[i]
+                row = _clean({"i": i, "pi": design, "seed": seed, "draw": dict(draw),
+                              "metrics": dict(metrics),
+                              "met": not (fails := sc.expect.failures(metrics)),
+                              "failures": fails})
+                done[i] = row
+                if stream is not None:
+                    stream.write(row)
+                if on_row is not None:
+                    on_row(row, len(done), len(plan))
+        except KeyboardInterrupt:
+            sweep.interrupted = True
+        finally:
+            close = getattr(results, "close", None)
+            if close is not None:
+                close()
+    finally:
+        if stream is not None:
+            stream.close()
+    sweep.rows = [done[i] for i in sorted(done)]
+    return sweep
