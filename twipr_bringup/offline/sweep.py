@@ -230,7 +230,7 @@ def _cluster_results(specs: Sequence[RunSpec], address: str, timeout: float,
         futures = {client.submit(run_on_worker, spec, key=f"twipr-run-{tag}-{i}", pure=False): i
                    for i, spec in enumerate(specs)}
         try:
-            for fut in as_completed(futures):
+            for fut in as_completed(list(futures), loop=client.loop):
                 yield futures[fut], fut.result()
                 fut.release()
         except KilledWorker as exc:

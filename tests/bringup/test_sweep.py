@@ -1,0 +1,232 @@
+"""Sweeps (twipr_bringup.offline.sweep): streamed rows, resume, and a real Dask cluster.
+
+The cluster is a `dask scheduler` and two `dask worker` processes on 127.0.0.1, started
+here with the console scripts as a user starts them (one module-scoped cluster). The
+sweep is small: a few short runs of a 0.3 m move with a drawn payload.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from twipr_bringup.offline import scenario as scn
+from twipr_bringup.offline.scenario import load_scenario
+from twipr_bringup.offline.sweep import STREAM_FILE, SweepError, connect, read_stream, run_sweep
+
+RUNS = 6
+SCENARIO = """\
+name: tiny_sweep
+pi: robust
+duration: 0.6
+goals:
+  - {t: 0.0, x: 0.3, y: 0.0, yaw: 0.0}
+spread:
+  robot.payload_mass: {uniform: [0.0, 0.2]}
+  sensors.current_noise_std: {uniform: [0.5, 2.0], relative: true}
+expect: {fallen: false}
+"""
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    p = tmp_path_factory.mktemp("sweep") / "tiny.yaml"
+    p.write_text(textwrap.dedent(SCENARIO), encoding="utf-8")
+    return load_scenario(p)
+
+
+@pytest.fixture(scope="module")
+def local_rows(tiny):
+    """The reference: the sweep in this process, one run after the other."""
+    sweep = run_sweep(tiny, RUNS, processes=1)
+    assert sweep.complete and [r["i"] for r in sweep.rows] == list(range(RUNS))
+    return sweep.rows
+
+
+def _rows(path: Path) -> list[dict]:
+    return read_stream(path)[1]
+
+
+def test_rows_stream_to_the_file_and_hold_draw_seed_design_metrics(tiny, local_rows, tmp_path):
+    out = tmp_path / STREAM_FILE
+    seen = []
+    sweep = run_sweep(tiny, RUNS, out_file=out, processes=2,
+                      on_row=lambda row, done, total: seen.append((row["i"], len(_rows(out)))))
+    # each row is in the file when the callback hears of it (written as it finished)
+    assert sorted(i for i, _ in seen) == list(range(RUNS))
+    assert [n for _, n in seen] == list(range(1, RUNS + 1))
+    header, rows, _ = read_stream(out)
+    assert header["scenario"] == "tiny_sweep" and header["total"] == RUNS
+    assert sorted(rows, key=lambda r: r["i"]) == local_rows == sweep.rows
+    r = local_rows[3]
+    assert set(r) == {"i", "pi", "seed", "draw", "metrics", "met", "failures"}
+    assert r["pi"] == "robust" and r["seed"] == 3 and set(r["draw"]) == set(tiny.draws(1)[0])
+    assert r["draw"] == tiny.draws(RUNS)[3] and "reach_time_s" in r["metrics"]
+
+
+def test_interrupted_sweep_resumed_has_each_run_once_and_identical(tiny, local_rows, tmp_path):
+    out = tmp_path / STREAM_FILE
+
+    def stop_after_two(row, done, total):
+        if done == 2:
+            raise KeyboardInterrupt
+
+    first = run_sweep(tiny, RUNS, out_file=out, processes=1, on_row=stop_after_two)
+    assert first.interrupted and not first.complete and len(first.rows) == 2
+    # a kill while a row was being written leaves half a line: it is dropped, then redone
+    with out.open("a", encoding="utf-8") as f:
+        f.write('{"i": 2, "pi": "robust", "se')
+    with pytest.raises(SweepError, match="--resume"):
+        run_sweep(tiny, RUNS, out_file=out, processes=1)
+    ran = []
+    second = run_sweep(tiny, RUNS, out_file=out, resume=True, processes=1,
+                       on_row=lambda row, done, total: ran.append(row["i"]))
+    assert second.complete and second.resumed == 2 and sorted(ran) == list(range(2, RUNS))
+    rows = _rows(out)
+    assert sorted(r["i"] for r in rows) == list(range(RUNS))  # each once
+    assert sorted(rows, key=lambda r: r["i"]) == local_rows == second.rows
+    # another sweep's file is refused, naming why
+    with pytest.raises(SweepError, match="another sweep"):
+        run_sweep(tiny, RUNS + 1, out_file=out, resume=True, processes=1)
+
+
+def test_cli_interrupt_and_bad_input_say_one_line_and_present_nothing_as_complete(
+        tiny, tmp_path, capsys, monkeypatch):
+    import twipr_bringup.offline.sweep as sw
+
+    real = sw._local_results
+
+    def interrupted(specs, processes):
+        for n, item in enumerate(real(specs, processes)):
+            if n == 1:
+                raise KeyboardInterrupt
+            yield item
+
+    monkeypatch.setattr(sw, "_local_results", interrupted)
+    out = tmp_path / "o"
+    assert scn.main([str(tiny.path), "--runs", str(RUNS), "--out", str(out)]) == 130
+    cap = capsys.readouterr()
+    assert cap.out == "" and "interrupted after 1 of 6 runs, no result" in cap.err
+    assert not (out / "results.json").exists() and len(_rows(out / STREAM_FILE)) == 1
+    monkeypatch.setattr(sw, "_local_results", real)
+    assert scn.main([str(tiny.path), "--runs", str(RUNS), "--out", str(out), "--resume",
+                     "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert len(rep["runs"]) == RUNS and rep["met"]
+    for argv, word in ((["--runs", "0"], "--runs"), (["--resume"], "--resume needs"),
+                       (["--cluster", "nowhere"], "not a scheduler address")):
+        try:
+            rc = scn.main([str(tiny.path), *argv])
+        except SystemExit as exc:  # argparse's own errors exit from the parser
+            rc = exc.code
+        assert rc == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and word in err and "Traceback" not in err
+
+
+def test_unreachable_scheduler_is_one_error(tiny):
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    t0 = time.monotonic()
+    with pytest.raises(SweepError, match=f"cannot reach the Dask scheduler at tcp://127.0.0.1:"
+                                         f"{port}"):
+        connect(f"127.0.0.1:{port}", timeout=0.5)
+    assert time.monotonic() - t0 < 30.0  # it gives up (the bound is the timeout, not a speed)
+
+
+# --------------------------------------------------------------------------- the cluster
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    """A scheduler and two workers (no nanny: a killed worker stays dead), as processes."""
+    from distributed import Client
+
+    dask = str(Path(sys.executable).parent / "dask")
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    logs = tmp_path_factory.mktemp("dask")
+    env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
+    procs = {}
+
+    def start(name, argv):
+        log = (logs / f"{name}.log").open("wb")
+        procs[name] = subprocess.Popen([dask, *argv], stdout=log, stderr=subprocess.STDOUT,
+                                       env=env, process_group=0)
+
+    start("scheduler", ["scheduler", "--host", "127.0.0.1", "--port", str(port),
+                        "--no-dashboard"])
+    for name in ("wA", "wB"):
+        start(name, ["worker", address, "--name", name, "--nthreads", "1", "--no-nanny",
+                     "--host", "127.0.0.1", "--no-dashboard"])
+    client = Client(address, timeout="60s", set_as_default=False)
+    try:
+        client.wait_for_workers(2, timeout=120)
+        yield address, client, procs
+    finally:
+        client.close()
+        for p in procs.values():
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in procs.values():
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+
+
+def _worker(client, name):
+    return next(a for a, w in client.scheduler_info(n_workers=-1)["workers"].items()
+                if w["name"] == name)
+
+
+def test_cluster_sweep_gives_exactly_the_local_runs(tiny, local_rows, cluster, tmp_path):
+    address, _, _ = cluster
+    out = tmp_path / STREAM_FILE
+    sweep = run_sweep(tiny, RUNS, out_file=out, cluster=address)
+    assert sweep.complete and sweep.rows == local_rows
+    assert sorted(_rows(out), key=lambda r: r["i"]) == local_rows
+
+
+def test_a_worker_killed_mid_sweep_loses_nothing(tiny, local_rows, cluster, tmp_path):
+    address, client, procs = cluster
+    victim = _worker(client, "wB")
+    killed = []
+
+    def kill_b_while_it_runs(row, done, total):
+        if killed:
+            return
+        deadline = time.monotonic() + 60.0
+        # the scheduler hands out every run at once, so B is normally busy already; each
+        # question is a round trip to the scheduler
+        while not client.processing(workers=[victim]).get(victim):
+            if time.monotonic() > deadline:
+                pytest.fail("worker B never got a run")
+        lost = list(client.processing(workers=[victim])[victim])
+        os.killpg(procs["wB"].pid, signal.SIGKILL)
+        procs["wB"].wait()
+        killed.append(lost)
+
+    out = tmp_path / STREAM_FILE
+    sweep = run_sweep(tiny, RUNS, out_file=out, cluster=address, on_row=kill_b_while_it_runs)
+    assert killed and killed[0], "the kill came while B was running a run"
+    rows = _rows(out)
+    assert sorted(r["i"] for r in rows) == list(range(RUNS))  # every run, once
+    assert sweep.complete and sorted(rows, key=lambda r: r["i"]) == local_rows
