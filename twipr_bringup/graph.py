@@ -14,7 +14,8 @@ from typing import Any
 
 from twipr_msgs_py.topics import CURRENT_PI, ESTIMATOR, LQR, PLANT
 
-__all__ = ["DEFAULT_PARAMS_FILE", "NODES", "PLANT", "RECORDER", "NodeSpec", "node_spec"]
+__all__ = ["DEFAULT_PARAMS_FILE", "NODES", "PLANT", "RECORDER", "REPLACEABLE", "NodeSpec",
+           "node_spec", "replaced"]
 
 # the project's params file: what bringup, the runner and the tools read by default
 DEFAULT_PARAMS_FILE = Path(__file__).resolve().parent / "config" / "twipr.yaml"
@@ -64,3 +65,17 @@ def node_spec(name: str) -> NodeSpec:
             return spec
     raise KeyError(f"no node {name!r} in the graph; nodes: "
                    f"{', '.join(s.name for s in (*NODES, RECORDER))}")
+
+
+REPLACEABLE = (LQR,)
+"""Nodes `twipr-bringup --replace NAME=MODULE:CLASS` may put your controller in place of:
+the outer loop (the per-tick contract, docs/controller_contract.md)."""
+
+CONTROLLER_HOST = ("twipr_bringup.controller.host_node", "ControllerHostNode")
+
+
+def replaced(spec: NodeSpec, target: str) -> NodeSpec:
+    """`spec` with its class swapped for the controller host running `target`
+    (MODULE:CLASS), under the same name and stop group."""
+    return NodeSpec(spec.name, *CONTROLLER_HOST, params={**spec.params, "controller": target},
+                    stop_group=spec.stop_group)

@@ -29,7 +29,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from twipr_bringup.graph import DEFAULT_PARAMS_FILE, NODES, PLANT, RECORDER, NodeSpec
+from twipr_bringup.controller.contract import load_controller
+from twipr_bringup.graph import (
+    DEFAULT_PARAMS_FILE,
+    NODES,
+    PLANT,
+    RECORDER,
+    REPLACEABLE,
+    NodeSpec,
+    replaced,
+)
 from twipr_bringup.launch.supervisor import ProcessSpec, StallDetector, Supervisor, SupervisorResult
 from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig
 from twipr_msgs_py.cli import quiet_cli
@@ -127,6 +136,7 @@ class BringupConfig:
     expect: tuple[str, ...] = ()  # nodes started elsewhere beyond the graph (a recorder)
     respawn: bool = False  # restart a dead node (not the plant) instead of stopping
     sets: tuple[str, ...] = ()  # --set KEY=VALUE overrides, on every node
+    replace: tuple[tuple[str, str], ...] = ()  # (node, MODULE:CLASS): your controller there
     python: str = sys.executable
 
     def __post_init__(self) -> None:
@@ -146,14 +156,20 @@ class BringupConfig:
             if unknown or not self.nodes:
                 raise BringupError(f"--nodes: unknown node(s) {', '.join(unknown) or '(none)'}"
                                    f"; the graph's nodes are {', '.join(graph)}")
+        for name, target in self.replace:
+            if name not in REPLACEABLE:
+                raise BringupError(f"--replace {name}={target}: only {', '.join(REPLACEABLE)} "
+                                   "can be replaced (docs/controller_contract.md)")
         extra = [n for n in self.expect if n != RECORDER.name]
         if extra:
             raise BringupError(f"--expect: unknown node(s) {', '.join(extra)}; only "
                                f"{RECORDER.name} may run beside the graph")
 
     def local_nodes(self) -> list[NodeSpec]:
-        """The graph nodes this host starts."""
-        return [n for n in NODES if self.nodes is None or n.name in self.nodes]
+        """The graph nodes this host starts (with --replace's controllers in place)."""
+        swap = dict(self.replace)
+        return [replaced(n, swap[n.name]) if n.name in swap else n for n in NODES
+                if self.nodes is None or n.name in self.nodes]
 
     def run_config(self) -> dict[str, Any]:
         """What every node of the graph must agree on, wherever it runs: the host with
@@ -236,7 +252,8 @@ def build_process_specs(cfg: BringupConfig) -> list[ProcessSpec]:
             COMPOSED_NAME,
             [cfg.python, "-m", "twipr_bringup.launch.bringup", "--composed-child",
              json.dumps({"params_file": str(params_file), "overrides": overrides,
-                         "nodes": [n.name for n in cfg.local_nodes()]})],
+                         "nodes": [n.name for n in cfg.local_nodes()],
+                         "replace": dict(cfg.replace)})],
             stop_group=0,
         ))
         return specs
@@ -444,10 +461,22 @@ def _parser() -> argparse.ArgumentParser:
                    help="restart a node that dies (not the plant, which owns sim time: "
                         "then the graph stops) instead of stopping the graph; it rejoins "
                         "the running graph, a recorder goes on in the next bag file")
+    p.add_argument("--replace", action="append", default=[], metavar="NODE=MODULE:CLASS",
+                   help="run your own outer-loop controller (the per-tick contract, "
+                        "docs/controller_contract.md) in that node's place, e.g. "
+                        "twipr_lqr=examples.pole_placement:PolePlacement")
     p.add_argument("--dry-run", action="store_true",
                    help="print the commands that would be started and exit")
     p.add_argument("--composed-child", default=None, help=argparse.SUPPRESS)
     return p
+
+
+def _replacement(text: str) -> tuple[str, str]:
+    """--replace NODE=MODULE:CLASS as (node, target)."""
+    name, sep, target = text.partition("=")
+    if not sep or not name.strip() or not target.strip():
+        raise BringupError(f"--replace {text!r}: expected NODE=MODULE:CLASS")
+    return name.strip(), target.strip()
 
 
 def _composed_child(payload: str) -> int:
@@ -456,7 +485,7 @@ def _composed_child(payload: str) -> int:
 
     data = json.loads(payload)
     return int(run_composed(data["params_file"], data["overrides"],
-                            nodes=data.get("nodes")) or 0)
+                            nodes=data.get("nodes"), replace=data.get("replace")) or 0)
 
 
 @quiet_cli
@@ -478,7 +507,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                             wait_for_goal=args.wait_for_goal,
                             nodes=_names(args.nodes) if args.nodes is not None else None,
                             expect=_names(args.expect), respawn=args.respawn,
-                            sets=tuple(args.sets))
+                            sets=tuple(args.sets),
+                            replace=tuple(_replacement(r) for r in args.replace))
+        for _, target in cfg.replace:  # imports here: a typo is one line, before any start
+            load_controller(target)
         # every section against its schema, before any node starts: one line naming the
         # file, the key and the reason (twipr_bringup.launch.params_check)
         from twipr_bringup.launch.params_check import check_params_file

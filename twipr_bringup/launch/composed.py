@@ -14,7 +14,7 @@ from typing import Any
 import rclpy
 from rclpy.executors import ExternalShutdownException
 
-from twipr_bringup.graph import DEFAULT_PARAMS_FILE, NODES, PLANT
+from twipr_bringup.graph import DEFAULT_PARAMS_FILE, NODES, PLANT, replaced
 from twipr_msgs_py.node import EXECUTORS, make_executor, spin_nodes
 from twipr_msgs_py.params.file import node_args
 from twipr_msgs_py.topics import CLOCK_MODES
@@ -26,14 +26,17 @@ _SHARED_FROM_PLANT = ("clock_mode",)
 
 
 def build_nodes(params_file: str | None, overrides: Mapping[str, Mapping[str, object]] | None,
-                context: Any = None, nodes: Sequence[str] | None = None) -> list[Any]:
+                context: Any = None, nodes: Sequence[str] | None = None,
+                replace: Mapping[str, str] | None = None) -> list[Any]:
     """The graph's nodes (twipr_bringup.graph.NODES, or those named in `nodes`; the plant
-    last), configured like separate processes would be."""
+    last), configured like separate processes would be; `replace` = {node: MODULE:CLASS}
+    puts a controller host there (twipr-bringup --replace)."""
     pf = str(params_file or DEFAULT_PARAMS_FILE)
     ov = {k: dict(v) for k, v in (overrides or {}).items()}
     plant_ov = ov.get(PLANT, {})
     specs = [s for s in NODES if s.name != PLANT] + [s for s in NODES if s.name == PLANT]
-    specs = [s for s in specs if nodes is None or s.name in nodes]
+    specs = [replaced(s, replace[s.name]) if s.name in (replace or {}) else s
+             for s in specs if nodes is None or s.name in nodes]
     built: list[Any] = []
     try:
         for spec in specs:
@@ -54,7 +57,8 @@ def build_nodes(params_file: str | None, overrides: Mapping[str, Mapping[str, ob
 
 def run_composed(params_file: str, overrides: dict[str, dict[str, object]] | None = None,
                  executor: str = "events", args: Sequence[str] | None = None,
-                 nodes: Sequence[str] | None = None) -> int:
+                 nodes: Sequence[str] | None = None,
+                 replace: Mapping[str, str] | None = None) -> int:
     """Run the graph (or the nodes named in `nodes`) in this process until Ctrl-C,
     SIGTERM or the plant's duration.
 
@@ -66,7 +70,7 @@ def run_composed(params_file: str, overrides: dict[str, dict[str, object]] | Non
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     built: list[Any] = []
     try:
-        built = build_nodes(params_file, overrides, nodes=nodes)
+        built = build_nodes(params_file, overrides, nodes=nodes, replace=replace)
         spin_nodes(built, make_executor(executor))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

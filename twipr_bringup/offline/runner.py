@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from twipr_bringup.controller.contract import ControllerFactory, Estimate
 from twipr_bringup.graph import DEFAULT_PARAMS_FILE
 from twipr_bringup.offline.metrics import run_metrics
 from twipr_control.current_pi import (
@@ -138,12 +139,14 @@ class ClosedLoop:
     compiled: run each LQR tick's 10 current-loop steps (INA219, PIs, plant) in one call
     of the numba kernel (twipr_sim.kernel.current_loop; default), or False: the plain
     per-step Python loop with the pure-Python plant, the reference. Both give the same
-    RunLog bit for bit.
+    RunLog bit for bit. controller: your own outer loop in the LQR's place, a factory
+    `controller(model, dt)` of an object with the per-tick contract of
+    `twipr_bringup.controller.contract` (None = the reference generator and the LQR).
     """
 
     def __init__(self, params: TwiprParams | None = None, pi: str | None = None,
                  seed: int | None = None, *, config: Mapping[str, Any] | None = None,
-                 compiled: bool = True) -> None:
+                 compiled: bool = True, controller: ControllerFactory | None = None) -> None:
         cfg = _config_mapping(config)
         if params is None:
             params = params_from_mapping(cfg)
@@ -161,6 +164,7 @@ class ClosedLoop:
             raise RunnerError(f"seed must be a non-negative integer, got {seed!r}")
         self.seed = params.seed if seed is None else seed
         self.compiled = bool(compiled)
+        self.controller = controller
         self.ts = params.sim.dt  # [s] current-loop period
         self.lqr_dt = self.ts * LQR_DECIMATION  # [s] LQR / IMU / encoder period
         self.estimation = EstimationParams.from_mapping(cfg.get("estimation"))
@@ -251,6 +255,7 @@ class ClosedLoop:
         L_t, L_state, L_est, L_ref, L_ff, L_sp = (array("d") for _ in range(6))
         imu, encoders = sensors.imu, sensors.encoders
         lqr_step, ref_sample, est_update = lqr.step, ref.sample, est.update
+        user = None if self.controller is None else self.controller(self.model, self.lqr_dt)
 
         def lqr_tick(k: int, s: tuple[float, ...]) -> tuple[float, float]:
             """Steps 1-3 at t_k (k % N == 0): IMU, encoders, estimator, /odom round trip,
@@ -263,6 +268,8 @@ class ClosedLoop:
             yaw, pitch = quaternion_to_yaw_pitch(*yaw_pitch_to_quaternion(e.yaw, e.pitch))
             X, Y, x_dot, pitch_rate, yaw_rate = e.X, e.Y, e.x_dot, e.pitch_rate, e.yaw_rate
             g = plans.get(k)
+            if user is not None:
+                return user_tick(k, s, Estimate(X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate), g)
             if g is not None:
                 ref.plan(t_k, (X, Y, yaw), g)
             sample = ref_sample(t_k)
@@ -276,6 +283,26 @@ class ClosedLoop:
             L_ff.extend(u_ff)
             L_sp.append(new_l)
             L_sp.append(new_r)
+            return new_l, new_r
+
+        def user_tick(k: int, s: tuple[float, ...], est: Estimate,
+                      g: tuple[float, float, float] | None) -> tuple[float, float]:
+            """Step 3 by your own controller (the per-tick contract); no reference logged."""
+            t_k = k * ts
+            if k == 0:
+                user.reset(t_k, (est.X, est.Y, est.yaw))
+            if g is not None:
+                user.goal(t_k, (est.X, est.Y, est.yaw), g)
+            new_l, new_r = (float(v) for v in user.step(t_k, est))
+            if not (math.isfinite(new_l) and math.isfinite(new_r)):
+                raise RunnerError(f"the controller returned setpoints {new_l!r}, {new_r!r} at "
+                                  f"t = {t_k:.4f} s (the runner needs finite currents)")
+            L_t.append(t_k)
+            L_state.extend(s)
+            L_est.extend(est)
+            L_ref.extend((math.nan,) * 6)
+            L_ff.extend((math.nan, math.nan))
+            L_sp.extend((new_l, new_r))
             return new_l, new_r
 
         loop = self._fused_loop if self.compiled else self._reference_loop

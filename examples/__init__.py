@@ -1,0 +1,1 @@
+"""Examples that use only the documented interfaces (docs/controller_contract.md)."""
