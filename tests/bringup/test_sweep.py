@@ -8,11 +8,7 @@ sweep is small: a few short runs of a 0.3 m move with a drawn payload.
 from __future__ import annotations
 
 import json
-import os
-import signal
 import socket
-import subprocess
-import sys
 import textwrap
 import time
 from pathlib import Path
@@ -20,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from twipr_bringup.offline import scenario as scn
+from twipr_bringup.offline.cluster import ProcessCluster
 from twipr_bringup.offline.scenario import load_scenario
 from twipr_bringup.offline.sweep import STREAM_FILE, SweepError, connect, read_stream, run_sweep
 
@@ -147,67 +144,24 @@ def test_unreachable_scheduler_is_one_error(tiny):
 # --------------------------------------------------------------------------- the cluster
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
-    """A scheduler and two workers (no nanny: a killed worker stays dead), as processes."""
-    from distributed import Client
-
-    dask = str(Path(sys.executable).parent / "dask")
-    port = _free_port()
-    address = f"tcp://127.0.0.1:{port}"
-    logs = tmp_path_factory.mktemp("dask")
-    env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
-    procs = {}
-
-    def start(name, argv):
-        log = (logs / f"{name}.log").open("wb")
-        procs[name] = subprocess.Popen([dask, *argv], stdout=log, stderr=subprocess.STDOUT,
-                                       env=env, process_group=0)
-
-    start("scheduler", ["scheduler", "--host", "127.0.0.1", "--port", str(port),
-                        "--no-dashboard"])
-    for name in ("wA", "wB"):
-        start(name, ["worker", address, "--name", name, "--nthreads", "1", "--no-nanny",
-                     "--host", "127.0.0.1", "--no-dashboard"])
-    client = Client(address, timeout="60s", set_as_default=False)
-    try:
-        client.wait_for_workers(2, timeout=120)
-        yield address, client, procs
-    finally:
-        client.close()
-        for p in procs.values():
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGTERM)
-        for p in procs.values():
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
-
-
-def _worker(client, name):
-    return next(a for a, w in client.scheduler_info(n_workers=-1)["workers"].items()
-                if w["name"] == name)
+    """A scheduler and two workers (no nanny: a killed worker stays dead), as processes
+    started with the dask console scripts."""
+    with ProcessCluster(n_workers=2, logs=tmp_path_factory.mktemp("dask")) as c:
+        yield c
 
 
 def test_cluster_sweep_gives_exactly_the_local_runs(tiny, local_rows, cluster, tmp_path):
-    address, _, _ = cluster
     out = tmp_path / STREAM_FILE
-    sweep = run_sweep(tiny, RUNS, out_file=out, cluster=address)
+    sweep = run_sweep(tiny, RUNS, out_file=out, cluster=cluster.address)
     assert sweep.complete and sweep.rows == local_rows
     assert sorted(_rows(out), key=lambda r: r["i"]) == local_rows
 
 
 def test_a_worker_killed_mid_sweep_loses_nothing(tiny, local_rows, cluster, tmp_path):
-    address, client, procs = cluster
-    victim = _worker(client, "wB")
+    client = cluster.client
+    victim = cluster.worker_address("w1")
     killed = []
 
     def kill_b_while_it_runs(row, done, total):
@@ -220,12 +174,12 @@ def test_a_worker_killed_mid_sweep_loses_nothing(tiny, local_rows, cluster, tmp_
             if time.monotonic() > deadline:
                 pytest.fail("worker B never got a run")
         lost = list(client.processing(workers=[victim])[victim])
-        os.killpg(procs["wB"].pid, signal.SIGKILL)
-        procs["wB"].wait()
+        cluster.kill("w1")
         killed.append(lost)
 
     out = tmp_path / STREAM_FILE
-    sweep = run_sweep(tiny, RUNS, out_file=out, cluster=address, on_row=kill_b_while_it_runs)
+    sweep = run_sweep(tiny, RUNS, out_file=out, cluster=cluster.address,
+                      on_row=kill_b_while_it_runs)
     assert killed and killed[0], "the kill came while B was running a run"
     rows = _rows(out)
     assert sorted(r["i"] for r in rows) == list(range(RUNS))  # every run, once

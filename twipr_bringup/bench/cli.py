@@ -208,6 +208,10 @@ _ROWS = (  # (key, label, unit, target text)
      "runner_vs_baseline"),
     ("rtf_runner_batch", "Monte Carlo batch, aggregate", "x", ">= 1000x", "runner_batch"),
     ("review_60s_bag_s", "twipr-review of a 60 s bag", " s wall", "", None),
+    ("sweep_local_runs_per_s", "sweep (twipr-scenario --runs), local processes", " runs/s",
+     "", None),
+    ("sweep_cluster_runs_per_s", "  ... on a two-worker Dask cluster (127.0.0.1)", " runs/s",
+     "", None),
 )
 
 
@@ -1187,7 +1191,23 @@ def measure_all(mode: Mode) -> dict[str, Any]:
         if not mode.quick:
             section("rtf_graph_two_hosts", lambda: two_hosts_figure(figs, det, how, notes,
                                                                     domains.next()))
+        def sweep() -> None:
+            from twipr_bringup.offline.cluster import ProcessCluster
+            from twipr_bringup.offline.sweep import sweep_rate
+
+            n, d = mode.batch_runs, mode.batch_sim
+            figs["sweep_local_runs_per_s"] = sweep_rate(n, d)
+            how["sweep_local_runs_per_s"] = f"{n} runs x {d:g} s, one process per core"
+            with ProcessCluster(n_workers=2, logs=tmp) as cluster:
+                sweep_rate(2, 0.1, cluster=cluster.address)  # the workers import and warm
+                figs["sweep_cluster_runs_per_s"] = sweep_rate(n, d, cluster=cluster.address)
+            how["sweep_cluster_runs_per_s"] = (f"{n} runs x {d:g} s, scheduler + 2 workers "
+                                               "(1 thread each), one task per run")
+            _log(f"sweep: local {figs['sweep_local_runs_per_s']:.1f} runs/s, cluster "
+                 f"{figs['sweep_cluster_runs_per_s']:.1f} runs/s")
+
         section("runner", runner)
+        section("sweep", sweep)
         section("review_60s_bag_s", review)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

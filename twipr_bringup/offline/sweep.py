@@ -291,3 +291,23 @@ def run_sweep(sc: Scenario, runs: int | None = None, *, out_file: Path | None = 
             stream.close()
     sweep.rows = [done[i] for i in sorted(done)]
     return sweep
+
+
+def sweep_rate(n_runs: int, duration: float, cluster: str | None = None,
+               processes: int | None = None) -> float:
+    """Throughput [runs/s of wall time] of a sweep of `monte_carlo_1m` (one design, runs of
+    `duration` [s]), local processes or on the cluster at `cluster` (the bench's figure;
+    the spec building is inside the timing, as a user waits for it too)."""
+    import dataclasses
+    import time
+
+    from twipr_bringup.offline.scenario import load_scenario
+
+    sc = load_scenario("monte_carlo_1m")
+    sc = dataclasses.replace(sc, duration=float(duration), designs=sc.designs[:1])
+    t0 = time.perf_counter()
+    sweep = run_sweep(sc, n_runs, cluster=cluster, processes=processes)
+    wall = time.perf_counter() - t0
+    if not sweep.complete:
+        raise SweepError("the bench's sweep was interrupted")
+    return n_runs / wall
