@@ -18,7 +18,7 @@ from typing import Any, TextIO
 
 from tqdm import tqdm
 
-__all__ = ["progress_bar", "progress_enabled"]
+__all__ = ["CountProgress", "progress_bar", "progress_enabled", "write_line"]
 
 
 def progress_enabled(quiet: bool = False, stream: TextIO | None = None) -> bool:
@@ -43,3 +43,25 @@ def progress_bar(total: float | None, desc: str, *, unit: str = "it", quiet: boo
                 file=sys.stderr if stream is None else stream,
                 disable=not progress_enabled(quiet, stream), dynamic_ncols=True,
                 leave=False, mininterval=0.5)
+
+
+class CountProgress:
+    """A `progress(done, total)` callback on a bar (`progress_bar`), for code that reports
+    counts (a bag reader: messages read of the total); `done()` closes the bar."""
+
+    def __init__(self, desc: str, *, unit: str = "msg", quiet: bool = False,
+                 stream: TextIO | None = None) -> None:
+        self.bar = progress_bar(None, desc, unit=unit, quiet=quiet, stream=stream)
+
+    def __call__(self, done: int, total: int | None) -> None:
+        if total is not None and self.bar.total != total:
+            self.bar.total = total
+        self.bar.update(done - self.bar.n)
+
+    def done(self) -> None:
+        self.bar.close()
+
+
+def write_line(text: str, stream: TextIO | None = None) -> None:
+    """Print one log line without tearing a bar that is showing (tqdm.write)."""
+    tqdm.write(text, file=sys.stderr if stream is None else stream)

@@ -269,37 +269,27 @@ def test_saturation_fractions(review_a: review.Review) -> None:
     assert review_a.current_loop["right"]["setpoint_saturation"] == 0.0
 
 
-def test_progress_line_throttled() -> None:
+def test_progress_bar_only_on_a_terminal_and_never_under_json(monkeypatch) -> None:
     import io
 
-    now = [0.0]
-    buf = io.StringIO()
-    p = review_cli.ProgressLine("bag", buf, delay=1.0, interval=0.5, clock=lambda: now[0],
-                            tty=True)
-    p(100, 1000)  # before the delay: silent
-    now[0] = 1.2
-    p(200, 1000)
-    now[0] = 1.3
-    p(300, 1000)  # within the interval: throttled
-    now[0] = 1.8
-    p(1000, 1000)
-    p.done()
-    out = buf.getvalue()
-    assert out.count("\r") == 2 and "20.0%" in out and "100.0%" in out and out.endswith("\n")
-    # to a log file: whole lines, at most every 5 s, the final count always shown
-    buf, now[0] = io.StringIO(), 0.0
-    p = review_cli.ProgressLine("bag", buf, clock=lambda: now[0], tty=False)
-    for i, t in enumerate((1.5, 3.0, 6.6, 6.8, 7.0)):
-        now[0] = t
-        p((i + 1) * 100, 500)
-    p.done()
-    assert buf.getvalue().splitlines() == [
-        "[twipr-review] bag:  20.0% (100/500 msgs)", "[twipr-review] bag:  60.0% (300/500 msgs)",
-        "[twipr-review] bag: 100.0% (500/500 msgs)"]
+    from twipr_bringup.progress import CountProgress, progress_enabled
 
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
 
-# -- CLI: JSON, files, overlay, errors ---------------------------------------------------
-
+    monkeypatch.delenv("TWIPR_PROGRESS", raising=False)
+    assert progress_enabled(stream=Tty()) and not progress_enabled(stream=io.StringIO())
+    assert not progress_enabled(quiet=True, stream=Tty())
+    for stream, shown in ((Tty(), True), (io.StringIO(), False)):
+        p = CountProgress("bag", stream=stream)
+        for n in (100, 300, 500):
+            p(n, 500)
+        p.done()
+        out = stream.getvalue()
+        assert ("bag" in out) if shown else out == ""  # the bar clears itself when done
+    monkeypatch.setenv("TWIPR_PROGRESS", "1")  # forced on, even into a pipe
+    assert progress_enabled(stream=io.StringIO())
 
 def test_cli_json_and_self_contained_html(bags: dict[str, Path], review_a: review.Review,
                                           tmp_path: Path) -> None:

@@ -31,6 +31,7 @@ from typing import Any
 
 from twipr_bringup.launch.supervisor import LineCollector
 from twipr_bringup.offline.metrics import FALL_PITCH_DEG  # the crash angle [deg]
+from twipr_bringup.progress import progress_bar, write_line
 from twipr_msgs_py.cli import quiet_cli
 
 __all__ = [
@@ -258,7 +259,7 @@ def format_table(report: Mapping[str, Any]) -> str:
 # ---------------------------------------------------------------------------------------
 
 def _log(text: str) -> None:
-    print(f"[twipr-bench] {text}", file=sys.stderr, flush=True)
+    write_line(f"[twipr-bench] {text}")  # above the progress bar, if one shows
 
 
 def _ros_env_defaults() -> None:
@@ -1028,7 +1029,8 @@ def _median(xs: Sequence[float]) -> float:
 # main
 # ---------------------------------------------------------------------------------------
 
-def measure_all(mode: Mode) -> dict[str, Any]:
+def measure_all(mode: Mode, quiet: bool = False) -> dict[str, Any]:
+    """Every figure of the bench; quiet: no progress bar (--json)."""
     _ros_env_defaults()
     t_bench = time.monotonic()
     machine = machine_info()
@@ -1052,11 +1054,15 @@ def measure_all(mode: Mode) -> dict[str, Any]:
                      f" s, median of {mode.skeleton_repeats} for the 2-PI rows and the graph's "
                      "layout")
     tmp = Path(tempfile.mkdtemp(prefix="twipr-bench-"))
+    # one step per section below (the pipelined one is skipped on a pipelined graph)
+    n_sections = 9 + int(mode.pipelined_run) + int(not mode.quick)
+    bar = progress_bar(n_sections, "twipr-bench", unit="section", quiet=quiet)
     _log(f"{'quick' if mode.quick else 'full'} run; ROS_DOMAIN_ID "
          f"{domains.fixed if domains.fixed is not None else 'chosen per run'}; "
          f"scratch {tmp}")
 
     def section(name: str, fn: Callable[[], None]) -> None:
+        bar.set_postfix_str(name)
         t0 = time.monotonic()
         try:
             fn()
@@ -1066,6 +1072,7 @@ def measure_all(mode: Mode) -> dict[str, Any]:
             errors[name] = repr(exc)
             _log(f"{name} failed: {exc!r}")
         det.setdefault("section_wall_s", {})[name] = round(time.monotonic() - t0, 1)
+        bar.update()
 
     try:
         layout = graph_layout()
@@ -1210,6 +1217,7 @@ def measure_all(mode: Mode) -> dict[str, Any]:
         section("sweep", sweep)
         section("review_60s_bag_s", review)
     finally:
+        bar.close()
         shutil.rmtree(tmp, ignore_errors=True)
         _kill_leftovers()
     return build_report(figs, quick=mode.quick, machine=machine, date=date, details=det,
@@ -1291,7 +1299,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     _MAIN_PID[:] = [os.getpid()]
     old = {s: signal.signal(s, _on_term) for s in (signal.SIGTERM, signal.SIGHUP)}
     try:
-        report = measure_all(QUICK if args.quick else FULL)
+        report = measure_all(QUICK if args.quick else FULL, quiet=args.json)
     except KeyboardInterrupt:
         _kill_leftovers()
         _log("interrupted: every graph the bench started was stopped")

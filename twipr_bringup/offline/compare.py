@@ -27,7 +27,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +45,7 @@ from twipr_bringup.offline.scenario import (
     load_scenario,
     pushes_supported,
 )
+from twipr_bringup.progress import progress_bar
 from twipr_control.current_pi import DESIGN_NAMES
 from twipr_msgs_py.cli import OneLineParser, integer_in, quiet_cli
 
@@ -152,10 +153,15 @@ def tracking_figure(logs: Sequence[RunLog], labels: Sequence[str], path: Path,
     return _save(fig, path)
 
 
+COMPARE_STEPS = len(DESIGN_NAMES) + 3  # progress: the runs, the design report, figures, tables
+
+
 def compare(sc: Scenario, out: Path, seed: int | None = None,
-            processes: int | None = None) -> dict[str, Any]:
+            processes: int | None = None,
+            progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run the three designs on `sc`, write the figures and tables to `out`, return the
-    table as a JSON-ready dict. Raises ScenarioError (pushes without runner support)."""
+    table as a JSON-ready dict. progress(step): after each of `COMPARE_STEPS` steps.
+    Raises ScenarioError (pushes without runner support)."""
     from twipr_bringup.review import figures
     from twipr_bringup.review.current_loop import current_loop_metrics
     from twipr_control.design_cli import PAPER_TABLE2
@@ -165,9 +171,13 @@ def compare(sc: Scenario, out: Path, seed: int | None = None,
                                  "pushes=...), issue 8)")
     seed = sc.seeds[0] if seed is None else seed
     out.mkdir(parents=True, exist_ok=True)
+    step = progress or (lambda name: None)
     logs: list[RunLog] = run_batch([sc.run_spec(d, seed) for d in DESIGN_NAMES],
-                                   processes=processes)  # type: ignore[assignment]
+                                   processes=processes,
+                                   progress=lambda done, n: step(f"run {done}/{n}")
+                                   )  # type: ignore[assignment]
     rep = _design_report(sc.config, out)
+    step("design report")
     robot = sc.config.get("robot", {})
     supply = float(robot.get("supply_voltage", 11.1))
     limit = float(sc.config.get("lqr", {}).get("current_limit", 1.5))
@@ -175,6 +185,7 @@ def compare(sc: Scenario, out: Path, seed: int | None = None,
     paths = figures.overlay_figures(runs, out)
     paths.append(hardware_step_figure(sc.config, out / "hardware_steps.png"))
     paths.append(tracking_figure(logs, DESIGN_NAMES, out / "current_tracking.png"))
+    step("figures")
     designs: dict[str, Any] = {}
     for d, log, run in zip(DESIGN_NAMES, logs, runs, strict=True):
         m = log.metrics()
@@ -215,6 +226,7 @@ def compare(sc: Scenario, out: Path, seed: int | None = None,
     md = format_table(table)
     (out / "compare.md").write_text(md + "\n", encoding="utf-8")
     (out / "compare.html").write_text(_html(table, md, paths, out), encoding="utf-8")
+    step("tables")
     return table
 
 
@@ -312,7 +324,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         sc = load_scenario(args.scenario)
         out = args.out or Path("runs") / f"compare-{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-        table = compare(sc, out, seed=args.seed)
+        with progress_bar(COMPARE_STEPS, f"compare {sc.name}", unit="step",
+                          quiet=args.json) as bar:
+            def advance(name: str) -> None:
+                bar.set_postfix_str(name, refresh=False)
+                bar.update()
+
+            table = compare(sc, out, seed=args.seed, progress=advance)
     except ScenarioError as exc:
         sys.stderr.write(f"twipr-compare: error: {' '.join(str(exc).split())}\n")
         return EXIT_USAGE

@@ -18,11 +18,10 @@ import argparse
 import json
 import math
 import sys
-import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-from typing import TextIO
 
+from twipr_bringup.progress import CountProgress
 from twipr_bringup.review.current_loop import DEFAULT_STEP_MIN
 from twipr_bringup.review.data import ReviewError, _reason
 from twipr_bringup.review.report import (
@@ -32,64 +31,6 @@ from twipr_bringup.review.report import (
     write_outputs,
 )
 from twipr_msgs_py.cli import quiet_cli
-
-
-class ProgressLine:
-    """Throttled stderr progress line ("name: 42% (12000/28000 msgs)").
-
-    Silent for short reads: it first prints after `delay` seconds, then at most every
-    `interval` seconds, and ends its line when `done()` is called. On a terminal it
-    rewrites one line (carriage return); otherwise (a log file) it prints whole lines,
-    at most every `log_interval` seconds.
-    """
-
-    def __init__(self, label: str, stream: TextIO | None = None, delay: float = 1.0,
-                 interval: float = 0.5, clock: Callable[[], float] = time.monotonic,
-                 tty: bool | None = None, log_interval: float = 5.0) -> None:
-        self.label, self.stream = label, stream if stream is not None else sys.stderr
-        if tty is None:
-            isatty = getattr(self.stream, "isatty", None)
-            tty = bool(isatty()) if callable(isatty) else False
-        self.tty = tty
-        self.delay, self.clock = delay, clock
-        self.interval = interval if tty else max(interval, log_interval)
-        self.t_start = clock()
-        self.t_last: float | None = None
-        self.shown = False
-        self.final: tuple[int, int | None] | None = None
-        self.last: tuple[int, int | None] | None = None
-
-    def __call__(self, read: int, total: int | None) -> None:
-        self.final = (read, total)
-        now = self.clock()
-        if now - self.t_start < self.delay:
-            return
-        if self.t_last is not None and now - self.t_last < self.interval:
-            return
-        self.t_last = now
-        self.shown = True
-        self._write(read, total)
-
-    def _write(self, read: int, total: int | None) -> None:
-        self.last = (read, total)
-        if total:
-            text = f"{self.label}: {min(100.0, 100.0 * read / total):5.1f}% ({read}/{total} msgs)"
-        else:
-            text = f"{self.label}: {read} msgs"
-        if self.tty:
-            self.stream.write("\r[twipr-review] " + text)
-        else:
-            self.stream.write("[twipr-review] " + text + "\n")
-        self.stream.flush()
-
-    def done(self) -> None:
-        """Show the final count (unthrottled) and end the line, if anything was shown."""
-        if self.shown:
-            if self.final is not None and self.final != self.last:
-                self._write(*self.final)
-            if self.tty:
-                self.stream.write("\n")
-            self.stream.flush()
 
 
 def default_out_dir(bags: Sequence[str]) -> Path:
@@ -125,7 +66,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="smallest setpoint change analysed as a current step [A] "
                          f"(default {DEFAULT_STEP_MIN})")
     ap.add_argument("--no-figures", action="store_true", help="tables/JSON only")
-    ap.add_argument("--quiet", action="store_true", help="no progress line")
+    ap.add_argument("--quiet", action="store_true",
+                    help="no progress bar (there is none anyway when stderr is not a terminal "
+                         "or with --json)")
     return ap
 
 
@@ -141,12 +84,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         supply, limit = limits_from_params(args.params)
         reviews = []
         for bag in args.bags:
-            prog = None if args.quiet else ProgressLine(Path(bag).name or bag)
+            prog = CountProgress(Path(bag).name or bag, unit="msg",
+                                 quiet=args.quiet or args.json)
             try:
                 reviews.append(review_bag(bag, supply, limit, args.step_min, prog))
             finally:
-                if prog is not None:
-                    prog.done()
+                prog.done()
         for r in reviews:
             for w in r.run.info.warnings:
                 print(f"twipr-review: warning: {r.run.info.path}: {w}", file=sys.stderr)
