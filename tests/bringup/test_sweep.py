@@ -184,3 +184,49 @@ def test_a_worker_killed_mid_sweep_loses_nothing(tiny, local_rows, cluster, tmp_
     rows = _rows(out)
     assert sorted(r["i"] for r in rows) == list(range(RUNS))  # every run, once
     assert sweep.complete and sorted(rows, key=lambda r: r["i"]) == local_rows
+
+
+# --------------------------------------------------------------------------- the report
+
+
+def test_wilson_interval():
+    from twipr_bringup.review.sweep_report import wilson
+
+    lo, hi = wilson(10, 20)
+    assert (round(lo, 4), round(hi, 4)) == (0.2993, 0.7007)  # the textbook 10/20 interval
+    assert wilson(0, 10)[0] == 0.0 and 0.0 < wilson(0, 10)[1] < 0.35
+    assert wilson(10, 10)[1] == pytest.approx(1.0) and wilson(0, 0) == (0.0, 1.0)
+
+
+def test_rank_correlation_finds_the_parameter_that_matters():
+    from twipr_bringup.review.sweep_report import rank_correlations
+
+    rows = [{"met": i < 5, "draw": {"a": float(i), "b": float((7 * i) % 10), "c": 1.0},
+             "metrics": {"pitch_min_deg": -i, "pitch_max_deg": 0.5 * i}} for i in range(10)]
+    rho = rank_correlations(rows)
+    assert rho["a"]["peak_pitch"] == pytest.approx(1.0) and rho["a"]["failure"] > 0.8
+    assert abs(rho["b"]["peak_pitch"]) < 0.5 and rho["c"] == {"failure": None,
+                                                              "peak_pitch": None}
+
+
+def test_report_and_the_worst_runs_command_reproduces_the_run(tiny, local_rows, tmp_path,
+                                                             capsys):
+    import shlex
+
+    from twipr_bringup.offline.simulate import main as simulate
+    from twipr_bringup.review.sweep_report import reproduce_command, worst_rows, write_sweep_report
+
+    page = write_sweep_report(tiny, local_rows, tmp_path).read_text()
+    assert "Wilson 95 % CI" in page and "pitch from gravity" in page
+    assert "incomplete" not in page and "sweep_histograms" in page
+    worst = worst_rows(local_rows, 1)[0]
+    cmd = reproduce_command(tiny, worst)
+    assert cmd in page
+    argv = shlex.split(cmd)
+    assert argv[0] == "twipr-simulate"
+    assert simulate([*argv[1:], "--json"]) == 0
+    alone = json.loads(capsys.readouterr().out)
+    assert {k: alone[k] for k in worst["metrics"] if k in alone} == \
+        {k: v for k, v in worst["metrics"].items() if k in alone}
+    part = write_sweep_report(tiny, local_rows[:2], tmp_path / "p", total=RUNS).read_text()
+    assert "incomplete: 2 of 6 runs" in part

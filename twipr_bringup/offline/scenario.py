@@ -840,8 +840,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--composed", action="store_true",
                    help="with --graph: all nodes in one process (faster in lockstep)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="write results.json (and, for --runs, summary.md and sweep.png) "
-                        "here; --graph's bags too (default runs/scenario-NAME-TIME)")
+                   help="write results.json (and, for --runs, runs.jsonl as the runs "
+                        "finish, summary.md, sweep.png and sweep_report.html) here; "
+                        "--graph's bags too (default runs/scenario-NAME-TIME)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
                    help="override one parameter on top of the scenario's set: dotted key, "
@@ -943,8 +944,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         (out / "results.json").write_text(json.dumps(report, indent=1, allow_nan=False) + "\n",
                                           encoding="utf-8")
         if args.runs is not None:
+            from twipr_bringup.review.sweep_report import write_sweep_report
+
             (out / "summary.md").write_text(summary_table(summary) + "\n", encoding="utf-8")
             sweep_figure(sc, results, out / "sweep.png")
+            if sweep is not None:
+                write_sweep_report(sc, sweep.rows, out, sweep.total)
     if args.json:
         print(json.dumps(report, allow_nan=False))
     else:

@@ -236,3 +236,32 @@ def box_figure(panels: Sequence[tuple[str, dict[str, Sequence[float]]]], path: P
     if title:
         fig.suptitle(title, fontsize=10)
     return _save(fig, path)
+
+
+def histogram_figure(panels: Sequence[tuple[str, dict[str, Sequence[float]], float | None]],
+                     path: Path, title: str = "", bins: int = 20) -> Path:
+    """Histograms side by side: per panel (x label, {group: values}, a bound to mark or
+    None), one outline histogram per group (e.g. per PI design), on shared bins."""
+    fig = Figure(figsize=(3.6 * max(len(panels), 1), 3.2), dpi=DPI)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, max(len(panels), 1), squeeze=False)[0]
+    for ax, (xlabel, groups, bound) in zip(axes, panels, strict=False):
+        data = {n: np.asarray(v, dtype=float) for n, v in groups.items()}
+        data = {n: d[np.isfinite(d)] for n, d in data.items()}
+        every = np.concatenate([d for d in data.values() if d.size] or [np.zeros(0)])
+        if every.size:
+            lo, hi = float(every.min()), float(every.max())
+            edges = np.linspace(lo, hi if hi > lo else lo + 1e-9, bins + 1)
+            for j, (name, d) in enumerate(data.items()):
+                if d.size:
+                    ax.hist(d, bins=edges, histtype="step", lw=1.4, label=name,
+                            color=COLORS[j % len(COLORS)])
+        if bound is not None:
+            ax.axvline(bound, color="tab:red", ls="--", lw=1, label="bound")
+        ax.set(xlabel=xlabel, ylabel="runs")
+        ax.grid(True, alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return _save(fig, path)

@@ -253,7 +253,8 @@ def text_report(r: Review) -> str:
     return "\n".join(lines)
 
 
-def _table(rows: Sequence[Sequence[str]], head: Sequence[str] | None = None) -> str:
+def html_table(rows: Sequence[Sequence[str]], head: Sequence[str] | None = None) -> str:
+    """An HTML table of text cells (escaped)."""
     h = ""
     if head:
         h = "<tr>" + "".join(f"<th>{html.escape(c)}</th>" for c in head) + "</tr>"
@@ -262,23 +263,32 @@ def _table(rows: Sequence[Sequence[str]], head: Sequence[str] | None = None) -> 
     return f"<table>{h}{body}</table>"
 
 
-def _img(path: Path) -> str:
+def html_image(path: Path) -> str:
+    """A PNG embedded as a data URI, captioned with its name."""
     data = base64.b64encode(path.read_bytes()).decode("ascii")
     return (f'<figure><img alt="{html.escape(path.stem)}" '
             f'src="data:image/png;base64,{data}"><figcaption>{html.escape(path.stem)}'
             f"</figcaption></figure>")
 
 
+REPORT_CSS = ("body{font-family:sans-serif;margin:2em;max-width:1100px}"
+              "table{border-collapse:collapse;margin:.5em 0 1.5em}"
+              "td,th{border:1px solid #bbb;padding:.25em .6em;text-align:left}"
+              "th{background:#eee}figure{display:inline-block;margin:.5em}"
+              "img{max-width:520px}.warn{color:#a40}code{font-size:90%}")
+"""The reports' one style (the review's; the sweep report uses it too)."""
+
+
+def html_page(title: str) -> list[str]:
+    """The head of a self-contained report page and its h1 (close with </body></html>)."""
+    return ["<!DOCTYPE html><html><head><meta charset=\"utf-8\">",
+            f"<title>{html.escape(title)}</title>", f"<style>{REPORT_CSS}</style></head><body>",
+            f"<h1>{html.escape(title)}</h1>"]
+
+
 def html_report(reviews: Sequence[Review], overlay: Sequence[Path] = ()) -> str:
     """One self-contained HTML page: bag info, tables and embedded PNG figures."""
-    css = ("body{font-family:sans-serif;margin:2em;max-width:1100px}"
-           "table{border-collapse:collapse;margin:.5em 0 1.5em}"
-           "td,th{border:1px solid #bbb;padding:.25em .6em;text-align:left}"
-           "th{background:#eee}figure{display:inline-block;margin:.5em}"
-           "img{max-width:520px}.warn{color:#a40}")
-    parts = ["<!DOCTYPE html><html><head><meta charset=\"utf-8\">",
-             "<title>twipr review</title>", f"<style>{css}</style></head><body>",
-             "<h1>twipr review</h1>"]
+    parts = html_page("twipr review")
     if len(reviews) > 1:
         head = ["bag", "reach [s]", "pitch range [deg]", "yaw range [deg]",
                 "final error [m]", "fallen"]
@@ -289,8 +299,8 @@ def html_report(reviews: Sequence[Review], overlay: Sequence[Path] = ()) -> str:
                          f"[{_fmt(m.get('pitch_min_deg'), 2)}, {_fmt(m.get('pitch_max_deg'), 2)}]",
                          f"[{_fmt(m.get('yaw_min_deg'))}, {_fmt(m.get('yaw_max_deg'))}]",
                          _fmt(m.get("final_position_error_m"), 4), _fmt(m.get("fallen"))])
-        parts += ["<h2>Comparison</h2>", _table(rows, head)]
-        parts += [_img(p) for p in overlay]
+        parts += ["<h2>Comparison</h2>", html_table(rows, head)]
+        parts += [html_image(p) for p in overlay]
     for r in reviews:
         info = r.run.info
         parts.append(f"<h2>{html.escape(info.label)}</h2>")
@@ -311,14 +321,14 @@ def html_report(reviews: Sequence[Review], overlay: Sequence[Path] = ()) -> str:
             f"{float(r.run.seconds(g.t_ns)):.4f} s, accepted (/plan) at "
             f"{_fmt(None if g.accepted_ns is None else float(r.run.seconds(g.accepted_ns)), 4)}"
             " s" for g in r.run.goals)]
-        parts += ["<h3>Bag</h3>", _table(bag_rows)]
+        parts += ["<h3>Bag</h3>", html_table(bag_rows)]
         topic_rows = [[t, info.topic_types.get(t, ""), str(n)]
                       for t, n in sorted(info.counts.items())]
-        parts.append(_table(topic_rows, ["topic", "type", "messages read"]))
-        parts += ["<h3>Sec. 5 figures</h3>", _table(metrics_rows(r), ["quantity", "value"])]
+        parts.append(html_table(topic_rows, ["topic", "type", "messages read"]))
+        parts += ["<h3>Sec. 5 figures</h3>", html_table(metrics_rows(r), ["quantity", "value"])]
         parts += ["<h3>Current loops</h3>",
-                  _table(current_rows(r), ["quantity", "left", "right"])]
-        parts += [_img(p) for p in r.figures]
+                  html_table(current_rows(r), ["quantity", "left", "right"])]
+        parts += [html_image(p) for p in r.figures]
     parts.append("</body></html>")
     return "\n".join(parts)
 
