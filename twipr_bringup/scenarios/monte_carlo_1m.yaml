@@ -2,7 +2,7 @@
 # Without --runs it runs once per design at the nominal values (seed 0).
 # Draws: uniform: [low, high], normal: [mean, std]; relative: true multiplies the
 # nominal value. Run i of each design uses noise seed 0 + i and draw i (the same draws for
-# every design). The pitch bound is the plant's theta, from the floor normal.
+# every design). The pitch bound is the pitch from gravity (the lean from upright).
 name: monte_carlo_1m
 description: 1 m under spreads of mass, payload, friction, motor constants, noise, slope
 pi: [robust, mo, ga]
