@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from twipr_bringup.controller.contract import Estimate, load_controller
@@ -32,6 +33,7 @@ from twipr_msgs_py.cdr import CdrTemplate
 from twipr_msgs_py.health import ERROR, OK, WARN, Status
 from twipr_msgs_py.node import PERIOD_NS, GraphNode, ReadyGate, declare_sections, run_node
 from twipr_msgs_py.node.reset import ResetHook
+from twipr_msgs_py.params.schema import Section, param
 from twipr_msgs_py.topics import (
     CURRENT_SETPOINTS,
     GOAL_POSE,
@@ -47,13 +49,23 @@ from twipr_sim.safety import SafetyParams
 _NAN = math.nan
 
 
+@dataclass(frozen=True)
+class ControllerHostParams(Section):
+    """Parameters of the controller host node itself."""
+
+    controller: str = param("", "", "MODULE:CLASS of the per-tick outer-loop controller it "
+                            "runs (twipr_bringup.controller.contract; set by twipr-bringup "
+                            "--replace)")
+
+
 class ControllerHostNode(GraphNode):
     """Runs a per-tick controller on each /odom estimate (400 Hz)."""
 
     def __init__(self, node_name: str = LQR, **node_args: Any) -> None:
         super().__init__(node_name, **node_args)  # sim time from /clock
-        target = self.declare_parameter("controller", "").value
-        values = declare_sections(self, [ModelParams, SafetyParams, ReferenceParams])
+        values = declare_sections(self, [ControllerHostParams, ModelParams, SafetyParams,
+                                         ReferenceParams])
+        target = values["controller"]
         self.crash_angle: float = SafetyParams.from_mapping(values["safety"]).crash_angle
         self.max_goal_distance: float = values["reference"]["max_goal_distance"]
         factory = load_controller(target)

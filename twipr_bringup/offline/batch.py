@@ -111,29 +111,37 @@ def _spawned_worker(args: tuple[int, RunSpec, bool]) -> tuple[int, RunLog | dict
 
 
 def _prepare(specs: Iterable[RunSpec | Mapping[str, Any]], processes: int | None,
-             metrics_only: bool) -> tuple[list[RunSpec], _Runner, int]:
-    """The specs checked (all, and their loops built, before any run), the runner and the
-    number of worker processes."""
+             metrics_only: bool, prebuild: bool = True) -> tuple[list[RunSpec], _Runner, int]:
+    """The specs checked before any run, the runner and the number of worker processes.
+
+    prebuild: build every spec's loop here (so a bad parameter set fails before any run,
+    and forked workers inherit the loops); False: only the first one, the workers build
+    theirs (many distinct parameter sets: a sweep whose draws were validated already).
+    """
     todo = [_spec(s) for s in specs]
     if processes is not None and (isinstance(processes, bool) or not isinstance(processes, int)
                                   or processes < 1):
         raise RunnerError(f"processes must be a positive integer or None, got {processes!r}")
     n_proc = min(available_cores() if processes is None else processes, max(len(todo), 1))
     runner = _Runner(metrics_only)
+    first = runner.loop(todo[0]) if todo else None
     for spec in todo:  # validate all (and build the loops) before any run
-        loop = runner.loop(spec)
+        loop = runner.loop(spec) if prebuild else first
+        assert loop is not None
         loop._check_goal(spec.goal, float(spec.duration), float(spec.t_goal))
     return todo, runner, n_proc
 
 
 def iter_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int | None = None,
-               metrics_only: bool = False) -> Iterator[tuple[int, RunLog | dict[str, Any]]]:
+               metrics_only: bool = False, prebuild: bool = True
+               ) -> Iterator[tuple[int, RunLog | dict[str, Any]]]:
     """Run every spec; yields (index into `specs`, result) as each run finishes (in this
-    process: in order; in a pool: in the order they finish). Arguments as `run_batch`.
-    Stopping the iteration early (an exception in the consumer, `close()`) ends the pool.
+    process: in order; in a pool: in the order they finish). Arguments as `run_batch`;
+    prebuild False: the workers build the loops (see `_prepare`). Stopping the iteration
+    early (an exception in the consumer, `close()`) ends the pool.
     """
     global _WORK
-    todo, runner, n_proc = _prepare(specs, processes, metrics_only)
+    todo, runner, n_proc = _prepare(specs, processes, metrics_only, prebuild)
     if n_proc <= 1 or len(todo) <= 1:
         for i, spec in enumerate(todo):
             yield i, runner(spec)

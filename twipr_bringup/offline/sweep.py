@@ -163,7 +163,9 @@ class _Stream:
 
 def _local_results(specs: Sequence[RunSpec], processes: int | None,
                    ) -> Iterator[tuple[int, dict[str, Any]]]:
-    yield from iter_batch(specs, processes=processes, metrics_only=True)  # type: ignore[misc]
+    # the draws were validated by Scenario.run_spec; each worker builds its own loops
+    yield from iter_batch(specs, processes=processes, metrics_only=True,  # type: ignore[misc]
+                          prebuild=False)
 
 
 _WORKER_RUNNER: _Runner | None = None  # one per Dask worker process (its loops are kept)
