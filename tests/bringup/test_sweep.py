@@ -230,3 +230,15 @@ def test_report_and_the_worst_runs_command_reproduces_the_run(tiny, local_rows, 
         {k: v for k, v in worst["metrics"].items() if k in alone}
     part = write_sweep_report(tiny, local_rows[:2], tmp_path / "p", total=RUNS).read_text()
     assert "incomplete: 2 of 6 runs" in part
+
+
+def test_a_run_line_prints_one_pitch_the_one_it_is_judged_by(tiny):
+    from twipr_bringup.offline.scenario import Expect, RunResult, format_run
+
+    m = {"reach_time_s": 3.4, "final_position_error_m": 0.01, "final_yaw_error_deg": 0.0,
+         "pitch_min_deg": -3.81, "pitch_max_deg": 2.05, "yaw_min_deg": 0.0, "yaw_max_deg": 0.0,
+         "fallen": False, "pitch_gravity_min_deg": -2.90, "pitch_gravity_max_deg": 3.17}
+    fails = Expect(pitch_max_deg=3.0).failures(m)
+    line = format_run(tiny, RunResult("robust", 0, {}, m, fails))
+    assert "pitch from gravity -2.90..3.17 deg" in line and "3.81" not in line
+    assert "|pitch from gravity| 3.17 deg > 3 deg" in line
