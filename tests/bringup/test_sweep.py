@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 
 from twipr_bringup.offline import scenario as scn
-from twipr_bringup.offline.cluster import ProcessCluster
+from twipr_bringup.offline.cluster import ClusterError, ProcessCluster, connect
 from twipr_bringup.offline.scenario import load_scenario
-from twipr_bringup.offline.sweep import STREAM_FILE, SweepError, connect, read_stream, run_sweep
+from twipr_bringup.offline.sweep import STREAM_FILE, SweepError, read_stream, run_sweep
 
 RUNS = 6
 SCENARIO = """\
@@ -135,7 +135,7 @@ def test_unreachable_scheduler_is_one_error(tiny):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     t0 = time.monotonic()
-    with pytest.raises(SweepError, match=f"cannot reach the Dask scheduler at tcp://127.0.0.1:"
+    with pytest.raises(ClusterError, match=f"cannot reach the Dask scheduler at tcp://127.0.0.1:"
                                          f"{port}"):
         connect(f"127.0.0.1:{port}", timeout=0.5)
     assert time.monotonic() - t0 < 30.0  # it gives up (the bound is the timeout, not a speed)
@@ -157,6 +157,14 @@ def test_cluster_sweep_gives_exactly_the_local_runs(tiny, local_rows, cluster, t
     sweep = run_sweep(tiny, RUNS, out_file=out, cluster=cluster.address)
     assert sweep.complete and sweep.rows == local_rows
     assert sorted(_rows(out), key=lambda r: r["i"]) == local_rows
+
+
+def test_batch_api_on_the_cluster_is_the_local_batch(tiny, cluster):
+    from twipr_bringup.offline.batch import run_batch
+
+    specs = [tiny.run_spec(*p) for p in tiny.plan(2)]
+    assert run_batch(specs, metrics_only=True, cluster=cluster.address) == \
+        run_batch(specs, metrics_only=True, processes=1)
 
 
 def test_a_worker_killed_mid_sweep_loses_nothing(tiny, local_rows, cluster, tmp_path):

@@ -3,6 +3,7 @@
     from twipr_bringup.offline.batch import RunSpec, run_batch
     logs = run_batch([RunSpec(seed=s) for s in range(200)])            # RunLog each
     for i, row in iter_batch(specs, metrics_only=True): ...             # as they finish
+    rows = run_batch(specs, metrics_only=True, cluster="tcp://HOST:8786")  # on Dask
     rows = run_batch([{"seed": s, "pi": "mo"} for s in range(200)], metrics_only=True)
 
 Each spec is run by `ClosedLoop(params, pi, seed, config=config).run(goal, duration,
@@ -133,14 +134,21 @@ def _prepare(specs: Iterable[RunSpec | Mapping[str, Any]], processes: int | None
 
 
 def iter_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int | None = None,
-               metrics_only: bool = False, prebuild: bool = True
+               metrics_only: bool = False, prebuild: bool = True, cluster: str | None = None
                ) -> Iterator[tuple[int, RunLog | dict[str, Any]]]:
     """Run every spec; yields (index into `specs`, result) as each run finishes (in this
-    process: in order; in a pool: in the order they finish). Arguments as `run_batch`;
-    prebuild False: the workers build the loops (see `_prepare`). Stopping the iteration
-    early (an exception in the consumer, `close()`) ends the pool.
+    process: in order; in a pool or on a cluster: in the order they finish). Arguments as
+    `run_batch`; prebuild False: the workers build the loops (see `_prepare`). Stopping
+    the iteration early (an exception in the consumer, `close()`) ends the pool.
     """
     global _WORK
+    if cluster is not None:
+        from twipr_bringup.offline.cluster import check_address, cluster_results
+
+        check_address(cluster)
+        todo, _, _ = _prepare(specs, 1, metrics_only, prebuild)
+        yield from cluster_results(todo, cluster, metrics_only=metrics_only)
+        return
     todo, runner, n_proc = _prepare(specs, processes, metrics_only, prebuild)
     if n_proc <= 1 or len(todo) <= 1:
         for i, spec in enumerate(todo):
@@ -165,11 +173,13 @@ def iter_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int |
 
 def run_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int | None = None,
               metrics_only: bool = False,
-              progress: Callable[[int, int], None] | None = None
-              ) -> list[RunLog] | list[dict[str, Any]]:
+              progress: Callable[[int, int], None] | None = None,
+              cluster: str | None = None) -> list[RunLog] | list[dict[str, Any]]:
     """Run every spec; results in the order of `specs`.
 
     processes: worker processes (None = available cores, 1 = in this process, no pool);
+    cluster: a Dask scheduler's address (tcp://HOST:PORT) to run them on instead, one task
+    per run (twipr_bringup.offline.cluster; the results are the local ones);
     metrics_only: return `RunLog.metrics()` of each run instead of the whole RunLog (a
     RunLog of 5 s is about 1.5 MB to send back from a worker); progress: called as
     progress(done, total) in this process after each finished run. Raises RunnerError on
@@ -178,7 +188,8 @@ def run_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int | 
     todo = [_spec(s) for s in specs]
     out: list[Any] = [None] * len(todo)
     for done, (i, result) in enumerate(iter_batch(todo, processes=processes,
-                                                  metrics_only=metrics_only), start=1):
+                                                  metrics_only=metrics_only,
+                                                  cluster=cluster), start=1):
         out[i] = result
         if progress is not None:
             progress(done, len(todo))

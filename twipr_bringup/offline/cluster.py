@@ -1,4 +1,9 @@
-"""A Dask cluster on this host, as a user starts one: `dask scheduler` and `dask worker`.
+"""Runs on a Dask `distributed` cluster, and a cluster on this host to try it.
+
+`cluster_results(specs, address)`: one task per run (`RunSpec`) on the scheduler at
+`address`, results as they finish; the batch runner (`iter_batch(..., cluster=)`) and
+sweeps (`run_sweep(..., cluster=)`) use it. `ProcessCluster`: a cluster as a user
+starts one, `dask scheduler` and `dask worker`:
 
     with ProcessCluster(n_workers=2) as cluster:      # 127.0.0.1, a free port
         run_sweep(sc, 100, cluster=cluster.address)
@@ -16,10 +21,102 @@ import socket
 import subprocess
 import sys
 import tempfile
+import uuid
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ProcessCluster"]
+from twipr_msgs_py.errors import TwiprError
+
+__all__ = ["CLUSTER_TIMEOUT", "ClusterError", "ProcessCluster", "check_address",
+           "cluster_results", "connect", "run_on_worker"]
+
+CLUSTER_TIMEOUT = 10.0  # [s] wall time to reach a scheduler and see a worker
+
+
+class ClusterError(TwiprError, ValueError):
+    """A cluster that cannot take the runs: one line saying why."""
+
+
+_WORKER_RUNNERS: dict[bool, Any] = {}  # per Dask worker process: its runners (loops kept)
+
+
+def run_on_worker(spec: Any, metrics_only: bool = True) -> Any:
+    """One run (a Dask task): its metrics, or its RunLog. `twipr_bringup` must be
+    importable on the worker (the same version as the client's)."""
+    from twipr_bringup.offline.batch import _Runner  # the batch runner builds on this module
+
+    runner = _WORKER_RUNNERS.get(metrics_only)
+    if runner is None:
+        runner = _WORKER_RUNNERS[metrics_only] = _Runner(metrics_only)
+    return runner(spec)
+
+
+def check_address(address: str) -> str:
+    """A scheduler address `tcp://HOST:PORT` (or `HOST:PORT`), checked for its form."""
+    text = address.strip()
+    rest = text.split("://", 1)[1] if "://" in text else text
+    host, _, port = rest.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ClusterError(f"--cluster {address!r}: not a scheduler address such as "
+                         "tcp://HOST:8786")
+    return text if "://" in text else f"tcp://{text}"
+
+
+def connect(address: str, timeout: float = CLUSTER_TIMEOUT) -> Any:
+    """A `distributed.Client` on the scheduler at `address` that has a worker.
+
+    Raises ClusterError (one line) if `distributed` is missing, the scheduler does not
+    answer within `timeout` [s] or has no worker by then.
+    """
+    try:
+        from distributed import Client
+    except ImportError:
+        raise ClusterError("--cluster needs Dask distributed: pip install 'twipr[cluster]'"
+                         ) from None
+    address = check_address(address)
+    try:
+        client = Client(address, timeout=f"{timeout}s", set_as_default=False)
+    except (OSError, TimeoutError) as exc:
+        raise ClusterError(f"cannot reach the Dask scheduler at {address} within {timeout:g} s"
+                         f" ({' '.join(str(exc).split()) or type(exc).__name__})") from None
+    try:
+        client.wait_for_workers(1, timeout=timeout)
+    except (OSError, TimeoutError):
+        client.close()
+        raise ClusterError(f"the Dask scheduler at {address} has no worker after {timeout:g} s "
+                         "(start one: dask worker ADDRESS --nthreads 1)") from None
+    return client
+
+
+def cluster_results(specs: Sequence[Any], address: str, timeout: float = CLUSTER_TIMEOUT,
+                    metrics_only: bool = True) -> Iterator[tuple[int, Any]]:
+    """One task per run (`RunSpec`) on the cluster at `address`; yields (index, metrics or
+    RunLog) as they finish.
+
+    The scheduler reschedules the tasks of a worker that dies on the others (up to its
+    `allowed-failures`, then the run's future raises KilledWorker).
+    """
+    from distributed import as_completed
+    from distributed.scheduler import KilledWorker
+
+    client = connect(address, timeout)
+    tag = uuid.uuid4().hex[:12]
+    try:
+        futures = {client.submit(run_on_worker, spec, metrics_only, key=f"twipr-run-{tag}-{i}",
+                                 pure=False): i for i, spec in enumerate(specs)}
+        try:
+            for fut in as_completed(list(futures), loop=client.loop):
+                yield futures[fut], fut.result()
+                fut.release()
+        except KilledWorker as exc:
+            raise ClusterError(f"a run killed every worker it was given ({exc})") from None
+        finally:
+            client.cancel(list(futures))
+    finally:
+        client.close()
+
+
 
 
 def _free_port() -> int:

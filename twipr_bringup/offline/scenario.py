@@ -889,6 +889,7 @@ def _sweep(sc: Scenario, args: argparse.Namespace) -> Any:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of `twipr-scenario`; returns the exit status (0 met, 1 not, 2 bad,
     130 interrupted)."""
+    from twipr_bringup.offline.cluster import ClusterError
     from twipr_bringup.offline.sweep import STREAM_FILE, SweepError  # it builds on this module
 
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -917,7 +918,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             out = args.out
             sweep = _sweep(sc, args)
             results = sweep.results
-    except (ScenarioError, SweepError) as exc:
+    except (ScenarioError, SweepError, ClusterError) as exc:
         sys.stderr.write(f"twipr-scenario: error: {_one_line(exc)}\n")
         return EXIT_USAGE
     except (ValueError, TypeError) as exc:  # e.g. a goal the reference rejects

@@ -22,8 +22,9 @@ redone by the scheduler on another worker, and a result arriving for a run alrea
 written is ignored. Ctrl-C stops the sweep after the rows written so far
 (`Sweep.complete` False).
 
-Errors (`SweepError`, one line): an unreachable scheduler, no workers, a stream file of
-another sweep, a file that exists without resume.
+Errors (one line): `SweepError`, a stream file of another sweep, a file that exists
+without resume; `twipr_bringup.offline.cluster.ClusterError`, an unreachable scheduler,
+no workers.
 """
 
 from __future__ import annotations
@@ -31,13 +32,13 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import uuid
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from twipr_bringup.offline.batch import RunSpec, _Runner, iter_batch
+from twipr_bringup.offline.batch import RunSpec, iter_batch
+from twipr_bringup.offline.cluster import CLUSTER_TIMEOUT, cluster_results
 from twipr_bringup.offline.scenario import RunResult, Scenario
 from twipr_msgs_py.errors import TwiprError
 
@@ -45,7 +46,6 @@ __all__ = ["STREAM_FILE", "Sweep", "SweepError", "read_stream", "run_sweep"]
 
 STREAM_FILE = "runs.jsonl"  # the stream's name in a sweep's --out directory
 FORMAT = 1  # the stream's format version (its header says it)
-CLUSTER_TIMEOUT = 10.0  # [s] wall time to reach a scheduler and see a worker
 
 
 class SweepError(TwiprError, ValueError):
@@ -168,81 +168,6 @@ def _local_results(specs: Sequence[RunSpec], processes: int | None,
                           prebuild=False)
 
 
-_WORKER_RUNNER: _Runner | None = None  # one per Dask worker process (its loops are kept)
-
-
-def run_on_worker(spec: RunSpec) -> dict[str, Any]:
-    """One run's metrics (a Dask task; `twipr_bringup` must be importable on the worker)."""
-    global _WORKER_RUNNER
-    if _WORKER_RUNNER is None:
-        _WORKER_RUNNER = _Runner(metrics_only=True)
-    return _WORKER_RUNNER(spec)  # type: ignore[return-value]
-
-
-def check_address(address: str) -> str:
-    """A scheduler address `tcp://HOST:PORT` (or `HOST:PORT`), checked for its form."""
-    text = address.strip()
-    rest = text.split("://", 1)[1] if "://" in text else text
-    host, _, port = rest.rpartition(":")
-    if not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise SweepError(f"--cluster {address!r}: not a scheduler address such as "
-                         "tcp://HOST:8786")
-    return text if "://" in text else f"tcp://{text}"
-
-
-def connect(address: str, timeout: float = CLUSTER_TIMEOUT) -> Any:
-    """A `distributed.Client` on the scheduler at `address` that has a worker.
-
-    Raises SweepError (one line) if `distributed` is missing, the scheduler does not
-    answer within `timeout` [s] or has no worker by then.
-    """
-    try:
-        from distributed import Client
-    except ImportError:
-        raise SweepError("--cluster needs Dask distributed: pip install 'twipr[cluster]'"
-                         ) from None
-    address = check_address(address)
-    try:
-        client = Client(address, timeout=f"{timeout}s", set_as_default=False)
-    except (OSError, TimeoutError) as exc:
-        raise SweepError(f"cannot reach the Dask scheduler at {address} within {timeout:g} s"
-                         f" ({' '.join(str(exc).split()) or type(exc).__name__})") from None
-    try:
-        client.wait_for_workers(1, timeout=timeout)
-    except (OSError, TimeoutError):
-        client.close()
-        raise SweepError(f"the Dask scheduler at {address} has no worker after {timeout:g} s "
-                         "(start one: dask worker ADDRESS --nthreads 1)") from None
-    return client
-
-
-def _cluster_results(specs: Sequence[RunSpec], address: str, timeout: float,
-                     ) -> Iterator[tuple[int, dict[str, Any]]]:
-    """One task per run on the cluster; yields (index, metrics) as they finish.
-
-    The scheduler reschedules the tasks of a worker that dies on the others (up to its
-    `allowed-failures`, then the run's future raises KilledWorker).
-    """
-    from distributed import as_completed
-    from distributed.scheduler import KilledWorker
-
-    client = connect(address, timeout)
-    tag = uuid.uuid4().hex[:12]
-    try:
-        futures = {client.submit(run_on_worker, spec, key=f"twipr-run-{tag}-{i}", pure=False): i
-                   for i, spec in enumerate(specs)}
-        try:
-            for fut in as_completed(list(futures), loop=client.loop):
-                yield futures[fut], fut.result()
-                fut.release()
-        except KilledWorker as exc:
-            raise SweepError(f"a run killed every worker it was given ({exc})") from None
-        finally:
-            client.cancel(list(futures))
-    finally:
-        client.close()
-
-
 # --------------------------------------------------------------------------- the sweep
 
 
@@ -265,7 +190,7 @@ def run_sweep(sc: Scenario, runs: int | None = None, *, out_file: Path | None = 
     try:
         todo = [i for i in range(len(plan)) if i not in done]
         specs = [sc.run_spec(*plan[i], where=f"spread (run {i})") for i in todo]
-        results = (_cluster_results(specs, cluster, cluster_timeout) if cluster is not None
+        results = (cluster_results(specs, cluster, cluster_timeout) if cluster is not None
                    else _local_results(specs, processes))
         try:
             for j, metrics in results:
