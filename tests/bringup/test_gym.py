@@ -13,10 +13,30 @@ from twipr_bringup.gym import ENV_ID, LqrPolicy, TwiprBalanceEnv
 
 
 @pytest.mark.filterwarnings("ignore:.*(symmetric and normalized|infinity):UserWarning")
-def test_env_checker_passes():
-    env = TwiprBalanceEnv(duration=0.1)
+@pytest.mark.parametrize("observation", ["estimate", "sensors"])
+def test_env_checker_passes(observation):
+    env = TwiprBalanceEnv(duration=0.1, observation=observation)
     check_env(env, skip_render_check=True)
     env.close()
+
+
+def test_sensor_observations_leave_the_run_as_it_is():
+    traces = {}
+    for observation in ("estimate", "sensors"):
+        env = TwiprBalanceEnv(duration=0.05, observation=observation)
+        obs, info = env.reset(seed=5)
+        states, seen = [info["state"]], [obs]
+        for _ in range(10):
+            obs, *_, info = env.step(np.array([0.05, 0.05]))
+            states.append(info["state"])
+            seen.append(obs)
+        env.close()
+        traces[observation] = (np.array(states), np.array(seen))
+    assert np.array_equal(traces["estimate"][0], traces["sensors"][0])
+    sensors = traces["sensors"][1]
+    assert sensors.shape == (11, 8)
+    assert abs(np.median(sensors[:, 5]) - 9.81) < 0.5  # accelerometer z: gravity [m/s^2]
+    assert np.all(sensors[:, 6:] == np.round(sensors[:, 6:]))  # encoder counts
 
 
 def test_seed_is_the_projects_noise_seed_and_reproducible():
@@ -69,6 +89,8 @@ def test_vectorised_envs_step_together():
     envs.close()
 
 
-def test_bad_duration():
+def test_bad_arguments():
     with pytest.raises(ValueError, match="duration"):
         TwiprBalanceEnv(duration=0)
+    with pytest.raises(ValueError, match="observation"):
+        TwiprBalanceEnv(observation="camera")

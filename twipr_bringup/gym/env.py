@@ -9,8 +9,12 @@ exactly as in `twipr-simulate`; the policy's action takes the place of the LQR's
   current-loop step, as the graph's /motors/current_setpoints.
 - **Observation** ``Box(-inf, inf, (7,), float64)``: the state estimate /odom carries,
   ``(X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate)`` [m, m, rad, rad, m/s, rad/s,
-  rad/s] (`twipr_bringup.controller.contract.Estimate`); ``info`` adds ``t`` [s] (sim
-  time of the observation) and ``state`` (the true plant state, STATE_NAMES).
+  rad/s] (`twipr_bringup.controller.contract.Estimate`); or with
+  ``observation="sensors"`` ``Box(-inf, inf, (8,), float64)``: the raw samples of the
+  tick, MPU6050 gyro (3) [rad/s] and accelerometer (3) [m/s^2] in the body frame and the
+  two encoder counts (left, right; 1768 per wheel turn, relative to the body), the
+  estimator still running beside them. ``info`` adds ``t`` [s] (sim time of the
+  observation), ``state`` (the true plant state, STATE_NAMES) and ``estimate``.
 - **Reward**: +1 for every step taken with the body upright, as in Gymnasium's
   InvertedPendulum (the goal is to keep it up as long as possible).
 - **Termination**: the true pitch from gravity (`twipr_sim.safety.pitch_from_gravity`)
@@ -48,6 +52,8 @@ __all__ = ["ENV_ID", "LqrPolicy", "TwiprBalanceEnv"]
 ENV_ID = "twipr/Balance-v0"
 CURRENT_LIMIT = 1.5  # [A] the action's bound (the LQR's current limit)
 MAX_PITCH = 0.2  # [rad] termination (Gymnasium InvertedPendulum's bound)
+OBSERVATIONS = ("estimate", "sensors")
+SENSOR_SIZE = 8  # gyro (3), accelerometer (3), encoder counts (2)
 
 
 class EpisodeLeftError(TwiprError):
@@ -84,7 +90,9 @@ class _Episode:
         return [pose, goal]
 
     def step(self, t: float, est: Estimate) -> tuple[float, float]:
-        self.ticks.put(("tick", (t, est, tuple(self.loop.plant.state))))
+        gyro, accel = self.loop.last_imu
+        sensors = (*map(float, gyro), *map(float, accel), *map(float, self.loop.last_counts))
+        self.ticks.put(("tick", (t, est, tuple(self.loop.plant.state), sensors)))
         action = self.actions.get()
         if action is None:
             raise EpisodeLeftError
@@ -100,10 +108,22 @@ class _Episode:
 
 
 class _EnvLoop(ClosedLoop):
-    """ClosedLoop that keeps its plant, so the env can read the true state."""
+    """ClosedLoop that keeps its plant (the true state) and the newest IMU and encoder
+    samples (recorded as the runner takes them: the noise streams are unchanged)."""
 
     def _make_sim(self) -> Any:
         self.plant, sensors = super()._make_sim()
+        imu, encoders = sensors.imu, sensors.encoders
+
+        def imu_sample(plant: Any) -> Any:
+            self.last_imu = imu(plant)
+            return self.last_imu
+
+        def encoder_counts(plant: Any) -> Any:
+            self.last_counts = encoders(plant)
+            return self.last_counts
+
+        sensors.imu, sensors.encoders = imu_sample, encoder_counts
         return self.plant, sensors
 
 
@@ -116,6 +136,7 @@ class TwiprBalanceEnv(gym.Env):
     Parameters
     ----------
     duration : episode length [s] of sim time (truncation).
+    observation : "estimate" (what /odom carries) or "sensors" (IMU and encoder samples).
     max_pitch : termination bound on |pitch from gravity| [rad].
     pi : current-PI design (None = the params file's).
     config : the nested params mapping (None = the default params file).
@@ -124,23 +145,29 @@ class TwiprBalanceEnv(gym.Env):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
 
     def __init__(self, duration: float = 5.0, max_pitch: float = MAX_PITCH,
-                 pi: str | None = None, config: Mapping[str, Any] | None = None) -> None:
+                 pi: str | None = None, config: Mapping[str, Any] | None = None,
+                 observation: str = "estimate") -> None:
         if not (math.isfinite(duration) and duration > 0):
             raise ValueError(f"duration must be positive [s], got {duration!r}")
+        if observation not in OBSERVATIONS:
+            raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
+        self.observation = observation
         self.duration, self.max_pitch = float(duration), float(max_pitch)
         self.config = _config_mapping(config)
         self._base = _EnvLoop(pi=pi, config=self.config)
         self.dt = self._base.lqr_dt  # [s] one step
         self.action_space = gym.spaces.Box(-CURRENT_LIMIT, CURRENT_LIMIT, (2,), np.float64)
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (len(Estimate._fields),),
-                                                np.float64)
+        size = len(Estimate._fields) if observation == "estimate" else SENSOR_SIZE
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (size,), np.float64)
         self._episode: _Episode | None = None
         self._last: tuple[np.ndarray, dict[str, Any]] | None = None
 
-    def _observe(self, tick: tuple[float, Estimate, tuple[float, ...]]
+    def _observe(self, tick: tuple[float, Estimate, tuple[float, ...], tuple[float, ...]]
                  ) -> tuple[np.ndarray, dict[str, Any]]:
-        t, est, state = tick
-        return np.asarray(est, dtype=np.float64), {"t": t, "state": np.asarray(state)}
+        t, est, state, sensors = tick
+        obs = est if self.observation == "estimate" else sensors
+        return np.asarray(obs, dtype=np.float64), {"t": t, "state": np.asarray(state),
+                                                   "estimate": est}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
@@ -196,7 +223,7 @@ class LqrPolicy:
         self.controller, self.reference = outer.controller(dt), outer.generator()
 
     def __call__(self, obs: np.ndarray, info: Mapping[str, Any]) -> np.ndarray:
-        X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate = (float(v) for v in obs)
+        X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate = (float(v) for v in info["estimate"])
         sample = self.reference.sample(float(info["t"]))
         q = lqr_state(X, Y, yaw, x_dot, pitch, pitch_rate, yaw_rate, sample)
         return np.array(self.controller.step(q, sample.q_ref, sample.u_ff))
