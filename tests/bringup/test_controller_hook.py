@@ -86,3 +86,17 @@ def test_bad_targets_are_one_line(target, word):
         load_controller(target)
     assert "\n" not in str(err.value)
     assert load_controller("examples.pole_placement:PolePlacement") is PolePlacement
+
+
+def test_bringup_replace_puts_the_host_in_the_lqrs_place():
+    from twipr_bringup.launch.bringup import BringupConfig, BringupError, build_process_specs
+
+    target = "examples.pole_placement:PolePlacement"
+    cfg = BringupConfig(replace=(("twipr_lqr", target),))
+    (lqr,) = [s for s in build_process_specs(cfg) if s.name == "twipr_lqr"]
+    assert "twipr_bringup.controller.host_node" in lqr.argv
+    assert f"controller:='{target}'" in lqr.argv  # a -p override (quoted for rcl's YAML)
+    composed = build_process_specs(BringupConfig(composed=True, replace=cfg.replace))
+    assert target in composed[-1].argv[-1]  # the composed child's payload names it
+    with pytest.raises(BringupError, match="only twipr_lqr"):
+        BringupConfig(replace=(("twipr_plant", target),))

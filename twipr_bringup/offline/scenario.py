@@ -925,7 +925,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write(f"twipr-scenario: error: {args.scenario}: {_one_line(exc)}\n")
         return EXIT_USAGE
     except KeyboardInterrupt:
-        sys.stderr.write("twipr-scenario: interrupted before any run finished\n")
+        sys.stderr.write("twipr-scenario: interrupted before the runs started; nothing new "
+                         "was written\n")
         return EXIT_INTERRUPTED
     if sweep is not None and not sweep.complete:
         where = (f"; the {len(sweep.rows)} finished runs are in {out / STREAM_FILE}, continue "
