@@ -42,7 +42,7 @@ from twipr_control.current_pi import DESIGN_NAMES
 from twipr_msgs_py.cli import OneLineParser, integer_in, quiet_cli
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.params.file import read_params_file
-from twipr_msgs_py.params.overrides import apply_sets, parse_set
+from twipr_msgs_py.params.overrides import apply_sets, apply_values, parse_set
 
 __all__ = [
     "SCENARIO_DIR",
@@ -226,7 +226,7 @@ class Scenario:
         """The params mapping of one run: `config` with the draw applied, validated."""
         if not draw:
             return self.config
-        cfg = apply_sets(self.config, [f"{k}={json.dumps(v)}" for k, v in draw.items()])
+        cfg = apply_values(self.config, draw.items())
         _validate_config(cfg, self.path, where)
         return cfg
 

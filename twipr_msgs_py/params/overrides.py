@@ -44,9 +44,15 @@ def apply_sets(config: Mapping[str, Any], items: Iterable[str]) -> dict[str, Any
     ParameterError
         A malformed item, or a key that runs through a value that is not a section.
     """
+    return apply_values(config, (parse_set(item) for item in items))
+
+
+def apply_values(config: Mapping[str, Any], pairs: Iterable[tuple[str, Any]]
+                 ) -> dict[str, Any]:
+    """`apply_sets` with values already parsed: (dotted key, value) pairs (a Monte Carlo
+    draw; no YAML round trip)."""
     out = copy.deepcopy(dict(config))
-    for item in items:
-        key, value = parse_set(item)
+    for key, value in pairs:
         *parents, leaf = key.split(".")
         node = out
         for i, part in enumerate(parents):
