@@ -1206,7 +1206,6 @@ def measure_all(mode: Mode, quiet: bool = False) -> dict[str, Any]:
             figs["sweep_local_runs_per_s"] = sweep_rate(n, d)
             how["sweep_local_runs_per_s"] = f"{n} runs x {d:g} s, one process per core"
             with ProcessCluster(n_workers=2, logs=tmp) as cluster:
-                sweep_rate(2, 0.1, cluster=cluster.address)  # the workers import and warm
                 figs["sweep_cluster_runs_per_s"] = sweep_rate(n, d, cluster=cluster.address)
             how["sweep_cluster_runs_per_s"] = (f"{n} runs x {d:g} s, scheduler + 2 workers "
                                                "(1 thread each), one task per run")

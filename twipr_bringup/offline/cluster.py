@@ -29,7 +29,7 @@ from typing import Any
 from twipr_msgs_py.errors import TwiprError
 
 __all__ = ["CLUSTER_TIMEOUT", "ClusterError", "ProcessCluster", "check_address",
-           "cluster_results", "connect", "run_on_worker"]
+           "cluster_results", "connect", "run_on_worker", "warm_worker"]
 
 CLUSTER_TIMEOUT = 10.0  # [s] wall time to reach a scheduler and see a worker
 
@@ -39,6 +39,15 @@ class ClusterError(TwiprError, ValueError):
 
 
 _WORKER_RUNNERS: dict[bool, Any] = {}  # per Dask worker process: its runners (loops kept)
+
+
+def warm_worker() -> float:
+    """Import the runner and load (or compile) the numba kernel in this worker process
+    (`client.run` calls it on every worker before the runs, REFERENCE §12); returns the
+    wall time [s]."""
+    from twipr_bringup.offline.warm import warm
+
+    return warm()
 
 
 def run_on_worker(spec: Any, metrics_only: bool = True) -> Any:
@@ -103,6 +112,8 @@ def cluster_results(specs: Sequence[Any], address: str, timeout: float = CLUSTER
     client = connect(address, timeout)
     tag = uuid.uuid4().hex[:12]
     try:
+        client.run(warm_worker)  # every worker once, not every run (a worker joining later
+        # warms itself with its first run)
         futures = {client.submit(run_on_worker, spec, metrics_only, key=f"twipr-run-{tag}-{i}",
                                  pure=False): i for i, spec in enumerate(specs)}
         try:
