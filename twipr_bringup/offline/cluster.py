@@ -188,14 +188,18 @@ class ProcessCluster:
         proc.wait()
 
     def __exit__(self, *exc: Any) -> None:
+        """Stop the workers first, then the scheduler (a worker that loses its scheduler
+        while it closes waits for it for a long time)."""
         if self.client is not None:
             self.client.close()
-        for proc in self.procs.values():
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGTERM)
-        for proc in self.procs.values():
-            try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
+        workers = [p for n, p in self.procs.items() if n != "scheduler"]
+        for group in (workers, [p for n, p in self.procs.items() if n == "scheduler"]):
+            for proc in group:
+                if proc.poll() is None:
+                    os.killpg(proc.pid, signal.SIGTERM)
+            for proc in group:
+                try:
+                    proc.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                    proc.wait()
