@@ -732,10 +732,12 @@ def _publish_goal(client: Any, g: Goal, timeout: float) -> float:
 
 
 def run_graph(sc: Scenario, out: Path, *, timeout: float = 600.0, composed: bool = False,
-              say: Callable[[str], None] | None = None) -> list[RunResult]:
+              say: Callable[[str], None] | None = None,
+              progress: Callable[[int, int], None] | None = None) -> list[RunResult]:
     """Every run of the scenario through the real node graph (`twipr-bringup --record`,
     one process per node or all in one with `composed`, lockstep), one bag per run under
-    `out`. timeout: wall seconds to wait for each goal's sim time and the end.
+    `out`. timeout: wall seconds to wait for each goal's sim time and the end;
+    progress(done, total): after each run.
 
     Sim time starts with the first goal (--wait-for-goal; a first goal after t = 0 is
     preceded by a goal at the start pose). Later goals are sent on /goal_pose when the
@@ -810,6 +812,8 @@ def run_graph(sc: Scenario, out: Path, *, timeout: float = 600.0, composed: bool
         if rc != 0:
             fails.append(f"twipr-bringup exited with code {rc} (log {bag.name}.log)")
         results.append(RunResult(design, seed, {}, dict(m or _NO_METRICS), fails, str(bag)))
+        if progress is not None:
+            progress(len(results), len(sc.designs) * len(sc.seeds))
     return results
 
 
@@ -891,6 +895,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     130 interrupted)."""
     from twipr_bringup.offline.cluster import ClusterError
     from twipr_bringup.offline.sweep import STREAM_FILE, SweepError  # it builds on this module
+    from twipr_bringup.progress import CountProgress, write_line
 
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv in (["--list"], ["list"]):
@@ -912,8 +917,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         sc = load_scenario(args.scenario, args.sets)
         if args.graph:
             out = args.out or Path("runs") / f"scenario-{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-            results = run_graph(sc, out, composed=args.composed, say=lambda t: sys.stderr.write(
-                f"[twipr-scenario] {t}\n"))
+            bar = CountProgress(f"{sc.name} (graph)", unit="run", quiet=args.json)
+            try:
+                results = run_graph(sc, out, composed=args.composed, progress=bar,
+                                    say=lambda t: write_line(f"[twipr-scenario] {t}"))
+            finally:
+                bar.done()
         else:
             out = args.out
             sweep = _sweep(sc, args)
