@@ -10,7 +10,10 @@ Importing this package registers ``twipr/Balance-v0``:
 Details, reward and termination: `twipr_bringup.gym.env` and docs/gym.md.
 """
 
-from gymnasium.envs.registration import register
+try:
+    from gymnasium.envs.registration import register
+except ImportError as exc:  # the optional extra
+    raise ImportError("twipr_bringup.gym needs gymnasium: pip install '.[gym]'") from exc
 
 from twipr_bringup.gym.env import ENV_ID, LqrPolicy, TwiprBalanceEnv
 
