@@ -31,6 +31,7 @@ from typing import Any
 
 from twipr_bringup.launch.supervisor import LineCollector
 from twipr_bringup.offline.metrics import FALL_PITCH_DEG  # the crash angle [deg]
+from twipr_bringup.progress import progress_bar, write_line
 from twipr_msgs_py.cli import quiet_cli
 
 __all__ = [
@@ -208,6 +209,10 @@ _ROWS = (  # (key, label, unit, target text)
      "runner_vs_baseline"),
     ("rtf_runner_batch", "Monte Carlo batch, aggregate", "x", ">= 1000x", "runner_batch"),
     ("review_60s_bag_s", "twipr-review of a 60 s bag", " s wall", "", None),
+    ("sweep_local_runs_per_s", "sweep (twipr-scenario --runs), local processes", " runs/s",
+     "", None),
+    ("sweep_cluster_runs_per_s", "  ... on a two-worker Dask cluster (127.0.0.1)", " runs/s",
+     "", None),
 )
 
 
@@ -254,7 +259,7 @@ def format_table(report: Mapping[str, Any]) -> str:
 # ---------------------------------------------------------------------------------------
 
 def _log(text: str) -> None:
-    print(f"[twipr-bench] {text}", file=sys.stderr, flush=True)
+    write_line(f"[twipr-bench] {text}")  # above the progress bar, if one shows
 
 
 def _ros_env_defaults() -> None:
@@ -1024,7 +1029,8 @@ def _median(xs: Sequence[float]) -> float:
 # main
 # ---------------------------------------------------------------------------------------
 
-def measure_all(mode: Mode) -> dict[str, Any]:
+def measure_all(mode: Mode, quiet: bool = False) -> dict[str, Any]:
+    """Every figure of the bench; quiet: no progress bar (--json)."""
     _ros_env_defaults()
     t_bench = time.monotonic()
     machine = machine_info()
@@ -1048,11 +1054,15 @@ def measure_all(mode: Mode) -> dict[str, Any]:
                      f" s, median of {mode.skeleton_repeats} for the 2-PI rows and the graph's "
                      "layout")
     tmp = Path(tempfile.mkdtemp(prefix="twipr-bench-"))
+    # one step per section below (the pipelined one is skipped on a pipelined graph)
+    n_sections = 9 + int(mode.pipelined_run) + int(not mode.quick)
+    bar = progress_bar(n_sections, "twipr-bench", unit="section", quiet=quiet)
     _log(f"{'quick' if mode.quick else 'full'} run; ROS_DOMAIN_ID "
          f"{domains.fixed if domains.fixed is not None else 'chosen per run'}; "
          f"scratch {tmp}")
 
     def section(name: str, fn: Callable[[], None]) -> None:
+        bar.set_postfix_str(name)
         t0 = time.monotonic()
         try:
             fn()
@@ -1062,6 +1072,7 @@ def measure_all(mode: Mode) -> dict[str, Any]:
             errors[name] = repr(exc)
             _log(f"{name} failed: {exc!r}")
         det.setdefault("section_wall_s", {})[name] = round(time.monotonic() - t0, 1)
+        bar.update()
 
     try:
         layout = graph_layout()
@@ -1187,9 +1198,25 @@ def measure_all(mode: Mode) -> dict[str, Any]:
         if not mode.quick:
             section("rtf_graph_two_hosts", lambda: two_hosts_figure(figs, det, how, notes,
                                                                     domains.next()))
+        def sweep() -> None:
+            from twipr_bringup.offline.cluster import ProcessCluster
+            from twipr_bringup.offline.sweep import sweep_rate
+
+            n, d = mode.batch_runs, mode.batch_sim
+            figs["sweep_local_runs_per_s"] = sweep_rate(n, d)
+            how["sweep_local_runs_per_s"] = f"{n} runs x {d:g} s, one process per core"
+            with ProcessCluster(n_workers=2, logs=tmp) as cluster:
+                figs["sweep_cluster_runs_per_s"] = sweep_rate(n, d, cluster=cluster.address)
+            how["sweep_cluster_runs_per_s"] = (f"{n} runs x {d:g} s, scheduler + 2 workers "
+                                               "(1 thread each), one task per run")
+            _log(f"sweep: local {figs['sweep_local_runs_per_s']:.1f} runs/s, cluster "
+                 f"{figs['sweep_cluster_runs_per_s']:.1f} runs/s")
+
         section("runner", runner)
+        section("sweep", sweep)
         section("review_60s_bag_s", review)
     finally:
+        bar.close()
         shutil.rmtree(tmp, ignore_errors=True)
         _kill_leftovers()
     return build_report(figs, quick=mode.quick, machine=machine, date=date, details=det,
@@ -1271,7 +1298,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     _MAIN_PID[:] = [os.getpid()]
     old = {s: signal.signal(s, _on_term) for s in (signal.SIGTERM, signal.SIGHUP)}
     try:
-        report = measure_all(QUICK if args.quick else FULL)
+        report = measure_all(QUICK if args.quick else FULL, quiet=args.json)
     except KeyboardInterrupt:
         _kill_leftovers()
         _log("interrupted: every graph the bench started was stopped")

@@ -27,7 +27,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +45,7 @@ from twipr_bringup.offline.scenario import (
     _clean,
     load_scenario,
 )
+from twipr_bringup.progress import progress_bar
 from twipr_control.current_pi import DESIGN_NAMES
 from twipr_msgs_py.cli import OneLineParser, integer_in, quiet_cli
 
@@ -170,28 +171,40 @@ def with_params(sc: Scenario, params_file: str | Path) -> Scenario:
     return dataclasses.replace(sc, config=cfg)
 
 
+def compare_steps(n_beside: int = 0) -> int:
+    """Progress steps of a comparison with `n_beside` more configurations: every run, the
+    design report, the figures, the tables."""
+    return len(DESIGN_NAMES) * (1 + n_beside) + 3
+
+
 def compare(sc: Scenario, out: Path, seed: int | None = None,
             processes: int | None = None,
-            beside: Mapping[str, Scenario] | None = None) -> dict[str, Any]:
+            beside: Mapping[str, Scenario] | None = None,
+            progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run the three designs on `sc`, write the figures and tables to `out`, return the
     table as a JSON-ready dict. beside: more configurations by name (`with_params`), each
-    run with the three designs too and labelled "NAME: design". Raises ScenarioError."""
+    run with the three designs too and labelled "NAME: design"; progress(step): after each
+    of `compare_steps(len(beside))` steps. Raises ScenarioError."""
     from twipr_bringup.review import figures
     from twipr_bringup.review.current_loop import current_loop_metrics
     from twipr_control.design_cli import PAPER_TABLE2
 
     seed = sc.seeds[0] if seed is None else seed
     out.mkdir(parents=True, exist_ok=True)
+    step = progress or (lambda name: None)
     cases = [("", sc), *(beside or {}).items()]
     specs = [(name, c, d) for name, c in cases for d in DESIGN_NAMES]
     labels = [f"{name}: {d}" if name else d for name, _, d in specs]
     logs: list[RunLog] = run_batch([c.run_spec(d, seed) for _, c, d in specs],
-                                   processes=processes)  # type: ignore[assignment]
+                                   processes=processes,
+                                   progress=lambda done, n: step(f"run {done}/{n}")
+                                   )  # type: ignore[assignment]
     reports = {}
     for name, c in cases:
         (out / name).mkdir(parents=True, exist_ok=True)
         reports[name] = _design_report(c.config, out / name)
     rep = reports[""]
+    step("design report")
     robot = sc.config.get("robot", {})
     supply = float(robot.get("supply_voltage", 11.1))
     limit = float(sc.config.get("lqr", {}).get("current_limit", 1.5))
@@ -199,6 +212,7 @@ def compare(sc: Scenario, out: Path, seed: int | None = None,
     paths = figures.overlay_figures(runs, out)
     paths.append(hardware_step_figure(sc.config, out / "hardware_steps.png"))
     paths.append(tracking_figure(logs, labels, out / "current_tracking.png"))
+    step("figures")
     designs: dict[str, Any] = {}
     for (name, c, d), label, log, run in zip(specs, labels, logs, runs, strict=True):
         m = log.metrics()
@@ -240,6 +254,7 @@ def compare(sc: Scenario, out: Path, seed: int | None = None,
     md = format_table(table)
     (out / "compare.md").write_text(md + "\n", encoding="utf-8")
     (out / "compare.html").write_text(_html(table, md, paths, out), encoding="utf-8")
+    step("tables")
     return table
 
 
@@ -347,7 +362,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                     else Path(ref))
             beside[configuration_name(path) if ref in CONFIGURATIONS else path.stem] = \
                 with_params(sc, path)
-        table = compare(sc, out, seed=args.seed, beside=beside)
+        with progress_bar(compare_steps(len(beside)), f"compare {sc.name}", unit="step",
+                          quiet=args.json) as bar:
+            def advance(name: str) -> None:
+                bar.set_postfix_str(name, refresh=False)
+                bar.update()
+
+            table = compare(sc, out, seed=args.seed, beside=beside, progress=advance)
     except ScenarioError as exc:
         sys.stderr.write(f"twipr-compare: error: {' '.join(str(exc).split())}\n")
         return EXIT_USAGE
