@@ -38,6 +38,8 @@ import numpy as np
 
 from twipr_msgs_py.errors import ParameterError, TwiprError
 from twipr_msgs_py.params.schema import Section, param
+from twipr_msgs_py.topics import PI_PERIOD
+from twipr_sim.kernel import _pi as _pi_step
 
 __all__ = [
     "DESIGN_NAMES",
@@ -78,7 +80,7 @@ __all__ = [
 DESIGN_NAMES = ("robust", "mo", "ga")
 PAPER_GA_KP = 0.064  # [V/A]      paper Sec. 3.2, R_ga(s) = 0.064 + 9936/s
 PAPER_GA_KI = 9936.0  # [V/(A·s)]
-DEFAULT_TS = 0.25e-3  # [s] current-loop period (paper Sec. 3.2, REFERENCE §5)
+DEFAULT_TS = PI_PERIOD  # [s] current-loop period Ts (owner: twipr_msgs_py.topics)
 DEFAULT_V_MAX = 11.1  # [V] three 3.7 V cells
 GA_BOUNDS = ((0.0, 10.0), (1.0, 1.0e4))  # (kp [V/A], ki [V/(A·s)]) default search box
 WIDE_GA_BOUNDS = ((0.0, 100.0), (1.0, 1.0e6))  # a box wide enough to show the bound effect
@@ -599,6 +601,7 @@ class DiscretePI:
     i.e. to the value a linear PI would hold had it produced the voltage actually applied,
     so there is nothing wound up to unwind when the error changes sign. The integral
     itself is also kept inside ``[u_min, u_max]``. Plain floats, no allocation per step.
+    The arithmetic is twipr_sim.kernel's `_pi`, the text the compiled current loop runs.
     """
 
     __slots__ = ("_integ", "_kits", "_kp", "gains", "u_max", "u_min")
@@ -627,29 +630,16 @@ class DiscretePI:
     def kernel_gains(self) -> tuple[float, float, float, float]:
         """(kp [V/A], ki·Ts [V/A], u_min [V], u_max [V]): the floats `step` computes with.
 
-        For compiled copies of `step` (twipr_sim.kernel.current_loop, the ROS-free
-        runner's fused 4 kHz loop), which must use exactly these values.
+        For the compiled `step` (twipr_sim.kernel.current_loop, the ROS-free runner's
+        fused 4 kHz loop), which must use exactly these values.
         """
         return self._kp, self._kits, self.u_min, self.u_max
 
     def step(self, i_ref: float, i_meas: float) -> float:
         """Voltage ``# [V]`` computed from setpoint and sample ``# [A]`` of ``t_k`` (it acts
         from ``t_k + delay``, see `DelayedZoh`)."""
-        e = i_ref - i_meas
-        pe = self._kp * e
-        integ = self._integ + self._kits * e
-        u = pe + integ
-        if u > self.u_max:
-            u = self.u_max
-            integ = u - pe
-        elif u < self.u_min:
-            u = self.u_min
-            integ = u - pe
-        if integ > self.u_max:
-            integ = self.u_max
-        elif integ < self.u_min:
-            integ = self.u_min
-        self._integ = integ
+        u, self._integ = _pi_step(self._kp, self._kits, self.u_min, self.u_max, self._integ,
+                                  i_ref, i_meas)
         return u
 
 

@@ -1,34 +1,44 @@
-"""Compiled hot path of the simulated robot (numba, no rclpy): the plant step and the
-fused 4 kHz current loop.
+"""The simulated robot's equations and per-step arithmetic, written once (no rclpy):
+the plant step (mechanics, motors, floor contact, push), the accelerometer's specific
+force, the INA219 sample, the current PI and the fused 4 kHz current loop.
 
-`plant_step` is `TwiprPlant.step`'s integrator (Lawson RK4 or plain RK4, `substeps` per
-step) written operation for operation like the pure-Python reference in
-twipr_sim/plant.py (`TwiprPlant(..., compiled=False)`): the same expressions, in the
-same order, with the same constants, so every state entry is bit-identical (tests/
-test_plant.py checks this with ==). No fastmath: numba then emits no fused multiply-add
-and reorders nothing, and math.sin/cos/exp are the C library's, as in CPython.
+One text, run two ways:
+
+- as written, by CPython: the pure-Python reference. `PYTHON` holds the entry points;
+  `TwiprPlant(..., compiled=False)`, `mechanics_rhs`, `linearize` and `energy`
+  (twipr_sim.plant), `Ina219.sample` (twipr_sim.sensors) and `DiscretePI.step`
+  (twipr_control.current_pi) call these functions;
+- compiled by numba: the module's public `plant_step`, `plant_step_switched`,
+  `accel_body` and `current_loop` are the entry points njit(cache=True), with every
+  helper registered jitable (`compiled()`, built on first use; numba is imported then,
+  not with this module, so the cores that only linearize stay light).
+
+No fastmath: numba then emits no fused multiply-add and reorders nothing, and
+math.sin/cos/exp are the C library's, as in CPython, so both runs give the same floats
+bit for bit (tests/sim/test_plant.py compares them with ==). Python runs take `c` as a
+tuple of floats (indexing an array would give numpy scalars), numba as a float64 array.
 
 `current_loop` runs n consecutive 0.25 ms steps of the ROS-free runner in one call: the
 two INA219 samples (noise from pre-drawn arrays of the sensors' own streams), the two
-current PIs (`twipr_control.current_pi.DiscretePI.step`, same operations) and the plant
-step; it logs the 4 kHz signals into a preallocated array.
+current PIs and the plant step; it logs the 4 kHz signals into a preallocated array.
 
 Everything compiled lives in this one file on purpose: numba's on-disk cache
 (cache=True) is keyed on the file of each function, so a change here recompiles all of
 it. When no cache directory is writable, the functions compile in memory at first use.
 
-Constant vector `c` (float64, built by `TwiprPlant`): 0 m11, 1 m22, 2 Ml, 3 ΔI, 4 m33_0,
-5 1/r, 6 d/(2r), 7 Mgl cosα, 8 Mgl sinα, 9 (M+2m) g sinα, 10 l (the lever of a push),
-11 θ_c (the body's floor contact pitch), 12 k = Ml cosθ_c / m11 (twipr_sim.plant.
-_contact_constants), 13 1/r, 14 d/2, 15 K_m left, 16 K_m right, 17 C, 18 R left,
-19 R right, 20 1/L, 21 supply voltage, 22 aL = −R_left/L, 23 aR = −R_right/L,
-24 h = dt/substeps, 25-28 e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}; the current loop's
-delay (robot.current_loop_delay_samples = n + f, docs/current_loop.md): 29 f, the fraction
+Constant vector `c` (built by twipr_sim.plant, `_robot_constants` for 0-23): 0 m11,
+1 m22, 2 Ml, 3 ΔI, 4 m33_0, 5 1/r, 6 d/(2r), 7 Mgl cosα, 8 Mgl sinα, 9 (M+2m) g sinα,
+10 l (the lever of a push), 11 θ_c (the body's floor contact pitch), 12 k = Ml cosθ_c /
+m11 (`_touch`), 13 1/r, 14 d/2, 15 K_m left, 16 K_m right, 17 C, 18 R left, 19 R right,
+20 1/L, 21 supply voltage, 22 aL = −R_left/L, 23 aR = −R_right/L, 24 h = dt/substeps,
+25-28 e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}; the current loop's delay
+(robot.current_loop_delay_samples = n + f, docs/current_loop.md): 29 f, the fraction
 of the step after which the new voltage takes over (0: at the step's start, one segment
 as above); for f > 0 the step is two zero-order-hold segments, the previous voltage over
 [0, f·dt) and the new one over [f·dt, dt), each with its own substeps: 30 h_a,
 31 substeps of the first segment, 32-35 its four exponentials (as 25-28), 36 h_b,
-37 substeps of the second, 38-41 its exponentials (counts stored as floats).
+37 substeps of the second, 38-41 its exponentials (counts stored as floats). The
+accelerations alone (`_accel`, `_mech`, `_torques`) read only 0-23.
 
 F [N] (an argument of every step function) is the push on the body along the heading
 at its centre of mass; F = 0 runs exactly the operations of the model without it.
@@ -36,25 +46,36 @@ at its centre of mass; F = 0 runs exactly the operations of the model without it
 
 from __future__ import annotations
 
+import functools
 import math
-
-import numpy as np
-from numba import njit
+from collections.abc import Callable
+from types import SimpleNamespace
+from typing import Any
 
 __all__ = [
     "C_SIZE",
     "INA_SIZE",
     "LOG_COLS",
     "PI_SIZE",
+    "PYTHON",
+    "ROBOT_SIZE",
     "accel_body",
+    "compiled",
     "current_loop",
     "plant_step",
     "plant_step_switched",
 ]
 
+# the compiled entry points (module `__getattr__`, built on first use by `compiled()`)
+accel_body: Any
+current_loop: Any
+plant_step: Any
+plant_step_switched: Any
+
 # indices into the constant vector c (float64)
 M11, M22, ML, DI, M33_0, INV_R, D2R, MGL_C, MGL_S, FSLOPE, L_ARM, TH_C, K_C = range(13)
 C_R, C_HD, KM_L, KM_R, CV, RES_L, RES_R, INV_L, VMAX, A_L, A_R, H = range(13, 25)
+ROBOT_SIZE = H  # c[:24] depends on the robot and the floor only (no integrator)
 E_FULL = 25  # four exponentials from here: e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}
 F_SW, H_A, M_A, E_A = 29, 30, 31, 32  # E_A: the first segment's four exponentials
 H_B, M_B, E_B = 36, 37, 38
@@ -67,18 +88,42 @@ INA_SIZE = 6
 # columns of current_loop's log: measured L/R, true L/R, setpoint L/R, voltage L/R
 LOG_COLS = 8
 
+_HELPERS: list[Callable[..., Any]] = []  # called by the entry points (jitable)
+_ENTRIES: dict[str, Callable[..., Any]] = {}  # public name -> the text
 
-def _jit(fn):
+
+def _helper(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Mark a function the entry points call: a plain function, jitable once compiled."""
+    _HELPERS.append(fn)
+    return fn
+
+
+def _entry(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Mark an entry point `_name`: `PYTHON.name` runs it as written, `name` compiled."""
+    _ENTRIES[fn.__name__.lstrip("_")] = fn
+    return fn
+
+
+def _jit(fn: Callable[..., Any]) -> Any:
     """njit(cache=True), or njit without the disk cache when no cache dir is writable."""
+    from numba import njit
+
     try:
         return njit(cache=True)(fn)
     except RuntimeError:  # numba: "cannot cache function ...: no locator available"
         return njit(fn)
 
 
-@_jit
+@_helper
 def _accel(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F):
-    """(ẍ, θ̈, ψ̈): twipr_sim.plant._make_accel's closures, same operations."""
+    """(ẍ, θ̈, ψ̈) [m/s², rad/s², rad/s²] of the free body (no floor contact).
+
+    The equations of twipr_sim.plant's docstring (derivation: docs/plant.md). τL, τR
+    [N m] are the net torques the axles apply to the wheels (motor minus friction); the
+    body gets −τ. F [N] is a push along the heading at the body's centre of mass:
+    Q_x = F, Q_θ = F l cosθ; F = 0 adds no operation. sloped: the floor slope is not 0
+    (c[MGL_S] and c[FSLOPE] are 0 otherwise, and their terms are not computed).
+    """
     m11 = c[M11]
     m22 = c[M22]
     Ml = c[ML]
@@ -87,35 +132,32 @@ def _accel(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F):
     co = math.cos(th)
     psid2 = psid * psid
     tau = tauL + tauR
+    Fx = tau * c[INV_R] + Ml * s * (thd * thd + psid2)
+    Ft = -tau + c[MGL_C] * s
     if sloped:
         cp = math.cos(psi)
-        Fx = tau * c[INV_R] + Ml * s * (thd * thd + psid2) - c[FSLOPE] * cp
-        Ft = -tau + c[MGL_C] * s - c[MGL_S] * cp * co + dI * s * co * psid2
-        if F != 0.0:
-            Fx = Fx + F
-            Ft = Ft + F * c[L_ARM] * co
-        a12 = Ml * co
-        det = m11 * m22 - a12 * a12
-        return ((m22 * Fx - a12 * Ft) / det,
-                (m11 * Ft - a12 * Fx) / det,
-                ((tauR - tauL) * c[D2R] - (2.0 * dI * co * thd + Ml * xd) * psid * s
-                 + c[MGL_S] * math.sin(psi) * s) / (c[M33_0] + dI * s * s))
-    Fx = tau * c[INV_R] + Ml * s * (thd * thd + psid2)
-    Ft = -tau + c[MGL_C] * s + dI * s * co * psid2
+        Fx = Fx - c[FSLOPE] * cp
+        Ft = Ft - c[MGL_S] * cp * co
+    Ft = Ft + dI * s * co * psid2
     if F != 0.0:
         Fx = Fx + F
         Ft = Ft + F * c[L_ARM] * co
     a12 = Ml * co
     det = m11 * m22 - a12 * a12
+    yaw = (tauR - tauL) * c[D2R] - (2.0 * dI * co * thd + Ml * xd) * psid * s
+    if sloped:
+        yaw = yaw + c[MGL_S] * math.sin(psi) * s
     return ((m22 * Fx - a12 * Ft) / det,
             (m11 * Ft - a12 * Fx) / det,
-            ((tauR - tauL) * c[D2R] - (2.0 * dI * co * thd + Ml * xd) * psid * s)
-            / (c[M33_0] + dI * s * s))
+            yaw / (c[M33_0] + dI * s * s))
 
 
-@_jit
+@_helper
 def _mech(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F):
-    """TwiprPlant._mech: the accelerations with the floor's contact."""
+    """The accelerations, with the floor's contact: where the body lies on the floor
+    (|θ| >= θ_c, not moving away) and is pressed into it, θ̈ = 0 and the x equation
+    alone gives ẍ = ẍ_free + k θ̈_free (frictionless contact: its force does work on θ
+    only)."""
     xdd, thdd, psidd = _accel(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F)
     thc = c[TH_C]
     if th >= thc or th <= -thc:
@@ -126,10 +168,12 @@ def _mech(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F):
     return xdd, thdd, psidd
 
 
-@_jit
+@_helper
 def _touch(c, s):
-    """TwiprPlant._touch: after a substep, a body at or past the floor is put on it and
-    its pitch rate into the floor removed (the x momentum kept)."""
+    """After a substep: a body at or past the floor is put on it (θ = ±θ_c); a pitch
+    rate into the floor is removed by an inelastic impact that keeps the x momentum
+    m11 ẋ + Ml cosθ θ̇ (ẋ += k θ̇, k = Ml cosθ_c / m11). A body away from the floor is
+    left alone."""
     th = s[1]
     thc = c[TH_C]
     if th < thc and th > -thc:
@@ -143,45 +187,58 @@ def _touch(c, s):
     return (s[0], sg * thc, s[2], xd, thd, s[5], s[6], s[7], s[8], s[9])
 
 
-@_jit
-def _f(c, sloped, s, vL, vR, lawson, F):
-    """TwiprPlant._f: state derivative; current entries omit a·i when `lawson`."""
-    th = s[1]
-    psi = s[2]
+@_helper
+def _torques(c, s):
+    """(ω_L, ω_R, τ_L, τ_R) of state s: the wheel speeds relative to the body [rad/s] and
+    the net axle torques on the wheels, τ = K_m i − C ω_rel [N m]."""
     xd = s[3]
     thd = s[4]
     psid = s[5]
-    iL = s[6]
-    iR = s[7]
     r_inv = c[C_R]
     hd = c[C_HD]
     wL = (xd - psid * hd) * r_inv - thd
     wR = (xd + psid * hd) * r_inv - thd
+    C = c[CV]
+    return wL, wR, c[KM_L] * s[6] - C * wL, c[KM_R] * s[7] - C * wR
+
+
+@_helper
+def _accelerations(c, sloped, s, F):
+    """(ẍ, θ̈, ψ̈) at state s (its currents, with the floor's contact), push F [N]."""
+    _wL, _wR, tauL, tauR = _torques(c, s)
+    return _mech(c, sloped, s[1], s[2], s[3], s[4], s[5], tauL, tauR, F)
+
+
+@_helper
+def _f(c, sloped, s, vL, vR, lawson, F):
+    """State derivative ṡ (10) under the voltages vL, vR [V]; the current entries omit
+    a·i when `lawson` (a = −R/L of each motor)."""
+    psi = s[2]
+    xd = s[3]
+    wL, wR, tauL, tauR = _torques(c, s)
+    xdd, thdd, psidd = _mech(c, sloped, s[1], psi, xd, s[4], s[5], tauL, tauR, F)
     KmL = c[KM_L]
     KmR = c[KM_R]
-    C = c[CV]
-    xdd, thdd, psidd = _mech(c, sloped, th, psi, xd, thd, psid,
-                             KmL * iL - C * wL, KmR * iR - C * wR, F)
     invL = c[INV_L]
     if lawson:
         diL = (vL - KmL * wL) * invL
         diR = (vR - KmR * wR) * invL
     else:
-        diL = (vL - c[RES_L] * iL - KmL * wL) * invL
-        diR = (vR - c[RES_R] * iR - KmR * wR) * invL
-    return (xd, thd, psid, xdd, thdd, psidd, diL, diR, xd * math.cos(psi), xd * math.sin(psi))
+        diL = (vL - c[RES_L] * s[6] - KmL * wL) * invL
+        diR = (vR - c[RES_R] * s[7] - KmR * wR) * invL
+    return (xd, s[4], s[5], xdd, thdd, psidd, diL, diR, xd * math.cos(psi), xd * math.sin(psi))
 
 
-@_jit
+@_helper
 def _axpy(s, h, k):
     return (s[0] + h * k[0], s[1] + h * k[1], s[2] + h * k[2], s[3] + h * k[3],
             s[4] + h * k[4], s[5] + h * k[5], s[6] + h * k[6], s[7] + h * k[7],
             s[8] + h * k[8], s[9] + h * k[9])
 
 
-@_jit
+@_helper
 def _rk4(c, sloped, s, vL, vR, h, F):
-    """TwiprPlant._rk4 with substep h [s]."""
+    """Classic RK4 over one substep h [s] under constant voltages."""
     h2 = 0.5 * h
     k1 = _f(c, sloped, s, vL, vR, False, F)
     k2 = _f(c, sloped, _axpy(s, h2, k1), vL, vR, False, F)
@@ -200,10 +257,19 @@ def _rk4(c, sloped, s, vL, vR, h, F):
             s[9] + h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]))
 
 
-@_jit
+@_helper
 def _lawson_rk4(c, sloped, s, vL, vR, h, ex, F):
-    """TwiprPlant._lawson_rk4 (see its docstring for the scheme): substep h [s],
-    exponentials from c[ex]: e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}."""
+    """Lawson RK4 on the current's deviation j = i − c from its frozen steady value,
+    over one substep h [s]; exponentials from c[ex]: e^{aL h}, e^{aL h/2}, e^{aR h},
+    e^{aR h/2}.
+
+    c = (v − K_m ω_rel(t_n))/R is the current the motor would settle to if the wheel
+    speed stayed at its step-start value; j' = a j + N_j with a = −R/L and the small,
+    slow N_j = −K_m (ω_rel − ω_rel(t_n))/L. RK4 on e^{−a t} j integrates the pole a
+    exactly (E = e^{a h}, E2 = e^{a h/2}); the mechanical entries follow classic RK4:
+    j2 = E2 (j + h/2 k1), j3 = E2 j + h/2 k2, j4 = E j + h E2 k3,
+    j' = E j + h/6 (E k1 + 2 E2 (k2 + k3) + k4). Each motor has its own pole.
+    """
     EL = c[ex]
     E2L = c[ex + 1]
     ER = c[ex + 2]
@@ -213,6 +279,7 @@ def _lawson_rk4(c, sloped, s, vL, vR, h, ex, F):
     aR = c[A_R]
     x, th, psi, xd, thd, psid, iL, iR, X, Y = s
     k1 = _f(c, sloped, s, vL, vR, True, F)
+    # frozen steady currents: a·c = −N(t_n), so N_j = N + a·c vanishes at stage 1
     cL = -k1[6] / aL
     cR = -k1[7] / aR
     jL = iL - cL
@@ -252,7 +319,7 @@ def _lawson_rk4(c, sloped, s, vL, vR, h, ex, F):
             Y + h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]))
 
 
-@_jit
+@_helper
 def _segment(c, sloped, lawson, n, s, vL, vR, h, ex, F):
     """n substeps of h [s] under constant voltages (ex: index in c of Lawson's four
     exponentials), each followed by the floor contact (`_touch`)."""
@@ -265,13 +332,13 @@ def _segment(c, sloped, lawson, n, s, vL, vR, h, ex, F):
     return s
 
 
-@_jit
+@_helper
 def _substeps(c, sloped, lawson, n, s, vL, vR, F):
     """One whole step under constant voltages: n substeps of c[H]."""
     return _segment(c, sloped, lawson, n, s, vL, vR, c[H], E_FULL, F)
 
 
-@_jit
+@_helper
 def _step(c, sloped, lawson, n, s, v0L, v0R, v1L, v1R, F):
     """One step with the current loop's delay: v0 until f·dt, then v1 (c[F_SW] = f);
     f = 0: v1 over the whole step (`_substeps`). F [N]: the push."""
@@ -281,8 +348,8 @@ def _step(c, sloped, lawson, n, s, v0L, v0R, v1L, v1R, F):
     return _substeps(c, sloped, lawson, n, s, v1L, v1R, F)
 
 
-@_jit
-def plant_step(s, vL, vR, c, sloped, lawson, n, F):
+@_entry
+def _plant_step(s, vL, vR, c, sloped, lawson, n, F):
     """One plant step: state 10-tuple `s` under already clipped voltages vL, vR [V].
 
     c: constant vector (see module docstring); sloped: the floor slope is not 0;
@@ -292,33 +359,31 @@ def plant_step(s, vL, vR, c, sloped, lawson, n, F):
     return _substeps(c, sloped, lawson, n, s, vL, vR, F)
 
 
-@_jit
-def plant_step_switched(s, v0L, v0R, v1L, v1R, c, sloped, lawson, n, F):
+@_entry
+def _plant_step_switched(s, v0L, v0R, v1L, v1R, c, sloped, lawson, n, F):
     """One plant step of the delayed current loop: the previous voltages v0 [V] until
     c[F_SW]·dt, then v1 [V] (both already clipped); F: the push [N]; see the module
     docstring."""
     return _step(c, sloped, lawson, n, s, v0L, v0R, v1L, v1R, F)
 
 
-@_jit
-def accel_body(s, c, sloped, height, g, sa, ca, F):
-    """TwiprPlant.accel_body: specific force [m/s²] in the body frame at `height` [m]
-    above the axle; g [m/s²], sa, ca = sin α, cos α of the floor slope; F the push [N]."""
+@_entry
+def _accel_body(s, c, sloped, height, g, sa, ca, F):
+    """Specific force (the accelerometer's reading) [m/s²] in the body frame at a point
+    `height` [m] above the axle on the body axis: its acceleration (translation,
+    tangential θ̈/ψ̈ and centripetal terms) minus gravity. g [m/s²]; sa, ca = sin α,
+    cos α of the floor slope; F the push [N]. Upright at rest (0, 0, +g)."""
     th = s[1]
     psi = s[2]
     xd = s[3]
     thd = s[4]
     psid = s[5]
-    hd = c[C_HD]
-    r_inv = c[C_R]
-    wL = (xd - psid * hd) * r_inv - thd
-    wR = (xd + psid * hd) * r_inv - thd
-    tauL = c[KM_L] * s[6] - c[CV] * wL
-    tauR = c[KM_R] * s[7] - c[CV] * wR
-    xdd, thdd, psidd = _mech(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F)
+    xdd, thdd, psidd = _accelerations(c, sloped, s, F)
     sn = math.sin(th)
     co = math.cos(th)
     h = height
+    # acceleration in the heading frame (h: forward, n: left, z: floor normal), then
+    # minus gravity: g_vec = −g sinα (cosψ ĥ − sinψ n̂) − g cosα ẑ
     a_h = xdd + h * (thdd * co - (thd * thd + psid * psid) * sn)
     a_n = xd * psid + h * (2.0 * thd * psid * co + psidd * sn)
     a_z = -h * (thdd * sn + thd * thd * co)
@@ -328,22 +393,29 @@ def accel_body(s, c, sloped, height, g, sa, ca, F):
     return (f_h * co - f_z * sn, f_n, f_h * sn + f_z * co)
 
 
-@_jit
+@_helper
 def _clip(v, vmax):
     return vmax if v > vmax else (-vmax if v < -vmax else v)
 
 
-@_jit
+@_helper
 def _ina(i, std, n, rng, lsb):
-    """twipr_sim.sensors.Ina219.sample with the normal n already drawn."""
+    """The INA219's reading [A] of the true current i [A]: noise std·n (n a standard
+    normal already drawn), clipped to ±rng, quantised to the LSB (half to even; exact
+    below 2^53 LSB). twipr_sim.sensors.Ina219.sample. A NaN current: CPython raises
+    (round(nan)), numba gives garbage, so `current_loop` stops before."""
     v = i + std * n
     v = rng if v > rng else (-rng if v < -rng else v)
-    return np.rint(v / lsb) * lsb  # = round(v/lsb)·lsb: half to even, exact below 2^53
+    return round(v / lsb) * lsb
 
 
-@_jit
+@_helper
 def _pi(kp, kits, u_min, u_max, integ, i_ref, i_meas):
-    """twipr_control.current_pi.DiscretePI.step -> (u, new integral)."""
+    """One step of the discrete current PI -> (u [V], new integral [V]).
+
+    u = kp·e + I with I += ki·Ts·e (kits = ki·Ts), e = i_ref − i_meas [A], u limited to
+    [u_min, u_max]; anti-windup by back-calculation (a saturated output sets I = u − kp·e)
+    and I kept inside the limits too. twipr_control.current_pi.DiscretePI.step."""
     e = i_ref - i_meas
     pe = kp * e
     integ = integ + kits * e
@@ -361,8 +433,8 @@ def _pi(kp, kits, u_min, u_max, integ, i_ref, i_meas):
     return u, integ
 
 
-@_jit
-def current_loop(s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r,
+@_entry
+def _current_loop(s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r,
                  sp0_l, sp0_r, sp1_l, sp1_r, k0, n, log, nd, ring, vin, force):
     """Steps k0 … k0+n−1 of the runner's 4 kHz loop; returns (state, steps done).
 
@@ -376,8 +448,8 @@ def current_loop(s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r,
     j % nd (zeros before the first); vin (2,): the clipped voltages in force at the
     start of step k0. Both are updated in place, like pi (PI_SIZE,), which holds both
     PIs' gains and their integrators. force (≥ k0+n,): the push [N] during each step.
-    Stops early, returning the steps done, when a measured current is not finite (the
-    Python INA219 model raises there: round(nan)).
+    Stops early, returning the steps done, at a NaN current (the INA219 model raises
+    there in CPython: round(nan)).
     """
     integ_l = pi[8]
     integ_r = pi[9]
@@ -387,11 +459,11 @@ def current_loop(s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r,
     done = n
     for j in range(n):
         k = k0 + j
-        i_ml = _ina(s[6], ina[0], noise_l[k], ina[1], ina[2])
-        i_mr = _ina(s[7], ina[3], noise_r[k], ina[4], ina[5])
-        if not (math.isfinite(i_ml) and math.isfinite(i_mr)):
+        if math.isnan(s[6]) or math.isnan(s[7]):
             done = j
             break
+        i_ml = _ina(s[6], ina[0], noise_l[k], ina[1], ina[2])
+        i_mr = _ina(s[7], ina[3], noise_r[k], ina[4], ina[5])
         if j == 0:
             sp_l = sp0_l
             sp_r = sp0_r
@@ -427,3 +499,27 @@ def current_loop(s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r,
     vin[0] = in_l
     vin[1] = in_r
     return s, done
+
+
+PYTHON = SimpleNamespace(**_ENTRIES)
+"""The entry points as written, run by CPython (the reference; `c` a tuple of floats)."""
+
+
+@functools.cache
+def compiled() -> SimpleNamespace:
+    """The entry points compiled by numba: njit(cache=True) of the same functions, their
+    helpers registered jitable (numba.extending.register_jitable: still plain functions
+    for CPython callers). Built once, on first use; compiling itself happens at each
+    entry point's first call, or loads from numba's disk cache."""
+    from numba.extending import register_jitable
+
+    for fn in _HELPERS:
+        register_jitable(fn)
+    return SimpleNamespace(**{name: _jit(fn) for name, fn in _ENTRIES.items()})
+
+
+def __getattr__(name: str) -> Any:
+    """`plant_step`, `plant_step_switched`, `accel_body`, `current_loop`: compiled."""
+    if name in _ENTRIES:
+        return getattr(compiled(), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

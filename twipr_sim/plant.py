@@ -17,9 +17,10 @@ takes over: with the current loop's delay robot.current_loop_delay_samples = n +
 command computed from the sample of t_k acts from t_k + (n + f)·Ts, so a step with f > 0
 is two ZOH segments (previous command, then the new one), each integrated on its own.
 
-`TwiprPlant.step` runs a numba kernel (twipr_sim.kernel) that repeats the plain-Python
-float code of this module operation for operation, so both give bit-identical states;
-`TwiprPlant(..., compiled=False)` runs the Python code (the reference). The default integrator
+The equations and the integrators are written once, in twipr_sim.kernel: `TwiprPlant.step`
+runs them compiled by numba, `TwiprPlant(..., compiled=False)` runs the same functions in
+CPython (the reference, bit-identical), and `mechanics_rhs`, `linearize`, `energy` read
+the same functions and constants (`_robot_constants`). The default integrator
 is a Lawson (integrating-factor) RK4 on the current's deviation from its quasi-steady
 value, which integrates the electrical pole −R/L and the ZOH voltage exactly; with the
 default 2 substeps per 0.25 ms (twice the 0.123 ms time constant) the current error stays
@@ -30,11 +31,12 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
 
+from twipr_sim import kernel
 from twipr_sim.params import RobotParams, SimParams, TwiprParams
 from twipr_sim.safety import SafetyParams, pitch_from_gravity, upright_pitch
 from twipr_sim.sensors import SensorSuite
@@ -59,9 +61,6 @@ STATE_NAMES: tuple[str, ...] = (
 """Full state: path x [m], pitch θ [rad], yaw ψ [rad], their rates [m/s, rad/s, rad/s],
 armature currents [A], position X, Y [m] in the odom frame."""
 
-_Accel = Callable[[float, float, float, float, float, float, float, float],
-                  tuple[float, float, float]]
-
 
 def _robot(params: RobotParams | TwiprParams) -> RobotParams:
     if isinstance(params, TwiprParams):
@@ -71,13 +70,19 @@ def _robot(params: RobotParams | TwiprParams) -> RobotParams:
     raise TypeError(f"expected RobotParams or TwiprParams, got {type(params).__name__}")
 
 
-def _accel_constants(p: RobotParams, slope: float) -> tuple[float, ...]:
-    """(m11, m22, Ml, ΔI, m33_0, 1/r, d/(2r), Mgl cosα, Mgl sinα, (M+2m) g sinα, l).
+def _robot_constants(p: RobotParams, slope: float) -> tuple[float, ...]:
+    """c[0:24] of the kernel's constant vector for the robot on a floor of `slope` [rad]
+    (layout: twipr_sim.kernel): the mechanics' m11, m22, Ml, ΔI, m33_0, 1/r, d/(2r),
+    Mgl cosα, Mgl sinα, (M+2m) g sinα, l (the lever of a push at the body's centre of
+    mass, Q_θ = F l cosθ); the floor contact θ_c [rad] and k = Ml cosθ_c / m11 [m]; the
+    wheels' 1/r, d/2 and each motor's K_m, C, R, 1/L, the supply voltage and the poles
+    −R/L.
 
-    l [m] is the lever of a push at the body's centre of mass (Q_θ = F l cosθ).
-
-    The one place these are computed: `_make_accel`'s closures and the compiled kernel
-    (twipr_sim.kernel) use the same floats.
+    The one place these are computed: the plant (compiled or not), `mechanics_rhs`,
+    `linearize`, `energy` and the floor contact all read them from here. k carries the
+    body's pitch rate into the path speed where the floor stops it: the impact conserves
+    the x momentum m11 ẋ + Ml cosθ θ̇ (ẋ⁺ = ẋ⁻ + k θ̇⁻), and while the body rests there
+    ẍ = ẍ_free + k θ̈_free (the x equation with θ̈ = 0).
     """
     M, m, l, r, d, g = p.M, p.m, p.l, p.r, p.d, p.g  # noqa: E741 - paper symbols
     m11 = M + 2.0 * m + 2.0 * p.J / r**2  # [kg]
@@ -85,77 +90,21 @@ def _accel_constants(p: RobotParams, slope: float) -> tuple[float, ...]:
     Ml = M * l  # [kg m]
     dI = M * l**2 + p.I1 - p.I3  # ΔI [kg m^2]
     m33_0 = p.I3 + 2.0 * p.K + m * d**2 / 2.0 + p.J * d**2 / (2.0 * r**2)  # [kg m^2]
-    inv_r = 1.0 / r
-    d2r = d / (2.0 * r)
-    Mgl_c = M * g * l * math.cos(slope)  # [N m]
-    Mgl_s = M * g * l * math.sin(slope)  # [N m]
-    Fslope = (M + 2.0 * m) * g * math.sin(slope)  # [N]
-    return m11, m22, Ml, dI, m33_0, inv_r, d2r, Mgl_c, Mgl_s, Fslope, l
+    thc = float(p.body_contact_pitch)  # [rad]
+    c = (m11, m22, Ml, dI, m33_0, 1.0 / r, d / (2.0 * r),
+         M * g * l * math.cos(slope), M * g * l * math.sin(slope),  # [N m]
+         (M + 2.0 * m) * g * math.sin(slope), l,  # [N], [m]
+         thc, Ml * math.cos(thc) / m11,
+         1.0 / r, d / 2.0, p.Km_L, p.Km_R, p.C, p.R_L, p.R_R, 1.0 / p.L, p.supply_voltage,
+         -p.R_L / p.L, -p.R_R / p.L)  # [1/s] the electrical poles
+    assert len(c) == kernel.ROBOT_SIZE
+    return tuple(float(v) for v in c)
 
 
-def _contact_constants(p: RobotParams) -> tuple[float, float]:
-    """(θ_c, k): the body's contact pitch [rad] and k = Ml cosθ_c / m11 [m].
-
-    k carries the body's pitch rate into the path speed where the floor stops the body:
-    the impact conserves the x momentum m11 ẋ + Ml cosθ θ̇ (ẋ⁺ = ẋ⁻ + k θ̇⁻), and while
-    it rests there ẍ = ẍ_free + k θ̈_free (the x equation with θ̈ = 0).
-    """
-    thc = p.body_contact_pitch
-    m11 = p.M + 2.0 * p.m + 2.0 * p.J / p.r**2
-    return thc, p.M * p.l * math.cos(thc) / m11
-
-
-def _make_accel(p: RobotParams, slope: float) -> _Accel:
-    """Closure (θ, ψ, ẋ, θ̇, ψ̇, τL, τR, F) -> (ẍ, θ̈, ψ̈) with the constants pre-computed.
-
-    τL, τR [N m] are the net torques the axles apply to the wheels (motor minus
-    friction); the body gets −τ. F [N] is a push along the heading at the body's centre
-    of mass: Q_x = F, Q_θ = F l cosθ (docs/plant.md); F = 0 adds no operation. Floats
-    only: this runs 4 times per 0.25 ms step. Free body (no floor contact).
-    """
-    m11, m22, Ml, dI, m33_0, inv_r, d2r, Mgl_c, Mgl_s, Fslope, l_arm = _accel_constants(
-        p, slope)
-    sin, cos = math.sin, math.cos
-
-    if slope == 0.0:
-        def accel(th: float, psi: float, xd: float, thd: float, psid: float,
-                  tauL: float, tauR: float, F: float) -> tuple[float, float, float]:
-            s = sin(th)
-            c = cos(th)
-            psid2 = psid * psid
-            tau = tauL + tauR
-            Fx = tau * inv_r + Ml * s * (thd * thd + psid2)
-            Ft = -tau + Mgl_c * s + dI * s * c * psid2
-            if F:
-                Fx = Fx + F
-                Ft = Ft + F * l_arm * c
-            a12 = Ml * c
-            det = m11 * m22 - a12 * a12
-            return ((m22 * Fx - a12 * Ft) / det,
-                    (m11 * Ft - a12 * Fx) / det,
-                    ((tauR - tauL) * d2r - (2.0 * dI * c * thd + Ml * xd) * psid * s)
-                    / (m33_0 + dI * s * s))
-        return accel
-
-    def accel_slope(th: float, psi: float, xd: float, thd: float, psid: float,
-                    tauL: float, tauR: float, F: float) -> tuple[float, float, float]:
-        s = sin(th)
-        c = cos(th)
-        cp = cos(psi)
-        psid2 = psid * psid
-        tau = tauL + tauR
-        Fx = tau * inv_r + Ml * s * (thd * thd + psid2) - Fslope * cp
-        Ft = -tau + Mgl_c * s - Mgl_s * cp * c + dI * s * c * psid2
-        if F:
-            Fx = Fx + F
-            Ft = Ft + F * l_arm * c
-        a12 = Ml * c
-        det = m11 * m22 - a12 * a12
-        return ((m22 * Fx - a12 * Ft) / det,
-                (m11 * Ft - a12 * Fx) / det,
-                ((tauR - tauL) * d2r - (2.0 * dI * c * thd + Ml * xd) * psid * s
-                 + Mgl_s * sin(psi) * s) / (m33_0 + dI * s * s))
-    return accel_slope
+def _state(q: Sequence[float], i_L: float = 0.0, i_R: float = 0.0) -> tuple[float, ...]:
+    """The kernel's 10-entry state of a mechanical q (6,) and the currents [A]."""
+    _x, th, psi, xd, thd, psid = (float(v) for v in np.asarray(q, dtype=float).reshape(6))
+    return (_x, th, psi, xd, thd, psid, float(i_L), float(i_R), 0.0, 0.0)
 
 
 def mechanics_rhs(params: RobotParams | TwiprParams, q: Sequence[float], i_L: float,
@@ -170,14 +119,12 @@ def mechanics_rhs(params: RobotParams | TwiprParams, q: Sequence[float], i_L: fl
     """
     p = _robot(params)
     alpha = p.floor_slope if slope is None else float(slope)
-    _x, th, psi, xd, thd, psid = (float(v) for v in np.asarray(q, dtype=float).reshape(6))
-    wL = (xd - psid * p.d / 2.0) / p.r - thd  # [rad/s] wheel speeds relative to the body
-    wR = (xd + psid * p.d / 2.0) / p.r - thd
-    tauL = p.Km_L * float(i_L) - p.C * wL
-    tauR = p.Km_R * float(i_R) - p.C * wR
-    xdd, thdd, psidd = _make_accel(p, alpha)(th, psi, xd, thd, psid, tauL, tauR,
-                                             float(force))
-    return np.array([xd, thd, psid, xdd, thdd, psidd])
+    c = _robot_constants(p, alpha)
+    st = _state(q, i_L, i_R)
+    _wL, _wR, tauL, tauR = kernel._torques(c, st)
+    xdd, thdd, psidd = kernel._accel(c, alpha != 0.0, st[1], st[2], st[3], st[4], st[5],
+                                     tauL, tauR, float(force))
+    return np.array([st[3], st[4], st[5], xdd, thdd, psidd])
 
 
 def linearize(params: RobotParams | TwiprParams, eps: float = 1e-6
@@ -214,17 +161,13 @@ def energy(params: RobotParams | TwiprParams, q: Sequence[float],
     tests use it to check the yaw/pitch coupling terms.
     """
     p = _robot(params)
-    _x, th, _psi, xd, thd, psid = (float(v) for v in np.asarray(q, dtype=float).reshape(6))
-    M, l = p.M, p.l  # noqa: E741 - paper symbols
-    m11 = M + 2.0 * p.m + 2.0 * p.J / p.r**2
-    m22 = M * l**2 + p.I2
-    m33 = (p.I3 + 2.0 * p.K + p.m * p.d**2 / 2.0 + p.J * p.d**2 / (2.0 * p.r**2)
-           + (M * l**2 + p.I1 - p.I3) * math.sin(th) ** 2)
-    kin = 0.5 * m11 * xd**2 + M * l * math.cos(th) * xd * thd + 0.5 * m22 * thd**2
-    kin += 0.5 * m33 * psid**2
+    c = _robot_constants(p, 0.0)
+    _x, th, _psi, xd, thd, psid = _state(q)[:6]
+    m33 = c[kernel.M33_0] + c[kernel.DI] * math.sin(th) ** 2
+    kin = (0.5 * c[kernel.M11] * xd**2 + c[kernel.ML] * math.cos(th) * xd * thd
+           + 0.5 * c[kernel.M22] * thd**2 + 0.5 * m33 * psid**2)
     mag = 0.5 * p.L * (currents[0] ** 2 + currents[1] ** 2)
-    return kin + M * p.g * l * math.cos(th) + mag
-
+    return kin + c[kernel.MGL_C] * math.cos(th) + mag
 
 class TwiprPlant:
     """The simulated robot: mechanics, motors and the odom position, one Ts per step.
@@ -233,8 +176,9 @@ class TwiprPlant:
     the 10-entry STATE_NAMES vector or the 6-entry mechanical q (currents, X, Y = 0);
     None starts at rest at sim.initial_pitch / initial_yaw.
 
-    `compiled` (default True): `step` runs the numba kernel of twipr_sim.kernel; False
-    runs the pure-Python reference integrator below. Both give bit-identical states.
+    `compiled` (default True): `step` and `accel_body` run twipr_sim.kernel compiled by
+    numba; False runs the same functions in CPython (the reference). Both give
+    bit-identical states.
     """
 
     def __init__(self, params: TwiprParams | RobotParams, sim: SimParams | None = None,
@@ -250,30 +194,17 @@ class TwiprPlant:
         self.robot = robot
         self.sim = sim_p
         self.dt = sim_p.dt  # [s] one plant step
-        self._h = sim_p.dt / sim_p.substeps  # [s] integrator step
+        h = sim_p.dt / sim_p.substeps  # [s] integrator step
         self._substeps = sim_p.substeps
         self._lawson = sim_p.integrator == "lawson_rk4"
-        self._accel = _make_accel(robot, robot.floor_slope)
-        self._thc, self._kc = _contact_constants(robot)  # floor contact of the body
         self._force = 0.0  # [N] push along the heading at the body's centre of mass
-        p = robot
-        self._c_r = 1.0 / p.r
-        self._c_hd = p.d / 2.0
-        # each simulated motor has its own R and K_m (robot.*_scale; nominal by default)
-        self._KmL, self._KmR = p.Km_L, p.Km_R
-        self._C = p.C
-        self._RL, self._RR = p.R_L, p.R_R
-        self._invL = 1.0 / p.L
-        self._vmax = p.supply_voltage
-        aL = -p.R_L / p.L  # [1/s] electrical poles
-        aR = -p.R_R / p.L
-        self._aL, self._aR = aL, aR
+        rc = _robot_constants(robot, robot.floor_slope)
+        aL, aR = rc[kernel.A_L], rc[kernel.A_R]  # [1/s] electrical poles
 
         def exps(h: float) -> tuple[float, float, float, float]:
             """Lawson's (e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}) for a substep h [s]."""
             return (math.exp(aL * h), math.exp(aL * h / 2.0), math.exp(aR * h),
                     math.exp(aR * h / 2.0))
-        self._ex = exps(self._h)
         # the current loop's delay D = n + f [samples]: the voltages of step k − n take
         # over at f·dt into step k (docs/current_loop.md); n is the caller's business
         # (which command it passes to `step`), f the plant's (two ZOH segments)
@@ -287,41 +218,38 @@ class TwiprPlant:
         m_b = max(1, math.ceil(sim_p.substeps * (1.0 - f) - 1e-9)) if f else 0
         h_a = f * sim_p.dt / m_a if f else 0.0
         h_b = (1.0 - f) * sim_p.dt / m_b if f else 0.0
-        self._seg = ((m_a, h_a, exps(h_a)), (m_b, h_b, exps(h_b)))
         self._k = 0  # steps taken
         self._t0 = 0.0
         self.v_applied = (0.0, 0.0)  # last clipped voltages [V] (in force at the step's end)
-        # the compiled kernel's constants: the same floats as above and in self._accel
-        (_, h_a, ex_a), (_, h_b, ex_b) = self._seg
-        self._c = np.array((*_accel_constants(robot, robot.floor_slope), self._thc,
-                            self._kc, self._c_r, self._c_hd, self._KmL, self._KmR, self._C,
-                            self._RL, self._RR, self._invL, self._vmax, aL, aR, self._h,
-                            *self._ex, f, h_a, float(m_a), *ex_a, h_b, float(m_b), *ex_b),
-                           dtype=float)
+        # the kernel's constants (layout: twipr_sim.kernel): a tuple of floats for the
+        # functions run by CPython, the same floats as an array for numba
+        cp = (*rc, h, *exps(h), f, h_a, float(m_a), *exps(h_a), h_b, float(m_b), *exps(h_b))
+        assert len(cp) == kernel.C_SIZE
+        self._cp: tuple[float, ...] = tuple(float(v) for v in cp)
+        self._c = np.array(self._cp, dtype=float)
+        self._vmax = rc[kernel.VMAX]  # [V]
         self._sloped = robot.floor_slope != 0.0
-        self._g = p.g
-        self._sa, self._ca = math.sin(p.floor_slope), math.cos(p.floor_slope)
-        self._kernel: Callable[..., tuple[float, ...]] | None = None
-        self._switched_kernel: Callable[..., tuple[float, ...]] | None = None
-        self._accel_body_kernel: Callable[..., tuple[float, float, float]] | None = None
+        self._g = robot.g
+        self._sa, self._ca = math.sin(robot.floor_slope), math.cos(robot.floor_slope)
+        self._compiled = bool(compiled)
+        # the kernel's entry points: compiled by numba, or the same functions in CPython
+        fns = kernel.compiled() if compiled else kernel.PYTHON
+        self._args_c = self._c if compiled else self._cp
+        self._step_fn = fns.plant_step
+        self._switched_fn = fns.plant_step_switched
+        self._accel_body_fn = fns.accel_body
         if compiled:
-            from twipr_sim import kernel  # numba: imported on demand
-
-            assert self._c.size == kernel.C_SIZE
-            self._kernel = kernel.plant_step
-            self._switched_kernel = kernel.plant_step_switched
-            self._accel_body_kernel = kernel.accel_body
             zero = (0.0,) * 10
             # compile / load from numba's cache now, not in the first step (a plant
             # paced to the wall clock would start late); pure calls, results unused
-            if not kernel.plant_step.signatures:
-                kernel.plant_step(zero, 0.0, 0.0, self._c, self._sloped, self._lawson,
-                                  self._substeps, 0.0)
-                kernel.accel_body(zero, self._c, self._sloped, 0.0, self._g, self._sa,
-                                  self._ca, 0.0)
-            if f and not kernel.plant_step_switched.signatures:
-                kernel.plant_step_switched(zero, 0.0, 0.0, 0.0, 0.0, self._c, self._sloped,
-                                           self._lawson, self._substeps, 0.0)
+            if not fns.plant_step.signatures:
+                fns.plant_step(zero, 0.0, 0.0, self._c, self._sloped, self._lawson,
+                               self._substeps, 0.0)
+                fns.accel_body(zero, self._c, self._sloped, 0.0, self._g, self._sa,
+                               self._ca, 0.0)
+            if f and not fns.plant_step_switched.signatures:
+                fns.plant_step_switched(zero, 0.0, 0.0, 0.0, 0.0, self._c, self._sloped,
+                                        self._lawson, self._substeps, 0.0)
         self.reset(state0)
 
     # --- state ----------------------------------------------------------------------
@@ -377,11 +305,11 @@ class TwiprPlant:
     @property
     def contact_pitch(self) -> float:
         """Pitch from the floor normal at which the body rests on the floor [rad]."""
-        return self._thc
+        return self._cp[kernel.TH_C]
 
     def on_floor(self) -> bool:
         """True while the body lies on the floor (|θ| at the contact pitch)."""
-        return abs(self._s[1]) >= self._thc
+        return abs(self._s[1]) >= self._cp[kernel.TH_C]
 
     @property
     def state(self) -> np.ndarray:
@@ -406,7 +334,7 @@ class TwiprPlant:
     @property
     def compiled(self) -> bool:
         """True if `step` runs the numba kernel (False: the pure-Python reference)."""
-        return self._kernel is not None
+        return self._compiled
 
     def kernel_config(self) -> tuple[np.ndarray, bool, bool, int]:
         """(constants c, sloped, lawson, substeps): what twipr_sim.kernel's functions take.
@@ -449,53 +377,18 @@ class TwiprPlant:
     def wheel_angles(self) -> tuple[float, float]:
         """Encoder angles (φ_L, φ_R) [rad]: wheel angle relative to the body."""
         x, th, psi = self._s[0], self._s[1], self._s[2]
-        return ((x - psi * self._c_hd) * self._c_r - th, (x + psi * self._c_hd) * self._c_r - th)
+        hd, r_inv = self._cp[kernel.C_HD], self._cp[kernel.C_R]
+        return ((x - psi * hd) * r_inv - th, (x + psi * hd) * r_inv - th)
 
     def wheel_rates(self) -> tuple[float, float]:
         """Wheel speeds relative to the body (ω_L, ω_R) [rad/s]."""
-        xd, thd, psid = self._s[3], self._s[4], self._s[5]
-        return ((xd - psid * self._c_hd) * self._c_r - thd,
-                (xd + psid * self._c_hd) * self._c_r - thd)
+        wL, wR, _tauL, _tauR = kernel._torques(self._cp, self._s)
+        return wL, wR
 
     def accelerations(self) -> tuple[float, float, float]:
         """(ẍ [m/s²], θ̈ [rad/s²], ψ̈ [rad/s²]) at the current state, currents and push
         (with the floor's contact when the body lies on it)."""
-        s = self._s
-        wL, wR = self.wheel_rates()
-        tauL = self._KmL * s[6] - self._C * wL
-        tauR = self._KmR * s[7] - self._C * wR
-        return self._mech(s[1], s[2], s[3], s[4], s[5], tauL, tauR)
-
-    def _mech(self, th: float, psi: float, xd: float, thd: float, psid: float, tauL: float,
-              tauR: float) -> tuple[float, float, float]:
-        """The accelerations, with the floor's contact: where the body lies on the floor
-        (|θ| >= θ_c, not moving away) and is pressed into it, θ̈ = 0 and the x equation
-        alone gives ẍ = ẍ_free + k θ̈_free (frictionless contact: its force does work on θ
-        only)."""
-        xdd, thdd, psidd = self._accel(th, psi, xd, thd, psid, tauL, tauR, self._force)
-        thc = self._thc
-        if th >= thc or th <= -thc:
-            sg = 1.0 if th > 0.0 else -1.0
-            if sg * thd >= 0.0 and sg * thdd > 0.0:
-                xdd = xdd + self._kc * thdd
-                thdd = 0.0
-        return xdd, thdd, psidd
-
-    def _touch(self, s: tuple[float, ...]) -> tuple[float, ...]:
-        """After a substep: a body at or past the floor is put on it (θ = ±θ_c); a pitch
-        rate into the floor is removed by an inelastic impact that keeps the x momentum
-        m11 ẋ + Ml cosθ θ̇ (ẋ += k θ̇). A body away from the floor is left alone."""
-        th = s[1]
-        thc = self._thc
-        if th < thc and th > -thc:
-            return s
-        sg = 1.0 if th > 0.0 else -1.0
-        thd = s[4]
-        xd = s[3]
-        if sg * thd > 0.0:
-            xd = xd + self._kc * thd
-            thd = 0.0
-        return (s[0], sg * thc, s[2], xd, thd, s[5], s[6], s[7], s[8], s[9])
+        return kernel._accelerations(self._cp, self._sloped, self._s, self._force)
 
     def angular_velocity_body(self) -> tuple[float, float, float]:
         """Body angular velocity in the body frame (x fwd, y left, z up) [rad/s].
@@ -512,25 +405,8 @@ class TwiprPlant:
         (translation, tangential θ̈/ψ̈ and centripetal terms) minus gravity. Upright at
         rest this is (0, 0, +g); tilted by θ at rest (−g sinθ, 0, g cosθ).
         """
-        s = self._s
-        if self._accel_body_kernel is not None:  # the same operations, compiled
-            return self._accel_body_kernel(s, self._c, self._sloped, float(height),
-                                           self._g, self._sa, self._ca, self._force)
-        th, psi, xd, thd, psid = s[1], s[2], s[3], s[4], s[5]
-        xdd, thdd, psidd = self.accelerations()
-        sn, c = math.sin(th), math.cos(th)
-        h = float(height)
-        # acceleration in the heading frame (h: forward, n: left, z: floor normal)
-        a_h = xdd + h * (thdd * c - (thd * thd + psid * psid) * sn)
-        a_n = xd * psid + h * (2.0 * thd * psid * c + psidd * sn)
-        a_z = -h * (thdd * sn + thd * thd * c)
-        sa, ca = self._sa, self._ca
-        g = self._g
-        # minus gravity: g_vec = −g sinα (cosψ ĥ − sinψ n̂) − g cosα ẑ
-        f_h = a_h + g * sa * math.cos(psi)
-        f_n = a_n - g * sa * math.sin(psi)
-        f_z = a_z + g * ca
-        return (f_h * c - f_z * sn, f_n, f_h * sn + f_z * c)
+        return self._accel_body_fn(self._s, self._args_c, self._sloped, float(height),
+                                   self._g, self._sa, self._ca, self._force)
 
     # --- integration -----------------------------------------------------------------
     def step(self, v_L: float, v_R: float) -> tuple[float, ...]:
@@ -549,127 +425,15 @@ class TwiprPlant:
         vR = vmax if v_R > vmax else (-vmax if v_R < -vmax else float(v_R))
         v0L, v0R = self.v_applied
         self.v_applied = (vL, vR)
-        s = self._s
         if self.switch_fraction:
-            if self._switched_kernel is not None:
-                s = self._switched_kernel(s, v0L, v0R, vL, vR, self._c, self._sloped,
-                                          self._lawson, self._substeps, self._force)
-            else:
-                s = self._segment(s, v0L, v0R, *self._seg[0])
-                s = self._segment(s, vL, vR, *self._seg[1])
-        elif self._kernel is not None:
-            s = self._kernel(s, vL, vR, self._c, self._sloped, self._lawson, self._substeps,
-                             self._force)
+            s = self._switched_fn(self._s, v0L, v0R, vL, vR, self._args_c, self._sloped,
+                                  self._lawson, self._substeps, self._force)
         else:
-            s = self._segment(s, vL, vR, self._substeps, self._h, self._ex)
+            s = self._step_fn(self._s, vL, vR, self._args_c, self._sloped, self._lawson,
+                              self._substeps, self._force)
         self._s = s
         self._k += 1
         return s
-
-    def _segment(self, s: tuple[float, ...], vL: float, vR: float, n: int, h: float,
-                 ex: tuple[float, float, float, float]) -> tuple[float, ...]:
-        """n substeps of h [s] under constant voltages (ex: Lawson's e^{a h}, e^{a h/2} of
-        the left then the right motor), each followed by the floor contact (`_touch`)."""
-        if self._lawson:
-            EL, E2L, ER, E2R = ex
-            for _ in range(n):
-                s = self._touch(self._lawson_rk4(s, vL, vR, h, EL, E2L, ER, E2R))
-        else:
-            for _ in range(n):
-                s = self._touch(self._rk4(s, vL, vR, h))
-        return s
-
-    def _f(self, s: tuple[float, ...], vL: float, vR: float, lawson: bool
-           ) -> tuple[float, ...]:
-        """State derivative; the current entries omit a·i when `lawson` (a = −R/L of
-        each motor)."""
-        _x, th, psi, xd, thd, psid, iL, iR, _X, _Y = s
-        r_inv = self._c_r
-        hd = self._c_hd
-        wL = (xd - psid * hd) * r_inv - thd
-        wR = (xd + psid * hd) * r_inv - thd
-        KmL = self._KmL
-        KmR = self._KmR
-        C = self._C
-        xdd, thdd, psidd = self._mech(th, psi, xd, thd, psid, KmL * iL - C * wL,
-                                      KmR * iR - C * wR)
-        invL = self._invL
-        if lawson:
-            diL = (vL - KmL * wL) * invL
-            diR = (vR - KmR * wR) * invL
-        else:
-            diL = (vL - self._RL * iL - KmL * wL) * invL
-            diR = (vR - self._RR * iR - KmR * wR) * invL
-        return (xd, thd, psid, xdd, thdd, psidd, diL, diR, xd * math.cos(psi), xd * math.sin(psi))
-
-    def _rk4(self, s: tuple[float, ...], vL: float, vR: float, h: float
-             ) -> tuple[float, ...]:
-        h2 = 0.5 * h
-        f = self._f
-        k1 = f(s, vL, vR, False)
-        k2 = f(tuple([a + h2 * b for a, b in zip(s, k1, strict=True)]), vL, vR, False)
-        k3 = f(tuple([a + h2 * b for a, b in zip(s, k2, strict=True)]), vL, vR, False)
-        k4 = f(tuple([a + h * b for a, b in zip(s, k3, strict=True)]), vL, vR, False)
-        h6 = h / 6.0
-        return tuple([a + h6 * (b1 + 2.0 * (b2 + b3) + b4)
-                      for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=True)])
-
-    def _lawson_rk4(self, s: tuple[float, ...], vL: float, vR: float, h: float, EL: float,
-                    E2L: float, ER: float, E2R: float) -> tuple[float, ...]:
-        """Lawson RK4 on the current's deviation j = i − c from its frozen steady value.
-
-        c = (v − K_m ω_rel(t_n))/R is the current the motor would settle to if the wheel
-        speed stayed at its step-start value; j' = a j + N_j with a = −R/L and the small,
-        slow N_j = −K_m (ω_rel − ω_rel(t_n))/L. RK4 on e^{−a t} j integrates the pole a
-        exactly (E = e^{a h}, E2 = e^{a h/2}); the mechanical entries follow classic RK4:
-        j2 = E2 (j + h/2 k1), j3 = E2 j + h/2 k2, j4 = E j + h E2 k3,
-        j' = E j + h/6 (E k1 + 2 E2 (k2 + k3) + k4). Each motor has its own pole
-        (aL, aR) and factors (EL, E2L, ER, E2R).
-        """
-        h2 = 0.5 * h
-        aL = self._aL
-        aR = self._aR
-        f = self._f
-        x, th, psi, xd, thd, psid, iL, iR, X, Y = s
-        k1 = f(s, vL, vR, True)
-        # frozen steady currents: a·c = −N(t_n), so N_j = N + a·c vanishes at stage 1
-        cL = -k1[6] / aL
-        cR = -k1[7] / aR
-        jL = iL - cL
-        jR = iR - cR
-        s2 = (x + h2 * k1[0], th + h2 * k1[1], psi + h2 * k1[2], xd + h2 * k1[3],
-              thd + h2 * k1[4], psid + h2 * k1[5], cL + E2L * jL, cR + E2R * jR,
-              X + h2 * k1[8], Y + h2 * k1[9])
-        k2 = f(s2, vL, vR, True)
-        nL2 = k2[6] + aL * cL
-        nR2 = k2[7] + aR * cR
-        s3 = (x + h2 * k2[0], th + h2 * k2[1], psi + h2 * k2[2], xd + h2 * k2[3],
-              thd + h2 * k2[4], psid + h2 * k2[5], cL + E2L * jL + h2 * nL2,
-              cR + E2R * jR + h2 * nR2, X + h2 * k2[8], Y + h2 * k2[9])
-        k3 = f(s3, vL, vR, True)
-        nL3 = k3[6] + aL * cL
-        nR3 = k3[7] + aR * cR
-        heL = h * E2L
-        heR = h * E2R
-        s4 = (x + h * k3[0], th + h * k3[1], psi + h * k3[2], xd + h * k3[3],
-              thd + h * k3[4], psid + h * k3[5], cL + EL * jL + heL * nL3,
-              cR + ER * jR + heR * nR3, X + h * k3[8], Y + h * k3[9])
-        k4 = f(s4, vL, vR, True)
-        nL4 = k4[6] + aL * cL
-        nR4 = k4[7] + aR * cR
-        h6 = h / 6.0
-        e2L = 2.0 * E2L
-        e2R = 2.0 * E2R
-        return (x + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
-                th + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
-                psi + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
-                xd + h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
-                thd + h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
-                psid + h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
-                cL + EL * jL + h6 * (e2L * (nL2 + nL3) + nL4),
-                cR + ER * jR + h6 * (e2R * (nR2 + nR3) + nR4),
-                X + h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
-                Y + h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]))
 
     # --- reference right-hand side (numpy, for solve_ivp checks) ----------------------
     def rhs(self, state: Sequence[float], v_L: float, v_R: float) -> np.ndarray:
@@ -677,7 +441,8 @@ class TwiprPlant:
         vmax = self._vmax
         vL = min(max(float(v_L), -vmax), vmax)
         vR = min(max(float(v_R), -vmax), vmax)
-        return np.array(self._f(tuple(float(v) for v in state), vL, vR, False))
+        st = tuple(float(v) for v in state)
+        return np.array(kernel._f(self._cp, self._sloped, st, vL, vR, False, self._force))
 
 
 class Push(NamedTuple):

@@ -7,7 +7,8 @@
   white noise, quantised to 1/16384 g (±2 g, int16). Tilt: θ ≈ atan2(−a_x, a_z).
 - Quadrature encoders: integer counts floor(φ·1768/2π) of the wheel angle relative to
   the body (the encoder sits on the motor shaft).
-- INA219: armature current + white noise, clipped to the range, quantised to the LSB.
+- INA219: armature current + white noise, clipped to the range, quantised to the LSB
+  (its arithmetic is twipr_sim.kernel's, shared with the compiled current loop).
 
 Each noise source has its own numpy Generator, all derived from one seed through
 `SeedSequence(seed).spawn`, so a run is bit-for-bit reproducible and adding a sample
@@ -22,6 +23,7 @@ from typing import Protocol
 
 import numpy as np
 
+from twipr_sim.kernel import _ina
 from twipr_sim.params import STANDARD_GRAVITY, SensorParams, TwiprParams
 
 __all__ = [
@@ -154,12 +156,9 @@ class Ina219:
         self._normals = _Normals(rng)
 
     def sample(self, i: float) -> float:
-        """Measured current [A] for the true current `i` [A]."""
-        v = i + self.std * self._normals.next()
-        rng = self.range
-        v = rng if v > rng else (-rng if v < -rng else v)
-        lsb = self.lsb
-        return round(v / lsb) * lsb
+        """Measured current [A] for the true current `i` [A] (twipr_sim.kernel's `_ina`,
+        the text the compiled current loop runs too). Raises ValueError on a NaN."""
+        return _ina(i, self.std, self._normals.next(), self.range, self.lsb)
 
 
 class SensorSuite:

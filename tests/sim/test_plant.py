@@ -369,6 +369,53 @@ def test_compiled_step_takes_ints_numpy_floats_and_nan_like_python() -> None:
     assert math.isnan(a[6])
 
 
+def test_compiled_current_loop_equals_the_python_text_at_the_limits() -> None:
+    """The fused 4 kHz loop compiled and run by CPython, on inputs that reach every
+    branch of the INA219 and PI arithmetic: half-LSB ties, currents beyond the range,
+    both PIs saturating both ways with their integrators clamped, the delay ring."""
+    from twipr_control.current_pi import DESIGN_NAMES, current_pi_for_robot
+    from twipr_sim import kernel
+
+    rng = np.random.default_rng(17)
+    n = 3  # steps per call: the first on the crafted currents, then the setpoint switch
+    saturated = 0
+    for delay in (0.5, 2.0):
+        p = TwiprParams(robot=RobotParams(current_loop_delay_samples=delay))
+        plant = TwiprPlant(p)
+        c, sloped, lawson, nsub = plant.kernel_config()
+        nd = plant.delay_steps
+        gains = [current_pi_for_robot(p.robot, None, p.sim.dt, d).kernel_gains()
+                 for d in DESIGN_NAMES]
+        lsb, full = p.sensors.current_lsb, p.sensors.current_range
+        for trial in range(150):
+            if trial % 3 == 0:  # ties: no noise, currents on half LSBs
+                i0 = (rng.integers(-3000, 3000, 2) + 0.5) * lsb
+                std = 0.0
+            else:  # anywhere, also past the range, with the sensor's noise
+                i0 = rng.uniform(-1.5, 1.5, 2) * full
+                std = p.sensors.current_noise_std
+            s0 = (0.0, rng.uniform(-0.3, 0.3), 0.0, rng.uniform(-1, 1), rng.uniform(-3, 3),
+                  rng.uniform(-2, 2), float(i0[0]), float(i0[1]), 0.0, 0.0)
+            pi = np.array([*gains[trial % 3], *gains[(trial + 1) % 3],
+                           *rng.uniform(-13.0, 13.0, 2)])
+            ina = np.array([std, full, lsb, std, full, lsb])
+            noise = rng.standard_normal((2, n))
+            sp = rng.uniform(-4.0, 4.0, 4)
+            ring = rng.uniform(-12.0, 12.0, (max(nd, 1), 2))
+            vin = rng.uniform(-11.1, 11.1, 2)
+            force = rng.uniform(-3.0, 3.0, n) * (trial % 2)
+            out = []
+            for fn in (kernel.current_loop, kernel.PYTHON.current_loop):
+                args = [pi.copy(), np.full((n, kernel.LOG_COLS), np.nan), ring.copy(),
+                        vin.copy()]
+                s, done = fn(s0, c, sloped, lawson, nsub, args[0], ina, noise[0], noise[1],
+                             *sp, 0, n, args[1], nd, args[2], args[3], force)
+                out.append((tuple(s), done, *(a.tolist() for a in args)))
+            assert out[0] == out[1], (delay, trial)
+            saturated += sum(abs(v) == 11.1 for v in np.ravel(out[0][3])[6::8])
+    assert saturated > 50
+
+
 def test_kernel_works_without_a_writable_cache(tmp_path) -> None:
     """No usable numba cache dir (numba would raise "no locator available" at decoration
     time): the kernel compiles in memory instead and gives the same states."""
@@ -376,11 +423,12 @@ def test_kernel_works_without_a_writable_cache(tmp_path) -> None:
     import subprocess
     import sys
 
-    # importing the kernel decorates every function (where numba would raise); one small
-    # function through the same decorator shows the in-memory fallback compiles and runs
-    # (compiling the whole step kernel here would cost 10-30 s of CPU for nothing more:
-    # a disk cache does not change the machine code)
+    # building the compiled namespace decorates every entry point (where numba would
+    # raise); one small function through the same decorator shows the in-memory fallback
+    # compiles and runs (compiling the whole step kernel here would cost 10-30 s of CPU
+    # for nothing more: a disk cache does not change the machine code)
     code = ("from twipr_sim import kernel\n"
+            "assert set(vars(kernel.compiled())) == set(vars(kernel.PYTHON))\n"
             "def f(x):\n    return 2.0 * x + 1.0\n"
             "assert kernel._jit(f)(3.0) == 7.0\n"
             "print('ok')\n")
