@@ -59,7 +59,7 @@ from twipr_msgs_py.topics import (
     PI_PERIOD,
 )
 from twipr_sim.model import ModelParams
-from twipr_sim.params import RobotParams
+from twipr_sim.params import DriverDelay
 
 ARMED = InputWatchdog.ARMED
 
@@ -100,7 +100,7 @@ class CurrentPiNode(GraphNode):
 
     def __init__(self, node_name: str = CURRENT_PI, **node_args: Any) -> None:
         super().__init__(node_name, **node_args)  # sim time from /clock
-        values = declare_sections(self, [ModelParams, RobotParams, CurrentPiConfig,
+        values = declare_sections(self, [ModelParams, DriverDelay, CurrentPiConfig,
                                          CurrentPiNodeParams])
         config = CurrentPiConfig.from_mapping(values["current_pi"])
         self.design: str = values["design"] or config.design
@@ -109,7 +109,7 @@ class CurrentPiNode(GraphNode):
         # the factory twipr_bringup.offline.runner builds its two PIs with (left, right):
         # designed from the model; of `robot` only the driver's own delay (model: -1)
         model = ModelParams.from_mapping(values["model"])
-        delay = RobotParams.from_mapping(values["robot"]).current_loop_delay_samples
+        delay = DriverDelay.from_mapping(values["robot"]).current_loop_delay_samples
         self.pis = tuple(current_pi_for_model(model, config, PI_PERIOD, self.design,
                                               driver_delay=delay) for _ in range(2))
         wheels = convert.joint_state(0, convert.WHEEL_JOINTS, effort=[0.0, 0.0])

@@ -22,9 +22,11 @@ from typing import Any, ClassVar
 from twipr_msgs_py.errors import ParameterError
 from twipr_msgs_py.params.file import flatten, read_params_file, unflatten
 from twipr_msgs_py.params.schema import Section, param
+from twipr_msgs_py.topics import PI_PERIOD
 
 __all__ = [
     "PARAMETER_INFO",
+    "DriverDelay",
     "ParameterError",
     "RobotParams",
     "SensorParams",
@@ -261,12 +263,25 @@ class SimParams(Section):
 
     SECTION: ClassVar[str] = "sim"
 
-    dt: float = param(0.25e-3, "s", "plant step = current-loop period Ts", 1e-6, 1e-2)
+    dt: float = param(PI_PERIOD, "s", "plant step = current-loop period Ts", 1e-6, 1e-2)
     integrator: str = param("lawson_rk4", "", "fixed-step method per substep",
                             choices=("lawson_rk4", "rk4"))
     substeps: int = param(2, "", "integrator substeps per plant step", 1, 1000)
     initial_pitch: float = param(0.0, "rad", "initial pitch theta(0)", -math.pi / 2, math.pi / 2)
     initial_yaw: float = param(0.0, "rad", "initial yaw psi(0)", -math.pi, math.pi)
+
+
+@dataclass(frozen=True)
+class DriverDelay(Section):
+    """The one `robot` parameter the motor driver's current loop reads itself:
+    robot.current_loop_delay_samples, with RobotParams' own declaration (one owner),
+    so the current-PI node declares this, not the whole simulated robot."""
+
+    SECTION: ClassVar[str] = "robot"
+
+    current_loop_delay_samples: float = field(
+        default=RobotParams.__dataclass_fields__["current_loop_delay_samples"].default,
+        metadata=RobotParams.__dataclass_fields__["current_loop_delay_samples"].metadata)
 
 
 @dataclass(frozen=True)

@@ -948,7 +948,7 @@ def review_figure(mode: Mode, tmp: Path) -> tuple[float, dict[str, Any]]:
 # The skeleton limit
 # ---------------------------------------------------------------------------------------
 
-_DELAY_RE = re.compile(r"^(\s*current_loop_delay_samples:\s*)([-+0-9.eE]+)", re.M)
+_DELAY = ("robot", "current_loop_delay_samples")  # the key in the params file
 
 
 def _params_file() -> Path:
@@ -966,8 +966,7 @@ def graph_layout() -> dict[str, Any]:
     except ImportError:  # older layout: the table lived in bringup
         from twipr_bringup.launch.bringup import NODES
     n_pi = sum(1 for n in NODES if "current_pi" in n.module) or 2
-    m = _DELAY_RE.search(_params_file().read_text())
-    delay = float(m.group(2)) if m else None
+    delay = _file_delay(_shared_params())
     return {"pis": 1 if n_pi == 1 else 2, "pipelined": bool(delay is not None and delay >= 1),
             "current_loop_delay_samples": delay,
             "current_pi_nodes": [n.name for n in NODES if "current_pi" in n.module]}
@@ -976,12 +975,31 @@ def graph_layout() -> dict[str, Any]:
 def pipelined_params(folder: Path) -> Path | None:
     """A copy of the default params file with current_loop_delay_samples = 1 (None if
     the file has no such parameter)."""
-    text = _params_file().read_text()
-    if not _DELAY_RE.search(text):
+    import yaml
+
+    from twipr_msgs_py.params.overrides import apply_sets
+
+    shared = _shared_params()
+    if _file_delay(shared) is None:
         return None
     out = folder / "params_delay_1.yaml"
-    out.write_text(_DELAY_RE.sub(lambda m: m.group(1) + "1.0", text))
+    doc = yaml.safe_load(_params_file().read_text())
+    doc["/**"]["ros__parameters"] = apply_sets(shared, [".".join(_DELAY) + "=1.0"])
+    out.write_text(yaml.safe_dump(doc, sort_keys=False))
     return out
+
+
+def _shared_params() -> dict[str, Any]:
+    """The default params file's shared (`/**`) parameters, nested."""
+    from twipr_msgs_py.params.file import read_params_file
+
+    return read_params_file(_params_file())
+
+
+def _file_delay(shared: Mapping[str, Any]) -> float | None:
+    """robot.current_loop_delay_samples as the params file sets it (None: not set)."""
+    value = (shared.get(_DELAY[0]) or {}).get(_DELAY[1])
+    return None if value is None else float(value)
 
 
 def skeleton_figures(mode: Mode, domains: Domains, layout: Mapping[str, Any]
