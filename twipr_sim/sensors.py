@@ -65,6 +65,22 @@ class _Normals:
         self._i = i + 1
         return self._buf[i]
 
+    def take(self, n: int) -> np.ndarray:
+        """The next n normals at once (n,), the values n calls of `next` would return:
+        first what the buffer holds, then blocks of `_BLOCK` from the same Generator. The
+        buffer is left where those calls would leave it, so `next` goes on in step."""
+        parts = [np.asarray(self._buf[self._i:], dtype=float)]
+        have = parts[0].size
+        i = self._i + min(n, have)
+        while have < n:
+            parts.append(self._rng.standard_normal(_BLOCK))
+            i = min(_BLOCK, n - have)
+            have += _BLOCK
+        if len(parts) > 1:
+            self._buf = parts[-1].tolist()
+        self._i = i
+        return np.concatenate(parts)[:n] if len(parts) > 1 else parts[0][:n]
+
 
 def _quantise16(value: float, lsb: float) -> float:
     """Round `value` to the int16 code of size `lsb` (saturating), back in units."""
@@ -159,6 +175,11 @@ class Ina219:
         """Measured current [A] for the true current `i` [A] (twipr_sim.kernel's `_ina`,
         the text the compiled current loop runs too). Raises ValueError on a NaN."""
         return _ina(i, self.std, self._normals.next(), self.range, self.lsb)
+
+    def noise(self, n: int) -> np.ndarray:
+        """The standard normals (n,) of its next n samples, drawn now (for a compiled loop
+        that samples with twipr_sim.kernel's `_ina`); `sample` then goes on after them."""
+        return self._normals.take(n)
 
 
 class SensorSuite:

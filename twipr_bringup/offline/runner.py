@@ -55,7 +55,7 @@ from twipr_msgs_py.topics import LQR_DECIMATION
 from twipr_sim.model import load_model
 from twipr_sim.params import TwiprParams, params_from_mapping
 from twipr_sim.plant import TwiprPlant, force_per_step, make_sim
-from twipr_sim.sensors import _BLOCK, Ina219, SensorSuite
+from twipr_sim.sensors import Ina219, SensorSuite
 
 __all__ = ["ESTIMATE_NAMES", "ClosedLoop", "RunLog", "RunnerError"]
 
@@ -385,18 +385,5 @@ _Tick = Callable[[int, tuple[float, ...]], tuple[float, float]]
 
 def _ina_noise(ina: Ina219, n: int) -> np.ndarray:
     """The next n standard normals of an INA219's noise stream, as `Ina219.sample` would
-    draw them: first what its buffer holds, then blocks of the same size from the same
-    Generator (twipr_sim.sensors._Normals). The sensor's buffer is left where n samples
-    would leave it, so the sensor stays usable and in step."""
-    nrm = ina._normals  # the one private coupling to twipr_sim.sensors (tests check the values)
-    parts = [np.asarray(nrm._buf[nrm._i:], dtype=float)]
-    have = parts[0].size
-    i = nrm._i + min(n, have)
-    while have < n:
-        parts.append(nrm._rng.standard_normal(_BLOCK))
-        i = min(_BLOCK, n - have)
-        have += _BLOCK
-    if len(parts) > 1:
-        nrm._buf = parts[-1].tolist()
-    nrm._i = i
-    return np.concatenate(parts)[:n] if len(parts) > 1 else parts[0][:n]
+    draw them (`Ina219.noise`; the sensor stays usable and in step)."""
+    return ina.noise(n)
