@@ -237,6 +237,13 @@ def _axpy(s, h, k):
 
 
 @_helper
+def _stage(s, h, k, iL, iR):
+    """A Lawson stage: s + h·k in every entry but the currents, which are iL, iR [A]."""
+    return (s[0] + h * k[0], s[1] + h * k[1], s[2] + h * k[2], s[3] + h * k[3],
+            s[4] + h * k[4], s[5] + h * k[5], iL, iR, s[8] + h * k[8], s[9] + h * k[9])
+
+
+@_helper
 def _rk4(c, sloped, s, vL, vR, h, F):
     """Classic RK4 over one substep h [s] under constant voltages."""
     h2 = 0.5 * h
@@ -284,23 +291,17 @@ def _lawson_rk4(c, sloped, s, vL, vR, h, ex, F):
     cR = -k1[7] / aR
     jL = iL - cL
     jR = iR - cR
-    s2 = (x + h2 * k1[0], th + h2 * k1[1], psi + h2 * k1[2], xd + h2 * k1[3],
-          thd + h2 * k1[4], psid + h2 * k1[5], cL + E2L * jL, cR + E2R * jR,
-          X + h2 * k1[8], Y + h2 * k1[9])
+    s2 = _stage(s, h2, k1, cL + E2L * jL, cR + E2R * jR)
     k2 = _f(c, sloped, s2, vL, vR, True, F)
     nL2 = k2[6] + aL * cL
     nR2 = k2[7] + aR * cR
-    s3 = (x + h2 * k2[0], th + h2 * k2[1], psi + h2 * k2[2], xd + h2 * k2[3],
-          thd + h2 * k2[4], psid + h2 * k2[5], cL + E2L * jL + h2 * nL2,
-          cR + E2R * jR + h2 * nR2, X + h2 * k2[8], Y + h2 * k2[9])
+    s3 = _stage(s, h2, k2, cL + E2L * jL + h2 * nL2, cR + E2R * jR + h2 * nR2)
     k3 = _f(c, sloped, s3, vL, vR, True, F)
     nL3 = k3[6] + aL * cL
     nR3 = k3[7] + aR * cR
     heL = h * E2L
     heR = h * E2R
-    s4 = (x + h * k3[0], th + h * k3[1], psi + h * k3[2], xd + h * k3[3],
-          thd + h * k3[4], psid + h * k3[5], cL + EL * jL + heL * nL3,
-          cR + ER * jR + heR * nR3, X + h * k3[8], Y + h * k3[9])
+    s4 = _stage(s, h, k3, cL + EL * jL + heL * nL3, cR + ER * jR + heR * nR3)
     k4 = _f(c, sloped, s4, vL, vR, True, F)
     nL4 = k4[6] + aL * cL
     nR4 = k4[7] + aR * cR
