@@ -38,7 +38,7 @@ as above); for f > 0 the step is two zero-order-hold segments, the previous volt
 [0, f·dt) and the new one over [f·dt, dt), each with its own substeps: 30 h_a,
 31 substeps of the first segment, 32-35 its four exponentials (as 25-28), 36 h_b,
 37 substeps of the second, 38-41 its exponentials (counts stored as floats). The
-accelerations alone (`_accel`, `_mech`, `_torques`) read only 0-23.
+accelerations alone (`_accel`, `_mech`, `_f`) read only 0-23.
 
 F [N] (an argument of every step function) is the push on the body along the heading
 at its centre of mass; F = 0 runs exactly the operations of the model without it.
@@ -188,9 +188,21 @@ def _touch(c, s):
 
 
 @_helper
-def _torques(c, s):
-    """(ω_L, ω_R, τ_L, τ_R) of state s: the wheel speeds relative to the body [rad/s] and
-    the net axle torques on the wheels, τ = K_m i − C ω_rel [N m]."""
+def _accelerations(c, sloped, s, F):
+    """(ẍ, θ̈, ψ̈) at state s (its currents, with the floor's contact), push F [N]: `_f`'s
+    entries (the current derivatives it also computes are not needed here)."""
+    k = _f(c, sloped, s, 0.0, 0.0, True, F)
+    return k[3], k[4], k[5]
+
+
+@_helper
+def _f(c, sloped, s, vL, vR, lawson, F):
+    """State derivative ṡ (10) under the voltages vL, vR [V]; the current entries omit
+    a·i when `lawson` (a = −R/L of each motor). The wheel speeds relative to the body
+    ω_rel and the axle torques τ = K_m i − C ω_rel on the wheels are computed here only
+    (inline: a helper call in this hot path costs a tenth of the compiled step)."""
+    th = s[1]
+    psi = s[2]
     xd = s[3]
     thd = s[4]
     psid = s[5]
@@ -198,27 +210,11 @@ def _torques(c, s):
     hd = c[C_HD]
     wL = (xd - psid * hd) * r_inv - thd
     wR = (xd + psid * hd) * r_inv - thd
-    C = c[CV]
-    return wL, wR, c[KM_L] * s[6] - C * wL, c[KM_R] * s[7] - C * wR
-
-
-@_helper
-def _accelerations(c, sloped, s, F):
-    """(ẍ, θ̈, ψ̈) at state s (its currents, with the floor's contact), push F [N]."""
-    _wL, _wR, tauL, tauR = _torques(c, s)
-    return _mech(c, sloped, s[1], s[2], s[3], s[4], s[5], tauL, tauR, F)
-
-
-@_helper
-def _f(c, sloped, s, vL, vR, lawson, F):
-    """State derivative ṡ (10) under the voltages vL, vR [V]; the current entries omit
-    a·i when `lawson` (a = −R/L of each motor)."""
-    psi = s[2]
-    xd = s[3]
-    wL, wR, tauL, tauR = _torques(c, s)
-    xdd, thdd, psidd = _mech(c, sloped, s[1], psi, xd, s[4], s[5], tauL, tauR, F)
     KmL = c[KM_L]
     KmR = c[KM_R]
+    C = c[CV]
+    xdd, thdd, psidd = _mech(c, sloped, th, psi, xd, thd, psid,
+                             KmL * s[6] - C * wL, KmR * s[7] - C * wR, F)
     invL = c[INV_L]
     if lawson:
         diL = (vL - KmL * wL) * invL

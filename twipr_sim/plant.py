@@ -119,12 +119,10 @@ def mechanics_rhs(params: RobotParams | TwiprParams, q: Sequence[float], i_L: fl
     """
     p = _robot(params)
     alpha = p.floor_slope if slope is None else float(slope)
-    c = _robot_constants(p, alpha)
-    st = _state(q, i_L, i_R)
-    _wL, _wR, tauL, tauR = kernel._torques(c, st)
-    xdd, thdd, psidd = kernel._accel(c, alpha != 0.0, st[1], st[2], st[3], st[4], st[5],
-                                     tauL, tauR, float(force))
-    return np.array([st[3], st[4], st[5], xdd, thdd, psidd])
+    c = list(_robot_constants(p, alpha))
+    c[kernel.TH_C] = math.inf  # the free body: no floor to rest on
+    qd = kernel._f(tuple(c), alpha != 0.0, _state(q, i_L, i_R), 0.0, 0.0, True, float(force))
+    return np.array(qd[:6])
 
 
 def linearize(params: RobotParams | TwiprParams, eps: float = 1e-6
@@ -382,8 +380,9 @@ class TwiprPlant:
 
     def wheel_rates(self) -> tuple[float, float]:
         """Wheel speeds relative to the body (ω_L, ω_R) [rad/s]."""
-        wL, wR, _tauL, _tauR = kernel._torques(self._cp, self._s)
-        return wL, wR
+        xd, thd, psid = self._s[3], self._s[4], self._s[5]
+        hd, r_inv = self._cp[kernel.C_HD], self._cp[kernel.C_R]
+        return ((xd - psid * hd) * r_inv - thd, (xd + psid * hd) * r_inv - thd)
 
     def accelerations(self) -> tuple[float, float, float]:
         """(ẍ [m/s²], θ̈ [rad/s²], ψ̈ [rad/s²]) at the current state, currents and push
