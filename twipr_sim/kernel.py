@@ -5,7 +5,7 @@ force, the INA219 sample, the current PI and the fused 4 kHz current loop.
 One text, run two ways:
 
 - as written, by CPython: the pure-Python reference. `PYTHON` holds the entry points;
-  `TwiprPlant(..., compiled=False)`, `mechanics_rhs`, `linearize` and `energy`
+  `TwiprPlant(..., compiled=False)`, `mechanics_rhs` and so `linearize`
   (twipr_sim.plant), `Ina219.sample` (twipr_sim.sensors) and `DiscretePI.step`
   (twipr_control.current_pi) call these functions;
 - compiled by numba: the module's public `plant_step`, `plant_step_switched`,
