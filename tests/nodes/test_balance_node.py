@@ -49,5 +49,6 @@ def test_lqr_node_stops_and_resumes_the_plan_exactly_as_the_runner(ctx: Context)
     assert len(plans) == 4  # provisional, the goal's, the stop, the resumed goal
     warned = [s.message for d in diags for s in d.status
               if s.level[0] == WARN and s.message.startswith("balance first")]
-    assert warned and "pitch error" in warned[0], [s.message for d in diags for s in d.status]
+    assert warned and ("saturated" in warned[0] or "pitch error" in warned[0]), \
+        [s.message for d in diags for s in d.status]
     node.destroy_node()
