@@ -195,6 +195,12 @@ def test_truncated_bag_gives_readable_prefix(tmp_path: Path) -> None:
     w.flush()  # what the recorder does periodically
     # "hard kill": no close(); cut the file in the middle of the last chunk as well
     w._stream.flush()
+    info = [sys.executable, "-m", "twipr_bringup.rosbag.info", str(d)]
+    live = subprocess.run(info, capture_output=True, text=True, timeout=60)
+    # while its writer lives the bag is being recorded, not truncated
+    assert live.returncode == 0 and "RECORDING" in live.stdout, live.stdout + live.stderr
+    assert "truncated" not in (live.stdout + live.stderr).lower()
+    w._release()  # the writer's process ends: the kernel drops its lock
     data = (d / "killed_0.mcap").read_bytes()
     (d / "killed_0.mcap").write_bytes(data[: int(len(data) * 0.7)])
     with pytest.warns(BagTruncatedWarning, match="truncated"):
@@ -207,8 +213,7 @@ def test_truncated_bag_gives_readable_prefix(tmp_path: Path) -> None:
     assert [m.log_time_ns for m in cur] == [t for t, _ in sent[topics.MOTOR_CURRENTS.name]][
         : len(cur)]
     assert cur[-1].message.effort[0] == 0.1 + 1e-5 * (len(cur) - 1)
-    out = subprocess.run([sys.executable, "-m", "twipr_bringup.rosbag.info", str(d)],
-                         capture_output=True, text=True, timeout=60)
+    out = subprocess.run(info, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert "truncated" in (out.stdout + out.stderr)
 
@@ -325,9 +330,16 @@ def test_reindex_completes_a_truncated_bag(tmp_path: Path) -> None:
     d = tmp_path / "killed"
     w = BagWriter(d, chunk_size=64 * 1024,
                   custom_data=to_custom_data({"pi_design": "ga", "seed": 9}))
+    empty = topics.DISTURBANCE  # recorded, but no message came
+    w.add_topic(empty.name, empty.type, [empty.qos()])
     sent = _fill(w)
     w.flush()
     w._stream.flush()
+    live = (d / "killed_0.mcap").read_bytes()
+    with pytest.raises(BagError, match="being recorded"):  # its writer still lives
+        reindex(d)
+    assert (d / "killed_0.mcap").read_bytes() == live and not list(d.glob("*tmp"))
+    w._release()  # the writer's process ends (the kernel drops its lock)
     data = (d / "killed_0.mcap").read_bytes()
     (d / "killed_0.mcap").write_bytes(data[: int(len(data) * 0.7)])  # hard kill
     with pytest.warns(BagTruncatedWarning):
@@ -343,6 +355,9 @@ def test_reindex_completes_a_truncated_bag(tmp_path: Path) -> None:
         warnings.simplefilter("error")
         r = BagReader(d)
     assert not r.truncated and r.metadata["custom_data"]["twipr_bag_status"] == "reindexed"
+    assert r.topics[empty.name].message_count == 0  # kept, with its type and QoS
+    assert {t["topic_metadata"]["name"]: t["message_count"] for t in
+            r.metadata["topics_with_message_count"]}[empty.name] == 0
     assert [(m.topic, m.log_time_ns, m.message) for m in r.messages(decode="raw")] == [
         (m.topic, m.log_time_ns, m.message) for m in prefix]
     assert r.run_info["pi_design"] == "ga" and r.run_info["seed"] == 9
@@ -352,7 +367,7 @@ def test_reindex_completes_a_truncated_bag(tmp_path: Path) -> None:
         assert items == sent[name][: len(items)]
     counts = {t["topic_metadata"]["name"]: t["message_count"]
               for t in read_metadata(d)["topics_with_message_count"]}
-    assert counts == {n: len(v) for n, v in got.items()}
+    assert counts == {empty.name: 0, **{n: len(v) for n, v in got.items()}}
     # a complete bag is left alone
     before = (d / "killed_0.mcap").read_bytes()
     assert reindex(d).kept == ["killed_0.mcap"]
@@ -367,6 +382,7 @@ def test_reindex_of_a_split_bag_killed_in_its_last_file(tmp_path: Path) -> None:
     sent = _fill(w)
     w.flush()
     w._stream.flush()
+    w._release()  # killed
     last = w.path
     assert last.name == "split_killed_3.mcap"
     data = last.read_bytes()

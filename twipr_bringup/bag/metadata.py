@@ -212,9 +212,13 @@ def write_metadata(bag_dir: str | Path, info: Mapping[str, Any]) -> Path:
     """Write ``bag_dir/metadata.yaml`` atomically (temp file + rename)."""
     path = Path(bag_dir) / METADATA_FILE
     tmp = path.with_suffix(".yaml.tmp")
-    tmp.write_text(yaml.dump({"rosbag2_bagfile_information": dict(info)}, Dumper=_Dumper,
-                             sort_keys=False, default_flow_style=False))
-    tmp.replace(path)
+    try:
+        tmp.write_text(yaml.dump({"rosbag2_bagfile_information": dict(info)}, Dumper=_Dumper,
+                                 sort_keys=False, default_flow_style=False))
+        tmp.replace(path)
+    except BaseException:  # a full disk: the old metadata.yaml stays, no temp file left
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 
@@ -225,6 +229,8 @@ def read_metadata(bag_dir: str | Path) -> dict[str, Any]:
         data = yaml.safe_load(path.read_text())
     except FileNotFoundError as exc:
         raise MetadataError(f"no {METADATA_FILE} in {bag_dir}") from exc
+    except UnicodeDecodeError as exc:
+        raise MetadataError(f"cannot read {path}: not UTF-8 text (byte {exc.start})") from exc
     except (OSError, yaml.YAMLError) as exc:
         raise MetadataError(f"cannot read {path}: {exc}") from exc
     if not isinstance(data, Mapping) or not isinstance(

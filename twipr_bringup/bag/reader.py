@@ -72,7 +72,7 @@ class TopicInfo:
         return (self.message_count - 1) / span if span > 0 else None
 
 
-def _split_index(path: Path) -> tuple[int, str]:
+def split_index(path: Path) -> tuple[int, str]:
     m = re.search(r"_(\d+)\.mcap$", path.name)
     return (int(m.group(1)) if m else -1, path.name)
 
@@ -99,10 +99,10 @@ def resolve_bag(path: str | Path) -> tuple[list[Path], Path | None]:
                       if str(rel).endswith(".mcap") and (p / rel).is_file()]
             if listed:
                 # files written after the last metadata.yaml update (killed recorder)
-                extra = [f for f in sorted(p.glob("*.mcap"), key=_split_index)
-                         if f not in listed and _split_index(f) > _split_index(listed[-1])]
+                extra = [f for f in sorted(p.glob("*.mcap"), key=split_index)
+                         if f not in listed and split_index(f) > split_index(listed[-1])]
                 return listed + extra, p
-        files = sorted(p.glob("*.mcap"), key=_split_index)
+        files = sorted(p.glob("*.mcap"), key=split_index)
         if not files:
             raise BagError(f"{p}: no .mcap file in this folder")
         return files, p if (p / "metadata.yaml").is_file() else None

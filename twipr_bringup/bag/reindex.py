@@ -26,6 +26,7 @@ from typing import Any
 from mcap.writer import CompressionType, Writer
 
 from twipr_bringup.bag import run_info as ri
+from twipr_bringup.bag.lock import LOCK_FILE, live_writer
 from twipr_bringup.bag.metadata import (
     build_metadata,
     dump_metadata,
@@ -41,6 +42,7 @@ from twipr_bringup.bag.reader import (
     is_stub,
     parse_run_info,
     resolve_bag,
+    split_index,
 )
 from twipr_bringup.bag.writer import DEFAULT_CHUNK_SIZE, STATUS_KEY
 from twipr_msgs_py.cli import quiet_cli
@@ -67,11 +69,24 @@ def _rewrite(f: McapFile, dest: Path, info: dict[str, Any], records: list[tuple[
     scan = f.scanned()
     assert scan is not None
     tmp = dest.with_name(dest.name + ".reindex-tmp")
+    try:
+        _write_complete(scan, f, tmp, info, records, chunk_size, dest.name)
+    except BaseException as exc:  # a full disk: the original stays, no temp file left
+        tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise BagError(f"cannot rewrite {dest.name}: {exc.strerror or exc} (the file "
+                           "is left as it was)") from exc
+        raise
+    os.replace(tmp, dest)
+
+
+def _write_complete(scan: Any, f: McapFile, tmp: Path, info: dict[str, Any],
+                    records: list[tuple[str, dict]], chunk_size: int, name: str) -> None:
     with open(tmp, "wb") as out:
         w = Writer(out, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         w.start(profile=f.profile, library=f.library)
         w.add_metadata("rosbag2", {"serialized_metadata": dump_metadata(
-            build_metadata(dest.name, [], 0, 0))})
+            build_metadata(name, [], 0, 0))})
         schema_ids: dict[int, int] = {}
         for sid, s in sorted(scan.schemas.items()):
             schema_ids[sid] = w.register_schema(name=s.name, encoding=s.encoding, data=s.data)
@@ -89,7 +104,6 @@ def _rewrite(f: McapFile, dest: Path, info: dict[str, Any], records: list[tuple[
         w.finish()
         out.flush()
         os.fsync(out.fileno())
-    os.replace(tmp, dest)
 
 
 def _decoded(files: Sequence[McapFile], topic: str) -> list[tuple[int, Any]]:
@@ -133,8 +147,17 @@ def reindex(bag_dir: str | Path, chunk_size: int = DEFAULT_CHUNK_SIZE) -> Reinde
     d = Path(bag_dir)
     if not d.is_dir():
         raise BagError(f"{d}: expected a bag folder")
+    pid = live_writer(d)
+    if pid is not None:
+        raise BagError(f"{d} is being recorded (writer pid {pid}, still running): "
+                       "reindex it once the recorder has stopped")
     result = ReindexResult(d)
-    paths, _ = resolve_bag(d)
+    try:
+        paths, _ = resolve_bag(d)
+    except BagError:  # an unreadable metadata.yaml: the files decide (it is rewritten)
+        paths = sorted(d.glob("*.mcap"), key=split_index)
+        if not paths:
+            raise
     old_meta: dict[str, Any] = {}
     if (d / "metadata.yaml").is_file():
         from twipr_bringup.bag.metadata import MetadataError, read_metadata
@@ -167,6 +190,12 @@ def reindex(bag_dir: str | Path, chunk_size: int = DEFAULT_CHUNK_SIZE) -> Reinde
             if t.offered_qos_profiles and name not in qos:
                 qos[name] = t.offered_qos_profiles
         entries.append(file_entry(f.path.name, f.start_ns, f.end_ns, f.message_count))
+    for t in old_meta.get("topics_with_message_count") or []:  # topics without a message
+        tm = t.get("topic_metadata") if isinstance(t, dict) else None
+        if isinstance(tm, dict) and tm.get("name") and tm["name"] not in topics:
+            topics[tm["name"]] = {"type": tm.get("type", ""), "count": 0,
+                                  "hash": tm.get("type_description_hash", "")}
+            qos[tm["name"]] = list(tm.get("offered_qos_profiles") or [])
     with_msgs = [f for f in files if f.message_count]
     start = min((f.start_ns for f in with_msgs), default=0)
     end = max((f.end_ns for f in with_msgs), default=0)
@@ -190,7 +219,11 @@ def reindex(bag_dir: str | Path, chunk_size: int = DEFAULT_CHUNK_SIZE) -> Reinde
             _rewrite(f, f.path, info, recs, chunk_size)
             result.rewritten.append(f.path.name)
         result.messages[f.path.name] = f.message_count
-    write_metadata(d, info)
+    try:
+        write_metadata(d, info)
+    except OSError as exc:
+        raise BagError(f"cannot write {d / 'metadata.yaml'}: {exc.strerror or exc}") from exc
+    (d / LOCK_FILE).unlink(missing_ok=True)  # the killed recorder's lock, free
     result.metadata = info
     return result
 

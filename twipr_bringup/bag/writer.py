@@ -13,6 +13,7 @@ from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
+from twipr_bringup.bag.lock import LOCK_FILE, BagLock, BagLockedError
 from twipr_bringup.bag.metadata import (
     build_metadata,
     dump_metadata,
@@ -48,6 +49,50 @@ class BagWriteError(TwiprError, ValueError):
 def mcap_file_name(bag_dir: str | Path, index: int = 0) -> str:
     """rosbag2's name for file `index` of bag folder DIR: ``DIR_<index>.mcap``."""
     return f"{Path(bag_dir).resolve().name}_{int(index)}.mcap"
+
+
+def prepare_bag_dir(bag_dir: str | Path, *, overwrite: bool = False, resume: bool = False,
+                    create: bool = True) -> bool:
+    """Check (and with `create`, make) the folder of a new bag; True if `resume` finds
+    files to go on after.
+
+    Raises
+    ------
+    BagWriteError : the path is a file, holds a bag (without `overwrite` or `resume`), is
+        being recorded by a live process, or cannot be created (one line).
+    """
+    from twipr_bringup.bag.lock import live_writer
+
+    d = Path(bag_dir)
+    if d.exists() or d.is_symlink():
+        if not d.is_dir():
+            raise BagWriteError(f"{d} exists and is not a directory")
+        pid = live_writer(d)
+        if pid is not None:
+            raise BagWriteError(f"{d} is being recorded by a live process"
+                                + (f" (pid {pid})" if pid > 0 else ""))
+        if resume and any(d.glob("*.mcap")):
+            return True
+        if any(p.name != LOCK_FILE for p in d.iterdir()) and not overwrite:
+            raise BagWriteError(f"{d} already contains files; choose a new folder "
+                                "(bags are never overwritten silently)")
+        return False
+    for parent in d.parents:  # the first existing ancestor must be a writable folder
+        if parent.exists():
+            if not parent.is_dir():
+                raise BagWriteError(f"cannot create bag folder {d}: {parent} is not a "
+                                    "directory")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise BagWriteError(f"cannot create bag folder {d}: {parent} is not "
+                                    "writable")
+            break
+    if create:
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise BagWriteError(f"cannot create bag folder {d}: {exc.strerror or exc}"
+                                ) from exc
+    return False
 
 
 class _Topic:
@@ -135,24 +180,16 @@ class BagWriter:
             raise BagWriteError(f"chunk_size must be > 0 bytes, got {chunk_size}")
         if int(max_bag_size) < 0 or not float(max_bag_duration) >= 0:
             raise BagWriteError("max_bag_size and max_bag_duration must be >= 0 (0 = no limit)")
-        if self.bag_dir.exists():
-            if not self.bag_dir.is_dir():
-                raise BagWriteError(f"{self.bag_dir} exists and is not a directory")
-            if resume and any(self.bag_dir.glob("*.mcap")):
-                self._resume_entries()
-            elif any(self.bag_dir.iterdir()):
-                if not overwrite:
-                    raise BagWriteError(
-                        f"{self.bag_dir} already contains files; choose a new folder "
-                        "(bags are never overwritten silently)"
-                    )
-                for old in self.bag_dir.glob("*.mcap"):
-                    old.unlink()
-                (self.bag_dir / "metadata.yaml").unlink(missing_ok=True)
+        if prepare_bag_dir(self.bag_dir, overwrite=overwrite, resume=resume):
+            self._resume_entries()
         try:
-            self.bag_dir.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise BagWriteError(f"cannot create bag folder {self.bag_dir}: {exc}") from exc
+            self._lock: BagLock | None = BagLock(self.bag_dir)
+        except (BagLockedError, OSError) as exc:
+            raise BagWriteError(f"cannot lock bag folder {self.bag_dir}: {exc}") from exc
+        if overwrite and not resume:
+            for old in self.bag_dir.glob("*.mcap"):
+                old.unlink()
+            (self.bag_dir / "metadata.yaml").unlink(missing_ok=True)
         self.compression = compression if compression != "" else "none"
         self._chunk_size = int(chunk_size)
         self._library = library
@@ -170,9 +207,13 @@ class BagWriter:
         self._end_ns = -1
         self._closed = False
         self.wall_start = time.time()
-        self._file = self._open_file(self._first_index)
-        self._last_metadata = time.monotonic()
-        self.write_metadata()
+        try:
+            self._file = self._open_file(self._first_index)
+            self._last_metadata = time.monotonic()
+            self.write_metadata()
+        except OSError as exc:  # e.g. a full disk: nothing written, nothing locked
+            self._lock.release()
+            raise BagWriteError(f"cannot write bag {self.bag_dir}: {exc}") from exc
 
     # -- files --------------------------------------------------------------------------
     def _resume_entries(self) -> None:
@@ -418,11 +459,50 @@ class BagWriter:
             return self.metadata(custom_data)
         if custom_data:
             self.custom_data.update(custom_data)
-        self._finish_file(self.metadata())
-        self._closed = True
-        info = self.metadata()
-        write_metadata(self.bag_dir, info)
+        try:
+            self._finish_file(self.metadata())
+            self._closed = True
+            info = self.metadata()
+            write_metadata(self.bag_dir, info)
+        except BaseException:
+            self.abort()
+            raise
+        self._release()
         return info
+
+    def abort(self) -> None:
+        """Stop writing after a failed write (a full disk, an I/O error): close the file
+        as it is (readable up to its last finished chunk, twipr-bag-reindex completes it)
+        and drop the lock; never raises."""
+        if not self._closed:
+            self._closed = True
+            self._done.append(self._file)
+            try:
+                self._file.stream.close()
+            except OSError:
+                pass
+        self._release()
+
+    def _release(self) -> None:
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
+
+    @property
+    def bytes_written(self) -> int:
+        """Bytes in the files of this writer so far (the open one up to its position)."""
+        done = 0
+        for f in self._done:
+            try:
+                done += f.path.stat().st_size
+            except OSError:
+                pass
+        if not self._closed:
+            try:
+                done += self._file.stream.tell()
+            except (OSError, ValueError):
+                pass
+        return done
 
     @property
     def closed(self) -> bool:

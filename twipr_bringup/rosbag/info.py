@@ -15,6 +15,7 @@ import warnings
 from collections.abc import Sequence
 from datetime import UTC, datetime
 
+from twipr_bringup.bag.lock import live_writer
 from twipr_bringup.bag.reader import BagError, BagReader, BagTruncatedWarning
 from twipr_bringup.bag.run_info import describe
 from twipr_bringup.bag.writer import STATUS_KEY, STATUS_RECORDING
@@ -37,8 +38,8 @@ def _time(ns: int) -> str:
     return f"{s} s"
 
 
-def format_info(r: BagReader) -> str:
-    """The info text of an opened bag."""
+def format_info(r: BagReader, live_pid: int | None = None) -> str:
+    """The info text of an opened bag (`live_pid`: the process still recording it)."""
     lines = [
         f"Files:             {', '.join(p.name for p in r.mcap_paths)}",
         f"Bag size:          {_size(r.size_bytes)}",
@@ -54,7 +55,11 @@ def format_info(r: BagReader) -> str:
         f"Profile:           {r.profile} (written by {r.library})",
         f"Metadata:          {'metadata.yaml' if r.metadata is not None else 'none (mcap only)'}",
     ]
-    if r.truncated:
+    if live_pid is not None:
+        lines.append("Status:            RECORDING (the recorder"
+                     + (f", pid {live_pid}," if live_pid > 0 else "") + " is still writing "
+                     "it); showing what is on disk so far (its finished chunks)")
+    elif r.truncated:
         lines.append("Status:            TRUNCATED (recorder did not finish the file); "
                      "showing the readable prefix (twipr-bag-reindex completes it)")
     elif ((r.metadata or {}).get("custom_data") or {}).get(STATUS_KEY) == STATUS_RECORDING:
@@ -87,10 +92,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", BagTruncatedWarning)
             r = BagReader(args.bag)
+        live = live_writer(r.bag_dir) if r.bag_dir is not None else None
         for w in caught:
+            if issubclass(w.category, BagTruncatedWarning) and live is not None:
+                continue  # a live bag ends after its last finished chunk: not truncated
             if issubclass(w.category, BagTruncatedWarning) or is_project_warning(w):
                 print(f"twipr-bag-info: warning: {w.message}", file=sys.stderr)
-        print(format_info(r))
+        print(format_info(r, live))
+        listed = (r.metadata or {}).get("message_count")
+        status = ((r.metadata or {}).get("custom_data") or {}).get(STATUS_KEY)
+        if (live is None and not r.truncated and status != STATUS_RECORDING
+                and isinstance(listed, int) and listed != r.message_count):
+            print(f"twipr-bag-info: warning: metadata.yaml lists {listed} messages, the "
+                  f"files hold {r.message_count}: files replaced or damaged after "
+                  "recording", file=sys.stderr)
+            return 1
         if args.check:
             n = sum(1 for _ in r.messages(decode="raw"))
             print(f"Check:             {n} messages read, chunk CRCs OK")

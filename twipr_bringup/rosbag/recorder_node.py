@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 import collections
 import json
+import os
 import re
-import signal
 import sys
 import threading
 import time
@@ -29,9 +29,14 @@ from twipr_bringup.bag import run_info as ri
 from twipr_bringup.bag.reader import RUN_RECORD
 from twipr_bringup.bag.schema import SchemaError, message_definition, normalize_type
 from twipr_bringup.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
+from twipr_control.goals import goal_fields
 from twipr_msgs_py.cdr import leading_stamp_ns
 from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.convert import pose_stamped_fields
+from twipr_msgs_py.health import ERROR, OK, REPORT_PERIOD, Health, Status
 from twipr_msgs_py.msg_types import MessageTypeError, message_class
+from twipr_msgs_py.node.graph_node import steady_timer
+from twipr_msgs_py.signals import on_stop_signals
 from twipr_msgs_py.topics import (
     CLOCK,
     GOAL_POSE,
@@ -48,6 +53,9 @@ from twipr_msgs_py.topics import (
 NODE_NAME = "twipr_recorder"
 _SPECS = {s.name: s for s in TOPICS}
 PROGRESS_STEP_NS = 10_000_000  # [ns] sim time between two progress reports
+# messages received but not yet written, at most (beyond: dropped and counted, ERROR):
+# about 10 s of the whole graph's traffic, some tens of MiB
+QUEUE_LIMIT = 150_000
 _NOT_GRAPH_PUBLISHERS = ("user", "every node")  # topics the recorder does not wait for
 
 
@@ -91,9 +99,9 @@ def select_topics(
 
 
 class _Rec:
-    __slots__ = ("channel", "gates", "is_clock", "last_ns", "msg_class", "name", "newest_ns",
-                 "received", "record", "spec", "stamped", "sub", "type", "written",
-                 "zero_ok")
+    __slots__ = ("channel", "dropped", "gates", "is_clock", "last_ns", "msg_class", "name",
+                 "newest_ns", "received", "record", "spec", "stamped", "sub", "type",
+                 "written", "zero_ok")
 
     def __init__(self, name: str, type_name: str, record: bool, spec: TopicSpec | None,
                  msg_class: Any = None) -> None:
@@ -111,6 +119,7 @@ class _Rec:
         self.last_ns = 0
         self.received = 0
         self.written = 0
+        self.dropped = 0  # received but not written (write failure, full queue)
         self.sub: Any = None
 
 
@@ -143,6 +152,7 @@ class RecorderNode(Node):
         discovery_period: float = 0.5,  # [s] wall
         overwrite: bool = False,
         queue_depth: int = 20000,
+        queue_limit: int = QUEUE_LIMIT,
         burst: int = 1000,
         cli_args: list[str] | None = None,
         run_info: dict[str, Any] | None = None,
@@ -151,6 +161,7 @@ class RecorderNode(Node):
         resume: bool = False,
     ) -> None:
         self._queue_depth = max(int(queue_depth), RELIABLE_DEPTH)
+        self._queue_limit = max(int(queue_limit), 1)
         self._burst = max(1, int(burst))  # messages taken per callback (see _add)
         super().__init__(
             node_name, context=context, cli_args=cli_args,
@@ -184,6 +195,10 @@ class RecorderNode(Node):
         self._by_name: dict[str, _Rec] = {}
         self._offered: dict[str, list[Any]] = {}
         self._queue: collections.deque[tuple[_Rec, bytes]] = collections.deque()
+        self.error: str | None = None  # why writing stopped (the bag ends there)
+        self.disk_counts: dict[str, int] | None = None  # per topic, read back after close
+        self._goal_status: Status | None = None  # the last /goal_pose recorded
+        self._written_ns = -1  # newest log time written [ns] (the lag on /diagnostics)
         self._clock_ns = 0
         self._seen_clock = False
         self._stamp_clock = 0  # newest valid stamp of a periodic graph topic [ns]
@@ -217,11 +232,19 @@ class RecorderNode(Node):
         # recorder's included (it has recorded the event; nothing to re-arm)
         self._reset_ack = self.create_publisher(RESET_ACK.msg_class, RESET_ACK.name,
                                                 RESET_ACK.qos())
-        self.create_subscription(RESET_EVENT.msg_class, RESET_EVENT.name,
-                                 lambda _msg: self._reset_ack.publish(
-                                     RESET_ACK.msg_class(data=self.get_name())),
+        self.resets_acked = 0
+        self.create_subscription(RESET_EVENT.msg_class, RESET_EVENT.name, self._on_reset,
                                  RESET_EVENT.qos())
         self._progress_cls = RECORDER_PROGRESS.msg_class
+        # every graph topic is in the bag from its first file on, with or without messages
+        # (a killed or failed recorder's bag lists it too)
+        for rec in self._recs:
+            if rec.record and rec.spec is not None:
+                rec.channel = self.writer.add_topic(rec.name, rec.type, [rec.spec.qos()])
+        self.health = Health(self, self._sim_now)
+        self.health.add(self._recording_status)
+        self.health.add(lambda: self._goal_status)
+        self._health_timer = steady_timer(self, REPORT_PERIOD, self._publish_health)
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = self.create_timer(0.05, self._on_timer, clock=wall)
         self._discovery_period = discovery_period
@@ -267,21 +290,28 @@ class RecorderNode(Node):
         # `burst`), which costs a few us per message. Works with SingleThreadedExecutor and
         # EventsExecutor (both treat a take that returns None as "nothing there"). Cross-topic
         # order within a burst is not kept; per topic it is.
+        queue = self._queue
+        limit = self._queue_limit
+
         def callback(data: bytes, rec: _Rec = rec) -> None:
             handle = rec.sub.handle
             take = handle.take_message
             if self._threaded:
-                queue_append((rec, data))
-                n = 1
+                batch = [data]
                 with handle:
-                    while n < burst:
+                    while len(batch) < burst:
                         got = take(msg_class, True)
                         if got is None:
                             break
-                        data = got[0]
-                        queue_append((rec, data))
-                        n += 1
+                        batch.append(got[0])
+                n = len(batch)
                 rec.received += n
+                if self.error is None and len(queue) + n <= limit:
+                    for data in batch:
+                        queue_append((rec, data))
+                else:  # not writing, or the writer far behind: bounded memory, counted
+                    rec.dropped += n
+                    data = batch[-1]
                 if rec.gates:
                     rec.newest_ns = leading_stamp_ns(data)
                     self._report_progress()
@@ -305,6 +335,16 @@ class RecorderNode(Node):
         rec.sub = self.create_subscription(msg_class, name, callback, qos, raw=True)
         self._recs.append(rec)
         self._by_name[name] = rec
+
+    def _on_reset(self, _msg: Any) -> None:
+        self._reset_ack.publish(RESET_ACK.msg_class(data=self.get_name()))
+        self.resets_acked += 1
+
+    def report_published(self) -> None:
+        """Log ``published: /topic=N ...`` for the recorded topics it publishes itself, as
+        every graph node does at its end (bringup tallies these lines against the bag)."""
+        self.get_logger().info(f"published: {READY.name}={int(self.ready_sent)} "
+                               f"{RESET_ACK.name}={self.resets_acked}")
 
     def _report_progress(self) -> None:
         """Publish the sim time up to which every gating topic seen so far has arrived,
@@ -389,6 +429,8 @@ class RecorderNode(Node):
             rec.channel = self.writer.add_topic(rec.name, rec.type, offered)
         self.writer.write(rec.channel, data, log, stamp if valid else log)
         rec.written += 1
+        if log > self._written_ns:
+            self._written_ns = log
         if rec.name in (GOAL_POSE.name, PLAN.name):
             self._note_goal(rec, data, log)
 
@@ -408,32 +450,100 @@ class RecorderNode(Node):
         except Exception as exc:  # a goal we cannot read must not stop the recording
             self.get_logger().warning(f"cannot read a {rec.name} message: {exc}")
             return
+        if rec.name == GOAL_POSE.name:  # what a goal sender waits for (twipr-goal)
+            self._goal_status = Status("goals", OK, f"{len(self._goals)} goals recorded", {
+                "goals recorded": len(self._goals),
+                **goal_fields(*pose_stamped_fields(msg))})
         self.run_info["goals"] = self._goals or self._plan_goals
         self.writer.records[RUN_RECORD] = ri.to_record(self.run_info)
         self.writer.custom_data.update(ri.to_custom_data(self.run_info))
 
     def _write_inline(self, rec: _Rec, data: bytes) -> None:
-        if not self._closed:
+        if self._closed or self.error is not None:
+            rec.dropped += 1
+            return
+        try:
             self._write(rec, data)
+        except Exception as exc:  # a full disk, an I/O error: say so, keep memory bounded
+            rec.dropped += 1
+            self._fail(exc)
 
     def drain(self) -> int:
         """Write everything queued so far (from the writer thread, or inline if unthreaded)."""
         n = 0
         q = self._queue
         with self._lock:
-            if self.writer.closed:
+            if self.writer.closed or self.error is not None:
+                while q:  # not writing any more: what is left is counted, not kept
+                    q.popleft()[0].dropped += 1
                 return 0
-            while True:
-                try:
-                    rec, data = q.popleft()
-                except IndexError:
-                    break
-                self._write(rec, data)
-                n += 1
-            if n and time.monotonic() - self._last_flush > self._flush_period:
-                self.writer.flush()
-                self._last_flush = time.monotonic()
+            try:
+                while True:
+                    try:
+                        rec, data = q.popleft()
+                    except IndexError:
+                        break
+                    try:
+                        self._write(rec, data)
+                    except Exception:
+                        rec.dropped += 1
+                        raise
+                    n += 1
+                if n and time.monotonic() - self._last_flush > self._flush_period:
+                    self.writer.flush()
+                    self._last_flush = time.monotonic()
+            except Exception as exc:  # a full disk, an I/O error, a vanished folder
+                self._fail(exc)
+                while q:
+                    q.popleft()[0].dropped += 1
         return n
+
+    def _fail(self, exc: BaseException) -> None:
+        """Writing failed: stop writing (the bag ends at its last finished chunk), report
+        ERROR on /diagnostics from now on, and drop what comes (counted)."""
+        if self.error is not None:
+            return
+        reason = f"{type(exc).__name__}: {exc}"
+        self.error = reason
+        self.writer.abort()
+        self.get_logger().error(
+            f"cannot write the bag any more ({reason}); recording stopped at "
+            f"{max(self._written_ns, 0) * 1e-9:.3f} s of log time, messages from now on "
+            "are dropped and counted")
+
+    # -- health --------------------------------------------------------------------------
+    def _sim_now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _publish_health(self) -> None:
+        for rec in self._recs:  # the input counters of /diagnostics (rates in sim time)
+            self.health.watch(rec.name).received = rec.received
+        self.health.publish()
+
+    @property
+    def dropped(self) -> dict[str, int]:
+        """Messages received but not written, per topic (a write failure, a full queue)."""
+        return {r.name: r.dropped for r in self._recs if r.dropped}
+
+    def _recording_status(self) -> Status:
+        written = sum(r.written for r in self._recs)
+        newest = max((r.newest_ns for r in self._recs if r.gates), default=-1)
+        lag = max(0.0, (newest - self._written_ns) * 1e-9) if self._written_ns >= 0 else 0.0
+        dropped = sum(r.dropped for r in self._recs)
+        values = {"messages written": written, "bytes written": self.writer.bytes_written,
+                  "messages dropped": dropped, "queue [messages]": len(self._queue),
+                  "queue limit [messages]": self._queue_limit,
+                  "lag [s, sim time]": round(lag, 6), "bag": str(self.output_dir)}
+        if self.error is not None:
+            values["error"] = self.error
+            return Status("recording", ERROR, f"WRITE FAILED ({self.error}): the bag ends "
+                          f"at {max(self._written_ns, 0) * 1e-9:.3f} s; {dropped} messages "
+                          "dropped since", values)
+        if dropped:
+            return Status("recording", ERROR, f"{dropped} messages dropped: the writer fell "
+                          f"{self._queue_limit} messages behind", values)
+        return Status("recording", OK, f"{written} messages written "
+                      f"({values['bytes written'] / 2**20:.1f} MiB), lag {lag:.3f} s", values)
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -453,38 +563,90 @@ class RecorderNode(Node):
         return {r.name: r.written for r in self._recs if r.record}
 
     def close(self) -> dict[str, Any]:
-        """Drain, finalise the MCAP (summary, indexes, statistics) and write metadata.yaml."""
+        """Drain, finalise the MCAP (summary, indexes, statistics), write metadata.yaml,
+        then count what is on disk (`disk_counts`) and log it against what was received.
+        After a write failure the bag is left as it is (`error`)."""
         if self._closed:
             return self.writer.metadata()
         self._closed = True
         self._timer.cancel()
+        self._health_timer.cancel()
         self._stop.set()
         if self._thread is not None:
             self._thread.join()
         self.drain()
-        for rec in self._recs:  # topics without messages still appear in the bag
-            if rec.record and rec.channel is None:
-                offered = self._offered.get(rec.name) or ([rec.spec.qos()] if rec.spec else [])
-                rec.channel = self.writer.add_topic(rec.name, rec.type, offered)
-        custom = {"twipr_received_counts": json.dumps(self.received, sort_keys=True)}
-        trimmed = self.writer.trimmed  # bytes after the CDR encoding, cut by the writer
-        if self.writer.untrimmable:
-            self.get_logger().warning(f"written as received (encoded length unknown): "
-                                      f"{self.writer.untrimmable}")
-        if trimmed:
-            custom["twipr_trimmed_counts"] = json.dumps(trimmed, sort_keys=True)
-        info = self.writer.close(custom)
-        lost = {n: self.received[n] - w for n, w in self.written.items()
-                if self.received[n] != w}
-        lines = ", ".join(f"{n}: {w}" for n, w in sorted(self.written.items()))
-        files = len(info["relative_file_paths"])
-        self.get_logger().info(
-            f"bag {self.output_dir} closed: {info['message_count']} messages"
-            + (f" in {files} files" if files > 1 else "") + f" ({lines})"
-            + (f"; NOT written: {lost}" if lost else "; nothing lost")
-            + (f"; trimmed to the exact CDR length: {trimmed}" if trimmed else "")
-        )
+        info: dict[str, Any] = {}
+        if self.error is None:
+            for rec in self._recs:  # discovered topics without messages appear too
+                if rec.record and rec.channel is None:
+                    offered = self._offered.get(rec.name) or (
+                        [rec.spec.qos()] if rec.spec else [])
+                    rec.channel = self.writer.add_topic(rec.name, rec.type, offered)
+            custom = {"twipr_received_counts": json.dumps(self.received, sort_keys=True)}
+            trimmed = self.writer.trimmed  # bytes after the CDR encoding, cut by the writer
+            if self.writer.untrimmable:
+                self.get_logger().warning(f"written as received (encoded length unknown): "
+                                          f"{self.writer.untrimmable}")
+            if trimmed:
+                custom["twipr_trimmed_counts"] = json.dumps(trimmed, sort_keys=True)
+            try:
+                info = self.writer.close(custom)
+            except Exception as exc:  # the summary or metadata.yaml did not fit
+                self._fail(exc)
+        else:
+            self.writer.abort()
+        self.disk_counts = self._count_on_disk()
+        self._log_closed()
         return info
+
+    def _count_on_disk(self) -> dict[str, int] | None:
+        """Messages per topic in this recorder's files as they are on disk now (None if
+        they cannot be read)."""
+        import warnings
+
+        from twipr_bringup.bag.reader import BagError, BagTruncatedWarning, McapFile
+
+        counts: dict[str, int] = {}
+        for path in self.writer.paths:
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", BagTruncatedWarning)
+                    f = McapFile(path)
+            except (BagError, OSError):
+                return None
+            for name, t in f.topics.items():
+                counts[name] = counts.get(name, 0) + t.message_count
+        return counts
+
+    @property
+    def verified(self) -> bool:
+        """Every message received is on disk (read back after close), nothing failed."""
+        disk = self.disk_counts
+        return (self.error is None and disk is not None
+                and all(disk.get(n, 0) == r for n, r in self.received.items()))
+
+    def _log_closed(self) -> None:
+        disk = self.disk_counts
+        lines = ", ".join(f"{n}: {c}" for n, c in sorted((disk or {}).items()))
+        total = sum((disk or {}).values())
+        where = f"bag {self.output_dir}"
+        if self.verified:
+            files = len(self.writer.paths)
+            self.get_logger().info(
+                f"{where} closed: {total} messages on disk"
+                + (f" in {files} files" if files > 1 else "") + f" ({lines}); every "
+                "message received is on disk"
+                + (f"; trimmed to the exact CDR length: {self.writer.trimmed}"
+                   if self.writer.trimmed else ""))
+            return
+        short = {n: r - (disk or {}).get(n, 0) for n, r in self.received.items()
+                 if r != (disk or {}).get(n, 0)}
+        self.get_logger().error(
+            f"{where} INCOMPLETE: "
+            + (f"writing failed ({self.error}); " if self.error else "")
+            + ("the files cannot be read back; " if disk is None else
+               f"{total} messages on disk ({lines}); ")
+            + f"received but NOT on disk: {short}")
 
     def destroy_node(self) -> None:
         self.close()
@@ -547,8 +709,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         stop.set()
 
     rclpy.init(args=["twipr-record", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    on_stop_signals(on_signal)
     try:
         node = RecorderNode(
             args.output, args.topics, args.regex, args.exclude, all_topics=args.all,
@@ -579,11 +740,21 @@ def main(argv: Sequence[str] | None = None) -> int:
             before = total
             time.sleep(0.2)
     finally:
-        executor.shutdown(timeout_sec=2.0)
+        # The spinner must have left the executor's wait before anything it waits on is
+        # destroyed: rcl_wait on a wait set of a context already shut down crashed the
+        # process at exit (SIGSEGV). executor.shutdown only waits for running callbacks.
+        executor.shutdown(timeout_sec=5.0)
+        spinner.join(timeout=5.0)
         node.close()
+        node.report_published()
+        if spinner.is_alive():  # never returned from rcl: do not touch rcl any more
+            print("twipr-record: the executor thread did not stop; exiting without "
+                  "destroying the node", file=sys.stderr)
+            sys.stdout.flush()
+            os._exit(0 if node.verified else 1)
         node.destroy_node()
         rclpy.shutdown()
-    return 0
+    return 0 if node.verified else 1
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from twipr_msgs_py.node.graph_node import GraphNode
+from twipr_msgs_py.signals import on_stop_signals, restore_signals
 
 EXECUTORS = ("events", "single")
 SHUTDOWN_ACK_TIMEOUT = 2.0  # [s] wall time a stopping node waits for its readers' acks
@@ -33,15 +34,15 @@ def make_executor(kind: str | None = None, context: Any = None) -> Any:
 
 
 def spin_nodes(nodes: Sequence[Node], executor: Any, context: Any = None) -> None:
-    """Spin `nodes` on `executor` until the context shuts down (Ctrl-C, SIGTERM, done).
+    """Spin `nodes` on `executor` until the context shuts down (SIGINT, SIGTERM, SIGHUP:
+    `twipr_msgs_py.signals.STOP_SIGNALS`; or done).
 
     The executor runs in C++ (`spin_until_future_complete` on a future that the
     context's shutdown completes, in slices of 0.1 s), so no Python runs between events.
-    SIGINT/SIGTERM handlers run inside the next Python callback and complete the future
+    The signal handlers run inside the next Python callback and complete the future
     too; the loop then shuts the context down from this thread (shutting down from
     another thread deadlocks the EventsExecutor).
     """
-    import signal
     import threading
 
     from rclpy.task import Future
@@ -62,16 +63,14 @@ def spin_nodes(nodes: Sequence[Node], executor: Any, context: Any = None) -> Non
 
     old = {}
     if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            old[sig] = signal.signal(sig, on_signal)
+        old = on_stop_signals(on_signal)
     try:
         while ctx.ok() and not stop:
             executor.spin_until_future_complete(shut_down, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
+        restore_signals(old)
         deadline = time.monotonic() + SHUTDOWN_ACK_TIMEOUT
         for n in nodes:
             if isinstance(n, GraphNode):
@@ -80,7 +79,7 @@ def spin_nodes(nodes: Sequence[Node], executor: Any, context: Any = None) -> Non
 
 
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
-    """Jazzy main(): init, build the node, spin, clean up. Exit code 0 on Ctrl-C/SIGTERM,
+    """Jazzy main(): init, build the node, spin, clean up. Exit code 0 on a stop signal,
     2 if the node refused to start (a run config other than the plant's host's)."""
     from rclpy.signals import SignalHandlerOptions
 
