@@ -3,7 +3,7 @@
 By default one process per node (`python -m MODULE --ros-args --params-file FILE
 -r __node:=NAME -p key:=value`), each in its own process group; `--composed` runs all
 nodes in one process through `twipr_bringup.launch.composed.run_composed`. Logs are printed
-line by line as `[twipr_plant-1] ...`. Ctrl-C or SIGTERM stops the nodes in order
+line by line as `[twipr_plant-1] ...`. Ctrl-C, SIGTERM or SIGHUP stops the nodes in order
 (plant first, so simulated time freezes, the recorder last) with SIGINT, then SIGTERM,
 then SIGKILL after timeouts, and exits 0; a node that dies on its own stops the rest
 and makes bringup exit 1, naming the node and its exit code. With `--respawn` a dead
@@ -29,17 +29,21 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from twipr_bringup.bag.writer import prepare_bag_dir
 from twipr_bringup.graph import DEFAULT_PARAMS_FILE, NODES, PLANT, RECORDER, NodeSpec
 from twipr_bringup.launch.supervisor import ProcessSpec, StallDetector, Supervisor, SupervisorResult
+from twipr_bringup.rosbag.verify import PublishedTally, compare_recording
 from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig
 from twipr_msgs_py.cli import quiet_cli
 from twipr_msgs_py.errors import TwiprError
+from twipr_msgs_py.health import ERROR
 from twipr_msgs_py.params.file import (
     format_param,
     node_args,
     read_params_file,
 )
 from twipr_msgs_py.params.overrides import sets_as_params
+from twipr_msgs_py.signals import on_stop_signals
 from twipr_msgs_py.topics import CLOCK_MODES, CURRENT_PI
 
 __all__ = [
@@ -260,7 +264,10 @@ class GraphWatcher:
     """
 
     def __init__(self, expected: Sequence[str], log: Any, wait_for_goal: bool,
-                 graph: Sequence[str] = (), stall_timeout: float = 3.0) -> None:
+                 graph: Sequence[str] = (), stall_timeout: float = 3.0,
+                 on_recorder_error: Any = None) -> None:
+        self.on_recorder_error = on_recorder_error  # called once with the recorder's ERROR
+        self.recorder_error: str | None = None
         self.stalls = StallDetector(graph, stall_timeout)
         self.expected = set(expected)
         self.log = log
@@ -348,6 +355,13 @@ class GraphWatcher:
 
             def on_diagnostics(msg: Any) -> None:
                 now = time.monotonic()
+                for st in msg.status:  # a recorder that cannot write: the run is not kept
+                    if (self.recorder_error is None and st.hardware_id == RECORDER.name
+                            and st.name == f"{RECORDER.name}: recording"
+                            and st.level[0] == ERROR):
+                        self.recorder_error = st.message
+                        if self.on_recorder_error is not None:
+                            self.on_recorder_error(st.message)
                 for name in {st.hardware_id for st in msg.status}:
                     if self.stalls.heard(name, now) == "back":
                         self.log(f"node {name} answers again")
@@ -483,8 +497,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         # file, the key and the reason (twipr_bringup.launch.params_check)
         from twipr_bringup.launch.params_check import check_params_file
 
-        check_params_file(cfg.params_file, cfg.sets)
+        check_params_file(cfg.params_file, cfg.sets,
+                          decided={n: list(p) for n, p in build_overrides(cfg).items()})
         network_env(args.network, args.peer, os.environ)
+        if cfg.record is not None:  # a file, an old bag, a live one: refused before any start
+            prepare_bag_dir(cfg.record, create=False)
     except ValueError as exc:
         print(f"twipr-bringup: error: {exc}", file=sys.stderr)
         return 2
@@ -494,14 +511,31 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(" ".join(spec.argv))
         return 0
     if cfg.record is not None:
-        Path(cfg.record).mkdir(parents=True, exist_ok=True)
+        try:
+            prepare_bag_dir(cfg.record)
+        except ValueError as exc:
+            print(f"twipr-bringup: error: {exc}", file=sys.stderr)
+            return 2
 
     watcher = GraphWatcher(expected_nodes(cfg), None, cfg.wait_for_goal,
                            graph=[n.name for n in NODES], stall_timeout=args.stall_timeout)
+    tally = PublishedTally()
     sup = Supervisor(specs, sigint_timeout=args.sigint_timeout,
                      sigterm_timeout=args.sigterm_timeout, respawn=respawnable(cfg, specs),
-                     respawn_argv=respawn_argv, on_respawn=watcher.died)
+                     respawn_argv=respawn_argv, on_respawn=watcher.died, on_line=tally.feed)
     watcher.log = sup.log
+
+    def on_recorder_error(message: str) -> None:  # from the watcher's thread
+        if cfg.respawn:
+            sup.log(f"the recorder cannot write ({message}); --respawn: the graph goes on, "
+                    "NOT recorded from here on")
+            return
+        sup.log(f"the recorder cannot write ({message}): stopping the graph "
+                "(--respawn keeps it running unrecorded)")
+        watcher.stopping()
+        sup.request_stop()
+
+    watcher.on_recorder_error = on_recorder_error
     domain = os.environ.get("ROS_DOMAIN_ID", "0")
     here = "" if cfg.nodes is None else f" ({', '.join(cfg.nodes)}; the rest elsewhere)"
     peers = os.environ.get("ROS_STATIC_PEERS")
@@ -517,8 +551,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         watcher.stopping()
         sup.request_stop()
 
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    on_stop_signals(on_signal)
     if cfg.respawn and cfg.composed:
         sup.log("--respawn: the composed process holds the plant; it is not respawned")
     sup.start()
@@ -534,7 +567,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         sup.log(f"shutdown needed SIGKILL for: {', '.join(result.killed)}")
     else:
         sup.log("all processes stopped cleanly")
-    return result.exit_code
+    code = result.exit_code
+    if watcher.recorder_error is not None:
+        sup.log(f"the recording failed: {watcher.recorder_error}")
+        code = 1
+    if cfg.record is not None and cfg.nodes is None:
+        check = compare_recording(cfg.record, tally, [*(n.name for n in NODES),
+                                                      RECORDER.name])
+        sup.log(check.summary)
+        if not check.complete:
+            code = 1
+    return code
 
 
 if __name__ == "__main__":

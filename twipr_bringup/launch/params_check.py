@@ -8,7 +8,9 @@ ROS-free runner use (`twipr_msgs_py.params.schema`): robot, sensors, sim and see
 the nodes' own top-level parameters (clock_mode, plan_max_poses, ...), for the `/**`
 section and for each graph node's view of the file (`/**`, then a section named after
 the node, as rcl merges them). A top-level key that no section and no node declares is
-an error too: a misspelt section name never passes silently.
+an error too: a misspelt section name never passes silently. A node's own section must
+not set what bringup decides (clock mode, PI design, seed, its ``-p`` overrides): rcl
+would let the section win over bringup's command line.
 """
 
 from __future__ import annotations
@@ -19,15 +21,19 @@ from typing import Any
 
 from twipr_bringup.graph import NODES
 from twipr_msgs_py.errors import ParameterError, TwiprError
-from twipr_msgs_py.params.file import read_params_file
+from twipr_msgs_py.params.file import flatten, read_params_file
 from twipr_msgs_py.params.overrides import apply_sets
 
-__all__ = ["ParamsCheckError", "check_params_file"]
+__all__ = ["BRINGUP_DECIDES", "ParamsCheckError", "check_decided", "check_params_file"]
 
 
 class ParamsCheckError(TwiprError, ValueError):
     """A params file with a bad value, a wrong type or an unknown key (one line)."""
 
+
+# What every node must agree on (bringup's run config: --clock, --pi, --seed): never in a
+# node's own section of the params file.
+BRINGUP_DECIDES = ("clock_mode", "current_pi.design", "seed")
 
 # Parameters every graph node has beyond its sections: rclpy's own and bringup's.
 _NODE_BUILTINS = ("use_sim_time", "run_config")
@@ -86,13 +92,39 @@ def check_mapping(data: Mapping[str, Any]) -> None:
                                "listed in docs/parameters.md)")
 
 
-def check_params_file(path: str | Path, sets: Sequence[str] = ()) -> None:
+def check_decided(path: str | Path, decided: Mapping[str, Sequence[str]] | None = None
+                  ) -> None:
+    """Raise `ParamsCheckError` if a node's own section of the file sets a parameter that
+    bringup decides: the run config (`BRINGUP_DECIDES`: every node must agree on it) or
+    one that bringup passes to that node (`decided`: node -> dotted names, its ``-p``
+    overrides). rcl applies a node's own section after the ``/**`` one, and bringup's
+    ``-p`` values land in ``/**``: the section would win silently."""
+    raw = read_params_file(path, raw=True)
+    if not any(isinstance(v, Mapping) and "ros__parameters" in v for v in raw.values()):
+        return  # a plain mapping: no node sections
+    for key, section in raw.items():
+        node = str(key).lstrip("/")
+        if node == "**" or not isinstance(section, Mapping):
+            continue
+        names = set(flatten(section.get("ros__parameters") or {}))
+        taken = sorted(names & {*BRINGUP_DECIDES, *(decided or {}).get(node, ())})
+        if taken:
+            raise ParamsCheckError(
+                f"{path}: section {key} sets {', '.join(taken)}, which twipr-bringup "
+                "decides for every node (--clock, --pi, --seed, --set); put it under /** "
+                "or on the command line")
+
+
+def check_params_file(path: str | Path, sets: Sequence[str] = (),
+                      decided: Mapping[str, Sequence[str]] | None = None) -> None:
     """Raise `ParamsCheckError` with one line `FILE: [node section: ]key ... reason` if
     any value of the params file at `path`, with the ``KEY=VALUE`` overrides `sets`
-    applied (``--set``), is bad, of the wrong type or unknown.
+    applied (``--set``), is bad, of the wrong type or unknown, or if a node section sets
+    what bringup decides (`check_decided`).
 
     Also raises `ParamsFileError` (a ValueError) for a missing or unreadable file.
     """
+    check_decided(path, decided)
     views: list[tuple[str, dict[str, Any]]] = [("", read_params_file(path))]
     views += [(f"section {n.name}: ", read_params_file(path, n.name)) for n in NODES]
     if sets:

@@ -8,6 +8,7 @@ names (`robot.body_mass`), exactly as `--ros-args --params-file FILE` would give
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -22,8 +23,100 @@ class ParamsFileError(TwiprError, ValueError):
     """The parameter file is missing, unreadable or not in ROS params layout."""
 
 
-def read_params_file(path: str | Path | None = None, node: str | None = None) -> dict[str, Any]:
-    """Nested parameter mapping: the `/**` section, then `node`'s section on top.
+def rcl_scalar(text: str) -> bool | int | float | str:
+    """A plain (unquoted) YAML scalar typed as rcl's parameter parser types it
+    (rcl_yaml_param_parser, parse.c `get_value`): a bool word (true/True/TRUE, yes, on, y
+    and their opposites), else an integer if C `strtol(text, base 0)` takes all of it
+    (``0x10`` = 16, ``010`` = 8), else a double if `strtod` does (``1e9``, ``inf``,
+    ``.nan``, ``0x1p3``), else the string. Not YAML 1.1: ``1_000``, ``0b11`` and
+    ``12:30`` stay strings, ``1.5e3`` is a double."""
+    if text in _RCL_TRUE:
+        return True
+    if text in _RCL_FALSE:
+        return False
+    m = _STRTOL.fullmatch(text)
+    if m is not None:
+        sign, digits = (-1 if m.group(1) == "-" else 1), m.group(2)
+        if digits[:2].lower() == "0x":
+            value = int(digits[2:], 16)
+        elif len(digits) > 1 and digits[0] == "0":
+            value = int(digits, 8)
+        else:
+            value = int(digits)
+        value *= sign
+        if -(2**63) <= value < 2**63:  # out of range: strtol fails, strtod takes it
+            return value
+    if text in _RCL_SPECIAL:
+        return float(text.lstrip("+").replace(".", "", 1))
+    if _STRTOD.fullmatch(text):
+        try:
+            value = float.fromhex(text) if "x" in text.lower() else float(text)
+        except (ValueError, OverflowError):
+            return text
+        # strtod's ERANGE (overflow to inf, underflow to 0): rcl keeps the string
+        if math.isinf(value) and "inf" not in text.lower():
+            return text
+        if value == 0.0 and any(c in "123456789" for c in text.lower().split("e")[0]
+                                .split("p")[0].replace("0x", "")):
+            return text
+        return value
+    return text
+
+
+_RCL_TRUE = {"Y", "y", "yes", "Yes", "YES", "true", "True", "TRUE", "on", "On", "ON"}
+_RCL_FALSE = {"N", "n", "no", "No", "NO", "false", "False", "FALSE", "off", "Off", "OFF"}
+_RCL_SPECIAL = {f"{s}.{w}" for s in ("", "+", "-") for w in ("inf", "Inf", "INF")} | {
+    ".nan", ".NaN", ".NAN"}
+_STRTOL = re.compile(r"\s*([+-]?)(0[xX][0-9a-fA-F]+|0[0-7]*|[1-9][0-9]*)")
+_STRTOD = re.compile(
+    r"\s*[+-]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?"
+    r"|0[xX](?:[0-9a-fA-F]+\.?[0-9a-fA-F]*|\.[0-9a-fA-F]+)(?:[pP][+-]?[0-9]+)?"
+    r"|(?i:inf|infinity|nan))")
+
+
+class _RclLoader(yaml.SafeLoader):
+    """PyYAML with rcl's scalar types (`rcl_scalar`) and duplicate keys refused."""
+
+
+_RclLoader.yaml_implicit_resolvers = {}  # every plain scalar is text until typed below
+
+
+def _construct_scalar(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> Any:
+    text = loader.construct_scalar(node)
+    if node.style is not None:  # quoted (or a block scalar): a string, as in rcl
+        return text
+    return None if text == "" else rcl_scalar(text)
+
+
+def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict[str, Any]:
+    loader.flatten_mapping(node)
+    out: dict[str, Any] = {}
+    for key_node, value_node in node.value:
+        key = str(loader.construct_scalar(key_node)) if isinstance(
+            key_node, yaml.ScalarNode) else str(loader.construct_object(key_node))
+        if key in out:
+            raise ParamsFileError(f"duplicate key {key!r} at line {key_node.start_mark.line + 1}"
+                                  " (rcl would silently keep the last one)")
+        out[key] = loader.construct_object(value_node, deep=True)
+    return out
+
+
+_RclLoader.add_constructor("tag:yaml.org,2002:str", _construct_scalar)
+_RclLoader.add_constructor("tag:yaml.org,2002:map", _construct_mapping)
+
+
+def load_rcl_yaml(text: str) -> Any:
+    """YAML text as rcl reads a params file (`rcl_scalar` types; duplicate keys raise
+    ParamsFileError)."""
+    return yaml.load(text, Loader=_RclLoader)  # noqa: S506 - a SafeLoader subclass
+
+
+def read_params_file(path: str | Path | None = None, node: str | None = None, *,
+                     raw: bool = False) -> dict[str, Any]:
+    """Nested parameter mapping: the `/**` section, then `node`'s section on top
+    (`raw`: the whole file, every section). Scalars are typed as rcl types them
+    (`rcl_scalar`), so the file means to the project what it means to the nodes; a
+    duplicate key is an error.
 
     A plain mapping without `ros__parameters` is accepted too (handy for small test
     files). `path=None` is no file: every parameter keeps its declared default.
@@ -32,15 +125,21 @@ def read_params_file(path: str | Path | None = None, node: str | None = None) ->
         return {}
     p = Path(path)
     try:
-        data = yaml.safe_load(p.read_text())
+        data = load_rcl_yaml(p.read_text())
     except FileNotFoundError as exc:
         raise ParamsFileError(f"parameter file not found: {p}") from exc
+    except ParamsFileError as exc:
+        raise ParamsFileError(f"{p}: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ParamsFileError(f"cannot read parameter file {p}: not UTF-8 text") from exc
     except (OSError, yaml.YAMLError) as exc:
         raise ParamsFileError(f"cannot read parameter file {p}: {exc}") from exc
     if data is None:
         return {}
     if not isinstance(data, Mapping):
         raise ParamsFileError(f"{p}: top level must be a mapping, got {type(data).__name__}")
+    if raw:
+        return dict(data)
     sections = [k for k, v in data.items() if isinstance(v, Mapping) and "ros__parameters" in v]
     if not sections:
         return dict(data)
