@@ -108,7 +108,7 @@ _RclLoader.add_constructor("tag:yaml.org,2002:map", _construct_mapping)
 def load_rcl_yaml(text: str) -> Any:
     """YAML text as rcl reads a params file (`rcl_scalar` types; duplicate keys raise
     ParamsFileError)."""
-    return yaml.load(text, Loader=_RclLoader)  # noqa: S506 - a SafeLoader subclass
+    return yaml.load(text, Loader=_RclLoader)
 
 
 def read_params_file(path: str | Path | None = None, node: str | None = None, *,
