@@ -132,6 +132,8 @@ class LqrNode(GraphNode):
                                         "reset it first (twipr-reset)")
         except GoalRejectedError as exc:
             self.goals_rejected += 1
+            door = self.health.watch(GOAL_POSE.name)  # counted on /diagnostics (inputs)
+            door.rejected, door.last_reason = door.rejected + 1, f"goal rejected: {exc}"
             self.get_logger().warning(f"goal rejected: {exc}")
             self._goal_status = Status("goal", WARN, f"goal rejected: {exc}",
                                        goal_fields(frame, position, orientation))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import struct
 import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -236,7 +237,8 @@ def load_run(path: str | Path, progress: ProgressFn | None = None) -> RunData:
                 cols[key].append((log_ns, stamp, end_pose))
     except BagError as exc:
         raise ReviewError(str(exc)) from None
-    except (KeyError, IndexError, ValueError, AttributeError, TypeError) as exc:
+    except (KeyError, IndexError, ValueError, AttributeError, TypeError, struct.error) as exc:
+        # e.g. a foreign JointState body shorter than its own lengths say
         raise ReviewError(f"{path}: unexpected message content ({_reason(exc)})") from None
     if progress is not None:
         progress(read, total)

@@ -32,9 +32,10 @@ from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException
 from rclpy.utilities import remove_ros_args
 
+from twipr_bringup.graph import RECORDER
 from twipr_bringup.offline.metrics import POSITION_TOL_M, YAW_TOL_DEG, run_metrics
 from twipr_control.goals import goal_fields
-from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.cli import positive, quiet_cli
 from twipr_msgs_py.convert import (
     goal_pose,
     goal_values,
@@ -170,6 +171,7 @@ class GoalClient:
                                       self._on_ground_truth, GROUND_TRUTH.qos())
         self.node.create_subscription(PLAN.msg_class, PLAN.name, self._on_plan, PLAN.qos())
         self.verdicts: list[tuple[int, str, dict[str, str]]] = []  # LQR goal statuses
+        self.recorded: list[dict[str, str]] = []  # the recorder's last goal, as reported
         self.falls: list[tuple[float, str]] = []  # (sim time [s], message) of LQR falls
         self.node.create_subscription(DIAGNOSTICS.msg_class, DIAGNOSTICS.name,
                                       self._on_diagnostics, DIAGNOSTICS.qos())
@@ -204,7 +206,9 @@ class GoalClient:
     def _on_diagnostics(self, msg: Any) -> None:
         for st in msg.status:
             level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
-            if st.name == f"{LQR}: goal":
+            if st.name == f"{RECORDER.name}: goals":
+                self.recorded.append({kv.key: kv.value for kv in st.values})
+            elif st.name == f"{LQR}: goal":
                 self.verdicts.append((level, st.message,
                                       {kv.key: kv.value for kv in st.values}))
             elif st.name == f"{LQR}: fall" and level == ERROR and "fallen" in st.message:
@@ -222,6 +226,11 @@ class GoalClient:
             if t >= t_goal - 1e-9:
                 return message
         return None
+
+    def is_recorded(self, msg: Any) -> bool:
+        """The recorder reported exactly this goal message as its last one recorded."""
+        mine = goal_fields(*pose_stamped_fields(msg))
+        return any(all(v.get(k) == x for k, x in mine.items()) for v in self.recorded[-20:])
 
     def rejection(self, msg: Any) -> str | None:
         """The LQR's reason if it rejected exactly this goal message, else None."""
@@ -261,7 +270,10 @@ class GoalClient:
             infos = self.node.get_subscriptions_info_by_topic(GOAL_POSE.name)
             names = tuple(sorted({i.node_name for i in infos}))
             announced = all(n in self.ready for n in names)
-            if (matched >= 1 and matched >= len(infos)
+            # the graph's goal readers that announced themselves must be among them (this
+            # participant may discover a reader later than the reader's ready message)
+            known = {LQR, RECORDER.name} & self.ready <= set(names)
+            if (matched >= 1 and matched >= len(infos) and known
                     and (announced or time.monotonic() - t0 >= ready_grace)):
                 stable_since = stable_since or time.monotonic()
                 # Hold a while: our writer may have matched a reader whose side has not
@@ -283,6 +295,10 @@ class GoalClient:
         t_pub = self.latest_sim_time()
         msg = goal_pose(X, Y, yaw, stamp_ns=round(t_pub * 1e9), frame_id=frame)
         sends = 0
+        # A recorder among the subscribers confirms the goal on /diagnostics: its reader
+        # may match this writer later than this writer matched it, and then skips what
+        # was sent first (volatile, REFERENCE §10); the LQR ignores the goal sent again.
+        ack: GoalAck | None = None
         while time.monotonic() < deadline:
             self.pub.publish(msg)
             sends += 1
@@ -293,11 +309,21 @@ class GoalClient:
                 if reason is not None:
                     raise GoalRejectedByGraphError(reason)
                 for t, n, pX, pY, pyaw in self.plans[n_before:]:
-                    if (n and t >= t_pub - 1e-9 and math.hypot(pX - X, pY - Y) <= 0.01
+                    if (ack is None and n and t >= t_pub - 1e-9
+                            and math.hypot(pX - X, pY - Y) <= 0.01
                             and abs(wrap_angle(pyaw - yaw)) <= math.radians(1.0)):
-                        return GoalAck(t, n, subs, sends)
+                        ack = GoalAck(t, n, subs, sends)
+                recorder = RECORDER.name in subs or RECORDER.name in self.ready
+                if ack is not None and (not recorder or self.is_recorded(msg)):
+                    return GoalAck(ack.t_goal, ack.plan_poses, subs, sends)
             self.node.get_logger().warning(
-                f"no /plan for the goal yet (sent {sends}x); sending it again")
+                ("no /plan for the goal yet" if ack is None else
+                 f"{RECORDER.name} has not confirmed the goal yet")
+                + f" (sent {sends}x); sending it again")
+        if ack is not None:
+            self.node.get_logger().warning(f"{RECORDER.name} never confirmed the goal: it "
+                                           "may be missing from the bag")
+            return GoalAck(ack.t_goal, ack.plan_poses, subs, sends)
         raise GoalDeliveryError(f"goal not acknowledged on {PLAN.name} within {timeout:.0f} s")
 
     def wait_arrival(self, goal: Sequence[float], t_goal: float, timeout: float,
@@ -355,7 +381,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="goal yaw [deg], counter-clockwise (default 0)")
     p.add_argument("--wait", action="store_true",
                    help="wait until the robot has arrived and print the Sec. 5 figures")
-    p.add_argument("--timeout", type=float, default=60.0, metavar="S",
+    p.add_argument("--timeout", type=positive, default=60.0, metavar="S",
                    help="give up after S wall-clock seconds (default 60)")
     p.add_argument("--hold", type=float, default=0.5, metavar="S",
                    help="sim-time seconds the robot must stay within tolerance (default 0.5)")
