@@ -1,0 +1,348 @@
+"""No silent loss, end to end: the real graph, the recorder process, the tools as users run them.
+
+Two graph runs:
+
+- a recorded composed graph driven by 20 goals in a row, each from a fresh participant
+  (as 20 `twipr-goal` runs would be): every goal that reached the LQR is in the bag.
+  While it records, `twipr-bag-info` says RECORDING and `twipr-bag-reindex` refuses the
+  live bag (which ends complete and verified); a rejected goal is counted on the LQR's
+  /diagnostics; the recorder reports on /diagnostics; SIGHUP stops it all in order.
+- a graph recording onto a full disk (a 1 MiB tmpfs, mounted in a mount namespace of the
+  bringup's own): the recorder reports ERROR on /diagnostics, its memory stays bounded
+  while the graph goes on (--respawn says so), bringup exits non-zero, and
+  `twipr-bag-reindex` on that full disk fails in one line without leaving a temp file.
+
+Plus SIGHUP on single node processes. No assertion depends on the host's speed: waits
+are for events, and the memory bound is per simulated second of traffic.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from domains import fresh_domain
+
+pytestmark = [pytest.mark.e2e, pytest.mark.ros]
+
+import rclpy  # noqa: E402
+
+from twipr_bringup.launch.supervisor import LineCollector  # noqa: E402
+from twipr_msgs_py import topics as tp  # noqa: E402
+from twipr_msgs_py.health import ERROR, OK  # noqa: E402
+
+SOAK_GOALS = 20
+WALL = 240.0  # [s] the longest any single wait may take on a loaded 2-core host
+
+
+def _wait(cond: Callable[[], bool], timeout: float = WALL) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return cond()
+
+
+class Watch:
+    """/diagnostics (every status, newest per name) and /clock of a domain, in a thread."""
+
+    def __init__(self, domain: int) -> None:
+        from rclpy.signals import SignalHandlerOptions
+        from rclpy.task import Future
+
+        from twipr_msgs_py.node import make_executor
+
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("integrity_watch", context=self.ctx,
+                                      start_parameter_services=False)
+        self.latest: dict[str, tuple[int, str, dict[str, str]]] = {}
+        self.errors: list[tuple[str, str]] = []
+        self.sim_ns = 0
+        self.node.create_subscription(tp.DIAGNOSTICS.msg_class, tp.DIAGNOSTICS.name,
+                                      self._on_diag, tp.DIAGNOSTICS.qos())
+        self.node.create_subscription(tp.CLOCK.msg_class, tp.CLOCK.name, self._on_clock,
+                                      tp.CLOCK.qos())
+        self.ex = make_executor("events", context=self.ctx)
+        self.ex.add_node(self.node)
+        self._done = Future()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        try:
+            while not self._done.done():
+                self.ex.spin_until_future_complete(self._done, timeout_sec=0.1)
+        except Exception:
+            pass
+
+    def _on_diag(self, msg: Any) -> None:
+        for st in msg.status:
+            level = st.level[0]
+            self.latest[st.name] = (level, st.message, {kv.key: kv.value for kv in st.values})
+            if level == ERROR:
+                self.errors.append((st.name, st.message))
+
+    def _on_clock(self, msg: Any) -> None:
+        self.sim_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+
+    def close(self) -> None:
+        self._done.set_result(True)
+        self._thread.join(timeout=5.0)
+        self.ex.shutdown(timeout_sec=2.0)
+        self.node.destroy_node()
+        self.ctx.try_shutdown()
+
+
+def _send_goal(domain: int, x: float, y: float, yaw: float) -> Any:
+    """One goal from a participant of its own (as a twipr-goal process sends it)."""
+    from twipr_bringup.tools.goal import GoalClient
+
+    c = rclpy.Context()
+    rclpy.init(context=c, domain_id=domain)
+    client = GoalClient(context=c, name="integrity_goal")
+    try:
+        return client.send(x, y, yaw, timeout=WALL)
+    finally:
+        client.destroy()
+        c.try_shutdown()
+
+
+def _tool(module: str, *argv: str, env: dict[str, str] | None = None
+          ) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", module, *argv], capture_output=True,
+                          text=True, timeout=120, env=env)
+
+
+def _pids(lines: list[str]) -> dict[str, int]:
+    out = {}
+    for ln in list(lines):
+        m = re.search(r"process started with pid \[(\d+)\]: (\S+)", ln)
+        if m:
+            out[m.group(2)] = int(m.group(1))
+    return out
+
+
+# --- a recorded graph: 20 goals, a live bag, SIGHUP -------------------------------------
+
+@pytest.fixture(scope="module")
+def soak(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
+    from twipr_bringup.tools.goal import GoalRejectedByGraphError
+
+    domain = fresh_domain()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    bag = tmp_path_factory.mktemp("soak") / "bag"
+    watch = Watch(domain)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "twipr_bringup.launch.bringup", "--composed",
+         "--wait-for-goal", "--record", str(bag)], env=env, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    out = LineCollector(proc)
+    res: dict[str, Any] = {"bag": bag, "out": out, "watch": watch}
+    try:
+        goals = []
+        for i in range(1, SOAK_GOALS + 1):  # short moves and turns, each goal its own
+            goal = (0.3 if i % 2 else 0.0, 0.0, math.radians(i))
+            _send_goal(domain, *goal)
+            goals.append(goal)
+            if i == 1:  # recording now: the tools meet a live bag
+                assert _wait(lambda: any(bag.glob("*.mcap")), 60.0), out.output[-3000:]
+                res["info_live"] = _tool("twipr_bringup.rosbag.info", str(bag))
+                res["reindex_live"] = _tool("twipr_bringup.bag.reindex", str(bag))
+                try:
+                    _send_goal(domain, 1e9, 0.0, 0.0)
+                    res["rejected"] = None
+                except GoalRejectedByGraphError as exc:
+                    res["rejected"] = str(exc)
+        res["goals"] = goals
+        lqr_inputs = f"{tp.LQR}: inputs"
+        _wait(lambda: int(watch.latest.get(lqr_inputs, (0, "", {}))[2].get(
+            f"{tp.GOAL_POSE.name} rejected", 0)) >= 1, 30.0)
+        res["lqr_inputs"] = watch.latest.get(lqr_inputs)
+        res["recording"] = watch.latest.get("twipr_recorder: recording")
+        proc.send_signal(signal.SIGHUP)
+        res["rc"] = proc.wait(timeout=WALL)
+        out.join()
+        yield res
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        for pid in _pids(out.lines).values():
+            try:
+                os.killpg(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+        watch.close()
+
+
+def test_every_goal_that_reached_the_lqr_is_in_the_bag(soak: dict[str, Any]) -> None:
+    from twipr_bringup.bag.reader import read_messages
+    from twipr_msgs_py.convert import goal_values
+
+    recorded = [goal_values(m) for _t, _l, m in read_messages(soak["bag"],
+                                                               topics=[tp.GOAL_POSE.name])]
+    missing = [g for g in soak["goals"] if not any(
+        math.isclose(g[0], r[0], abs_tol=1e-9) and math.isclose(g[1], r[1], abs_tol=1e-9)
+        and math.isclose(g[2], r[2], abs_tol=1e-9) for r in recorded)]
+    assert len(soak["goals"]) == SOAK_GOALS
+    assert not missing, f"{len(missing)} of {SOAK_GOALS} goals not in the bag: {missing}"
+
+
+def test_a_live_bag_is_recording_and_reindex_refuses_it(soak: dict[str, Any]) -> None:
+    info, reindex = soak["info_live"], soak["reindex_live"]
+    assert info.returncode == 0 and "RECORDING" in info.stdout, info.stdout + info.stderr
+    assert "truncated" not in (info.stdout + info.stderr).lower()
+    assert reindex.returncode == 2, reindex.stdout + reindex.stderr
+    assert "being recorded" in reindex.stderr and "Traceback" not in reindex.stderr
+    assert len(reindex.stderr.strip().splitlines()) == 1
+    # the bag stayed whole: complete, every message on disk, metadata.yaml agrees
+    after = _tool("twipr_bringup.rosbag.info", str(soak["bag"]))
+    assert after.returncode == 0 and not after.stderr, after.stdout + after.stderr
+    assert "RECORDING" not in after.stdout and "TRUNCATED" not in after.stdout
+    assert not list(soak["bag"].glob(".twipr-recording.lock"))
+    assert not list(soak["bag"].glob("*tmp"))
+
+
+def test_sighup_stops_the_graph_in_order_and_nothing_is_lost(soak: dict[str, Any]) -> None:
+    from twipr_bringup.graph import NODES
+
+    text = soak["out"].output
+    assert soak["rc"] == 0, text[-3000:]
+    assert "SIGHUP received: shutting down" in text
+    assert "all processes stopped cleanly" in text
+    for node in [n.name for n in NODES] + ["twipr_recorder"]:
+        assert re.search(rf"\[{node}\]: published: ", text), node
+    assert "recording complete" in text and "nothing lost" in text, text[-3000:]
+
+
+def test_rejected_goals_are_counted_and_the_recorder_reports(soak: dict[str, Any]) -> None:
+    assert soak["rejected"] is not None and "rejected" in soak["rejected"]
+    level, _message, values = soak["lqr_inputs"]
+    assert int(values[f"{tp.GOAL_POSE.name} rejected"]) >= 1, values
+    level, message, values = soak["recording"]
+    assert level == OK and int(values["messages written"]) > 0, (message, values)
+    assert int(values["messages dropped"]) == 0 and "lag [s, sim time]" in values
+    goals = soak["watch"].latest.get("twipr_recorder: goals")
+    assert goals is not None and int(goals[2]["goals recorded"]) >= SOAK_GOALS
+
+
+# --- a full disk ----------------------------------------------------------------------
+
+def _can_mount() -> str | None:
+    """None if this process may mount a tmpfs in a mount namespace of its own, else why."""
+    if shutil.which("unshare") is None:
+        return "no unshare(1) on this host"
+    r = subprocess.run(["unshare", "-m", "sh", "-c", "mount -t tmpfs -o size=64k tmpfs /mnt"],
+                       capture_output=True, text=True)
+    return None if r.returncode == 0 else f"cannot mount a tmpfs here: {r.stderr.strip()}"
+
+
+def _rss(pid: int) -> int:
+    """Resident memory of `pid` [bytes]."""
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) * 1024
+    raise AssertionError(f"no VmRSS for {pid}")
+
+
+MEMORY_BOUND = 8 * 2**20  # [bytes] growth allowed over 5 s of sim time after the failure
+# (about 75000 messages, some 18 MiB if they were kept instead of dropped; measured: 0)
+
+
+def test_a_full_disk_is_an_error_with_bounded_memory_and_a_failed_exit(tmp_path: Path
+                                                                        ) -> None:
+    why = _can_mount()
+    if why is not None:
+        pytest.skip(why)
+    domain = fresh_domain()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    mnt = tmp_path / "small"
+    mnt.mkdir()
+    script = (
+        f"mount -t tmpfs -o size=512k tmpfs {mnt} || exit 97\n"
+        f"{sys.executable} -m twipr_bringup.launch.bringup --composed --respawn "
+        f"--record {mnt}/bag & bp=$!\necho BRINGUP_PID=$bp\nwait $bp\necho BRINGUP_RC=$?\n"
+        f"{sys.executable} -m twipr_bringup.bag.reindex {mnt}/bag\necho REINDEX_RC=$?\n"
+        f"echo LEFT: $(ls -A {mnt}/bag)\n")
+    watch = Watch(domain)
+    proc = subprocess.Popen(["unshare", "-m", "sh", "-c", script], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+    out = LineCollector(proc)
+    status = "twipr_recorder: recording"
+    try:
+        failed = _wait(lambda: watch.latest.get(status, (OK,))[0] == ERROR)
+        assert failed, out.output[-3000:]
+        pid = _pids(out.lines)["twipr_recorder-1"]
+        rss0, t0 = _rss(pid), watch.sim_ns
+        assert _wait(lambda: watch.sim_ns >= t0 + 5_000_000_000), out.output[-3000:]
+        grown = _rss(pid) - rss0
+        _level, message, values = watch.latest[status]
+        bringup = int(re.search(r"BRINGUP_PID=(\d+)", out.output).group(1))
+        os.kill(bringup, signal.SIGTERM)
+        proc.wait(timeout=WALL)
+        out.join()
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        for p in _pids(out.lines).values():
+            try:
+                os.killpg(p, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+        watch.close()
+    text = out.output
+    print(f"recorder memory: {grown / 2**20:+.1f} MiB over 5 s of sim time after the failure")
+    assert "WRITE FAILED" in message and "No space left" in message, message
+    assert int(values["messages dropped"]) > 0, values
+    assert grown <= MEMORY_BOUND, f"recorder grew by {grown / 2**20:.1f} MiB"
+    assert "the recorder cannot write" in text and "--respawn: the graph goes on" in text
+    assert re.search(r"BRINGUP_RC=1\b", text), text[-3000:]
+    assert "recording INCOMPLETE" in text or "recording NOT verified" in text, text[-3000:]
+    # reindex on the full disk: one line, exit 2, nothing of its own left behind
+    assert re.search(r"REINDEX_RC=2\b", text), text[-2000:]
+    assert "twipr-bag-reindex: error:" in text and "Traceback" not in text
+    left = re.search(r"LEFT: (.*)", text).group(1).split()
+    assert not [n for n in left if n.endswith("tmp")], left
+
+
+# --- SIGHUP on a single node ------------------------------------------------------------
+
+@pytest.mark.parametrize("module", ["twipr_control.current_pi_node",
+                                    "twipr_bringup.rosbag.recorder_node"])
+def test_sighup_is_an_orderly_stop_of_a_node(module: str, tmp_path: Path) -> None:
+    domain = fresh_domain()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    argv = [str(tmp_path / "bag"), "--topics", tp.ODOM.name] if "recorder" in module else []
+    name = "twipr_recorder" if "recorder" in module else tp.CURRENT_PI
+    watch = Watch(domain)
+    proc = subprocess.Popen([sys.executable, "-m", module, *argv], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out = LineCollector(proc)
+    try:  # up once it reports on /diagnostics
+        assert _wait(lambda: any(k.startswith(f"{name}: ") for k in watch.latest), 60.0), \
+            out.output
+        proc.send_signal(signal.SIGHUP)
+        rc = proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        watch.close()
+    out.join()
+    assert rc == 0, out.output
+    assert "published: " in out.output and "Traceback" not in out.output
