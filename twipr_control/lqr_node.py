@@ -142,6 +142,11 @@ class LqrNode(GraphNode):
         self._goal_status = Status("goal", OK, f"goal X={goal[0]:.3f} m, Y={goal[1]:.3f} m, "
                                    f"yaw={goal[2]:.3f} rad accepted",
                                    goal_fields(frame, position, orientation))
+        # the goal's readers as this node knows them: a sender that has not discovered the
+        # recorder yet learns from here that it must wait for the recorder's confirmation
+        self._goal_status.values["goal readers"] = ",".join(sorted(
+            {i.node_name for i in self.get_subscriptions_info_by_topic(GOAL_POSE.name)}))
+        self.health.publish()
         self._goal = goal
         self._last_goal_msg = key
         self._goal_reset_ns = self.reset_hook.last_ns  # the newest reset it came after

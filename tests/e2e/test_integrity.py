@@ -156,7 +156,9 @@ def soak(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
         goals = []
         for i in range(1, SOAK_GOALS + 1):  # short moves and turns, each goal its own
             goal = (0.3 if i % 2 else 0.0, 0.0, math.radians(i))
-            _send_goal(domain, *goal)
+            ack = _send_goal(domain, *goal)
+            print(f"goal {i}: {goal} sent {ack.sends}x, subscribers {ack.subscribers}",
+                  flush=True)
             goals.append(goal)
             if i == 1:  # recording now: the tools meet a live bag
                 assert _wait(lambda: any(bag.glob("*.mcap")), 60.0), out.output[-3000:]

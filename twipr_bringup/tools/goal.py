@@ -45,7 +45,7 @@ from twipr_msgs_py.convert import (
 )
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.geometry import wrap_angle
-from twipr_msgs_py.health import ERROR, WARN
+from twipr_msgs_py.health import ERROR, OK, WARN
 from twipr_msgs_py.node import make_executor
 from twipr_msgs_py.topics import DIAGNOSTICS, GOAL_POSE, GROUND_TRUTH, LQR, ODOM, PLAN, READY
 
@@ -232,6 +232,15 @@ class GoalClient:
         mine = goal_fields(*pose_stamped_fields(msg))
         return any(all(v.get(k) == x for k, x in mine.items()) for v in self.recorded[-20:])
 
+    def readers(self, msg: Any) -> set[str] | None:
+        """The goal's readers the LQR knew when it accepted exactly this goal message
+        (None before its verdict arrived)."""
+        mine = goal_fields(*pose_stamped_fields(msg))
+        for level, _message, values in reversed(self.verdicts):
+            if level == OK and all(values.get(k) == v for k, v in mine.items()):
+                return {n for n in values.get("goal readers", "").split(",") if n}
+        return None
+
     def rejection(self, msg: Any) -> str | None:
         """The LQR's reason if it rejected exactly this goal message, else None."""
         mine = goal_fields(*pose_stamped_fields(msg))
@@ -313,8 +322,16 @@ class GoalClient:
                             and math.hypot(pX - X, pY - Y) <= 0.01
                             and abs(wrap_angle(pyaw - yaw)) <= math.radians(1.0)):
                         ack = GoalAck(t, n, subs, sends)
-                recorder = RECORDER.name in subs or RECORDER.name in self.ready
-                if ack is not None and (not recorder or self.is_recorded(msg)):
+                if ack is None:
+                    continue
+                # the LQR's verdict names the goal's readers it knows (this participant
+                # may not have discovered the recorder yet): a recorder among them, or
+                # seen here, must confirm the goal before it is taken as delivered
+                readers = self.readers(msg)
+                recorder = RECORDER.name in {*subs, *self.ready, *(readers or ())}
+                if readers is None and not recorder and time.monotonic() < resend_at - 0.1:
+                    continue  # the verdict follows the plan at once, unless it was lost
+                if not recorder or self.is_recorded(msg):
                     return GoalAck(ack.t_goal, ack.plan_poses, subs, sends)
             self.node.get_logger().warning(
                 ("no /plan for the goal yet" if ack is None else
