@@ -189,8 +189,9 @@ def test_lqr_node_rejects_malformed_odometry_and_goes_on(ctx: Context) -> None:
     # a garbage PoseStamped that happens to deserialize is judged as a goal (a verdict)
     assert h.spin_until(lambda: inputs[ODOM.name].rejected == n
                         and inputs[GOAL_POSE.name].received == len(GARBAGE))
+    # every one counted on /diagnostics, rejected at the door or by the LQR's verdict
     n_goal = inputs[GOAL_POSE.name].rejected
-    assert n_goal >= 1 and n_goal + node.goals_rejected == len(GARBAGE)
+    assert n_goal == len(GARBAGE) and node.goals_rejected < len(GARBAGE)
     st = _inputs_warning(h, diags, node.get_name(), [ODOM.name, GOAL_POSE.name])
     assert "RMWError" in st.message and "failed to deserialize" in st.message
     _check_counted(node, st, {ODOM.name: n, GOAL_POSE.name: n_goal})
@@ -314,8 +315,10 @@ def test_1000_random_and_malformed_goals_are_judged_at_the_door(ctx: Context) ->
     assert h.spin_until(all_heard, timeout=20.0), len(set(rejected) - set(heard))
     assert all(heard[k] == rejected[k] for k in rejected)
     assert not accepted & set(heard)
-    # nothing escaped the door: no exception on either subscription
-    assert inputs[GOAL_POSE.name].rejected == 0 and inputs[ODOM.name].rejected == 0
+    # nothing escaped the door (no exception on either subscription), and every verdict
+    # is counted on /diagnostics
+    assert inputs[GOAL_POSE.name].rejected == node.goals_rejected
+    assert inputs[ODOM.name].rejected == 0
     # and the next good goal is served: a /plan from the next tick that ends at it
     n_plans, n_accepted = len(plans), node.goals_accepted
     goal.publish(_pose("odom", (1.0, 0.5, 0.0), (0.0, 0.0, math.sin(0.15), math.cos(0.15))))

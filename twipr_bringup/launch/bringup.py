@@ -495,10 +495,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                             sets=tuple(args.sets))
         # every section against its schema, before any node starts: one line naming the
         # file, the key and the reason (twipr_bringup.launch.params_check)
-        from twipr_bringup.launch.params_check import check_params_file
+        from twipr_bringup.launch.params_check import check_decided, check_params_file
 
-        check_params_file(cfg.params_file, cfg.sets,
-                          decided={n: list(p) for n, p in build_overrides(cfg).items()})
+        check_params_file(cfg.params_file, cfg.sets)
+        check_decided(cfg.params_file, {n: list(p) for n, p in build_overrides(cfg).items()})
         network_env(args.network, args.peer, os.environ)
         if cfg.record is not None:  # a file, an old bag, a live one: refused before any start
             prepare_bag_dir(cfg.record, create=False)

@@ -724,8 +724,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    # spin() in a thread: spin_once per callback would rebuild the wait set every message
-    spinner = threading.Thread(target=executor.spin, name="twipr_recorder_spin", daemon=True)
+    spinning = threading.Event()
+    spinning.set()
+
+    def spin() -> None:  # what executor.spin() does, with a way out that waits for it
+        while spinning.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+
+    spinner = threading.Thread(target=spin, name="twipr_recorder_spin", daemon=True)
     spinner.start()
     try:
         while not stop.wait(0.2):
@@ -740,11 +746,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             before = total
             time.sleep(0.2)
     finally:
-        # The spinner must have left the executor's wait before anything it waits on is
-        # destroyed: rcl_wait on a wait set of a context already shut down crashed the
-        # process at exit (SIGSEGV). executor.shutdown only waits for running callbacks.
-        executor.shutdown(timeout_sec=5.0)
+        # The spinner must be out of the executor before anything it uses is destroyed:
+        # rclpy's Executor.shutdown does not wait for a running callback (it destroys the
+        # guard condition at once), so the spinner could still take messages while the
+        # node and the context went away, and the process crashed at exit (SIGSEGV).
+        spinning.clear()
         spinner.join(timeout=5.0)
+        executor.shutdown(timeout_sec=5.0)
         node.close()
         node.report_published()
         if spinner.is_alive():  # never returned from rcl: do not touch rcl any more
