@@ -4,8 +4,6 @@ and one-line errors for bad input (no ROS graph; the e2e side is tests/e2e/test_
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -81,20 +79,24 @@ def test_the_lock_is_held_while_the_writer_lives(tmp_path: Path) -> None:
     assert live_writer(d) is None and not (d / LOCK_FILE).exists()
 
 
-def test_a_bad_record_path_is_one_line_before_anything_starts(tmp_path: Path) -> None:
+def test_a_bad_record_path_is_one_line_before_anything_starts(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from twipr_bringup.launch import bringup
+
     f = tmp_path / "file"
     f.write_text("x")
     old = tmp_path / "old"
     BagWriter(old).close()
     for path, reason in ((f, "not a directory"), (f / "bag", "is not a directory"),
                          (old, "already contains files")):
-        r = subprocess.run([sys.executable, "-m", "twipr_bringup.launch.bringup", "--record",
-                            str(path)], capture_output=True, text=True, timeout=60)
-        assert r.returncode == 2 and reason in r.stderr, r.stderr
-        assert len(r.stderr.strip().splitlines()) == 1 and "started" not in r.stdout
+        rc = bringup.main(["--record", str(path)])  # not a dry run: it would start
+        out = capsys.readouterr()
+        assert rc == 2 and reason in out.err, out.err
+        assert len(out.err.strip().splitlines()) == 1 and "started" not in out.out
 
 
-def test_a_node_section_may_not_set_what_bringup_decides(tmp_path: Path) -> None:
+def test_a_node_section_may_not_set_what_bringup_decides(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     f = tmp_path / "p.yaml"
     for section, key in (("twipr_plant", "clock_mode: freerun"),
                          ("twipr_current_pi", "current_pi: {design: mo}"),
@@ -108,14 +110,20 @@ def test_a_node_section_may_not_set_what_bringup_decides(tmp_path: Path) -> None
     check_params_file(f)  # not bringup's unless it passes it to that node
     with pytest.raises(ParamsCheckError, match="recorder_lag"):
         check_params_file(f, decided={"twipr_plant": ["recorder_lag"]})
-    r = subprocess.run([sys.executable, "-m", "twipr_bringup.launch.bringup", "--params",
-                        str(f), "--record", str(tmp_path / "b"), "--dry-run"],
-                       capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "section twipr_plant sets recorder_lag" in r.stderr, r.stderr
+    from twipr_bringup.launch import bringup
+
+    rc = bringup.main(["--params", str(f), "--record", str(tmp_path / "b"), "--dry-run"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "section twipr_plant sets recorder_lag" in err, err
 
 
-def test_tools_give_one_line_for_bad_metadata_and_a_short_joint_state(tmp_path: Path
-                                                                       ) -> None:
+def test_tools_give_one_line_for_bad_metadata_and_a_short_joint_state(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from twipr_bringup.bag import reindex
+    from twipr_bringup.review import cli as review
+    from twipr_bringup.rosbag import info
+    from twipr_bringup.tools import goal
+
     d = tmp_path / "bag"
     with BagWriter(d, exact_cdr=False) as w:
         for spec in (topics.MOTOR_CURRENTS, topics.GROUND_TRUTH):
@@ -123,19 +131,19 @@ def test_tools_give_one_line_for_bad_metadata_and_a_short_joint_state(tmp_path: 
         w.write(topics.GROUND_TRUTH.name, serialize_message(
             convert.odometry(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)), 0)
         w.write(topics.MOTOR_CURRENTS.name, b"\x00\x01\x00\x00" + b"\x01" * 5, 1)  # 9 bytes
-    review = [sys.executable, "-m", "twipr_bringup.review.cli", str(d), "--no-figures"]
-    r = subprocess.run(review, capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2 and "unexpected message content" in r.stderr, r.stderr
-    assert "Traceback" not in r.stderr
+
+    def one_line(rc: int, want: str) -> None:
+        err = capsys.readouterr().err
+        assert rc == 2 and want in err and "Traceback" not in err, err
+        assert len(err.strip().splitlines()) == 1, err
+
+    one_line(review.main([str(d), "--no-figures", "--quiet"]), "unexpected message content")
     (d / "metadata.yaml").write_bytes(b"\xff\xfe not utf-8")
-    for module in ("twipr_bringup.rosbag.info", "twipr_bringup.review.cli"):
-        r = subprocess.run([sys.executable, "-m", module, str(d)], capture_output=True,
-                           text=True, timeout=120)
-        assert r.returncode == 2 and "not UTF-8" in r.stderr, (module, r.stderr)
-        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
-    r = subprocess.run([sys.executable, "-m", "twipr_bringup.bag.reindex", str(d)],
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0 and "Traceback" not in r.stderr  # rebuilt from the files
-    r = subprocess.run([sys.executable, "-m", "twipr_bringup.tools.goal", "1", "0",
-                        "--timeout", "-5"], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "--timeout: must be positive" in r.stderr, r.stderr
+    one_line(info.main([str(d)]), "not UTF-8")
+    one_line(review.main([str(d), "--no-figures", "--quiet"]), "not UTF-8")
+    assert reindex.main([str(d)]) == 0  # rebuilt from the files
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:
+        goal.main(["1", "0", "--timeout", "-5"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "--timeout: must be positive" in err, err

@@ -490,13 +490,13 @@ def test_bag_is_a_valid_indexed_mcap_and_every_message_decodes(bag_decoded):
 
 def test_bag_has_every_message_the_nodes_published(separate, bag_decoded, bag_stamps):
     per_node = published_counts(separate.output)
-    assert set(per_node) == {n.name for n in NODES}, separate.output[-3000:]
+    # the recorder says what it published of the recorded topics (its ready message)
+    assert set(per_node) == {n.name for n in NODES} | {RECORDER}, separate.output[-3000:]
     published: Counter = Counter()
     for counts in per_node.values():
         published.update(counts)
-    # not published by the five nodes: the recorder's own ready message, the goal
+    # not published by the nodes: the goal
     expected = dict(published)
-    expected[tp.READY.name] += 1
     resends = separate.goal_output.count("sending it again")
     expected[tp.GOAL_POSE.name] = 1 + resends
     assert sorted(bag_decoded.ready) == sorted([*(n.name for n in NODES), RECORDER])

@@ -210,8 +210,7 @@ def test_the_graph_split_over_two_hosts_moves_as_on_one(two_hosts, tmp_path):
         got = sorted(set(got))
         period = round(1e9 / PERIODIC[topic])
         assert all(b - a == period for a, b in itertools.pairwise(got)), topic
-    sent = published(host_a.output) + published(host_b.output)
-    sent[tp.READY.name] += 1  # the recorder's own
+    sent = published(host_a.output) + published(host_b.output)  # the recorder's too
     sent[tp.GOAL_POSE.name] += (r.stdout + r.stderr).count("sending it again") + 1
     if counts[tp.CLOCK.name] == sent[tp.CLOCK.name] - 1:
         sent[tp.CLOCK.name] -= 1  # the plant's /clock = 0 announce before anyone matched

@@ -598,16 +598,14 @@ def lockstep_run(args: Sequence[str], sim: float, domain: int, listeners: int = 
 def recorder_loss(run: GraphRun, bag: Path) -> dict[str, Any]:
     """Published (nodes' shutdown lines) minus recorded (bag), per topic."""
     from twipr_bringup.bag import BagReader
-    from twipr_msgs_py.topics import CLOCK, READY
+    from twipr_msgs_py.topics import CLOCK
 
     published = run.published()
     if not published:
         return {"lost": None, "error": "no 'published:' lines in the graph's output"}
     reader = BagReader(bag)
     in_bag = {name: t.message_count for name, t in reader.topics.items()}
-    expected = dict(published)
-    if READY.name in in_bag:
-        expected[READY.name] = expected.get(READY.name, 0) + 1  # the recorder's own
+    expected = dict(published)  # the recorder's own ready message: its published line
     notes = []
     clock_lost = expected.get(CLOCK.name, 0) - in_bag.get(CLOCK.name, 0)
     if clock_lost == 1:

@@ -517,8 +517,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"twipr-bringup: error: {exc}", file=sys.stderr)
             return 2
 
+    watched = [n.name for n in NODES]  # a recorder reports on /diagnostics too
+    watched += [RECORDER.name] if RECORDER.name in expected_nodes(cfg) else []
     watcher = GraphWatcher(expected_nodes(cfg), None, cfg.wait_for_goal,
-                           graph=[n.name for n in NODES], stall_timeout=args.stall_timeout)
+                           graph=watched, stall_timeout=args.stall_timeout)
     tally = PublishedTally()
     sup = Supervisor(specs, sigint_timeout=args.sigint_timeout,
                      sigterm_timeout=args.sigterm_timeout, respawn=respawnable(cfg, specs),
