@@ -18,6 +18,7 @@ are for events, and the memory bound is per simulated second of traffic.
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import re
@@ -28,6 +29,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +45,8 @@ from twipr_msgs_py import topics as tp  # noqa: E402
 from twipr_msgs_py.health import ERROR, OK  # noqa: E402
 
 SOAK_GOALS = 20
+_SENDER_IDS = itertools.count()
+SENDERS = 4  # goal senders at a time (a goal the LQR replaced in the same tick is re-sent)
 WALL = 240.0  # [s] the longest any single wait may take on a loaded 2-core host
 
 
@@ -113,7 +117,7 @@ def _send_goal(domain: int, x: float, y: float, yaw: float) -> Any:
 
     c = rclpy.Context()
     rclpy.init(context=c, domain_id=domain)
-    client = GoalClient(context=c, name="integrity_goal")
+    client = GoalClient(context=c, name=f"integrity_goal_{next(_SENDER_IDS)}")
     try:
         return client.send(x, y, yaw, timeout=WALL)
     finally:
@@ -153,22 +157,24 @@ def soak(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
     out = LineCollector(proc)
     res: dict[str, Any] = {"bag": bag, "out": out, "watch": watch}
     try:
-        goals = []
-        for i in range(1, SOAK_GOALS + 1):  # short moves and turns, each goal its own
-            goal = (0.3 if i % 2 else 0.0, 0.0, math.radians(i))
-            ack = _send_goal(domain, *goal)
-            print(f"goal {i}: {goal} sent {ack.sends}x, subscribers {ack.subscribers}",
-                  flush=True)
-            goals.append(goal)
-            if i == 1:  # recording now: the tools meet a live bag
-                assert _wait(lambda: any(bag.glob("*.mcap")), 60.0), out.output[-3000:]
-                res["info_live"] = _tool("twipr_bringup.rosbag.info", str(bag))
-                res["reindex_live"] = _tool("twipr_bringup.bag.reindex", str(bag))
-                try:
-                    _send_goal(domain, 1e9, 0.0, 0.0)
-                    res["rejected"] = None
-                except GoalRejectedByGraphError as exc:
-                    res["rejected"] = str(exc)
+        first = (0.3, 0.0, math.radians(1))
+        ack = _send_goal(domain, *first)  # sim time starts; the bag is being written
+        assert _wait(lambda: any(bag.glob("*.mcap")), 60.0), out.output[-3000:]
+        res["info_live"] = _tool("twipr_bringup.rosbag.info", str(bag))
+        res["reindex_live"] = _tool("twipr_bringup.bag.reindex", str(bag))
+        try:
+            _send_goal(domain, 1e9, 0.0, 0.0)
+            res["rejected"] = None
+        except GoalRejectedByGraphError as exc:
+            res["rejected"] = str(exc)
+        # the other 19, from SENDERS participants at a time (each goal from a fresh one):
+        # short moves and turns, each goal its own (its yaw)
+        goals = [first] + [(0.3 if i % 2 else 0.0, 0.0, math.radians(i))
+                           for i in range(2, SOAK_GOALS + 1)]
+        with ThreadPoolExecutor(SENDERS) as pool:
+            acks = list(pool.map(lambda g: _send_goal(domain, *g), goals[1:]))
+        for g, a in zip(goals, [ack, *acks], strict=True):
+            print(f"goal {g}: sent {a.sends}x, subscribers {a.subscribers}", flush=True)
         res["goals"] = goals
         lqr_inputs = f"{tp.LQR}: inputs"
         _wait(lambda: int(watch.latest.get(lqr_inputs, (0, "", {}))[2].get(

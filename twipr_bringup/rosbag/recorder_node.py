@@ -241,6 +241,7 @@ class RecorderNode(Node):
         for rec in self._recs:
             if rec.record and rec.spec is not None:
                 rec.channel = self.writer.add_topic(rec.name, rec.type, [rec.spec.qos()])
+        self._health_lock = threading.Lock()
         self.health = Health(self, self._sim_now)
         self.health.add(self._recording_status)
         self.health.add(lambda: self._goal_status)
@@ -457,6 +458,8 @@ class RecorderNode(Node):
         self.run_info["goals"] = self._goals or self._plan_goals
         self.writer.records[RUN_RECORD] = ri.to_record(self.run_info)
         self.writer.custom_data.update(ri.to_custom_data(self.run_info))
+        if rec.name == GOAL_POSE.name and not self._closed:
+            self._publish_health()
 
     def _write_inline(self, rec: _Rec, data: bytes) -> None:
         if self._closed or self.error is not None:
@@ -516,9 +519,12 @@ class RecorderNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _publish_health(self) -> None:
-        for rec in self._recs:  # the input counters of /diagnostics (rates in sim time)
-            self.health.watch(rec.name).received = rec.received
-        self.health.publish()
+        """Publish /diagnostics now (the 1 Hz timer, and the writer thread when it has
+        recorded a goal: the goal's sender waits for that)."""
+        with self._health_lock:
+            for rec in self._recs:  # the input counters of /diagnostics (sim-time rates)
+                self.health.watch(rec.name).received = rec.received
+            self.health.publish()
 
     @property
     def dropped(self) -> dict[str, int]:
