@@ -61,6 +61,9 @@ __all__ = [
 ]
 
 
+RECORDER_RESENDS = 3  # sends after the LQR's plan while a recorder has not confirmed
+
+
 class GoalRejectedByGraphError(TwiprError, ValueError):
     """The LQR rejected the goal at the door (reported on /diagnostics)."""
 
@@ -279,9 +282,9 @@ class GoalClient:
             infos = self.node.get_subscriptions_info_by_topic(GOAL_POSE.name)
             names = tuple(sorted({i.node_name for i in infos}))
             announced = all(n in self.ready for n in names)
-            # the graph's goal readers that announced themselves must be among them (this
-            # participant may discover a reader later than the reader's ready message)
-            known = {LQR, RECORDER.name} & self.ready <= set(names)
+            # the LQR, once it announced itself, must be among them (this participant may
+            # discover a reader later than the reader's ready message)
+            known = {LQR} & self.ready <= set(names)
             if (matched >= 1 and matched >= len(infos) and known
                     and (announced or time.monotonic() - t0 >= ready_grace)):
                 stable_since = stable_since or time.monotonic()
@@ -328,11 +331,13 @@ class GoalClient:
                 # may not have discovered the recorder yet): a recorder among them, or
                 # seen here, must confirm the goal before it is taken as delivered
                 readers = self.readers(msg)
-                recorder = RECORDER.name in {*subs, *self.ready, *(readers or ())}
+                recorder = RECORDER.name in {*subs, *(readers or ())}
                 if readers is None and not recorder and time.monotonic() < resend_at - 0.1:
-                    continue  # the verdict follows the plan at once, unless it was lost
+                    continue  # the LQR's verdict follows its plan at once, unless lost
                 if not recorder or self.is_recorded(msg):
                     return GoalAck(ack.t_goal, ack.plan_poses, subs, sends)
+            if ack is not None and sends >= ack.sends + RECORDER_RESENDS:
+                break  # a recorder that cannot write never confirms: do not hang on it
             self.node.get_logger().warning(
                 ("no /plan for the goal yet" if ack is None else
                  f"{RECORDER.name} has not confirmed the goal yet")
