@@ -1,6 +1,6 @@
 """No silent loss, end to end: the real graph, the recorder process, the tools as users run them.
 
-Two graph runs:
+Three graph runs:
 
 - a recorded composed graph driven by 20 goals in a row, each from a fresh participant
   (as 20 `twipr-goal` runs would be): every goal that reached the LQR is in the bag.
@@ -11,6 +11,9 @@ Two graph runs:
   bringup's own): the recorder reports ERROR on /diagnostics, its memory stays bounded
   while the graph goes on (--respawn says so), bringup exits non-zero, and
   `twipr-bag-reindex` on that full disk fails in one line without leaving a temp file.
+
+- without --respawn, a write error (a file-size limit on the bag) stops the graph by
+  itself, and bringup exits 1.
 
 Plus SIGHUP on single node processes. No assertion depends on the host's speed: waits
 are for events, and the memory bound is per simulated second of traffic.
@@ -354,3 +357,34 @@ def test_sighup_is_an_orderly_stop_of_a_node(module: str, tmp_path: Path) -> Non
     out.join()
     assert rc == 0, out.output
     assert "published: " in out.output and "Traceback" not in out.output
+
+
+def test_a_write_error_stops_the_graph_and_bringup_fails(tmp_path: Path) -> None:
+    """Without --respawn the graph stops at the recorder's write error (a file-size limit
+    for bringup and its children: the bag's file cannot grow past 256 KiB, EFBIG)."""
+    if shutil.which("prlimit") is None:
+        pytest.skip("no prlimit(1) on this host")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(fresh_domain()))
+    proc = subprocess.Popen(
+        ["prlimit", f"--fsize={256 * 1024}", sys.executable, "-m",
+         "twipr_bringup.launch.bringup", "--composed", "--record", str(tmp_path / "bag")],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        start_new_session=True)
+    out = LineCollector(proc)
+    try:
+        rc = proc.wait(timeout=WALL)  # it stops by itself
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        for pid in _pids(out.lines).values():
+            try:
+                os.killpg(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+    out.join()
+    text = out.output
+    assert rc == 1, text[-3000:]
+    assert "the recorder cannot write" in text and "stopping the graph" in text, text[-3000:]
+    assert "File too large" in text and "the recording failed" in text
+    assert "nothing lost" not in text
