@@ -141,6 +141,8 @@ class LqrNode(GraphNode):
                                         "reset it first (twipr-reset)")
         except GoalRejectedError as exc:
             self.goals_rejected += 1
+            door = self.health.watch(GOAL_POSE.name)  # counted on /diagnostics (inputs)
+            door.rejected, door.last_reason = door.rejected + 1, f"goal rejected: {exc}"
             self.get_logger().warning(f"goal rejected: {exc}")
             self._goal_status = Status("goal", WARN, f"goal rejected: {exc}",
                                        goal_fields(frame, position, orientation))
@@ -149,6 +151,11 @@ class LqrNode(GraphNode):
         self._goal_status = Status("goal", OK, f"goal X={goal[0]:.3f} m, Y={goal[1]:.3f} m, "
                                    f"yaw={goal[2]:.3f} rad accepted",
                                    goal_fields(frame, position, orientation))
+        # the goal's readers as this node knows them: a sender that has not discovered the
+        # recorder yet learns from here that it must wait for the recorder's confirmation
+        self._goal_status.values["goal readers"] = ",".join(sorted(
+            {i.node_name for i in self.get_subscriptions_info_by_topic(GOAL_POSE.name)}))
+        self.health.publish()
         self.core.take_goal(goal)
         self._last_goal_msg = key
         self._goal_reset_ns = self.reset_hook.last_ns  # the newest reset it came after
