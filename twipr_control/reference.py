@@ -85,6 +85,10 @@ FLOOR_1M_BAND_S = 2.97
 the reach (band-entry) time with it."""
 
 
+_BRAKE_RAMPS = (1.0, 0.5, 0.25, 1.5, 2.25)
+"""Ramp times a brake tries, as multiples of `ramp_time` (`ReferenceGenerator._brake`)."""
+
+
 class GoalError(TwiprError, ValueError):
     """A goal or start pose is not a finite (X, Y, ψ) triple."""
 
@@ -720,17 +724,22 @@ class ReferenceGenerator:
             a_max = p.max_pitch / abs(self.kappa)
         else:
             a_max = p.max_yaw_accel
-        tau = p.ramp_time
-        for _ in range(6):
-            pcs = _to_rest(*fs, a_max=a_max, tau=tau)
+        # the usual ramp first; then quicker and slower ones (mid-ramp, with a large jerk
+        # and snap, a slower first ramp lets the Hermite overshoot more, not less): the
+        # first within 5 % of the bound, else the one with the smallest peak
+        best: tuple[float, Phase] | None = None
+        for scale in _BRAKE_RAMPS:
+            pcs = _to_rest(*fs, a_max=a_max, tau=p.ramp_time * scale)
             out = self._make_phase(ph.kind, t0, ph.origin, ph.heading, pcs, braking=True,
                                    v_scale=ph.v_scale, forward=ph.forward)
             pk = self._peaks(out)
             over = pk[1] / p.max_pitch if ph.kind == "drive" else pk[2] / p.max_feedforward_current
             if over <= 1.05:
-                break
-            tau *= 1.5  # a violent current state: spread the first ramp
-        return out
+                return out
+            if best is None or over < best[0]:
+                best = (over, out)
+        assert best is not None
+        return best[1]
 
     def _phases(self, t: float, start: tuple[float, float, float],
                 goal: tuple[float, float, float]) -> list[Phase]:

@@ -66,3 +66,22 @@ def test_a_goal_behind_is_reached_rolling_back_with_the_heading_held(loop):
     assert m["reach_time_s"] <= ahead["reach_time_s"] + 0.1
     yaw = np.degrees(np.abs(log.state[:, 2]))
     assert yaw.max() < 2.0
+
+
+@pytest.mark.parametrize("trial", [4, 6, 8, 13, 30, 33, 39])
+def test_goals_changed_again_and_again_mid_move_never_topple_it(loop, trial):
+    """Goals that alternate every few milliseconds to seconds (as 20 goals sent from four
+    senders at once arrive): each brakes from the reference state. Before the brake tried
+    quicker ramps too, these schedules grew the reference to 20° of pitch and it fell."""
+    import random
+
+    rng = random.Random(trial)
+    t = 0.3 + rng.uniform(0.0, 1.5)
+    goals = [(0.0, (0.3, 0.0, math.radians(1.0)))]
+    for i in range(2, 21):
+        t += rng.choice([0.0025, 0.005, 0.01, 0.05, 0.1, 0.3, 0.6, 1.0, 2.0])
+        goals.append((t, (0.3 if i % 2 else 0.0, 0.0, math.radians(i))))
+    log = loop.run(goals=goals, duration=t + 5.0)
+    m = log.metrics()
+    assert m["fallen"] is False and m["final_position_error_m"] <= 0.02
+    assert np.degrees(np.abs(log.reference[:, 1])).max() <= 3.0

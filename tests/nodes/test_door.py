@@ -245,7 +245,8 @@ def test_1000_random_and_malformed_goals_are_judged_at_the_door(ctx: Context) ->
     from twipr_control.goals import GoalRejectedError, goal_fields, validate_goal
     from twipr_control.lqr_node import LqrNode
 
-    node = LqrNode(context=ctx, cli_args=FILE_ARGS)
+    # the estimate stays at the origin while plans move away: balance first would stop them
+    node = LqrNode(context=ctx, cli_args=[*FILE_ARGS, "-p", "balance.enabled:=false"])
     h = Harness(ctx, [node])
     odom, goal = h.pub(ODOM), h.pub(GOAL_POSE)
     sps, plans, diags = h.listen(CURRENT_SETPOINTS), h.listen(PLAN), h.listen(DIAGNOSTICS)
@@ -324,10 +325,13 @@ def test_1000_random_and_malformed_goals_are_judged_at_the_door(ctx: Context) ->
     goal.publish(_pose("odom", (1.0, 0.5, 0.0), (0.0, 0.0, math.sin(0.15), math.cos(0.15))))
     assert h.spin_until(lambda: node.core.goal_waiting)
     tick()
-    assert h.spin_until(lambda: len(plans) > n_plans)
+    # (a /plan of the batch's last tick may still be on its way: wait for this one)
+    def ends_at_goal(path: Any) -> bool:
+        end = path.poses[-1].pose
+        return abs(end.position.x - 1.0) < 1e-6 and abs(end.position.y - 0.5) < 1e-6
+
+    assert h.spin_until(lambda: any(ends_at_goal(p) for p in plans[n_plans:]))
     assert node.goals_accepted == n_accepted + 1
-    end = plans[-1].poses[-1].pose
-    assert (end.position.x, end.position.y) == pytest.approx((1.0, 0.5), abs=1e-6)
     assert convert.goal_values(plans[-1].poses[-1])[2] == pytest.approx(0.3, abs=1e-6)
     node.destroy_node()
 
