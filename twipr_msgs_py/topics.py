@@ -29,6 +29,14 @@ LQR = "twipr_lqr"
 LEFT_JOINT = "left_wheel_joint"
 RIGHT_JOINT = "right_wheel_joint"
 
+# Frames (REP-105): odom is the world-fixed start frame; base_link sits on the wheel axle,
+# pitched with the body; the wheels and the IMU hang off it (twipr_sim.urdf models them).
+ODOM_FRAME = "odom"
+BASE_FRAME = "base_link"
+LEFT_WHEEL_FRAME = "left_wheel"
+RIGHT_WHEEL_FRAME = "right_wheel"
+IMU_FRAME = "imu_link"
+
 # Reliable, keep-last. The depth is large enough that a recorder that falls behind for a
 # burst (up to 0.25 s of sim time at 4 kHz) loses nothing; lockstep itself never has more
 # than one message in flight per topic.
@@ -167,6 +175,32 @@ RESET_ACK = TopicSpec(
     "A node's name once it applied the latest /twipr/reset_event; the plant steps on "
     "when every expected node has acknowledged.",
 )
+# What a viewer needs (twipr_bringup.viz): derived from the graph's topics by the
+# recorder (into every bag) and by the viz node (live); not part of the control graph.
+ROBOT_DESCRIPTION = TopicSpec(
+    "/robot_description", "std_msgs/msg/String", None, "twipr_viz",
+    "The robot's URDF, generated from the robot parameters (latched, as "
+    "robot_state_publisher publishes it).",
+    latched=True,
+)
+TF = TopicSpec(
+    "/tf", "tf2_msgs/msg/TFMessage", 100.0, "twipr_viz",
+    "odom -> base_link (true pose and pitch) and base_link -> left_wheel / right_wheel "
+    "(encoder angles); in bags and on the Foxglove bridge (tf2_msgs is not on PyPI, so "
+    "not on DDS).",
+)
+TF_STATIC = TopicSpec(
+    "/tf_static", "tf2_msgs/msg/TFMessage", None, "twipr_viz",
+    "base_link -> imu_link (latched); in bags and on the Foxglove bridge.",
+    latched=True,
+)
+MARKERS = TopicSpec(
+    "/twipr/markers", "visualization_msgs/msg/MarkerArray", None, "twipr_viz",
+    "The robot (body, wheels), the goal and the planned path in frame odom, for RViz "
+    "without /tf.",
+)
+VIZ_TOPICS: tuple[TopicSpec, ...] = (ROBOT_DESCRIPTION, TF, TF_STATIC, MARKERS)
+
 RESET_SERVICE = "/twipr/reset"  # std_srvs/srv/Trigger, served by the plant
 
 

@@ -31,6 +31,15 @@ _PRIMITIVES = frozenset({
     "int32", "uint32", "int64", "uint64", "string",
 })
 _MAX_DEPTH = 50
+# Types whose package the PyPI wheels do not ship: their real .msg text and RIHS01 hash
+# (tf2_msgs 0.36, Jazzy; the hash is what rosidl computes, checked against rosbags' store).
+# Their dependencies are resolved from the shipped files as usual.
+_NOT_SHIPPED = {
+    "tf2_msgs/msg/TFMessage": (
+        "geometry_msgs/TransformStamped[] transforms\n",
+        "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087",
+    ),
+}
 
 
 class SchemaError(TwiprError, ValueError):
@@ -72,6 +81,8 @@ def _find_file(type_name: str, suffix: str) -> Path | None:
 @cache
 def _msg_text(type_name: str) -> str:
     path = _find_file(type_name, ".msg")
+    if path is None and normalize_type(type_name) in _NOT_SHIPPED:
+        return _NOT_SHIPPED[normalize_type(type_name)][0]
     if path is None:
         package = _split(type_name)[0]
         raise SchemaError(
@@ -118,7 +129,7 @@ def type_description_hash(type_name: str) -> str:
     """RIHS01 type hash ("RIHS01_<hex>") from the shipped ``.json`` type description, or ""."""
     path = _find_file(type_name, ".json")
     if path is None:
-        return ""
+        return _NOT_SHIPPED.get(normalize_type(type_name), ("", ""))[1]
     try:
         data = json.loads(path.read_text())
     except (OSError, ValueError):

@@ -29,6 +29,7 @@ from twipr_bringup.bag import run_info as ri
 from twipr_bringup.bag.reader import RUN_RECORD
 from twipr_bringup.bag.schema import SchemaError, message_definition, normalize_type
 from twipr_bringup.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
+from twipr_bringup.viz.tf_bag import DEFAULT_TF_RATE, BagViz
 from twipr_msgs_py.cdr import leading_stamp_ns
 from twipr_msgs_py.cli import quiet_cli
 from twipr_msgs_py.msg_types import MessageTypeError, message_class
@@ -149,6 +150,7 @@ class RecorderNode(Node):
         max_bag_size: int = 0,
         max_bag_duration: float = 0.0,
         resume: bool = False,
+        tf_rate: float = DEFAULT_TF_RATE,
     ) -> None:
         self._queue_depth = max(int(queue_depth), RELIABLE_DEPTH)
         self._burst = max(1, int(burst))  # messages taken per callback (see _add)
@@ -180,6 +182,9 @@ class RecorderNode(Node):
                                 custom_data=custom, resume=resume,
                                 records={RUN_RECORD: ri.to_record(self.run_info)})
         self.output_dir = Path(output_dir)
+        # /tf, /tf_static, /robot_description, markers from what is written (viz.tf_bag)
+        self._viz = BagViz(self.writer, self.run_info, tf_rate, lambda name: bool(
+            select_topics([name], self._names, regex, exclude))) if tf_rate > 0 else None
         self._recs: list[_Rec] = []
         self._by_name: dict[str, _Rec] = {}
         self._offered: dict[str, list[Any]] = {}
@@ -382,6 +387,8 @@ class RecorderNode(Node):
         if log < rec.last_ns:
             log = rec.last_ns
         rec.last_ns = log
+        if self._viz is not None:
+            self._viz.feed(rec.name, data, log)
         if not rec.record:
             return
         if rec.channel is None:
@@ -516,6 +523,9 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--resume", action="store_true",
                    help="go on in DIR after the files already there (a respawned recorder: "
                    "the next file of the same bag)")
+    p.add_argument("--tf-rate", type=float, default=DEFAULT_TF_RATE, metavar="HZ",
+                   help="/tf and robot markers per second of sim time, derived from the "
+                   "ground truth (0 = none; default %(default)g)")
     p.add_argument("--run-info", default=None, metavar="JSON_OR_FILE",
                    help="run context to store in the bag (JSON object or a file holding "
                    "one; twipr-bringup passes it)")
@@ -556,6 +566,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             compression=args.compression, overwrite=args.overwrite,
             cli_args=ros_args or None, run_info=run_info, max_bag_size=args.max_bag_size,
             max_bag_duration=args.max_bag_duration, resume=args.resume,
+            tf_rate=args.tf_rate,
         )
     except (BagWriteError, re.error, SchemaError) as exc:
         print(f"twipr-record: error: {exc}", file=sys.stderr)

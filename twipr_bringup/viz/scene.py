@@ -1,0 +1,121 @@
+"""What a viewer needs, derived from the graph's raw messages: /tf, /tf_static,
+/robot_description and the markers.
+
+`Scene` is fed the raw CDR bytes of /ground_truth/odom, /joint_states, /goal_pose and
+/plan (as a recorder or a bridge receives them) and answers with (TopicSpec, exact CDR
+bytes) to write or forward. The recorder puts them into every bag, the viz node on DDS
+and on the Foxglove bridge: one derivation for both, so a bag and the live view agree.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from rclpy.serialization import deserialize_message
+
+from twipr_bringup.viz import markers, tf
+from twipr_msgs_py import convert
+from twipr_msgs_py.cdr import JointStateReader, leading_stamp_ns, serialize
+from twipr_msgs_py.topics import (
+    GOAL_POSE,
+    GROUND_TRUTH,
+    JOINT_STATES,
+    MARKERS,
+    PLAN,
+    ROBOT_DESCRIPTION,
+    TF,
+    TF_STATIC,
+    TopicSpec,
+)
+from twipr_sim.params import RobotParams, SensorParams, TwiprParams, params_from_mapping
+from twipr_sim.urdf import robot_urdf
+
+__all__ = ["DEFAULT_TF_RATE", "Scene", "params_of_run"]
+
+DEFAULT_TF_RATE = 100.0  # [Hz of sim time] /tf and robot markers in a bag
+Output = list[tuple[TopicSpec, bytes]]
+
+
+def params_of_run(run_info: Mapping[str, Any] | None) -> TwiprParams:
+    """The simulated robot of a run from its run context (twipr_bringup.bag.run_info:
+    the params file's values with the plant's overrides); the defaults when unknown."""
+    from twipr_msgs_py.params.file import unflatten
+
+    info = dict(run_info or {})
+    shared = dict(info.get("parameters") or {})
+    plant = (info.get("node_parameters") or {}).get("twipr_plant") or {}
+    dotted = {k: v for k, v in plant.items() if k.split(".")[0] in ("robot", "sensors")}
+    for key, section in unflatten(dotted).items():
+        if isinstance(section, Mapping):
+            shared[key] = {**(shared.get(key) or {}), **section}
+    try:
+        return params_from_mapping(shared)
+    except (ValueError, TypeError):
+        return TwiprParams()
+
+
+class Scene:
+    """The viewer's topics of one robot.
+
+    Parameters
+    ----------
+    robot : the simulated robot (its shape and size).
+    sensors : where the IMU sits (imu_height).
+    tf_rate : /tf and robot markers per second of sim time [Hz]; 0 = on every
+        /ground_truth/odom message (the caller throttles).
+    """
+
+    def __init__(self, robot: RobotParams, sensors: SensorParams,
+                 tf_rate: float = DEFAULT_TF_RATE) -> None:
+        self.robot = robot
+        self.urdf = robot_urdf(robot, sensors.imu_height)
+        self._static = tf.static_transforms(sensors.imu_height)
+        self._period_ns = round(1e9 / tf_rate) if tf_rate > 0 else 0
+        self._next_ns = -1  # stamp of the next /tf due [ns]
+        self._wheels = (0.0, 0.0)  # newest encoder angles [rad]
+        self._joints = JointStateReader(
+            convert.joint_state(0, convert.WHEEL_JOINTS, position=[0.0, 0.0],
+                                velocity=[0.0, 0.0]), field="position")
+        self._odom_cls = GROUND_TRUTH.msg_class
+        self._goal_cls = GOAL_POSE.msg_class
+        self._plan_cls = PLAN.msg_class
+        self.pose: tuple[float, float, tuple[float, float, float, float]] | None = None
+
+    def static(self, stamp_ns: int) -> Output:
+        """/robot_description and /tf_static, stamped `stamp_ns` [ns]."""
+        return [(ROBOT_DESCRIPTION, tf.encode_string(self.urdf)),
+                (TF_STATIC, tf.encode_tf(stamp_ns, self._static))]
+
+    def feed(self, topic: str, data: bytes) -> Output:
+        """What the raw message `data` of `topic` gives (often nothing). Raises
+        ValueError (or rclpy's errors) for bytes that are no message of the topic."""
+        if topic == JOINT_STATES.name:
+            self._wheels = self._joints.read(data)[1]  # type: ignore[assignment]
+            return []
+        if topic == GROUND_TRUTH.name:
+            return self._on_truth(data)
+        if topic == GOAL_POSE.name:
+            g = deserialize_message(data, self._goal_cls)
+            _frame, position, orientation = convert.pose_stamped_fields(g)
+            return [(MARKERS, serialize(markers.goal_markers(
+                leading_stamp_ns(data), position, orientation)))]
+        if topic == PLAN.name:
+            p = deserialize_message(data, self._plan_cls)
+            xy = [(s.pose.position.x, s.pose.position.y) for s in p.poses]
+            return [(MARKERS, serialize(markers.plan_markers(leading_stamp_ns(data), xy)))]
+        return []
+
+    def _on_truth(self, data: bytes) -> Output:
+        stamp = leading_stamp_ns(data)
+        if self._period_ns:
+            if stamp < self._next_ns:
+                return []
+            self._next_ns = (stamp // self._period_ns + 1) * self._period_ns
+        odom = deserialize_message(data, self._odom_cls)
+        p, o = odom.pose.pose.position, odom.pose.pose.orientation
+        q = (o.x, o.y, o.z, o.w)
+        self.pose = (p.x, p.y, q)
+        transforms = tf.robot_transforms(self.robot, p.x, p.y, q, *self._wheels)
+        return [(TF, tf.encode_tf(stamp, transforms)),
+                (MARKERS, serialize(markers.robot_markers(stamp, self.robot, p.x, p.y, q)))]
