@@ -14,7 +14,7 @@ from typing import Any
 
 from twipr_msgs_py.topics import CURRENT_PI, ESTIMATOR, LQR, PLANT
 
-__all__ = ["DEFAULT_PARAMS_FILE", "NODES", "PLANT", "RECORDER", "NodeSpec", "node_spec"]
+__all__ = ["DEFAULT_PARAMS_FILE", "NODES", "PLANT", "RECORDER", "VIZ", "NodeSpec", "node_spec"]
 
 # the project's params file: what bringup, the runner and the tools read by default
 DEFAULT_PARAMS_FILE = Path(__file__).resolve().parent / "config" / "twipr.yaml"
@@ -56,11 +56,15 @@ RECORDER = NodeSpec("twipr_recorder", "twipr_bringup.rosbag.recorder_node", "Rec
                     stop_group=2)
 """The recorder, started with `--record` (it stops last, after every publisher)."""
 
+VIZ = NodeSpec("twipr_viz", "twipr_bringup.viz.viz_node", "VizNode")
+"""The viewer's node (URDF, markers, the Foxglove bridge), started with `--viz` or
+`--foxglove`; optional: the plant does not wait for it."""
+
 
 def node_spec(name: str) -> NodeSpec:
     """The spec of the graph node `name` (recorder included); KeyError if unknown."""
-    for spec in (*NODES, RECORDER):
+    for spec in (*NODES, RECORDER, VIZ):
         if spec.name == name:
             return spec
     raise KeyError(f"no node {name!r} in the graph; nodes: "
-                   f"{', '.join(s.name for s in (*NODES, RECORDER))}")
+                   f"{', '.join(s.name for s in (*NODES, RECORDER, VIZ))}")

@@ -29,8 +29,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from twipr_bringup.graph import DEFAULT_PARAMS_FILE, NODES, PLANT, RECORDER, NodeSpec
+from twipr_bringup.graph import DEFAULT_PARAMS_FILE, NODES, PLANT, RECORDER, VIZ, NodeSpec
 from twipr_bringup.launch.supervisor import ProcessSpec, StallDetector, Supervisor, SupervisorResult
+from twipr_bringup.viz.bridge import DEFAULT_HOST, DEFAULT_PORT, port_free
 from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig
 from twipr_msgs_py.cli import quiet_cli
 from twipr_msgs_py.errors import TwiprError
@@ -127,6 +128,8 @@ class BringupConfig:
     expect: tuple[str, ...] = ()  # nodes started elsewhere beyond the graph (a recorder)
     respawn: bool = False  # restart a dead node (not the plant) instead of stopping
     sets: tuple[str, ...] = ()  # --set KEY=VALUE overrides, on every node
+    viz: bool = False  # start the viz node (URDF, markers on DDS)
+    foxglove: tuple[str, int] | None = None  # (host, port): the viz node's Foxglove server
     python: str = sys.executable
 
     def __post_init__(self) -> None:
@@ -146,6 +149,9 @@ class BringupConfig:
             if unknown or not self.nodes:
                 raise BringupError(f"--nodes: unknown node(s) {', '.join(unknown) or '(none)'}"
                                    f"; the graph's nodes are {', '.join(graph)}")
+        if self.foxglove is not None and not 1 <= self.foxglove[1] <= 65535:
+            raise BringupError(f"--foxglove-port must lie in [1, 65535], got "
+                               f"{self.foxglove[1]}")
         extra = [n for n in self.expect if n != RECORDER.name]
         if extra:
             raise BringupError(f"--expect: unknown node(s) {', '.join(extra)}; only "
@@ -231,6 +237,13 @@ def build_process_specs(cfg: BringupConfig) -> list[ProcessSpec]:
             stop_group=RECORDER.stop_group,
         ))
     overrides = build_overrides(cfg)
+    if cfg.viz or cfg.foxglove is not None:  # the viewer's node, beside the graph
+        host, port = cfg.foxglove or ("", 0)
+        viz = {**sets_as_params(cfg.sets), "foxglove": cfg.foxglove is not None,
+               **({"foxglove_host": host, "foxglove_port": port} if cfg.foxglove else {})}
+        specs.append(ProcessSpec(VIZ.name, [cfg.python, "-m", VIZ.module,
+                                            *node_args(params_file, VIZ.name, viz)],
+                                 stop_group=VIZ.stop_group))
     if cfg.composed:
         specs.append(ProcessSpec(
             COMPOSED_NAME,
@@ -444,6 +457,17 @@ def _parser() -> argparse.ArgumentParser:
                    help="restart a node that dies (not the plant, which owns sim time: "
                         "then the graph stops) instead of stopping the graph; it rejoins "
                         "the running graph, a recorder goes on in the next bag file")
+    p.add_argument("--viz", action="store_true",
+                   help="also start twipr_viz: /robot_description and /twipr/markers for "
+                        "RViz (fixed frame odom)")
+    p.add_argument("--foxglove", action="store_true",
+                   help="also start twipr_viz with a Foxglove WebSocket server (open "
+                        "ws://HOST:PORT in the Foxglove app; docs/visualization.md)")
+    p.add_argument("--foxglove-port", type=int, default=DEFAULT_PORT, metavar="P",
+                   help="with --foxglove: TCP port (default %(default)s)")
+    p.add_argument("--foxglove-host", default=DEFAULT_HOST, metavar="HOST",
+                   help="with --foxglove: address to listen on (default %(default)s, this "
+                        "host only)")
     p.add_argument("--dry-run", action="store_true",
                    help="print the commands that would be started and exit")
     p.add_argument("--composed-child", default=None, help=argparse.SUPPRESS)
@@ -478,13 +502,19 @@ def main(argv: Sequence[str] | None = None) -> int:
                             wait_for_goal=args.wait_for_goal,
                             nodes=_names(args.nodes) if args.nodes is not None else None,
                             expect=_names(args.expect), respawn=args.respawn,
-                            sets=tuple(args.sets))
+                            sets=tuple(args.sets), viz=args.viz,
+                            foxglove=(args.foxglove_host, args.foxglove_port)
+                            if args.foxglove else None)
         # every section against its schema, before any node starts: one line naming the
         # file, the key and the reason (twipr_bringup.launch.params_check)
         from twipr_bringup.launch.params_check import check_params_file
 
         check_params_file(cfg.params_file, cfg.sets)
         network_env(args.network, args.peer, os.environ)
+        if cfg.foxglove is not None and not args.dry_run:  # before any node starts
+            busy = port_free(*cfg.foxglove)
+            if busy:
+                raise BringupError(f"--foxglove: {busy}")
     except ValueError as exc:
         print(f"twipr-bringup: error: {exc}", file=sys.stderr)
         return 2
