@@ -20,7 +20,6 @@ import asyncio
 import json
 import os
 import signal
-import socket
 import struct
 import subprocess
 import sys
@@ -39,18 +38,13 @@ pytest.importorskip("foxglove")
 
 from strict_bag import private_domain, rosbags_read  # noqa: E402
 
+from twipr_bringup.viz.bridge import free_port  # noqa: E402
 from twipr_msgs_py import topics as tp  # noqa: E402
 
 GOAL_X = 0.3  # [m]
 WALL_TIMEOUT = 120.0  # [s] bound of every wait (a loaded 2-core machine)
 SUBPROTOCOL = "foxglove.sdk.v1"
 STORE = rosbags_typesys.get_typestore(rosbags_typesys.Stores.ROS2_JAZZY)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Client:

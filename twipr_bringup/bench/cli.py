@@ -55,6 +55,7 @@ FIGURE_KEYS = (
     "rtf_runner_single", "rtf_runner_batch", "rtf_baseline_solve_ivp",
     "realtime_achieved_factor", "realtime_max_pitch_deg", "recorder_lost",
     "review_60s_bag_s", "skeleton", "rtf_graph_processes_vs_skeleton",
+    "rtf_graph_composed_foxglove",
 )
 GOAL = (1.0, 0.0, 0.0)  # the paper's 1 m move
 DOMAIN_RANGE = (120, 200)  # ROS_DOMAIN_IDs the bench picks from when none is set
@@ -133,6 +134,11 @@ def _recorder_check(f: Mapping[str, Any]) -> bool | None:
     return None if v is None else v == 0
 
 
+def _foxglove_check(f: Mapping[str, Any]) -> bool | None:
+    v, base = _num(f.get("rtf_graph_composed_foxglove")), _num(f.get("rtf_graph_composed"))
+    return None if v is None or not base else v >= 0.9 * base
+
+
 def _stays_up_check(f: Mapping[str, Any]) -> bool | None:
     v = _num(f.get("realtime_max_pitch_deg"))
     return None if v is None else v < FALL_PITCH_DEG
@@ -147,6 +153,8 @@ TARGETS: tuple[Target, ...] = (
            _baseline_check),
     Target("runner_batch", "rtf_runner_batch >= 1000", _ge("rtf_runner_batch", 1000.0)),
     Target("recorder", "recorder_lost == 0", _recorder_check),
+    Target("foxglove_cost", "rtf_graph_composed_foxglove >= 0.9 x rtf_graph_composed",
+           _foxglove_check),
     Target("realtime", "realtime_achieved_factor >= 0.95",
            _ge("realtime_achieved_factor", 0.95)),
     Target("realtime_stays_up", f"realtime_max_pitch_deg < {FALL_PITCH_DEG:g} (not fallen)",
@@ -196,6 +204,8 @@ _ROWS = (  # (key, label, unit, target text)
     ("rtf_graph_processes_pipelined_vs_skeleton", "  ... as a fraction of its skeleton", "",
      "", None),
     ("rtf_graph_composed_recording", "graph lockstep, composed + recorder", "x", "", None),
+    ("rtf_graph_composed_foxglove", "graph lockstep, composed + --foxglove", "x",
+     ">= 90 % of composed", "foxglove_cost"),
     ("rtf_graph_two_hosts", "graph lockstep over two hosts (network namespaces)", "x", "",
      None),
     ("recorder_lost", "recorder: messages lost", "", "0", "recorder"),
@@ -1183,6 +1193,11 @@ def measure_all(mode: Mode) -> dict[str, Any]:
             section("rtf_graph_processes_pipelined", pipelined)
         section("rtf_graph_composed_recording",
                 lambda: lockstep("rtf_graph_composed_recording", ["--composed"], 2, True))
+        from twipr_bringup.viz.bridge import free_port  # its server's port: any free one
+
+        section("rtf_graph_composed_foxglove", lambda: lockstep(
+            "rtf_graph_composed_foxglove",
+            ["--composed", "--foxglove", "--foxglove-port", str(free_port())], 2))
         section("realtime", realtime)
         if not mode.quick:
             section("rtf_graph_two_hosts", lambda: two_hosts_figure(figs, det, how, notes,

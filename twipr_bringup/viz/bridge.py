@@ -23,7 +23,8 @@ from twipr_bringup.bag.schema import message_definition, normalize_type
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.topics import GOAL_POSE, TopicSpec
 
-__all__ = ["DEFAULT_HOST", "DEFAULT_PORT", "BridgeError", "FoxgloveBridge", "port_free"]
+__all__ = ["DEFAULT_HOST", "DEFAULT_PORT", "BridgeError", "FoxgloveBridge", "free_port",
+           "port_free"]
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
@@ -51,6 +52,15 @@ def port_free(host: str, port: int) -> str | None:
     return None
 
 
+def free_port(host: str = DEFAULT_HOST) -> int:
+    """A TCP port free on `host` now (the kernel's pick)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
 class _Listener:
     """foxglove-sdk's ServerListener (mixed in at start): runs on the server's threads."""
 
@@ -58,7 +68,10 @@ class _Listener:
         self._bridge = bridge
 
     def on_subscribe(self, client: Any, channel: Any) -> None:
-        self._bridge._resend_latched(channel.topic)
+        b = self._bridge
+        with b._lock:
+            b._subscribers[channel.topic] = b._subscribers.get(channel.topic, 0) + 1
+        b._resend_latched(channel.topic)
 
     def on_client_advertise(self, client: Any, channel: Any) -> None:
         b = self._bridge
@@ -71,8 +84,10 @@ class _Listener:
                       f"{channel.schema_name}) not accepted: only {GOAL_POSE.name} as cdr "
                       f"{GOAL_POSE.type}")
 
-    def on_unsubscribe(self, client: Any, channel: Any) -> None:
-        return None
+    def on_unsubscribe(self, client: Any, channel: Any) -> None:  # or it disconnected
+        b = self._bridge
+        with b._lock:
+            b._subscribers[channel.topic] = max(b._subscribers.get(channel.topic, 0) - 1, 0)
 
     def on_client_unadvertise(self, client: Any, client_channel_id: int) -> None:
         with self._bridge._lock:
@@ -113,6 +128,7 @@ class FoxgloveBridge:
         self._lock = threading.Lock()
         self._client_channels: dict[tuple[int, int], bool] = {}
         self._latched: dict[str, bytes] = {}
+        self._subscribers: dict[str, int] = {}  # topic -> clients subscribed
         self.goals: collections.deque[bytes] = collections.deque()
         self.refused = 0  # client input refused (bad channels, garbage, overflow)
         self.last_refusal = ""
@@ -145,6 +161,11 @@ class FoxgloveBridge:
             with self._lock:
                 self._latched[topic] = bytes(data)
         channel.log(bytes(data), log_time=max(int(log_ns), 0))
+
+    def watched(self) -> set[str]:
+        """The topics some client is subscribed to now."""
+        with self._lock:
+            return {t for t, n in self._subscribers.items() if n > 0}
 
     def _resend_latched(self, topic: str) -> None:
         with self._lock:

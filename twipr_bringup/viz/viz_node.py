@@ -6,11 +6,14 @@ runs a Foxglove WebSocket server (twipr_bringup.viz.bridge) that forwards the gr
 topics as ROS 2 CDR, plus /tf, /tf_static and /robot_description, and takes /goal_pose
 from the app through the same door as every goal (twipr_control.goals).
 
-It never slows the graph: the periodic topics (4 kHz and 400 Hz) are not delivered to
+It costs the graph little: the periodic topics (4 kHz and 400 Hz) are not delivered to
 Python one by one; a best-effort reader of depth 1 keeps only the newest sample, which a
-wall-clock timer takes `rate` times a second. A viewer sees every topic at that rate
-(the 4 kHz currents and voltages too); the event topics (goals, plan, diagnostics, ready,
-run config) arrive whole. The plant does not wait for this node.
+wall-clock timer takes `rate` times a second. A viewer sees every periodic topic at that
+rate (the 4 kHz currents and voltages too); the event topics (goals, plan, diagnostics,
+ready, run config) arrive whole. Only /ground_truth/odom, /joint_states and /odom are
+read always (the robot's pose, its wheels, the goal door); every other periodic topic
+only while a Foxglove client is subscribed to it, since each extra reader of a 4 kHz
+topic costs its publisher in the lockstep loop. The plant does not wait for this node.
 """
 
 from __future__ import annotations
@@ -54,6 +57,7 @@ from twipr_sim.params import params_from_mapping
 __all__ = ["VizNode", "VizNodeParams", "main"]
 
 PERIODIC = tuple(s for s in TOPICS if s.rate_hz is not None)  # taken at `rate`
+ALWAYS = frozenset({GROUND_TRUTH.name, JOINT_STATES.name, ODOM.name})  # read without clients
 EVENTS = tuple(s for s in TOPICS if s.rate_hz is None)  # every message
 
 
@@ -98,12 +102,8 @@ class VizNode(GraphNode):
         # the periodic topics on a node no executor spins: DDS keeps the newest sample
         self._taps_node = Node(f"{node_name}_taps", context=self.context,
                                start_parameter_services=False, use_global_arguments=False)
-        newest_only = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                                 reliability=ReliabilityPolicy.BEST_EFFORT,
-                                 durability=DurabilityPolicy.VOLATILE)
-        self._taps = [(spec, self._taps_node.create_subscription(
-            spec.msg_class, spec.name, lambda _m: None, newest_only, raw=True))
-            for spec in PERIODIC]
+        self._taps: dict[str, Any] = {}  # topic -> its newest-sample reader
+        self._tap(ALWAYS)
         for spec in EVENTS:
             if spec is not GOAL_POSE or self.bridge is not None:
                 self.create_subscription(spec.msg_class, spec.name,
@@ -129,9 +129,11 @@ class VizNode(GraphNode):
     def _on_tick(self) -> None:
         """Take the newest sample of every periodic topic, forward it, redraw the robot,
         and pass the app's goals through the door."""
+        self._tap(ALWAYS | (self.bridge.watched() if self.bridge is not None else set()))
         fresh = []
-        for spec, sub in self._taps:
-            data = _newest(sub)
+        for spec in PERIODIC:
+            sub = self._taps.get(spec.name)
+            data = _newest(sub) if sub is not None else None
             if data is None:
                 continue
             self._newest[spec.name] = data
@@ -169,6 +171,16 @@ class VizNode(GraphNode):
         self.pub_goal.publish(msg)
 
     # -- helpers -----------------------------------------------------------------------
+    def _tap(self, wanted: set[str] | frozenset[str]) -> None:
+        """Readers of depth 1 on the periodic topics in `wanted`, none on the others."""
+        for spec in PERIODIC:
+            sub = self._taps.get(spec.name)
+            if spec.name in wanted and sub is None:
+                self._taps[spec.name] = self._taps_node.create_subscription(
+                    spec.msg_class, spec.name, lambda _m: None, _NEWEST_ONLY, raw=True)
+            elif spec.name not in wanted and sub is not None:
+                self._taps_node.destroy_subscription(self._taps.pop(spec.name))
+
     def _robot_xy(self) -> tuple[float, float]:
         data = self._newest.get(ODOM.name)
         if data is None:
@@ -204,6 +216,11 @@ class VizNode(GraphNode):
             self.bridge = None
         self._taps_node.destroy_node()
         super().destroy_node()
+
+
+_NEWEST_ONLY = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                          reliability=ReliabilityPolicy.BEST_EFFORT,
+                          durability=DurabilityPolicy.VOLATILE)
 
 
 def _newest(sub: Any) -> bytes | None:
