@@ -140,3 +140,53 @@ def test_params_of_run_takes_the_plants_overrides() -> None:
     p = params_of_run(info)
     assert (p.robot.r, p.robot.d) == (0.05, 0.3)
     assert params_of_run({"parameters": {"robot": {"wheel_radius": -1}}}).robot.r == 0.033
+
+
+
+def _field_type(type_name: str, path: str) -> str:
+    """The ROS type of `path` ('pose.pose.position.x', 'effort[0]') in `type_name`."""
+    import re
+
+    from twipr_msgs_py.msg_types import message_class
+
+    t = type_name
+    for part in path.split("."):
+        name, index = re.fullmatch(r"([a-z_0-9]+)(\[\d+\])?", part).groups()
+        fields = message_class(t).get_fields_and_field_types()
+        assert name in fields, f"{type_name}: no field {name} in {path}"
+        t = fields[name]
+        if index:  # an element of a sequence<T> or T[n]
+            t = re.sub(r"^sequence<(.+)>$|^(.+)\[\d+\]$", lambda m: m.group(1) or m.group(2), t)
+        if "/" in t and "/msg/" not in t:
+            t = t.replace("/", "/msg/")
+    return t
+
+
+def test_shipped_layout_plots_what_the_bridge_offers() -> None:
+    import json
+    from importlib.resources import files
+
+    from twipr_msgs_py.topics import TOPICS, VIZ_TOPICS
+
+    layout = json.loads(files("twipr_bringup.viz").joinpath("foxglove_layout.json").read_text())
+    offered = {s.name: s.type for s in (*TOPICS, *VIZ_TOPICS)}
+    panels = layout["configById"]
+    plotted = set()
+    for panel, cfg in panels.items():
+        for series in cfg.get("paths", []):
+            value, _, functions = series["value"].partition(".@")  # Foxglove functions
+            topic, _, path = value.partition(".")
+            assert topic in offered, (panel, topic)
+            t = _field_type(offered[topic], path)
+            if functions.startswith("rpy."):  # quaternion -> roll, pitch, yaw
+                assert t == "geometry_msgs/msg/Quaternion", series["value"]
+                assert functions.split(".")[1] in ("roll", "pitch", "yaw")
+            else:
+                assert t == "double", (panel, series["value"], t)
+            plotted.add(topic)
+    assert {"/odom", "/ground_truth/odom", "/motors/currents", "/motors/current_setpoints",
+            "/motors/voltages"} <= plotted
+    three_d = next(c for k, c in panels.items() if k.startswith("3D!"))
+    assert three_d["layers"]["urdf"]["topic"] == "/robot_description"
+    assert three_d["publish"]["poseTopic"] == "/goal_pose"
+    assert any(k.startswith("DiagnosticSummary!") for k in panels)

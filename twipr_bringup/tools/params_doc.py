@@ -31,6 +31,7 @@ DOC_PATH = Path(__file__).resolve().parents[2] / "docs" / "parameters.md"
 
 def sections() -> list[tuple[str, type[Section]]]:
     """(title, section) of every declared section: the params file's, then the nodes'."""
+    from twipr_bringup.viz.viz_node import VizNodeParams
     from twipr_control.current_pi_node import CurrentPiNodeParams
     from twipr_control.lqr_node import LqrNodeParams
     from twipr_sim.plant_node import PlantNodeParams
@@ -40,7 +41,8 @@ def sections() -> list[tuple[str, type[Section]]]:
                        ReferenceParams, SafetyParams)]
     nodes = [("node twipr_plant (`-p`, not in the file)", PlantNodeParams),
              ("node twipr_current_pi", CurrentPiNodeParams),
-             ("node twipr_lqr", LqrNodeParams)]
+             ("node twipr_lqr", LqrNodeParams),
+             ("node twipr_viz (`twipr-bringup --viz` or `--foxglove`)", VizNodeParams)]
     return cores + nodes
 
 

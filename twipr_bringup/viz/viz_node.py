@@ -8,7 +8,7 @@ from the app through the same door as every goal (twipr_control.goals).
 
 It costs the graph little: the periodic topics (4 kHz and 400 Hz) are not delivered to
 Python one by one; a best-effort reader of depth 1 keeps only the newest sample, which a
-wall-clock timer takes `rate` times a second. A viewer sees every periodic topic at that
+wall-clock timer takes `view_rate` times a second. A viewer sees every periodic topic at that
 rate (the 4 kHz currents and voltages too); the event topics (goals, plan, diagnostics,
 ready, run config) arrive whole. Only /ground_truth/odom, /joint_states and /odom are
 read always (the robot's pose, its wheels, the goal door); every other periodic topic
@@ -56,7 +56,7 @@ from twipr_sim.params import params_from_mapping
 
 __all__ = ["VizNode", "VizNodeParams", "main"]
 
-PERIODIC = tuple(s for s in TOPICS if s.rate_hz is not None)  # taken at `rate`
+PERIODIC = tuple(s for s in TOPICS if s.rate_hz is not None)  # taken at `view_rate`
 ALWAYS = frozenset({GROUND_TRUTH.name, JOINT_STATES.name, ODOM.name})  # read without clients
 EVENTS = tuple(s for s in TOPICS if s.rate_hz is None)  # every message
 
@@ -65,7 +65,7 @@ EVENTS = tuple(s for s in TOPICS if s.rate_hz is None)  # every message
 class VizNodeParams(Section):
     """Parameters of the viz node itself (top-level names)."""
 
-    rate: float = param(30.0, "Hz", "wall-clock rate of the live view: markers, /tf and "
+    view_rate: float = param(30.0, "Hz", "wall-clock rate of the live view: markers, /tf and "
                         "every periodic topic forwarded to Foxglove", 1.0, 1000.0)
     foxglove: bool = param(False, "", "run the Foxglove WebSocket server")
     foxglove_host: str = param(DEFAULT_HOST, "", "address the Foxglove server listens on")
@@ -111,7 +111,7 @@ class VizNode(GraphNode):
                                          spec.qos(), raw=True)
         self._client_goals: collections.deque[bytes] = (
             self.bridge.goals if self.bridge is not None else collections.deque())
-        self._timer = steady_timer(self, 1.0 / values["rate"], self._on_tick)
+        self._timer = steady_timer(self, 1.0 / values["view_rate"], self._on_tick)
         self._publish_static()
 
     # -- callbacks ---------------------------------------------------------------------
