@@ -166,9 +166,10 @@ def test_shipped_layout_plots_what_the_bridge_offers() -> None:
     import json
     from importlib.resources import files
 
+    from twipr_bringup.viz.bridge import LAYOUT_FILE
     from twipr_msgs_py.topics import TOPICS, VIZ_TOPICS
 
-    layout = json.loads(files("twipr_bringup.viz").joinpath("foxglove_layout.json").read_text())
+    layout = json.loads(files("twipr_bringup.viz").joinpath(LAYOUT_FILE).read_text())
     offered = {s.name: s.type for s in (*TOPICS, *VIZ_TOPICS)}
     panels = layout["configById"]
     plotted = set()

@@ -8,6 +8,10 @@
    /odom (the robot's own estimate);
 5. stop the graph with SIGINT (clean shutdown), then run `twipr-review` on the bag.
 
+With `--foxglove` the graph also serves the live view (twipr_bringup.viz): the demo says
+how to connect and, on a terminal, waits for Enter before it sends the goal (sim time
+stands still until then); without a terminal it goes on at once.
+
 Exit 0 only if the paper's bar (`twipr_bringup.offline.metrics.PAPER_BAR`) is met on the ground
 truth and the graph shut down cleanly.
 """
@@ -27,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from twipr_bringup.offline.metrics import PAPER_BAR, check_bar
+from twipr_bringup.viz.bridge import DEFAULT_HOST, DEFAULT_PORT, LAYOUT_FILE, port_free
 from twipr_control.current_pi import DESIGN_NAMES
 from twipr_msgs_py.cli import quiet_cli
 
@@ -54,6 +59,18 @@ def _stop(proc: subprocess.Popen[bytes], timeout: float = 40.0) -> int | None:
     return proc.returncode
 
 
+def _wait_for_viewer(port: int) -> None:
+    """Say how to open the live view; on a terminal, wait for Enter."""
+    from importlib.resources import files
+
+    layout = files("twipr_bringup.viz").joinpath(LAYOUT_FILE)
+    _say(f"live view: in the Foxglove app, Open connection -> Foxglove WebSocket -> "
+         f"ws://localhost:{port}; import the layout {layout}")
+    if sys.stdin.isatty():
+        _say("press Enter to send the goal (sim time waits for it)")
+        sys.stdin.readline()
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="twipr-demo", description=__doc__.split("\n")[0])
     p.add_argument("--distance", type=float, default=1.0, help="goal distance ahead [m]")
@@ -67,6 +84,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-record", action="store_true", help="do not record a bag")
     p.add_argument("--settle", type=float, default=1.0,
                    help="sim-time seconds to keep running after arrival (default 1)")
+    p.add_argument("--foxglove", action="store_true",
+                   help="serve the live view to the Foxglove app (twipr-bringup --foxglove)")
+    p.add_argument("--foxglove-port", type=int, default=DEFAULT_PORT, metavar="P",
+                   help="with --foxglove: TCP port on 127.0.0.1 (default %(default)s)")
     p.add_argument("--timeout", type=float, default=300.0,
                    help="wall-clock seconds to wait for arrival (default 300)")
     return p
@@ -76,6 +97,9 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the demo; exit code 0 only if the paper's bar is met."""
     args = _parser().parse_args(argv)
+    if args.foxglove and (busy := port_free(DEFAULT_HOST, args.foxglove_port)):
+        print(f"twipr-demo: error: --foxglove: {busy}", file=sys.stderr)
+        return 2
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
     import rclpy
@@ -98,6 +122,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         cmd += ["--params", str(args.params)]
     if record is not None:
         cmd += ["--record", str(record)]
+    if args.foxglove:
+        cmd += ["--foxglove", "--foxglove-port", str(args.foxglove_port)]
     _say(f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}: " + " ".join(cmd[1:]))
     wall0 = time.monotonic()
     bringup = subprocess.Popen(cmd, process_group=0)
@@ -109,6 +135,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     fails: list[str] = []
     gt: dict[str, Any] | None = None
     try:
+        if args.foxglove:
+            _wait_for_viewer(args.foxglove_port)
         try:
             ack = client.send(*goal, timeout=120.0)
         except GoalDeliveryError as exc:

@@ -23,11 +23,12 @@ from twipr_bringup.bag.schema import message_definition, normalize_type
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.topics import GOAL_POSE, TopicSpec
 
-__all__ = ["DEFAULT_HOST", "DEFAULT_PORT", "BridgeError", "FoxgloveBridge", "free_port",
-           "port_free"]
+__all__ = ["DEFAULT_HOST", "DEFAULT_PORT", "LAYOUT_FILE", "BridgeError", "FoxgloveBridge",
+           "free_port", "port_free"]
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
+LAYOUT_FILE = "foxglove_layout.json"  # the shipped layout, package data of twipr_bringup.viz
 GOAL_QUEUE = 32  # client goals waiting for the node; more are dropped and counted
 
 
