@@ -324,7 +324,7 @@ def test_cli_json_and_self_contained_html(bags: dict[str, Path], review_a: revie
     assert any("current tracking" in w for w in b["bag"]["warnings"])
     # per-bag figures in subfolders, the overlay (Fig. 18-20) and one HTML report
     for name in ("tilt", "heading", "position", "current_left", "current_right", "voltages",
-                 "current_steps"):
+                 "current_steps", "robot_strip"):
         assert (out / "run_robust" / f"{name}.png").stat().st_size > 1000
     assert (out / "run_mo" / "tilt.png").is_file()
     assert not (out / "run_mo" / "voltages.png").exists()  # run_mo has no 4 kHz topics

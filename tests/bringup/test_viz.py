@@ -11,7 +11,8 @@ import pytest
 
 from twipr_bringup.bag.schema import message_definition, type_description_hash
 from twipr_bringup.viz import markers, tf
-from twipr_bringup.viz.scene import Scene, params_of_run
+from twipr_bringup.viz.robot import params_of_run
+from twipr_bringup.viz.scene import Scene
 from twipr_msgs_py import convert
 from twipr_msgs_py.cdr import serialize
 from twipr_msgs_py.geometry import yaw_pitch_to_quaternion
@@ -191,3 +192,21 @@ def test_shipped_layout_plots_what_the_bridge_offers() -> None:
     assert three_d["layers"]["urdf"]["topic"] == "/robot_description"
     assert three_d["publish"]["poseTopic"] == "/goal_pose"
     assert any(k.startswith("DiagnosticSummary!") for k in panels)
+
+
+def test_strip_picks_the_key_instants() -> None:
+    import numpy as np
+
+    from twipr_bringup.viz.strip import key_instants, path_coordinate
+
+    t = np.arange(0.0, 4.0, 0.0025)
+    pitch = 0.05 * np.sin(2 * np.pi * t / 4.0)  # leans forward at 1 s, back at 3 s
+    picks = key_instants(t, pitch, arrivals=[3.5, 3.55])
+    assert [round(t[i], 2) for i in picks] == [0.0, 1.0, 3.0, 3.5, 4.0]
+    # a quarter circle driven forward, then the same backwards: x goes up, then down
+    yaw = np.linspace(0.0, np.pi / 2, 101)
+    X, Y = np.sin(yaw), 1.0 - np.cos(yaw)
+    x = path_coordinate(X, Y, yaw)
+    assert x[-1] == pytest.approx(np.pi / 2, rel=1e-3)
+    assert path_coordinate(X[::-1], Y[::-1], yaw[::-1])[-1] == pytest.approx(-np.pi / 2,
+                                                                              rel=1e-3)

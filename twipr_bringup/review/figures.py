@@ -17,6 +17,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from twipr_bringup.offline.metrics import PAPER_BAR
+from twipr_bringup.viz.strip import pose_strip_figure
 
 if TYPE_CHECKING:
     from twipr_bringup.review.cli import RunData
@@ -177,6 +178,8 @@ def run_figures(run: RunData, out_dir: Path, current_loop: dict[str, Any] | None
            heading_figure(run, out_dir / "heading.png"),
            position_figure(run, out_dir / "position.png"),
            path_figure(run, out_dir / "path.png")]
+    strip = pose_strip_figure(run, out_dir / "robot_strip.png")  # the robot as a picture
+    out += [strip] if strip is not None else []
     for side in ("left", "right"):
         if side in run.currents or side in run.setpoints:
             out.append(current_figure(run, side, out_dir / f"current_{side}.png"))

@@ -9,9 +9,6 @@ and on the Foxglove bridge: one derivation for both, so a bag and the live view 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Any
-
 from rclpy.serialization import deserialize_message
 
 from twipr_bringup.viz import markers, tf
@@ -28,31 +25,13 @@ from twipr_msgs_py.topics import (
     TF_STATIC,
     TopicSpec,
 )
-from twipr_sim.params import RobotParams, SensorParams, TwiprParams, params_from_mapping
+from twipr_sim.params import RobotParams, SensorParams
 from twipr_sim.urdf import robot_urdf
 
-__all__ = ["DEFAULT_TF_RATE", "Scene", "params_of_run"]
+__all__ = ["DEFAULT_TF_RATE", "Scene"]
 
 DEFAULT_TF_RATE = 100.0  # [Hz of sim time] /tf and robot markers in a bag
 Output = list[tuple[TopicSpec, bytes]]
-
-
-def params_of_run(run_info: Mapping[str, Any] | None) -> TwiprParams:
-    """The simulated robot of a run from its run context (twipr_bringup.bag.run_info:
-    the params file's values with the plant's overrides); the defaults when unknown."""
-    from twipr_msgs_py.params.file import unflatten
-
-    info = dict(run_info or {})
-    shared = dict(info.get("parameters") or {})
-    plant = (info.get("node_parameters") or {}).get("twipr_plant") or {}
-    dotted = {k: v for k, v in plant.items() if k.split(".")[0] in ("robot", "sensors")}
-    for key, section in unflatten(dotted).items():
-        if isinstance(section, Mapping):
-            shared[key] = {**(shared.get(key) or {}), **section}
-    try:
-        return params_from_mapping(shared)
-    except (ValueError, TypeError):
-        return TwiprParams()
 
 
 class Scene:

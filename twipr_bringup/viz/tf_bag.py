@@ -10,7 +10,8 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from twipr_bringup.viz.scene import DEFAULT_TF_RATE, Scene, params_of_run
+from twipr_bringup.viz.robot import params_of_run
+from twipr_bringup.viz.scene import DEFAULT_TF_RATE, Scene
 from twipr_msgs_py.topics import GOAL_POSE, GROUND_TRUTH, JOINT_STATES, PLAN, TopicSpec
 
 __all__ = ["DEFAULT_TF_RATE", "BagViz"]
