@@ -201,8 +201,12 @@ def test_strip_picks_the_key_instants() -> None:
 
     t = np.arange(0.0, 4.0, 0.0025)
     pitch = 0.05 * np.sin(2 * np.pi * t / 4.0)  # leans forward at 1 s, back at 3 s
-    picks = key_instants(t, pitch, arrivals=[3.5, 3.55])
+    x = 0.25 * t
+    picks = key_instants(t, x, pitch, arrivals=[3.5, 3.55])
     assert [round(t[i], 2) for i in picks] == [0.0, 1.0, 3.0, 3.5, 4.0]
+    # drawings closer than 0.12 m: the arrival at 3.6 s (0.9 m) hides the end (1 m)
+    picks = key_instants(t, x, pitch, arrivals=[3.6], min_dx=0.12)
+    assert [round(t[i], 2) for i in picks] == [0.0, 1.0, 3.0, 3.6]
     # a quarter circle driven forward, then the same backwards: x goes up, then down
     yaw = np.linspace(0.0, np.pi / 2, 101)
     X, Y = np.sin(yaw), 1.0 - np.cos(yaw)

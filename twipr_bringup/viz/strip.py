@@ -3,7 +3,8 @@
 Along the path coordinate (the paper's x, ∫ẋ dt from the ground truth) the robot is
 drawn to scale, with the URDF's shapes (twipr_sim.urdf): wheel on the floor, body box
 pitched about the axle. The instants are the start, the largest forward and backward
-lean, the arrival at each goal and the end, each labelled with its time and pitch.
+lean, the arrival at each goal (within the paper's tolerance) and the end, each
+labelled with its time and pitch.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
+from twipr_bringup.offline.metrics import PAPER_BAR
 from twipr_bringup.viz.robot import params_of_run
 from twipr_sim.params import RobotParams
 from twipr_sim.urdf import body_shape
@@ -25,7 +27,7 @@ from twipr_sim.urdf import body_shape
 if TYPE_CHECKING:
     from twipr_bringup.review.data import RunData
 
-__all__ = ["key_instants", "path_coordinate", "pose_strip_figure"]
+__all__ = ["arrivals", "key_instants", "path_coordinate", "pose_strip_figure"]
 
 MIN_GAP = 0.15  # [s] instants closer than this are drawn once
 
@@ -36,16 +38,30 @@ def path_coordinate(X: np.ndarray, Y: np.ndarray, yaw: np.ndarray) -> np.ndarray
     return np.concatenate(([0.0], np.cumsum(dx)))
 
 
-def key_instants(t: np.ndarray, pitch: np.ndarray, arrivals: Sequence[float] = ()
-                 ) -> list[int]:
+def key_instants(t: np.ndarray, x: np.ndarray, pitch: np.ndarray,
+                 arrivals: Sequence[float] = (), min_dx: float = 0.0) -> list[int]:
     """Indices of the start, the largest lean either way, the arrivals [s] and the end,
-    in time order, none within MIN_GAP of an earlier one."""
+    in time order; one within MIN_GAP [s] or `min_dx` [m] of one kept is left out (the
+    drawings would overlap)."""
     picks = [0, int(np.argmax(pitch)), int(np.argmin(pitch)), t.size - 1]
     picks += [int(np.searchsorted(t, a)) for a in arrivals if t[0] <= a <= t[-1]]
     out: list[int] = []
     for i in sorted(set(min(p, t.size - 1) for p in picks)):
-        if not out or t[i] - t[out[-1]] >= MIN_GAP:
+        if all(t[i] - t[j] >= MIN_GAP and abs(x[i] - x[j]) >= min_dx for j in out):
             out.append(i)
+    return out
+
+
+def arrivals(run: RunData) -> list[float]:
+    """When the true position first came within the paper's tolerance of each goal,
+    after the goal was given [s, review time]."""
+    gt = run.ground_truth
+    out = []
+    for g in run.goals:
+        near = (np.hypot(gt.X - g.X, gt.Y - g.Y) <= PAPER_BAR.position_tol_m) \
+            & (gt.t_ns >= g.arrival_ns)
+        if near.any():
+            out.append(float(run.seconds(gt.t_ns[int(np.argmax(near))])))
     return out
 
 
@@ -70,8 +86,8 @@ def pose_strip_figure(run: RunData, path: Path) -> Path | None:
     robot = params_of_run(run.info.run).robot
     t = run.seconds(gt.t_ns)
     x = path_coordinate(gt.X, gt.Y, gt.yaw)
-    arrivals = [float(run.seconds(g.arrival_ns)) for g in run.goals]
-    picks = key_instants(t, gt.pitch, arrivals)
+    width = body_shape(robot).depth + 2.0 * robot.r  # of one drawing [m]
+    picks = key_instants(t, x, gt.pitch, arrivals(run), min_dx=width)
     fig = Figure(figsize=(7.0, 2.8), dpi=110)
     FigureCanvasAgg(fig)
     ax = fig.subplots()
@@ -87,8 +103,9 @@ def pose_strip_figure(run: RunData, path: Path) -> Path | None:
     ax.set_xlim(float(np.min(x)) - pad, float(np.max(x)) + pad)
     ax.set_ylim(-0.02, 1.45 * height)
     ax.set_aspect("equal")
-    ax.set(xlabel="distance along the path x [m]", ylabel="height [m]",
-           title=f"The robot at key instants (true pose, to scale) — {run.info.label}")
+    ax.set(xlabel="distance along the path x [m]", ylabel="height [m]")
+    ax.set_title(f"The robot at key instants (true pose, to scale) — {run.info.label}",
+                 fontsize=9)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(path, format="png")
