@@ -33,7 +33,7 @@ from twipr_bringup.graph import DEFAULT_PARAMS_FILE, NODES, PLANT, RECORDER, VIZ
 from twipr_bringup.launch.supervisor import ProcessSpec, StallDetector, Supervisor, SupervisorResult
 from twipr_bringup.viz.bridge import DEFAULT_HOST, DEFAULT_PORT, port_free
 from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig
-from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.cli import integer_in, quiet_cli
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.params.file import (
     format_param,
@@ -463,7 +463,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--foxglove", action="store_true",
                    help="also start twipr_viz with a Foxglove WebSocket server (open "
                         "ws://HOST:PORT in the Foxglove app; docs/visualization.md)")
-    p.add_argument("--foxglove-port", type=int, default=DEFAULT_PORT, metavar="P",
+    p.add_argument("--foxglove-port", type=integer_in(1, 65535), default=DEFAULT_PORT,
+                   metavar="P",
                    help="with --foxglove: TCP port (default %(default)s)")
     p.add_argument("--foxglove-host", default=DEFAULT_HOST, metavar="HOST",
                    help="with --foxglove: address to listen on (default %(default)s, this "

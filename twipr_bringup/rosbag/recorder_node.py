@@ -31,7 +31,7 @@ from twipr_bringup.bag.schema import SchemaError, message_definition, normalize_
 from twipr_bringup.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
 from twipr_bringup.viz.tf_bag import DEFAULT_TF_RATE, BagViz
 from twipr_msgs_py.cdr import leading_stamp_ns
-from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.cli import finite, quiet_cli
 from twipr_msgs_py.msg_types import MessageTypeError, message_class
 from twipr_msgs_py.topics import (
     CLOCK,
@@ -523,7 +523,7 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--resume", action="store_true",
                    help="go on in DIR after the files already there (a respawned recorder: "
                    "the next file of the same bag)")
-    p.add_argument("--tf-rate", type=float, default=DEFAULT_TF_RATE, metavar="HZ",
+    p.add_argument("--tf-rate", type=finite, default=DEFAULT_TF_RATE, metavar="HZ",
                    help="/tf and robot markers per second of sim time, derived from the "
                    "ground truth (0 = none; default %(default)g)")
     p.add_argument("--run-info", default=None, metavar="JSON_OR_FILE",

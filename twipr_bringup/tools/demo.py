@@ -33,7 +33,7 @@ from typing import Any
 from twipr_bringup.offline.metrics import PAPER_BAR, check_bar
 from twipr_bringup.viz.bridge import DEFAULT_HOST, DEFAULT_PORT, LAYOUT_FILE, port_free
 from twipr_control.current_pi import DESIGN_NAMES
-from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.cli import integer_in, quiet_cli
 
 __all__ = ["main"]
 
@@ -86,7 +86,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="sim-time seconds to keep running after arrival (default 1)")
     p.add_argument("--foxglove", action="store_true",
                    help="serve the live view to the Foxglove app (twipr-bringup --foxglove)")
-    p.add_argument("--foxglove-port", type=int, default=DEFAULT_PORT, metavar="P",
+    p.add_argument("--foxglove-port", type=integer_in(1, 65535), default=DEFAULT_PORT,
+                   metavar="P",
                    help="with --foxglove: TCP port on 127.0.0.1 (default %(default)s)")
     p.add_argument("--timeout", type=float, default=300.0,
                    help="wall-clock seconds to wait for arrival (default 300)")

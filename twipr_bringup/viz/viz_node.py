@@ -105,10 +105,9 @@ class VizNode(GraphNode):
         self._taps: dict[str, Any] = {}  # topic -> its newest-sample reader
         self._tap(ALWAYS)
         for spec in EVENTS:
-            if spec is not GOAL_POSE or self.bridge is not None:
-                self.create_subscription(spec.msg_class, spec.name,
-                                         lambda data, s=spec: self._on_event(s, data),
-                                         spec.qos(), raw=True)
+            self.create_subscription(spec.msg_class, spec.name,
+                                     lambda data, s=spec: self._on_event(s, data),
+                                     spec.qos(), raw=True)
         self._client_goals: collections.deque[bytes] = (
             self.bridge.goals if self.bridge is not None else collections.deque())
         self._timer = steady_timer(self, 1.0 / values["view_rate"], self._on_tick)
