@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
+from typing import Any
 
 import pytest
 
@@ -214,3 +215,33 @@ def test_strip_picks_the_key_instants() -> None:
     assert x[-1] == pytest.approx(np.pi / 2, rel=1e-3)
     assert path_coordinate(X[::-1], Y[::-1], yaw[::-1])[-1] == pytest.approx(-np.pi / 2,
                                                                               rel=1e-3)
+
+
+def test_bag_viz_writes_what_is_selected_and_survives_garbage() -> None:
+    from twipr_bringup.viz.tf_bag import BagViz
+
+    class Writer:  # the two BagWriter calls BagViz makes
+        def __init__(self) -> None:
+            self.topics: list[str] = []
+            self.records: list[tuple[str, int]] = []
+
+        def add_topic(self, name: str, type_name: str, qos: Any) -> int:
+            self.topics.append(name)
+            return len(self.topics) - 1
+
+        def write(self, channel: int, data: bytes, log_ns: int, publish_ns: int) -> None:
+            self.records.append((self.topics[channel], log_ns))
+
+    w = Writer()
+    viz = BagViz(w, {"parameters": {"robot": {"wheel_radius": 0.05}}}, tf_rate=100.0,
+                 wanted=lambda name: name != MARKERS.name)
+    viz.feed(GROUND_TRUTH.name, b"\x00\x01\x00\x00garbage", 0)
+    assert viz.errors == 1 and w.records == []
+    for k in range(8):
+        t = k * 2_500_000
+        viz.feed(GROUND_TRUTH.name, serialize(convert.odometry(t, 0, 0, 0, 0, 0, 0, 0)), t)
+    viz.feed("/imu/data", b"anything", 0)  # not an input: ignored
+    assert [n for n, _ in w.records] == ["/robot_description", "/tf_static", "/tf", "/tf"]
+    assert [t for n, t in w.records if n == "/tf"] == [0, 10_000_000]
+    assert MARKERS.name not in w.topics
+    assert viz.scene.robot.r == 0.05

@@ -183,8 +183,9 @@ class RecorderNode(Node):
                                 records={RUN_RECORD: ri.to_record(self.run_info)})
         self.output_dir = Path(output_dir)
         # /tf, /tf_static, /robot_description, markers from what is written (viz.tf_bag)
-        self._viz = BagViz(self.writer, self.run_info, tf_rate, lambda name: bool(
-            select_topics([name], self._names, regex, exclude))) if tf_rate > 0 else None
+        self._viz = BagViz(self.writer, self.run_info, tf_rate, lambda name: name in
+                           select_topics([name], self._names, regex, exclude)
+                           ) if tf_rate > 0 else None
         self._recs: list[_Rec] = []
         self._by_name: dict[str, _Rec] = {}
         self._offered: dict[str, list[Any]] = {}
