@@ -267,3 +267,44 @@ def test_fast_messages_are_read_on_the_fast_path(graph_bag: Path) -> None:
             assert len(m.message) == reader.length, name
             reader.read(m.message)
         assert reader.slow_reads == 0, name
+
+
+def test_bag_shows_the_robot(graph_bag: Path) -> None:
+    """/tf follows the ground truth (base_link) and the encoders (the wheels),
+    /robot_description is the URDF, the markers draw the robot, the goal and the plan."""
+    import math
+    import xml.etree.ElementTree as ET
+
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    strict = rosbags_read(graph_bag)
+
+    def decoded(spec: Any) -> list[Any]:
+        return [store.deserialize_cdr(raw, spec.type) for _t, raw in strict[spec.name]]
+
+    def at(msgs: list[Any]) -> dict[tuple[int, int], Any]:
+        return {(m.header.stamp.sec, m.header.stamp.nanosec): m for m in msgs}
+
+    truth, joints = at(decoded(tp.GROUND_TRUTH)), at(decoded(tp.JOINT_STATES))
+    tfs = decoded(tp.TF)
+    assert len(tfs) == pytest.approx(len(truth) / 4, abs=2)  # 100 Hz of the 400 Hz truth
+    base, left, right = tfs[-1].transforms
+    assert (base.header.frame_id, base.child_frame_id) == ("odom", "base_link")
+    stamp = (base.header.stamp.sec, base.header.stamp.nanosec)
+    where = truth[stamp].pose.pose
+    assert (base.transform.translation.x, base.transform.translation.y) == (
+        where.position.x, where.position.y)  # base_link ends where the robot went
+    assert base.transform.rotation == where.orientation
+    assert where.position.x != 0.0
+    for t, angle in ((left, joints[stamp].position[0]), (right, joints[stamp].position[1])):
+        q = t.transform.rotation
+        turned = 2 * math.atan2(q.y, q.w)
+        assert math.remainder(turned - angle, 2 * math.pi) == pytest.approx(0.0, abs=0.05)
+    urdf = ET.fromstring(decoded(tp.ROBOT_DESCRIPTION)[0].data)
+    assert {j.get("name"): j.get("type") for j in urdf.iter("joint")} == {
+        tp.LEFT_JOINT: "continuous", tp.RIGHT_JOINT: "continuous", "imu_joint": "fixed"}
+    assert [t.child_frame_id for t in decoded(tp.TF_STATIC)[0].transforms] == ["imu_link"]
+    ns = {m.ns for a in decoded(tp.MARKERS) for m in a.markers}
+    assert {"twipr/body", "twipr/left_wheel", "twipr/right_wheel", "twipr/goal",
+            "twipr/plan"} <= ns

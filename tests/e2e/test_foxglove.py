@@ -1,7 +1,7 @@
 """The live view, seen by an outside client written from the Foxglove WebSocket protocol.
 
 One graph, as a user starts it: ``twipr-bringup --composed --wait-for-goal --foxglove
---foxglove-port P --record DIR``. The clients here use only the `websockets` library and
+--foxglove-port P``. The clients here use only the `websockets` library and
 the protocol (subprotocol, serverInfo/advertise JSON, subscribe, binary message data
 0x01 + u32 subscription + u64 time + payload, client advertise + publish); every payload
 is decoded as ROS 2 CDR by rosbags' Jazzy type store, a third party. The goal of a 0.3 m
@@ -10,8 +10,7 @@ move is published from a client (client-publish), in CDR encoded by rosbags.
 While the robot drives: one client sends garbage (not JSON, unknown opcodes, bytes that
 are no PoseStamped, a channel the server does not take, a goal too far), another drops
 its connection mid-stream; the graph must not notice. After it, a late client still gets
-the robot description and the plan. Then Ctrl-C: the bag holds /tf (base_link where the
-robot went), /robot_description (a URDF) and markers, all strict in rosbags.
+the robot description and the plan. (The same topics in a bag: tests/e2e/test_bag_strict.py.)
 """
 
 from __future__ import annotations
@@ -36,7 +35,7 @@ websockets = pytest.importorskip("websockets")
 rosbags_typesys = pytest.importorskip("rosbags.typesys")
 pytest.importorskip("foxglove")
 
-from strict_bag import private_domain, rosbags_read  # noqa: E402
+from strict_bag import private_domain  # noqa: E402
 
 from twipr_bringup.viz.bridge import free_port  # noqa: E402
 from twipr_msgs_py import topics as tp  # noqa: E402
@@ -201,14 +200,14 @@ async def session(port: int, proc: subprocess.Popen, log: Path) -> dict[str, Any
 @pytest.fixture(scope="module")
 def live(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     root = tmp_path_factory.mktemp("foxglove")
-    bag, log = root / "bag", root / "bringup.log"
+    log = root / "bringup.log"
     port = free_port()
     env = dict(os.environ, ROS_DOMAIN_ID=str(private_domain()))
     with log.open("w") as f:
         proc = subprocess.Popen(
             [sys.executable, "-m", "twipr_bringup.launch.bringup", "--composed",
-             "--wait-for-goal", "--foxglove", "--foxglove-port", str(port), "--record",
-             str(bag), "--sigint-timeout", "5", "--sigterm-timeout", "3"],
+             "--wait-for-goal", "--foxglove", "--foxglove-port", str(port),
+             "--sigint-timeout", "5", "--sigterm-timeout", "3"],
             stdout=f, stderr=subprocess.STDOUT, env=env, start_new_session=True)
     try:
         out = asyncio.run(session(port, proc, log))
@@ -220,7 +219,6 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
     out["log"] = log.read_text()
-    out["bag"] = bag
     return out
 
 
@@ -275,24 +273,3 @@ def test_garbage_and_a_vanished_client_do_not_disturb_the_graph(live: dict[str, 
     assert live["exit"] == 0, live["log"][-3000:]
     assert "died" not in live["log"]
 
-
-def test_bag_has_tf_urdf_and_markers(live: dict[str, Any]) -> None:
-    strict = rosbags_read(live["bag"])  # every record decodes at its exact size
-    tfs = [STORE.deserialize_cdr(raw, tp.TF.type) for _t, raw in strict[tp.TF.name]]
-    truth = {(m.header.stamp.sec, m.header.stamp.nanosec): m.pose.pose.position for m in (
-        STORE.deserialize_cdr(raw, tp.GROUND_TRUTH.type)
-        for _t, raw in strict[tp.GROUND_TRUTH.name])}
-    base = [t.transforms[0] for t in tfs]
-    assert {(b.header.frame_id, b.child_frame_id) for b in base} == {("odom", "base_link")}
-    last = base[-1]
-    where = truth[(last.header.stamp.sec, last.header.stamp.nanosec)]
-    assert (last.transform.translation.x, last.transform.translation.y) == (where.x, where.y)
-    assert last.transform.translation.x == pytest.approx(GOAL_X, abs=0.02)
-    # 100 Hz of sim time: a /tf every 4th ground truth message
-    assert len(tfs) == pytest.approx(len(truth) / 4, abs=2)
-    desc = STORE.deserialize_cdr(strict[tp.ROBOT_DESCRIPTION.name][0][1],
-                                 tp.ROBOT_DESCRIPTION.type)
-    assert urdf_joints(desc)[tp.RIGHT_JOINT] == "continuous"
-    ns = {m.ns for _t, raw in strict[tp.MARKERS.name]
-          for m in STORE.deserialize_cdr(raw, tp.MARKERS.type).markers}
-    assert {"twipr/body", "twipr/left_wheel", "twipr/goal", "twipr/plan"} <= ns
