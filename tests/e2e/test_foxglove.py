@@ -55,6 +55,7 @@ class Client:
         self.by_sub: dict[int, str] = {}  # subscription id -> topic
         self.got: dict[str, list[Any]] = {}  # topic -> decoded messages
         self.statuses: list[str] = []
+        self.times: list[int] = []  # server time messages [ns]
         self.server_info: dict[str, Any] = {}
 
     @classmethod
@@ -97,6 +98,9 @@ class Client:
                     self.channels[ch["topic"]] = ch
             elif msg["op"] == "status":
                 self.statuses.append(msg["message"])
+            return
+        if frame[0] == 0x02:  # time: the server's clock (sim time here)
+            self.times.append(struct.unpack_from("<Q", frame, 1)[0])
             return
         assert frame[0] == 0x01, frame[:1]  # message data
         sub, _log_ns = struct.unpack_from("<IQ", frame, 1)
@@ -183,6 +187,7 @@ async def session(port: int, proc: subprocess.Popen, log: Path) -> dict[str, Any
     await main.pump(lambda: at_rest_at_goal(main), "/odom at rest at the goal")
     out["odom_after_garbage"] = len(main.got[tp.ODOM.name]) - n_before
     out["main"] = main.got
+    out["times"] = main.times
     await bad.ws.close()
     # a late client still gets what is latched
     late = await Client.connect(port, proc, log)
@@ -223,7 +228,7 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 
 
 def test_client_sees_the_robot_drive_to_the_goal(live: dict[str, Any]) -> None:
-    assert live["server_info"]["capabilities"] == ["clientPublish"]
+    assert set(live["server_info"]["capabilities"]) == {"clientPublish", "time"}
     for topic in (tp.ODOM.name, tp.TF.name, tp.ROBOT_DESCRIPTION.name, tp.PLAN.name):
         ch = live["channels"][topic]
         assert ch["encoding"] == "cdr" and ch["schemaEncoding"] == "ros2msg", ch
@@ -241,6 +246,11 @@ def test_client_sees_the_robot_drive_to_the_goal(live: dict[str, Any]) -> None:
                                                                         "imu_link")]
     plan = got[tp.PLAN.name][-1]
     assert plan.poses[-1].pose.position.x == pytest.approx(GOAL_X)
+    # the app's clock is sim time: it moves on with the robot, up to the newest /odom
+    times = live["times"]
+    assert times == sorted(times) and times[-1] > 0
+    stamp = odom.header.stamp.sec * 1_000_000_000 + odom.header.stamp.nanosec
+    assert times[-1] <= stamp + 1_000_000_000
 
 
 def urdf_joints(desc: Any) -> dict[str, str]:

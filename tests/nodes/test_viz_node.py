@@ -44,6 +44,14 @@ def test_viz_node_shows_the_robot_over_dds(ctx: Any) -> None:
         assert h.spin_until(lambda: bool(desc))
         body = ET.fromstring(desc[0].data).find("link[@name='base_link']/inertial/origin")
         assert body.get("xyz") == "0 0 0.1"  # the node's robot parameters
+        # bytes that are no Odometry on the truth's topic: rejected at the door, counted
+
+        def garbage_rejected() -> bool:
+            gt_pub.publish(b"\x00\x01\x00\x00 no odometry")
+            entry = node.health.inputs.get(GROUND_TRUTH.name)
+            return entry is not None and entry.rejected > 0
+
+        assert h.spin_until(garbage_rejected)
         # the robot at X = 0.4 m, leaning forward by 0.1 rad; the viewer takes the newest
         pitch = 0.1
 

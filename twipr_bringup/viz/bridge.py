@@ -146,7 +146,7 @@ class FoxgloveBridge:
         try:
             self.server = foxglove.start_server(
                 name="twipr", host=host, port=port, context=self._ctx,
-                capabilities=[foxglove.Capability.ClientPublish],
+                capabilities=[foxglove.Capability.ClientPublish, foxglove.Capability.Time],
                 supported_encodings=["cdr"],
                 server_listener=type("Listener", (_Listener, ServerListener), {})(self))
         except Exception as exc:  # foxglove-sdk raises RuntimeError (FoxgloveError)

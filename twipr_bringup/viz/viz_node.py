@@ -129,24 +129,31 @@ class VizNode(GraphNode):
         """Take the newest sample of every periodic topic, forward it, redraw the robot,
         and pass the app's goals through the door."""
         self._tap(ALWAYS | (self.bridge.watched() if self.bridge is not None else set()))
-        fresh = []
         for spec in PERIODIC:
             sub = self._taps.get(spec.name)
             data = _newest(sub) if sub is not None else None
             if data is None:
                 continue
-            self._newest[spec.name] = data
-            fresh.append(spec.name)
-            if self.bridge is not None:
-                self.bridge.log(spec.name, data, leading_stamp_ns(data))
-        if JOINT_STATES.name in fresh:
-            self.scene.feed(JOINT_STATES.name, self._newest[JOINT_STATES.name])
-        if GROUND_TRUTH.name in fresh:
-            data = self._newest[GROUND_TRUTH.name]
-            self._sim_ns = leading_stamp_ns(data)
-            self._show(self.scene.feed(GROUND_TRUTH.name, data))
+            try:  # the door: bytes from any publisher on the topic
+                self._on_sample(spec, data)
+            except Exception as exc:
+                self.health.reject(spec.name, f"{type(exc).__name__}: {exc}")
+        if self.bridge is not None:
+            self.bridge.server.broadcast_time(self._sim_ns)  # the app's clock: sim time
         while self._client_goals:
             self._on_client_goal(self._client_goals.popleft())
+
+    def _on_sample(self, spec: Any, data: bytes) -> None:
+        """The newest sample of a periodic topic: forwarded; the robot redrawn from the
+        truth and the encoders."""
+        stamp = leading_stamp_ns(data)
+        out = self.scene.feed(spec.name, data)  # /tf, markers (truth); wheel angles
+        if spec is GROUND_TRUTH:
+            self._sim_ns = stamp
+        self._show(out)
+        self._newest[spec.name] = data
+        if self.bridge is not None:
+            self.bridge.log(spec.name, data, stamp)
 
     def _on_client_goal(self, data: bytes) -> None:
         """A /goal_pose from a Foxglove client: checked at the goal door, then sent on
