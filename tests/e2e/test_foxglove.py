@@ -283,3 +283,18 @@ def test_garbage_and_a_vanished_client_do_not_disturb_the_graph(live: dict[str, 
     assert live["exit"] == 0, live["log"][-3000:]
     assert "died" not in live["log"]
 
+
+
+def test_a_port_in_use_is_one_line_before_any_node() -> None:
+    import socket
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        res = subprocess.run([sys.executable, "-m", "twipr_bringup.launch.bringup",
+                              "--foxglove", "--foxglove-port", str(port)],
+                             capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2
+    assert res.stderr.count("\n") == 1 and f"127.0.0.1:{port} is not free" in res.stderr
+    assert "process started" not in res.stdout + res.stderr and "Traceback" not in res.stderr
