@@ -512,6 +512,8 @@ def test_bag_has_every_message_the_nodes_published(separate, bag_decoded, bag_st
     diagnostics = expected.pop(tp.DIAGNOSTICS.name)
     counts = dict(bag_decoded.counts)
     assert counts.pop(tp.DIAGNOSTICS.name) > 0 and diagnostics > 0  # + bringup's own
+    for spec in tp.VIZ_TOPICS:  # derived by the recorder itself (/tf, the URDF, markers)
+        assert counts.pop(spec.name, 0) > 0, spec.name
     if counts.get(tp.GOAL_POSE.name, 0) == expected[tp.GOAL_POSE.name] - 1:
         # /goal_pose is volatile (RViz's is): a goal sent while the recorder's reader had
         # not yet matched twipr-goal's writer is not delivered to it (REFERENCE §10); the
