@@ -245,3 +245,26 @@ def test_bag_viz_writes_what_is_selected_and_survives_garbage() -> None:
     assert [t for n, t in w.records if n == "/tf"] == [0, 10_000_000]
     assert MARKERS.name not in w.topics
     assert viz.scene.robot.r == 0.05
+
+
+@pytest.mark.parametrize("pose", [(0.0, 0.0, 0.0, 0.0), (1.25, -0.5, 2.0, -0.2),
+                                  (-3.0, 7.5, -3.1, 0.05)])
+def test_fast_paths_equal_the_messages(pose: tuple[float, float, float, float]) -> None:
+    """The patched marker bytes are exactly the built message's; the truth read in place
+    is the deserialized one, whatever the frame ids, and a tail falls back."""
+    from rclpy.serialization import serialize_message
+
+    X, Y, yaw, pitch = pose
+    q = yaw_pitch_to_quaternion(yaw, pitch)
+    robot = RobotParams(track_width=0.2, com_height=0.07)
+    fast = markers.RobotMarkers(robot)
+    stamp = 12_345_678_901
+    assert fast.bytes(stamp, X, Y, q) == serialize(markers.robot_markers(stamp, robot, X, Y,
+                                                                         q))
+    scene = Scene(robot, SensorParams(), tf_rate=0.0)
+    for frame, child in (("odom", "base_link"), ("o", "b"), ("world_frame", "")):
+        msg = convert.odometry(stamp, X, Y, yaw, pitch, 0.1, 0.2, 0.3, frame, child)
+        for data in (serialize(msg), serialize_message(msg) + b"\x00" * 8):
+            got = scene._odom_pose(data)
+            p, o = msg.pose.pose.position, msg.pose.pose.orientation
+            assert got == (p.x, p.y, (o.x, o.y, o.z, o.w))

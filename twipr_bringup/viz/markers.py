@@ -9,6 +9,7 @@ id, so a message holding only some of them leaves the others in place.
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Sequence
 from typing import Any
 
@@ -20,7 +21,7 @@ from twipr_msgs_py.topics import ODOM_FRAME
 from twipr_sim.params import RobotParams
 from twipr_sim.urdf import body_shape, wheel_width
 
-__all__ = ["goal_markers", "plan_markers", "robot_markers", "rotate"]
+__all__ = ["RobotMarkers", "goal_markers", "plan_markers", "robot_markers", "rotate"]
 
 Quat = tuple[float, float, float, float]  # (x, y, z, w)
 
@@ -82,6 +83,64 @@ def robot_markers(stamp_ns: int, robot: RobotParams, X: float, Y: float, q: Quat
         m.scale.z = wheel_width(robot)
         out.markers.append(m)
     return out
+
+
+class RobotMarkers:
+    """`robot_markers` as exact CDR bytes, fast: the message is serialized once and its
+    stamps, positions and orientations are patched in place (a few µs instead of a
+    message build and a serialization). `bytes(stamp_ns, X, Y, q)` equals
+    `cdr.serialize(robot_markers(stamp_ns, robot, X, Y, q))`."""
+
+    _FIELDS = ("position.x", "position.y", "position.z", "orientation.x", "orientation.y",
+               "orientation.z", "orientation.w")
+
+    def __init__(self, robot: RobotParams) -> None:
+        from twipr_msgs_py.cdr import serialize
+
+        self.robot = robot
+        msg = robot_markers(0, robot, 0.0, 0.0, (0.0, 0.0, 0.0, 1.0))
+        self._n = len(msg.markers)
+        for i, m in enumerate(msg.markers):  # sentinels, each once in the bytes
+            m.header.stamp.sec = 1_987_654_000 + i
+            m.header.stamp.nanosec = 987_654_000 + i
+            for j, name in enumerate(self._FIELDS):
+                part, attr = name.split(".")
+                setattr(getattr(m.pose, part), attr, -1.234567891e7 - 1000.0 * i - j)
+        data = serialize(msg)
+        self._stamps = [_find(data, struct.pack("<iI", 1_987_654_000 + i, 987_654_000 + i))
+                        for i in range(self._n)]
+        self._poses = [_find(data, struct.pack("<7d", *(-1.234567891e7 - 1000.0 * i - j
+                                                        for j in range(7))))
+                       for i in range(self._n)]
+        self._buf = bytearray(data)
+
+    def bytes(self, stamp_ns: int, X: float, Y: float, q: Quat) -> bytes:
+        """The exact CDR bytes of the robot's markers at pose (X, Y [m], orientation q)."""
+        body = body_shape(self.robot)
+        r, half = self.robot.r, 0.5 * self.robot.d
+        c = rotate(q, (0.0, 0.0, body.center_z))
+        left, right = rotate(q, (0.0, half, 0.0)), rotate(q, (0.0, -half, 0.0))
+        wheel_q = _mul(q, _HALF_X)
+        poses = ((X + c[0], Y + c[1], r + c[2], *q),
+                 (X + left[0], Y + left[1], r + left[2], *wheel_q),
+                 (X + right[0], Y + right[1], r + right[2], *wheel_q))
+        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        buf = self._buf
+        for off in self._stamps:
+            _STAMP.pack_into(buf, off, sec, nanosec)
+        for off, pose in zip(self._poses, poses, strict=True):
+            _POSE.pack_into(buf, off, *pose)
+        return bytes(buf)
+
+
+_STAMP = struct.Struct("<iI")
+_POSE = struct.Struct("<7d")
+
+
+def _find(data: bytes, pattern: bytes) -> int:
+    if data.count(pattern) != 1:
+        raise RuntimeError("cannot locate a marker field in its CDR bytes")
+    return data.index(pattern)
 
 
 def goal_markers(stamp_ns: int, position: Sequence[float], orientation: Quat) -> Any:

@@ -9,6 +9,8 @@ and on the Foxglove bridge: one derivation for both, so a bag and the live view 
 
 from __future__ import annotations
 
+import struct
+
 from rclpy.serialization import deserialize_message
 
 from twipr_bringup.viz import markers, tf
@@ -29,6 +31,9 @@ from twipr_sim.params import RobotParams, SensorParams
 from twipr_sim.urdf import robot_urdf
 
 __all__ = ["DEFAULT_TF_RATE", "Scene"]
+
+_U32 = struct.Struct("<I")
+_SEVEN = struct.Struct("<7d")
 
 DEFAULT_TF_RATE = 100.0  # [Hz of sim time] /tf and robot markers in a bag
 Output = list[tuple[TopicSpec, bytes]]
@@ -57,6 +62,7 @@ class Scene:
             convert.joint_state(0, convert.WHEEL_JOINTS, position=[0.0, 0.0],
                                 velocity=[0.0, 0.0]), field="position")
         self._odom_cls = GROUND_TRUTH.msg_class
+        self._robot_markers = markers.RobotMarkers(robot)
         self._goal_cls = GOAL_POSE.msg_class
         self._plan_cls = PLAN.msg_class
         self.pose: tuple[float, float, tuple[float, float, float, float]] | None = None
@@ -91,10 +97,25 @@ class Scene:
             if stamp < self._next_ns:
                 return []
             self._next_ns = (stamp // self._period_ns + 1) * self._period_ns
+        X, Y, q = self._odom_pose(data)
+        self.pose = (X, Y, q)
+        transforms = tf.robot_transforms(self.robot, X, Y, q, *self._wheels)
+        return [(TF, tf.encode_tf(stamp, transforms)),
+                (MARKERS, self._robot_markers.bytes(stamp, X, Y, q))]
+
+    def _odom_pose(self, data: bytes) -> tuple[float, float, tuple[float, float, float, float]]:
+        """(X, Y, orientation) of nav_msgs/Odometry bytes: read in place (past the two
+        frame id strings) when little endian and exactly sized, else deserialized."""
+        if data[1] == 1 and len(data) >= 24:
+            off = 12  # header, stamp
+            for _ in range(2):  # header.frame_id, child_frame_id
+                off += (-(off - 4)) % 4
+                off += 4 + _U32.unpack_from(data, off)[0]
+            off += (-(off - 4)) % 8  # pose.pose.position: doubles
+            # the rest: covariance (36), twist (6 + 36 doubles); nothing else may follow
+            if len(data) == off + 8 * (7 + 36 + 6 + 36):
+                X, Y, _z, qx, qy, qz, qw = _SEVEN.unpack_from(data, off)
+                return X, Y, (qx, qy, qz, qw)
         odom = deserialize_message(data, self._odom_cls)
         p, o = odom.pose.pose.position, odom.pose.pose.orientation
-        q = (o.x, o.y, o.z, o.w)
-        self.pose = (p.x, p.y, q)
-        transforms = tf.robot_transforms(self.robot, p.x, p.y, q, *self._wheels)
-        return [(TF, tf.encode_tf(stamp, transforms)),
-                (MARKERS, serialize(markers.robot_markers(stamp, self.robot, p.x, p.y, q)))]
+        return p.x, p.y, (o.x, o.y, o.z, o.w)
