@@ -110,14 +110,15 @@ class VizNode(GraphNode):
                                      spec.qos(), raw=True)
         self._client_goals: collections.deque[bytes] = (
             self.bridge.goals if self.bridge is not None else collections.deque())
+        self._static_sent = False  # the URDF and /tf_static go out at the first tick
         self._timer = steady_timer(self, 1.0 / values["view_rate"], self._on_tick)
-        self._publish_static()
 
     # -- callbacks ---------------------------------------------------------------------
     def _publish_static(self) -> None:
         """The URDF (latched on DDS) and the static transforms (to Foxglove)."""
         self.pub_description.publish(String(data=self.scene.urdf))
         self._forward(self.scene.static(0))
+        self._static_sent = True
 
     def _on_event(self, spec: Any, data: bytes) -> None:
         """A goal, a plan, diagnostics...: forwarded whole; goal and plan drawn too."""
@@ -128,6 +129,8 @@ class VizNode(GraphNode):
     def _on_tick(self) -> None:
         """Take the newest sample of every periodic topic, forward it, redraw the robot,
         and pass the app's goals through the door."""
+        if not self._static_sent:
+            self._publish_static()
         self._tap(ALWAYS | (self.bridge.watched() if self.bridge is not None else set()))
         for spec in PERIODIC:
             sub = self._taps.get(spec.name)
