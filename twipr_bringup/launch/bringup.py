@@ -37,13 +37,15 @@ from twipr_bringup.graph import (
     PLANT,
     RECORDER,
     REPLACEABLE,
+    VIZ,
     NodeSpec,
     replaced,
 )
 from twipr_bringup.launch.supervisor import ProcessSpec, StallDetector, Supervisor, SupervisorResult
 from twipr_bringup.rosbag.verify import PublishedTally, compare_recording
+from twipr_bringup.viz.bridge import DEFAULT_HOST, DEFAULT_PORT, port_free
 from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig
-from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.cli import integer_in, quiet_cli
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.health import ERROR
 from twipr_msgs_py.params.file import (
@@ -141,6 +143,8 @@ class BringupConfig:
     respawn: bool = False  # restart a dead node (not the plant) instead of stopping
     sets: tuple[str, ...] = ()  # --set KEY=VALUE overrides, on every node
     replace: tuple[tuple[str, str], ...] = ()  # (node, MODULE:CLASS): your controller there
+    viz: bool = False  # start the viz node (URDF, markers on DDS)
+    foxglove: tuple[str, int] | None = None  # (host, port): the viz node's Foxglove server
     python: str = sys.executable
 
     def __post_init__(self) -> None:
@@ -164,6 +168,9 @@ class BringupConfig:
             if name not in REPLACEABLE:
                 raise BringupError(f"--replace {name}={target}: only {', '.join(REPLACEABLE)} "
                                    "can be replaced (docs/controller_contract.md)")
+        if self.foxglove is not None and not 1 <= self.foxglove[1] <= 65535:
+            raise BringupError(f"--foxglove-port must lie in [1, 65535], got "
+                               f"{self.foxglove[1]}")
         extra = [n for n in self.expect if n != RECORDER.name]
         if extra:
             raise BringupError(f"--expect: unknown node(s) {', '.join(extra)}; only "
@@ -251,6 +258,13 @@ def build_process_specs(cfg: BringupConfig) -> list[ProcessSpec]:
             stop_group=RECORDER.stop_group,
         ))
     overrides = build_overrides(cfg)
+    if cfg.viz or cfg.foxglove is not None:  # the viewer's node, beside the graph
+        host, port = cfg.foxglove or ("", 0)
+        viz = {**sets_as_params(cfg.sets), "foxglove": cfg.foxglove is not None,
+               **({"foxglove_host": host, "foxglove_port": port} if cfg.foxglove else {})}
+        specs.append(ProcessSpec(VIZ.name, [cfg.python, "-m", VIZ.module,
+                                            *node_args(params_file, VIZ.name, viz)],
+                                 stop_group=VIZ.stop_group))
     if cfg.composed:
         specs.append(ProcessSpec(
             COMPOSED_NAME,
@@ -479,6 +493,18 @@ def _parser() -> argparse.ArgumentParser:
                    help="run your own outer-loop controller (the per-tick contract, "
                         "docs/controller_contract.md) in that node's place, e.g. "
                         "twipr_lqr=examples.pole_placement:PolePlacement")
+    p.add_argument("--viz", action="store_true",
+                   help="also start twipr_viz: /robot_description and /twipr/markers for "
+                        "RViz (fixed frame odom)")
+    p.add_argument("--foxglove", action="store_true",
+                   help="also start twipr_viz with a Foxglove WebSocket server (open "
+                        "ws://HOST:PORT in the Foxglove app; docs/visualization.md)")
+    p.add_argument("--foxglove-port", type=integer_in(1, 65535), default=DEFAULT_PORT,
+                   metavar="P",
+                   help="with --foxglove: TCP port (default %(default)s)")
+    p.add_argument("--foxglove-host", default=DEFAULT_HOST, metavar="HOST",
+                   help="with --foxglove: address to listen on (default %(default)s, this "
+                        "host only)")
     p.add_argument("--dry-run", action="store_true",
                    help="print the commands that would be started and exit")
     p.add_argument("--composed-child", default=None, help=argparse.SUPPRESS)
@@ -521,7 +547,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                             wait_for_goal=args.wait_for_goal,
                             nodes=_names(args.nodes) if args.nodes is not None else None,
                             expect=_names(args.expect), respawn=args.respawn,
-                            sets=tuple(args.sets),
+                            sets=tuple(args.sets), viz=args.viz,
+                            foxglove=(args.foxglove_host, args.foxglove_port)
+                            if args.foxglove else None,
                             replace=tuple(_replacement(r) for r in args.replace))
         for _, target in cfg.replace:  # imports here: a typo is one line, before any start
             load_controller(target)
@@ -534,6 +562,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         network_env(args.network, args.peer, os.environ)
         if cfg.record is not None:  # a file, an old bag, a live one: refused before any start
             prepare_bag_dir(cfg.record, create=False)
+        if cfg.foxglove is not None and not args.dry_run:  # before any node starts
+            busy = port_free(*cfg.foxglove)
+            if busy:
+                raise BringupError(f"--foxglove: {busy}")
     except ValueError as exc:
         print(f"twipr-bringup: error: {exc}", file=sys.stderr)
         return 2

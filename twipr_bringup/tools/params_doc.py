@@ -33,6 +33,7 @@ DOC_PATH = Path(__file__).resolve().parents[2] / "docs" / "parameters.md"
 def sections() -> list[tuple[str, type[Section]]]:
     """(title, section) of every declared section: the params file's, then the nodes'."""
     from twipr_bringup.controller.host_node import ControllerHostParams
+    from twipr_bringup.viz.viz_node import VizNodeParams
     from twipr_control.current_pi_node import CurrentPiNodeParams
     from twipr_control.lqr_node import LqrNodeParams
     from twipr_sim.plant_node import PlantNodeParams
@@ -43,7 +44,8 @@ def sections() -> list[tuple[str, type[Section]]]:
     nodes = [("node twipr_plant (`-p`, not in the file)", PlantNodeParams),
              ("node twipr_current_pi", CurrentPiNodeParams),
              ("node twipr_lqr", LqrNodeParams),
-             ("node twipr_lqr replaced (twipr-bringup --replace)", ControllerHostParams)]
+             ("node twipr_lqr replaced (twipr-bringup --replace)", ControllerHostParams),
+             ("node twipr_viz (`twipr-bringup --viz` or `--foxglove`)", VizNodeParams)]
     return cores + nodes
 
 
