@@ -11,9 +11,12 @@ from typing import Any
 import pytest
 from domains import assign_worker_domain, node_test_domain
 
+from twipr_msgs_py.dds import apply_loopback_profile
+
 # Each pytest process (and xdist worker) gets its own ROS_DOMAIN_ID (tests/domains.py) so
 # parallel runs on one machine do not hear each other; discovery never leaves the loopback.
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+apply_loopback_profile(os.environ)  # ... and every socket on 127.0.0.1 (twipr_msgs_py.dds)
 assign_worker_domain()
 os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)

@@ -33,6 +33,7 @@ from twipr_bringup.graph import DEFAULT_PARAMS_FILE, NODES, PLANT, RECORDER, Nod
 from twipr_bringup.launch.supervisor import ProcessSpec, StallDetector, Supervisor, SupervisorResult
 from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig
 from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.dds import apply_loopback_profile
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.params.file import (
     format_param,
@@ -485,6 +486,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         check_params_file(cfg.params_file, cfg.sets)
         network_env(args.network, args.peer, os.environ)
+        apply_loopback_profile(os.environ)  # loopback only, unless the user asked otherwise
     except ValueError as exc:
         print(f"twipr-bringup: error: {exc}", file=sys.stderr)
         return 2

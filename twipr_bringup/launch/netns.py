@@ -18,6 +18,7 @@ from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
 from twipr_bringup.launch.supervisor import LineCollector
+from twipr_msgs_py.dds import apply_loopback_profile
 from twipr_msgs_py.errors import TwiprError
 
 __all__ = ["Bringup", "Host", "NetnsError", "cannot_build", "two_hosts"]
@@ -44,8 +45,10 @@ class Host:
 
     def env(self, base: Mapping[str, str]) -> dict[str, str]:
         """`base` with the discovery variables of a tool started by hand on this host."""
-        return dict(base, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET", ROS_STATIC_PEERS=self.peer,
-                    FASTDDS_BUILTIN_TRANSPORTS="UDPv4")
+        env = dict(base, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET", ROS_STATIC_PEERS=self.peer,
+                   FASTDDS_BUILTIN_TRANSPORTS="UDPv4")
+        apply_loopback_profile(env)  # takes the loopback profile away: the veth is used
+        return env
 
 
 def cannot_build() -> str | None:
