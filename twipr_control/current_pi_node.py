@@ -113,9 +113,15 @@ class CurrentPiNode(GraphNode):
         self.pis = tuple(current_pi_for_model(model, config, PI_PERIOD, self.design,
                                               driver_delay=delay) for _ in range(2))
         wheels = convert.joint_state(0, convert.WHEEL_JOINTS, effort=[0.0, 0.0])
-        self._template = CdrTemplate(wheels, ["effort[0]", "effort[1]"])
-        self._reader = JointStateReader(wheels)
-        self._sp_reader = JointStateReader(wheels)
+        self._reader = JointStateReader(wheels)  # the plant's samples (untagged)
+        # commands carry the run id in header.frame_id: the voltages it sends, and the
+        # setpoints it takes (only the run's own LQR's; `twipr_msgs_py.node.commander`)
+        self._template = self.tagged(
+            convert.joint_state(0, convert.WHEEL_JOINTS, effort=[0.0, 0.0]),
+            lambda m: CdrTemplate(m, ["effort[0]", "effort[1]"]))
+        self._sp_reader = self.tagged(
+            convert.joint_state(0, convert.WHEEL_JOINTS, effort=[0.0, 0.0]), JointStateReader)
+        self._sp_gate = self.commands.gate(CURRENT_SETPOINTS.name)
         self.pub = self.create_publisher(MOTOR_VOLTAGES.msg_class, MOTOR_VOLTAGES.name,
                                          MOTOR_VOLTAGES.qos())
         self.sub_i = self.create_subscription(MOTOR_CURRENTS.msg_class, MOTOR_CURRENTS.name,
@@ -178,6 +184,8 @@ class CurrentPiNode(GraphNode):
         self._compute()
 
     def _on_setpoint(self, data: bytes) -> None:
+        if not self._sp_gate.passes(data):  # one bytes compare: the run's own LQR?
+            return
         stamp, values = self._sp_reader.read(data)
         _check_setpoint(values)
         self.check_stamp(stamp, "current setpoint")

@@ -83,9 +83,10 @@ class LqrNode(GraphNode):
         self.plan_max_poses: int = values["plan_max_poses"]
         self.controller = self.outer.controller()
         self.reference = self.outer.generator()
-        self._sp_t = CdrTemplate(convert.joint_state(0, convert.WHEEL_JOINTS,
+        # tagged with the run id: the current loops take setpoints of this run's LQR only
+        self._sp_t = self.tagged(convert.joint_state(0, convert.WHEEL_JOINTS,
                                                      effort=[0.0, 0.0]),
-                                 ["effort[0]", "effort[1]"])
+                                 lambda m: CdrTemplate(m, ["effort[0]", "effort[1]"]))
         self.pub_sp = self.create_publisher(CURRENT_SETPOINTS.msg_class, CURRENT_SETPOINTS.name,
                                             CURRENT_SETPOINTS.qos())
         self.pub_plan = self.create_publisher(PLAN.msg_class, PLAN.name, PLAN.qos())
@@ -132,7 +133,8 @@ class LqrNode(GraphNode):
                                         "reset it first (twipr-reset)")
         except GoalRejectedError as exc:
             self.goals_rejected += 1
-            self.get_logger().warning(f"goal rejected: {exc}")
+            self.get_logger().warning(f"goal from {self.senders(GOAL_POSE.name)} "
+                                      f"rejected: {exc}")
             self._goal_status = Status("goal", WARN, f"goal rejected: {exc}",
                                        goal_fields(frame, position, orientation))
             self.health.publish()
@@ -144,7 +146,8 @@ class LqrNode(GraphNode):
         self._last_goal_msg = key
         self._goal_reset_ns = self.reset_hook.last_ns  # the newest reset it came after
         self.get_logger().info(f"goal X={goal[0]:.3f} m, Y={goal[1]:.3f} m, "
-                               f"yaw={goal[2]:.3f} rad received")
+                               f"yaw={goal[2]:.3f} rad received from "
+                               f"{self.senders(GOAL_POSE.name)}")
         if self._last_stamp < 0:
             # Sim time has not started: announce acceptance with a provisional plan
             # (from the initial pose) so a plant with wait_for_goal starts.

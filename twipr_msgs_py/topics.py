@@ -175,3 +175,42 @@ TOPICS: tuple[TopicSpec, ...] = (
     GROUND_TRUTH, IMU_FILTERED, ODOM, GOAL_POSE, PLAN, RUN_CONFIG, READY, DIAGNOSTICS,
     RECORDER_PROGRESS, DISTURBANCE, RESET_EVENT, RESET_ACK,
 )
+
+# --- the run: which graph a message belongs to ------------------------------------------
+# Bringup on the host with the plant names each run (`run_id` in the run config, 12 hex
+# digits); a host without the plant learns it from the plant's /twipr/run_config. The
+# run's messages carry it, so latched messages of another graph on the same domain are
+# never taken for this one's: /twipr/ready and /twipr/reset_ack as "<node> <run id>", and
+# the commands (/motors/voltages, /motors/current_setpoints, /twipr/reset_event) in
+# header.frame_id (docs/safety.md, "One graph per domain").
+RUN_ID_KEY = "run_id"
+RUN_IDENTITY_KEYS = (RUN_ID_KEY, "host", "started")  # run config keys no node compares
+
+
+def tag_run(name: str, run_id: str) -> str:
+    """`name` as /twipr/ready and /twipr/reset_ack carry it: "<name> <run id>" (just the
+    name when there is no run id)."""
+    return f"{name} {run_id}" if run_id else name
+
+
+def split_run(data: str) -> tuple[str, str]:
+    """The (node name, run id) of a /twipr/ready or /twipr/reset_ack message ("" when it
+    carries none: a tool that does not know runs)."""
+    name, _, run_id = str(data).strip().partition(" ")
+    return name.lstrip("/"), run_id.strip()
+
+
+def describe_run(config: dict[str, Any]) -> str:
+    """One phrase naming a run from its run config: "run 3f2a… (plant on host h, started
+    at 10:52:01)"."""
+    out = f"run {config.get(RUN_ID_KEY) or '(unnamed)'}"
+    where = [f"plant on host {config['host']}"] if config.get("host") else []
+    if config.get("started"):
+        where.append(f"started at {config['started']}")
+    return out + (f" ({', '.join(where)})" if where else "")
+
+
+# Topics on which a node takes commands only from the one publisher the graph expects
+# (the run's own): topic name -> the graph node that publishes it (docs/safety.md).
+COMMANDED = {MOTOR_VOLTAGES.name: CURRENT_PI, CURRENT_SETPOINTS.name: LQR,
+             RESET_EVENT.name: PLANT, CLOCK.name: PLANT}

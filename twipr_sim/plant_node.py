@@ -116,6 +116,7 @@ from twipr_msgs_py.topics import (
     RESET_ACK,
     RESET_EVENT,
     RESET_SERVICE,
+    split_run,
 )
 from twipr_sim.params import SECTIONS, params_from_mapping
 from twipr_sim.plant import make_sim
@@ -225,8 +226,11 @@ class PlantNode(GraphNode):
         self._ground_truth_msg = CdrTemplate(convert.odometry(0, 0, 0, 0, 0, 0, 0, 0,
                                                   child_frame_id="base_link"), ODOM_FIELDS)
         self._clock_t = CdrTemplate(CLOCK.msg_class(), [], stamp="clock")
-        self._voltage_reader = JointStateReader(
-            convert.joint_state(0, convert.WHEEL_JOINTS, effort=[0.0, 0.0]))
+        # the run's current PI tags its voltages with the run id (header.frame_id): only
+        # those command the motors (`twipr_msgs_py.node.commander`)
+        self._voltage_reader = self.tagged(
+            convert.joint_state(0, convert.WHEEL_JOINTS, effort=[0.0, 0.0]), JointStateReader)
+        self._voltage_gate = self.commands.gate(MOTOR_VOLTAGES.name)
 
         self.pub_cur = self.create_publisher(MOTOR_CURRENTS.msg_class, MOTOR_CURRENTS.name,
                                              MOTOR_CURRENTS.qos())
@@ -314,8 +318,16 @@ class PlantNode(GraphNode):
 
     # --- start ------------------------------------------------------------------------
     def _on_ready(self, msg: Any) -> None:
-        self.ready_nodes.add(msg.data)
+        name, run = split_run(msg.data)
+        if run and run != self.run_id:
+            return  # another graph's node (a latched announcement): not ours
+        self.ready_nodes.add(name)
         self._maybe_start()
+
+    def established(self) -> bool:
+        """Every expected node is ready (or sim time runs): the graph has formed."""
+        return self.running or self.finished or (
+            self.ready_gate.ready and self.expected <= self.ready_nodes)
 
     def _on_plan(self, msg: Any) -> None:
         self.plan_seen = True
@@ -366,6 +378,8 @@ class PlantNode(GraphNode):
 
     # --- stepping ---------------------------------------------------------------------
     def _on_voltages(self, data: bytes) -> None:
+        if not self._voltage_gate.passes(data):  # one bytes compare: the run's own PI?
+            return
         stamp, values = self._voltage_reader.read(data)
         if not all(math.isfinite(v) for v in values):  # the door: NaN would poison the plant
             raise ValueError(f"non-finite voltages {values}")
@@ -662,6 +676,8 @@ class PlantNode(GraphNode):
             late = " (stamped in the past: from the next step)" if (
                 stamp < self.k * PERIOD_NS) else ""
             verdict = f"accepted: {force:g} N from {stamp * 1e-9:.6f} s{late}"
+        values["sender"] = self.senders(DISTURBANCE.name)  # welcome from any node: named
+        self.get_logger().info(f"push from {values['sender']}: {verdict}")
         self._disturbance_status = Status("disturbance", OK, verdict, values)
         self.health.publish()
 
@@ -725,7 +741,7 @@ class PlantNode(GraphNode):
         self.resets += 1
         event = RESET_EVENT.msg_class()
         event.stamp = convert.ns_to_stamp(t_ns)
-        event.frame_id = "odom"
+        event.frame_id = self.run_id or "odom"  # the run's own plant (ResetHook checks)
         self._reset_waiting = (self.expected - {self.get_name()}) if self.lockstep else set()
         self._reset_hold = True
         self.pub_reset.publish(event)
@@ -743,7 +759,9 @@ class PlantNode(GraphNode):
             self._resume_after_reset("nothing to wait for" if self.lockstep else "freerun")
 
     def _on_reset_ack(self, msg: Any) -> None:
-        name = str(msg.data).lstrip("/")
+        name, run = split_run(msg.data)
+        if run and run != self.run_id:
+            return  # another graph's node
         if not self._reset_hold or name not in self._reset_waiting:
             return  # not waited for (a late or foreign acknowledgement)
         self._reset_waiting.discard(name)

@@ -8,6 +8,7 @@ test_e2e_graph.py. Everything here takes a few seconds.
 from __future__ import annotations
 
 import io
+import json
 import math
 import os
 import re
@@ -214,8 +215,12 @@ def test_dry_run_one_process_per_node_with_params_file_and_overrides(tmp_path):
     assert "-p seed:=5 -p clock_mode:=realtime -p design:=ga" in lines[2]
     assert "-p design:=" not in lines[3] and "-p design:=" not in lines[4]
     # every node carries the run config the host with the plant publishes
-    assert all("""-p run_config:='{"clock_mode": "realtime", "design": "ga", "seed": 5}'"""
-               in ln for ln in lines[1:])
+    configs = [json.loads(re.search(r"-p run_config:='(\{.*?\})'", ln).group(1))
+               for ln in lines[1:]]
+    assert all(c == configs[0] for c in configs)
+    assert {k: configs[0][k] for k in ("clock_mode", "design", "seed")} == {
+        "clock_mode": "realtime", "design": "ga", "seed": 5}
+    assert re.fullmatch(r"[0-9a-f]{12}", configs[0]["run_id"])  # the run, named
 
 
 def test_dry_run_composed_is_one_process():

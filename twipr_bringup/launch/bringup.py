@@ -25,11 +25,12 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from twipr_bringup.graph import DEFAULT_PARAMS_FILE, NODES, PLANT, RECORDER, NodeSpec
+from twipr_bringup.launch.domain_check import check_domain, new_run
 from twipr_bringup.launch.supervisor import ProcessSpec, StallDetector, Supervisor, SupervisorResult
 from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig
 from twipr_msgs_py.cli import quiet_cli
@@ -129,6 +130,7 @@ class BringupConfig:
     respawn: bool = False  # restart a dead node (not the plant) instead of stopping
     sets: tuple[str, ...] = ()  # --set KEY=VALUE overrides, on every node
     python: str = sys.executable
+    run: dict[str, str] = field(default_factory=new_run)  # run id, host, start (domain_check)
 
     def __post_init__(self) -> None:
         if self.clock not in CLOCK_MODES:
@@ -162,7 +164,10 @@ class BringupConfig:
         cfg = read_params_file(self.params_file)
         design = self.pi or CurrentPiConfig.from_mapping(cfg.get("current_pi")).design
         seed = cfg.get("seed", 0) if self.seed is None else int(self.seed)
-        return {"clock_mode": self.clock, "design": design, "seed": seed}
+        out = {"clock_mode": self.clock, "design": design, "seed": seed}
+        if any(n.name == PLANT for n in self.local_nodes()):
+            out.update(self.run)  # the host with the plant names the run
+        return out
 
 
 def expected_nodes(cfg: BringupConfig) -> list[str]:
@@ -261,8 +266,10 @@ class GraphWatcher:
     """
 
     def __init__(self, expected: Sequence[str], log: Any, wait_for_goal: bool,
-                 graph: Sequence[str] = (), stall_timeout: float = 3.0) -> None:
+                 graph: Sequence[str] = (), stall_timeout: float = 3.0,
+                 run_id: str = "") -> None:
         self.stalls = StallDetector(graph, stall_timeout)
+        self.run_id = run_id  # announcements of another run are not this graph's
         self.expected = set(expected)
         self.log = log
         self.wait_for_goal = wait_for_goal
@@ -308,7 +315,7 @@ class GraphWatcher:
             from rclpy.signals import SignalHandlerOptions
 
             from twipr_msgs_py.convert import stamp_to_sec
-            from twipr_msgs_py.topics import CLOCK, DIAGNOSTICS, READY
+            from twipr_msgs_py.topics import CLOCK, DIAGNOSTICS, READY, split_run
         except ImportError as exc:  # pragma: no cover - rclpy is a dependency
             self.log(f"ready watcher disabled: {exc}")
             return
@@ -321,8 +328,8 @@ class GraphWatcher:
             executor.add_node(node)
 
             def on_ready(msg: Any) -> None:
-                name = str(msg.data).lstrip("/")
-                if name in self.seen:
+                name, run = split_run(msg.data)
+                if name in self.seen or (run and self.run_id and run != self.run_id):
                     return
                 self.seen.add(name)
                 if self.expected <= self.seen and not self.all_ready.is_set():
@@ -487,6 +494,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         check_params_file(cfg.params_file, cfg.sets)
         network_env(args.network, args.peer, os.environ)
         apply_loopback_profile(os.environ)  # loopback only, unless the user asked otherwise
+        if not args.dry_run:  # one graph per domain: refuse if another one runs there
+            check_domain([n.name for n in cfg.local_nodes()]
+                         + ([RECORDER.name] if cfg.record is not None else []))
     except ValueError as exc:
         print(f"twipr-bringup: error: {exc}", file=sys.stderr)
         return 2
@@ -499,7 +509,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         Path(cfg.record).mkdir(parents=True, exist_ok=True)
 
     watcher = GraphWatcher(expected_nodes(cfg), None, cfg.wait_for_goal,
-                           graph=[n.name for n in NODES], stall_timeout=args.stall_timeout)
+                           graph=[n.name for n in NODES], stall_timeout=args.stall_timeout,
+                           run_id=cfg.run_config().get("run_id", ""))
     sup = Supervisor(specs, sigint_timeout=args.sigint_timeout,
                      sigterm_timeout=args.sigterm_timeout, respawn=respawnable(cfg, specs),
                      respawn_argv=respawn_argv, on_respawn=watcher.died)
@@ -510,7 +521,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     sup.log(f"starting {len(specs)} process(es){here}: clock={cfg.clock}, "
             f"{'composed' if cfg.composed else 'one process per node'}, "
             f"ROS_DOMAIN_ID={domain}, discovery {os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']}"
-            f"{', peers ' + peers if peers else ''}, params {cfg.params_file}")
+            f"{', peers ' + peers if peers else ''}, params {cfg.params_file}"
+            + (f", run {watcher.run_id}" if watcher.run_id else ""))
 
     def on_signal(signum: int, _frame: Any) -> None:
         name = signal.Signals(signum).name

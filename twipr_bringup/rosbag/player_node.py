@@ -23,7 +23,7 @@ from twipr_bringup.bag.reader import BagError, BagReader
 from twipr_msgs_py.cdr import leading_stamp_ns
 from twipr_msgs_py.cli import quiet_cli
 from twipr_msgs_py.msg_types import MessageTypeError, message_class
-from twipr_msgs_py.topics import CLOCK, READY, RELIABLE_DEPTH, TOPICS
+from twipr_msgs_py.topics import CLOCK, READY, RELIABLE_DEPTH, TOPICS, split_run
 
 NODE_NAME = "twipr_player"
 _SPECS = {s.name: s for s in TOPICS}
@@ -132,7 +132,8 @@ class PlayerNode(Node):
         self._ready_names: set[str] = set()
         if self.wait_for_ready:
             self.create_subscription(READY.msg_class, READY.name,
-                                     lambda m: self._ready_names.add(m.data), READY.qos())
+                                     lambda m: self._ready_names.add(split_run(m.data)[0]),
+                                     READY.qos())
         selected = list(topics) if topics else list(self.reader.topics)
         missing = [t for t in selected if t not in self.reader.topics]
         if missing:
@@ -378,6 +379,24 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+def live_plant() -> str | None:
+    """Why a replay must not go into this ROS_DOMAIN_ID: a plant runs there (None: none
+    seen). Into a live graph a bag's goal would re-command the robot; its recorded
+    commands carry the recorded run's id and would be ignored (docs/safety.md)."""
+    import os
+
+    import rclpy
+
+    from twipr_msgs_py.node.domain import probe_domain
+
+    graph = probe_domain(rclpy.get_default_context(), found=lambda g: g.plant)
+    if not graph.plant:
+        return None
+    return (f"a plant runs on ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')} "
+            f"({graph.describe()}): a replay would command the live robot; stop that "
+            "graph first or replay on another ROS_DOMAIN_ID")
+
+
 @quiet_cli
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script twipr-replay (exit 2 on a bad bag or arguments)."""
@@ -392,6 +411,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args_all, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
     args = _parse(args_all)
     rclpy.init(args=["twipr-replay", *ros_args])
+    live = live_plant()
+    if live:  # a bag's commands and goal would drive the live robot: refuse
+        print(f"twipr-replay: error: {live}", file=sys.stderr)
+        rclpy.shutdown()
+        return 2
     node: PlayerNode | None = None
     executor = SingleThreadedExecutor()
     spinner: threading.Thread | None = None

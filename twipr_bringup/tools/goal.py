@@ -46,7 +46,16 @@ from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.geometry import wrap_angle
 from twipr_msgs_py.health import ERROR, WARN
 from twipr_msgs_py.node import make_executor
-from twipr_msgs_py.topics import DIAGNOSTICS, GOAL_POSE, GROUND_TRUTH, LQR, ODOM, PLAN, READY
+from twipr_msgs_py.topics import (
+    DIAGNOSTICS,
+    GOAL_POSE,
+    GROUND_TRUTH,
+    LQR,
+    ODOM,
+    PLAN,
+    READY,
+    split_run,
+)
 
 __all__ = [
     "Arrival",
@@ -175,7 +184,7 @@ class GoalClient:
                                       self._on_diagnostics, DIAGNOSTICS.qos())
         self.ready: set[str] = set()  # node names announced on /twipr/ready
         self.node.create_subscription(READY.msg_class, READY.name,
-                                      lambda m: self.ready.add(str(m.data).lstrip("/")),
+                                      lambda m: self.ready.add(split_run(m.data)[0]),
                                       READY.qos())
 
     # -- callbacks --------------------------------------------------------------------

@@ -18,6 +18,11 @@ is listed as STALE as well.
 Exit code (of the last table): 0 if every status is OK, 1 if any is WARN, ERROR or STALE,
 2 if nothing was heard on /diagnostics at all (no graph on this ROS_DOMAIN_ID?).
 `--json` prints each table as one JSON line instead.
+
+Two graphs on one domain are told apart, not merged: every graph node reports its run
+(`<node>: run`, value `run id`), so statuses are kept per run, and when more than one run
+is heard each row names its run (`twipr_plant: inputs [run 3f2a…]`) and an ERROR row
+`twipr_status: graphs` lists the runs (one graph per domain, docs/safety.md).
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ import json
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from twipr_bringup.graph import NODES
@@ -127,7 +132,8 @@ class StatusCollector:
 
         self.graph = tuple(n.name for n in NODES) if graph is None else tuple(graph)
         self.clock = clock
-        self.latest: dict[str, HeardStatus] = {}
+        self.latest: dict[tuple[str, str], HeardStatus] = {}  # (run id, name) -> newest
+        self.runs: dict[str, set[str]] = {}  # run id -> nodes that reported it
         self.node_last: dict[str, float] = {}  # node (hardware_id) -> last array [s]
         self.periodic: set[str] = set()  # nodes that report "inputs" (every second)
         self.first_heard: float | None = None
@@ -142,11 +148,16 @@ class StatusCollector:
         now = self.clock()
         if self.first_heard is None:
             self.first_heard = now
+        # one array is one node's: its `run` status names the run all its rows belong to
+        run = next((kv.value for st in msg.status if str(st.name).endswith(": run")
+                    for kv in st.values if kv.key == "run id"), "")
         for st in msg.status:
             hid = str(st.hardware_id) or str(st.name).split(":")[0]
             heard = HeardStatus(_level(st.level), str(st.name), str(st.message), hid,
                                 {kv.key: kv.value for kv in st.values}, now)
-            self.latest[heard.name] = heard
+            self.latest[(run, heard.name)] = heard
+            if run:
+                self.runs.setdefault(run, set()).add(hid)
             self.node_last[hid] = now
             if heard.name == f"{hid}: inputs":
                 self.periodic.add(hid)
@@ -193,7 +204,16 @@ class StatusCollector:
         """The table now. Graph nodes never heard are STALE rows; with `missing_after`
         [s], so is a node that reports every second but has been silent that long."""
         now = self.clock()
-        rows = sorted(self.latest.values(), key=lambda s: s.name)
+        several = len(self.runs) > 1
+        rows = [replace(st, name=f"{st.name} [run {run}]") if several and run else st
+                for (run, _n), st in sorted(self.latest.items(), key=lambda kv: kv[0][::-1])]
+        if several:
+            graphs = "; ".join(f"run {r} ({', '.join(sorted(n))})"
+                               for r, n in sorted(self.runs.items()))
+            rows.insert(0, HeardStatus(ERROR, f"{SELF}: graphs",
+                                       f"{len(self.runs)} graphs on this ROS_DOMAIN_ID: "
+                                       f"{graphs}; one graph per domain", SELF,
+                                       {"runs": " ".join(sorted(self.runs))}, now))
         missing = []
         for name in self.graph:
             if name not in self.node_last:

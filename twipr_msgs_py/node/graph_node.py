@@ -16,9 +16,18 @@ from rclpy.publisher import Publisher
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 
-from twipr_msgs_py.health import REPORT_PERIOD, Health
+from twipr_msgs_py.health import ERROR, OK, REPORT_PERIOD, Health, Status
+from twipr_msgs_py.node.commander import CommandGates
 from twipr_msgs_py.node.params import use_sim_time
-from twipr_msgs_py.topics import LQR_DECIMATION, PI_PERIOD, RUN_CONFIG
+from twipr_msgs_py.topics import (
+    CLOCK,
+    LQR_DECIMATION,
+    PI_PERIOD,
+    RUN_CONFIG,
+    RUN_ID_KEY,
+    RUN_IDENTITY_KEYS,
+    describe_run,
+)
 
 PERIOD_NS = round(PI_PERIOD * 1e9)  # current-loop step Ts [ns] = 250000
 LQR_PERIOD_NS = PERIOD_NS * LQR_DECIMATION  # LQR / IMU / encoder period [ns] = 2.5 ms
@@ -51,6 +60,13 @@ class GraphNode(Node):
     compares its own with it before it announces itself ready, and refuses to start (one
     error line, context shut down, `refused` set) if a shared key differs: the host with
     the plant decides. Nodes started without one skip the check.
+
+    One graph per domain: the run config names the run (`run_id`; a host without the
+    plant learns it from the plant's). A run config of another run heard before this node
+    is established (announced ready; the plant: every expected node ready) means another
+    graph runs on the domain: the node refuses with one line naming it. Heard later, it is
+    ignored and reported (`<node>: run` ERROR). Commands are taken only from the run's own
+    publishers (`commands`, `twipr_msgs_py.node.commander`).
     """
 
     SIM_TIME: ClassVar[bool] = True
@@ -74,25 +90,97 @@ class GraphNode(Node):
         self.health = Health(self, self.sim_time)
         self._health_timer = steady_timer(self, REPORT_PERIOD, self.health.publish)
         self.refused: str | None = None  # why this node refused to start
+        config = json.loads(self.run_config) if self.run_config else {}
+        self.run_id: str = str(config.get(RUN_ID_KEY) or "")  # "" = not known (yet)
+        self._run_desc = describe_run(config) if self.run_id else ""
+        self.other_runs: dict[str, str] = {}  # run id -> description, heard once running
+        self._tagged: list[Tagged] = []
+        self.commands = CommandGates(self)
+        if self.SIM_TIME and self.run_config:
+            self.commands.gate(CLOCK.name)  # rclpy's time source takes it: named, not gated
+        if self.run_config:
+            self.health.add(self._run_status)
         self.run_config_ok = not self.run_config or self.PUBLISHES_RUN_CONFIG
         if self.run_config and self.PUBLISHES_RUN_CONFIG:
             self.create_publisher(String, RUN_CONFIG.name, RUN_CONFIG.qos()).publish(
                 String(data=self.run_config))
-        elif self.run_config:
+        if self.run_config:  # the plant too: another plant's is another graph
             self.create_subscription(String, RUN_CONFIG.name, self._on_run_config,
                                      RUN_CONFIG.qos())
 
+    def established(self) -> bool:
+        """Whether this node is part of a formed graph (announced itself ready): from then
+        on another graph's messages are ignored, not a reason to refuse."""
+        gate = getattr(self, "ready_gate", None)
+        return bool(gate is not None and gate.ready)
+
     def _on_run_config(self, msg: Any) -> None:
         mine, theirs = json.loads(self.run_config), json.loads(msg.data)
+        run = str(theirs.get(RUN_ID_KEY) or "")
+        if not self.run_id and run and not self.PUBLISHES_RUN_CONFIG:
+            self._join(run, theirs)  # a host without the plant: the plant names the run
+        if run != self.run_id:
+            self._other_run(run, theirs)
+            return
+        if self.PUBLISHES_RUN_CONFIG:
+            return  # the plant's own, heard back
         differ = [f"{k}={mine[k]} here, {theirs[k]} on the plant's host"
-                  for k in sorted(set(mine) & set(theirs)) if mine[k] != theirs[k]]
+                  for k in sorted(set(mine) & set(theirs) - set(RUN_IDENTITY_KEYS))
+                  if mine[k] != theirs[k]]
         if not differ:
             self.run_config_ok = True
             self._notify_matched()
             return
-        self.refused = "configured differently from the plant's host: " + "; ".join(differ)
-        self.get_logger().error(f"refusing to start: {self.refused}")
+        self.refuse("configured differently from the plant's host: " + "; ".join(differ))
+
+    def refuse(self, why: str) -> None:
+        """Refuse to start: one error line, the context shut down (exit code 2)."""
+        self.refused = why
+        self.get_logger().error(f"refusing to start: {why}")
         self.context.try_shutdown()
+
+    def _join(self, run: str, config: dict[str, Any]) -> None:
+        self.run_id, self._run_desc = run, describe_run(config)
+        self.get_logger().info(f"joining {self._run_desc}")
+        self.commands.retag()
+        for obj in self._tagged:
+            obj.retag()
+
+    def _other_run(self, run: str, config: dict[str, Any]) -> None:
+        desc = describe_run(config)
+        if not self.established():
+            self.refuse(f"another graph runs on this ROS_DOMAIN_ID: {desc}")
+        elif run not in self.other_runs:
+            self.other_runs[run] = desc
+            self.get_logger().error(f"another graph on this ROS_DOMAIN_ID: {desc}; its "
+                                    "messages are ignored")
+            self.health.publish()
+
+    def _run_status(self) -> Status:
+        values = {"run id": self.run_id}
+        if self.other_runs:
+            return Status("run", ERROR, f"{self._run_desc or 'no run yet'}; another graph on "
+                          f"this domain: {'; '.join(self.other_runs.values())} (ignored)",
+                          values)
+        return Status("run", OK, self._run_desc or "waiting for the plant's run", values)
+
+    def senders(self, topic: str) -> str:
+        """Who publishes `topic` (node names from the graph, this node's own left out),
+        for logging a goal or a push with its sender; asked at most once a second."""
+        cache = self.__dict__.setdefault("_senders", {})
+        now = time.monotonic()
+        if topic not in cache or now - cache[topic][0] >= 1.0:
+            names = sorted({i.node_name for i in self.get_publishers_info_by_topic(topic)
+                            if i.node_name != self.get_name()})
+            cache[topic] = (now, " or ".join(names) if names else "an unknown node")
+        return cache[topic][1]
+
+    def tagged(self, msg: Any, build: Callable[[Any], Any]) -> Tagged:
+        """`build(msg)` (a CdrTemplate or a JointStateReader of a command message) with
+        header.frame_id = the run id, built again when this node learns the run id."""
+        obj = Tagged(self, msg, build)
+        self._tagged.append(obj)
+        return obj
 
     def on_matched(self, listener: Callable[[], Any]) -> None:
         """Call `listener()` whenever one of this node's endpoints is matched or unmatched
@@ -201,6 +289,22 @@ class GraphNode(Node):
             finally:
                 self.counted_publishers = []
         super().destroy_node()
+
+
+class Tagged:
+    """An object built from a command message whose header.frame_id is the node's run id
+    (`GraphNode.tagged`); `pack` / `read` are the built object's own (no extra call)."""
+
+    def __init__(self, node: GraphNode, msg: Any, build: Callable[[Any], Any]) -> None:
+        self._node, self._msg, self._build = node, msg, build
+        self.retag()
+
+    def retag(self) -> None:
+        self._msg.header.frame_id = self._node.run_id
+        self.obj = self._build(self._msg)
+        for name in ("pack", "read"):
+            if hasattr(self.obj, name):
+                setattr(self, name, getattr(self.obj, name))
 
 
 class CountingPublisher(Publisher):

@@ -10,11 +10,12 @@ from rclpy.node import Node
 from std_msgs.msg import String
 
 from twipr_msgs_py.node.graph_node import steady_timer
-from twipr_msgs_py.topics import READY, RUN_CONFIG
+from twipr_msgs_py.topics import READY, RUN_CONFIG, tag_run
 
 
 class ReadyGate:
-    """Publish the node's name on /twipr/ready once its endpoints are all matched.
+    """Publish the node's name (and run id, `tag_run`) on /twipr/ready once its
+    endpoints are all matched.
 
     Driven by matched events (`GraphNode.on_matched`), not by polling.
 
@@ -101,7 +102,12 @@ class ReadyGate:
         if self._grace_timer is not None:
             self._grace_timer.cancel()
             self._node.destroy_timer(self._grace_timer)
-        self.publisher.publish(String(data=self._node.get_name()))
+        commands = getattr(self._node, "commands", None)
+        if commands is not None:  # the graph has formed: its command publishers are known
+            commands.learn()
+        # "<node> <run id>": a latched announcement of another run is never taken for ours
+        self.publisher.publish(String(data=tag_run(self._node.get_name(),
+                                                   getattr(self._node, "run_id", ""))))
         if self._on_ready is not None:
             self._on_ready()
         return True

@@ -8,6 +8,9 @@ one integer compare per message), so what it computes does not depend on when th
 event arrived relative to older messages still in flight: lockstep stays
 deterministic. A latched event replayed to a node that joins later (a respawn) is
 acknowledged and applied to its first input, which is where that node starts anyway.
+Only the run's own plant resets a node: the event carries the run id in frame_id (an
+event of another run is ignored and counted, `twipr_msgs_py.node.commander`), and the
+acknowledgement is "<node> <run id>" (`tag_run`).
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ from typing import Any
 
 from std_msgs.msg import String
 
-from twipr_msgs_py.topics import RESET_ACK, RESET_EVENT
+from twipr_msgs_py.topics import RESET_ACK, RESET_EVENT, tag_run
 
 NEVER = 2**63 - 1  # `pending_ns` when no reset waits [ns]
 
@@ -36,10 +39,13 @@ class ResetHook:
         self.last_ns = -1  # stamp [ns] of the newest event received
         self.applied = 0  # resets applied so far
         self.pub = node.create_publisher(RESET_ACK.msg_class, RESET_ACK.name, RESET_ACK.qos())
+        self.gate = node.commands.gate(RESET_EVENT.name)
         self.sub = node.create_subscription(RESET_EVENT.msg_class, RESET_EVENT.name,
                                             self._on_event, RESET_EVENT.qos())
 
     def _on_event(self, msg: Any) -> None:
+        if not self.gate.passes_frame(msg.frame_id):
+            return  # not the run's own plant (another graph's latched event, a tool)
         stamp = msg.stamp.sec * 1_000_000_000 + msg.stamp.nanosec
         if msg.stamp.sec < 0 or msg.stamp.nanosec >= 1_000_000_000:
             raise ValueError(f"reset event stamp {msg.stamp.sec} s {msg.stamp.nanosec} ns")
@@ -50,7 +56,7 @@ class ResetHook:
             self._node.get_logger().info(
                 f"reset at t = {stamp * 1e-9:.4f} s: re-arming from the first input "
                 "stamped then")
-        self.pub.publish(String(data=self._node.get_name()))
+        self.pub.publish(String(data=tag_run(self._node.get_name(), self._node.run_id)))
 
     def apply(self) -> int:
         """Mark the pending reset applied; returns its stamp t_r [ns]."""
