@@ -1,14 +1,17 @@
 <?xml version="1.0" encoding="UTF-8"?>
-<!-- The loopback profile (twipr_msgs_py.dds): with the default discovery range
-     (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) every receiving socket of a process is
-     bound to 127.0.0.1, not to 0.0.0.0: UDPv4 on the loopback interface only, plus shared
-     memory. ./run, twipr-bringup and the tests point FASTRTPS_DEFAULT_PROFILES_FILE here
-     unless the user chose a profile or another discovery range (docs/safety.md). -->
+<!-- The loopback profile (twipr_msgs_py.dds): discovery and data on this host only, and
+     every socket of a process bound to 127.0.0.1, none to 0.0.0.0. UDPv4 on the loopback
+     interface (discovery by unicast to the first 32 participants' ports of the domain, no
+     multicast) plus shared memory. It stands for ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST,
+     which is then replaced by SYSTEM_DEFAULT (under LOCALHOST the RMW adds a transport of
+     its own with a socket on 0.0.0.0). ./run, twipr-bringup and the tests use it unless
+     the user chose a profile, peers or another range (docs/safety.md). -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <transport_descriptors>
     <transport_descriptor>
       <transport_id>twipr_udp_loopback</transport_id>
       <type>UDPv4</type>
+      <maxInitialPeersRange>32</maxInitialPeersRange>
       <interfaceWhiteList>
         <address>127.0.0.1</address>
       </interfaceWhiteList>
@@ -25,6 +28,18 @@
         <transport_id>twipr_udp_loopback</transport_id>
       </userTransports>
       <useBuiltinTransports>false</useBuiltinTransports>
+      <builtin>
+        <avoid_builtin_multicast>true</avoid_builtin_multicast>
+        <metatrafficUnicastLocatorList>
+          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+        </metatrafficUnicastLocatorList>
+        <initialPeersList>
+          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+        </initialPeersList>
+      </builtin>
+      <defaultUnicastLocatorList>
+        <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+      </defaultUnicastLocatorList>
     </rtps>
   </participant>
 </profiles>

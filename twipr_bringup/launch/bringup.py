@@ -34,7 +34,7 @@ from twipr_bringup.launch.domain_check import check_domain, new_run
 from twipr_bringup.launch.supervisor import ProcessSpec, StallDetector, Supervisor, SupervisorResult
 from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig
 from twipr_msgs_py.cli import quiet_cli
-from twipr_msgs_py.dds import apply_loopback_profile
+from twipr_msgs_py.dds import apply_loopback_profile, discovery_label
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.params.file import (
     format_param,
@@ -520,7 +520,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     peers = os.environ.get("ROS_STATIC_PEERS")
     sup.log(f"starting {len(specs)} process(es){here}: clock={cfg.clock}, "
             f"{'composed' if cfg.composed else 'one process per node'}, "
-            f"ROS_DOMAIN_ID={domain}, discovery {os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']}"
+            f"ROS_DOMAIN_ID={domain}, discovery {discovery_label(os.environ)}"
             f"{', peers ' + peers if peers else ''}, params {cfg.params_file}"
             + (f", run {watcher.run_id}" if watcher.run_id else ""))
 

@@ -1,0 +1,227 @@
+"""Integrity on the real graph, one graph for all checks: one graph per domain, one
+commander per topic, loopback means loopback.
+
+- a second twipr-bringup on the same ROS_DOMAIN_ID exits non-zero with one line naming
+  the first graph's run, while the first, driven meanwhile, reaches its goal;
+- twipr-replay into the live graph refuses, in one line;
+- a foreign node publishing valid voltages and current setpoints during a move is named
+  on /diagnostics at ERROR by the plant and the current PI, and the robot does not fall
+  (it reaches its goal);
+- with the default discovery every socket of the graph's processes is bound to
+  127.0.0.1 (`ss -lnup`), none to 0.0.0.0 or another address.
+
+Short moves (0.3 m); every wait is for an event, none depends on the host's speed.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from twipr_msgs_py import convert
+from twipr_msgs_py.topics import (
+    CURRENT_SETPOINTS,
+    DIAGNOSTICS,
+    GROUND_TRUTH,
+    MOTOR_VOLTAGES,
+)
+
+pytestmark = [pytest.mark.e2e, pytest.mark.ros]
+
+STEP = 0.3  # [m] each move
+INTRUDER = "e2e_intruder"
+
+
+@pytest.fixture(scope="module")
+def graph():
+    from test_e2e_graph import GraphRun
+
+    run = GraphRun(["--wait-for-goal", "--composed", "--seed", "3"], [GROUND_TRUTH],
+                   keep=(GROUND_TRUTH.name,))
+    try:
+        assert _wait(lambda: re.search(r"run ([0-9a-f]{12})", run.output), 60.0), \
+            run.output[-3000:]
+        run.run_id = re.search(r"run ([0-9a-f]{12})", run.output).group(1)
+        assert run.probe.wait_matched(120.0), run.output[-3000:]
+        yield run
+    finally:
+        run.close()
+
+
+def _wait(cond: Any, timeout: float) -> Any:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        got = cond()
+        if got:
+            return got
+        time.sleep(0.05)
+    return cond()
+
+
+def _x(run: Any) -> float:
+    """The robot's true X [m] (newest ground truth; 0 before any)."""
+    from rclpy.serialization import deserialize_message
+
+    raw = run.probe.raw[GROUND_TRUTH.name]
+    return deserialize_message(raw[-1], GROUND_TRUTH.msg_class).pose.pose.position.x \
+        if raw else 0.0
+
+
+def _goal(run: Any, x: float) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-m", "twipr_bringup.tools.goal", f"{x:.3f}",
+                             "0.0", "--wait", "--json", "--timeout", "150"], env=run.env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _arrived(proc: subprocess.Popen[str], run: Any) -> None:
+    out = proc.communicate(timeout=240)[0]
+    assert proc.returncode == 0, out + run.output[-3000:]
+    result = json.loads([ln for ln in out.splitlines() if ln.startswith("{")][-1])
+    assert result["arrived"], out
+
+
+def test_a_second_graph_on_the_domain_is_refused_and_the_first_reaches_its_goal(graph):
+    goal = _goal(graph, _x(graph) + STEP)
+    try:
+        assert graph.until_sim(graph.probe.sim_time() + 0.05, timeout=120.0), \
+            graph.output[-3000:]  # the first graph moves
+        second = subprocess.run([sys.executable, "-m", "twipr_bringup.launch.bringup",
+                                 "--composed", "--wait-for-goal"], env=graph.env,
+                                capture_output=True, text=True, timeout=120)
+        assert second.returncode != 0, second.stdout + second.stderr
+        lines = second.stderr.strip().splitlines()
+        assert len(lines) == 1 and not second.stdout, second.stdout + second.stderr
+        assert f"another graph runs on ROS_DOMAIN_ID={graph.domain}: run " \
+               f"{graph.run_id}" in lines[0], lines
+        # a replay into the live graph refuses too, in one line
+        replay = subprocess.run([sys.executable, "-m", "twipr_bringup.rosbag.player_node",
+                                 str(Path(__file__))], env=graph.env, capture_output=True,
+                                text=True, timeout=120)
+        err = replay.stderr.strip().splitlines()
+        assert replay.returncode == 2 and len(err) == 1, replay.stderr
+        assert "a plant runs on" in err[0] and graph.run_id in err[0], err
+    finally:
+        _arrived(goal, graph)  # the first graph, driven meanwhile, reaches its goal
+
+
+class Intruder:
+    """A foreign node: valid voltages and setpoints stamped just ahead of sim time, and
+    a listener on /diagnostics; its own Context, spun in a thread."""
+
+    def __init__(self, domain: int, run: Any) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        self.run = run
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node(INTRUDER, context=self.ctx,
+                                      start_parameter_services=False)
+        self.volts = self.node.create_publisher(MOTOR_VOLTAGES.msg_class, MOTOR_VOLTAGES.name,
+                                                MOTOR_VOLTAGES.qos())
+        self.sps = self.node.create_publisher(CURRENT_SETPOINTS.msg_class,
+                                              CURRENT_SETPOINTS.name, CURRENT_SETPOINTS.qos())
+        self.statuses: list[tuple[int, str, str]] = []  # (level, name, message)
+        self.node.create_subscription(DIAGNOSTICS.msg_class, DIAGNOSTICS.name, self._on_diag,
+                                      DIAGNOSTICS.qos())
+        self.sent = 0
+        self.armed = False
+        self.node.create_timer(0.002, self._send)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def _on_diag(self, msg: Any) -> None:
+        for st in msg.status:
+            self.statuses.append((st.level[0], str(st.name), str(st.message)))
+
+    def _send(self) -> None:
+        if not self.armed:
+            return
+        stamp = round((self.run.probe.sim_time() + 2.5e-3) / 2.5e-4) * 250_000
+        self.volts.publish(convert.joint_state(stamp, convert.WHEEL_JOINTS,
+                                               effort=[11.1, 11.1]))  # full supply: a fall
+        self.sps.publish(convert.joint_state(stamp, convert.WHEEL_JOINTS,
+                                             effort=[1.5, 1.5]))
+        self.sent += 1
+
+    def named(self, name: str) -> bool:
+        return any(lvl == 2 and n == name and INTRUDER in m for lvl, n, m in self.statuses)
+
+    def close(self) -> None:
+        self._stop.set()
+        self.thread.join(timeout=5.0)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.ctx.try_shutdown()
+
+
+def test_a_foreign_commander_is_named_and_the_robot_does_not_fall(graph):
+    intruder = Intruder(graph.domain, graph)
+    goal = None
+    try:
+        assert _wait(lambda: intruder.volts.get_subscription_count() > 0
+                     and intruder.sps.get_subscription_count() > 0, 60.0)
+        goal = _goal(graph, _x(graph) + STEP)
+        assert graph.until_sim(graph.probe.sim_time() + 0.05, timeout=120.0)
+        intruder.armed = True  # during the move
+        for who in ("twipr_plant: commanders", "twipr_current_pi: commanders"):
+            assert _wait(lambda w=who: intruder.named(w), 60.0), (who, intruder.statuses[-20:])
+        _arrived(goal, graph)  # it did not fall: it got where it was sent
+        goal = None
+        assert intruder.sent > 0
+        falls = [s for s in intruder.statuses if s[1] == "twipr_plant: fall" and s[0] == 2]
+        assert not falls, falls
+    finally:
+        intruder.close()
+        if goal is not None:
+            goal.kill()
+
+
+def _tree(pid: int) -> set[int]:
+    """`pid` and its descendants (from /proc)."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    out, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        out.add(p)
+        todo.extend(children.get(p, []))
+    return out
+
+
+@pytest.mark.skipif(shutil.which("ss") is None, reason="needs ss (iproute2)")
+def test_with_the_default_discovery_every_socket_is_on_the_loopback(graph):
+    out = subprocess.run(["ss", "-lnupH"], capture_output=True, text=True,
+                         check=True).stdout
+    pids = _tree(graph.proc.pid)
+    bound = []
+    for line in out.splitlines():
+        owners = {int(p) for p in re.findall(r"pid=(\d+)", line)}
+        if owners & pids:
+            bound.append(line.split()[3])  # Local Address:Port
+    assert len(bound) >= 4, out  # discovery and data sockets of the graph's processes
+    beyond = [a for a in bound if not a.startswith("127.0.0.1:")]
+    assert not beyond, f"bound beyond the loopback: {beyond}\n{out}"
