@@ -184,7 +184,7 @@ TOPICS: tuple[TopicSpec, ...] = (
 # the commands (/motors/voltages, /motors/current_setpoints, /twipr/reset_event) in
 # header.frame_id (docs/safety.md, "One graph per domain").
 RUN_ID_KEY = "run_id"
-RUN_IDENTITY_KEYS = (RUN_ID_KEY, "host", "started")  # run config keys no node compares
+RUN_IDENTITY_KEYS = (RUN_ID_KEY, "host", "started", "started_ns")  # not compared
 
 
 def tag_run(name: str, run_id: str) -> str:
@@ -198,6 +198,12 @@ def split_run(data: str) -> tuple[str, str]:
     carries none: a tool that does not know runs)."""
     name, _, run_id = str(data).strip().partition(" ")
     return name.lstrip("/"), run_id.strip()
+
+
+def run_order(config: dict[str, Any]) -> tuple[int, str]:
+    """Which of two runs came first (the smaller): by start time [ns], then run id. Of two
+    graphs on one domain the later one refuses, whenever it hears the earlier."""
+    return int(config.get("started_ns") or 0), str(config.get(RUN_ID_KEY) or "")
 
 
 def describe_run(config: dict[str, Any]) -> str:

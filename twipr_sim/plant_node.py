@@ -324,11 +324,6 @@ class PlantNode(GraphNode):
         self.ready_nodes.add(name)
         self._maybe_start()
 
-    def established(self) -> bool:
-        """Every expected node is ready (or sim time runs): the graph has formed."""
-        return self.running or self.finished or (
-            self.ready_gate.ready and self.expected <= self.ready_nodes)
-
     def _on_plan(self, msg: Any) -> None:
         self.plan_seen = True
         self._maybe_start()

@@ -97,11 +97,21 @@ def test_a_second_graph_on_the_domain_is_refused_and_the_first_reaches_its_goal(
         second = subprocess.run([sys.executable, "-m", "twipr_bringup.launch.bringup",
                                  "--composed", "--wait-for-goal"], env=graph.env,
                                 capture_output=True, text=True, timeout=120)
-        assert second.returncode != 0, second.stdout + second.stderr
-        lines = second.stderr.strip().splitlines()
-        assert len(lines) == 1 and not second.stdout, second.stdout + second.stderr
-        assert f"another graph runs on ROS_DOMAIN_ID={graph.domain}: run " \
-               f"{graph.run_id}" in lines[0], lines
+        out = second.stdout + second.stderr
+        assert second.returncode != 0, out
+        # one line names the first graph: bringup's own look at the domain (then it is
+        # its only line), or, if that look came too early on a loaded host to see it,
+        # the first of its nodes that heard the first graph's run before it was ready
+        naming = [ln for ln in out.splitlines() if graph.run_id in ln]
+        assert naming, out
+        if naming[0].startswith("twipr-bringup: error: "):
+            assert out.strip() == naming[0], out  # refused before it started anything
+            assert f"another graph runs on ROS_DOMAIN_ID={graph.domain}: run " \
+                   f"{graph.run_id}" in naming[0], out
+        else:  # its node that heard the first graph's run refused (one line per process)
+            assert all("refusing to start: another graph runs on this ROS_DOMAIN_ID: run "
+                       f"{graph.run_id}" in ln for ln in naming), out
+            assert "refused to start" in out, out
         # a replay into the live graph refuses too, in one line
         replay = subprocess.run([sys.executable, "-m", "twipr_bringup.rosbag.player_node",
                                  str(Path(__file__))], env=graph.env, capture_output=True,

@@ -542,7 +542,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if result.respawned:
         sup.log("respawned: " + ", ".join(f"{lb} {n}x" for lb, n in result.respawned.items()))
     if result.died is not None:
-        sup.log(f"node {result.died} died with exit code {result.died_code}; "
+        why = " (refused to start, see its line above)" if result.died_code == 2 else ""
+        sup.log(f"node {result.died} died with exit code {result.died_code}{why}; "
                 "the graph was stopped")
     elif result.killed:
         sup.log(f"shutdown needed SIGKILL for: {', '.join(result.killed)}")

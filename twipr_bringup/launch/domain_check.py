@@ -13,9 +13,10 @@ found, when
   is there (which graph would it join?).
 
 Nodes of the graph that wait for a plant elsewhere (a remote half started first) are
-not a conflict for the host that brings the plant: they join its run. Every node checks
-again by itself, before it announces itself ready (`GraphNode`), so a graph that appears
-after this look is refused as well.
+not a conflict for the host that brings the plant: they join its run. On a loaded host
+discovery can take longer than this look, so every node checks again by itself
+(`GraphNode`): of two runs it hears, the later started refuses, whenever it hears the
+earlier one, and the earlier ignores the later's messages and reports it.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ class DomainTakenError(TwiprError, ValueError):
 def new_run() -> dict[str, str]:
     """The identity of a new run: run id (12 hex digits), host, start time."""
     return {RUN_ID_KEY: uuid.uuid4().hex[:12], "host": socket.gethostname(),
-            "started": time.strftime("%Y-%m-%d %H:%M:%S")}
+            "started": time.strftime("%Y-%m-%d %H:%M:%S"), "started_ns": time.time_ns()}
 
 
 def conflict(graph: DomainGraph, local: Sequence[str]) -> str | None:

@@ -16,7 +16,7 @@ from rclpy.publisher import Publisher
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 
-from twipr_msgs_py.health import ERROR, OK, REPORT_PERIOD, Health, Status
+from twipr_msgs_py.health import ERROR, OK, REPORT_PERIOD, WARN, Health, Status
 from twipr_msgs_py.node.commander import CommandGates
 from twipr_msgs_py.node.params import use_sim_time
 from twipr_msgs_py.topics import (
@@ -27,6 +27,7 @@ from twipr_msgs_py.topics import (
     RUN_ID_KEY,
     RUN_IDENTITY_KEYS,
     describe_run,
+    run_order,
 )
 
 PERIOD_NS = round(PI_PERIOD * 1e9)  # current-loop step Ts [ns] = 250000
@@ -61,12 +62,13 @@ class GraphNode(Node):
     error line, context shut down, `refused` set) if a shared key differs: the host with
     the plant decides. Nodes started without one skip the check.
 
-    One graph per domain: the run config names the run (`run_id`; a host without the
-    plant learns it from the plant's). A run config of another run heard before this node
-    is established (announced ready; the plant: every expected node ready) means another
-    graph runs on the domain: the node refuses with one line naming it. Heard later, it is
-    ignored and reported (`<node>: run` ERROR). Commands are taken only from the run's own
-    publishers (`commands`, `twipr_msgs_py.node.commander`).
+    One graph per domain: the run config names the run (`run_id`, its start; a host
+    without the plant learns it from the plant's). A run config of another run means
+    another graph on the domain: if that run started first, this node refuses with one
+    line naming it (whenever it hears it: on a loaded host discovery takes seconds);
+    otherwise the other run's messages are ignored and it is reported (`<node>: run`
+    ERROR). Commands are taken only from the run's own publishers (`commands`,
+    `twipr_msgs_py.node.commander`).
     """
 
     SIM_TIME: ClassVar[bool] = True
@@ -93,6 +95,7 @@ class GraphNode(Node):
         config = json.loads(self.run_config) if self.run_config else {}
         self.run_id: str = str(config.get(RUN_ID_KEY) or "")  # "" = not known (yet)
         self._run_desc = describe_run(config) if self.run_id else ""
+        self._run = config  # the run config of this node's run (learned on a remote host)
         self.other_runs: dict[str, str] = {}  # run id -> description, heard once running
         self._tagged: list[Tagged] = []
         self.commands = CommandGates(self)
@@ -108,13 +111,9 @@ class GraphNode(Node):
             self.create_subscription(String, RUN_CONFIG.name, self._on_run_config,
                                      RUN_CONFIG.qos())
 
-    def established(self) -> bool:
-        """Whether this node is part of a formed graph (announced itself ready): from then
-        on another graph's messages are ignored, not a reason to refuse."""
-        gate = getattr(self, "ready_gate", None)
-        return bool(gate is not None and gate.ready)
-
     def _on_run_config(self, msg: Any) -> None:
+        if self.refused:
+            return  # stopping already
         mine, theirs = json.loads(self.run_config), json.loads(msg.data)
         run = str(theirs.get(RUN_ID_KEY) or "")
         if not self.run_id and run and not self.PUBLISHES_RUN_CONFIG:
@@ -140,7 +139,7 @@ class GraphNode(Node):
         self.context.try_shutdown()
 
     def _join(self, run: str, config: dict[str, Any]) -> None:
-        self.run_id, self._run_desc = run, describe_run(config)
+        self.run_id, self._run_desc, self._run = run, describe_run(config), config
         self.get_logger().info(f"joining {self._run_desc}")
         self.commands.retag()
         for obj in self._tagged:
@@ -148,7 +147,7 @@ class GraphNode(Node):
 
     def _other_run(self, run: str, config: dict[str, Any]) -> None:
         desc = describe_run(config)
-        if not self.established():
+        if run_order(config) < run_order(self._run):  # it was there first: we go
             self.refuse(f"another graph runs on this ROS_DOMAIN_ID: {desc}")
         elif run not in self.other_runs:
             self.other_runs[run] = desc
@@ -159,9 +158,12 @@ class GraphNode(Node):
     def _run_status(self) -> Status:
         values = {"run id": self.run_id}
         if self.other_runs:
+            others = "; ".join(self.other_runs.values())
+            if self.count_publishers(RUN_CONFIG.name) <= 1:  # only our plant's left
+                return Status("run", WARN, f"{self._run_desc}; another graph was on this "
+                              f"domain: {others} (gone)", values)
             return Status("run", ERROR, f"{self._run_desc or 'no run yet'}; another graph on "
-                          f"this domain: {'; '.join(self.other_runs.values())} (ignored)",
-                          values)
+                          f"this domain: {others} (ignored)", values)
         return Status("run", OK, self._run_desc or "waiting for the plant's run", values)
 
     def senders(self, topic: str) -> str:
