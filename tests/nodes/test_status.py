@@ -79,3 +79,33 @@ def test_nothing_heard_exits_2_once_and_following(capsys: pytest.CaptureFixture[
     assert main(["--follow", "--timeout", "1.2", "--json"]) == 2
     lines = capsys.readouterr().out.strip().splitlines()
     assert lines and all(json.loads(ln)["exit_code"] == 2 for ln in lines)
+
+
+def test_two_graphs_on_one_domain_are_told_apart_not_merged(ctx: Context) -> None:
+    """Two current PIs of two runs (same name, as two graphs on one domain have): each
+    row names its run, and an ERROR row lists both graphs."""
+    from twipr_control.current_pi_node import CurrentPiNode
+    from twipr_msgs_py.health import ERROR
+
+    runs = ("aaaaaaaaaaaa", "bbbbbbbbbbbb")
+    nodes = [CurrentPiNode(context=ctx, cli_args=[*FILE_ARGS, "-p", "run_config:='" + json.dumps(
+        {"clock_mode": "lockstep", "design": "robust", "seed": 0, "run_id": run,
+         "started_ns": i + 1}) + "'"]) for i, run in enumerate(runs)]
+    col = StatusCollector(context=ctx, graph=[CURRENT_PI])
+    for n in nodes:
+        col.executor.add_node(n)
+    try:
+        end = time.monotonic() + 20.0
+        while time.monotonic() < end and len(col.runs) < 2:
+            col.spin_once(0.05)
+        report = col.report()
+        names = {s.name for s in report.statuses}
+        for run in runs:
+            assert f"{CURRENT_PI}: inputs [run {run}]" in names, names
+        graphs = next(s for s in report.statuses if s.name == f"{SELF}: graphs")
+        assert graphs.level == ERROR and report.exit_code == 1
+        assert graphs.message.startswith("2 graphs on this ROS_DOMAIN_ID: run aaaaaaaaaaaa")
+    finally:
+        col.destroy()
+        for n in nodes:
+            n.destroy_node()
