@@ -257,6 +257,7 @@ def test_fast_messages_are_read_on_the_fast_path(graph_bag: Path) -> None:
         assert msgs, name
         first = deserialize_message(msgs[0].message, convert_class("sensor_msgs/msg/JointState"))
         template = convert.joint_state(0, list(first.name), effort=[0.0] * len(first.name))
+        template.header.frame_id = first.header.frame_id  # commands carry the run id
         reader = cdr.JointStateReader(template)
         for m in msgs:
             assert len(m.message) == reader.length, name

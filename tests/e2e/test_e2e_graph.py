@@ -499,7 +499,10 @@ def test_bag_has_every_message_the_nodes_published(separate, bag_decoded, bag_st
     expected[tp.READY.name] += 1
     resends = separate.goal_output.count("sending it again")
     expected[tp.GOAL_POSE.name] = 1 + resends
-    assert sorted(bag_decoded.ready) == sorted([*(n.name for n in NODES), RECORDER])
+    # "<node> <run id>" (the recorder's own: its name only), all of one run
+    ready = [tp.split_run(r) for r in bag_decoded.ready]
+    assert sorted(n for n, _ in ready) == sorted([*(n.name for n in NODES), RECORDER])
+    assert len({run for _, run in ready if run}) == 1, ready
     clock_zero = sum(1 for s in bag_stamps[tp.CLOCK.name] if s == 0)
     if bag_decoded.counts[tp.CLOCK.name] == expected[tp.CLOCK.name] - 1 and clock_zero == 1:
         # the plant's /clock = 0 announce (sent when its publisher is created, before any

@@ -102,12 +102,13 @@ def test_a_second_graph_on_the_domain_is_refused_and_the_first_reaches_its_goal(
         # one line names the first graph: bringup's own look at the domain (then it is
         # its only line), or, if that look came too early on a loaded host to see it,
         # the first of its nodes that heard the first graph's run before it was ready
-        naming = [ln for ln in out.splitlines() if graph.run_id in ln]
+        naming = [ln for ln in out.splitlines() if "another graph runs on" in ln]
         assert naming, out
         if naming[0].startswith("twipr-bringup: error: "):
             assert out.strip() == naming[0], out  # refused before it started anything
-            assert f"another graph runs on ROS_DOMAIN_ID={graph.domain}: run " \
-                   f"{graph.run_id}" in naming[0], out
+            # named by its run, or (its run config not heard yet) by its nodes
+            assert f"another graph runs on ROS_DOMAIN_ID={graph.domain}: " in naming[0]
+            assert f"run {graph.run_id}" in naming[0] or "twipr_plant" in naming[0], out
         else:  # its node that heard the first graph's run refused (one line per process)
             assert all("refusing to start: another graph runs on this ROS_DOMAIN_ID: run "
                        f"{graph.run_id}" in ln for ln in naming), out

@@ -65,8 +65,10 @@ def check_domain(local: Sequence[str], window: float = DEFAULT_WINDOW) -> None:
     """Look at the domain for `window` [s]; raises DomainTakenError (one line: what runs
     there, and what to do) if this bringup must not start."""
     watch = (*(n.name for n in NODES), RECORDER.name)
+    # a conflict seen by node names only waits out the window for the run config, so the
+    # line can name the run
     graph = probe_domain(window=window, watch=watch,
-                         found=lambda g: conflict(g, local) is not None)
+                         found=lambda g: bool(g.runs) and conflict(g, local) is not None)
     why = conflict(graph, local)
     if why:
         raise DomainTakenError(f"{why}; stop it first or choose another ROS_DOMAIN_ID")
