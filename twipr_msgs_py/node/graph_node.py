@@ -96,7 +96,8 @@ class GraphNode(Node):
         self.run_id: str = str(config.get(RUN_ID_KEY) or "")  # "" = not known (yet)
         self._run_desc = describe_run(config) if self.run_id else ""
         self._run = config  # the run config of this node's run (learned on a remote host)
-        self.other_runs: dict[str, str] = {}  # run id -> description, heard once running
+        self.other_runs: dict[str, str] = {}  # later runs heard: run id -> description
+        self._senders: dict[str, tuple[float, str]] = {}  # topic -> (asked [s], names)
         self._tagged: list[Tagged] = []
         self.commands = CommandGates(self)
         if self.SIM_TIME and self.run_config:
@@ -169,7 +170,7 @@ class GraphNode(Node):
     def senders(self, topic: str) -> str:
         """Who publishes `topic` (node names from the graph, this node's own left out),
         for logging a goal or a push with its sender; asked at most once a second."""
-        cache = self.__dict__.setdefault("_senders", {})
+        cache = self._senders
         now = time.monotonic()
         if topic not in cache or now - cache[topic][0] >= 1.0:
             names = sorted({i.node_name for i in self.get_publishers_info_by_topic(topic)
