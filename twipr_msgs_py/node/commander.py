@@ -21,7 +21,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from twipr_msgs_py.health import ERROR, OK, Status
+from twipr_msgs_py.health import ERROR, OK, WARN, Status
 from twipr_msgs_py.topics import COMMANDED
 
 __all__ = ["CommandGate", "CommandGates", "frame_id_segment", "gid_hex"]
@@ -69,6 +69,7 @@ class CommandGate:
         self.ignored = 0  # messages from another publisher
         self.learned: set[str] = set()  # GIDs (hex) of the expected publisher(s)
         self.foreign: dict[str, str] = {}  # GID (hex) -> "node (why)" of the others
+        self.gone: set[str] = set()  # the same of other publishers no longer there
         self._asked = 0.0  # when the graph was last asked [s, monotonic]
         self._tag = b""
         self._end = 0
@@ -100,9 +101,11 @@ class CommandGate:
     def ignore(self, tag: str) -> None:
         """Count a message of another publisher (tagged `tag`) and name its node."""
         self.ignored += 1
-        first = not self.foreign
-        if first or time.monotonic() - self._asked >= NAME_PERIOD:
+        first = self.ignored == 1 or time.monotonic() - self._asked >= NAME_PERIOD
+        if first:  # (at most once a second) who is it? said at once
+            known = set(self.foreign)
             self.name_publishers(tag)
+            first = set(self.foreign) != known or self.ignored == 1
         if first:
             self._node.get_logger().error(
                 f"ignoring {self.topic} from {self.senders()}: only {self.expected} of "
@@ -136,11 +139,15 @@ class CommandGate:
                 continue  # the graph has not formed yet: the run's own, presumably
             why = "another run's" if info.node_name == self.expected else "not the graph's"
             self.foreign[gid] = f"{info.node_name} ({why}, GID {gid[:8]})"
+        for gid in [g for g in self.foreign if g not in gids]:  # gone: history, not now
+            self.gone.add(self.foreign.pop(gid))
         if tag and not self.foreign:
-            self.foreign["?"] = f"a publisher tagged {tag!r}, gone"
+            self.gone.add(f"a publisher tagged {tag!r}")
 
     def senders(self) -> str:
-        return ", ".join(sorted(self.foreign.values())) or "an unknown publisher"
+        """The other publishers there now (else the ones gone), for a status line."""
+        return ", ".join(sorted(self.foreign.values())) or (
+            ", ".join(sorted(self.gone)) + " (gone)" if self.gone else "an unknown publisher")
 
 
 class CommandGates:
@@ -167,15 +174,20 @@ class CommandGates:
         if not self.gates or not self._node.run_id:
             return None  # no run (a node started without bringup): every message passes
         values: dict[str, Any] = {}
-        bad = []
+        bad, past = [], []
         for topic, g in sorted(self.gates.items()):
             if g.learned and time.monotonic() - g._asked >= NAME_PERIOD:
                 g.name_publishers()  # a publisher that sends nothing is named too
             values[f"{topic} ignored"] = g.ignored
-            if g.foreign:
+            if g.foreign or g.gone:
                 values[f"{topic} other publishers"] = g.senders()
-                bad.append(f"{topic}: {g.ignored} message(s) ignored from {g.senders()}")
+                (bad if g.foreign else past).append(
+                    f"{topic}: {g.ignored} message(s) ignored from {g.senders()}")
         if bad:
-            return Status("commanders", ERROR, "other commanders: " + "; ".join(bad), values)
+            return Status("commanders", ERROR, "other commanders: " + "; ".join(bad + past),
+                          values)
+        if past:  # they went: said, but no longer an error
+            return Status("commanders", WARN, "other commanders were there: "
+                          + "; ".join(past), values)
         who = ", ".join(f"{t} from {g.expected}" for t, g in sorted(self.gates.items()))
         return Status("commanders", OK, f"commands only from the run's own: {who}", values)
