@@ -218,5 +218,8 @@ def describe_run(config: dict[str, Any]) -> str:
 
 # Topics on which a node takes commands only from the one publisher the graph expects
 # (the run's own): topic name -> the graph node that publishes it (docs/safety.md).
-COMMANDED = {MOTOR_VOLTAGES.name: CURRENT_PI, CURRENT_SETPOINTS.name: LQR,
-             RESET_EVENT.name: PLANT, CLOCK.name: PLANT}
+COMMANDED: dict[str, str | tuple[str, ...]] = {
+    MOTOR_VOLTAGES.name: CURRENT_PI, CURRENT_SETPOINTS.name: LQR, RESET_EVENT.name: PLANT,
+    CLOCK.name: PLANT,
+    RESET_ACK.name: (CURRENT_PI, ESTIMATOR, LQR, RECORDER_PROGRESS.publisher),
+}

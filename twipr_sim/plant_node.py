@@ -255,6 +255,7 @@ class PlantNode(GraphNode):
             DISTURBANCE.msg_class, DISTURBANCE.name, self._on_disturbance, DISTURBANCE.qos())
         self.sub_reset_ack = self.create_subscription(
             RESET_ACK.msg_class, RESET_ACK.name, self._on_reset_ack, RESET_ACK.qos())
+        self._ack_gate = self.commands.gate(RESET_ACK.name)  # untagged: the recorder's
         self.pub_reset = self.create_publisher(RESET_EVENT.msg_class, RESET_EVENT.name,
                                                RESET_EVENT.qos())
         self.reset_service = self.create_service(Trigger, RESET_SERVICE,
@@ -755,8 +756,8 @@ class PlantNode(GraphNode):
 
     def _on_reset_ack(self, msg: Any) -> None:
         name, run = split_run(msg.data)
-        if run and run != self.run_id:
-            return  # another graph's node
+        if not self._ack_gate.passes_run(run, untagged=True):
+            return  # another graph's node (ignored, counted, named)
         if not self._reset_hold or name not in self._reset_waiting:
             return  # not waited for (a late or foreign acknowledgement)
         self._reset_waiting.discard(name)

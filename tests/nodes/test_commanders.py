@@ -110,3 +110,20 @@ def test_the_current_pi_takes_setpoints_of_its_run_only(ctx: Context):
     assert h.spin_until(lambda: ready != [])  # tagged with its run
     assert split_run(ready[-1].data) == ("twipr_current_pi", RUN)
     pi.destroy_node()
+
+
+def test_the_plant_counts_reset_acks_of_another_run_and_takes_its_own(ctx: Context):
+    from twipr_sim.plant_node import PlantNode
+
+    plant = PlantNode(context=ctx, cli_args=_args())
+    h = Harness(ctx, [plant])
+    ack = h.pub(RESET_ACK)
+    assert h.spin_until(lambda: ack.get_subscription_count() > 0)
+    plant._reset_hold, plant._reset_waiting = True, {"twipr_lqr"}  # waiting after a reset
+    ack.publish(RESET_ACK.msg_class(data=f"twipr_lqr {OTHER}"))  # another graph's LQR
+    gate = plant.commands.gates[RESET_ACK.name]
+    assert h.spin_until(lambda: gate.ignored == 1)
+    assert plant._reset_waiting == {"twipr_lqr"}  # still waited for
+    ack.publish(RESET_ACK.msg_class(data=f"twipr_lqr {RUN}"))
+    assert h.spin_until(lambda: not plant._reset_hold)
+    plant.destroy_node()

@@ -65,7 +65,12 @@ class CommandGate:
     def __init__(self, node: Any, topic: str) -> None:
         self._node = node
         self.topic = topic
-        self.expected = COMMANDED[topic]  # the graph node that publishes it
+        expected = COMMANDED[topic]  # the graph node(s) that publish it
+        self.expected = expected if isinstance(expected, str) else " or ".join(expected)
+        # several publishers (the acks of every node): each one of those names is the
+        # run's own, and the run id in each message tells another run's apart
+        self._names = (expected,) if isinstance(expected, str) else tuple(expected)
+        self._by_name = not isinstance(expected, str)
         self.ignored = 0  # messages from another publisher
         self.learned: set[str] = set()  # GIDs (hex) of the expected publisher(s)
         self.foreign: dict[str, str] = {}  # GID (hex) -> "node (why)" of the others
@@ -91,11 +96,13 @@ class CommandGate:
         self.ignore(read_frame_id(data))
         return False
 
-    def passes_frame(self, frame_id: str) -> bool:
-        """The same for a deserialized message's header frame id."""
-        if not self._tag or frame_id == self._node.run_id:
+    def passes_run(self, run: str, untagged: bool = False) -> bool:
+        """The same for the run id a deserialized message carries (a header's frame id,
+        an ack's tag); `untagged`: one without any passes (a tool that does not know
+        runs)."""
+        if not self._tag or run == self._node.run_id or (untagged and not run):
             return True
-        self.ignore(frame_id)
+        self.ignore(run)
         return False
 
     def ignore(self, tag: str) -> None:
@@ -117,7 +124,7 @@ class CommandGate:
         """When the graph forms (the node is ready): the publishers of the topic named as
         expected are the run's own."""
         for info in self._node.get_publishers_info_by_topic(self.topic):
-            if info.node_name == self.expected:
+            if info.node_name in self._names:
                 self.learned.add(gid_hex(info.endpoint_gid))
 
     def name_publishers(self, tag: str = "") -> None:
@@ -128,16 +135,16 @@ class CommandGate:
         if self.learned and not self.learned & gids:  # the expected one went (a respawn):
             self.learned.clear()  # its successor under the same name is the run's own
             for info in infos:
-                if info.node_name == self.expected and gid_hex(info.endpoint_gid) \
+                if info.node_name in self._names and gid_hex(info.endpoint_gid) \
                         not in self.foreign:
                     self.learned.add(gid_hex(info.endpoint_gid))
         for info in infos:
             gid = gid_hex(info.endpoint_gid)
             if gid in self.learned or gid in self.foreign:
                 continue
-            if info.node_name == self.expected and not self.learned:
+            if info.node_name in self._names and (self._by_name or not self.learned):
                 continue  # the graph has not formed yet: the run's own, presumably
-            why = "another run's" if info.node_name == self.expected else "not the graph's"
+            why = "another run's" if info.node_name in self._names else "not the graph's"
             self.foreign[gid] = f"{info.node_name} ({why}, GID {gid[:8]})"
         for gid in [g for g in self.foreign if g not in gids]:  # gone: history, not now
             self.gone.add(self.foreign.pop(gid))

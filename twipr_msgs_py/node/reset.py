@@ -44,7 +44,7 @@ class ResetHook:
                                             self._on_event, RESET_EVENT.qos())
 
     def _on_event(self, msg: Any) -> None:
-        if not self.gate.passes_frame(msg.frame_id):
+        if not self.gate.passes_run(msg.frame_id):
             return  # not the run's own plant (another graph's latched event, a tool)
         stamp = msg.stamp.sec * 1_000_000_000 + msg.stamp.nanosec
         if msg.stamp.sec < 0 or msg.stamp.nanosec >= 1_000_000_000:
