@@ -387,9 +387,12 @@ def live_plant() -> str | None:
 
     import rclpy
 
+    from twipr_bringup.graph import NODES, RECORDER
     from twipr_msgs_py.node.domain import probe_domain
 
-    graph = probe_domain(rclpy.get_default_context(), found=lambda g: g.plant)
+    # found by its run config (named in the line), else by the plant's name at the end
+    graph = probe_domain(rclpy.get_default_context(), found=lambda g: bool(g.runs),
+                         watch=(*(n.name for n in NODES), RECORDER.name))
     if not graph.plant:
         return None
     return (f"a plant runs on ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')} "
