@@ -22,6 +22,9 @@ def test_a_plant_host_refuses_beside_another_graph_and_names_its_run():
     assert "run 3f2a00000000 (plant on host h, started at 10:00:00) with twipr_lqr" in why
     assert conflict(graph, HALF_A)  # a plant host, split or not
     assert "twipr_lqr already run(s)" in conflict(graph, ["twipr_lqr"])  # two of one node
+    # only its nodes' ready heard so far (not the run config): named by that run id
+    early = DomainGraph(ready={"3f2a00000000": {"twipr_lqr"}, "": {"twipr_recorder"}})
+    assert "run 3f2a00000000 with twipr_lqr" in conflict(early, ALL)
 
 
 def test_remote_halves_join_their_graph_and_an_empty_domain_is_free():

@@ -109,6 +109,7 @@ def test_a_second_graph_on_the_domain_is_refused_and_the_first_reaches_its_goal(
             # named by its run, or (its run config not heard yet) by its nodes
             assert f"another graph runs on ROS_DOMAIN_ID={graph.domain}: " in naming[0]
             assert f"run {graph.run_id}" in naming[0] or "twipr_plant" in naming[0], out
+            print(f"second bringup: {naming[0]}")
         else:  # its node that heard the first graph's run refused (one line per process)
             assert all("refusing to start: another graph runs on this ROS_DOMAIN_ID: run "
                        f"{graph.run_id}" in ln for ln in naming), out

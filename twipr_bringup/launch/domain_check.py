@@ -68,7 +68,7 @@ def check_domain(local: Sequence[str], window: float = DEFAULT_WINDOW) -> None:
     # a conflict seen by node names only waits out the window for the run config, so the
     # line can name the run
     graph = probe_domain(window=window, watch=watch,
-                         found=lambda g: bool(g.runs) and conflict(g, local) is not None)
+                         found=lambda g: g.named and conflict(g, local) is not None)
     why = conflict(graph, local)
     if why:
         raise DomainTakenError(f"{why}; stop it first or choose another ROS_DOMAIN_ID")

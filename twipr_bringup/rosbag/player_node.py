@@ -391,7 +391,7 @@ def live_plant() -> str | None:
     from twipr_msgs_py.node.domain import probe_domain
 
     # found by its run config (named in the line), else by the plant's name at the end
-    graph = probe_domain(rclpy.get_default_context(), found=lambda g: bool(g.runs),
+    graph = probe_domain(rclpy.get_default_context(), found=lambda g: g.named,
                          watch=(*(n.name for n in NODES), RECORDER.name))
     if not graph.plant:
         return None

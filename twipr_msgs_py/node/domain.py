@@ -38,15 +38,20 @@ class DomainGraph:
         return PLANT in self.nodes or bool(self.runs)
 
     def describe(self) -> str:
-        """One phrase naming what runs: the runs, or the graph nodes seen."""
-        if self.runs:
-            parts = []
-            for run, config in sorted(self.runs.items()):
-                nodes = sorted(self.ready.get(run, set()) | ({PLANT} & self.nodes))
-                parts.append(describe_run(config)
-                             + (f" with {', '.join(nodes)}" if nodes else ""))
-            return "; ".join(parts)
-        return "nodes " + ", ".join(sorted(self.nodes))
+        """One phrase naming what runs: its runs (from their run config, or from the
+        ready announcements that carry them), or else the graph nodes seen."""
+        parts = []
+        for run in sorted(set(self.runs) | {r for r in self.ready if r}):
+            nodes = sorted(self.ready.get(run, set())
+                           | ({PLANT} & self.nodes if run in self.runs else set()))
+            parts.append(describe_run(self.runs.get(run, {RUN_ID_KEY: run}))
+                         + (f" with {', '.join(nodes)}" if nodes else ""))
+        return "; ".join(parts) or "nodes " + ", ".join(sorted(self.nodes))
+
+    @property
+    def named(self) -> bool:
+        """A run was heard by its id (its run config or its nodes' ready)."""
+        return bool(self.runs) or any(self.ready)
 
 
 def probe_domain(context: Any = None, window: float = DEFAULT_WINDOW,
