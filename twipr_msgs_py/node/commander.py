@@ -108,12 +108,11 @@ class CommandGate:
     def ignore(self, tag: str) -> None:
         """Count a message of another publisher (tagged `tag`) and name its node."""
         self.ignored += 1
-        first = self.ignored == 1 or time.monotonic() - self._asked >= NAME_PERIOD
-        if first:  # (at most once a second) who is it? said at once
-            known = set(self.foreign)
-            self.name_publishers(tag)
-            first = set(self.foreign) != known or self.ignored == 1
-        if first:
+        if self.ignored > 1 and time.monotonic() - self._asked < NAME_PERIOD:
+            return  # the 4 kHz case: counted; the graph is asked at most once a second
+        known = set(self.foreign)
+        self.name_publishers(tag)
+        if self.ignored == 1 or set(self.foreign) != known:  # news: said at once
             self._node.get_logger().error(
                 f"ignoring {self.topic} from {self.senders()}: only {self.expected} of "
                 f"run {self._node.run_id} commands this node")
