@@ -89,7 +89,23 @@ def _arrived(proc: subprocess.Popen[str], run: Any) -> None:
     assert result["arrived"], out
 
 
-def test_a_second_graph_on_the_domain_is_refused_and_the_first_reaches_its_goal(graph):
+def _harmless_bag(tmp_path: Path) -> Path:
+    """A bag of one topic nobody in the graph takes (played in a loop until stopped)."""
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+
+    from twipr_bringup.bag.writer import BagWriter
+
+    bag = tmp_path / "harmless"
+    with BagWriter(bag) as w:
+        w.add_topic("/e2e_chatter", "std_msgs/msg/String")
+        for i in range(10):
+            w.write("/e2e_chatter", serialize_message(String(data=str(i))), i * 10_000_000)
+    return bag
+
+
+def test_a_second_graph_on_the_domain_is_refused_and_the_first_reaches_its_goal(
+        graph, tmp_path):
     goal = _goal(graph, _x(graph) + STEP)
     try:
         assert graph.until_sim(graph.probe.sim_time() + 0.05, timeout=120.0), \
@@ -114,10 +130,11 @@ def test_a_second_graph_on_the_domain_is_refused_and_the_first_reaches_its_goal(
             assert all("refusing to start: another graph runs on this ROS_DOMAIN_ID: run "
                        f"{graph.run_id}" in ln for ln in naming), out
             assert "refused to start" in out, out
-        # a replay into the live graph refuses too, in one line
+        # a replay into the live graph refuses too, in one line: before it plays, or
+        # (its look too early on a loaded host) once it hears the plant while it plays
         replay = subprocess.run([sys.executable, "-m", "twipr_bringup.rosbag.player_node",
-                                 str(Path(__file__))], env=graph.env, capture_output=True,
-                                text=True, timeout=120)
+                                 str(_harmless_bag(tmp_path)), "--loop"], env=graph.env,
+                                capture_output=True, text=True, timeout=120)
         err = replay.stderr.strip().splitlines()
         assert replay.returncode == 2 and len(err) == 1, replay.stderr
         assert "a plant runs on" in err[0], err

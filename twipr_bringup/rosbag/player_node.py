@@ -6,6 +6,8 @@ Design notes: docs/internals.md (twipr_bringup.rosbag.player_node).
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
 import threading
 import time
@@ -23,7 +25,15 @@ from twipr_bringup.bag.reader import BagError, BagReader
 from twipr_msgs_py.cdr import leading_stamp_ns
 from twipr_msgs_py.cli import quiet_cli
 from twipr_msgs_py.msg_types import MessageTypeError, message_class
-from twipr_msgs_py.topics import CLOCK, READY, RELIABLE_DEPTH, TOPICS, split_run
+from twipr_msgs_py.topics import (
+    CLOCK,
+    READY,
+    RELIABLE_DEPTH,
+    RUN_CONFIG,
+    TOPICS,
+    describe_run,
+    split_run,
+)
 
 NODE_NAME = "twipr_player"
 _SPECS = {s.name: s for s in TOPICS}
@@ -130,6 +140,9 @@ class PlayerNode(Node):
         self.wait_timeout = float(wait_timeout)
         self._stop = threading.Event()
         self._ready_names: set[str] = set()
+        self.live: str | None = None  # a live plant heard while playing (then it stops)
+        self.create_subscription(RUN_CONFIG.msg_class, RUN_CONFIG.name, self._on_run_config,
+                                 RUN_CONFIG.qos())
         if self.wait_for_ready:
             self.create_subscription(READY.msg_class, READY.name,
                                      lambda m: self._ready_names.add(split_run(m.data)[0]),
@@ -162,6 +175,20 @@ class PlayerNode(Node):
         self._ack_sub: Any = None
         if step_ack:
             self._ack_sub = self._make_ack_sub(step_ack)
+
+    def _on_run_config(self, msg: Any) -> None:
+        """A plant's run config from another node than this player (which may replay a
+        recorded one): a live graph on the domain, so the replay stops (its goal would
+        command the robot)."""
+        others = [i.node_name for i in self.get_publishers_info_by_topic(RUN_CONFIG.name)
+                  if i.node_name != self.get_name()]
+        if others and self.live is None:
+            try:
+                config = json.loads(msg.data)
+            except ValueError:
+                config = {}
+            self.live = describe_run(config)
+            self.stop()
 
     def _window_of(self, qos: QoSProfile) -> int:
         # a KEEP_LAST writer drops its oldest sample when full: never have more outstanding
@@ -383,8 +410,6 @@ def live_plant() -> str | None:
     """Why a replay must not go into this ROS_DOMAIN_ID: a plant runs there (None: none
     seen). Into a live graph a bag's goal would re-command the robot; its recorded
     commands carry the recorded run's id and would be ignored (docs/safety.md)."""
-    import os
-
     import rclpy
 
     from twipr_bringup.graph import NODES, RECORDER
@@ -441,6 +466,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         spinner = threading.Thread(target=executor.spin, daemon=True)
         spinner.start()
         stats = node.play()
+        if node.live:  # a plant came up (or was found late): stopped, say so
+            print(f"twipr-replay: error: a plant runs on ROS_DOMAIN_ID="
+                  f"{os.environ.get('ROS_DOMAIN_ID', '0')} ({node.live}): stopped the "
+                  "replay, it would command the live robot", file=sys.stderr)
+            return 2
         total = sum(stats.published.values())
         print(f"twipr-replay: published {total} messages ({stats.bag_time:.3f} s of bag time "
               f"in {stats.wall_time:.3f} s wall)"
