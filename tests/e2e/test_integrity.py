@@ -213,9 +213,11 @@ def test_a_foreign_commander_is_named_and_the_robot_does_not_fall(graph):
         assert graph.until_sim(graph.probe.sim_time() + 0.05, timeout=120.0)
         intruder.armed = True  # during the move
         for who in ("twipr_plant: commanders", "twipr_current_pi: commanders"):
-            assert _wait(lambda w=who: intruder.named(w), 60.0), (
-                who, [st for st in intruder.statuses if st[1].startswith(who[:10])][-6:],
-                intruder.sent, graph.output[-3000:])
+            if not _wait(lambda w=who: intruder.named(w), 60.0):
+                seen = "\n".join(map(str, [st for st in intruder.statuses
+                                            if st[1].startswith(who[:10])][-8:]))
+                pytest.fail(f"{who} never named {INTRUDER} at ERROR ({intruder.sent} sent):"
+                            f"\n{seen}\n{graph.output[-3000:]}")
         _arrived(goal, graph)  # it did not fall: it got where it was sent
         goal = None
         assert intruder.sent > 0

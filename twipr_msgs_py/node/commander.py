@@ -131,15 +131,15 @@ class CommandGate:
         self._asked = time.monotonic()
         infos = self._node.get_publishers_info_by_topic(self.topic)
         gids = {gid_hex(i.endpoint_gid) for i in infos}
-        if self.learned and not self.learned & gids:  # the expected one went (a respawn):
-            self.learned.clear()  # its successor under the same name is the run's own
+        if not self.learned & gids:  # not known when the graph formed (its name was not
+            self.learned.clear()  # yet), or gone (a respawn): the one of that name now
             for info in infos:
                 if info.node_name in self._names and gid_hex(info.endpoint_gid) \
                         not in self.foreign:
                     self.learned.add(gid_hex(info.endpoint_gid))
-        for info in infos:
-            gid = gid_hex(info.endpoint_gid)
-            if gid in self.learned or gid in self.foreign:
+        for info in infos:  # described anew each time: a name the graph did not know yet
+            gid = gid_hex(info.endpoint_gid)  # (_NODE_NAME_UNKNOWN_) is known later
+            if gid in self.learned:
                 continue
             if info.node_name in self._names and (self._by_name or not self.learned):
                 continue  # the graph has not formed yet: the run's own, presumably
