@@ -25,7 +25,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -41,11 +41,13 @@ from twipr_bringup.graph import (
     NodeSpec,
     replaced,
 )
+from twipr_bringup.launch.domain_check import check_domain, new_run
 from twipr_bringup.launch.supervisor import ProcessSpec, StallDetector, Supervisor, SupervisorResult
 from twipr_bringup.rosbag.verify import PublishedTally, compare_recording
 from twipr_bringup.viz.bridge import DEFAULT_HOST, DEFAULT_PORT, port_free
 from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig
 from twipr_msgs_py.cli import integer_in, quiet_cli
+from twipr_msgs_py.dds import apply_loopback_profile, discovery_label
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.health import ERROR
 from twipr_msgs_py.params.file import (
@@ -146,6 +148,7 @@ class BringupConfig:
     viz: bool = False  # start the viz node (URDF, markers on DDS)
     foxglove: tuple[str, int] | None = None  # (host, port): the viz node's Foxglove server
     python: str = sys.executable
+    run: dict[str, str] = field(default_factory=new_run)  # run id, host, start (domain_check)
 
     def __post_init__(self) -> None:
         if self.clock not in CLOCK_MODES:
@@ -188,7 +191,10 @@ class BringupConfig:
         cfg = read_params_file(self.params_file)
         design = self.pi or CurrentPiConfig.from_mapping(cfg.get("current_pi")).design
         seed = cfg.get("seed", 0) if self.seed is None else int(self.seed)
-        return {"clock_mode": self.clock, "design": design, "seed": seed}
+        out = {"clock_mode": self.clock, "design": design, "seed": seed}
+        if any(n.name == PLANT for n in self.local_nodes()):
+            out.update(self.run)  # the host with the plant names the run
+        return out
 
 
 def expected_nodes(cfg: BringupConfig) -> list[str]:
@@ -296,10 +302,11 @@ class GraphWatcher:
 
     def __init__(self, expected: Sequence[str], log: Any, wait_for_goal: bool,
                  graph: Sequence[str] = (), stall_timeout: float = 3.0,
-                 on_recorder_error: Any = None) -> None:
+                 on_recorder_error: Any = None, run_id: str = "") -> None:
         self.on_recorder_error = on_recorder_error  # called once with the recorder's ERROR
         self.recorder_error: str | None = None
         self.stalls = StallDetector(graph, stall_timeout)
+        self.run_id = run_id  # announcements of another run are not this graph's
         self.expected = set(expected)
         self.log = log
         self.wait_for_goal = wait_for_goal
@@ -345,7 +352,7 @@ class GraphWatcher:
             from rclpy.signals import SignalHandlerOptions
 
             from twipr_msgs_py.convert import stamp_to_sec
-            from twipr_msgs_py.topics import CLOCK, DIAGNOSTICS, READY
+            from twipr_msgs_py.topics import CLOCK, DIAGNOSTICS, READY, split_run
         except ImportError as exc:  # pragma: no cover - rclpy is a dependency
             self.log(f"ready watcher disabled: {exc}")
             return
@@ -358,8 +365,8 @@ class GraphWatcher:
             executor.add_node(node)
 
             def on_ready(msg: Any) -> None:
-                name = str(msg.data).lstrip("/")
-                if name in self.seen:
+                name, run = split_run(msg.data)
+                if name in self.seen or (run and self.run_id and run != self.run_id):
                     return
                 self.seen.add(name)
                 if self.expected <= self.seen and not self.all_ready.is_set():
@@ -566,6 +573,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             busy = port_free(*cfg.foxglove)
             if busy:
                 raise BringupError(f"--foxglove: {busy}")
+        apply_loopback_profile(os.environ)  # loopback only, unless the user asked otherwise
+        if not args.dry_run:  # one graph per domain: refuse if another one runs there
+            check_domain([n.name for n in cfg.local_nodes()]
+                         + ([RECORDER.name] if cfg.record is not None else []))
     except ValueError as exc:
         print(f"twipr-bringup: error: {exc}", file=sys.stderr)
         return 2
@@ -584,7 +595,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     watched = [n.name for n in NODES]  # a recorder reports on /diagnostics too
     watched += [RECORDER.name] if RECORDER.name in expected_nodes(cfg) else []
     watcher = GraphWatcher(expected_nodes(cfg), None, cfg.wait_for_goal,
-                           graph=watched, stall_timeout=args.stall_timeout)
+                           graph=watched, stall_timeout=args.stall_timeout,
+                           run_id=cfg.run_config().get("run_id", ""))
     tally = PublishedTally()
     sup = Supervisor(specs, sigint_timeout=args.sigint_timeout,
                      sigterm_timeout=args.sigterm_timeout, respawn=respawnable(cfg, specs),
@@ -607,8 +619,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     peers = os.environ.get("ROS_STATIC_PEERS")
     sup.log(f"starting {len(specs)} process(es){here}: clock={cfg.clock}, "
             f"{'composed' if cfg.composed else 'one process per node'}, "
-            f"ROS_DOMAIN_ID={domain}, discovery {os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']}"
-            f"{', peers ' + peers if peers else ''}, params {cfg.params_file}")
+            f"ROS_DOMAIN_ID={domain}, discovery {discovery_label(os.environ)}"
+            f"{', peers ' + peers if peers else ''}, params {cfg.params_file}"
+            + (f", run {watcher.run_id}" if watcher.run_id else ""))
 
     def on_signal(signum: int, _frame: Any) -> None:
         name = signal.Signals(signum).name
@@ -627,7 +640,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if result.respawned:
         sup.log("respawned: " + ", ".join(f"{lb} {n}x" for lb, n in result.respawned.items()))
     if result.died is not None:
-        sup.log(f"node {result.died} died with exit code {result.died_code}; "
+        why = " (refused to start, see its line above)" if result.died_code == 2 else ""
+        sup.log(f"node {result.died} died with exit code {result.died_code}{why}; "
                 "the graph was stopped")
     elif result.killed:
         sup.log(f"shutdown needed SIGKILL for: {', '.join(result.killed)}")
