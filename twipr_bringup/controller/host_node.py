@@ -71,9 +71,10 @@ class ControllerHostNode(GraphNode):
         factory = load_controller(target)
         self.model = ModelParams.from_mapping(values["model"])
         self.controller = factory(self.model, LQR_PERIOD)
-        self._sp_t = CdrTemplate(convert.joint_state(0, convert.WHEEL_JOINTS,
+        # tagged with the run id: the current loops take setpoints of this run only
+        self._sp_t = self.tagged(convert.joint_state(0, convert.WHEEL_JOINTS,
                                                      effort=[0.0, 0.0]),
-                                 ["effort[0]", "effort[1]"])
+                                 lambda m: CdrTemplate(m, ["effort[0]", "effort[1]"]))
         self.pub_sp = self.create_publisher(CURRENT_SETPOINTS.msg_class, CURRENT_SETPOINTS.name,
                                             CURRENT_SETPOINTS.qos())
         self.pub_plan = self.create_publisher(PLAN.msg_class, PLAN.name, PLAN.qos())
