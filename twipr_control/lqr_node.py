@@ -44,6 +44,7 @@ from twipr_control.goals import GoalRejectedError, goal_fields, validate_goal
 from twipr_control.lqr import LqrParams, make_outer_loop
 from twipr_control.outer_loop import BalanceParams, OuterLoopCore, TickEvents
 from twipr_control.reference import ReferenceParams, plan_path
+from twipr_control.velocity import CmdVelParams, check_command
 from twipr_msgs_py import convert
 from twipr_msgs_py.cdr import CdrTemplate
 from twipr_msgs_py.health import ERROR, OK, WARN, Status
@@ -56,7 +57,16 @@ from twipr_msgs_py.node import (
 )
 from twipr_msgs_py.node.reset import NEVER, ResetHook
 from twipr_msgs_py.params.schema import Section, param
-from twipr_msgs_py.topics import CURRENT_SETPOINTS, GOAL_POSE, LQR, ODOM, PI_PERIOD, PLAN
+from twipr_msgs_py.topics import (
+    CMD_VEL,
+    CMD_VEL_STAMPED,
+    CURRENT_SETPOINTS,
+    GOAL_POSE,
+    LQR,
+    ODOM,
+    PI_PERIOD,
+    PLAN,
+)
 from twipr_sim.model import ModelParams
 from twipr_sim.safety import SafetyParams
 
@@ -78,7 +88,8 @@ class LqrNode(GraphNode):
     def __init__(self, node_name: str = LQR, **node_args: Any) -> None:
         super().__init__(node_name, **node_args)  # sim time from /clock
         values = declare_sections(self, [ModelParams, LqrParams, ReferenceParams,
-                                         BalanceParams, LqrNodeParams, SafetyParams])
+                                         BalanceParams, CmdVelParams, LqrNodeParams,
+                                         SafetyParams])
         self.crash_angle: float = SafetyParams.from_mapping(values["safety"]).crash_angle
         # the factory twipr_bringup.offline.runner builds its outer loop with, from the
         # controller's model (the `model` section), never from the simulated `robot`
@@ -89,8 +100,10 @@ class LqrNode(GraphNode):
         self.plan_resolution: float = values["plan_resolution"]
         self.plan_max_poses: int = values["plan_max_poses"]
         # goals, plan, balance first, LQR and disarm: the runner's own core
+        self.cmd_vel = CmdVelParams.from_mapping(values["cmd_vel"])
         self.core = OuterLoopCore(self.outer, self.crash_angle,
-                                  BalanceParams.from_mapping(values["balance"]))
+                                  BalanceParams.from_mapping(values["balance"]),
+                                  cmd_vel=self.cmd_vel)
         self.controller = self.core.controller
         self.reference = self.core.generator
         self._sp_t = CdrTemplate(convert.joint_state(0, convert.WHEEL_JOINTS,
@@ -103,6 +116,13 @@ class LqrNode(GraphNode):
                                                  ODOM.qos())
         self.sub_goal = self.create_subscription(GOAL_POSE.msg_class, GOAL_POSE.name,
                                                  self._on_goal, GOAL_POSE.qos())
+        cmd = CMD_VEL_STAMPED if self.cmd_vel.stamped else CMD_VEL
+        self.sub_cmd_vel = self.create_subscription(cmd.msg_class, cmd.name, self._on_cmd_vel,
+                                                    cmd.qos())
+        self._commands: list[tuple[int, float, float]] = []  # (stamp [ns], v, w) waiting
+        self.commands_taken = 0
+        self.commands_clipped = 0
+        self._mode_status = Status("mode", OK, "goal: holding (no goal yet)")
         self._last_stamp = -1
         self._last_bytes = b""
         self.goals_accepted = 0
@@ -116,6 +136,7 @@ class LqrNode(GraphNode):
         self.health.add(lambda: self._fall_status)
         self._balance_status = Status("balance", OK, "following the plan")
         self.health.add(lambda: self._balance_status)
+        self.health.add(lambda: self._mode_status)
         self.reset_hook = ResetHook(self)
         self._hold_next = False  # hold where the robot stands at the next estimate
         self._goal_reset_ns = -1  # reset_hook.last_ns when the waiting goal was accepted
@@ -167,6 +188,27 @@ class LqrNode(GraphNode):
             provisional = self.outer.generator()
             self._publish_plan(0, provisional.plan(0.0, (0.0, 0.0, 0.0), goal))
 
+    def _on_cmd_vel(self, msg: Any) -> None:
+        """A velocity command at the door: finite and within cmd_vel.reject_* (else
+        ValueError: rejected and counted on /diagnostics); ignored while fallen. Taken at
+        the next estimate (stamped: at the first one stamped at or after its stamp)."""
+        twist = msg.twist if self.cmd_vel.stamped else msg
+        v, w = float(twist.linear.x), float(twist.angular.z)
+        check_command(v, w, self.cmd_vel)
+        if not self.armed:
+            raise ValueError("disarmed: the robot has fallen; reset it first (twipr-reset)")
+        stamp = convert.stamp_to_ns(msg.header.stamp) if self.cmd_vel.stamped else -1
+        self._commands.append((stamp, v, w))
+
+    def _take_commands(self, stamp: int) -> None:
+        """Hand the commands due at this estimate to the core (the newest one wins)."""
+        due = [c for c in self._commands if c[0] <= stamp]
+        if due:
+            self._commands = [c for c in self._commands if c[0] > stamp]
+            _, v, w = due[-1]
+            self.core.take_velocity(v, w)
+            self.commands_taken += len(due)
+
     def _publish_plan(self, stamp_ns: int, plan: Any) -> None:
         span = max(plan.arrival_time - plan.t0, 0.0)
         resolution = max(self.plan_resolution, span / (self.plan_max_poses - 1))
@@ -194,6 +236,8 @@ class LqrNode(GraphNode):
         if self._hold_next:  # a reset or a respawn: the new (empty) plan goes on /plan
             self._hold_next = False
             self._publish_plan(stamp, self.core.hold(t, (X, Y, yaw)))
+        if self._commands:
+            self._take_commands(stamp)
         taking_goal = self.core.goal_waiting and self.core.armed
         i_l, i_r, ev = self.core.tick(t, X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate)
         self._last_stamp = stamp
@@ -207,6 +251,8 @@ class LqrNode(GraphNode):
             self._disarm(t, ev.fell)
         if ev.rejected:
             self.get_logger().error(f"goal rejected: {ev.rejected}")
+        if ev.command is not None or ev.mode or ev.timed_out:
+            self._report_velocity(t, ev)
         if ev.plan is not None:
             self._publish_plan(stamp, ev.plan)
             plan = ev.plan
@@ -228,6 +274,36 @@ class LqrNode(GraphNode):
                 self.get_logger().info(
                     f"planned to {plan.goal} from t={t:.4f} s, arrival at "
                     f"t={plan.arrival_time:.3f} s")
+
+    def _report_velocity(self, t: float, ev: TickEvents) -> None:
+        """The mode, clipping and the timeout of velocity commands, logged and on
+        /diagnostics (`twipr_lqr: mode`)."""
+        log = self.get_logger()
+        if ev.mode == "velocity":
+            log.info(f"velocity mode at t = {t:.4f} s (a goal being followed is cancelled)")
+        elif ev.mode == "goal":
+            log.info(f"velocity mode ended at t = {t:.4f} s: stopped, holding where it stands")
+        if ev.timed_out:
+            log.info(f"no /cmd_vel for {self.cmd_vel.timeout:g} s at t = {t:.4f} s: stopping")
+        if ev.clipped:
+            self.commands_clipped += 1
+            log.warning(f"/cmd_vel clipped: {ev.clipped}", throttle_duration_sec=2.0)
+        level = WARN if ev.clipped else OK
+        if self.core.mode == "velocity":
+            v, w = self.core.velocity.target if self.core.velocity else (0.0, 0.0)
+            text = f"velocity: v = {v:+.3f} m/s, w = {w:+.3f} rad/s"
+            if ev.clipped:
+                text += f" (clipped: {ev.clipped})"
+            elif ev.timed_out:
+                text = "velocity: no command for the timeout, stopping"
+        else:
+            text = "goal: holding where it stopped" if ev.mode == "goal" else "goal"
+        values = {"commands taken": str(self.commands_taken),
+                  "commands clipped": str(self.commands_clipped)}
+        changed = level != self._mode_status.level or ev.mode or ev.timed_out
+        self._mode_status = Status("mode", level, text, values)
+        if changed:
+            self.health.publish()
 
     @property
     def armed(self) -> bool:

@@ -26,6 +26,7 @@ from typing import ClassVar
 
 from twipr_control.lqr import LqrController, OuterLoop
 from twipr_control.reference import Plan, ReferenceGenerator, RefSample, lqr_state
+from twipr_control.velocity import CmdVelParams, VelocityReference
 from twipr_msgs_py.errors import ParameterError
 from twipr_msgs_py.params.schema import Section, param
 from twipr_msgs_py.topics import LQR_PERIOD
@@ -72,7 +73,8 @@ class TickEvents:
     fell: the |pitch| [rad] that disarmed the loop at this tick;
     retimed: why the plan was stopped (balance first), for a WARN;
     resumed: True when the goal was planned anew after a stop;
-    rejected: why a waiting goal could not be planned.
+    rejected: why a waiting goal could not be planned; mode, command, clipped,
+    timed_out, command_ignored: velocity commands (docs/velocity.md).
     """
 
     plan: Plan | None = None
@@ -80,6 +82,11 @@ class TickEvents:
     retimed: str = ""
     resumed: bool = False
     rejected: str = ""
+    mode: str = ""  # "velocity" / "goal" when the mode changed at this tick
+    command: tuple[float, float] | None = None  # the (v, ω) taken [m/s, rad/s]
+    clipped: str = ""  # what the limits clipped of it
+    timed_out: bool = False  # no command for cmd_vel.timeout: stopping
+    command_ignored: bool = False  # a command while disarmed (fallen)
 
 
 class OuterLoopCore:
@@ -94,8 +101,13 @@ class OuterLoopCore:
     """
 
     def __init__(self, outer: OuterLoop, crash_angle: float,
-                 balance: BalanceParams | None = None, dt: float = LQR_PERIOD) -> None:
+                 balance: BalanceParams | None = None, dt: float = LQR_PERIOD,
+                 cmd_vel: CmdVelParams | None = None) -> None:
         self.outer = outer
+        self.cmd_vel = cmd_vel if cmd_vel is not None else CmdVelParams()
+        self.velocity: VelocityReference | None = None  # velocity mode (None: goals)
+        self._command: tuple[float, float] | None = None  # (v, ω) for the next tick
+        self._command_t = 0.0  # [s] tick the last command was taken at
         self.crash_angle = float(crash_angle)  # [rad]
         self.balance = balance if balance is not None else BalanceParams()
         self.dt = float(dt)  # [s]
@@ -123,6 +135,16 @@ class OuterLoopCore:
         """A goal is waiting for the next tick."""
         return self._goal is not None
 
+    def take_velocity(self, v: float, w: float) -> None:
+        """Follow (v [m/s], ω [rad/s]) from the next tick (the caller checked both are
+        finite and within `cmd_vel.reject_*`): a goal being followed is cancelled."""
+        self._command = (float(v), float(w))
+
+    @property
+    def mode(self) -> str:
+        """"velocity" while following commands, else "goal" (a plan or a hold)."""
+        return "velocity" if self.velocity is not None else "goal"
+
     def hold(self, t: float, pose: tuple[float, float, float]) -> Plan:
         """Hold `pose` from t [s] on, integrator emptied, armed (a reset or a respawn)."""
         plan = self.generator.reset(t, pose)
@@ -130,6 +152,8 @@ class OuterLoopCore:
         self.armed = True
         self.fallen_at = None
         self.stopped_for = None
+        self.velocity = None
+        self._command = None
         self._saturated_for = self._settled_for = 0.0
         self._last = (0.0, 0.0)
         return plan
@@ -150,11 +174,26 @@ class OuterLoopCore:
             self.fallen_at = t
             self._goal = None
             self.stopped_for = None
+            self.velocity = None
             ev.fell = pitch
         if not self.armed:
+            if self._command is not None:
+                self._command = None
+                ev.command_ignored = True
             self._last = (_NAN, _NAN)
             return _NAN, _NAN, ev
         gen = self.generator
+        if self._command is not None or self.velocity is not None:
+            self._velocity_mode(t, (X, Y, yaw), ev)
+        if self.velocity is not None:
+            sample = self.velocity.sample(t, gen.params.cross_track_gain)
+            q = lqr_state(X, Y, yaw, x_dot, pitch, pitch_rate, yaw_rate, sample)
+            if self.balance.enabled:
+                self._balance_velocity(t, q, sample, ev)
+            i_l, i_r = self.controller.step(q, sample.q_ref, sample.u_ff)
+            self._last = (i_l, i_r)
+            self.sample = sample
+            return i_l, i_r, ev
         if self._goal is not None:
             goal, self._goal = self._goal, None
             try:
@@ -175,6 +214,62 @@ class OuterLoopCore:
         self._last = (i_l, i_r)
         self.sample = sample
         return i_l, i_r, ev
+
+    def _velocity_mode(self, t: float, pose: tuple[float, float, float],
+                       ev: TickEvents) -> None:
+        """Commands in, timeout, hand-over to a goal, and the stop that ends the mode."""
+        gen = self.generator
+        vel = self.velocity
+        if self._command is not None:
+            v, w = self._command
+            self._command = None
+            if vel is None:  # take over from the plan's reference state, continuously
+                kind, fs = gen.current_plan.flat_state(t)
+                ref_pose = gen.sample(t).pose()
+                drive = fs[1:] if kind == "drive" else (0.0, 0.0, 0.0, 0.0)
+                yaw = fs[1:] if kind == "turn" else (0.0, 0.0, 0.0, 0.0)
+                vel = self.velocity = VelocityReference(gen, self.cmd_vel, t, ref_pose,
+                                                        drive, yaw)
+                self.stopped_for = None
+                self._goal = None  # a command cancels a goal
+                ev.mode = "velocity"
+            used_v, used_w, why = vel.command(t, v, w)
+            ev.command = (used_v, used_w)
+            ev.clipped = why
+            self._command_t = t
+        if vel is None:
+            return
+        if self._goal is not None and vel.target != (0.0, 0.0):
+            vel.command(t, 0.0, 0.0)  # a goal takes over: stop first, then plan it
+        elif (vel.target != (0.0, 0.0)
+              and t - self._command_t > self.cmd_vel.timeout + 1e-12):
+            vel.command(t, 0.0, 0.0)
+            ev.timed_out = True
+        if vel.at_rest(t):  # stopped: hold where the reference stands
+            self.velocity = None
+            ev.plan = gen.reset(t, vel.pose(t))
+            ev.mode = "goal"
+
+    def _balance_velocity(self, t: float, q: tuple[float, ...], sample: RefSample,
+                          ev: TickEvents) -> None:
+        """Balance first in velocity mode: saturation or a pitch error stops the robot."""
+        vel = self.velocity
+        b = self.balance
+        if vel is None or vel.target == (0.0, 0.0):
+            self._saturated_for = 0.0
+            return
+        self._saturated_for = self._saturated_for + self.dt if self._over_supply(q) else 0.0
+        e_th = q[1] - sample.q_ref[1]
+        if self._saturated_for > b.saturation_time + 1e-12:
+            why = f"the motors saturated for {self._saturated_for * 1e3:.1f} ms"
+        elif abs(e_th) > b.pitch_error:
+            why = f"pitch error {e_th / _DEG:+.2f} deg beyond {b.pitch_error / _DEG:.2f} deg"
+        else:
+            return
+        vel.command(t, 0.0, 0.0)
+        self._saturated_for = 0.0
+        self.retimes += 1
+        ev.retimed = why
 
     def _over_supply(self, q: tuple[float, ...]) -> bool:
         """The last setpoints need more than the supply at the estimated wheel speeds,

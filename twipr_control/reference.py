@@ -69,6 +69,7 @@ __all__ = [
     "load_reference_params",
     "lqr_state",
     "plan_path",
+    "to_speed",
 ]
 
 
@@ -263,16 +264,25 @@ def _rest_to_rest(D: float, a: float, v_max: float, tau: float) -> list[tuple[fl
 
 def _to_rest(y0: float, v0: float, a0: float, j0: float, s0: float, a_max: float, tau: float
              ) -> list[tuple[float, np.ndarray]]:
-    """Bring a flat output moving with (ẏ, ÿ, y⃛, y⁗) = (v0, a0, j0, s0) to rest, fast.
+    """Bring a flat output moving with (ẏ, ÿ, y⃛, y⁗) = (v0, a0, j0, s0) to rest, fast
+    (`to_speed` with target 0)."""
+    return to_speed(y0, v0, a0, j0, s0, 0.0, a_max, tau)
 
-    ÿ: Hermite (a0, j0, s0) → b over τ, hold b for h, ramp b → 0 over τ, with b = ∓a_max
-    (opposing the motion) and h solving ẏ_end = 0; for slow motion h = 0 and |b| < a_max.
+
+def to_speed(y0: float, v0: float, a0: float, j0: float, s0: float, v_target: float,
+             a_max: float, tau: float, cruise: float = 0.0) -> list[tuple[float, np.ndarray]]:
+    """Bring a flat output moving with (ẏ, ÿ, y⃛, y⁗) = (v0, a0, j0, s0) to the speed
+    `v_target`, fast, then hold that speed for `cruise` [s]: (duration, polynomial) pieces.
+
+    ÿ: Hermite (a0, j0, s0) → b over τ, hold b for h, ramp b → 0 over τ, with |b| = a_max
+    towards the target and h solving ẏ_end = v_target; for a small change h = 0 and
+    |b| < a_max.
     """
     tau1 = tau * (1.0 + min(abs(a0) / a_max, 1.0))  # ramp from a0 to ∓a_max at the usual rate
     first0 = _hermite5(a0, j0, s0, 0.0, tau1)
     i0 = float(np.polynomial.polynomial.polyval(tau1, np.polynomial.polynomial.polyint(first0)))
     # ∫ first ramp = i0 + b τ1/2; hold b h; last ramp b τ/2  ⇒  Δv = i0 + b (τ1/2 + h + τ/2)
-    need = -v0 - i0
+    need = v_target - v0 - i0
     half = 0.5 * (tau1 + tau)
     if abs(need) < 1e-12:
         b, h = 0.0, 0.0
@@ -285,6 +295,7 @@ def _to_rest(y0: float, v0: float, a0: float, j0: float, s0: float, a_max: float
         (tau1, _hermite5(a0, j0, s0, b, tau1)),
         (h, np.array([b])),
         (tau, _hermite5(b, 0.0, 0.0, 0.0, tau)),
+        (cruise, np.array([0.0])),
     ]
     return _chain(acc, y0, v0)
 
@@ -589,6 +600,15 @@ class ReferenceGenerator:
     def _hold_plan(self, t: float, pose: tuple[float, float, float]) -> Plan:
         ph = Phase("hold", t, math.inf, (pose[0], pose[1]), pose[2])
         return Plan(t, pose, pose, (ph,), (t,))
+
+    def drive_channels(self, y: np.ndarray) -> tuple[tuple[float, ...], ...]:
+        """(x, θ, ẋ, θ̇, i_c) polynomials (ascending coefficients) of a drive's flat-output
+        polynomial y (local time)."""
+        return self._drive_channels(y)
+
+    def turn_channels(self, y: np.ndarray) -> tuple[tuple[float, ...], ...]:
+        """(ψ, ψ̇, i_d) polynomials of a turn's yaw polynomial y (local time)."""
+        return self._turn_channels(y)
 
     def _drive_channels(self, y: np.ndarray) -> tuple[tuple[float, ...], ...]:
         P = np.polynomial.polynomial

@@ -121,6 +121,16 @@ GOAL_POSE = TopicSpec(
     "/goal_pose", "geometry_msgs/msg/PoseStamped", None, "user",
     "Goal position and yaw in frame odom (as RViz's 2D Goal Pose sends it).",
 )
+CMD_VEL = TopicSpec(
+    "/cmd_vel", "geometry_msgs/msg/Twist", None, "user",
+    "Velocity command: linear.x forward speed [m/s], angular.z yaw rate [rad/s] (as "
+    "diff_drive_controller takes it; the other components are ignored).",
+)
+CMD_VEL_STAMPED = TopicSpec(
+    "/cmd_vel", "geometry_msgs/msg/TwistStamped", None, "user",
+    "The same, stamped (cmd_vel.stamped: true): applied at the first LQR tick at or after "
+    "the stamp, so lockstep runs of the same commands are the same.",
+)
 PLAN = TopicSpec(
     "/plan", "nav_msgs/msg/Path", None, LQR,
     "The reference the LQR follows for the current goal (latched), for RViz.",

@@ -49,6 +49,7 @@ from twipr_control.current_pi import (
 from twipr_control.lqr import make_outer_loop
 from twipr_control.outer_loop import BalanceParams, OuterLoopCore
 from twipr_control.reference import RefSample
+from twipr_control.velocity import CmdVelParams, check_command
 from twipr_estimation.odometry import EstimationParams, make_state_estimator
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.geometry import quaternion_to_yaw_pitch, yaw_pitch_to_quaternion
@@ -178,6 +179,7 @@ class ClosedLoop:
         self.lqr_params, self.reference_params = self.outer.lqr, self.outer.reference
         self.A, self.B, self.design = self.outer.A, self.outer.B, self.outer.design
         self.balance = BalanceParams.from_mapping(cfg.get("balance"))
+        self.cmd_vel = CmdVelParams.from_mapping(cfg.get("cmd_vel"))
         self.crash_angle = SafetyParams.from_mapping(cfg.get("safety")).crash_angle
         self.events: list[tuple[float, str]] = []  # of the last run
 
@@ -200,6 +202,26 @@ class ClosedLoop:
         """The plant and its sensors for one run (a hook for other integrators)."""
         return make_sim(self.params, self.seed, compiled=self.compiled)
 
+    def _check_commands(self, velocity: Sequence[Sequence[float]]
+                        ) -> list[tuple[float, tuple[float, float]]]:
+        """Velocity commands ((t [s], v [m/s], ω [rad/s]), ...) checked at the door the
+        LQR node checks /cmd_vel at (finite, within cmd_vel.reject_*), sorted by t."""
+        out = []
+        for item in velocity:
+            try:
+                tc, v, w = (float(x) for x in item)
+            except (TypeError, ValueError) as exc:
+                raise RunnerError(f"a velocity command is (t [s], v [m/s], w [rad/s]), got "
+                                  f"{item!r}") from exc
+            try:
+                check_command(v, w, self.cmd_vel)
+            except ValueError as exc:
+                raise RunnerError(f"velocity command at t = {tc}: {exc}") from None
+            if not (math.isfinite(tc) and tc >= 0.0):
+                raise RunnerError(f"a velocity command's time must be >= 0 [s], got {tc!r}")
+            out.append((tc, (v, w)))
+        return sorted(out, key=lambda c: c[0])
+
     def _check_goal(self, goal: Sequence[float], duration: float, t_goal: float
                     ) -> tuple[float, float, float]:
         try:
@@ -214,10 +236,11 @@ class ClosedLoop:
             raise RunnerError(f"t_goal must lie in [0, duration) [s], got {t_goal!r}")
         return gx, gy, gyaw
 
-    def run(self, goal: Sequence[float] = (1.0, 0.0, 0.0), duration: float = 5.0,
+    def run(self, goal: Sequence[float] | None = (1.0, 0.0, 0.0), duration: float = 5.0,
             t_goal: float = 0.0, *,
             goals: Sequence[tuple[float, Sequence[float]]] | None = None,
-            pushes: Sequence[Sequence[float]] = ()) -> RunLog:
+            pushes: Sequence[Sequence[float]] = (),
+            velocity: Sequence[Sequence[float]] = ()) -> RunLog:
         """Balance from rest, accept `goal` (X [m], Y [m], yaw [rad]) at `t_goal` [s], run
         `duration` [s] of simulated time. Deterministic for a given seed.
 
@@ -230,11 +253,21 @@ class ClosedLoop:
         heading at its centre of mass during the plant steps whose start time lies in
         [t, t + duration) (`twipr_sim.plant.force_per_step`, as the plant node applies
         /disturbance); they must not overlap.
+
+        velocity: ((t [s], v [m/s], ω [rad/s]), ...): velocity commands, each taken at the
+        first LQR tick ≥ its t as the LQR node takes a /cmd_vel (TwistStamped) stamped t;
+        goal=None with no goals: velocity commands only (the log's goal is the origin).
         """
-        sched = ([(float(tg), self._check_goal(g, float(duration), float(tg)))
-                  for tg, g in sorted(goals, key=lambda item: float(item[0]))] if goals else
-                 [(float(t_goal), self._check_goal(goal, float(duration), float(t_goal)))])
-        goal3 = sched[-1][1]
+        if goals:
+            sched = [(float(tg), self._check_goal(g, float(duration), float(tg)))
+                     for tg, g in sorted(goals, key=lambda item: float(item[0]))]
+        elif goal is not None:
+            sched = [(float(t_goal), self._check_goal(goal, float(duration), float(t_goal)))]
+        else:
+            self._check_goal((0.0, 0.0, 0.0), float(duration), 0.0)
+            sched = []
+        goal3 = sched[-1][1] if sched else (0.0, 0.0, 0.0)
+        commands = self._check_commands(velocity)
         p = self.params
         robot = p.robot
         N = LQR_DECIMATION
@@ -246,11 +279,13 @@ class ClosedLoop:
             raise RunnerError(str(exc)) from None
         # first LQR tick ≥ each goal's time -> that goal
         plans = {math.ceil(tg / self.lqr_dt - 1e-9) * N: g for tg, g in sched}
-        k_goal = min(plans)
+        k_goal = min(plans) if plans else 0
+        cmds = {math.ceil(tc / self.lqr_dt - 1e-9) * N: vw for tc, vw in commands}
 
         plant, sensors = self._make_sim()
         est = make_state_estimator(p, self.estimation, self.lqr_dt, model=self.model)
-        core = OuterLoopCore(self.outer, self.crash_angle, self.balance, self.lqr_dt)
+        core = OuterLoopCore(self.outer, self.crash_angle, self.balance, self.lqr_dt,
+                             self.cmd_vel)
         ref = core.generator
         delay = robot.current_loop_delay_samples  # the driver's own timing (model: -1)
         pi_l = current_pi_for_model(self.model, self.pi_config, ts, self.pi, driver_delay=delay)
@@ -278,9 +313,18 @@ class ClosedLoop:
                 return user_tick(k, s, Estimate(X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate), g)
             if g is not None:
                 core.take_goal(g)
+            c = cmds.get(k)
+            if c is not None:
+                core.take_velocity(*c)
             new_l, new_r, ev = tick(t_k, X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate)
             if ev.retimed or ev.resumed or ev.fell is not None:
                 events.append((t_k, ev.retimed or ("resumed" if ev.resumed else "fallen")))
+            if ev.clipped:
+                events.append((t_k, f"cmd_vel clipped: {ev.clipped}"))
+            if ev.timed_out:
+                events.append((t_k, "cmd_vel timeout: stopping"))
+            if ev.mode:
+                events.append((t_k, f"mode {ev.mode}"))
             sample = core.sample if core.armed else _DISARMED
             q_ref, u_ff = sample.q_ref, sample.u_ff
             L_t.append(t_k)
