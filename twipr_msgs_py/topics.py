@@ -29,6 +29,14 @@ LQR = "twipr_lqr"
 LEFT_JOINT = "left_wheel_joint"
 RIGHT_JOINT = "right_wheel_joint"
 
+# Frames (REP-105): odom is the world-fixed start frame; base_link sits on the wheel axle,
+# pitched with the body; the wheels and the IMU hang off it (twipr_sim.urdf models them).
+ODOM_FRAME = "odom"
+BASE_FRAME = "base_link"
+LEFT_WHEEL_FRAME = "left_wheel"
+RIGHT_WHEEL_FRAME = "right_wheel"
+IMU_FRAME = "imu_link"
+
 # Reliable, keep-last. The depth is large enough that a recorder that falls behind for a
 # burst (up to 0.25 s of sim time at 4 kHz) loses nothing; lockstep itself never has more
 # than one message in flight per topic.
@@ -177,6 +185,32 @@ RESET_ACK = TopicSpec(
     "A node's name once it applied the latest /twipr/reset_event; the plant steps on "
     "when every expected node has acknowledged.",
 )
+# What a viewer needs (twipr_bringup.viz): derived from the graph's topics by the
+# recorder (into every bag) and by the viz node (live); not part of the control graph.
+ROBOT_DESCRIPTION = TopicSpec(
+    "/robot_description", "std_msgs/msg/String", None, "twipr_viz",
+    "The robot's URDF, generated from the robot parameters (latched, as "
+    "robot_state_publisher publishes it).",
+    latched=True,
+)
+TF = TopicSpec(
+    "/tf", "tf2_msgs/msg/TFMessage", 100.0, "twipr_viz",
+    "odom -> base_link (true pose and pitch) and base_link -> left_wheel / right_wheel "
+    "(encoder angles); in bags and on the Foxglove bridge (tf2_msgs is not on PyPI, so "
+    "not on DDS).",
+)
+TF_STATIC = TopicSpec(
+    "/tf_static", "tf2_msgs/msg/TFMessage", None, "twipr_viz",
+    "base_link -> imu_link (latched); in bags and on the Foxglove bridge.",
+    latched=True,
+)
+MARKERS = TopicSpec(
+    "/twipr/markers", "visualization_msgs/msg/MarkerArray", None, "twipr_viz",
+    "The robot (body, wheels), the goal and the planned path in frame odom, for RViz "
+    "without /tf.",
+)
+VIZ_TOPICS: tuple[TopicSpec, ...] = (ROBOT_DESCRIPTION, TF, TF_STATIC, MARKERS)
+
 RESET_SERVICE = "/twipr/reset"  # std_srvs/srv/Trigger, served by the plant
 
 
@@ -185,3 +219,51 @@ TOPICS: tuple[TopicSpec, ...] = (
     GROUND_TRUTH, IMU_FILTERED, ODOM, GOAL_POSE, PLAN, RUN_CONFIG, READY, DIAGNOSTICS,
     RECORDER_PROGRESS, DISTURBANCE, RESET_EVENT, RESET_ACK,
 )
+
+# --- the run: which graph a message belongs to ------------------------------------------
+# Bringup on the host with the plant names each run (`run_id` in the run config, 12 hex
+# digits); a host without the plant learns it from the plant's /twipr/run_config. The
+# run's messages carry it, so latched messages of another graph on the same domain are
+# never taken for this one's: /twipr/ready and /twipr/reset_ack as "<node> <run id>", and
+# the commands (/motors/voltages, /motors/current_setpoints, /twipr/reset_event) in
+# header.frame_id (docs/safety.md, "One graph per domain").
+RUN_ID_KEY = "run_id"
+RUN_IDENTITY_KEYS = (RUN_ID_KEY, "host", "started", "started_ns")  # not compared
+
+
+def tag_run(name: str, run_id: str) -> str:
+    """`name` as /twipr/ready and /twipr/reset_ack carry it: "<name> <run id>" (just the
+    name when there is no run id)."""
+    return f"{name} {run_id}" if run_id else name
+
+
+def split_run(data: str) -> tuple[str, str]:
+    """The (node name, run id) of a /twipr/ready or /twipr/reset_ack message ("" when it
+    carries none: a tool that does not know runs)."""
+    name, _, run_id = str(data).strip().partition(" ")
+    return name.lstrip("/"), run_id.strip()
+
+
+def run_order(config: dict[str, Any]) -> tuple[int, str]:
+    """Which of two runs came first (the smaller): by start time [ns], then run id. Of two
+    graphs on one domain the later one refuses, whenever it hears the earlier."""
+    return int(config.get("started_ns") or 0), str(config.get(RUN_ID_KEY) or "")
+
+
+def describe_run(config: dict[str, Any]) -> str:
+    """One phrase naming a run from its run config: "run 3f2a… (plant on host h, started
+    at 10:52:01)"."""
+    out = f"run {config.get(RUN_ID_KEY) or '(unnamed)'}"
+    where = [f"plant on host {config['host']}"] if config.get("host") else []
+    if config.get("started"):
+        where.append(f"started at {config['started']}")
+    return out + (f" ({', '.join(where)})" if where else "")
+
+
+# Topics on which a node takes commands only from the one publisher the graph expects
+# (the run's own): topic name -> the graph node that publishes it (docs/safety.md).
+COMMANDED: dict[str, str | tuple[str, ...]] = {
+    MOTOR_VOLTAGES.name: CURRENT_PI, CURRENT_SETPOINTS.name: LQR, RESET_EVENT.name: PLANT,
+    CLOCK.name: PLANT,
+    RESET_ACK.name: (CURRENT_PI, ESTIMATOR, LQR, RECORDER_PROGRESS.publisher),
+}

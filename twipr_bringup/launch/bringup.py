@@ -25,7 +25,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -37,13 +37,17 @@ from twipr_bringup.graph import (
     PLANT,
     RECORDER,
     REPLACEABLE,
+    VIZ,
     NodeSpec,
     replaced,
 )
+from twipr_bringup.launch.domain_check import check_domain, new_run
 from twipr_bringup.launch.supervisor import ProcessSpec, StallDetector, Supervisor, SupervisorResult
 from twipr_bringup.rosbag.verify import PublishedTally, compare_recording
+from twipr_bringup.viz.bridge import DEFAULT_HOST, DEFAULT_PORT, port_free
 from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig
-from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.cli import integer_in, quiet_cli
+from twipr_msgs_py.dds import apply_loopback_profile, discovery_label
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.health import ERROR
 from twipr_msgs_py.params.file import (
@@ -141,7 +145,10 @@ class BringupConfig:
     respawn: bool = False  # restart a dead node (not the plant) instead of stopping
     sets: tuple[str, ...] = ()  # --set KEY=VALUE overrides, on every node
     replace: tuple[tuple[str, str], ...] = ()  # (node, MODULE:CLASS): your controller there
+    viz: bool = False  # start the viz node (URDF, markers on DDS)
+    foxglove: tuple[str, int] | None = None  # (host, port): the viz node's Foxglove server
     python: str = sys.executable
+    run: dict[str, str] = field(default_factory=new_run)  # run id, host, start (domain_check)
 
     def __post_init__(self) -> None:
         if self.clock not in CLOCK_MODES:
@@ -164,6 +171,9 @@ class BringupConfig:
             if name not in REPLACEABLE:
                 raise BringupError(f"--replace {name}={target}: only {', '.join(REPLACEABLE)} "
                                    "can be replaced (docs/controller_contract.md)")
+        if self.foxglove is not None and not 1 <= self.foxglove[1] <= 65535:
+            raise BringupError(f"--foxglove-port must lie in [1, 65535], got "
+                               f"{self.foxglove[1]}")
         extra = [n for n in self.expect if n != RECORDER.name]
         if extra:
             raise BringupError(f"--expect: unknown node(s) {', '.join(extra)}; only "
@@ -181,7 +191,10 @@ class BringupConfig:
         cfg = read_params_file(self.params_file)
         design = self.pi or CurrentPiConfig.from_mapping(cfg.get("current_pi")).design
         seed = cfg.get("seed", 0) if self.seed is None else int(self.seed)
-        return {"clock_mode": self.clock, "design": design, "seed": seed}
+        out = {"clock_mode": self.clock, "design": design, "seed": seed}
+        if any(n.name == PLANT for n in self.local_nodes()):
+            out.update(self.run)  # the host with the plant names the run
+        return out
 
 
 def expected_nodes(cfg: BringupConfig) -> list[str]:
@@ -251,6 +264,13 @@ def build_process_specs(cfg: BringupConfig) -> list[ProcessSpec]:
             stop_group=RECORDER.stop_group,
         ))
     overrides = build_overrides(cfg)
+    if cfg.viz or cfg.foxglove is not None:  # the viewer's node, beside the graph
+        host, port = cfg.foxglove or ("", 0)
+        viz = {**sets_as_params(cfg.sets), "foxglove": cfg.foxglove is not None,
+               **({"foxglove_host": host, "foxglove_port": port} if cfg.foxglove else {})}
+        specs.append(ProcessSpec(VIZ.name, [cfg.python, "-m", VIZ.module,
+                                            *node_args(params_file, VIZ.name, viz)],
+                                 stop_group=VIZ.stop_group))
     if cfg.composed:
         specs.append(ProcessSpec(
             COMPOSED_NAME,
@@ -282,10 +302,11 @@ class GraphWatcher:
 
     def __init__(self, expected: Sequence[str], log: Any, wait_for_goal: bool,
                  graph: Sequence[str] = (), stall_timeout: float = 3.0,
-                 on_recorder_error: Any = None) -> None:
+                 on_recorder_error: Any = None, run_id: str = "") -> None:
         self.on_recorder_error = on_recorder_error  # called once with the recorder's ERROR
         self.recorder_error: str | None = None
         self.stalls = StallDetector(graph, stall_timeout)
+        self.run_id = run_id  # announcements of another run are not this graph's
         self.expected = set(expected)
         self.log = log
         self.wait_for_goal = wait_for_goal
@@ -331,7 +352,7 @@ class GraphWatcher:
             from rclpy.signals import SignalHandlerOptions
 
             from twipr_msgs_py.convert import stamp_to_sec
-            from twipr_msgs_py.topics import CLOCK, DIAGNOSTICS, READY
+            from twipr_msgs_py.topics import CLOCK, DIAGNOSTICS, READY, split_run
         except ImportError as exc:  # pragma: no cover - rclpy is a dependency
             self.log(f"ready watcher disabled: {exc}")
             return
@@ -344,8 +365,8 @@ class GraphWatcher:
             executor.add_node(node)
 
             def on_ready(msg: Any) -> None:
-                name = str(msg.data).lstrip("/")
-                if name in self.seen:
+                name, run = split_run(msg.data)
+                if name in self.seen or (run and self.run_id and run != self.run_id):
                     return
                 self.seen.add(name)
                 if self.expected <= self.seen and not self.all_ready.is_set():
@@ -479,6 +500,18 @@ def _parser() -> argparse.ArgumentParser:
                    help="run your own outer-loop controller (the per-tick contract, "
                         "docs/controller_contract.md) in that node's place, e.g. "
                         "twipr_lqr=examples.pole_placement:PolePlacement")
+    p.add_argument("--viz", action="store_true",
+                   help="also start twipr_viz: /robot_description and /twipr/markers for "
+                        "RViz (fixed frame odom)")
+    p.add_argument("--foxglove", action="store_true",
+                   help="also start twipr_viz with a Foxglove WebSocket server (open "
+                        "ws://HOST:PORT in the Foxglove app; docs/visualization.md)")
+    p.add_argument("--foxglove-port", type=integer_in(1, 65535), default=DEFAULT_PORT,
+                   metavar="P",
+                   help="with --foxglove: TCP port (default %(default)s)")
+    p.add_argument("--foxglove-host", default=DEFAULT_HOST, metavar="HOST",
+                   help="with --foxglove: address to listen on (default %(default)s, this "
+                        "host only)")
     p.add_argument("--dry-run", action="store_true",
                    help="print the commands that would be started and exit")
     p.add_argument("--composed-child", default=None, help=argparse.SUPPRESS)
@@ -521,7 +554,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                             wait_for_goal=args.wait_for_goal,
                             nodes=_names(args.nodes) if args.nodes is not None else None,
                             expect=_names(args.expect), respawn=args.respawn,
-                            sets=tuple(args.sets),
+                            sets=tuple(args.sets), viz=args.viz,
+                            foxglove=(args.foxglove_host, args.foxglove_port)
+                            if args.foxglove else None,
                             replace=tuple(_replacement(r) for r in args.replace))
         for _, target in cfg.replace:  # imports here: a typo is one line, before any start
             load_controller(target)
@@ -534,6 +569,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         network_env(args.network, args.peer, os.environ)
         if cfg.record is not None:  # a file, an old bag, a live one: refused before any start
             prepare_bag_dir(cfg.record, create=False)
+        if cfg.foxglove is not None and not args.dry_run:  # before any node starts
+            busy = port_free(*cfg.foxglove)
+            if busy:
+                raise BringupError(f"--foxglove: {busy}")
+        apply_loopback_profile(os.environ)  # loopback only, unless the user asked otherwise
+        if not args.dry_run:  # one graph per domain: refuse if another one runs there
+            check_domain([n.name for n in cfg.local_nodes()]
+                         + ([RECORDER.name] if cfg.record is not None else []))
     except ValueError as exc:
         print(f"twipr-bringup: error: {exc}", file=sys.stderr)
         return 2
@@ -552,7 +595,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     watched = [n.name for n in NODES]  # a recorder reports on /diagnostics too
     watched += [RECORDER.name] if RECORDER.name in expected_nodes(cfg) else []
     watcher = GraphWatcher(expected_nodes(cfg), None, cfg.wait_for_goal,
-                           graph=watched, stall_timeout=args.stall_timeout)
+                           graph=watched, stall_timeout=args.stall_timeout,
+                           run_id=cfg.run_config().get("run_id", ""))
     tally = PublishedTally()
     sup = Supervisor(specs, sigint_timeout=args.sigint_timeout,
                      sigterm_timeout=args.sigterm_timeout, respawn=respawnable(cfg, specs),
@@ -575,8 +619,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     peers = os.environ.get("ROS_STATIC_PEERS")
     sup.log(f"starting {len(specs)} process(es){here}: clock={cfg.clock}, "
             f"{'composed' if cfg.composed else 'one process per node'}, "
-            f"ROS_DOMAIN_ID={domain}, discovery {os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']}"
-            f"{', peers ' + peers if peers else ''}, params {cfg.params_file}")
+            f"ROS_DOMAIN_ID={domain}, discovery {discovery_label(os.environ)}"
+            f"{', peers ' + peers if peers else ''}, params {cfg.params_file}"
+            + (f", run {watcher.run_id}" if watcher.run_id else ""))
 
     def on_signal(signum: int, _frame: Any) -> None:
         name = signal.Signals(signum).name
@@ -595,7 +640,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if result.respawned:
         sup.log("respawned: " + ", ".join(f"{lb} {n}x" for lb, n in result.respawned.items()))
     if result.died is not None:
-        sup.log(f"node {result.died} died with exit code {result.died_code}; "
+        why = " (refused to start, see its line above)" if result.died_code == 2 else ""
+        sup.log(f"node {result.died} died with exit code {result.died_code}{why}; "
                 "the graph was stopped")
     elif result.killed:
         sup.log(f"shutdown needed SIGKILL for: {', '.join(result.killed)}")
