@@ -316,9 +316,10 @@ def composed():
                  "--wait", "--tolerance", "0.03")
         run.turn = GoalOutcome(run.goal_rc, run.goal_output, run.goal_result)
         run.until_sim(run.probe.sim_time() + 0.3)
-        run.stop(signal.SIGTERM)
         if run.turn.rc == 0:
             run.turn.metrics = ground_truth_metrics(run, TURN_GOAL)
+        run.drive = teleop_drive(run)
+        run.stop(signal.SIGTERM)
         run.goal_rc, run.goal_output, run.goal_result = first.rc, first.output, first.result
         run.first_metrics = first.metrics
     except BaseException:
@@ -326,6 +327,33 @@ def composed():
         raise
     yield run
     run.close()
+
+
+def teleop_drive(run: GraphRun, speed: float = 0.3, sim_s: float = 1.5) -> dict[str, Any]:
+    """Velocity commands from outside the project's nodes, as teleop_twist_keyboard sends
+    them: geometry_msgs/Twist on /cmd_vel at 50 Hz of wall time while `sim_s` of sim time
+    pass, then silence; returns where the robot was before, at the last command and at
+    rest, and its largest |pitch| meanwhile."""
+    from geometry_msgs.msg import Twist
+
+    pub = run.probe.node.create_publisher(Twist, "/cmd_vel", 10)
+    end = time.monotonic() + WALL_TIMEOUT
+    while pub.get_subscription_count() < 1 and time.monotonic() < end:
+        time.sleep(0.05)
+    n0 = len(run.probe.raw[tp.GROUND_TRUTH.name])
+    t0 = run.probe.sim_time()
+    msg = Twist()
+    msg.linear.x = speed
+    while run.probe.sim_time() < t0 + sim_s and time.monotonic() < end:
+        pub.publish(msg)
+        time.sleep(0.02)  # the sender's rate, as a teleop's; nothing waits on it
+    n1 = len(run.probe.raw[tp.GROUND_TRUTH.name])
+    run.until_sim(run.probe.sim_time() + 3.0)  # the timeout, a planned stop, holding
+    t, X, Y, _, pitch = run.probe.odometry(tp.GROUND_TRUTH.name)
+    i_rest = next(i for i, tk in enumerate(t) if tk >= t[-1] - 0.5)
+    return {"start": (X[n0], Y[n0]), "last_command": (X[n1 - 1], Y[n1 - 1]),
+            "end": (X[-1], Y[-1]), "rest_from": (X[i_rest], Y[i_rest]),
+            "pitch_max_deg": max(abs(math.degrees(p)) for p in pitch[n0:])}
 
 
 def ground_truth_metrics(run: GraphRun, goal: tuple[float, float, float]) -> dict[str, Any]:
@@ -626,6 +654,19 @@ def test_goal_with_a_turn(composed):
     assert max(-m["pitch_gravity_min_deg"], m["pitch_gravity_max_deg"]) <= 3.0
     # reversed, never turned around: the heading stays between the start's and the goal's
     assert -2.0 <= m["yaw_min_deg"] and m["yaw_max_deg"] <= 92.0
+
+
+def test_velocity_commands_from_a_teleop_drive_and_stop_it(composed):
+    """/cmd_vel from a plain rclpy publisher: the robot drives along its heading (+Y after
+    the turn goal), stops after the command timeout and holds, upright."""
+    d = composed.drive
+    print("teleop drive:", d)
+    moved = math.dist(d["start"], d["end"])
+    assert moved > 0.1, d
+    assert d["end"][1] - d["start"][1] > 0.1  # along the heading after the quarter turn
+    assert math.dist(d["rest_from"], d["end"]) < 0.005  # at rest, holding where it stopped
+    assert d["pitch_max_deg"] <= 3.0
+    assert "velocity mode at" in composed.output and "velocity mode ended" in composed.output
 
 
 # --- paced realtime ------------------------------------------------------------------

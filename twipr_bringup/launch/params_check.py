@@ -44,6 +44,7 @@ def _loaders() -> dict[str, Callable[[Any], Any]]:
     from twipr_control.current_pi import CurrentPiConfig
     from twipr_control.lqr import LqrParams
     from twipr_control.outer_loop import BalanceParams
+    from twipr_control.velocity import CmdVelParams
     from twipr_control.reference import ReferenceParams
     from twipr_estimation.odometry import EstimationParams
     from twipr_sim.model import ModelParams
@@ -51,7 +52,7 @@ def _loaders() -> dict[str, Callable[[Any], Any]]:
 
     return {"model": ModelParams.from_mapping, "safety": SafetyParams.from_mapping,
             "lqr": LqrParams.from_mapping, "reference": ReferenceParams.from_mapping,
-            "balance": BalanceParams.from_mapping,
+            "balance": BalanceParams.from_mapping, "cmd_vel": CmdVelParams.from_mapping,
             "current_pi": CurrentPiConfig.from_mapping,
             "estimation": EstimationParams.from_mapping}
 

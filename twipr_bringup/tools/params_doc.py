@@ -18,6 +18,7 @@ from pathlib import Path
 from twipr_control.current_pi import CurrentPiConfig
 from twipr_control.lqr import LqrParams
 from twipr_control.outer_loop import BalanceParams
+from twipr_control.velocity import CmdVelParams
 from twipr_control.reference import ReferenceParams
 from twipr_estimation.odometry import EstimationParams
 from twipr_msgs_py.params.schema import ParamSpec, Section
@@ -40,7 +41,7 @@ def sections() -> list[tuple[str, type[Section]]]:
 
     cores = [(f"`{s.SECTION}`" if s.SECTION else "top level", s)
              for s in (*SIM_SECTIONS, ModelParams, EstimationParams, CurrentPiConfig, LqrParams,
-                       ReferenceParams, BalanceParams, SafetyParams)]
+                       ReferenceParams, BalanceParams, CmdVelParams, SafetyParams)]
     nodes = [("node twipr_plant (`-p`, not in the file)", PlantNodeParams),
              ("node twipr_current_pi", CurrentPiNodeParams),
              ("node twipr_lqr", LqrNodeParams),
