@@ -44,8 +44,8 @@ def _loaders() -> dict[str, Callable[[Any], Any]]:
     from twipr_control.current_pi import CurrentPiConfig
     from twipr_control.lqr import LqrParams
     from twipr_control.outer_loop import BalanceParams
-    from twipr_control.velocity import CmdVelParams
     from twipr_control.reference import ReferenceParams
+    from twipr_control.velocity import CmdVelParams
     from twipr_estimation.odometry import EstimationParams
     from twipr_sim.model import ModelParams
     from twipr_sim.safety import SafetyParams

@@ -18,8 +18,8 @@ from pathlib import Path
 from twipr_control.current_pi import CurrentPiConfig
 from twipr_control.lqr import LqrParams
 from twipr_control.outer_loop import BalanceParams
-from twipr_control.velocity import CmdVelParams
 from twipr_control.reference import ReferenceParams
+from twipr_control.velocity import CmdVelParams
 from twipr_estimation.odometry import EstimationParams
 from twipr_msgs_py.params.schema import ParamSpec, Section
 from twipr_sim.model import ModelParams
