@@ -15,7 +15,9 @@ from twipr_msgs_py.node.graph_node import GraphNode
 from twipr_msgs_py.signals import on_stop_signals, restore_signals
 
 EXECUTORS = ("events", "single")
-SHUTDOWN_ACK_TIMEOUT = 2.0  # [s] wall time a stopping node waits for its readers' acks
+SHUTDOWN_ACK_TIMEOUT = 5.0  # [s] wall time a stopping node waits for its readers' acks (a
+# reliable writer repairs a lost sample only after its next heartbeat: Fast DDS sends one
+# every 3 s by default, so 2 s could end before the repair of a busy reader's tail)
 
 
 def make_executor(kind: str | None = None, context: Any = None) -> Any:
