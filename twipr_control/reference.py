@@ -679,8 +679,9 @@ class ReferenceGenerator:
         return peak
 
     def _rate_cap(self, cap: float, volts_per_unit: float) -> float:
-        """A speed cap lowered to what the envelope can hold steadily (95 % of the
-        plan's voltage share), never below `min_speed`'s role: the caller's floor."""
+        """`cap` lowered to what the envelope holds steadily: 95 % of the plan's voltage
+        share over `volts_per_unit` [V per m/s or per rad/s] (the caller keeps its own
+        floor, `min_speed`)."""
         env = self.motor
         if env is None:
             return cap
