@@ -678,6 +678,12 @@ class ReferenceGenerator:
             peak = max(peak, float(np.abs(P.polyval(s, v)).max()))
         return peak
 
+    def steady_speed(self) -> float:
+        """The highest straight speed [m/s] the envelope holds steadily (inf without a
+        `motor`): where every plan's cruise starts, and the velocity commands' cap."""
+        env = self.motor
+        return math.inf if env is None else self._rate_cap(math.inf, env.cruise_voltage(1.0))
+
     def _rate_cap(self, cap: float, volts_per_unit: float) -> float:
         """`cap` lowered to what the envelope holds steadily: 95 % of the plan's voltage
         share over `volts_per_unit` [V per m/s or per rad/s] (the caller keeps its own

@@ -130,9 +130,7 @@ class VelocityReference:
         self.a_max = min(params.max_accel, rp.max_pitch / abs(gen.kappa))  # [m/s²]
         self.yaw_accel = min(params.max_yaw_accel, rp.max_yaw_accel)  # [rad/s²]
         env = gen.motor
-        self.v_env = math.inf  # [m/s] steady wheel speed the envelope holds
-        if env is not None:
-            self.v_env = 0.95 * env.limit(rp.voltage_margin) / env.cruise_voltage(1.0)
+        self.v_env = gen.steady_speed()  # [m/s] steady wheel speed the envelope holds
         self.half_track = 0.5 * (env.track_width if env is not None else 0.16)  # [m]
         self._X, self._Y = float(pose[0]), float(pose[1])
         self._t = float(t)
