@@ -1,22 +1,15 @@
 """No silent loss, end to end: the real graph, the recorder process, the tools as users run them.
 
-Three graph runs:
+The soak graph (the full disk, write errors and SIGHUP on single nodes are in
+test_recording_failures.py, so the two files run on two workers):
 
 - a recorded composed graph driven by 20 goals in a row, each from a fresh participant
   (as 20 `twipr-goal` runs would be): every goal that reached the LQR is in the bag.
   While it records, `twipr-bag-info` says RECORDING and `twipr-bag-reindex` refuses the
   live bag (which ends complete and verified); a rejected goal is counted on the LQR's
   /diagnostics; the recorder reports on /diagnostics; SIGHUP stops it all in order.
-- a graph recording onto a full disk (a 1 MiB tmpfs, mounted in a mount namespace of the
-  bringup's own): the recorder reports ERROR on /diagnostics, its memory stays bounded
-  while the graph goes on (--respawn says so), bringup exits non-zero, and
-  `twipr-bag-reindex` on that full disk fails in one line without leaving a temp file.
 
-- without --respawn, a write error (a file-size limit on the bag) stops the graph by
-  itself, and bringup exits 1.
-
-Plus SIGHUP on single node processes. No assertion depends on the host's speed: waits
-are for events, and the memory bound is per simulated second of traffic.
+No assertion depends on the host's speed: waits are for events.
 """
 
 from __future__ import annotations
@@ -25,7 +18,6 @@ import itertools
 import math
 import os
 import re
-import shutil
 import signal
 import subprocess
 import sys
@@ -33,7 +25,6 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -252,139 +243,3 @@ def test_rejected_goals_are_counted_and_the_recorder_reports(soak: dict[str, Any
 
 
 # --- a full disk ----------------------------------------------------------------------
-
-def _can_mount() -> str | None:
-    """None if this process may mount a tmpfs in a mount namespace of its own, else why."""
-    if shutil.which("unshare") is None:
-        return "no unshare(1) on this host"
-    r = subprocess.run(["unshare", "-m", "sh", "-c", "mount -t tmpfs -o size=64k tmpfs /mnt"],
-                       capture_output=True, text=True)
-    return None if r.returncode == 0 else f"cannot mount a tmpfs here: {r.stderr.strip()}"
-
-
-def _rss(pid: int) -> int:
-    """Resident memory of `pid` [bytes]."""
-    with open(f"/proc/{pid}/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) * 1024
-    raise AssertionError(f"no VmRSS for {pid}")
-
-
-MEMORY_BOUND = 8 * 2**20  # [bytes] growth allowed over 5 s of sim time after the failure
-# (about 75000 messages, some 18 MiB if they were kept instead of dropped; measured: 0)
-
-
-def test_a_full_disk_is_an_error_with_bounded_memory_and_a_failed_exit(tmp_path: Path
-                                                                        ) -> None:
-    why = _can_mount()
-    if why is not None:
-        pytest.skip(why)
-    domain = fresh_domain()
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
-    mnt = tmp_path / "small"
-    mnt.mkdir()
-    script = (
-        f"mount -t tmpfs -o size=512k tmpfs {mnt} || exit 97\n"
-        f"{sys.executable} -m twipr_bringup.launch.bringup --composed --respawn "
-        f"--record {mnt}/bag & bp=$!\necho BRINGUP_PID=$bp\nwait $bp\necho BRINGUP_RC=$?\n"
-        f"{sys.executable} -m twipr_bringup.bag.reindex {mnt}/bag\necho REINDEX_RC=$?\n"
-        f"echo LEFT: $(ls -A {mnt}/bag)\n")
-    watch = Watch(domain)
-    proc = subprocess.Popen(["unshare", "-m", "sh", "-c", script], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)
-    out = LineCollector(proc)
-    status = "twipr_recorder: recording"
-    try:
-        failed = _wait(lambda: watch.latest.get(status, (OK,))[0] == ERROR)
-        assert failed, out.output[-3000:]
-        pid = _pids(out.lines)["twipr_recorder-1"]
-        rss0, t0 = _rss(pid), watch.sim_ns
-        assert _wait(lambda: watch.sim_ns >= t0 + 5_000_000_000), out.output[-3000:]
-        grown = _rss(pid) - rss0
-        _level, message, values = watch.latest[status]
-        bringup = int(re.search(r"BRINGUP_PID=(\d+)", out.output).group(1))
-        os.kill(bringup, signal.SIGTERM)
-        proc.wait(timeout=WALL)
-        out.join()
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-        for p in _pids(out.lines).values():
-            try:
-                os.killpg(p, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                pass
-        watch.close()
-    text = out.output
-    print(f"recorder memory: {grown / 2**20:+.1f} MiB over 5 s of sim time after the failure")
-    assert "WRITE FAILED" in message and "No space left" in message, message
-    assert int(values["messages dropped"]) > 0, values
-    assert grown <= MEMORY_BOUND, f"recorder grew by {grown / 2**20:.1f} MiB"
-    assert "the recorder cannot write" in text and "--respawn: the graph goes on" in text
-    assert re.search(r"BRINGUP_RC=1\b", text), text[-3000:]
-    assert "recording INCOMPLETE" in text or "recording NOT verified" in text, text[-3000:]
-    # reindex on the full disk: one line, exit 2, nothing of its own left behind
-    assert re.search(r"REINDEX_RC=2\b", text), text[-2000:]
-    assert "twipr-bag-reindex: error:" in text and "Traceback" not in text
-    left = re.search(r"LEFT: (.*)", text).group(1).split()
-    assert not [n for n in left if n.endswith("tmp")], left
-
-
-# --- SIGHUP on a single node ------------------------------------------------------------
-
-@pytest.mark.parametrize("module", ["twipr_control.current_pi_node",
-                                    "twipr_bringup.rosbag.recorder_node"])
-def test_sighup_is_an_orderly_stop_of_a_node(module: str, tmp_path: Path) -> None:
-    domain = fresh_domain()
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
-    argv = [str(tmp_path / "bag"), "--topics", tp.ODOM.name] if "recorder" in module else []
-    name = "twipr_recorder" if "recorder" in module else tp.CURRENT_PI
-    watch = Watch(domain)
-    proc = subprocess.Popen([sys.executable, "-m", module, *argv], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    out = LineCollector(proc)
-    try:  # up once it reports on /diagnostics
-        assert _wait(lambda: any(k.startswith(f"{name}: ") for k in watch.latest), 60.0), \
-            out.output
-        proc.send_signal(signal.SIGHUP)
-        rc = proc.wait(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        watch.close()
-    out.join()
-    assert rc == 0, out.output
-    assert "published: " in out.output and "Traceback" not in out.output
-
-
-def test_a_write_error_stops_the_graph_and_bringup_fails(tmp_path: Path) -> None:
-    """Without --respawn the graph stops at the recorder's write error (a file-size limit
-    for bringup and its children: the bag's file cannot grow past 256 KiB, EFBIG)."""
-    if shutil.which("prlimit") is None:
-        pytest.skip("no prlimit(1) on this host")
-    env = dict(os.environ, ROS_DOMAIN_ID=str(fresh_domain()))
-    proc = subprocess.Popen(
-        ["prlimit", f"--fsize={256 * 1024}", sys.executable, "-m",
-         "twipr_bringup.launch.bringup", "--composed", "--record", str(tmp_path / "bag")],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        start_new_session=True)
-    out = LineCollector(proc)
-    try:
-        rc = proc.wait(timeout=WALL)  # it stops by itself
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-        for pid in _pids(out.lines).values():
-            try:
-                os.killpg(pid, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                pass
-    out.join()
-    text = out.output
-    assert rc == 1, text[-3000:]
-    assert "the recorder cannot write" in text and "stopping the graph" in text, text[-3000:]
-    assert "File too large" in text and "the recording failed" in text
-    assert "nothing lost" not in text
