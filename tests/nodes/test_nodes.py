@@ -13,7 +13,6 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
-from typing import Any
 
 import numpy as np
 import pytest
@@ -30,6 +29,7 @@ from twipr_msgs_py.node import (
 )
 from twipr_msgs_py.topics import (
     CURRENT_SETPOINTS,
+    DIAGNOSTICS,
     GOAL_POSE,
     GROUND_TRUTH,
     IMU_RAW,
@@ -451,17 +451,34 @@ def _composed_equals_runner(ctx: Context, duration: float, delay: float | None) 
     assert np.max(np.abs(pitch)) < math.radians(3.0)  # and balancing within the paper's 3°
 
 
-def test_node_process_exits_cleanly_on_sigterm(tmp_path: Any) -> None:
+def test_node_process_exits_cleanly_on_sigterm(ctx: Context) -> None:
+    from rclpy.node import Node
+
+    from twipr_msgs_py.node import make_executor
+
     env = dict(os.environ)
     proc = subprocess.Popen([sys.executable, "-m", "twipr_control.current_pi_node",
                              *FILE_ARGS], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    listener = Node("twipr_test_sigterm", context=ctx)
+    heard: list[str] = []
+    listener.create_subscription(
+        DIAGNOSTICS.msg_class, DIAGNOSTICS.name,
+        lambda m: heard.extend(st.name for st in m.status), DIAGNOSTICS.qos())
+    ex = make_executor("events", context=ctx)
+    ex.add_node(listener)
     try:
-        time.sleep(3.0)
-        assert proc.poll() is None, proc.stdout.read().decode() if proc.stdout else ""
+        # its /diagnostics come from its executor: it spins, its stop signals are set
+        end = time.monotonic() + 60.0
+        while not any(n.startswith("twipr_current_pi:") for n in heard):
+            assert proc.poll() is None and time.monotonic() < end, \
+                proc.stdout.read().decode() if proc.stdout else ""
+            ex.spin_once(timeout_sec=0.1)
         proc.send_signal(signal.SIGTERM)
         rc = proc.wait(timeout=10)
     finally:
         if proc.poll() is None:
             proc.kill()
+        ex.shutdown()
+        listener.destroy_node()
     assert rc == 0
