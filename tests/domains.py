@@ -1,6 +1,6 @@
 """ROS_DOMAIN_IDs for a test run: one per pytest process, fresh ones for graph runs.
 
-A run takes a base domain (the caller's ROS_DOMAIN_ID, else one derived from the pid);
+A run takes a base domain (from the caller's ROS_DOMAIN_ID, else the pid, folded into 1-52);
 each pytest-xdist worker gets base + its index, so workers never hear each other; the
 end-to-end graph runs take fresh domains from a range that no worker uses.
 """
@@ -17,9 +17,13 @@ _counter = itertools.count()
 
 def assign_worker_domain() -> int:
     """Set ROS_DOMAIN_ID of this pytest process (master or xdist worker); returns it."""
+    # the caller's ROS_DOMAIN_ID picks the block (any value: 231 too), folded into 1..52 so
+    # that base + worker stays below the graph runs' domains and inside Fast DDS's 0-232
+    span = _FRESH_FIRST - WORKER_SLOTS - 1
+    seed = os.environ.get("ROS_DOMAIN_ID") or str(os.getpid())
     base = int(os.environ.setdefault(
         "TWIPR_TEST_DOMAIN_BASE",
-        os.environ.get("ROS_DOMAIN_ID") or str(1 + os.getpid() % (_FRESH_FIRST - WORKER_SLOTS))))
+        str(1 + (int(seed) if seed.isdigit() else os.getpid()) % span)))
     worker = os.environ.get("PYTEST_XDIST_WORKER", "")  # "gw0", "gw1", ...
     index = int(worker[2:]) + 1 if worker.startswith("gw") else 0
     domain = base + index % WORKER_SLOTS

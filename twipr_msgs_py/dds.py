@@ -15,14 +15,33 @@ from __future__ import annotations
 from collections.abc import MutableMapping
 from pathlib import Path
 
-__all__ = ["LOOPBACK_PROFILE", "PROFILE_VARS", "RANGE", "apply_loopback_profile",
-           "discovery_label", "loopback_profile_in_force"]
+__all__ = ["LOOPBACK_PROFILE", "MAX_DOMAIN_ID", "PROFILE_VARS", "RANGE",
+           "apply_loopback_profile", "discovery_label", "domain_id_error",
+           "loopback_profile_in_force"]
 
 LOOPBACK_PROFILE = Path(__file__).resolve().parent / "fastdds_loopback.xml"
 # Fast DDS 2.x reads the first, 3.x the second; a user's own profile is in either
 PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
 RANGE = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 _PROFILE_RANGE = "SYSTEM_DEFAULT"  # the range that lets the profile decide
+MAX_DOMAIN_ID = 232
+"""The largest ROS_DOMAIN_ID Fast DDS can use: its UDP ports are 7400 + 250·domain + ...,
+and they must stay below 65536."""
+
+
+def domain_id_error(env: MutableMapping[str, str]) -> str | None:
+    """Why `env`'s ROS_DOMAIN_ID cannot be used (None: unset, or 0-232)."""
+    text = env.get("ROS_DOMAIN_ID", "").strip()
+    if not text:
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        return f"ROS_DOMAIN_ID={text!r} is not a whole number (0-{MAX_DOMAIN_ID})"
+    if not 0 <= value <= MAX_DOMAIN_ID:
+        return (f"ROS_DOMAIN_ID={value} is outside 0-{MAX_DOMAIN_ID}, the domains Fast DDS "
+                "can use (its UDP ports run out above)")
+    return None
 
 
 def _ours(value: str | None) -> bool:

@@ -47,7 +47,7 @@ from twipr_bringup.rosbag.verify import PublishedTally, compare_recording
 from twipr_bringup.viz.bridge import DEFAULT_HOST, DEFAULT_PORT, port_free
 from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig
 from twipr_msgs_py.cli import integer_in, quiet_cli
-from twipr_msgs_py.dds import apply_loopback_profile, discovery_label
+from twipr_msgs_py.dds import apply_loopback_profile, discovery_label, domain_id_error
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.health import ERROR
 from twipr_msgs_py.params.file import (
@@ -567,6 +567,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         check_params_file(cfg.params_file, cfg.sets)
         check_decided(cfg.params_file, {n: list(p) for n, p in build_overrides(cfg).items()})
         network_env(args.network, args.peer, os.environ)
+        bad_domain = domain_id_error(os.environ)
+        if bad_domain:
+            raise BringupError(bad_domain)
         if cfg.record is not None:  # a file, an old bag, a live one: refused before any start
             prepare_bag_dir(cfg.record, create=False)
         if cfg.foxglove is not None and not args.dry_run:  # before any node starts

@@ -99,6 +99,12 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the demo; exit code 0 only if the paper's bar is met."""
     args = _parser().parse_args(argv)
+    from twipr_msgs_py.dds import domain_id_error
+
+    bad_domain = domain_id_error(os.environ)
+    if bad_domain:  # before any folder or process
+        print(f"twipr-demo: error: {bad_domain}", file=sys.stderr)
+        return 2
     if args.foxglove and (busy := port_free(DEFAULT_HOST, args.foxglove_port)):
         print(f"twipr-demo: error: --foxglove: {busy}", file=sys.stderr)
         return 2
