@@ -39,6 +39,10 @@ DEFAULT_TF_RATE = 100.0  # [Hz of sim time] /tf and robot markers in a bag
 Output = list[tuple[TopicSpec, bytes]]
 
 
+
+_PAIRING = 64
+"""Encoder samples kept, and ground-truth samples held, while the two topics pair up."""
+
 class Scene:
     """The viewer's topics of one robot.
 
@@ -58,6 +62,10 @@ class Scene:
         self._period_ns = round(1e9 / tf_rate) if tf_rate > 0 else 0
         self._next_ns = -1  # stamp of the next /tf due [ns]
         self._wheels = (0.0, 0.0)  # newest encoder angles [rad]
+        # the wheels of each /tf are the encoders of the same stamp: messages of the two
+        # topics arrive in either order, so each side waits (briefly) for the other
+        self._wheels_at: dict[int, tuple[float, float]] = {}  # stamp [ns] -> angles [rad]
+        self._waiting: list[tuple[int, float, float, tuple[float, ...]]] = []  # truth due
         self._joints = JointStateReader(
             convert.joint_state(0, convert.WHEEL_JOINTS, position=[0.0, 0.0],
                                 velocity=[0.0, 0.0]), field="position")
@@ -77,7 +85,15 @@ class Scene:
         ValueError (or rclpy's errors) for bytes that are no message of the topic."""
         if topic == JOINT_STATES.name:
             self._wheels = self._joints.read(data)[1]  # type: ignore[assignment]
-            return []
+            stamp = leading_stamp_ns(data)
+            self._wheels_at[stamp] = self._wheels
+            if len(self._wheels_at) > _PAIRING:
+                del self._wheels_at[min(self._wheels_at)]
+            out: Output = []
+            while self._waiting and (self._waiting[0][0] <= stamp
+                                     or len(self._waiting) > _PAIRING):
+                out += self._robot(*self._waiting.pop(0))
+            return out
         if topic == GROUND_TRUTH.name:
             return self._on_truth(data)
         if topic == GOAL_POSE.name:
@@ -99,7 +115,16 @@ class Scene:
             self._next_ns = (stamp // self._period_ns + 1) * self._period_ns
         X, Y, q = self._odom_pose(data)
         self.pose = (X, Y, q)
-        transforms = tf.robot_transforms(self.robot, X, Y, q, *self._wheels)
+        if self._wheels_at and stamp > max(self._wheels_at):
+            self._waiting.append((stamp, X, Y, q))  # its encoders are still on their way
+            return []
+        return self._robot(stamp, X, Y, q)
+
+    def _robot(self, stamp: int, X: float, Y: float, q: tuple[float, ...]) -> Output:
+        """/tf and the robot's markers at `stamp` [ns], the wheels from that stamp's
+        encoders (the newest ones when those never came)."""
+        wheels = self._wheels_at.get(stamp, self._wheels)
+        transforms = tf.robot_transforms(self.robot, X, Y, q, *wheels)
         return [(TF, tf.encode_tf(stamp, transforms)),
                 (MARKERS, self._robot_markers.bytes(stamp, X, Y, q))]
 
