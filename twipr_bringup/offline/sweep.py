@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,7 +38,7 @@ from typing import Any
 
 from twipr_bringup.offline.batch import RunSpec, iter_batch
 from twipr_bringup.offline.cluster import CLUSTER_TIMEOUT, cluster_results
-from twipr_bringup.offline.scenario import RunResult, Scenario
+from twipr_bringup.offline.scenario import RunResult, Scenario, _clean
 from twipr_msgs_py.errors import TwiprError
 
 __all__ = ["STREAM_FILE", "Sweep", "SweepError", "read_stream", "run_sweep"]
@@ -70,17 +69,6 @@ class Sweep:
     def results(self) -> list[RunResult]:
         return [RunResult(r["pi"], r["seed"], dict(r["draw"]), dict(r["metrics"]),
                           list(r["failures"])) for r in self.rows]
-
-
-def _clean(v: Any) -> Any:
-    """JSON-ready: non-finite floats become None."""
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, Mapping):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_clean(x) for x in v]
-    return v
 
 
 def sweep_header(sc: Scenario, runs: int | None,

@@ -65,6 +65,7 @@ class Scene:
         # the wheels of each /tf are the encoders of the same stamp: messages of the two
         # topics arrive in either order, so each side waits (briefly) for the other
         self._wheels_at: dict[int, tuple[float, float]] = {}  # stamp [ns] -> angles [rad]
+        self._wheels_ns = -1  # stamp of the newest encoder sample [ns] (-1: none yet)
         self._waiting: list[tuple[int, float, float, tuple[float, ...]]] = []  # truth due
         self._joints = JointStateReader(
             convert.joint_state(0, convert.WHEEL_JOINTS, position=[0.0, 0.0],
@@ -87,8 +88,9 @@ class Scene:
             self._wheels = self._joints.read(data)[1]  # type: ignore[assignment]
             stamp = leading_stamp_ns(data)
             self._wheels_at[stamp] = self._wheels
+            self._wheels_ns = max(self._wheels_ns, stamp)
             if len(self._wheels_at) > _PAIRING:
-                del self._wheels_at[min(self._wheels_at)]
+                del self._wheels_at[next(iter(self._wheels_at))]  # the oldest (in order)
             out: Output = []
             while self._waiting and (self._waiting[0][0] <= stamp
                                      or len(self._waiting) > _PAIRING):
@@ -115,7 +117,7 @@ class Scene:
             self._next_ns = (stamp // self._period_ns + 1) * self._period_ns
         X, Y, q = self._odom_pose(data)
         self.pose = (X, Y, q)
-        if self._wheels_at and stamp > max(self._wheels_at):
+        if 0 <= self._wheels_ns < stamp:
             self._waiting.append((stamp, X, Y, q))  # its encoders are still on their way
             return []
         return self._robot(stamp, X, Y, q)
