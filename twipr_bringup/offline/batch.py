@@ -9,8 +9,11 @@
 Each spec is run by `ClosedLoop(params, pi, seed, config=config).run(goal, duration,
 t_goal)`, so every result is exactly what that single run gives (tests/bringup/test_speed.py).
 Runs are spread over worker processes (default: one per available core); loops with the
-same params/config/pi are built once per process and only re-seeded. Workers are forked
-after the compiled kernel is loaded, so they neither compile nor read the numba cache.
+same params/config/pi are built once per process and only re-seeded. From a one-threaded
+process (a command-line run) workers are forked after the compiled kernel is loaded, so they
+neither compile nor read the numba cache; from a process with other threads (rclpy's, a test
+runner's) they come from a forkserver instead, since a fork beside running threads can copy
+a held lock and block forever.
 No rclpy here.
 """
 
@@ -111,6 +114,21 @@ def _spawned_worker(args: tuple[int, RunSpec, bool]) -> tuple[int, RunLog | dict
     return i, _Runner(metrics_only)(spec)
 
 
+def _single_threaded() -> bool:
+    """True if this process runs one OS thread, so a fork copies no lock that another
+    thread holds. A process that has used rclpy keeps Fast DDS's native threads, and a
+    child forked beside them can block forever on a lock copied in its held state."""
+    try:
+        return len(os.listdir("/proc/self/task")) == 1
+    except OSError:  # no /proc: do not risk it
+        return False
+
+
+def _clean_start() -> str:
+    """The start method for workers that must not inherit this process's threads."""
+    return "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+
+
 def _prepare(specs: Iterable[RunSpec | Mapping[str, Any]], processes: int | None,
              metrics_only: bool, prebuild: bool = True) -> tuple[list[RunSpec], _Runner, int]:
     """The specs checked before any run, the runner and the number of worker processes.
@@ -156,7 +174,7 @@ def iter_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int |
         return
     _warm_up(runner, todo[0])
     chunk = max(1, len(todo) // (4 * n_proc))
-    if "fork" in mp.get_all_start_methods():
+    if "fork" in mp.get_all_start_methods() and _single_threaded():
         _WORK = (todo, runner)
         try:
             with mp.get_context("fork").Pool(n_proc) as pool:
@@ -165,7 +183,10 @@ def iter_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int |
         finally:
             _WORK = None
         return
-    with mp.get_context("spawn").Pool(n_proc) as pool:
+    ctx = mp.get_context(_clean_start())
+    if ctx.get_start_method() == "forkserver":  # its workers start with the runner imported
+        ctx.set_forkserver_preload([__name__])
+    with ctx.Pool(n_proc) as pool:
         yield from pool.imap_unordered(_spawned_worker,
                                        [(i, s, metrics_only) for i, s in enumerate(todo)],
                                        chunksize=chunk)
