@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import faulthandler
 import os
 import sys
 from collections.abc import Iterator
@@ -39,3 +40,27 @@ def ctx(monkeypatch: pytest.MonkeyPatch) -> Iterator[Any]:
     rclpy.init(context=c, domain_id=domain)
     yield c
     c.try_shutdown()
+
+
+# The last resort against a hang (after pytest-timeout's 300 s, pyproject.toml): a test
+# blocked in a C call that holds the GIL (a DDS participant torn down while a middleware
+# thread waits for Python, a compiled loop that never ends) stops every Python thread,
+# pytest-timeout's own among them. faulthandler's watchdog is a C thread: it writes every
+# thread's stack to the real stderr and ends the process; xdist reports the test as failed
+# and goes on with a new worker.
+HARD_TIMEOUT = 330.0  # [s] per test, setup and teardown included
+_STDERR: Any = None
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    global _STDERR
+    _STDERR = os.fdopen(os.dup(2), "w")  # before output capture replaces sys.stderr
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
+    faulthandler.dump_traceback_later(HARD_TIMEOUT, exit=True, file=_STDERR)
+    try:
+        yield
+    finally:
+        faulthandler.cancel_dump_traceback_later()
