@@ -26,19 +26,29 @@ Everything compiled lives in this one file on purpose: numba's on-disk cache
 (cache=True) is keyed on the file of each function, so a change here recompiles all of
 it. When no cache directory is writable, the functions compile in memory at first use.
 
-Constant vector `c` (built by twipr_sim.plant, `_robot_constants` for 0-23): 0 m11,
-1 m22, 2 Ml, 3 ΔI, 4 m33_0, 5 1/r, 6 d/(2r), 7 Mgl cosα, 8 Mgl sinα, 9 (M+2m) g sinα,
-10 l (the lever of a push), 11 θ_c (the body's floor contact pitch), 12 k = Ml cosθ_c /
-m11 (`_touch`), 13 1/r, 14 d/2, 15 K_m left, 16 K_m right, 17 C, 18 R left, 19 R right,
-20 1/L, 21 supply voltage, 22 aL = −R_left/L, 23 aR = −R_right/L, 24 h = dt/substeps,
-25-28 e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}; the current loop's delay
-(robot.current_loop_delay_samples = n + f, docs/current_loop.md): 29 f, the fraction
+Constant vector `c` (built by twipr_sim.plant, `_robot_constants` for 0-36): 0 m11,
+1 m22, 2 Ml, 3 ΔI, 4 m33_0 (the rotors' reflected inertia n² J_rotor included in these
+three), 5 1/r, 6 d/(2r), 7 Mgl cosα, 8 Mgl sinα, 9 (M+2m) g sinα,
+10 l (the lever of a push), 11 θ_c (the body's floor contact pitch), 12 k = (Ml cosθ_c −
+j_x) / m11 (`_touch`), 13 1/r, 14 d/2, 15 K_m left, 16 K_m right, 17 C, 18 R left,
+19 R right, 20 1/L, 21 supply voltage, 22 aL = −R_left/L, 23 aR = −R_right/L;
+the hardware effects (each 0 = off, and off runs exactly the operations of the ideal
+robot): 24 j_x = 2 n² J_rotor / r (the rotors' share of the x-θ mass coupling),
+25 gear losses on (1.0) or off (0.0), 26 1 − η (gear efficiency η), 27 Coulomb friction
+τ_c [N m], 28 1/ω_s (its tanh smoothing speed); 29 driver on (1.0) or the ideal source
+(0.0), 30 the battery's open-circuit voltage [V] (the supply voltage without a battery),
+31 its internal resistance [Ω], 32 1/V_n (the duty the driver sets is v/V_n, V_n the
+nominal supply voltage), 33 PWM levels (0: a continuous duty), 34 dead-time share
+2 t_d f_pwm, 35 1/i_s (the current over which the dead time's error changes sign),
+36 the driver's on-resistance [Ω]; 37 h = dt/substeps,
+38-41 e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}; the current loop's delay
+(robot.current_loop_delay_samples = n + f, docs/current_loop.md): 42 f, the fraction
 of the step after which the new voltage takes over (0: at the step's start, one segment
 as above); for f > 0 the step is two zero-order-hold segments, the previous voltage over
-[0, f·dt) and the new one over [f·dt, dt), each with its own substeps: 30 h_a,
-31 substeps of the first segment, 32-35 its four exponentials (as 25-28), 36 h_b,
-37 substeps of the second, 38-41 its exponentials (counts stored as floats). The
-accelerations alone (`_accel`, `_mech`, `_f`) read only 0-23.
+[0, f·dt) and the new one over [f·dt, dt), each with its own substeps: 43 h_a,
+44 substeps of the first segment, 45-48 its four exponentials (as 38-41), 49 h_b,
+50 substeps of the second, 51-54 its exponentials (counts stored as floats). The
+accelerations alone (`_accel`, `_mech`, `_f`) read only 0-28.
 
 F [N] (an argument of every step function) is the push on the body along the heading
 at its centre of mass; F = 0 runs exactly the operations of the model without it.
@@ -74,12 +84,17 @@ plant_step_switched: Any
 
 # indices into the constant vector c (float64)
 M11, M22, ML, DI, M33_0, INV_R, D2R, MGL_C, MGL_S, FSLOPE, L_ARM, TH_C, K_C = range(13)
-C_R, C_HD, KM_L, KM_R, CV, RES_L, RES_R, INV_L, VMAX, A_L, A_R, H = range(13, 25)
-ROBOT_SIZE = H  # c[:24] depends on the robot and the floor only (no integrator)
-E_FULL = 25  # four exponentials from here: e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}
-F_SW, H_A, M_A, E_A = 29, 30, 31, 32  # E_A: the first segment's four exponentials
-H_B, M_B, E_B = 36, 37, 38
-C_SIZE = 42
+C_R, C_HD, KM_L, KM_R, CV, RES_L, RES_R, INV_L, VMAX, A_L, A_R = range(13, 24)
+# the hardware effects (docs/plant.md, "The robot as hardware"): the rotor's reflected
+# inertia's share of the x-θ coupling, the gear's losses, the battery and the driver
+J_X, GEAR, LOSS, FC, INV_WS = range(24, 29)
+DRV, V_OCV, R_INT, INV_VN, PWM_N, DT_V, INV_IS, R_ON = range(29, 37)
+H = 37
+ROBOT_SIZE = H  # c[:37] depends on the robot and the floor only (no integrator)
+E_FULL = 38  # four exponentials from here: e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}
+F_SW, H_A, M_A, E_A = 42, 43, 44, 45  # E_A: the first segment's four exponentials
+H_B, M_B, E_B = 49, 50, 51
+C_SIZE = 55
 # PI vector (float64): kp, ki·Ts, u_min, u_max of the left then the right PI, then the
 # two integrators (read and written by current_loop)
 PI_SIZE = 10
@@ -143,6 +158,8 @@ def _accel(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F):
         Fx = Fx + F
         Ft = Ft + F * c[L_ARM] * co
     a12 = Ml * co
+    if c[J_X] != 0.0:  # the rotors turn with the wheels relative to the body
+        a12 = a12 - c[J_X]
     det = m11 * m22 - a12 * a12
     yaw = (tauR - tauL) * c[D2R] - (2.0 * dI * co * thd + Ml * xd) * psid * s
     if sloped:
@@ -213,8 +230,15 @@ def _f(c, sloped, s, vL, vR, lawson, F):
     KmL = c[KM_L]
     KmR = c[KM_R]
     C = c[CV]
-    xdd, thdd, psidd = _mech(c, sloped, th, psi, xd, thd, psid,
-                             KmL * s[6] - C * wL, KmR * s[7] - C * wR, F)
+    if c[GEAR] != 0.0:  # gear losses: (1 − η)|τ_m| + τ_c against the wheel's motion
+        tmL = KmL * s[6]
+        tmR = KmR * s[7]
+        tL = tmL - (c[LOSS] * abs(tmL) + c[FC]) * math.tanh(wL * c[INV_WS]) - C * wL
+        tR = tmR - (c[LOSS] * abs(tmR) + c[FC]) * math.tanh(wR * c[INV_WS]) - C * wR
+        xdd, thdd, psidd = _mech(c, sloped, th, psi, xd, thd, psid, tL, tR, F)
+    else:
+        xdd, thdd, psidd = _mech(c, sloped, th, psi, xd, thd, psid,
+                                 KmL * s[6] - C * wL, KmR * s[7] - C * wR, F)
     invL = c[INV_L]
     if lawson:
         diL = (vL - KmL * wL) * invL
@@ -317,9 +341,54 @@ def _lawson_rk4(c, sloped, s, vL, vR, h, ex, F):
 
 
 @_helper
+def _drive(c, s, vL, vR):
+    """(u_L, u_R) [V]: the H-bridges' terminal voltages for the clipped commands vL, vR
+    [V] at state s (its currents), held over one substep.
+
+    The driver sets the duty δ = v/V_n (V_n the nominal supply voltage, no compensation
+    of the battery's voltage), quantised to 1/levels when c[PWM_N] > 0; the battery
+    gives V_b = V_ocv − R_int·(δ_L i_L + δ_R i_R) (its current through ideal switches,
+    negative when the motors brake); the bridge's dead time 2 t_d f_pwm of each period
+    loses that share of V_b against the current's sign (tanh over the ripple's current
+    i_s), and its on-resistance R_on·i.
+    """
+    dL = vL * c[INV_VN]
+    dR = vR * c[INV_VN]
+    lv = c[PWM_N]
+    if lv > 0.0:
+        dL = round(dL * lv) / lv
+        dR = round(dR * lv) / lv
+    iL = s[6]
+    iR = s[7]
+    vb = c[V_OCV] - c[R_INT] * (dL * iL + dR * iR)
+    if vb < 0.0:
+        vb = 0.0
+    uL = dL * vb
+    uR = dR * vb
+    dv = c[DT_V] * vb
+    if dv != 0.0:
+        uL = uL - dv * math.tanh(iL * c[INV_IS])
+        uR = uR - dv * math.tanh(iR * c[INV_IS])
+    ron = c[R_ON]
+    if ron != 0.0:
+        uL = uL - ron * iL
+        uR = uR - ron * iR
+    return uL, uR
+
+
+@_helper
 def _segment(c, sloped, lawson, n, s, vL, vR, h, ex, F):
     """n substeps of h [s] under constant voltages (ex: index in c of Lawson's four
-    exponentials), each followed by the floor contact (`_touch`)."""
+    exponentials), each followed by the floor contact (`_touch`). With the driver
+    modelled (c[DRV]), each substep runs under its terminal voltages (`_drive`)."""
+    if c[DRV] != 0.0:
+        for _ in range(n):
+            uL, uR = _drive(c, s, vL, vR)
+            if lawson:
+                s = _touch(c, _lawson_rk4(c, sloped, s, uL, uR, h, ex, F))
+            else:
+                s = _touch(c, _rk4(c, sloped, s, uL, uR, h, F))
+        return s
     if lawson:
         for _ in range(n):
             s = _touch(c, _lawson_rk4(c, sloped, s, vL, vR, h, ex, F))

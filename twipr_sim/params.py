@@ -25,6 +25,7 @@ from twipr_msgs_py.params.schema import Section, param
 from twipr_msgs_py.topics import PI_PERIOD
 
 __all__ = [
+    "LI_ION_OCV",
     "PARAMETER_INFO",
     "DriverDelay",
     "ParameterError",
@@ -41,6 +42,11 @@ _DEG = math.pi / 180.0  # [rad/deg]
 SEED_MAX = 2**63 - 1  # ROS integer parameters are int64
 MAX_DELAY_SAMPLES = 8.0  # [samples] largest current-loop delay modelled (< one LQR period)
 MOTOR_SCALE_MIN, MOTOR_SCALE_MAX = 0.5, 2.0  # per-motor parameter error factors [1]
+LI_ION_OCV: tuple[float, ...] = (
+    3.00, 3.45, 3.55, 3.62, 3.68, 3.73, 3.80, 3.87, 3.95, 4.05, 4.20)
+"""Open-circuit voltage [V] of one Li-ion (NMC 18650-class) cell at state of charge 0,
+0.1, ..., 1 (resting, 25 °C): a typical manufacturer's curve rounded to 10 mV, 3.0 V the
+discharge cut-off, 4.2 V full; 3.7 V (the nominal cell) near half charge."""
 
 
 @dataclass(frozen=True)
@@ -104,6 +110,63 @@ class RobotParams(Section):
         math.pi / 2, "rad", "pitch from the floor normal at which the body rests on the floor "
         "(inelastic contact); pi/2: a body as deep as the wheels, lying flat on its face "
         "(docs/plant.md)", 0.2, 3.0)
+
+    # --- the robot as hardware (docs/plant.md): every effect off by default (the paper's
+    # ideal robot); the controllers' `model` section knows none of them -----------------
+    rotor_inertia: float = param(
+        0.0, "kg m^2", "motor rotor (with encoder disc) inertia about its shaft; each wheel "
+        "gets gear_ratio^2 times it, reflected (0 = off)", 0.0, 1e-4)
+    gear_ratio: float = param(
+        34.0, "", "gear reduction n from motor to wheel (the encoder's 1768 = 13 x 4 x 34 "
+        "counts)", 1.0, 1000.0)
+    gear_efficiency: float = param(
+        1.0, "", "gear efficiency eta: the gear loses (1 - eta)|K_m i| against the wheel's "
+        "motion (1 = off)", 0.3, 1.0)
+    coulomb_friction: float = param(
+        0.0, "N m", "Coulomb friction torque of each gear at the wheel, against the wheel's "
+        "motion (0 = off)", 0.0, 1.0)
+    friction_smoothing_speed: float = param(
+        0.1, "rad/s", "wheel speed over which the gear's Coulomb friction and efficiency loss "
+        "change sign (tanh(omega / this))", 1e-3, 10.0)
+    battery_cells: int = param(
+        0, "", "Li-ion cells in series feeding the driver (0 = off: an ideal source of "
+        "supply_voltage)", 0, 12)
+    battery_state_of_charge: float = param(
+        0.5, "", "battery state of charge (0 = the 3.0 V/cell cut-off, 1 = 4.2 V/cell full); "
+        "sets the open-circuit voltage", 0.0, 1.0)
+    battery_internal_resistance: float = param(
+        0.0, "ohm", "battery pack internal resistance (cells, holder, wiring)", 0.0, 10.0)
+    pwm_levels: int = param(
+        0, "", "duty resolution of the driver's PWM: duty steps of 1/levels (0 = off, a "
+        "continuous duty)", 0, 2**20)
+    pwm_frequency: float = param(
+        20e3, "Hz", "the driver's PWM frequency (sets the dead time's share and the current "
+        "ripple)", 100.0, 1e6)
+    driver_dead_time: float = param(
+        0.0, "s", "H-bridge dead time per switching edge (0 = off)", 0.0, 1e-5)
+    driver_on_resistance: float = param(
+        0.0, "ohm", "H-bridge on-resistance, upper + lower switch (0 = off)", 0.0, 100.0)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        share = 2.0 * self.driver_dead_time * self.pwm_frequency
+        if share >= 0.5:
+            raise ParameterError(
+                f"robot.driver_dead_time = {self.driver_dead_time!r} s is {share:.0%} of the "
+                f"PWM period at robot.pwm_frequency = {self.pwm_frequency!r} Hz (must be "
+                "< 50 %)")
+
+    @property
+    def battery_open_circuit_voltage(self) -> float:
+        """Open-circuit voltage of the pack [V]: battery_cells times the cell's OCV at
+        battery_state_of_charge (`LI_ION_OCV`, linear between its points); 0 cells:
+        supply_voltage (the ideal source)."""
+        if self.battery_cells == 0:
+            return self.supply_voltage
+        soc = self.battery_state_of_charge * (len(LI_ION_OCV) - 1)
+        j = min(int(soc), len(LI_ION_OCV) - 2)
+        a = soc - j
+        return self.battery_cells * ((1.0 - a) * LI_ION_OCV[j] + a * LI_ION_OCV[j + 1])
 
     # --- paper symbols (effective values include the payload) -----------------------
     @property
@@ -233,6 +296,12 @@ class SensorParams(Section):
                          1.0, 1e4)
     imu_height: float = param(0.10, "m", "IMU position on the body axis above the axle",
                            -1.0, 1.0)
+    gyro_filter_delay: float = param(
+        0.0, "s", "delay of the MPU6050 gyro's digital low-pass filter (0 = off; DLPF_CFG=1, "
+        "188 Hz: 1.9e-3)", 0.0, 0.05)
+    accel_filter_delay: float = param(
+        0.0, "s", "delay of the MPU6050 accelerometer's digital low-pass filter (0 = off; "
+        "DLPF_CFG=1, 184 Hz: 2.0e-3)", 0.0, 0.05)
     gyro_noise_density: float = param(0.005 * _DEG, "rad/s/sqrt(Hz)", "gyro white-noise density",
                                    0.0, 1.0)
     gyro_bias_std: float = param(0.01, "rad/s", "std of the gyro's initial bias per axis",

@@ -90,13 +90,37 @@ def _robot_constants(p: RobotParams, slope: float) -> tuple[float, ...]:
     Ml = M * l  # [kg m]
     dI = M * l**2 + p.I1 - p.I3  # ΔI [kg m^2]
     m33_0 = p.I3 + 2.0 * p.K + m * d**2 / 2.0 + p.J * d**2 / (2.0 * r**2)  # [kg m^2]
+    jx = 0.0  # [kg m] the rotors' share of the x-θ coupling (off: no operation at all)
+    if p.rotor_inertia > 0.0:
+        # each rotor spins at n ω_rel: T gains J_r n² Σ ω_rel² / 2 = j (ẋ/r − θ̇)² / 2
+        # + j (ψ̇ d/(2r))² / 2 with j = 2 n² J_r for both wheels
+        j = 2.0 * p.gear_ratio**2 * p.rotor_inertia  # [kg m^2]
+        m11 = m11 + j / r**2
+        m22 = m22 + j
+        m33_0 = m33_0 + j * d**2 / (4.0 * r**2)
+        jx = j / r
     thc = float(p.body_contact_pitch)  # [rad]
+    gear = p.gear_efficiency < 1.0 or p.coulomb_friction > 0.0
+    drv = (p.battery_cells > 0 or p.pwm_levels > 0 or p.driver_dead_time > 0.0
+           or p.driver_on_resistance > 0.0)
+    # the dead time's error changes sign over the PWM ripple's half amplitude
+    # V_n / (8 L f_pwm), at least 2 ΔV / R so that its slope stays below R / 2 (stable
+    # under the explicit, per-substep drive)
+    dt_share = 2.0 * p.driver_dead_time * p.pwm_frequency
+    i_s = max(p.supply_voltage / (8.0 * p.L * p.pwm_frequency),
+              2.0 * dt_share * p.supply_voltage / min(p.R_L, p.R_R))  # [A]
     c = (m11, m22, Ml, dI, m33_0, 1.0 / r, d / (2.0 * r),
          M * g * l * math.cos(slope), M * g * l * math.sin(slope),  # [N m]
          (M + 2.0 * m) * g * math.sin(slope), l,  # [N], [m]
-         thc, Ml * math.cos(thc) / m11,
+         thc, (Ml * math.cos(thc) - jx) / m11 if jx else Ml * math.cos(thc) / m11,
          1.0 / r, d / 2.0, p.Km_L, p.Km_R, p.C, p.R_L, p.R_R, 1.0 / p.L, p.supply_voltage,
-         -p.R_L / p.L, -p.R_R / p.L)  # [1/s] the electrical poles
+         -p.R_L / p.L, -p.R_R / p.L,  # [1/s] the electrical poles
+         jx, 1.0 if gear else 0.0, 1.0 - p.gear_efficiency, p.coulomb_friction,
+         1.0 / p.friction_smoothing_speed,
+         1.0 if drv else 0.0, p.battery_open_circuit_voltage,
+         p.battery_internal_resistance if p.battery_cells > 0 else 0.0,
+         1.0 / p.supply_voltage, float(p.pwm_levels), dt_share, 1.0 / i_s,
+         p.driver_on_resistance)
     assert len(c) == kernel.ROBOT_SIZE
     return tuple(float(v) for v in c)
 
@@ -162,7 +186,7 @@ def energy(params: RobotParams | TwiprParams, q: Sequence[float],
     c = _robot_constants(p, 0.0)
     _x, th, _psi, xd, thd, psid = _state(q)[:6]
     m33 = c[kernel.M33_0] + c[kernel.DI] * math.sin(th) ** 2
-    kin = (0.5 * c[kernel.M11] * xd**2 + c[kernel.ML] * math.cos(th) * xd * thd
+    kin = (0.5 * c[kernel.M11] * xd**2 + (c[kernel.ML] * math.cos(th) - c[kernel.J_X]) * xd * thd
            + 0.5 * c[kernel.M22] * thd**2 + 0.5 * m33 * psid**2)
     mag = 0.5 * p.L * (currents[0] ** 2 + currents[1] ** 2)
     return kin + c[kernel.MGL_C] * math.cos(th) + mag
@@ -433,6 +457,18 @@ class TwiprPlant:
         self._s = s
         self._k += 1
         return s
+
+    def terminal_voltages(self, v_L: float, v_R: float) -> tuple[float, float]:
+        """The motors' terminal voltages [V] for the commands v_L, v_R [V] (clipped) at
+        the current state: what the driver and the battery make of them over the next
+        substep (twipr_sim.kernel's `_drive`); the commands themselves when neither is
+        modelled."""
+        vmax = self._vmax
+        vL = min(max(float(v_L), -vmax), vmax)
+        vR = min(max(float(v_R), -vmax), vmax)
+        if self._cp[kernel.DRV] == 0.0:
+            return vL, vR
+        return kernel._drive(self._cp, self._s, vL, vR)
 
     # --- reference right-hand side (numpy, for solve_ivp checks) ----------------------
     def rhs(self, state: Sequence[float], v_L: float, v_R: float) -> np.ndarray:

@@ -18,6 +18,7 @@ per-call cost is an index and a few float operations.
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Protocol
 
@@ -115,6 +116,11 @@ class Mpu6050:
         self.gyro_lsb = _RAD_PER_DEG / params.gyro_sensitivity  # [rad/s per LSB]
         self.accel_lsb = STANDARD_GRAVITY / params.accel_sensitivity  # [m/s^2 per LSB]
         self._t_last: float | None = None
+        # the digital low-pass filters' delays [s]: each sample reads the true signal of
+        # t − delay, linear between the true values of the samples kept here (t, w, f)
+        self._delay_g = float(params.gyro_filter_delay)
+        self._delay_a = float(params.accel_filter_delay)
+        self._history: list[tuple[float, tuple[float, ...], tuple[float, ...]]] = []
 
     @property
     def gyro_bias(self) -> tuple[float, float, float]:
@@ -135,6 +141,8 @@ class Mpu6050:
         self._t_last = t
         w = plant.angular_velocity_body()
         f = plant.accel_body(self.params.imu_height)
+        if self._delay_g > 0.0 or self._delay_a > 0.0:
+            w, f = self._delayed(t, w, f)
         gs, as_ = self.gyro_std, self.accel_std
         gn, an = self._gn, self._an
         glsb, alsb = self.gyro_lsb, self.accel_lsb
@@ -142,6 +150,32 @@ class Mpu6050:
         gyro = np.array([_quantise16(w[i] + b[i] + gs * gn.next(), glsb) for i in range(3)])
         accel = np.array([_quantise16(f[i] + ab[i] + as_ * an.next(), alsb) for i in range(3)])
         return gyro, accel
+
+
+    def _delayed(self, t: float, w: tuple[float, ...], f: tuple[float, ...]
+                 ) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """The true rates w [rad/s] and specific force f [m/s^2] of time t − delay (the
+        DLPF's group delay), linear between the kept samples; before the first sample,
+        the first one's values (the filter starts settled)."""
+        hist = self._history
+        hist.append((t, tuple(w), tuple(f)))
+        keep = t - max(self._delay_g, self._delay_a)
+        while len(hist) > 2 and hist[1][0] <= keep:
+            hist.pop(0)
+        return (self._at(t - self._delay_g, 1) if self._delay_g > 0.0 else tuple(w),
+                self._at(t - self._delay_a, 2) if self._delay_a > 0.0 else tuple(f))
+
+    def _at(self, t: float, col: int) -> tuple[float, ...]:
+        """Column `col` of the history (1 rates, 2 specific force) at time t [s]."""
+        hist = self._history
+        if t <= hist[0][0]:
+            return hist[0][col]
+        for (t0, *v0), (t1, *v1) in itertools.pairwise(hist):
+            if t <= t1:
+                a = (t - t0) / (t1 - t0)
+                return tuple((1.0 - a) * p + a * q for p, q in zip(v0[col - 1], v1[col - 1],
+                                                                   strict=True))
+        return hist[-1][col]
 
 
 class QuadratureEncoder:
