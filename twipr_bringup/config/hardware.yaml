@@ -1,0 +1,29 @@
+# The robot as hardware: the paper's real robot as it most likely is (docs/plant.md,
+# "The robot as hardware"). Use it like any params file:
+#   ./run twipr-simulate --params twipr_bringup/config/hardware.yaml
+#   ./run twipr-compare designs_1m --beside twipr_bringup/config/hardware.yaml
+# It names only what differs from twipr.yaml (the paper's ideal robot, every effect off):
+# the controllers keep the paper's nominal model (the `model` section is not touched),
+# so every effect here is unknown to them. Switch one off alone with --set, e.g.
+#   --set robot.rotor_inertia=0   --set robot.battery_cells=0   --set sensors.gyro_filter_delay=0
+# Each default's source is in docs/plant.md (a datasheet, the paper, or a stated estimate).
+/**:
+  ros__parameters:
+    robot:
+      rotor_inertia: 3.0e-7        # [kg m^2] motor side; n^2 J = 3.5e-4 per wheel (estimate)
+      gear_ratio: 34.0             # 1768 counts = 13 x 4 x 34 (paper Sec. 2.2)
+      gear_efficiency: 0.75        # three spur stages at about 0.9 each (estimate)
+      coulomb_friction: 0.01       # [N m] at the wheel, 24 mA of K_m (estimate)
+      friction_smoothing_speed: 0.1  # [rad/s]
+      battery_cells: 3             # "three batteries" of 3.7 V (paper Sec. 2.2)
+      battery_state_of_charge: 0.5 # half charged: 3 x 3.73 V open-circuit
+      battery_internal_resistance: 0.2  # [ohm] 3 x 50 mOhm 18650 cells + holder, wiring
+      pwm_levels: 1000             # 0.1 % duty steps (firmware-typical; STM32F411 timer)
+      pwm_frequency: 20000.0       # [Hz] above hearing (estimate)
+      driver_dead_time: 3.0e-7     # [s] integrated MOSFET bridge (TB6612FNG class)
+      driver_on_resistance: 0.5    # [ohm] upper + lower switch (TB6612FNG typ.)
+    sensors:
+      gyro_filter_delay: 1.9e-3    # MPU6050 DLPF_CFG = 1 (188 Hz), register map Reg. 26
+      accel_filter_delay: 2.0e-3   # MPU6050 DLPF_CFG = 1 (184 Hz)
+      accel_bias_std: 0.163        # [m/s^2] datasheet zero-g tolerance +-50 mg as 3 sigma,
+                                   # no calibration step (gyro: the default, calibrated)
