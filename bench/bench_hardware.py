@@ -7,7 +7,9 @@ twipr.yaml (the ideal robot), on twipr_bringup/config/hardware.yaml, and on hard
 with each effect switched off alone, with each current-PI design, and prints one
 markdown table: time into the 2 cm band, final error, pitch and yaw range, RMS pitch
 rate, the pitch's oscillation (RMS of the pitch minus its 0.2 s moving average) and the
-current ripple (RMS of the true current minus the setpoint the PI used). The paper's
+current tracking error (RMS of the true current minus the setpoint the PI used).
+Designs: robust (the project's, designed for the current loop's delay), mo, ga, and
+robust-published (the paper's printed robust gains, robust_method backward_euler). The paper's
 bar: within 2 cm by 3.6 s, |pitch| <= 3 deg, |yaw| <= 0.3 deg.
 """
 
@@ -36,10 +38,20 @@ EFFECTS: dict[str, tuple[str, ...]] = {
     "on-resistance": ("robot.driver_on_resistance=0",),
     "IMU filter delay": ("sensors.gyro_filter_delay=0", "sensors.accel_filter_delay=0"),
     "accel offset": ("sensors.accel_bias_std=0.02",),
+    # two at once: what it takes to meet the bar again
+    "gear losses (efficiency and Coulomb)": ("robot.gear_efficiency=1",
+                                             "robot.coulomb_friction=0"),
+    "gear losses and rotor inertia": ("robot.gear_efficiency=1", "robot.coulomb_friction=0",
+                                      "robot.rotor_inertia=0"),
 }
 
 
+PUBLISHED = "robust-published"  # the paper's printed robust gains (backward Euler)
+
+
 def run(path: Path, sets: tuple[str, ...], pi: str, seed: int) -> dict[str, float]:
+    if pi == PUBLISHED:  # the paper's design as printed, not redesigned for the delay
+        sets, pi = (*sets, "current_pi.robust_method=backward_euler"), "robust"
     cfg = apply_sets(read_params_file(path), list(sets))
     log = ClosedLoop(params_from_mapping(cfg), pi=pi, seed=seed, config=cfg).run(
         goal=(1.0, 0.0, 0.0), duration=5.0)
@@ -64,7 +76,7 @@ def meets(r: dict[str, float]) -> bool:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--designs", default="robust,mo,ga")
+    ap.add_argument("--designs", default=f"robust,mo,ga,{PUBLISHED}")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="ideal and hardware.yaml only")
     args = ap.parse_args()
@@ -74,7 +86,7 @@ def main() -> None:
         rows += [(f"hardware, {name} off", HARDWARE, sets) for name, sets in EFFECTS.items()]
     print("| configuration | PI | 2 cm band [s] | final err [cm] | max pitch [deg] | "
           "max yaw [deg] | RMS pitch rate [deg/s] | pitch oscillation [deg] | "
-          "current ripple [mA] | bar |")
+          "current tracking RMS [mA] | bar |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for label, path, sets in rows:
         for pi in args.designs.split(","):

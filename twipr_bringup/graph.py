@@ -78,12 +78,16 @@ CONFIGURATIONS: dict[str, str] = {
     "paper": "the paper's controller as printed: eq. (32) without integral action, the "
              "robust PI's printed gains, the Kalman filter of eq. 7-12 on the raw "
              "accelerometer tilt",
+    "hardware": "the project's default controller on the robot as hardware: reflected "
+                "rotor inertia, gear losses, the battery, the PWM driver, the IMU's filter "
+                "delay and uncalibrated accelerometer offsets, all unknown to the "
+                "controllers (docs/plant.md)",
 }
 """The params files shipped in twipr_bringup/config/, by name, with what each one runs."""
 
 
 def configuration_name(params_file: str | Path | None) -> str:
-    """Which configuration a params file is: 'twipr' or 'paper' for the shipped files,
+    """Which configuration a params file is: a CONFIGURATIONS name for the shipped files,
     else the file's path (None: the default file)."""
     path = Path(DEFAULT_PARAMS_FILE if params_file is None else params_file).resolve()
     if path.parent == Path(DEFAULT_PARAMS_FILE).resolve().parent and path.stem in CONFIGURATIONS:

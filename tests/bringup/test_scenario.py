@@ -55,7 +55,8 @@ MOTORS = pytest.mark.xfail(
     not _has_motor_scales(), strict=True,
     reason="needs the per-motor robot.*_motor_*_scale parameters (issue 10 item 2)")
 
-# every shipped scenario and how its outcome is tested (monte_carlo_1m: test_sweep)
+# every shipped scenario and how its outcome is tested (monte_carlo_1m: test_sweep;
+# hardware_mc: its draws are valid parameters, test_hardware_monte_carlo_draws_are_valid)
 RUN_CASES = {
     "line_1m": (),
     "designs_1m": (),
@@ -86,7 +87,7 @@ expect: {fallen: false}
 
 def test_every_shipped_scenario_loads_and_is_tested():
     names = {p.stem for p in shipped_scenarios()}
-    assert names == set(RUN_CASES) | {"monte_carlo_1m"}
+    assert names == set(RUN_CASES) | {"monte_carlo_1m", "hardware_mc"}
     for p in shipped_scenarios():
         sc = load_scenario(p)
         assert sc.name == p.stem and sc.description and sc.expect.to_dict()

@@ -59,6 +59,7 @@ __all__ = [
     "scenario_path",
     "shipped_scenarios",
     "summarize",
+    "wilson_interval",
 ]
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
@@ -597,9 +598,22 @@ def _stats(values: Sequence[float]) -> dict[str, float | None]:
             "max": float(a.max()), "mean": float(a.mean()), "std": float(a.std())}
 
 
+def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """The Wilson score interval (default 95 %) of a success rate of k in n runs: it
+    stays inside [0, 1] and is not empty at k = 0 or k = n, unlike p ± z·sqrt(p(1−p)/n)."""
+    if n <= 0:
+        return (0.0, 1.0)
+    p = k / n
+    den = 1.0 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1.0 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, mid - half), min(1.0, mid + half))
+
+
 def summarize(results: Sequence[RunResult]) -> dict[str, dict[str, Any]]:
-    """Per design: runs, met, success_rate, fallen, worst |pitch| [deg], and the spread of
-    the reach (arrival) times [s] and final errors [m] (min, median, max, mean, std)."""
+    """Per design: runs, met, success_rate and its 95 % Wilson interval (success_ci95),
+    fallen, worst |pitch| [deg], and the spread of the reach (arrival) times [s] and final
+    errors [m] (min, median, max, mean, std)."""
     out: dict[str, dict[str, Any]] = {}
     for design in dict.fromkeys(r.design for r in results):
         rs = [r for r in results if r.design == design]
@@ -610,6 +624,7 @@ def summarize(results: Sequence[RunResult]) -> dict[str, dict[str, Any]]:
             "runs": len(rs),
             "met": sum(r.met for r in rs),
             "success_rate": sum(r.met for r in rs) / len(rs),
+            "success_ci95": wilson_interval(sum(r.met for r in rs), len(rs)),
             "reached": len(reach),
             "fallen": sum(bool(r.metrics["fallen"]) for r in rs),
             "pitch_abs_max_deg": float(max(pitch)),
@@ -647,12 +662,15 @@ def _fmt(v: float | None, f: str) -> str:
 
 def summary_table(summary: Mapping[str, Mapping[str, Any]]) -> str:
     """The per-design Monte Carlo table (Markdown)."""
-    rows = [f"| design | runs | met | success | fallen | worst \\|{LEAN_NAME}\\| [deg] | "
+    rows = [f"| design | runs | met | success | 95 % interval | fallen | "
+            f"worst \\|{LEAN_NAME}\\| [deg] | "
             "reach time min / median / max [s] | reach std [s] | final error max [cm] |",
-            "|---|---|---|---|---|---|---|---|---|"]
+            "|---|---|---|---|---|---|---|---|---|---|"]
     for d, s in summary.items():
         rt, fe = s["reach_time_s"], s["final_error_m"]
+        ci = s["success_ci95"]
         rows.append(f"| {d} | {s['runs']} | {s['met']} | {100 * s['success_rate']:.0f} % | "
+                    f"{100 * ci[0]:.0f}-{100 * ci[1]:.0f} % | "
                     f"{s['fallen']} | {s['pitch_abs_max_deg']:.2f} | "
                     f"{_fmt(rt['min'], '.3f')} / {_fmt(rt['median'], '.3f')} / "
                     f"{_fmt(rt['max'], '.3f')} | {_fmt(rt['std'], '.3f')} | "
