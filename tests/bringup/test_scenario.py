@@ -334,3 +334,24 @@ def test_set_on_the_command_line_goes_on_top_of_the_file(tmp_path, capsys):
     assert scn.main([str(p), "--set", "robot.payload_mass=-1"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "robot.payload_mass" in err, err
+
+
+def test_wilson_interval_brackets_the_rate_and_stays_in_0_1():
+    assert scn.wilson_interval(0, 50) == (0.0, pytest.approx(0.0713, abs=1e-4))
+    lo, hi = scn.wilson_interval(30, 50)
+    assert lo == pytest.approx(0.4618, abs=1e-4) and hi == pytest.approx(0.7239, abs=1e-4)
+    assert scn.wilson_interval(50, 50)[1] == pytest.approx(1.0) and scn.wilson_interval(50, 50)[0] > 0.9
+    assert scn.wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def test_hardware_monte_carlo_draws_are_valid():
+    # the robot as hardware, drawn: every draw is a valid robot unknown to the controllers
+    sc = load_scenario("hardware_mc")
+    draws = sc.draws(20)
+    for i, draw in enumerate(draws):
+        spec = sc.run_spec("robust", sc.seeds[0] + i, draw)
+        r = spec.params.robot
+        assert 1e-7 <= r.rotor_inertia <= 1e-6 and 0.6 <= r.gear_efficiency <= 0.9
+        assert r.battery_cells == 3 and spec.params.sensors.gyro_filter_delay > 0
+        assert spec.config.get("model") is None or "rotor_inertia" not in spec.config["model"]
+    assert len({d["robot.rotor_inertia"] for d in draws}) == 20

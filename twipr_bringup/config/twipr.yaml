@@ -25,6 +25,9 @@
       # fits the paper's Table 2 test column; 0 = the ideal loop; >= 1 lets the graph
       # pipeline (docs/current_loop.md)
       current_loop_delay_samples: 0.5
+      # the robot as hardware (rotor inertia, gear losses, battery, PWM driver; and the
+      # IMU's filter delay under sensors): every effect off here, the paper's ideal robot.
+      # twipr_bringup/config/hardware.yaml turns them on (docs/plant.md)
 
     # --- the controllers' model of the robot (twipr_sim.model, docs/robustness.md) -------
     # `robot` above is the simulated truth. The LQR, the reference, the current-PI designs
