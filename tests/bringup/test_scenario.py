@@ -340,7 +340,8 @@ def test_wilson_interval_brackets_the_rate_and_stays_in_0_1():
     assert scn.wilson_interval(0, 50) == (0.0, pytest.approx(0.0713, abs=1e-4))
     lo, hi = scn.wilson_interval(30, 50)
     assert lo == pytest.approx(0.4618, abs=1e-4) and hi == pytest.approx(0.7239, abs=1e-4)
-    assert scn.wilson_interval(50, 50)[1] == pytest.approx(1.0) and scn.wilson_interval(50, 50)[0] > 0.9
+    lo, hi = scn.wilson_interval(50, 50)
+    assert hi == pytest.approx(1.0) and 0.9 < lo < 1.0
     assert scn.wilson_interval(0, 0) == (0.0, 1.0)
 
 
