@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -401,20 +402,31 @@ def test_pipelined_composed_graph_reproduces_the_runner(ctx: Context, delay: flo
     _composed_equals_runner(ctx, 0.5, delay)
 
 
-def _composed_equals_runner(ctx: Context, duration: float, delay: float | None) -> None:
-    """The composed graph (default params file; `delay` set on the plant and the PI node
-    when not None) for `duration` [s] with the 1 m goal equals ClosedLoop's run."""
+def test_composed_graph_on_hardware_reproduces_the_runner(ctx: Context) -> None:
+    """hardware.yaml (every hardware effect on: rotor, gear losses, battery, driver, IMU
+    filter delay): the graph still gives the runner's trajectory bit for bit."""
+    _composed_equals_runner(ctx, 0.5, None,
+                            params_file=str(Path(DEFAULT_PARAMS_FILE).parent / "hardware.yaml"))
+
+
+def _composed_equals_runner(ctx: Context, duration: float, delay: float | None,
+                            params_file: str | None = None) -> None:
+    """The composed graph (`params_file`, None = the default; `delay` set on the plant and
+    the PI node when not None) for `duration` [s] with the 1 m goal equals ClosedLoop's
+    run."""
     from dataclasses import replace
 
     from twipr_bringup.launch.composed import build_nodes
     from twipr_bringup.offline.runner import ClosedLoop
+    from twipr_msgs_py.params.file import read_params_file
+    from twipr_sim.params import params_from_mapping
 
     over: dict[str, dict[str, object]] = {
         "twipr_plant": {"duration": duration, "wait_for_goal": True}, "twipr_current_pi": {}}
     if delay is not None:
         for node_over in over.values():
             node_over["robot.current_loop_delay_samples"] = delay
-    nodes = build_nodes(None, over, context=ctx)
+    nodes = build_nodes(params_file, over, context=ctx)
     plant = nodes[-1]
     h = Harness(ctx, nodes)
     goal = h.pub(GOAL_POSE)
@@ -435,7 +447,11 @@ def _composed_equals_runner(ctx: Context, duration: float, delay: float | None) 
     rec = np.array([(convert.stamp_to_ns(m.header.stamp), m.pose.pose.position.x,
                      m.pose.pose.position.y, m.twist.twist.linear.x, m.twist.twist.angular.y,
                      m.twist.twist.angular.z) for m in gt])
-    loop = ClosedLoop()
+    if params_file is None:
+        loop = ClosedLoop()
+    else:
+        cfg = read_params_file(params_file)
+        loop = ClosedLoop(params_from_mapping(cfg), config=cfg)
     if delay is not None:
         robot = replace(loop.params.robot, current_loop_delay_samples=delay)
         loop = ClosedLoop(replace(loop.params, robot=robot))
@@ -448,7 +464,8 @@ def _composed_equals_runner(ctx: Context, duration: float, delay: float | None) 
     X = rec[:, 1]
     assert X[-1] > 0.01 and rec[-1, 3] > 0.1  # moving towards the 1 m goal
     pitch = log.state[:, 1]
-    assert np.max(np.abs(pitch)) < math.radians(3.0)  # and balancing within the paper's 3°
+    # and balancing within the paper's 3° (the robot as hardware leans to 3.8°: docs/plant.md)
+    assert np.max(np.abs(pitch)) < math.radians(3.0 if params_file is None else 5.0)
 
 
 def test_node_process_exits_cleanly_on_sigterm(ctx: Context) -> None:
