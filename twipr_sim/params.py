@@ -66,7 +66,12 @@ class RobotParams(Section):
     (default 0.5, chosen from the paper's Table 2 test column; docs/current_loop.md).
     The per-motor *_scale factors give the simulated left and right motors their own
     errors of R and K_m (only the plant uses them: the properties R, Km stay nominal);
-    body_contact_pitch is where the body rests on the floor (docs/plant.md).
+    body_contact_pitch is where the body rests on the floor (docs/plant.md). The robot as
+    hardware (docs/plant.md): rotor_inertia with gear_ratio, gear_efficiency and
+    coulomb_friction (friction_smoothing_speed), the battery (battery_cells,
+    battery_state_of_charge, battery_internal_resistance) and the PWM driver (pwm_levels,
+    pwm_frequency, driver_dead_time, driver_on_resistance); each is off at its default
+    and unknown to the controllers' `model` section.
     """
 
     SECTION: ClassVar[str] = "robot"

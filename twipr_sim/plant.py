@@ -25,6 +25,11 @@ is a Lawson (integrating-factor) RK4 on the current's deviation from its quasi-s
 value, which integrates the electrical pole −R/L and the ZOH voltage exactly; with the
 default 2 substeps per 0.25 ms (twice the 0.123 ms time constant) the current error stays
 below 0.03 mA (measured against solve_ivp, docs/plant.md).
+
+The robot as hardware (docs/plant.md; every effect off by default): the rotors'
+reflected inertia n² J_rotor in the mass matrix, the gear's efficiency and Coulomb
+friction in the wheel torque, and the driver (PWM duty, battery sag, dead time,
+on-resistance) between the clipped command and the motor's terminal voltage.
 """
 
 from __future__ import annotations
