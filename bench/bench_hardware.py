@@ -38,6 +38,8 @@ EFFECTS: dict[str, tuple[str, ...]] = {
     "on-resistance": ("robot.driver_on_resistance=0",),
     "IMU filter delay": ("sensors.gyro_filter_delay=0", "sensors.accel_filter_delay=0"),
     "accel offset": ("sensors.accel_bias_std=0.02",),
+    # not in hardware.yaml (no source): what a breakaway torque twice τ_c would add
+    "stiction 0.02 N m (on)": ("robot.stiction_torque=0.02",),
     # two at once: what it takes to meet the bar again
     "gear losses (efficiency and Coulomb)": ("robot.gear_efficiency=1",
                                              "robot.coulomb_friction=0"),
@@ -83,7 +85,8 @@ def main() -> None:
     rows = [("ideal (twipr.yaml)", Path(DEFAULT_PARAMS_FILE), ()),
             ("hardware.yaml", HARDWARE, ())]
     if not args.quick:
-        rows += [(f"hardware, {name} off", HARDWARE, sets) for name, sets in EFFECTS.items()]
+        rows += [(f"hardware, {name}" + ("" if name.endswith("(on)") else " off"), HARDWARE,
+                  sets) for name, sets in EFFECTS.items()]
     print("| configuration | PI | 2 cm band [s] | final err [cm] | max pitch [deg] | "
           "max yaw [deg] | RMS pitch rate [deg/s] | pitch oscillation [deg] | "
           "current tracking RMS [mA] | bar |")

@@ -26,7 +26,7 @@ Everything compiled lives in this one file on purpose: numba's on-disk cache
 (cache=True) is keyed on the file of each function, so a change here recompiles all of
 it. When no cache directory is writable, the functions compile in memory at first use.
 
-Constant vector `c` (built by twipr_sim.plant, `_robot_constants` for 0-36): 0 m11,
+Constant vector `c` (built by twipr_sim.plant, `_robot_constants` for 0-38): 0 m11,
 1 m22, 2 Ml, 3 ΔI, 4 m33_0 (the rotors' reflected inertia n² J_rotor included in these
 three), 5 1/r, 6 d/(2r), 7 Mgl cosα, 8 Mgl sinα, 9 (M+2m) g sinα,
 10 l (the lever of a push), 11 θ_c (the body's floor contact pitch), 12 k = (Ml cosθ_c −
@@ -35,20 +35,21 @@ j_x) / m11 (`_touch`), 13 1/r, 14 d/2, 15 K_m left, 16 K_m right, 17 C, 18 R lef
 the hardware effects (each 0 = off, and off runs exactly the operations of the ideal
 robot): 24 j_x = 2 n² J_rotor / r (the rotors' share of the x-θ mass coupling),
 25 gear losses on (1.0) or off (0.0), 26 1 − η (gear efficiency η), 27 Coulomb friction
-τ_c [N m], 28 1/ω_s (its tanh smoothing speed); 29 driver on (1.0) or the ideal source
-(0.0), 30 the battery's open-circuit voltage [V] (the supply voltage without a battery),
-31 its internal resistance [Ω], 32 1/V_n (the duty the driver sets is v/V_n, V_n the
-nominal supply voltage), 33 PWM levels (0: a continuous duty), 34 dead-time share
-2 t_d f_pwm, 35 1/i_s (the current over which the dead time's error changes sign),
-36 the driver's on-resistance [Ω]; 37 h = dt/substeps,
-38-41 e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}; the current loop's delay
-(robot.current_loop_delay_samples = n + f, docs/current_loop.md): 42 f, the fraction
+τ_c [N m], 28 1/ω_s (its tanh smoothing speed), 29 the stiction's excess τ_s − τ_c
+[N m] (0: none), 30 1/ω_st (the Stribeck speed); 31 driver on (1.0) or the ideal source
+(0.0), 32 the battery's open-circuit voltage [V] (the supply voltage without a battery),
+33 its internal resistance [Ω], 34 1/V_n (the duty the driver sets is v/V_n, V_n the
+nominal supply voltage), 35 PWM levels (0: a continuous duty), 36 dead-time share
+2 t_d f_pwm, 37 1/i_s (the current over which the dead time's error changes sign),
+38 the driver's on-resistance [Ω]; 39 h = dt/substeps,
+40-43 e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}; the current loop's delay
+(robot.current_loop_delay_samples = n + f, docs/current_loop.md): 44 f, the fraction
 of the step after which the new voltage takes over (0: at the step's start, one segment
 as above); for f > 0 the step is two zero-order-hold segments, the previous voltage over
-[0, f·dt) and the new one over [f·dt, dt), each with its own substeps: 43 h_a,
-44 substeps of the first segment, 45-48 its four exponentials (as 38-41), 49 h_b,
-50 substeps of the second, 51-54 its exponentials (counts stored as floats). The
-accelerations alone (`_accel`, `_mech`, `_f`) read only 0-28.
+[0, f·dt) and the new one over [f·dt, dt), each with its own substeps: 45 h_a,
+46 substeps of the first segment, 47-50 its four exponentials (as 40-43), 51 h_b,
+52 substeps of the second, 53-56 its exponentials (counts stored as floats). The
+accelerations alone (`_accel`, `_mech`, `_f`) read only 0-30.
 
 F [N] (an argument of every step function) is the push on the body along the heading
 at its centre of mass; F = 0 runs exactly the operations of the model without it.
@@ -87,14 +88,14 @@ M11, M22, ML, DI, M33_0, INV_R, D2R, MGL_C, MGL_S, FSLOPE, L_ARM, TH_C, K_C = ra
 C_R, C_HD, KM_L, KM_R, CV, RES_L, RES_R, INV_L, VMAX, A_L, A_R = range(13, 24)
 # the hardware effects (docs/plant.md, "The robot as hardware"): the rotor's reflected
 # inertia's share of the x-θ coupling, the gear's losses, the battery and the driver
-J_X, GEAR, LOSS, FC, INV_WS = range(24, 29)
-DRV, V_OCV, R_INT, INV_VN, PWM_N, DT_V, INV_IS, R_ON = range(29, 37)
-H = 37
-ROBOT_SIZE = H  # c[:37] depends on the robot and the floor only (no integrator)
-E_FULL = 38  # four exponentials from here: e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}
-F_SW, H_A, M_A, E_A = 42, 43, 44, 45  # E_A: the first segment's four exponentials
-H_B, M_B, E_B = 49, 50, 51
-C_SIZE = 55
+J_X, GEAR, LOSS, FC, INV_WS, F_ST, INV_WST = range(24, 31)
+DRV, V_OCV, R_INT, INV_VN, PWM_N, DT_V, INV_IS, R_ON = range(31, 39)
+H = 39
+ROBOT_SIZE = H  # c[:39] depends on the robot and the floor only (no integrator)
+E_FULL = 40  # four exponentials from here: e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}
+F_SW, H_A, M_A, E_A = 44, 45, 46, 47  # E_A: the first segment's four exponentials
+H_B, M_B, E_B = 51, 52, 53
+C_SIZE = 57
 # PI vector (float64): kp, ki·Ts, u_min, u_max of the left then the right PI, then the
 # two integrators (read and written by current_loop)
 PI_SIZE = 10
@@ -233,8 +234,15 @@ def _f(c, sloped, s, vL, vR, lawson, F):
     if c[GEAR] != 0.0:  # gear losses: (1 − η)|τ_m| + τ_c against the wheel's motion
         tmL = KmL * s[6]
         tmR = KmR * s[7]
-        tL = tmL - (c[LOSS] * abs(tmL) + c[FC]) * math.tanh(wL * c[INV_WS]) - C * wL
-        tR = tmR - (c[LOSS] * abs(tmR) + c[FC]) * math.tanh(wR * c[INV_WS]) - C * wR
+        fL = c[LOSS] * abs(tmL) + c[FC]
+        fR = c[LOSS] * abs(tmR) + c[FC]
+        if c[F_ST] != 0.0:  # stiction: the Stribeck excess τ_s − τ_c near rest
+            uL = wL * c[INV_WST]
+            uR = wR * c[INV_WST]
+            fL = fL + c[F_ST] * math.exp(-uL * uL)
+            fR = fR + c[F_ST] * math.exp(-uR * uR)
+        tL = tmL - fL * math.tanh(wL * c[INV_WS]) - C * wL
+        tR = tmR - fR * math.tanh(wR * c[INV_WS]) - C * wR
         xdd, thdd, psidd = _mech(c, sloped, th, psi, xd, thd, psid, tL, tR, F)
     else:
         xdd, thdd, psidd = _mech(c, sloped, th, psi, xd, thd, psid,

@@ -67,8 +67,9 @@ class RobotParams(Section):
     The per-motor *_scale factors give the simulated left and right motors their own
     errors of R and K_m (only the plant uses them: the properties R, Km stay nominal);
     body_contact_pitch is where the body rests on the floor (docs/plant.md). The robot as
-    hardware (docs/plant.md): rotor_inertia with gear_ratio, gear_efficiency and
-    coulomb_friction (friction_smoothing_speed), the battery (battery_cells,
+    hardware (docs/plant.md): rotor_inertia with gear_ratio, gear_efficiency,
+    coulomb_friction (friction_smoothing_speed) and stiction_torque (stribeck_speed), the
+    battery (battery_cells,
     battery_state_of_charge, battery_internal_resistance) and the PWM driver (pwm_levels,
     pwm_frequency, driver_dead_time, driver_on_resistance); each is off at its default
     and unknown to the controllers' `model` section.
@@ -133,6 +134,13 @@ class RobotParams(Section):
     friction_smoothing_speed: float = param(
         0.1, "rad/s", "wheel speed over which the gear's Coulomb friction and efficiency loss "
         "change sign (tanh(omega / this))", 1e-3, 10.0)
+    stiction_torque: float = param(
+        0.0, "N m", "breakaway (static) friction torque of each gear at the wheel, >= "
+        "coulomb_friction; it decays to the Coulomb torque above stribeck_speed (0 = off)",
+        0.0, 1.0)
+    stribeck_speed: float = param(
+        0.5, "rad/s", "wheel speed over which the stiction decays to the Coulomb friction "
+        "(exp(-(omega / this)^2))", 1e-3, 100.0)
     battery_cells: int = param(
         0, "", "Li-ion cells in series feeding the driver (0 = off: an ideal source of "
         "supply_voltage)", 0, 12)
@@ -154,6 +162,11 @@ class RobotParams(Section):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if 0.0 < self.stiction_torque < self.coulomb_friction:
+            raise ParameterError(
+                f"robot.stiction_torque = {self.stiction_torque!r} N m is below "
+                f"robot.coulomb_friction = {self.coulomb_friction!r} N m (the breakaway "
+                "torque must be at least the sliding one; 0 = no stiction)")
         share = 2.0 * self.driver_dead_time * self.pwm_frequency
         if share >= 0.5:
             raise ParameterError(

@@ -105,7 +105,9 @@ def _robot_constants(p: RobotParams, slope: float) -> tuple[float, ...]:
         m33_0 = m33_0 + j * d**2 / (4.0 * r**2)
         jx = j / r
     thc = float(p.body_contact_pitch)  # [rad]
-    gear = p.gear_efficiency < 1.0 or p.coulomb_friction > 0.0
+    gear = p.gear_efficiency < 1.0 or p.coulomb_friction > 0.0 or p.stiction_torque > 0.0
+    # stiction: the breakaway torque τ_s decays to τ_c above the Stribeck speed
+    f_st = max(p.stiction_torque - p.coulomb_friction, 0.0) if p.stiction_torque > 0.0 else 0.0
     drv = (p.battery_cells > 0 or p.pwm_levels > 0 or p.driver_dead_time > 0.0
            or p.driver_on_resistance > 0.0)
     # the dead time's error changes sign over the PWM ripple's half amplitude
@@ -121,7 +123,7 @@ def _robot_constants(p: RobotParams, slope: float) -> tuple[float, ...]:
          1.0 / r, d / 2.0, p.Km_L, p.Km_R, p.C, p.R_L, p.R_R, 1.0 / p.L, p.supply_voltage,
          -p.R_L / p.L, -p.R_R / p.L,  # [1/s] the electrical poles
          jx, 1.0 if gear else 0.0, 1.0 - p.gear_efficiency, p.coulomb_friction,
-         1.0 / p.friction_smoothing_speed,
+         1.0 / p.friction_smoothing_speed, f_st, 1.0 / p.stribeck_speed,
          1.0 if drv else 0.0, p.battery_open_circuit_voltage,
          p.battery_internal_resistance if p.battery_cells > 0 else 0.0,
          1.0 / p.supply_voltage, float(p.pwm_levels), dt_share, 1.0 / i_s,

@@ -77,7 +77,8 @@ def test_rotor_inertia_changes_the_linearisation_as_the_closed_form_says() -> No
 def test_every_effect_off_is_the_ideal_robot_bit_for_bit() -> None:
     # the effects off, their other knobs anywhere: the same floats as the paper's robot
     off = RobotParams(rotor_inertia=0.0, gear_ratio=50.0, gear_efficiency=1.0,
-                      coulomb_friction=0.0, friction_smoothing_speed=3.0, battery_cells=0,
+                      coulomb_friction=0.0, friction_smoothing_speed=3.0,
+                      stiction_torque=0.0, stribeck_speed=2.0, battery_cells=0,
                       battery_state_of_charge=1.0, battery_internal_resistance=0.3,
                       pwm_levels=0, pwm_frequency=1e5, driver_dead_time=0.0,
                       driver_on_resistance=0.0, current_loop_delay_samples=0.5)
@@ -116,6 +117,27 @@ def test_gear_efficiency_and_coulomb_friction_act_against_the_wheels_motion() ->
     # at rest a small current is met by the smooth friction's zero: no torque lost
     assert mechanics_rhs(hw, [0.0] * 6, 0.1, 0.1).tolist() == \
         mechanics_rhs(RobotParams(), [0.0] * 6, 0.1, 0.1).tolist()
+
+
+def test_stiction_adds_the_breakaway_torque_near_rest_only() -> None:
+    tc, ts = 0.01, 0.03
+    st = RobotParams(coulomb_friction=tc, stiction_torque=ts, stribeck_speed=0.5)
+    co = RobotParams(coulomb_friction=tc)
+    # well above the Stribeck speed: the Coulomb friction alone (exp(-400) ~ 0)
+    fast = [0.0, 0.0, 0.0, 10.0 * st.r, 0.0, 0.0]
+    assert mechanics_rhs(st, fast, 0.5, 0.5) == pytest.approx(
+        mechanics_rhs(co, fast, 0.5, 0.5), rel=1e-12, abs=1e-12)
+    # near rest (0.2 rad/s, tanh(2) of the way): the excess τ_s − τ_c brakes it more
+    slow = [0.0, 0.0, 0.0, 0.2 * st.r, 0.0, 0.0]
+    a_st, a_co = mechanics_rhs(st, slow, 0.0, 0.0), mechanics_rhs(co, slow, 0.0, 0.0)
+    ideal = RobotParams()
+    extra = (ts - tc) * math.exp(-(0.2 / 0.5) ** 2) * math.tanh(0.2 / 0.1)
+    km = extra / 1.0  # the same accelerations as −extra/K_m of current in both motors
+    ref = mechanics_rhs(ideal, slow, -km / ideal.Km, -km / ideal.Km) - \
+        mechanics_rhs(ideal, slow, 0.0, 0.0)
+    assert a_st[3:] - a_co[3:] == pytest.approx(ref[3:], rel=1e-9)
+    with pytest.raises(ParameterError, match="stiction_torque"):
+        RobotParams(coulomb_friction=0.02, stiction_torque=0.01)
 
 
 def test_battery_sag_lowers_the_available_voltage() -> None:
