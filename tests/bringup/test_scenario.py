@@ -46,14 +46,14 @@ def _has_motor_scales() -> bool:
 # strict xfails while another piece is missing: they flip (XPASS fails) when it lands
 PUSHES = pytest.mark.xfail(
     not scn.pushes_supported(), strict=True,
-    reason="needs pushes in the ROS-free runner: ClosedLoop.run(pushes=...) (issue 8)")
+    reason="needs pushes in the ROS-free runner: ClosedLoop.run(pushes=...)")
 SLOPE = pytest.mark.xfail(
     not _default_integral_weight() > 0.0, strict=True,
-    reason="needs integral action on by default (lqr.integral_weight > 0, issue 10 item 3): "
+    reason="needs integral action on by default (lqr.integral_weight > 0): "
            "without it the robot ends about 4 cm short on a 3 deg slope")
 MOTORS = pytest.mark.xfail(
     not _has_motor_scales(), strict=True,
-    reason="needs the per-motor robot.*_motor_*_scale parameters (issue 10 item 2)")
+    reason="needs the per-motor robot.*_motor_*_scale parameters")
 
 # every shipped scenario and how its outcome is tested (monte_carlo_1m: test_sweep)
 RUN_CASES = {

@@ -1,4 +1,4 @@
-"""Faults on the real graph (issue 8), one graph for all of them: a fall, a reset, a hung
+"""Faults on the real graph, one graph for all of them: a fall, a reset, a hung
 node, bad goals, killed nodes respawned, the plant killed (see the test's docstring).
 
 Faults at the door of each node are tests/nodes/test_door.py's.

@@ -1,4 +1,4 @@
-"""Falls, disarm, the stale-input watchdog and the consumer side of the reset (issue 8).
+"""Falls, disarm, the stale-input watchdog and the consumer side of the reset.
 
 Node tests on a private rclpy Context with real topics: the LQR disarms past the crash
 angle (NaN setpoints, ERROR "fallen" on /diagnostics, goals rejected), the current PI

@@ -1,4 +1,4 @@
-"""Faults at the door (issue 8): bad input never kills a node, bad params never start a graph.
+"""Faults at the door: bad input never kills a node, bad params never start a graph.
 
 - Node tests on a private rclpy Context: malformed messages on every subscribed topic of
   the current PI, the estimator and the LQR are rejected at the door, counted in the

@@ -29,7 +29,7 @@ VOLTAGE = {"left": f"{NS}/left/voltage", "right": f"{NS}/right/voltage",
            "both": f"{NS}/voltages"}
 DEPTH = 1000
 STALL_S = 0.5  # re-send the outstanding currents after this long without progress
-# (layout, pis, pipelined): the rows and columns of issue 12's table measured by the bench
+# (layout, pis, pipelined): the rows and columns of the speed table measured by the bench
 VARIANTS: tuple[tuple[str, int, bool], ...] = (
     ("one", 2, False), ("processes", 2, False), ("one", 1, False), ("processes", 1, False),
     ("one", 2, True), ("processes", 2, True), ("one", 1, True), ("processes", 1, True),

@@ -440,7 +440,7 @@ class GraphWatcher:
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="twipr-bringup",
-        description="Start the TWIPR node graph (plant, estimator, LQR, two current PIs) "
+        description="Start the TWIPR node graph (plant, estimator, LQR, the dual current PI) "
                     "and supervise it until Ctrl-C.",
     )
     p.add_argument("--clock", choices=CLOCK_MODES, default="lockstep",

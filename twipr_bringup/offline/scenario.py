@@ -580,7 +580,7 @@ def run_scenario(sc: Scenario, runs: int | None = None, *, processes: int | None
     """
     if sc.pushes and not pushes_supported():
         raise sc.error("pushes", "this build's runner has no pushes yet (ClosedLoop.run("
-                                 "pushes=...), issue 8)")
+                                 "pushes=...))")
     plan = sc.plan(runs)
     specs = [sc.run_spec(d, s, draw, where=f"spread (run {i})")
              for i, (d, s, draw) in enumerate(plan)]

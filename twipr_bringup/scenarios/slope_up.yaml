@@ -1,6 +1,6 @@
 # 1 m up a 3 deg slope (the floor rises along +X). Without integral action
-# (lqr.integral_weight: 0, the paper's LQR) the robot ends about 4.7 cm short; issue 10
-# item 3 asks for 2 cm. The pitch metric is the plant's theta, from the floor normal.
+# (lqr.integral_weight: 0, the paper's LQR) the robot ends about 4.7 cm short; integral action
+# takes it within 2 cm. The pitch metric is the plant's theta, from the floor normal.
 name: slope_up
 description: 1 m up a 3 deg slope, must end within 2 cm
 pi: robust
