@@ -44,6 +44,7 @@ from twipr_control.current_pi import (
     discretize,
     gains_metrics,
 )
+from twipr_msgs_py.cli import quiet_cli
 
 __all__ = ["PAPER_TABLE2", "build_report", "format_report", "main"]
 
@@ -285,6 +286,7 @@ def format_report(rep: dict[str, Any]) -> str:
     return "\n".join(out)
 
 
+@quiet_cli
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point; returns the exit status (0 ok, 2 bad input)."""
     ap = argparse.ArgumentParser(prog="twipr-design", description=__doc__.split("\n")[0])

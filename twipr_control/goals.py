@@ -69,10 +69,15 @@ def validate_goal(frame_id: str, position: Sequence[float], orientation: Sequenc
     return X, Y, yaw
 
 
-def goal_fields(frame: str, position: Any, orientation: Any) -> dict[str, str]:
+def goal_fields(frame: str, position: Any, orientation: Any,
+                stamp_ns: int | None = None) -> dict[str, str]:
     """The goal as received, exactly (repr of each float), for /diagnostics: a client
-    finds the verdict on its own goal by these values."""
+    finds the verdict on its own goal by these values. With `stamp_ns` [ns] (the
+    message's header stamp) the verdict names the message, not only its pose: an earlier
+    verdict on the same pose (rejected before a reset) is not taken for a new one."""
     out = {"goal frame_id": frame}
+    if stamp_ns is not None:
+        out["goal stamp [ns]"] = str(int(stamp_ns))
     for name, v in zip(("x", "y", "z"), position, strict=True):
         out[f"goal position.{name}"] = repr(float(v))
     for name, v in zip(("x", "y", "z", "w"), orientation, strict=True):

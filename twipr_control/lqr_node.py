@@ -168,12 +168,12 @@ class LqrNode(GraphNode):
             self.get_logger().warning(f"goal from {self.senders(GOAL_POSE.name)} "
                                       f"rejected: {exc}")
             self._goal_status = Status("goal", WARN, f"goal rejected: {exc}",
-                                       goal_fields(frame, position, orientation))
+                                       goal_fields(frame, position, orientation, key[0]))
             self.health.publish()
             return
         self._goal_status = Status("goal", OK, f"goal X={goal[0]:.3f} m, Y={goal[1]:.3f} m, "
                                    f"yaw={goal[2]:.3f} rad accepted",
-                                   goal_fields(frame, position, orientation))
+                                   goal_fields(frame, position, orientation, key[0]))
         # the goal's readers as this node knows them: a sender that has not discovered the
         # recorder yet learns from here that it must wait for the recorder's confirmation
         self._goal_status.values["goal readers"] = ",".join(sorted(

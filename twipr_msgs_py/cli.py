@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import functools
 import math
+import os
 import sys
 import warnings
 from collections.abc import Callable
@@ -29,16 +30,46 @@ def quiet_dependency_warnings() -> None:
     warnings.filterwarnings("default", module=PROJECT_PREFIX)
 
 
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE: what a shell tool exits with when its reader left
+
+
 def quiet_cli(main: _F) -> _F:
-    """Decorator of a CLI ``main``: dependency warnings hidden while it runs."""
+    """Decorator of a CLI ``main``: dependency warnings hidden while it runs, and a reader
+    that goes away (``twipr-goal ... | head``) ends the tool quietly, without a traceback
+    (exit 141, as ``SIGPIPE`` ends a shell tool)."""
 
     @functools.wraps(main)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
-        with warnings.catch_warnings():
-            quiet_dependency_warnings()
-            return main(*args, **kwargs)
+        try:
+            with warnings.catch_warnings():
+                quiet_dependency_warnings()
+                result = main(*args, **kwargs)
+            sys.stdout.flush()  # a broken pipe shows here, not at the interpreter's exit
+            return result
+        except BrokenPipeError:
+            _drop_stdout()
+            return EXIT_BROKEN_PIPE
 
+    wrapper.quiet_cli = True  # type: ignore[attr-defined]  # (tests check every CLI has it)
     return wrapper  # type: ignore[return-value]
+
+
+def _drop_stdout() -> None:
+    """Point stdout at /dev/null, so that the interpreter's last flush cannot fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):  # no real file descriptor (a test's capture)
+        pass
+
+
+def say_waiting(prog: str, what: str, timeout: float) -> None:
+    """One line on stderr, at once, before a tool blocks on the graph: what it waits for,
+    for how long [s] of wall time, and on which ROS_DOMAIN_ID."""
+    domain = os.environ.get("ROS_DOMAIN_ID", "0")
+    print(f"{prog}: waiting up to {timeout:g} s for {what} (ROS_DOMAIN_ID={domain})",
+          file=sys.stderr, flush=True)
 
 
 def is_project_warning(w: warnings.WarningMessage) -> bool:

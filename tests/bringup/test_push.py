@@ -117,5 +117,6 @@ def test_twipr_push_without_a_plant_exits_3() -> None:
     out = subprocess.run([sys.executable, "-m", "twipr_bringup.tools.push", "1.0",
                           "--timeout", "0.5"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 3 and "no plant" in out.stderr, out.stderr
-    assert len(out.stderr.strip().splitlines()) == 1
+    lines = out.stderr.strip().splitlines()  # what it waits for, at once; then why it gave up
+    assert len(lines) == 2 and lines[0].startswith("twipr-push: waiting up to 0.5 s"), lines
     assert run_main(main, "1.0", "-0.1").returncode == 2  # argparse: not a duration

@@ -309,6 +309,7 @@ def test_1000_random_and_malformed_goals_are_judged_at_the_door(ctx: Context) ->
             for status in arr.status:
                 if status.name == f"{node.get_name()}: goal" and status.level[0] == WARN:
                     values = {kv.key: kv.value for kv in status.values}
+                    values.pop("goal stamp [ns]")  # names the message; the pose is the key
                     heard[tuple(sorted(values.items()))] = status.message
         seen[0] = len(diags)
         return set(rejected) <= set(heard)

@@ -34,13 +34,14 @@ from rclpy.utilities import remove_ros_args
 
 from twipr_bringup.graph import RECORDER
 from twipr_bringup.offline.metrics import POSITION_TOL_M, YAW_TOL_DEG, run_metrics
-from twipr_control.goals import goal_fields
-from twipr_msgs_py.cli import positive, quiet_cli
+from twipr_control.goals import GoalRejectedError, goal_fields, validate_goal
+from twipr_msgs_py.cli import positive, quiet_cli, say_waiting
 from twipr_msgs_py.convert import (
     goal_pose,
     goal_values,
     odometry_values,
     pose_stamped_fields,
+    stamp_to_ns,
     stamp_to_sec,
 )
 from twipr_msgs_py.errors import TwiprError
@@ -65,6 +66,7 @@ __all__ = [
     "GoalClient",
     "GoalDeliveryError",
     "Trajectory",
+    "check_goal",
     "format_figures",
     "main",
 ]
@@ -244,10 +246,16 @@ class GoalClient:
         mine = goal_fields(*pose_stamped_fields(msg))
         return any(all(v.get(k) == x for k, x in mine.items()) for v in self.recorded[-20:])
 
+    @staticmethod
+    def _verdict_key(msg: Any) -> dict[str, str]:
+        """The fields by which the LQR's verdict names exactly this message (its pose and
+        its stamp: the same pose sent again after a reset is another goal)."""
+        return goal_fields(*pose_stamped_fields(msg), stamp_ns=stamp_to_ns(msg.header.stamp))
+
     def readers(self, msg: Any) -> set[str] | None:
         """The goal's readers the LQR knew when it accepted exactly this goal message
         (None before its verdict arrived)."""
-        mine = goal_fields(*pose_stamped_fields(msg))
+        mine = self._verdict_key(msg)
         for level, _message, values in reversed(self.verdicts):
             if level == OK and all(values.get(k) == v for k, v in mine.items()):
                 return {n for n in values.get("goal readers", "").split(",") if n}
@@ -255,7 +263,7 @@ class GoalClient:
 
     def rejection(self, msg: Any) -> str | None:
         """The LQR's reason if it rejected exactly this goal message, else None."""
-        mine = goal_fields(*pose_stamped_fields(msg))
+        mine = self._verdict_key(msg)
         for level, message, values in self.verdicts:
             if level == WARN and all(values.get(k) == v for k, v in mine.items()):
                 return message
@@ -425,10 +433,26 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def check_goal(x: float, y: float, yaw_deg: float, frame: str = "odom") -> str | None:
+    """The LQR's own door checks that need no robot (frame, finite values), on the
+    command line: the reason a goal would be rejected, or None. (The distance from the
+    robot is the LQR's to check.)"""
+    if not math.isfinite(yaw_deg):  # no quaternion to check: say it as the door would
+        return f"pose.orientation: yaw not finite ({yaw_deg!r} deg)"
+    msg = goal_pose(x, y, math.radians(yaw_deg), stamp_ns=0, frame_id=frame)
+    try:
+        validate_goal(*pose_stamped_fields(msg), (0.0, 0.0), math.inf)
+    except GoalRejectedError as exc:
+        return str(exc)
+    return None
+
+
 def _run(args: argparse.Namespace, client: GoalClient) -> int:
     yaw = math.radians(args.yaw_deg)
     goal = (args.x, args.y, yaw)
     start = time.monotonic()
+    say_waiting("twipr-goal", f"{LQR} to take the goal on {GOAL_POSE.name} and answer on "
+                f"{PLAN.name}", args.timeout)
     try:
         ack = client.send(args.x, args.y, yaw, frame=args.frame, timeout=args.timeout)
     except GoalRejectedByGraphError as exc:
@@ -480,6 +504,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point of `twipr-goal` (Jazzy main() pattern)."""
     ros_argv = list(sys.argv if argv is None else ["twipr-goal", *argv])
     args = _parser().parse_args(remove_ros_args(ros_argv)[1:])
+    reason = check_goal(args.x, args.y, args.yaw_deg, args.frame)
+    if reason is not None:  # at once, not after the timeout
+        print(f"twipr-goal: goal rejected (not sent): {reason}", file=sys.stderr)
+        return 2
     rclpy.init(args=ros_argv)
     client: GoalClient | None = None
     try:

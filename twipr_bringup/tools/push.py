@@ -36,7 +36,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 
-from twipr_msgs_py.cli import finite, positive, quiet_cli
+from twipr_msgs_py.cli import finite, positive, quiet_cli, say_waiting
 from twipr_msgs_py.convert import ns_to_stamp, stamp_to_ns
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.health import OK, WARN
@@ -205,6 +205,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     client: PushClient | None = None
     try:
         client = PushClient(ctx)
+        say_waiting("twipr-push", f"{PLANT} to acknowledge the push on {DISTURBANCE.name}",
+                    args.timeout)
         t0, t1, verdicts = client.push(args.force, args.duration, timeout=args.timeout)
     except PushRejectedError as exc:
         print(f"twipr-push: rejected by the plant: {exc}", file=sys.stderr)

@@ -20,7 +20,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.utilities import remove_ros_args
 
-from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.cli import quiet_cli, say_waiting
 from twipr_msgs_py.topics import RESET_SERVICE
 
 __all__ = ["main", "reset"]
@@ -70,6 +70,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     node = None
     try:
         node = rclpy.create_node("twipr_reset", start_parameter_services=False)
+        say_waiting("twipr-reset", f"the plant's {RESET_SERVICE} service and its answer",
+                    args.timeout)
         code, message = reset(node, args.timeout)
     except (KeyboardInterrupt, ExternalShutdownException):
         return 130

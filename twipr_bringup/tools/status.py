@@ -36,7 +36,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from twipr_bringup.graph import NODES
-from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.cli import quiet_cli, say_waiting
 from twipr_msgs_py.health import ERROR, LEVEL_NAMES, OK, STALE, WARN
 
 __all__ = ["EXIT_NOTHING_HEARD", "HeardStatus", "StatusCollector", "StatusReport", "main"]
@@ -299,8 +299,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         collector = StatusCollector()
         if args.follow:
             return _follow(collector, args)
-        report = collector.collect(window=args.window,
-                                   timeout=10.0 if args.timeout is None else args.timeout)
+        timeout = 10.0 if args.timeout is None else args.timeout
+        say_waiting("twipr-status", "every graph node's report on /diagnostics", timeout)
+        report = collector.collect(window=args.window, timeout=timeout)
         _print(report, args.json)
         if report.exit_code == EXIT_NOTHING_HEARD:
             print("twipr-status: no /diagnostics heard (is twipr-bringup running on this "
