@@ -55,8 +55,9 @@ def test_bad_pushes_are_a_runner_error(loop: ClosedLoop, pushes: Any, needle: st
 def test_simulate_push_and_set() -> None:
     out = run_main(simulate_main, "--duration", "0.3", "--goal", "0", "0", "0", "--json",
                    "--push", "0.05", "30", "0.2", "--set", "robot.body_contact_pitch=1.2")
-    assert out.returncode == 0, out.stderr
+    assert out.returncode == 4, out.stderr  # a fall is not a success
     assert '"fallen": true' in out.stdout  # 30 N for 0.2 s throws it onto the floor
+    assert "the robot fell" in out.stderr
     for args, needle in ((["--push", "0.1", "1", "0"], "--push"),
                          (["--push", "0.1", "1", "0.2", "--push", "0.2", "1", "0.1"],
                           "overlap"),

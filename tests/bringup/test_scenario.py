@@ -253,6 +253,26 @@ def test_sweep_statistics_match_the_individual_runs(tmp_path):
     assert all(f"| {d} | 2 |" in table for d in sc.designs)
 
 
+def test_the_monte_carlo_scenario_meets_its_own_expectation_on_its_hardest_draws():
+    """`twipr-scenario monte_carlo_1m --runs 50` exited 1: its expectation was the nominal
+    robot's 3 deg. Its two hardest draws of the first 60 (3.73 and 3.76 deg; the sweep's
+    statistics are test_sweep_statistics_match_the_individual_runs's) meet it."""
+    sc = load_scenario("monte_carlo_1m")
+    draws = sc.draws(60)
+    for i in (11, 56):
+        spec = sc.run_spec("robust", sc.seeds[0] + i, draws[i])
+        m = ClosedLoop(spec.params, pi="robust", seed=sc.seeds[0] + i, config=spec.config).run(
+            duration=sc.duration, goals=spec.goals).metrics()
+        assert sc.expect.failures(m) == [], (i, draws[i])
+        lean = max(abs(m["pitch_gravity_min_deg"]), abs(m["pitch_gravity_max_deg"]))
+        assert lean > 3.0  # what the paper's flat-floor bar would miss
+
+
+def test_scenario_help_says_what_out_does_without_ros() -> None:
+    text = scn.build_parser().format_help()
+    assert "Without --out a ROS-free run writes nothing" in " ".join(text.split())
+
+
 def test_cli_json_and_exit_codes(tmp_path, capsys):
     ok = _write(tmp_path, GOOD, "ok.yaml")
     assert scn.main([str(ok), "--json", "--out", str(tmp_path / "o")]) == 0

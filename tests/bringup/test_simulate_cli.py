@@ -93,3 +93,13 @@ def test_invalid_params_file_exits_2(tmp_path, text, needle):
     err = out.stderr.strip().splitlines()
     assert len(err) == 1 and needle in err[0], out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_the_goal_yaw_is_optional_as_in_twipr_goal():
+    out = simulate("--duration", "0.05", "--goal", "0.2", "0.1", "--json")
+    assert out.returncode == 0, out.stderr
+    assert simulate("--duration", "0.05", "--goal", "0.2", "0.1", "0", "--json").stdout \
+        == out.stdout
+    for bad in (["--goal", "1"], ["--goal", "1", "0", "0", "5"]):
+        res = simulate("--duration", "0.05", *bad)
+        assert res.returncode == 2 and "expected X Y [YAW_DEG]" in res.stderr, res.stderr

@@ -846,7 +846,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="write results.json (and, for --runs, runs.jsonl as the runs "
                         "finish, summary.md, sweep.png and sweep_report.html) here; "
-                        "--graph's bags too (default runs/scenario-NAME-TIME)")
+                        "--graph's bags too. Without --out a ROS-free run writes nothing; "
+                        "--graph writes to runs/scenario-NAME-TIME")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
                    help="override one parameter on top of the scenario's set: dotted key, "

@@ -1,14 +1,15 @@
 """`twipr-simulate`: the closed loop without ROS (same cores, same timing as the graph).
 
-    twipr-simulate [--goal X Y YAW_DEG] [--pi robust|mo|ga] [--seed N] [--duration S]
+    twipr-simulate [--goal X Y [YAW_DEG]] [--pi robust|mo|ga] [--seed N] [--duration S]
                    [--params FILE] [--set KEY=VALUE ...] [--push T_S FORCE_N DURATION_S ...]
                    [--json]
 
 Default: the paper's Sec. 5 move, 1 m straight ahead, robust PI, 5 s. Prints a short
 human-readable summary, or with --json one JSON object with the keys of
 `twipr_bringup.offline.metrics.METRIC_KEYS` and `PLAN_KEYS` (the band-entry and rest
-times beside their floors in the summary). Bad input exits with status 2 and one line
-on stderr (no traceback).
+times beside their floors in the summary). Exit status: 0 when the run ends balanced,
+4 when the robot fell (as `twipr-goal --wait`), 2 on bad input with one line on stderr
+(no traceback).
 """
 
 from __future__ import annotations
@@ -25,6 +26,9 @@ from twipr_control.reference import FLOOR_1M_BAND_S, FLOOR_1M_REST_S
 from twipr_msgs_py.cli import EXIT_USAGE, OneLineParser, finite, integer_in, quiet_cli
 
 PI_CHOICES = DESIGN_NAMES
+EXIT_FALLEN = 4  # the robot fell during the run (twipr-goal --wait's code for it)
+
+
 def _duration(text: str) -> float:
     v = finite(text)
     if v <= 0.0:
@@ -41,9 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = OneLineParser(prog="twipr-simulate", description=(
         "Simulate the TWIPR closed loop (nonlinear plant, sensor noise, Kalman filter and "
         "odometry, LQR with reference, two current PIs) without ROS and print the metrics."))
-    p.add_argument("--goal", nargs=3, type=finite, metavar=("X", "Y", "YAW_DEG"),
-                   default=(1.0, 0.0, 0.0),
-                   help="goal in the odom frame: X [m], Y [m], yaw [deg] (default 1 0 0)")
+    p.add_argument("--goal", nargs="+", type=finite, metavar="V", default=(1.0, 0.0, 0.0),
+                   help="goal in the odom frame: X [m] Y [m] [YAW_DEG], the yaw optional "
+                   "(0) as in twipr-goal (default 1 0 0)")
     p.add_argument("--pi", choices=PI_CHOICES, default="robust",
                    help="current-loop PI design: robust (paper), mo, ga (default robust)")
     p.add_argument("--seed", type=_seed, default=None,
@@ -95,7 +99,11 @@ def _summary(m: dict, goal: Sequence[float], pi: str, duration: float, rtf: floa
 @quiet_cli
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `twipr-simulate` console script; returns the exit status."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if len(args.goal) not in (2, 3):
+        parser.error(f"argument --goal: expected X Y [YAW_DEG], got {len(args.goal)} values")
+    args.goal = (*args.goal, 0.0)[:3]
     import time
 
     from twipr_bringup.graph import DEFAULT_PARAMS_FILE, configuration_name
@@ -134,6 +142,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         print(_summary(m, args.goal, args.pi, args.duration, args.duration / max(wall, 1e-9),
                        configuration, loop.events))
+    if m["fallen"]:
+        print("twipr-simulate: the robot fell", file=sys.stderr)
+        return EXIT_FALLEN
     return 0
 
 
