@@ -80,6 +80,15 @@ def test_table_names_targets_and_verdicts():
     assert "processes_2pi" in text and "2 s sim" in text
 
 
+def test_the_bench_prints_rounded_figures():
+    import re
+
+    line = bench.figures_line({"rtf_runner": 52.94984233541164, "rtf_solve_ivp": 0.6123456,
+                               "n": 3, "none": None}, "x")
+    assert line == "rtf_runner 52.9x, rtf_solve_ivp 0.612x, n 3x, none n/a", line
+    assert not re.search(r"\d\.\d{5}", bench.format_table(_report()))
+
+
 def test_published_lines_are_summed_over_nodes():
     lines = ["[twipr_composed-1] [INFO] [1.0] [twipr_plant]: published: /clock=401 "
              "/twipr/ready=1",

@@ -235,6 +235,11 @@ def _fmt(v: Any, unit: str) -> str:
     return f"{v}{unit}"
 
 
+def figures_line(figs: Mapping[str, Any], unit: str) -> str:
+    """`name value, ...` with each value rounded as in the table (not 52.94984233541164)."""
+    return ", ".join(f"{k} {_fmt(v, unit)}" for k, v in figs.items())
+
+
 def format_table(report: Mapping[str, Any]) -> str:
     """The readable table printed without --json."""
     m = report.get("machine", {})
@@ -1201,7 +1206,7 @@ def measure_all(mode: Mode, quiet: bool = False) -> dict[str, Any]:
                 if "fallback" in info.get("source", ""):
                     how[k] = how.get(k, "") + " (bench fallback)"
             det.update({f"{k}_info": v for k, v in d.items()})
-            _log("runner: " + ", ".join(f"{k} {v}" for k, v in f.items()))
+            _log("runner: " + figures_line(f, "x"))
 
         def review() -> None:
             wall, d = review_figure(mode, tmp)
