@@ -374,6 +374,30 @@ def test_reindex_completes_a_truncated_bag(tmp_path: Path) -> None:
     assert (d / "killed_0.mcap").read_bytes() == before
 
 
+def test_a_killed_file_names_its_run_after_reindex_without_metadata_yaml(
+        tmp_path: Path) -> None:
+    """The run record goes into each file when it is opened: the prefix of a SIGKILLed
+    recorder's file names design and seed, even when metadata.yaml is lost."""
+    from twipr_bringup.bag.reader import RUN_RECORD
+    from twipr_bringup.bag.reindex import reindex
+    from twipr_bringup.bag.run_info import to_record
+
+    d = tmp_path / "lone"
+    w = BagWriter(d, chunk_size=16 * 1024,
+                  records={RUN_RECORD: to_record({"pi_design": "ga", "seed": 9})})
+    _fill(w)
+    w.flush()
+    w._stream.flush()
+    w._release()  # killed: never finished
+    data = (d / "lone_0.mcap").read_bytes()
+    (d / "lone_0.mcap").write_bytes(data[: int(len(data) * 0.5)])
+    (d / "metadata.yaml").unlink()
+    reindex(d)
+    r = BagReader(d)
+    assert not r.truncated
+    assert r.run_info["pi_design"] == "ga" and r.run_info["seed"] == 9
+
+
 def test_reindex_of_a_split_bag_killed_in_its_last_file(tmp_path: Path) -> None:
     from twipr_bringup.bag.reindex import reindex
 

@@ -126,7 +126,9 @@ def test_hard_killed_recorder_leaves_a_readable_prefix(own_domain: tuple[Context
     # rosbags refuses the file of a killed recorder ("File end magic is invalid") ...
     with pytest.raises(Exception, match="magic"):
         rosbags_read(bag)
-    # ... twipr-bag-reindex completes it; then every message of the readable prefix is there
+    # ... twipr-bag-reindex completes it, even with metadata.yaml lost (the run record is in
+    # the file from its start); then every message of the readable prefix is there
+    (bag / "metadata.yaml").unlink()
     fix = subprocess.run([sys.executable, "-m", "twipr_bringup.bag.reindex", str(bag)],
                          capture_output=True, text=True, timeout=60)
     assert fix.returncode == 0, fix.stderr

@@ -147,9 +147,10 @@ class BagWriter:
     serialized CDR bytes with log/publish times [ns], and `close` (or use it as a context
     manager). ``bag_dir`` may exist only if empty (or with ``overwrite=True``, which
     replaces an earlier bag there). ``custom_data`` (metadata.yaml) and ``records`` (MCAP
-    metadata records, name -> {key: value}, written into every file when it is finished)
-    may be changed until `close`. ``resume=True`` goes on in a bag folder that already
-    holds files (a respawned recorder): the new files are numbered after the last one
+    metadata records, name -> {key: value}, written into every file when it is opened and
+    again, as they are then, when it is finished) may be changed until `close`.
+    ``resume=True`` goes on in a bag folder that already holds files (a respawned
+    recorder): the new files are numbered after the last one
     there, and metadata.yaml lists the earlier files first (with their entries from the
     old metadata.yaml where it has them).
     """
@@ -245,6 +246,10 @@ class BagWriter:
         # .mcap; without it, it would parse the v9 QoS strings as v8 integers.
         writer.add_metadata("rosbag2", {"serialized_metadata": dump_metadata(
             build_metadata(name, [], 0, 0))})
+        # the run context at the start of the file too (again, up to date, at its end): the
+        # prefix a killed recorder leaves still says which run it holds
+        for rec_name, rec in self.records.items():
+            writer.add_metadata(rec_name, {str(k): str(v) for k, v in rec.items()})
         schemas: dict[str, int] = {}
         for t in self._topics.values():  # every file knows every topic (as rosbag2)
             if t.type not in schemas:
