@@ -127,6 +127,8 @@ def current_loop_metrics(run: RunData, supply_voltage: float = DEFAULT_SUPPLY_VO
         meas, ref = run.currents.get(side), run.setpoints.get(side)
         if meas is not None and ref is not None and len(meas) and len(ref):
             sp, valid = effective_setpoint(meas, ref)
+            # a disarmed LQR sends NaN ("no command"): no setpoint to track then
+            valid &= np.isfinite(sp) & np.isfinite(meas.y)
             err = sp[valid] - meas.y[valid]
             w["tracking_rms_a"] = tracking_rms(sp[valid], meas.y[valid]) if err.size else None
             w["tracking_max_a"] = float(np.max(np.abs(err))) if err.size else None

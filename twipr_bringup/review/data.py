@@ -14,9 +14,10 @@ import numpy as np
 
 from twipr_msgs_py import topics as tp
 from twipr_msgs_py.cdr import JointEffortReader
-from twipr_msgs_py.convert import goal_values, odometry_values, stamp_to_ns
+from twipr_msgs_py.convert import goal_values, odometry_values, pose_stamped_fields, stamp_to_ns
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.geometry import wrap_angle
+from twipr_msgs_py.health import WARN
 from twipr_msgs_py.topics import LEFT_JOINT, RIGHT_JOINT
 
 WHEELS = ("left", "right")
@@ -33,7 +34,9 @@ LEGACY_VOLTAGE_TOPICS = {"left": "/motors/left/voltage", "right": "/motors/right
 REVIEW_TOPICS = (
     tp.GROUND_TRUTH.name, tp.ODOM.name, tp.MOTOR_CURRENTS.name, tp.CURRENT_SETPOINTS.name,
     VOLTAGES_TOPIC, *LEGACY_VOLTAGE_TOPICS.values(), tp.GOAL_POSE.name, tp.PLAN.name,
+    tp.DIAGNOSTICS.name,
 )
+GOAL_STATUS = f"{tp.LQR}: goal"  # the LQR's verdict on each goal, on /diagnostics
 # the declared defaults, for bags that do not carry their parameters
 
 
@@ -79,8 +82,9 @@ class Goal:
     """A goal pose, when it was recorded and when the LQR accepted it.
 
     `t_ns` is the /goal_pose message's log time (recorder's sim clock); `accepted_ns` the
-    stamp of the first /plan logged after it (the LQR's acknowledgement, which twipr-goal
-    and the demo take as the goal's arrival), None if no plan was recorded.
+    stamp of the /plan that answers it (the LQR's acknowledgement, which twipr-goal and
+    the demo take as the goal's arrival), None if no plan answered it; `rejected` the
+    LQR's reason when /diagnostics in the bag says it rejected this goal message.
     """
 
     t_ns: int  # [ns]
@@ -88,6 +92,14 @@ class Goal:
     Y: float  # [m]
     yaw: float  # [rad]
     accepted_ns: int | None = None  # [ns]
+    rejected: str | None = None
+
+    @property
+    def status(self) -> str:
+        """'accepted', 'rejected: <reason>' or 'not answered' (no /plan for it)."""
+        if self.rejected is not None:
+            return f"rejected: {self.rejected}"
+        return "accepted" if self.accepted_ns is not None else "not answered"
 
     @property
     def arrival_ns(self) -> int:
@@ -191,11 +203,11 @@ def load_run(path: str | Path, progress: ProgressFn | None = None) -> RunData:
                             if not str(k).startswith("twipr_run.")})
     total = sum(reader.topics[t].message_count for t in REVIEW_TOPICS if t in reader.topics)
     cols: dict[str, list[Any]] = {k: [] for k in (
-        "gt", "odom", "cur", "sp", "v", "vl", "vr", "goal", "plan")}
+        "gt", "odom", "cur", "sp", "v", "vl", "vr", "goal", "plan", "diag")}
     key_of = {tp.GROUND_TRUTH.name: "gt", tp.ODOM.name: "odom", tp.MOTOR_CURRENTS.name: "cur",
               tp.CURRENT_SETPOINTS.name: "sp", VOLTAGES_TOPIC: "v",
               LEGACY_VOLTAGE_TOPICS["left"]: "vl", LEGACY_VOLTAGE_TOPICS["right"]: "vr",
-              tp.GOAL_POSE.name: "goal", tp.PLAN.name: "plan"}
+              tp.GOAL_POSE.name: "goal", tp.PLAN.name: "plan", tp.DIAGNOSTICS.name: "diag"}
     start = end = None
     read = 0
     # the 4 kHz JointState topics raw (a few us a message instead of a generic decode)
@@ -228,7 +240,13 @@ def load_run(path: str | Path, progress: ProgressFn | None = None) -> RunData:
                 X, Y, yaw, pitch = odometry_values(msg)[:4]
                 cols[key].append((stamp_to_ns(msg.header.stamp), X, Y, yaw, pitch))
             elif key == "goal":
-                cols[key].append((log_ns, *goal_values(msg)))
+                cols[key].append((log_ns, *goal_values(msg), _goal_key(msg)))
+            elif key == "diag":
+                for st in msg.status:
+                    level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
+                    if st.name == GOAL_STATUS and level == WARN:
+                        cols[key].append((log_ns, st.message,
+                                          {kv.key: kv.value for kv in st.values}))
             else:  # /plan: stamped with the time the LQR accepted the goal
                 stamp = stamp_to_ns(msg.header.stamp)
                 if stamp == 0 and len(msg.poses):
@@ -242,7 +260,7 @@ def load_run(path: str | Path, progress: ProgressFn | None = None) -> RunData:
         raise ReviewError(f"{path}: unexpected message content ({_reason(exc)})") from None
     if progress is not None:
         progress(read, total)
-    info.counts = {t: len(cols[k]) for t, k in key_of.items() if cols[k]}
+    info.counts = {t: len(cols[k]) for t, k in key_of.items() if cols[k] and k != "diag"}
     if reader.message_count:
         info.start_ns, info.end_ns = int(reader.start_ns), int(reader.end_ns)
     else:
@@ -263,15 +281,22 @@ def load_run(path: str | Path, progress: ProgressFn | None = None) -> RunData:
         if cols[key] and side not in voltages:
             voltages[side] = _signal([r[0] for r in cols[key]], [r[1] for r in cols[key]])
     goals = []
-    for g in cols["goal"]:
-        later = [(stamp, pose) for log, stamp, pose in cols["plan"] if log >= g[0]]
+    for n, g in enumerate(cols["goal"]):
+        # the next goal that is not this one sent again (twipr-goal re-sends)
+        nxt = next((h[0] for h in cols["goal"][n + 1:] if h[4] != g[4]), None)
+        rejected = _rejection([v for v in cols["diag"] if v[0] >= g[0]
+                               and (nxt is None or v[0] < nxt)], g[4])
+        later = [(stamp, pose) for log, stamp, pose in cols["plan"]
+                 if log >= g[0] and (nxt is None or log < nxt)]
         # the plan that ends at this goal (as twipr-goal waits for), else the next plan
+        # before the next goal; a goal the LQR rejected has none
         acc = next((stamp for stamp, pose in later if pose is not None
                     and math.hypot(pose[0] - g[1], pose[1] - g[2]) < 1e-3
                     and abs(wrap_angle(pose[2] - g[3])) < 1e-3), None)
-        if acc is None and later:
+        if acc is None and later and rejected is None:
             acc = later[0][0]
-        goals.append(Goal(int(g[0]), float(g[1]), float(g[2]), float(g[3]), acc))
+        goals.append(Goal(int(g[0]), float(g[1]), float(g[2]), float(g[3]),
+                          None if rejected is not None else acc, rejected))
     if not goals and cols["plan"]:
         # The goal message itself was not recorded (e.g. sent before the recorder had
         # matched its publisher): every /plan ends at the goal it answers, and its stamp
@@ -285,6 +310,25 @@ def load_run(path: str | Path, progress: ProgressFn | None = None) -> RunData:
                                   stamp))
                 last = pose
     return RunData(info, t0, gt, odom, currents, setpoints, voltages, goals)
+
+
+def _goal_key(msg: Any) -> dict[str, str]:
+    """The fields by which the LQR's verdict on /diagnostics names this goal message."""
+    from twipr_control.goals import goal_fields
+
+    return goal_fields(*pose_stamped_fields(msg), stamp_ns=stamp_to_ns(msg.header.stamp))
+
+
+def _rejection(verdicts: list[tuple[int, str, dict[str, str]]], key: dict[str, str]
+               ) -> str | None:
+    """The LQR's reason if one of its WARN verdicts (logged while this goal was the
+    newest) names exactly this goal message, by its pose and by its stamp where the
+    verdict has one; else None."""
+    for _log, message, values in verdicts:
+        if all(values.get(k, v) == v if k == "goal stamp [ns]" else values.get(k) == v
+               for k, v in key.items()):
+            return message.removeprefix("goal rejected: ")
+    return None
 
 
 def _reason(exc: BaseException) -> str:

@@ -50,9 +50,81 @@ def sec5_metrics(run: RunData) -> dict[str, Any]:
     try:
         out = run_metrics(t[sel], traj.X[sel], traj.Y[sel], traj.yaw[sel], traj.pitch[sel],
                           goal, t_goal)
+        # a fall anywhere in the bag counts (a fall and a reset before the last goal too)
+        whole = run_metrics(t, traj.X, traj.Y, traj.yaw, traj.pitch, goal, t_goal)
     except ValueError as exc:  # MetricsError: e.g. a non-finite goal in the bag
         raise ReviewError(f"{run.info.path}: cannot compute metrics ({exc})") from None
-    return {k: _jsonable(v) for k, v in out.items()}
+    out["fallen"] = bool(out["fallen"] or whole["fallen"])
+    return {k: _jsonable(v) for k, v in wrapped_yaw(out).items()}
+
+
+def wrapped_yaw(m: dict[str, Any]) -> dict[str, Any]:
+    """`m` with its yaw range shifted by whole turns so that its middle lies within
+    ±180° (after turns the unwrapped yaw of a bag reads 380° for 20°)."""
+    lo, hi = m.get("yaw_min_deg"), m.get("yaw_max_deg")
+    if isinstance(lo, float) and isinstance(hi, float) and math.isfinite(lo + hi):
+        turns = 360.0 * round(0.5 * (lo + hi) / 360.0)
+        m = {**m, "yaw_min_deg": lo - turns, "yaw_max_deg": hi - turns}
+    return m
+
+
+def goal_judgements(run: RunData) -> list[dict[str, Any]]:
+    """Each goal of the bag judged on its own: its status (accepted, rejected with the
+    LQR's reason, not answered) and, when accepted, `run_metrics` over the samples from
+    its arrival to the next accepted goal's arrival (or the end): reached, reach time,
+    final error, fallen. A goal sent again unchanged is listed once."""
+    from twipr_bringup.offline.metrics import run_metrics
+
+    traj = run.ground_truth if run.ground_truth is not None else run.estimate
+    assert traj is not None
+    t = run.seconds(traj.t_ns)
+    goals = []
+    for g in run.goals:  # re-sent copies: the first counts (as final_goal)
+        if goals and (g.X, g.Y, g.yaw, g.rejected) == (goals[-1].X, goals[-1].Y,
+                                                       goals[-1].yaw, goals[-1].rejected):
+            continue
+        goals.append(g)
+    accepted = [g for g in goals if g.accepted_ns is not None]
+    out = []
+    for i, g in enumerate(goals):
+        row: dict[str, Any] = {"n": i + 1, "X": g.X, "Y": g.Y, "yaw_deg": math.degrees(g.yaw),
+                               "t_s": float(run.seconds(g.t_ns)), "status": g.status,
+                               "rejected": g.rejected}
+        if g.accepted_ns is not None:
+            t_goal = float(run.seconds(g.accepted_ns))
+            k = accepted.index(g)
+            t_end = (float(run.seconds(accepted[k + 1].accepted_ns)) if k + 1 < len(accepted)
+                     else math.inf)
+            sel = (t >= t_goal - 1e-9) & (t < t_end - 1e-9)
+            row["accepted_s"] = t_goal
+            if np.any(sel):
+                m = wrapped_yaw(run_metrics(t[sel], traj.X[sel], traj.Y[sel], traj.yaw[sel],
+                                            traj.pitch[sel], (g.X, g.Y, g.yaw), t_goal))
+                row.update({k2: _jsonable(m[k2]) for k2 in (
+                    "reach_time_s", "final_position_error_m", "final_yaw_error_deg",
+                    "fallen")})
+                row["reached"] = m["reach_time_s"] is not None
+        out.append(row)
+    return out
+
+
+def goal_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """One line per goal judgement (what `twipr-review` prints under "goals")."""
+    out = []
+    for r in rows:
+        head = (f"goal {r['n']} ({r['X']:.3f} m, {r['Y']:.3f} m, {r['yaw_deg']:.1f} deg) at "
+                f"{r['t_s']:.3f} s: {r['status']}")
+        if "reached" in r:
+            if r["fallen"]:
+                head += ", fell on the way"
+            elif r["reached"]:
+                head += f", reached after {r['reach_time_s']:.3f} s"
+            else:
+                head += ", not reached"
+            head += (f" (final error {100 * r['final_position_error_m']:.2f} cm, "
+                     f"{r['final_yaw_error_deg']:.2f} deg)")
+        out.append(head)
+    return out
 
 
 def _jsonable(v: Any) -> Any:
@@ -102,6 +174,7 @@ class Review:
     current_loop: dict[str, Any]
     estimation: dict[str, Any] | None
     figures: list[Path] = field(default_factory=list)
+    goals: list[dict[str, Any]] = field(default_factory=list)  # goal_judgements
 
     def as_json(self) -> dict[str, Any]:
         """The `--json` value of this bag: simulate keys plus extras under own keys."""
@@ -109,6 +182,7 @@ class Review:
         out: dict[str, Any] = dict(self.metrics)
         out["current_loop"] = self.current_loop
         out["estimation"] = self.estimation
+        out["goals"] = self.goals
         out["bag"] = {
             "name": info.name, "files": info.files, "design": info.design, "seed": info.seed,
             "run": info.run,
@@ -118,7 +192,8 @@ class Review:
             "goals": [{"t_s": float(self.run.seconds(g.t_ns)),
                        "accepted_s": None if g.accepted_ns is None
                        else float(self.run.seconds(g.accepted_ns)),
-                       "X": g.X, "Y": g.Y, "yaw_deg": math.degrees(g.yaw)}
+                       "X": g.X, "Y": g.Y, "yaw_deg": math.degrees(g.yaw),
+                       "status": g.status}
                       for g in self.run.goals],
             "warnings": info.warnings,
         }
@@ -154,7 +229,8 @@ def review_bag(path: str | Path, supply_voltage: float = DEFAULT_SUPPLY_VOLTAGE,
         run.info.warnings.append(
             f"no {tp.MOTOR_CURRENTS.name} or {tp.CURRENT_SETPOINTS.name} messages: "
             "current tracking and step figures are missing")
-    return Review(run, sec5_metrics(run), cl, estimation_metrics(run))
+    return Review(run, sec5_metrics(run), cl, estimation_metrics(run),
+                  goals=goal_judgements(run))
 
 
 def _fmt(v: Any, digits: int = 3) -> str:
@@ -238,6 +314,9 @@ def text_report(r: Review) -> str:
     lines += [f"  run: {text}" for text in describe(info.run)]
     for w in info.warnings:
         lines.append(f"  warning: {w}")
+    if len(r.goals) > 1 or any(g["status"] != "accepted" for g in r.goals):
+        lines += [f"  {text}" for text in goal_lines(r.goals)]
+        lines.append("  the last goal (fallen: anywhere in the bag):")
     width = max(len(k) for k, _ in metrics_rows(r))
     for k, v in metrics_rows(r):
         lines.append(f"  {k:<{width}}  {v}")
@@ -316,11 +395,7 @@ def html_report(reviews: Sequence[Review], overlay: Sequence[Path] = ()) -> str:
                     ["messages in bag", _fmt(info.total_messages)]]
         bag_rows += [["run", text] for text in describe(info.run)]
         bag_rows += [[f"{k} = {v}", "custom metadata"] for k, v in sorted(info.custom.items())]
-        bag_rows += [[g_row, ""] for g_row in (
-            f"goal ({g.X:.3f} m, {g.Y:.3f} m, {math.degrees(g.yaw):.1f}°) logged at "
-            f"{float(r.run.seconds(g.t_ns)):.4f} s, accepted (/plan) at "
-            f"{_fmt(None if g.accepted_ns is None else float(r.run.seconds(g.accepted_ns)), 4)}"
-            " s" for g in r.run.goals)]
+        bag_rows += [[g_row, "goal"] for g_row in goal_lines(r.goals)]
         parts += ["<h3>Bag</h3>", html_table(bag_rows)]
         topic_rows = [[t, info.topic_types.get(t, ""), str(n)]
                       for t, n in sorted(info.counts.items())]
