@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Path as Path_
 
@@ -81,8 +82,13 @@ def _write(folder: Path) -> Path:
     return folder
 
 
-def test_a_bag_of_several_goals_a_fall_and_a_rejected_goal(tmp_path: Path) -> None:
-    r = report.review_bag(_write(tmp_path / "goals"))
+@pytest.fixture(scope="module")
+def reviewed(tmp_path_factory: pytest.TempPathFactory) -> report.Review:
+    return report.review_bag(_write(tmp_path_factory.mktemp("bag") / "goals"))
+
+
+def test_a_bag_of_several_goals_a_fall_and_a_rejected_goal(reviewed: report.Review) -> None:
+    r = reviewed
     # each goal judged; the rejected one listed as rejected, with the LQR's reason
     assert [g["status"] for g in r.goals] == [
         "accepted", "accepted", "rejected: " + REJECTED.removeprefix("goal rejected: "),
@@ -102,3 +108,43 @@ def test_a_bag_of_several_goals_a_fall_and_a_rejected_goal(tmp_path: Path) -> No
     assert "goal 3 (1.000 m, 0.000 m, 20.0 deg) at 3.500 s: rejected: controller" in text
     assert "nan" not in text.lower()
     assert "fallen" in text and np.isfinite(r.goals[1]["final_yaw_error_deg"])
+
+
+def test_the_report_puts_results_before_the_bag_table(reviewed: report.Review) -> None:
+    page = report.html_report([reviewed])
+    assert page.index("<h3>Goals</h3>") < page.index("<h3>Sec. 5 figures</h3>") \
+        < page.index("<h3>Current loops</h3>") < page.index("<h3>Bag</h3>")
+    assert "rejected: controller: disarmed" in page
+
+
+def test_the_setpoint_is_drawn_over_the_measured_current() -> None:
+    import matplotlib.figure
+
+    from twipr_bringup.review.data import BagInfo, RunData, Signal
+    from twipr_bringup.review.figures import current_axes
+
+    t = np.arange(0, 40_000_000, 250_000, dtype=np.int64)
+    sig = Signal(t, np.sin(t * 1e-9))
+    info = BagInfo("b", "b", [], {}, {}, None, None, None, {})
+    run = RunData(info, 0, None, None, {"left": sig}, {"left": sig}, {}, [])
+    ax = matplotlib.figure.Figure().subplots()
+    lines = current_axes(ax, run, "left")
+    assert lines["setpoint"].get_zorder() > lines["measured"].get_zorder()
+    assert lines["setpoint"].get_linewidth() > lines["measured"].get_linewidth()
+
+
+def test_a_saturated_step_is_not_labelled_with_an_overshoot() -> None:
+    from twipr_bringup.review.current_loop import StepResponse, step_saturated
+    from twipr_bringup.review.data import Signal
+    from twipr_bringup.review.figures import step_title
+
+    step = StepResponse("left", 1.0, 0.0, 1.5, 0.0, None, 0.01)
+    t = np.arange(990, 1020, dtype=np.int64) * 1_000_000  # [ns] 0.99 .. 1.019 s
+    at_supply = Signal(t, np.where((t >= 1_000_000_000) & (t < 1_005_000_000), 11.1, 3.0))
+    assert step_saturated(at_supply, step, 0, 11.1)
+    assert not step_saturated(Signal(t, np.full(t.size, 3.0)), step, 0, 11.1)
+    st = {"from_a": 0.0, "to_a": 1.5, "overshoot_pct": 0.0, "t2_ms": None, "saturated": True}
+    assert "overshoot 0.0 %" not in step_title("left", st) and "saturated" in step_title(
+        "left", st)
+    assert "overshoot 4.2 %" in step_title("left", {**st, "overshoot_pct": 4.2,
+                                                    "saturated": False})

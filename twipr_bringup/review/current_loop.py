@@ -107,6 +107,17 @@ def current_steps(meas: Signal, ref: Signal, step_min: float = DEFAULT_STEP_MIN,
     return out
 
 
+def step_saturated(volts: Signal | None, step: StepResponse, t0_ns: int,
+                   supply_voltage: float) -> bool:
+    """The PI's voltage reached ± the supply [V] during the step's response window: the
+    loop was not linear then, and its overshoot is not the design's."""
+    if volts is None or not len(volts):
+        return False
+    t = (volts.t_ns - t0_ns) * 1e-9
+    sel = (t >= step.t_step_s - 1e-9) & (t <= step.t_step_s + step.window_s + 1e-9)
+    return bool(np.any(np.abs(volts.y[sel]) >= supply_voltage * (1.0 - 1e-6)))
+
+
 def current_loop_metrics(run: RunData, supply_voltage: float = DEFAULT_SUPPLY_VOLTAGE,
                          current_limit: float = DEFAULT_CURRENT_LIMIT,
                          step_min: float = DEFAULT_STEP_MIN, band: float = 0.02
@@ -140,6 +151,8 @@ def current_loop_metrics(run: RunData, supply_voltage: float = DEFAULT_SUPPLY_VO
                     "t_s": big.t_step_s, "from_a": big.start_a, "to_a": big.target_a,
                     "overshoot_pct": big.overshoot_pct,
                     "t2_ms": None if big.settling_time_s is None else big.settling_time_s * 1e3,
+                    "saturated": step_saturated(run.voltages.get(side), big, run.t0_ns,
+                                                supply_voltage),
                 }
                 w["max_overshoot_pct"] = max(s.overshoot_pct for s in steps)
                 settled = [s.settling_time_s for s in steps if s.settling_time_s is not None]

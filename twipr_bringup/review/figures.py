@@ -112,20 +112,40 @@ def path_figure(run: RunData, path: Path) -> Path:
     return _save(fig, path)
 
 
+def current_axes(ax: Any, run: RunData, side: str) -> dict[str, Any]:
+    """Draw one wheel's measured current and, on top of it, the LQR setpoint [A]: the
+    4 kHz measurement is dense, so a setpoint under it would be hidden. Returns the
+    lines by name ("measured", "setpoint")."""
+    meas, ref = run.currents.get(side), run.setpoints.get(side)
+    lines: dict[str, Any] = {}
+    if meas is not None:
+        (lines["measured"],) = ax.plot(run.seconds(meas.t_ns), meas.y, lw=0.5,
+                                       color="tab:blue", alpha=0.6, zorder=2,
+                                       label="measured (INA219)")
+    if ref is not None:
+        (lines["setpoint"],) = ax.step(run.seconds(ref.t_ns), ref.y, where="post", lw=1.2,
+                                       color="tab:red", zorder=3, label="setpoint (LQR)")
+    return lines
+
+
 def current_figure(run: RunData, side: str, path: Path) -> Path:
     """Fig. 16/17: measured motor current vs the LQR setpoint [A] of one wheel."""
     fig, (ax,) = _new()
-    meas, ref = run.currents.get(side), run.setpoints.get(side)
-    if ref is not None:
-        ax.step(run.seconds(ref.t_ns), ref.y, where="post", lw=0.8, color="tab:red",
-                alpha=0.7, label="setpoint (LQR)")
-    if meas is not None:
-        ax.plot(run.seconds(meas.t_ns), meas.y, lw=0.5, color="tab:blue",
-                label="measured (INA219)")
+    current_axes(ax, run, side)
     ax.set(xlabel="time [s]", ylabel="current [A]",
            title=f"{side.capitalize()} motor current — {run.info.label}")
     ax.legend(loc="best", fontsize=8)
     return _save(fig, path)
+
+
+def step_title(side: str, st: dict[str, Any]) -> str:
+    """The title of one wheel's largest step: its size, overshoot and T2%, or that the
+    voltage was at the supply (a saturated loop has no overshoot of its own to show)."""
+    t2 = "–" if st["t2_ms"] is None else f"{st['t2_ms']:.2f} ms"
+    head = f"{side}: {st['from_a']:.3f}→{st['to_a']:.3f} A, "
+    if st.get("saturated"):
+        return head + f"voltage saturated (overshoot not applicable), T2% {t2}"
+    return head + f"overshoot {st['overshoot_pct']:.1f} %, T2% {t2}"
 
 
 def voltage_figure(run: RunData, path: Path, supply: float | None = None) -> Path:
@@ -162,10 +182,7 @@ def step_figure(run: RunData, current_loop: dict[str, Any], path: Path) -> Path 
         if tx.size:  # hold the last setpoint to the right edge
             tx, ty = np.append(tx, 4.0), np.append(ty, ty[-1])
         ax.step(tx, ty, where="post", color="tab:red", lw=1, label="setpoint (stamp)")
-        t2 = "–" if st["t2_ms"] is None else f"{st['t2_ms']:.2f} ms"
-        ax.set(ylabel="current [A]",
-               title=f"{side}: {st['from_a']:.3f}→{st['to_a']:.3f} A, overshoot "
-                     f"{st['overshoot_pct']:.1f} %, T2% {t2}")
+        ax.set(ylabel="current [A]", title=step_title(side, st))
         ax.legend(loc="best", fontsize=8)
     axes[-1].set(xlabel="time since the PI took the new setpoint [ms]")
     return _save(fig, path)

@@ -273,6 +273,8 @@ def current_rows(r: Review) -> list[tuple[str, str, str]]:
 
     def step(side: str, key: str, digits: int = 2) -> str:
         s = cl.get(side, {}).get("largest_step")
+        if s and key == "overshoot_pct" and s.get("saturated"):
+            return "saturated"  # the voltage was at the supply: no overshoot of the design
         return _fmt(s.get(key) if s else None, digits)
 
     def step_desc(side: str) -> str:
@@ -395,15 +397,17 @@ def html_report(reviews: Sequence[Review], overlay: Sequence[Path] = ()) -> str:
                     ["messages in bag", _fmt(info.total_messages)]]
         bag_rows += [["run", text] for text in describe(info.run)]
         bag_rows += [[f"{k} = {v}", "custom metadata"] for k, v in sorted(info.custom.items())]
-        bag_rows += [[g_row, "goal"] for g_row in goal_lines(r.goals)]
-        parts += ["<h3>Bag</h3>", html_table(bag_rows)]
-        topic_rows = [[t, info.topic_types.get(t, ""), str(n)]
-                      for t, n in sorted(info.counts.items())]
-        parts.append(html_table(topic_rows, ["topic", "type", "messages read"]))
+        # the results first, then the figures, then what the bag holds
+        if r.goals:
+            parts += ["<h3>Goals</h3>", html_table([[line] for line in goal_lines(r.goals)])]
         parts += ["<h3>Sec. 5 figures</h3>", html_table(metrics_rows(r), ["quantity", "value"])]
         parts += ["<h3>Current loops</h3>",
                   html_table(current_rows(r), ["quantity", "left", "right"])]
         parts += [html_image(p) for p in r.figures]
+        parts += ["<h3>Bag</h3>", html_table(bag_rows)]
+        topic_rows = [[t, info.topic_types.get(t, ""), str(n)]
+                      for t, n in sorted(info.counts.items())]
+        parts.append(html_table(topic_rows, ["topic", "type", "messages read"]))
     parts.append("</body></html>")
     return "\n".join(parts)
 
