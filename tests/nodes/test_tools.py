@@ -120,3 +120,39 @@ def test_every_command_line_tool_goes_through_quiet_cli() -> None:
                                              "quiet_cli", False):
             bare.append(name)
     assert not bare, f"without quiet_cli (warnings, broken pipes): {bare}"
+
+
+def test_twipr_goal_says_when_the_first_samples_after_the_goal_are_missing() -> None:
+    from twipr_bringup.tools.goal import Trajectory, missed_start, topics_matched
+
+    traj = Trajectory()
+    for k in range(10):
+        traj.append(1.43 + 0.0025 * k, 0.0, 0.0, 0.2, 0.0)
+    assert abs(missed_start(traj, 1.0) - 0.43) < 1e-9
+    assert missed_start(traj, 1.43) == 0.0 and missed_start(traj, 1.428) == 0.0
+    assert missed_start(Trajectory(), 1.0) == 0.0
+    # the goal is sent only once our readers matched every writer the graph shows
+    assert topics_matched(1, 1) and topics_matched(0, 0) and not topics_matched(0, 1)
+
+
+def test_the_goal_client_waits_for_its_own_readers_too(ctx: Any) -> None:
+    """With a writer of /ground_truth/odom in the graph, the client's inputs count as
+    matched only once its own reader has matched it."""
+    import rclpy
+
+    from twipr_bringup.tools.goal import GoalClient
+    from twipr_msgs_py.topics import GROUND_TRUTH
+
+    client = GoalClient(context=ctx, name="test_goal_inputs")
+    other = rclpy.create_node("test_truth_writer", context=ctx)
+    try:
+        assert client.inputs_matched()  # no writers: nothing to wait for
+        other.create_publisher(GROUND_TRUTH.msg_class, GROUND_TRUTH.name, GROUND_TRUTH.qos())
+        for _ in range(200):
+            client.executor.spin_once(timeout_sec=0.05)
+            if client.inputs_matched():
+                break
+        assert client.inputs_matched() and client.sub_truth.get_publisher_count() == 1
+    finally:
+        other.destroy_node()
+        client.destroy()

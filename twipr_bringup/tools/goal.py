@@ -69,6 +69,8 @@ __all__ = [
     "check_goal",
     "format_figures",
     "main",
+    "missed_start",
+    "topics_matched",
 ]
 
 
@@ -180,9 +182,12 @@ class GoalClient:
         self.ground_truth = Trajectory()
         self.plans: list[tuple[float, int, float, float, float]] = []  # t, n, X, Y, yaw
         self._tracker: ArrivalTracker | None = None
-        self.node.create_subscription(ODOM.msg_class, ODOM.name, self._on_odom, ODOM.qos())
-        self.node.create_subscription(GROUND_TRUTH.msg_class, GROUND_TRUTH.name,
-                                      self._on_ground_truth, GROUND_TRUTH.qos())
+        self.sub_odom = self.node.create_subscription(ODOM.msg_class, ODOM.name,
+                                                      self._on_odom, ODOM.qos())
+        self.sub_truth = self.node.create_subscription(GROUND_TRUTH.msg_class,
+                                                       GROUND_TRUTH.name,
+                                                       self._on_ground_truth,
+                                                       GROUND_TRUTH.qos())
         self.node.create_subscription(PLAN.msg_class, PLAN.name, self._on_plan, PLAN.qos())
         self.verdicts: list[tuple[int, str, dict[str, str]]] = []  # LQR goal statuses
         self.recorded: list[dict[str, str]] = []  # the recorder's last goal, as reported
@@ -281,6 +286,14 @@ class GoalClient:
         return max(self.odom.t[-1] if self.odom.t else 0.0,
                    self.ground_truth.t[-1] if self.ground_truth.t else 0.0)
 
+    def inputs_matched(self) -> bool:
+        """Our /odom and /ground_truth/odom readers have matched every writer of them the
+        graph shows: a volatile reader that matches late misses the first samples of
+        the move (the first 0.43 s of a turn, once)."""
+        return all(topics_matched(sub.get_publisher_count(),
+                                  len(self.node.get_publishers_info_by_topic(spec.name)))
+                   for sub, spec in ((self.sub_odom, ODOM), (self.sub_truth, GROUND_TRUTH)))
+
     def wait_for_subscribers(self, timeout: float, ready_grace: float = 10.0
                              ) -> tuple[str, ...]:
         """Block until /goal_pose has matched subscribers (all that the graph shows).
@@ -302,7 +315,7 @@ class GoalClient:
             # the LQR, once it announced itself, must be among them (this participant may
             # discover a reader later than the reader's ready message)
             known = {LQR} & self.ready <= set(names)
-            if (matched >= 1 and matched >= len(infos) and known
+            if (matched >= 1 and matched >= len(infos) and known and self.inputs_matched()
                     and (announced or time.monotonic() - t0 >= ready_grace)):
                 stable_since = stable_since or time.monotonic()
                 # Hold a while: our writer may have matched a reader whose side has not
@@ -393,6 +406,22 @@ class GoalClient:
     def destroy(self) -> None:
         self.executor.shutdown()
         self.node.destroy_node()
+
+
+def topics_matched(matched: int, writers: int) -> bool:
+    """A reader has matched each of the `writers` the graph shows (none: nothing to wait
+    for, e.g. no ground truth on a real robot)."""
+    return matched >= writers
+
+
+def missed_start(traj: Trajectory, t_goal: float, period: float = 2.5e-3) -> float:
+    """Seconds [s] of samples missed after the goal's arrival `t_goal` [s]: the first
+    sample stamped at or after it came later than one `period` [s] after it (0: none
+    missed; also without samples at all)."""
+    first = next((t for t in traj.t if t >= t_goal - 1e-9), None)
+    if first is None or first - t_goal <= period + 1e-9:
+        return 0.0
+    return first - t_goal
 
 
 def format_figures(title: str, m: dict[str, Any]) -> str:
@@ -494,6 +523,12 @@ def _run(args: argparse.Namespace, client: GoalClient) -> int:
                        ("ground_truth", "from /ground_truth/odom (simulation truth)")):
         if result[key] is not None:
             print(format_figures(title, result[key]))
+            traj = client.odom if key == "odom" else client.ground_truth
+            missed = missed_start(traj, ack.t_goal)
+            if missed > 0.0:
+                print(f"twipr-goal: warning: the first {missed:.3f} s after the goal are "
+                      f"missing from {title.split()[1]}: its figures start late",
+                      file=sys.stderr)
     if args.json:
         print(json.dumps(result))
     return 4 if fall is not None else 0 if arrival is not None else 1
