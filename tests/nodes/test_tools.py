@@ -156,3 +156,20 @@ def test_the_goal_client_waits_for_its_own_readers_too(ctx: Any) -> None:
     finally:
         other.destroy_node()
         client.destroy()
+
+
+def test_twipr_goal_measures_how_far_the_estimate_is_off_the_truth() -> None:
+    """After a fall and a reset /odom was 16.9 cm and 20.5 deg off the truth while the
+    tools said "arrived": twipr-goal --wait now measures the offset (and warns)."""
+    from twipr_bringup.tools.goal import Trajectory, estimate_offset
+
+    odom, truth = Trajectory(), Trajectory()
+    for k in range(5):
+        t = 0.0025 * k
+        truth.append(t, 1.0, 0.0, 0.0, 0.0)
+        odom.append(t, 1.0 + 0.169, 0.0, math.radians(20.5), 0.0)
+    pos, yaw = estimate_offset(odom, truth)
+    assert abs(pos - 0.169) < 1e-9 and abs(yaw - 20.5) < 1e-9
+    truth.append(1.0, 5.0, 5.0, 0.0, 0.0)  # newer than the newest estimate: not compared
+    assert estimate_offset(odom, truth)[0] == pos
+    assert estimate_offset(Trajectory(), truth) is None

@@ -67,6 +67,7 @@ __all__ = [
     "GoalDeliveryError",
     "Trajectory",
     "check_goal",
+    "estimate_offset",
     "format_figures",
     "main",
     "missed_start",
@@ -424,6 +425,19 @@ def missed_start(traj: Trajectory, t_goal: float, period: float = 2.5e-3) -> flo
     return first - t_goal
 
 
+def estimate_offset(odom: Trajectory, truth: Trajectory) -> tuple[float, float] | None:
+    """(position [m], yaw [deg]) between the newest /odom sample and the ground-truth
+    sample of the same stamp (or the newest before it); None without both."""
+    if not len(odom) or not len(truth):
+        return None
+    t = odom.t[-1]
+    k = max((i for i, ti in enumerate(truth.t) if ti <= t + 1e-9), default=None)
+    if k is None:
+        return None
+    dpos = math.hypot(odom.X[-1] - truth.X[k], odom.Y[-1] - truth.Y[k])
+    return dpos, abs(math.degrees(wrap_angle(odom.yaw[-1] - truth.yaw[k])))
+
+
 def format_figures(title: str, m: dict[str, Any]) -> str:
     """The Sec. 5 figures of one `run_metrics` result as a few aligned lines."""
     reach = m["reach_time_s"]
@@ -509,6 +523,15 @@ def _run(args: argparse.Namespace, client: GoalClient) -> int:
     tol = {"position_tol": args.tolerance, "yaw_tol_deg": args.yaw_tolerance}
     result["odom"] = client.odom.metrics(goal, ack.t_goal, **tol)
     result["ground_truth"] = client.ground_truth.metrics(goal, ack.t_goal, **tol)
+    offset = estimate_offset(client.odom, client.ground_truth)
+    if offset is not None:
+        result["estimate_offset_m"], result["estimate_offset_deg"] = offset
+    if offset is not None and (offset[0] > args.tolerance or offset[1] > args.yaw_tolerance):
+        # arrival is judged on /odom, the robot's own estimate: say when it is off
+        print(f"twipr-goal: warning: /odom is {100 * offset[0]:.1f} cm and {offset[1]:.1f} deg "
+              "off /ground_truth/odom: the estimate has drifted (after a fall and a reset "
+              "it is not re-anchored); judge the move by the ground truth below",
+              file=sys.stderr)
     if fall is not None:
         print(f"twipr-goal: the robot fell on the way: twipr_lqr reports {fall}",
               file=sys.stderr)

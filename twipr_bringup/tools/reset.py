@@ -81,6 +81,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         rclpy.try_shutdown()
     if code == 0:
         print(f"twipr-reset: {message or 'reset done'}")
+        print("twipr-reset: note: the estimate (/odom) is not re-anchored: it keeps the pose "
+              "it had tracked through the fall, which can be centimetres and degrees off the "
+              "true pose; twipr-goal --wait warns when it is", file=sys.stderr)
     else:
         print(f"twipr-reset: {'refused: ' if code == 1 else ''}{message}", file=sys.stderr)
     return code
