@@ -55,8 +55,9 @@ def test_bad_pushes_are_a_runner_error(loop: ClosedLoop, pushes: Any, needle: st
 def test_simulate_push_and_set() -> None:
     out = run_main(simulate_main, "--duration", "0.3", "--goal", "0", "0", "0", "--json",
                    "--push", "0.05", "30", "0.2", "--set", "robot.body_contact_pitch=1.2")
-    assert out.returncode == 0, out.stderr
+    assert out.returncode == 4, out.stderr  # a fall is not a success
     assert '"fallen": true' in out.stdout  # 30 N for 0.2 s throws it onto the floor
+    assert "the robot fell" in out.stderr
     for args, needle in ((["--push", "0.1", "1", "0"], "--push"),
                          (["--push", "0.1", "1", "0.2", "--push", "0.2", "1", "0.1"],
                           "overlap"),
@@ -117,5 +118,6 @@ def test_twipr_push_without_a_plant_exits_3() -> None:
     out = subprocess.run([sys.executable, "-m", "twipr_bringup.tools.push", "1.0",
                           "--timeout", "0.5"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 3 and "no plant" in out.stderr, out.stderr
-    assert len(out.stderr.strip().splitlines()) == 1
+    lines = out.stderr.strip().splitlines()  # what it waits for, at once; then why it gave up
+    assert len(lines) == 2 and lines[0].startswith("twipr-push: waiting up to 0.5 s"), lines
     assert run_main(main, "1.0", "-0.1").returncode == 2  # argparse: not a duration

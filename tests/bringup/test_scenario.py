@@ -46,14 +46,14 @@ def _has_motor_scales() -> bool:
 # strict xfails while another piece is missing: they flip (XPASS fails) when it lands
 PUSHES = pytest.mark.xfail(
     not scn.pushes_supported(), strict=True,
-    reason="needs pushes in the ROS-free runner: ClosedLoop.run(pushes=...) (issue 8)")
+    reason="needs pushes in the ROS-free runner: ClosedLoop.run(pushes=...)")
 SLOPE = pytest.mark.xfail(
     not _default_integral_weight() > 0.0, strict=True,
-    reason="needs integral action on by default (lqr.integral_weight > 0, issue 10 item 3): "
+    reason="needs integral action on by default (lqr.integral_weight > 0): "
            "without it the robot ends about 4 cm short on a 3 deg slope")
 MOTORS = pytest.mark.xfail(
     not _has_motor_scales(), strict=True,
-    reason="needs the per-motor robot.*_motor_*_scale parameters (issue 10 item 2)")
+    reason="needs the per-motor robot.*_motor_*_scale parameters")
 
 # every shipped scenario and how its outcome is tested (monte_carlo_1m: test_sweep;
 # hardware_mc: its draws are valid parameters, test_hardware_monte_carlo_draws_are_valid)
@@ -252,6 +252,26 @@ def test_sweep_statistics_match_the_individual_runs(tmp_path):
     assert png.stat().st_size > 0
     table = scn.summary_table(summary)
     assert all(f"| {d} | 2 |" in table for d in sc.designs)
+
+
+def test_the_monte_carlo_scenario_meets_its_own_expectation_on_its_hardest_draws():
+    """`twipr-scenario monte_carlo_1m --runs 50` exited 1: its expectation was the nominal
+    robot's 3 deg. Its two hardest draws of the first 60 (3.73 and 3.76 deg; the sweep's
+    statistics are test_sweep_statistics_match_the_individual_runs's) meet it."""
+    sc = load_scenario("monte_carlo_1m")
+    draws = sc.draws(60)
+    for i in (11, 56):
+        spec = sc.run_spec("robust", sc.seeds[0] + i, draws[i])
+        m = ClosedLoop(spec.params, pi="robust", seed=sc.seeds[0] + i, config=spec.config).run(
+            duration=sc.duration, goals=spec.goals).metrics()
+        assert sc.expect.failures(m) == [], (i, draws[i])
+        lean = max(abs(m["pitch_gravity_min_deg"]), abs(m["pitch_gravity_max_deg"]))
+        assert lean > 3.0  # what the paper's flat-floor bar would miss
+
+
+def test_scenario_help_says_what_out_does_without_ros() -> None:
+    text = scn.build_parser().format_help()
+    assert "Without --out a ROS-free run writes nothing" in " ".join(text.split())
 
 
 def test_cli_json_and_exit_codes(tmp_path, capsys):

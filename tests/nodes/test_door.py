@@ -1,4 +1,4 @@
-"""Faults at the door (issue 8): bad input never kills a node, bad params never start a graph.
+"""Faults at the door: bad input never kills a node, bad params never start a graph.
 
 - Node tests on a private rclpy Context: malformed messages on every subscribed topic of
   the current PI, the estimator and the LQR are rejected at the door, counted in the
@@ -309,6 +309,7 @@ def test_1000_random_and_malformed_goals_are_judged_at_the_door(ctx: Context) ->
             for status in arr.status:
                 if status.name == f"{node.get_name()}: goal" and status.level[0] == WARN:
                     values = {kv.key: kv.value for kv in status.values}
+                    values.pop("goal stamp [ns]")  # names the message; the pose is the key
                     heard[tuple(sorted(values.items()))] = status.message
         seen[0] = len(diags)
         return set(rejected) <= set(heard)

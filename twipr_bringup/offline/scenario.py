@@ -581,7 +581,7 @@ def run_scenario(sc: Scenario, runs: int | None = None, *, processes: int | None
     """
     if sc.pushes and not pushes_supported():
         raise sc.error("pushes", "this build's runner has no pushes yet (ClosedLoop.run("
-                                 "pushes=...), issue 8)")
+                                 "pushes=...))")
     plan = sc.plan(runs)
     specs = [sc.run_spec(d, s, draw, where=f"spread (run {i})")
              for i, (d, s, draw) in enumerate(plan)]
@@ -864,7 +864,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="write results.json (and, for --runs, runs.jsonl as the runs "
                         "finish, summary.md, sweep.png and sweep_report.html) here; "
-                        "--graph's bags too (default runs/scenario-NAME-TIME)")
+                        "--graph's bags too. Without --out a ROS-free run writes nothing; "
+                        "--graph writes to runs/scenario-NAME-TIME")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
                    help="override one parameter on top of the scenario's set: dotted key, "

@@ -34,13 +34,14 @@ from rclpy.utilities import remove_ros_args
 
 from twipr_bringup.graph import RECORDER
 from twipr_bringup.offline.metrics import POSITION_TOL_M, YAW_TOL_DEG, run_metrics
-from twipr_control.goals import goal_fields
-from twipr_msgs_py.cli import positive, quiet_cli
+from twipr_control.goals import GoalRejectedError, goal_fields, validate_goal
+from twipr_msgs_py.cli import positive, quiet_cli, say_waiting
 from twipr_msgs_py.convert import (
     goal_pose,
     goal_values,
     odometry_values,
     pose_stamped_fields,
+    stamp_to_ns,
     stamp_to_sec,
 )
 from twipr_msgs_py.errors import TwiprError
@@ -65,8 +66,12 @@ __all__ = [
     "GoalClient",
     "GoalDeliveryError",
     "Trajectory",
+    "check_goal",
+    "estimate_offset",
     "format_figures",
     "main",
+    "missed_start",
+    "topics_matched",
 ]
 
 
@@ -178,9 +183,12 @@ class GoalClient:
         self.ground_truth = Trajectory()
         self.plans: list[tuple[float, int, float, float, float]] = []  # t, n, X, Y, yaw
         self._tracker: ArrivalTracker | None = None
-        self.node.create_subscription(ODOM.msg_class, ODOM.name, self._on_odom, ODOM.qos())
-        self.node.create_subscription(GROUND_TRUTH.msg_class, GROUND_TRUTH.name,
-                                      self._on_ground_truth, GROUND_TRUTH.qos())
+        self.sub_odom = self.node.create_subscription(ODOM.msg_class, ODOM.name,
+                                                      self._on_odom, ODOM.qos())
+        self.sub_truth = self.node.create_subscription(GROUND_TRUTH.msg_class,
+                                                       GROUND_TRUTH.name,
+                                                       self._on_ground_truth,
+                                                       GROUND_TRUTH.qos())
         self.node.create_subscription(PLAN.msg_class, PLAN.name, self._on_plan, PLAN.qos())
         self.verdicts: list[tuple[int, str, dict[str, str]]] = []  # LQR goal statuses
         self.recorded: list[dict[str, str]] = []  # the recorder's last goal, as reported
@@ -244,10 +252,16 @@ class GoalClient:
         mine = goal_fields(*pose_stamped_fields(msg))
         return any(all(v.get(k) == x for k, x in mine.items()) for v in self.recorded[-20:])
 
+    @staticmethod
+    def _verdict_key(msg: Any) -> dict[str, str]:
+        """The fields by which the LQR's verdict names exactly this message (its pose and
+        its stamp: the same pose sent again after a reset is another goal)."""
+        return goal_fields(*pose_stamped_fields(msg), stamp_ns=stamp_to_ns(msg.header.stamp))
+
     def readers(self, msg: Any) -> set[str] | None:
         """The goal's readers the LQR knew when it accepted exactly this goal message
         (None before its verdict arrived)."""
-        mine = goal_fields(*pose_stamped_fields(msg))
+        mine = self._verdict_key(msg)
         for level, _message, values in reversed(self.verdicts):
             if level == OK and all(values.get(k) == v for k, v in mine.items()):
                 return {n for n in values.get("goal readers", "").split(",") if n}
@@ -255,7 +269,7 @@ class GoalClient:
 
     def rejection(self, msg: Any) -> str | None:
         """The LQR's reason if it rejected exactly this goal message, else None."""
-        mine = goal_fields(*pose_stamped_fields(msg))
+        mine = self._verdict_key(msg)
         for level, message, values in self.verdicts:
             if level == WARN and all(values.get(k) == v for k, v in mine.items()):
                 return message
@@ -272,6 +286,14 @@ class GoalClient:
         """Newest stamp seen on /odom or /ground_truth/odom [s] (0 before any)."""
         return max(self.odom.t[-1] if self.odom.t else 0.0,
                    self.ground_truth.t[-1] if self.ground_truth.t else 0.0)
+
+    def inputs_matched(self) -> bool:
+        """Our /odom and /ground_truth/odom readers have matched every writer of them the
+        graph shows: a volatile reader that matches late misses the first samples of
+        the move (the first 0.43 s of a turn, once)."""
+        return all(topics_matched(sub.get_publisher_count(),
+                                  len(self.node.get_publishers_info_by_topic(spec.name)))
+                   for sub, spec in ((self.sub_odom, ODOM), (self.sub_truth, GROUND_TRUTH)))
 
     def wait_for_subscribers(self, timeout: float, ready_grace: float = 10.0
                              ) -> tuple[str, ...]:
@@ -294,7 +316,7 @@ class GoalClient:
             # the LQR, once it announced itself, must be among them (this participant may
             # discover a reader later than the reader's ready message)
             known = {LQR} & self.ready <= set(names)
-            if (matched >= 1 and matched >= len(infos) and known
+            if (matched >= 1 and matched >= len(infos) and known and self.inputs_matched()
                     and (announced or time.monotonic() - t0 >= ready_grace)):
                 stable_since = stable_since or time.monotonic()
                 # Hold a while: our writer may have matched a reader whose side has not
@@ -387,6 +409,35 @@ class GoalClient:
         self.node.destroy_node()
 
 
+def topics_matched(matched: int, writers: int) -> bool:
+    """A reader has matched each of the `writers` the graph shows (none: nothing to wait
+    for, e.g. no ground truth on a real robot)."""
+    return matched >= writers
+
+
+def missed_start(traj: Trajectory, t_goal: float, period: float = 2.5e-3) -> float:
+    """Seconds [s] of samples missed after the goal's arrival `t_goal` [s]: the first
+    sample stamped at or after it came later than one `period` [s] after it (0: none
+    missed; also without samples at all)."""
+    first = next((t for t in traj.t if t >= t_goal - 1e-9), None)
+    if first is None or first - t_goal <= period + 1e-9:
+        return 0.0
+    return first - t_goal
+
+
+def estimate_offset(odom: Trajectory, truth: Trajectory) -> tuple[float, float] | None:
+    """(position [m], yaw [deg]) between the newest /odom sample and the ground-truth
+    sample of the same stamp (or the newest before it); None without both."""
+    if not len(odom) or not len(truth):
+        return None
+    t = odom.t[-1]
+    k = max((i for i, ti in enumerate(truth.t) if ti <= t + 1e-9), default=None)
+    if k is None:
+        return None
+    dpos = math.hypot(odom.X[-1] - truth.X[k], odom.Y[-1] - truth.Y[k])
+    return dpos, abs(math.degrees(wrap_angle(odom.yaw[-1] - truth.yaw[k])))
+
+
 def format_figures(title: str, m: dict[str, Any]) -> str:
     """The Sec. 5 figures of one `run_metrics` result as a few aligned lines."""
     reach = m["reach_time_s"]
@@ -425,10 +476,26 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def check_goal(x: float, y: float, yaw_deg: float, frame: str = "odom") -> str | None:
+    """The LQR's own door checks that need no robot (frame, finite values), on the
+    command line: the reason a goal would be rejected, or None. (The distance from the
+    robot is the LQR's to check.)"""
+    if not math.isfinite(yaw_deg):  # no quaternion to check: say it as the door would
+        return f"pose.orientation: yaw not finite ({yaw_deg!r} deg)"
+    msg = goal_pose(x, y, math.radians(yaw_deg), stamp_ns=0, frame_id=frame)
+    try:
+        validate_goal(*pose_stamped_fields(msg), (0.0, 0.0), math.inf)
+    except GoalRejectedError as exc:
+        return str(exc)
+    return None
+
+
 def _run(args: argparse.Namespace, client: GoalClient) -> int:
     yaw = math.radians(args.yaw_deg)
     goal = (args.x, args.y, yaw)
     start = time.monotonic()
+    say_waiting("twipr-goal", f"{LQR} to take the goal on {GOAL_POSE.name} and answer on "
+                f"{PLAN.name}", args.timeout)
     try:
         ack = client.send(args.x, args.y, yaw, frame=args.frame, timeout=args.timeout)
     except GoalRejectedByGraphError as exc:
@@ -456,6 +523,15 @@ def _run(args: argparse.Namespace, client: GoalClient) -> int:
     tol = {"position_tol": args.tolerance, "yaw_tol_deg": args.yaw_tolerance}
     result["odom"] = client.odom.metrics(goal, ack.t_goal, **tol)
     result["ground_truth"] = client.ground_truth.metrics(goal, ack.t_goal, **tol)
+    offset = estimate_offset(client.odom, client.ground_truth)
+    if offset is not None:
+        result["estimate_offset_m"], result["estimate_offset_deg"] = offset
+    if offset is not None and (offset[0] > args.tolerance or offset[1] > args.yaw_tolerance):
+        # arrival is judged on /odom, the robot's own estimate: say when it is off
+        print(f"twipr-goal: warning: /odom is {100 * offset[0]:.1f} cm and {offset[1]:.1f} deg "
+              "off /ground_truth/odom: the estimate has drifted (after a fall and a reset "
+              "it is not re-anchored); judge the move by the ground truth below",
+              file=sys.stderr)
     if fall is not None:
         print(f"twipr-goal: the robot fell on the way: twipr_lqr reports {fall}",
               file=sys.stderr)
@@ -470,6 +546,12 @@ def _run(args: argparse.Namespace, client: GoalClient) -> int:
                        ("ground_truth", "from /ground_truth/odom (simulation truth)")):
         if result[key] is not None:
             print(format_figures(title, result[key]))
+            traj = client.odom if key == "odom" else client.ground_truth
+            missed = missed_start(traj, ack.t_goal)
+            if missed > 0.0:
+                print(f"twipr-goal: warning: the first {missed:.3f} s after the goal are "
+                      f"missing from {title.split()[1]}: its figures start late",
+                      file=sys.stderr)
     if args.json:
         print(json.dumps(result))
     return 4 if fall is not None else 0 if arrival is not None else 1
@@ -480,6 +562,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point of `twipr-goal` (Jazzy main() pattern)."""
     ros_argv = list(sys.argv if argv is None else ["twipr-goal", *argv])
     args = _parser().parse_args(remove_ros_args(ros_argv)[1:])
+    reason = check_goal(args.x, args.y, args.yaw_deg, args.frame)
+    if reason is not None:  # at once, not after the timeout
+        print(f"twipr-goal: goal rejected (not sent): {reason}", file=sys.stderr)
+        return 2
     rclpy.init(args=ros_argv)
     client: GoalClient | None = None
     try:
