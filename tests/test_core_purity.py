@@ -1,8 +1,9 @@
-"""Pure cores: no module of the cores (nor the ROS-free runner) imports rclpy.
+"""Pure cores: no module of the cores (nor twipr_bringup's ROS-free parts) imports rclpy.
 
 Checked two ways: a static scan of every import statement, and for real by importing
 all core modules in a fresh interpreter and looking at sys.modules (catches transitive
-imports too).
+imports too). The ROS-free parts of twipr_bringup are named file by file and every
+name must exist: a moved or renamed file fails the test instead of dropping out of it.
 """
 
 from __future__ import annotations
@@ -13,9 +14,26 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parent.parent
 CORE_PACKAGES = ("twipr_sim", "twipr_estimation", "twipr_control")
-ROS_FREE_BRINGUP = ("runner.py", "metrics.py", "simulate_cli.py")
+# twipr_bringup's ROS-free modules (paths under twipr_bringup/); every file of offline/
+# must be listed too (test_every_offline_module_is_listed)
+ROS_FREE_BRINGUP = (
+    "graph.py", "metrics.py", "progress.py", "controller/contract.py",
+    "offline/__init__.py", "offline/batch.py", "offline/cluster.py", "offline/compare.py",
+    "offline/runner.py", "offline/scenario.py", "offline/simulate.py", "offline/speed.py",
+    "offline/sweep.py", "offline/sweep_report.py", "offline/warm.py",
+)
+
+
+def listed_files(root: Path, names: tuple[str, ...]) -> list[Path]:
+    """`root / name` for each name; AssertionError naming every listed file that is
+    missing (a guard must not skip what it cannot find)."""
+    missing = [n for n in names if not (root / n).is_file()]
+    assert not missing, f"listed as ROS-free but missing under {root}: {missing}"
+    return [root / n for n in names]
 
 
 def core_files() -> list[Path]:
@@ -23,9 +41,19 @@ def core_files() -> list[Path]:
         p for pkg in CORE_PACKAGES for p in sorted((REPO / pkg).glob("*.py"))
         if not p.name.endswith("_node.py")
     ]
-    files += [REPO / "twipr_bringup" / n for n in ROS_FREE_BRINGUP
-              if (REPO / "twipr_bringup" / n).exists()]
-    return files
+    return files + listed_files(REPO / "twipr_bringup", ROS_FREE_BRINGUP)
+
+
+def test_a_missing_listed_file_fails(tmp_path):
+    (tmp_path / "here.py").write_text("")
+    assert listed_files(tmp_path, ("here.py",)) == [tmp_path / "here.py"]
+    with pytest.raises(AssertionError, match=r"gone\.py"):
+        listed_files(tmp_path, ("here.py", "gone.py"))
+
+
+def test_every_offline_module_is_listed():
+    offline = {f"offline/{p.name}" for p in (REPO / "twipr_bringup" / "offline").glob("*.py")}
+    assert offline - set(ROS_FREE_BRINGUP) == set()
 
 
 def module_name(path: Path) -> str:

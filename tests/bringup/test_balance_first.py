@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from twipr_bringup.offline.metrics import PAPER_BAR, check_bar
+from twipr_bringup.metrics import PAPER_BAR, check_bar
 from twipr_bringup.offline.runner import ClosedLoop
 
 

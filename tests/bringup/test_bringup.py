@@ -28,7 +28,7 @@ from twipr_bringup.launch.supervisor import (
     SupervisorError,
     pid_alive,
 )
-from twipr_bringup.offline.metrics import PAPER_BAR, check_bar
+from twipr_bringup.metrics import PAPER_BAR, check_bar
 from twipr_bringup.tools.goal import ArrivalTracker, Trajectory
 from twipr_msgs_py.geometry import wrap_angle
 

@@ -22,7 +22,7 @@ def test_domain_ids_fast_dds_can_use(value, ok):
 
 @pytest.mark.parametrize("module, argv", [
     ("twipr_bringup.launch.bringup", ["--dry-run"]),
-    ("twipr_bringup.tools.demo", ["--no-record"]),
+    ("twipr_bringup.session.demo", ["--no-record"]),
 ])
 def test_an_impossible_domain_id_is_one_line_and_exit_2(tmp_path, module, argv):
     env = dict(os.environ, ROS_DOMAIN_ID="240")

@@ -11,7 +11,7 @@ from rclpy.serialization import serialize_message
 
 from twipr_bringup.bag.lock import LOCK_FILE, BagLock, BagLockedError, live_writer
 from twipr_bringup.bag.writer import BagWriteError, BagWriter, prepare_bag_dir
-from twipr_bringup.launch.params_check import ParamsCheckError, check_params_file
+from twipr_bringup.params_check import ParamsCheckError, check_params_file
 from twipr_bringup.rosbag.verify import PublishedTally, compare_recording, parse_published
 from twipr_msgs_py import convert, topics
 

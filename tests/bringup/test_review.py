@@ -28,7 +28,7 @@ from twipr_bringup import review
 from twipr_bringup.bag.reader import RUN_RECORD
 from twipr_bringup.bag.run_info import to_record
 from twipr_bringup.bag.writer import BagWriter
-from twipr_bringup.offline.metrics import METRIC_KEYS, PAPER_BAR
+from twipr_bringup.metrics import METRIC_KEYS, PAPER_BAR
 from twipr_bringup.review import cli as review_cli
 from twipr_msgs_py import convert
 from twipr_msgs_py import topics as tp
@@ -391,7 +391,7 @@ def test_review_of_runner_run_matches_live_metrics(tmp_path: Path) -> None:
     currents and voltages, setpoints stamped at their LQR tick, goal + /plan at t=0):
     review reports the metrics `twipr-simulate` computes, and its latency-model tracking
     error equals the one from the setpoints the PIs actually used."""
-    from twipr_bringup.offline.metrics import tracking_rms
+    from twipr_bringup.metrics import tracking_rms
     from twipr_bringup.offline.runner import ClosedLoop
 
     log = ClosedLoop(seed=3).run(goal=(1.0, 0.0, 0.0), duration=4.5)

@@ -19,7 +19,7 @@ from typing import Any
 import pytest
 
 from twipr_bringup.graph import DEFAULT_PARAMS_FILE
-from twipr_bringup.offline.metrics import PAPER_BAR
+from twipr_bringup.metrics import PAPER_BAR
 from twipr_bringup.offline.runner import ClosedLoop
 from twipr_msgs_py.params.file import read_params_file
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from twipr_bringup.offline.metrics import (
+from twipr_bringup.metrics import (
     METRIC_KEYS,
     PAPER_BAR,
     MetricsError,

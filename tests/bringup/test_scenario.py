@@ -28,45 +28,11 @@ from twipr_bringup.offline.scenario import (
     shipped_scenarios,
     summarize,
 )
-
-
-def _default_integral_weight() -> float:
-    from twipr_bringup.graph import DEFAULT_PARAMS_FILE
-    from twipr_msgs_py.params.file import read_params_file
-
-    return float(read_params_file(DEFAULT_PARAMS_FILE).get("lqr", {}).get("integral_weight", 0))
-
-
-def _has_motor_scales() -> bool:
-    from twipr_sim.params import RobotParams
-
-    return hasattr(RobotParams(), "left_motor_resistance_scale")
-
-
-# strict xfails while another piece is missing: they flip (XPASS fails) when it lands
-PUSHES = pytest.mark.xfail(
-    not scn.pushes_supported(), strict=True,
-    reason="needs pushes in the ROS-free runner: ClosedLoop.run(pushes=...) (issue 8)")
-SLOPE = pytest.mark.xfail(
-    not _default_integral_weight() > 0.0, strict=True,
-    reason="needs integral action on by default (lqr.integral_weight > 0, issue 10 item 3): "
-           "without it the robot ends about 4 cm short on a 3 deg slope")
-MOTORS = pytest.mark.xfail(
-    not _has_motor_scales(), strict=True,
-    reason="needs the per-motor robot.*_motor_*_scale parameters (issue 10 item 2)")
+from twipr_bringup.session import scenario_cli
 
 # every shipped scenario and how its outcome is tested (monte_carlo_1m: test_sweep)
-RUN_CASES = {
-    "line_1m": (),
-    "designs_1m": (),
-    "payload": (),
-    "motor_errors": (MOTORS,),
-    "square": (),
-    "slope_up": (SLOPE,),
-    "slope_down": (SLOPE,),
-    "push_recovered": (PUSHES,),
-    "push_fall": (PUSHES,),
-}
+RUN_CASES = ("line_1m", "designs_1m", "payload", "motor_errors", "square", "slope_up",
+             "slope_down", "push_recovered", "push_fall")
 
 
 def _write(tmp_path: Path, text: str, name: str = "s.yaml") -> Path:
@@ -150,19 +116,19 @@ def test_bad_scenario_gives_one_line_naming_file_and_key(tmp_path, capsys, text,
         load_scenario(p)
     msg = str(exc.value)
     assert msg.startswith(f"{p}: ") and key in msg and word in msg, msg
-    assert scn.main([str(p)]) == 2
+    assert scenario_cli.main([str(p)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("twipr-scenario: error: ") and key in err
 
 
 def test_missing_file_and_bad_options(tmp_path, capsys):
-    assert scn.main([str(tmp_path / "none.yaml")]) == 2
+    assert scenario_cli.main([str(tmp_path / "none.yaml")]) == 2
     assert "cannot read" in capsys.readouterr().err
     p = _write(tmp_path, GOOD)
     with pytest.raises(SystemExit) as exc:
-        scn.main([str(p), "--runs", "0"])
+        scenario_cli.main([str(p), "--runs", "0"])
     assert exc.value.code == 2
-    assert scn.main([str(p), "--graph", "--runs", "2"]) == 2
+    assert scenario_cli.main([str(p), "--graph", "--runs", "2"]) == 2
 
 
 def test_spread_draw_outside_a_parameter_range_stops_before_running(tmp_path):
@@ -191,7 +157,7 @@ def test_goals_list_with_one_goal_is_the_single_goal_run():
     assert np.array_equal(a.state, b.state) and a.t_goal == b.t_goal and a.goal == b.goal
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=m) for n, m in RUN_CASES.items()])
+@pytest.mark.parametrize("name", RUN_CASES)
 def test_shipped_scenario_meets_its_expectation(name):
     sc = load_scenario(name)
     results = run_scenario(sc, processes=1)
@@ -255,12 +221,12 @@ def test_sweep_statistics_match_the_individual_runs(tmp_path):
 
 def test_cli_json_and_exit_codes(tmp_path, capsys):
     ok = _write(tmp_path, GOOD, "ok.yaml")
-    assert scn.main([str(ok), "--json", "--out", str(tmp_path / "o")]) == 0
+    assert scenario_cli.main([str(ok), "--json", "--out", str(tmp_path / "o")]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["met"] and rep["runs"][0]["met"] and rep["summary"]["robust"]["runs"] == 1
     assert json.loads((tmp_path / "o" / "results.json").read_text()) == rep
     bad = _write(tmp_path, GOOD.replace("{fallen: false}", "{reach_time_max: 0.1}"), "no.yaml")
-    assert scn.main([str(bad)]) == 1
+    assert scenario_cli.main([str(bad)]) == 1
     out = capsys.readouterr().out.splitlines()
     assert "NOT met" in out[0] and "reach time" in out[0] and "0/1 runs met" in out[-1]
 
@@ -315,9 +281,9 @@ def test_scenarios_run_with_no_ros_package_importable(tmp_path):
     code = layers.BLOCK_ROS.format(blocked=layers.ROS_PACKAGES).replace(
         'from twipr_bringup.offline.simulate import main\nrc = main(["--json", "--duration", '
         '"0.5"])',
-        'from twipr_bringup.offline.scenario import main\n'
+        'from twipr_bringup.session.scenario_cli import main\n'
         f'rc = main([{str(_write(tmp_path, GOOD))!r}, "--json"])')
-    assert "scenario import main" in code
+    assert "scenario_cli import main" in code
     out = subprocess.run([sys.executable, "-c", code], cwd=layers.REPO, capture_output=True,
                          text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
@@ -330,6 +296,6 @@ def test_set_on_the_command_line_goes_on_top_of_the_file(tmp_path, capsys):
     sc = load_scenario(p, ["robot.payload_mass=0.2", "seed=4"])
     assert sc.config["robot"]["payload_mass"] == 0.2 and sc.config["seed"] == 4
     assert load_scenario(p).config["robot"]["payload_mass"] == 0.1
-    assert scn.main([str(p), "--set", "robot.payload_mass=-1"]) == 2
+    assert scenario_cli.main([str(p), "--set", "robot.payload_mass=-1"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "robot.payload_mass" in err, err

@@ -12,7 +12,7 @@ import pytest
 import yaml
 from cli import run_main
 
-from twipr_bringup.offline.metrics import METRIC_KEYS, PAPER_BAR, PLAN_KEYS
+from twipr_bringup.metrics import METRIC_KEYS, PAPER_BAR, PLAN_KEYS
 from twipr_control.reference import FLOOR_1M_REST_S
 
 REPO = Path(__file__).resolve().parents[2]

@@ -15,10 +15,10 @@ from pathlib import Path
 
 import pytest
 
-from twipr_bringup.offline import scenario as scn
 from twipr_bringup.offline.cluster import ClusterError, ProcessCluster, connect
 from twipr_bringup.offline.scenario import load_scenario
 from twipr_bringup.offline.sweep import STREAM_FILE, SweepError, read_stream, run_sweep
+from twipr_bringup.session import scenario_cli
 
 RUNS = 6
 SCENARIO = """\
@@ -110,19 +110,19 @@ def test_cli_interrupt_and_bad_input_say_one_line_and_present_nothing_as_complet
 
     monkeypatch.setattr(sw, "_local_results", interrupted)
     out = tmp_path / "o"
-    assert scn.main([str(tiny.path), "--runs", str(RUNS), "--out", str(out)]) == 130
+    assert scenario_cli.main([str(tiny.path), "--runs", str(RUNS), "--out", str(out)]) == 130
     cap = capsys.readouterr()
     assert cap.out == "" and "interrupted after 1 of 6 runs, no result" in cap.err
     assert not (out / "results.json").exists() and len(_rows(out / STREAM_FILE)) == 1
     monkeypatch.setattr(sw, "_local_results", real)
-    assert scn.main([str(tiny.path), "--runs", str(RUNS), "--out", str(out), "--resume",
+    assert scenario_cli.main([str(tiny.path), "--runs", str(RUNS), "--out", str(out), "--resume",
                      "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert len(rep["runs"]) == RUNS and rep["met"]
     for argv, word in ((["--runs", "0"], "--runs"), (["--resume"], "--resume needs"),
                        (["--cluster", "nowhere"], "not a scheduler address")):
         try:
-            rc = scn.main([str(tiny.path), *argv])
+            rc = scenario_cli.main([str(tiny.path), *argv])
         except SystemExit as exc:  # argparse's own errors exit from the parser
             rc = exc.code
         assert rc == 2
@@ -198,7 +198,7 @@ def test_a_worker_killed_mid_sweep_loses_nothing(tiny, local_rows, cluster, tmp_
 
 
 def test_wilson_interval():
-    from twipr_bringup.review.sweep_report import wilson
+    from twipr_bringup.offline.sweep_report import wilson
 
     lo, hi = wilson(10, 20)
     assert (round(lo, 4), round(hi, 4)) == (0.2993, 0.7007)  # the textbook 10/20 interval
@@ -207,7 +207,7 @@ def test_wilson_interval():
 
 
 def test_rank_correlation_finds_the_parameter_that_matters():
-    from twipr_bringup.review.sweep_report import rank_correlations
+    from twipr_bringup.offline.sweep_report import rank_correlations
 
     rows = [{"met": i < 5, "draw": {"a": float(i), "b": float((7 * i) % 10), "c": 1.0},
              "metrics": {"pitch_min_deg": -i, "pitch_max_deg": 0.5 * i}} for i in range(10)]
@@ -222,7 +222,7 @@ def test_report_and_the_worst_runs_command_reproduces_the_run(tiny, local_rows, 
     import shlex
 
     from twipr_bringup.offline.simulate import main as simulate
-    from twipr_bringup.review.sweep_report import reproduce_command, worst_rows, write_sweep_report
+    from twipr_bringup.offline.sweep_report import reproduce_command, worst_rows, write_sweep_report
 
     page = write_sweep_report(tiny, local_rows, tmp_path).read_text()
     assert "Wilson 95 % CI" in page and "pitch from gravity" in page

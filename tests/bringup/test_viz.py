@@ -198,7 +198,7 @@ def test_shipped_layout_plots_what_the_bridge_offers() -> None:
 def test_strip_picks_the_key_instants() -> None:
     import numpy as np
 
-    from twipr_bringup.viz.strip import key_instants, path_coordinate
+    from twipr_bringup.review.strip import key_instants, path_coordinate
 
     t = np.arange(0.0, 4.0, 0.0025)
     pitch = 0.05 * np.sin(2 * np.pi * t / 4.0)  # leans forward at 1 s, back at 3 s

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from twipr_bringup.graph import DEFAULT_PARAMS_FILE
-from twipr_bringup.launch.params_check import ParamsCheckError, check_params_file
+from twipr_bringup.params_check import ParamsCheckError, check_params_file
 from twipr_control.lqr import make_outer_loop
 from twipr_control.reference import MotorEnvelope, ReferenceParams, ReferenceParamsError
 from twipr_msgs_py.errors import ParameterError

@@ -92,7 +92,7 @@ def test_outer_loop_from_model_equals_from_the_same_robot():
 
 
 def test_params_check_knows_the_model_section(tmp_path):
-    from twipr_bringup.launch.params_check import ParamsCheckError, check_params_file
+    from twipr_bringup.params_check import ParamsCheckError, check_params_file
 
     good = tmp_path / "good.yaml"
     good.write_text("/**:\n  ros__parameters:\n    model:\n      payload_mass: 0.25\n")

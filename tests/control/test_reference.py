@@ -10,7 +10,7 @@ import pytest
 import scipy.linalg
 
 from twipr_bringup.graph import DEFAULT_PARAMS_FILE
-from twipr_bringup.offline.metrics import PAPER_BAR
+from twipr_bringup.metrics import PAPER_BAR
 from twipr_control.lqr import LqrController, design_lqr
 from twipr_control.reference import (
     GoalError,

@@ -53,7 +53,7 @@ from rclpy.task import Future  # noqa: E402
 from twipr_bringup import graph  # noqa: E402
 from twipr_bringup.graph import NODES  # noqa: E402
 from twipr_bringup.launch.supervisor import LineCollector, pid_alive  # noqa: E402
-from twipr_bringup.offline.metrics import (  # noqa: E402
+from twipr_bringup.metrics import (  # noqa: E402
     METRIC_KEYS,
     PAPER_BAR,
     check_bar,

@@ -8,7 +8,6 @@ from __future__ import annotations
 import argparse
 import atexit
 import contextlib
-import ctypes
 import datetime as _dt
 import importlib
 import inspect
@@ -30,7 +29,8 @@ from pathlib import Path
 from typing import Any
 
 from twipr_bringup.launch.supervisor import LineCollector
-from twipr_bringup.offline.metrics import FALL_PITCH_DEG  # the crash angle [deg]
+from twipr_bringup.metrics import FALL_PITCH_DEG  # the crash angle [deg]
+from twipr_bringup.processes import signal_group, start_group
 from twipr_bringup.progress import progress_bar, write_line
 from twipr_msgs_py.cli import quiet_cli
 
@@ -319,18 +319,7 @@ class Domains:
         return d
 
 
-_LIBC: Any = None
 _LIVE: set[GraphRun] = set()
-
-
-def _pdeathsig() -> None:  # between fork and exec: SIGTERM the child if the bench dies
-    if _LIBC is not None:
-        _LIBC.prctl(1, int(signal.SIGTERM), 0, 0, 0)
-
-
-def _killpg(pid: int, sig: int) -> None:
-    with contextlib.suppress(ProcessLookupError, PermissionError):
-        os.killpg(pid, sig)
 
 
 @atexit.register
@@ -463,21 +452,16 @@ class GraphRun:
 
     def __init__(self, args: Sequence[str], domain: int, ground_truth: bool = False,
                  env: Mapping[str, str] | None = None) -> None:
-        global _LIBC
-        if _LIBC is None and sys.platform.startswith("linux"):
-            with contextlib.suppress(OSError):
-                _LIBC = ctypes.CDLL(None, use_errno=True)
         self.args = list(args)
         self.domain = domain
         env = dict(os.environ, **(env or {}), ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
         _ros_env_defaults()
         env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         self.t_start = time.monotonic()
-        self.proc = subprocess.Popen(
+        self.proc = start_group(
             [sys.executable, "-m", "twipr_bringup.launch.bringup", *self.args], env=env,
             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            text=True, errors="replace", process_group=0,
-            preexec_fn=_pdeathsig if _LIBC is not None else None)
+            text=True, errors="replace")
         _LIVE.add(self)
         self.collected = LineCollector(self.proc)
         self.lines = self.collected.lines
@@ -533,7 +517,7 @@ class GraphRun:
         if self.obs is not None:
             self.obs.close()
         for pid in [self.proc.pid, *self.child_pids()]:
-            _killpg(pid, signal.SIGKILL)
+            signal_group(pid, signal.SIGKILL)
         with contextlib.suppress(subprocess.TimeoutExpired):
             self.proc.wait(timeout=5.0)
         _LIVE.discard(self)

@@ -6,8 +6,6 @@ Design notes: docs/internals.md (twipr_bringup.bench.skeleton).
 from __future__ import annotations
 
 import argparse
-import contextlib
-import ctypes
 import json
 import os
 import signal
@@ -18,6 +16,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+from twipr_bringup.processes import start_group, stop_group
 from twipr_msgs_py.topics import PI_PERIOD
 
 __all__ = ["VARIANTS", "measure", "variant_name"]
@@ -174,34 +173,8 @@ class PlantNode:
 
 # --- processes ------------------------------------------------------------------------
 
-_LIBC: Any = None
-
-
-def _pdeathsig() -> None:  # in the child between fork and exec: die with the parent
-    if _LIBC is not None:
-        _LIBC.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG
-
-
 def _spawn(argv: list[str], env: dict[str, str], **kw: Any) -> subprocess.Popen:
-    global _LIBC
-    if _LIBC is None and sys.platform.startswith("linux"):
-        with contextlib.suppress(OSError):
-            _LIBC = ctypes.CDLL(None, use_errno=True)
-    return subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, process_group=0,
-                            preexec_fn=_pdeathsig if _LIBC is not None else None, **kw)
-
-
-def _kill_group(proc: subprocess.Popen, grace: float = 3.0) -> None:
-    """SIGTERM the child's process group, SIGKILL it if still there after `grace` [s]."""
-    for sig, wait in ((signal.SIGTERM, grace), (signal.SIGKILL, 5.0)):
-        if proc.poll() is not None:
-            break
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.killpg(proc.pid, sig)
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            proc.wait(timeout=wait)
-    with contextlib.suppress(ProcessLookupError, PermissionError):
-        os.killpg(proc.pid, signal.SIGKILL)  # anything the child left in its group
+    return start_group(argv, env=env, stdin=subprocess.DEVNULL, **kw)
 
 
 def _env(domain: int) -> dict[str, str]:
@@ -323,7 +296,7 @@ def measure(layout: str = "processes", pis: int = 2, pipelined: bool = False,
         out, _ = plant.communicate(timeout=timeout + 30.0)
     finally:
         for p in reversed(procs):
-            _kill_group(p)
+            stop_group(p)
     lines = [ln for ln in (out or "").splitlines() if ln.startswith("{")]
     result = json.loads(lines[-1]) if lines else {"rtf": float("nan"), "steps": 0,
                                                   "done": False}

@@ -561,8 +561,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         for _, target in cfg.replace:  # imports here: a typo is one line, before any start
             load_controller(target)
         # every section against its schema, before any node starts: one line naming the
-        # file, the key and the reason (twipr_bringup.launch.params_check)
-        from twipr_bringup.launch.params_check import check_decided, check_params_file
+        # file, the key and the reason (twipr_bringup.params_check)
+        from twipr_bringup.params_check import check_decided, check_params_file
 
         check_params_file(cfg.params_file, cfg.sets)
         check_decided(cfg.params_file, {n: list(p) for n, p in build_overrides(cfg).items()})

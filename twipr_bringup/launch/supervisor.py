@@ -18,7 +18,6 @@ What `ros2 launch` does for a list of nodes, in plain `subprocess`:
 
 from __future__ import annotations
 
-import ctypes
 import os
 import signal
 import subprocess
@@ -29,6 +28,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TextIO
 
+from twipr_bringup.processes import signal_group, start_group
 from twipr_msgs_py.errors import TwiprError
 
 __all__ = [
@@ -38,9 +38,6 @@ __all__ = [
     "SupervisorResult",
     "pid_alive",
 ]
-
-_PR_SET_PDEATHSIG = 1
-
 
 class SupervisorError(TwiprError, ValueError):
     """Bad process specs (empty argv, duplicate names) or misuse (start twice)."""
@@ -98,14 +95,6 @@ def pid_alive(pid: int) -> bool:
     return state not in ("Z", "X")
 
 
-_LIBC: ctypes.CDLL | None = None
-
-
-def _set_pdeathsig() -> None:  # runs in the child between fork and exec
-    if _LIBC is not None:
-        _LIBC.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
-
-
 class Supervisor:
     """Start `specs`, relay their output with name prefixes, stop them in order.
 
@@ -152,7 +141,6 @@ class Supervisor:
         self.max_respawns = int(max_respawns)
         self.respawn_argv = respawn_argv  # the command line of a restart (None: the same)
         self.on_respawn = on_respawn  # called with (spec name, exit code) before a restart
-        self._pdeath: Callable[[], None] | None = None
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self._readers: list[threading.Thread] = []
         self._lock = threading.RLock()  # re-entrant: signal handlers log too
@@ -198,15 +186,8 @@ class Supervisor:
         single-threaded process (the pre-exec hook only calls prctl). A respawn forks from
         the running supervisor; its pre-exec hook is the same single prctl call.
         """
-        global _LIBC
         if self.procs:
             raise SupervisorError("Supervisor.start() called twice")
-        if sys.platform.startswith("linux"):
-            try:
-                _LIBC = _LIBC or ctypes.CDLL(None, use_errno=True)
-                self._pdeath = _set_pdeathsig
-            except OSError:
-                self._pdeath = None
         for spec, label in zip(self.specs, self.labels, strict=True):
             proc = self._spawn(spec, label, spec.argv)
             if proc is None:
@@ -221,15 +202,8 @@ class Supervisor:
         env = dict(os.environ if spec.env is None else spec.env)
         env.setdefault("PYTHONUNBUFFERED", "1")
         try:
-            return subprocess.Popen(
-                list(argv),
-                stdin=subprocess.DEVNULL,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT,
-                env=env,
-                process_group=0,
-                preexec_fn=self._pdeath,  # only prctl (async-signal-safe)
-            )
+            return start_group(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, env=env)
         except OSError as exc:
             self.log(f"cannot start {label}: {exc}")
             return None
@@ -302,15 +276,7 @@ class Supervisor:
         return result
 
     def _signal(self, label: str, sig: signal.Signals) -> None:
-        proc = self.procs[label]
-        if proc.poll() is not None:
-            return
-        try:
-            os.killpg(proc.pid, sig)
-        except ProcessLookupError:
-            pass
-        except PermissionError:
-            proc.send_signal(sig)
+        signal_group(self.procs[label], sig)
 
     def _wait_all(self, labels: list[str], timeout: float) -> list[str]:
         """Wait up to `timeout` [s] for `labels` to exit; return those still running."""

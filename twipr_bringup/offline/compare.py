@@ -106,7 +106,7 @@ def _design_report(cfg: Mapping[str, Any], out: Path) -> dict[str, Any]:
 def hardware_step_figure(cfg: Mapping[str, Any], path: Path) -> Path:
     """Each design's unit current step on the modelled hardware (true current between the
     samples as lines, the INA219 samples as dots), overlaid."""
-    from twipr_bringup.review.figures import COLORS, _new, _save
+    from twipr_bringup.review.figures import COLORS, new_figure, save_figure
     from twipr_control.current_pi import current_pi_for_model, discrete_step_response
     from twipr_sim.model import load_model
     from twipr_sim.params import params_from_mapping
@@ -115,7 +115,7 @@ def hardware_step_figure(cfg: Mapping[str, Any], path: Path) -> Path:
     robot = p.robot  # the motor as simulated; the PIs are designed from the model
     model = load_model(cfg)
     delay = robot.current_loop_delay_samples
-    fig, (ax,) = _new()
+    fig, (ax,) = new_figure()
     for n, design in enumerate(DESIGN_NAMES):
         pi = current_pi_for_model(model, cfg.get("current_pi"), p.sim.dt, design,
                                   driver_delay=delay)
@@ -128,16 +128,16 @@ def hardware_step_figure(cfg: Mapping[str, Any], path: Path) -> Path:
     ax.set(xlabel="time [ms]", ylabel="current / setpoint",
            title=f"Unit current step on the modelled hardware ({delay:g} samples of delay)")
     ax.legend(loc="best", fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def tracking_figure(logs: Sequence[RunLog], labels: Sequence[str], path: Path,
                     window: float = 0.03) -> Path:
     """The left motor's current in the run, one row per design: setpoint in force, true
     and measured (INA219) current over `window` [s] around the largest setpoint change."""
-    from twipr_bringup.review.figures import _new, _save
+    from twipr_bringup.review.figures import new_figure, save_figure
 
-    fig, axes = _new(len(logs))
+    fig, axes = new_figure(len(logs))
     for ax, log, label in zip(axes, logs, labels, strict=True):
         j = int(np.argmax(np.abs(np.diff(log.setpoints[:, 0])))) + 1 if log.t.size > 1 else 0
         t_c = float(log.t[j]) if log.t.size else 0.0
@@ -150,7 +150,7 @@ def tracking_figure(logs: Sequence[RunLog], labels: Sequence[str], path: Path,
         ax.set(ylabel="current [A]", title=f"{label}: left motor at t = {t_c:.3f} s")
         ax.legend(loc="best", fontsize=7)
     axes[-1].set(xlabel="time [ms] around the largest setpoint change")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def with_params(sc: Scenario, params_file: str | Path) -> Scenario:
@@ -158,7 +158,7 @@ def with_params(sc: Scenario, params_file: str | Path) -> Scenario:
     paper's configuration (twipr_bringup/config/paper.yaml). Raises ScenarioError."""
     import dataclasses
 
-    from twipr_bringup.launch.params_check import check_mapping
+    from twipr_bringup.params_check import check_mapping
     from twipr_msgs_py.params.file import read_params_file
     from twipr_msgs_py.params.overrides import apply_sets
 

@@ -39,7 +39,7 @@ import numpy as np
 
 from twipr_bringup.controller.contract import ControllerFactory, Estimate
 from twipr_bringup.graph import DEFAULT_PARAMS_FILE
-from twipr_bringup.offline.metrics import run_metrics
+from twipr_bringup.metrics import run_metrics
 from twipr_control.current_pi import (
     DESIGN_NAMES,
     CurrentPiConfig,

@@ -1,27 +1,21 @@
 """Scenario files: a run (or a batch of runs) and its expected outcome in one YAML file.
 
-    twipr-scenario FILE|NAME [--runs N] [--graph [--composed]] [--out DIR] [--json]
-                   [--processes P]
-
 A scenario names goals with times, pushes, `set` overrides on the params file, seeds,
-the current-PI design(s), the duration and what must come out (`expect`). It runs
-ROS-free by default (`ClosedLoop`, through `twipr_bringup.offline.batch.run_batch`); with
-`--graph` through the real node graph (`twipr-bringup --record`, one bag per run).
-`--runs N` turns it into a Monte Carlo batch over the scenario's `spread` block.
-Exit 0 if every run meets `expect`, 1 if one does not, 2 on a bad file or option (one
-line naming the file, the key and the reason). Format reference: docs/scenarios.md.
-Shipped scenarios live in twipr_bringup/scenarios/ and can be named without the path
+the current-PI design(s), the duration and what must come out (`expect`). This module
+is the ROS-free part: the format (`load_scenario`, one line naming the file, the key and
+the reason on error), the runs without ROS (`run_scenario`: `ClosedLoop` through
+`twipr_bringup.offline.batch.run_batch`; `--runs N` is a Monte Carlo batch over the
+scenario's `spread` block) and their statistics and figures. The runs through the node
+graph are `twipr_bringup.session.scenario_graph`, the command line `twipr-scenario`
+is `twipr_bringup.session.scenario_cli`. Format reference: docs/scenarios.md. Shipped
+scenarios live in twipr_bringup/scenarios/ and can be named without the path
 (`twipr-scenario line_1m`).
 """
 
 from __future__ import annotations
 
-import argparse
-import inspect
 import json
 import math
-import sys
-import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,15 +25,13 @@ import numpy as np
 import yaml
 
 from twipr_bringup.graph import DEFAULT_PARAMS_FILE
-from twipr_bringup.offline.batch import RunSpec, run_batch
-from twipr_bringup.offline.metrics import (
+from twipr_bringup.metrics import (
     LEAN_NAME,
-    PAPER_BAR,
     lean_abs_max_deg,
     lean_range_deg,
 )
+from twipr_bringup.offline.batch import RunSpec, run_batch
 from twipr_control.current_pi import DESIGN_NAMES
-from twipr_msgs_py.cli import OneLineParser, integer_in, quiet_cli
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.params.file import read_params_file
 from twipr_msgs_py.params.overrides import apply_sets, apply_values, parse_set
@@ -54,7 +46,6 @@ __all__ = [
     "ScenarioError",
     "Spread",
     "load_scenario",
-    "main",
     "run_scenario",
     "scenario_path",
     "shipped_scenarios",
@@ -269,7 +260,7 @@ def _validate_config(cfg: Mapping[str, Any], path: Path, where: str) -> None:
     ROS; where ROS is not importable the sections the runner reads are checked by
     building the runner's loop from them (unknown top-level keys then pass).
     """
-    from twipr_bringup.launch.params_check import check_mapping
+    from twipr_bringup.params_check import check_mapping
 
     try:
         check_mapping(cfg)
@@ -563,24 +554,13 @@ class RunResult:
         return d
 
 
-def pushes_supported() -> bool:
-    """Whether this build's ROS-free runner takes pushes (ClosedLoop.run(pushes=...))."""
-    from twipr_bringup.offline.runner import ClosedLoop
-
-    return "pushes" in inspect.signature(ClosedLoop.run).parameters
-
-
 def run_scenario(sc: Scenario, runs: int | None = None, *, processes: int | None = None,
                  progress: Callable[[int, int], None] | None = None) -> list[RunResult]:
     """Run the scenario ROS-free (the batch runner, one process per core); one RunResult
     per run in the order of `Scenario.plan(runs)`.
 
-    Raises ScenarioError before anything runs: pushes on a runner without them, a draw
-    outside a parameter's range.
+    Raises ScenarioError before anything runs: a draw outside a parameter's range.
     """
-    if sc.pushes and not pushes_supported():
-        raise sc.error("pushes", "this build's runner has no pushes yet (ClosedLoop.run("
-                                 "pushes=...), issue 8)")
     plan = sc.plan(runs)
     specs = [sc.run_spec(d, s, draw, where=f"spread (run {i})")
              for i, (d, s, draw) in enumerate(plan)]
@@ -678,307 +658,6 @@ def sweep_figure(sc: Scenario, results: Sequence[RunResult], path: Path) -> Path
                     "per design")
 
 
-# --------------------------------------------------------------------------- the graph
-
-
-def _send_pushes(client: Any, pushes: Sequence[Push], timeout: float) -> None:
-    """Queue every push at the plant as two /disturbance messages stamped with its sim
-    times (force at t, zero at t + duration), before sim time starts, and wait until the
-    plant has acknowledged each one on /diagnostics (as twipr-push does)."""
-    from twipr_bringup.tools.push import PushError, PushRejectedError
-    from twipr_msgs_py.health import OK, WARN
-
-    deadline = time.monotonic() + timeout
-    client.wait_for_plant(deadline)
-    pending = []
-    for p in pushes:
-        pending += [(round(p.t * 1e9), p.force), (round((p.t + p.duration) * 1e9), 0.0)]
-    acked: set[int] = set()
-    while time.monotonic() < deadline:
-        for n, (stamp, f) in enumerate(pending):
-            if n not in acked:
-                client.pub.publish(client._message(stamp, f))
-        resend_at = min(deadline, time.monotonic() + 2.0)
-        while time.monotonic() < resend_at and len(acked) < len(pending):
-            client.executor.spin_once(timeout_sec=0.05)
-            for n, (stamp, f) in enumerate(pending):
-                v = client._verdict(stamp, f)
-                if v is not None and v[0] >= WARN:
-                    raise PushRejectedError(v[1])
-                if v is not None and v[0] == OK:
-                    acked.add(n)
-        if len(acked) == len(pending):
-            return
-    raise PushError(f"the plant did not acknowledge the pushes within {timeout:g} s")
-
-
-def _publish_goal(client: Any, g: Goal, timeout: float) -> float:
-    """Publish goal `g` on /goal_pose at once (the subscribers matched for the first goal)
-    and wait for the LQR's /plan ending there; returns the plan's stamp [s, sim time]."""
-    from twipr_bringup.tools.goal import GoalDeliveryError
-    from twipr_msgs_py.convert import goal_pose
-
-    n_before = len(client.plans)
-    msg = goal_pose(*g.pose, stamp_ns=round(client.latest_sim_time() * 1e9), frame_id="odom")
-    client.pub.publish(msg)
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        client.executor.spin_once(timeout_sec=0.05)
-        for t, n, x, y, _yaw in client.plans[n_before:]:
-            if n and math.hypot(x - g.x, y - g.y) <= 0.01:
-                return t
-    raise GoalDeliveryError(f"goal at t = {g.t:g} s not acknowledged on /plan within "
-                            f"{timeout:g} s")
-
-
-def run_graph(sc: Scenario, out: Path, *, timeout: float = 600.0, composed: bool = False,
-              say: Callable[[str], None] | None = None,
-              progress: Callable[[int, int], None] | None = None) -> list[RunResult]:
-    """Every run of the scenario through the real node graph (`twipr-bringup --record`,
-    one process per node or all in one with `composed`, lockstep), one bag per run under
-    `out`. timeout: wall seconds to wait for each goal's sim time and the end;
-    progress(done, total): after each run.
-
-    Sim time starts with the first goal (--wait-for-goal; a first goal after t = 0 is
-    preceded by a goal at the start pose). Later goals are sent on /goal_pose when the
-    graph's sim time reaches their t, so each lands at the first LQR tick after its t
-    that the client sees, not exactly at it (the runner takes it at its t). Pushes are
-    queued at the plant before sim time starts, stamped with their sim times, so they act
-    from exactly the steps they act from in the runner.
-    """
-    import os
-    import subprocess
-
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
-
-    from twipr_bringup.tools.demo import _stop
-    from twipr_bringup.tools.goal import GoalClient
-    from twipr_bringup.tools.push import PushClient
-
-    say = say or (lambda text: None)
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    out.mkdir(parents=True, exist_ok=True)
-    params = out / "params.yaml"
-    params.write_text(yaml.safe_dump({"/**": {"ros__parameters": sc.config}},
-                                     sort_keys=False), encoding="utf-8")
-    yaw0 = float(_lookup(sc.config, "sim.initial_yaw") or 0.0)
-    results = []
-    last = sc.goals[-1]
-    for i, (design, seed, _draw) in enumerate(sc.plan()):
-        bag = out / f"run-{i:02d}-{design}-seed{seed}"
-        cmd = [sys.executable, "-m", "twipr_bringup.launch.bringup", "--clock", "lockstep",
-               "--wait-for-goal", "--params", str(params), "--pi", design, "--seed",
-               str(seed), "--record", str(bag), *(["--composed"] if composed else [])]
-        say(" ".join(cmd[2:]))
-        log = (out / f"{bag.name}.log").open("wb")
-        proc = subprocess.Popen(cmd, process_group=0, stdout=log, stderr=subprocess.STDOUT)
-        ctx = rclpy.Context()
-        rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
-        client = GoalClient(context=ctx, name="twipr_scenario")
-        m = None
-        fails: list[str] = []
-        try:
-            if sc.pushes:
-                pusher = PushClient(context=ctx, name="twipr_scenario_push")
-                try:
-                    _send_pushes(pusher, sc.pushes, timeout=120.0)
-                finally:
-                    pusher.destroy()
-            if sc.goals[0].t > 0.0:
-                client.send(0.0, 0.0, yaw0, timeout=120.0)  # starts sim time, holds
-            t_first = None
-            for g in sc.goals:
-                if t_first is None:  # waits until every graph node has matched /goal_pose
-                    if g.t > 0.0:
-                        client.spin_until_sim_time(g.t, timeout=timeout)
-                    t_first = client.send(*g.pose, timeout=120.0).t_goal
-                else:  # the graph runs on: publish the moment sim time reaches g.t
-                    client.spin_until_sim_time(g.t, timeout=timeout)
-                    _publish_goal(client, g, timeout=60.0)
-            client.spin_until_sim_time(sc.duration, timeout=timeout)
-            m = client.ground_truth.metrics(last.pose, t_first or 0.0)
-        except (TwiprError, RuntimeError, ValueError) as exc:
-            fails.append(f"graph run failed: {_one_line(exc)}")
-        finally:
-            client.destroy()
-            rclpy.shutdown(context=ctx)
-            rc = _stop(proc)
-            log.close()
-        if m is None and not fails:
-            fails.append("no ground truth received")
-        if m is not None:
-            fails += sc.expect.failures(m)
-        if rc != 0:
-            fails.append(f"twipr-bringup exited with code {rc} (log {bag.name}.log)")
-        results.append(RunResult(design, seed, {}, dict(m or _NO_METRICS), fails, str(bag)))
-        if progress is not None:
-            progress(len(results), len(sc.designs) * len(sc.seeds))
-    return results
-
-
-_NO_METRICS = {"reach_time_s": None, "final_position_error_m": math.nan,
-               "final_yaw_error_deg": math.nan, "pitch_min_deg": math.nan,
-               "pitch_max_deg": math.nan, "yaw_min_deg": math.nan, "yaw_max_deg": math.nan,
-               "fallen": False}
-
-
-# --------------------------------------------------------------------------- CLI
-
-
-_runs = integer_in(1, MAX_RUNS)
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = OneLineParser(prog="twipr-scenario", description=(
-        "Run a scenario file (goals, pushes, parameter overrides, seeds, PI designs, "
-        "expected outcome) and check the outcome; --runs N makes it a Monte Carlo batch."))
-    p.add_argument("scenario", metavar="FILE",
-                   help="scenario YAML, or the name of a shipped one (--list)")
-    p.add_argument("--runs", type=_runs, default=None, metavar="N",
-                   help="Monte Carlo: N runs per design over the scenario's spread block "
-                        "(noise seed = first seed + i)")
-    p.add_argument("--graph", action="store_true",
-                   help="run through the real node graph (twipr-bringup --record), one bag "
-                        "per run under --out")
-    p.add_argument("--composed", action="store_true",
-                   help="with --graph: all nodes in one process (faster in lockstep)")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="write results.json (and, for --runs, runs.jsonl as the runs "
-                        "finish, summary.md, sweep.png and sweep_report.html) here; "
-                        "--graph's bags too (default runs/scenario-NAME-TIME)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
-                   help="override one parameter on top of the scenario's set: dotted key, "
-                        "YAML value (repeatable), e.g. --set robot.payload_mass=0.25")
-    p.add_argument("--processes", type=_runs, default=None, metavar="P",
-                   help="worker processes of the batch runner (default: one per core)")
-    p.add_argument("--cluster", default=None, metavar="ADDRESS",
-                   help="run on a Dask cluster: the scheduler's address, e.g. "
-                        "tcp://host:8786 (docs/sweeps.md); the results are the local ones")
-    p.add_argument("--resume", action="store_true",
-                   help="continue the interrupted sweep in --out DIR (its runs.jsonl): "
-                        "only the runs it lacks are run")
-    return p
-
-
-def _list_lines() -> list[str]:
-    out = []
-    for f in shipped_scenarios():
-        try:
-            sc = load_scenario(f)
-            out.append(f"{f.stem:<22} {sc.description.splitlines()[0] if sc.description else ''}")
-        except ScenarioError as exc:
-            out.append(f"{f.stem:<22} (invalid: {exc})")
-    return out
-
-
-def _sweep(sc: Scenario, args: argparse.Namespace) -> Any:
-    """The ROS-free runs of the command line, streamed to --out DIR/runs.jsonl, with a
-    progress bar (a terminal only, not under --json)."""
-    from twipr_bringup.offline.sweep import STREAM_FILE, run_sweep
-    from twipr_bringup.progress import progress_bar
-
-    total = len(sc.plan(args.runs))
-    with progress_bar(total, sc.name, unit="run", quiet=args.json or total < 2) as bar:
-        def on_row(row: Mapping[str, Any], done: int, total: int) -> None:
-            bar.update(done - bar.n)
-
-        return run_sweep(sc, args.runs, out_file=None if args.out is None
-                         else args.out / STREAM_FILE, resume=args.resume,
-                         cluster=args.cluster, processes=args.processes, on_row=on_row)
-
-
-@quiet_cli
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of `twipr-scenario`; returns the exit status (0 met, 1 not, 2 bad,
-    130 interrupted)."""
-    from twipr_bringup.offline.cluster import ClusterError
-    from twipr_bringup.offline.sweep import STREAM_FILE, SweepError  # it builds on this module
-    from twipr_bringup.progress import CountProgress, write_line
-
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if argv in (["--list"], ["list"]):
-        print("\n".join(_list_lines()))
-        return EXIT_OK
-    args = build_parser().parse_args(argv)
-    usage = None
-    if args.graph and args.runs is not None:
-        usage = "--graph runs the scenario's own seeds; --runs is ROS-free only"
-    elif args.graph and (args.cluster or args.resume):
-        usage = "--cluster and --resume are for ROS-free runs, not --graph"
-    elif args.resume and args.out is None:
-        usage = "--resume needs the --out DIR of the sweep to continue"
-    if usage is not None:
-        sys.stderr.write(f"twipr-scenario: error: {usage}\n")
-        return EXIT_USAGE
-    sweep = None
-    try:
-        sc = load_scenario(args.scenario, args.sets)
-        if args.graph:
-            out = args.out or Path("runs") / f"scenario-{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-            bar = CountProgress(f"{sc.name} (graph)", unit="run", quiet=args.json)
-            try:
-                results = run_graph(sc, out, composed=args.composed, progress=bar,
-                                    say=lambda t: write_line(f"[twipr-scenario] {t}"))
-            finally:
-                bar.done()
-        else:
-            out = args.out
-            sweep = _sweep(sc, args)
-            results = sweep.results
-    except (ScenarioError, SweepError, ClusterError) as exc:
-        sys.stderr.write(f"twipr-scenario: error: {_one_line(exc)}\n")
-        return EXIT_USAGE
-    except (ValueError, TypeError) as exc:  # e.g. a goal the reference rejects
-        sys.stderr.write(f"twipr-scenario: error: {args.scenario}: {_one_line(exc)}\n")
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        sys.stderr.write("twipr-scenario: interrupted before the runs started; nothing new "
-                         "was written\n")
-        return EXIT_INTERRUPTED
-    if sweep is not None and not sweep.complete:
-        where = (f"; the {len(sweep.rows)} finished runs are in {out / STREAM_FILE}, continue "
-                 f"with the same command and --resume" if out is not None else
-                 " (nothing kept: give --out DIR to keep finished runs and --resume)")
-        sys.stderr.write(f"twipr-scenario: {sc.name}: interrupted after {len(sweep.rows)} of "
-                         f"{sweep.total} runs, no result{where}\n")
-        return EXIT_INTERRUPTED
-    summary = summarize(results)
-    n_met = sum(r.met for r in results)
-    report = {"scenario": sc.to_dict(), "mode": "graph" if args.graph else "runner",
-              "runs": [r.to_dict() for r in results], "summary": summary,
-              "met": n_met == len(results), "bar": PAPER_BAR.__dict__}
-    report = _clean(report)
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "results.json").write_text(json.dumps(report, indent=1, allow_nan=False) + "\n",
-                                          encoding="utf-8")
-        if args.runs is not None:
-            from twipr_bringup.review.sweep_report import write_sweep_report
-
-            (out / "summary.md").write_text(summary_table(summary) + "\n", encoding="utf-8")
-            sweep_figure(sc, results, out / "sweep.png")
-            if sweep is not None:
-                write_sweep_report(sc, sweep.rows, out, sweep.total)
-    if args.json:
-        print(json.dumps(report, allow_nan=False))
-    else:
-        if args.runs is None or len(results) <= 20:
-            for r in results:
-                print(format_run(sc, r))
-        else:
-            for r in results:
-                if not r.met:
-                    print(format_run(sc, r))
-        if args.runs is not None:
-            print(summary_table(summary))
-        where = f"; results in {out}" if out is not None else ""
-        print(f"twipr-scenario: {sc.name}: {n_met}/{len(results)} runs met the expectation"
-              f"{where}")
-    return EXIT_OK if n_met == len(results) else EXIT_FAIL
-
-
 def _clean(v: Any) -> Any:
     """JSON-ready: non-finite floats become None (a graph run that produced no data)."""
     if isinstance(v, float) and not math.isfinite(v):
@@ -994,6 +673,3 @@ def scenario_names(paths: Iterable[Path] | None = None) -> list[str]:
     """Names (file stems) of the shipped scenarios."""
     return [p.stem for p in (shipped_scenarios() if paths is None else paths)]
 
-
-if __name__ == "__main__":
-    raise SystemExit(main())

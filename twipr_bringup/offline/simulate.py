@@ -6,7 +6,7 @@
 
 Default: the paper's Sec. 5 move, 1 m straight ahead, robust PI, 5 s. Prints a short
 human-readable summary, or with --json one JSON object with the keys of
-`twipr_bringup.offline.metrics.METRIC_KEYS` and `PLAN_KEYS` (the band-entry and rest
+`twipr_bringup.metrics.METRIC_KEYS` and `PLAN_KEYS` (the band-entry and rest
 times beside their floors in the summary). Bad input exits with status 2 and one line
 on stderr (no traceback).
 """
@@ -19,7 +19,7 @@ import math
 import sys
 from collections.abc import Sequence
 
-from twipr_bringup.offline.metrics import METRIC_KEYS, PLAN_KEYS
+from twipr_bringup.metrics import METRIC_KEYS, PLAN_KEYS
 from twipr_control.current_pi import DESIGN_NAMES
 from twipr_control.reference import FLOOR_1M_BAND_S, FLOOR_1M_REST_S
 from twipr_msgs_py.cli import EXIT_USAGE, OneLineParser, finite, integer_in, quiet_cli

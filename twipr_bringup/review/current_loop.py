@@ -117,7 +117,7 @@ def current_loop_metrics(run: RunData, supply_voltage: float = DEFAULT_SUPPLY_VO
     largest_step (dict or None), max_overshoot_pct, median_t2_ms, voltage_saturation,
     setpoint_saturation (fractions of samples at ±supply / ±current limit).
     """
-    from twipr_bringup.offline.metrics import saturation_fraction, tracking_rms
+    from twipr_bringup.metrics import saturation_fraction, tracking_rms
 
     out: dict[str, Any] = {"supply_voltage_v": supply_voltage,
                            "current_limit_a": current_limit, "step_min_a": step_min,

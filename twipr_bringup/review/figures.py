@@ -1,6 +1,6 @@
 """Figures of recorded runs in the style of the paper's Fig. 10-20 (PNG, Agg, no pyplot).
 
-Each function takes the arrays of `twipr_bringup.review.cli.RunData` and writes PNG files;
+Each function takes the arrays of `twipr_bringup.review.data.RunData` and writes PNG files;
 they use matplotlib's object API (`Figure` + Agg canvas), so no GUI backend or global
 pyplot state is involved and they are safe to call from any process.
 """
@@ -16,11 +16,11 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from twipr_bringup.offline.metrics import PAPER_BAR
-from twipr_bringup.viz.strip import pose_strip_figure
+from twipr_bringup.metrics import PAPER_BAR
+from twipr_bringup.review.strip import pose_strip_figure
 
 if TYPE_CHECKING:
-    from twipr_bringup.review.cli import RunData
+    from twipr_bringup.review.data import RunData
 
 PITCH_BAND_DEG = PAPER_BAR.pitch_abs_deg  # [deg] the paper's pitch interval (Sec. 5.1)
 YAW_BAND_DEG = PAPER_BAR.yaw_abs_deg  # [deg] the paper's yaw interval (Sec. 5.1)
@@ -29,7 +29,9 @@ SIZE = (7.0, 3.6)  # [in]
 COLORS = ("tab:blue", "black", "tab:red", "tab:green", "tab:purple", "tab:orange")
 
 
-def _new(rows: int = 1, size: tuple[float, float] = SIZE) -> tuple[Figure, Any]:
+def new_figure(rows: int = 1, size: tuple[float, float] = SIZE) -> tuple[Figure, Any]:
+    """A figure of `rows` stacked axes sharing x (size [in] for one row), on an Agg
+    canvas with the review's grid: (figure, array of axes)."""
     fig = Figure(figsize=(size[0], size[1] * (1 if rows == 1 else 0.75 * rows)), dpi=DPI)
     FigureCanvasAgg(fig)
     axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
@@ -38,7 +40,8 @@ def _new(rows: int = 1, size: tuple[float, float] = SIZE) -> tuple[Figure, Any]:
     return fig, axes
 
 
-def _save(fig: Figure, path: Path) -> Path:
+def save_figure(fig: Figure, path: Path) -> Path:
+    """Lay out `fig` and write it to `path` as PNG (making its folder); returns path."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(path, format="png")
@@ -52,19 +55,19 @@ def _band(ax: Any, value: float, label: str) -> None:
 
 def tilt_figure(run: RunData, path: Path) -> Path:
     """Fig. 10/13: pitch angle [deg] vs time, ground truth and estimate."""
-    fig, (ax,) = _new()
+    fig, (ax,) = new_figure()
     for traj, name, style in ((run.ground_truth, "true", "-"), (run.estimate, "estimate", "--")):
         if traj is not None:
             ax.plot(run.seconds(traj.t_ns), np.degrees(traj.pitch), style, lw=1, label=name)
     _band(ax, PITCH_BAND_DEG, f"±{PITCH_BAND_DEG:g}°")
     ax.set(xlabel="time [s]", ylabel="pitch θ [deg]", title=f"Tilt angle — {run.info.label}")
     ax.legend(loc="best", fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def heading_figure(run: RunData, path: Path) -> Path:
     """Fig. 11/14: yaw (heading) angle [deg] vs time."""
-    fig, (ax,) = _new()
+    fig, (ax,) = new_figure()
     for traj, name, style in ((run.ground_truth, "true", "-"), (run.estimate, "estimate", "--")):
         if traj is not None:
             ax.plot(run.seconds(traj.t_ns), np.degrees(traj.yaw), style, lw=1, label=name)
@@ -74,12 +77,12 @@ def heading_figure(run: RunData, path: Path) -> Path:
         _band(ax, YAW_BAND_DEG, f"±{YAW_BAND_DEG:g}°")
     ax.set(xlabel="time [s]", ylabel="yaw ψ [deg]", title=f"Heading angle — {run.info.label}")
     ax.legend(loc="best", fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def position_figure(run: RunData, path: Path) -> Path:
     """Fig. 12/15: position X, Y [m] vs time with the goal."""
-    fig, axes = _new(2)
+    fig, axes = new_figure(2)
     for traj, name, style in ((run.ground_truth, "true", "-"), (run.estimate, "estimate", "--")):
         if traj is not None:
             t = run.seconds(traj.t_ns)
@@ -93,12 +96,12 @@ def position_figure(run: RunData, path: Path) -> Path:
     axes[0].set(ylabel="X [m]", title=f"Position — {run.info.label}")
     axes[1].set(xlabel="time [s]", ylabel="Y [m]")
     axes[0].legend(loc="best", fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def path_figure(run: RunData, path: Path) -> Path:
     """Top view of the driven path (Y over X) with the goals."""
-    fig, (ax,) = _new(size=(5.0, 4.0))
+    fig, (ax,) = new_figure(size=(5.0, 4.0))
     for traj, name, style in ((run.ground_truth, "true", "-"), (run.estimate, "estimate", "--")):
         if traj is not None:
             ax.plot(traj.X, traj.Y, style, lw=1, label=name)
@@ -109,12 +112,12 @@ def path_figure(run: RunData, path: Path) -> Path:
     ax.set(xlabel="X [m]", ylabel="Y [m]", title=f"Path — {run.info.label}")
     ax.set_aspect("equal", adjustable="datalim")
     ax.legend(loc="best", fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def current_figure(run: RunData, side: str, path: Path) -> Path:
     """Fig. 16/17: measured motor current vs the LQR setpoint [A] of one wheel."""
-    fig, (ax,) = _new()
+    fig, (ax,) = new_figure()
     meas, ref = run.currents.get(side), run.setpoints.get(side)
     if ref is not None:
         ax.step(run.seconds(ref.t_ns), ref.y, where="post", lw=0.8, color="tab:red",
@@ -125,12 +128,12 @@ def current_figure(run: RunData, side: str, path: Path) -> Path:
     ax.set(xlabel="time [s]", ylabel="current [A]",
            title=f"{side.capitalize()} motor current — {run.info.label}")
     ax.legend(loc="best", fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def voltage_figure(run: RunData, path: Path, supply: float | None = None) -> Path:
     """Fig. 9 style: PI voltage commands [V] of both motors."""
-    fig, (ax,) = _new()
+    fig, (ax,) = new_figure()
     for side, color in (("left", "tab:blue"), ("right", "tab:orange")):
         sig = run.voltages.get(side)
         if sig is not None:
@@ -139,7 +142,7 @@ def voltage_figure(run: RunData, path: Path, supply: float | None = None) -> Pat
         _band(ax, supply, f"±{supply:g} V supply")
     ax.set(xlabel="time [s]", ylabel="voltage [V]", title=f"Motor voltages — {run.info.label}")
     ax.legend(loc="best", fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def step_figure(run: RunData, current_loop: dict[str, Any], path: Path) -> Path | None:
@@ -149,7 +152,7 @@ def step_figure(run: RunData, current_loop: dict[str, Any], path: Path) -> Path 
     steps = [(s, st) for s, st in steps if st]
     if not steps:
         return None
-    fig, axes = _new(len(steps))
+    fig, axes = new_figure(len(steps))
     for ax, (side, st) in zip(axes, steps, strict=True):
         meas, ref = run.currents[side], run.setpoints[side]
         t0 = st["t_s"]
@@ -168,7 +171,7 @@ def step_figure(run: RunData, current_loop: dict[str, Any], path: Path) -> Path 
                      f"{st['overshoot_pct']:.1f} %, T2% {t2}")
         ax.legend(loc="best", fontsize=8)
     axes[-1].set(xlabel="time since the PI took the new setpoint [ms]")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def run_figures(run: RunData, out_dir: Path, current_loop: dict[str, Any] | None = None
@@ -203,7 +206,7 @@ def overlay_figures(runs: Sequence[RunData], out_dir: Path) -> list[Path]:
               lambda tr: np.degrees(tr.yaw)))
     paths = []
     for fname, ylabel, title, get in specs:
-        fig, (ax,) = _new()
+        fig, (ax,) = new_figure()
         for n, run in enumerate(runs):
             traj = run.ground_truth if run.ground_truth is not None else run.estimate
             if traj is None:
@@ -214,7 +217,7 @@ def overlay_figures(runs: Sequence[RunData], out_dir: Path) -> list[Path]:
             _band(ax, PITCH_BAND_DEG, f"±{PITCH_BAND_DEG:g}°")
         ax.set(xlabel="time [s]", ylabel=ylabel, title=title)
         ax.legend(loc="best", fontsize=8)
-        paths.append(_save(fig, out_dir / fname))
+        paths.append(save_figure(fig, out_dir / fname))
     return paths
 
 
@@ -238,7 +241,7 @@ def box_figure(panels: Sequence[tuple[str, dict[str, Sequence[float]]]], path: P
         ax.grid(True, alpha=0.3)
     if title:
         fig.suptitle(title, fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def histogram_figure(panels: Sequence[tuple[str, dict[str, Sequence[float]], float | None]],
@@ -267,4 +270,4 @@ def histogram_figure(panels: Sequence[tuple[str, dict[str, Sequence[float]], flo
             ax.legend(fontsize=7)
     if title:
         fig.suptitle(title, fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)

@@ -26,12 +26,12 @@ from twipr_msgs_py.params.file import ParamsFileError, read_params_file
 def sec5_metrics(run: RunData) -> dict[str, Any]:
     """The paper's Sec. 5 figures (keys of `twipr-simulate --json`) of one run.
 
-    Computed as twipr-goal and the demo compute them live: twipr_bringup.offline.metrics.run_metrics
+    Computed as twipr-goal and the demo compute them live: twipr_bringup.metrics.run_metrics
     on the ground-truth samples stamped at or after the goal's arrival (the stamp of the
     LQR's /plan answering the goal; the goal's log time if no plan was recorded). Without
     a goal the whole run is judged against its initial pose (balancing in place).
     """
-    from twipr_bringup.offline.metrics import run_metrics
+    from twipr_bringup.metrics import run_metrics
 
     traj = run.ground_truth if run.ground_truth is not None else run.estimate
     assert traj is not None

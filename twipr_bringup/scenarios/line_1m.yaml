@@ -1,5 +1,5 @@
 # The paper's Sec. 5 move: 1 m straight ahead, robust PI, judged by the paper's bar
-# (twipr_bringup.offline.metrics.PAPER_BAR: 2 cm by 3.6 s, |pitch| <= 3 deg, |yaw| <= 0.3 deg).
+# (twipr_bringup.metrics.PAPER_BAR: 2 cm by 3.6 s, |pitch| <= 3 deg, |yaw| <= 0.3 deg).
 name: line_1m
 description: The paper's 1 m line (Sec. 5), robust PI, held to the paper's bar
 pi: robust

@@ -33,7 +33,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.utilities import remove_ros_args
 
 from twipr_bringup.graph import RECORDER
-from twipr_bringup.offline.metrics import POSITION_TOL_M, YAW_TOL_DEG, run_metrics
+from twipr_bringup.metrics import POSITION_TOL_M, YAW_TOL_DEG, run_metrics
 from twipr_control.goals import goal_fields
 from twipr_msgs_py.cli import positive, quiet_cli
 from twipr_msgs_py.convert import (

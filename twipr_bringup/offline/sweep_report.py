@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from twipr_bringup.offline.metrics import LEAN_NAME, lean_abs_max_deg
+from twipr_bringup.metrics import LEAN_NAME, lean_abs_max_deg
 from twipr_bringup.offline.scenario import Scenario
 from twipr_bringup.review.report import html_image, html_page, html_table
 

@@ -19,7 +19,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
-from twipr_bringup.offline.metrics import PAPER_BAR
+from twipr_bringup.metrics import PAPER_BAR
 from twipr_bringup.viz.robot import params_of_run
 from twipr_sim.params import RobotParams
 from twipr_sim.urdf import body_shape

@@ -12,17 +12,15 @@ With `--foxglove` the graph also serves the live view (twipr_bringup.viz): the d
 how to connect and, on a terminal, waits for Enter before it sends the goal (sim time
 stands still until then); without a terminal it goes on at once.
 
-Exit 0 only if the paper's bar (`twipr_bringup.offline.metrics.PAPER_BAR`) is met on the ground
+Exit 0 only if the paper's bar (`twipr_bringup.metrics.PAPER_BAR`) is met on the ground
 truth and the graph shut down cleanly.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import math
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -31,7 +29,9 @@ from pathlib import Path
 from typing import Any
 
 from twipr_bringup.graph import configuration_name
-from twipr_bringup.offline.metrics import PAPER_BAR, check_bar
+from twipr_bringup.metrics import PAPER_BAR, check_bar
+from twipr_bringup.session.graph_session import GraphSession
+from twipr_bringup.tools.goal import GoalDeliveryError, format_figures
 from twipr_bringup.viz.bridge import DEFAULT_HOST, DEFAULT_PORT, LAYOUT_FILE, port_free
 from twipr_control.current_pi import DESIGN_NAMES
 from twipr_msgs_py.cli import integer_in, quiet_cli
@@ -43,21 +43,6 @@ __all__ = ["main"]
 
 def _say(text: str) -> None:
     print(f"[demo] {text}", flush=True)
-
-
-def _stop(proc: subprocess.Popen[bytes], timeout: float = 40.0) -> int | None:
-    """SIGINT to bringup (it stops its nodes in order); SIGKILL its group if it hangs."""
-    if proc.poll() is None:
-        try:
-            os.kill(proc.pid, signal.SIGINT)
-            return proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-            return None
-        except ProcessLookupError:
-            pass
-    return proc.returncode
 
 
 def _wait_for_viewer(port: int) -> None:
@@ -110,16 +95,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
-
-    from twipr_bringup.tools.goal import GoalClient, GoalDeliveryError, format_figures
-
     record: Path | None = None
-    if not args.no_record and importlib.util.find_spec("twipr_bringup.rosbag.recorder_node"):
+    if not args.no_record:
         record = args.runs / f"demo-{time.strftime('%Y%m%d-%H%M%S')}"
-    cmd = [sys.executable, "-m", "twipr_bringup.launch.bringup", "--clock", "lockstep",
-           "--wait-for-goal"]
+    cmd = ["--clock", "lockstep", "--wait-for-goal"]
     if args.composed:
         cmd.append("--composed")
     if args.pi:
@@ -132,13 +111,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         cmd += ["--record", str(record)]
     if args.foxglove:
         cmd += ["--foxglove", "--foxglove-port", str(args.foxglove_port)]
-    _say(f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}: " + " ".join(cmd[1:]))
+    session = GraphSession(cmd, name="twipr_demo")
+    _say(f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}: " + " ".join(session.argv[1:]))
     wall0 = time.monotonic()
-    bringup = subprocess.Popen(cmd, process_group=0)
-
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
-    client = GoalClient(context=ctx, name="twipr_demo")
+    session.start()
+    client = session.client
     goal = (args.distance, 0.0, 0.0)
     fails: list[str] = []
     gt: dict[str, Any] | None = None
@@ -178,22 +155,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         _say("interrupted")
         fails = ["interrupted"]
     finally:
-        client.destroy()
-        rclpy.shutdown(context=ctx)
-        rc = _stop(bringup)
+        rc = session.stop()
         _say(f"twipr-bringup exited with code {rc}")
         if rc != 0 and not fails:
             fails.append(f"twipr-bringup did not shut down cleanly (exit code {rc})")
 
-    if record is not None and importlib.util.find_spec("twipr_bringup.review.cli"):
+    if record is not None:
         _say(f"reviewing the bag in {record}")
         review = subprocess.run([sys.executable, "-m", "twipr_bringup.review.cli", str(record)],
                                 check=False)
         if review.returncode != 0:
             _say(f"twipr-review exited with code {review.returncode}")
         _say(f"bag and review report: {record.resolve()}")
-    elif record is not None:
-        _say(f"bag recorded in {record.resolve()}")
 
     if fails:
         _say("paper's bar NOT met: " + "; ".join(fails))
