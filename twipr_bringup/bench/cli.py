@@ -9,8 +9,6 @@ import argparse
 import atexit
 import contextlib
 import datetime as _dt
-import importlib
-import inspect
 import json
 import math
 import os
@@ -28,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from twipr_bringup.graph import NODES, RECORDER
 from twipr_bringup.launch.supervisor import LineCollector
 from twipr_bringup.metrics import FALL_PITCH_DEG  # the crash angle [deg]
 from twipr_bringup.processes import signal_group, start_group
@@ -74,7 +73,6 @@ class Mode:
     runner_repeats: int  # best of
     batch_runs: int
     batch_sim: float  # [s] per batch run
-    fallback_batch_runs: int  # runs of the bench's own (sequential) batch fallback
     baseline_sim: float  # [s] sim time of the solve_ivp baseline
     review_bag_s: float  # [s] length of the bag reviewed (scaled to 60 s if shorter)
     review_run_sim: float  # [s] of a real ClosedLoop run in that bag (the rest repeats)
@@ -85,11 +83,11 @@ class Mode:
 
 
 QUICK = Mode(quick=True, graph_sim=2.0, repeats=1, realtime_window=5.0, runner_sim=2.0,
-             runner_repeats=1, batch_runs=20, batch_sim=2.0, fallback_batch_runs=3,
+             runner_repeats=1, batch_runs=20, batch_sim=2.0,
              baseline_sim=0.5, review_bag_s=60.0, review_run_sim=5.0, skeleton_sim=1.0,
              skeleton_all=False, skeleton_repeats=1, pipelined_run=False)
 FULL = Mode(quick=False, graph_sim=5.0, repeats=3, realtime_window=15.0, runner_sim=5.0,
-            runner_repeats=3, batch_runs=200, batch_sim=5.0, fallback_batch_runs=20,
+            runner_repeats=3, batch_runs=200, batch_sim=5.0,
             baseline_sim=2.0, review_bag_s=60.0, review_run_sim=60.0, skeleton_sim=2.0,
             skeleton_all=True, skeleton_repeats=3, pipelined_run=True)
 
@@ -678,79 +676,31 @@ def _bringup_help() -> str:
 
 
 # ---------------------------------------------------------------------------------------
-# Runner figures: twipr_bringup.offline.speed when it exists, else fallbacks
+# Runner figures: twipr_bringup.offline.speed
 # ---------------------------------------------------------------------------------------
 
-def _speed_module() -> Any:
-    try:
-        return importlib.import_module("twipr_bringup.offline.speed")
-    except ModuleNotFoundError as exc:
-        if exc.name == "twipr_bringup.offline.speed":
-            return None
-        raise
-
-
-def _call(fn: Callable[..., Any], **kw: Any) -> Any:
-    """Call with the keyword arguments `fn` accepts."""
-    params = inspect.signature(fn).parameters
-    if not any(p.kind is p.VAR_KEYWORD for p in params.values()):
-        kw = {k: v for k, v in kw.items() if k in params}
-    return fn(**kw)
-
-
-def _fallback_single(duration: float, seed: int = 0) -> float:
-    from twipr_bringup.offline.runner import ClosedLoop
-
-    loop = ClosedLoop(pi="robust", seed=seed)
-    t0 = time.perf_counter()
-    loop.run(goal=GOAL, duration=duration)
-    return duration / (time.perf_counter() - t0)
-
-
-def _fallback_batch(n_runs: int, duration: float) -> float:
-    from twipr_bringup.offline.runner import ClosedLoop
-
-    t0 = time.perf_counter()
-    for seed in range(n_runs):
-        ClosedLoop(pi="robust", seed=seed).run(goal=GOAL, duration=duration)
-    return n_runs * duration / (time.perf_counter() - t0)
-
-
 def runner_figures(mode: Mode, errors: dict[str, str]) -> tuple[dict[str, Any], dict[str, Any]]:
-    speed = _speed_module()
+    """The ROS-free runner's RTFs (one run, a batch, the solve_ivp baseline); a figure
+    that fails is None, with its error in `errors`."""
+    from twipr_bringup.offline import speed
+
     figs: dict[str, Any] = {}
     det: dict[str, Any] = {}
 
-    def attempt(key: str, name: str, kw: dict[str, Any], fallback: Callable[[], float] | None,
-                fallback_text: str, repeats: int = 1) -> None:
-        fn = getattr(speed, name, None) if speed is not None else None
-        if fn is not None:
-            try:
-                figs[key] = float(_call(fn, **kw))
-                det[key] = {**kw, "source": f"twipr_bringup.offline.speed.{name}"}
-                return
-            except Exception as exc:
-                errors[key] = f"twipr_bringup.offline.speed.{name}: {exc!r}; used the fallback"
-        if fallback is None:
+    def attempt(key: str, fn: Callable[..., float], kw: dict[str, Any]) -> None:
+        det[key] = {**kw, "source": f"twipr_bringup.offline.speed.{fn.__name__}"}
+        try:
+            figs[key] = float(fn(**kw))
+        except Exception as exc:  # one failed figure must not lose the others
             figs[key] = None
-            det[key] = {"source": "none (twipr_bringup.offline.speed not available)"}
-            return
-        figs[key] = max(fallback() for _ in range(repeats))
-        det[key] = {**kw, "source": fallback_text, "best_of": repeats}
+            errors[key] = f"twipr_bringup.offline.speed.{fn.__name__}: {exc!r}"
 
-    d = mode.runner_sim
-    attempt("rtf_runner_single", "runner_rtf", {"duration": d, "seed": 0},
-            lambda: _fallback_single(d), "bench fallback: ClosedLoop(pi='robust', seed=0)"
-            ".run(goal=(1, 0, 0))", mode.runner_repeats)
-    if speed is not None and hasattr(speed, "batch_rtf"):
-        n, bd = mode.batch_runs, mode.batch_sim
-    else:
-        n, bd = mode.fallback_batch_runs, mode.batch_sim
-    attempt("rtf_runner_batch", "batch_rtf", {"n_runs": n, "duration": bd},
-            lambda: _fallback_batch(n, bd), "bench fallback: sequential ClosedLoop runs, "
-            "seeds 0..n-1")
-    attempt("rtf_baseline_solve_ivp", "solve_ivp_baseline_rtf", {"duration": mode.baseline_sim},
-            None, "")
+    attempt("rtf_runner_single", speed.runner_rtf,
+            {"duration": mode.runner_sim, "seed": 0, "repeat": mode.runner_repeats})
+    attempt("rtf_runner_batch", speed.batch_rtf,
+            {"n_runs": mode.batch_runs, "duration": mode.batch_sim})
+    attempt("rtf_baseline_solve_ivp", speed.solve_ivp_baseline_rtf,
+            {"duration": mode.baseline_sim})
     return figs, det
 
 
@@ -849,13 +799,7 @@ def write_review_bag(folder: Path, duration: float = 60.0, run_sim: float | None
 
         from std_msgs.msg import String
 
-        try:
-            from twipr_bringup.graph import NODES, RECORDER
-            ready = [n.name for n in (*NODES, RECORDER)]
-        except ImportError:
-            ready = ["twipr_plant", "twipr_current_pi_left", "twipr_current_pi_right",
-                     "twipr_estimator", "twipr_lqr", "twipr_recorder"]
-        for node in ready:
+        for node in [n.name for n in (*NODES, RECORDER)]:
             put(tp.READY.name, serialize_message(String(data=node)), 0)
         put(tp.GOAL_POSE.name, serialize_message(convert.goal_pose(*GOAL)), 0)
         from nav_msgs.msg import Path as PathMsg
@@ -958,10 +902,6 @@ def graph_layout() -> dict[str, Any]:
     """How the graph's current loops are laid out today (for the matching skeleton row):
     PI nodes, and whether the default current-loop delay (robot.current_loop_delay_samples
     in the params file) is one sample or more, which lets the graph pipeline."""
-    try:
-        from twipr_bringup.graph import NODES
-    except ImportError:  # older layout: the table lived in bringup
-        from twipr_bringup.launch.bringup import NODES
     n_pi = sum(1 for n in NODES if "current_pi" in n.module) or 2
     delay = _file_delay(_shared_params())
     return {"pis": 1 if n_pi == 1 else 2, "pipelined": bool(delay is not None and delay >= 1),
@@ -1054,10 +994,10 @@ def measure_all(mode: Mode, quiet: bool = False) -> dict[str, Any]:
     if mode.quick:
         notes.append(f"--quick: graph runs {mode.graph_sim:g} s sim, once each; realtime "
                      f"window {mode.realtime_window:g} s; runner {mode.runner_sim:g} s; batch "
-                     f"{mode.batch_runs} x {mode.batch_sim:g} s (fallback "
-                     f"{mode.fallback_batch_runs}); review bag: a {mode.review_run_sim:g} s "
-                     f"run, its last second repeated to {mode.review_bag_s:g} s; skeleton "
-                     f"{mode.skeleton_sim:g} s, 2-PI rows and the graph's layout only")
+                     f"{mode.batch_runs} x {mode.batch_sim:g} s; review bag: a "
+                     f"{mode.review_run_sim:g} s run, its last second repeated to "
+                     f"{mode.review_bag_s:g} s; skeleton {mode.skeleton_sim:g} s, 2-PI rows "
+                     "and the graph's layout only")
     else:
         notes.append(f"full: graph runs {mode.graph_sim:g} s sim, median of {mode.repeats}; "
                      f"realtime window {mode.realtime_window:g} s; skeleton {mode.skeleton_sim:g}"
