@@ -97,7 +97,7 @@ class GraphSession:
 
     def reset(self, timeout: float = 10.0) -> tuple[int, str]:
         """Call /twipr/reset (`twipr_bringup.tools.reset.reset`): (exit code, message)."""
-        return reset(self.client.node, timeout)
+        return reset(self.client.node, timeout, executor=self.client.executor)
 
     def stop(self) -> int | None:
         """Destroy the clients and the Context, then stop bringup: SIGINT, SIGKILL to its

@@ -26,8 +26,9 @@ from twipr_msgs_py.topics import RESET_SERVICE
 __all__ = ["main", "reset"]
 
 
-def reset(node: object, timeout: float) -> tuple[int, str]:
-    """Call /twipr/reset from `node` (an rclpy Node) within `timeout` [s] of wall time.
+def reset(node: object, timeout: float, executor: object = None) -> tuple[int, str]:
+    """Call /twipr/reset from `node` (an rclpy Node) within `timeout` [s] of wall time,
+    spinning `executor` (None: rclpy's global one, on the default Context).
 
     Returns
     -------
@@ -42,7 +43,7 @@ def reset(node: object, timeout: float) -> tuple[int, str]:
         return 3, (f"no {RESET_SERVICE} service within {timeout:g} s (is twipr-bringup "
                    "running on this ROS_DOMAIN_ID?)")
     future = client.call_async(Trigger.Request())
-    rclpy.spin_until_future_complete(node, future, timeout_sec=max(
+    rclpy.spin_until_future_complete(node, future, executor=executor, timeout_sec=max(
         0.0, deadline - time.monotonic()))
     if not future.done() or future.result() is None:
         return 3, f"no answer from {RESET_SERVICE} within {timeout:g} s"
