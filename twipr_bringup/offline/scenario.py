@@ -14,6 +14,7 @@ scenarios live in twipr_bringup/scenarios/ and can be named without the path
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -35,6 +36,7 @@ from twipr_control.current_pi import DESIGN_NAMES
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.params.file import read_params_file
 from twipr_msgs_py.params.overrides import apply_sets, apply_values, parse_set
+from twipr_msgs_py.params.schema import ParamSpec, Section, param
 
 __all__ = [
     "SCENARIO_DIR",
@@ -60,15 +62,72 @@ EXIT_INTERRUPTED = 130  # Ctrl-C: the shell's code for SIGINT
 
 TOP_KEYS = ("name", "description", "params", "pi", "seeds", "duration", "goals", "pushes",
             "set", "expect", "spread", "spread_seed")
-GOAL_KEYS = ("t", "x", "y", "yaw", "yaw_deg")
-PUSH_KEYS = ("t", "force", "duration")
-EXPECT_KEYS = ("reached", "fallen", "final_error_max", "reach_time_max", "pitch_max_deg",
-               "yaw_max_deg")
 DISTRIBUTIONS = ("uniform", "normal")
 
 
 class ScenarioError(TwiprError, ValueError):
     """A scenario file that cannot run: one line 'FILE: key: reason'."""
+
+
+# --------------------------------------------------------------------------- the declarations
+# Each scalar of a scenario file is declared once with the parameter schema
+# (twipr_msgs_py.params.schema: type, unit, range), and checked by it; what spans several
+# keys (a goal's time against the duration, yaw or yaw_deg) is checked by load_scenario.
+
+
+@dataclass(frozen=True)
+class TopKeys(Section):
+    """The scenario file's top-level scalars."""
+
+    name: str = param("", "", "the scenario's name (default: the file's stem)")
+    description: str = param("", "", "what the scenario shows, first line for --list")
+    duration: float = param(5.0, "s", "simulated time of each run", 1e-9, MAX_DURATION)
+    spread_seed: int = param(0, "", "seed of the Monte Carlo draws", 0)
+    params: str = param("", "", "params file, relative to the scenario file")
+    seeds: int = param(0, "", "the noise seed, or a list of them", 0)
+
+
+@dataclass(frozen=True)
+class GoalKeys(Section):
+    """One entry of `goals` (x and y required; yaw [rad] or yaw_deg [deg])."""
+
+    t: float = param(0.0, "s", "sim time the goal is sent at", 0.0, MAX_DURATION)
+    x: float = param(0.0, "m", "goal X in the odom frame")
+    y: float = param(0.0, "m", "goal Y in the odom frame")
+    yaw: float = param(0.0, "rad", "goal heading")
+    yaw_deg: float = param(0.0, "deg", "goal heading")
+
+
+@dataclass(frozen=True)
+class PushKeys(Section):
+    """One entry of `pushes` (every key required)."""
+
+    t: float = param(0.0, "s", "sim time the push starts", 0.0, MAX_DURATION)
+    force: float = param(0.0, "N", "force along the body's forward axis")
+    duration: float = param(0.1, "s", "how long the force acts", 1e-9, MAX_DURATION)
+
+
+@dataclass(frozen=True)
+class ExpectKeys(Section):
+    """The `expect` block (the keys given are checked; see `Expect`)."""
+
+    reached: bool = param(True, "", "ends within 2 cm / 2 deg of the last goal")
+    fallen: bool = param(False, "", "|pitch from gravity| passed the crash angle")
+    final_error_max: float = param(0.02, "m", "distance from the last goal at the end", 1e-9)
+    reach_time_max: float = param(3.6, "s", "from the first goal into the band for good",
+                                  1e-9)
+    pitch_max_deg: float = param(3.0, "deg", "|pitch from gravity| bound over the run", 1e-9)
+    yaw_max_deg: float = param(0.3, "deg", "|yaw| bound over the run", 1e-9)
+
+
+GOAL_KEYS = tuple(sp.name for sp in GoalKeys.specs())
+PUSH_KEYS = tuple(sp.name for sp in PushKeys.specs())
+EXPECT_KEYS = tuple(sp.name for sp in ExpectKeys.specs())
+
+
+def _spec(section: type[Section], key: str, name: str) -> ParamSpec:
+    spec = next(s for s in section.specs() if s.name == key)
+    return dataclasses.replace(spec, name=name)
 
 
 # --------------------------------------------------------------------------- the format
@@ -282,7 +341,8 @@ def _one_line(exc: BaseException) -> str:
 
 
 class _Reader:
-    """Typed access to the scenario mapping, raising ScenarioError naming file and key."""
+    """The scenario mapping's structure and scalars, raising ScenarioError naming file and
+    key; scalars are checked by their declaration (`TopKeys`, `GoalKeys`, ...)."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -299,34 +359,32 @@ class _Reader:
                             f"unknown key (known: {', '.join(known)})")
         return value
 
-    def number(self, value: Any, key: str, low: float = -math.inf, high: float = math.inf,
-               low_open: bool = False) -> float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.fail(key, f"must be a number, got {_show(value)}")
-        v = float(value)
-        if not math.isfinite(v):
-            raise self.fail(key, f"must be finite, got {value!r}")
-        if v < low or (low_open and v == low) or v > high:
-            lo = "(" if low_open else "["
-            raise self.fail(key, f"{v:g} is outside {lo}{low:g}, {high:g}]")
-        return v
+    def value(self, section: type[Section], key: str, value: Any, where: str = "") -> Any:
+        """`value` checked by `section`'s declaration of `key`, named `where` (default
+        `key`) in the error: one line `FILE: WHERE ...`."""
+        try:
+            return _spec(section, key, where or key).check(value, ScenarioError)
+        except ScenarioError as exc:
+            raise ScenarioError(f"{self.path}: {exc}") from None
 
-    def integer(self, value: Any, key: str, low: int = 0) -> int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.fail(key, f"must be an integer, got {_show(value)}")
-        if value < low:
-            raise self.fail(key, f"must be >= {low}, got {value}")
-        return int(value)
+    def number(self, value: Any, where: str, default: Any = 0.0) -> Any:
+        """`value` checked as an undeclared parameter of `default`'s type (a finite
+        number; a bool for a bool default)."""
+        try:
+            return ParamSpec(where, default).check(value, ScenarioError)
+        except ScenarioError as exc:
+            raise ScenarioError(f"{self.path}: {exc}") from None
 
-    def boolean(self, value: Any, key: str) -> bool:
-        if not isinstance(value, bool):
-            raise self.fail(key, f"must be true or false, got {_show(value)}")
-        return value
-
-    def text(self, value: Any, key: str) -> str:
-        if not isinstance(value, str):
-            raise self.fail(key, f"must be a string, got {_show(value)}")
-        return value
+    def entry(self, section: type[Section], value: Any, where: str,
+              required: Sequence[str] = ()) -> dict[str, Any]:
+        """A mapping of `section`'s keys: unknown and missing (`required`) keys and each
+        value checked; {key: clean value} of the keys given."""
+        names = [sp.name for sp in section.specs()]
+        given = self.mapping(value, where, names)
+        for need in required:
+            if need not in given:
+                raise self.fail(f"{where}.{need}", "missing")
+        return {k: self.value(section, k, v, f"{where}.{k}") for k, v in given.items()}
 
     def items(self, value: Any, key: str) -> list[Any]:
         if not isinstance(value, list):
@@ -381,15 +439,14 @@ def load_scenario(path: str | Path, extra_sets: Sequence[str] = ()) -> Scenario:
         raise ScenarioError(f"{path}: the file is empty")
     data = rd.mapping(data, "", TOP_KEYS)
 
-    name = rd.text(data.get("name", path.stem), "name")
-    description = rd.text(data.get("description", ""), "description")
-    duration = rd.number(data.get("duration", 5.0), "duration", 0.0, MAX_DURATION,
-                         low_open=True)
+    name = rd.value(TopKeys, "name", data.get("name", path.stem))
+    description = rd.value(TopKeys, "description", data.get("description", ""))
+    duration = rd.value(TopKeys, "duration", data.get("duration", 5.0))
 
     # params file + set overrides, validated as bringup validates a params file
     params_file = None
     if "params" in data:
-        params_file = Path(rd.text(data["params"], "params"))
+        params_file = Path(rd.value(TopKeys, "params", data["params"]))
         if not params_file.is_absolute():
             params_file = path.parent / params_file
     try:
@@ -425,9 +482,10 @@ def load_scenario(path: str | Path, extra_sets: Sequence[str] = ()) -> Scenario:
     if isinstance(seeds_raw, list):
         if not seeds_raw:
             raise rd.fail("seeds", "must hold at least one seed")
-        seeds = tuple(rd.integer(s, f"seeds[{j}]") for j, s in enumerate(seeds_raw))
+        seeds = tuple(rd.value(TopKeys, "seeds", s, f"seeds[{j}]")
+                      for j, s in enumerate(seeds_raw))
     else:
-        seeds = (rd.integer(seeds_raw, "seeds"),)
+        seeds = (rd.value(TopKeys, "seeds", seeds_raw),)
 
     # goals
     if "goals" not in data:
@@ -438,55 +496,38 @@ def load_scenario(path: str | Path, extra_sets: Sequence[str] = ()) -> Scenario:
     goals: list[Goal] = []
     for j, g in enumerate(goals_raw):
         key = f"goals[{j}]"
-        g = rd.mapping(g, key, GOAL_KEYS)
-        for need in ("x", "y"):
-            if need not in g:
-                raise rd.fail(f"{key}.{need}", "missing")
+        g = rd.entry(GoalKeys, g, key, required=("x", "y"))
         if "yaw" in g and "yaw_deg" in g:
             raise rd.fail(f"{key}.yaw_deg", "give yaw [rad] or yaw_deg [deg], not both")
-        yaw = (math.radians(rd.number(g["yaw_deg"], f"{key}.yaw_deg")) if "yaw_deg" in g
-               else rd.number(g.get("yaw", 0.0), f"{key}.yaw"))
-        t = rd.number(g.get("t", 0.0), f"{key}.t", 0.0, duration)
+        yaw = math.radians(g["yaw_deg"]) if "yaw_deg" in g else g.get("yaw", 0.0)
+        t = g.get("t", 0.0)
         if t >= duration:
             raise rd.fail(f"{key}.t", f"{t:g} s is not before the end of the run "
                                       f"(duration {duration:g} s)")
         if goals and t <= goals[-1].t:
             raise rd.fail(f"{key}.t", f"{t:g} s is not after the previous goal's "
                                       f"{goals[-1].t:g} s")
-        goals.append(Goal(t, rd.number(g["x"], f"{key}.x"), rd.number(g["y"], f"{key}.y"),
-                          yaw))
+        goals.append(Goal(t, g["x"], g["y"], yaw))
 
     # pushes
     pushes: list[Push] = []
     for j, p in enumerate(rd.items(data.get("pushes") or [], "pushes")):
         key = f"pushes[{j}]"
-        p = rd.mapping(p, key, PUSH_KEYS)
-        for need in PUSH_KEYS:
-            if need not in p:
-                raise rd.fail(f"{key}.{need}", "missing")
-        t = rd.number(p["t"], f"{key}.t", 0.0, duration)
+        p = rd.entry(PushKeys, p, key, required=PUSH_KEYS)
+        t = p["t"]
         if t >= duration:
             raise rd.fail(f"{key}.t", f"{t:g} s is not before the end of the run "
                                       f"(duration {duration:g} s)")
-        pushes.append(Push(t, rd.number(p["force"], f"{key}.force"),
-                           rd.number(p["duration"], f"{key}.duration", 0.0, duration,
-                                     low_open=True)))
+        pushes.append(Push(t, p["force"], p["duration"]))
 
     # expectation
     if "expect" not in data:
         raise rd.fail("expect", "missing (what counts as success, e.g. {reached: true, "
                                 "final_error_max: 0.02})")
-    ex = rd.mapping(data["expect"], "expect", EXPECT_KEYS)
+    ex = rd.entry(ExpectKeys, data["expect"], "expect")
     if not ex:
         raise rd.fail("expect", "must check at least one of " + ", ".join(EXPECT_KEYS))
-    kw: dict[str, Any] = {}
-    for k in ("reached", "fallen"):
-        if k in ex:
-            kw[k] = rd.boolean(ex[k], f"expect.{k}")
-    for k in ("final_error_max", "reach_time_max", "pitch_max_deg", "yaw_max_deg"):
-        if k in ex:
-            kw[k] = rd.number(ex[k], f"expect.{k}", 0.0, low_open=True)
-    expect = Expect(**kw)
+    expect = Expect(**ex)
 
     # Monte Carlo spread
     spread: list[Spread] = []
@@ -511,7 +552,7 @@ def load_scenario(path: str | Path, extra_sets: Sequence[str] = ()) -> Scenario:
             raise rd.fail(f"{key}.uniform", f"low {a:g} is above high {b:g}")
         if dist == "normal" and b < 0.0:
             raise rd.fail(f"{key}.normal", f"std {b:g} is negative")
-        relative = rd.boolean(spec.get("relative", False), f"{key}.relative")
+        relative = rd.number(spec.get("relative", False), f"{key}.relative", False)
         nominal = _lookup(config, str(k))
         if nominal is None or isinstance(nominal, Mapping):
             raise rd.fail(key, "not a parameter of the params file (after set); spread "
@@ -520,7 +561,7 @@ def load_scenario(path: str | Path, extra_sets: Sequence[str] = ()) -> Scenario:
             raise rd.fail(f"{key}.relative", f"the nominal value {_show(nominal)} is not "
                                              "a number")
         spread.append(Spread(str(k), dist, a, b, relative))
-    spread_seed = rd.integer(data.get("spread_seed", 0), "spread_seed")
+    spread_seed = rd.value(TopKeys, "spread_seed", data.get("spread_seed", 0))
 
     return Scenario(path=path, name=name, description=description, designs=tuple(pis),
                     seeds=seeds, duration=duration, goals=tuple(goals), pushes=tuple(pushes),
