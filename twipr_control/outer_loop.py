@@ -226,8 +226,10 @@ class OuterLoopCore:
             if vel is None:  # take over from the plan's reference state, continuously
                 kind, fs = gen.current_plan.flat_state(t)
                 ref_pose = gen.sample(t).pose()
-                drive = fs[1:] if kind == "drive" else (0.0, 0.0, 0.0, 0.0)
-                yaw = fs[1:] if kind == "turn" else (0.0, 0.0, 0.0, 0.0)
+                rest = (0.0, 0.0, 0.0, 0.0)
+                now = (fs[1], fs[2], fs[3], fs[4])  # the flat output's 1st-4th derivatives
+                drive = now if kind == "drive" else rest
+                yaw = now if kind == "turn" else rest
                 vel = self.velocity = VelocityReference(gen, self.cmd_vel, t, ref_pose,
                                                         drive, yaw)
                 self.stopped_for = None

@@ -618,8 +618,9 @@ class ReferenceGenerator:
         P = np.polynomial.polynomial
         ders = [y] + [P.polyder(y, k) for k in range(1, 5)]
         ders = [np.pad(d, (0, len(y) - len(d))) for d in ders]
-        rows = [sum(self._W[i, k] * ders[k] for k in range(4)) for i in range(4)]
-        rows.append(sum(self._wu[k] * ders[k] for k in range(5)))
+        zero = np.zeros(len(y))  # sum's start: 0 + a is a, exactly
+        rows = [sum((self._W[i, k] * ders[k] for k in range(4)), zero) for i in range(4)]
+        rows.append(sum((self._wu[k] * ders[k] for k in range(5)), zero))
         return tuple(tuple(float(v) for v in r) for r in rows)
 
     def _turn_channels(self, y: np.ndarray) -> tuple[tuple[float, ...], ...]:
@@ -756,7 +757,8 @@ class ReferenceGenerator:
         # first within 5 % of the bound, else the one with the smallest peak
         best: tuple[float, Phase] | None = None
         for scale in _BRAKE_RAMPS:
-            pcs = _to_rest(*fs, a_max=a_max, tau=p.ramp_time * scale)
+            pcs = _to_rest(fs[0], fs[1], fs[2], fs[3], fs[4], a_max=a_max,
+                           tau=p.ramp_time * scale)
             out = self._make_phase(ph.kind, t0, ph.origin, ph.heading, pcs, braking=True,
                                    v_scale=ph.v_scale, forward=ph.forward)
             pk = self._peaks(out)

@@ -69,7 +69,7 @@ class _ModelMethods(Section):
     def design_delay(self, robot_delay: float) -> float:
         """The delay [samples] the robust PI is designed for: the model's own if ≥ 0,
         else the driver's configured delay `robot_delay` [samples]."""
-        d = self.current_loop_delay_samples  # type: ignore[attr-defined]
+        d = self.current_loop_delay_samples
         return float(robot_delay) if d < 0.0 else float(d)
 
     def __getattr__(self, name: str) -> Any:
@@ -80,7 +80,7 @@ class _ModelMethods(Section):
         return getattr(self.as_robot(), name)
 
 
-ModelParams = dataclasses.make_dataclass(
+ModelParams: type[_ModelMethods] = dataclasses.make_dataclass(
     "ModelParams",
     [*(_robot_field(n) for n in MODEL_FIELDS),
      ("current_loop_delay_samples", float, param(

@@ -17,7 +17,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 from twipr_msgs_py.errors import ParameterError
 from twipr_msgs_py.params.file import flatten, read_params_file, unflatten
@@ -280,7 +280,8 @@ class DriverDelay(Section):
     SECTION: ClassVar[str] = "robot"
 
     current_loop_delay_samples: float = field(
-        default=RobotParams.__dataclass_fields__["current_loop_delay_samples"].default,
+        default=cast(float, RobotParams.__dataclass_fields__[
+            "current_loop_delay_samples"].default),
         metadata=RobotParams.__dataclass_fields__["current_loop_delay_samples"].metadata)
 
 

@@ -101,14 +101,16 @@ def _robot_constants(p: RobotParams, slope: float) -> tuple[float, ...]:
     return tuple(float(v) for v in c)
 
 
-def _state(q: Sequence[float], i_L: float = 0.0, i_R: float = 0.0) -> tuple[float, ...]:
+def _state(q: Sequence[float] | np.ndarray, i_L: float = 0.0, i_R: float = 0.0
+           ) -> tuple[float, ...]:
     """The kernel's 10-entry state of a mechanical q (6,) and the currents [A]."""
     _x, th, psi, xd, thd, psid = (float(v) for v in np.asarray(q, dtype=float).reshape(6))
     return (_x, th, psi, xd, thd, psid, float(i_L), float(i_R), 0.0, 0.0)
 
 
-def mechanics_rhs(params: RobotParams | TwiprParams, q: Sequence[float], i_L: float,
-                  i_R: float, slope: float | None = None, force: float = 0.0) -> np.ndarray:
+def mechanics_rhs(params: RobotParams | TwiprParams, q: Sequence[float] | np.ndarray,
+                  i_L: float, i_R: float, slope: float | None = None, force: float = 0.0
+                  ) -> np.ndarray:
     """q̇ (6,) of the mechanics for q = [x, θ, ψ, ẋ, θ̇, ψ̇] with currents as inputs.
 
     i_L, i_R [A] are the armature currents (the paper's inputs u, eq. 5), acting through
@@ -146,8 +148,8 @@ def linearize(params: RobotParams | TwiprParams, eps: float = 1e-6
     for j in range(2):
         du = np.zeros(2)
         du[j] = eps
-        B[:, j] = (mechanics_rhs(p, q0, *(du), 0.0)
-                   - mechanics_rhs(p, q0, *(-du), 0.0)) / (2.0 * eps)
+        B[:, j] = (mechanics_rhs(p, q0, du[0], du[1], 0.0)
+                   - mechanics_rhs(p, q0, -du[0], -du[1], 0.0)) / (2.0 * eps)
     return A, B
 
 

@@ -50,16 +50,16 @@ def rcl_scalar(text: str) -> bool | int | float | str:
         return float(text.lstrip("+").replace(".", "", 1))
     if _STRTOD.fullmatch(text):
         try:
-            value = float.fromhex(text) if "x" in text.lower() else float(text)
+            number = float.fromhex(text) if "x" in text.lower() else float(text)
         except (ValueError, OverflowError):
             return text
         # strtod's ERANGE (overflow to inf, underflow to 0): rcl keeps the string
-        if math.isinf(value) and "inf" not in text.lower():
+        if math.isinf(number) and "inf" not in text.lower():
             return text
-        if value == 0.0 and any(c in "123456789" for c in text.lower().split("e")[0]
+        if number == 0.0 and any(c in "123456789" for c in text.lower().split("e")[0]
                                 .split("p")[0].replace("0x", "")):
             return text
-        return value
+        return number
     return text
 
 
