@@ -21,14 +21,21 @@ ROS_PACKAGES = ("rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "se
                 "lifecycle_msgs", "mcap_ros2", "rpyutils", "rosidl_parser")
 
 
-def imported_modules(path: Path) -> list[str]:
-    """Absolute module names of every import in `path`, at any nesting level."""
+def imported_modules(path: Path, base: Path | None = None) -> list[str]:
+    """Absolute module names of every import in `path`, at any nesting level; with `base`
+    (the folder the package names start from) relative imports too, resolved against
+    the file's package."""
+    package = (path.relative_to(base).with_suffix("").parts[:-1] if base is not None
+               else ())
     out = []
     for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
         if isinstance(node, ast.Import):
             out += [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
             out.append(node.module)
+        elif isinstance(node, ast.ImportFrom) and node.level and base is not None:
+            parent = package[:len(package) - node.level + 1]
+            out.append(".".join([*parent, *([node.module] if node.module else [])]))
         elif (isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "import_module"
               and node.args and isinstance(node.args[0], ast.Constant)
               and isinstance(node.args[0].value, str)):

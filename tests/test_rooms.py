@@ -10,11 +10,11 @@ Docs: docs/architecture.md ("The rooms of twipr_bringup").
 
 from __future__ import annotations
 
-import ast
 from graphlib import CycleError, TopologicalSorter
 from pathlib import Path
 
 import pytest
+import test_layers as layers  # the package layers' import scan
 
 REPO = Path(__file__).resolve().parent.parent
 BRINGUP = REPO / "twipr_bringup"
@@ -42,33 +42,13 @@ ROS_FREE_ROOMS = ("offline", "metrics", "progress", "processes", "graph")
 
 
 def _ros_packages() -> tuple[str, ...]:
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("_layers", REPO / "tests" / "test_layers.py")
-    layers = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(layers)
     return tuple(layers.ROS_PACKAGES)
 
 
 def imported_modules(path: Path, base: Path = REPO) -> list[str]:
-    """Absolute module names of every import in `path`, at any nesting level (relative
-    imports resolved against the file's package, named from `base`)."""
-    package = ".".join(path.relative_to(base).with_suffix("").parts[:-1])
-    out = []
-    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
-        if isinstance(node, ast.Import):
-            out += [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")[:len(package.split(".")) - node.level + 1]
-                out.append(".".join([*base, *([node.module] if node.module else [])]))
-            elif node.module:
-                out.append(node.module)
-        elif (isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "import_module"
-              and node.args and isinstance(node.args[0], ast.Constant)
-              and isinstance(node.args[0].value, str)):
-            out.append(node.args[0].value)
-    return out
+    """Absolute module names of every import in `path` (test_layers' scan, relative
+    imports resolved from `base`)."""
+    return layers.imported_modules(path, base)
 
 
 def room_of(path: Path, root: Path = BRINGUP) -> str:
