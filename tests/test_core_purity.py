@@ -21,7 +21,7 @@ CORE_PACKAGES = ("twipr_sim", "twipr_estimation", "twipr_control")
 # twipr_bringup's ROS-free modules (paths under twipr_bringup/); every file of offline/
 # must be listed too (test_every_offline_module_is_listed)
 ROS_FREE_BRINGUP = (
-    "graph.py", "metrics.py", "progress.py", "controller/contract.py",
+    "graph.py", "metrics.py", "progress.py", "processes.py", "controller/contract.py",
     "offline/__init__.py", "offline/batch.py", "offline/cluster.py", "offline/compare.py",
     "offline/runner.py", "offline/scenario.py", "offline/simulate.py", "offline/speed.py",
     "offline/sweep.py", "offline/sweep_report.py", "offline/warm.py",

@@ -30,7 +30,8 @@ MAY_IMPORT: dict[str, frozenset[str]] = {k: frozenset(v) for k, v in {
     "review": ("bag", "metrics", "progress", "viz"),
     "launch": ("bag", "controller", "graph", "params_check", "processes", "rosbag", "viz"),
     # ROS-free: no ROS package, nothing that drives the graph
-    "offline": ("controller", "graph", "metrics", "params_check", "progress", "review"),
+    "offline": ("controller", "graph", "metrics", "params_check", "processes", "progress",
+                "review"),
     "gym": ("controller", "offline"),
     "tools": ("controller", "graph", "metrics", "viz"),
     # drives the live graph: GraphSession, the demo, twipr-scenario

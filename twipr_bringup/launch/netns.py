@@ -18,6 +18,7 @@ from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
 from twipr_bringup.launch.supervisor import LineCollector
+from twipr_bringup.processes import start_group, stop_group
 from twipr_msgs_py.dds import apply_loopback_profile
 from twipr_msgs_py.errors import TwiprError
 
@@ -100,11 +101,10 @@ class Bringup:
     """A `twipr-bringup --network subnet --peer OTHER ...` on one host, output collected."""
 
     def __init__(self, host: Host, env: Mapping[str, str], *args: str) -> None:
-        self.proc = subprocess.Popen(
+        self.proc = start_group(
             host.argv(sys.executable, "-m", "twipr_bringup.launch.bringup", "--network", "subnet",
                       "--peer", host.peer, *args),
-            env=dict(env), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-            start_new_session=True)
+            env=dict(env), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         self.collected = LineCollector(self.proc)
         self.lines = self.collected.lines
 
@@ -114,17 +114,11 @@ class Bringup:
 
     def stop(self, timeout: float = 60.0) -> int:
         """SIGINT to its process group, SIGKILL after `timeout` [s]; the exit code."""
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGINT)
-        try:
-            rc = self.proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            rc = self.proc.wait()
+        stop_group(self.proc, ((signal.SIGINT, timeout), (signal.SIGKILL, 30.0)))
+        rc = self.proc.wait()
         self.collected.join()
         return rc
 
     def kill(self) -> None:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            self.proc.wait()
+        stop_group(self.proc, ((signal.SIGKILL, 30.0),))
+        self.proc.wait()

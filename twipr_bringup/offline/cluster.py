@@ -15,7 +15,6 @@ cluster, start the same commands on the hosts (docs/sweeps.md).
 
 from __future__ import annotations
 
-import os
 import signal
 import socket
 import subprocess
@@ -26,6 +25,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from twipr_bringup.processes import signal_group, start_group, stop_group
 from twipr_msgs_py.errors import TwiprError
 
 __all__ = ["CLUSTER_TIMEOUT", "ClusterError", "ProcessCluster", "check_address",
@@ -154,8 +154,8 @@ class ProcessCluster:
     def _start(self, name: str, argv: list[str]) -> None:
         dask = str(Path(sys.executable).parent / "dask")
         with (self.logs / f"{name}.log").open("wb") as log:
-            self.procs[name] = subprocess.Popen([dask, *argv], stdout=log,
-                                                stderr=subprocess.STDOUT, process_group=0)
+            self.procs[name] = start_group([dask, *argv], stdout=log,
+                                           stderr=subprocess.STDOUT)
 
     def __enter__(self) -> ProcessCluster:
         from distributed import Client
@@ -184,7 +184,7 @@ class ProcessCluster:
     def kill(self, name: str) -> None:
         """SIGKILL process `name` (no clean shutdown: as a node of a cluster dies)."""
         proc = self.procs[name]
-        os.killpg(proc.pid, signal.SIGKILL)
+        signal_group(proc, signal.SIGKILL)
         proc.wait()
 
     def __exit__(self, *exc: Any) -> None:
@@ -194,12 +194,7 @@ class ProcessCluster:
             self.client.close()
         workers = [p for n, p in self.procs.items() if n != "scheduler"]
         for group in (workers, [p for n, p in self.procs.items() if n == "scheduler"]):
+            for proc in group:  # all of a group at once, then each to its end
+                signal_group(proc, signal.SIGTERM)
             for proc in group:
-                if proc.poll() is None:
-                    os.killpg(proc.pid, signal.SIGTERM)
-            for proc in group:
-                try:
-                    proc.wait(timeout=20)
-                except subprocess.TimeoutExpired:
-                    os.killpg(proc.pid, signal.SIGKILL)
-                    proc.wait()
+                stop_group(proc, ((signal.SIGTERM, 20.0), (signal.SIGKILL, 30.0)))
