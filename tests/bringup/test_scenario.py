@@ -18,16 +18,16 @@ import numpy as np
 import pytest
 
 from twipr_bringup.offline import scenario as scn
+from twipr_bringup.offline import scenario_run
 from twipr_bringup.offline.batch import RunSpec
 from twipr_bringup.offline.runner import ClosedLoop
 from twipr_bringup.offline.scenario import (
     Expect,
     ScenarioError,
     load_scenario,
-    run_scenario,
     shipped_scenarios,
-    summarize,
 )
+from twipr_bringup.offline.scenario_run import run_scenario, summarize
 from twipr_bringup.session import scenario_cli
 
 # every shipped scenario and how its outcome is tested (monte_carlo_1m: test_sweep)
@@ -216,9 +216,9 @@ def test_sweep_statistics_match_the_individual_runs(tmp_path):
             assert s["reach_time_s"]["max"] == max(reach)
             assert math.isclose(s["reach_time_s"]["median"], float(np.median(reach)))
     # the report files
-    png = scn.sweep_figure(sc, results, tmp_path / "sweep.png")
+    png = scenario_run.sweep_figure(sc, results, tmp_path / "sweep.png")
     assert png.stat().st_size > 0
-    table = scn.summary_table(summary)
+    table = scenario_run.summary_table(summary)
     assert all(f"| {d} | 2 |" in table for d in sc.designs)
 
 

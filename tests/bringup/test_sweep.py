@@ -241,7 +241,8 @@ def test_report_and_the_worst_runs_command_reproduces_the_run(tiny, local_rows, 
 
 
 def test_a_run_line_prints_one_pitch_the_one_it_is_judged_by(tiny):
-    from twipr_bringup.offline.scenario import Expect, RunResult, format_run
+    from twipr_bringup.offline.scenario import Expect
+    from twipr_bringup.offline.scenario_run import RunResult, format_run
 
     m = {"reach_time_s": 3.4, "final_position_error_m": 0.01, "final_yaw_error_deg": 0.0,
          "pitch_min_deg": -3.81, "pitch_max_deg": 2.05, "yaw_min_deg": 0.0, "yaw_max_deg": 0.0,

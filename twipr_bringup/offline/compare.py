@@ -42,9 +42,9 @@ from twipr_bringup.offline.scenario import (
     EXIT_USAGE,
     Scenario,
     ScenarioError,
-    _clean,
     load_scenario,
 )
+from twipr_bringup.offline.scenario_run import _clean
 from twipr_bringup.progress import progress_bar
 from twipr_control.current_pi import DESIGN_NAMES
 from twipr_msgs_py.cli import OneLineParser, integer_in, quiet_cli

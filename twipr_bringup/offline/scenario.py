@@ -7,7 +7,8 @@ the reason on error), the runs without ROS (`run_scenario`: `ClosedLoop` through
 `twipr_bringup.offline.batch.run_batch`; `--runs N` is a Monte Carlo batch over the
 scenario's `spread` block) and their statistics and figures. The runs through the node
 graph are `twipr_bringup.session.scenario_graph`, the command line `twipr-scenario`
-is `twipr_bringup.session.scenario_cli`. Format reference: docs/scenarios.md. Shipped
+is `twipr_bringup.session.scenario_cli`; the runs, their statistics and figures are
+`twipr_bringup.offline.scenario_run`. Format reference: docs/scenarios.md. Shipped
 scenarios live in twipr_bringup/scenarios/ and can be named without the path
 (`twipr-scenario line_1m`).
 """
@@ -17,7 +18,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,9 +30,8 @@ from twipr_bringup.graph import DEFAULT_PARAMS_FILE
 from twipr_bringup.metrics import (
     LEAN_NAME,
     lean_abs_max_deg,
-    lean_range_deg,
 )
-from twipr_bringup.offline.batch import RunSpec, run_batch
+from twipr_bringup.offline.batch import RunSpec
 from twipr_control.current_pi import DESIGN_NAMES
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.params.file import read_params_file
@@ -43,15 +43,12 @@ __all__ = [
     "Expect",
     "Goal",
     "Push",
-    "RunResult",
     "Scenario",
     "ScenarioError",
     "Spread",
     "load_scenario",
-    "run_scenario",
     "scenario_path",
     "shipped_scenarios",
-    "summarize",
 ]
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
@@ -567,147 +564,6 @@ def load_scenario(path: str | Path, extra_sets: Sequence[str] = ()) -> Scenario:
                     seeds=seeds, duration=duration, goals=tuple(goals), pushes=tuple(pushes),
                     sets=sets, config=config, expect=expect, spread=tuple(spread),
                     spread_seed=spread_seed, params_file=params_file)
-
-
-# --------------------------------------------------------------------------- running
-
-
-@dataclass
-class RunResult:
-    """One run of a scenario: what ran, its metrics and the expectation's verdict."""
-
-    design: str
-    seed: int
-    draw: dict[str, float]
-    metrics: dict[str, Any]
-    failures: list[str]
-    bag: str | None = None
-
-    @property
-    def met(self) -> bool:
-        return not self.failures
-
-    def to_dict(self) -> dict[str, Any]:
-        d = {"pi": self.design, "seed": self.seed, "draw": self.draw,
-             "metrics": self.metrics, "met": self.met, "failures": self.failures}
-        if self.bag is not None:
-            d["bag"] = self.bag
-        return d
-
-
-def run_scenario(sc: Scenario, runs: int | None = None, *, processes: int | None = None,
-                 progress: Callable[[int, int], None] | None = None) -> list[RunResult]:
-    """Run the scenario ROS-free (the batch runner, one process per core); one RunResult
-    per run in the order of `Scenario.plan(runs)`.
-
-    Raises ScenarioError before anything runs: a draw outside a parameter's range.
-    """
-    plan = sc.plan(runs)
-    specs = [sc.run_spec(d, s, draw, where=f"spread (run {i})")
-             for i, (d, s, draw) in enumerate(plan)]
-    rows = run_batch(specs, processes=processes, metrics_only=True, progress=progress)
-    return [RunResult(d, s, dict(draw), dict(m), sc.expect.failures(m))
-            for (d, s, draw), m in zip(plan, rows, strict=True)]
-
-
-def _stats(values: Sequence[float]) -> dict[str, float | None]:
-    if not values:
-        return {"n": 0, "min": None, "median": None, "max": None, "mean": None, "std": None}
-    a = np.asarray(values, dtype=float)
-    return {"n": int(a.size), "min": float(a.min()), "median": float(np.median(a)),
-            "max": float(a.max()), "mean": float(a.mean()), "std": float(a.std())}
-
-
-def summarize(results: Sequence[RunResult]) -> dict[str, dict[str, Any]]:
-    """Per design: runs, met, success_rate, fallen, worst |pitch| [deg], and the spread of
-    the reach (arrival) times [s] and final errors [m] (min, median, max, mean, std)."""
-    out: dict[str, dict[str, Any]] = {}
-    for design in dict.fromkeys(r.design for r in results):
-        rs = [r for r in results if r.design == design]
-        pitch = [lean_abs_max_deg(r.metrics)
-                 for r in rs]
-        reach = [r.metrics["reach_time_s"] for r in rs if r.metrics["reach_time_s"] is not None]
-        out[design] = {
-            "runs": len(rs),
-            "met": sum(r.met for r in rs),
-            "success_rate": sum(r.met for r in rs) / len(rs),
-            "reached": len(reach),
-            "fallen": sum(bool(r.metrics["fallen"]) for r in rs),
-            "pitch_abs_max_deg": float(max(pitch)),
-            "reach_time_s": _stats(reach),
-            "final_error_m": _stats([r.metrics["final_position_error_m"] for r in rs]),
-        }
-    return out
-
-
-# --------------------------------------------------------------------------- reporting
-
-
-def format_run(sc: Scenario, r: RunResult) -> str:
-    """One line per run."""
-    m = r.metrics
-    reach = m["reach_time_s"]
-    lo, hi = lean_range_deg(m)
-    what = [f"reached {reach:.3f} s" if reach is not None else "not reached",
-            f"final {100 * m['final_position_error_m']:.2f} cm",
-            f"{LEAN_NAME} {lo:.2f}..{hi:.2f} deg",
-            f"yaw {m['yaw_min_deg']:.2f}..{m['yaw_max_deg']:.2f} deg"]
-    if m["fallen"]:
-        what.insert(0, "FELL")
-    draw = ""
-    if r.draw:
-        draw = " [" + ", ".join(f"{k}={v:.4g}" for k, v in r.draw.items()) + "]"
-    verdict = "met" if r.met else "NOT met: " + "; ".join(r.failures)
-    bag = f" (bag {r.bag})" if r.bag else ""
-    return f"{sc.name} {r.design} seed {r.seed}{draw}: {', '.join(what)} -- {verdict}{bag}"
-
-
-def _fmt(v: float | None, f: str) -> str:
-    return "–" if v is None else format(v, f)
-
-
-def summary_table(summary: Mapping[str, Mapping[str, Any]]) -> str:
-    """The per-design Monte Carlo table (Markdown)."""
-    rows = [f"| design | runs | met | success | fallen | worst \\|{LEAN_NAME}\\| [deg] | "
-            "reach time min / median / max [s] | reach std [s] | final error max [cm] |",
-            "|---|---|---|---|---|---|---|---|---|"]
-    for d, s in summary.items():
-        rt, fe = s["reach_time_s"], s["final_error_m"]
-        rows.append(f"| {d} | {s['runs']} | {s['met']} | {100 * s['success_rate']:.0f} % | "
-                    f"{s['fallen']} | {s['pitch_abs_max_deg']:.2f} | "
-                    f"{_fmt(rt['min'], '.3f')} / {_fmt(rt['median'], '.3f')} / "
-                    f"{_fmt(rt['max'], '.3f')} | {_fmt(rt['std'], '.3f')} | "
-                    f"{_fmt(None if fe['max'] is None else 100 * fe['max'], '.2f')} |")
-    return "\n".join(rows)
-
-
-def sweep_figure(sc: Scenario, results: Sequence[RunResult], path: Path) -> Path:
-    """Box plots per design: reach time, worst |pitch| and final error of every run."""
-    from twipr_bringup.review.figures import box_figure
-
-    designs = list(dict.fromkeys(r.design for r in results))
-
-    def by(get: Callable[[RunResult], float | None]) -> dict[str, list[float]]:
-        return {d: [v for r in results if r.design == d and (v := get(r)) is not None]
-                for d in designs}
-
-    return box_figure(
-        [("reach time [s]", by(lambda r: r.metrics["reach_time_s"])),
-         ("max |pitch from gravity| [deg]", by(lambda r: lean_abs_max_deg(r.metrics))),
-         ("final error [cm]", by(lambda r: 100 * r.metrics["final_position_error_m"]))],
-        path, title=f"Monte Carlo: {sc.name}, {len(results) // max(len(designs), 1)} runs "
-                    "per design")
-
-
-def _clean(v: Any) -> Any:
-    """JSON-ready: non-finite floats become None (a graph run that produced no data)."""
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, Mapping):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_clean(x) for x in v]
-    return v
 
 
 def scenario_names(paths: Iterable[Path] | None = None) -> list[str]:

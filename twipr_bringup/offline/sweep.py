@@ -38,7 +38,8 @@ from typing import Any
 
 from twipr_bringup.offline.batch import RunSpec, iter_batch
 from twipr_bringup.offline.cluster import CLUSTER_TIMEOUT, cluster_results
-from twipr_bringup.offline.scenario import RunResult, Scenario, _clean
+from twipr_bringup.offline.scenario import Scenario
+from twipr_bringup.offline.scenario_run import RunResult, _clean
 from twipr_msgs_py.errors import TwiprError
 
 __all__ = ["STREAM_FILE", "Sweep", "SweepError", "read_stream", "run_sweep"]

@@ -32,11 +32,13 @@ from twipr_bringup.offline.scenario import (
     MAX_RUNS,
     Scenario,
     ScenarioError,
-    _clean,
     _one_line,
-    format_run,
     load_scenario,
     shipped_scenarios,
+)
+from twipr_bringup.offline.scenario_run import (
+    _clean,
+    format_run,
     summarize,
     summary_table,
     sweep_figure,

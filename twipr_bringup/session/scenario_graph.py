@@ -20,11 +20,11 @@ import yaml
 from twipr_bringup.offline.scenario import (
     Goal,
     Push,
-    RunResult,
     Scenario,
     _lookup,
     _one_line,
 )
+from twipr_bringup.offline.scenario_run import RunResult
 from twipr_bringup.session.graph_session import GraphSession
 from twipr_bringup.tools.goal import GoalDeliveryError
 from twipr_bringup.tools.push import PushError, PushRejectedError
