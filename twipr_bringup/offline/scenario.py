@@ -2,13 +2,13 @@
 
 A scenario names goals with times, pushes, `set` overrides on the params file, seeds,
 the current-PI design(s), the duration and what must come out (`expect`). This module
-is the ROS-free part: the format (`load_scenario`, one line naming the file, the key and
-the reason on error), the runs without ROS (`run_scenario`: `ClosedLoop` through
-`twipr_bringup.offline.batch.run_batch`; `--runs N` is a Monte Carlo batch over the
-scenario's `spread` block) and their statistics and figures. The runs through the node
-graph are `twipr_bringup.session.scenario_graph`, the command line `twipr-scenario`
-is `twipr_bringup.session.scenario_cli`; the runs, their statistics and figures are
-`twipr_bringup.offline.scenario_run`. Format reference: docs/scenarios.md. Shipped
+is the file: its keys declared with the parameter schema (`TopKeys`, `GoalKeys`,
+`PushKeys`, `ExpectKeys`), `load_scenario` (one line naming the file, the key and the
+reason on error) and `Scenario` (its runs as batch specs, the Monte Carlo draws of its
+`spread` block). The runs without ROS, their statistics and figures are
+`twipr_bringup.offline.scenario_run`; the runs through the node graph
+`twipr_bringup.session.scenario_graph`; the command line `twipr-scenario`
+`twipr_bringup.session.scenario_cli`. Format reference: docs/scenarios.md. Shipped
 scenarios live in twipr_bringup/scenarios/ and can be named without the path
 (`twipr-scenario line_1m`).
 """

@@ -3,7 +3,7 @@
     twipr-scenario FILE|NAME [--runs N] [--graph [--composed]] [--out DIR] [--json]
                    [--processes P]
 
-ROS-free by default (`twipr_bringup.offline.scenario.run_scenario`, streamed through
+ROS-free by default (`twipr_bringup.offline.scenario_run.run_scenario`, streamed through
 `twipr_bringup.offline.sweep`); with `--graph` through the real node graph
 (`twipr_bringup.session.scenario_graph`, one bag per run; only then is ROS imported).
 `--runs N` turns it into a Monte Carlo batch over the scenario's `spread` block.
