@@ -1,28 +1,24 @@
 """Scenario files: a run (or a batch of runs) and its expected outcome in one YAML file.
 
-    twipr-scenario FILE|NAME [--runs N] [--graph [--composed]] [--out DIR] [--json]
-                   [--processes P]
-
 A scenario names goals with times, pushes, `set` overrides on the params file, seeds,
-the current-PI design(s), the duration and what must come out (`expect`). It runs
-ROS-free by default (`ClosedLoop`, through `twipr_bringup.offline.batch.run_batch`); with
-`--graph` through the real node graph (`twipr-bringup --record`, one bag per run).
-`--runs N` turns it into a Monte Carlo batch over the scenario's `spread` block.
-Exit 0 if every run meets `expect`, 1 if one does not, 2 on a bad file or option (one
-line naming the file, the key and the reason). Format reference: docs/scenarios.md.
-Shipped scenarios live in twipr_bringup/scenarios/ and can be named without the path
+the current-PI design(s), the duration and what must come out (`expect`). This module
+is the file: its keys declared with the parameter schema (`TopKeys`, `GoalKeys`,
+`PushKeys`, `ExpectKeys`), `load_scenario` (one line naming the file, the key and the
+reason on error) and `Scenario` (its runs as batch specs, the Monte Carlo draws of its
+`spread` block). The runs without ROS, their statistics and figures are
+`twipr_bringup.offline.scenario_run`; the runs through the node graph
+`twipr_bringup.session.scenario_graph`; the command line `twipr-scenario`
+`twipr_bringup.session.scenario_cli`. Format reference: docs/scenarios.md. Shipped
+scenarios live in twipr_bringup/scenarios/ and can be named without the path
 (`twipr-scenario line_1m`).
 """
 
 from __future__ import annotations
 
-import argparse
-import inspect
+import dataclasses
 import json
 import math
-import sys
-import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,35 +27,28 @@ import numpy as np
 import yaml
 
 from twipr_bringup.graph import DEFAULT_PARAMS_FILE
-from twipr_bringup.offline.batch import RunSpec, run_batch
-from twipr_bringup.offline.metrics import (
+from twipr_bringup.metrics import (
     LEAN_NAME,
-    PAPER_BAR,
     lean_abs_max_deg,
-    lean_range_deg,
 )
+from twipr_bringup.offline.batch import RunSpec
 from twipr_control.current_pi import DESIGN_NAMES
-from twipr_msgs_py.cli import OneLineParser, integer_in, quiet_cli
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.params.file import read_params_file
 from twipr_msgs_py.params.overrides import apply_sets, apply_values, parse_set
+from twipr_msgs_py.params.schema import ParamSpec, Section, param
 
 __all__ = [
     "SCENARIO_DIR",
     "Expect",
     "Goal",
     "Push",
-    "RunResult",
     "Scenario",
     "ScenarioError",
     "Spread",
     "load_scenario",
-    "main",
-    "run_scenario",
     "scenario_path",
     "shipped_scenarios",
-    "summarize",
-    "wilson_interval",
 ]
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
@@ -70,15 +59,72 @@ EXIT_INTERRUPTED = 130  # Ctrl-C: the shell's code for SIGINT
 
 TOP_KEYS = ("name", "description", "params", "pi", "seeds", "duration", "goals", "pushes",
             "set", "expect", "spread", "spread_seed")
-GOAL_KEYS = ("t", "x", "y", "yaw", "yaw_deg")
-PUSH_KEYS = ("t", "force", "duration")
-EXPECT_KEYS = ("reached", "fallen", "final_error_max", "reach_time_max", "pitch_max_deg",
-               "yaw_max_deg")
 DISTRIBUTIONS = ("uniform", "normal")
 
 
 class ScenarioError(TwiprError, ValueError):
     """A scenario file that cannot run: one line 'FILE: key: reason'."""
+
+
+# --------------------------------------------------------------------------- the declarations
+# Each scalar of a scenario file is declared once with the parameter schema
+# (twipr_msgs_py.params.schema: type, unit, range), and checked by it; what spans several
+# keys (a goal's time against the duration, yaw or yaw_deg) is checked by load_scenario.
+
+
+@dataclass(frozen=True)
+class TopKeys(Section):
+    """The scenario file's top-level scalars."""
+
+    name: str = param("", "", "the scenario's name (default: the file's stem)")
+    description: str = param("", "", "what the scenario shows, first line for --list")
+    duration: float = param(5.0, "s", "simulated time of each run", 1e-9, MAX_DURATION)
+    spread_seed: int = param(0, "", "seed of the Monte Carlo draws", 0)
+    params: str = param("", "", "params file, relative to the scenario file")
+    seeds: int = param(0, "", "the noise seed, or a list of them", 0)
+
+
+@dataclass(frozen=True)
+class GoalKeys(Section):
+    """One entry of `goals` (x and y required; yaw [rad] or yaw_deg [deg])."""
+
+    t: float = param(0.0, "s", "sim time the goal is sent at", 0.0, MAX_DURATION)
+    x: float = param(0.0, "m", "goal X in the odom frame")
+    y: float = param(0.0, "m", "goal Y in the odom frame")
+    yaw: float = param(0.0, "rad", "goal heading")
+    yaw_deg: float = param(0.0, "deg", "goal heading")
+
+
+@dataclass(frozen=True)
+class PushKeys(Section):
+    """One entry of `pushes` (every key required)."""
+
+    t: float = param(0.0, "s", "sim time the push starts", 0.0, MAX_DURATION)
+    force: float = param(0.0, "N", "force along the body's forward axis")
+    duration: float = param(0.1, "s", "how long the force acts", 1e-9, MAX_DURATION)
+
+
+@dataclass(frozen=True)
+class ExpectKeys(Section):
+    """The `expect` block (the keys given are checked; see `Expect`)."""
+
+    reached: bool = param(True, "", "ends within 2 cm / 2 deg of the last goal")
+    fallen: bool = param(False, "", "|pitch from gravity| passed the crash angle")
+    final_error_max: float = param(0.02, "m", "distance from the last goal at the end", 1e-9)
+    reach_time_max: float = param(3.6, "s", "from the first goal into the band for good",
+                                  1e-9)
+    pitch_max_deg: float = param(3.0, "deg", "|pitch from gravity| bound over the run", 1e-9)
+    yaw_max_deg: float = param(0.3, "deg", "|yaw| bound over the run", 1e-9)
+
+
+GOAL_KEYS = tuple(sp.name for sp in GoalKeys.specs())
+PUSH_KEYS = tuple(sp.name for sp in PushKeys.specs())
+EXPECT_KEYS = tuple(sp.name for sp in ExpectKeys.specs())
+
+
+def _spec(section: type[Section], key: str, name: str) -> ParamSpec:
+    spec = next(s for s in section.specs() if s.name == key)
+    return dataclasses.replace(spec, name=name)
 
 
 # --------------------------------------------------------------------------- the format
@@ -270,7 +316,7 @@ def _validate_config(cfg: Mapping[str, Any], path: Path, where: str) -> None:
     ROS; where ROS is not importable the sections the runner reads are checked by
     building the runner's loop from them (unknown top-level keys then pass).
     """
-    from twipr_bringup.launch.params_check import check_mapping
+    from twipr_bringup.params_check import check_mapping
 
     try:
         check_mapping(cfg)
@@ -292,7 +338,8 @@ def _one_line(exc: BaseException) -> str:
 
 
 class _Reader:
-    """Typed access to the scenario mapping, raising ScenarioError naming file and key."""
+    """The scenario mapping's structure and scalars, raising ScenarioError naming file and
+    key; scalars are checked by their declaration (`TopKeys`, `GoalKeys`, ...)."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -309,34 +356,32 @@ class _Reader:
                             f"unknown key (known: {', '.join(known)})")
         return value
 
-    def number(self, value: Any, key: str, low: float = -math.inf, high: float = math.inf,
-               low_open: bool = False) -> float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.fail(key, f"must be a number, got {_show(value)}")
-        v = float(value)
-        if not math.isfinite(v):
-            raise self.fail(key, f"must be finite, got {value!r}")
-        if v < low or (low_open and v == low) or v > high:
-            lo = "(" if low_open else "["
-            raise self.fail(key, f"{v:g} is outside {lo}{low:g}, {high:g}]")
-        return v
+    def value(self, section: type[Section], key: str, value: Any, where: str = "") -> Any:
+        """`value` checked by `section`'s declaration of `key`, named `where` (default
+        `key`) in the error: one line `FILE: WHERE ...`."""
+        try:
+            return _spec(section, key, where or key).check(value, ScenarioError)
+        except ScenarioError as exc:
+            raise ScenarioError(f"{self.path}: {exc}") from None
 
-    def integer(self, value: Any, key: str, low: int = 0) -> int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.fail(key, f"must be an integer, got {_show(value)}")
-        if value < low:
-            raise self.fail(key, f"must be >= {low}, got {value}")
-        return int(value)
+    def number(self, value: Any, where: str, default: Any = 0.0) -> Any:
+        """`value` checked as an undeclared parameter of `default`'s type (a finite
+        number; a bool for a bool default)."""
+        try:
+            return ParamSpec(where, default).check(value, ScenarioError)
+        except ScenarioError as exc:
+            raise ScenarioError(f"{self.path}: {exc}") from None
 
-    def boolean(self, value: Any, key: str) -> bool:
-        if not isinstance(value, bool):
-            raise self.fail(key, f"must be true or false, got {_show(value)}")
-        return value
-
-    def text(self, value: Any, key: str) -> str:
-        if not isinstance(value, str):
-            raise self.fail(key, f"must be a string, got {_show(value)}")
-        return value
+    def entry(self, section: type[Section], value: Any, where: str,
+              required: Sequence[str] = ()) -> dict[str, Any]:
+        """A mapping of `section`'s keys: unknown and missing (`required`) keys and each
+        value checked; {key: clean value} of the keys given."""
+        names = [sp.name for sp in section.specs()]
+        given = self.mapping(value, where, names)
+        for need in required:
+            if need not in given:
+                raise self.fail(f"{where}.{need}", "missing")
+        return {k: self.value(section, k, v, f"{where}.{k}") for k, v in given.items()}
 
     def items(self, value: Any, key: str) -> list[Any]:
         if not isinstance(value, list):
@@ -391,15 +436,14 @@ def load_scenario(path: str | Path, extra_sets: Sequence[str] = ()) -> Scenario:
         raise ScenarioError(f"{path}: the file is empty")
     data = rd.mapping(data, "", TOP_KEYS)
 
-    name = rd.text(data.get("name", path.stem), "name")
-    description = rd.text(data.get("description", ""), "description")
-    duration = rd.number(data.get("duration", 5.0), "duration", 0.0, MAX_DURATION,
-                         low_open=True)
+    name = rd.value(TopKeys, "name", data.get("name", path.stem))
+    description = rd.value(TopKeys, "description", data.get("description", ""))
+    duration = rd.value(TopKeys, "duration", data.get("duration", 5.0))
 
     # params file + set overrides, validated as bringup validates a params file
     params_file = None
     if "params" in data:
-        params_file = Path(rd.text(data["params"], "params"))
+        params_file = Path(rd.value(TopKeys, "params", data["params"]))
         if not params_file.is_absolute():
             params_file = path.parent / params_file
     try:
@@ -435,9 +479,10 @@ def load_scenario(path: str | Path, extra_sets: Sequence[str] = ()) -> Scenario:
     if isinstance(seeds_raw, list):
         if not seeds_raw:
             raise rd.fail("seeds", "must hold at least one seed")
-        seeds = tuple(rd.integer(s, f"seeds[{j}]") for j, s in enumerate(seeds_raw))
+        seeds = tuple(rd.value(TopKeys, "seeds", s, f"seeds[{j}]")
+                      for j, s in enumerate(seeds_raw))
     else:
-        seeds = (rd.integer(seeds_raw, "seeds"),)
+        seeds = (rd.value(TopKeys, "seeds", seeds_raw),)
 
     # goals
     if "goals" not in data:
@@ -448,55 +493,38 @@ def load_scenario(path: str | Path, extra_sets: Sequence[str] = ()) -> Scenario:
     goals: list[Goal] = []
     for j, g in enumerate(goals_raw):
         key = f"goals[{j}]"
-        g = rd.mapping(g, key, GOAL_KEYS)
-        for need in ("x", "y"):
-            if need not in g:
-                raise rd.fail(f"{key}.{need}", "missing")
+        g = rd.entry(GoalKeys, g, key, required=("x", "y"))
         if "yaw" in g and "yaw_deg" in g:
             raise rd.fail(f"{key}.yaw_deg", "give yaw [rad] or yaw_deg [deg], not both")
-        yaw = (math.radians(rd.number(g["yaw_deg"], f"{key}.yaw_deg")) if "yaw_deg" in g
-               else rd.number(g.get("yaw", 0.0), f"{key}.yaw"))
-        t = rd.number(g.get("t", 0.0), f"{key}.t", 0.0, duration)
+        yaw = math.radians(g["yaw_deg"]) if "yaw_deg" in g else g.get("yaw", 0.0)
+        t = g.get("t", 0.0)
         if t >= duration:
             raise rd.fail(f"{key}.t", f"{t:g} s is not before the end of the run "
                                       f"(duration {duration:g} s)")
         if goals and t <= goals[-1].t:
             raise rd.fail(f"{key}.t", f"{t:g} s is not after the previous goal's "
                                       f"{goals[-1].t:g} s")
-        goals.append(Goal(t, rd.number(g["x"], f"{key}.x"), rd.number(g["y"], f"{key}.y"),
-                          yaw))
+        goals.append(Goal(t, g["x"], g["y"], yaw))
 
     # pushes
     pushes: list[Push] = []
     for j, p in enumerate(rd.items(data.get("pushes") or [], "pushes")):
         key = f"pushes[{j}]"
-        p = rd.mapping(p, key, PUSH_KEYS)
-        for need in PUSH_KEYS:
-            if need not in p:
-                raise rd.fail(f"{key}.{need}", "missing")
-        t = rd.number(p["t"], f"{key}.t", 0.0, duration)
+        p = rd.entry(PushKeys, p, key, required=PUSH_KEYS)
+        t = p["t"]
         if t >= duration:
             raise rd.fail(f"{key}.t", f"{t:g} s is not before the end of the run "
                                       f"(duration {duration:g} s)")
-        pushes.append(Push(t, rd.number(p["force"], f"{key}.force"),
-                           rd.number(p["duration"], f"{key}.duration", 0.0, duration,
-                                     low_open=True)))
+        pushes.append(Push(t, p["force"], p["duration"]))
 
     # expectation
     if "expect" not in data:
         raise rd.fail("expect", "missing (what counts as success, e.g. {reached: true, "
                                 "final_error_max: 0.02})")
-    ex = rd.mapping(data["expect"], "expect", EXPECT_KEYS)
+    ex = rd.entry(ExpectKeys, data["expect"], "expect")
     if not ex:
         raise rd.fail("expect", "must check at least one of " + ", ".join(EXPECT_KEYS))
-    kw: dict[str, Any] = {}
-    for k in ("reached", "fallen"):
-        if k in ex:
-            kw[k] = rd.boolean(ex[k], f"expect.{k}")
-    for k in ("final_error_max", "reach_time_max", "pitch_max_deg", "yaw_max_deg"):
-        if k in ex:
-            kw[k] = rd.number(ex[k], f"expect.{k}", 0.0, low_open=True)
-    expect = Expect(**kw)
+    expect = Expect(**ex)
 
     # Monte Carlo spread
     spread: list[Spread] = []
@@ -521,7 +549,7 @@ def load_scenario(path: str | Path, extra_sets: Sequence[str] = ()) -> Scenario:
             raise rd.fail(f"{key}.uniform", f"low {a:g} is above high {b:g}")
         if dist == "normal" and b < 0.0:
             raise rd.fail(f"{key}.normal", f"std {b:g} is negative")
-        relative = rd.boolean(spec.get("relative", False), f"{key}.relative")
+        relative = rd.number(spec.get("relative", False), f"{key}.relative", False)
         nominal = _lookup(config, str(k))
         if nominal is None or isinstance(nominal, Mapping):
             raise rd.fail(key, "not a parameter of the params file (after set); spread "
@@ -530,7 +558,7 @@ def load_scenario(path: str | Path, extra_sets: Sequence[str] = ()) -> Scenario:
             raise rd.fail(f"{key}.relative", f"the nominal value {_show(nominal)} is not "
                                              "a number")
         spread.append(Spread(str(k), dist, a, b, relative))
-    spread_seed = rd.integer(data.get("spread_seed", 0), "spread_seed")
+    spread_seed = rd.value(TopKeys, "spread_seed", data.get("spread_seed", 0))
 
     return Scenario(path=path, name=name, description=description, designs=tuple(pis),
                     seeds=seeds, duration=duration, goals=tuple(goals), pushes=tuple(pushes),
@@ -538,481 +566,7 @@ def load_scenario(path: str | Path, extra_sets: Sequence[str] = ()) -> Scenario:
                     spread_seed=spread_seed, params_file=params_file)
 
 
-# --------------------------------------------------------------------------- running
-
-
-@dataclass
-class RunResult:
-    """One run of a scenario: what ran, its metrics and the expectation's verdict."""
-
-    design: str
-    seed: int
-    draw: dict[str, float]
-    metrics: dict[str, Any]
-    failures: list[str]
-    bag: str | None = None
-
-    @property
-    def met(self) -> bool:
-        return not self.failures
-
-    def to_dict(self) -> dict[str, Any]:
-        d = {"pi": self.design, "seed": self.seed, "draw": self.draw,
-             "metrics": self.metrics, "met": self.met, "failures": self.failures}
-        if self.bag is not None:
-            d["bag"] = self.bag
-        return d
-
-
-def pushes_supported() -> bool:
-    """Whether this build's ROS-free runner takes pushes (ClosedLoop.run(pushes=...))."""
-    from twipr_bringup.offline.runner import ClosedLoop
-
-    return "pushes" in inspect.signature(ClosedLoop.run).parameters
-
-
-def run_scenario(sc: Scenario, runs: int | None = None, *, processes: int | None = None,
-                 progress: Callable[[int, int], None] | None = None) -> list[RunResult]:
-    """Run the scenario ROS-free (the batch runner, one process per core); one RunResult
-    per run in the order of `Scenario.plan(runs)`.
-
-    Raises ScenarioError before anything runs: pushes on a runner without them, a draw
-    outside a parameter's range.
-    """
-    if sc.pushes and not pushes_supported():
-        raise sc.error("pushes", "this build's runner has no pushes yet (ClosedLoop.run("
-                                 "pushes=...))")
-    plan = sc.plan(runs)
-    specs = [sc.run_spec(d, s, draw, where=f"spread (run {i})")
-             for i, (d, s, draw) in enumerate(plan)]
-    rows = run_batch(specs, processes=processes, metrics_only=True, progress=progress)
-    return [RunResult(d, s, dict(draw), dict(m), sc.expect.failures(m))
-            for (d, s, draw), m in zip(plan, rows, strict=True)]
-
-
-def _stats(values: Sequence[float]) -> dict[str, float | None]:
-    if not values:
-        return {"n": 0, "min": None, "median": None, "max": None, "mean": None, "std": None}
-    a = np.asarray(values, dtype=float)
-    return {"n": int(a.size), "min": float(a.min()), "median": float(np.median(a)),
-            "max": float(a.max()), "mean": float(a.mean()), "std": float(a.std())}
-
-
-def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """The Wilson score interval (default 95 %) of a success rate of k in n runs: it
-    stays inside [0, 1] and is not empty at k = 0 or k = n, unlike p ± z·sqrt(p(1−p)/n)."""
-    if n <= 0:
-        return (0.0, 1.0)
-    p = k / n
-    den = 1.0 + z * z / n
-    mid = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1.0 - p) / n + z * z / (4 * n * n)) / den
-    return (max(0.0, mid - half), min(1.0, mid + half))
-
-
-def summarize(results: Sequence[RunResult]) -> dict[str, dict[str, Any]]:
-    """Per design: runs, met, success_rate and its 95 % Wilson interval (success_ci95),
-    fallen, worst |pitch| [deg], and the spread of the reach (arrival) times [s] and final
-    errors [m] (min, median, max, mean, std)."""
-    out: dict[str, dict[str, Any]] = {}
-    for design in dict.fromkeys(r.design for r in results):
-        rs = [r for r in results if r.design == design]
-        pitch = [lean_abs_max_deg(r.metrics)
-                 for r in rs]
-        reach = [r.metrics["reach_time_s"] for r in rs if r.metrics["reach_time_s"] is not None]
-        out[design] = {
-            "runs": len(rs),
-            "met": sum(r.met for r in rs),
-            "success_rate": sum(r.met for r in rs) / len(rs),
-            "success_ci95": wilson_interval(sum(r.met for r in rs), len(rs)),
-            "reached": len(reach),
-            "fallen": sum(bool(r.metrics["fallen"]) for r in rs),
-            "pitch_abs_max_deg": float(max(pitch)),
-            "reach_time_s": _stats(reach),
-            "final_error_m": _stats([r.metrics["final_position_error_m"] for r in rs]),
-        }
-    return out
-
-
-# --------------------------------------------------------------------------- reporting
-
-
-def format_run(sc: Scenario, r: RunResult) -> str:
-    """One line per run."""
-    m = r.metrics
-    reach = m["reach_time_s"]
-    lo, hi = lean_range_deg(m)
-    what = [f"reached {reach:.3f} s" if reach is not None else "not reached",
-            f"final {100 * m['final_position_error_m']:.2f} cm",
-            f"{LEAN_NAME} {lo:.2f}..{hi:.2f} deg",
-            f"yaw {m['yaw_min_deg']:.2f}..{m['yaw_max_deg']:.2f} deg"]
-    if m["fallen"]:
-        what.insert(0, "FELL")
-    draw = ""
-    if r.draw:
-        draw = " [" + ", ".join(f"{k}={v:.4g}" for k, v in r.draw.items()) + "]"
-    verdict = "met" if r.met else "NOT met: " + "; ".join(r.failures)
-    bag = f" (bag {r.bag})" if r.bag else ""
-    return f"{sc.name} {r.design} seed {r.seed}{draw}: {', '.join(what)} -- {verdict}{bag}"
-
-
-def _fmt(v: float | None, f: str) -> str:
-    return "–" if v is None else format(v, f)
-
-
-def summary_table(summary: Mapping[str, Mapping[str, Any]]) -> str:
-    """The per-design Monte Carlo table (Markdown)."""
-    rows = [f"| design | runs | met | success | 95 % interval | fallen | "
-            f"worst \\|{LEAN_NAME}\\| [deg] | "
-            "reach time min / median / max [s] | reach std [s] | final error max [cm] |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
-    for d, s in summary.items():
-        rt, fe = s["reach_time_s"], s["final_error_m"]
-        ci = s["success_ci95"]
-        rows.append(f"| {d} | {s['runs']} | {s['met']} | {100 * s['success_rate']:.0f} % | "
-                    f"{100 * ci[0]:.0f}-{100 * ci[1]:.0f} % | "
-                    f"{s['fallen']} | {s['pitch_abs_max_deg']:.2f} | "
-                    f"{_fmt(rt['min'], '.3f')} / {_fmt(rt['median'], '.3f')} / "
-                    f"{_fmt(rt['max'], '.3f')} | {_fmt(rt['std'], '.3f')} | "
-                    f"{_fmt(None if fe['max'] is None else 100 * fe['max'], '.2f')} |")
-    return "\n".join(rows)
-
-
-def sweep_figure(sc: Scenario, results: Sequence[RunResult], path: Path) -> Path:
-    """Box plots per design: reach time, worst |pitch| and final error of every run."""
-    from twipr_bringup.review.figures import box_figure
-
-    designs = list(dict.fromkeys(r.design for r in results))
-
-    def by(get: Callable[[RunResult], float | None]) -> dict[str, list[float]]:
-        return {d: [v for r in results if r.design == d and (v := get(r)) is not None]
-                for d in designs}
-
-    return box_figure(
-        [("reach time [s]", by(lambda r: r.metrics["reach_time_s"])),
-         ("max |pitch from gravity| [deg]", by(lambda r: lean_abs_max_deg(r.metrics))),
-         ("final error [cm]", by(lambda r: 100 * r.metrics["final_position_error_m"]))],
-        path, title=f"Monte Carlo: {sc.name}, {len(results) // max(len(designs), 1)} runs "
-                    "per design")
-
-
-# --------------------------------------------------------------------------- the graph
-
-
-def _send_pushes(client: Any, pushes: Sequence[Push], timeout: float) -> None:
-    """Queue every push at the plant as two /disturbance messages stamped with its sim
-    times (force at t, zero at t + duration), before sim time starts, and wait until the
-    plant has acknowledged each one on /diagnostics (as twipr-push does)."""
-    from twipr_bringup.tools.push import PushError, PushRejectedError
-    from twipr_msgs_py.health import OK, WARN
-
-    deadline = time.monotonic() + timeout
-    client.wait_for_plant(deadline)
-    pending = []
-    for p in pushes:
-        pending += [(round(p.t * 1e9), p.force), (round((p.t + p.duration) * 1e9), 0.0)]
-    acked: set[int] = set()
-    while time.monotonic() < deadline:
-        for n, (stamp, f) in enumerate(pending):
-            if n not in acked:
-                client.pub.publish(client._message(stamp, f))
-        resend_at = min(deadline, time.monotonic() + 2.0)
-        while time.monotonic() < resend_at and len(acked) < len(pending):
-            client.executor.spin_once(timeout_sec=0.05)
-            for n, (stamp, f) in enumerate(pending):
-                v = client._verdict(stamp, f)
-                if v is not None and v[0] >= WARN:
-                    raise PushRejectedError(v[1])
-                if v is not None and v[0] == OK:
-                    acked.add(n)
-        if len(acked) == len(pending):
-            return
-    raise PushError(f"the plant did not acknowledge the pushes within {timeout:g} s")
-
-
-def _publish_goal(client: Any, g: Goal, timeout: float) -> float:
-    """Publish goal `g` on /goal_pose at once (the subscribers matched for the first goal)
-    and wait for the LQR's /plan ending there; returns the plan's stamp [s, sim time]."""
-    from twipr_bringup.tools.goal import GoalDeliveryError
-    from twipr_msgs_py.convert import goal_pose
-
-    n_before = len(client.plans)
-    msg = goal_pose(*g.pose, stamp_ns=round(client.latest_sim_time() * 1e9), frame_id="odom")
-    client.pub.publish(msg)
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        client.executor.spin_once(timeout_sec=0.05)
-        for t, n, x, y, _yaw in client.plans[n_before:]:
-            if n and math.hypot(x - g.x, y - g.y) <= 0.01:
-                return t
-    raise GoalDeliveryError(f"goal at t = {g.t:g} s not acknowledged on /plan within "
-                            f"{timeout:g} s")
-
-
-def run_graph(sc: Scenario, out: Path, *, timeout: float = 600.0, composed: bool = False,
-              say: Callable[[str], None] | None = None,
-              progress: Callable[[int, int], None] | None = None) -> list[RunResult]:
-    """Every run of the scenario through the real node graph (`twipr-bringup --record`,
-    one process per node or all in one with `composed`, lockstep), one bag per run under
-    `out`. timeout: wall seconds to wait for each goal's sim time and the end;
-    progress(done, total): after each run.
-
-    Sim time starts with the first goal (--wait-for-goal; a first goal after t = 0 is
-    preceded by a goal at the start pose). Later goals are sent on /goal_pose when the
-    graph's sim time reaches their t, so each lands at the first LQR tick after its t
-    that the client sees, not exactly at it (the runner takes it at its t). Pushes are
-    queued at the plant before sim time starts, stamped with their sim times, so they act
-    from exactly the steps they act from in the runner.
-    """
-    import os
-    import subprocess
-
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
-
-    from twipr_bringup.tools.demo import _stop
-    from twipr_bringup.tools.goal import GoalClient
-    from twipr_bringup.tools.push import PushClient
-
-    say = say or (lambda text: None)
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    out.mkdir(parents=True, exist_ok=True)
-    params = out / "params.yaml"
-    params.write_text(yaml.safe_dump({"/**": {"ros__parameters": sc.config}},
-                                     sort_keys=False), encoding="utf-8")
-    yaw0 = float(_lookup(sc.config, "sim.initial_yaw") or 0.0)
-    results = []
-    last = sc.goals[-1]
-    for i, (design, seed, _draw) in enumerate(sc.plan()):
-        bag = out / f"run-{i:02d}-{design}-seed{seed}"
-        cmd = [sys.executable, "-m", "twipr_bringup.launch.bringup", "--clock", "lockstep",
-               "--wait-for-goal", "--params", str(params), "--pi", design, "--seed",
-               str(seed), "--record", str(bag), *(["--composed"] if composed else [])]
-        say(" ".join(cmd[2:]))
-        log = (out / f"{bag.name}.log").open("wb")
-        proc = subprocess.Popen(cmd, process_group=0, stdout=log, stderr=subprocess.STDOUT)
-        ctx = rclpy.Context()
-        rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
-        client = GoalClient(context=ctx, name="twipr_scenario")
-        m = None
-        fails: list[str] = []
-        try:
-            if sc.pushes:
-                pusher = PushClient(context=ctx, name="twipr_scenario_push")
-                try:
-                    _send_pushes(pusher, sc.pushes, timeout=120.0)
-                finally:
-                    pusher.destroy()
-            if sc.goals[0].t > 0.0:
-                client.send(0.0, 0.0, yaw0, timeout=120.0)  # starts sim time, holds
-            t_first = None
-            for g in sc.goals:
-                if t_first is None:  # waits until every graph node has matched /goal_pose
-                    if g.t > 0.0:
-                        client.spin_until_sim_time(g.t, timeout=timeout)
-                    t_first = client.send(*g.pose, timeout=120.0).t_goal
-                else:  # the graph runs on: publish the moment sim time reaches g.t
-                    client.spin_until_sim_time(g.t, timeout=timeout)
-                    _publish_goal(client, g, timeout=60.0)
-            client.spin_until_sim_time(sc.duration, timeout=timeout)
-            m = client.ground_truth.metrics(last.pose, t_first or 0.0)
-        except (TwiprError, RuntimeError, ValueError) as exc:
-            fails.append(f"graph run failed: {_one_line(exc)}")
-        finally:
-            client.destroy()
-            rclpy.shutdown(context=ctx)
-            rc = _stop(proc)
-            log.close()
-        if m is None and not fails:
-            fails.append("no ground truth received")
-        if m is not None:
-            fails += sc.expect.failures(m)
-        if rc != 0:
-            fails.append(f"twipr-bringup exited with code {rc} (log {bag.name}.log)")
-        results.append(RunResult(design, seed, {}, dict(m or _NO_METRICS), fails, str(bag)))
-        if progress is not None:
-            progress(len(results), len(sc.designs) * len(sc.seeds))
-    return results
-
-
-_NO_METRICS = {"reach_time_s": None, "final_position_error_m": math.nan,
-               "final_yaw_error_deg": math.nan, "pitch_min_deg": math.nan,
-               "pitch_max_deg": math.nan, "yaw_min_deg": math.nan, "yaw_max_deg": math.nan,
-               "fallen": False}
-
-
-# --------------------------------------------------------------------------- CLI
-
-
-_runs = integer_in(1, MAX_RUNS)
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = OneLineParser(prog="twipr-scenario", description=(
-        "Run a scenario file (goals, pushes, parameter overrides, seeds, PI designs, "
-        "expected outcome) and check the outcome; --runs N makes it a Monte Carlo batch."))
-    p.add_argument("scenario", metavar="FILE",
-                   help="scenario YAML, or the name of a shipped one (--list)")
-    p.add_argument("--runs", type=_runs, default=None, metavar="N",
-                   help="Monte Carlo: N runs per design over the scenario's spread block "
-                        "(noise seed = first seed + i)")
-    p.add_argument("--graph", action="store_true",
-                   help="run through the real node graph (twipr-bringup --record), one bag "
-                        "per run under --out")
-    p.add_argument("--composed", action="store_true",
-                   help="with --graph: all nodes in one process (faster in lockstep)")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="write results.json (and, for --runs, runs.jsonl as the runs "
-                        "finish, summary.md, sweep.png and sweep_report.html) here; "
-                        "--graph's bags too. Without --out a ROS-free run writes nothing; "
-                        "--graph writes to runs/scenario-NAME-TIME")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
-                   help="override one parameter on top of the scenario's set: dotted key, "
-                        "YAML value (repeatable), e.g. --set robot.payload_mass=0.25")
-    p.add_argument("--processes", type=_runs, default=None, metavar="P",
-                   help="worker processes of the batch runner (default: one per core)")
-    p.add_argument("--cluster", default=None, metavar="ADDRESS",
-                   help="run on a Dask cluster: the scheduler's address, e.g. "
-                        "tcp://host:8786 (docs/sweeps.md); the results are the local ones")
-    p.add_argument("--resume", action="store_true",
-                   help="continue the interrupted sweep in --out DIR (its runs.jsonl): "
-                        "only the runs it lacks are run")
-    return p
-
-
-def _list_lines() -> list[str]:
-    out = []
-    for f in shipped_scenarios():
-        try:
-            sc = load_scenario(f)
-            out.append(f"{f.stem:<22} {sc.description.splitlines()[0] if sc.description else ''}")
-        except ScenarioError as exc:
-            out.append(f"{f.stem:<22} (invalid: {exc})")
-    return out
-
-
-def _sweep(sc: Scenario, args: argparse.Namespace) -> Any:
-    """The ROS-free runs of the command line, streamed to --out DIR/runs.jsonl, with a
-    progress bar (a terminal only, not under --json)."""
-    from twipr_bringup.offline.sweep import STREAM_FILE, run_sweep
-    from twipr_bringup.progress import progress_bar
-
-    total = len(sc.plan(args.runs))
-    with progress_bar(total, sc.name, unit="run", quiet=args.json or total < 2) as bar:
-        def on_row(row: Mapping[str, Any], done: int, total: int) -> None:
-            bar.update(done - bar.n)
-
-        return run_sweep(sc, args.runs, out_file=None if args.out is None
-                         else args.out / STREAM_FILE, resume=args.resume,
-                         cluster=args.cluster, processes=args.processes, on_row=on_row)
-
-
-@quiet_cli
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of `twipr-scenario`; returns the exit status (0 met, 1 not, 2 bad,
-    130 interrupted)."""
-    from twipr_bringup.offline.cluster import ClusterError
-    from twipr_bringup.offline.sweep import STREAM_FILE, SweepError  # it builds on this module
-    from twipr_bringup.progress import CountProgress, write_line
-
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if argv in (["--list"], ["list"]):
-        print("\n".join(_list_lines()))
-        return EXIT_OK
-    args = build_parser().parse_args(argv)
-    usage = None
-    if args.graph and args.runs is not None:
-        usage = "--graph runs the scenario's own seeds; --runs is ROS-free only"
-    elif args.graph and (args.cluster or args.resume):
-        usage = "--cluster and --resume are for ROS-free runs, not --graph"
-    elif args.resume and args.out is None:
-        usage = "--resume needs the --out DIR of the sweep to continue"
-    if usage is not None:
-        sys.stderr.write(f"twipr-scenario: error: {usage}\n")
-        return EXIT_USAGE
-    sweep = None
-    try:
-        sc = load_scenario(args.scenario, args.sets)
-        if args.graph:
-            out = args.out or Path("runs") / f"scenario-{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-            bar = CountProgress(f"{sc.name} (graph)", unit="run", quiet=args.json)
-            try:
-                results = run_graph(sc, out, composed=args.composed, progress=bar,
-                                    say=lambda t: write_line(f"[twipr-scenario] {t}"))
-            finally:
-                bar.done()
-        else:
-            out = args.out
-            sweep = _sweep(sc, args)
-            results = sweep.results
-    except (ScenarioError, SweepError, ClusterError) as exc:
-        sys.stderr.write(f"twipr-scenario: error: {_one_line(exc)}\n")
-        return EXIT_USAGE
-    except (ValueError, TypeError) as exc:  # e.g. a goal the reference rejects
-        sys.stderr.write(f"twipr-scenario: error: {args.scenario}: {_one_line(exc)}\n")
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        sys.stderr.write("twipr-scenario: interrupted before the runs started; nothing new "
-                         "was written\n")
-        return EXIT_INTERRUPTED
-    if sweep is not None and not sweep.complete:
-        where = (f"; the {len(sweep.rows)} finished runs are in {out / STREAM_FILE}, continue "
-                 f"with the same command and --resume" if out is not None else
-                 " (nothing kept: give --out DIR to keep finished runs and --resume)")
-        sys.stderr.write(f"twipr-scenario: {sc.name}: interrupted after {len(sweep.rows)} of "
-                         f"{sweep.total} runs, no result{where}\n")
-        return EXIT_INTERRUPTED
-    summary = summarize(results)
-    n_met = sum(r.met for r in results)
-    report = {"scenario": sc.to_dict(), "mode": "graph" if args.graph else "runner",
-              "runs": [r.to_dict() for r in results], "summary": summary,
-              "met": n_met == len(results), "bar": PAPER_BAR.__dict__}
-    report = _clean(report)
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "results.json").write_text(json.dumps(report, indent=1, allow_nan=False) + "\n",
-                                          encoding="utf-8")
-        if args.runs is not None:
-            from twipr_bringup.review.sweep_report import write_sweep_report
-
-            (out / "summary.md").write_text(summary_table(summary) + "\n", encoding="utf-8")
-            sweep_figure(sc, results, out / "sweep.png")
-            if sweep is not None:
-                write_sweep_report(sc, sweep.rows, out, sweep.total)
-    if args.json:
-        print(json.dumps(report, allow_nan=False))
-    else:
-        if args.runs is None or len(results) <= 20:
-            for r in results:
-                print(format_run(sc, r))
-        else:
-            for r in results:
-                if not r.met:
-                    print(format_run(sc, r))
-        if args.runs is not None:
-            print(summary_table(summary))
-        where = f"; results in {out}" if out is not None else ""
-        print(f"twipr-scenario: {sc.name}: {n_met}/{len(results)} runs met the expectation"
-              f"{where}")
-    return EXIT_OK if n_met == len(results) else EXIT_FAIL
-
-
-def _clean(v: Any) -> Any:
-    """JSON-ready: non-finite floats become None (a graph run that produced no data)."""
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, Mapping):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_clean(x) for x in v]
-    return v
-
-
 def scenario_names(paths: Iterable[Path] | None = None) -> list[str]:
     """Names (file stems) of the shipped scenarios."""
     return [p.stem for p in (shipped_scenarios() if paths is None else paths)]
 
-
-if __name__ == "__main__":
-    raise SystemExit(main())
