@@ -18,7 +18,6 @@ per-call cost is an index and a few float operations.
 
 from __future__ import annotations
 
-import itertools
 import math
 from typing import Protocol
 
@@ -139,8 +138,8 @@ class Mpu6050:
             b[1] += sw * gw.next()
             b[2] += sw * gw.next()
         self._t_last = t
-        w = plant.angular_velocity_body()
-        f = plant.accel_body(self.params.imu_height)
+        w: tuple[float, ...] = tuple(plant.angular_velocity_body())
+        f: tuple[float, ...] = tuple(plant.accel_body(self.params.imu_height))
         if self._delay_g > 0.0 or self._delay_a > 0.0:
             w, f = self._delayed(t, w, f)
         gs, as_ = self.gyro_std, self.accel_std
@@ -168,14 +167,16 @@ class Mpu6050:
     def _at(self, t: float, col: int) -> tuple[float, ...]:
         """Column `col` of the history (1 rates, 2 specific force) at time t [s]."""
         hist = self._history
+        values = [h[1] if col == 1 else h[2] for h in hist]
         if t <= hist[0][0]:
-            return hist[0][col]
-        for (t0, *v0), (t1, *v1) in itertools.pairwise(hist):
+            return values[0]
+        for k in range(1, len(hist)):
+            t0, t1 = hist[k - 1][0], hist[k][0]
             if t <= t1:
                 a = (t - t0) / (t1 - t0)
-                return tuple((1.0 - a) * p + a * q for p, q in zip(v0[col - 1], v1[col - 1],
-                                                                   strict=True))
-        return hist[-1][col]
+                return tuple((1.0 - a) * p + a * q
+                             for p, q in zip(values[k - 1], values[k], strict=True))
+        return values[-1]
 
 
 class QuadratureEncoder:
