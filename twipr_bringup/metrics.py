@@ -26,6 +26,7 @@ __all__ = [
     "PAPER_BAR",
     "PLAN_KEYS",
     "POSITION_TOL_M",
+    "WILSON_Z",
     "YAW_TOL_DEG",
     "MetricsError",
     "PaperBar",
@@ -35,6 +36,7 @@ __all__ = [
     "run_metrics",
     "saturation_fraction",
     "tracking_rms",
+    "wilson",
 ]
 
 POSITION_TOL_M = 0.02  # "reached": within 2 cm of the goal position [m] ...
@@ -227,3 +229,17 @@ def saturation_fraction(voltage: ArrayLike, limit: float, rel_tol: float = 1e-9)
     if not (math.isfinite(limit) and limit > 0.0):
         raise MetricsError(f"limit must be finite and positive, got {limit!r}")
     return float(np.mean(np.abs(v) >= limit * (1.0 - rel_tol)))
+
+
+WILSON_Z = 1.959963984540054  # two-sided 95 % normal quantile
+
+
+def wilson(successes: int, n: int, z: float = WILSON_Z) -> tuple[float, float]:
+    """Wilson score interval (low, high) of a success rate k/n (95 % by default)."""
+    if n <= 0:
+        return (0.0, 1.0)
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))

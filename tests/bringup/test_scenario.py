@@ -239,7 +239,7 @@ def test_the_monte_carlo_scenario_meets_its_own_expectation_on_its_hardest_draws
 
 
 def test_scenario_help_says_what_out_does_without_ros() -> None:
-    text = scn.build_parser().format_help()
+    text = scenario_cli.build_parser().format_help()
     assert "Without --out a ROS-free run writes nothing" in " ".join(text.split())
 
 

@@ -198,7 +198,7 @@ def test_a_worker_killed_mid_sweep_loses_nothing(tiny, local_rows, cluster, tmp_
 
 
 def test_wilson_interval():
-    from twipr_bringup.offline.sweep_report import wilson
+    from twipr_bringup.metrics import wilson
 
     lo, hi = wilson(10, 20)
     assert (round(lo, 4), round(hi, 4)) == (0.2993, 0.7007)  # the textbook 10/20 interval

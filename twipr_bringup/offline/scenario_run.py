@@ -13,10 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from twipr_bringup.metrics import LEAN_NAME, lean_abs_max_deg, lean_range_deg
+from twipr_bringup.metrics import LEAN_NAME, lean_abs_max_deg, lean_range_deg, wilson
 from twipr_bringup.offline.batch import run_batch
 from twipr_bringup.offline.scenario import Scenario
-from twipr_bringup.offline.sweep_report import wilson
 
 __all__ = ["RunResult", "format_run", "run_scenario", "summarize", "summary_table",
            "sweep_figure"]

@@ -25,26 +25,14 @@ from typing import Any
 
 import numpy as np
 
-from twipr_bringup.metrics import LEAN_NAME, lean_abs_max_deg
+from twipr_bringup.metrics import LEAN_NAME, WILSON_Z, lean_abs_max_deg, wilson
 from twipr_bringup.offline.scenario import Scenario
 from twipr_bringup.review.report import html_image, html_page, html_table
 
 __all__ = ["WILSON_Z", "rank_correlations", "reproduce_command", "wilson",
            "worst_rows", "write_sweep_report"]
 
-WILSON_Z = 1.959963984540054  # two-sided 95 % normal quantile
 REPORT_FILE = "sweep_report.html"
-
-
-def wilson(successes: int, n: int, z: float = WILSON_Z) -> tuple[float, float]:
-    """Wilson score interval (low, high) of a success rate k/n (95 % by default)."""
-    if n <= 0:
-        return (0.0, 1.0)
-    p = successes / n
-    denom = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return (max(0.0, centre - half), min(1.0, centre + half))
 
 
 def _peak(row: Mapping[str, Any]) -> float:
