@@ -23,13 +23,13 @@ or after the reset on, and the node acknowledges on /twipr/reset_ack.
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from math import isfinite as _isfinite
 from math import isnan as _isnan
 from typing import Any
 
+from twipr_control.current_loop import CurrentLoopCore
 from twipr_control.current_pi import (
     DESIGN_NAMES,
     CurrentPiConfig,
@@ -40,8 +40,6 @@ from twipr_msgs_py import convert
 from twipr_msgs_py.cdr import CdrTemplate, JointStateReader
 from twipr_msgs_py.health import OK, WARN, Status
 from twipr_msgs_py.node import (
-    LQR_PERIOD_NS,
-    PERIOD_NS,
     GraphNode,
     MissCounter,
     ReadyGate,
@@ -110,8 +108,8 @@ class CurrentPiNode(GraphNode):
         # designed from the model; of `robot` only the driver's own delay (model: -1)
         model = ModelParams.from_mapping(values["model"])
         delay = DriverDelay.from_mapping(values["robot"]).current_loop_delay_samples
-        self.pis = tuple(current_pi_for_model(model, config, PI_PERIOD, self.design,
-                                              driver_delay=delay) for _ in range(2))
+        pis = (current_pi_for_model(model, config, PI_PERIOD, self.design, driver_delay=delay),
+               current_pi_for_model(model, config, PI_PERIOD, self.design, driver_delay=delay))
         wheels = convert.joint_state(0, convert.WHEEL_JOINTS, effort=[0.0, 0.0])
         self._reader = JointStateReader(wheels)  # the plant's samples (untagged)
         # commands carry the run id in header.frame_id: the voltages it sends, and the
@@ -129,37 +127,42 @@ class CurrentPiNode(GraphNode):
         self.sub_sp = self.create_subscription(
             CURRENT_SETPOINTS.msg_class, CURRENT_SETPOINTS.name, self._on_setpoint,
             CURRENT_SETPOINTS.qos(), raw=True)
-        # setpoints received but not yet in force: (stamp [ns], (left, right) [A])
-        self._queue: deque[tuple[int, tuple[float, ...]]] = deque()
-        self._sp_stamp = -1  # stamp of the setpoints in force [ns] (-1: none yet, 0 A)
-        self._sp: tuple[float, ...] = (0.0, 0.0)  # setpoints in force [A]
-        self._pending: tuple[int, tuple[float, ...]] | None = None  # (stamp [ns], samples [A])
-        self._last_stamp = -1  # stamp of the last voltages published [ns]
-        self._last_bytes = b""
         self.late = MissCounter(self, "steps computed with a setpoint older than the model's",
                                 enabled=not self.lockstep)
         self.watchdog = InputWatchdog(values["stale_timeout"], values["stale_ramp_rate"],
                                       PI_PERIOD)
-        self._v = (0.0, 0.0)  # last voltages published [V]
+        self._last_bytes = b""
         self._cur_stamp = -1  # newest current sample's stamp [ns]
-        self.stale_steps = 0  # steps computed on a stale setpoint (ramped)
-        self.disarmed_steps = 0  # steps at 0 V because the LQR disarmed
         self.reset_hook = ResetHook(self)
+        # the per-sample logic (setpoint queue, watchdog, reset): the runner's own core
+        self.core = CurrentLoopCore(pis, self.watchdog, self.lockstep, self.reset_hook,
+                                    self.late)
+        self.pis = pis
         self.health.add(self._output_status)
         self.ready_gate = ReadyGate(self, [self.pub, (self.reset_hook.pub, 0)],
                                     [self.sub_i, self.sub_sp])
 
+    @property
+    def stale_steps(self) -> int:
+        """Steps computed on a stale setpoint (ramped)."""
+        return self.core.stale_steps
+
+    @property
+    def disarmed_steps(self) -> int:
+        """Steps at 0 V because the LQR disarmed."""
+        return self.core.disarmed_steps
+
     def _setpoint_age(self) -> str:
-        if self._sp_stamp < 0:
+        if self.core.sp_stamp < 0:
             return "no setpoint in force yet"
-        return f"newest setpoint from {self._sp_stamp * 1e-9:.4f} s"
+        return f"newest setpoint from {self.core.sp_stamp * 1e-9:.4f} s"
 
     def _output_status(self) -> Status:
         """`<node>: output` on /diagnostics: armed, stale (ramping to 0 V) or disarmed."""
         wd = self.watchdog
         values = {"stale steps": self.stale_steps, "disarmed steps": self.disarmed_steps,
                   "resets": self.reset_hook.applied,
-                  "setpoint stamp [s]": self._sp_stamp * 1e-9,
+                  "setpoint stamp [s]": self.core.sp_stamp * 1e-9,
                   "current sample stamp [s]": self._cur_stamp * 1e-9}
         age = self.sim_time() - max(self._cur_stamp, 0) * 1e-9
         if self._cur_stamp >= 0 and age > wd.timeout_ns * 1e-9:
@@ -176,11 +179,10 @@ class CurrentPiNode(GraphNode):
         stamp, values = self._reader.read(data)
         _check_finite("current sample", values)  # the door: a NaN would poison the PI
         self.check_stamp(stamp, "current sample")
-        if stamp <= self._last_stamp:
-            if stamp == self._last_stamp:  # the plant re-sent its step: answer again
+        if not self.core.offer_sample(stamp, values):
+            if stamp == self.core.last_stamp:  # the plant re-sent its step: answer again
                 self.pub.publish(self._last_bytes)
             return
-        self._pending = (stamp, values)
         self._compute()
 
     def _on_setpoint(self, data: bytes) -> None:
@@ -189,71 +191,21 @@ class CurrentPiNode(GraphNode):
         stamp, values = self._sp_reader.read(data)
         _check_setpoint(values)
         self.check_stamp(stamp, "current setpoint")
-        if (self._queue and stamp <= self._queue[-1][0]) or stamp <= self._sp_stamp:
-            return  # duplicate (re-sent) setpoint
-        self._queue.append((stamp, values))
-        if self._pending is not None:
+        if self.core.offer_setpoint(stamp, values) and self.core.pending is not None:
             self._compute()
 
     def _compute(self) -> None:
-        stamp, (i_left, i_right) = self._pending  # type: ignore[misc]
-        prev = stamp - PERIOD_NS  # t_{k−1} [ns]
-        q = self._queue
-        while q and q[0][0] <= prev:
-            self._sp_stamp, self._sp = q.popleft()
-        if prev >= 0:
-            need = (prev // LQR_PERIOD_NS) * LQR_PERIOD_NS  # LQR tick the model names
-            if self._sp_stamp < need:
-                # lockstep waits for it (it arrives via _on_setpoint), unless a newer one
-                # is queued: then it was published before this node joined (a respawn)
-                if self.lockstep and not (q and q[0][0] > need):
-                    return
-                self.late.count += 1
-        self.late.total += 1
-        self._pending = None
-        if stamp >= self.reset_hook.pending_ns:
-            self._apply_reset()
-        sp_left, sp_right = self._sp
-        pi_left, pi_right = self.pis
-        wd = self.watchdog
-        if sp_left == sp_left and (stamp - self._sp_stamp <= wd.timeout_ns
-                                   or not wd.stale(stamp, self._sp_stamp)):
-            v_left = pi_left.step(sp_left, i_left)  # the common case: armed, fresh
-            v_right = pi_right.step(sp_right, i_right)
-            wd.state = ARMED
-        elif sp_left != sp_left:  # NaN (both, checked at the door): the LQR disarmed
-            v_left = v_right = 0.0
-            pi_left.reset()
-            pi_right.reset()
-            wd.state = wd.DISARMED
-            self.disarmed_steps += 1
-        else:  # stale: ramp the last voltages to 0 V
-            v_left, v_right = wd.ramp(self._v[0]), wd.ramp(self._v[1])
-            pi_left.reset()
-            pi_right.reset()
-            if wd.state != wd.STALE:
-                self.get_logger().warning(
-                    f"setpoint stale at t = {stamp * 1e-9:.4f} s ({self._setpoint_age()}): "
-                    "ramping the voltages to 0 V")
-            wd.state = wd.STALE
-            self.stale_steps += 1
-        self._v = (v_left, v_right)
+        out = self.core.compute()
+        if out is None:
+            return  # lockstep: waits for the setpoint the model names
+        stamp, v_left, v_right = out
+        if self.core.became_stale:
+            self.get_logger().warning(
+                f"setpoint stale at t = {stamp * 1e-9:.4f} s ({self._setpoint_age()}): "
+                "ramping the voltages to 0 V")
         self._cur_stamp = stamp
-        self._last_stamp = stamp
         self._last_bytes = self._template.pack(stamp, v_left, v_right)
         self.pub.publish(self._last_bytes)
-
-    def _apply_reset(self) -> None:
-        """The first step stamped at or after a reset: integrals cleared, setpoints from
-        before the reset void (0 A) until the LQR's next ones."""
-        t_reset = self.reset_hook.apply()
-        for pi in self.pis:
-            pi.reset()
-        self._queue = deque((st, (0.0, 0.0)) if st < t_reset else (st, v)
-                            for st, v in self._queue)
-        if self._sp_stamp < t_reset:
-            self._sp = (0.0, 0.0)
-        self._v = (0.0, 0.0)
 
     def destroy_node(self) -> None:
         if not self.lockstep:

@@ -120,7 +120,8 @@ from twipr_msgs_py.topics import (
 )
 from twipr_sim.params import SECTIONS, params_from_mapping
 from twipr_sim.plant import make_sim
-from twipr_sim.safety import SafetyParams, pitch_from_gravity
+from twipr_sim.safety import SafetyParams
+from twipr_sim.stepper import PlantStepper
 
 DEFAULT_EXPECTED = [ESTIMATOR, LQR, CURRENT_PI]
 # freerun: how long [steps of wall time, 4 = 1 ms at x1] a due step waits for its voltages
@@ -209,10 +210,9 @@ class PlantNode(GraphNode):
         self.reset_ack_timeout: float = values["reset_ack_timeout"]
 
         self.plant, self.sensors = make_sim(self.params)  # as the offline runner does
+        # the per-step schedule (delay queue, pushes, reset, fall): the runner's own core
+        self.stepper = PlantStepper(self.plant, self.sensors, self.safety.crash_angle)
         self._rad_per_count = 2.0 * math.pi / self.params.sensors.encoder_counts_per_rev
-        # counts at the start pose (not 0 when the robot starts tilted): the first
-        # /joint_states velocity is then a real difference, not a jump from 0
-        self._prev_counts = self.sensors.encoders(self.plant)  # noise-free: no draw
 
         # pre-serialized messages, patched per step
         self._currents_msg = CdrTemplate(convert.joint_state(0, convert.WHEEL_JOINTS,
@@ -261,20 +261,13 @@ class PlantNode(GraphNode):
         self.reset_service = self.create_service(Trigger, RESET_SERVICE,
                                                  self._on_reset_request)
 
-        self.k = 0  # current step: the plant state is s_k, t_k = k·Ts
         self.running = False
         self.finished = False
         self.ready_nodes: set[str] = set()
         self.plan_seen = False
         # step k takes the voltages stamped t_{k−n} (n whole samples of the current
         # loop's delay; the plant switches to them at f·Ts into the step)
-        self.delay_steps = self.plant.delay_steps
-        self._voltages: tuple[float, ...] = (0.0, 0.0)  # newest arrived (left, right) [V]
-        self._voltage_stamp = -1  # their stamp [ns]
-        # arrived voltages not yet taken, oldest first: (stamp [ns], (left, right) [V])
-        self._waiting: deque[tuple[int, tuple[float, ...]]] = deque()
-        # the newest voltages taken or superseded (freerun holds them): (stamp, values)
-        self._held: tuple[int, tuple[float, ...]] = (-1, (0.0, 0.0))
+        self.delay_steps = self.stepper.delay_steps
         # for re-sends: the current samples of steps k−n … k (the oldest of them is the
         # one whose answer step k waits for), and the IMU/encoder samples of the last LQR
         # tick (a lost one of those stalls the chain until step k's setpoint)
@@ -295,27 +288,36 @@ class PlantNode(GraphNode):
             if self.lockstep else None
         self._pace_timer: Any = None
         self._pace_report: Any = None
-        # pushes: queued /disturbance messages (stamp [ns], force.x [N]) by stamp, and the
-        # stamp of the one in force (-1: none yet)
-        self._pushes: list[tuple[int, float]] = []
-        self._push_stamp = -1
-        self.pushes_applied = 0
         self._disturbance_status = Status("disturbance", OK, "no push yet")
         # reset: requested (applied at the next step boundary), nodes whose ack is missing
         self._reset_pending = False
         self._reset_waiting: set[str] = set()
         self._reset_hold = False  # the samples of the reset's step wait for the acks
-        self._reset_ns = 0  # sim time of the latest reset [ns]; older voltages are void
         self._reset_timer: Any = None
-        self.resets = 0
         self._reset_status = Status("reset", OK, "no reset yet")
         self._fallen = False
+        self._recorder_mark = (-2, 0)  # (recorder's stamp, checks without progress)
         for provider in (self._fall_status, lambda: self._disturbance_status,
                          lambda: self._reset_status):
             self.health.add(provider)
         self._wall0 = 0.0  # wall time [s] (steady) at which sim time t_0 = 0 was due
         self._start_wall: float | None = None  # wall time [s] (steady) sim time started
         self._report_mark = (0.0, 0)  # (wall [s], step) of the last pace report
+
+    @property
+    def k(self) -> int:
+        """Current step: the plant state is s_k, t_k = k·Ts (the stepper's)."""
+        return self.stepper.k
+
+    @property
+    def resets(self) -> int:
+        """Resets applied so far."""
+        return self.stepper.resets
+
+    @property
+    def pushes_applied(self) -> int:
+        """/disturbance messages that came into force so far."""
+        return self.stepper.pushes_applied
 
     # --- start ------------------------------------------------------------------------
     def _on_ready(self, msg: Any) -> None:
@@ -380,25 +382,11 @@ class PlantNode(GraphNode):
         if not all(math.isfinite(v) for v in values):  # the door: NaN would poison the plant
             raise ValueError(f"non-finite voltages {values}")
         self.check_stamp(stamp, "voltages")
-        q = self._waiting
-        if stamp <= self._held[0] or stamp < self._reset_ns:
-            pass  # older than the ones in force, repeated, or from before a reset
-        elif not q or stamp > q[-1][0]:
-            q.append((stamp, values))
-        elif all(st != stamp for st, _ in q):  # out of order (not from one PI node)
-            q.insert(next(i for i, (st, _) in enumerate(q) if st > stamp), (stamp, values))
-        if stamp > self._voltage_stamp:
-            self._voltage_stamp, self._voltages = stamp, values
+        self.stepper.offer_voltages(stamp, values)
         if self._deferred and not self._reset_hold and self._gate_open():
             self._deferred = False
             self._publish_step()
         self._try_step()
-
-    def _need(self) -> int:
-        """Stamp [ns] of the voltages that take over in step k (< 0: none, 0 V; also for
-        a stamp before the latest reset)."""
-        need = (self.k - self.delay_steps) * PERIOD_NS
-        return need if need >= self._reset_ns else -1
 
     def _on_recorder(self, msg: Any) -> None:
         self._recorder_ns = max(self._recorder_ns, msg.sec * 1_000_000_000 + msg.nanosec)
@@ -407,22 +395,7 @@ class PlantNode(GraphNode):
     def _inputs_in(self) -> bool:
         """The voltages step k needs (stamped t_{k−n}) have arrived, or it needs none; and
         a recorder that must keep up (recorder_lag) is not too far behind."""
-        if self._waiting_for_recorder():
-            return False
-        need = self._need()
-        if need < 0:
-            return True
-        q = self._waiting
-        while q and q[0][0] < need:  # late ones of steps already taken (freerun)
-            self._held = q.popleft()
-        return bool(q) and q[0][0] == need
-
-    def _take(self) -> tuple[float, ...]:
-        """The voltages that take over in step k (call only when `_inputs_in`)."""
-        if self._need() < 0:
-            return (0.0, 0.0)
-        self._held = self._waiting.popleft()
-        return self._held[1]
+        return not self._waiting_for_recorder() and self.stepper.inputs_in()
 
     def _due(self, now: float) -> int:
         """Steps whose wall time has come at `now` [s]: step k → k+1 is due once
@@ -438,24 +411,10 @@ class PlantNode(GraphNode):
                 return  # ahead of the wall clock: the pace timer advances it when due
             if not self.lockstep:
                 self.misses.total += 1
-            self._advance(*self._take())
-
-    def _apply_pushes(self) -> None:
-        """Put the /disturbance messages stamped <= t_k in force (the newest wins): at the
-        samples of t_k (the IMU feels the push of step k) and again before step k (for
-        one that arrived in between, late)."""
-        pushes = self._pushes
-        if pushes and pushes[0][0] <= self.k * PERIOD_NS:
-            t_k = self.k * PERIOD_NS
-            while pushes and pushes[0][0] <= t_k:
-                self._push_stamp, force = pushes.pop(0)
-                self.plant.force = force
-                self.pushes_applied += 1
+            self._advance(*self.stepper.take())
 
     def _advance(self, v_left: float, v_right: float) -> None:
-        self._apply_pushes()
-        self.plant.step(v_left, v_right)
-        self.k += 1
+        self.stepper.advance(v_left, v_right)
         if self.k == self.end_step:
             self._finish()
             return
@@ -478,7 +437,7 @@ class PlantNode(GraphNode):
         k = self.k
         if not self.lockstep or not self.delay_steps or k % LQR_DECIMATION != 2:
             return True
-        return self._voltage_stamp >= (k - 1) * PERIOD_NS
+        return self.stepper.voltage_stamp >= (k - 1) * PERIOD_NS
 
     def _waiting_for_recorder(self) -> bool:
         """The step is held back only by a recorder that has not caught up."""
@@ -495,7 +454,7 @@ class PlantNode(GraphNode):
             # no progress at all for 3 checks: a recorder that missed messages (a
             # respawned one, or a respawned publisher it matched late); the re-sent step
             # and its answers give it something to report
-            mark = getattr(self, "_recorder_mark", (-2, 0))
+            mark = self._recorder_mark
             n = mark[1] + 1 if mark[0] == self._recorder_ns else 0
             self._recorder_mark = (self._recorder_ns, n)
             if n >= 3:
@@ -548,15 +507,7 @@ class PlantNode(GraphNode):
         elif not self.lockstep and lag_steps > FREERUN_GRACE_STEPS:
             self.misses.total += 1
             self.misses.count += 1
-            self._advance(*self._held_voltages())
-
-    def _held_voltages(self) -> tuple[float, float]:
-        """freerun: the newest voltages stamped <= t_{k−n}, 0 V once older than
-        voltage_timeout (against t_{k−n}) or before any arrived."""
-        stamp, values = self._held
-        if stamp >= 0 and stamp >= self._need() - self.voltage_timeout_ns:
-            return values  # type: ignore[return-value]
-        return (0.0, 0.0)
+            self._advance(*self.stepper.held_voltages(self.voltage_timeout_ns))
 
     def achieved_factor(self) -> float:
         """Sim seconds per wall second since sim time started (0 before)."""
@@ -584,7 +535,7 @@ class PlantNode(GraphNode):
     # --- publishing ---------------------------------------------------------------------
     def _publish_step(self) -> None:
         """Sensor messages of t_k (the runner's sampling order: currents, IMU, encoders)."""
-        self._apply_pushes()
+        self.stepper.apply_pushes()
         k = self.k
         t_ns = k * PERIOD_NS
         plant, sensors = self.plant, self.sensors
@@ -592,10 +543,8 @@ class PlantNode(GraphNode):
         cur = self._currents_msg.pack(t_ns, i_l, i_r)
         if k % LQR_DECIMATION == 0:
             gyro, accel = sensors.imu(plant)
-            c_l, c_r = sensors.encoders(plant)
+            (c_l, c_r), (p_l, p_r) = self.stepper.tick_counts()
             rpc = self._rad_per_count
-            p_l, p_r = self._prev_counts
-            self._prev_counts = (c_l, c_r)
             w = rpc / LQR_PERIOD
             enc = self._joints_msg.pack(t_ns, c_l * rpc, c_r * rpc, (c_l - p_l) * w,
                                    (c_r - p_r) * w)
@@ -624,11 +573,10 @@ class PlantNode(GraphNode):
     # --- fall state ------------------------------------------------------------------------
     def pitch_from_gravity(self) -> float:
         """The true body's lean from upright against gravity [rad] (ground truth)."""
-        s = self.plant.q
-        return pitch_from_gravity(float(s[1]), float(s[2]), self.params.robot.floor_slope)
+        return self.stepper.pitch_from_gravity()
 
     def _is_fallen(self) -> bool:
-        return abs(self.pitch_from_gravity()) > self.safety.crash_angle
+        return self.stepper.is_fallen()
 
     def _fall_status(self) -> Status:
         pitch = math.degrees(self.pitch_from_gravity())
@@ -656,22 +604,7 @@ class PlantNode(GraphNode):
                                               f"disturbance rejected: {exc}", values)
             self.health.publish()
             raise
-        if stamp < self._push_stamp:
-            verdict = (f"superseded: stamped {stamp * 1e-9:.6f} s, before the push in force "
-                       f"(stamped {self._push_stamp * 1e-9:.6f} s); ignored")
-        elif stamp == self._push_stamp:
-            verdict = f"repeated: {force:g} N from {stamp * 1e-9:.6f} s is in force"
-            if force != self.plant.force:
-                verdict = (f"too late to change the push in force since "
-                           f"{stamp * 1e-9:.6f} s; ignored")
-        else:
-            q = [p for p in self._pushes if p[0] != stamp]  # a repeat replaces its stamp
-            q.append((stamp, force))
-            q.sort()
-            self._pushes = q
-            late = " (stamped in the past: from the next step)" if (
-                stamp < self.k * PERIOD_NS) else ""
-            verdict = f"accepted: {force:g} N from {stamp * 1e-9:.6f} s{late}"
+        verdict = self.stepper.offer_push(stamp, force)
         values["sender"] = self.senders(DISTURBANCE.name)  # welcome from any node: named
         self.get_logger().info(f"push from {values['sender']}: {verdict}")
         self._disturbance_status = Status("disturbance", OK, verdict, values)
@@ -706,7 +639,8 @@ class PlantNode(GraphNode):
         t_next = (self.k + 1) * PI_PERIOD
         if self._reset_pending or self._reset_hold:
             response.success = False
-            response.message = (f"a reset is already pending (at t={self._reset_ns * 1e-9:.4f}"
+            t_r = self._reset_ns() * 1e-9
+            response.message = (f"a reset is already pending (at t={t_r:.4f}"
                                 " s)" if self._reset_hold else "a reset is already pending")
         elif not self.running:
             response.success = False
@@ -722,19 +656,11 @@ class PlantNode(GraphNode):
     def _apply_reset(self) -> None:
         """At the boundary t_k: stand the robot up, void what came before, announce."""
         self._reset_pending = False
-        t_ns = self.k * PERIOD_NS
-        self.plant.stand_up()
-        self._pushes.clear()
-        self._push_stamp = t_ns  # /disturbance stamped before the reset is superseded
-        self._reset_ns = t_ns
-        self._waiting.clear()
-        self._held = (-1, (0.0, 0.0))
+        t_ns = self.stepper.reset()
         self._recent_cur.clear()
         self._tick_msgs = []
         self._deferred = False
-        self._prev_counts = self.sensors.encoders(self.plant)  # no velocity jump
         self._fallen = self._is_fallen()
-        self.resets += 1
         event = RESET_EVENT.msg_class()
         event.stamp = convert.ns_to_stamp(t_ns)
         event.frame_id = self.run_id or "odom"  # the run's own plant (ResetHook checks)
@@ -771,10 +697,13 @@ class PlantNode(GraphNode):
             return
         silent = ", ".join(sorted(self._reset_waiting))
         self.get_logger().warning(
-            f"reset at t = {self._reset_ns * 1e-9:.4f} s: no /twipr/reset_ack from {silent} "
+            f"reset at t = {self._reset_ns() * 1e-9:.4f} s: no /twipr/reset_ack from {silent} "
             f"within {self.reset_ack_timeout:g} s; stepping on")
         self._resume_after_reset(f"no acknowledgement from {silent} within "
                                  f"{self.reset_ack_timeout:g} s; stepped on", level=WARN)
+
+    def _reset_ns(self) -> int:
+        return self.stepper.reset_ns
 
     def _resume_after_reset(self, how: str, level: int = OK) -> None:
         if self._reset_timer is not None:
@@ -784,7 +713,7 @@ class PlantNode(GraphNode):
         self._reset_waiting = set()
         self._reset_hold = False
         self._reset_status = Status("reset", level,
-                                    f"reset at t={self._reset_ns * 1e-9:.4f} s: {how}",
+                                    f"reset at t={self._reset_ns() * 1e-9:.4f} s: {how}",
                                     {"resets": self.resets})
         self.health.publish()
         if not self.running:

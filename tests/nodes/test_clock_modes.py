@@ -61,7 +61,7 @@ def start_plant(ctx: Context, *params: str, voltages: tuple[float, float] | None
     assert h.spin_until(lambda: node.ready_gate.ready)
     if voltages is not None:
         answer(h, 0, *voltages)
-        assert h.spin_until(lambda: node._voltage_stamp == 0)
+        assert h.spin_until(lambda: node.stepper.voltage_stamp == 0)
     t_start = time.monotonic()
     ready.publish(String(data="twipr_test"))
     return node, h, samples, t_start

@@ -167,7 +167,7 @@ def test_pi_outputs_0_v_on_nan_setpoints_and_a_reset_clears_it(ctx: Context) -> 
         assert h.spin_until(lambda: len(volts) == k + 1), (k, len(volts))
 
     sp.publish(convert.joint_state(0, WHEELS, effort=[0.5, -0.4]))
-    assert h.spin_until(lambda: len(node._queue) == 1)
+    assert h.spin_until(lambda: len(node.core.queue) == 1)
     for k in range(1, 10 + 1):  # steps 0…10 on 0 A, then 0.5/−0.4 A (stamp 0 in force)
         if k == 1:
             step(0, (0.0, 0.0))
@@ -205,7 +205,7 @@ def test_a_stale_setpoint_ramps_the_voltage_to_0_and_fresh_input_rearms(ctx: Con
     rate = node.get_parameter("stale_ramp_rate").value  # [V/s]
     n_fresh = round(timeout / 0.25e-3)  # steps the setpoint of t = 0 stays fresh
     sp.publish(convert.joint_state(0, WHEELS, effort=[1.5, -1.5]))
-    assert h.spin_until(lambda: len(node._queue) == 1)
+    assert h.spin_until(lambda: len(node.core.queue) == 1)
     k = 0
 
     def step(i: float = 0.0) -> tuple[float, float]:
@@ -232,7 +232,7 @@ def test_a_stale_setpoint_ramps_the_voltage_to_0_and_fresh_input_rearms(ctx: Con
                         is not None and st.level[0] == WARN and "stale" in st.message)
     # fresh input re-arms: a fresh PI's output (the integrals were cleared)
     sp.publish(convert.joint_state(k * PERIOD_NS - PERIOD_NS, WHEELS, effort=[0.2, 0.1]))
-    assert h.spin_until(lambda: len(node._queue) == 1)
+    assert h.spin_until(lambda: len(node.core.queue) == 1)
     pis = _fresh_pis()
     assert step(0.05) == (pis[0].step(0.2, 0.05), pis[1].step(0.1, -0.05))
     assert node.watchdog.state == "armed"

@@ -75,7 +75,7 @@ def test_composed_graph_with_pushes_reproduces_the_runner(ctx: Context) -> None:
     h.spin_for(0.2)  # the plant's reader side matches too (volatile topic)
     for stamp, force in msgs:
         push.publish(wrench(stamp, force))
-    assert h.spin_until(lambda: len(plant._pushes) == len(msgs))
+    assert h.spin_until(lambda: len(plant.stepper.pushes) == len(msgs))
     assert plant._disturbance_status.level == OK
     goal.publish(convert.goal_pose(1.0, 0.0, 0.0))
     try:
@@ -143,7 +143,7 @@ def test_disturbance_door_fall_state_and_reset(ctx: Context) -> None:
         assert h.spin_until(lambda i=i: entry.rejected == i), reason
         assert node._disturbance_status.level == WARN
         assert reason in node._disturbance_status.message
-    assert node._pushes == [] and node.plant.force == 0.0
+    assert node.stepper.pushes == [] and node.plant.force == 0.0
     # a reset before sim time runs has nothing to stand up
     fut = client.call_async(Trigger.Request())
     assert h.spin_until(fut.done)
@@ -156,7 +156,7 @@ def test_disturbance_door_fall_state_and_reset(ctx: Context) -> None:
     k_sent = node.k
     push.publish(wrench(0, 3.0))
     assert spin_until(lambda: node.plant.force == 3.0)
-    assert "next step" in node._disturbance_status.message and node._push_stamp == 0
+    assert "next step" in node._disturbance_status.message and node.stepper.push_stamp == 0
     assert node.k > k_sent
     push.publish(wrench(PERIOD_NS, 0.0))  # newer than the one in force, also past: next step
     assert spin_until(lambda: node.plant.force == 0.0)

@@ -18,11 +18,10 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from twipr_msgs_py.topics import PI_PERIOD
+from twipr_msgs_py.topics import PERIOD_NS
 
 __all__ = ["VARIANTS", "measure", "variant_name"]
 
-PERIOD_NS = round(PI_PERIOD * 1e9)  # Ts [ns], the graph's current-loop step
 NS = "/twipr_bench_skeleton"  # topic namespace: never collides with the graph's topics
 CURRENTS = f"{NS}/currents"
 VOLTAGE = {"left": f"{NS}/left/voltage", "right": f"{NS}/right/voltage",

@@ -21,17 +21,15 @@ from twipr_msgs_py.node.commander import CommandGates
 from twipr_msgs_py.node.params import use_sim_time
 from twipr_msgs_py.topics import (
     CLOCK,
-    LQR_DECIMATION,
-    PI_PERIOD,
     RUN_CONFIG,
     RUN_ID_KEY,
     RUN_IDENTITY_KEYS,
     describe_run,
     run_order,
 )
+from twipr_msgs_py.topics import LQR_PERIOD_NS as LQR_PERIOD_NS  # re-exported (owner: topics)
+from twipr_msgs_py.topics import PERIOD_NS as PERIOD_NS
 
-PERIOD_NS = round(PI_PERIOD * 1e9)  # current-loop step Ts [ns] = 250000
-LQR_PERIOD_NS = PERIOD_NS * LQR_DECIMATION  # LQR / IMU / encoder period [ns] = 2.5 ms
 STAMP_HORIZON = 1.0  # [s] of sim time a message may be stamped ahead of the receiver
 
 # Patched fields of nav_msgs/Odometry (/odom and /ground_truth/odom): X, Y [m],
