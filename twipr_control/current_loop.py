@@ -20,17 +20,36 @@ No rclpy: the node decodes, calls `offer_setpoint`/`offer_sample`/`compute`, enc
 from __future__ import annotations
 
 from collections import deque
+from dataclasses import dataclass
 from typing import Any, Protocol
 
-from twipr_control.current_pi import DiscretePI, InputWatchdog
-from twipr_msgs_py.topics import LQR_PERIOD_NS, PERIOD_NS
+from twipr_control.current_pi import DESIGN_NAMES, DiscretePI, InputWatchdog
+from twipr_msgs_py.params.schema import Section, param
+from twipr_msgs_py.topics import CLOCK_MODES, LQR_PERIOD_NS, NEVER, PERIOD_NS, PI_PERIOD
 
-__all__ = ["NEVER", "Counter", "CurrentLoopCore", "ScheduledResets"]
+__all__ = ["NEVER", "Counter", "CurrentLoopCore", "CurrentPiNodeParams", "ScheduledResets"]
 
-NEVER = 2**63 - 1  # `pending_ns` when no reset waits [ns]
 ARMED = InputWatchdog.ARMED
 
 Pair = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class CurrentPiNodeParams(Section):
+    """Parameters of the current-PI node itself."""
+
+    design: str = param("", "", "current PI design (empty: current_pi.design)",
+                        choices=("", *DESIGN_NAMES))
+    clock_mode: str = param("lockstep", "", "lockstep, realtime: wait for the setpoint the "
+                            "latency model names; freerun: use the newest", choices=CLOCK_MODES)
+    stale_timeout: float = param(0.02, "s", "a setpoint older than this (sim time) at a "
+                                 "step is stale: the voltages ramp to 0 V", 1e-3, 10.0)
+    stale_ramp_rate: float = param(100.0, "V/s", "rate at which stale input ramps the "
+                                   "voltages to 0 V", 1e-3, 1e6)
+
+    def watchdog(self) -> InputWatchdog:
+        """The watchdog these parameters describe (at Ts)."""
+        return InputWatchdog(self.stale_timeout, self.stale_ramp_rate, PI_PERIOD)
 
 
 class Resets(Protocol):

@@ -24,14 +24,13 @@ or after the reset on, and the node acknowledges on /twipr/reset_ack.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 from math import isfinite as _isfinite
 from math import isnan as _isnan
 from typing import Any
 
 from twipr_control.current_loop import CurrentLoopCore
+from twipr_control.current_loop import CurrentPiNodeParams as CurrentPiNodeParams
 from twipr_control.current_pi import (
-    DESIGN_NAMES,
     CurrentPiConfig,
     InputWatchdog,
     current_pi_for_model,
@@ -47,9 +46,7 @@ from twipr_msgs_py.node import (
     run_node,
 )
 from twipr_msgs_py.node.reset import ResetHook
-from twipr_msgs_py.params.schema import Section, param
 from twipr_msgs_py.topics import (
-    CLOCK_MODES,
     CURRENT_PI,
     CURRENT_SETPOINTS,
     MOTOR_CURRENTS,
@@ -60,20 +57,6 @@ from twipr_sim.model import ModelParams
 from twipr_sim.params import DriverDelay
 
 ARMED = InputWatchdog.ARMED
-
-
-@dataclass(frozen=True)
-class CurrentPiNodeParams(Section):
-    """Parameters of the current-PI node itself."""
-
-    design: str = param("", "", "current PI design (empty: current_pi.design)",
-                        choices=("", *DESIGN_NAMES))
-    clock_mode: str = param("lockstep", "", "lockstep, realtime: wait for the setpoint the "
-                            "latency model names; freerun: use the newest", choices=CLOCK_MODES)
-    stale_timeout: float = param(0.02, "s", "a setpoint older than this (sim time) at a "
-                                 "step is stale: the voltages ramp to 0 V", 1e-3, 10.0)
-    stale_ramp_rate: float = param(100.0, "V/s", "rate at which stale input ramps the "
-                                   "voltages to 0 V", 1e-3, 1e6)
 
 
 def _check_finite(what: str, values: tuple[float, ...]) -> None:

@@ -22,6 +22,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+from twipr_estimation.estimator_core import EstimatorCore
 from twipr_estimation.odometry import EstimationParams, make_state_estimator
 from twipr_msgs_py import convert
 from twipr_msgs_py.cdr import CdrTemplate, JointStateReader
@@ -58,9 +59,8 @@ class EstimatorNode(GraphNode):
         # the factory twipr_bringup.offline.runner builds its estimator with
         # r, d, g from the controller's model (the `model` section), never the robot's
         model = ModelParams.from_mapping(values["model"])
-        self._make = lambda: make_state_estimator(p, values["estimation"], LQR_PERIOD,
-                                                  model=model)
-        self.estimator = self._make()
+        make = lambda: make_state_estimator(p, values["estimation"], LQR_PERIOD,  # noqa: E731
+                                            model=model)
         self._odom_t = CdrTemplate(convert.odometry(0, 0, 0, 0, 0, 0, 0, 0), ODOM_FIELDS)
         self._imu_t = CdrTemplate(convert.imu(0, (0, 0, 0), (0, 0, 0), pitch=0.0), IMU_FIELDS)
         self._enc = JointStateReader(
@@ -79,12 +79,9 @@ class EstimatorNode(GraphNode):
         self._last_stamp = -1
         self._last: tuple[bytes, bytes] = (b"", b"")
         self.dropped = MissCounter(self, "IMU/encoder samples without a partner (dropped)")
-        self._pose = (0.0, 0.0, 0.0)  # (X [m], Y [m], yaw [rad]) of the last estimate
-        # after a reset: counts at the first pair, and the frame of the estimate before
-        # it (X, Y, yaw, cos yaw, sin yaw, X and Y of the fresh estimator's first estimate)
-        self._count0 = (0, 0)
-        self._shift: list[float] | None = None
         self.reset_hook = ResetHook(self)
+        # the estimator and the reset's frame bookkeeping: the runner's own core
+        self.core = EstimatorCore(make, self.reset_hook)
         self.ready_gate = ReadyGate(self, [self.pub_odom, (self.reset_hook.pub, 0)],
                                     [self.sub_imu, self.sub_enc])
 
@@ -132,19 +129,11 @@ class EstimatorNode(GraphNode):
             return
         stamp, gyro, accel = imu
         self._imu = self._counts = None
-        if stamp >= self.reset_hook.pending_ns:
-            self._rearm(cnt[1], cnt[2])
-        c0 = self._count0
-        e = self.estimator.update(gyro, accel, cnt[1] - c0[0], cnt[2] - c0[1])
-        X, Y, yaw = e.X, e.Y, e.yaw
-        sh = self._shift
-        if sh is not None:  # after a reset: go on from the estimate before it
-            X0, Y0, yaw0, c, s, x1, y1 = sh
-            if x1 != x1:  # NaN: the first estimate after the reset is the origin
-                sh[5], sh[6] = x1, y1 = X, Y
-            dx, dy = X - x1, Y - y1
-            X, Y, yaw = X0 + c * dx - s * dy, Y0 + s * dx + c * dy, yaw0 + yaw
-        self._pose = (X, Y, yaw)
+        X, Y, yaw, e = self.core.update(stamp, gyro, accel, cnt[1], cnt[2])
+        if self.core.rearmed_at is not None:
+            X0, Y0, yaw0 = self.core.rearmed_at
+            self.get_logger().info(f"reset applied: filters re-initialised at X = {X0:.3f} m, "
+                                   f"Y = {Y0:.3f} m, yaw = {yaw0:.3f} rad")
         qx, qy, qz, qw = yaw_pitch_to_quaternion(yaw, e.pitch)
         odom = self._odom_t.pack(stamp, X, Y, qx, qy, qz, qw, e.x_dot, e.pitch_rate,
                                  e.yaw_rate)
@@ -156,18 +145,10 @@ class EstimatorNode(GraphNode):
         self.pub_odom.publish(odom)
         self.pub_imu.publish(imu_b)
 
-    def _rearm(self, count_l: int, count_r: int) -> None:
-        """A reset: a fresh estimator from this pair on, in the frame of the last estimate
-        (position and heading kept, as the plant keeps them)."""
-        self.reset_hook.apply()
-        if self._last_stamp < 0:  # a fresh node (a respawn): nothing to re-initialise
-            return
-        X0, Y0, yaw0 = self._pose
-        self.estimator = self._make()
-        self._count0 = (count_l, count_r)
-        self._shift = [X0, Y0, yaw0, math.cos(yaw0), math.sin(yaw0), math.nan, math.nan]
-        self.get_logger().info(f"reset applied: filters re-initialised at X = {X0:.3f} m, "
-                               f"Y = {Y0:.3f} m, yaw = {yaw0:.3f} rad")
+    @property
+    def estimator(self) -> Any:
+        """The `StateEstimator` running now (a fresh one after each reset)."""
+        return self.core.estimator
 
     def destroy_node(self) -> None:
         if self.dropped.count:

@@ -16,6 +16,7 @@ LQR_DECIMATION = 10  # LQR, IMU and encoders run every 10th current-loop step
 LQR_PERIOD = PI_PERIOD * LQR_DECIMATION  # [s] 2.5 ms (paper Sec. 4/5)
 PERIOD_NS = round(PI_PERIOD * 1e9)  # current-loop step Ts [ns] = 250000 (message stamps)
 LQR_PERIOD_NS = PERIOD_NS * LQR_DECIMATION  # LQR / IMU / encoder period [ns] = 2.5 ms
+NEVER = 2**63 - 1  # [ns] a stamp no message reaches (`pending_ns` when no reset waits)
 
 CLOCK_MODES = ("lockstep", "realtime", "freerun")
 """How the plant advances sim time (docs/nodes.md): lockstep = each step once its inputs

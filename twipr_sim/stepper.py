@@ -150,9 +150,10 @@ class PlantStepper:
             self.pushes_applied += 1
 
     def push_forces(self, n: int) -> list[float]:
-        """The push [N] during steps k … k+n−1 by the queue (consumed as `apply_pushes`
-        would at each of them); the plant is left with the push of step k. For a caller
-        that integrates those n steps in one call (the runner's compiled loop)."""
+        """The push [N] during steps k … k+n−1 by the queue, consumed as `apply_pushes`
+        would at each of them (the plant is left with the push of step k+n−1; k stays).
+        For a caller that integrates those n steps in one call (the runner's compiled
+        loop)."""
         k0 = self.k
         out = []
         for j in range(n):
@@ -160,8 +161,6 @@ class PlantStepper:
             self.apply_pushes()
             out.append(self.plant.force)
         self.k = k0
-        if out:
-            self.plant.force = out[0]
         return out
 
     # --- stepping ---------------------------------------------------------------------

@@ -102,7 +102,7 @@ def test_twipr_push_is_acknowledged_by_the_plant(plant: Any, ctx: Any) -> None:
         out, err = proc.communicate(timeout=10)
         assert proc.returncode == 0, err
         assert "2.5 N from t = 0.0025 s to 0.2025 s" in out and "accepted" in out
-        assert plant._pushes == [(2_500_000, 2.5), (202_500_000, 0.0)]  # queued, stamped
+        assert plant.stepper.pushes == [(2_500_000, 2.5), (202_500_000, 0.0)]  # queued, stamped
         with pytest.raises(PushRejectedError, match="max_disturbance_force"):
             client.push(500.0, 0.1, timeout=30.0)
     finally:

@@ -195,25 +195,23 @@ def test_fused_loop_is_bit_identical_to_the_per_step_python_loop(case):
 
 
 def test_ina_noise_is_the_sensors_own_stream():
-    from twipr_bringup.offline.runner import _ina_noise
     from twipr_sim.sensors import _BLOCK, SensorSuite
 
     a, b = SensorSuite(ClosedLoop().params.sensors, 3), SensorSuite(ClosedLoop().params.sensors, 3)
     for _ in range(17):  # a part-used buffer first
         assert a.ina_left.sample(0.1) == b.ina_left.sample(0.1)
     n = 3 * _BLOCK + 5
-    drawn = _ina_noise(a.ina_left, n)
+    drawn = a.ina_left.noise(n)  # what the runner's compiled loop draws
     assert np.array_equal(drawn, [b.ina_left._normals.next() for _ in range(n)])
     # and the sensor goes on in step afterwards
     assert [a.ina_left.sample(0.2) for _ in range(_BLOCK)] == [
         b.ina_left.sample(0.2) for _ in range(_BLOCK)]
-    assert _ina_noise(a.ina_right, 0).size == 0
+    assert a.ina_right.noise(0).size == 0
 
 
 def test_fused_pi_and_ina219_match_the_classes_at_their_limits():
     """The kernel's copies of DiscretePI.step and Ina219.sample, on inputs that saturate
     the PI (both anti-windup branches) and the INA219 range, and on half-LSB ties."""
-    from twipr_bringup.offline.runner import _ina_noise
     from twipr_control.current_pi import DESIGN_NAMES, current_pi_for_robot
     from twipr_sim import kernel
     from twipr_sim.sensors import SensorSuite
@@ -239,7 +237,7 @@ def test_fused_pi_and_ina219_match_the_classes_at_their_limits():
         currents = np.concatenate([rng.uniform(-1.2, 1.2, 2000) * ina.range,
                                    (np.arange(-50, 50) + 0.5) * ina.lsb,
                                    [ina.range, -ina.range, 2 * ina.range, 0.0, -0.0]])
-        noise = _ina_noise(twin, currents.size)
+        noise = twin.noise(currents.size)
         for i, n in zip(currents, noise, strict=True):
             assert ina.sample(float(i)) == kernel._ina(float(i), twin.std, n, twin.range,
                                                       twin.lsb)

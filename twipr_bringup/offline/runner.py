@@ -29,7 +29,6 @@ from __future__ import annotations
 import copy
 import math
 from array import array
-from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,26 +39,28 @@ import numpy as np
 from twipr_bringup.controller.contract import ControllerFactory, Estimate
 from twipr_bringup.graph import DEFAULT_PARAMS_FILE
 from twipr_bringup.offline.metrics import run_metrics
+from twipr_control.current_loop import CurrentLoopCore, CurrentPiNodeParams, ScheduledResets
 from twipr_control.current_pi import (
     DESIGN_NAMES,
     CurrentPiConfig,
-    DiscretePI,
     current_pi_for_model,
 )
 from twipr_control.lqr import make_outer_loop
 from twipr_control.outer_loop import BalanceParams, OuterLoopCore
 from twipr_control.reference import RefSample
 from twipr_control.velocity import CmdVelParams, check_command
+from twipr_estimation.estimator_core import EstimatorCore
 from twipr_estimation.odometry import EstimationParams, make_state_estimator
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.geometry import quaternion_to_yaw_pitch, yaw_pitch_to_quaternion
 from twipr_msgs_py.params.file import read_params_file
-from twipr_msgs_py.topics import LQR_DECIMATION
+from twipr_msgs_py.topics import LQR_DECIMATION, LQR_PERIOD_NS, PERIOD_NS
 from twipr_sim.model import load_model
 from twipr_sim.params import TwiprParams, params_from_mapping
-from twipr_sim.plant import TwiprPlant, force_per_step, make_sim
+from twipr_sim.plant import TwiprPlant, make_sim, push_messages
 from twipr_sim.safety import SafetyParams
-from twipr_sim.sensors import Ina219, SensorSuite
+from twipr_sim.sensors import SensorSuite
+from twipr_sim.stepper import PlantStepper
 
 __all__ = ["ESTIMATE_NAMES", "ClosedLoop", "RunLog", "RunnerError"]
 
@@ -181,6 +182,8 @@ class ClosedLoop:
         self.balance = BalanceParams.from_mapping(cfg.get("balance"))
         self.cmd_vel = CmdVelParams.from_mapping(cfg.get("cmd_vel"))
         self.crash_angle = SafetyParams.from_mapping(cfg.get("safety")).crash_angle
+        # the current-PI node's own parameters at their defaults (its watchdog)
+        self.current_loop = CurrentPiNodeParams()
         self.events: list[tuple[float, str]] = []  # of the last run
 
     @classmethod
@@ -240,7 +243,8 @@ class ClosedLoop:
             t_goal: float = 0.0, *,
             goals: Sequence[tuple[float, Sequence[float]]] | None = None,
             pushes: Sequence[Sequence[float]] = (),
-            velocity: Sequence[Sequence[float]] = ()) -> RunLog:
+            velocity: Sequence[Sequence[float]] = (),
+            resets: Sequence[float] = ()) -> RunLog:
         """Balance from rest, accept `goal` (X [m], Y [m], yaw [rad]) at `t_goal` [s], run
         `duration` [s] of simulated time. Deterministic for a given seed.
 
@@ -257,6 +261,12 @@ class ClosedLoop:
         velocity: ((t [s], v [m/s], ω [rad/s]), ...): velocity commands, each taken at the
         first LQR tick ≥ its t as the LQR node takes a /cmd_vel (TwistStamped) stamped t;
         goal=None with no goals: velocity commands only (the log's goal is the origin).
+
+        resets: times t [s] of /twipr/reset requests; each is applied at the first step
+        boundary t_r >= t as the plant node applies one (the robot stands up at rest,
+        pushes and voltages from before t_r are void), and every core takes it as its
+        node does: the PIs at the sample of t_r, the estimator and the outer loop at the
+        first LQR tick at or after it (a goal of that tick is taken after the reset).
         """
         if goals:
             sched = [(float(tg), self._check_goal(g, float(duration), float(tg)))
@@ -274,22 +284,38 @@ class ClosedLoop:
         ts = self.ts
         n_fast = round(duration / ts)
         try:
-            forces = force_per_step(pushes, n_fast, ts)  # [N] during each plant step
+            msgs = push_messages(pushes)  # the /disturbance messages that carry them
         except ValueError as exc:
             raise RunnerError(str(exc)) from None
+        reset_steps = self._check_resets(resets, n_fast)
         # first LQR tick ≥ each goal's time -> that goal
         plans = {math.ceil(tg / self.lqr_dt - 1e-9) * N: g for tg, g in sched}
         k_goal = min(plans) if plans else 0
         cmds = {math.ceil(tc / self.lqr_dt - 1e-9) * N: vw for tc, vw in commands}
 
         plant, sensors = self._make_sim()
-        est = make_state_estimator(p, self.estimation, self.lqr_dt, model=self.model)
+        # the cores the nodes run, each with its own view of the resets (a node applies
+        # one to its first input stamped at or after it)
+        stepper = PlantStepper(plant, sensors, self.crash_angle)
+        for stamp, force in msgs:  # sent before sim time starts, as the tests do
+            stepper.offer_push(stamp, force)
+        est_resets, lqr_resets, pi_resets = (ScheduledResets() for _ in range(3))
+        est = EstimatorCore(lambda: make_state_estimator(p, self.estimation, self.lqr_dt,
+                                                         model=self.model), est_resets)
         core = OuterLoopCore(self.outer, self.crash_angle, self.balance, self.lqr_dt,
                              self.cmd_vel)
         ref = core.generator
         delay = robot.current_loop_delay_samples  # the driver's own timing (model: -1)
-        pi_l = current_pi_for_model(self.model, self.pi_config, ts, self.pi, driver_delay=delay)
-        pi_r = current_pi_for_model(self.model, self.pi_config, ts, self.pi, driver_delay=delay)
+        pis = (current_pi_for_model(self.model, self.pi_config, ts, self.pi, driver_delay=delay),
+               current_pi_for_model(self.model, self.pi_config, ts, self.pi, driver_delay=delay))
+        pi_core = CurrentLoopCore(pis, self.current_loop.watchdog(), True, pi_resets)
+
+        def reset() -> None:
+            """At the boundary t_k: the plant stands up; every node learns of it."""
+            t_r = stepper.reset()
+            for hook in (est_resets, lqr_resets, pi_resets):
+                hook.announce(t_r)
+            events.append((t_r * 1e-9, "reset"))
 
         # LQR-rate logs (flat, reshaped at the end)
         L_t, L_state, L_est, L_ref, L_ff, L_sp = (array("d") for _ in range(6))
@@ -302,15 +328,23 @@ class ClosedLoop:
             """Steps 1-3 at t_k (k % N == 0): IMU, encoders, estimator, /odom round trip,
             reference and LQR; returns the setpoints that act from step k+1."""
             t_k = k * ts
+            t_ns = k * PERIOD_NS
             gyro, accel = imu(plant)
             c_l, c_r = encoders(plant)
-            e = est_update(gyro, accel, c_l, c_r)
+            X, Y, yaw_e, e = est_update(t_ns, gyro, accel, c_l, c_r)
             # the /odom round trip: orientation travels as a quaternion
-            yaw, pitch = quaternion_to_yaw_pitch(*yaw_pitch_to_quaternion(e.yaw, e.pitch))
-            X, Y, x_dot, pitch_rate, yaw_rate = e.X, e.Y, e.x_dot, e.pitch_rate, e.yaw_rate
+            yaw, pitch = quaternion_to_yaw_pitch(*yaw_pitch_to_quaternion(yaw_e, e.pitch))
+            x_dot, pitch_rate, yaw_rate = e.x_dot, e.pitch_rate, e.yaw_rate
             g = plans.get(k)
+            rearm = t_ns >= lqr_resets.pending_ns
+            if rearm:  # the first estimate at or after a reset (twipr_control.lqr_node)
+                lqr_resets.apply()
             if user is not None:
-                return user_tick(k, s, Estimate(X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate), g)
+                est_k = Estimate(X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate)
+                return user_tick(k, s, est_k, g, rearm)
+            if rearm:  # goal cleared, hold where the robot stands, armed
+                core.take_goal(None)
+                core.hold(t_k, (X, Y, yaw))
             if g is not None:
                 core.take_goal(g)
             c = cmds.get(k)
@@ -337,10 +371,10 @@ class ClosedLoop:
             return new_l, new_r
 
         def user_tick(k: int, s: tuple[float, ...], est: Estimate,
-                      g: tuple[float, float, float] | None) -> tuple[float, float]:
+                      g: tuple[float, float, float] | None, rearm: bool) -> tuple[float, float]:
             """Step 3 by your own controller (the per-tick contract); no reference logged."""
             t_k = k * ts
-            if k == 0:
+            if k == 0 or rearm:
                 user.reset(t_k, (est.X, est.Y, est.yaw))
             if g is not None:
                 user.goal(t_k, (est.X, est.Y, est.yaw), g)
@@ -358,8 +392,11 @@ class ClosedLoop:
             L_sp.extend((new_l, new_r))
             return new_l, new_r
 
-        loop = self._fused_loop if self.compiled else self._reference_loop
-        fast = loop(plant, sensors, pi_l, pi_r, lqr_tick, n_fast, forces)
+        # the compiled loop has no watchdog: a stale_timeout below the LQR period (the
+        # only way lockstep setpoints go stale) runs the per-step loop of the cores
+        fused = self.compiled and pi_core.watchdog.timeout_ns >= LQR_PERIOD_NS
+        loop = self._fused_loop if fused else self._reference_loop
+        fast = loop(stepper, pi_core, lqr_tick, n_fast, reset_steps, reset)
 
         def mat(a: array, cols: int) -> np.ndarray:
             return np.frombuffer(a, dtype=float).reshape(-1, cols).copy()
@@ -378,43 +415,90 @@ class ClosedLoop:
             info={"pi": self.pi, "seed": self.seed, "K": self.design.K.tolist(),
                   "arrival_time": getattr(ref, "arrival_time", None),
                   "events": list(events),
+                  "resets": [k * ts for k in sorted(reset_steps)],
                   "K_i": self.design.K_i.tolist(), "floor_slope": robot.floor_slope},
         )
 
     @staticmethod
-    def _fused_loop(plant: TwiprPlant, sensors: SensorSuite, pi_l: DiscretePI,
-                    pi_r: DiscretePI, lqr_tick: _Tick, n_fast: int, forces: np.ndarray
+    def _check_resets(resets: Sequence[float], n_fast: int) -> set[int]:
+        """Reset times [s] -> the steps they are applied at (the first step boundary at
+        or after each, as the plant node applies /twipr/reset); within the run, > 0."""
+        steps = set()
+        for t in resets:
+            try:
+                t = float(t)
+            except (TypeError, ValueError):
+                raise RunnerError(f"a reset time is a number [s], got {t!r}") from None
+            k = math.ceil(t * 1e9 / PERIOD_NS - 1e-6) if math.isfinite(t) else -1
+            if not 0 < k < n_fast:
+                raise RunnerError(f"reset at t = {t!r} s: must lie in (0, duration) [s]")
+            steps.add(k)
+        return steps
+
+    @staticmethod
+    def _fused_loop(stepper: PlantStepper, pi_core: CurrentLoopCore, lqr_tick: _Tick,
+                    n_fast: int, reset_steps: set[int], reset: Callable[[], None]
                     ) -> np.ndarray:
-        """The compiled path: one twipr_sim.kernel.current_loop call per LQR tick runs
-        that tick's N steps 4-5 (INA219 samples, both PIs, plant). Returns the 4 kHz log
-        (n_fast, 8): measured, true, setpoint, voltage (L, R each)."""
+        """The compiled path: twipr_sim.kernel.current_loop runs each LQR tick's N steps
+        4-5 (INA219 samples, both PIs, plant) in one call, split at a reset. Returns the
+        4 kHz log (n_fast, 8): measured, true, setpoint, voltage (L, R each)."""
         from twipr_sim.kernel import LOG_COLS, current_loop
 
+        plant, sensors = stepper.plant, stepper.sensors
+        pi_l, pi_r = pi_core.pis
         N = LQR_DECIMATION
         log = np.empty((n_fast, LOG_COLS))
+        forces = np.zeros(n_fast)  # [N] the push during each step (from the stepper)
         il, ir = sensors.ina_left, sensors.ina_right
-        noise_l, noise_r = _ina_noise(il, n_fast), _ina_noise(ir, n_fast)
+        noise_l, noise_r = il.noise(n_fast), ir.noise(n_fast)  # as Ina219.sample draws
         ina = np.array([il.std, il.range, il.lsb, ir.std, ir.range, ir.lsb], dtype=float)
         pi = np.array([*pi_l.kernel_gains(), *pi_r.kernel_gains(), pi_l.integral,
                        pi_r.integral], dtype=float)
         c, sloped, lawson, nsub = plant.kernel_config()
         s = tuple(map(float, plant.state))
-        advance = plant.advance
         nd = plant.delay_steps  # whole samples of the current loop's delay
         ring = np.zeros((max(nd, 1), 2))  # PI voltages not yet in force (u_j at j % nd)
         vin = np.array(plant.v_applied, dtype=float)  # voltages in force [V]
         sp_l = sp_r = 0.0  # setpoint in force (stamped ≤ t_{k−1}) [A]
-        for k in range(0, n_fast, N):
-            plant.force = forces[k]  # the IMU sample of t_k feels the push of step k
-            new_l, new_r = lqr_tick(k, s)
-            n = min(N, n_fast - k)
+
+        def segment(k: int, n: int, s: tuple[float, ...], sp: tuple[float, float],
+                    new: tuple[float, float]) -> tuple[float, ...]:
             s, done = current_loop(s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r,
-                                   sp_l, sp_r, new_l, new_r, k, n, log, nd, ring, vin,
+                                   sp[0], sp[1], new[0], new[1], k, n, log, nd, ring, vin,
                                    forces)
-            advance(s, done)
+            plant.advance(s, done)
+            stepper.advanced(done)
             if done < n:  # what Ina219.sample raises on a NaN current (round(nan))
                 raise ValueError("cannot convert float NaN to integer")
+            plant.force = forces[k + n - 1]  # the push in force at the segment's end
+            return s
+
+        def reset_here(s: tuple[float, ...]) -> tuple[float, ...]:
+            """A reset at this boundary: what the PI node and the plant void, here."""
+            plant.advance(s, 0, (float(vin[0]), float(vin[1])))
+            reset()
+            pi[8] = pi[9] = 0.0  # the PIs' integrals, cleared
+            ring[:] = 0.0
+            vin[:] = 0.0  # stand_up: no voltage in force
+            return tuple(map(float, plant.state))
+
+        for k in range(0, n_fast, N):
+            n = min(N, n_fast - k)
+            if k in reset_steps:
+                s = reset_here(s)
+                sp_l = sp_r = 0.0  # setpoints from before the reset: void (0 A)
+            # a reset inside the tick splits it (the PI node voids the tick's setpoints)
+            r = next((j for j in range(k + 1, k + n) if j in reset_steps), k + n)
+            forces[k:r] = stepper.push_forces(r - k)
+            plant.force = forces[k]  # the IMU sample of t_k feels the push of step k
+            new_l, new_r = lqr_tick(k, s)
+            s = segment(k, r - k, s, (sp_l, sp_r), (new_l, new_r))
             sp_l, sp_r = new_l, new_r  # act from step k+1 (the kernel switched already)
+            if r < k + n:
+                s = reset_here(s)
+                forces[r:k + n] = stepper.push_forces(k + n - r)
+                s = segment(r, k + n - r, s, (0.0, 0.0), (0.0, 0.0))
+                sp_l = sp_r = 0.0  # the tick's setpoints were stamped before the reset
         if n_fast:
             plant.advance(s, 0, (float(vin[0]), float(vin[1])))
         pi_l.reset(float(pi[8]))
@@ -422,34 +506,33 @@ class ClosedLoop:
         return log
 
     @staticmethod
-    def _reference_loop(plant: TwiprPlant, sensors: SensorSuite, pi_l: DiscretePI,
-                        pi_r: DiscretePI, lqr_tick: _Tick, n_fast: int, forces: np.ndarray
+    def _reference_loop(stepper: PlantStepper, pi_core: CurrentLoopCore, lqr_tick: _Tick,
+                        n_fast: int, reset_steps: set[int], reset: Callable[[], None]
                         ) -> np.ndarray:
-        """The plain per-step Python loop (compiled=False): the reference of the fused
-        one, step by step in the order of the module docstring."""
+        """The per-step loop over the nodes' cores (compiled=False): the reference of the
+        fused one, step by step in the order of the module docstring."""
+        plant = stepper.plant
         N = LQR_DECIMATION
         F_im, F_it, F_ir, F_v = (array("d") for _ in range(4))
-        sp_l = sp_r = 0.0  # setpoint in force (stamped ≤ t_{k−1}) [A]
-        new_l = new_r = 0.0
-        currents = sensors.currents
-        step, pl_step, pr_step = plant.step, pi_l.step, pi_r.step
-        s = tuple(float(v) for v in plant.state)  # s_k (step() returns s_{k+1})
-        # the PI voltages not yet in force: u_{k−n} … u_{k−1} (zeros before the first);
-        # the plant itself switches from the previous ones at f·Ts into the step
-        waiting = deque([(0.0, 0.0)] * plant.delay_steps)
+        currents = stepper.sensors.currents
+        offer_sample, offer_setpoint, compute = (pi_core.offer_sample, pi_core.offer_setpoint,
+                                                 pi_core.compute)
+        s = tuple(float(v) for v in plant.state)  # s_k
         for k in range(n_fast):
-            plant.force = forces[k]  # the push during step k [N] (felt by the IMU at t_k)
+            if k in reset_steps:
+                reset()
+                s = tuple(float(v) for v in plant.state)
+            stepper.apply_pushes()  # the push of step k (felt by the IMU at t_k)
+            t_ns = k * PERIOD_NS
             i_ml, i_mr = currents(plant)
-            tick = k % N == 0
-            if tick:
-                new_l, new_r = lqr_tick(k, s)
-            if sp_l == sp_l:
-                v_l = pl_step(sp_l, i_ml)
-                v_r = pr_step(sp_r, i_mr)
-            else:  # NaN: the outer loop disarmed ("no command"): 0 V, integrals cleared
-                v_l = v_r = 0.0
-                pi_l.reset()
-                pi_r.reset()
+            offer_sample(t_ns, (i_ml, i_mr))
+            if k % N == 0:  # the setpoints stamped t_k act from step k+1
+                offer_setpoint(t_ns, lqr_tick(k, s))
+            out = compute()
+            if out is None:  # lockstep never waits here: the setpoint named was offered
+                raise RunnerError(f"no setpoint in force for the sample of step {k}")
+            _, v_l, v_r = out
+            sp_l, sp_r = pi_core.sp
             F_im.append(i_ml)
             F_im.append(i_mr)
             F_it.append(s[6])
@@ -458,10 +541,10 @@ class ClosedLoop:
             F_ir.append(sp_r)
             F_v.append(v_l)
             F_v.append(v_r)
-            if tick:
-                sp_l, sp_r = new_l, new_r  # acts from step k+1
-            waiting.append((v_l, v_r))
-            s = step(*waiting.popleft())  # u_{k−n} takes over in this step
+            stepper.offer_voltages(t_ns, (v_l, v_r))
+            stepper.inputs_in()  # u_{k−n} takes over in this step (queued n steps ago)
+            stepper.advance(*stepper.take())
+            s = tuple(float(v) for v in plant.state)
         return np.concatenate([np.frombuffer(a, dtype=float).reshape(-1, 2)
                                for a in (F_im, F_it, F_ir, F_v)], axis=1)
 
@@ -471,9 +554,3 @@ _Tick = Callable[[int, tuple[float, ...]], tuple[float, float]]
 _NAN = math.nan
 _DISARMED = RefSample(0.0, (_NAN,) * 6, (_NAN, _NAN), (_NAN,) * 3, "disarmed")
 """What the reference log holds while the loop is disarmed (NaN: no command)."""
-
-
-def _ina_noise(ina: Ina219, n: int) -> np.ndarray:
-    """The next n standard normals of an INA219's noise stream, as `Ina219.sample` would
-    draw them (`Ina219.noise`; the sensor stays usable and in step)."""
-    return ina.noise(n)

@@ -19,9 +19,7 @@ from typing import Any
 
 from std_msgs.msg import String
 
-from twipr_msgs_py.topics import RESET_ACK, RESET_EVENT, tag_run
-
-NEVER = 2**63 - 1  # `pending_ns` when no reset waits [ns]
+from twipr_msgs_py.topics import NEVER, RESET_ACK, RESET_EVENT, tag_run
 
 
 class ResetHook:
