@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -163,7 +164,7 @@ def _assert_same_log(a, b):
                  "current_meas", "current_true", "current_ref", "voltage"):
         x, y = getattr(a, name), getattr(b, name)
         assert x.shape == y.shape and x.dtype == y.dtype, name
-        assert np.array_equal(x, y), (name, np.argwhere(x != y)[:3])
+        assert np.array_equal(x, y, equal_nan=True), (name, np.argwhere(x != y)[:3])
     assert a.goal == b.goal and a.t_goal == b.t_goal and a.info == b.info
 
 
@@ -192,6 +193,27 @@ def test_fused_loop_is_bit_identical_to_the_per_step_python_loop(case):
     ref = ClosedLoop(params, pi=case["pi"], seed=case["seed"], compiled=False).run(**kw)
     _assert_same_log(fast, ref)
     assert np.abs(fast.voltage).max() > 0.5  # the loops really worked
+
+
+def test_compiled_loop_equals_the_cores_past_a_fall_and_resets():
+    """A push topples the robot, the outer loop disarms (NaN setpoints: 0 V), a reset
+    inside an LQR tick and one on a tick re-arm it: the compiled loop, split at the
+    resets, is the per-step loop over the nodes' cores bit for bit (a pipelined delay of
+    1.5 samples: the voltage queue and the switch inside the step both see the resets)."""
+    loop = ClosedLoop()
+    robot = dataclasses.replace(loop.params.robot, current_loop_delay_samples=1.5)
+    params = dataclasses.replace(loop.params, robot=robot)
+    kw = dict(goal=(1.0, 0.0, 0.0), duration=0.7, pushes=((0.05, 40.0, 0.05),),
+              resets=(0.4013, 0.6))
+    fast = ClosedLoop(params).run(**kw)
+    ref = ClosedLoop(params, compiled=False).run(**kw)
+    _assert_same_log(fast, ref)
+    what = [e[1] for e in fast.info["events"]]
+    assert what[-3:] == ["fallen", "reset", "reset"]
+    assert fast.info["resets"] == [0.4015, 0.6]  # the next step boundary, as the plant
+    k = np.searchsorted(fast.t, 0.4015)
+    assert np.isnan(fast.setpoints[k - 1]).all() and np.isfinite(fast.setpoints[k:]).all()
+    assert abs(fast.state[-1, 1]) < 0.05  # standing again [rad]
 
 
 def test_ina_noise_is_the_sensors_own_stream():

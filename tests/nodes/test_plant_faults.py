@@ -27,6 +27,7 @@ from twipr_msgs_py.topics import (
     GROUND_TRUTH,
     IMU_RAW,
     JOINT_STATES,
+    LQR,
     MOTOR_CURRENTS,
     MOTOR_VOLTAGES,
     READY,
@@ -95,6 +96,58 @@ def test_composed_graph_with_pushes_reproduces_the_runner(ctx: Context) -> None:
     k = round(PUSHES[0][0] / 2.5e-3)  # the LQR-rate sample at the push's start
     np.testing.assert_array_equal(log.state[: k + 1], calm[: k + 1])
     assert np.abs(log.state[k + 2:, 4] - calm[k + 2:, 4]).max() > 1e-3  # it was pushed
+
+
+TOPPLE = ((0.05, 40.0, 0.05),)  # (t [s], force [N], duration [s]): the robot falls
+
+
+def test_composed_graph_past_a_fall_and_a_reset_is_the_runner(ctx: Context) -> None:
+    """A push that topples the robot, the LQR disarming, a reset requested once the plant
+    reports the fall, the re-armed loop holding where it stands: the graph in lockstep is
+    the runner given the same push and the reset's stamp, bit for bit."""
+    from twipr_bringup.launch.composed import build_nodes
+    from twipr_bringup.offline.runner import ClosedLoop
+
+    duration = 0.75
+    nodes = build_nodes(None, {"twipr_plant": {"duration": duration, "wait_for_goal": True}},
+                        context=ctx)
+    plant = nodes[-1]
+    lqr = next(n for n in nodes if n.get_name() == LQR)
+    h = Harness(ctx, nodes)
+    goal, push = h.pub(GOAL_POSE), h.pub(DISTURBANCE)
+    gt, events = h.listen(GROUND_TRUTH), h.listen(RESET_EVENT)
+    client = h.node.create_client(Trigger, RESET_SERVICE)
+    msgs = push_messages(TOPPLE)
+    assert h.spin_until(lambda: plant.ready_gate.ready and goal.get_subscription_count() > 0
+                        and push.get_subscription_count() > 0 and client.service_is_ready())
+    h.spin_for(0.2)
+    for stamp, force in msgs:
+        push.publish(wrench(stamp, force))
+    assert h.spin_until(lambda: len(plant.stepper.pushes) == len(msgs))
+    goal.publish(convert.goal_pose(1.0, 0.0, 0.0))
+    assert h.spin_until(lambda: not lqr.armed, timeout=40.0)  # fallen: disarmed
+    assert plant._fallen
+    fut = client.call_async(Trigger.Request())
+    try:
+        h.spin_until(lambda: plant.finished, timeout=40.0)
+    except Exception:  # the plant shut the context down at `duration`
+        pass
+    assert plant.finished and fut.done() and fut.result().success and plant.resets == 1
+    for n in nodes:
+        n.destroy_node()
+    t_r = convert.stamp_to_ns(events[0].stamp)
+    assert t_r < (duration - 0.1) * 1e9  # time to re-arm and hold before the end
+    rec = np.array([(m.pose.pose.position.x, m.pose.pose.position.y,
+                     m.pose.pose.orientation.y, m.twist.twist.linear.x,
+                     m.twist.twist.angular.y) for m in gt])
+    log = ClosedLoop().run((1.0, 0.0, 0.0), duration, pushes=TOPPLE, resets=(t_r * 1e-9,))
+    assert [e[1] for e in log.info["events"]][-2:] == ["fallen", "reset"]
+    assert len(rec) == len(log.t)
+    qy = np.array([convert.yaw_pitch_to_quaternion(s[2], s[1])[1] for s in log.state])
+    np.testing.assert_array_equal(rec, np.column_stack([log.state[:, [8, 9]], qy,
+                                                        log.state[:, [3, 4]]]))
+    after = log.t > t_r * 1e-9 + 0.05
+    assert np.abs(log.state[after, 1]).max() < math.radians(3.0)  # standing again
 
 
 def test_disturbance_door_fall_state_and_reset(ctx: Context) -> None:
