@@ -263,12 +263,28 @@ class SimParams(Section):
 
     SECTION: ClassVar[str] = "sim"
 
-    dt: float = param(PI_PERIOD, "s", "plant step = current-loop period Ts", 1e-6, 1e-2)
     integrator: str = param("lawson_rk4", "", "fixed-step method per substep",
                             choices=("lawson_rk4", "rk4"))
     substeps: int = param(2, "", "integrator substeps per plant step", 1, 1000)
     initial_pitch: float = param(0.0, "rad", "initial pitch theta(0)", -math.pi / 2, math.pi / 2)
     initial_yaw: float = param(0.0, "rad", "initial yaw psi(0)", -math.pi, math.pi)
+
+    @property
+    def dt(self) -> float:
+        """Plant step [s]: the current-loop period Ts (owner: twipr_msgs_py.topics)."""
+        return PI_PERIOD
+
+    @classmethod
+    def from_mapping(cls, mapping: Mapping[str, Any] | None) -> Any:
+        """As `Section.from_mapping`; a retired sim.dt of an older params file is accepted
+        when it equals Ts and a one-line error otherwise."""
+        if isinstance(mapping, Mapping) and "dt" in mapping:
+            mapping = dict(mapping)
+            dt = mapping.pop("dt")
+            if dt != PI_PERIOD:
+                raise cls.ERROR(f"sim.dt = {dt!r}: the plant step is Ts = {PI_PERIOD} s, "
+                                "fixed (remove sim.dt from the params file)")
+        return super().from_mapping(mapping)
 
 
 @dataclass(frozen=True)

@@ -174,13 +174,17 @@ class TwiprPlant:
     the 10-entry STATE_NAMES vector or the 6-entry mechanical q (currents, X, Y = 0);
     None starts at rest at sim.initial_pitch / initial_yaw.
 
+    `dt` [s]: the plant step, Ts by default (another only for numerical tests: the graph
+    and the runner step at Ts).
+
     `compiled` (default True): `step` and `accel_body` run twipr_sim.kernel compiled by
     numba; False runs the same functions in CPython (the reference). Both give
     bit-identical states.
     """
 
     def __init__(self, params: TwiprParams | RobotParams, sim: SimParams | None = None,
-                 state0: Sequence[float] | None = None, *, compiled: bool = True) -> None:
+                 state0: Sequence[float] | None = None, *, compiled: bool = True,
+                 dt: float | None = None) -> None:
         if isinstance(params, TwiprParams):
             robot, sim_p = params.robot, (sim if sim is not None else params.sim)
         elif isinstance(params, RobotParams):
@@ -191,8 +195,8 @@ class TwiprPlant:
             raise TypeError(f"sim must be SimParams or None, got {type(sim).__name__}")
         self.robot = robot
         self.sim = sim_p
-        self.dt = sim_p.dt  # [s] one plant step
-        h = sim_p.dt / sim_p.substeps  # [s] integrator step
+        self.dt = sim_p.dt if dt is None else float(dt)  # [s] one plant step (Ts)
+        h = self.dt / sim_p.substeps  # [s] integrator step
         self._substeps = sim_p.substeps
         self._lawson = sim_p.integrator == "lawson_rk4"
         self._force = 0.0  # [N] push along the heading at the body's centre of mass
@@ -214,8 +218,8 @@ class TwiprPlant:
         # segments [0, f·dt) and [f·dt, dt), each with substeps no longer than dt/substeps
         m_a = max(1, math.ceil(sim_p.substeps * f - 1e-9)) if f else 0
         m_b = max(1, math.ceil(sim_p.substeps * (1.0 - f) - 1e-9)) if f else 0
-        h_a = f * sim_p.dt / m_a if f else 0.0
-        h_b = (1.0 - f) * sim_p.dt / m_b if f else 0.0
+        h_a = f * self.dt / m_a if f else 0.0
+        h_b = (1.0 - f) * self.dt / m_b if f else 0.0
         self._k = 0  # steps taken
         self._t0 = 0.0
         self.v_applied = (0.0, 0.0)  # last clipped voltages [V] (in force at the step's end)

@@ -87,7 +87,6 @@ from twipr_msgs_py.node import (
     SHUTDOWN_ACK_TIMEOUT,
     GraphNode,
     MissCounter,
-    NodeParameterError,
     ReadyGate,
     declare_sections,
     run_node,
@@ -189,9 +188,6 @@ class PlantNode(GraphNode):
         values = declare_sections(self, [*SECTIONS, PlantNodeParams, SafetyParams])
         self.params = params_from_mapping(values)
         self.safety = SafetyParams.from_mapping(values.get("safety"))
-        if self.params.sim.dt != PI_PERIOD:
-            raise NodeParameterError(
-                f"sim.dt = {self.params.sim.dt} s: the graph runs at Ts = {PI_PERIOD} s")
         self.clock_mode: str = values["clock_mode"]
         # lockstep and realtime wait for each step's inputs; freerun keeps the wall schedule
         self.lockstep = self.clock_mode != "freerun"

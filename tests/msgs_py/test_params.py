@@ -15,6 +15,7 @@ from twipr_sim.params import (
     SimParams,
     TwiprParams,
     load_params,
+    params_from_mapping,
 )
 
 ROBOT_YAML = """\
@@ -85,6 +86,13 @@ def test_file_values_and_ros_layout(tmp_path: Path) -> None:
     assert p.robot.body_mass == 0.7 and p.seed == 7
     assert p.sensors.imu_rate == 200.0 and p.sensors.gyro_sensitivity == 131.0
     assert p.sim.substeps == 3 and p.sim.dt == 0.25e-3
+
+
+def test_a_retired_sim_dt_is_accepted_only_at_ts() -> None:
+    # Ts has one owner (twipr_msgs_py.topics.PI_PERIOD); an older file may still say it
+    assert params_from_mapping({"sim": {"dt": 0.25e-3, "substeps": 3}}).sim.substeps == 3
+    with pytest.raises(ParameterError, match=r"sim\.dt = 0\.001: the plant step is Ts"):
+        params_from_mapping({"sim": {"dt": 1e-3}})
 
 
 @pytest.mark.parametrize(

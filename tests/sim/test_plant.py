@@ -253,12 +253,12 @@ def test_accelerometer_and_gyro_match_finite_differences(slope: float) -> None:
     # IMU point 0.1 m up the body axis; its world position differenced twice
     h, dt = 0.1, 5e-6
     robot = RobotParams(floor_slope=slope, current_loop_delay_samples=0.0)
-    sim = SimParams(dt=dt, substeps=1)
+    sim = SimParams(substeps=1)
     q0 = [0, 0.3, 0.5, 0.4, -1.5, 2.0]
     v = (2.0, 1.0)  # [V]; currents start at their quasi-steady value (v − K_m ω)/R
-    w = TwiprPlant(robot, sim, state0=q0).wheel_rates()
+    w = TwiprPlant(robot, sim, state0=q0, dt=dt).wheel_rates()
     i0 = [(v[k] - robot.Km * w[k]) / robot.R for k in range(2)]
-    plant = TwiprPlant(robot, sim, state0=[*q0, *i0, 0, 0])
+    plant = TwiprPlant(robot, sim, state0=[*q0, *i0, 0, 0], dt=dt)
     states, forces, rates = [], [], []
     for _ in range(3):
         states.append(plant.state)

@@ -54,7 +54,6 @@
 
     # --- twipr_sim: integrator ----------------------------------------------------------
     sim:
-      dt: 0.00025               # plant step = current-loop period Ts [s]
       integrator: lawson_rk4    # lawson_rk4 (exact electrical pole) or rk4
       substeps: 2               # integrator steps per plant step (2: current error < 0.1 mA)
       initial_pitch: 0.0        # theta(0) [rad]
