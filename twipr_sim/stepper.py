@@ -155,6 +155,9 @@ class PlantStepper:
         For a caller that integrates those n steps in one call (the runner's compiled
         loop)."""
         k0 = self.k
+        pushes = self.pushes
+        if not pushes or pushes[0][0] > (k0 + n - 1) * PERIOD_NS:
+            return [self.plant.force] * n  # nothing comes into force in these steps
         out = []
         for j in range(n):
             self.k = k0 + j

@@ -470,7 +470,8 @@ class ClosedLoop:
             stepper.advanced(done)
             if done < n:  # what Ina219.sample raises on a NaN current (round(nan))
                 raise ValueError("cannot convert float NaN to integer")
-            plant.force = forces[k + n - 1]  # the push in force at the segment's end
+            if forces[k + n - 1] != forces[k]:
+                plant.force = forces[k + n - 1]  # the push in force at the segment's end
             return s
 
         def reset_here(s: tuple[float, ...]) -> tuple[float, ...]:
@@ -488,9 +489,11 @@ class ClosedLoop:
                 s = reset_here(s)
                 sp_l = sp_r = 0.0  # setpoints from before the reset: void (0 A)
             # a reset inside the tick splits it (the PI node voids the tick's setpoints)
-            r = next((j for j in range(k + 1, k + n) if j in reset_steps), k + n)
-            forces[k:r] = stepper.push_forces(r - k)
-            plant.force = forces[k]  # the IMU sample of t_k feels the push of step k
+            r = k + n if not reset_steps else next(
+                (j for j in range(k + 1, k + n) if j in reset_steps), k + n)
+            if stepper.pushes or plant.force:  # else: no push, forces stay 0
+                forces[k:r] = stepper.push_forces(r - k)
+                plant.force = forces[k]  # the IMU sample of t_k feels the push of step k
             new_l, new_r = lqr_tick(k, s)
             s = segment(k, r - k, s, (sp_l, sp_r), (new_l, new_r))
             sp_l, sp_r = new_l, new_r  # act from step k+1 (the kernel switched already)
