@@ -1,9 +1,14 @@
 """The ROS-free closed loop: the graph's cores wired in the graph's order, in one loop.
 
-`ClosedLoop` runs the same classes the nodes run — `twipr_sim` plant and sensors, the
-`twipr_estimation` estimator, `twipr_control` reference, LQR and current PIs — in the
-timing/latency model of docs/architecture.md. Step k (t_k = k·Ts, Ts = 0.25 ms, N = 10):
+`ClosedLoop` runs the cores the nodes run: `twipr_sim.stepper.PlantStepper` (the plant's
+schedule: delay queue, pushes, reset, fall) around the plant and its sensors,
+`twipr_estimation.estimator_core.EstimatorCore`, `twipr_control.outer_loop.OuterLoopCore`
+(reference and LQR) and `twipr_control.current_loop.CurrentLoopCore` (both PIs, the
+watchdog), in the timing/latency model of docs/architecture.md. Step k (t_k = k·Ts,
+Ts = 0.25 ms, N = 10):
 
+0. a reset requested for this step: the robot stands up at rest (`PlantStepper.reset`),
+   and each core learns of it as its node does (`ScheduledResets`);
 1. sample the INA219 currents of t_k; if k % N == 0 also the IMU and encoders of t_k;
 2. k % N == 0: estimator update on the samples of t_k, then the estimate goes through
    the /odom message's quantities (X, Y, quaternion(yaw, pitch) → yaw, pitch, ẋ, θ̇, ψ̇);
@@ -12,16 +17,17 @@ timing/latency model of docs/architecture.md. Step k (t_k = k·Ts, Ts = 0.25 ms,
    (the one computed in 3 acts from step k+1); their voltages u_k are stamped t_k;
 5. the plant integrates to s_{k+1} under the voltages in force: with the current loop's
    delay D = n + f (robot.current_loop_delay_samples), u_{k−n} takes over at t_k + f·Ts
-   and u_{k−n−1} holds until then (D = 0: u_k over [t_k, t_{k+1}); u_j = 0 for j < 0).
+   and u_{k−n−1} holds until then (D = 0: u_k over [t_k, t_{k+1}); u_j = 0 for j < 0
+   and for u_j stamped before a reset).
 
-So the ROS graph in lockstep reproduces this trajectory. No rclpy here (message
-quantities only, via twipr_msgs_py.convert's pure-math helpers).
+So the ROS graph in lockstep reproduces this trajectory, also past a fall and a reset.
+No rclpy here (message quantities only, via twipr_msgs_py.convert's pure-math helpers).
 
-Speed (docs/performance.md): steps 1-3 at the LQR ticks run in Python on the nodes'
-own objects; steps 4-5 and the INA219 samples of a tick's N steps run in one call of
-the compiled `twipr_sim.kernel.current_loop` (same operations as the classes, same
-noise values, bit-identical RunLog; `compiled=False` runs everything step by step in
-Python). Many runs: `twipr_bringup.offline.batch.run_batch`.
+Speed (docs/performance.md, docs/internals.md): steps 1-3 at the LQR ticks run in
+Python on the nodes' own cores; steps 4-5 and the INA219 samples of a tick's N steps run
+in one call of the compiled `twipr_sim.kernel.current_loop` (same operations as the
+cores, same noise values, bit-identical RunLog; split at a reset; `compiled=False` runs
+the cores step by step). Many runs: `twipr_bringup.offline.batch.run_batch`.
 """
 
 from __future__ import annotations
