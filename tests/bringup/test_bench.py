@@ -56,9 +56,10 @@ def test_met_per_target():
     met = _report()["met"]
     assert met["composed_lockstep"] is True  # 3.2 >= 3
     assert met["processes_lockstep"] is True  # 0.7 < 1 but 0.875 of the skeleton
-    assert met["runner_single"] is True
+    assert met["composed_recording"] is True  # 2.5 >= 2
+    assert met["runner_single"] is False  # 60 < 200
     assert met["runner_vs_baseline"] is True  # 60 >= 20 * 0.5
-    assert met["runner_batch"] is False
+    assert met["runner_batch"] is True  # 900 >= 400
     assert met["recorder"] is True
     assert met["realtime"] is None  # not measured
     assert met["realtime_stays_up"] is True
