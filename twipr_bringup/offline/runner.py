@@ -188,8 +188,11 @@ class ClosedLoop:
         self.balance = BalanceParams.from_mapping(cfg.get("balance"))
         self.cmd_vel = CmdVelParams.from_mapping(cfg.get("cmd_vel"))
         self.crash_angle = SafetyParams.from_mapping(cfg.get("safety")).crash_angle
-        # the current-PI node's own parameters at their defaults (its watchdog)
-        self.current_loop = CurrentPiNodeParams()
+        # the current-PI node's own (top-level) parameters as the file sets them: its
+        # watchdog (stale_timeout, stale_ramp_rate)
+        own = {s.name for s in CurrentPiNodeParams.specs()}
+        self.current_loop = CurrentPiNodeParams.from_mapping(
+            {k: v for k, v in cfg.items() if k in own})
         self.events: list[tuple[float, str]] = []  # of the last run
 
     @classmethod
