@@ -19,6 +19,9 @@ the node outputs 0 V with the integrals cleared. A setpoint older than `stale_ti
 `stale_ramp_rate` [V/s]; fresh input re-arms. On /twipr/reset_event the integrals are
 cleared and setpoints from before the reset void (0 A) from the first sample stamped at
 or after the reset on, and the node acknowledges on /twipr/reset_ack.
+
+All of this per-sample logic is `twipr_control.current_loop.CurrentLoopCore`, the core the
+ROS-free runner calls too; the node decodes, calls it and encodes.
 """
 
 from __future__ import annotations

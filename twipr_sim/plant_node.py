@@ -65,6 +65,12 @@ freerun steps on at once.
 
 Fall state (`twipr_plant: fall` on /diagnostics): ERROR "fallen" while the true pitch from
 gravity exceeds safety.crash_angle, OK otherwise (published at once when it changes).
+
+The per-step schedule (the delay queue, the freerun hold, the push queue, the reset's
+bookkeeping, the fall) is `twipr_sim.stepper.PlantStepper`, the ROS-free runner's own
+core; this node adds the I/O: decoding and the door, the clock modes' timers and pacing,
+the lockstep gate and re-sends, the recorder's back-pressure, the reset handshake, the
+sensor messages.
 """
 
 from __future__ import annotations
