@@ -379,15 +379,28 @@ class ClosedLoop:
             L_sp.append(new_r)
             return new_l, new_r
 
+        armed = [True]  # your controller commands the motors (False: fallen, until a reset)
+
         def user_tick(k: int, s: tuple[float, ...], est: Estimate,
                       g: tuple[float, float, float] | None, rearm: bool) -> tuple[float, float]:
-            """Step 3 by your own controller (the per-tick contract); no reference logged."""
+            """Step 3 by your own controller (the per-tick contract), with what the graph's
+            host node (twipr_bringup.controller.host_node) adds: reset at the first tick
+            and at a reset (re-armed), disarmed past the crash angle (NaN: no command, goals
+            dropped) until a reset. No reference logged."""
             t_k = k * ts
+            pose = (est.X, est.Y, est.yaw)
             if k == 0 or rearm:
-                user.reset(t_k, (est.X, est.Y, est.yaw))
-            if g is not None:
-                user.goal(t_k, (est.X, est.Y, est.yaw), g)
-            new_l, new_r = (float(v) for v in user.step(t_k, est))
+                armed[0] = armed[0] or rearm
+                user.reset(t_k, pose)
+            if armed[0] and abs(est.pitch) > self.crash_angle:
+                armed[0] = False
+                events.append((t_k, "fallen"))
+            if armed[0]:
+                if g is not None:
+                    user.goal(t_k, pose, g)
+                new_l, new_r = (float(v) for v in user.step(t_k, est))
+            else:
+                new_l = new_r = math.nan
             no_command = math.isnan(new_l) and math.isnan(new_r)  # 0 V, as in the graph
             if not (no_command or (math.isfinite(new_l) and math.isfinite(new_r))):
                 raise RunnerError(f"the controller returned setpoints {new_l!r}, {new_r!r} at "
