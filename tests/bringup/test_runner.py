@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -163,7 +164,7 @@ def _assert_same_log(a, b):
                  "current_meas", "current_true", "current_ref", "voltage"):
         x, y = getattr(a, name), getattr(b, name)
         assert x.shape == y.shape and x.dtype == y.dtype, name
-        assert np.array_equal(x, y), (name, np.argwhere(x != y)[:3])
+        assert np.array_equal(x, y, equal_nan=True), (name, np.argwhere(x != y)[:3])
     assert a.goal == b.goal and a.t_goal == b.t_goal and a.info == b.info
 
 
@@ -194,26 +195,45 @@ def test_fused_loop_is_bit_identical_to_the_per_step_python_loop(case):
     assert np.abs(fast.voltage).max() > 0.5  # the loops really worked
 
 
+def test_compiled_loop_equals_the_cores_past_a_fall_and_resets():
+    """A push topples the robot, the outer loop disarms (NaN setpoints: 0 V), a reset
+    inside an LQR tick and one on a tick re-arm it: the compiled loop, split at the
+    resets, is the per-step loop over the nodes' cores bit for bit (a pipelined delay of
+    1.5 samples: the voltage queue and the switch inside the step both see the resets)."""
+    loop = ClosedLoop()
+    robot = dataclasses.replace(loop.params.robot, current_loop_delay_samples=1.5)
+    params = dataclasses.replace(loop.params, robot=robot)
+    kw = dict(goal=(1.0, 0.0, 0.0), duration=0.7, pushes=((0.05, 40.0, 0.05),),
+              resets=(0.4013, 0.6))
+    fast = ClosedLoop(params).run(**kw)
+    ref = ClosedLoop(params, compiled=False).run(**kw)
+    _assert_same_log(fast, ref)
+    what = [e[1] for e in fast.info["events"]]
+    assert what[-3:] == ["fallen", "reset", "reset"]
+    assert fast.info["resets"] == [0.4015, 0.6]  # the next step boundary, as the plant
+    k = np.searchsorted(fast.t, 0.4015)
+    assert np.isnan(fast.setpoints[k - 1]).all() and np.isfinite(fast.setpoints[k:]).all()
+    assert abs(fast.state[-1, 1]) < 0.05  # standing again [rad]
+
+
 def test_ina_noise_is_the_sensors_own_stream():
-    from twipr_bringup.offline.runner import _ina_noise
     from twipr_sim.sensors import _BLOCK, SensorSuite
 
     a, b = SensorSuite(ClosedLoop().params.sensors, 3), SensorSuite(ClosedLoop().params.sensors, 3)
     for _ in range(17):  # a part-used buffer first
         assert a.ina_left.sample(0.1) == b.ina_left.sample(0.1)
     n = 3 * _BLOCK + 5
-    drawn = _ina_noise(a.ina_left, n)
+    drawn = a.ina_left.noise(n)  # what the runner's compiled loop draws
     assert np.array_equal(drawn, [b.ina_left._normals.next() for _ in range(n)])
     # and the sensor goes on in step afterwards
     assert [a.ina_left.sample(0.2) for _ in range(_BLOCK)] == [
         b.ina_left.sample(0.2) for _ in range(_BLOCK)]
-    assert _ina_noise(a.ina_right, 0).size == 0
+    assert a.ina_right.noise(0).size == 0
 
 
 def test_fused_pi_and_ina219_match_the_classes_at_their_limits():
     """The kernel's copies of DiscretePI.step and Ina219.sample, on inputs that saturate
     the PI (both anti-windup branches) and the INA219 range, and on half-LSB ties."""
-    from twipr_bringup.offline.runner import _ina_noise
     from twipr_control.current_pi import DESIGN_NAMES, current_pi_for_robot
     from twipr_sim import kernel
     from twipr_sim.sensors import SensorSuite
@@ -239,7 +259,7 @@ def test_fused_pi_and_ina219_match_the_classes_at_their_limits():
         currents = np.concatenate([rng.uniform(-1.2, 1.2, 2000) * ina.range,
                                    (np.arange(-50, 50) + 0.5) * ina.lsb,
                                    [ina.range, -ina.range, 2 * ina.range, 0.0, -0.0]])
-        noise = _ina_noise(twin, currents.size)
+        noise = twin.noise(currents.size)
         for i, n in zip(currents, noise, strict=True):
             assert ina.sample(float(i)) == kernel._ina(float(i), twin.std, n, twin.range,
                                                       twin.lsb)
