@@ -354,7 +354,10 @@ class SimParams(Section):
     integrator: str = param("lawson_rk4", "", "fixed-step method per substep",
                             choices=("lawson_rk4", "rk4"))
     substeps: int = param(2, "", "integrator substeps per plant step", 1, 1000)
-    initial_pitch: float = param(0.0, "rad", "initial pitch theta(0)", -math.pi / 2, math.pi / 2)
+    initial_pitch: float = param(
+        0.0, "rad", "initial lean from upright against gravity (theta(0) minus the floor "
+        "slope along the heading; = theta(0) on a flat floor; -robot.floor_slope starts a "
+        "robot facing +X perpendicular to its floor)", -math.pi / 2, math.pi / 2)
     initial_yaw: float = param(0.0, "rad", "initial yaw psi(0)", -math.pi, math.pi)
 
 

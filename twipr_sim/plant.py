@@ -203,7 +203,9 @@ class TwiprPlant:
 
     `TwiprPlant(TwiprParams)` or `TwiprPlant(RobotParams, SimParams)`. `state0` may be
     the 10-entry STATE_NAMES vector or the 6-entry mechanical q (currents, X, Y = 0);
-    None starts at rest at sim.initial_pitch / initial_yaw.
+    None starts at rest at sim.initial_yaw, leaning sim.initial_pitch from upright against
+    gravity (`twipr_sim.safety.pitch_from_gravity`): on a slope the default start is
+    upright, θ(0) = atan(tan α cos ψ(0)), not perpendicular to the floor.
 
     `compiled` (default True): `step` and `accel_body` run twipr_sim.kernel compiled by
     numba; False runs the same functions in CPython (the reference). Both give
@@ -285,9 +287,11 @@ class TwiprPlant:
     def reset(self, state0: Sequence[float] | None = None, t: float = 0.0) -> None:
         """Set the state (see the class docstring) and the time `t` [s]."""
         if state0 is None:
+            # at rest, sim.initial_pitch from upright against gravity: on a slope θ(0) is
+            # the upright pitch plus it (pitch_from_gravity(θ(0)) = initial_pitch)
             s = [0.0] * 10
-            s[1] = float(self.sim.initial_pitch)
             s[2] = float(self.sim.initial_yaw)
+            s[1] = upright_pitch(s[2], self.robot.floor_slope) + float(self.sim.initial_pitch)
         else:
             arr = np.asarray(state0, dtype=float).ravel()
             if arr.size == 6:

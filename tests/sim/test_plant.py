@@ -10,6 +10,7 @@ from scipy.integrate import solve_ivp
 
 from twipr_sim.params import RobotParams, SimParams, TwiprParams
 from twipr_sim.plant import STATE_NAMES, TwiprPlant, energy, linearize, mechanics_rhs
+from twipr_sim.safety import pitch_from_gravity
 
 # eq. (28)-(29) as printed, and REFERENCE §4 (corrected model, more digits)
 PAPER = {(3, 1): -11.4, (3, 3): -40.8, (3, 4): 1.35, (4, 1): 176.8, (4, 3): 403.4,
@@ -298,6 +299,33 @@ def test_static_balance_on_a_slope(psi: float) -> None:
     assert qd0[3] * math.cos(psi) < 0
     # the slope argument overrides the robot's floor
     assert mechanics_rhs(p, [0, 0, 0, 0, 0, 0], 0, 0, slope=0.0) == pytest.approx(np.zeros(6))
+
+
+@pytest.mark.parametrize("alpha_deg", [3.0, -3.0])
+@pytest.mark.parametrize("psi", [0.0, math.pi / 2, math.pi, -2.5])
+def test_a_slope_run_starts_upright_against_gravity(alpha_deg: float, psi: float) -> None:
+    # θ(0) = atan(tan α cos ψ): 0 from gravity, wherever the robot faces on the slope
+    alpha = math.radians(alpha_deg)
+    robot = RobotParams(floor_slope=alpha)
+    plant = TwiprPlant(TwiprParams(robot=robot, sim=SimParams(initial_yaw=psi)))
+    s = plant.state
+    assert pitch_from_gravity(s[1], s[2], alpha) == 0.0 and s[2] == psi
+    assert s[1] == pytest.approx(alpha * math.cos(psi), abs=1e-4)  # small α
+    assert not any(s[3:8])  # at rest, no current
+    # sim.initial_pitch is a lean from gravity; −α facing uphill is perpendicular to the floor
+    lean = TwiprPlant(TwiprParams(robot=robot, sim=SimParams(initial_pitch=0.02,
+                                                             initial_yaw=psi))).state
+    assert pitch_from_gravity(lean[1], lean[2], alpha) == pytest.approx(0.02, abs=1e-15)
+    assert TwiprPlant(TwiprParams(robot=robot, sim=SimParams(initial_pitch=-alpha))
+                      ).state[1] == pytest.approx(0.0, abs=1e-15)
+    # near the static balance with its holding current (test_static_balance_on_a_slope):
+    # ~1.4° from gravity at 3° uphill, so closer than a start perpendicular to the floor
+    p = robot
+    tau = (p.M + 2 * p.m) * p.g * math.sin(alpha) * p.r * math.cos(psi)  # [N m]
+    hold = math.atan2(math.sin(alpha) * math.cos(psi), math.cos(alpha)) + math.asin(
+        tau / (p.M * p.g * p.l * math.hypot(math.cos(alpha), math.sin(alpha) * math.cos(psi))))
+    assert abs(hold - s[1]) < math.radians(1.6)
+    assert abs(hold - s[1]) <= abs(hold) + 1e-15
 
 
 def test_plant_constructor_forms_and_errors() -> None:

@@ -60,7 +60,7 @@
       dt: 0.00025               # plant step = current-loop period Ts [s]
       integrator: lawson_rk4    # lawson_rk4 (exact electrical pole) or rk4
       substeps: 2               # integrator steps per plant step (2: current error < 0.1 mA)
-      initial_pitch: 0.0        # theta(0) [rad]
+      initial_pitch: 0.0        # lean from upright against gravity at t = 0 [rad]
       initial_yaw: 0.0          # psi(0) [rad]
 
     # --- twipr_estimation: Kalman tilt filter and odometry ----------------------------

@@ -1,6 +1,8 @@
 # 1 m down a 3 deg slope (the floor falls along +X). Without integral action
 # (lqr.integral_weight: 0, the paper's LQR) the robot ends about 4.1 cm short; integral action
-# takes it within 2 cm. The pitch metric is the plant's theta, from the floor normal.
+# takes it within 2 cm. The robot starts upright against gravity (not perpendicular to
+# the floor), and pitch_max_deg bounds the lean from gravity (measured: 4.06 deg down,
+# 5.02 deg up).
 name: slope_down
 description: 1 m down a 3 deg slope, must end within 2 cm
 pi: robust
@@ -14,3 +16,4 @@ expect:
   reached: true
   fallen: false
   final_error_max: 0.02
+  pitch_max_deg: 6.0     # |pitch from gravity| [deg]
