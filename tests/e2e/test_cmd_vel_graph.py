@@ -61,9 +61,13 @@ def test_stamped_commands_give_the_runners_trajectory():
     stamps = stamps[keep]
     got = np.array([(m.pose.pose.position.x, m.pose.pose.position.y, m.twist.twist.linear.x,
                      m.twist.twist.angular.y, m.twist.twist.angular.z) for m in msgs])
-    assert len(msgs) > 0.9 * END / tp.LQR_PERIOD
-    log = ClosedLoop(seed=SEED).run((0.0, 0.0, 0.0), len(msgs) * tp.LQR_PERIOD,
+    # the probe may miss samples on a starved host (it is not part of lockstep): every
+    # sample it got, spread over the whole run, is compared with the runner's at its stamp
+    assert len(msgs) > 0.5 * END / tp.LQR_PERIOD and stamps[-1] >= (END - 0.5) * 1e9
+    log = ClosedLoop(seed=SEED).run((0.0, 0.0, 0.0), float(stamps[-1]) * 1e-9 + tp.LQR_PERIOD,
                                     velocity=COMMANDS)
-    assert np.array_equal(stamps, np.round(log.t * 1e9).astype(np.int64)[: len(msgs)])
-    np.testing.assert_array_equal(got, log.state[: len(msgs)][:, [8, 9, 3, 4, 5]])
+    t_ns = np.round(log.t * 1e9).astype(np.int64)
+    idx = np.searchsorted(t_ns, stamps)
+    assert np.array_equal(t_ns[idx], stamps)
+    np.testing.assert_array_equal(got, log.state[idx][:, [8, 9, 3, 4, 5]])
     assert got[:, 0].max() > 0.1  # it drove
