@@ -24,7 +24,6 @@ simulated robot (the `robot` section: its k, T and current_loop_delay_samples). 
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from collections.abc import Sequence
@@ -44,7 +43,7 @@ from twipr_control.current_pi import (
     discretize,
     gains_metrics,
 )
-from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.cli import OneLineParser, quiet_cli
 
 __all__ = ["PAPER_TABLE2", "build_report", "format_report", "main"]
 
@@ -289,7 +288,7 @@ def format_report(rep: dict[str, Any]) -> str:
 @quiet_cli
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point; returns the exit status (0 ok, 2 bad input)."""
-    ap = argparse.ArgumentParser(prog="twipr-design", description=__doc__.split("\n")[0])
+    ap = OneLineParser(prog="twipr-design", description=__doc__.split("\n")[0])
     ap.add_argument("--params", metavar="FILE", default=None,
                     help="ROS params YAML (default: none, every parameter at its declared default)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")

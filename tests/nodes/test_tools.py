@@ -173,3 +173,35 @@ def test_twipr_goal_measures_how_far_the_estimate_is_off_the_truth() -> None:
     truth.append(1.0, 5.0, 5.0, 0.0, 0.0)  # newer than the newest estimate: not compared
     assert estimate_offset(odom, truth)[0] == pos
     assert estimate_offset(Trajectory(), truth) is None
+
+
+def test_every_parser_is_the_one_line_parser() -> None:
+    """Every command-line tool builds its parser as `twipr_msgs_py.cli.OneLineParser`, so a
+    bad argument is one line `PROG: error: ...` and exit 2 everywhere (a static scan: a
+    plain argparse.ArgumentParser anywhere in the packages fails it)."""
+    import ast
+
+    from conftest import REPO
+
+    plain = []
+    files = [f for pkg in ("twipr_msgs_py", "twipr_sim", "twipr_estimation", "twipr_control",
+                           "twipr_bringup", "examples") for f in (REPO / pkg).rglob("*.py")]
+    assert len(files) > 50
+    for f in files:
+        for node in ast.walk(ast.parse(f.read_text(), str(f))):
+            if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                    and node.func.attr == "ArgumentParser"):
+                plain.append(f"{f.relative_to(REPO)}:{node.lineno}")
+    assert not plain, f"plain argparse parsers: {plain}"
+    from twipr_bringup.tools import goal
+
+    code = run_cli_main(goal.main, "--no-such-option")
+    assert code[0] == 2 and len(code[1].strip().splitlines()) == 1
+    assert code[1].startswith("twipr-goal: error: "), code[1]
+
+
+def run_cli_main(main: Any, *args: str) -> tuple[int, str]:
+    from cli import run_main
+
+    r = run_main(main, *args)
+    return r.returncode, r.stderr

@@ -14,7 +14,6 @@ written early (its run context) plus the goals found in the messages, and
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import warnings
@@ -45,7 +44,7 @@ from twipr_bringup.bag.reader import (
     split_index,
 )
 from twipr_bringup.bag.writer import DEFAULT_CHUNK_SIZE, STATUS_KEY
-from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.cli import OneLineParser, quiet_cli
 
 GOAL_TOPIC = "/goal_pose"
 PLAN_TOPIC = "/plan"
@@ -243,7 +242,7 @@ def _run_info(files: Sequence[McapFile], custom: dict[str, str]) -> dict[str, An
 @quiet_cli
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script twipr-bag-reindex."""
-    p = argparse.ArgumentParser(prog="twipr-bag-reindex",
+    p = OneLineParser(prog="twipr-bag-reindex",
                                 description=__doc__.splitlines()[0].split(": ", 1)[1])
     p.add_argument("bag", help="bag folder (DIR with DIR_0.mcap ...)")
     p.add_argument("--chunk-size", type=int, default=DEFAULT_CHUNK_SIZE,

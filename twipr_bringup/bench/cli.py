@@ -5,7 +5,6 @@ Design notes: docs/internals.md (twipr_bringup.bench.cli).
 
 from __future__ import annotations
 
-import argparse
 import atexit
 import contextlib
 import datetime as _dt
@@ -31,7 +30,7 @@ from twipr_bringup.launch.supervisor import LineCollector
 from twipr_bringup.metrics import FALL_PITCH_DEG  # the crash angle [deg]
 from twipr_bringup.processes import signal_group, start_group
 from twipr_bringup.progress import progress_bar, write_line
-from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.cli import OneLineParser, quiet_cli
 
 __all__ = [
     "FIGURE_KEYS",
@@ -1227,8 +1226,8 @@ def two_hosts_figure(figs: dict[str, Any], det: dict[str, Any], how: dict[str, s
     _log(f"two hosts: {figs['rtf_graph_two_hosts']:.3f}x")
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+def _parser() -> OneLineParser:
+    p = OneLineParser(
         prog="twipr-bench",
         description="Measure the speed figures of the TWIPR graph and runner on this "
                     "machine and compare them with the targets (figures only, no asserts).")

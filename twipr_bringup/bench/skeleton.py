@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from twipr_bringup.processes import start_group, stop_group
+from twipr_msgs_py.cli import OneLineParser
 from twipr_msgs_py.topics import PERIOD_NS
 
 __all__ = ["VARIANTS", "measure", "variant_name"]
@@ -305,7 +306,7 @@ def measure(layout: str = "processes", pis: int = 2, pipelined: bool = False,
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = OneLineParser(description=__doc__.splitlines()[0])
     ap.add_argument("--layout", choices=("one", "processes"), default="processes")
     ap.add_argument("--pis", type=int, choices=(1, 2), default=2)
     ap.add_argument("--pipelined", action="store_true")

@@ -46,7 +46,7 @@ from twipr_bringup.launch.supervisor import ProcessSpec, StallDetector, Supervis
 from twipr_bringup.rosbag.verify import PublishedTally, compare_recording
 from twipr_bringup.viz.bridge import DEFAULT_HOST, DEFAULT_PORT, port_free
 from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig
-from twipr_msgs_py.cli import integer_in, quiet_cli
+from twipr_msgs_py.cli import OneLineParser, integer_in, quiet_cli
 from twipr_msgs_py.dds import apply_loopback_profile, discovery_label, domain_id_error
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.health import ERROR
@@ -437,8 +437,8 @@ class GraphWatcher:
                 pass
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+def _parser() -> OneLineParser:
+    p = OneLineParser(
         prog="twipr-bringup",
         description="Start the TWIPR node graph (plant, estimator, LQR, the dual current PI) "
                     "and supervise it until Ctrl-C.",

@@ -7,7 +7,6 @@ several times faster than one process per node (REFERENCE §2), so lockstep runs
 
 from __future__ import annotations
 
-import argparse
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -15,6 +14,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 
 from twipr_bringup.graph import DEFAULT_PARAMS_FILE, NODES, PLANT, replaced
+from twipr_msgs_py.cli import OneLineParser
 from twipr_msgs_py.node import EXECUTORS, make_executor, spin_nodes
 from twipr_msgs_py.params.file import node_args
 from twipr_msgs_py.topics import CLOCK_MODES
@@ -84,7 +84,7 @@ def run_composed(params_file: str, overrides: dict[str, dict[str, object]] | Non
 def main(argv: Sequence[str] | None = None) -> int:
     """`python -m twipr_bringup.launch.composed [--params FILE] [--executor events|single]
     [--clock lockstep|realtime|freerun] [--duration S]`."""
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = OneLineParser(description=__doc__.splitlines()[0])
     p.add_argument("--params", default=str(DEFAULT_PARAMS_FILE))
     p.add_argument("--executor", choices=EXECUTORS, default="events")
     p.add_argument("--clock", choices=CLOCK_MODES, default=None)

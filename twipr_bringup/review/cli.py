@@ -14,7 +14,6 @@ Times are shown relative to the first ground-truth sample (sim time 0 in a locks
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -30,7 +29,7 @@ from twipr_bringup.review.report import (
     text_report,
     write_outputs,
 )
-from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.cli import OneLineParser, quiet_cli
 
 
 def default_out_dir(bags: Sequence[str]) -> Path:
@@ -47,8 +46,8 @@ def default_out_dir(bags: Sequence[str]) -> Path:
     return Path.cwd() / ("review-" + "-vs-".join(names))[:120]
 
 
-def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+def _parser() -> OneLineParser:
+    ap = OneLineParser(
         prog="twipr-review",
         description="Review recorded runs (rosbag2 MCAP): paper Sec. 5 figures, current-loop "
                     "figures, PNG plots and one self-contained HTML report.")

@@ -9,7 +9,6 @@ one error line and exit code 2, never a traceback.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import warnings
 from collections.abc import Sequence
@@ -19,7 +18,7 @@ from twipr_bringup.bag.lock import live_writer
 from twipr_bringup.bag.reader import BagError, BagReader, BagTruncatedWarning
 from twipr_bringup.bag.run_info import describe
 from twipr_bringup.bag.writer import STATUS_KEY, STATUS_RECORDING
-from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.cli import OneLineParser, quiet_cli
 
 
 def _size(n: float) -> str:
@@ -82,7 +81,7 @@ def format_info(r: BagReader, live_pid: int | None = None) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     from twipr_msgs_py.cli import is_project_warning
 
-    p = argparse.ArgumentParser(prog="twipr-bag-info", description=__doc__.splitlines()[0])
+    p = OneLineParser(prog="twipr-bag-info", description=__doc__.splitlines()[0])
     p.add_argument("bag", help="bag folder or .mcap file")
     p.add_argument("--check", action="store_true",
                    help="also read every message and check chunk CRCs")

@@ -23,7 +23,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile
 from twipr_bringup.bag.metadata import qos_from_dict
 from twipr_bringup.bag.reader import BagError, BagReader
 from twipr_msgs_py.cdr import leading_stamp_ns
-from twipr_msgs_py.cli import quiet_cli
+from twipr_msgs_py.cli import OneLineParser, quiet_cli
 from twipr_msgs_py.msg_types import MessageTypeError, message_class
 from twipr_msgs_py.topics import (
     CLOCK,
@@ -375,7 +375,7 @@ class PlayerNode(Node):
 
 
 def _parse(argv: Sequence[str]) -> argparse.Namespace:
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="twipr-replay",
         description="Replay a rosbag2 MCAP bag (folder or .mcap) like `ros2 bag play`.",
     )

@@ -32,7 +32,7 @@ from twipr_bringup.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
 from twipr_bringup.viz.tf_bag import DEFAULT_TF_RATE, BagViz
 from twipr_control.goals import goal_fields
 from twipr_msgs_py.cdr import leading_stamp_ns
-from twipr_msgs_py.cli import finite, quiet_cli
+from twipr_msgs_py.cli import OneLineParser, finite, quiet_cli
 from twipr_msgs_py.convert import pose_stamped_fields
 from twipr_msgs_py.health import ERROR, OK, REPORT_PERIOD, Health, Status
 from twipr_msgs_py.msg_types import MessageTypeError, message_class
@@ -668,7 +668,7 @@ class RecorderNode(Node):
 
 
 def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="twipr-record",
         description="Record the TWIPR graph to a rosbag2 MCAP bag folder (DIR/metadata.yaml "
         "+ DIR/DIR_0.mcap) readable by ros2 bag, Foxglove and PlotJuggler.",

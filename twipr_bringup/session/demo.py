@@ -18,7 +18,6 @@ truth and the graph shut down cleanly.
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import subprocess
@@ -34,7 +33,7 @@ from twipr_bringup.session.graph_session import GraphSession
 from twipr_bringup.tools.goal import GoalDeliveryError, format_figures
 from twipr_bringup.viz.bridge import DEFAULT_HOST, DEFAULT_PORT, LAYOUT_FILE, port_free
 from twipr_control.current_pi import DESIGN_NAMES
-from twipr_msgs_py.cli import integer_in, quiet_cli
+from twipr_msgs_py.cli import OneLineParser, integer_in, quiet_cli
 
 __all__ = ["main"]
 
@@ -57,8 +56,8 @@ def _wait_for_viewer(port: int) -> None:
         sys.stdin.readline()
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="twipr-demo", description=__doc__.split("\n")[0])
+def _parser() -> OneLineParser:
+    p = OneLineParser(prog="twipr-demo", description=__doc__.split("\n")[0])
     p.add_argument("--distance", type=float, default=1.0, help="goal distance ahead [m]")
     p.add_argument("--composed", action="store_true", help="all nodes in one process")
     p.add_argument("--pi", choices=DESIGN_NAMES, default=None,

@@ -35,7 +35,7 @@ from rclpy.utilities import remove_ros_args
 from twipr_bringup.graph import RECORDER
 from twipr_bringup.metrics import POSITION_TOL_M, YAW_TOL_DEG, run_metrics
 from twipr_control.goals import GoalRejectedError, goal_fields, validate_goal
-from twipr_msgs_py.cli import positive, quiet_cli, say_waiting
+from twipr_msgs_py.cli import OneLineParser, positive, quiet_cli, say_waiting
 from twipr_msgs_py.convert import (
     goal_pose,
     goal_values,
@@ -454,8 +454,8 @@ def format_figures(title: str, m: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="twipr-goal",
+def _parser() -> OneLineParser:
+    p = OneLineParser(prog="twipr-goal",
                                 description="Send one goal pose to the TWIPR graph.")
     p.add_argument("x", type=float, help="goal X in the odom frame [m]")
     p.add_argument("y", type=float, help="goal Y in the odom frame [m]")

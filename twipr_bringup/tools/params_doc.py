@@ -10,7 +10,6 @@ equal to what this prints, so the page never drifts from the code.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -21,6 +20,7 @@ from twipr_control.outer_loop import BalanceParams
 from twipr_control.reference import ReferenceParams
 from twipr_control.velocity import CmdVelParams
 from twipr_estimation.odometry import EstimationParams
+from twipr_msgs_py.cli import OneLineParser
 from twipr_msgs_py.params.schema import ParamSpec, Section
 from twipr_sim.model import ModelParams
 from twipr_sim.params import SECTIONS as SIM_SECTIONS
@@ -99,7 +99,7 @@ def render() -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Print the page, or write it with --write."""
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = OneLineParser(description=__doc__.splitlines()[0])
     p.add_argument("--write", action="store_true", help=f"write {DOC_PATH}")
     args = p.parse_args(argv)
     text = render()

@@ -23,7 +23,6 @@ ROS_AUTOMATIC_DISCOVERY_RANGE is set.
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -36,7 +35,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 
-from twipr_msgs_py.cli import finite, positive, quiet_cli, say_waiting
+from twipr_msgs_py.cli import OneLineParser, finite, positive, quiet_cli, say_waiting
 from twipr_msgs_py.convert import ns_to_stamp, stamp_to_ns
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.health import OK, WARN
@@ -181,8 +180,8 @@ class PushClient:
         self.node.destroy_node()
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="twipr-push", description=(
+def _parser() -> OneLineParser:
+    p = OneLineParser(prog="twipr-push", description=(
         "Push the robot's body along its heading (at its centre of mass) for a while of "
         "sim time, through /disturbance."))
     p.add_argument("force", type=finite, metavar="FORCE_N",

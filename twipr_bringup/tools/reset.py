@@ -11,7 +11,6 @@ ROS_DOMAIN_ID (no service within the timeout) or no answer came.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from collections.abc import Sequence
@@ -20,7 +19,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.utilities import remove_ros_args
 
-from twipr_msgs_py.cli import quiet_cli, say_waiting
+from twipr_msgs_py.cli import OneLineParser, quiet_cli, say_waiting
 from twipr_msgs_py.topics import RESET_SERVICE
 
 __all__ = ["main", "reset"]
@@ -51,8 +50,8 @@ def reset(node: object, timeout: float, executor: object = None) -> tuple[int, s
     return (0 if answer.success else 1), answer.message
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+def _parser() -> OneLineParser:
+    p = OneLineParser(
         prog="twipr-reset",
         description="Stand the robot up at rest where it lies and re-arm the controllers "
                     f"(std_srvs/Trigger {RESET_SERVICE}).")

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from twipr_bringup.graph import NODES
-from twipr_msgs_py.cli import quiet_cli, say_waiting
+from twipr_msgs_py.cli import OneLineParser, quiet_cli, say_waiting
 from twipr_msgs_py.health import ERROR, LEVEL_NAMES, OK, STALE, WARN
 
 __all__ = ["EXIT_NOTHING_HEARD", "HeardStatus", "StatusCollector", "StatusReport", "main"]
@@ -239,8 +239,8 @@ class StatusCollector:
         self.node.destroy_node()
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+def _parser() -> OneLineParser:
+    p = OneLineParser(
         prog="twipr-status",
         description="Print the TWIPR graph's health from /diagnostics (level, status, "
                     "message). Exit 0 if all OK, 1 if any WARN/ERROR/STALE, 2 if nothing "
