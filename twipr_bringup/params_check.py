@@ -59,10 +59,10 @@ def _loaders() -> dict[str, Callable[[Any], Any]]:
 
 def _node_sections() -> list[Any]:
     """The nodes' own Section classes (top-level names such as clock_mode)."""
-    from twipr_bringup.viz.viz_node import VizNodeParams
-    from twipr_control.current_pi_node import CurrentPiNodeParams
-    from twipr_control.lqr_node import LqrNodeParams
-    from twipr_sim.plant_node import PlantNodeParams
+    from twipr_bringup.viz.bridge import VizNodeParams
+    from twipr_control.current_loop import CurrentPiNodeParams
+    from twipr_control.outer_loop import LqrNodeParams
+    from twipr_sim.stepper import PlantNodeParams
 
     return [PlantNodeParams, CurrentPiNodeParams, LqrNodeParams, VizNodeParams]
 

@@ -37,12 +37,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 from twipr_control.goals import GoalRejectedError, goal_fields, validate_goal
 from twipr_control.lqr import LqrParams, make_outer_loop
-from twipr_control.outer_loop import BalanceParams, OuterLoopCore, TickEvents
+from twipr_control.outer_loop import BalanceParams, LqrNodeParams, OuterLoopCore, TickEvents
 from twipr_control.reference import ReferenceParams, plan_path
 from twipr_control.velocity import CmdVelParams, check_command
 from twipr_msgs_py import convert
@@ -56,7 +55,6 @@ from twipr_msgs_py.node import (
     run_node,
 )
 from twipr_msgs_py.node.reset import NEVER, ResetHook
-from twipr_msgs_py.params.schema import Section, param
 from twipr_msgs_py.topics import (
     CMD_VEL,
     CMD_VEL_STAMPED,
@@ -73,13 +71,7 @@ from twipr_sim.safety import SafetyParams
 _DEG = math.pi / 180.0
 
 
-@dataclass(frozen=True)
-class LqrNodeParams(Section):
-    """Parameters of the LQR node itself."""
 
-    plan_resolution: float = param(0.05, "s", "time between the poses of /plan", 1e-3, 10.0)
-    plan_max_poses: int = param(2000, "", "most poses in one /plan (long plans get a coarser "
-                                "resolution)", 2, 100000)
 
 
 class LqrNode(GraphNode):

@@ -31,7 +31,7 @@ from twipr_msgs_py.errors import ParameterError
 from twipr_msgs_py.params.schema import Section, param
 from twipr_msgs_py.topics import LQR_PERIOD
 
-__all__ = ["BalanceParams", "BalanceParamsError", "OuterLoopCore", "TickEvents"]
+__all__ = ["BalanceParams", "BalanceParamsError", "LqrNodeParams", "OuterLoopCore", "TickEvents"]
 
 _DEG = math.pi / 180.0
 _NAN = math.nan
@@ -39,6 +39,15 @@ _NAN = math.nan
 
 class BalanceParamsError(ParameterError):
     """Invalid `balance` parameters."""
+
+
+@dataclass(frozen=True)
+class LqrNodeParams(Section):
+    """Parameters of the LQR node itself."""
+
+    plan_resolution: float = param(0.05, "s", "time between the poses of /plan", 1e-3, 10.0)
+    plan_max_poses: int = param(2000, "", "most poses in one /plan (long plans get a coarser "
+                                "resolution)", 2, 100000)
 
 
 @dataclass(frozen=True)

@@ -79,7 +79,6 @@ import math
 import time
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 from std_srvs.srv import Trigger
@@ -98,17 +97,12 @@ from twipr_msgs_py.node import (
     run_node,
     steady_timer,
 )
-from twipr_msgs_py.params.schema import Section, param
 from twipr_msgs_py.topics import (
     CLOCK,
-    CLOCK_MODES,
-    CURRENT_PI,
     DISTURBANCE,
-    ESTIMATOR,
     GROUND_TRUTH,
     IMU_RAW,
     JOINT_STATES,
-    LQR,
     LQR_DECIMATION,
     LQR_PERIOD,
     MOTOR_CURRENTS,
@@ -126,9 +120,13 @@ from twipr_msgs_py.topics import (
 from twipr_sim.params import SECTIONS, params_from_mapping
 from twipr_sim.plant import make_sim
 from twipr_sim.safety import SafetyParams
-from twipr_sim.stepper import PlantStepper
+from twipr_sim.stepper import PlantNodeParams, PlantStepper
 
-DEFAULT_EXPECTED = [ESTIMATOR, LQR, CURRENT_PI]
+IMU_FIELDS = (
+    "angular_velocity.x", "angular_velocity.y", "angular_velocity.z",
+    "linear_acceleration.x", "linear_acceleration.y", "linear_acceleration.z",
+)
+
 # freerun: how long [steps of wall time, 4 = 1 ms at x1] a due step waits for its voltages
 FREERUN_GRACE_STEPS = 4
 PACE_REPORT_PERIOD = 5.0  # [s] of wall time between real-time-factor log lines
@@ -141,46 +139,7 @@ def disturbance_values(stamp_ns: int, force_x: float) -> dict[str, str]:
     return {"stamp [ns]": str(int(stamp_ns)), "force.x [N]": repr(float(force_x))}
 
 
-@dataclass(frozen=True)
-class PlantNodeParams(Section):
-    """Parameters of the plant node itself (top-level names; docs/nodes.md)."""
 
-    clock_mode: str = param("lockstep", "", "lockstep: step when the voltages of the step "
-                            "arrived; realtime: the same, never ahead of the wall clock; "
-                            "freerun: on the wall-clock schedule, late voltages held",
-                            choices=CLOCK_MODES)
-    wait_for_goal: bool = param(False, "", "hold sim time at 0 until the LQR accepted the "
-                                "first goal (/plan)")
-    expected_nodes: tuple[str, ...] = param(tuple(DEFAULT_EXPECTED), "", "node names that "
-                                            "must report on /twipr/ready before sim time "
-                                            "starts")
-    real_time_factor: float = param(1.0, "", "realtime/freerun: sim seconds per wall second",
-                                    1e-3, 1e3)
-    max_lag: float = param(0.05, "s", "realtime/freerun: lag behind the wall schedule "
-                           "forgiven (realtime) or dropped (freerun), in sim time", 1e-3, 10.0)
-    voltage_timeout: float = param(0.01, "s", "freerun: a voltage older than this (sim time) "
-                                   "counts as 0 V", 0.0, 10.0)
-    duration: float = param(0.0, "s", "sim time at which the run ends (0 = run until "
-                            "stopped)", 0.0, 1e7)
-    stall_timeout: float = param(1.0, "s", "lockstep: re-send the step's messages after this "
-                                 "long (wall time) without progress", 0.05, 1e3)
-    recorder_lag: float = param(0.0, "s", "lockstep/realtime: never run more than this far "
-                                "(sim time) ahead of what the recorder has received "
-                                "(/twipr/recorder/progress), so a recording loses nothing; "
-                                "0 = do not wait for a recorder", 0.0, 10.0)
-    max_disturbance_force: float = param(100.0, "N", "largest |force.x| a /disturbance may "
-                                         "carry (a larger one is rejected at the door)",
-                                         0.0, 1e4)
-    max_disturbance_lead: float = param(60.0, "s", "a /disturbance may be stamped at most "
-                                        "this far ahead of sim time", 0.0, 1e6)
-    reset_ack_timeout: float = param(5.0, "s", "lockstep/realtime: after a reset, wait at "
-                                     "most this long (wall time) for every expected node's "
-                                     "/twipr/reset_ack, then report the silent ones (WARN) "
-                                     "and step on", 0.01, 600.0)
-IMU_FIELDS = (
-    "angular_velocity.x", "angular_velocity.y", "angular_velocity.z",
-    "linear_acceleration.x", "linear_acceleration.y", "linear_acceleration.z",
-)
 
 
 class PlantNode(GraphNode):

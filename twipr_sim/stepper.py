@@ -23,13 +23,56 @@ runner (`twipr_bringup.offline.runner`) calls the same methods in its loop.
 from __future__ import annotations
 
 from collections import deque
+from dataclasses import dataclass
 
-from twipr_msgs_py.topics import PERIOD_NS
+from twipr_msgs_py.params.schema import Section, param
+from twipr_msgs_py.topics import CLOCK_MODES, CURRENT_PI, ESTIMATOR, LQR, PERIOD_NS
 from twipr_sim.plant import TwiprPlant
 from twipr_sim.safety import pitch_from_gravity
 from twipr_sim.sensors import SensorSuite
 
-__all__ = ["PlantStepper"]
+# the nodes the plant waits for on /twipr/ready before sim time starts
+DEFAULT_EXPECTED = [ESTIMATOR, LQR, CURRENT_PI]
+
+
+@dataclass(frozen=True)
+class PlantNodeParams(Section):
+    """Parameters of the plant node itself (top-level names; docs/nodes.md)."""
+
+    clock_mode: str = param("lockstep", "", "lockstep: step when the voltages of the step "
+                            "arrived; realtime: the same, never ahead of the wall clock; "
+                            "freerun: on the wall-clock schedule, late voltages held",
+                            choices=CLOCK_MODES)
+    wait_for_goal: bool = param(False, "", "hold sim time at 0 until the LQR accepted the "
+                                "first goal (/plan)")
+    expected_nodes: tuple[str, ...] = param(tuple(DEFAULT_EXPECTED), "", "node names that "
+                                            "must report on /twipr/ready before sim time "
+                                            "starts")
+    real_time_factor: float = param(1.0, "", "realtime/freerun: sim seconds per wall second",
+                                    1e-3, 1e3)
+    max_lag: float = param(0.05, "s", "realtime/freerun: lag behind the wall schedule "
+                           "forgiven (realtime) or dropped (freerun), in sim time", 1e-3, 10.0)
+    voltage_timeout: float = param(0.01, "s", "freerun: a voltage older than this (sim time) "
+                                   "counts as 0 V", 0.0, 10.0)
+    duration: float = param(0.0, "s", "sim time at which the run ends (0 = run until "
+                            "stopped)", 0.0, 1e7)
+    stall_timeout: float = param(1.0, "s", "lockstep: re-send the step's messages after this "
+                                 "long (wall time) without progress", 0.05, 1e3)
+    recorder_lag: float = param(0.0, "s", "lockstep/realtime: never run more than this far "
+                                "(sim time) ahead of what the recorder has received "
+                                "(/twipr/recorder/progress), so a recording loses nothing; "
+                                "0 = do not wait for a recorder", 0.0, 10.0)
+    max_disturbance_force: float = param(100.0, "N", "largest |force.x| a /disturbance may "
+                                         "carry (a larger one is rejected at the door)",
+                                         0.0, 1e4)
+    max_disturbance_lead: float = param(60.0, "s", "a /disturbance may be stamped at most "
+                                        "this far ahead of sim time", 0.0, 1e6)
+    reset_ack_timeout: float = param(5.0, "s", "lockstep/realtime: after a reset, wait at "
+                                     "most this long (wall time) for every expected node's "
+                                     "/twipr/reset_ack, then report the silent ones (WARN) "
+                                     "and step on", 0.01, 600.0)
+
+__all__ = ["DEFAULT_EXPECTED", "PlantNodeParams", "PlantStepper"]
 
 Volts = tuple[float, float]
 

@@ -293,7 +293,7 @@ def test_compare_writes_figures_and_table_from_the_design_report(tmp_path, monke
 
 def test_scenarios_run_with_no_ros_package_importable(tmp_path):
     """twipr-scenario (without --graph) is ROS-free, as twipr-simulate is (the package list
-    is test_layers.py's)."""
+    is test_layers.py's), and so is the check of its parameters."""
     import importlib.util
     import subprocess
     import sys
@@ -306,7 +306,11 @@ def test_scenarios_run_with_no_ros_package_importable(tmp_path):
         'from twipr_bringup.offline.simulate import main\nrc = main(["--json", "--duration", '
         '"0.5"])',
         'from twipr_bringup.session.scenario_cli import main\n'
-        f'rc = main([{str(_write(tmp_path, GOOD))!r}, "--json"])')
+        f'rc = main([{str(_write(tmp_path, GOOD))!r}, "--json"])\n'
+        # a node's own parameter out of range is refused without ROS too (the nodes'
+        # sections are declared in the cores)
+        f'bad = main([{str(_write(tmp_path, GOOD))!r}, "--set", "stall_timeout=0.001"])\n'
+        'rc = rc if bad == 2 else 100 + bad')
     assert "scenario_cli import main" in code
     out = subprocess.run([sys.executable, "-c", code], cwd=layers.REPO, capture_output=True,
                          text=True, timeout=300)

@@ -310,24 +310,12 @@ def _lookup(cfg: Mapping[str, Any], key: str) -> Any:
 
 
 def _validate_config(cfg: Mapping[str, Any], path: Path, where: str) -> None:
-    """Every section checked as bringup checks a params file (one line on error).
-
-    The nodes' own top-level parameters are declared in the node modules, which need
-    ROS; where ROS is not importable the sections the runner reads are checked by
-    building the runner's loop from them (unknown top-level keys then pass).
-    """
+    """Every section checked as bringup checks a params file (one line on error); the
+    nodes' own sections are declared in the cores, so no ROS is needed for it."""
     from twipr_bringup.params_check import check_mapping
 
     try:
         check_mapping(cfg)
-    except ImportError:
-        from twipr_bringup.offline.runner import ClosedLoop
-        from twipr_sim.params import params_from_mapping
-
-        try:
-            ClosedLoop(params_from_mapping(cfg), config=cfg)
-        except (ValueError, TypeError) as exc:
-            raise ScenarioError(f"{path}: {where}: {_one_line(exc)}") from exc
     except (ValueError, TypeError) as exc:
         raise ScenarioError(f"{path}: {where}: {_one_line(exc)}") from exc
 

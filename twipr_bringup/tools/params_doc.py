@@ -34,10 +34,10 @@ DOC_PATH = Path(__file__).resolve().parents[2] / "docs" / "parameters.md"
 def sections() -> list[tuple[str, type[Section]]]:
     """(title, section) of every declared section: the params file's, then the nodes'."""
     from twipr_bringup.controller.host_node import ControllerHostParams
-    from twipr_bringup.viz.viz_node import VizNodeParams
-    from twipr_control.current_pi_node import CurrentPiNodeParams
-    from twipr_control.lqr_node import LqrNodeParams
-    from twipr_sim.plant_node import PlantNodeParams
+    from twipr_bringup.viz.bridge import VizNodeParams
+    from twipr_control.current_loop import CurrentPiNodeParams
+    from twipr_control.outer_loop import LqrNodeParams
+    from twipr_sim.stepper import PlantNodeParams
 
     cores = [(f"`{s.SECTION}`" if s.SECTION else "top level", s)
              for s in (*SIM_SECTIONS, ModelParams, EstimationParams, CurrentPiConfig, LqrParams,

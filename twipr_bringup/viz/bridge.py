@@ -17,17 +17,38 @@ from __future__ import annotations
 import collections
 import threading
 from collections.abc import Iterable
+from dataclasses import dataclass
 from typing import Any
 
 from twipr_bringup.bag.schema import message_definition, normalize_type
 from twipr_msgs_py.errors import TwiprError
+from twipr_msgs_py.params.schema import Section, param
 from twipr_msgs_py.topics import GOAL_POSE, TopicSpec
 
-__all__ = ["DEFAULT_HOST", "DEFAULT_PORT", "LAYOUT_FILE", "BridgeError", "FoxgloveBridge",
-           "free_port", "port_free"]
+__all__ = [
+    "DEFAULT_HOST",
+    "DEFAULT_PORT",
+    "LAYOUT_FILE",
+    "BridgeError",
+    "FoxgloveBridge",
+    "VizNodeParams",
+    "free_port",
+    "port_free",
+]
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
+
+
+@dataclass(frozen=True)
+class VizNodeParams(Section):
+    """Parameters of the viz node itself (top-level names)."""
+
+    view_rate: float = param(30.0, "Hz", "wall-clock rate of the live view: markers, /tf and "
+                        "every periodic topic forwarded to Foxglove", 1.0, 1000.0)
+    foxglove: bool = param(False, "", "run the Foxglove WebSocket server")
+    foxglove_host: str = param(DEFAULT_HOST, "", "address the Foxglove server listens on")
+    foxglove_port: int = param(DEFAULT_PORT, "", "TCP port of the Foxglove server", 1, 65535)
 LAYOUT_FILE = "foxglove_layout.json"  # the shipped layout, package data of twipr_bringup.viz
 GOAL_QUEUE = 32  # client goals waiting for the node; more are dropped and counted
 

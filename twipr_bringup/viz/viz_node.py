@@ -19,7 +19,6 @@ topic costs its publisher in the lockstep loop. The plant does not wait for this
 from __future__ import annotations
 
 import collections
-from dataclasses import dataclass
 from typing import Any
 
 from rclpy.node import Node
@@ -28,7 +27,7 @@ from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 
 from twipr_bringup.graph import VIZ
-from twipr_bringup.viz.bridge import DEFAULT_HOST, DEFAULT_PORT, BridgeError, FoxgloveBridge
+from twipr_bringup.viz.bridge import BridgeError, FoxgloveBridge, VizNodeParams
 from twipr_bringup.viz.scene import Scene
 from twipr_control.goals import GoalRejectedError, validate_goal
 from twipr_control.reference import ReferenceParams
@@ -38,7 +37,6 @@ from twipr_msgs_py.health import OK, WARN, Status
 from twipr_msgs_py.node import GraphNode, run_node
 from twipr_msgs_py.node.graph_node import steady_timer
 from twipr_msgs_py.node.params import declare_sections
-from twipr_msgs_py.params.schema import Section, param
 from twipr_msgs_py.topics import (
     GOAL_POSE,
     GROUND_TRUTH,
@@ -61,15 +59,7 @@ ALWAYS = frozenset({GROUND_TRUTH.name, JOINT_STATES.name, ODOM.name})  # read wi
 EVENTS = tuple(s for s in TOPICS if s.rate_hz is None)  # every message
 
 
-@dataclass(frozen=True)
-class VizNodeParams(Section):
-    """Parameters of the viz node itself (top-level names)."""
 
-    view_rate: float = param(30.0, "Hz", "wall-clock rate of the live view: markers, /tf and "
-                        "every periodic topic forwarded to Foxglove", 1.0, 1000.0)
-    foxglove: bool = param(False, "", "run the Foxglove WebSocket server")
-    foxglove_host: str = param(DEFAULT_HOST, "", "address the Foxglove server listens on")
-    foxglove_port: int = param(DEFAULT_PORT, "", "TCP port of the Foxglove server", 1, 65535)
 
 
 class VizNode(GraphNode):
