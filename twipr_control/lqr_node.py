@@ -42,10 +42,10 @@ from typing import Any
 from twipr_control.goals import GoalRejectedError, goal_fields, validate_goal
 from twipr_control.lqr import LqrParams, make_outer_loop
 from twipr_control.outer_loop import BalanceParams, LqrNodeParams, OuterLoopCore, TickEvents
+from twipr_control.ports import wire_outer_loop_ports
 from twipr_control.reference import ReferenceParams, plan_path
 from twipr_control.velocity import CmdVelParams, check_command
 from twipr_msgs_py import convert
-from twipr_msgs_py.cdr import CdrTemplate
 from twipr_msgs_py.health import ERROR, OK, WARN, Status
 from twipr_msgs_py.node import (
     PERIOD_NS,
@@ -58,12 +58,9 @@ from twipr_msgs_py.node.reset import NEVER, ResetHook
 from twipr_msgs_py.topics import (
     CMD_VEL,
     CMD_VEL_STAMPED,
-    CURRENT_SETPOINTS,
     GOAL_POSE,
     LQR,
-    ODOM,
     PI_PERIOD,
-    PLAN,
 )
 from twipr_sim.model import ModelParams
 from twipr_sim.safety import SafetyParams
@@ -98,17 +95,7 @@ class LqrNode(GraphNode):
                                   cmd_vel=self.cmd_vel)
         self.controller = self.core.controller
         self.reference = self.core.generator
-        # tagged with the run id: the current loops take setpoints of this run's LQR only
-        self._sp_t = self.tagged(convert.joint_state(0, convert.WHEEL_JOINTS,
-                                                     effort=[0.0, 0.0]),
-                                 lambda m: CdrTemplate(m, ["effort[0]", "effort[1]"]))
-        self.pub_sp = self.create_publisher(CURRENT_SETPOINTS.msg_class, CURRENT_SETPOINTS.name,
-                                            CURRENT_SETPOINTS.qos())
-        self.pub_plan = self.create_publisher(PLAN.msg_class, PLAN.name, PLAN.qos())
-        self.sub_odom = self.create_subscription(ODOM.msg_class, ODOM.name, self._on_odom,
-                                                 ODOM.qos())
-        self.sub_goal = self.create_subscription(GOAL_POSE.msg_class, GOAL_POSE.name,
-                                                 self._on_goal, GOAL_POSE.qos())
+        wire_outer_loop_ports(self)  # /odom, /goal_pose -> setpoints, /plan
         cmd = CMD_VEL_STAMPED if self.cmd_vel.stamped else CMD_VEL
         self.sub_cmd_vel = self.create_subscription(cmd.msg_class, cmd.name, self._on_cmd_vel,
                                                     cmd.qos())

@@ -27,21 +27,17 @@ from typing import Any
 
 from twipr_bringup.controller.contract import Estimate, load_controller
 from twipr_control.goals import GoalRejectedError, validate_goal
+from twipr_control.ports import wire_outer_loop_ports
 from twipr_control.reference import ReferenceParams
 from twipr_msgs_py import convert
-from twipr_msgs_py.cdr import CdrTemplate
 from twipr_msgs_py.health import ERROR, OK, WARN, Status
 from twipr_msgs_py.node import PERIOD_NS, GraphNode, ReadyGate, declare_sections, run_node
 from twipr_msgs_py.node.reset import ResetHook
 from twipr_msgs_py.params.schema import Section, param
 from twipr_msgs_py.topics import (
-    CURRENT_SETPOINTS,
-    GOAL_POSE,
     LQR,
     LQR_PERIOD,
-    ODOM,
     PI_PERIOD,
-    PLAN,
 )
 from twipr_sim.model import ModelParams
 from twipr_sim.safety import SafetyParams
@@ -71,17 +67,7 @@ class ControllerHostNode(GraphNode):
         factory = load_controller(target)
         self.model = ModelParams.from_mapping(values["model"])
         self.controller = factory(self.model, LQR_PERIOD)
-        # tagged with the run id: the current loops take setpoints of this run only
-        self._sp_t = self.tagged(convert.joint_state(0, convert.WHEEL_JOINTS,
-                                                     effort=[0.0, 0.0]),
-                                 lambda m: CdrTemplate(m, ["effort[0]", "effort[1]"]))
-        self.pub_sp = self.create_publisher(CURRENT_SETPOINTS.msg_class, CURRENT_SETPOINTS.name,
-                                            CURRENT_SETPOINTS.qos())
-        self.pub_plan = self.create_publisher(PLAN.msg_class, PLAN.name, PLAN.qos())
-        self.sub_odom = self.create_subscription(ODOM.msg_class, ODOM.name, self._on_odom,
-                                                 ODOM.qos())
-        self.sub_goal = self.create_subscription(GOAL_POSE.msg_class, GOAL_POSE.name,
-                                                 self._on_goal, GOAL_POSE.qos())
+        wire_outer_loop_ports(self)  # /odom, /goal_pose -> setpoints, /plan
         self._goal: tuple[float, float, float] | None = None  # taken at the next estimate
         self._last_goal_msg: tuple[Any, ...] | None = None
         self._last_stamp = -1
