@@ -2,14 +2,14 @@
 
     ./run python bench/bench_graph.py [--sim 2.0] [--skip-processes] [--skip-single]
 
-A thin wrapper over `twipr_bringup.bench.cli` (what `twipr-bench` measures): each row starts
-the graph as a user does (`twipr-bringup --wait-for-goal [--composed]`, own process
-group, own ROS_DOMAIN_ID unless set), sends the 1 m goal and times the /clock ticks from
-the first to the last one it sees (the plant's source timestamps), so start-up and
-discovery are excluded. Rows: composed + EventsExecutor, five processes with the
-EventsExecutor, and, for comparison, the SingleThreadedExecutor: five processes with
-TWIPR_EXECUTOR=single, and composed in this process (bringup's composed mode always uses
-the EventsExecutor). Figures only, no assertions (noisy shared machine).
+A thin wrapper over `twipr_bringup.bench.graph_bench` (what `twipr-bench` measures of the
+graph): each row starts the graph as a user does (`twipr-bringup --wait-for-goal
+[--composed]`, own process group, own ROS_DOMAIN_ID unless set), sends the 1 m goal and
+times the /clock ticks from the first to the last one it sees (the plant's source
+timestamps), so start-up and discovery are excluded. Rows: composed + EventsExecutor, five
+processes with the EventsExecutor, and, for comparison, the SingleThreadedExecutor: five
+processes with TWIPR_EXECUTOR=single, and composed in this process (bringup's composed
+mode always uses the EventsExecutor). Figures only, no assertions (noisy shared machine).
 """
 
 from __future__ import annotations
@@ -19,7 +19,8 @@ import os
 import time
 from typing import Any
 
-from twipr_bringup.bench.cli import Domains, lockstep_run
+from twipr_bringup.bench.graph_bench import lockstep_run
+from twipr_bringup.bench.modes import Domains
 from twipr_msgs_py.topics import PI_PERIOD
 
 

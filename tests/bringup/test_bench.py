@@ -10,7 +10,7 @@ import math
 
 import pytest
 
-from twipr_bringup.bench import cli as bench
+from twipr_bringup.bench import cli, graph_bench, modes, report
 
 REQUIRED = ("rtf_graph_composed", "rtf_graph_processes", "rtf_graph_composed_recording",
             "rtf_runner_single", "rtf_runner_batch", "rtf_baseline_solve_ivp",
@@ -29,14 +29,14 @@ MACHINE = {"cpu": "test cpu", "cores": 2, "python": "3.11", "load_average": [0.1
 
 
 def _report(figures=STUB) -> dict:
-    return bench.build_report(figures, quick=True, machine=MACHINE,
+    return report.build_report(figures, quick=True, machine=MACHINE,
                               date="2026-01-01T00:00:00+00:00", notes=["stub"],
                               measured_as={"rtf_graph_composed": "2 s sim"})
 
 
 def test_help_lists_the_options(capsys):
     with pytest.raises(SystemExit) as exc:
-        bench.main(["--help"])
+        cli.main(["--help"])
     assert exc.value.code == 0
     out = capsys.readouterr().out
     for opt in ("--quick", "--json", "--out"):
@@ -49,7 +49,7 @@ def test_report_has_every_key_and_is_strict_json():
     assert r["quick"] is True and r["machine"]["cores"] == 2
     text = json.dumps(r, allow_nan=False)  # NaN became null
     assert json.loads(text)["realtime_achieved_factor"] is None
-    assert set(r["targets"]) == set(r["met"]) == {t.name for t in bench.TARGETS}
+    assert set(r["targets"]) == set(r["met"]) == {t.name for t in report.TARGETS}
 
 
 def test_met_per_target():
@@ -76,7 +76,7 @@ def test_missing_figures_are_null():
 
 
 def test_table_names_targets_and_verdicts():
-    text = bench.format_table(_report())
+    text = report.format_table(_report())
     assert "NOT met" in text and "met" in text and "test cpu" in text
     assert "processes_2pi" in text and "2 s sim" in text
 
@@ -84,10 +84,10 @@ def test_table_names_targets_and_verdicts():
 def test_the_bench_prints_rounded_figures():
     import re
 
-    line = bench.figures_line({"rtf_runner": 52.94984233541164, "rtf_solve_ivp": 0.6123456,
+    line = report.figures_line({"rtf_runner": 52.94984233541164, "rtf_solve_ivp": 0.6123456,
                                "n": 3, "none": None}, "x")
     assert line == "rtf_runner 52.9x, rtf_solve_ivp 0.612x, n 3x, none n/a", line
-    assert not re.search(r"\d\.\d{5}", bench.format_table(_report()))
+    assert not re.search(r"\d\.\d{5}", report.format_table(_report()))
 
 
 def test_published_lines_are_summed_over_nodes():
@@ -95,21 +95,21 @@ def test_published_lines_are_summed_over_nodes():
              "/twipr/ready=1",
              "[twipr_composed-1] [INFO] [1.0] [twipr_lqr]: published: /plan=1 /twipr/ready=1",
              "[twipr_composed-1] unrelated line"]
-    assert bench.published_counts(lines) == {"/clock": 401, "/twipr/ready": 2, "/plan": 1}
+    assert graph_bench.published_counts(lines) == {"/clock": 401, "/twipr/ready": 2, "/plan": 1}
 
 
 def test_domains(monkeypatch):
     monkeypatch.setenv("ROS_DOMAIN_ID", "57")
-    assert bench.Domains().next() == 57
+    assert modes.Domains().next() == 57
     monkeypatch.delenv("ROS_DOMAIN_ID")
-    d = bench.Domains()
+    d = modes.Domains()
     ids = [d.next() for _ in range(5)]
-    lo, hi = bench.DOMAIN_RANGE
+    lo, hi = modes.DOMAIN_RANGE
     assert len(set(ids)) == 5 and all(lo <= i < hi for i in ids)
 
 
 def test_modes_quick_is_shorter():
-    q, f = bench.QUICK, bench.FULL
+    q, f = modes.QUICK, modes.FULL
     assert q.quick and not f.quick
     assert q.graph_sim <= f.graph_sim and q.repeats <= f.repeats
     assert not math.isnan(q.review_bag_s) and q.review_bag_s <= 60.0 == f.review_bag_s
