@@ -9,12 +9,9 @@ from __future__ import annotations
 
 import time
 
-from twipr_control.current_pi import (
-    design_ga,
-    design_robust_pi,
-    discrete_metrics,
-    make_current_pi,
-)
+from twipr_control.current_pi import make_current_pi
+from twipr_control.pi_analysis import discrete_metrics
+from twipr_control.pi_design import design_ga, design_robust_pi
 
 K, T, TS = 0.13919, 1.23e-4, 0.25e-3  # [A/V], [s], [s]
 

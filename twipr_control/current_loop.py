@@ -23,7 +23,8 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from twipr_control.current_pi import DESIGN_NAMES, DiscretePI, InputWatchdog
+from twipr_control.current_pi import DiscretePI, InputWatchdog
+from twipr_control.pi_design import DESIGN_NAMES
 from twipr_msgs_py.params.schema import Section, param
 from twipr_msgs_py.topics import CLOCK_MODES, LQR_PERIOD_NS, NEVER, PERIOD_NS, PI_PERIOD
 

@@ -33,11 +33,7 @@ from typing import Any
 
 from twipr_control.current_loop import CurrentLoopCore
 from twipr_control.current_loop import CurrentPiNodeParams as CurrentPiNodeParams
-from twipr_control.current_pi import (
-    CurrentPiConfig,
-    InputWatchdog,
-    current_pi_for_model,
-)
+from twipr_control.current_pi import CurrentPiConfig, InputWatchdog, current_pi_for_model
 from twipr_msgs_py import convert
 from twipr_msgs_py.cdr import CdrTemplate, JointStateReader
 from twipr_msgs_py.health import OK, WARN, Status

@@ -29,19 +29,16 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from twipr_control.current_pi import (
+from twipr_control.current_pi import CurrentPiConfig, DiscretePI, current_pi_for_model
+from twipr_control.pi_analysis import discrete_metrics, gains_metrics
+from twipr_control.pi_design import (
     DESIGN_NAMES,
     WIDE_GA_BOUNDS,
-    CurrentPiConfig,
-    DiscretePI,
     DiscretePiGains,
     StepMetrics,
-    current_pi_for_model,
     design_by_name,
     design_ga,
-    discrete_metrics,
     discretize,
-    gains_metrics,
 )
 from twipr_msgs_py.cli import OneLineParser, quiet_cli
 
@@ -86,8 +83,8 @@ def build_report(params_path: str | None = None, ga_seed: int = 0) -> dict[str, 
     """The report as a JSON-ready dict. Raises ValueError subclasses on bad input."""
     import numpy as np
 
-    from twipr_control.current_pi import continuous_metrics
     from twipr_control.lqr import design_lqr, load_lqr_params
+    from twipr_control.pi_analysis import continuous_metrics
     from twipr_msgs_py.params.file import read_params_file
     from twipr_sim.model import load_model
     from twipr_sim.params import params_from_mapping

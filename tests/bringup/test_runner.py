@@ -234,7 +234,8 @@ def test_ina_noise_is_the_sensors_own_stream():
 def test_fused_pi_and_ina219_match_the_classes_at_their_limits():
     """The kernel's copies of DiscretePI.step and Ina219.sample, on inputs that saturate
     the PI (both anti-windup branches) and the INA219 range, and on half-LSB ties."""
-    from twipr_control.current_pi import DESIGN_NAMES, current_pi_for_robot
+    from twipr_control.current_pi import current_pi_for_robot
+    from twipr_control.pi_design import DESIGN_NAMES
     from twipr_sim import kernel
     from twipr_sim.sensors import SensorSuite
 

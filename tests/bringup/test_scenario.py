@@ -258,8 +258,8 @@ def test_cli_json_and_exit_codes(tmp_path, capsys):
 def test_compare_writes_figures_and_table_from_the_design_report(tmp_path, monkeypatch):
     from twipr_bringup.offline.compare import compare, format_table
     from twipr_control import design_cli
-    from twipr_control.current_pi import DESIGN_NAMES
     from twipr_control.design_cli import PAPER_TABLE2
+    from twipr_control.pi_design import DESIGN_NAMES
 
     reports = []  # what twipr-design's report said on the scenario's parameters
 

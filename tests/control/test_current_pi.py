@@ -10,23 +10,23 @@ import pytest
 from scipy.signal import lsim
 
 from twipr_bringup.graph import DEFAULT_PARAMS_FILE
-from twipr_control.current_pi import (
-    WIDE_GA_BOUNDS,
-    CurrentPiConfig,
-    DesignError,
-    DiscretePI,
-    PiDesign,
-    _step_analytic,
+from twipr_control.current_pi import CurrentPiConfig, DiscretePI, make_current_pi
+from twipr_control.pi_analysis import (
     continuous_metrics,
     continuous_step_response,
+    discrete_metrics,
+    discrete_step_response,
+)
+from twipr_control.pi_design import (
+    WIDE_GA_BOUNDS,
+    DesignError,
+    PiDesign,
+    _step_analytic,
     design_by_name,
     design_ga,
     design_mo,
     design_robust_pi,
-    discrete_metrics,
-    discrete_step_response,
     discretize,
-    make_current_pi,
     paper_ga,
     step_metrics,
 )
@@ -242,7 +242,7 @@ def test_config_section_of_the_params_file() -> None:
 def test_delayed_zoh_matches_the_delayed_transfer_function() -> None:
     """G(z) = k (b0 z + b1) / (z^(n+1) (z − p)) against the step simulation, which holds
     u_{j−n−1} until f·Ts into each interval and u_{j−n} after it."""
-    from twipr_control.current_pi import DelayedZoh
+    from twipr_control.pi_design import DelayedZoh
 
     g = discretize(design_mo(K, T), K, T, TS)
     z = ct.tf([1.0, 0.0], [1.0], TS)
@@ -285,7 +285,7 @@ def test_delay_design_is_the_cancel_design_at_zero_delay() -> None:
 def test_delay_design_keeps_the_robust_pi_free_of_overshoot(delay: float) -> None:
     """The paper's method on the delayed sampled plant: the PI zero cancels p, the gain
     is the zero-delay one unless that overshoots, else the largest that does not."""
-    from twipr_control.current_pi import gains_metrics
+    from twipr_control.pi_analysis import gains_metrics
 
     d = design_robust_pi(K, T)
     cancel = discretize(d, K, T, TS, "cancel")

@@ -401,7 +401,8 @@ def test_compiled_current_loop_equals_the_python_text_at_the_limits() -> None:
     """The fused 4 kHz loop compiled and run by CPython, on inputs that reach every
     branch of the INA219 and PI arithmetic: half-LSB ties, currents beyond the range,
     both PIs saturating both ways with their integrators clamped, the delay ring."""
-    from twipr_control.current_pi import DESIGN_NAMES, current_pi_for_robot
+    from twipr_control.current_pi import current_pi_for_robot
+    from twipr_control.pi_design import DESIGN_NAMES
     from twipr_sim import kernel
 
     rng = np.random.default_rng(17)

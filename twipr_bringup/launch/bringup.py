@@ -45,7 +45,8 @@ from twipr_bringup.launch.domain_check import check_domain, new_run
 from twipr_bringup.launch.supervisor import ProcessSpec, StallDetector, Supervisor, SupervisorResult
 from twipr_bringup.rosbag.verify import PublishedTally, compare_recording
 from twipr_bringup.viz.bridge import DEFAULT_HOST, DEFAULT_PORT, port_free
-from twipr_control.current_pi import DESIGN_NAMES, CurrentPiConfig
+from twipr_control.current_pi import CurrentPiConfig
+from twipr_control.pi_design import DESIGN_NAMES
 from twipr_msgs_py.cli import OneLineParser, integer_in, quiet_cli
 from twipr_msgs_py.dds import apply_loopback_profile, discovery_label, domain_id_error
 from twipr_msgs_py.errors import TwiprError

@@ -9,7 +9,7 @@ runs/compare-NAME-TIME):
   axes each);
 - the current loop: hardware_steps.png, each design's unit current step as it runs on
   the modelled hardware (the gains that run, robot.current_loop_delay_samples of delay,
-  `twipr_control.current_pi.discrete_step_response`), and current_tracking.png, each
+  `twipr_control.pi_analysis.discrete_step_response`), and current_tracking.png, each
   design's left-motor current around the run's largest setpoint change;
 - one table, as compare.md, compare.html and compare.json (also printed): Table 2 with
   three columns (the paper's simulation and test columns, and this model's hardware
@@ -46,7 +46,7 @@ from twipr_bringup.offline.scenario import (
 )
 from twipr_bringup.offline.scenario_run import _clean
 from twipr_bringup.progress import progress_bar
-from twipr_control.current_pi import DESIGN_NAMES
+from twipr_control.pi_design import DESIGN_NAMES
 from twipr_msgs_py.cli import OneLineParser, integer_in, quiet_cli
 
 __all__ = ["compare", "format_table", "main", "run_data", "smoothness"]
@@ -107,7 +107,8 @@ def hardware_step_figure(cfg: Mapping[str, Any], path: Path) -> Path:
     """Each design's unit current step on the modelled hardware (true current between the
     samples as lines, the INA219 samples as dots), overlaid."""
     from twipr_bringup.review.figures import COLORS, new_figure, save_figure
-    from twipr_control.current_pi import current_pi_for_model, discrete_step_response
+    from twipr_control.current_pi import current_pi_for_model
+    from twipr_control.pi_analysis import discrete_step_response
     from twipr_sim.model import load_model
     from twipr_sim.params import params_from_mapping
 

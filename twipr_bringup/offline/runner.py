@@ -46,13 +46,10 @@ from twipr_bringup.controller.contract import ControllerFactory, Estimate
 from twipr_bringup.graph import DEFAULT_PARAMS_FILE
 from twipr_bringup.metrics import run_metrics
 from twipr_control.current_loop import CurrentLoopCore, CurrentPiNodeParams, ScheduledResets
-from twipr_control.current_pi import (
-    DESIGN_NAMES,
-    CurrentPiConfig,
-    current_pi_for_model,
-)
+from twipr_control.current_pi import CurrentPiConfig, current_pi_for_model
 from twipr_control.lqr import make_outer_loop
 from twipr_control.outer_loop import BalanceParams, OuterLoopCore
+from twipr_control.pi_design import DESIGN_NAMES
 from twipr_control.reference import RefSample
 from twipr_control.velocity import CmdVelParams, check_command
 from twipr_estimation.estimator_core import EstimatorCore

@@ -32,7 +32,7 @@ from twipr_bringup.metrics import (
     lean_abs_max_deg,
 )
 from twipr_bringup.offline.batch import RunSpec
-from twipr_control.current_pi import DESIGN_NAMES
+from twipr_control.pi_design import DESIGN_NAMES
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.params.file import read_params_file
 from twipr_msgs_py.params.overrides import apply_sets, apply_values, parse_set

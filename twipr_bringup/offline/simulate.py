@@ -21,7 +21,7 @@ import sys
 from collections.abc import Sequence
 
 from twipr_bringup.metrics import METRIC_KEYS, PLAN_KEYS
-from twipr_control.current_pi import DESIGN_NAMES
+from twipr_control.pi_design import DESIGN_NAMES
 from twipr_control.reference import FLOOR_1M_BAND_S, FLOOR_1M_REST_S
 from twipr_msgs_py.cli import EXIT_USAGE, OneLineParser, finite, integer_in, quiet_cli
 

@@ -9,8 +9,8 @@ from typing import Any
 import numpy as np
 
 from twipr_bringup.review.data import WHEELS, RunData, Signal
-from twipr_control.current_pi import step_metrics
 from twipr_control.lqr import LqrParams
+from twipr_control.pi_design import step_metrics
 from twipr_sim.params import RobotParams
 
 DEFAULT_SUPPLY_VOLTAGE = RobotParams().supply_voltage  # [V]
@@ -58,7 +58,7 @@ def step_response(t_s: np.ndarray, y: np.ndarray, target: float, band: float = 0
     """(overshoot [%], T_band [s]) of samples y(t_s) of a step response to `target`.
 
     t_s[0] is the step instant and y[0] the starting value. The response is normalised to
-    a unit step and measured with `twipr_control.current_pi.step_metrics`, the definition
+    a unit step and measured with `twipr_control.pi_design.step_metrics`, the definition
     Table 2 uses (band and overshoot relative to the step size); T_band is None if the
     last sample is still outside the band.
     """

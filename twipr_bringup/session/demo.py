@@ -32,7 +32,7 @@ from twipr_bringup.metrics import PAPER_BAR, check_bar
 from twipr_bringup.session.graph_session import GraphSession
 from twipr_bringup.tools.goal import GoalDeliveryError, format_figures
 from twipr_bringup.viz.bridge import DEFAULT_HOST, DEFAULT_PORT, LAYOUT_FILE, port_free
-from twipr_control.current_pi import DESIGN_NAMES
+from twipr_control.pi_design import DESIGN_NAMES
 from twipr_msgs_py.cli import OneLineParser, integer_in, quiet_cli
 
 __all__ = ["main"]
