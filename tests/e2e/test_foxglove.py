@@ -4,7 +4,7 @@ One graph, as a user starts it: ``twipr-bringup --composed --wait-for-goal --fox
 --foxglove-port P``. The clients here use only the `websockets` library and
 the protocol (subprotocol, serverInfo/advertise JSON, subscribe, binary message data
 0x01 + u32 subscription + u64 time + payload, client advertise + publish); every payload
-is decoded as ROS 2 CDR by rosbags' Jazzy type store, a third party. The goal of a 0.3 m
+is decoded as ROS 2 CDR by rosbags' Jazzy type store, a third party. The goal of a 1 m
 move is published from a client (client-publish), in CDR encoded by rosbags.
 
 While the robot drives: one client sends garbage (not JSON, unknown opcodes, bytes that
@@ -40,7 +40,7 @@ from strict_bag import private_domain  # noqa: E402
 from twipr_bringup.viz.bridge import free_port  # noqa: E402
 from twipr_msgs_py import topics as tp  # noqa: E402
 
-GOAL_X = 0.3  # [m]
+GOAL_X = 1.0  # [m] the paper's move
 WALL_TIMEOUT = 120.0  # [s] bound of every wait (a loaded 2-core machine)
 SUBPROTOCOL = "foxglove.sdk.v1"
 STORE = rosbags_typesys.get_typestore(rosbags_typesys.Stores.ROS2_JAZZY)
