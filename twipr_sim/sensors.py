@@ -138,8 +138,8 @@ class Mpu6050:
             b[1] += sw * gw.next()
             b[2] += sw * gw.next()
         self._t_last = t
-        w: tuple[float, ...] = tuple(plant.angular_velocity_body())
-        f: tuple[float, ...] = tuple(plant.accel_body(self.params.imu_height))
+        w: tuple[float, ...] = plant.angular_velocity_body()
+        f: tuple[float, ...] = plant.accel_body(self.params.imu_height)
         if self._delay_g > 0.0 or self._delay_a > 0.0:
             w, f = self._delayed(t, w, f)
         gs, as_ = self.gyro_std, self.accel_std

@@ -17,7 +17,9 @@ Step k (t_k = k·Ts, integer stamps k·`PERIOD_NS`) of the simulated robot:
 - the fall state: the true pitch from gravity beyond the crash angle (`is_fallen`).
 
 No rclpy, no clock: the plant node decodes messages, calls this and encodes; the ROS-free
-runner (`twipr_bringup.offline.runner`) calls the same methods in its loop.
+runner (`twipr_bringup.offline.runner`) calls the same methods in its loop. The plant
+node's own parameters (`PlantNodeParams`: clock mode, pacing, door limits) are declared
+here too, so a params file is checked without ROS.
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ from twipr_msgs_py.topics import CLOCK_MODES, CURRENT_PI, ESTIMATOR, LQR, PERIOD
 from twipr_sim.plant import TwiprPlant
 from twipr_sim.safety import pitch_from_gravity
 from twipr_sim.sensors import SensorSuite
+
+__all__ = ["DEFAULT_EXPECTED", "PlantNodeParams", "PlantStepper"]
 
 # the nodes the plant waits for on /twipr/ready before sim time starts
 DEFAULT_EXPECTED = [ESTIMATOR, LQR, CURRENT_PI]
@@ -71,8 +75,6 @@ class PlantNodeParams(Section):
                                      "most this long (wall time) for every expected node's "
                                      "/twipr/reset_ack, then report the silent ones (WARN) "
                                      "and step on", 0.01, 600.0)
-
-__all__ = ["DEFAULT_EXPECTED", "PlantNodeParams", "PlantStepper"]
 
 Volts = tuple[float, float]
 
