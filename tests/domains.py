@@ -45,7 +45,16 @@ def node_test_domain() -> int:
     return _NODE_FIRST + slot * _NODE_PER_WORKER + next(_node_counter) % _NODE_PER_WORKER
 
 
+_FRESH_PER_WORKER = _FRESH_COUNT // WORKER_SLOTS  # 5 graph-run domains per worker slot
+
+
 def fresh_domain() -> int:
-    """A ROS_DOMAIN_ID for one graph run, different for every call in this process and
+    """A ROS_DOMAIN_ID for one graph run: from this worker's own block of the graph-run
+    range (no other worker's graph can be heard, as with a range shared by all workers,
+    where two workers' runs could land on one domain), cycled from the run's base, and
     outside the workers' domains."""
-    return _FRESH_FIRST + (os.getpid() * 7 + 13 * next(_counter)) % _FRESH_COUNT
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    index = int(worker[2:]) + 1 if worker.startswith("gw") else 0
+    base = int(os.environ.get("TWIPR_TEST_DOMAIN_BASE", "0"))
+    return (_FRESH_FIRST + (index % WORKER_SLOTS) * _FRESH_PER_WORKER
+            + (base + next(_counter)) % _FRESH_PER_WORKER)

@@ -112,6 +112,16 @@ def _bag_motors(bag: Path) -> tuple[list[tuple[int, tuple[float, ...]]],
     return sps, volts, resets
 
 
+def _last_voltage_ns(bag: Path) -> int:
+    """Newest /motors/voltages stamp [ns] in the finished chunks of a live bag (-1: none
+    readable yet)."""
+    try:
+        _sps, volts, _resets = _bag_motors(bag)
+    except Exception:  # a file or chunk being written
+        return -1
+    return max((st for st, _ in volts), default=-1)
+
+
 RESPAWNED = ("twipr_lqr", "twipr_estimator", "twipr_current_pi", "twipr_recorder")
 
 
@@ -226,6 +236,12 @@ def test_faults_on_the_real_graph(tmp_path: Path) -> None:
         for node in RESPAWNED[:3]:  # the graph nodes report on /diagnostics again
             assert _wait(lambda n=node: run.output.count(f"node {n} answers again")
                          > again[n], 30.0), run.output[-3000:]
+        # ... and the respawned recorder has written what came after the kill (it may
+        # match the graph well after sim time went on, on a busy host)
+        end = time.monotonic() + 90.0
+        while _last_voltage_ns(bag) <= t_kill * 1e9:  # a read of the bag: once a second
+            assert time.monotonic() < end, run.output[-3000:]
+            time.sleep(1.0)
 
         # --- the plant killed: the graph stops, naming it
         os.kill(_pid(run, "twipr_plant"), signal.SIGKILL)
