@@ -17,7 +17,8 @@ and returns the *updated* (a posteriori) angle θ̂_k, the estimate of θ(t_k). 
 latency model of docs/architecture.md, the estimate stamped t_k uses the accelerometer
 angle of t_k and the gyro samples up to t_{k-1} (the gyro of t_k is integrated over
 [t_k, t_{k+1}) in step 4 and enters θ̂_{k+1}); the bias-corrected rate `rate` = ζ_k − b̂_k
-uses the gyro of t_k. The hot path is plain Python floats (no numpy, no allocation).
+uses the gyro of t_k. The arithmetic is twipr_estimation.kernel's `kalman_cycle`, the
+text the compiled estimator runs too.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+from twipr_estimation.kernel import kalman_cycle
 from twipr_msgs_py.errors import TwiprError
 
 __all__ = ["KalmanError", "TiltKalman", "accel_tilt"]
@@ -150,27 +152,20 @@ class TiltKalman:
 
         Returns θ̂_k [rad]. Steps 1-4 of the paper in order (see module docstring).
         """
-        p00, p01, p11 = self._p00, self._p01, self._p11
-        # 1. gain (10): C = [1 0] ⇒ S = p00 + R, K = [p00, p01] / S
-        s = p00 + self._r
-        k0 = p00 / s
-        k1 = p01 / s
-        # 2. update (9)
-        innov = angle - self._theta_prior
-        theta = self._theta_prior + k0 * innov
-        bias = self._bias_prior + k1 * innov
-        # 3. covariance (11): P = (I − K C) P⁻
-        q00 = p00 - k0 * p00
-        q01 = p01 - k0 * p01
-        q11 = p11 - k1 * p01
-        self._theta = theta
-        self._bias = bias
-        self._rate = gyro - bias
-        # 4. project ahead (12): ẑ⁻ = A ẑ + B ζ,  P⁻ = A P Aᵀ + Q
-        dt = self._dt
-        self._theta_prior = theta + (gyro - bias) * dt
-        self._bias_prior = bias
-        self._p00 = q00 - 2.0 * dt * q01 + dt * dt * q11 + self._q_angle
-        self._p01 = q01 - dt * q11
-        self._p11 = q11 + self._q_bias
-        return theta
+        (self._theta, self._bias, self._rate, self._theta_prior, self._bias_prior,
+         self._p00, self._p01, self._p11) = kalman_cycle(
+            self._theta_prior, self._bias_prior, self._p00, self._p01, self._p11, self._r,
+            self._dt, self._q_angle, self._q_bias, gyro, angle)
+        return self._theta
+
+    def state(self) -> tuple[float, ...]:
+        """The filter's state in twipr_estimation.kernel's layout (8 floats: priors,
+        updated θ̂ and b̂, rate, P⁻)."""
+        return (self._theta_prior, self._bias_prior, self._theta, self._bias, self._rate,
+                self._p00, self._p01, self._p11)
+
+    def load(self, state: Sequence[float]) -> None:
+        """Take over a state in the layout of `state()` (e.g. from the compiled
+        estimator's state vector)."""
+        (self._theta_prior, self._bias_prior, self._theta, self._bias, self._rate,
+         self._p00, self._p01, self._p11) = (float(v) for v in state)

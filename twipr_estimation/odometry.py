@@ -37,7 +37,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
-from twipr_estimation.kalman import TiltKalman, accel_tilt
+from twipr_estimation import kernel
+from twipr_estimation.kalman import TiltKalman
+from twipr_estimation.kernel import odometry_step
 from twipr_msgs_py.errors import ParameterError, TwiprError
 from twipr_msgs_py.params.schema import Section, param
 
@@ -141,6 +143,19 @@ class WheelOdometry:
         self._phi_r = 0.0
         self._first = True
 
+    def state(self) -> tuple[float, ...]:
+        """The odometry's state in twipr_estimation.kernel's layout (10 floats: X, Y, ψ0,
+        ψ, x, ẋ, ψ̇, φ_L, φ_R, first as 1.0 / 0.0)."""
+        return (self._X, self._Y, self._psi0, self._psi, self._x, self._x_dot,
+                self._psi_dot, self._phi_l, self._phi_r, 1.0 if self._first else 0.0)
+
+    def load(self, state: Sequence[float]) -> None:
+        """Take over a state in the layout of `state()`."""
+        v = [float(x) for x in state]
+        (self._X, self._Y, self._psi0, self._psi, self._x, self._x_dot, self._psi_dot,
+         self._phi_l, self._phi_r) = v[:9]
+        self._first = v[9] != 0.0
+
     @property
     def quantum_rate(self) -> float:
         """Wheel rate of one count per period [rad/s] (1.42 rad/s at 1768 counts, 2.5 ms)."""
@@ -156,32 +171,13 @@ class WheelOdometry:
         the plant's encoders start); the first call has no previous sample, so its speeds
         are 0.
         """
-        phi_l = count_L * self._rad_per_count  # wheel angle rel. to body [rad]
-        phi_r = count_R * self._rad_per_count
-        r = self._r
-        x = r * (0.5 * (phi_l + phi_r) + theta)  # path coordinate [m]
-        psi = self._psi0 + r * (phi_r - phi_l) / self._d  # yaw [rad]
-        dx = x - self._x
-        dpsi = psi - self._psi
-        half = 0.5 * dpsi
-        heading = self._psi + half  # mid-point heading [rad]
-        # chord of a constant-curvature arc of length dx: dx·sin(h)/h (exact for arcs)
-        chord = dx * math.sin(half) / half if abs(half) > 1e-9 else dx
-        self._X += chord * math.cos(heading)
-        self._Y += chord * math.sin(heading)
-        if self._first:
-            self._first = False  # no previous sample: speeds stay 0
-        else:
-            if theta_rate is None:
-                x_dot_raw = dx / self._dt
-            else:
-                dphi = 0.5 * ((phi_l - self._phi_l) + (phi_r - self._phi_r))
-                x_dot_raw = r * (dphi / self._dt + theta_rate)
-            a = self._alpha
-            self._x_dot += a * (x_dot_raw - self._x_dot)
-            self._psi_dot += a * (dpsi / self._dt - self._psi_dot)
-        self._x, self._psi = x, psi
-        self._phi_l, self._phi_r = phi_l, phi_r
+        (self._X, self._Y, self._psi, self._x, self._x_dot, self._psi_dot, self._phi_l,
+         self._phi_r) = odometry_step(
+            self._X, self._Y, self._psi0, self._psi, self._x, self._x_dot, self._psi_dot,
+            self._phi_l, self._phi_r, self._first, self._r, self._d, self._rad_per_count,
+            self._dt, self._alpha, count_L, count_R, theta,
+            0.0 if theta_rate is None else theta_rate, theta_rate is not None)
+        self._first = False
         return OdometryEstimate(self._X, self._Y, self._x, self._psi, self._x_dot,
                                 self._psi_dot)
 
@@ -298,74 +294,29 @@ class StateEstimator:
     encoder value with crossover 2π·speed_accel_hz; ẋ = û − h cos θ̂ θ̇.
     """
 
-    __slots__ = (
-        "_comp",
-        "_dt",
-        "_filter_2w",
-        "_filter_w2",
-        "_g",
-        "_h",
-        "_init_pending",
-        "_kf",
-        "_odo",
-        "_r",
-        "_rad_per_count",
-        "_samples_seen",
-        "_theta_g",
-        "_tilt_gap",
-        "_tilt_gap_rate",
-        "_u_acc",
-        "_u_alpha",
-        "_u_first",
-        "_u_hat",
-        "_warmup_samples",
-        "_x_first",
-        "_xf",
-        "_xf_dot",
-        "_yaw_first",
-        "_yaw_kf",
-    )
+    __slots__ = ("_fns", "_kf", "_odo", "_p", "_st", "_yaw_kf", "compiled")
 
     ANCHOR_TAU = 5.0
     """Time constant [s] pulling the gyro integral θ_g towards θ̂ (keeps it bounded)."""
 
     def __init__(self, wheel_radius: float, track_width: float, counts_per_rev: int,
                  dt: float, est: EstimationParams | None = None, gravity: float = 9.81,
-                 imu_height: float = 0.0) -> None:
+                 imu_height: float = 0.0, *, compiled: bool = True) -> None:
         est = est or EstimationParams()
-        self._kf = TiltKalman(dt, est.q_angle, est.q_bias, est.r_angle, est.theta0,
-                              est.bias0, (est.p0_angle, est.p0_bias))
-        self._odo = WheelOdometry(wheel_radius, track_width, counts_per_rev, dt,
-                                  est.speed_tau)
+        # the filters as objects validate their parameters and give their initial state
+        kf = TiltKalman(dt, est.q_angle, est.q_bias, est.r_angle, est.theta0, est.bias0,
+                        (est.p0_angle, est.p0_bias))
+        odo = WheelOdometry(wheel_radius, track_width, counts_per_rev, dt, est.speed_tau)
         if not (math.isfinite(est.accel_comp_hz) and est.accel_comp_hz >= 0.0):
             raise OdometryError(f"accel_comp_hz must be >= 0 [Hz], got {est.accel_comp_hz!r}")
         w = 2.0 * math.pi * est.accel_comp_hz  # [rad/s]
         if w * dt > 0.5:
             raise OdometryError(f"accel_comp_hz = {est.accel_comp_hz} Hz is too high for "
                                 f"dt = {dt} s (needs 2π·f·dt ≤ 0.5)")
-        self._comp = w > 0.0
-        self._filter_w2 = w * w  # [1/s²]
-        self._filter_2w = 2.0 * w  # critically damped: 2ζω with ζ = 1  # [1/s]
-        self._dt = float(dt)
-        self._g = float(gravity)
-        self._r = float(wheel_radius)
-        self._h = float(imu_height)
-        self._rad_per_count = 2.0 * math.pi / float(counts_per_rev)
-        self._theta_g = est.theta0  # gyro integral θ_g at the next sample [rad]
-        self._xf = 0.0  # H·(IMU horizontal position) [m]
-        self._xf_dot = 0.0  # its rate [m/s]
-        self._tilt_gap = 0.0  # H·(accel tilt − θ_g) [rad]
-        self._tilt_gap_rate = 0.0  # its rate [rad/s]
-        self._samples_seen = 0  # samples seen
-        # growing-memory start over 1/ω (only when starting at rest)
-        self._warmup_samples = round(1.0 / (w * dt)) if self._comp and est.init_from_accel else 0
-        self._x_first = True
-        self._init_pending = bool(est.init_from_accel)
+        comp = w > 0.0
         # yaw: [ψ, b_z] Kalman filter on ω_z/cos θ̂ with the encoder heading as measurement
-        self._yaw_kf = (TiltKalman(dt, est.yaw_q_angle, est.yaw_q_bias, est.yaw_r_angle,
-                                   0.0, 0.0, (0.0, est.yaw_p0_bias))
-                        if est.yaw_gyro else None)
-        self._yaw_first = True
+        ykf = (TiltKalman(dt, est.yaw_q_angle, est.yaw_q_bias, est.yaw_r_angle, 0.0, 0.0,
+                          (0.0, est.yaw_p0_bias)) if est.yaw_gyro else None)
         # ẋ: complementary filter of the IMU's horizontal speed (accelerometer + encoders)
         if not (math.isfinite(est.speed_accel_hz) and est.speed_accel_hz >= 0.0):
             raise OdometryError(f"speed_accel_hz must be >= 0 [Hz], got {est.speed_accel_hz!r}")
@@ -373,102 +324,74 @@ class StateEstimator:
         if wu > 0.5:
             raise OdometryError(f"speed_accel_hz = {est.speed_accel_hz} Hz is too high for "
                                 f"dt = {dt} s (needs 2π·f·dt ≤ 0.5)")
-        self._u_alpha = wu / (1.0 + wu)  # 0 = off
-        self._u_hat = 0.0  # IMU horizontal speed estimate [m/s]
-        self._u_acc = 0.0  # previous horizontal acceleration [m/s²]
-        self._u_first = True
+        # growing-memory start over 1/ω (only when starting at rest)
+        warmup = round(1.0 / (w * dt)) if comp and est.init_from_accel else 0
+        p = [0.0] * kernel.P_SIZE  # layout: twipr_estimation.kernel
+        p[kernel.P_QA], p[kernel.P_QB], p[kernel.P_R] = est.q_angle, est.q_bias, est.r_angle
+        p[kernel.P_YQA], p[kernel.P_YQB], p[kernel.P_YR] = (est.yaw_q_angle, est.yaw_q_bias,
+                                                           est.yaw_r_angle)
+        p[kernel.P_DT] = float(dt)
+        p[kernel.P_RW], p[kernel.P_D] = float(wheel_radius), float(track_width)
+        p[kernel.P_RPC] = 2.0 * math.pi / float(counts_per_rev)
+        p[kernel.P_ALPHA] = float(dt) / (float(est.speed_tau) + float(dt))
+        p[kernel.P_COMP] = 1.0 if comp else 0.0
+        p[kernel.P_W2], p[kernel.P_2W] = w * w, 2.0 * w  # critically damped: 2ζω, ζ = 1
+        p[kernel.P_G], p[kernel.P_H] = float(gravity), float(imu_height)
+        p[kernel.P_WARM] = float(warmup)
+        p[kernel.P_YAW] = 1.0 if ykf is not None else 0.0
+        p[kernel.P_UA] = wu / (1.0 + wu)  # 0 = off
+        p[kernel.P_ANCH] = self.ANCHOR_TAU
+        st = [0.0] * kernel.ST_SIZE
+        st[kernel.KF_PITCH:kernel.KF_PITCH + 8] = kf.state()
+        if ykf is not None:
+            st[kernel.KF_YAW:kernel.KF_YAW + 8] = ykf.state()
+        st[kernel.O_X:kernel.O_FIRST + 1] = odo.state()
+        st[kernel.E_THG] = float(est.theta0)  # gyro integral θ_g at the next sample [rad]
+        st[kernel.E_XFIRST] = st[kernel.E_YFIRST] = st[kernel.E_UFIRST] = 1.0
+        st[kernel.E_INIT] = 1.0 if est.init_from_accel else 0.0
+        self._kf, self._odo, self._yaw_kf = kf, odo, ykf
+        self.compiled = bool(compiled)
+        self._fns = kernel.KERNEL.functions(self.compiled)
+        if self.compiled:  # numba takes float64 arrays; CPython runs fastest on floats
+            import numpy as np
+
+            self._p: Any = np.array(p, dtype=float)
+            self._st: Any = np.array(st, dtype=float)
+        else:
+            self._p, self._st = tuple(p), st
 
     @property
     def kalman(self) -> TiltKalman:
+        """The pitch filter as it stands now (a snapshot of the state vector)."""
+        self._kf.load(self._st[kernel.KF_PITCH:kernel.KF_PITCH + 8])
         return self._kf
 
     @property
     def odometry(self) -> WheelOdometry:
+        """The odometry as it stands now (a snapshot of the state vector)."""
+        self._odo.load(self._st[kernel.O_X:kernel.O_FIRST + 1])
         return self._odo
 
     @property
     def yaw_kalman(self) -> TiltKalman | None:
-        """The [ψ, b_z] filter (None with yaw_gyro off); `.bias` is the z-bias estimate."""
+        """The [ψ, b_z] filter (None with yaw_gyro off); `.bias` is the z-bias estimate
+        (a snapshot of the state vector)."""
+        if self._yaw_kf is not None:
+            self._yaw_kf.load(self._st[kernel.KF_YAW:kernel.KF_YAW + 8])
         return self._yaw_kf
-
-    def _svf(self, u: float, y: float, y_dot: float) -> tuple[float, float, float]:
-        """One step of H = ω²/(s + ω)² on input u from state (y, ẏ) = (H·u, its rate).
-
-        Returns (ÿ, y', ẏ'). Semi-implicit Euler: ÿ is the central second difference of
-        y around this sample, so ÿ (= s²H·u) and the state y passed in (= H·u) belong to
-        the same instant."""
-        acc = self._filter_w2 * (u - y) - self._filter_2w * y_dot
-        y_dot += acc * self._dt
-        return acc, y + y_dot * self._dt, y_dot
-
-    def _accel_estimate(self, count_L: int, count_R: int) -> float:
-        """Forward acceleration â_h = H·a_h [m/s²] of the IMU from the encoders."""
-        th = self._theta_g
-        x = self._r * (0.5 * (count_L + count_R) * self._rad_per_count + th)
-        x += self._h * math.sin(th)  # horizontal position of the IMU [m]
-        if self._x_first:
-            self._x_first = False
-            self._xf = x
-        acc, self._xf, self._xf_dot = self._svf(x, self._xf, self._xf_dot)
-        return acc
 
     def update(self, gyro: Sequence[float], accel: Sequence[float], count_L: int,
                count_R: int) -> StateEstimate:
-        """Estimate at t_k from gyro (3,) [rad/s], accel (3,) [m/s²] and the counts."""
-        kf = self._kf
-        angle = accel_tilt(float(accel[0]), 0.0, float(accel[2]))
-        if self._init_pending:
-            self._init_pending = False
-            kf.reset(theta0=angle)
-            self._theta_g = angle
-        if self._comp:
-            th_g = self._theta_g
-            a_h = self._accel_estimate(count_L, count_R)
-            u = angle - th_g
-            self._samples_seen += 1
-            # growing memory: running mean, H at rest
-            if self._samples_seen <= self._warmup_samples:
-                self._tilt_gap += (u - self._tilt_gap) / self._samples_seen
-                m = self._tilt_gap
-            else:
-                m = self._tilt_gap
-                _, self._tilt_gap, self._tilt_gap_rate = self._svf(u, m, self._tilt_gap_rate)
-            angle = th_g + m + math.atan2(a_h, self._g)
-        theta = kf.update(float(gyro[1]), angle)
-        if self._comp:  # θ_g at t_{k+1}: gyro of t_k, bias-corrected, anchored to θ̂
-            self._theta_g += (kf.rate + (theta - self._theta_g) / self.ANCHOR_TAU) * self._dt
-        rate = kf.rate
-        o = self._odo.update(count_L, count_R, theta, rate)
-        psi, psi_dot, x_dot = o.psi, o.psi_dot, o.x_dot
-        c, s = math.cos(theta), math.sin(theta)
-        ykf = self._yaw_kf
-        if ykf is not None:  # body ω_z = ψ̇ cos θ (twipr_sim.sensors)
-            if self._yaw_first:
-                self._yaw_first = False
-                ykf.reset(theta0=psi)  # the encoder heading of the first sample
-            psi = ykf.update(float(gyro[2]) / c, psi)
-            psi_dot = ykf.rate
-        a = self._u_alpha
-        if a > 0.0:
-            # IMU horizontal speed u = ẋ + h cos θ θ̇: its rate is the accelerometer's
-            # horizontal specific force, its low frequencies the encoders'
-            hv = self._h * c * rate
-            acc = c * float(accel[0]) + s * float(accel[2])  # [m/s²]
-            u_enc = x_dot + hv
-            if self._u_first:
-                self._u_first = False
-                self._u_hat = u_enc
-            else:
-                u = self._u_hat + 0.5 * (acc + self._u_acc) * self._dt
-                self._u_hat = u + a * (u_enc - u)
-            self._u_acc = acc
-            x_dot = self._u_hat - hv
-        return StateEstimate(o.X, o.Y, psi, theta, x_dot, rate, psi_dot)
+        """Estimate at t_k from gyro (3,) [rad/s], accel (3,) [m/s²] and the counts
+        (twipr_estimation.kernel's `estimator_update`, compiled or as written)."""
+        return StateEstimate(*self._fns.estimator_update(
+            self._st, self._p, float(gyro[1]), float(gyro[2]), float(accel[0]),
+            float(accel[2]), int(count_L), int(count_R)))
 
 
 def make_state_estimator(params: TwiprParams,
                          est: EstimationParams | Mapping[str, Any] | None, dt: float, *,
-                         model: Any = None) -> StateEstimator:
+                         model: Any = None, compiled: bool = True) -> StateEstimator:
     """The estimator as the estimator node and the ROS-free runner build it.
 
     params: its sensors section (encoder_counts_per_rev, imu_height), and its robot
@@ -476,7 +399,8 @@ def make_state_estimator(params: TwiprParams,
     (EstimationParams or its nested mapping, None = defaults); dt: IMU/encoder sample
     period [s] (2.5 ms in the graph); model: the controller's model
     (twipr_sim.model.ModelParams: r, d, g as the estimator assumes them; the node and
-    the runner pass it, so a wrong wheel radius in `robot` only is unknown here too).
+    the runner pass it, so a wrong wheel radius in `robot` only is unknown here too);
+    compiled: run twipr_estimation.kernel compiled by numba (default) or as written.
     """
     if not isinstance(est, EstimationParams):
         est = EstimationParams.from_mapping(est)
@@ -484,4 +408,4 @@ def make_state_estimator(params: TwiprParams,
     sensors = params.sensors
     return StateEstimator(robot.wheel_radius, robot.track_width,
                           sensors.encoder_counts_per_rev, dt, est, robot.gravity,
-                          sensors.imu_height)
+                          sensors.imu_height, compiled=compiled)

@@ -307,7 +307,8 @@ class ClosedLoop:
             stepper.offer_push(stamp, force)
         est_resets, lqr_resets, pi_resets = (ScheduledResets() for _ in range(3))
         est = EstimatorCore(lambda: make_state_estimator(p, self.estimation, self.lqr_dt,
-                                                         model=self.model), est_resets)
+                                                         model=self.model,
+                                                         compiled=self.compiled), est_resets)
         core = OuterLoopCore(self.outer, self.crash_angle, self.balance, self.lqr_dt,
                              self.cmd_vel)
         ref = core.generator
