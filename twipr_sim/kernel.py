@@ -1,6 +1,6 @@
 """The simulated robot's equations and per-step arithmetic, written once (no rclpy):
 the plant step (mechanics, motors, floor contact, push), the accelerometer's specific
-force, the INA219 sample, the current PI and the fused 4 kHz current loop.
+force, the MPU6050 and INA219 samples, the current PI and the fused 4 kHz current loop.
 
 One text, run two ways:
 
@@ -9,9 +9,10 @@ One text, run two ways:
   (twipr_sim.plant), `Ina219.sample` (twipr_sim.sensors) and `DiscretePI.step`
   (twipr_control.current_pi) call these functions;
 - compiled by numba: the module's public `plant_step`, `plant_step_switched`,
-  `accel_body` and `current_loop` are the entry points njit(cache=True), with every
-  helper registered jitable (`compiled()`, built on first use; numba is imported then,
-  not with this module, so the cores that only linearize stay light).
+  `accel_body`, `current_loop` and `imu_sample` (`Mpu6050.sample`) are the entry points
+  njit(cache=True), with every helper registered jitable (`compiled()`, built on first
+  use; numba is imported then, not with this module, so the cores that only linearize
+  stay light).
 
 No fastmath: numba then emits no fused multiply-add and reorders nothing, and
 math.sin/cos/exp are the C library's, as in CPython, so both runs give the same floats
@@ -65,6 +66,7 @@ from typing import Any
 
 __all__ = [
     "C_SIZE",
+    "IMU_SIZE",
     "INA_SIZE",
     "LOG_COLS",
     "PI_SIZE",
@@ -73,6 +75,7 @@ __all__ = [
     "accel_body",
     "compiled",
     "current_loop",
+    "imu_sample",
     "plant_step",
     "plant_step_switched",
 ]
@@ -80,6 +83,7 @@ __all__ = [
 # the compiled entry points (module `__getattr__`, built on first use by `compiled()`)
 accel_body: Any
 current_loop: Any
+imu_sample: Any
 plant_step: Any
 plant_step_switched: Any
 
@@ -444,6 +448,13 @@ def _plant_step_switched(s, v0L, v0R, v1L, v1R, c, sloped, lawson, n, F):
 @_entry
 def _accel_body(s, c, sloped, height, g, sa, ca, F):
     """Specific force (the accelerometer's reading) [m/s²] in the body frame at a point
+    `height` [m] above the axle on the body axis: `_specific_force`."""
+    return _specific_force(s, c, sloped, height, g, sa, ca, F)
+
+
+@_helper
+def _specific_force(s, c, sloped, height, g, sa, ca, F):
+    """Specific force (the accelerometer's reading) [m/s²] in the body frame at a point
     `height` [m] above the axle on the body axis: its acceleration (translation,
     tangential θ̈/ψ̈ and centripetal terms) minus gravity. g [m/s²]; sa, ca = sin α,
     cos α of the floor slope; F the push [N]. Upright at rest (0, 0, +g)."""
@@ -578,6 +589,55 @@ def _current_loop(s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r,
     return s, done
 
 
+# --- the MPU6050 (twipr_sim.sensors.Mpu6050): its arithmetic on the true state --------
+# IMU vector (float64, IMU_SIZE): the accelerometer's biases x, y, z [m/s²], the gyro's
+# and the accelerometer's white-noise std [rad/s, m/s²], their LSBs [rad/s, m/s²]
+IMU_SIZE = 7
+_INT16_MIN, _INT16_MAX = -32768, 32767
+
+
+@_helper
+def _quantise16(value, lsb):
+    """`value` rounded to the int16 code of size `lsb` (half to even, saturating), back in
+    units. A NaN or an infinite value raises what CPython's round raises, compiled too."""
+    if not math.isfinite(value):
+        if value != value:
+            raise ValueError("cannot convert float NaN to integer")
+        raise OverflowError("cannot convert float infinity to integer")
+    code = round(value / lsb)
+    code = _INT16_MAX if code > _INT16_MAX else (_INT16_MIN if code < _INT16_MIN else code)
+    return code * lsb
+
+
+@_helper
+def _imu_reading(w0, w1, w2, f0, f1, f2, b0, b1, b2, imu, n0, n1, n2, n3, n4, n5):
+    """The MPU6050's quantised reading (gyro x, y, z [rad/s], accel x, y, z [m/s²]) of the
+    true rates w [rad/s] and specific force f [m/s²]: the gyro bias b [rad/s], the
+    accelerometer's bias and the white noise std·n (n0-n2 gyro, n3-n5 accelerometer
+    standard normals, already drawn) added, then quantised (`_quantise16`)."""
+    gs = imu[3]
+    acs = imu[4]
+    glsb = imu[5]
+    alsb = imu[6]
+    return (_quantise16(w0 + b0 + gs * n0, glsb), _quantise16(w1 + b1 + gs * n1, glsb),
+            _quantise16(w2 + b2 + gs * n2, glsb), _quantise16(f0 + imu[0] + acs * n3, alsb),
+            _quantise16(f1 + imu[1] + acs * n4, alsb), _quantise16(f2 + imu[2] + acs * n5, alsb))
+
+
+@_entry
+def _imu_sample(s, c, sloped, height, g, sa, ca, F, b0, b1, b2, imu, n0, n1, n2, n3, n4,
+                n5):
+    """One MPU6050 sample (no filter delay) of the state s: the body's angular velocity
+    (−ψ̇ sinθ, θ̇, ψ̇ cosθ) [rad/s] and the specific force at `height` [m] (`_accel_body`;
+    g, sa, ca, F as there), read through `_imu_reading` (gyro bias b [rad/s], IMU vector,
+    the six normals). Returns (gyro x, y, z [rad/s], accel x, y, z [m/s²])."""
+    th = s[1]
+    psid = s[5]
+    f0, f1, f2 = _specific_force(s, c, sloped, height, g, sa, ca, F)
+    return _imu_reading(-psid * math.sin(th), s[4], psid * math.cos(th), f0, f1, f2,
+                        b0, b1, b2, imu, n0, n1, n2, n3, n4, n5)
+
+
 PYTHON = SimpleNamespace(**_ENTRIES)
 """The entry points as written, run by CPython (the reference; `c` a tuple of floats)."""
 
@@ -596,7 +656,8 @@ def compiled() -> SimpleNamespace:
 
 
 def __getattr__(name: str) -> Any:
-    """`plant_step`, `plant_step_switched`, `accel_body`, `current_loop`: compiled."""
+    """`plant_step`, `plant_step_switched`, `accel_body`, `current_loop`, `imu_sample`:
+    compiled."""
     if name in _ENTRIES:
         return getattr(compiled(), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

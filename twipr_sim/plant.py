@@ -275,6 +275,7 @@ class TwiprPlant:
         self._step_fn = fns.plant_step
         self._switched_fn = fns.plant_step_switched
         self._accel_body_fn = fns.accel_body
+        self._imu_fn = fns.imu_sample
         if compiled:
             zero = (0.0,) * 10
             # compile / load from numba's cache now, not in the first step (a plant
@@ -284,6 +285,11 @@ class TwiprPlant:
                                self._substeps, 0.0)
                 fns.accel_body(zero, self._c, self._sloped, 0.0, self._g, self._sa,
                                self._ca, 0.0)
+            if not fns.imu_sample.signatures:
+                unit = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0])  # the LSBs 1
+                fns.imu_sample(zero, self._c, self._sloped, 0.0, self._g, self._sa,
+                               self._ca, 0.0, 0.0, 0.0, 0.0, unit, 0.0, 0.0, 0.0, 0.0,
+                               0.0, 0.0)
             if f and not fns.plant_step_switched.signatures:
                 fns.plant_step_switched(zero, 0.0, 0.0, 0.0, 0.0, self._c, self._sloped,
                                         self._lawson, self._substeps, 0.0)
@@ -447,6 +453,19 @@ class TwiprPlant:
         """
         return self._accel_body_fn(self._s, self._args_c, self._sloped, float(height),
                                    self._g, self._sa, self._ca, self._force)
+
+    def imu_sample(self, height: float, bias: Sequence[float], imu: np.ndarray,
+                   noise: Sequence[float]) -> tuple[float, ...]:
+        """The MPU6050's reading of this state (twipr_sim.kernel.imu_sample, compiled or
+        as written like `step`): gyro x, y, z [rad/s], accel x, y, z [m/s²] at `height`
+        [m], with the gyro `bias` (3,) [rad/s], the IMU vector (kernel.IMU_SIZE) and six
+        standard normals (gyro x, y, z, accel x, y, z). For twipr_sim.sensors.Mpu6050."""
+        b0, b1, b2 = bias
+        n0, n1, n2, n3, n4, n5 = noise
+        return self._imu_fn(self._s, self._args_c, self._sloped, float(height), self._g,
+                            self._sa, self._ca, self._force, b0, b1, b2,
+                            imu if self._compiled else tuple(imu.tolist()),
+                            n0, n1, n2, n3, n4, n5)
 
     # --- integration -----------------------------------------------------------------
     def step(self, v_L: float, v_R: float) -> tuple[float, ...]:

@@ -19,11 +19,13 @@ per-call cost is an index and a few float operations.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Protocol
 
 import numpy as np
 
-from twipr_sim.kernel import _ina
+from twipr_sim import kernel
+from twipr_sim.kernel import _imu_reading, _ina
 from twipr_sim.params import STANDARD_GRAVITY, SensorParams, TwiprParams
 
 __all__ = [
@@ -34,7 +36,6 @@ __all__ = [
 ]
 
 _BLOCK = 4096  # normals drawn per refill
-_INT16_MIN, _INT16_MAX = -32768, 32767
 _RAD_PER_DEG = math.pi / 180.0
 
 
@@ -44,6 +45,8 @@ class _PlantLike(Protocol):
     def angular_velocity_body(self) -> tuple[float, float, float]: ...
     def accel_body(self, height: float = 0.0) -> tuple[float, float, float]: ...
     def wheel_angles(self) -> tuple[float, float]: ...
+    def imu_sample(self, height: float, bias: Sequence[float], imu: np.ndarray,
+                   noise: Sequence[float]) -> tuple[float, ...]: ...
     def true_currents(self) -> tuple[float, float]: ...
 
 
@@ -82,13 +85,6 @@ class _Normals:
         return np.concatenate(parts)[:n] if len(parts) > 1 else parts[0][:n]
 
 
-def _quantise16(value: float, lsb: float) -> float:
-    """Round `value` to the int16 code of size `lsb` (saturating), back in units."""
-    code = round(value / lsb)
-    code = _INT16_MAX if code > _INT16_MAX else (_INT16_MIN if code < _INT16_MIN else code)
-    return code * lsb
-
-
 class Mpu6050:
     """MPU6050 gyro + accelerometer; `sample(plant)` at the IMU rate.
 
@@ -114,6 +110,10 @@ class Mpu6050:
         self.accel_bias = (ab * float(b[3]), ab * float(b[4]), ab * float(b[5]))  # [m/s^2]
         self.gyro_lsb = _RAD_PER_DEG / params.gyro_sensitivity  # [rad/s per LSB]
         self.accel_lsb = STANDARD_GRAVITY / params.accel_sensitivity  # [m/s^2 per LSB]
+        # twipr_sim.kernel's IMU vector: accel biases, the noise std, the LSBs
+        self._imu = np.array([*self.accel_bias, self.gyro_std, self.accel_std,
+                              self.gyro_lsb, self.accel_lsb], dtype=float)
+        assert self._imu.size == kernel.IMU_SIZE
         self._t_last: float | None = None
         # the digital low-pass filters' delays [s]: each sample reads the true signal of
         # t − delay, linear between the true values of the samples kept here (t, w, f)
@@ -138,18 +138,15 @@ class Mpu6050:
             b[1] += sw * gw.next()
             b[2] += sw * gw.next()
         self._t_last = t
-        w: tuple[float, ...] = plant.angular_velocity_body()
-        f: tuple[float, ...] = plant.accel_body(self.params.imu_height)
-        if self._delay_g > 0.0 or self._delay_a > 0.0:
-            w, f = self._delayed(t, w, f)
-        gs, as_ = self.gyro_std, self.accel_std
         gn, an = self._gn, self._an
-        glsb, alsb = self.gyro_lsb, self.accel_lsb
-        ab = self.accel_bias
-        gyro = np.array([_quantise16(w[i] + b[i] + gs * gn.next(), glsb) for i in range(3)])
-        accel = np.array([_quantise16(f[i] + ab[i] + as_ * an.next(), alsb) for i in range(3)])
-        return gyro, accel
-
+        noise = (gn.next(), gn.next(), gn.next(), an.next(), an.next(), an.next())
+        if self._delay_g > 0.0 or self._delay_a > 0.0:
+            w, f = self._delayed(t, plant.angular_velocity_body(),
+                                 plant.accel_body(self.params.imu_height))
+            r = _imu_reading(*w, *f, *b, self._imu.tolist(), *noise)
+        else:  # the kernel's imu_sample: the same `_imu_reading` on the true values
+            r = plant.imu_sample(self.params.imu_height, b, self._imu, noise)
+        return np.array(r[:3]), np.array(r[3:])
 
     def _delayed(self, t: float, w: tuple[float, ...], f: tuple[float, ...]
                  ) -> tuple[tuple[float, ...], tuple[float, ...]]:
