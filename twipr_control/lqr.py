@@ -48,6 +48,7 @@ from typing import Any, ClassVar
 import numpy as np
 import scipy.linalg
 
+from twipr_control import kernel
 from twipr_control.reference import (
     MotorEnvelope,
     ReferenceGenerator,
@@ -55,7 +56,6 @@ from twipr_control.reference import (
     load_reference_params,
 )
 from twipr_msgs_py.errors import ParameterError, TwiprError
-from twipr_msgs_py.geometry import wrap_angle
 from twipr_msgs_py.params.schema import Section, param
 from twipr_msgs_py.topics import LQR_PERIOD
 
@@ -318,20 +318,22 @@ def load_lqr_params(mapping: Mapping[str, Any] | None) -> LqrParams:
 class LqrController:
     """`i = u_ff − K (q − q_ref) − k_ξ ξ`, clipped to ±current_limit per motor (plain floats).
 
-    Runs every 2.5 ms in the LQR node and the ROS-free runner. The yaw error is wrapped to
-    (−π, π] so a goal yaw of +179° seen from −179° turns 2°, not 358°.
+    Runs every 2.5 ms in the LQR node and the ROS-free runner: twipr_control.kernel's
+    `lqr_step`, compiled by numba (`compiled=False`: as written, the same floats). The yaw
+    error is wrapped to (−π, π] so a goal yaw of +179° seen from −179° turns 2°, not 358°.
 
     Integral action (`K_i` ≠ 0, `design_lqr_integral`): after each step ξ += dt·(x − x_ref)
     unless a setpoint was clipped (conditional integration), then |k_ξ ξ| is clamped to
     `integral_limit` [A] per motor (anti-windup). `reset()` empties the integrator.
     """
 
-    __slots__ = ("_k", "_ki", "_xi_max", "current_limit", "dt", "integral_limit",
-                 "saturated", "xi")
+    __slots__ = ("_g", "_k", "_ki", "_step", "_xi_max", "compiled", "current_limit", "dt",
+                 "integral_limit", "saturated", "xi")
 
     def __init__(self, K: Any, current_limit: float = DEFAULT_CURRENT_LIMIT,
                  K_i: Any = None, dt: float = 0.0,
-                 integral_limit: float = DEFAULT_INTEGRAL_LIMIT) -> None:
+                 integral_limit: float = DEFAULT_INTEGRAL_LIMIT, *,
+                 compiled: bool = True) -> None:
         if K_i is None:
             K_i = getattr(K, "K_i", None)
         K = np.asarray(getattr(K, "K", K), dtype=float)
@@ -357,6 +359,13 @@ class LqrController:
         self.dt = dt  # LQR period [s]
         self.xi = 0.0  # ξ = ∫(x − x_ref) dt  # [m s]
         self.saturated = False  # last step clipped at least one setpoint
+        # the law: twipr_control.kernel's lqr_step, compiled by numba or as written (gains
+        # vector: a float64 array, or a tuple of floats for CPython)
+        g = [v for row in self._k for v in row] + [*self._ki, self._xi_max, current_limit, dt]
+        assert len(g) == kernel.GAINS_SIZE
+        self.compiled = bool(compiled)
+        self._g: Any = np.array(g, dtype=float) if self.compiled else tuple(g)
+        self._step = kernel.KERNEL.functions(self.compiled).lqr_step
 
     @property
     def K(self) -> np.ndarray:
@@ -376,35 +385,11 @@ class LqrController:
     def step(
         self, q: Sequence[float], q_ref: Sequence[float], u_ff: Sequence[float] = (0.0, 0.0)
     ) -> tuple[float, float]:
-        """Current setpoints (i_L_ref, i_R_ref) [A] for estimate q and reference q_ref (6,)."""
-        e0 = q[0] - q_ref[0]
-        e1 = q[1] - q_ref[1]
-        e2 = wrap_angle(q[2] - q_ref[2])
-        e3 = q[3] - q_ref[3]
-        e4 = q[4] - q_ref[4]
-        e5 = q[5] - q_ref[5]
-        (a0, a1, a2, a3, a4, a5), (b0, b1, b2, b3, b4, b5) = self._k
-        i_l = u_ff[0] - (a0 * e0 + a1 * e1 + a2 * e2 + a3 * e3 + a4 * e4 + a5 * e5)
-        i_r = u_ff[1] - (b0 * e0 + b1 * e1 + b2 * e2 + b3 * e3 + b4 * e4 + b5 * e5)
-        xi_max = self._xi_max
-        if xi_max > 0.0:
-            xi = self.xi
-            i_l -= self._ki[0] * xi
-            i_r -= self._ki[1] * xi
-        lim = self.current_limit
-        sat = False
-        if i_l > lim:
-            i_l, sat = lim, True
-        elif i_l < -lim:
-            i_l, sat = -lim, True
-        if i_r > lim:
-            i_r, sat = lim, True
-        elif i_r < -lim:
-            i_r, sat = -lim, True
-        self.saturated = sat
-        if xi_max > 0.0 and not sat:  # conditional integration, then the clamp
-            xi += self.dt * e0
-            self.xi = xi_max if xi > xi_max else (-xi_max if xi < -xi_max else xi)
+        """Current setpoints (i_L_ref, i_R_ref) [A] for estimate q and reference q_ref (6,)
+        (twipr_control.kernel.lqr_step)."""
+        i_l, i_r, self.saturated, self.xi = self._step(
+            self._g, self.xi, q[0], q[1], q[2], q[3], q[4], q[5], q_ref[0], q_ref[1],
+            q_ref[2], q_ref[3], q_ref[4], q_ref[5], u_ff[0], u_ff[1])
         return float(i_l), float(i_r)
 
 
@@ -425,11 +410,12 @@ class OuterLoop:
     reference: ReferenceParams
     motor: MotorEnvelope | None = None
 
-    def controller(self, dt: float = LQR_PERIOD) -> LqrController:
+    def controller(self, dt: float = LQR_PERIOD, *, compiled: bool = True) -> LqrController:
         """`LqrController` of the design (K, K_i) with lqr.current_limit and
-        lqr.integral_limit; dt: the LQR period [s] the integrator steps with."""
+        lqr.integral_limit; dt: the LQR period [s] the integrator steps with; compiled:
+        its law compiled by numba (False: as written)."""
         return LqrController(self.design.K, self.lqr.current_limit, self.design.K_i, dt,
-                             self.lqr.integral_limit)
+                             self.lqr.integral_limit, compiled=compiled)
 
     def generator(self) -> ReferenceGenerator:
         """`ReferenceGenerator(A, B, params=reference, motor=motor)`, holding the origin."""

@@ -107,11 +107,13 @@ class OuterLoopCore:
     crash_angle : |pitch| [rad] beyond which the loop disarms (`safety.crash_angle`).
     balance : the `balance` section (None: defaults).
     dt : LQR period [s] (the integrator's step).
+    cmd_vel : the `cmd_vel` section (None: defaults).
+    compiled : the LQR law compiled by numba (default; False: as written, the same floats).
     """
 
     def __init__(self, outer: OuterLoop, crash_angle: float,
                  balance: BalanceParams | None = None, dt: float = LQR_PERIOD,
-                 cmd_vel: CmdVelParams | None = None) -> None:
+                 cmd_vel: CmdVelParams | None = None, *, compiled: bool = True) -> None:
         self.outer = outer
         self.cmd_vel = cmd_vel if cmd_vel is not None else CmdVelParams()
         self.velocity: VelocityReference | None = None  # velocity mode (None: goals)
@@ -121,7 +123,7 @@ class OuterLoopCore:
         self.balance = balance if balance is not None else BalanceParams()
         self.dt = float(dt)  # [s]
         self.generator: ReferenceGenerator = outer.generator()
-        self.controller: LqrController = outer.controller(self.dt)
+        self.controller: LqrController = outer.controller(self.dt, compiled=compiled)
         self.armed = True
         self.fallen_at: float | None = None  # [s]
         self.stopped_for: tuple[float, float, float] | None = None  # goal to resume

@@ -51,6 +51,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from twipr_control.kernel import horner
 from twipr_msgs_py.errors import ParameterError, TwiprError
 from twipr_msgs_py.geometry import wrap_angle
 from twipr_msgs_py.params.schema import Section, param
@@ -363,11 +364,7 @@ class Phase:
         return (X0, Y0, self.heading)
 
 
-def _horner(c: tuple[float, ...], s: float) -> float:
-    v = 0.0
-    for a in reversed(c):
-        v = v * s + a
-    return v
+_horner = horner  # a channel polynomial at s: twipr_control.kernel's text
 
 
 @dataclass(frozen=True)

@@ -44,12 +44,21 @@ class Kernel:
 
     def __init__(self) -> None:
         self._helpers: list[Callable[..., Any]] = []
+        self._primitives: list[Callable[..., Any]] = []
         self._entries: dict[str, Callable[..., Any]] = {}
         self._compiled: SimpleNamespace | None = None
 
     def helper(self, fn: Callable[..., Any]) -> Callable[..., Any]:
         """Mark a function the entry points call (returned unchanged)."""
         self._helpers.append(fn)
+        return fn
+
+    def primitive(self, fn: Callable[..., Any]) -> Callable[..., Any]:
+        """Mark a library call numba spells another way (returned unchanged): CPython runs
+        `fn`, compiled code the implementation `fn.overload(*types)` returns (a numba
+        overload's typing function, set after the definition), the same C function (e.g.
+        math.fmod and np.fmod)."""
+        self._primitives.append(fn)
         return fn
 
     def entry(self, fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -66,8 +75,10 @@ class Kernel:
         """The entry points compiled by numba (numba imported here, on first use): each
         compiles at its first call, or loads from numba's disk cache."""
         if self._compiled is None:
-            from numba.extending import register_jitable
+            from numba.extending import overload, register_jitable
 
+            for fn in self._primitives:
+                overload(fn)(fn.overload)  # type: ignore[attr-defined]
             for fn in self._helpers:
                 register_jitable(fn)
             self._compiled = SimpleNamespace(**{n: _jit(f) for n, f in self._entries.items()})

@@ -310,7 +310,7 @@ class ClosedLoop:
                                                          model=self.model,
                                                          compiled=self.compiled), est_resets)
         core = OuterLoopCore(self.outer, self.crash_angle, self.balance, self.lqr_dt,
-                             self.cmd_vel)
+                             self.cmd_vel, compiled=self.compiled)
         ref = core.generator
         delay = robot.current_loop_delay_samples  # the driver's own timing (model: -1)
         pis = (current_pi_for_model(self.model, self.pi_config, ts, self.pi, driver_delay=delay),

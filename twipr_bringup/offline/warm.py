@@ -1,5 +1,7 @@
-"""Compile the numba step kernel once, into its disk cache (`./run` does it before tests
-and the demo; a no-op of about a second when the cache is current).
+"""Compile the numba kernels once, into their disk caches (`./run` does it before tests
+and the demo; a no-op of about a second when the caches are current): the plant's and the
+sensors' (twipr_sim.kernel), the estimator's (twipr_estimation.kernel) and the LQR's
+(twipr_control.kernel), so neither a test nor a node pays for compiling them.
 
 ``python -m twipr_bringup.offline.warm``
 """
@@ -16,7 +18,9 @@ from twipr_sim.plant import TwiprPlant
 
 def warm() -> float:
     """Run every compiled entry point once (plant steps with and without a split step,
-    the runner's fused current loop); returns the wall time it took [s]."""
+    the runner's fused current loop, the IMU sample, the estimator update, the LQR step:
+    the runner calls them with the argument types the nodes pass); returns the wall time
+    it took [s]."""
     t0 = time.monotonic()
     base = TwiprParams()
     for delay in (0.0, 0.5):
@@ -28,7 +32,7 @@ def warm() -> float:
 
 def main() -> int:
     """Console entry: warm the kernel, one line on how long it took."""
-    print(f"[run] numba step kernel ready ({warm():.1f} s)")
+    print(f"[run] numba kernels ready ({warm():.1f} s)")
     return 0
 
 
