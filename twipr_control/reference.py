@@ -401,14 +401,15 @@ class Plan:
         t_a, t_b, _, ch = pcs[k]
         s = min(max(t - t_a, 0.0), t_b - t_a)
         if ph.kind == "drive":
-            x, th, xd, thd, ic = (_horner(c, s) for c in ch)
+            x, th, xd, thd, ic = (horner(ch[0], s), horner(ch[1], s), horner(ch[2], s),
+                                  horner(ch[3], s), horner(ch[4], s))
             if ph.v_scale > 0.0:  # steer with the speed; backwards the lateral error flips
                 g = ct_gain * (max(xd, 0.0) if ph.forward else min(xd, 0.0)) / ph.v_scale
             else:
                 g = 0.0
             return RefSample(t, (x, th, ph.heading, xd, thd, 0.0), (ic, ic),
                              (X0, Y0, ph.heading), "drive", g)
-        psi, psid, i_d = (_horner(c, s) for c in ch)
+        psi, psid, i_d = horner(ch[0], s), horner(ch[1], s), horner(ch[2], s)
         return RefSample(t, (0.0, 0.0, psi, 0.0, 0.0, psid), (-i_d, i_d), (X0, Y0, psi),
                          "turn", 0.0)
 

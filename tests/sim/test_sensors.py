@@ -155,3 +155,32 @@ def test_same_seed_is_bit_for_bit_reproducible_and_streams_are_independent() -> 
     # reading the current sensors twice as often does not shift the IMU noise
     d_imu, _ = _record(42, 2)
     assert d_imu == a_imu
+
+
+@pytest.mark.parametrize("delay", [0.0, 1.9e-3], ids=["no-filter", "filter-delay"])
+def test_compiled_imu_equals_python_bit_for_bit(delay) -> None:
+    """The MPU6050 through twipr_sim.kernel.imu_sample compiled and as written: the same
+    readings and counts, while the robot drives and turns (bias walk and noise on)."""
+    p = TwiprParams()
+    p = dataclasses.replace(p, sensors=dataclasses.replace(
+        p.sensors, gyro_filter_delay=delay, gyro_bias_walk=2e-4))
+    runs = []
+    for compiled in (True, False):
+        plant = TwiprPlant(p, compiled=compiled)
+        suite = SensorSuite(p, seed=4)
+        out = []
+        for k in range(60):
+            for _ in range(10):
+                plant.step(2.0 if k < 30 else -1.0, 1.5)
+            g, a = suite.imu(plant)
+            out.append((g.tolist(), a.tolist(), suite.encoders(plant)))
+        runs.append(out)
+    assert runs[0] == runs[1]
+
+
+def test_imu_on_a_nan_state_raises_compiled_as_in_python() -> None:
+    for compiled in (True, False):
+        plant = TwiprPlant(TwiprParams(), compiled=compiled)
+        plant.advance([0.0, math.nan, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0)
+        with pytest.raises(ValueError, match="NaN"):
+            SensorSuite(TwiprParams(), seed=0).imu(plant)
