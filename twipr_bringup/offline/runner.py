@@ -23,11 +23,16 @@ Ts = 0.25 ms, N = 10):
 So the ROS graph in lockstep reproduces this trajectory, also past a fall and a reset.
 No rclpy here (message quantities only, via twipr_msgs_py.convert's pure-math helpers).
 
-Speed (docs/performance.md, docs/internals.md): steps 1-3 at the LQR ticks run in
-Python on the nodes' own cores; steps 4-5 and the INA219 samples of a tick's N steps run
-in one call of the compiled `twipr_sim.kernel.current_loop` (same operations as the
-cores, same noise values, bit-identical RunLog; split at a reset; `compiled=False` runs
-the cores step by step). Many runs: `twipr_bringup.offline.batch.run_batch`.
+Speed (docs/performance.md, docs/internals.md): steps 4-5 and the INA219 samples of a
+tick's N steps run in one call of the compiled `twipr_sim.kernel.current_loop` (same
+operations as the cores, same noise values, bit-identical RunLog; split at a reset);
+steps 1-3 run on the nodes' own cores, whose arithmetic is compiled too (the IMU, the
+estimator, the LQR: twipr_sim, twipr_estimation, twipr_control's kernels). In the common
+case (the project's LQR following a plan, no reset, no push) whole runs of ticks go
+through one call of `twipr_bringup.offline.fused` (the same texts, compiled together),
+which hands a tick back to the cores here when it would do anything else (a goal, a
+command, balance first, a fall). `compiled=False` runs the cores step by step, every
+block as written. Many runs: `twipr_bringup.offline.batch.run_batch`.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ from array import array
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -45,6 +51,7 @@ import numpy as np
 from twipr_bringup.controller.contract import ControllerFactory, Estimate
 from twipr_bringup.graph import DEFAULT_PARAMS_FILE
 from twipr_bringup.metrics import run_metrics
+from twipr_bringup.offline.fused import FusedTicks
 from twipr_control.current_loop import CurrentLoopCore, CurrentPiNodeParams, ScheduledResets
 from twipr_control.current_pi import CurrentPiConfig, current_pi_for_model
 from twipr_control.lqr import make_outer_loop
@@ -146,7 +153,9 @@ class ClosedLoop:
     compiled: run each LQR tick's 10 current-loop steps (INA219, PIs, plant) in one call
     of the numba kernel (twipr_sim.kernel.current_loop; default), or False: the plain
     per-step Python loop with the pure-Python plant, the reference. Both give the same
-    RunLog bit for bit. controller: your own outer loop in the LQR's place, a factory
+    RunLog bit for bit (`compiled_ticks`: the last run's LQR ticks in the compiled
+    tick loop, twipr_bringup.offline.fused). controller: your own outer loop in the LQR's
+    place, a factory
     `controller(model, dt)` of an object with the per-tick contract of
     `twipr_bringup.controller.contract` (None = the reference generator and the LQR).
     """
@@ -191,6 +200,7 @@ class ClosedLoop:
         self.current_loop = CurrentPiNodeParams.from_mapping(
             {k: v for k, v in cfg.items() if k in own})
         self.events: list[tuple[float, str]] = []  # of the last run
+        self.compiled_ticks = 0  # LQR ticks of the last run in the compiled tick loop
 
     @classmethod
     def from_file(cls, path: str | Path | None = None, pi: str | None = None,
@@ -415,8 +425,25 @@ class ClosedLoop:
         # the compiled loop has no watchdog: a stale_timeout below the LQR period (the
         # only way lockstep setpoints go stale) runs the per-step loop of the cores
         fused = self.compiled and pi_core.watchdog.timeout_ns >= LQR_PERIOD_NS
-        loop = self._fused_loop if fused else self._reference_loop
-        fast = loop(stepper, pi_core, lqr_tick, n_fast, reset_steps, reset)
+        ticks = None
+        if fused:
+            if FusedTicks.applies(self, user, reset_steps, msgs):
+
+                def log_rows(rows: np.ndarray) -> None:
+                    """The compiled ticks' rows (twipr_bringup.offline.fused.LOG_WIDTH)."""
+                    L_t.extend(rows[:, 0].tolist())
+                    for log, a, b in ((L_state, 1, 11), (L_est, 11, 18), (L_ref, 18, 24),
+                                      (L_ff, 24, 26), (L_sp, 26, 28)):
+                        log.extend(rows[:, a:b].ravel().tolist())
+
+                ticks = FusedTicks(stepper, est, core, n_fast, ts, log_rows)
+            fast = self._fused_loop(stepper, pi_core, lqr_tick, n_fast, reset_steps, reset,
+                                    ticks, sorted({*plans, *cmds}))
+        else:
+            fast = self._reference_loop(stepper, pi_core, lqr_tick, n_fast, reset_steps,
+                                        reset)
+
+        self.compiled_ticks = 0 if ticks is None else ticks.ticks_run
 
         def mat(a: array, cols: int) -> np.ndarray:
             return np.frombuffer(a, dtype=float).reshape(-1, cols).copy()
@@ -457,11 +484,17 @@ class ClosedLoop:
 
     @staticmethod
     def _fused_loop(stepper: PlantStepper, pi_core: CurrentLoopCore, lqr_tick: _Tick,
-                    n_fast: int, reset_steps: set[int], reset: Callable[[], None]
+                    n_fast: int, reset_steps: set[int], reset: Callable[[], None],
+                    ticks: FusedTicks | None = None, stops: Sequence[int] = ()
                     ) -> np.ndarray:
         """The compiled path: twipr_sim.kernel.current_loop runs each LQR tick's N steps
         4-5 (INA219 samples, both PIs, plant) in one call, split at a reset. Returns the
-        4 kHz log (n_fast, 8): measured, true, setpoint, voltage (L, R each)."""
+        4 kHz log (n_fast, 8): measured, true, setpoint, voltage (L, R each).
+
+        ticks: the common case's ticks run whole in one compiled call
+        (twipr_bringup.offline.fused) from each tick where `ticks.ready()` up to the next
+        of `stops` (the ticks where a goal or a command is taken) or to a tick the cores
+        must run here."""
         from twipr_sim.kernel import LOG_COLS, current_loop
 
         plant, sensors = stepper.plant, stepper.sensors
@@ -503,7 +536,18 @@ class ClosedLoop:
             vin[:] = 0.0  # stand_up: no voltage in force
             return tuple(map(float, plant.state))
 
-        for k in range(0, n_fast, N):
+        arrays = SimpleNamespace(c=c, sloped=sloped, lawson=lawson, nsub=nsub, pi=pi, ina=ina,
+                                 noise_l=noise_l, noise_r=noise_r, log=log, nd=nd, ring=ring,
+                                 vin=vin, forces=forces)
+        special = set(stops)
+        k = 0
+        while k < n_fast:
+            if ticks is not None and k not in special and ticks.ready():
+                k_stop = next((j for j in stops if j > k), n_fast)
+                k_next, s, (sp_l, sp_r) = ticks.run(k, k_stop, s, (sp_l, sp_r), arrays)
+                if k_next > k:
+                    k = k_next
+                    continue
             n = min(N, n_fast - k)
             if k in reset_steps:
                 s = reset_here(s)
@@ -522,6 +566,7 @@ class ClosedLoop:
                 forces[r:k + n] = stepper.push_forces(k + n - r)
                 s = segment(r, k + n - r, s, (0.0, 0.0), (0.0, 0.0))
                 sp_l = sp_r = 0.0  # the tick's setpoints were stamped before the reset
+            k += N
         if n_fast:
             plant.advance(s, 0, (float(vin[0]), float(vin[1])))
         pi_l.reset(float(pi[8]))

@@ -1,7 +1,8 @@
 """Compile the numba kernels once, into their disk caches (`./run` does it before tests
 and the demo; a no-op of about a second when the caches are current): the plant's and the
-sensors' (twipr_sim.kernel), the estimator's (twipr_estimation.kernel) and the LQR's
-(twipr_control.kernel), so neither a test nor a node pays for compiling them.
+sensors' (twipr_sim.kernel), the estimator's (twipr_estimation.kernel), the LQR's
+(twipr_control.kernel) and the runner's tick loop (twipr_bringup.offline.fused), so
+neither a test nor a node pays for compiling them.
 
 ``python -m twipr_bringup.offline.warm``
 """
@@ -18,7 +19,8 @@ from twipr_sim.plant import TwiprPlant
 
 def warm() -> float:
     """Run every compiled entry point once (plant steps with and without a split step,
-    the runner's fused current loop, the IMU sample, the estimator update, the LQR step:
+    the runner's fused current loop and tick loop, the IMU sample, the estimator update,
+    the LQR step:
     the runner calls them with the argument types the nodes pass); returns the wall time
     it took [s]."""
     t0 = time.monotonic()
