@@ -23,7 +23,7 @@ CORE_PACKAGES = ("twipr_sim", "twipr_estimation", "twipr_control")
 ROS_FREE_BRINGUP = (
     "graph.py", "metrics.py", "progress.py", "processes.py", "controller/contract.py",
     "offline/__init__.py", "offline/batch.py", "offline/cluster.py", "offline/compare.py",
-    "offline/fused.py",
+    "offline/fused.py", "offline/preload.py",
     "offline/runner.py", "offline/scenario.py", "offline/scenario_run.py",
     "offline/simulate.py", "offline/speed.py",
     "offline/sweep.py", "offline/sweep_report.py", "offline/warm.py",

@@ -109,9 +109,17 @@ def _forked_worker(i: int) -> tuple[int, RunLog | dict[str, Any]]:
     return i, runner(specs[i])
 
 
+# a spawned worker's runners (metrics_only -> _Runner): each distinct loop built once per
+# worker process, as a forked worker inherits them
+_SPAWNED: dict[bool, _Runner] = {}
+
+
 def _spawned_worker(args: tuple[int, RunSpec, bool]) -> tuple[int, RunLog | dict[str, Any]]:
     i, spec, metrics_only = args
-    return i, _Runner(metrics_only)(spec)
+    runner = _SPAWNED.get(metrics_only)
+    if runner is None:
+        runner = _SPAWNED[metrics_only] = _Runner(metrics_only)
+    return i, runner(spec)
 
 
 def _single_threaded() -> bool:
@@ -185,7 +193,7 @@ def iter_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int |
         return
     ctx = mp.get_context(_clean_start())
     if ctx.get_start_method() == "forkserver":  # its workers start with the runner imported
-        ctx.set_forkserver_preload([__name__])
+        ctx.set_forkserver_preload([__name__, "twipr_bringup.offline.preload"])  # and warm
     with ctx.Pool(n_proc) as pool:
         yield from pool.imap_unordered(_spawned_worker,
                                        [(i, s, metrics_only) for i, s in enumerate(todo)],
@@ -218,8 +226,9 @@ def run_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int | 
 
 
 def _warm_up(runner: _Runner, spec: RunSpec) -> None:
-    """Load the compiled kernel in this process, so forked workers inherit it."""
-    runner.loop(spec).run(goal=spec.goal, duration=0.0025)
+    """Load the compiled kernels in this process, so forked workers inherit them: two LQR
+    ticks, the second one in the compiled tick loop (twipr_bringup.offline.fused)."""
+    runner.loop(spec).run(goal=spec.goal, duration=0.005)
 
 
 def specs_for_seeds(seeds: Sequence[int], **common: Any) -> list[RunSpec]:
