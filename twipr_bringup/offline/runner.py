@@ -431,10 +431,9 @@ class ClosedLoop:
 
                 def log_rows(rows: np.ndarray) -> None:
                     """The compiled ticks' rows (twipr_bringup.offline.fused.LOG_WIDTH)."""
-                    L_t.extend(rows[:, 0].tolist())
-                    for log, a, b in ((L_state, 1, 11), (L_est, 11, 18), (L_ref, 18, 24),
-                                      (L_ff, 24, 26), (L_sp, 26, 28)):
-                        log.extend(rows[:, a:b].ravel().tolist())
+                    for log, a, b in ((L_t, 0, 1), (L_state, 1, 11), (L_est, 11, 18),
+                                      (L_ref, 18, 24), (L_ff, 24, 26), (L_sp, 26, 28)):
+                        log.frombytes(np.ascontiguousarray(rows[:, a:b]).tobytes())
 
                 ticks = FusedTicks(stepper, est, core, n_fast, ts, log_rows)
             fast = self._fused_loop(stepper, pi_core, lqr_tick, n_fast, reset_steps, reset,
