@@ -47,6 +47,14 @@ def test_a_plain_move_runs_every_tick_but_the_goals_in_the_compiled_loop():
     assert fast.compiled_ticks == log.t.size - 2  # the two goal ticks ran in CPython
 
 
+def test_a_goal_due_after_the_last_tick_ends_the_compiled_ticks_at_the_run_end():
+    """1.234 s is in the run, but its LQR tick (1.235 s) is not: the loop stops at the
+    run's last step, not at the goal's tick."""
+    fast, log = _both(None, goals=[(0.0, (0.3, 0.0, 0.0)), (1.234, (0.5, 0.0, 0.0))],
+                      duration=1.23456)
+    assert fast.compiled_ticks == log.t.size - 1
+
+
 def test_balance_first_stopping_and_resuming_hands_ticks_back():
     """A tight pitch bound stops the plan (balance first), the robot settles and the
     goal is planned anew: those ticks run in CPython, the rest compiled."""

@@ -542,7 +542,7 @@ class ClosedLoop:
         k = 0
         while k < n_fast:
             if ticks is not None and k not in special and ticks.ready():
-                k_stop = next((j for j in stops if j > k), n_fast)
+                k_stop = min(next((j for j in stops if j > k), n_fast), n_fast)
                 k_next, s, (sp_l, sp_r) = ticks.run(k, k_stop, s, (sp_l, sp_r), arrays)
                 if k_next > k:
                     k = k_next
