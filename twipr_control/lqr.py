@@ -366,6 +366,8 @@ class LqrController:
         self.compiled = bool(compiled)
         self._g: Any = np.array(g, dtype=float) if self.compiled else tuple(g)
         self._step = kernel.KERNEL.functions(self.compiled).lqr_step
+        if self.compiled and not self._step.signatures:  # load it now, not at the first step
+            self._step(self._g, 0.0, *(0.0,) * 14)
 
     @property
     def K(self) -> np.ndarray:

@@ -357,6 +357,9 @@ class StateEstimator:
 
             self._p: Any = np.array(p, dtype=float)
             self._st: Any = np.array(st, dtype=float)
+            update = self._fns.estimator_update
+            if not update.signatures:  # load it now, not at the first sample (a pure call)
+                update(self._st.copy(), self._p, 0.0, 0.0, 0.0, 9.81, 0, 0)
         else:
             self._p, self._st = tuple(p), st
 
