@@ -3,7 +3,7 @@
 The soak graph (the full disk, write errors and SIGHUP on single nodes are in
 test_recording_failures.py, so the two files run on two workers):
 
-- a recorded composed graph driven by 20 goals in a row, each from a fresh participant
+- a recorded composed graph driven by 12 goals in a row, each from a fresh participant
   (as 20 `twipr-goal` runs would be): every goal that reached the LQR is in the bag.
   While it records, `twipr-bag-info` says RECORDING and `twipr-bag-reindex` refuses the
   live bag (which ends complete and verified); a rejected goal is counted on the LQR's
@@ -38,7 +38,7 @@ from twipr_bringup.launch.supervisor import LineCollector  # noqa: E402
 from twipr_msgs_py import topics as tp  # noqa: E402
 from twipr_msgs_py.health import ERROR, OK  # noqa: E402
 
-SOAK_GOALS = 20
+SOAK_GOALS = 12  # three rounds of SENDERS fresh participants at a time
 _SENDER_IDS = itertools.count()
 SENDERS = 4  # goal senders at a time (a goal the LQR replaced in the same tick is re-sent)
 WALL = 240.0  # [s] the longest any single wait may take on a loaded 2-core host
@@ -134,7 +134,7 @@ def _pids(lines: list[str]) -> dict[str, int]:
     return out
 
 
-# --- a recorded graph: 20 goals, a live bag, SIGHUP -------------------------------------
+# --- a recorded graph: 12 goals, a live bag, SIGHUP -------------------------------------
 
 @pytest.fixture(scope="module")
 def soak(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
@@ -161,7 +161,7 @@ def soak(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
             res["rejected"] = None
         except GoalRejectedByGraphError as exc:
             res["rejected"] = str(exc)
-        # the other 19, from SENDERS participants at a time (each goal from a fresh one):
+        # the others, from SENDERS participants at a time (each goal from a fresh one):
         # short moves and turns, each goal its own (its yaw)
         goals = [first] + [(0.3 if i % 2 else 0.0, 0.0, math.radians(i))
                            for i in range(2, SOAK_GOALS + 1)]

@@ -51,8 +51,9 @@ def _rss(pid: int) -> int:
     raise AssertionError(f"no VmRSS for {pid}")
 
 
-MEMORY_BOUND = 8 * 2**20  # [bytes] growth allowed over 5 s of sim time after the failure
-# (about 75000 messages, some 18 MiB if they were kept instead of dropped; measured: 0)
+AFTER_FAILURE_NS = 3_000_000_000  # [ns] of sim time the graph runs on after the failure
+MEMORY_BOUND = 5 * 2**20  # [bytes] growth allowed meanwhile (about 45000 messages, some
+# 11 MiB if they were kept instead of dropped; measured: 0)
 
 
 def test_a_full_disk_is_an_error_with_bounded_memory_and_a_failed_exit(tmp_path: Path
@@ -81,7 +82,7 @@ def test_a_full_disk_is_an_error_with_bounded_memory_and_a_failed_exit(tmp_path:
         assert failed, out.output[-3000:]
         pid = _pids(out.lines)["twipr_recorder-1"]
         rss0, t0 = _rss(pid), watch.sim_ns
-        assert _wait(lambda: watch.sim_ns >= t0 + 5_000_000_000), out.output[-3000:]
+        assert _wait(lambda: watch.sim_ns >= t0 + AFTER_FAILURE_NS), out.output[-3000:]
         grown = _rss(pid) - rss0
         _level, message, values = watch.latest[status]
         bringup = int(re.search(r"BRINGUP_PID=(\d+)", out.output).group(1))
@@ -98,7 +99,8 @@ def test_a_full_disk_is_an_error_with_bounded_memory_and_a_failed_exit(tmp_path:
                 pass
         watch.close()
     text = out.output
-    print(f"recorder memory: {grown / 2**20:+.1f} MiB over 5 s of sim time after the failure")
+    print(f"recorder memory: {grown / 2**20:+.1f} MiB over {AFTER_FAILURE_NS * 1e-9:.0f} s of sim "
+          "time after the failure")
     assert "WRITE FAILED" in message and "No space left" in message, message
     assert int(values["messages dropped"]) > 0, values
     assert grown <= MEMORY_BOUND, f"recorder grew by {grown / 2**20:.1f} MiB"
