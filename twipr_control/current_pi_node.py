@@ -87,11 +87,12 @@ class CurrentPiNode(GraphNode):
         # lockstep and paced realtime wait for the model's setpoint; freerun takes the newest
         self.lockstep = values["clock_mode"] != "freerun"
         # the factory twipr_bringup.offline.runner builds its two PIs with (left, right):
-        # designed from the model; of `robot` only the driver's own delay (model: -1)
+        # designed from the model; of `robot` only the driver's own delay of each wheel
+        # (model: -1; fitted, or derived per wheel from the driver's timing)
         model = ModelParams.from_mapping(values["model"])
-        delay = DriverDelay.from_mapping(values["robot"]).current_loop_delay_samples
-        pis = (current_pi_for_model(model, config, PI_PERIOD, self.design, driver_delay=delay),
-               current_pi_for_model(model, config, PI_PERIOD, self.design, driver_delay=delay))
+        d_l, d_r = DriverDelay.from_mapping(values["robot"]).delays  # [samples]
+        pis = (current_pi_for_model(model, config, PI_PERIOD, self.design, driver_delay=d_l),
+               current_pi_for_model(model, config, PI_PERIOD, self.design, driver_delay=d_r))
         wheels = convert.joint_state(0, convert.WHEEL_JOINTS, effort=[0.0, 0.0])
         self._reader = JointStateReader(wheels)  # the plant's samples (untagged)
         # commands carry the run id in header.frame_id: the voltages it sends, and the

@@ -125,22 +125,37 @@ def build_report(params_path: str | None = None, ga_seed: int = 0) -> dict[str, 
                              k, T, Ts, v_max, method="backward_euler", band=cfg.band)
     pis["robust"]["discrete"]["naive_backward_euler"] = naive["continuous"].to_dict()
 
-    # the modelled hardware: the robot's motor with its sensing + computation delay
-    delay = robot.current_loop_delay_samples
+    # the modelled hardware: the robot's motor with its sensing + computation delay, of
+    # each wheel (fitted: one for both; derived from the driver's timing: the left's and
+    # the right's); `hardware` is the left wheel's, `hardware.right` the right's if apart
+    driver = robot.driver_delay
+    delays = driver.delays  # (left, right) [samples]
+    delay = delays[0]
     robust = design_by_name("robust", k, T, cfg.settling_time, cfg.band)
+
+    def hardware(name: str, d: float) -> dict[str, Any]:
+        g = current_pi_for_model(model, cfg, Ts, name, driver_delay=d).gains  # what runs
+        return {"delay_samples": d, "method": g.method, "kp": g.kp, "ki": g.ki,
+                **_figures(g, k_hw, T_hw, v_max, cfg.band, d)}
+
+    def compare(d: float) -> dict[str, Any]:
+        out = {}
+        for key, method in (("cancel", "cancel"), ("continuous_gains", "backward_euler")):
+            g = discretize(robust, k, T, Ts, method)
+            out[key] = {"method": method, "kp": g.kp, "ki": g.ki,
+                        **_figures(g, k_hw, T_hw, v_max, cfg.band, d)}
+        return out
+
     for name in DESIGN_NAMES:
-        g = current_pi_for_model(model, cfg, Ts, name, driver_delay=delay).gains  # what runs
-        pis[name]["hardware"] = {"delay_samples": delay, "method": g.method, "kp": g.kp,
-                                 "ki": g.ki, **_figures(g, k_hw, T_hw, v_max, cfg.band, delay),
+        pis[name]["hardware"] = {**hardware(name, delay),
                                  "paper_test": dict(zip(("t2_ms", "overshoot_pct"),
                                                         PAPER_TABLE2[name]["test"],
                                                         strict=True))}
-    compare = {}
-    for key, method in (("cancel", "cancel"), ("continuous_gains", "backward_euler")):
-        g = discretize(robust, k, T, Ts, method)
-        compare[key] = {"method": method, "kp": g.kp, "ki": g.ki,
-                        **_figures(g, k_hw, T_hw, v_max, cfg.band, delay)}
-    pis["robust"]["hardware"]["compare"] = compare
+    pis["robust"]["hardware"]["compare"] = compare(delay)
+    if delays[1] != delay:
+        for name in DESIGN_NAMES:
+            pis[name]["hardware"]["right"] = hardware(name, delays[1])
+        pis["robust"]["hardware"]["right"]["compare"] = compare(delays[1])
     reference = {  # the gains as a designer who ignores the delay runs them
         "robust": discretize(robust, k, T, Ts, "cancel"),
         "mo": discretize(design_by_name("mo", k, T), k, T, Ts),
@@ -149,6 +164,13 @@ def build_report(params_path: str | None = None, ga_seed: int = 0) -> dict[str, 
     hardware_model = {
         "delay_samples": delay,
         "delay_s": delay * Ts,
+        "delays_samples": {"left": delays[0], "right": delays[1]},
+        "derived": driver.current_loop_delay_derived,
+        "timing_s": {"ina219_conversion": driver.ina219_conversion_time,
+                     "ina219_read": driver.ina219_read_time,
+                     "compute": driver.controller_compute_time,
+                     "pwm_period": 1.0 / driver.pwm_frequency}
+        if driver.current_loop_delay_derived else None,
         "at_delay": {str(d): {name: _figures(g, k_hw, T_hw, v_max, cfg.band, d)
                               for name, g in reference.items()} for d in (0.0, 1.0)},
         "delay_for_test_overshoot": {
@@ -223,22 +245,36 @@ def format_report(rep: dict[str, Any]) -> str:
     out.append(f"(robust PI run with its continuous gains, backward Euler: T2% "
                f"{_ms(nv['t2_ms'])} ms, overshoot {nv['overshoot_pct']:.1f} %)")
     hm = rep["hardware_model"]
+    dl, dr = hm["delays_samples"]["left"], hm["delays_samples"]["right"]
+    if hm["derived"]:
+        tm = hm["timing_s"]
+        how = (f"left {dl:.3f}, right {dr:.3f} samples, derived from the driver's timing "
+               f"(conversion {tm['ina219_conversion'] * 1e6:.0f} us / 2, reads of "
+               f"{tm['ina219_read'] * 1e6:.0f} us left then right, compute "
+               f"{tm['compute'] * 1e6:.0f} us, PWM period {tm['pwm_period'] * 1e6:.0f} us / 2)")
+    else:
+        how = (f"{hm['delay_samples']:g} samples ({hm['delay_s'] * 1e6:.0f} us, "
+               "robot.current_loop_delay_samples)")
     out += [
         "",
-        f"On the modelled hardware: voltage applied {hm['delay_samples']:g} samples "
-        f"({hm['delay_s'] * 1e6:.0f} us) after its current sample "
-        "(robot.current_loop_delay_samples); true current (sampled) against the paper's test:",
-        "design                   method          kp [V/A]  ki [V/(A s)] | T2% true  OS%"
+        f"On the modelled hardware: voltage applied {how} after its current sample; "
+        "true current (sampled) against the paper's test:",
+        "design                           method          kp [V/A]  ki [V/(A s)] | T2% true  OS%"
         "   | T2% sampled OS%  | paper test T2%  OS%",
     ]
     rows = [(name, pis[name]["hardware"]) for name in DESIGN_NAMES]
     rows += [(f"robust, {key}", h) for key, h in pis["robust"]["hardware"]["compare"].items()]
+    if "right" in pis["robust"]["hardware"]:  # each wheel its own delay: left, then right
+        rows = [(f"{n} (left)", h) for n, h in rows]
+        rows += [(f"{name} (right)", pis[name]["hardware"]["right"]) for name in DESIGN_NAMES]
+        rows += [(f"robust, {key} (right)", h)
+                 for key, h in pis["robust"]["hardware"]["right"]["compare"].items()]
     for name, h in rows:
         pt = h.get("paper_test")
         paper = f"{pt['t2_ms']:6.2f} ms {pt['overshoot_pct']:6.2f}" if pt else ""
         sm = h["sampled"]
         out.append(
-            f"{name:<24} {h['method']:<15} {h['kp']:9.4f} {h['ki']:12.1f}  | "
+            f"{name:<32} {h['method']:<15} {h['kp']:9.4f} {h['ki']:12.1f}  | "
             f"{_ms(h['t2_ms'])} ms {h['overshoot_pct']:6.2f} | {_ms(sm['t2_ms'])} ms "
             f"{sm['overshoot_pct']:6.2f} | {paper}")
     fit = hm["delay_for_test_overshoot"]

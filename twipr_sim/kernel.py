@@ -48,7 +48,13 @@ of the step after which the new voltage takes over (0: at the step's start, one 
 as above); for f > 0 the step is two zero-order-hold segments, the previous voltage over
 [0, f·dt) and the new one over [f·dt, dt), each with its own substeps: 45 h_a,
 46 substeps of the first segment, 47-50 its four exponentials (as 40-43), 51 h_b,
-52 substeps of the second, 53-56 its exponentials (counts stored as floats). The
+52 substeps of the second, 53-56 its exponentials (counts stored as floats). Each
+wheel at its own instant (the delay derived per wheel, f_L ≠ f_R): 57 +1.0 when the left
+switches first, −1.0 when the right does (0.0: both at f, the two segments above); then
+the step is three ZOH segments, [0, f1·dt) under the previous voltages (45-50 from f1 =
+c[44], the earlier fraction; no substep when f1 = 0), [f1·dt, f2·dt) with the earlier
+wheel's new voltage and the other's previous one (58 h_m, 59 its substeps, 60-63 its
+exponentials), and [f2·dt, dt) under the new voltages (51-56 from f2). The
 accelerations alone (`_accel`, `_mech`, `_f`) read only 0-30.
 
 F [N] (an argument of every step function) is the push on the body along the heading
@@ -95,7 +101,8 @@ ROBOT_SIZE = H  # c[:39] depends on the robot and the floor only (no integrator)
 E_FULL = 40  # four exponentials from here: e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}
 F_SW, H_A, M_A, E_A = 44, 45, 46, 47  # E_A: the first segment's four exponentials
 H_B, M_B, E_B = 51, 52, 53
-C_SIZE = 57
+SPLIT, H_M, M_M, E_M = 57, 58, 59, 60  # each wheel its own instant: the middle segment
+C_SIZE = 64
 # PI vector (float64): kp, ki·Ts, u_min, u_max of the left then the right PI, then the
 # two integrators (read and written by current_loop)
 PI_SIZE = 10
@@ -415,7 +422,17 @@ def _substeps(c, sloped, lawson, n, s, vL, vR, F):
 @_helper
 def _step(c, sloped, lawson, n, s, v0L, v0R, v1L, v1R, F):
     """One step with the current loop's delay: v0 until f·dt, then v1 (c[F_SW] = f);
-    f = 0: v1 over the whole step (`_substeps`). F [N]: the push."""
+    f = 0: v1 over the whole step (`_substeps`). Each wheel at its own instant
+    (c[SPLIT] ≠ 0): v0 until f1·dt, then the earlier wheel's v1 with the other's v0
+    until f2·dt, then v1. F [N]: the push."""
+    sp = c[SPLIT]
+    if sp != 0.0:
+        s = _segment(c, sloped, lawson, int(c[M_A]), s, v0L, v0R, c[H_A], E_A, F)
+        if sp > 0.0:  # the left wheel's new voltage first
+            s = _segment(c, sloped, lawson, int(c[M_M]), s, v1L, v0R, c[H_M], E_M, F)
+        else:
+            s = _segment(c, sloped, lawson, int(c[M_M]), s, v0L, v1R, c[H_M], E_M, F)
+        return _segment(c, sloped, lawson, int(c[M_B]), s, v1L, v1R, c[H_B], E_B, F)
     if c[F_SW] > 0.0:
         s = _segment(c, sloped, lawson, int(c[M_A]), s, v0L, v0R, c[H_A], E_A, F)
         return _segment(c, sloped, lawson, int(c[M_B]), s, v1L, v1R, c[H_B], E_B, F)

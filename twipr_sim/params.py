@@ -17,7 +17,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, ClassVar, cast
+from typing import Any, ClassVar
 
 from twipr_msgs_py.errors import ParameterError
 from twipr_msgs_py.params.file import flatten, read_params_file, unflatten
@@ -33,6 +33,7 @@ __all__ = [
     "SensorParams",
     "SimParams",
     "TwiprParams",
+    "derived_current_loop_delays",
     "load_params",
     "params_from_mapping",
 ]
@@ -159,6 +160,21 @@ class RobotParams(Section):
         0.0, "s", "H-bridge dead time per switching edge (0 = off)", 0.0, 1e-5)
     driver_on_resistance: float = param(
         0.0, "ohm", "H-bridge on-resistance, upper + lower switch (0 = off)", 0.0, 100.0)
+    # --- the current loop's timing, from which the delay is derived per wheel (off by
+    # default: current_loop_delay_samples, fitted, is the delay of both wheels) ---------
+    current_loop_delay_derived: bool = param(
+        False, "", "derive each wheel's current-loop delay from the timing below (INA219 "
+        "conversion, I2C reads left then right, compute, PWM update at pwm_frequency) "
+        "instead of current_loop_delay_samples (docs/current_loop.md)")
+    ina219_conversion_time: float = param(
+        84e-6, "s", "INA219 shunt ADC conversion window, both sensors at once (datasheet: "
+        "84e-6 at 9 bit, 148e-6 10 bit, 276e-6 11 bit, 532e-6 12 bit); its average lags "
+        "by half of it", 0.0, 0.1)
+    ina219_read_time: float = param(
+        73e-6, "s", "I2C read of one INA219's current register (about 73e-6 at 400 kHz)",
+        0.0, 0.01)
+    controller_compute_time: float = param(
+        5e-6, "s", "one wheel's PI computation and duty write after its read", 0.0, 0.01)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -173,6 +189,17 @@ class RobotParams(Section):
                 f"robot.driver_dead_time = {self.driver_dead_time!r} s is {share:.0%} of the "
                 f"PWM period at robot.pwm_frequency = {self.pwm_frequency!r} Hz (must be "
                 "< 50 %)")
+        _ = self.driver_delay  # checks the driver's timing and derived delays at the door
+
+    @property
+    def driver_delay(self) -> DriverDelay:
+        """The motor driver's current-loop timing (`DriverDelay`, the owner of the delay)."""
+        return DriverDelay(**{f.name: getattr(self, f.name) for f in fields(DriverDelay)})
+
+    @property
+    def current_loop_delays(self) -> tuple[float, float]:
+        """(D_L, D_R) [samples of Ts]: each wheel's current-loop delay (`DriverDelay.delays`)."""
+        return self.driver_delay.delays
 
     @property
     def battery_open_circuit_voltage(self) -> float:
@@ -377,18 +404,89 @@ class SimParams(Section):
         return super().from_mapping(mapping)
 
 
+def _robot_decl(name: str) -> Any:
+    """RobotParams' declaration of `name` (default, unit, range), as a field of another
+    section."""
+    f = RobotParams.__dataclass_fields__[name]
+    return field(default=f.default, metadata=f.metadata)
+
+
+def derived_current_loop_delays(conversion_time: float, read_time: float,
+                                compute_time: float, pwm_frequency: float,
+                                ts: float = PI_PERIOD) -> tuple[float, float]:
+    """(D_L, D_R) [samples of `ts`]: each wheel's current-loop delay from the driver's timing.
+
+    Both INA219s average the current over the same conversion window of
+    `conversion_time` [s], which ends at the sample instant t_k: the average lags by half
+    the window. Then, in turn, the left sensor is read over I2C (`read_time` [s]), the
+    left PI computed and its duty written (`compute_time` [s]), then the same for the
+    right. A new duty takes effect at the next PWM period: on average half a period,
+    0.5 / `pwm_frequency` [s], later. So
+
+        D_L·Ts = T_conv/2 + T_read + T_compute + T_pwm/2
+        D_R·Ts = T_conv/2 + 2 T_read + 2 T_compute + T_pwm/2
+
+    (the right wheel waits for the left's read and computation as well). For the linear
+    loop a delay anywhere in it is equivalent, so the sensor's lag is taken as part of
+    the delay between the (instantaneous) sample of t_k and the voltage.
+    """
+    lag = 0.5 * conversion_time + 0.5 / pwm_frequency  # [s]
+    per_wheel = read_time + compute_time  # [s]
+    return (lag + per_wheel) / ts, (lag + 2.0 * per_wheel) / ts
+
+
 @dataclass(frozen=True)
 class DriverDelay(Section):
-    """The one `robot` parameter the motor driver's current loop reads itself:
-    robot.current_loop_delay_samples, with RobotParams' own declaration (one owner),
-    so the current-PI node declares this, not the whole simulated robot."""
+    """The `robot` parameters the motor driver's current loop reads itself (with
+    RobotParams' own declarations: one owner), so the current-PI node declares these,
+    not the whole simulated robot; `delays` is the one place the per-wheel delay is made."""
 
     SECTION: ClassVar[str] = "robot"
 
-    current_loop_delay_samples: float = field(
-        default=cast(float, RobotParams.__dataclass_fields__[
-            "current_loop_delay_samples"].default),
-        metadata=RobotParams.__dataclass_fields__["current_loop_delay_samples"].metadata)
+    current_loop_delay_samples: float = _robot_decl("current_loop_delay_samples")
+    current_loop_delay_derived: bool = _robot_decl("current_loop_delay_derived")
+    ina219_conversion_time: float = _robot_decl("ina219_conversion_time")
+    ina219_read_time: float = _robot_decl("ina219_read_time")
+    controller_compute_time: float = _robot_decl("controller_compute_time")
+    pwm_frequency: float = _robot_decl("pwm_frequency")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.current_loop_delay_derived:
+            return
+        busy = self.ina219_conversion_time + 2.0 * (self.ina219_read_time
+                                                    + self.controller_compute_time)
+        if busy > PI_PERIOD:
+            raise ParameterError(
+                f"robot.ina219_conversion_time = {self.ina219_conversion_time!r} s with two "
+                f"reads of robot.ina219_read_time = {self.ina219_read_time!r} s and "
+                f"computations of robot.controller_compute_time = "
+                f"{self.controller_compute_time!r} s take {busy * 1e6:.0f} us, longer than "
+                f"the current loop's period {PI_PERIOD * 1e6:.0f} us (no fresh sample every "
+                "period)")
+        d_l, d_r = self.delays
+        if d_r > MAX_DELAY_SAMPLES:
+            raise ParameterError(
+                f"robot.current_loop_delay_derived: the right wheel's derived delay {d_r:.3f} "
+                f"samples (robot.pwm_frequency = {self.pwm_frequency!r} Hz) is beyond the "
+                f"largest modelled, {MAX_DELAY_SAMPLES:g}")
+        if math.floor(d_l) != math.floor(d_r):
+            raise ParameterError(
+                f"robot.current_loop_delay_derived: the derived delays {d_l:.3f} (left) and "
+                f"{d_r:.3f} (right) samples lie on both sides of a whole sample, which is not "
+                "modelled (both wheels take the voltages of the same step)")
+
+    @property
+    def delays(self) -> tuple[float, float]:
+        """(D_L, D_R) [samples of Ts]: the derived per-wheel delays
+        (`derived_current_loop_delays`) if current_loop_delay_derived, else
+        current_loop_delay_samples (fitted) for both wheels."""
+        if self.current_loop_delay_derived:
+            return derived_current_loop_delays(
+                self.ina219_conversion_time, self.ina219_read_time,
+                self.controller_compute_time, self.pwm_frequency)
+        d = float(self.current_loop_delay_samples)
+        return d, d
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,9 @@ Motors: L di/dt = v − R i − K_m ω_rel, ω_rel,L = (ẋ − ψ̇d/2)/r − �
 ω_rel,R = (ẋ + ψ̇d/2)/r − θ̇; v clipped to ±supply and held (ZOH) from the instant it
 takes over: with the current loop's delay robot.current_loop_delay_samples = n + f, the
 command computed from the sample of t_k acts from t_k + (n + f)·Ts, so a step with f > 0
-is two ZOH segments (previous command, then the new one), each integrated on its own.
+is two ZOH segments (previous command, then the new one), each integrated on its own;
+with the delay derived per wheel (robot.current_loop_delay_derived, `RobotParams.
+current_loop_delays`) each wheel's command takes over at its own instant: three segments.
 
 The equations and the integrators are written once, in twipr_sim.kernel: `TwiprPlant.step`
 runs them compiled by numba, `TwiprPlant(..., compiled=False)` runs the same functions in
@@ -242,25 +244,43 @@ class TwiprPlant:
             """Lawson's (e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}) for a substep h [s]."""
             return (math.exp(aL * h), math.exp(aL * h / 2.0), math.exp(aR * h),
                     math.exp(aR * h / 2.0))
-        # the current loop's delay D = n + f [samples]: the voltages of step k − n take
-        # over at f·dt into step k (docs/current_loop.md); n is the caller's business
-        # (which command it passes to `step`), f the plant's (two ZOH segments)
-        delay = float(robot.current_loop_delay_samples)
-        self.delay_samples = delay
+        # the current loop's delay D = n + f [samples] of each wheel: the voltages of step
+        # k − n take over at f·dt into step k (docs/current_loop.md); n is the caller's
+        # business (which command it passes to `step`; the same for both wheels), f the
+        # plant's (ZOH segments: two, or three when the wheels switch at their own instants)
+        self.delays = robot.current_loop_delays  # (D_L, D_R) [samples]
+        delay = self.delays[0]
+        self.delay_samples = delay  # the left wheel's (both wheels' unless derived apart)
         self.delay_steps = math.floor(delay)
-        f = delay - self.delay_steps
-        self.switch_fraction = f
-        # segments [0, f·dt) and [f·dt, dt), each with substeps no longer than dt/substeps
-        m_a = max(1, math.ceil(sim_p.substeps * f - 1e-9)) if f else 0
-        m_b = max(1, math.ceil(sim_p.substeps * (1.0 - f) - 1e-9)) if f else 0
-        h_a = f * self.dt / m_a if f else 0.0
-        h_b = (1.0 - f) * self.dt / m_b if f else 0.0
+        fl, fr = (d - self.delay_steps for d in self.delays)
+        self.switch_fractions = (fl, fr)
+        self.switch_fraction = fl  # the left wheel's (both wheels' unless derived apart)
+        self._switched = fl > 0.0 or fr > 0.0
+        split = 0.0 if fl == fr else (1.0 if fl < fr else -1.0)
+        f, f2 = min(fl, fr), max(fl, fr)  # the first and the second switch instant
+        n_sub = sim_p.substeps
+
+        def segment(share: float) -> tuple[int, float]:
+            """(substeps, their length [s]) of a segment of `share`·dt: none no longer
+            than dt/substeps (no substep for an empty segment)."""
+            m = max(1, math.ceil(n_sub * share - 1e-9)) if share > 0.0 else 0
+            return m, (share * self.dt / m if m else 0.0)
+
+        if split:  # [0, f·dt), [f·dt, f2·dt), [f2·dt, dt)
+            (m_a, h_a), (m_m, h_m), (m_b, h_b) = segment(f), segment(f2 - f), segment(1.0 - f2)
+        else:  # [0, f·dt) and [f·dt, dt), each with substeps no longer than dt/substeps
+            m_a = max(1, math.ceil(n_sub * f - 1e-9)) if f else 0
+            m_b = max(1, math.ceil(n_sub * (1.0 - f) - 1e-9)) if f else 0
+            h_a = f * self.dt / m_a if f else 0.0
+            h_b = (1.0 - f) * self.dt / m_b if f else 0.0
+            m_m, h_m = 0, 0.0
         self._k = 0  # steps taken
         self._t0 = 0.0
         self.v_applied = (0.0, 0.0)  # last clipped voltages [V] (in force at the step's end)
         # the kernel's constants (layout: twipr_sim.kernel): a tuple of floats for the
         # functions run by CPython, the same floats as an array for numba
-        cp = (*rc, h, *exps(h), f, h_a, float(m_a), *exps(h_a), h_b, float(m_b), *exps(h_b))
+        cp = (*rc, h, *exps(h), f, h_a, float(m_a), *exps(h_a), h_b, float(m_b), *exps(h_b),
+              split, h_m, float(m_m), *exps(h_m))
         assert len(cp) == kernel.C_SIZE
         self._cp: tuple[float, ...] = tuple(float(v) for v in cp)
         self._c = np.array(self._cp, dtype=float)
@@ -284,7 +304,7 @@ class TwiprPlant:
                                self._substeps, 0.0)
                 fns.accel_body(zero, self._c, self._sloped, 0.0, self._g, self._sa,
                                self._ca, 0.0)
-            if f and not fns.plant_step_switched.signatures:
+            if self._switched and not fns.plant_step_switched.signatures:
                 fns.plant_step_switched(zero, 0.0, 0.0, 0.0, 0.0, self._c, self._sloped,
                                         self._lawson, self._substeps, 0.0)
         self.reset(state0)
@@ -455,7 +475,9 @@ class TwiprPlant:
 
         With the current loop's delay fraction f = `switch_fraction` > 0 they take over
         only at f·dt: the previous ones (`v_applied`) hold over [0, f·dt), these over
-        [f·dt, dt) (zero-order hold per segment). f = 0: held over the whole step. The
+        [f·dt, dt) (zero-order hold per segment). f = 0: held over the whole step. With
+        the delay derived per wheel, each wheel's takes over at its own fraction
+        (`switch_fractions`): up to three segments. The
         whole samples of the delay (`delay_steps`) are the caller's: it passes the
         commands computed `delay_steps` steps earlier. Returns the new state as an
         immutable 10-tuple (STATE_NAMES order).
@@ -465,7 +487,7 @@ class TwiprPlant:
         vR = vmax if v_R > vmax else (-vmax if v_R < -vmax else float(v_R))
         v0L, v0R = self.v_applied
         self.v_applied = (vL, vR)
-        if self.switch_fraction:
+        if self._switched:
             s = self._switched_fn(self._s, v0L, v0R, vL, vR, self._args_c, self._sloped,
                                   self._lawson, self._substeps, self._force)
         else:

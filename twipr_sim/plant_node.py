@@ -321,9 +321,10 @@ class PlantNode(GraphNode):
         mode = self.clock_mode
         if self.paced:
             mode += f" x{self.real_time_factor:g}"
-        delay = self.plant.delay_samples
+        d_l, d_r = self.plant.delays
+        delay = f"{d_l:g}" if d_l == d_r else f"{d_l:g} (left), {d_r:g} (right)"
         self.get_logger().info(
-            f"sim time starts ({mode}; current-loop delay {delay:g} samples"
+            f"sim time starts ({mode}; current-loop delay {delay} samples"
             f"{', pipelined' if self.delay_steps else ''})")
         self._start_wall = time.monotonic()
         if self.paced:

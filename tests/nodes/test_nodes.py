@@ -442,6 +442,11 @@ def _composed_equals_runner(ctx: Context, duration: float, delay: float | None,
     assert plant.finished and plant.k == round(duration / 0.25e-3)
     if delay is not None:
         assert plant.plant.delay_samples == delay and plant.delay_steps == int(delay)
+    if params_file is not None:  # hardware.yaml: each wheel's delay derived from the timing
+        d_l, d_r = params_from_mapping(read_params_file(params_file)).robot.current_loop_delays
+        assert plant.plant.delays == (d_l, d_r) and d_l < d_r
+        pi_node = next(n for n in nodes if hasattr(n, "pis"))  # each wheel's PI for its delay
+        assert pi_node.pis[0].gains != pi_node.pis[1].gains
     for n in nodes:
         n.destroy_node()
     rec = np.array([(convert.stamp_to_ns(m.header.stamp), m.pose.pose.position.x,

@@ -6,6 +6,7 @@
 # the controllers keep the paper's nominal model (the `model` section is not touched),
 # so every effect here is unknown to them. Switch one off alone with --set, e.g.
 #   --set robot.rotor_inertia=0   --set robot.battery_cells=0   --set sensors.gyro_filter_delay=0
+#   --set robot.current_loop_delay_derived=false   (the fitted 0.5-sample delay instead)
 # Each default's source is in docs/plant.md (a datasheet, the paper, or a stated estimate).
 /**:
   ros__parameters:
@@ -22,6 +23,13 @@
       pwm_frequency: 20000.0       # [Hz] above hearing (estimate)
       driver_dead_time: 3.0e-7     # [s] integrated MOSFET bridge (TB6612FNG class)
       driver_on_resistance: 0.5    # [ohm] upper + lower switch (TB6612FNG typ.)
+      # the current loop's delay derived per wheel from the driver's timing (replaces the
+      # fitted current_loop_delay_samples): left 0.58, right 0.892 samples of 0.25 ms
+      current_loop_delay_derived: true
+      ina219_conversion_time: 84.0e-6  # [s] 9 bit, the only resolution whose conversion
+                                       # and two reads fit the 250 us period (datasheet)
+      ina219_read_time: 73.0e-6    # [s] one register read at 400 kHz I2C (estimate)
+      controller_compute_time: 5.0e-6  # [s] one PI and duty write, STM32F411 (estimate)
     sensors:
       gyro_filter_delay: 1.9e-3    # MPU6050 DLPF_CFG = 1 (188 Hz), register map Reg. 26
       accel_filter_delay: 2.0e-3   # MPU6050 DLPF_CFG = 1 (184 Hz)

@@ -16,8 +16,9 @@ Ts = 0.25 ms, N = 10):
 4. both PIs on the current sample of t_k and the newest setpoint stamped ≤ t_{k−1}
    (the one computed in 3 acts from step k+1); their voltages u_k are stamped t_k;
 5. the plant integrates to s_{k+1} under the voltages in force: with the current loop's
-   delay D = n + f (robot.current_loop_delay_samples), u_{k−n} takes over at t_k + f·Ts
-   and u_{k−n−1} holds until then (D = 0: u_k over [t_k, t_{k+1}); u_j = 0 for j < 0
+   delay D = n + f (robot.current_loop_delay_samples, or each wheel's own derived from
+   the driver's timing: `RobotParams.current_loop_delays`), u_{k−n} takes over at
+   t_k + f·Ts and u_{k−n−1} holds until then (D = 0: u_k over [t_k, t_{k+1}); u_j = 0 for j < 0
    and for u_j stamped before a reset).
 
 So the ROS graph in lockstep reproduces this trajectory, also past a fall and a reset.
@@ -311,9 +312,10 @@ class ClosedLoop:
         core = OuterLoopCore(self.outer, self.crash_angle, self.balance, self.lqr_dt,
                              self.cmd_vel)
         ref = core.generator
-        delay = robot.current_loop_delay_samples  # the driver's own timing (model: -1)
-        pis = (current_pi_for_model(self.model, self.pi_config, ts, self.pi, driver_delay=delay),
-               current_pi_for_model(self.model, self.pi_config, ts, self.pi, driver_delay=delay))
+        # each wheel's PI for the driver's own delay of that wheel (model: -1)
+        d_l, d_r = robot.current_loop_delays  # [samples]
+        pis = (current_pi_for_model(self.model, self.pi_config, ts, self.pi, driver_delay=d_l),
+               current_pi_for_model(self.model, self.pi_config, ts, self.pi, driver_delay=d_r))
         pi_core = CurrentLoopCore(pis, self.current_loop.watchdog(), True, pi_resets)
 
         def reset() -> None:

@@ -5,6 +5,7 @@ Design notes: docs/internals.md (twipr_bringup.offline.speed).
 
 from __future__ import annotations
 
+import itertools
 import time
 from typing import Any
 
@@ -57,8 +58,9 @@ def batch_rtf(n_runs: int = 200, duration: float = 5.0, *, processes: int | None
 class SolveIvpPlant(TwiprPlant):
     """A TwiprPlant whose `step` integrates the ODE with scipy's solve_ivp over each ZOH
     segment (the baseline; rtol/atol/method as given, scipy's defaults otherwise): the
-    previous voltages until the current loop's delay fraction f·dt, then the new ones,
-    as `TwiprPlant.step` does."""
+    previous voltages until the current loop's delay fraction f·dt, then the new ones
+    (each wheel at its own fraction when the delay is derived per wheel), as
+    `TwiprPlant.step` does."""
 
     def __init__(self, params: TwiprParams, *, method: str = "RK45", rtol: float = 1e-3,
                  atol: float = 1e-6) -> None:
@@ -71,9 +73,12 @@ class SolveIvpPlant(TwiprPlant):
         vmax = self._vmax
         vL = min(max(float(v_L), -vmax), vmax)
         vR = min(max(float(v_R), -vmax), vmax)
-        t_sw = self.switch_fraction * self.dt
-        y = self.state
-        for (t0, t1), (a, b) in (((0.0, t_sw), self.v_applied), ((t_sw, self.dt), (vL, vR))):
+        t_l, t_r = (f * self.dt for f in self.switch_fractions)  # each wheel's switch [s]
+        (v0L, v0R), y = self.v_applied, self.state
+        cuts = sorted({0.0, t_l, t_r, self.dt})
+        for t0, t1 in itertools.pairwise(cuts):
+            a = v0L if t0 < t_l else vL
+            b = v0R if t0 < t_r else vR
             if t1 > t0:
                 y = solve_ivp(lambda _t, s, a=a, b=b: self.rhs(s, a, b), (t0, t1), y,
                               **self._ivp).y[:, -1]
