@@ -38,6 +38,9 @@ EFFECTS: dict[str, tuple[str, ...]] = {
     "on-resistance": ("robot.driver_on_resistance=0",),
     "IMU filter delay": ("sensors.gyro_filter_delay=0", "sensors.accel_filter_delay=0"),
     "accel offset": ("sensors.accel_bias_std=0.02",),
+    # the current loop's delay derived per wheel from the driver's timing, or instead the
+    # fitted 0.5 sample of both wheels (twipr.yaml's)
+    "derived delay": ("robot.current_loop_delay_derived=false",),
     # not in hardware.yaml (no source): what a breakaway torque twice τ_c would add
     "stiction 0.02 N m (on)": ("robot.stiction_torque=0.02",),
     # two at once: what it takes to meet the bar again

@@ -157,3 +157,29 @@ def test_bad_input_exits_2_with_one_line(tmp_path: Path, text: str | None) -> No
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("twipr-design: error:"), proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_json_hardware_with_the_derived_delay_gives_each_wheel_its_figures() -> None:
+    """hardware.yaml derives each wheel's delay from the driver's timing (left 0.58, right
+    0.892 samples): `hardware` is the left wheel's, `hardware.right` the right's, the
+    robust PI designed for each, MO and GA as published."""
+    proc = _run("--params", str(Path(DEFAULT_PARAMS_FILE).parent / "hardware.yaml"), "--json")
+    assert proc.returncode == 0, proc.stderr
+    rep = json.loads(proc.stdout)
+    hm = rep["hardware_model"]
+    assert hm["derived"] is True and hm["timing_s"]["ina219_read"] == pytest.approx(73e-6)
+    assert hm["delays_samples"] == {"left": pytest.approx(0.58), "right": pytest.approx(0.892)}
+    pi = rep["current_pi"]
+    for name in ("robust", "mo", "ga"):
+        left, right = pi[name]["hardware"], pi[name]["hardware"]["right"]
+        assert (left["delay_samples"], right["delay_samples"]) == (
+            hm["delays_samples"]["left"], hm["delays_samples"]["right"])
+    rob = pi["robust"]["hardware"]
+    assert rob["kp"] > rob["right"]["kp"]  # designed for each wheel's own delay
+    assert rob["overshoot_pct"] < 1e-6 and rob["right"]["overshoot_pct"] < 1e-6
+    assert (pi["mo"]["hardware"]["kp"], pi["mo"]["hardware"]["ki"]) == (
+        pi["mo"]["hardware"]["right"]["kp"], pi["mo"]["hardware"]["right"]["ki"])
+    # the longer delay: MO and GA overshoot more on the right wheel
+    for name in ("mo", "ga"):
+        h = pi[name]["hardware"]
+        assert h["right"]["overshoot_pct"] > h["overshoot_pct"]

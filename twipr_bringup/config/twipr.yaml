@@ -25,6 +25,10 @@
       # fits the paper's Table 2 test column; 0 = the ideal loop; >= 1 lets the graph
       # pipeline (docs/current_loop.md)
       current_loop_delay_samples: 0.5
+      # true: each wheel's delay derived from the driver's timing instead (INA219
+      # conversion and reads, compute, PWM update: robot.ina219_conversion_time, ...;
+      # hardware.yaml, docs/current_loop.md); false here, the fitted delay above
+      current_loop_delay_derived: false
       # the robot as hardware (rotor inertia, gear losses, battery, PWM driver; and the
       # IMU's filter delay under sensors): every effect off here, the paper's ideal robot.
       # twipr_bringup/config/hardware.yaml turns them on (docs/plant.md)

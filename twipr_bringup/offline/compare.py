@@ -115,7 +115,7 @@ def hardware_step_figure(cfg: Mapping[str, Any], path: Path) -> Path:
     p = params_from_mapping(cfg)
     robot = p.robot  # the motor as simulated; the PIs are designed from the model
     model = load_model(cfg)
-    delay = robot.current_loop_delay_samples
+    delay = robot.current_loop_delays[0]  # the left wheel's (both unless derived apart)
     fig, (ax,) = new_figure()
     for n, design in enumerate(DESIGN_NAMES):
         pi = current_pi_for_model(model, cfg.get("current_pi"), p.sim.dt, design,
@@ -231,6 +231,10 @@ def compare(sc: Scenario, out: Path, seed: int | None = None,
                                        strict=True)),
                 "this_model": {"t2_ms": hw["t2_ms"], "overshoot_pct": hw["overshoot_pct"],
                                "delay_samples": hw["delay_samples"], "method": hw["method"]},
+                # each wheel its own derived delay: the right wheel's (the above: left)
+                "this_model_right": None if "right" not in hw else {
+                    key: hw["right"][key]
+                    for key in ("t2_ms", "overshoot_pct", "delay_samples", "method")},
             },
             "run": {
                 **m,
@@ -249,6 +253,7 @@ def compare(sc: Scenario, out: Path, seed: int | None = None,
     table = _clean({"scenario": sc.to_dict(), "seed": seed, "designs": designs,
                     "configurations": [name or "default" for name, _ in cases],
                     "delay_samples": rep["hardware_model"]["delay_samples"],
+                    "delays_samples": rep["hardware_model"]["delays_samples"],
                     "figures": [str(p) for p in paths]})
     (out / "compare.json").write_text(json.dumps(table, indent=1, allow_nan=False) + "\n",
                                       encoding="utf-8")
@@ -270,8 +275,12 @@ def _f(v: Any, fmt: str) -> str:
 def format_table(table: Mapping[str, Any]) -> str:
     """The comparison as Markdown: Table 2 (three columns) and the Sec. 5.2 figures."""
     ds = table["designs"]
+    wheels = table.get("delays_samples") or {}
+    d_l, d_r = wheels.get("left"), wheels.get("right")
+    delay = (f"{table['delay_samples']:g}" if d_l is None or d_l == d_r
+             else f"left {d_l:.3f}, right {d_r:.3f} (derived from the driver's timing)")
     out = [f"Scenario {table['scenario']['name']}, seed {table['seed']}, current-loop delay "
-           f"{table['delay_samples']:g} samples.", "",
+           f"{delay} samples.", "",
            "Table 2 (current loop, unit step): T2% [ms] / overshoot [%]", "",
            "| design | paper simulation | paper test | this model (hardware) |",
            "|---|---|---|---|"]
@@ -279,6 +288,10 @@ def format_table(table: Mapping[str, Any]) -> str:
         t2 = v["table2"]
         cols = [f"{_f(c['t2_ms'], '.2f')} / {_f(c['overshoot_pct'], '.2f')}"
                 for c in (t2["paper_simulation"], t2["paper_test"], t2["this_model"])]
+        right = t2.get("this_model_right")
+        if right:  # each wheel its own delay: left; right
+            cols[2] = (f"{cols[2]} (left); {_f(right['t2_ms'], '.2f')} / "
+                       f"{_f(right['overshoot_pct'], '.2f')} (right)")
         out.append(f"| {d} | " + " | ".join(cols) + " |")
     out += ["", "Sec. 5.2 figures of the run (true state):", "",
             "| design | time to goal [s] | final error [cm] | pitch range [deg] | "
