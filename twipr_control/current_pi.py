@@ -142,8 +142,9 @@ class CurrentPiConfig(Section):
     settling_time: float = param(1e-3, "s", "robust PI target 2 % settling time", 1e-5, 1.0)
     band: float = param(0.02, "", "settling band of the robust PI (0.02 = 2 %)", 1e-4, 0.5)
     robust_method: str = param(
-        "delay", "", "how the robust PI is discretised: delay (designed for "
-        "robot.current_loop_delay_samples), cancel (zero-delay pole cancellation), "
+        "delay", "", "how the robust PI is discretised: delay (designed for the driver's "
+        "delay of each wheel, robot.current_loop_delay_samples or derived), cancel "
+        "(zero-delay pole cancellation), "
         "backward_euler (the paper's continuous gains)", choices=ROBUST_METHODS)
 
 
@@ -182,8 +183,9 @@ def current_pi_for_model(model: Any, config: CurrentPiConfig | Mapping[str, Any]
         Current-loop period [s].
     design : 'robust' | 'mo' | 'ga' (None = config.design).
     driver_delay : float
-        The motor driver's configured sensing + computation delay [samples]
-        (robot.current_loop_delay_samples), used when the model's delay is −1.
+        The motor driver's configured sensing + computation delay of this wheel
+        [samples] (`twipr_sim.params.DriverDelay.delays`: robot.current_loop_delay_samples,
+        or derived from the driver's timing), used when the model's delay is −1.
 
     Returns
     -------

@@ -21,8 +21,10 @@ Left out of the model: the floor (the designs linearise on a flat floor, eq. 22-
 and the current loop's delay. The delay is the motor driver's own sensing + computation
 time, which its designer sets (docs/current_loop.md): `model.current_loop_delay_samples`
 is −1 by default, meaning "the driver's delay as configured", i.e.
-`robot.current_loop_delay_samples`, so the ideal loop stays one parameter away; a value
-≥ 0 designs the robust PI for that delay instead (a mismatch study).
+`robot.current_loop_delay_samples`, or each wheel's own delay derived from the driver's
+timing (`robot.current_loop_delay_derived`, `twipr_sim.params.DriverDelay.delays`), so
+the ideal loop stays one parameter away; a value ≥ 0 designs the robust PI for that
+delay instead (a mismatch study).
 """
 
 from __future__ import annotations
@@ -85,8 +87,9 @@ ModelParams: type[_ModelMethods] = dataclasses.make_dataclass(
     [*(_robot_field(n) for n in MODEL_FIELDS),
      ("current_loop_delay_samples", float, param(
          DELAY_AS_ROBOT, "samples of Ts", "model: current-loop delay the robust PI is "
-         "designed for (-1 = robot.current_loop_delay_samples, the driver's configured "
-         "delay)", -1.0, MAX_DELAY_SAMPLES))],
+         "designed for (-1 = the driver's configured delay of each wheel: "
+         "robot.current_loop_delay_samples, or derived from its timing)", -1.0,
+         MAX_DELAY_SAMPLES))],
     bases=(_ModelMethods,), frozen=True,
     namespace={"__module__": __name__, "__doc__": (
         "The `model` section: the robot as the controllers assume it (defaults: the paper's "

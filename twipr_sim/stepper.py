@@ -3,8 +3,9 @@
 Step k (t_k = k·Ts, integer stamps k·`PERIOD_NS`) of the simulated robot:
 
 - the voltages that take over in step k are the ones stamped t_{k−n} (n = `delay_steps`,
-  the whole samples of the current loop's delay robot.current_loop_delay_samples; the
-  plant itself switches to them at f·Ts into the step); none for k < n, nor for a stamp
+  the whole samples of the current loop's delay robot.current_loop_delay_samples, or of
+  both wheels' derived delays; the plant itself switches to them at f·Ts into the step,
+  each wheel at its own f when derived); none for k < n, nor for a stamp
   before the latest reset: 0 V. Voltages that arrive before they are needed wait in a
   queue (`offer_voltages`, `inputs_in`, `take`); freerun holds the newest one stamped
   <= t_{k−n} when the one named is late (`held_voltages`);
