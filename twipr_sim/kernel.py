@@ -538,7 +538,8 @@ def _current_loop(s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r,
     setpoint L, R, voltage L, R) with the voltages the PIs computed at t_k. The current
     loop's delay n_d + f (robot.current_loop_delay_samples): the voltages of step k − nd
     take over at f·dt into step k (`_step`, f = c[F_SW]; each wheel at its own f when the
-    delay is derived per wheel, c[SPLIT]), the ones in force before stay until then. ring (max(nd, 1), 2): the PI voltages not yet in force, u_j in row
+    delay is derived per wheel, c[SPLIT]), the ones in force before stay until then.
+    ring (max(nd, 1), 2): the PI voltages not yet in force, u_j in row
     j % nd (zeros before the first); vin (2,): the clipped voltages in force at the
     start of step k0. Both are updated in place, like pi (PI_SIZE,), which holds both
     PIs' gains and their integrators. force (≥ k0+n,): the push [N] during each step.
