@@ -454,6 +454,13 @@ class DriverDelay(Section):
         super().__post_init__()
         if not self.current_loop_delay_derived:
             return
+        fitted = RobotParams.__dataclass_fields__["current_loop_delay_samples"].default
+        if self.current_loop_delay_samples != fitted:
+            raise ParameterError(
+                f"robot.current_loop_delay_samples = {self.current_loop_delay_samples!r} is not "
+                "used while robot.current_loop_delay_derived is true (each wheel's delay comes "
+                "from the driver's timing; set robot.current_loop_delay_derived=false for a "
+                "fitted delay)")
         busy = self.ina219_conversion_time + 2.0 * (self.ina219_read_time
                                                     + self.controller_compute_time)
         if busy > PI_PERIOD:

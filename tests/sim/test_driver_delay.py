@@ -139,6 +139,7 @@ def test_the_delay_aware_robust_pi_is_designed_for_each_wheels_derived_delay() -
     ({"ina219_conversion_time": 148e-6}, "longer than the current loop's period"),
     ({"pwm_frequency": 100.0}, "beyond the largest modelled"),
     ({"pwm_frequency": 5000.0}, "both sides of a whole sample"),
+    ({"current_loop_delay_samples": 1.0}, "is not used while"),  # a fitted one as well
 ])
 def test_impossible_driver_timing_is_refused_in_one_line(over, words) -> None:
     robot = {"current_loop_delay_derived": True, **over}
@@ -149,7 +150,8 @@ def test_impossible_driver_timing_is_refused_in_one_line(over, words) -> None:
         assert words in str(exc.value) and "\n" not in str(exc.value)
     # with the derivation off, only the ranges are checked
     if "ina219_read_time" not in over:
-        assert params_from_mapping({"robot": over}).robot.current_loop_delays == (0.5, 0.5)
+        d = over.get("current_loop_delay_samples", 0.5)
+        assert params_from_mapping({"robot": over}).robot.current_loop_delays == (d, d)
 
 
 def test_twipr_simulate_refuses_impossible_driver_timing_with_one_line(capsys) -> None:
