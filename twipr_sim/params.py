@@ -73,7 +73,10 @@ class RobotParams(Section):
     battery (battery_cells,
     battery_state_of_charge, battery_internal_resistance) and the PWM driver (pwm_levels,
     pwm_frequency, driver_dead_time, driver_on_resistance); each is off at its default
-    and unknown to the controllers' `model` section.
+    and unknown to the controllers' `model` section. current_loop_delay_derived replaces
+    the fitted delay by each wheel's own, derived from ina219_conversion_time,
+    ina219_read_time, controller_compute_time and pwm_frequency (`DriverDelay`,
+    `current_loop_delays`).
     """
 
     SECTION: ClassVar[str] = "robot"
