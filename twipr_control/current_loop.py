@@ -21,12 +21,19 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Protocol
 
 from twipr_control.current_pi import DiscretePI, InputWatchdog
 from twipr_control.pi_design import DESIGN_NAMES
 from twipr_msgs_py.params.schema import Section, param
-from twipr_msgs_py.topics import CLOCK_MODES, LQR_PERIOD_NS, NEVER, PERIOD_NS, PI_PERIOD
+from twipr_msgs_py.topics import (
+    CLOCK_MODES,
+    LQR_PERIOD_NS,
+    NEVER,
+    PERIOD_NS,
+    PI_PERIOD,
+    Resets,
+)
 
 __all__ = ["NEVER", "Counter", "CurrentLoopCore", "CurrentPiNodeParams", "ScheduledResets"]
 
@@ -53,14 +60,6 @@ class CurrentPiNodeParams(Section):
         return InputWatchdog(self.stale_timeout, self.stale_ramp_rate, PI_PERIOD)
 
 
-class Resets(Protocol):
-    """Where a core learns of resets: `ResetHook` in a node, `ScheduledResets` offline."""
-
-    pending_ns: int
-
-    def apply(self) -> int: ...
-
-
 class ScheduledResets:
     """Resets known in advance (the ROS-free runner's): stamps [ns], applied in order,
     the same `pending_ns`/`apply` as `twipr_msgs_py.node.reset.ResetHook`."""
@@ -80,6 +79,13 @@ class ScheduledResets:
         t_reset, self.pending_ns = self.pending_ns, NEVER
         self.applied += 1
         return t_reset
+
+
+class Misses(Protocol):
+    """Misses and opportunities: `Counter`, or `twipr_msgs_py.node.MissCounter` in a node."""
+
+    count: int
+    total: int
 
 
 class Counter:
@@ -103,17 +109,17 @@ class CurrentLoopCore:
         newest (freerun).
     resets : Resets
         The reset source (`ResetHook`, `ScheduledResets`).
-    late : Counter-like, optional
+    late : Misses, optional
         Counts samples computed with a setpoint older than the model's (count, total).
     """
 
     def __init__(self, pis: tuple[DiscretePI, DiscretePI], watchdog: InputWatchdog,
-                 lockstep: bool, resets: Resets, late: Any = None) -> None:
+                 lockstep: bool, resets: Resets, late: Misses | None = None) -> None:
         self.pis = pis
         self.watchdog = watchdog
         self.lockstep = bool(lockstep)
         self.resets = resets
-        self.late = Counter() if late is None else late
+        self.late: Misses = Counter() if late is None else late
         # setpoints received but not yet in force: (stamp [ns], (left, right) [A])
         self.queue: deque[tuple[int, Pair]] = deque()
         self.sp_stamp = -1  # stamp of the setpoints in force [ns] (-1: none yet, 0 A)

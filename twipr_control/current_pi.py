@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from twipr_control.pi_design import (
     DEFAULT_TS,
@@ -32,6 +32,10 @@ from twipr_control.pi_design import (
 from twipr_msgs_py.errors import ParameterError
 from twipr_msgs_py.params.schema import Section, param
 from twipr_sim.kernel import _pi as _pi_step
+
+if TYPE_CHECKING:
+    from twipr_sim.model import ModelParams
+    from twipr_sim.params import RobotParams
 
 __all__ = [
     "DEFAULT_V_MAX",
@@ -147,7 +151,7 @@ class CurrentPiConfig(Section):
         "backward_euler (the paper's continuous gains)", choices=ROBUST_METHODS)
 
 
-def current_pi_for_robot(robot: Any, config: CurrentPiConfig | Mapping[str, Any] | None,
+def current_pi_for_robot(robot: RobotParams, config: CurrentPiConfig | Mapping[str, Any] | None,
                          Ts: float = DEFAULT_TS, design: str | None = None) -> DiscretePI:
     """One motor's run-time PI designed from a RobotParams-like `robot` and its own delay.
 
@@ -162,12 +166,11 @@ def current_pi_for_robot(robot: Any, config: CurrentPiConfig | Mapping[str, Any]
         config = CurrentPiConfig.from_mapping(config)
     return make_current_pi(config.design if design is None else design, robot.k, robot.T, Ts,
                            robot.supply_voltage, settling_time=config.settling_time,
-                           band=config.band, delay=getattr(robot, "current_loop_delay_samples",
-                                                           0.0),
+                           band=config.band, delay=robot.current_loop_delay_samples,
                            robust_method=config.robust_method)
 
 
-def current_pi_for_model(model: Any, config: CurrentPiConfig | Mapping[str, Any] | None,
+def current_pi_for_model(model: ModelParams, config: CurrentPiConfig | Mapping[str, Any] | None,
                          Ts: float = DEFAULT_TS, design: str | None = None, *,
                          driver_delay: float = 0.0) -> DiscretePI:
     """One motor's run-time PI designed from the controller's model (the `model` section).

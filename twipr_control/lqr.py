@@ -43,7 +43,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import scipy.linalg
@@ -58,6 +58,10 @@ from twipr_msgs_py.errors import ParameterError, TwiprError
 from twipr_msgs_py.geometry import wrap_angle
 from twipr_msgs_py.params.schema import Section, param
 from twipr_msgs_py.topics import LQR_PERIOD
+
+if TYPE_CHECKING:
+    from twipr_sim.model import ModelParams
+    from twipr_sim.params import RobotParams
 
 __all__ = [
     "DEFAULT_CURRENT_LIMIT",
@@ -436,7 +440,8 @@ class OuterLoop:
         return ReferenceGenerator(self.A, self.B, params=self.reference, motor=self.motor)
 
 
-def make_outer_loop(model: Any, lqr: LqrParams | Mapping[str, Any] | None = None,
+def make_outer_loop(model: ModelParams | RobotParams,
+                    lqr: LqrParams | Mapping[str, Any] | None = None,
                     reference: ReferenceParams | Mapping[str, Any] | None = None) -> OuterLoop:
     """The outer loop as the LQR node and the ROS-free runner build it.
 
@@ -445,12 +450,13 @@ def make_outer_loop(model: Any, lqr: LqrParams | Mapping[str, Any] | None = None
     `reference` sections (params objects or their nested mappings, None = defaults).
     A, B are `twipr_sim.plant.linearize` of the model on a flat floor.
     """
+    from twipr_sim.model import ModelParams
     from twipr_sim.plant import linearize  # the model's physics are the simulator's
 
     lqr_p = lqr if isinstance(lqr, LqrParams) else load_lqr_params(lqr)
     ref_p = (reference if isinstance(reference, ReferenceParams)
              else load_reference_params(reference))
-    robot = model.as_robot() if hasattr(model, "as_robot") else model
+    robot = model.as_robot() if isinstance(model, ModelParams) else model
     A, B = linearize(robot)
     motor = MotorEnvelope.from_model(robot)
     motor.check(ref_p)

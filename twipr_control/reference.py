@@ -47,13 +47,16 @@ import bisect
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
 from twipr_msgs_py.errors import ParameterError, TwiprError
 from twipr_msgs_py.geometry import wrap_angle
 from twipr_msgs_py.params.schema import Section, param
+
+if TYPE_CHECKING:
+    from twipr_sim.params import RobotPhysics
 
 __all__ = [
     "FLOOR_1M_BAND_S",
@@ -158,7 +161,7 @@ class MotorEnvelope:
     supply_voltage: float  # [V]
 
     @classmethod
-    def from_model(cls, model: Any) -> MotorEnvelope:
+    def from_model(cls, model: RobotPhysics) -> MotorEnvelope:
         """From a `ModelParams` or `RobotParams` (fields armature_resistance, ...)."""
         return cls(float(model.armature_resistance), float(model.armature_inductance),
                    float(model.torque_constant), float(model.wheel_radius),

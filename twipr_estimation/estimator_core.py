@@ -11,10 +11,10 @@ plant keeps the position and the heading when it stands the robot up). No rclpy.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Sequence
 
-from twipr_estimation.odometry import StateEstimator
+from twipr_estimation.odometry import StateEstimate, StateEstimator
+from twipr_msgs_py.topics import Resets
 
 __all__ = ["EstimatorCore"]
 
@@ -30,7 +30,7 @@ class EstimatorCore:
         `pending_ns` [ns] (a reset not applied yet) and `apply()`.
     """
 
-    def __init__(self, make: Callable[[], StateEstimator], resets: Any) -> None:
+    def __init__(self, make: Callable[[], StateEstimator], resets: Resets) -> None:
         self._make = make
         self.resets = resets
         self.estimator = make()
@@ -43,8 +43,8 @@ class EstimatorCore:
         # the last `update` applied a reset: the frame (X, Y, yaw) it went on from
         self.rearmed_at: tuple[float, float, float] | None = None
 
-    def update(self, stamp: int, gyro: Any, accel: Any, count_l: int, count_r: int
-               ) -> tuple[float, float, float, Any]:
+    def update(self, stamp: int, gyro: Sequence[float], accel: Sequence[float], count_l: int,
+               count_r: int) -> tuple[float, float, float, StateEstimate]:
         """The estimate of the pair stamped `stamp` [ns]: (X [m], Y [m], yaw [rad], the
         estimator's own estimate, for pitch, x_dot, pitch_rate, yaw_rate)."""
         self.rearmed_at = None

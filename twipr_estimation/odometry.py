@@ -42,7 +42,7 @@ from twipr_msgs_py.errors import ParameterError, TwiprError
 from twipr_msgs_py.params.schema import Section, param
 
 if TYPE_CHECKING:  # twipr_sim is only a type here: any object with .robot/.sensors works
-    from twipr_sim.params import TwiprParams
+    from twipr_sim.params import RobotPhysics, TwiprParams
 
 __all__ = [
     "EstimationParams",
@@ -468,7 +468,7 @@ class StateEstimator:
 
 def make_state_estimator(params: TwiprParams,
                          est: EstimationParams | Mapping[str, Any] | None, dt: float, *,
-                         model: Any = None) -> StateEstimator:
+                         model: RobotPhysics | None = None) -> StateEstimator:
     """The estimator as the estimator node and the ROS-free runner build it.
 
     params: its sensors section (encoder_counts_per_rev, imu_height), and its robot

@@ -7,7 +7,7 @@ spells a topic name. Rates are in simulated time.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 from twipr_msgs_py.msg_types import message_class
 
@@ -17,6 +17,15 @@ LQR_PERIOD = PI_PERIOD * LQR_DECIMATION  # [s] 2.5 ms (paper Sec. 4/5)
 PERIOD_NS = round(PI_PERIOD * 1e9)  # current-loop step Ts [ns] = 250000 (message stamps)
 LQR_PERIOD_NS = PERIOD_NS * LQR_DECIMATION  # LQR / IMU / encoder period [ns] = 2.5 ms
 NEVER = 2**63 - 1  # [ns] a stamp no message reaches (`pending_ns` when no reset waits)
+
+
+class Resets(Protocol):
+    """Where a core learns of resets: `twipr_msgs_py.node.reset.ResetHook` in a node,
+    `twipr_control.current_loop.ScheduledResets` offline."""
+
+    pending_ns: int  # [ns] stamp of a reset not applied yet (NEVER: none)
+
+    def apply(self) -> int: ...
 
 CLOCK_MODES = ("lockstep", "realtime", "freerun")
 """How the plant advances sim time (docs/nodes.md): lockstep = each step once its inputs

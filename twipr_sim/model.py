@@ -7,11 +7,12 @@ built from the `model` section instead, so a payload or a motor error in `robot`
 unknown to them, as on the real robot. Put the same value in both sections to let the
 controllers know it.
 
-One owner per fact: `ModelParams` has no declarations of its own for the physics. Its
-fields are RobotParams' fields (`MODEL_FIELDS`: default, unit, valid range; the
-description says "model:"), so both sections default to the paper's robot and change
-together when a declaration changes. A params file overrides only what it names:
-`model: {payload_mass: 0.25}` changes the designs and nothing else.
+One owner per fact: `ModelParams` has no declarations of its own for the physics. It
+is a `twipr_sim.params.RobotPhysics`, the base RobotParams is built on too (its fields
+`MODEL_FIELDS`: default, unit, valid range, and the paper's symbols M, l, k, T, ...;
+here each description says "model:"), so both sections default to the paper's robot
+and change together when a declaration changes. A params file overrides only what it
+names: `model: {payload_mass: 0.25}` changes the designs and nothing else.
 
 It lives in twipr_sim, next to the declarations it reuses, because both the estimator
 (twipr_estimation) and the controllers (twipr_control) are built from it, and those two
@@ -29,37 +30,40 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from twipr_msgs_py.params.schema import Section, param
-from twipr_sim.params import MAX_DELAY_SAMPLES, RobotParams
+from twipr_msgs_py.params.schema import ParamSpec, param
+from twipr_sim.params import MAX_DELAY_SAMPLES, RobotParams, RobotPhysics
 
 __all__ = ["DELAY_AS_ROBOT", "MODEL_FIELDS", "ModelParams", "load_model"]
 
-MODEL_FIELDS: tuple[str, ...] = (
-    "body_mass", "wheel_mass", "com_height", "track_width", "wheel_radius", "gravity",
-    "viscous_friction", "torque_constant", "armature_resistance", "armature_inductance",
-    "supply_voltage", "payload_mass", "payload_height",
-)
+MODEL_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(RobotPhysics))
 """The RobotParams fields the controllers read (LQR and reference: the linearisation;
-current PIs: R, L, supply voltage; estimator: r, d, g)."""
+current PIs: R, L, supply voltage; estimator: r, d, g): RobotPhysics' fields."""
 
 DELAY_AS_ROBOT = -1.0
 """`model.current_loop_delay_samples` default: design for robot.current_loop_delay_samples."""
 
 
-def _robot_field(name: str) -> tuple[str, Any, dataclasses.Field]:
-    """RobotParams' declaration of `name`, as a field of the model section."""
-    f = RobotParams.__dataclass_fields__[name]
-    meta = dict(f.metadata)
-    meta["description"] = "model: " + meta["description"]
-    return name, f.type, dataclasses.field(default=f.default, metadata=meta)
-
-
-class _ModelMethods(Section):
-    """Behaviour of `ModelParams` (its fields are made from RobotParams below)."""
+@dataclass(frozen=True)
+class ModelParams(RobotPhysics):
+    """The `model` section: the robot as the controllers assume it (defaults: the paper's
+    robot, RobotPhysics' declarations; see the module docstring)."""
 
     SECTION: ClassVar[str] = "model"
+
+    current_loop_delay_samples: float = param(
+        DELAY_AS_ROBOT, "samples of Ts", "current-loop delay the robust PI is designed for "
+        "(-1 = robot.current_loop_delay_samples, the driver's configured delay)", -1.0,
+        MAX_DELAY_SAMPLES)
+
+    @classmethod
+    def specs(cls) -> tuple[ParamSpec, ...]:
+        """The declared parameters, each description prefixed "model: " (the same
+        declarations as the robot's, told apart in a node's parameter list)."""
+        return tuple(dataclasses.replace(s, description="model: " + s.description)
+                     for s in super().specs())
 
     def as_robot(self) -> RobotParams:
         """The model as a robot on a flat floor (what `twipr_sim.plant.linearize` and the
@@ -72,29 +76,8 @@ class _ModelMethods(Section):
         d = self.current_loop_delay_samples
         return float(robot_delay) if d < 0.0 else float(d)
 
-    def __getattr__(self, name: str) -> Any:
-        """The paper's symbols (M, l, k, T, ...) of the model, as RobotParams has them."""
-        if name.startswith("_") or not isinstance(
-                getattr(RobotParams, name, None), property):
-            raise AttributeError(name)
-        return getattr(self.as_robot(), name)
 
-
-ModelParams: type[_ModelMethods] = dataclasses.make_dataclass(
-    "ModelParams",
-    [*(_robot_field(n) for n in MODEL_FIELDS),
-     ("current_loop_delay_samples", float, param(
-         DELAY_AS_ROBOT, "samples of Ts", "model: current-loop delay the robust PI is "
-         "designed for (-1 = robot.current_loop_delay_samples, the driver's configured "
-         "delay)", -1.0, MAX_DELAY_SAMPLES))],
-    bases=(_ModelMethods,), frozen=True,
-    namespace={"__module__": __name__, "__doc__": (
-        "The `model` section: the robot as the controllers assume it (defaults: the paper's "
-        "robot, RobotParams' declarations; see the module docstring).")},
-)
-
-
-def load_model(data: Mapping[str, Any] | None) -> Any:
+def load_model(data: Mapping[str, Any] | None) -> ModelParams:
     """ModelParams from a whole nested params mapping (its `model` key; None = defaults).
 
     Raises ParameterError for a bad or unknown key."""

@@ -17,7 +17,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, ClassVar, cast
+from typing import Any, ClassVar, Self, cast
 
 from twipr_msgs_py.errors import ParameterError
 from twipr_msgs_py.params.file import flatten, read_params_file, unflatten
@@ -30,6 +30,7 @@ __all__ = [
     "DriverDelay",
     "ParameterError",
     "RobotParams",
+    "RobotPhysics",
     "SensorParams",
     "SimParams",
     "TwiprParams",
@@ -50,8 +51,10 @@ discharge cut-off, 4.2 V full; 3.7 V (the nominal cell) near half charge."""
 
 
 @dataclass(frozen=True)
-class RobotParams(Section):
-    """Physical parameters of the robot; defaults are the paper's (Sec. 4.2, eq. 16).
+class RobotPhysics(Section):
+    """The robot's physics as the paper models it (Sec. 4.2, eq. 16): the fields the
+    simulated robot (`RobotParams`, the `robot` section) and the controllers' model of it
+    (`twipr_sim.model.ModelParams`, the `model` section) share, declared once here.
 
     YAML name -> paper symbol: body_mass M, wheel_mass m, com_height l (axle to body
     centre of mass), track_width d, wheel_radius r, gravity g, viscous_friction C (per
@@ -59,23 +62,9 @@ class RobotParams(Section):
     wheel, after the 1/34 gear; also the back-EMF constant in SI units),
     armature_resistance R, armature_inductance L (eq. 16: 1/R = 0.13919 S,
     L/R = 1.23e-4 s). An optional point payload of payload_mass at payload_height above
-    the axle is folded into the effective M, l and body inertias; floor_slope tilts the
-    floor (rising along the odom +X axis). current_loop_delay_samples is the motor
-    driver's sensing + computation delay D [samples of the 0.25 ms current-loop period]:
-    the voltage computed from the current sample of t_k is applied from t_k + D·Ts
-    (default 0.5, chosen from the paper's Table 2 test column; docs/current_loop.md).
-    The per-motor *_scale factors give the simulated left and right motors their own
-    errors of R and K_m (only the plant uses them: the properties R, Km stay nominal);
-    body_contact_pitch is where the body rests on the floor (docs/plant.md). The robot as
-    hardware (docs/plant.md): rotor_inertia with gear_ratio, gear_efficiency,
-    coulomb_friction (friction_smoothing_speed) and stiction_torque (stribeck_speed), the
-    battery (battery_cells,
-    battery_state_of_charge, battery_internal_resistance) and the PWM driver (pwm_levels,
-    pwm_frequency, driver_dead_time, driver_on_resistance); each is off at its default
-    and unknown to the controllers' `model` section.
+    the axle is folded into the effective M, l and body inertias. The paper's symbols
+    are read-only properties. A base, not a section of its own (no `SECTION`).
     """
-
-    SECTION: ClassVar[str] = "robot"
 
     body_mass: float = param(0.5, "kg", "pendulum body mass M", 1e-3, 1e4)
     wheel_mass: float = param(0.04, "kg", "mass m of one wheel", 1e-4, 1e4)
@@ -94,6 +83,123 @@ class RobotParams(Section):
     supply_voltage: float = param(11.1, "V", "battery voltage, motor voltage limit", 0.1, 1000.0)
     payload_mass: float = param(0.0, "kg", "extra point mass on the body axis", 0.0, 1e4)
     payload_height: float = param(0.0, "m", "height of the payload above the axle", 0.0, 10.0)
+
+    # --- paper symbols (effective values include the payload) -----------------------
+    @property
+    def M(self) -> float:
+        """Effective body mass M [kg] (body + payload)."""
+        return self.body_mass + self.payload_mass
+
+    @property
+    def m(self) -> float:
+        """Wheel mass m [kg]."""
+        return self.wheel_mass
+
+    @property
+    def l(self) -> float:  # noqa: E743 - the paper's symbol
+        """Effective axle-to-centre-of-mass distance l [m] (body + payload)."""
+        return (self.body_mass * self.com_height + self.payload_mass * self.payload_height) / (
+            self.M)
+
+    @property
+    def d(self) -> float:
+        """Track width d [m]."""
+        return self.track_width
+
+    @property
+    def r(self) -> float:
+        """Wheel radius r [m]."""
+        return self.wheel_radius
+
+    @property
+    def g(self) -> float:
+        """Gravity g [m/s^2]."""
+        return self.gravity
+
+    @property
+    def C(self) -> float:
+        """Viscous axle friction C [N m s/rad]."""
+        return self.viscous_friction
+
+    @property
+    def Km(self) -> float:
+        """Torque constant K_m at the wheel [N m/A] (= back-EMF constant [V s/rad])."""
+        return self.torque_constant
+
+    @property
+    def R(self) -> float:
+        """Armature resistance R [ohm]."""
+        return self.armature_resistance
+
+    @property
+    def L(self) -> float:
+        """Armature inductance L [H]."""
+        return self.armature_inductance
+
+    @property
+    def J(self) -> float:
+        """Wheel inertia about its axle J = m r^2 / 2 [kg m^2]."""
+        return self.m * self.r**2 / 2.0
+
+    @property
+    def K(self) -> float:
+        """Wheel inertia about a vertical diameter K = m r^2 / 4 [kg m^2]."""
+        return self.m * self.r**2 / 4.0
+
+    def _payload_inertia(self) -> float:
+        """Parallel-axis inertia [kg m^2] the payload shift adds about the joint CoM."""
+        l_eff = self.l
+        return (self.body_mass * (self.com_height - l_eff) ** 2
+                + self.payload_mass * (self.payload_height - l_eff) ** 2)
+
+    @property
+    def I1(self) -> float:
+        """Body roll inertia about its CoM, I1 = M_body d^2 / 2 (+ payload) [kg m^2]."""
+        return self.body_mass * self.d**2 / 2.0 + self._payload_inertia()
+
+    @property
+    def I2(self) -> float:
+        """Body pitch inertia about its CoM, I2 = M_body l_body^2 / 2 (+ payload) [kg m^2]."""
+        return self.body_mass * self.com_height**2 / 2.0 + self._payload_inertia()
+
+    @property
+    def I3(self) -> float:
+        """Body yaw inertia about its axis, I3 = M_body d^2 / 2 [kg m^2] (payload on axis)."""
+        return self.body_mass * self.d**2 / 2.0
+
+    @property
+    def k(self) -> float:
+        """Motor current gain k = 1/R [A/V] (eq. 15)."""
+        return 1.0 / self.R
+
+    @property
+    def T(self) -> float:
+        """Electrical time constant T = L/R [s] (eq. 15)."""
+        return self.L / self.R
+
+
+@dataclass(frozen=True)
+class RobotParams(RobotPhysics):
+    """The simulated robot (the `robot` section): `RobotPhysics` (the paper's physics,
+    defaults Sec. 4.2, eq. 16) and what only the simulated truth has.
+
+    floor_slope tilts the floor (rising along the odom +X axis).
+    current_loop_delay_samples is the motor driver's sensing + computation delay D
+    [samples of the 0.25 ms current-loop period]: the voltage computed from the current
+    sample of t_k is applied from t_k + D·Ts (default 0.5, chosen from the paper's Table 2
+    test column; docs/current_loop.md). The per-motor *_scale factors give the simulated
+    left and right motors their own errors of R and K_m (only the plant uses them: the
+    properties R, Km stay nominal); body_contact_pitch is where the body rests on the
+    floor (docs/plant.md). The robot as hardware (docs/plant.md): rotor_inertia with
+    gear_ratio, gear_efficiency, coulomb_friction (friction_smoothing_speed) and
+    stiction_torque (stribeck_speed), the battery (battery_cells, battery_state_of_charge,
+    battery_internal_resistance) and the PWM driver (pwm_levels, pwm_frequency,
+    driver_dead_time, driver_on_resistance); each is off at its default
+    and unknown to the controllers' `model` section.
+    """
+
+    SECTION: ClassVar[str] = "robot"
+
     floor_slope: float = param(
         0.0, "rad", "floor inclination, rising along odom +X", -math.pi / 4, math.pi / 4)
     current_loop_delay_samples: float = param(
@@ -186,53 +292,7 @@ class RobotParams(Section):
         a = soc - j
         return self.battery_cells * ((1.0 - a) * LI_ION_OCV[j] + a * LI_ION_OCV[j + 1])
 
-    # --- paper symbols (effective values include the payload) -----------------------
-    @property
-    def M(self) -> float:
-        """Effective body mass M [kg] (body + payload)."""
-        return self.body_mass + self.payload_mass
-
-    @property
-    def m(self) -> float:
-        """Wheel mass m [kg]."""
-        return self.wheel_mass
-
-    @property
-    def l(self) -> float:  # noqa: E743 - the paper's symbol
-        """Effective axle-to-centre-of-mass distance l [m] (body + payload)."""
-        return (self.body_mass * self.com_height + self.payload_mass * self.payload_height) / (
-            self.M)
-
-    @property
-    def d(self) -> float:
-        """Track width d [m]."""
-        return self.track_width
-
-    @property
-    def r(self) -> float:
-        """Wheel radius r [m]."""
-        return self.wheel_radius
-
-    @property
-    def g(self) -> float:
-        """Gravity g [m/s^2]."""
-        return self.gravity
-
-    @property
-    def C(self) -> float:
-        """Viscous axle friction C [N m s/rad]."""
-        return self.viscous_friction
-
-    @property
-    def Km(self) -> float:
-        """Torque constant K_m at the wheel [N m/A] (= back-EMF constant [V s/rad])."""
-        return self.torque_constant
-
-    @property
-    def R(self) -> float:
-        """Armature resistance R [ohm]."""
-        return self.armature_resistance
-
+    # --- the simulated motors' own errors (the plant only) ------------------------
     @property
     def R_L(self) -> float:
         """Left armature resistance of the simulated motor [ohm] (R · scale)."""
@@ -252,52 +312,6 @@ class RobotParams(Section):
     def Km_R(self) -> float:
         """Right torque / back-EMF constant of the simulated motor [N m/A] (K_m · scale)."""
         return self.Km * self.right_torque_constant_scale
-
-    @property
-    def L(self) -> float:
-        """Armature inductance L [H]."""
-        return self.armature_inductance
-
-    @property
-    def J(self) -> float:
-        """Wheel inertia about its axle J = m r^2 / 2 [kg m^2]."""
-        return self.m * self.r**2 / 2.0
-
-    @property
-    def K(self) -> float:
-        """Wheel inertia about a vertical diameter K = m r^2 / 4 [kg m^2]."""
-        return self.m * self.r**2 / 4.0
-
-    def _payload_inertia(self) -> float:
-        """Parallel-axis inertia [kg m^2] the payload shift adds about the joint CoM."""
-        l_eff = self.l
-        return (self.body_mass * (self.com_height - l_eff) ** 2
-                + self.payload_mass * (self.payload_height - l_eff) ** 2)
-
-    @property
-    def I1(self) -> float:
-        """Body roll inertia about its CoM, I1 = M_body d^2 / 2 (+ payload) [kg m^2]."""
-        return self.body_mass * self.d**2 / 2.0 + self._payload_inertia()
-
-    @property
-    def I2(self) -> float:
-        """Body pitch inertia about its CoM, I2 = M_body l_body^2 / 2 (+ payload) [kg m^2]."""
-        return self.body_mass * self.com_height**2 / 2.0 + self._payload_inertia()
-
-    @property
-    def I3(self) -> float:
-        """Body yaw inertia about its axis, I3 = M_body d^2 / 2 [kg m^2] (payload on axis)."""
-        return self.body_mass * self.d**2 / 2.0
-
-    @property
-    def k(self) -> float:
-        """Motor current gain k = 1/R [A/V] (eq. 15)."""
-        return 1.0 / self.R
-
-    @property
-    def T(self) -> float:
-        """Electrical time constant T = L/R [s] (eq. 15)."""
-        return self.L / self.R
 
 
 @dataclass(frozen=True)
@@ -365,7 +379,7 @@ class SimParams(Section):
         return PI_PERIOD
 
     @classmethod
-    def from_mapping(cls, mapping: Mapping[str, Any] | None) -> Any:
+    def from_mapping(cls, mapping: Mapping[str, Any] | None) -> Self:
         """As `Section.from_mapping`; a retired sim.dt of an older params file is accepted
         when it equals Ts and a one-line error otherwise."""
         if isinstance(mapping, Mapping) and "dt" in mapping:
@@ -448,8 +462,9 @@ def params_from_mapping(data: Mapping[str, Any]) -> TwiprParams:
     Missing keys take the declared defaults (the paper's robot); unknown keys inside our
     sections are errors (typo protection).
     """
-    kwargs = {key: cls.from_mapping(data.get(key)) for key, cls in _SECTIONS.items()}
-    return TwiprParams(seed=data.get("seed", 0), **kwargs)
+    return TwiprParams(robot=RobotParams.from_mapping(data.get("robot")),
+                       sensors=SensorParams.from_mapping(data.get("sensors")),
+                       sim=SimParams.from_mapping(data.get("sim")), seed=data.get("seed", 0))
 
 
 def load_params(path: str | Path | None = None) -> TwiprParams:

@@ -44,6 +44,24 @@ def test_model_reuses_the_robots_declarations():
                                                         "left_motor_resistance_scale"}
 
 
+def test_model_fields_are_the_robots_own():
+    """One owner: the model's physics are RobotParams' first fields, the same declarations
+    (field objects' metadata), and the paper's symbols are RobotParams' computation."""
+    robot_fields = {f.name: f for f in fields(RobotParams)}
+    model_fields = [f for f in fields(ModelParams) if f.name != "current_loop_delay_samples"]
+    assert tuple(f.name for f in model_fields) == MODEL_FIELDS
+    assert MODEL_FIELDS == tuple(robot_fields)[:len(MODEL_FIELDS)]
+    for f in model_fields:
+        assert f.metadata is robot_fields[f.name].metadata, f.name
+    m = ModelParams(**PAYLOAD, armature_resistance=8.0)
+    r = m.as_robot()
+    for symbol in ("M", "m", "l", "d", "r", "g", "C", "Km", "R", "L", "J", "K", "I1", "I2",
+                   "I3", "k", "T"):
+        assert getattr(m, symbol) == getattr(r, symbol), symbol
+    with pytest.raises(AttributeError):
+        m.floor_slope  # noqa: B018 - the robot's only: no catch-all on the model
+
+
 def test_a_params_file_overrides_only_what_it_names():
     m = load_model({"model": {"payload_mass": 0.25}, "robot": {"body_mass": 9.0}})
     assert m == ModelParams(payload_mass=0.25)

@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import MISSING, dataclass, field, fields
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Self
 
 from twipr_msgs_py.errors import ParameterError
 
@@ -153,7 +153,7 @@ class Section:
                 for s in cls.specs()}
 
     @classmethod
-    def from_mapping(cls, mapping: Mapping[str, Any] | None) -> Any:
+    def from_mapping(cls, mapping: Mapping[str, Any] | None) -> Self:
         """The section from its nested mapping in a params file: missing keys take the
         defaults, unknown keys raise `ERROR`."""
         if mapping is None:
