@@ -6,7 +6,9 @@ leads a process group of its own (so a signal reaches whatever it started too, a
 Ctrl-C in the terminal reaches only the orchestrator) and, on Linux, gets SIGTERM when
 the orchestrator dies (PR_SET_PDEATHSIG), so a killed orchestrator leaves no graph behind.
 `stop_group` stops one: each (signal, timeout [s]) step in turn, then SIGKILL to whatever
-is left in the group. A leaf module: no ROS, imports nothing of twipr_bringup.
+is left in the group. `LineCollector` reads a child's output line by line, and
+`started_pids` finds the children a supervisor announced in it (`started_line`). A leaf
+module: no ROS, imports nothing of twipr_bringup.
 """
 
 from __future__ import annotations
@@ -14,13 +16,24 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import os
+import re
 import signal
 import subprocess
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["TERM_THEN_KILL", "pdeathsig_hook", "signal_group", "start_group", "stop_group"]
+__all__ = [
+    "TERM_THEN_KILL",
+    "LineCollector",
+    "pdeathsig_hook",
+    "signal_group",
+    "start_group",
+    "started_line",
+    "started_pids",
+    "stop_group",
+]
 
 _PR_SET_PDEATHSIG = 1
 _LIBC: ctypes.CDLL | None = None
@@ -82,3 +95,41 @@ def stop_group(proc: subprocess.Popen[Any],
     with contextlib.suppress(ProcessLookupError, PermissionError):
         os.killpg(proc.pid, signal.SIGKILL)  # whatever the child left in its group
     return proc.poll()
+
+
+def started_line(pid: int, label: str) -> str:
+    """What a supervisor logs when it started a child (as `ros2 launch` does)."""
+    return f"process started with pid [{pid}]: {label}"
+
+
+_STARTED = re.compile(r"process started with pid \[(\d+)\]: (\S+)")
+
+
+def started_pids(lines: Sequence[str]) -> list[int]:
+    """The pids of the children `started_line` announced in `lines`, in order."""
+    return [int(m.group(1)) for ln in list(lines) if (m := _STARTED.search(ln))]
+
+
+class LineCollector:
+    """The merged stdout/stderr of a child process, line by line, read in a daemon thread
+    (so the child never blocks on a full pipe). `lines` grows while it runs."""
+
+    def __init__(self, proc: subprocess.Popen[Any]) -> None:
+        self.proc = proc
+        self.lines: list[str] = []
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip("\n"))
+
+    @property
+    def output(self) -> str:
+        return "\n".join(self.lines)
+
+    def join(self, timeout: float = 5.0) -> bool:
+        """Wait until the child closed its output; True if it did."""
+        self._thread.join(timeout=timeout)
+        return not self._thread.is_alive()

@@ -56,3 +56,34 @@ def test_a_child_dies_with_its_parent():
     parent.wait()
     parent.stdout.close()
     assert _gone(child), "the child outlived its killed parent"
+
+
+# a stand-in for twipr-bringup: announces a child that leads a group of its own (as the
+# supervisor's nodes do), exits 0 on SIGINT and leaves that child running
+ANNOUNCES = ("import os, signal, sys, time\n"
+             "from twipr_bringup.processes import started_line\n"
+             "import subprocess\n"
+             "c = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(120)'],"
+             " process_group=0)\n"
+             "print(started_line(c.pid, 'node-1'), flush=True)\n"
+             "print('env', os.environ['ROS_DOMAIN_ID'], os.environ['EXTRA'], flush=True)\n"
+             "signal.signal(signal.SIGINT, lambda *_: sys.exit(0))\n"
+             "time.sleep(120)\n")
+
+
+def test_a_session_captures_output_and_stops_what_bringup_announced():
+    from twipr_bringup.session.graph_session import GraphSession
+
+    session = GraphSession([], domain=7, env={"EXTRA": "x"}, capture=True, clients=False)
+    session.argv = [sys.executable, "-c", ANNOUNCES]  # the stand-in, on the same path
+    session.start()
+    deadline = time.monotonic() + 30.0
+    while not any(ln.startswith("env") for ln in session.lines):
+        assert time.monotonic() < deadline and session.proc.poll() is None, session.output
+        time.sleep(0.02)
+    bringup, node = session.pids()
+    assert bringup == session.proc.pid and pid_alive(node)
+    assert "env 7 x" in session.output  # the domain and the extra environment reach it
+    assert session.stop() == 0 and session.context is None  # no clients were made
+    assert _gone(node), "a node bringup announced outlived the session's stop"
+    assert session.stop() == 0  # a second stop is harmless

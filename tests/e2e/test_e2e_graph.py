@@ -52,13 +52,14 @@ from rclpy.task import Future  # noqa: E402
 
 from twipr_bringup import graph  # noqa: E402
 from twipr_bringup.graph import NODES  # noqa: E402
-from twipr_bringup.launch.supervisor import LineCollector, pid_alive  # noqa: E402
+from twipr_bringup.launch.supervisor import pid_alive  # noqa: E402
 from twipr_bringup.metrics import (  # noqa: E402
     METRIC_KEYS,
     PAPER_BAR,
     check_bar,
     run_metrics,
 )
+from twipr_bringup.processes import LineCollector  # noqa: E402
 from twipr_msgs_py import topics as tp  # noqa: E402
 from twipr_msgs_py.cdr import leading_stamp_ns  # noqa: E402
 from twipr_msgs_py.convert import (  # noqa: E402

@@ -34,7 +34,7 @@ pytestmark = [pytest.mark.e2e, pytest.mark.ros]
 
 import rclpy  # noqa: E402
 
-from twipr_bringup.launch.supervisor import LineCollector  # noqa: E402
+from twipr_bringup.processes import LineCollector  # noqa: E402
 from twipr_msgs_py import topics as tp  # noqa: E402
 from twipr_msgs_py.health import ERROR, OK  # noqa: E402
 

@@ -28,7 +28,7 @@ from test_integrity import WALL, Watch, _pids, _wait
 
 pytestmark = [pytest.mark.e2e, pytest.mark.ros]
 
-from twipr_bringup.launch.supervisor import LineCollector  # noqa: E402
+from twipr_bringup.processes import LineCollector  # noqa: E402
 from twipr_msgs_py import topics as tp  # noqa: E402
 from twipr_msgs_py.health import ERROR, OK  # noqa: E402
 

@@ -22,8 +22,7 @@ from typing import Any
 
 from twipr_bringup.bench.modes import GOAL, Domains, Mode, _log, _median, _ros_env_defaults
 from twipr_bringup.graph import NODES
-from twipr_bringup.launch.supervisor import LineCollector
-from twipr_bringup.processes import signal_group, start_group
+from twipr_bringup.session.graph_session import BRINGUP, GraphSession
 
 __all__ = [
     "GraphRun",
@@ -166,27 +165,25 @@ class Observer:
 
 _PUBLISHED = re.compile(r"\[(\w+)\]: published: (.*)$")
 _FINAL = re.compile(r"\[(\w+)\]: final: (\d+) of (\d+) (.*)$")
-_PID = re.compile(r"process started with pid \[(\d+)\]: (\S+)")
 
 
 class GraphRun:
-    """One `twipr-bringup` process (own process group) and its Observer."""
+    """One `twipr-bringup` (a `GraphSession`: its own process group, its output read as it
+    comes, no clients) and the Observer on a Context of the bench's own."""
 
     def __init__(self, args: Sequence[str], domain: int, ground_truth: bool = False,
                  env: Mapping[str, str] | None = None) -> None:
         self.args = list(args)
         self.domain = domain
-        env = dict(os.environ, **(env or {}), ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
         _ros_env_defaults()
-        env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        self.t_start = time.monotonic()
-        self.proc = start_group(
-            [sys.executable, "-m", "twipr_bringup.launch.bringup", *self.args], env=env,
-            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            text=True, errors="replace")
+        self.session = GraphSession(self.args, domain=domain, capture=True, clients=False,
+                                    env={**(env or {}), "PYTHONUNBUFFERED": "1"})
+        self.session.start()
+        assert self.session.proc is not None
+        self.proc = self.session.proc
+        self.t_start = self.session.t_start
         _LIVE.add(self)
-        self.collected = LineCollector(self.proc)
-        self.lines = self.collected.lines
+        self.lines = self.session.lines
         self.obs: Observer | None = None
         try:
             self.obs = Observer(domain, ground_truth)
@@ -197,10 +194,7 @@ class GraphRun:
 
     @property
     def output(self) -> str:
-        return self.collected.output
-
-    def child_pids(self) -> list[int]:
-        return [int(m.group(1)) for ln in list(self.lines) if (m := _PID.search(ln))]
+        return self.session.output
 
     def drive(self, until: Callable[[Observer], bool], listeners: int, timeout: float,
               poll: float = 0.02) -> bool:
@@ -223,28 +217,19 @@ class GraphRun:
         """SIGINT to bringup (it stops its nodes in order), SIGKILL if it hangs."""
         if self.obs is not None:
             self.obs.close()
-        if self.proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(self.proc.pid, signal.SIGINT)
-            try:
-                self.proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                _log(f"twipr-bringup {' '.join(self.args)} did not stop: killing it")
-        self.kill()
-        self.rc = self.proc.returncode
+        self.session.stop_timeout = timeout
+        self.rc = self.session.stop()
+        if self.rc in (None, -signal.SIGKILL):
+            _log(f"twipr-bringup {' '.join(self.args)} did not stop: killed it")
+        _LIVE.discard(self)
         return self.rc
 
     def kill(self) -> None:
         """SIGKILL whatever is left of this graph (bringup's and every node's group)."""
         if self.obs is not None:
             self.obs.close()
-        for pid in [self.proc.pid, *self.child_pids()]:
-            signal_group(pid, signal.SIGKILL)
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            self.proc.wait(timeout=5.0)
+        self.session.kill()
         _LIVE.discard(self)
-        if self.proc.stdout is not None and self.collected.join():
-            self.proc.stdout.close()
 
     def published(self) -> dict[str, int]:
         return published_counts(self.lines)
@@ -393,8 +378,7 @@ _HELP: list[str] = []
 
 def _bringup_help() -> str:
     if not _HELP:
-        r = subprocess.run([sys.executable, "-m", "twipr_bringup.launch.bringup", "--help"],
-                           capture_output=True, text=True, timeout=60)
+        r = subprocess.run([*BRINGUP, "--help"], capture_output=True, text=True, timeout=60)
         _HELP.append(r.stdout)
     return _HELP[0]
 

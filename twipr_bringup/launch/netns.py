@@ -17,8 +17,7 @@ import sys
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
-from twipr_bringup.launch.supervisor import LineCollector
-from twipr_bringup.processes import start_group, stop_group
+from twipr_bringup.processes import LineCollector, start_group, stop_group
 from twipr_msgs_py.dds import apply_loopback_profile
 from twipr_msgs_py.errors import TwiprError
 

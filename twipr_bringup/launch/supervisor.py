@@ -28,7 +28,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TextIO
 
-from twipr_bringup.processes import signal_group, start_group
+from twipr_bringup.processes import signal_group, start_group, started_line
 from twipr_msgs_py.errors import TwiprError
 
 __all__ = [
@@ -209,7 +209,7 @@ class Supervisor:
             return None
 
     def _watch(self, label: str, proc: subprocess.Popen[bytes]) -> None:
-        self.log(f"process started with pid [{proc.pid}]: {label}")
+        self.log(started_line(proc.pid, label))
         t = threading.Thread(target=self._relay, args=(label, proc.stdout),
                              name=f"relay-{label}", daemon=True)
         t.start()
@@ -373,28 +373,3 @@ class StallDetector:
                 self.stale.add(name)
                 out.append((name, now - t))
         return out
-
-
-class LineCollector:
-    """The merged stdout/stderr of a child process, line by line, read in a daemon thread
-    (so the child never blocks on a full pipe). `lines` grows while it runs."""
-
-    def __init__(self, proc: subprocess.Popen) -> None:
-        self.proc = proc
-        self.lines: list[str] = []
-        self._thread = threading.Thread(target=self._read, daemon=True)
-        self._thread.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip("\n"))
-
-    @property
-    def output(self) -> str:
-        return "\n".join(self.lines)
-
-    def join(self, timeout: float = 5.0) -> bool:
-        """Wait until the child closed its output; True if it did."""
-        self._thread.join(timeout=timeout)
-        return not self._thread.is_alive()
