@@ -28,7 +28,7 @@ from rclpy.executors import SingleThreadedExecutor
 from strict_bag import private_domain, rosbags_read
 
 from twipr_bringup.bag.metadata import read_metadata
-from twipr_bringup.bag.reader import BagReader, BagTruncatedWarning
+from twipr_bringup.bag.reader import RUN_RECORD, BagReader, BagTruncatedWarning, parse_run_info
 from twipr_msgs_py import convert, topics
 
 pytestmark = pytest.mark.ros
@@ -147,6 +147,11 @@ def test_hard_killed_recorder_leaves_a_readable_prefix(own_domain: tuple[Context
             for t in meta["topics_with_message_count"]} == {n: len(v) for n, v in
                                                               strict.items()}
     assert fixed.run_info["pi_design"] == "mo" and fixed.run_info["seed"] == 11
+    # ... and that from the MCAP file's own metadata record, not the rewritten yaml
+    records = [parse_run_info(r) for f in fixed.files for name, r in f.metadata_records
+               if name == RUN_RECORD]
+    assert records, "no run record in the reindexed MCAP file"
+    assert records[-1]["pi_design"] == "mo" and records[-1]["seed"] == 11
 
 
 def _readable_count(bag: Path, topic: str) -> int:

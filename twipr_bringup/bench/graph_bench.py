@@ -477,26 +477,33 @@ def two_hosts_figure(figs: dict[str, Any], det: dict[str, Any], how: dict[str, s
     """Lockstep over two emulated hosts: plant and current PI in one network namespace,
     estimator and LQR in the other (UDP over a veth pair), the 1 m goal; the plant's own
     closing line gives sim s per wall s. Needs root; otherwise a note says why not."""
-    from twipr_bringup.launch.netns import Bringup, cannot_build, two_hosts
+    from twipr_bringup.launch.netns import cannot_build, two_hosts
 
     reason = cannot_build()
     if reason:
         notes.append(f"no two-host row: {reason}")
         return
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    env = {"ROS_DOMAIN_ID": str(domain)}
     with two_hosts() as (a, b):
-        host_a = Bringup(a, env, "--nodes", "twipr_plant,twipr_current_pi", "--wait-for-goal")
-        host_b = Bringup(b, env, "--nodes", "twipr_estimator,twipr_lqr", "--wait-for-goal")
+        hosts = [GraphSession(["--network", "subnet", "--peer", h.peer, "--nodes", nodes,
+                               "--wait-for-goal"], prefix=h.argv(), env=env, capture=True,
+                              clients=False, stop_timeout=60.0)
+                 for h, nodes in ((a, "twipr_plant,twipr_current_pi"),
+                                  (b, "twipr_estimator,twipr_lqr"))]
         try:
+            for host in hosts:
+                host.start()
             r = subprocess.run(b.argv(sys.executable, "-m", "twipr_bringup.tools.goal",
                                       "1.0", "0.0",
-                                      "--wait", "--timeout", "150"), env=b.env(env),
+                                      "--wait", "--timeout", "150"),
+                               env=b.env(dict(os.environ, **env)),
                                capture_output=True, text=True, timeout=240)
-            host_a.stop()
-            host_b.stop()
+            for host in hosts:
+                host.stop()
         finally:
-            host_a.kill()
-            host_b.kill()
+            for host in hosts:
+                host.kill()
+    host_a = hosts[0]
     m = _FINAL_RTF.search(host_a.output)
     if r.returncode != 0 or m is None:
         raise RuntimeError(f"two-host run failed (twipr-goal exit {r.returncode}): "

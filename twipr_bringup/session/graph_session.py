@@ -55,6 +55,8 @@ class GraphSession:
     env : more environment variables for bringup (over this process's).
     capture : read bringup's output (text) line by line into `lines` (instead of `log`).
     clients : False: no Context and no goal client (a caller that observes on its own).
+    prefix : a command bringup runs under (e.g. `twipr_bringup.launch.netns.Host.argv()`:
+        inside a network namespace); it must exec bringup, not fork it.
 
     Use as a context manager, or `start()` and `stop()`.
     """
@@ -62,8 +64,9 @@ class GraphSession:
     def __init__(self, args: Sequence[str], *, name: str = "twipr_session",
                  log: Path | None = None, stop_timeout: float = 40.0,
                  domain: int | None = None, env: Mapping[str, str] | None = None,
-                 capture: bool = False, clients: bool = True) -> None:
-        self.argv = [*BRINGUP, *args]
+                 capture: bool = False, clients: bool = True,
+                 prefix: Sequence[str] = ()) -> None:
+        self.argv = [*prefix, *BRINGUP, *args]
         self.name = name
         self.log = log
         self.stop_timeout = stop_timeout
