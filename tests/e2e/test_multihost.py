@@ -27,8 +27,9 @@ from rclpy.executors import ExternalShutdownException
 
 from twipr_bringup.graph import NODES, RECORDER
 from twipr_bringup.launch import bringup
-from twipr_bringup.launch.netns import Bringup, cannot_build
+from twipr_bringup.launch.netns import Host, cannot_build
 from twipr_bringup.launch.netns import two_hosts as netns_hosts
+from twipr_bringup.session.graph_session import GraphSession
 from twipr_msgs_py import topics as tp
 from twipr_msgs_py.cdr import leading_stamp_ns
 
@@ -151,6 +152,13 @@ def published(output: str) -> Counter:
 GOAL_X = 0.4  # [m]
 
 
+def _bringup(host: Host, env: dict[str, str], *args: str) -> GraphSession:
+    """`twipr-bringup --network subnet --peer OTHER ARGS` on `host`, output collected."""
+    return GraphSession(["--network", "subnet", "--peer", host.peer, *args],
+                        prefix=host.argv(), env=env, capture=True, clients=False,
+                        stop_timeout=60.0).start()
+
+
 @pytest.mark.e2e
 def test_the_graph_split_over_two_hosts_moves_as_on_one(two_hosts, tmp_path):
     # a 0.4 m move (half the sim time of the 1 m one): the point is the equality
@@ -164,10 +172,10 @@ def test_the_graph_split_over_two_hosts_moves_as_on_one(two_hosts, tmp_path):
     bag = tmp_path / "bag"
     common = ["--wait-for-goal", "--seed", str(SEED)]
     # each host's nodes composed in one process (fewer processes to start on 2 cores)
-    host_a = Bringup(a, env, "--composed", "--nodes", "twipr_plant,twipr_current_pi",
-                     "--expect", RECORDER.name, *common)
-    host_b = Bringup(b, env, "--composed", "--nodes", "twipr_estimator,twipr_lqr",
-                     "--record", str(bag), *common)
+    host_a = _bringup(a, env, "--composed", "--nodes", "twipr_plant,twipr_current_pi",
+                      "--expect", RECORDER.name, *common)
+    host_b = _bringup(b, env, "--composed", "--nodes", "twipr_estimator,twipr_lqr",
+                      "--record", str(bag), *common)
     try:
         goal_env = b.env(env)
         r = subprocess.run(b.argv(sys.executable, "-m", "twipr_bringup.tools.goal",

@@ -3,7 +3,8 @@
 Used by the multi-host test and the bench. `two_hosts()` builds two namespaces, each with
 its own end of one veth pair and an address private to that pair, and deletes them (and
 with them the pair) on exit, even after an error. `Host.argv(cmd)` runs a command inside
-a namespace with a /dev/shm of its own. Needs root and iproute2.
+a namespace with a /dev/shm of its own (a `GraphSession(..., prefix=host.argv())` runs
+bringup there). Needs root and iproute2.
 """
 
 from __future__ import annotations
@@ -11,17 +12,14 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
-import signal
 import subprocess
-import sys
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
-from twipr_bringup.processes import LineCollector, start_group, stop_group
 from twipr_msgs_py.dds import apply_loopback_profile
 from twipr_msgs_py.errors import TwiprError
 
-__all__ = ["Bringup", "Host", "NetnsError", "cannot_build", "two_hosts"]
+__all__ = ["Host", "NetnsError", "cannot_build", "two_hosts"]
 
 
 class NetnsError(TwiprError, RuntimeError):
@@ -94,30 +92,3 @@ def two_hosts(tag: str | None = None) -> Iterator[tuple[Host, Host]]:
     finally:
         for h in (a, b):  # deleting a namespace deletes its end of the veth, and the pair
             subprocess.run(["ip", "netns", "del", h.name], capture_output=True, timeout=20)
-
-
-class Bringup:
-    """A `twipr-bringup --network subnet --peer OTHER ...` on one host, output collected."""
-
-    def __init__(self, host: Host, env: Mapping[str, str], *args: str) -> None:
-        self.proc = start_group(
-            host.argv(sys.executable, "-m", "twipr_bringup.launch.bringup", "--network", "subnet",
-                      "--peer", host.peer, *args),
-            env=dict(env), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        self.collected = LineCollector(self.proc)
-        self.lines = self.collected.lines
-
-    @property
-    def output(self) -> str:
-        return self.collected.output
-
-    def stop(self, timeout: float = 60.0) -> int:
-        """SIGINT to its process group, SIGKILL after `timeout` [s]; the exit code."""
-        stop_group(self.proc, ((signal.SIGINT, timeout), (signal.SIGKILL, 30.0)))
-        rc = self.proc.wait()
-        self.collected.join()
-        return rc
-
-    def kill(self) -> None:
-        stop_group(self.proc, ((signal.SIGKILL, 30.0),))
-        self.proc.wait()
