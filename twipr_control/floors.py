@@ -23,6 +23,7 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 import scipy.sparse as sp
+from numpy.typing import ArrayLike
 
 from twipr_control.reference import MotorEnvelope
 
@@ -31,7 +32,7 @@ __all__ = ["floor_time", "move_feasible"]
 _IDX = [0, 1, 3, 4]  # x, θ, ẋ, θ̇ of the paper's state order
 
 
-def _discrete(A: Any, B: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
+def _discrete(A: ArrayLike, B: ArrayLike, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """ZOH discretisation of the pitch/position subsystem with the common-mode input."""
     A4 = np.asarray(A, dtype=float)[np.ix_(_IDX, _IDX)]
     b4 = np.asarray(B, dtype=float)[_IDX] @ np.array([1.0, 1.0])
@@ -42,7 +43,8 @@ def _discrete(A: Any, B: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return E[:4, :4], E[:4, 4]
 
 
-def move_feasible(A: Any, B: Any, T: float, *, distance: float = 1.0, kind: str = "rest",
+def move_feasible(A: ArrayLike, B: ArrayLike, T: float, *, distance: float = 1.0,
+                  kind: str = "rest",
                   motor: MotorEnvelope | None = None, margin: float = 0.0,
                   max_pitch: float = math.radians(3.0), max_current: float = 1.5,
                   band: float = 0.02, tail: float = 3.0, dt: float = 0.01) -> bool:
@@ -114,8 +116,8 @@ def move_feasible(A: Any, B: Any, T: float, *, distance: float = 1.0, kind: str 
     return res.status == 0
 
 
-def floor_time(A: Any, B: Any, *, lo: float = 1.0, hi: float = 8.0, tol: float = 0.01,
-               **kwargs: Any) -> float:
+def floor_time(A: ArrayLike, B: ArrayLike, *, lo: float = 1.0, hi: float = 8.0,
+               tol: float = 0.01, **kwargs: Any) -> float:
     """The shortest feasible T [s] of `move_feasible` (same keywords), by bisection to
     `tol` [s] between `lo` (infeasible) and `hi` (feasible). Raises ValueError if `hi`
     is infeasible."""

@@ -47,6 +47,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import scipy.linalg
+from numpy.typing import ArrayLike
 
 from twipr_control.reference import (
     MotorEnvelope,
@@ -140,7 +141,7 @@ class LqrDesign:
             object.__setattr__(self, "K_i", np.zeros(self.K.shape[0]))
 
 
-def _as_weight(W: Any, n: int, name: str) -> np.ndarray:
+def _as_weight(W: ArrayLike, n: int, name: str) -> np.ndarray:
     """Coerce a weight to an (n, n) float matrix; a 1-D sequence (or scalar) is a diagonal."""
     try:
         arr = np.asarray(W, dtype=float)
@@ -171,7 +172,8 @@ def _check_stabilisable(A: np.ndarray, B: np.ndarray) -> None:
                 )
 
 
-def design_lqr(A: Any, B: Any, Q: Any = DEFAULT_Q, R: Any = DEFAULT_R) -> LqrDesign:
+def design_lqr(A: ArrayLike, B: ArrayLike, Q: ArrayLike = DEFAULT_Q,
+               R: ArrayLike = DEFAULT_R) -> LqrDesign:
     """Continuous-time LQR (paper eq. 25-27) for `q̇ = A q + B u`, regulator `u = −K q`.
 
     A: (n, n), B: (n, m); Q: (n, n) symmetric positive semi-definite or its diagonal;
@@ -225,7 +227,8 @@ def design_lqr(A: Any, B: Any, Q: Any = DEFAULT_Q, R: Any = DEFAULT_R) -> LqrDes
     return LqrDesign(K=K, S=S, poles=poles, Q=Q, R=R)
 
 
-def design_lqr_integral(A: Any, B: Any, Q: Any = DEFAULT_Q, R: Any = DEFAULT_R,
+def design_lqr_integral(A: ArrayLike, B: ArrayLike, Q: ArrayLike = DEFAULT_Q,
+                        R: ArrayLike = DEFAULT_R,
                         integral_weight: float = DEFAULT_INTEGRAL_WEIGHT) -> LqrDesign:
     """LQR with integral action on the position x (state 0), designed as an augmented LQR.
 
@@ -265,7 +268,7 @@ def design_lqr_integral(A: Any, B: Any, Q: Any = DEFAULT_Q, R: Any = DEFAULT_R,
                      K_i=d.K[:, 0].copy(), integral_weight=q_i)
 
 
-def augment_integral(A: Any, B: Any) -> tuple[np.ndarray, np.ndarray]:
+def augment_integral(A: ArrayLike, B: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """The model with the integrator ξ̇ = x in front: (A_a (n+1, n+1), B_a (n+1, m)).
 
     State [ξ, x, θ, ψ, ẋ, θ̇, ψ̇], ξ = ∫(x − x_ref) dt [m s]; the reference's part of ξ̇
@@ -304,7 +307,7 @@ class LqrParams(Section):
         "+-this per motor (the integrator also stops while a setpoint is clipped)",
         0.0, 100.0)
 
-    def design(self, A: Any, B: Any) -> LqrDesign:
+    def design(self, A: ArrayLike, B: ArrayLike) -> LqrDesign:
         """`design_lqr_integral(A, B, diag(q), diag(r), integral_weight)` (q_ξ = 0: the
         plain `design_lqr`)."""
         return design_lqr_integral(A, B, np.diag(self.q), np.diag(self.r),
@@ -333,8 +336,8 @@ class LqrController:
     __slots__ = ("_k", "_ki", "_xi_max", "current_limit", "dt", "integral_limit",
                  "saturated", "xi")
 
-    def __init__(self, K: Any, current_limit: float = DEFAULT_CURRENT_LIMIT,
-                 K_i: Any = None, dt: float = 0.0,
+    def __init__(self, K: ArrayLike, current_limit: float = DEFAULT_CURRENT_LIMIT,
+                 K_i: ArrayLike | None = None, dt: float = 0.0,
                  integral_limit: float = DEFAULT_INTEGRAL_LIMIT) -> None:
         if K_i is None:
             K_i = getattr(K, "K_i", None)

@@ -50,6 +50,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from twipr_msgs_py.errors import ParameterError, TwiprError
 from twipr_msgs_py.geometry import wrap_angle
@@ -482,7 +483,7 @@ class ReferenceGenerator:
     bound, only pitch and current). Raises `ReferenceParamsError`.
     """
 
-    def __init__(self, A: Any, B: Any, params: ReferenceParams | None = None,
+    def __init__(self, A: ArrayLike, B: ArrayLike, params: ReferenceParams | None = None,
                  pose0: Sequence[float] = (0.0, 0.0, 0.0), t0: float = 0.0,
                  motor: MotorEnvelope | None = None) -> None:
         A = np.asarray(A, dtype=float)
