@@ -47,13 +47,17 @@ import bisect
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from twipr_msgs_py.errors import ParameterError, TwiprError
 from twipr_msgs_py.geometry import wrap_angle
 from twipr_msgs_py.params.schema import Section, param
+
+if TYPE_CHECKING:
+    from twipr_sim.params import RobotPhysics
 
 __all__ = [
     "FLOOR_1M_BAND_S",
@@ -158,7 +162,7 @@ class MotorEnvelope:
     supply_voltage: float  # [V]
 
     @classmethod
-    def from_model(cls, model: Any) -> MotorEnvelope:
+    def from_model(cls, model: RobotPhysics) -> MotorEnvelope:
         """From a `ModelParams` or `RobotParams` (fields armature_resistance, ...)."""
         return cls(float(model.armature_resistance), float(model.armature_inductance),
                    float(model.torque_constant), float(model.wheel_radius),
@@ -479,7 +483,7 @@ class ReferenceGenerator:
     bound, only pitch and current). Raises `ReferenceParamsError`.
     """
 
-    def __init__(self, A: Any, B: Any, params: ReferenceParams | None = None,
+    def __init__(self, A: ArrayLike, B: ArrayLike, params: ReferenceParams | None = None,
                  pose0: Sequence[float] = (0.0, 0.0, 0.0), t0: float = 0.0,
                  motor: MotorEnvelope | None = None) -> None:
         A = np.asarray(A, dtype=float)
