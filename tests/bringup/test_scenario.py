@@ -256,7 +256,7 @@ def test_cli_json_and_exit_codes(tmp_path, capsys):
 
 
 def test_compare_writes_figures_and_table_from_the_design_report(tmp_path, monkeypatch):
-    from twipr_bringup.offline.compare import compare, format_table
+    from twipr_bringup.offline.compare import PUBLISHED_ROBUST, compare, format_table
     from twipr_control import design_cli
     from twipr_control.design_cli import PAPER_TABLE2
     from twipr_control.pi_design import DESIGN_NAMES
@@ -272,18 +272,30 @@ def test_compare_writes_figures_and_table_from_the_design_report(tmp_path, monke
     sc = load_scenario(_write(tmp_path, GOOD))
     out = tmp_path / "cmp"
     table = compare(sc, out, processes=1)
-    assert list(table["designs"]) == list(DESIGN_NAMES)
+    assert list(table["designs"]) == [*DESIGN_NAMES, PUBLISHED_ROBUST]
     for f in ("compare_position.png", "compare_pitch.png", "compare_yaw.png",
               "hardware_steps.png", "current_tracking.png", "compare.md", "compare.html",
               "compare.json"):
         assert (out / f).stat().st_size > 0, f
     (path, rep), = reports
     assert path == str(out / "params.yaml")
-    for d, v in table["designs"].items():
+    for label, v in table["designs"].items():
+        d = "robust" if label == PUBLISHED_ROBUST else label
         hw = rep["current_pi"][d]["hardware"]
+        if label == PUBLISHED_ROBUST:  # the paper's printed gains, not the delay-aware ones
+            hw = hw["compare"]["continuous_gains"]
+            assert v["table2"]["this_model"]["method"] == "backward_euler"
         assert v["table2"]["this_model"]["overshoot_pct"] == hw["overshoot_pct"]
         assert v["table2"]["paper_test"]["t2_ms"] == PAPER_TABLE2[d]["test"][0]
         assert v["run"]["pitch_rate_rms_deg_s"] > 0.0
+    # the published robust gains are not the delay-aware design that the default runs
+    assert table["designs"]["robust"]["table2"]["this_model"]["method"] != "backward_euler"
+    published = ClosedLoop(pi="robust", seed=sc.seeds[0], config={
+        **sc.config, "current_pi": {**sc.config.get("current_pi", {}),
+                                    "robust_method": "backward_euler"}}).run(
+        duration=sc.duration, goals=[(0.0, sc.goals[0].pose)]).metrics()
+    assert table["designs"][PUBLISHED_ROBUST]["run"]["pitch_max_deg"] == \
+        published["pitch_max_deg"]
     single = ClosedLoop(pi="ga", seed=sc.seeds[0], config=sc.config).run(
         duration=sc.duration, goals=[(0.0, sc.goals[0].pose)]).metrics()
     assert table["designs"]["ga"]["run"]["pitch_max_deg"] == single["pitch_max_deg"]

@@ -1,11 +1,15 @@
-"""`twipr-compare SCENARIO [--out DIR] [--json] [--seed N]`: robust, MO and GA on one scenario.
+"""`twipr-compare SCENARIO [--out DIR] [--json] [--seed N]`: the current-PI designs on one scenario.
 
-Runs the scenario (a file or a shipped name, e.g. `line_1m`) once per current-PI design,
-ROS-free, with the same seed and parameters, and writes to DIR (default
+Runs the scenario (a file or a shipped name, e.g. `line_1m`) once per compared design
+(`COMPARED`), ROS-free, with the same seed and parameters: the paper's three as the
+paper gives them (robust-published: its printed robust gains run by backward Euler;
+MO and GA: their published gains), none redesigned for a delay the paper could not
+know, and this project's own delay-aware robust design ("robust",
+current_pi.robust_method: delay) as a fourth. It writes to DIR (default
 runs/compare-NAME-TIME):
 
 - the overlays of the paper's Fig. 18-20: compare_position.png, compare_pitch.png,
-  compare_yaw.png (`twipr_bringup.review.figures.overlay_figures`, three designs in one
+  compare_yaw.png (`twipr_bringup.review.figures.overlay_figures`, every design in one
   axes each);
 - the current loop: hardware_steps.png, each design's unit current step as it runs on
   the modelled hardware (the gains that run, robot.current_loop_delay_samples of delay,
@@ -17,7 +21,7 @@ runs/compare-NAME-TIME):
   Sec. 5.2's figures: pitch and yaw range, time to goal, smoothness (RMS pitch rate,
   RMS jerk), current-loop overshoot and tracking error in the run.
 
-Exit 0 when the three runs ran (whatever they show), 2 on a bad scenario or option.
+Exit 0 when the runs ran (whatever they show), 2 on a bad scenario or option.
 """
 
 from __future__ import annotations
@@ -49,7 +53,36 @@ from twipr_bringup.progress import progress_bar
 from twipr_control.pi_design import DESIGN_NAMES
 from twipr_msgs_py.cli import OneLineParser, integer_in, quiet_cli
 
-__all__ = ["compare", "format_table", "main", "run_data", "smoothness"]
+__all__ = ["COMPARED", "PUBLISHED_ROBUST", "compare", "format_table", "main", "run_data",
+           "smoothness"]
+
+PUBLISHED_ROBUST = "robust-published"
+"""The label of the paper's printed robust gains run by backward Euler."""
+
+COMPARED: tuple[tuple[str, str, str | None], ...] = (
+    *((d, d, None) for d in DESIGN_NAMES),
+    (PUBLISHED_ROBUST, "robust", "backward_euler"),
+)
+"""What `twipr-compare` runs: (label, current-PI design, current_pi.robust_method or None
+for the configuration's own). "robust" is the configuration's robust PI (by default the
+project's delay-aware design); robust-published the paper's gains as printed."""
+
+DESIGN_NOTE = ("robust: this project's robust PI as configured (current_pi.robust_method; "
+               "by default designed for the driver's delay); robust-published: the paper's "
+               "printed robust gains by backward Euler; mo, ga: the published gains. Only "
+               "robust knows the delay.")
+"""The labels, said under the tables."""
+
+
+def _with_robust_method(sc: Scenario, method: str | None) -> Scenario:
+    """The scenario with current_pi.robust_method set to `method` (None: as it is)."""
+    import dataclasses
+
+    if method is None:
+        return sc
+    cfg = dict(sc.config)
+    cfg["current_pi"] = {**dict(cfg.get("current_pi") or {}), "robust_method": method}
+    return dataclasses.replace(sc, config=cfg)
 
 
 def run_data(log: RunLog, label: str) -> Any:
@@ -117,12 +150,14 @@ def hardware_step_figure(cfg: Mapping[str, Any], path: Path) -> Path:
     model = load_model(cfg)
     delay = robot.current_loop_delays[0]  # the left wheel's (both unless derived apart)
     fig, (ax,) = new_figure()
-    for n, design in enumerate(DESIGN_NAMES):
-        pi = current_pi_for_model(model, cfg.get("current_pi"), p.sim.dt, design,
-                                  driver_delay=delay)
+    for n, (label, design, method) in enumerate(COMPARED):
+        pi_cfg = dict(cfg.get("current_pi") or {})
+        if method is not None:
+            pi_cfg["robust_method"] = method
+        pi = current_pi_for_model(model, pi_cfg, p.sim.dt, design, driver_delay=delay)
         r = discrete_step_response(pi, robot.k, robot.T, duration=6e-3, delay=delay)
         c = COLORS[n % len(COLORS)]
-        ax.plot(r.t_fine * 1e3, r.i_fine, lw=1.2, color=c, label=f"{design} ({pi.gains.method})")
+        ax.plot(r.t_fine * 1e3, r.i_fine, lw=1.2, color=c, label=f"{label} ({pi.gains.method})")
         ax.plot(r.t * 1e3, r.i, "o", ms=3, color=c)
     for v in (0.98, 1.02):
         ax.axhline(v, color="grey", ls=":", lw=1)
@@ -175,16 +210,17 @@ def with_params(sc: Scenario, params_file: str | Path) -> Scenario:
 def compare_steps(n_beside: int = 0) -> int:
     """Progress steps of a comparison with `n_beside` more configurations: every run, the
     design report, the figures, the tables."""
-    return len(DESIGN_NAMES) * (1 + n_beside) + 3
+    return len(COMPARED) * (1 + n_beside) + 3
 
 
 def compare(sc: Scenario, out: Path, seed: int | None = None,
             processes: int | None = None,
             beside: Mapping[str, Scenario] | None = None,
             progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Run the three designs on `sc`, write the figures and tables to `out`, return the
-    table as a JSON-ready dict. beside: more configurations by name (`with_params`), each
-    run with the three designs too and labelled "NAME: design"; progress(step): after each
+    """Run the compared designs (`COMPARED`) on `sc`, write the figures and tables to
+    `out`, return the table as a JSON-ready dict. beside: more configurations by name
+    (`with_params`), each run with every design too and labelled "NAME: design";
+    progress(step): after each
     of `compare_steps(len(beside))` steps. Raises ScenarioError."""
     from twipr_bringup.review import figures
     from twipr_bringup.review.current_loop import current_loop_metrics
@@ -194,9 +230,10 @@ def compare(sc: Scenario, out: Path, seed: int | None = None,
     out.mkdir(parents=True, exist_ok=True)
     step = progress or (lambda name: None)
     cases = [("", sc), *(beside or {}).items()]
-    specs = [(name, c, d) for name, c in cases for d in DESIGN_NAMES]
-    labels = [f"{name}: {d}" if name else d for name, _, d in specs]
-    logs: list[RunLog] = run_batch([c.run_spec(d, seed) for _, c, d in specs],
+    specs = [(name, _with_robust_method(c, method), d, shown) for name, c in cases
+             for shown, d, method in COMPARED]
+    labels = [f"{name}: {shown}" if name else shown for name, _, _, shown in specs]
+    logs: list[RunLog] = run_batch([c.run_spec(d, seed) for _, c, d, _ in specs],
                                    processes=processes,
                                    progress=lambda done, n: step(f"run {done}/{n}")
                                    )  # type: ignore[assignment]
@@ -215,10 +252,14 @@ def compare(sc: Scenario, out: Path, seed: int | None = None,
     paths.append(tracking_figure(logs, labels, out / "current_tracking.png"))
     step("figures")
     designs: dict[str, Any] = {}
-    for (name, c, d), label, log, run in zip(specs, labels, logs, runs, strict=True):
+    for (name, c, d, shown), label, log, run in zip(specs, labels, logs, runs, strict=True):
         m = log.metrics()
         cl = current_loop_metrics(run, supply, limit)
         hw = reports[name]["current_pi"][d]["hardware"]
+        if shown == PUBLISHED_ROBUST:  # the report's robust PI with the continuous gains
+            hw = {**hw, **hw["compare"]["continuous_gains"],
+                  **({"right": {**hw["right"], **hw["right"]["compare"]["continuous_gains"]}}
+                     if "right" in hw else {})}
         wheels = [cl[w] for w in ("left", "right")]
         rms = [w["tracking_rms_a"] for w in wheels if w.get("tracking_rms_a") is not None]
         mx = [w["tracking_max_a"] for w in wheels if w.get("tracking_max_a") is not None]
@@ -251,6 +292,7 @@ def compare(sc: Scenario, out: Path, seed: int | None = None,
             },
         }
     table = _clean({"scenario": sc.to_dict(), "seed": seed, "designs": designs,
+                    "design_note": DESIGN_NOTE,
                     "configurations": [name or "default" for name, _ in cases],
                     "delay_samples": rep["hardware_model"]["delay_samples"],
                     "delays_samples": rep["hardware_model"]["delays_samples"],
@@ -313,7 +355,8 @@ def format_table(table: Mapping[str, Any]) -> str:
             f"{_f(_ma(r['current_tracking_rms_a']), '.2f')} / "
             f"{_f(_ma(r['current_tracking_max_a']), '.1f')}"
             f" | {'met' if r['met'] else 'NOT met'} |")
-    out += ["", "(run's steps: setpoint changes of at least "
+    out += ["", table.get("design_note", DESIGN_NOTE), "",
+            "(run's steps: setpoint changes of at least "
             f"{1e3 * next(iter(ds.values()))['run']['current_step_min_a']:g} mA, as "
             "twipr-review counts them; – = the run has none)"]
     return "\n".join(out)
@@ -353,7 +396,8 @@ _seed = integer_in(0)
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of `twipr-compare`; returns the exit status."""
     p = OneLineParser(prog="twipr-compare", description=(
-        "Run the robust, MO and GA current PIs on one scenario (ROS-free) and write the "
+        "Run the paper's three current PIs as published (robust-published, MO, GA) and "
+        "this project's delay-aware robust PI on one scenario (ROS-free) and write the "
         "Fig. 18-20 overlays, the current-loop figures and one table (Table 2, Sec. 5.2)."))
     p.add_argument("scenario", metavar="SCENARIO",
                    help="scenario YAML or a shipped name (twipr-scenario --list)")
