@@ -17,7 +17,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, ClassVar, cast
+from typing import Any, ClassVar, Self
 
 from twipr_msgs_py.errors import ParameterError
 from twipr_msgs_py.params.file import flatten, read_params_file, unflatten
@@ -30,9 +30,11 @@ __all__ = [
     "DriverDelay",
     "ParameterError",
     "RobotParams",
+    "RobotPhysics",
     "SensorParams",
     "SimParams",
     "TwiprParams",
+    "derived_current_loop_delays",
     "load_params",
     "params_from_mapping",
 ]
@@ -50,8 +52,10 @@ discharge cut-off, 4.2 V full; 3.7 V (the nominal cell) near half charge."""
 
 
 @dataclass(frozen=True)
-class RobotParams(Section):
-    """Physical parameters of the robot; defaults are the paper's (Sec. 4.2, eq. 16).
+class RobotPhysics(Section):
+    """The robot's physics as the paper models it (Sec. 4.2, eq. 16): the fields the
+    simulated robot (`RobotParams`, the `robot` section) and the controllers' model of it
+    (`twipr_sim.model.ModelParams`, the `model` section) share, declared once here.
 
     YAML name -> paper symbol: body_mass M, wheel_mass m, com_height l (axle to body
     centre of mass), track_width d, wheel_radius r, gravity g, viscous_friction C (per
@@ -59,23 +63,9 @@ class RobotParams(Section):
     wheel, after the 1/34 gear; also the back-EMF constant in SI units),
     armature_resistance R, armature_inductance L (eq. 16: 1/R = 0.13919 S,
     L/R = 1.23e-4 s). An optional point payload of payload_mass at payload_height above
-    the axle is folded into the effective M, l and body inertias; floor_slope tilts the
-    floor (rising along the odom +X axis). current_loop_delay_samples is the motor
-    driver's sensing + computation delay D [samples of the 0.25 ms current-loop period]:
-    the voltage computed from the current sample of t_k is applied from t_k + D·Ts
-    (default 0.5, chosen from the paper's Table 2 test column; docs/current_loop.md).
-    The per-motor *_scale factors give the simulated left and right motors their own
-    errors of R and K_m (only the plant uses them: the properties R, Km stay nominal);
-    body_contact_pitch is where the body rests on the floor (docs/plant.md). The robot as
-    hardware (docs/plant.md): rotor_inertia with gear_ratio, gear_efficiency,
-    coulomb_friction (friction_smoothing_speed) and stiction_torque (stribeck_speed), the
-    battery (battery_cells,
-    battery_state_of_charge, battery_internal_resistance) and the PWM driver (pwm_levels,
-    pwm_frequency, driver_dead_time, driver_on_resistance); each is off at its default
-    and unknown to the controllers' `model` section.
+    the axle is folded into the effective M, l and body inertias. The paper's symbols
+    are read-only properties. A base, not a section of its own (no `SECTION`).
     """
-
-    SECTION: ClassVar[str] = "robot"
 
     body_mass: float = param(0.5, "kg", "pendulum body mass M", 1e-3, 1e4)
     wheel_mass: float = param(0.04, "kg", "mass m of one wheel", 1e-4, 1e4)
@@ -94,6 +84,126 @@ class RobotParams(Section):
     supply_voltage: float = param(11.1, "V", "battery voltage, motor voltage limit", 0.1, 1000.0)
     payload_mass: float = param(0.0, "kg", "extra point mass on the body axis", 0.0, 1e4)
     payload_height: float = param(0.0, "m", "height of the payload above the axle", 0.0, 10.0)
+
+    # --- paper symbols (effective values include the payload) -----------------------
+    @property
+    def M(self) -> float:
+        """Effective body mass M [kg] (body + payload)."""
+        return self.body_mass + self.payload_mass
+
+    @property
+    def m(self) -> float:
+        """Wheel mass m [kg]."""
+        return self.wheel_mass
+
+    @property
+    def l(self) -> float:  # noqa: E743 - the paper's symbol
+        """Effective axle-to-centre-of-mass distance l [m] (body + payload)."""
+        return (self.body_mass * self.com_height + self.payload_mass * self.payload_height) / (
+            self.M)
+
+    @property
+    def d(self) -> float:
+        """Track width d [m]."""
+        return self.track_width
+
+    @property
+    def r(self) -> float:
+        """Wheel radius r [m]."""
+        return self.wheel_radius
+
+    @property
+    def g(self) -> float:
+        """Gravity g [m/s^2]."""
+        return self.gravity
+
+    @property
+    def C(self) -> float:
+        """Viscous axle friction C [N m s/rad]."""
+        return self.viscous_friction
+
+    @property
+    def Km(self) -> float:
+        """Torque constant K_m at the wheel [N m/A] (= back-EMF constant [V s/rad])."""
+        return self.torque_constant
+
+    @property
+    def R(self) -> float:
+        """Armature resistance R [ohm]."""
+        return self.armature_resistance
+
+    @property
+    def L(self) -> float:
+        """Armature inductance L [H]."""
+        return self.armature_inductance
+
+    @property
+    def J(self) -> float:
+        """Wheel inertia about its axle J = m r^2 / 2 [kg m^2]."""
+        return self.m * self.r**2 / 2.0
+
+    @property
+    def K(self) -> float:
+        """Wheel inertia about a vertical diameter K = m r^2 / 4 [kg m^2]."""
+        return self.m * self.r**2 / 4.0
+
+    def _payload_inertia(self) -> float:
+        """Parallel-axis inertia [kg m^2] the payload shift adds about the joint CoM."""
+        l_eff = self.l
+        return (self.body_mass * (self.com_height - l_eff) ** 2
+                + self.payload_mass * (self.payload_height - l_eff) ** 2)
+
+    @property
+    def I1(self) -> float:
+        """Body roll inertia about its CoM, I1 = M_body d^2 / 2 (+ payload) [kg m^2]."""
+        return self.body_mass * self.d**2 / 2.0 + self._payload_inertia()
+
+    @property
+    def I2(self) -> float:
+        """Body pitch inertia about its CoM, I2 = M_body l_body^2 / 2 (+ payload) [kg m^2]."""
+        return self.body_mass * self.com_height**2 / 2.0 + self._payload_inertia()
+
+    @property
+    def I3(self) -> float:
+        """Body yaw inertia about its axis, I3 = M_body d^2 / 2 [kg m^2] (payload on axis)."""
+        return self.body_mass * self.d**2 / 2.0
+
+    @property
+    def k(self) -> float:
+        """Motor current gain k = 1/R [A/V] (eq. 15)."""
+        return 1.0 / self.R
+
+    @property
+    def T(self) -> float:
+        """Electrical time constant T = L/R [s] (eq. 15)."""
+        return self.L / self.R
+
+
+@dataclass(frozen=True)
+class RobotParams(RobotPhysics):
+    """The simulated robot (the `robot` section): `RobotPhysics` (the paper's physics,
+    defaults Sec. 4.2, eq. 16) and what only the simulated truth has.
+
+    floor_slope tilts the floor (rising along the odom +X axis).
+    current_loop_delay_samples is the motor driver's sensing + computation delay D
+    [samples of the 0.25 ms current-loop period]: the voltage computed from the current
+    sample of t_k is applied from t_k + D·Ts (default 0.5, chosen from the paper's Table 2
+    test column; docs/current_loop.md). The per-motor *_scale factors give the simulated
+    left and right motors their own errors of R and K_m (only the plant uses them: the
+    properties R, Km stay nominal); body_contact_pitch is where the body rests on the
+    floor (docs/plant.md). The robot as hardware (docs/plant.md): rotor_inertia with
+    gear_ratio, gear_efficiency, coulomb_friction (friction_smoothing_speed) and
+    stiction_torque (stribeck_speed), the battery (battery_cells, battery_state_of_charge,
+    battery_internal_resistance) and the PWM driver (pwm_levels, pwm_frequency,
+    driver_dead_time, driver_on_resistance); each is off at its default
+    and unknown to the controllers' `model` section. current_loop_delay_derived replaces
+    the fitted delay by each wheel's own, derived from ina219_conversion_time,
+    ina219_read_time, controller_compute_time and pwm_frequency (`DriverDelay`,
+    `current_loop_delays`).
+    """
+
+    SECTION: ClassVar[str] = "robot"
+
     floor_slope: float = param(
         0.0, "rad", "floor inclination, rising along odom +X", -math.pi / 4, math.pi / 4)
     current_loop_delay_samples: float = param(
@@ -159,6 +269,21 @@ class RobotParams(Section):
         0.0, "s", "H-bridge dead time per switching edge (0 = off)", 0.0, 1e-5)
     driver_on_resistance: float = param(
         0.0, "ohm", "H-bridge on-resistance, upper + lower switch (0 = off)", 0.0, 100.0)
+    # --- the current loop's timing, from which the delay is derived per wheel (off by
+    # default: current_loop_delay_samples, fitted, is the delay of both wheels) ---------
+    current_loop_delay_derived: bool = param(
+        False, "", "derive each wheel's current-loop delay from the timing below (INA219 "
+        "conversion, I2C reads left then right, compute, PWM update at pwm_frequency) "
+        "instead of current_loop_delay_samples (docs/current_loop.md)")
+    ina219_conversion_time: float = param(
+        84e-6, "s", "INA219 shunt ADC conversion window, both sensors at once (datasheet: "
+        "84e-6 at 9 bit, 148e-6 10 bit, 276e-6 11 bit, 532e-6 12 bit); its average lags "
+        "by half of it", 0.0, 0.1)
+    ina219_read_time: float = param(
+        73e-6, "s", "I2C read of one INA219's current register (about 73e-6 at 400 kHz)",
+        0.0, 0.01)
+    controller_compute_time: float = param(
+        5e-6, "s", "one wheel's PI computation and duty write after its read", 0.0, 0.01)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -173,6 +298,17 @@ class RobotParams(Section):
                 f"robot.driver_dead_time = {self.driver_dead_time!r} s is {share:.0%} of the "
                 f"PWM period at robot.pwm_frequency = {self.pwm_frequency!r} Hz (must be "
                 "< 50 %)")
+        _ = self.driver_delay  # checks the driver's timing and derived delays at the door
+
+    @property
+    def driver_delay(self) -> DriverDelay:
+        """The motor driver's current-loop timing (`DriverDelay`, the owner of the delay)."""
+        return DriverDelay(**{f.name: getattr(self, f.name) for f in fields(DriverDelay)})
+
+    @property
+    def current_loop_delays(self) -> tuple[float, float]:
+        """(D_L, D_R) [samples of Ts]: each wheel's current-loop delay (`DriverDelay.delays`)."""
+        return self.driver_delay.delays
 
     @property
     def battery_open_circuit_voltage(self) -> float:
@@ -186,53 +322,7 @@ class RobotParams(Section):
         a = soc - j
         return self.battery_cells * ((1.0 - a) * LI_ION_OCV[j] + a * LI_ION_OCV[j + 1])
 
-    # --- paper symbols (effective values include the payload) -----------------------
-    @property
-    def M(self) -> float:
-        """Effective body mass M [kg] (body + payload)."""
-        return self.body_mass + self.payload_mass
-
-    @property
-    def m(self) -> float:
-        """Wheel mass m [kg]."""
-        return self.wheel_mass
-
-    @property
-    def l(self) -> float:  # noqa: E743 - the paper's symbol
-        """Effective axle-to-centre-of-mass distance l [m] (body + payload)."""
-        return (self.body_mass * self.com_height + self.payload_mass * self.payload_height) / (
-            self.M)
-
-    @property
-    def d(self) -> float:
-        """Track width d [m]."""
-        return self.track_width
-
-    @property
-    def r(self) -> float:
-        """Wheel radius r [m]."""
-        return self.wheel_radius
-
-    @property
-    def g(self) -> float:
-        """Gravity g [m/s^2]."""
-        return self.gravity
-
-    @property
-    def C(self) -> float:
-        """Viscous axle friction C [N m s/rad]."""
-        return self.viscous_friction
-
-    @property
-    def Km(self) -> float:
-        """Torque constant K_m at the wheel [N m/A] (= back-EMF constant [V s/rad])."""
-        return self.torque_constant
-
-    @property
-    def R(self) -> float:
-        """Armature resistance R [ohm]."""
-        return self.armature_resistance
-
+    # --- the simulated motors' own errors (the plant only) ------------------------
     @property
     def R_L(self) -> float:
         """Left armature resistance of the simulated motor [ohm] (R · scale)."""
@@ -252,52 +342,6 @@ class RobotParams(Section):
     def Km_R(self) -> float:
         """Right torque / back-EMF constant of the simulated motor [N m/A] (K_m · scale)."""
         return self.Km * self.right_torque_constant_scale
-
-    @property
-    def L(self) -> float:
-        """Armature inductance L [H]."""
-        return self.armature_inductance
-
-    @property
-    def J(self) -> float:
-        """Wheel inertia about its axle J = m r^2 / 2 [kg m^2]."""
-        return self.m * self.r**2 / 2.0
-
-    @property
-    def K(self) -> float:
-        """Wheel inertia about a vertical diameter K = m r^2 / 4 [kg m^2]."""
-        return self.m * self.r**2 / 4.0
-
-    def _payload_inertia(self) -> float:
-        """Parallel-axis inertia [kg m^2] the payload shift adds about the joint CoM."""
-        l_eff = self.l
-        return (self.body_mass * (self.com_height - l_eff) ** 2
-                + self.payload_mass * (self.payload_height - l_eff) ** 2)
-
-    @property
-    def I1(self) -> float:
-        """Body roll inertia about its CoM, I1 = M_body d^2 / 2 (+ payload) [kg m^2]."""
-        return self.body_mass * self.d**2 / 2.0 + self._payload_inertia()
-
-    @property
-    def I2(self) -> float:
-        """Body pitch inertia about its CoM, I2 = M_body l_body^2 / 2 (+ payload) [kg m^2]."""
-        return self.body_mass * self.com_height**2 / 2.0 + self._payload_inertia()
-
-    @property
-    def I3(self) -> float:
-        """Body yaw inertia about its axis, I3 = M_body d^2 / 2 [kg m^2] (payload on axis)."""
-        return self.body_mass * self.d**2 / 2.0
-
-    @property
-    def k(self) -> float:
-        """Motor current gain k = 1/R [A/V] (eq. 15)."""
-        return 1.0 / self.R
-
-    @property
-    def T(self) -> float:
-        """Electrical time constant T = L/R [s] (eq. 15)."""
-        return self.L / self.R
 
 
 @dataclass(frozen=True)
@@ -365,7 +409,7 @@ class SimParams(Section):
         return PI_PERIOD
 
     @classmethod
-    def from_mapping(cls, mapping: Mapping[str, Any] | None) -> Any:
+    def from_mapping(cls, mapping: Mapping[str, Any] | None) -> Self:
         """As `Section.from_mapping`; a retired sim.dt of an older params file is accepted
         when it equals Ts and a one-line error otherwise."""
         if isinstance(mapping, Mapping) and "dt" in mapping:
@@ -377,18 +421,96 @@ class SimParams(Section):
         return super().from_mapping(mapping)
 
 
+def _robot_decl(name: str) -> Any:
+    """RobotParams' declaration of `name` (default, unit, range), as a field of another
+    section."""
+    f = RobotParams.__dataclass_fields__[name]
+    return field(default=f.default, metadata=f.metadata)
+
+
+def derived_current_loop_delays(conversion_time: float, read_time: float,
+                                compute_time: float, pwm_frequency: float,
+                                ts: float = PI_PERIOD) -> tuple[float, float]:
+    """(D_L, D_R) [samples of `ts`]: each wheel's current-loop delay from the driver's timing.
+
+    Both INA219s average the current over the same conversion window of
+    `conversion_time` [s], which ends at the sample instant t_k: the average lags by half
+    the window. Then, in turn, the left sensor is read over I2C (`read_time` [s]), the
+    left PI computed and its duty written (`compute_time` [s]), then the same for the
+    right. A new duty takes effect at the next PWM period: on average half a period,
+    0.5 / `pwm_frequency` [s], later. So
+
+        D_L·Ts = T_conv/2 + T_read + T_compute + T_pwm/2
+        D_R·Ts = T_conv/2 + 2 T_read + 2 T_compute + T_pwm/2
+
+    (the right wheel waits for the left's read and computation as well). For the linear
+    loop a delay anywhere in it is equivalent, so the sensor's lag is taken as part of
+    the delay between the (instantaneous) sample of t_k and the voltage.
+    """
+    lag = 0.5 * conversion_time + 0.5 / pwm_frequency  # [s]
+    per_wheel = read_time + compute_time  # [s]
+    return (lag + per_wheel) / ts, (lag + 2.0 * per_wheel) / ts
+
+
 @dataclass(frozen=True)
 class DriverDelay(Section):
-    """The one `robot` parameter the motor driver's current loop reads itself:
-    robot.current_loop_delay_samples, with RobotParams' own declaration (one owner),
-    so the current-PI node declares this, not the whole simulated robot."""
+    """The `robot` parameters the motor driver's current loop reads itself (with
+    RobotParams' own declarations: one owner), so the current-PI node declares these,
+    not the whole simulated robot; `delays` is the one place the per-wheel delay is made."""
 
     SECTION: ClassVar[str] = "robot"
 
-    current_loop_delay_samples: float = field(
-        default=cast(float, RobotParams.__dataclass_fields__[
-            "current_loop_delay_samples"].default),
-        metadata=RobotParams.__dataclass_fields__["current_loop_delay_samples"].metadata)
+    current_loop_delay_samples: float = _robot_decl("current_loop_delay_samples")
+    current_loop_delay_derived: bool = _robot_decl("current_loop_delay_derived")
+    ina219_conversion_time: float = _robot_decl("ina219_conversion_time")
+    ina219_read_time: float = _robot_decl("ina219_read_time")
+    controller_compute_time: float = _robot_decl("controller_compute_time")
+    pwm_frequency: float = _robot_decl("pwm_frequency")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.current_loop_delay_derived:
+            return
+        fitted = RobotParams.__dataclass_fields__["current_loop_delay_samples"].default
+        if self.current_loop_delay_samples != fitted:
+            raise ParameterError(
+                f"robot.current_loop_delay_samples = {self.current_loop_delay_samples!r} is not "
+                "used while robot.current_loop_delay_derived is true (each wheel's delay comes "
+                "from the driver's timing; set robot.current_loop_delay_derived=false for a "
+                "fitted delay)")
+        busy = self.ina219_conversion_time + 2.0 * (self.ina219_read_time
+                                                    + self.controller_compute_time)
+        if busy > PI_PERIOD:
+            raise ParameterError(
+                f"robot.ina219_conversion_time = {self.ina219_conversion_time!r} s with two "
+                f"reads of robot.ina219_read_time = {self.ina219_read_time!r} s and "
+                f"computations of robot.controller_compute_time = "
+                f"{self.controller_compute_time!r} s take {busy * 1e6:.0f} us, longer than "
+                f"the current loop's period {PI_PERIOD * 1e6:.0f} us (no fresh sample every "
+                "period)")
+        d_l, d_r = self.delays
+        if d_r > MAX_DELAY_SAMPLES:
+            raise ParameterError(
+                f"robot.current_loop_delay_derived: the right wheel's derived delay {d_r:.3f} "
+                f"samples (robot.pwm_frequency = {self.pwm_frequency!r} Hz) is beyond the "
+                f"largest modelled, {MAX_DELAY_SAMPLES:g}")
+        if math.floor(d_l) != math.floor(d_r):
+            raise ParameterError(
+                f"robot.current_loop_delay_derived: the derived delays {d_l:.3f} (left) and "
+                f"{d_r:.3f} (right) samples lie on both sides of a whole sample, which is not "
+                "modelled (both wheels take the voltages of the same step)")
+
+    @property
+    def delays(self) -> tuple[float, float]:
+        """(D_L, D_R) [samples of Ts]: the derived per-wheel delays
+        (`derived_current_loop_delays`) if current_loop_delay_derived, else
+        current_loop_delay_samples (fitted) for both wheels."""
+        if self.current_loop_delay_derived:
+            return derived_current_loop_delays(
+                self.ina219_conversion_time, self.ina219_read_time,
+                self.controller_compute_time, self.pwm_frequency)
+        d = float(self.current_loop_delay_samples)
+        return d, d
 
 
 @dataclass(frozen=True)
@@ -448,8 +570,9 @@ def params_from_mapping(data: Mapping[str, Any]) -> TwiprParams:
     Missing keys take the declared defaults (the paper's robot); unknown keys inside our
     sections are errors (typo protection).
     """
-    kwargs = {key: cls.from_mapping(data.get(key)) for key, cls in _SECTIONS.items()}
-    return TwiprParams(seed=data.get("seed", 0), **kwargs)
+    return TwiprParams(robot=RobotParams.from_mapping(data.get("robot")),
+                       sensors=SensorParams.from_mapping(data.get("sensors")),
+                       sim=SimParams.from_mapping(data.get("sim")), seed=data.get("seed", 0))
 
 
 def load_params(path: str | Path | None = None) -> TwiprParams:
