@@ -14,10 +14,12 @@ from nav_msgs.msg import Path as Path_
 
 from twipr_bringup.bag.writer import BagWriter
 from twipr_bringup.review import report
+from twipr_bringup.review.data import final_goal, load_run
 from twipr_control.goals import goal_fields
 from twipr_msgs_py import convert
 from twipr_msgs_py import topics as tp
 from twipr_msgs_py.cdr import serialize as serialize_message
+from twipr_msgs_py.topics import LQR_PERIOD_NS
 
 DT_NS = 10_000_000  # [ns] a sample every 10 ms (the review does not need 400 Hz)
 WHEELS = [tp.LEFT_JOINT, tp.RIGHT_JOINT]
@@ -148,3 +150,54 @@ def test_a_saturated_step_is_not_labelled_with_an_overshoot() -> None:
         "left", st)
     assert "overshoot 4.2 %" in step_title("left", {**st, "overshoot_pct": 4.2,
                                                     "saturated": False})
+
+
+# --- a recorded re-send: the recorder missed the goal's first copy ----------------------
+# twipr-goal re-sends a goal until it sees the LQR's /plan; the LQR answers the first copy
+# and ignores the re-sends. When the recorder had not yet matched the sender, only a
+# re-send is in the bag, logged after the /plan that answered the first copy: the review
+# still times the move from that /plan, as twipr-goal did live.
+
+RESEND_NS = 151 * LQR_PERIOD_NS  # [ns] the re-send the recorder got (0.3775 s)
+PLAN_NS = LQR_PERIOD_NS  # [ns] the LQR's answer to the first copy
+
+
+def _bag(folder: Path, goals_ns: list[tuple[int, float]]) -> Path:
+    """0.5 s of ground truth at rest; a /plan to (1, 0) at PLAN_NS; goal copies (log time
+    [ns], X [m]) as listed (all the same message when X is equal: a re-send)."""
+    with BagWriter(folder) as w:
+        for spec in (tp.GROUND_TRUTH, tp.GOAL_POSE, tp.PLAN):
+            w.add_topic(spec.name, spec.type, [spec.qos()])
+        events = [(ns, "goal", x) for ns, x in goals_ns] + [(PLAN_NS, "plan", 1.0)]
+        for k in range(200):
+            ns = k * LQR_PERIOD_NS
+            for _ns, what, x in sorted(e for e in events if e[0] == ns):
+                if what == "goal":
+                    goal = convert.goal_pose(x, 0.0, 0.0)
+                    w.write(tp.GOAL_POSE.name, serialize_message(goal), ns)
+                else:
+                    path = Path_()
+                    path.header.stamp = convert.ns_to_stamp(ns)
+                    path.header.frame_id = "odom"
+                    path.poses = [convert.goal_pose(0.0, 0.0, 0.0, ns),
+                                  convert.goal_pose(x, 0.0, 0.0, ns)]
+                    w.write(tp.PLAN.name, serialize_message(path), ns)
+            w.write(tp.GROUND_TRUTH.name,
+                    serialize_message(convert.odometry(ns, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)), ns)
+    return folder
+
+
+def test_a_recorded_resend_is_timed_from_the_plan_that_answered_the_first_copy(tmp_path):
+    run = load_run(_bag(tmp_path / "resend", [(RESEND_NS, 1.0)]))
+    g = final_goal(run)
+    assert g is not None and (g.X, g.t_ns) == (1.0, RESEND_NS)
+    assert g.status == "accepted" and g.arrival_ns == PLAN_NS
+
+
+def test_a_plan_for_an_earlier_other_goal_is_not_taken(tmp_path):
+    # a goal to (2, 0) after the plan to (1, 0): nothing answered it
+    run = load_run(_bag(tmp_path / "other", [(0, 1.0), (RESEND_NS, 2.0)]))
+    first, second = run.goals
+    assert first.arrival_ns == PLAN_NS
+    assert second.X == 2.0 and second.status == "not answered"
+    assert second.arrival_ns == RESEND_NS

@@ -289,8 +289,14 @@ def load_run(path: str | Path, progress: ProgressFn | None = None) -> RunData:
         later = [(stamp, pose) for log, stamp, pose in cols["plan"]
                  if log >= g[0] and (nxt is None or log < nxt)]
         # the plan that ends at this goal (as twipr-goal waits for), else the next plan
-        # before the next goal; a goal the LQR rejected has none
-        acc = next((stamp for stamp, pose in later if pose is not None
+        # before the next goal; a goal the LQR rejected has none. The plan may also come
+        # before this copy, after the previous other goal: when the recorder had not yet
+        # matched the sender, only a re-send of the goal is in the bag, and the LQR
+        # answered the first copy (it ignores the re-sends)
+        prev = max((h[0] for h in cols["goal"][:n] if h[4] != g[4]), default=-1)
+        answers = [(stamp, pose) for log, stamp, pose in cols["plan"]
+                   if log > prev and (nxt is None or log < nxt)]
+        acc = next((stamp for stamp, pose in answers if pose is not None
                     and math.hypot(pose[0] - g[1], pose[1] - g[2]) < 1e-3
                     and abs(wrap_angle(pose[2] - g[3])) < 1e-3), None)
         if acc is None and later and rejected is None:
