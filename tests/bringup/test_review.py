@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli import run_main
 from nav_msgs.msg import Path as Path_
 
 from twipr_bringup import review
@@ -173,8 +174,15 @@ def review_a(bags: dict[str, Path]) -> review.Review:
 
 
 def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    """twipr-review as a user runs it: a real process (its stderr, its exit code)."""
     return subprocess.run([sys.executable, "-m", "twipr_bringup.review.cli", *args],
                           capture_output=True, text=True, timeout=120, cwd=cwd)
+
+
+def review_main(*args: str) -> subprocess.CompletedProcess[str]:
+    """twipr-review's main() in this process (tests/cli.py): the same parsing, output and
+    exit code, without a second interpreter that imports everything again."""
+    return run_main(review_cli.main, *args)
 
 
 # -- Sec. 5 metrics ----------------------------------------------------------------------
@@ -327,17 +335,19 @@ def test_cli_json_and_self_contained_html(bags: dict[str, Path], review_a: revie
     assert "/motors/currents" in text
 
 
-def test_cli_text_default_out_dir(bags: dict[str, Path], tmp_path: Path) -> None:
+def test_cli_text_default_out_dir(bags: dict[str, Path], tmp_path: Path,
+                                  monkeypatch: pytest.MonkeyPatch) -> None:
     bag = tmp_path / "copy"
     shutil.copytree(bags["b"], bag)
-    res = run_cli(str(bag), "--quiet", "--no-figures")  # the figures: the lone run below
+    res = review_main(str(bag), "--quiet", "--no-figures")  # the figures: the lone run below
     assert res.returncode == 0, res.stderr
     assert "time to reach the goal [s]" in res.stdout and "pitch range [deg]" in res.stdout
     assert review_cli.default_out_dir([str(bag)]) == bag / "review"
     # a lone .mcap file (no folder context) -> ./review-<name>
     lone = tmp_path / "lone.mcap"
     shutil.copy(next(bag.glob("*.mcap")), lone)
-    res = run_cli(str(lone), "--quiet", cwd=tmp_path)
+    monkeypatch.chdir(tmp_path)
+    res = review_main(str(lone), "--quiet")
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "review-lone" / "report.html").is_file()
 
@@ -348,7 +358,7 @@ def test_truncated_bag_reviews_prefix(bags: dict[str, Path], tmp_path: Path) -> 
     mcap = next(bag.glob("*.mcap"))
     data = mcap.read_bytes()
     mcap.write_bytes(data[: len(data) * 6 // 10])
-    res = run_cli(str(bag), "--json", "--quiet", "--no-figures")
+    res = review_main(str(bag), "--json", "--quiet", "--no-figures")
     assert res.returncode == 0, res.stderr
     assert "truncated" in res.stderr and "Traceback" not in res.stderr
     v = json.loads(res.stdout)[str(bag)]

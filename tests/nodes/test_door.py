@@ -3,7 +3,7 @@
 - Node tests on a private rclpy Context: malformed messages on every subscribed topic of
   the current PI, the estimator and the LQR are rejected at the door, counted in the
   node's /diagnostics "inputs" status (WARN, with the reason), and the node answers the
-  next good message exactly as a fresh core would; 1000 random and malformed goals from
+  next good message exactly as a fresh core would; 250 random and malformed goals from
   hypothesis at a running LqrNode are judged exactly as `validate_goal` judges them, no
   exception escapes, the LQR keeps answering /odom and the next good goal is served.
 - Bad params files given to twipr-bringup: one line naming the file, the key and the
@@ -202,7 +202,13 @@ def test_lqr_node_rejects_malformed_odometry_and_goes_on(ctx: Context) -> None:
     node.destroy_node()
 
 
-# --- 1000 random and malformed goals ---------------------------------------------------
+# --- 250 random and malformed goals ----------------------------------------------------
+# Five floods of 50 goals, each followed by an /odom tick: every goal costs a DDS round
+# trip and, when rejected, a /diagnostics status, so the count is CPU. 250 keeps each
+# common verdict dozens of times (of 1000: 21 % accepted, 30 % bad frame, 20 % position
+# too far, the rest spread over single fields and the orientation), far above the
+# thresholds asserted below; a rarer kind is no other code path at the door (one
+# validate_goal, one reason string)
 
 def _goal_strategy() -> Any:
     from hypothesis import strategies as st
@@ -238,7 +244,7 @@ def _pose(frame: str, pos: tuple[float, ...], quat: tuple[float, ...]) -> Any:
     return msg
 
 
-def test_1000_random_and_malformed_goals_are_judged_at_the_door(ctx: Context) -> None:
+def test_250_random_and_malformed_goals_are_judged_at_the_door(ctx: Context) -> None:
     from hypothesis import HealthCheck, Phase, given, settings
     from hypothesis import strategies as st
 
@@ -268,7 +274,7 @@ def test_1000_random_and_malformed_goals_are_judged_at_the_door(ctx: Context) ->
     verdicts: Counter[str] = Counter()
     sent = [0]
 
-    @settings(max_examples=20, deadline=None, database=None, phases=[Phase.generate],
+    @settings(max_examples=5, deadline=None, database=None, phases=[Phase.generate],
               suppress_health_check=list(HealthCheck))
     @given(st.lists(_goal_strategy(), min_size=50, max_size=50))
     def batch(goals: list[tuple[str, tuple[float, ...], tuple[float, ...]]]) -> None:
@@ -297,7 +303,7 @@ def test_1000_random_and_malformed_goals_are_judged_at_the_door(ctx: Context) ->
 
     batch()
     print("verdicts:", dict(verdicts))
-    assert sent[0] == 1000
+    assert sent[0] == 250
     assert node.goals_rejected == sum(n for f, n in verdicts.items() if f != "accepted")
     assert verdicts["accepted"] >= 20 and len(verdicts) >= 5  # every kind was exercised
     # every rejection was reported on /diagnostics at once, with the exact goal and reason
