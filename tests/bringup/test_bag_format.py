@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from cli import run_main
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from strict_bag import rosbags_read
@@ -22,10 +23,19 @@ from twipr_bringup.bag.metadata import qos_from_dict, qos_to_dict, read_metadata
 from twipr_bringup.bag.reader import BagError, BagReader, BagTruncatedWarning, read_messages
 from twipr_bringup.bag.schema import SchemaError, message_definition, type_description_hash
 from twipr_bringup.bag.writer import BagWriteError, BagWriter
+from twipr_bringup.rosbag import info as bag_info
 from twipr_msgs_py import convert, topics
 from twipr_msgs_py.cdr import serialize as serialize_message
 
 N = 4000  # current-loop steps (1 s of sim time)
+INFO = [sys.executable, "-m", "twipr_bringup.rosbag.info"]  # twipr-bag-info, a real process
+
+
+def info_main(*args: str) -> subprocess.CompletedProcess[str]:
+    """twipr-bag-info's main() in this process (tests/cli.py): the same output and exit
+    code; its one real-process check is test_bag_info_output (nothing on stderr)."""
+    return run_main(bag_info.main, *args)
+
 PERIOD_NS = 250_000  # Ts [ns]
 
 
@@ -195,8 +205,8 @@ def test_truncated_bag_gives_readable_prefix(tmp_path: Path) -> None:
     w.flush()  # what the recorder does periodically
     # "hard kill": no close(); cut the file in the middle of the last chunk as well
     w._stream.flush()
-    info = [sys.executable, "-m", "twipr_bringup.rosbag.info", str(d)]
-    live = subprocess.run(info, capture_output=True, text=True, timeout=60)
+    # (in this process, too, the reader's flock on its own descriptor meets the writer's)
+    live = info_main(str(d))
     # while its writer lives the bag is being recorded, not truncated
     assert live.returncode == 0 and "RECORDING" in live.stdout, live.stdout + live.stderr
     assert "truncated" not in (live.stdout + live.stderr).lower()
@@ -213,7 +223,7 @@ def test_truncated_bag_gives_readable_prefix(tmp_path: Path) -> None:
     assert [m.log_time_ns for m in cur] == [t for t, _ in sent[topics.MOTOR_CURRENTS.name]][
         : len(cur)]
     assert cur[-1].message.effort[0] == 0.1 + 1e-5 * (len(cur) - 1)
-    out = subprocess.run(info, capture_output=True, text=True, timeout=60)
+    out = info_main(str(d))
     assert out.returncode == 0, out.stderr
     assert "truncated" in (out.stdout + out.stderr)
 
@@ -237,19 +247,16 @@ def test_corrupted_bag_clear_error(tmp_path: Path, bag: tuple[Path, dict]) -> No
     with pytest.raises(BagError, match="not found"):
         BagReader(tmp_path / "missing")
     for path in (bad, notmcap, tmp_path / "missing"):
-        out = subprocess.run([sys.executable, "-m", "twipr_bringup.rosbag.info", str(path)],
-                             capture_output=True, text=True, timeout=60)
+        out = info_main(str(path))
         if path is bad:  # info reads only the summary: fine; --check reads every chunk
             assert out.returncode == 0, out.stderr
-            out = subprocess.run([sys.executable, "-m", "twipr_bringup.rosbag.info", "--check",
-                                  str(path)], capture_output=True, text=True, timeout=60)
+            out = info_main("--check", str(path))
         assert out.returncode == 2, (path, out.stdout, out.stderr)
         assert "Traceback" not in out.stderr and "error" in out.stderr
 
 
 def test_bag_info_output(bag: tuple[Path, dict]) -> None:
-    out = subprocess.run([sys.executable, "-m", "twipr_bringup.rosbag.info", str(bag[0])],
-                         capture_output=True, text=True, timeout=60)
+    out = subprocess.run([*INFO, str(bag[0])], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stderr == ""  # no warnings from inside dependencies
     text = out.stdout
@@ -302,8 +309,7 @@ def test_split_by_size_and_duration_read_as_one(tmp_path: Path) -> None:
         assert sorted(msgs) == sorted(ref_msgs)
         assert [t for _, t, _ in msgs] == [t for _, t, _ in ref_msgs]
         assert rosbags_read(d) == sent  # rosbags reads the split bag as one, too
-    out = subprocess.run([sys.executable, "-m", "twipr_bringup.rosbag.info", str(by_time)],
-                         capture_output=True, text=True, timeout=60)
+    out = info_main(str(by_time))
     assert out.returncode == 0, out.stderr
     assert "by_time_0.mcap, by_time_1.mcap, by_time_2.mcap, by_time_3.mcap" in out.stdout
     assert "Messages:          5201" in out.stdout
