@@ -1,7 +1,7 @@
 """Recorder throughput, in-process and cross-process: graph-like traffic recorded losslessly?
 
 Run: ``ROS_DOMAIN_ID=47 ./run python bench/bench_recorder.py [--seconds 2] [--speed 0]
-[--mode both|in|cross] [--unthreaded] [--burst 1000]``.
+[--mode both|in|cross] [--unthreaded] [--burst 1000] [--settle S]``.
 
 A source node publishes the graph's traffic: every periodic topic of
 ``twipr_msgs_py.topics.TOPICS`` at its rate (the 4 kHz current-loop topics every 0.25 ms
@@ -13,10 +13,12 @@ The graph-level figure (the real graph recorded, published minus recorded) is
 - in-process: a node in this process (its own thread), like ``twipr-bringup --composed``;
 - cross-process: its own process, like the plant under ``twipr-bringup --record``.
 
-The recorder (``RecorderNode``, raw subscriptions, writer thread) spins a
-SingleThreadedExecutor in a thread, as ``twipr-record`` does. Prints, per layout, the
-messages/s published and recorded (wall time from the first to the last message) and
-whether anything was lost. Figures, no assertions.
+The recorder is ``twipr-record``'s: ``RecorderNode`` (its receive thread takes every
+ready message of every recorded topic per wake-up, its writer thread writes) with its
+executor spun by the same ``Spinner``. Prints, per layout, the messages/s published and
+recorded (wall time from the first to the last message), whether anything was lost, and
+the CPU time this process used while receiving (cross-process: the recorder alone;
+in-process: recorder and source). Figures, no assertions.
 
 The source does not call ``wait_for_all_acked`` as a flow control: across processes an
 ACK only follows the writer's periodic HEARTBEAT (Fast DDS default period 3 s), so waiting
@@ -27,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import resource
 import tempfile
 import threading
 import time
@@ -106,22 +109,26 @@ def source_process(steps: int, speed: float, start: Any, result: Any) -> None:
     rclpy.shutdown()
 
 
-def run(layout: str, steps: int, speed: float, threaded: bool, depth: int, burst: int) -> dict:
+def _cpu() -> float:
+    """CPU seconds (user + system) this process used so far."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def run(layout: str, steps: int, speed: float, threaded: bool, depth: int, burst: int,
+        settle: float) -> dict:
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
-    from twipr_bringup.rosbag.recorder_node import RecorderNode
+    from twipr_bringup.rosbag.recorder_node import RecorderNode, Spinner
 
     expected = expected_messages(steps)
+    names = [s.name for s, _e, _b in _traffic()]
     rclpy.init()
     out = Path(tempfile.mkdtemp()) / "bench"
     rec = RecorderNode(out, threaded=threaded, expected_topics=[], queue_depth=depth,
-                       burst=burst)
-    ex = SingleThreadedExecutor()
-    ex.add_node(rec)
-    spinner = threading.Thread(target=ex.spin, daemon=True)
-    spinner.start()
+                       burst=burst, settle=settle)
+    spinner = Spinner(rec)
     pub_wall: list[float] = []
     if layout == "cross":
         ctx = mp.get_context("spawn")
@@ -136,31 +143,35 @@ def run(layout: str, steps: int, speed: float, threaded: bool, depth: int, burst
                               daemon=True)
         th.start()
     t0 = t_last = None
+    cpu0 = cpu_last = 0.0
     last_n = 0
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         time.sleep(0.002)
-        n = sum(rec.received.values()) - rec.received.get("/twipr/ready", 0)
+        received = rec.received
+        n = sum(received.get(name, 0) for name in names)
         now = time.monotonic()
         if n and t0 is None:
-            t0 = now
+            t0, cpu0 = now, _cpu()
         if n != last_n:
-            last_n, t_last = n, now
+            last_n, t_last, cpu_last = n, now, _cpu()
         if n >= expected or (t_last is not None and now - t_last > 3.0):
             break
-    ex.shutdown(timeout_sec=2.0)
-    info = rec.close()
+    spinner.stop()
+    rec.close()
     if layout == "cross":
         proc.join(10)
         pub_wall.append(result.value)
-    got = info["message_count"] - rec.written.get("/twipr/ready", 0)
+    got = sum((rec.disk_counts or {}).get(name, 0) for name in names)
     wall = (t_last or 0) - (t0 or 0)
+    rx = rec.receiver
     rec.destroy_node()
     if src is not None:
         src.destroy_node()
     rclpy.shutdown()
     return {"layout": layout, "expected": expected, "got": got, "wall": wall,
             "pub_wall": pub_wall[0] if pub_wall else float("nan"),
+            "cpu": cpu_last - cpu0, "wakeups": rx.wakeups, "taken": rx.taken,
             "written": rec.written}
 
 
@@ -173,23 +184,32 @@ def main() -> None:
     ap.add_argument("--unthreaded", action="store_true", help="write in the callback")
     ap.add_argument("--depth", type=int, default=20000, help="recorder queue depth")
     ap.add_argument("--burst", type=int, default=1000,
-                    help="messages the recorder takes per callback (1: one per executor wake-up)")
+                    help="messages the recorder takes per topic and wake-up, at most")
+    ap.add_argument("--settle", type=float, default=None, metavar="S",
+                    help="the receive thread's pause after a wake-up that took few messages "
+                    "(default: the recorder's)")
     args = ap.parse_args()
     steps = int(args.seconds / (PERIOD_NS * 1e-9))
     layouts = ["in", "cross"] if args.mode == "both" else [args.mode]
-    results = [run(lay, steps, args.speed, not args.unthreaded, args.depth, args.burst)
-               for lay in layouts]
+    from twipr_bringup.rosbag.receiver import SETTLE
+
+    settle = SETTLE if args.settle is None else args.settle
+    results = [run(lay, steps, args.speed, not args.unthreaded, args.depth, args.burst,
+                   settle) for lay in layouts]
     rate = results[0]["expected"] / args.seconds
     print(f"traffic: {results[0]['expected']} messages ({args.seconds} s sim, ~{rate:.0f} msg "
           f"per sim s), source speed {'unpaced' if args.speed <= 0 else f'{args.speed}x'}, "
-          f"writer {'inline' if args.unthreaded else 'thread'}, burst {args.burst}")
+          f"writer {'inline' if args.unthreaded else 'thread'}, burst {args.burst}, "
+          f"settle {settle * 1e3:g} ms")
     for r in results:
         name = "in-process   " if r["layout"] == "in" else "cross-process"
         w = max(r["wall"], 1e-9)
         print(f"{name}: recorded {r['got']}/{r['expected']} (lost {r['expected'] - r['got']}) "
               f"in {r['wall']:.2f} s -> {r['got'] / w:.0f} msg/s "
               f"({r['got'] / w / rate:.2f}x the graph's real-time rate); "
-              f"source published at {r['expected'] / max(r['pub_wall'], 1e-9):.0f} msg/s")
+              f"source published at {r['expected'] / max(r['pub_wall'], 1e-9):.0f} msg/s; "
+              f"CPU {r['cpu']:.2f} s = {r['cpu'] / max(r['got'], 1) * 1e6:.0f} us/msg; "
+              f"{r['taken'] / max(r['wakeups'], 1):.0f} msg per wake-up")
 
 
 if __name__ == "__main__":

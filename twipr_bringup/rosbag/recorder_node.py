@@ -29,6 +29,7 @@ from twipr_bringup.bag import run_info as ri
 from twipr_bringup.bag.reader import RUN_RECORD
 from twipr_bringup.bag.schema import SchemaError, message_definition, normalize_type
 from twipr_bringup.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
+from twipr_bringup.rosbag.receiver import SETTLE, BatchReceiver
 from twipr_bringup.viz.tf_bag import DEFAULT_TF_RATE, BagViz
 from twipr_control.goals import goal_fields
 from twipr_msgs_py.cdr import leading_stamp_ns
@@ -101,8 +102,8 @@ def select_topics(
 
 class _Rec:
     __slots__ = ("channel", "dropped", "gates", "is_clock", "last_ns", "msg_class", "name",
-                 "newest_ns", "received", "record", "spec", "stamped", "sub", "type",
-                 "written", "zero_ok")
+                 "newest_ns", "received", "record", "refused", "spec", "stamped", "sub",
+                 "type", "written", "zero_ok")
 
     def __init__(self, name: str, type_name: str, record: bool, spec: TopicSpec | None,
                  msg_class: Any = None) -> None:
@@ -120,8 +121,16 @@ class _Rec:
         self.last_ns = 0
         self.received = 0
         self.written = 0
-        self.dropped = 0  # received but not written (write failure, full queue)
+        # received but not written: by the writer (a write failure) and by the receive
+        # thread (not writing any more, a full queue); each counter has one thread
+        self.dropped = 0
+        self.refused = 0
         self.sub: Any = None
+
+    @property
+    def lost(self) -> int:
+        """Received but not written."""
+        return self.dropped + self.refused
 
 
 class RecorderNode(Node):
@@ -155,6 +164,7 @@ class RecorderNode(Node):
         queue_depth: int = 20000,
         queue_limit: int = QUEUE_LIMIT,
         burst: int = 1000,
+        settle: float = SETTLE,
         cli_args: list[str] | None = None,
         run_info: dict[str, Any] | None = None,
         max_bag_size: int = 0,
@@ -164,7 +174,7 @@ class RecorderNode(Node):
     ) -> None:
         self._queue_depth = max(int(queue_depth), RELIABLE_DEPTH)
         self._queue_limit = max(int(queue_limit), 1)
-        self._burst = max(1, int(burst))  # messages taken per callback (see _add)
+        self._burst = max(1, int(burst))  # messages taken per topic and wake-up, at most
         super().__init__(
             node_name, context=context, cli_args=cli_args,
             parameter_overrides=[Parameter("use_sim_time", value=bool(use_sim_time))],
@@ -200,7 +210,10 @@ class RecorderNode(Node):
         self._recs: list[_Rec] = []
         self._by_name: dict[str, _Rec] = {}
         self._offered: dict[str, list[Any]] = {}
-        self._queue: collections.deque[tuple[_Rec, bytes]] = collections.deque()
+        # batches received, not yet written; the counters: messages (one writer each)
+        self._queue: collections.deque[tuple[_Rec, list[bytes]]] = collections.deque()
+        self._enqueued = 0  # by the receive thread
+        self._dequeued = 0  # by the writer
         self.error: str | None = None  # why writing stopped (the bag ends there)
         self.disk_counts: dict[str, int] | None = None  # per topic, read back after close
         self._goal_status: Status | None = None  # the last /goal_pose recorded
@@ -212,12 +225,16 @@ class RecorderNode(Node):
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._threaded = bool(threaded)
+        self._writer_cpu = 0.0  # [s] CPU time of the writer thread, once it ended
         self._last_flush = time.monotonic()
+        # the recorded subscriptions: every message ready on any of them taken at each
+        # wake-up of one thread (the executor runs the rest: timers, reset, discovery)
+        self._rx = BatchReceiver(self.context, self._on_batches, burst=self._burst,
+                                 settle=settle, name="twipr_recorder_receive")
 
         # its own progress reports are not part of the run
         wanted = select_topics([s.name for s in TOPICS if s is not RECORDER_PROGRESS],
                                self._names, regex, exclude)
-        # /clock first: in each executor cycle it is handled before the other topics.
         if self._sim:
             self._add(CLOCK.name, CLOCK.type, record=CLOCK.name in wanted)
         for name in wanted:
@@ -261,6 +278,7 @@ class RecorderNode(Node):
             self._thread = threading.Thread(target=self._run, name="twipr_recorder_writer",
                                             daemon=True)
             self._thread.start()
+        self._rx.start()
         self.get_logger().info(
             f"recording {len([r for r in self._recs if r.record])} topics to {self.writer.path}"
         )
@@ -283,65 +301,42 @@ class RecorderNode(Node):
                              depth=max(base.depth, self._queue_depth),
                              reliability=base.reliability, durability=base.durability)
         rec = _Rec(name, normalize_type(type_name), record, spec, msg_class)
-        queue_append = self._queue.append
-        write = self._write_inline
-        # /clock is taken one per executor cycle, as the executor orders it (first): an
-        # unstamped message is logged at the last /clock processed, and a /clock burst
-        # would let that clock run ahead of the unstamped message's arrival.
-        burst = 1 if name == CLOCK.name else self._burst
-
-        # The executor hands over one message per wake-up; across processes its per-message
-        # overhead (wait set rebuilt, task, callback: ~0.2-1 ms in Python on a busy machine)
-        # capped the recorder at 1-5 k msg/s, below the graph's ~15 k. So the callback also
-        # takes whatever else is already queued on this subscription (raw bytes, up to
-        # `burst`), which costs a few us per message. Works with SingleThreadedExecutor and
-        # EventsExecutor (both treat a take that returns None as "nothing there"). Cross-topic
-        # order within a burst is not kept; per topic it is.
-        queue = self._queue
-        limit = self._queue_limit
-
-        def callback(data: bytes, rec: _Rec = rec) -> None:
-            handle = rec.sub.handle
-            take = handle.take_message
-            if self._threaded:
-                batch = [data]
-                with handle:
-                    while len(batch) < burst:
-                        got = take(msg_class, True)
-                        if got is None:
-                            break
-                        batch.append(got[0])
-                n = len(batch)
-                rec.received += n
-                if self.error is None and len(queue) + n <= limit:
-                    for data in batch:
-                        queue_append((rec, data))
-                else:  # not writing, or the writer far behind: bounded memory, counted
-                    rec.dropped += n
-                    data = batch[-1]
-                if rec.gates:
-                    rec.newest_ns = leading_stamp_ns(data)
-                    self._report_progress()
-            else:
-                rec.received += 1
-                write(rec, data)
-                n = 1
-                with handle:
-                    while n < burst:
-                        got = take(msg_class, True)
-                        if got is None:
-                            break
-                        data = got[0]
-                        rec.received += 1
-                        write(rec, data)
-                        n += 1
-                if rec.gates:
-                    rec.newest_ns = leading_stamp_ns(data)
-                    self._report_progress()
-
-        rec.sub = self.create_subscription(msg_class, name, callback, qos, raw=True)
+        # taken by the receive thread (`_on_batches`); an executor never runs this callback
+        # (the receiver's callback group), it would record the message all the same
+        rec.sub = self.create_subscription(
+            msg_class, name, lambda data, rec=rec: self._on_batches([(rec, [data])]), qos,
+            raw=True, callback_group=self._rx.group)
         self._recs.append(rec)
         self._by_name[name] = rec
+        # /clock last in each wake-up: an unstamped message is logged at the newest /clock
+        # taken before it, so that clock does not run ahead of the message's arrival
+        self._rx.add(rec, rec.sub, last=rec.is_clock)
+
+    def _on_batches(self, batches: list[tuple[_Rec, list[bytes]]]) -> None:
+        """What one wake-up of the receive thread took: queued for the writer thread (or
+        written here when unthreaded); the gating topics' newest stamps move the progress."""
+        gated = False
+        for rec, batch in batches:
+            n = len(batch)
+            rec.received += n
+            if not self._threaded:
+                for data in batch:
+                    self._write_inline(rec, data)
+            elif self.error is None and self._enqueued - self._dequeued + n <= self._queue_limit:
+                self._queue.append((rec, batch))
+                self._enqueued += n
+            else:  # not writing, or the writer far behind: bounded memory, counted
+                rec.refused += n
+            if rec.gates:
+                rec.newest_ns = leading_stamp_ns(batch[-1])
+                gated = True
+        if gated:
+            self._report_progress()
+        if not self._threaded and not self._closed and (
+            time.monotonic() - self._last_flush > self._flush_period
+        ):
+            self.writer.flush()
+            self._last_flush = time.monotonic()
 
     def _on_reset(self, _msg: Any) -> None:
         self._reset_ack.publish(RESET_ACK.msg_class(data=self.get_name()))
@@ -402,11 +397,6 @@ class RecorderNode(Node):
             self._ready_pub.publish(READY.msg_class(data=self.get_name()))
             self.ready_sent = True
             self.get_logger().info("all recorded topics matched: ready")
-        if not self._threaded and not self._closed and (
-            time.monotonic() - self._last_flush > self._flush_period
-        ):
-            self.writer.flush()
-            self._last_flush = time.monotonic()
 
     # -- writing -------------------------------------------------------------------------
     def _write(self, rec: _Rec, data: bytes) -> None:
@@ -480,34 +470,45 @@ class RecorderNode(Node):
             self._fail(exc)
 
     def drain(self) -> int:
-        """Write everything queued so far (from the writer thread, or inline if unthreaded)."""
+        """Write everything queued so far (from the writer thread; at the close)."""
         n = 0
         q = self._queue
         with self._lock:
             if self.writer.closed or self.error is not None:
-                while q:  # not writing any more: what is left is counted, not kept
-                    q.popleft()[0].dropped += 1
+                self._drop_queued()  # not writing any more: what is left is counted
                 return 0
+            write = self._write
             try:
                 while True:
                     try:
-                        rec, data = q.popleft()
+                        rec, batch = q.popleft()
                     except IndexError:
                         break
+                    done = 0
                     try:
-                        self._write(rec, data)
+                        for data in batch:
+                            write(rec, data)
+                            done += 1
                     except Exception:
-                        rec.dropped += 1
+                        rec.dropped += len(batch) - done
                         raise
-                    n += 1
+                    finally:
+                        self._dequeued += len(batch)
+                        n += done
                 if n and time.monotonic() - self._last_flush > self._flush_period:
                     self.writer.flush()
                     self._last_flush = time.monotonic()
             except Exception as exc:  # a full disk, an I/O error, a vanished folder
                 self._fail(exc)
-                while q:
-                    q.popleft()[0].dropped += 1
+                self._drop_queued()
         return n
+
+    def _drop_queued(self) -> None:
+        q = self._queue
+        while q:
+            rec, batch = q.popleft()
+            rec.dropped += len(batch)
+            self._dequeued += len(batch)
 
     def _fail(self, exc: BaseException) -> None:
         """Writing failed: stop writing (the bag ends at its last finished chunk), report
@@ -537,17 +538,22 @@ class RecorderNode(Node):
     @property
     def dropped(self) -> dict[str, int]:
         """Messages received but not written, per topic (a write failure, a full queue)."""
-        return {r.name: r.dropped for r in self._recs if r.dropped}
+        return {r.name: r.lost for r in self._recs if r.lost}
 
     def _recording_status(self) -> Status:
         written = sum(r.written for r in self._recs)
         newest = max((r.newest_ns for r in self._recs if r.gates), default=-1)
         lag = max(0.0, (newest - self._written_ns) * 1e-9) if self._written_ns >= 0 else 0.0
-        dropped = sum(r.dropped for r in self._recs)
+        dropped = sum(r.lost for r in self._recs)
         values = {"messages written": written, "bytes written": self.writer.bytes_written,
-                  "messages dropped": dropped, "queue [messages]": len(self._queue),
+                  "messages dropped": dropped,
+                  "queue [messages]": self._enqueued - self._dequeued,
                   "queue limit [messages]": self._queue_limit,
                   "lag [s, sim time]": round(lag, 6), "bag": str(self.output_dir)}
+        if self._rx.failure is not None and self.error is None:
+            values["error"] = f"receiving failed: {self._rx.failure!r}"
+            return Status("recording", ERROR, f"RECEIVING FAILED ({self._rx.failure!r}): "
+                          "nothing is recorded any more", values)
         if self.error is not None:
             values["error"] = self.error
             return Status("recording", ERROR, f"WRITE FAILED ({self.error}): the bag ends "
@@ -564,6 +570,7 @@ class RecorderNode(Node):
             if not self.drain():
                 time.sleep(0.001)
         self.drain()
+        self._writer_cpu = time.thread_time()
 
     # -- results and shutdown --------------------------------------------------------------
     @property
@@ -582,6 +589,9 @@ class RecorderNode(Node):
         After a write failure the bag is left as it is (`error`)."""
         if self._closed:
             return self.writer.metadata()
+        # nothing is received from here on: what was is written, and counted against disk
+        if not self._rx.stop():
+            self.get_logger().error("the receive thread did not stop")
         self._closed = True
         self._timer.cancel()
         self._health_timer.cancel()
@@ -610,6 +620,12 @@ class RecorderNode(Node):
         else:
             self.writer.abort()
         self.disk_counts = self._count_on_disk()
+        rx = self._rx
+        self.get_logger().info(
+            f"received {rx.taken} messages in {rx.wakeups} wake-ups "
+            f"({rx.taken / max(rx.wakeups, 1):.1f} per wake-up); CPU: receive thread "
+            f"{rx.cpu:.2f} s" + (f", writer thread {self._writer_cpu:.2f} s"
+                                 if self._threaded else " (writing included)"))
         self._log_closed()
         return info
 
@@ -636,7 +652,7 @@ class RecorderNode(Node):
     def verified(self) -> bool:
         """Every message received is on disk (read back after close), nothing failed."""
         disk = self.disk_counts
-        return (self.error is None and disk is not None
+        return (self.error is None and self._rx.failure is None and disk is not None
                 and all(disk.get(n, 0) == r for n, r in self.received.items()))
 
     def _log_closed(self) -> None:
@@ -662,9 +678,51 @@ class RecorderNode(Node):
                f"{total} messages on disk ({lines}); ")
             + f"received but NOT on disk: {short}")
 
+    @property
+    def receiver(self) -> BatchReceiver:
+        """The receive thread's piece (its counters: wake-ups, messages taken)."""
+        return self._rx
+
+    @property
+    def receiving(self) -> bool:
+        """The receive thread still runs (before `close`, or stuck in rcl after it)."""
+        return self._rx.alive
+
     def destroy_node(self) -> None:
         self.close()
+        if self._rx.alive:  # it may still use the subscriptions: leave them (main exits)
+            return
+        self._rx.destroy()
         super().destroy_node()
+
+
+class Spinner:
+    """The recorder node's executor (timers, ready, reset, discovery: the recorded topics
+    are the receive thread's) spun in a thread, with a way out that waits for it."""
+
+    def __init__(self, node: RecorderNode) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.executor = SingleThreadedExecutor(context=node.context)
+        self.executor.add_node(node)
+        self._context = node.context
+        self._spinning = threading.Event()
+        self._spinning.set()
+        self._thread = threading.Thread(target=self._spin, name="twipr_recorder_spin",
+                                        daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:  # what executor.spin() does, with a way out that waits for it
+        while self._spinning.is_set() and self._context.ok():
+            self.executor.spin_once(timeout_sec=0.1)
+
+    def stop(self, timeout: float = 5.0) -> bool:
+        """Stop spinning, wait for the thread (at most `timeout` [s]), shut the executor
+        down; True if the thread is out."""
+        self._spinning.clear()
+        self._thread.join(timeout=timeout)
+        self.executor.shutdown(timeout_sec=timeout)
+        return not self._thread.is_alive()
 
 
 def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -705,7 +763,6 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script twipr-record."""
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
     from twipr_bringup.bag.writer import BagWriteError
@@ -740,17 +797,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"twipr-record: error: {exc}", file=sys.stderr)
         rclpy.shutdown()
         return 2
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    spinning = threading.Event()
-    spinning.set()
-
-    def spin() -> None:  # what executor.spin() does, with a way out that waits for it
-        while spinning.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-
-    spinner = threading.Thread(target=spin, name="twipr_recorder_spin", daemon=True)
-    spinner.start()
+    spinner = Spinner(node)
     try:
         while not stop.wait(0.2):
             pass
@@ -764,18 +811,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             before = total
             time.sleep(0.2)
     finally:
-        # The spinner must be out of the executor before anything it uses is destroyed:
-        # rclpy's Executor.shutdown does not wait for a running callback (it destroys the
-        # guard condition at once), so the spinner could still take messages while the
-        # node and the context went away, and the process crashed at exit (SIGSEGV).
-        spinning.clear()
-        spinner.join(timeout=5.0)
-        executor.shutdown(timeout_sec=5.0)
+        # The spinner and the receive thread must be out of rcl before anything they use
+        # is destroyed: rclpy's Executor.shutdown does not wait for a running callback (it
+        # destroys the guard condition at once), so the spinner could still take messages
+        # while the node and the context went away, and the process crashed at exit
+        # (SIGSEGV). `close` stops the receive thread and waits for it likewise.
+        spun_out = spinner.stop()
         node.close()
         node.report_published()
-        if spinner.is_alive():  # never returned from rcl: do not touch rcl any more
-            print("twipr-record: the executor thread did not stop; exiting without "
-                  "destroying the node", file=sys.stderr)
+        if not spun_out or node.receiving:  # never returned from rcl: do not touch rcl
+            print("twipr-record: the executor or the receive thread did not stop; exiting "
+                  "without destroying the node", file=sys.stderr)
             sys.stdout.flush()
             os._exit(0 if node.verified else 1)
         node.destroy_node()
