@@ -28,8 +28,8 @@ from rclpy.guard_condition import GuardCondition
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
 WAIT_NS = 100_000_000  # [ns] longest wait before the thread looks at `stop` again
-SETTLE = 0.001  # [s] pause after a wake-up that took few messages (more per wake-up)
-SETTLE_BELOW = 64  # messages: a wake-up taking fewer is followed by the pause
+SETTLE = 0.004  # [s] pause after a wake-up that took few messages (more per wake-up)
+SETTLE_BELOW = 256  # messages: a wake-up taking fewer is followed by the pause
 
 Batches = list[tuple[Any, list[bytes]]]
 
