@@ -24,6 +24,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.time import Time
 
 from twipr_bringup.bag import run_info as ri
 from twipr_bringup.bag.reader import RUN_RECORD
@@ -180,6 +181,14 @@ class RecorderNode(Node):
             parameter_overrides=[Parameter("use_sim_time", value=bool(use_sim_time))],
         )
         self._sim = bool(use_sim_time)
+        if self._sim:
+            # The node's clock follows the /clock messages the receive thread takes (at
+            # each wake-up, `_on_batches`), not rclpy's own /clock subscription: the
+            # executor would run one Python callback per /clock message (400 per sim
+            # second), and that thread, holding the GIL, capped the graph near real time.
+            for sub in list(self.subscriptions):
+                if sub.topic_name == CLOCK.name:
+                    self.destroy_subscription(sub)
         self._horizon_ns = int(stamp_horizon * 1e9)
         self._flush_period = float(flush_period)
         self._regex, self._exclude = regex, exclude
@@ -316,6 +325,7 @@ class RecorderNode(Node):
         """What one wake-up of the receive thread took: queued for the writer thread (or
         written here when unthreaded); the gating topics' newest stamps move the progress."""
         gated = False
+        clock = None
         for rec, batch in batches:
             n = len(batch)
             rec.received += n
@@ -330,6 +340,11 @@ class RecorderNode(Node):
             if rec.gates:
                 rec.newest_ns = leading_stamp_ns(batch[-1])
                 gated = True
+                if rec.is_clock:
+                    clock = rec.newest_ns
+        if clock is not None and self._sim:
+            self.get_clock().set_ros_time_override(Time(nanoseconds=clock,
+                                                        clock_type=ClockType.ROS_TIME))
         if gated:
             self._report_progress()
         if not self._threaded and not self._closed and (
