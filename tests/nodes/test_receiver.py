@@ -112,3 +112,4 @@ def test_stop_before_start_and_twice(ctx: Context) -> None:
     assert rx.stop() and rx.stop()
     assert not rx.alive
     rx.destroy()
+    rx.destroy()

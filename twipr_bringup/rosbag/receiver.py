@@ -84,6 +84,7 @@ class BatchReceiver:
         self.taken = 0  # messages taken
         self.failure: BaseException | None = None  # what ended the thread early
         self.cpu = 0.0  # [s] CPU time of the thread, once it ended
+        self._destroyed = False
 
     def add(self, key: Hashable, subscription: Any, *, last: bool = False) -> None:
         """Take from `subscription` too (from the next wake-up on); its messages are
@@ -113,8 +114,9 @@ class BatchReceiver:
         return not self._thread.is_alive()
 
     def destroy(self) -> None:
-        """Destroy the guard condition (after `stop`)."""
-        if not self.alive:
+        """Destroy the guard condition (after `stop`; once)."""
+        if not self.alive and not self._destroyed:
+            self._destroyed = True
             self._guard.destroy()
 
     # -- the receive thread ------------------------------------------------------------
