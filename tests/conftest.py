@@ -65,19 +65,3 @@ def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> 
     finally:
         faulthandler.cancel_dump_traceback_later()
 
-
-# The tiers in the order their files are handed to the xdist workers (--dist loadfile
-# deals out files in collection order): the end-to-end files first, as they are the
-# longest, so that no worker is left with a long graph run at the end while the others
-# are idle. Within a tier the files keep their order, within a file its tests.
-TIER_ORDER = ("e2e", "nodes")
-
-
-def _tier(item: pytest.Item) -> int:
-    parts = Path(str(item.path)).parts
-    return next((i for i, tier in enumerate(TIER_ORDER) if tier in parts), len(TIER_ORDER))
-
-
-def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config,
-                                  items: list[pytest.Item]) -> None:
-    items.sort(key=_tier)  # stable: collection order within a tier
