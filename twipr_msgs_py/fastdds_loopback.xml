@@ -5,12 +5,7 @@
      multicast) plus shared memory. It stands for ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST,
      which is then replaced by SYSTEM_DEFAULT (under LOCALHOST the RMW adds a transport of
      its own with a socket on 0.0.0.0). ./run, twipr-bringup and the tests use it unless
-     the user chose a profile, peers or another range (docs/safety.md).
-     No defaultUnicastLocatorList: user data then gets a locator of each transport, so
-     processes of this host exchange it through shared memory (a UDP-only list sent the
-     4 kHz topics through loopback datagrams, whose bursts of losses a reliable writer
-     repairs only at its next heartbeat); the UDP one still binds 127.0.0.1 only (the
-     interface whitelist; tests/e2e/test_graph_identity.py lists every socket). -->
+     the user chose a profile, peers or another range (docs/safety.md). -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <transport_descriptors>
     <transport_descriptor>
@@ -42,6 +37,9 @@
           <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
         </initialPeersList>
       </builtin>
+      <defaultUnicastLocatorList>
+        <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+      </defaultUnicastLocatorList>
     </rtps>
   </participant>
 </profiles>
