@@ -64,3 +64,31 @@ def test_the_reader_and_rcl_agree_on_every_scalar(ctx, tmp_path: Path) -> None:
             assert same, f"{text!r}: rcl reads {theirs!r}, the project {mine!r}"
     finally:
         node.destroy_node()
+
+
+@pytest.mark.parametrize(("item", "value"), [
+    ("robot.rotor_inertia=3e-7", 3e-7),  # YAML 1.1 alone would read the string '3e-7'
+    ("robot.ina219_conversion_time=-1e-6", -1e-6),
+    ("robot.gear_ratio=34", 34),
+    ("sim.substeps=0x2", 2),
+    ("current_pi.design=mo", "mo"),
+    ("robot.label='3e-7'", "3e-7"),  # quoted: a string, as in a params file
+    ("reference.flag=yes", True),
+    ("lqr.q_diag=[1, 2.5e1]", [1, 25.0]),
+])
+def test_set_values_are_typed_as_in_a_params_file(item: str, value: object) -> None:
+    from twipr_msgs_py.params.overrides import parse_set
+
+    key, got = parse_set(item)
+    assert key == item.partition("=")[0]
+    assert got == value and type(got) is type(value)
+
+
+def test_a_set_value_out_of_its_range_is_one_line_not_a_type_error() -> None:
+    from twipr_msgs_py.params.overrides import apply_sets
+    from twipr_sim.params import params_from_mapping
+
+    cfg = apply_sets(read_params_file(), ["robot.ina219_conversion_time=-1e-6"])
+    with pytest.raises(ValueError, match="ina219_conversion_time") as info:
+        params_from_mapping(cfg)
+    assert "got str" not in str(info.value) and "\n" not in str(info.value)

@@ -9,11 +9,13 @@ from typing import Any
 import yaml
 
 from twipr_msgs_py.errors import ParameterError
+from twipr_msgs_py.params.file import ParamsFileError, load_rcl_yaml
 
 
 def parse_set(item: str) -> tuple[str, Any]:
     """One ``KEY=VALUE``: a dotted key and its value read as YAML (``0.25``, ``true``,
-    ``[1, 2]``, ``robust``).
+    ``[1, 2]``, ``robust``), typed as in a params file (`file.load_rcl_yaml`: ``3e-7`` is
+    a number there, where plain YAML 1.1 would read a string).
 
     Raises
     ------
@@ -26,8 +28,8 @@ def parse_set(item: str) -> tuple[str, Any]:
         raise ParameterError(f"--set {item!r}: expected KEY=VALUE with a dotted KEY, "
                              "e.g. robot.payload_mass=0.25")
     try:
-        value = yaml.safe_load(text) if text.strip() else ""
-    except yaml.YAMLError as exc:
+        value = load_rcl_yaml(text) if text.strip() else ""
+    except (yaml.YAMLError, ParamsFileError) as exc:
         raise ParameterError(f"--set {key}: value {text!r} is not YAML ({exc})") from None
     return key, value
 
