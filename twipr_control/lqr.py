@@ -43,6 +43,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
@@ -426,9 +427,14 @@ class OuterLoop:
         return LqrController(self.design.K, self.lqr.current_limit, self.design.K_i, dt,
                              self.lqr.integral_limit, compiled=compiled)
 
-    def generator(self) -> ReferenceGenerator:
-        """`ReferenceGenerator(A, B, params=reference, motor=motor)`, holding the origin."""
+    @cached_property
+    def _generator(self) -> ReferenceGenerator:
         return ReferenceGenerator(self.A, self.B, params=self.reference, motor=self.motor)
+
+    def generator(self) -> ReferenceGenerator:
+        """`ReferenceGenerator(A, B, params=reference, motor=motor)`, holding the origin:
+        a `fresh` copy of one built once (its constants are not computed again)."""
+        return self._generator.fresh()
 
 
 def make_outer_loop(model: ModelParams | RobotParams,

@@ -44,6 +44,7 @@ continuous), then plans to the new goal from that rest pose.
 from __future__ import annotations
 
 import bisect
+import copy
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -222,9 +223,29 @@ def _integrate2(acc: np.ndarray, y0: float, v0: float) -> np.ndarray:
     return np.concatenate([[y0, v0], acc / ((k + 1) * (k + 2))])
 
 
-def _poly_at(c: np.ndarray, s: float, order: int) -> float:
-    d = np.polynomial.polynomial.polyder(c, order) if order else c
-    return float(np.polynomial.polynomial.polyval(s, d)) if len(d) else 0.0
+def _polyder(c: Sequence[float] | np.ndarray, order: int) -> list[float]:
+    """`numpy.polynomial.polynomial.polyder(c, order)` on plain floats: the same
+    products (j·c_j, order times), so the same floats, without numpy's per-call cost."""
+    d = [float(v) for v in c]
+    if order >= len(d):
+        return [d[0] * 0] if d else []  # numpy: c[:1]*0
+    for _ in range(order):
+        d = [j * d[j] for j in range(1, len(d))]
+    return d
+
+
+def _polyval(s: float, c: Sequence[float] | np.ndarray) -> float:
+    """`numpy.polynomial.polynomial.polyval(s, c)` at one point, on plain floats: the same
+    Horner steps (c_n + s·0, then c_i + c0·s)."""
+    c0 = c[-1] + s * 0
+    for i in range(2, len(c) + 1):
+        c0 = c[-i] + c0 * s
+    return float(c0)
+
+
+def _poly_at(c: Sequence[float] | np.ndarray, s: float, order: int) -> float:
+    d = _polyder(c, order) if order else c
+    return _polyval(float(s), d) if len(d) else 0.0
 
 
 def _chain(pieces_acc: list[tuple[float, np.ndarray]], y0: float, v0: float
@@ -510,12 +531,22 @@ class ReferenceGenerator:
         self._W = scale * Winv
         cA4 = c @ np.linalg.matrix_power(A4, 4)
         self._wu = scale * np.concatenate([-(cA4 @ Winv), [1.0]])
+        self._W_rows = [[float(v) for v in row] for row in self._W]  # as plain floats
+        self._wu_row = [float(v) for v in self._wu]
         self.kappa = float(self._W[1, 2])  # θ per ÿ  # [rad per m/s²]
         self.a66 = float(A[5, 5])  # [1/s]
         self.b_d = float(B[5, 1] - B[5, 0])  # ψ̈ per differential current  # [rad/s² per A]
         if abs(self.b_d) < 1e-9:
             raise ReferenceParamsError("B gives no yaw authority (b62 − b61 = 0)")
         self._plan = self._hold_plan(t0, _pose(pose0, "pose0"))
+
+    def fresh(self, pose0: Sequence[float] = (0.0, 0.0, 0.0), t0: float = 0.0
+              ) -> ReferenceGenerator:
+        """A generator of the same design holding `pose0` from t0 [s]: its constants are
+        shared, nothing is recomputed (one per run)."""
+        other = copy.copy(self)
+        other._plan = other._hold_plan(t0, _pose(pose0, "pose0"))
+        return other
 
     # -- public API ----------------------------------------------------------------------
 
@@ -617,20 +648,33 @@ class ReferenceGenerator:
         return self._turn_channels(y)
 
     def _drive_channels(self, y: np.ndarray) -> tuple[tuple[float, ...], ...]:
-        P = np.polynomial.polynomial
-        ders = [y] + [P.polyder(y, k) for k in range(1, 5)]
-        ders = [np.pad(d, (0, len(y) - len(d))) for d in ders]
-        zero = np.zeros(len(y))  # sum's start: 0 + a is a, exactly
-        rows = [sum((self._W[i, k] * ders[k] for k in range(4)), zero) for i in range(4)]
-        rows.append(sum((self._wu[k] * ders[k] for k in range(5)), zero))
-        return tuple(tuple(float(v) for v in r) for r in rows)
+        # row i = W[i,0]·y + W[i,1]·y' + … (derivatives padded with zeros to len(y)),
+        # summed from 0 in that order, coefficient by coefficient: numpy's floats
+        n = len(y)
+        ders = [[float(v) for v in y]]
+        for k in range(1, 5):
+            d = _polyder(y, k)
+            ders.append(d + [0.0] * (n - len(d)))
+        rows = [(self._W_rows[i], 4) for i in range(4)] + [(self._wu_row, 5)]
+        out = []
+        for w, m in rows:
+            r = []
+            for j in range(n):
+                acc = 0.0  # sum's start: 0 + a is a, exactly
+                for k in range(m):
+                    acc = acc + w[k] * ders[k][j]
+                r.append(acc)
+            out.append(tuple(r))
+        return tuple(out)
 
     def _turn_channels(self, y: np.ndarray) -> tuple[tuple[float, ...], ...]:
-        P = np.polynomial.polynomial
-        d1 = np.pad(P.polyder(y, 1), (0, 1))
-        d2 = np.pad(P.polyder(y, 2), (0, 2))
-        i_d = (d2 - self.a66 * d1) / self.b_d
-        return tuple(tuple(float(v) for v in r) for r in (y, d1, i_d))
+        d1 = [*_polyder(y, 1), 0.0]
+        d2 = [*_polyder(y, 2), 0.0, 0.0]
+        if not len(d1) == len(d2) == len(y):  # numpy would not broadcast them either
+            raise ValueError(f"a turn's yaw polynomial needs 3 coefficients, got {len(y)}")
+        a66, b_d = self.a66, self.b_d
+        i_d = tuple((b - a66 * a) / b_d for a, b in zip(d1, d2, strict=True))
+        return (tuple(float(v) for v in y), tuple(d1), i_d)
 
     def _make_phase(self, kind: str, t0: float, origin: tuple[float, float], heading: float,
                     pcs: list[tuple[float, np.ndarray]], braking: bool = False,
@@ -653,7 +697,10 @@ class ReferenceGenerator:
         peaks = None
         for t_a, t_b, _, ch in ph.pieces:
             s = np.linspace(0.0, t_b - t_a, n_per_piece)
-            vals = np.array([np.abs(P.polyval(s, np.array(c))).max() for c in ch])
+            if len({len(c) for c in ch}) == 1:  # every channel at once, the same floats
+                vals = np.abs(P.polyval(s, np.array(ch).T)).max(axis=1)
+            else:
+                vals = np.array([np.abs(P.polyval(s, np.array(c))).max() for c in ch])
             peaks = vals if peaks is None else np.maximum(peaks, vals)
         return peaks if peaks is not None else np.zeros(5)
 
@@ -665,18 +712,20 @@ class ReferenceGenerator:
             return 0.0
         P = np.polynomial.polynomial
         peak = 0.0
+        R, L, K_m, r = env.resistance, env.inductance, env.torque_constant, env.wheel_radius
         for t_a, t_b, _, ch in ph.pieces:
+            # V = R i + L di/dt + K_m ω, coefficient by coefficient (plain floats)
             if ph.kind == "drive":
-                i = np.array(ch[4])
-                w = (np.array(ch[2]) / env.wheel_radius - np.array(ch[3]))
+                i = list(ch[4])
+                w = [a / r - b for a, b in zip(ch[2], ch[3], strict=True)]
             else:
-                i = np.array(ch[2])
-                w = np.array(ch[1]) * (0.5 * env.track_width / env.wheel_radius)
-            di = np.pad(P.polyder(i), (0, 1))
+                i = list(ch[2])
+                half = 0.5 * env.track_width / r
+                w = [a * half for a in ch[1]]
+            di = [*_polyder(i, 1), 0.0]
             n = max(len(i), len(w))
-            v = (env.resistance * np.pad(i, (0, n - len(i)))
-                 + env.inductance * np.pad(di, (0, n - len(di)))
-                 + env.torque_constant * np.pad(w, (0, n - len(w))))
+            i, di, w = (c + [0.0] * (n - len(c)) for c in (i, di, w))
+            v = np.array([R * a + L * b + K_m * c for a, b, c in zip(i, di, w, strict=True)])
             s = np.linspace(0.0, t_b - t_a, n_per_piece)
             peak = max(peak, float(np.abs(P.polyval(s, v)).max()))
         return peak

@@ -330,3 +330,62 @@ def test_params_loading_and_errors(model):
     B0[5] = 0.0
     with pytest.raises(ReferenceParamsError, match="yaw"):
         ReferenceGenerator(A, B0)
+
+
+def _bits(x) -> bytes:
+    return np.asarray(x, dtype=float).tobytes()
+
+
+def test_plain_float_polynomials_are_numpys_floats(model):
+    """The planner's polynomial arithmetic on plain floats (`_polyder`, `_polyval`, the
+    channels, the peaks) gives numpy's floats bit for bit (numpy's texts as the oracle)."""
+    from twipr_control.reference import _polyder, _polyval
+
+    P = np.polynomial.polynomial
+    rng = np.random.default_rng(4)
+    for n in (1, 2, 3, 6, 8):
+        for _ in range(20):
+            c = rng.normal(size=n) * 10.0 ** rng.integers(-6, 6, size=n)
+            c[rng.random(n) < 0.2] = -0.0
+            for m in range(6):
+                assert _bits(_polyder(c, m)) == _bits(P.polyder(c, m)), (n, m)
+            for s in (0.0, -0.0, 0.37, -1.3, 2.0):
+                assert _bits(_polyval(s, c)) == _bits(P.polyval(s, c))
+    A, B = model[0], model[1]
+    gen = ReferenceGenerator(A, B)
+    for goal in ((1.0, 0.0, 0.0), (-0.4, 0.3, 2.0), (0.0, 0.0, -1.5)):
+        plan = gen.plan(0.1, (0.01, -0.02, 0.3), goal)
+        for ph in plan.phases:
+            for _, _, y, ch in ph.pieces:
+                if ph.kind == "drive":  # numpy's texts of the channels
+                    ders = [y] + [P.polyder(y, k) for k in range(1, 5)]
+                    ders = [np.pad(d, (0, len(y) - len(d))) for d in ders]
+                    zero = np.zeros(len(y))
+                    want = [sum((gen._W[i, k] * ders[k] for k in range(4)), zero)
+                            for i in range(4)]
+                    want.append(sum((gen._wu[k] * ders[k] for k in range(5)), zero))
+                else:
+                    d1 = np.pad(P.polyder(y, 1), (0, 1))
+                    d2 = np.pad(P.polyder(y, 2), (0, 2))
+                    want = [y, d1, (d2 - gen.a66 * d1) / gen.b_d]
+                assert [_bits(r) for r in ch] == [_bits(r) for r in want]
+            if ph.pieces:
+                peaks = None
+                for t_a, t_b, _, ch in ph.pieces:
+                    s = np.linspace(0.0, t_b - t_a, 60)
+                    vals = np.array([np.abs(P.polyval(s, np.array(c))).max() for c in ch])
+                    peaks = vals if peaks is None else np.maximum(peaks, vals)
+                assert _bits(gen._peaks(ph)) == _bits(peaks)
+
+
+def test_fresh_generators_share_the_design_not_the_plan(model):
+    A, B = model[0], model[1]
+    gen = ReferenceGenerator(A, B)
+    a, b = gen.fresh(), gen.fresh((0.5, 0.0, 0.0), 1.0)
+    a.plan(0.0, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0))
+    assert b.current_plan.phases[0].kind == "hold" and b.sample(2.0).pose() == (0.5, 0.0, 0.0)
+    assert gen.current_plan.phases[0].kind == "hold" and a._W is gen._W
+    again = ReferenceGenerator(A, B).plan(0.0, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0))
+    for t in np.linspace(0.0, 5.0, 41):  # the same plan as a generator built anew
+        mine, fresh = a.sample(float(t)), again.sample(float(t))
+        assert _bits(mine.q_ref + mine.u_ff) == _bits(fresh.q_ref + fresh.u_ff)
