@@ -81,3 +81,38 @@ def test_solve_ivp_baseline_runs_the_same_loop():
     assert log.state.shape == ref.state.shape
     assert np.abs(log.state[:, 1] - ref.state[:, 1]).max() < 2e-3  # pitch [rad]
     assert solve_ivp_baseline_rtf(duration=0.02) > 0.0
+
+
+def test_a_batch_forks_beside_blas_pools_only():
+    """A command-line process (numpy's and scipy's BLAS pools, nothing else) forks its
+    workers, and its batch gives exactly the single runs' metrics; another Python thread
+    or rclpy rules the fork out."""
+    import json
+    import subprocess
+    import sys
+    import threading
+
+    from twipr_bringup.offline import batch
+
+    code = (
+        "import json\n"
+        "from twipr_bringup.offline import batch\n"
+        "assert batch._single_threaded(), 'a fresh process must fork'\n"
+        "specs = batch.specs_for_seeds(range(5), goal=(0.3, 0.1, 0.2), duration=0.1)\n"
+        "print(json.dumps(batch.run_batch(specs, processes=2, metrics_only=True)))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, check=True)
+    rows = json.loads(out.stdout.strip().splitlines()[-1])
+    loop = ClosedLoop(seed=0)
+    want = [loop.reseeded(s).run(goal=(0.3, 0.1, 0.2), duration=0.1).metrics()
+            for s in range(5)]
+    assert rows == json.loads(json.dumps(want))
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:
+        assert not batch._single_threaded()
+    finally:
+        stop.set()
+        other.join()
+    assert batch._blas_pool_threads() >= 0

@@ -9,11 +9,13 @@
 Each spec is run by `ClosedLoop(params, pi, seed, config=config).run(goal, duration,
 t_goal)`, so every result is exactly what that single run gives (tests/bringup/test_speed.py).
 Runs are spread over worker processes (default: one per available core); loops with the
-same params/config/pi are built once per process and only re-seeded. From a one-threaded
-process (a command-line run) workers are forked after the compiled kernel is loaded, so they
-neither compile nor read the numba cache; from a process with other threads (rclpy's, a test
-runner's) they come from a forkserver instead, since a fork beside running threads can copy
-a held lock and block forever.
+same params/config/pi are built once per process and only re-seeded. From a process that
+runs no thread but its own and OpenBLAS's pools (a command-line run: numpy's and scipy's
+imports start those, and they stop themselves before a fork) workers are forked after the
+compiled kernel is loaded, so they neither compile nor read the numba cache nor build a
+loop; from a process with other threads (rclpy's, a test runner's) they come from a
+forkserver instead, since a fork beside running threads can copy a held lock and block
+forever.
 No rclpy here.
 """
 
@@ -122,14 +124,56 @@ def _spawned_worker(args: tuple[int, RunSpec, bool]) -> tuple[int, RunLog | dict
     return i, runner(spec)
 
 
-def _single_threaded() -> bool:
-    """True if this process runs one OS thread, so a fork copies no lock that another
-    thread holds. A process that has used rclpy keeps Fast DDS's native threads, and a
-    child forked beside them can block forever on a lock copied in its held state."""
+# OpenBLAS's "number of threads" getters, as the builds numpy and scipy ship name them
+_BLAS_THREADS = ("openblas_get_num_threads", "openblas_get_num_threads64_",
+                 "scipy_openblas_get_num_threads", "scipy_openblas_get_num_threads64_")
+
+
+def _blas_pool_threads() -> int:
+    """Threads the OpenBLAS pools loaded in this process may run beside the calling one
+    (each pool: its thread count − 1), 0 if none is found. Each pool shuts itself down
+    before a fork (OpenBLAS registers that with pthread_atfork) and starts again on its
+    next call, so a fork never copies one of its threads' locks."""
+    import ctypes
+
     try:
-        return len(os.listdir("/proc/self/task")) == 1
+        with open("/proc/self/maps") as f:
+            libs = {line.split()[-1] for line in f
+                    if "openblas" in line.rsplit("/", 1)[-1].lower() and ".so" in line}
+    except OSError:
+        return 0
+    total = 0
+    for path in sorted(libs):
+        try:
+            lib = ctypes.CDLL(path)  # loaded already: the same handle
+        except OSError:
+            continue
+        for name in _BLAS_THREADS:
+            get = getattr(lib, name, None)
+            if get is not None:
+                get.restype = ctypes.c_int
+                total += max(int(get()) - 1, 0)
+                break
+    return total
+
+
+def _single_threaded() -> bool:
+    """True if a fork of this process copies no lock that another thread holds: it runs
+    no thread but its own and OpenBLAS's pools (which stop themselves before a fork,
+    `_blas_pool_threads`; numpy's and scipy's imports start them), no other Python thread,
+    and has not imported rclpy. A process that has used rclpy keeps Fast DDS's native
+    threads, and a child forked beside them can block forever on a lock copied in its
+    held state."""
+    import sys
+    import threading
+
+    if "rclpy" in sys.modules or threading.active_count() != 1:
+        return False
+    try:
+        extra = len(os.listdir("/proc/self/task")) - 1
     except OSError:  # no /proc: do not risk it
         return False
+    return extra == 0 or extra <= _blas_pool_threads()
 
 
 def _clean_start() -> str:
