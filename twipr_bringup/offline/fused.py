@@ -293,10 +293,14 @@ class _Draws:
     def __init__(self, normals: Any, n: int) -> None:
         self.normals = normals
         self.saved = (normals._buf, normals._i, normals._rng.bit_generator.state)
+        self.drawn = n
         self.values = normals.take(n) if n else np.zeros(1)
 
     def used(self, n: int) -> None:
-        """Only n were used: restore the stream, then take those n again."""
+        """Only n were used: restore the stream, then take those n again (all of them:
+        the stream is where it is already)."""
+        if n == self.drawn:
+            return
         nm = self.normals
         nm._buf, nm._i, nm._rng.bit_generator.state = self.saved
         if n:
