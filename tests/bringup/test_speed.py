@@ -116,3 +116,11 @@ def test_a_batch_forks_beside_blas_pools_only():
         stop.set()
         other.join()
     assert batch._blas_pool_threads() >= 0
+
+
+def test_the_bench_measures_the_batch_in_a_fresh_process():
+    from twipr_bringup.bench.runner_bench import batch_rtf_fresh
+
+    assert batch_rtf_fresh(2, 0.02) > 0.0
+    with pytest.raises(RuntimeError, match="duration must be positive"):
+        batch_rtf_fresh(1, -1.0)  # the child's error, named
