@@ -707,28 +707,53 @@ class ReferenceGenerator:
     def voltage_peak(self, ph: Phase, n_per_piece: int = 60) -> float:
         """max |V| [V] of one wheel along a drive or turn phase (the envelope's
         R i + L di/dt + K_m ω of the feedforward; 0 without a `motor`)."""
-        env = self.motor
-        if env is None or not ph.pieces:
+        if self.motor is None or not ph.pieces:
             return 0.0
         P = np.polynomial.polynomial
         peak = 0.0
-        R, L, K_m, r = env.resistance, env.inductance, env.torque_constant, env.wheel_radius
         for t_a, t_b, _, ch in ph.pieces:
-            # V = R i + L di/dt + K_m ω, coefficient by coefficient (plain floats)
-            if ph.kind == "drive":
-                i = list(ch[4])
-                w = [a / r - b for a, b in zip(ch[2], ch[3], strict=True)]
-            else:
-                i = list(ch[2])
-                half = 0.5 * env.track_width / r
-                w = [a * half for a in ch[1]]
-            di = [*_polyder(i, 1), 0.0]
-            n = max(len(i), len(w))
-            i, di, w = (c + [0.0] * (n - len(c)) for c in (i, di, w))
-            v = np.array([R * a + L * b + K_m * c for a, b, c in zip(i, di, w, strict=True)])
+            v = np.array(self._voltage_coefficients(ph.kind, ch))
             s = np.linspace(0.0, t_b - t_a, n_per_piece)
             peak = max(peak, float(np.abs(P.polyval(s, v)).max()))
         return peak
+
+    def _voltage_coefficients(self, kind: str, ch: tuple[tuple[float, ...], ...]
+                              ) -> list[float]:
+        """V = R i + L di/dt + K_m ω of one piece's channels, coefficient by coefficient
+        (plain floats; a `motor` is set)."""
+        env = self.motor
+        assert env is not None
+        R, L, K_m, r = env.resistance, env.inductance, env.torque_constant, env.wheel_radius
+        if kind == "drive":
+            i = list(ch[4])
+            w = [a / r - b for a, b in zip(ch[2], ch[3], strict=True)]
+        else:
+            i = list(ch[2])
+            half = 0.5 * env.track_width / r
+            w = [a * half for a in ch[1]]
+        di = [*_polyder(i, 1), 0.0]
+        n = max(len(i), len(w))
+        i, di, w = (c + [0.0] * (n - len(c)) for c in (i, di, w))
+        return [R * a + L * b + K_m * c for a, b, c in zip(i, di, w, strict=True)]
+
+    def _phase_peaks(self, ph: Phase, n_per_piece: int = 60) -> tuple[np.ndarray, float]:
+        """(`_peaks(ph)`, `voltage_peak(ph)`) from one evaluation per piece: the channels
+        and the voltage stacked, the same floats as each alone."""
+        if self.motor is None or not ph.pieces:
+            return self._peaks(ph, n_per_piece), self.voltage_peak(ph, n_per_piece)
+        P = np.polynomial.polynomial
+        peaks = None
+        peak = 0.0
+        for t_a, t_b, _, ch in ph.pieces:
+            rows = [*ch, self._voltage_coefficients(ph.kind, ch)]
+            if len({len(c) for c in rows}) != 1:
+                return self._peaks(ph, n_per_piece), self.voltage_peak(ph, n_per_piece)
+            s = np.linspace(0.0, t_b - t_a, n_per_piece)
+            vals = np.abs(P.polyval(s, np.array(rows).T)).max(axis=1)
+            peaks = vals[:-1] if peaks is None else np.maximum(peaks, vals[:-1])
+            peak = max(peak, float(vals[-1]))
+        assert peaks is not None
+        return peaks, peak
 
     def steady_speed(self) -> float:
         """The highest straight speed [m/s] the envelope holds steadily (inf without a
@@ -757,9 +782,9 @@ class ReferenceGenerator:
         for _ in range(80):
             ph = self._make_phase("drive", t0, origin, heading,
                                   _rest_to_rest(D, a, v, p.ramp_time), forward=D >= 0.0)
-            pk = self._peaks(ph)
+            pk, v_peak = self._phase_peaks(ph)
             ratio = max(pk[1] / p.max_pitch, pk[4] / p.max_feedforward_current)
-            ratio_v = self.voltage_peak(ph) / lim
+            ratio_v = v_peak / lim
             if ratio <= 1.0 + 1e-9 and ratio_v <= 1.0 + 1e-9:
                 return ph
             if ratio > 1.0 + 1e-9:
@@ -785,8 +810,9 @@ class ReferenceGenerator:
             pcs = [(d, y + np.eye(len(y))[0] * psi0)
                    for d, y in _rest_to_rest(dpsi, a, w, p.ramp_time)]
             ph = self._make_phase("turn", t0, origin, psi0, pcs)
-            ratio = self._peaks(ph)[2] / p.max_feedforward_current
-            ratio_v = self.voltage_peak(ph) / lim
+            pk, v_peak = self._phase_peaks(ph)
+            ratio = pk[2] / p.max_feedforward_current
+            ratio_v = v_peak / lim
             if ratio <= 1.0 + 1e-9 and ratio_v <= 1.0 + 1e-9:
                 return ph
             if ratio > 1.0 + 1e-9:

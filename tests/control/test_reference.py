@@ -376,6 +376,16 @@ def test_plain_float_polynomials_are_numpys_floats(model):
                     vals = np.array([np.abs(P.polyval(s, np.array(c))).max() for c in ch])
                     peaks = vals if peaks is None else np.maximum(peaks, vals)
                 assert _bits(gen._peaks(ph)) == _bits(peaks)
+    from twipr_control.lqr import make_outer_loop
+    from twipr_sim.model import load_model
+
+    cfg = read_params_file(DEFAULT_PARAMS_FILE)
+    motor = make_outer_loop(load_model(cfg), cfg.get("lqr"), cfg.get("reference")).generator()
+    assert motor.motor is not None
+    for goal in ((1.0, 0.0, 0.0), (-0.4, 0.3, 2.0), (0.0, 0.0, -1.5)):
+        for ph in motor.plan(0.0, (0.0, 0.0, 0.0), goal).phases:
+            pk, v = motor._phase_peaks(ph)  # the two peaks from one evaluation
+            assert _bits(pk) == _bits(motor._peaks(ph)) and v == motor.voltage_peak(ph)
 
 
 def test_fresh_generators_share_the_design_not_the_plan(model):
