@@ -224,9 +224,9 @@ def iter_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int |
         for i, spec in enumerate(todo):
             yield i, runner(spec)
         return
-    _warm_up(runner, todo[0])
-    chunk = max(1, len(todo) // (4 * n_proc))
+    chunk = max(1, len(todo) // (4 * n_proc))  # runs per task: few round trips, balanced
     if "fork" in mp.get_all_start_methods() and _single_threaded():
+        _warm_up(runner, todo[0])  # (a forkserver's workers would not inherit it)
         _WORK = (todo, runner)
         try:
             with mp.get_context("fork").Pool(n_proc) as pool:
