@@ -54,6 +54,12 @@ def test_batch_specs_and_errors():
 def test_reseeded_loop_equals_a_fresh_one():
     base = ClosedLoop(seed=1)
     _same(base.reseeded(6).run(duration=0.2), ClosedLoop(seed=6).run(duration=0.2))
+    # the PIs designed once per loop start every run afresh (integral 0)
+    _same(base.run(duration=0.2), base.run(duration=0.2))
+    _same(base.reseeded(6).run(duration=0.2), ClosedLoop(seed=6).run(duration=0.2))
+    mo = base.reseeded(6)
+    mo.pi = "mo"  # another design: designed again, not the cached pair
+    _same(mo.run(duration=0.2), ClosedLoop(pi="mo", seed=6).run(duration=0.2))
     assert base.seed == 1
     with pytest.raises(RunnerError):
         base.reseeded(-1)

@@ -54,7 +54,7 @@ from twipr_bringup.graph import DEFAULT_PARAMS_FILE
 from twipr_bringup.metrics import run_metrics
 from twipr_bringup.offline.fused import FusedTicks
 from twipr_control.current_loop import CurrentLoopCore, CurrentPiNodeParams, ScheduledResets
-from twipr_control.current_pi import CurrentPiConfig, current_pi_for_model
+from twipr_control.current_pi import CurrentPiConfig, DiscretePI, current_pi_for_model
 from twipr_control.lqr import make_outer_loop
 from twipr_control.outer_loop import BalanceParams, OuterLoopCore
 from twipr_control.pi_design import DESIGN_NAMES
@@ -201,6 +201,9 @@ class ClosedLoop:
         self.current_loop = CurrentPiNodeParams.from_mapping(
             {k: v for k, v in cfg.items() if k in own})
         self.events: list[tuple[float, str]] = []  # of the last run
+        # (model, pi_config, (Ts, design, d_l, d_r), the PI pair) designed last (_current_pis)
+        self._pi_designs: tuple[Any, Any, tuple[float, str, float, float],
+                                tuple[DiscretePI, ...]] | None = None
         self.compiled_ticks = 0  # LQR ticks of the last run in the compiled tick loop
 
     @classmethod
@@ -217,6 +220,19 @@ class ClosedLoop:
         other = copy.copy(self)
         other.seed = seed
         return other
+
+    def _current_pis(self, ts: float, d_l: float, d_r: float) -> tuple[DiscretePI, DiscretePI]:
+        """Fresh PIs of both wheels, each for its driver's delay d [samples]: copies of
+        the pair designed for these inputs once per loop (a PI's only state is its
+        integral, 0 in a copy of one never stepped)."""
+        inputs = (ts, self.pi, d_l, d_r)
+        made = self._pi_designs
+        if (made is None or made[0] is not self.model or made[1] is not self.pi_config
+                or made[2] != inputs):
+            pair = tuple(current_pi_for_model(self.model, self.pi_config, ts, self.pi,
+                                              driver_delay=d) for d in (d_l, d_r))
+            made = self._pi_designs = (self.model, self.pi_config, inputs, pair)
+        return copy.copy(made[3][0]), copy.copy(made[3][1])
 
     def _make_sim(self) -> tuple[TwiprPlant, SensorSuite]:
         """The plant and its sensors for one run (a hook for other integrators)."""
@@ -325,8 +341,7 @@ class ClosedLoop:
         ref = core.generator
         # each wheel's PI for the driver's own delay of that wheel (model: -1)
         d_l, d_r = robot.current_loop_delays  # [samples]
-        pis = (current_pi_for_model(self.model, self.pi_config, ts, self.pi, driver_delay=d_l),
-               current_pi_for_model(self.model, self.pi_config, ts, self.pi, driver_delay=d_r))
+        pis = self._current_pis(ts, d_l, d_r)
         pi_core = CurrentLoopCore(pis, self.current_loop.watchdog(), True, pi_resets)
 
         def reset() -> None:
