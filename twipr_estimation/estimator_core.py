@@ -11,9 +11,9 @@ plant keeps the position and the heading when it stands the robot up). No rclpy.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 
-from twipr_estimation.odometry import StateEstimate, StateEstimator
+from twipr_estimation.odometry import StateEstimate, StateEstimator, Vector3
 from twipr_msgs_py.topics import Resets
 
 __all__ = ["EstimatorCore"]
@@ -43,7 +43,7 @@ class EstimatorCore:
         # the last `update` applied a reset: the frame (X, Y, yaw) it went on from
         self.rearmed_at: tuple[float, float, float] | None = None
 
-    def update(self, stamp: int, gyro: Sequence[float], accel: Sequence[float], count_l: int,
+    def update(self, stamp: int, gyro: Vector3, accel: Vector3, count_l: int,
                count_r: int) -> tuple[float, float, float, StateEstimate]:
         """The estimate of the pair stamped `stamp` [ns]: (X [m], Y [m], yaw [rad], the
         estimator's own estimate, for pitch, x_dot, pitch_rate, yaw_rate)."""

@@ -35,7 +35,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
 from twipr_estimation import kernel
 from twipr_estimation.kalman import TiltKalman
@@ -52,9 +52,17 @@ __all__ = [
     "OdometryEstimate",
     "StateEstimate",
     "StateEstimator",
+    "Vector3",
     "WheelOdometry",
     "make_state_estimator",
 ]
+
+
+class Vector3(Protocol):
+    """Three numbers read by index (0-2): a tuple, a list or a (3,) numpy array, as the
+    IMU gives them (gyro [rad/s], accel [m/s^2])."""
+
+    def __getitem__(self, i: int, /) -> float: ...
 
 
 class OdometryError(TwiprError, ValueError):
@@ -383,7 +391,7 @@ class StateEstimator:
             self._yaw_kf.load(self._st[kernel.KF_YAW:kernel.KF_YAW + 8])
         return self._yaw_kf
 
-    def update(self, gyro: Sequence[float], accel: Sequence[float], count_L: int,
+    def update(self, gyro: Vector3, accel: Vector3, count_L: int,
                count_R: int) -> StateEstimate:
         """Estimate at t_k from gyro (3,) [rad/s], accel (3,) [m/s²] and the counts
         (twipr_estimation.kernel's `estimator_update`, compiled or as written)."""

@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -408,7 +408,7 @@ class TwiprPlant:
         """
         return self._c.copy(), self._sloped, self._lawson, self._substeps
 
-    def advance(self, state: Sequence[float], steps: int,
+    def advance(self, state: Iterable[float], steps: int,
                 v_applied: tuple[float, float] | None = None) -> None:
         """Take over `steps` steps integrated outside (twipr_sim.kernel.current_loop).
 

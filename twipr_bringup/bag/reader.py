@@ -229,7 +229,7 @@ class McapFile:
                 except Exception as exc:
                     raise BagError(f"{path}: corrupted summary section: {exc}") from exc
             if summary is None or summary.statistics is None:
-                scan, truncated = _scan_records(f, self.size_bytes)  # type: ignore[arg-type]
+                scan, truncated = _scan_records(f, self.size_bytes)
                 self._scan = scan
                 self.truncated = truncated
                 if truncated:

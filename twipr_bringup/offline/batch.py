@@ -24,7 +24,7 @@ import multiprocessing as mp
 import os
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, Literal, overload
 
 from twipr_bringup.offline.runner import ClosedLoop, RunLog, RunnerError
 from twipr_sim.params import TwiprParams
@@ -198,6 +198,23 @@ def iter_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int |
         yield from pool.imap_unordered(_spawned_worker,
                                        [(i, s, metrics_only) for i, s in enumerate(todo)],
                                        chunksize=chunk)
+
+
+@overload
+def run_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int | None = None,
+              metrics_only: Literal[False] = False,
+              progress: Callable[[int, int], None] | None = None,
+              cluster: str | None = None) -> list[RunLog]: ...
+@overload
+def run_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int | None = None,
+              metrics_only: Literal[True],
+              progress: Callable[[int, int], None] | None = None,
+              cluster: str | None = None) -> list[dict[str, Any]]: ...
+@overload
+def run_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int | None = None,
+              metrics_only: bool = False,
+              progress: Callable[[int, int], None] | None = None,
+              cluster: str | None = None) -> list[RunLog] | list[dict[str, Any]]: ...
 
 
 def run_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int | None = None,

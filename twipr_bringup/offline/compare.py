@@ -235,8 +235,7 @@ def compare(sc: Scenario, out: Path, seed: int | None = None,
     labels = [f"{name}: {shown}" if name else shown for name, _, _, shown in specs]
     logs: list[RunLog] = run_batch([c.run_spec(d, seed) for _, c, d, _ in specs],
                                    processes=processes,
-                                   progress=lambda done, n: step(f"run {done}/{n}")
-                                   )  # type: ignore[assignment]
+                                   progress=lambda done, n: step(f"run {done}/{n}"))
     reports = {}
     for name, c in cases:
         (out / name).mkdir(parents=True, exist_ok=True)
@@ -364,7 +363,8 @@ def format_table(table: Mapping[str, Any]) -> str:
 
 def _html(table: Mapping[str, Any], md: str, paths: Sequence[Path], out: Path) -> str:
     """A self-contained-enough HTML page: the tables and the PNGs (relative links)."""
-    rows, body = [], []
+    rows: list[str] = []
+    body: list[str] = []
     for line in md.splitlines():
         if line.startswith("|"):
             cells = [c.strip() for c in line.strip("|").split("|")]

@@ -270,7 +270,9 @@ def pack_plan(plan: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray
     coefficients padded with zeros at the high-order end (Horner then starts with +0.0,
     as it does unpadded)."""
     kinds = {"hold": 0.0, "turn": 1.0, "drive": 2.0}
-    phases, pieces, chans = [], [], []
+    phases: list[tuple[float, ...]] = []
+    pieces: list[tuple[float, float]] = []
+    chans: list[tuple[tuple[float, ...], ...]] = []
     for p in plan.phases:
         phases.append((kinds[p.kind], p.origin[0], p.origin[1], p.heading, p.v_scale,
                        1.0 if p.forward else 0.0, float(len(pieces)), float(len(p.pieces))))

@@ -49,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from twipr_bringup.controller.contract import ControllerFactory, Estimate
+from twipr_bringup.controller.contract import ControllerFactory, Estimate, OuterLoopController
 from twipr_bringup.graph import DEFAULT_PARAMS_FILE
 from twipr_bringup.metrics import run_metrics
 from twipr_bringup.offline.fused import FusedTicks
@@ -360,7 +360,7 @@ class ClosedLoop:
                 lqr_resets.apply()
             if user is not None:
                 est_k = Estimate(X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate)
-                return user_tick(k, s, est_k, g, rearm)
+                return user_tick(user, k, s, est_k, g, rearm)
             if rearm:  # goal cleared, hold where the robot stands, armed
                 core.take_goal(None)
                 core.hold(t_k, (X, Y, yaw))
@@ -378,7 +378,11 @@ class ClosedLoop:
                 events.append((t_k, "cmd_vel timeout: stopping"))
             if ev.mode:
                 events.append((t_k, f"mode {ev.mode}"))
-            sample = core.sample if core.armed else _DISARMED
+            if core.armed:
+                sample = core.sample
+                assert sample is not None  # every armed tick sets it
+            else:
+                sample = _DISARMED
             q_ref, u_ff = sample.q_ref, sample.u_ff
             L_t.append(t_k)
             L_state.extend(s)
@@ -391,7 +395,7 @@ class ClosedLoop:
 
         armed = [True]  # your controller commands the motors (False: fallen, until a reset)
 
-        def user_tick(k: int, s: tuple[float, ...], est: Estimate,
+        def user_tick(user: OuterLoopController, k: int, s: tuple[float, ...], est: Estimate,
                       g: tuple[float, float, float] | None, rearm: bool) -> tuple[float, float]:
             """Step 3 by your own controller (the per-tick contract), with what the graph's
             host node (twipr_bringup.controller.host_node) adds: reset at the first tick
@@ -464,7 +468,7 @@ class ClosedLoop:
                   "arrival_time": getattr(ref, "arrival_time", None),
                   "events": list(events),
                   "resets": [k * ts for k in sorted(reset_steps)],
-                  "K_i": self.design.K_i.tolist(), "floor_slope": robot.floor_slope},
+                  "K_i": np.asarray(self.design.K_i).tolist(), "floor_slope": robot.floor_slope},
         )
 
     @staticmethod

@@ -8,7 +8,7 @@ pyplot state is involved and they are safe to call from any process.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -167,9 +167,9 @@ def voltage_figure(run: RunData, path: Path, supply: float | None = None) -> Pat
 
 def step_figure(run: RunData, current_loop: dict[str, Any], path: Path) -> Path | None:
     """Fig. 7/8 style: the largest current step of each wheel, zoomed (time in ms)."""
-    steps = [(side, (current_loop.get(side) or {}).get("largest_step")) for side in
-             ("left", "right")]
-    steps = [(s, st) for s, st in steps if st]
+    largest = [(side, (current_loop.get(side) or {}).get("largest_step")) for side in
+               ("left", "right")]
+    steps: list[tuple[str, dict[str, Any]]] = [(s, st) for s, st in largest if st]
     if not steps:
         return None
     fig, axes = new_figure(len(steps))
@@ -238,7 +238,7 @@ def overlay_figures(runs: Sequence[RunData], out_dir: Path) -> list[Path]:
     return paths
 
 
-def box_figure(panels: Sequence[tuple[str, dict[str, Sequence[float]]]], path: Path,
+def box_figure(panels: Sequence[tuple[str, Mapping[str, Sequence[float]]]], path: Path,
                title: str = "") -> Path:
     """Box plots side by side: per panel (y label, {group: values}), one box per group
     (e.g. per PI design) with every value drawn as a dot over it (Monte Carlo reports)."""

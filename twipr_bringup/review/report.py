@@ -18,7 +18,14 @@ from twipr_bringup.review.current_loop import (
     DEFAULT_SUPPLY_VOLTAGE,
     current_loop_metrics,
 )
-from twipr_bringup.review.data import ProgressFn, ReviewError, RunData, final_goal, load_run
+from twipr_bringup.review.data import (
+    Goal,
+    ProgressFn,
+    ReviewError,
+    RunData,
+    final_goal,
+    load_run,
+)
 from twipr_msgs_py import topics as tp
 from twipr_msgs_py.params.file import ParamsFileError, read_params_file
 
@@ -78,13 +85,14 @@ def goal_judgements(run: RunData) -> list[dict[str, Any]]:
     traj = run.ground_truth if run.ground_truth is not None else run.estimate
     assert traj is not None
     t = run.seconds(traj.t_ns)
-    goals = []
+    goals: list[Goal] = []
     for g in run.goals:  # re-sent copies: the first counts (as final_goal)
         if goals and (g.X, g.Y, g.yaw, g.rejected) == (goals[-1].X, goals[-1].Y,
                                                        goals[-1].yaw, goals[-1].rejected):
             continue
         goals.append(g)
     accepted = [g for g in goals if g.accepted_ns is not None]
+    accepted_ns = [g.accepted_ns for g in goals if g.accepted_ns is not None]  # [ns]
     out = []
     for i, g in enumerate(goals):
         row: dict[str, Any] = {"n": i + 1, "X": g.X, "Y": g.Y, "yaw_deg": math.degrees(g.yaw),
@@ -93,7 +101,7 @@ def goal_judgements(run: RunData) -> list[dict[str, Any]]:
         if g.accepted_ns is not None:
             t_goal = float(run.seconds(g.accepted_ns))
             k = accepted.index(g)
-            t_end = (float(run.seconds(accepted[k + 1].accepted_ns)) if k + 1 < len(accepted)
+            t_end = (float(run.seconds(accepted_ns[k + 1])) if k + 1 < len(accepted)
                      else math.inf)
             sel = (t >= t_goal - 1e-9) & (t < t_end - 1e-9)
             row["accepted_s"] = t_goal

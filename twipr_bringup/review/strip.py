@@ -56,6 +56,7 @@ def arrivals(run: RunData) -> list[float]:
     """When the true position first came within the paper's tolerance of each goal,
     after the goal was given [s, review time]."""
     gt = run.ground_truth
+    assert gt is not None  # pose_strip_figure draws only a run with ground truth
     out = []
     for g in run.goals:
         near = (np.hypot(gt.X - g.X, gt.Y - g.Y) <= PAPER_BAR.position_tol_m) \

@@ -10,7 +10,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import MISSING, dataclass, field, fields
 from typing import Any, ClassVar, Self
 
-from twipr_msgs_py.errors import ParameterError
+from twipr_msgs_py.errors import ParameterError, TwiprError
 
 __all__ = ["ParamSpec", "ParameterError", "Section", "param", "section_specs"]
 
@@ -53,7 +53,7 @@ class ParamSpec:
     def is_array(self) -> bool:
         return isinstance(self.default, (tuple, list))
 
-    def check(self, value: Any, error: type[ParameterError] = ParameterError) -> Any:
+    def check(self, value: Any, error: type[TwiprError] = ParameterError) -> Any:
         """The clean value (ints become floats for float parameters, arrays tuples).
 
         Raises
@@ -71,7 +71,7 @@ class ParamSpec:
         return tuple(self._scalar(f"{self.name}[{i}]", kind, v, error)
                      for i, v in enumerate(value))
 
-    def _scalar(self, name: str, kind: type, value: Any, error: type[ParameterError]) -> Any:
+    def _scalar(self, name: str, kind: type, value: Any, error: type[TwiprError]) -> Any:
         if kind is bool:
             if not isinstance(value, bool):
                 raise error(f"{name} must be true or false, got {value!r}")
