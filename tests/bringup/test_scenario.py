@@ -96,6 +96,8 @@ BAD = [  # (file text, the key the one-line error must name, a word of the reaso
     (GOOD + "set: {robot.body_mass: -0.5}\n", "robot.body_mass", "set"),
     (GOOD + "set: {robot.body_mas: 0.5}\n", "body_mas", "set"),
     (GOOD + "set: {robot.body_mass.x: 1}\n", "set", "not a section"),
+    (GOOD + "set: {robot.body_mass: 0.5, robot.body_mass: 0.6}\n", "robot.body_mass",
+     "duplicate key"),
     (GOOD + "params: nowhere.yaml\n", "params", "nowhere.yaml"),
     (GOOD + "spread: {robot.body_mass: {uniform: [1, 0]}}\n", "spread.robot.body_mass.uniform",
      "above"),
@@ -339,6 +341,22 @@ def test_set_on_the_command_line_goes_on_top_of_the_file(tmp_path, capsys):
     assert scenario_cli.main([str(p), "--set", "robot.payload_mass=-1"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "robot.payload_mass" in err, err
+
+
+def test_set_in_the_file_is_typed_as_set_on_the_command_line(tmp_path, capsys):
+    # 3e-7 has no dot: YAML 1.1 reads the string '3e-7', rcl (a params file, --set) a number
+    p = _write(tmp_path, GOOD + "set:\n  robot.rotor_inertia: 3e-7\n")
+    from_file = load_scenario(p).config["robot"]["rotor_inertia"]
+    from_cli = load_scenario(_write(tmp_path, GOOD, "plain.yaml"),
+                             ["robot.rotor_inertia=3e-7"]).config["robot"]["rotor_inertia"]
+    assert type(from_file) is float and from_file == from_cli == 3e-7
+    assert scenario_cli.main([str(p), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["met"]
+    bad = _write(tmp_path, GOOD + "set:\n  robot.rotor_inertia: 3e-7kg\n", "bad.yaml")
+    assert scenario_cli.main([str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("twipr-scenario: error: "), err
+    assert "robot.rotor_inertia" in err and "'3e-7kg'" in err, err
 
 
 def test_hardware_monte_carlo_draws_are_valid():

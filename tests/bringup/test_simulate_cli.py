@@ -14,6 +14,7 @@ from cli import run_main
 
 from twipr_bringup.metrics import METRIC_KEYS, PAPER_BAR, PLAN_KEYS
 from twipr_control.reference import FLOOR_1M_REST_S
+from twipr_msgs_py.params.file import read_params_file
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -72,7 +73,7 @@ def test_bad_input_exits_2_with_one_line(args, needle):
 
 def _default_with(section: str, key: str, value: object) -> str:
     """The project's params file with one value changed, as YAML text."""
-    data = yaml.safe_load((REPO / "twipr_bringup" / "config" / "twipr.yaml").read_text())
+    data = read_params_file(REPO / "twipr_bringup" / "config" / "twipr.yaml", raw=True)
     sec = data["/**"]["ros__parameters"].setdefault(section, {})
     sec[key] = value
     return yaml.safe_dump(data)

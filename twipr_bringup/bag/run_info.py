@@ -16,11 +16,10 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from twipr_bringup.bag.reader import RUN_RECORD
 from twipr_bringup.graph import configuration_name
 from twipr_msgs_py.geometry import wrap_angle
+from twipr_msgs_py.params.file import read_params_file
 
 CUSTOM_PREFIX = RUN_RECORD + "."
 REPO = Path(__file__).resolve().parents[2]
@@ -69,13 +68,14 @@ def _deep_update(dst: dict[str, Any], src: Mapping[str, Any]) -> None:
 
 
 def _node_sections(params_file: Path) -> dict[str, dict[str, Any]]:
-    """Per-node sections of a ROS params file (everything but `/**`)."""
+    """Per-node sections of a ROS params file (everything but `/**`), typed as the nodes
+    read them (`read_params_file`); none if the file cannot be read."""
     try:
-        data = yaml.safe_load(params_file.read_text()) or {}
-    except (OSError, yaml.YAMLError):
+        data = read_params_file(params_file, raw=True)
+    except (OSError, ValueError):
         return {}
     out = {}
-    for key, val in data.items() if isinstance(data, Mapping) else ():
+    for key, val in data.items():
         if key == "/**" or not isinstance(val, Mapping):
             continue
         params = val.get("ros__parameters")
@@ -88,8 +88,6 @@ def bringup_run_info(cfg: Any, overrides: Mapping[str, Mapping[str, Any]],
                      argv: Sequence[str] | None = None) -> dict[str, Any]:
     """The run context of a bringup: `cfg` is a BringupConfig (params_file, clock, composed,
     pi, seed), `overrides` its per-node parameter overrides (build_overrides)."""
-    from twipr_msgs_py.params.file import read_params_file
-
     params_file = Path(cfg.params_file).resolve()
     shared = read_params_file(params_file)
     if cfg.seed is not None:

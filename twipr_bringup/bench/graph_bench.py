@@ -412,13 +412,14 @@ def pipelined_params(folder: Path) -> Path | None:
     the file has no such parameter)."""
     import yaml
 
+    from twipr_msgs_py.params.file import read_params_file
     from twipr_msgs_py.params.overrides import apply_sets
 
     shared = _shared_params()
     if _file_delay(shared) is None:
         return None
     out = folder / "params_delay_1.yaml"
-    doc = yaml.safe_load(_params_file().read_text())
+    doc = read_params_file(_params_file(), raw=True)  # typed as the nodes read it
     doc["/**"]["ros__parameters"] = apply_sets(shared, [".".join(_DELAY) + "=1.0"])
     out.write_text(yaml.safe_dump(doc, sort_keys=False))
     return out

@@ -196,11 +196,10 @@ def with_params(sc: Scenario, params_file: str | Path) -> Scenario:
 
     from twipr_bringup.params_check import check_mapping
     from twipr_msgs_py.params.file import read_params_file
-    from twipr_msgs_py.params.overrides import apply_sets
+    from twipr_msgs_py.params.overrides import apply_values
 
     try:
-        cfg = apply_sets(read_params_file(params_file),
-                         [f"{k}={json.dumps(v)}" for k, v in sc.sets])
+        cfg = apply_values(read_params_file(params_file), sc.sets)
         check_mapping(cfg)
     except (ValueError, OSError) as exc:
         raise sc.error("params", f"{params_file}: {' '.join(str(exc).split())}") from None

@@ -16,7 +16,6 @@ scenarios live in twipr_bringup/scenarios/ and can be named without the path
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -34,8 +33,8 @@ from twipr_bringup.metrics import (
 from twipr_bringup.offline.batch import RunSpec
 from twipr_control.pi_design import DESIGN_NAMES
 from twipr_msgs_py.errors import TwiprError
-from twipr_msgs_py.params.file import read_params_file
-from twipr_msgs_py.params.overrides import apply_sets, apply_values, parse_set
+from twipr_msgs_py.params.file import ParamsFileError, load_rcl_yaml, read_params_file
+from twipr_msgs_py.params.overrides import apply_values, parse_set
 from twipr_msgs_py.params.schema import ParamSpec, Section, param
 
 __all__ = [
@@ -413,8 +412,10 @@ def load_scenario(path: str | Path, extra_sets: Sequence[str] = ()) -> Scenario:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read the file ({exc.strerror or exc})") from None
-    try:
-        data = yaml.safe_load(text)
+    try:  # read as a params file is read (rcl's scalars: `set` means what --set means)
+        data = load_rcl_yaml(text)
+    except ParamsFileError as exc:  # a duplicate key
+        raise ScenarioError(f"{path}: {_one_line(exc)}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark is not None else "yaml"
@@ -444,7 +445,7 @@ def load_scenario(path: str | Path, extra_sets: Sequence[str] = ()) -> Scenario:
     sets = tuple((str(k), v) for k, v in sets_map.items())
     try:
         sets += tuple(parse_set(item) for item in extra_sets)
-        config = apply_sets(base, [f"{k}={json.dumps(v)}" for k, v in sets])
+        config = apply_values(base, sets)
     except (ValueError, TypeError) as exc:
         raise rd.fail("set", _one_line(exc)) from None
     _validate_config(config, path, "set" if sets else "params")
