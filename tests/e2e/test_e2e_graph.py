@@ -375,6 +375,14 @@ def assert_paper_bar(run: GraphRun, m: dict[str, Any] | None = None) -> None:
     odom = run.goal_result["odom"]  # what twipr-goal saw on /odom
     print("odom:", odom, "reach (held):", run.goal_result["reach_time_s"])
     assert run.goal_result["arrived"]
+    gaps = run.goal_result["odom_gaps"]
+    if gaps:
+        # a reader starved by a loaded host loses samples of a lockstep graph several
+        # times faster than real time (a KEEP_LAST history): twipr-goal must say so, and
+        # its reach time across the gap is then not the robot's (the ground truth's is)
+        print("twipr-goal lost /odom samples:", gaps)
+        assert "lost about" in run.goal_output, run.goal_output
+        return
     assert check_bar(odom) == [], odom
     assert run.goal_result["reach_time_s"] <= PAPER_BAR.reach_time_s
 

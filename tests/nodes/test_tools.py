@@ -135,6 +135,26 @@ def test_twipr_goal_says_when_the_first_samples_after_the_goal_are_missing() -> 
     assert topics_matched(1, 1) and topics_matched(0, 0) and not topics_matched(0, 1)
 
 
+def test_twipr_goal_finds_the_samples_lost_on_the_way() -> None:
+    """A stretch without samples after the goal is a gap (lockstep never skips a stamp);
+    before the goal, repeats and the normal spacing are not."""
+    from twipr_bringup.tools.goal import Trajectory, sample_gaps
+
+    traj = Trajectory()
+    stamps = [0.0025 * k for k in range(80)]
+    stamps = stamps[:5] + stamps[8:] + [stamps[-1]]  # 2 lost before the goal, one repeat
+    lost = stamps.index(0.0025 * 20)
+    stamps = stamps[:lost] + stamps[lost + 24:]  # 24 lost after it
+    for t in stamps:
+        traj.append(t, 0.0, 0.0, 0.0, 0.0)
+    gaps = sample_gaps(traj, t_from=0.04)
+    assert len(gaps) == 1
+    (a, b), = gaps
+    assert abs(a - 0.0025 * 19) < 1e-12 and abs(b - 0.0025 * 44) < 1e-12
+    assert len(sample_gaps(traj, t_from=0.0)) == 2
+    assert sample_gaps(Trajectory(), 0.0) == []
+
+
 def test_the_goal_client_waits_for_its_own_readers_too(ctx: Any) -> None:
     """With a writer of /ground_truth/odom in the graph, the client's inputs count as
     matched only once its own reader has matched it."""

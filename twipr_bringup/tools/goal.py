@@ -54,6 +54,7 @@ from twipr_msgs_py.topics import (
     GROUND_TRUTH,
     LQR,
     ODOM,
+    LQR_PERIOD,
     PLAN,
     READY,
     split_run,
@@ -71,6 +72,7 @@ __all__ = [
     "format_figures",
     "main",
     "missed_start",
+    "sample_gaps",
     "topics_matched",
 ]
 
@@ -415,7 +417,7 @@ def topics_matched(matched: int, writers: int) -> bool:
     return matched >= writers
 
 
-def missed_start(traj: Trajectory, t_goal: float, period: float = 2.5e-3) -> float:
+def missed_start(traj: Trajectory, t_goal: float, period: float = LQR_PERIOD) -> float:
     """Seconds [s] of samples missed after the goal's arrival `t_goal` [s]: the first
     sample stamped at or after it came later than one `period` [s] after it (0: none
     missed; also without samples at all)."""
@@ -423,6 +425,24 @@ def missed_start(traj: Trajectory, t_goal: float, period: float = 2.5e-3) -> flo
     if first is None or first - t_goal <= period + 1e-9:
         return 0.0
     return first - t_goal
+
+
+def sample_gaps(traj: Trajectory, t_from: float, period: float = LQR_PERIOD
+                ) -> list[tuple[float, float]]:
+    """Stretches with no sample after sim time `t_from` [s]: each pair (last sample
+    before, first sample after) [s] of consecutive stamps more than 1.5 `period` [s]
+    apart. A lockstep graph never skips a stamp, so any gap is a sample lost on the way
+    (a reader too slow for a graph several times faster than real time); a reach time
+    judged across one is late by up to its length."""
+    out: list[tuple[float, float]] = []
+    prev: float | None = None
+    for t in traj.t:
+        if t < t_from - 1e-9:
+            continue
+        if prev is not None and t - prev > 1.5 * period:
+            out.append((prev, t))
+        prev = t if prev is None else max(prev, t)
+    return out
 
 
 def estimate_offset(odom: Trajectory, truth: Trajectory) -> tuple[float, float] | None:
@@ -552,6 +572,15 @@ def _run(args: argparse.Namespace, client: GoalClient) -> int:
                 print(f"twipr-goal: warning: the first {missed:.3f} s after the goal are "
                       f"missing from {title.split()[1]}: its figures start late",
                       file=sys.stderr)
+            gaps = sample_gaps(traj, ack.t_goal)
+            result[f"{key}_gaps"] = [[a, b] for a, b in gaps]
+            if gaps:
+                lost = sum(b - a for a, b in gaps) / LQR_PERIOD - len(gaps)
+                print(f"twipr-goal: warning: {title.split()[1]} lost about {lost:.0f} "
+                      f"samples in {len(gaps)} gap(s), the first from {gaps[0][0]:.4f} to "
+                      f"{gaps[0][1]:.4f} s: figures"
+                      + (" and the reach time" if key == "odom" else "")
+                      + " judged across a gap can be late", file=sys.stderr)
     if args.json:
         print(json.dumps(result))
     return 4 if fall is not None else 0 if arrival is not None else 1
