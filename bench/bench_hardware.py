@@ -29,7 +29,9 @@ from twipr_sim.params import params_from_mapping
 HARDWARE = Path(DEFAULT_PARAMS_FILE).parent / "hardware.yaml"
 
 EFFECTS: dict[str, tuple[str, ...]] = {
-    "rotor inertia": ("robot.rotor_inertia=0",),
+    # the backlash needs the motor side's inertia: off with it
+    "rotor inertia (and so backlash)": ("robot.rotor_inertia=0", "robot.gear_backlash=0"),
+    "backlash": ("robot.gear_backlash=0",),
     "gear efficiency": ("robot.gear_efficiency=1",),
     "Coulomb friction": ("robot.coulomb_friction=0",),
     "battery": ("robot.battery_cells=0",),
@@ -46,8 +48,9 @@ EFFECTS: dict[str, tuple[str, ...]] = {
     # two at once: what it takes to meet the bar again
     "gear losses (efficiency and Coulomb)": ("robot.gear_efficiency=1",
                                              "robot.coulomb_friction=0"),
-    "gear losses and rotor inertia": ("robot.gear_efficiency=1", "robot.coulomb_friction=0",
-                                      "robot.rotor_inertia=0"),
+    "gear losses and rotor inertia (and so backlash)": (
+        "robot.gear_efficiency=1", "robot.coulomb_friction=0", "robot.rotor_inertia=0",
+        "robot.gear_backlash=0"),
 }
 
 

@@ -78,6 +78,7 @@ __all__ = [
     "PI_SIZE",
     "PYTHON",
     "ROBOT_SIZE",
+    "STATE_SIZE",
     "accel_body",
     "compiled",
     "current_loop",
@@ -100,13 +101,22 @@ C_R, C_HD, KM_L, KM_R, CV, RES_L, RES_R, INV_L, VMAX, A_L, A_R = range(13, 24)
 # inertia's share of the x-θ coupling, the gear's losses, the battery and the driver
 J_X, GEAR, LOSS, FC, INV_WS, F_ST, INV_WST = range(24, 31)
 DRV, V_OCV, R_INT, INV_VN, PWM_N, DT_V, INV_IS, R_ON = range(31, 39)
-H = 39
-ROBOT_SIZE = H  # c[:39] depends on the robot and the floor only (no integrator)
-E_FULL = 40  # four exponentials from here: e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}
-F_SW, H_A, M_A, E_A = 44, 45, 46, 47  # E_A: the first segment's four exponentials
-H_B, M_B, E_B = 51, 52, 53
-SPLIT, H_M, M_M, E_M = 57, 58, 59, 60  # each wheel its own instant: the middle segment
-C_SIZE = 64
+# the gear's backlash (0 = off): half the play β = b/2 [rad], the motor side's inertia
+# n² J_rotor [kg m²] of each wheel, and the mass matrix without the rotors (m11, m22,
+# m33_0 and the floor contact's k: the motor sides are their own bodies then)
+BL, J_M, M11_0, M22_0, M33_00, K_C0 = range(39, 45)
+H = 45
+ROBOT_SIZE = H  # c[:45] depends on the robot and the floor only (no integrator)
+E_FULL = 46  # four exponentials from here: e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}
+F_SW, H_A, M_A, E_A = 50, 51, 52, 53  # E_A: the first segment's four exponentials
+H_B, M_B, E_B = 57, 58, 59
+SPLIT, H_M, M_M, E_M = 63, 64, 65, 66  # each wheel its own instant: the middle segment
+C_SIZE = 70
+# the state (14 floats): x, θ, ψ, ẋ, θ̇, ψ̇, i_L, i_R, X, Y (twipr_sim.plant.STATE_NAMES),
+# then the gear's: the gap δ_L, δ_R [rad] and the motor sides' speeds ω_m,L, ω_m,R
+# [rad/s] (at the wheel, relative to the body; all four 0 while the backlash is off)
+S_GAP_L, S_GAP_R, S_WM_L, S_WM_R = 10, 11, 12, 13
+STATE_SIZE = 14
 # PI vector (float64): kp, ki·Ts, u_min, u_max of the left then the right PI, then the
 # two integrators (read and written by current_loop)
 PI_SIZE = 10
@@ -143,7 +153,18 @@ def _jit(fn: Callable[..., Any]) -> Any:
 
 @_helper
 def _accel(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F):
-    """(ẍ, θ̈, ψ̈) [m/s², rad/s², rad/s²] of the free body (no floor contact).
+    """(ẍ, θ̈, ψ̈) [m/s², rad/s², rad/s²] of the free body (no floor contact), the rotors
+    turning with the wheels: `_accel_m` with the mass matrix of c[M11], c[M22],
+    c[M33_0], c[J_X]."""
+    return _accel_m(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F, c[M11], c[M22],
+                    c[M33_0], c[J_X])
+
+
+@_helper
+def _accel_m(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F, m11, m22, m33_0, jx):
+    """(ẍ, θ̈, ψ̈) [m/s², rad/s², rad/s²] of the free body (no floor contact) with the
+    mass matrix m11 [kg], m22 [kg m²], m33_0 [kg m²], jx [kg m] (the rotors' share of the
+    x-θ coupling; 0: none).
 
     The equations of twipr_sim.plant's docstring (derivation: docs/plant.md). τL, τR
     [N m] are the net torques the axles apply to the wheels (motor minus friction); the
@@ -151,8 +172,6 @@ def _accel(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F):
     Q_x = F, Q_θ = F l cosθ; F = 0 adds no operation. sloped: the floor slope is not 0
     (c[MGL_S] and c[FSLOPE] are 0 otherwise, and their terms are not computed).
     """
-    m11 = c[M11]
-    m22 = c[M22]
     Ml = c[ML]
     dI = c[DI]
     s = math.sin(th)
@@ -170,15 +189,15 @@ def _accel(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F):
         Fx = Fx + F
         Ft = Ft + F * c[L_ARM] * co
     a12 = Ml * co
-    if c[J_X] != 0.0:  # the rotors turn with the wheels relative to the body
-        a12 = a12 - c[J_X]
+    if jx != 0.0:  # the rotors turn with the wheels relative to the body
+        a12 = a12 - jx
     det = m11 * m22 - a12 * a12
     yaw = (tauR - tauL) * c[D2R] - (2.0 * dI * co * thd + Ml * xd) * psid * s
     if sloped:
         yaw = yaw + c[MGL_S] * math.sin(psi) * s
     return ((m22 * Fx - a12 * Ft) / det,
             (m11 * Ft - a12 * Fx) / det,
-            yaw / (c[M33_0] + dI * s * s))
+            yaw / (m33_0 + dI * s * s))
 
 
 @_helper
@@ -187,12 +206,20 @@ def _mech(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F):
     (|θ| >= θ_c, not moving away) and is pressed into it, θ̈ = 0 and the x equation
     alone gives ẍ = ẍ_free + k θ̈_free (frictionless contact: its force does work on θ
     only)."""
-    xdd, thdd, psidd = _accel(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F)
+    return _mech_m(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F, c[M11], c[M22],
+                   c[M33_0], c[J_X], c[K_C])
+
+
+@_helper
+def _mech_m(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F, m11, m22, m33_0, jx, kc):
+    """`_mech` with the mass matrix given (`_accel_m`) and the floor contact's k = kc [m]."""
+    xdd, thdd, psidd = _accel_m(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F, m11, m22,
+                                m33_0, jx)
     thc = c[TH_C]
     if th >= thc or th <= -thc:
         sg = 1.0 if th > 0.0 else -1.0
         if sg * thd >= 0.0 and sg * thdd > 0.0:
-            xdd = xdd + c[K_C] * thdd
+            xdd = xdd + kc * thdd
             thdd = 0.0
     return xdd, thdd, psidd
 
@@ -213,7 +240,8 @@ def _touch(c, s):
     if sg * thd > 0.0:
         xd = xd + c[K_C] * thd
         thd = 0.0
-    return (s[0], sg * thc, s[2], xd, thd, s[5], s[6], s[7], s[8], s[9])
+    return (s[0], sg * thc, s[2], xd, thd, s[5], s[6], s[7], s[8], s[9], s[10], s[11],
+            s[12], s[13])
 
 
 @_helper
@@ -226,10 +254,13 @@ def _accelerations(c, sloped, s, F):
 
 @_helper
 def _f(c, sloped, s, vL, vR, lawson, F):
-    """State derivative ṡ (10) under the voltages vL, vR [V]; the current entries omit
+    """State derivative ṡ (14) under the voltages vL, vR [V]; the current entries omit
     a·i when `lawson` (a = −R/L of each motor). The wheel speeds relative to the body
     ω_rel and the axle torques τ = K_m i − C ω_rel on the wheels are computed here only
-    (inline: a helper call in this hot path costs a tenth of the compiled step)."""
+    (inline: a helper call in this hot path costs a tenth of the compiled step). With
+    the gear's backlash (c[BL] ≠ 0): `_f_backlash`; else the gear's four entries are 0."""
+    if c[BL] != 0.0:
+        return _f_backlash(c, sloped, s, vL, vR, lawson, F)
     th = s[1]
     psi = s[2]
     xd = s[3]
@@ -265,21 +296,205 @@ def _f(c, sloped, s, vL, vR, lawson, F):
     else:
         diL = (vL - c[RES_L] * s[6] - KmL * wL) * invL
         diR = (vR - c[RES_R] * s[7] - KmR * wR) * invL
-    return (xd, s[4], s[5], xdd, thdd, psidd, diL, diR, xd * math.cos(psi), xd * math.sin(psi))
+    return (xd, s[4], s[5], xdd, thdd, psidd, diL, diR, xd * math.cos(psi), xd * math.sin(psi),
+            0.0, 0.0, 0.0, 0.0)
+
+
+# --- the gear's backlash (docs/plant.md, "Gear backlash") ---------------------------
+# Each wheel's motor side (its rotor, reflected: J_m = n² J_rotor at the wheel) and the
+# wheel meet through a dead zone: the gap δ = φ_m − φ_w [rad] (motor side minus wheel,
+# both relative to the body) lies in [−β, β], β = b/2. Inside it the motor side turns
+# freely under the motor's torque, its losses and C, and the wheel gets no torque from
+# the gear; at δ = ±β the two turn together while the mesh torque presses (±τ_g ≥ 0),
+# and a closing contact is an inelastic impact. The mesh torques and impulses come from
+# one small linear system over the wheels in contact (`_mesh_solve`): g_w·q̈ is wheel w's
+# angular acceleration relative to the body (g_L/R = (1/r, −1, ∓d/(2r))), and the free
+# body's response to a unit torque on wheel v is u_v = M⁻¹ g_v, so g_w·u_v = S ± Y.
+
+
+@_helper
+def _motor_side(c, Km, i, w):
+    """The torque [N m] on a motor side (at the wheel) turning at w [rad/s] relative to the
+    body with the current i [A]: K_m i minus the gear's losses (as in `_f`) and C w."""
+    tm = Km * i
+    if c[GEAR] != 0.0:
+        f = c[LOSS] * abs(tm) + c[FC]
+        if c[F_ST] != 0.0:
+            u = w * c[INV_WST]
+            f = f + c[F_ST] * math.exp(-u * u)
+        return tm - f * math.tanh(w * c[INV_WS]) - c[CV] * w
+    return tm - c[CV] * w
+
+
+@_helper
+def _mesh_gains(c, th):
+    """(S, Y, u_x, u_θ, u_ψ) at pitch θ [rad] of the body without the rotors: a unit
+    torque [N m] on the left (right) wheel gives the free body q̈ = (u_x, u_θ, ∓u_ψ) and
+    the wheels' relative accelerations S + Y on itself and S − Y on the other."""
+    m11 = c[M11_0]
+    m22 = c[M22_0]
+    r_inv = c[C_R]
+    a12 = c[ML] * math.cos(th)
+    det = m11 * m22 - a12 * a12
+    ux = (m22 * r_inv + a12) / det
+    uth = -(m11 + a12 * r_inv) / det
+    sn = math.sin(th)
+    upsi = c[D2R] / (c[M33_00] + c[DI] * sn * sn)
+    return ux * r_inv - uth, c[D2R] * upsi, ux, uth, upsi
+
+
+@_helper
+def _mesh_solve(eL, eR, bL, bR, jm, S, Y):
+    """(x_L, x_R, e_L, e_R): (I + J_m G) x = b over the wheels in contact (e = ±1, 0:
+    in the gap, x = 0), G_ww = S + Y, G_LR = S − Y; a wheel whose x would pull its
+    contact (e·x < 0) leaves it and the rest is solved again. x: the mesh torques [N m]
+    for b = τ_m − J_m a_free, the impulses [N m s] for b = J_m (ω_m − ω_w)."""
+    for _ in range(3):
+        if eL != 0.0 and eR != 0.0:
+            a = 1.0 + jm * (S + Y)
+            o = jm * (S - Y)
+            det = a * a - o * o
+            xL = (a * bL - o * bR) / det
+            xR = (a * bR - o * bL) / det
+        elif eL != 0.0:
+            xL = bL / (1.0 + jm * (S + Y))
+            xR = 0.0
+        elif eR != 0.0:
+            xL = 0.0
+            xR = bR / (1.0 + jm * (S + Y))
+        else:
+            return 0.0, 0.0, 0.0, 0.0
+        pullL = eL * xL < 0.0
+        pullR = eR * xR < 0.0
+        if not (pullL or pullR):
+            return xL, xR, eL, eR
+        if pullL:
+            eL = 0.0
+        if pullR:
+            eR = 0.0
+    return 0.0, 0.0, 0.0, 0.0
+
+
+# a gear in mesh stays there to the floats' rounding: its gap within 1e-9 β of the end,
+# its relative speed within 1e-9 rad/s of 0 (else rounding would open it for a stage)
+_GAP_TOL = 1e-9  # [-] of β
+_REL_TOL = 1e-9  # [rad/s]
+
+
+@_helper
+def _in_contact(b, d, rel):
+    """+1.0 / −1.0: the gear at the gap's end δ = ±β [rad] and not opening (±(ω_m − ω_w)
+    = ±rel ≥ 0), to the rounding (`_GAP_TOL`, `_REL_TOL`); 0.0: in the gap."""
+    bt = b - _GAP_TOL * b
+    if d >= bt and rel >= -_REL_TOL:
+        return 1.0
+    if d <= -bt and rel <= _REL_TOL:
+        return -1.0
+    return 0.0
+
+
+@_helper
+def _f_backlash(c, sloped, s, vL, vR, lawson, F):
+    """`_f` with the gear's backlash: the wheels get the mesh torques τ_g (0 in the gap),
+    the motor sides J_m ω̇_m = τ_m − τ_g, the back-EMF follows the motor side's speed,
+    and the body's mass matrix is the one without the rotors."""
+    th = s[1]
+    psi = s[2]
+    xd = s[3]
+    thd = s[4]
+    psid = s[5]
+    r_inv = c[C_R]
+    hd = c[C_HD]
+    wL = (xd - psid * hd) * r_inv - thd
+    wR = (xd + psid * hd) * r_inv - thd
+    mL = s[12]
+    mR = s[13]
+    KmL = c[KM_L]
+    KmR = c[KM_R]
+    tmL = _motor_side(c, KmL, s[6], mL)
+    tmR = _motor_side(c, KmR, s[7], mR)
+    b = c[BL]
+    jm = c[J_M]
+    eL = _in_contact(b, s[10], mL - wL)
+    eR = _in_contact(b, s[11], mR - wR)
+    gL = 0.0
+    gR = 0.0
+    if eL != 0.0 or eR != 0.0:
+        # the free body's relative wheel accelerations without gear torques, then the
+        # mesh torques that make the motor sides in contact follow their wheels
+        x0, t0, p0 = _accel_m(c, sloped, th, psi, xd, thd, psid, 0.0, 0.0, F, c[M11_0],
+                              c[M22_0], c[M33_00], 0.0)
+        S, Y, _ux, _uth, _upsi = _mesh_gains(c, th)
+        aL = x0 * r_inv - t0 - p0 * c[D2R]
+        aR = x0 * r_inv - t0 + p0 * c[D2R]
+        gL, gR, eL, eR = _mesh_solve(eL, eR, tmL - jm * aL, tmR - jm * aR, jm, S, Y)
+    xdd, thdd, psidd = _mech_m(c, sloped, th, psi, xd, thd, psid, gL, gR, F, c[M11_0],
+                               c[M22_0], c[M33_00], 0.0, c[K_C0])
+    invL = c[INV_L]
+    if lawson:
+        diL = (vL - KmL * mL) * invL
+        diR = (vR - KmR * mR) * invL
+    else:
+        diL = (vL - c[RES_L] * s[6] - KmL * mL) * invL
+        diR = (vR - c[RES_R] * s[7] - KmR * mR) * invL
+    return (xd, thd, psid, xdd, thdd, psidd, diL, diR, xd * math.cos(psi), xd * math.sin(psi),
+            mL - wL, mR - wR, (tmL - gL) / jm, (tmR - gR) / jm)
+
+
+@_helper
+def _gear_touch(c, s):
+    """After a substep (the backlash on): a gap past its end is put on it (δ = ±β); a
+    motor side closing on its wheel there meets it in an inelastic impact that keeps the
+    momentum (the impulse P on the wheel, −P on the motor side, `_mesh_solve`), and after
+    it turns with the wheel. A gap inside [−β, β] is left alone."""
+    b = c[BL]
+    bt = b - _GAP_TOL * b
+    dL = s[10]
+    dR = s[11]
+    if dL < bt and dL > -bt and dR < bt and dR > -bt:
+        return s
+    dL = b if dL >= bt else (-b if dL <= -bt else dL)
+    dR = b if dR >= bt else (-b if dR <= -bt else dR)
+    th = s[1]
+    xd = s[3]
+    thd = s[4]
+    psid = s[5]
+    mL = s[12]
+    mR = s[13]
+    r_inv = c[C_R]
+    hd = c[C_HD]
+    wL = (xd - psid * hd) * r_inv - thd
+    wR = (xd + psid * hd) * r_inv - thd
+    eL = _in_contact(b, dL, mL - wL)
+    eR = _in_contact(b, dR, mR - wR)
+    if eL != 0.0 or eR != 0.0:
+        jm = c[J_M]
+        S, Y, ux, uth, upsi = _mesh_gains(c, th)
+        pL, pR, eL, eR = _mesh_solve(eL, eR, jm * (mL - wL), jm * (mR - wR), jm, S, Y)
+        xd = xd + ux * (pL + pR)
+        thd = thd + uth * (pL + pR)
+        psid = psid + upsi * (pR - pL)
+        wL = (xd - psid * hd) * r_inv - thd
+        wR = (xd + psid * hd) * r_inv - thd
+        mL = wL if eL != 0.0 else mL - pL / jm
+        mR = wR if eR != 0.0 else mR - pR / jm
+    return (s[0], s[1], s[2], xd, thd, psid, s[6], s[7], s[8], s[9], dL, dR, mL, mR)
 
 
 @_helper
 def _axpy(s, h, k):
     return (s[0] + h * k[0], s[1] + h * k[1], s[2] + h * k[2], s[3] + h * k[3],
             s[4] + h * k[4], s[5] + h * k[5], s[6] + h * k[6], s[7] + h * k[7],
-            s[8] + h * k[8], s[9] + h * k[9])
+            s[8] + h * k[8], s[9] + h * k[9], s[10] + h * k[10], s[11] + h * k[11],
+            s[12] + h * k[12], s[13] + h * k[13])
 
 
 @_helper
 def _stage(s, h, k, iL, iR):
     """A Lawson stage: s + h·k in every entry but the currents, which are iL, iR [A]."""
     return (s[0] + h * k[0], s[1] + h * k[1], s[2] + h * k[2], s[3] + h * k[3],
-            s[4] + h * k[4], s[5] + h * k[5], iL, iR, s[8] + h * k[8], s[9] + h * k[9])
+            s[4] + h * k[4], s[5] + h * k[5], iL, iR, s[8] + h * k[8], s[9] + h * k[9],
+            s[10] + h * k[10], s[11] + h * k[11], s[12] + h * k[12], s[13] + h * k[13])
 
 
 @_helper
@@ -300,7 +515,11 @@ def _rk4(c, sloped, s, vL, vR, h, F):
             s[6] + h6 * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]),
             s[7] + h6 * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]),
             s[8] + h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
-            s[9] + h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]))
+            s[9] + h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]),
+            s[10] + h6 * (k1[10] + 2.0 * (k2[10] + k3[10]) + k4[10]),
+            s[11] + h6 * (k1[11] + 2.0 * (k2[11] + k3[11]) + k4[11]),
+            s[12] + h6 * (k1[12] + 2.0 * (k2[12] + k3[12]) + k4[12]),
+            s[13] + h6 * (k1[13] + 2.0 * (k2[13] + k3[13]) + k4[13]))
 
 
 @_helper
@@ -323,7 +542,7 @@ def _lawson_rk4(c, sloped, s, vL, vR, h, ex, F):
     h2 = 0.5 * h
     aL = c[A_L]
     aR = c[A_R]
-    x, th, psi, xd, thd, psid, iL, iR, X, Y = s
+    x, th, psi, xd, thd, psid, iL, iR, X, Y, dL, dR, mL, mR = s
     k1 = _f(c, sloped, s, vL, vR, True, F)
     # frozen steady currents: a·c = −N(t_n), so N_j = N + a·c vanishes at stage 1
     cL = -k1[6] / aL
@@ -356,7 +575,11 @@ def _lawson_rk4(c, sloped, s, vL, vR, h, ex, F):
             cL + EL * jL + h6 * (e2L * (nL2 + nL3) + nL4),
             cR + ER * jR + h6 * (e2R * (nR2 + nR3) + nR4),
             X + h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
-            Y + h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]))
+            Y + h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]),
+            dL + h6 * (k1[10] + 2.0 * (k2[10] + k3[10]) + k4[10]),
+            dR + h6 * (k1[11] + 2.0 * (k2[11] + k3[11]) + k4[11]),
+            mL + h6 * (k1[12] + 2.0 * (k2[12] + k3[12]) + k4[12]),
+            mR + h6 * (k1[13] + 2.0 * (k2[13] + k3[13]) + k4[13]))
 
 
 @_helper
@@ -399,7 +622,20 @@ def _drive(c, s, vL, vR):
 def _segment(c, sloped, lawson, n, s, vL, vR, h, ex, F):
     """n substeps of h [s] under constant voltages (ex: index in c of Lawson's four
     exponentials), each followed by the floor contact (`_touch`). With the driver
-    modelled (c[DRV]), each substep runs under its terminal voltages (`_drive`)."""
+    modelled (c[DRV]), each substep runs under its terminal voltages (`_drive`); with the
+    gear's backlash (c[BL]), each is followed by the gear's contact too (`_gear_touch`)."""
+    if c[BL] != 0.0:
+        drv = c[DRV] != 0.0
+        for _ in range(n):
+            uL = vL
+            uR = vR
+            if drv:
+                uL, uR = _drive(c, s, vL, vR)
+            if lawson:
+                s = _gear_touch(c, _touch(c, _lawson_rk4(c, sloped, s, uL, uR, h, ex, F)))
+            else:
+                s = _gear_touch(c, _touch(c, _rk4(c, sloped, s, uL, uR, h, F)))
+        return s
     if c[DRV] != 0.0:
         for _ in range(n):
             uL, uR = _drive(c, s, vL, vR)

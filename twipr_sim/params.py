@@ -193,9 +193,9 @@ class RobotParams(RobotPhysics):
     properties R, Km stay nominal); body_contact_pitch is where the body rests on the
     floor (docs/plant.md). The robot as hardware (docs/plant.md): rotor_inertia with
     gear_ratio, gear_efficiency, coulomb_friction (friction_smoothing_speed) and
-    stiction_torque (stribeck_speed), the battery (battery_cells, battery_state_of_charge,
-    battery_internal_resistance) and the PWM driver (pwm_levels, pwm_frequency,
-    driver_dead_time, driver_on_resistance); each is off at its default
+    stiction_torque (stribeck_speed), gear_backlash, the battery (battery_cells,
+    battery_state_of_charge, battery_internal_resistance) and the PWM driver (pwm_levels,
+    pwm_frequency, driver_dead_time, driver_on_resistance); each is off at its default
     and unknown to the controllers' `model` section. current_loop_delay_derived replaces
     the fitted delay by each wheel's own, derived from ina219_conversion_time,
     ina219_read_time, controller_compute_time and pwm_frequency (`DriverDelay`,
@@ -251,6 +251,10 @@ class RobotParams(RobotPhysics):
     stribeck_speed: float = param(
         0.5, "rad/s", "wheel speed over which the stiction decays to the Coulomb friction "
         "(exp(-(omega / this)^2))", 1e-3, 100.0)
+    gear_backlash: float = param(
+        0.0, "rad", "backlash of each gear: the angle of play at the wheel through which the "
+        "motor side turns freely before it meets the wheel again (0 = off; needs "
+        "rotor_inertia > 0)", 0.0, 0.2)
     battery_cells: int = param(
         0, "", "Li-ion cells in series feeding the driver (0 = off: an ideal source of "
         "supply_voltage)", 0, 12)
@@ -292,6 +296,11 @@ class RobotParams(RobotPhysics):
                 f"robot.stiction_torque = {self.stiction_torque!r} N m is below "
                 f"robot.coulomb_friction = {self.coulomb_friction!r} N m (the breakaway "
                 "torque must be at least the sliding one; 0 = no stiction)")
+        if self.gear_backlash > 0.0 and self.rotor_inertia <= 0.0:
+            raise ParameterError(
+                f"robot.gear_backlash = {self.gear_backlash!r} rad needs the motor side's "
+                "inertia: robot.rotor_inertia must be > 0 (a massless motor side would cross "
+                "the gap in no time)")
         share = 2.0 * self.driver_dead_time * self.pwm_frequency
         if share >= 0.5:
             raise ParameterError(

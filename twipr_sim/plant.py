@@ -49,6 +49,7 @@ from twipr_sim.safety import SafetyParams, pitch_from_gravity, upright_pitch
 from twipr_sim.sensors import SensorSuite
 
 __all__ = [
+    "GEAR_STATE_NAMES",
     "STATE_NAMES",
     "Push",
     "SimulatedRobot",
@@ -67,6 +68,11 @@ STATE_NAMES: tuple[str, ...] = (
     "x", "theta", "psi", "x_dot", "theta_dot", "psi_dot", "i_L", "i_R", "X", "Y")
 """Full state: path x [m], pitch θ [rad], yaw ψ [rad], their rates [m/s, rad/s, rad/s],
 armature currents [A], position X, Y [m] in the odom frame."""
+GEAR_STATE_NAMES: tuple[str, ...] = ("gap_L", "gap_R", "omega_m_L", "omega_m_R")
+"""The gear's state after STATE_NAMES in the kernel's state (`TwiprPlant.kernel_state`):
+each gear's backlash gap δ = φ_motor − φ_wheel [rad] (in [−b/2, b/2]) and its motor
+side's speed at the wheel, relative to the body [rad/s]; all 0 while robot.gear_backlash
+is 0."""
 
 
 def _robot(params: RobotParams | TwiprParams) -> RobotParams:
@@ -98,6 +104,7 @@ def _robot_constants(p: RobotParams, slope: float) -> tuple[float, ...]:
     dI = M * l**2 + p.I1 - p.I3  # ΔI [kg m^2]
     m33_0 = p.I3 + 2.0 * p.K + m * d**2 / 2.0 + p.J * d**2 / (2.0 * r**2)  # [kg m^2]
     jx = 0.0  # [kg m] the rotors' share of the x-θ coupling (off: no operation at all)
+    m11_0, m22_0, m33_00 = m11, m22, m33_0  # without the rotors (the backlash's gap)
     if p.rotor_inertia > 0.0:
         # each rotor spins at n ω_rel: T gains J_r n² Σ ω_rel² / 2 = j (ẋ/r − θ̇)² / 2
         # + j (ψ̇ d/(2r))² / 2 with j = 2 n² J_r for both wheels
@@ -129,16 +136,21 @@ def _robot_constants(p: RobotParams, slope: float) -> tuple[float, ...]:
          1.0 if drv else 0.0, p.battery_open_circuit_voltage,
          p.battery_internal_resistance if p.battery_cells > 0 else 0.0,
          1.0 / p.supply_voltage, float(p.pwm_levels), dt_share, 1.0 / i_s,
-         p.driver_on_resistance)
+         p.driver_on_resistance,
+         # the gear's backlash: half the play [rad] (0 = off), n² J_rotor [kg m²], the
+         # mass matrix without the rotors and its floor contact's k [m]
+         0.5 * p.gear_backlash, p.gear_ratio**2 * p.rotor_inertia, m11_0, m22_0, m33_00,
+         Ml * math.cos(thc) / m11_0)
     assert len(c) == kernel.ROBOT_SIZE
     return tuple(float(v) for v in c)
 
 
 def _state(q: Sequence[float] | np.ndarray, i_L: float = 0.0, i_R: float = 0.0
            ) -> tuple[float, ...]:
-    """The kernel's 10-entry state of a mechanical q (6,) and the currents [A]."""
+    """The kernel's 14-entry state of a mechanical q (6,) and the currents [A] (X, Y and
+    the gear's state 0)."""
     _x, th, psi, xd, thd, psid = (float(v) for v in np.asarray(q, dtype=float).reshape(6))
-    return (_x, th, psi, xd, thd, psid, float(i_L), float(i_R), 0.0, 0.0)
+    return (_x, th, psi, xd, thd, psid, float(i_L), float(i_R), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 def mechanics_rhs(params: RobotParams | TwiprParams, q: Sequence[float] | np.ndarray,
@@ -149,13 +161,15 @@ def mechanics_rhs(params: RobotParams | TwiprParams, q: Sequence[float] | np.nda
     i_L, i_R [A] are the armature currents (the paper's inputs u, eq. 5), acting through
     each motor's own torque constant (K_m · *_torque_constant_scale). `slope` [rad]
     overrides the robot's floor_slope (None = use it); `force` [N] pushes the body along
-    the heading at its centre of mass. The free body: no floor contact. Not for the hot
+    the heading at its centre of mass. The free body: no floor contact, and the gears
+    in mesh (a backlash's gap closed: the rotors turn with the wheels). Not for the hot
     loop.
     """
     p = _robot(params)
     alpha = p.floor_slope if slope is None else float(slope)
     c = list(_robot_constants(p, alpha))
     c[kernel.TH_C] = math.inf  # the free body: no floor to rest on
+    c[kernel.BL] = 0.0  # the gears in mesh
     qd = kernel._f(tuple(c), alpha != 0.0, _state(q, i_L, i_R), 0.0, 0.0, True, float(force))
     return np.array(qd[:6])
 
@@ -187,15 +201,27 @@ def linearize(params: RobotParams | TwiprParams, eps: float = 1e-6
 
 
 def energy(params: RobotParams | TwiprParams, q: Sequence[float],
-           currents: tuple[float, float] = (0.0, 0.0)) -> float:
+           currents: tuple[float, float] = (0.0, 0.0),
+           motor_speeds: tuple[float, float] | None = None) -> float:
     """Total energy [J] on a flat floor: kinetic + potential (axle height 0) + ½ L i².
 
     Conserved when C = 0 and no voltage is applied except for the R i² losses, so
-    tests use it to check the yaw/pitch coupling terms.
+    tests use it to check the yaw/pitch coupling terms. motor_speeds (ω_m,L, ω_m,R)
+    [rad/s]: the motor sides' own speeds (GEAR_STATE_NAMES) when the gear has backlash:
+    the rotors' kinetic energy ½ n² J_rotor ω_m² each, the body's without them (None:
+    the rotors turn with the wheels).
     """
     p = _robot(params)
     c = _robot_constants(p, 0.0)
     _x, th, _psi, xd, thd, psid = _state(q)[:6]
+    if motor_speeds is not None:
+        m33 = c[kernel.M33_00] + c[kernel.DI] * math.sin(th) ** 2
+        wl, wr = (float(v) for v in motor_speeds)
+        kin = (0.5 * c[kernel.M11_0] * xd**2 + c[kernel.ML] * math.cos(th) * xd * thd
+               + 0.5 * c[kernel.M22_0] * thd**2 + 0.5 * m33 * psid**2
+               + 0.5 * c[kernel.J_M] * (wl**2 + wr**2))
+        mag = 0.5 * p.L * (currents[0] ** 2 + currents[1] ** 2)
+        return kin + c[kernel.MGL_C] * math.cos(th) + mag
     m33 = c[kernel.M33_0] + c[kernel.DI] * math.sin(th) ** 2
     kin = (0.5 * c[kernel.M11] * xd**2 + (c[kernel.ML] * math.cos(th) - c[kernel.J_X]) * xd * thd
            + 0.5 * c[kernel.M22] * thd**2 + 0.5 * m33 * psid**2)
@@ -206,7 +232,9 @@ class TwiprPlant:
     """The simulated robot: mechanics, motors and the odom position, one Ts per step.
 
     `TwiprPlant(TwiprParams)` or `TwiprPlant(RobotParams, SimParams)`. `state0` may be
-    the 10-entry STATE_NAMES vector or the 6-entry mechanical q (currents, X, Y = 0);
+    the 10-entry STATE_NAMES vector, the 6-entry mechanical q (currents, X, Y = 0) or
+    the whole kernel state (`kernel_state`; with 6 or 10 entries a gear's backlash gap
+    starts in its middle, its motor side turning with the wheel);
     None starts at rest at sim.initial_yaw, leaning sim.initial_pitch from upright against
     gravity (`twipr_sim.safety.pitch_from_gravity`): on a slope the default start is
     upright, θ(0) = atan(tan α cos ψ(0)), not perpendicular to the floor.
@@ -286,6 +314,7 @@ class TwiprPlant:
         self._c = np.array(self._cp, dtype=float)
         self._vmax = rc[kernel.VMAX]  # [V]
         self._sloped = robot.floor_slope != 0.0
+        self._backlash = robot.gear_backlash > 0.0
         self._g = robot.g
         self._sa, self._ca = math.sin(robot.floor_slope), math.cos(robot.floor_slope)
         self._compiled = bool(compiled)
@@ -297,7 +326,7 @@ class TwiprPlant:
         self._accel_body_fn = fns.accel_body
         self._imu_fn = fns.imu_sample
         if compiled:
-            zero = (0.0,) * 10
+            zero = (0.0,) * kernel.STATE_SIZE
             # compile / load from numba's cache now, not in the first step (a plant
             # paced to the wall clock would start late); pure calls, results unused
             if not fns.plant_step.signatures:
@@ -328,11 +357,16 @@ class TwiprPlant:
             arr = np.asarray(state0, dtype=float).ravel()
             if arr.size == 6:
                 arr = np.concatenate([arr, np.zeros(4)])
-            if arr.size != 10:
-                raise ValueError(f"state0 must have 6 or 10 entries, got {arr.size}")
+            if arr.size not in (10, kernel.STATE_SIZE):
+                raise ValueError(f"state0 must have 6, 10 or {kernel.STATE_SIZE} entries, "
+                                 f"got {arr.size}")
             if not np.all(np.isfinite(arr)):
                 raise ValueError(f"state0 must be finite, got {arr}")
             s = [float(v) for v in arr]
+        if len(s) == 10:  # the gear: the gap in its middle, the motor sides with the wheels
+            s.extend((0.0, 0.0, *self._wheel_rates(s)) if self._backlash else (0.0,) * 4)
+        elif not self._backlash:
+            s[10:] = (0.0,) * 4
         self._s: tuple[float, ...] = tuple(s)
         self._k = 0
         self._t0 = float(t)
@@ -344,12 +378,13 @@ class TwiprPlant:
 
         x, ψ, X, Y are kept; θ becomes upright against gravity
         (`twipr_sim.safety.upright_pitch`: pitch_from_gravity is then exactly 0); the
-        rates, the currents, the voltages in force and the push become 0. Time and the
-        step count go on.
+        rates, the currents, the voltages in force and the push become 0; a gear's
+        backlash gap stays as it is, its motor side at rest. Time and the step count go on.
         """
         s = self._s
         theta = upright_pitch(s[2], self.robot.floor_slope)
-        self._s = (s[0], theta, s[2], 0.0, 0.0, 0.0, 0.0, 0.0, s[8], s[9])
+        self._s = (s[0], theta, s[2], 0.0, 0.0, 0.0, 0.0, 0.0, s[8], s[9], s[10], s[11],
+                   0.0, 0.0)
         self.v_applied = (0.0, 0.0)
         self._force = 0.0
         return self._s
@@ -379,7 +414,21 @@ class TwiprPlant:
     @property
     def state(self) -> np.ndarray:
         """Copy of the 10-entry state (STATE_NAMES order)."""
-        return np.array(self._s)
+        return np.array(self._s[:10])
+
+    @property
+    def kernel_state(self) -> tuple[float, ...]:
+        """The kernel's whole state (twipr_sim.kernel.STATE_SIZE floats): STATE_NAMES,
+        then GEAR_STATE_NAMES. What twipr_sim.kernel.current_loop takes and `advance`
+        takes back."""
+        return self._s
+
+    @property
+    def gear_state(self) -> tuple[float, float, float, float]:
+        """(δ_L, δ_R [rad], ω_m,L, ω_m,R [rad/s]): the gears' backlash gaps and motor side
+        speeds (GEAR_STATE_NAMES; all 0 without backlash)."""
+        s = self._s
+        return s[10], s[11], s[12], s[13]
 
     @property
     def q(self) -> np.ndarray:
@@ -412,13 +461,16 @@ class TwiprPlant:
                 v_applied: tuple[float, float] | None = None) -> None:
         """Take over `steps` steps integrated outside (twipr_sim.kernel.current_loop).
 
-        state: the new 10-entry state (STATE_NAMES order); v_applied: the voltages [V]
-        commanded over the last of those steps, clipped here like `step` does (None =
-        leave `v_applied` as it is). For the ROS-free runner's fused loop.
+        state: the new kernel state (`kernel_state`), or its 10 STATE_NAMES entries (the
+        gear's state kept); v_applied: the voltages [V] commanded over the last of those
+        steps, clipped here like `step` does (None = leave `v_applied` as it is). For the
+        ROS-free runner's fused loop.
         """
         s = tuple(map(float, state))
-        if len(s) != 10:
-            raise ValueError(f"state must have 10 entries, got {len(s)}")
+        if len(s) == 10:
+            s = s + self._s[10:]
+        if len(s) != kernel.STATE_SIZE:
+            raise ValueError(f"state must have 10 or {kernel.STATE_SIZE} entries, got {len(s)}")
         if steps < 0:
             raise ValueError(f"steps must be >= 0, got {steps}")
         self._s = s
@@ -447,7 +499,10 @@ class TwiprPlant:
 
     def wheel_rates(self) -> tuple[float, float]:
         """Wheel speeds relative to the body (ω_L, ω_R) [rad/s]."""
-        xd, thd, psid = self._s[3], self._s[4], self._s[5]
+        return self._wheel_rates(self._s)
+
+    def _wheel_rates(self, s: Sequence[float]) -> tuple[float, float]:
+        xd, thd, psid = s[3], s[4], s[5]
         hd, r_inv = self._cp[kernel.C_HD], self._cp[kernel.C_R]
         return ((xd - psid * hd) * r_inv - thd, (xd + psid * hd) * r_inv - thd)
 
@@ -498,8 +553,8 @@ class TwiprPlant:
         the delay derived per wheel, each wheel's takes over at its own fraction
         (`switch_fractions`): up to three segments. The
         whole samples of the delay (`delay_steps`) are the caller's: it passes the
-        commands computed `delay_steps` steps earlier. Returns the new state as an
-        immutable 10-tuple (STATE_NAMES order).
+        commands computed `delay_steps` steps earlier. Returns the new kernel state as an
+        immutable tuple (`kernel_state`: STATE_NAMES, then GEAR_STATE_NAMES).
         """
         vmax = self._vmax
         vL = vmax if v_L > vmax else (-vmax if v_L < -vmax else float(v_L))
@@ -530,12 +585,18 @@ class TwiprPlant:
 
     # --- reference right-hand side (numpy, for solve_ivp checks) ----------------------
     def rhs(self, state: Sequence[float], v_L: float, v_R: float) -> np.ndarray:
-        """Full 10-state derivative ṡ for constant voltages [V] (clipped); not hot."""
+        """State derivative ṡ for constant voltages [V] (clipped); not hot. A 10-entry
+        state (STATE_NAMES) gets its 10 derivatives, with the gear's state of the plant;
+        a whole kernel state its 14."""
         vmax = self._vmax
         vL = min(max(float(v_L), -vmax), vmax)
         vR = min(max(float(v_R), -vmax), vmax)
         st = tuple(float(v) for v in state)
-        return np.array(kernel._f(self._cp, self._sloped, st, vL, vR, False, self._force))
+        n = len(st)
+        if n == 10:
+            st = st + self._s[10:]
+        qd = kernel._f(self._cp, self._sloped, st, vL, vR, False, self._force)
+        return np.array(qd[:n])
 
 
 class Push(NamedTuple):

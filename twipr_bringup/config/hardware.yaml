@@ -5,7 +5,7 @@
 # It names only what differs from twipr.yaml (the paper's ideal robot, every effect off):
 # the controllers keep the paper's nominal model (the `model` section is not touched),
 # so every effect here is unknown to them. Switch one off alone with --set, e.g.
-#   --set robot.rotor_inertia=0   --set robot.battery_cells=0   --set sensors.gyro_filter_delay=0
+#   --set robot.gear_backlash=0   --set robot.battery_cells=0   --set sensors.gyro_filter_delay=0
 #   --set robot.current_loop_delay_derived=false   (the fitted 0.5-sample delay instead)
 # Each default's source is in docs/plant.md (a datasheet, the paper, or a stated estimate).
 /**:
@@ -16,6 +16,8 @@
       gear_efficiency: 0.75        # three spur stages at about 0.9 each (estimate)
       coulomb_friction: 0.01       # [N m] at the wheel, 24 mA of K_m (estimate)
       friction_smoothing_speed: 0.1  # [rad/s]
+      gear_backlash: 0.035         # [rad] 2 deg of play at the wheel: small spur gearmotors
+                                   # have 1-3 deg at the output shaft (estimate)
       battery_cells: 3             # "three batteries" of 3.7 V (paper Sec. 2.2)
       battery_state_of_charge: 0.5 # half charged: 3 x 3.73 V open-circuit
       battery_internal_resistance: 0.2  # [ohm] 3 x 50 mOhm 18650 cells + holder, wiring

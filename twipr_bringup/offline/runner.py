@@ -381,7 +381,7 @@ class ClosedLoop:
             sample = core.sample if core.armed else _DISARMED
             q_ref, u_ff = sample.q_ref, sample.u_ff
             L_t.append(t_k)
-            L_state.extend(s)
+            L_state.extend(s[:10])
             L_est.extend((X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate))
             L_ref.extend(q_ref)
             L_ff.extend(u_ff)
@@ -417,7 +417,7 @@ class ClosedLoop:
                                   f"t = {t_k:.4f} s (finite currents, or NaN on both wheels "
                                   "for no command)")
             L_t.append(t_k)
-            L_state.extend(s)
+            L_state.extend(s[:10])
             L_est.extend(est)
             L_ref.extend((math.nan,) * 6)
             L_ff.extend((math.nan, math.nan))
@@ -509,7 +509,7 @@ class ClosedLoop:
         pi = np.array([*pi_l.kernel_gains(), *pi_r.kernel_gains(), pi_l.integral,
                        pi_r.integral], dtype=float)
         c, sloped, lawson, nsub = plant.kernel_config()
-        s = tuple(map(float, plant.state))
+        s = plant.kernel_state
         nd = plant.delay_steps  # whole samples of the current loop's delay
         ring = np.zeros((max(nd, 1), 2))  # PI voltages not yet in force (u_j at j % nd)
         vin = np.array(plant.v_applied, dtype=float)  # voltages in force [V]
@@ -535,7 +535,7 @@ class ClosedLoop:
             pi[8] = pi[9] = 0.0  # the PIs' integrals, cleared
             ring[:] = 0.0
             vin[:] = 0.0  # stand_up: no voltage in force
-            return tuple(map(float, plant.state))
+            return plant.kernel_state
 
         arrays = SimpleNamespace(c=c, sloped=sloped, lawson=lawson, nsub=nsub, pi=pi, ina=ina,
                                  noise_l=noise_l, noise_r=noise_r, log=log, nd=nd, ring=ring,
