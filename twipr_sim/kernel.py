@@ -1,6 +1,7 @@
 """The simulated robot's equations and per-step arithmetic, written once (no rclpy):
-the plant step (mechanics, motors, floor contact, push), the accelerometer's specific
-force, the MPU6050 and INA219 samples, the current PI and the fused 4 kHz current loop.
+the plant step (mechanics, motors, gear backlash, floor contact, push), the
+accelerometer's specific force, the MPU6050 and INA219 samples, the current PI and the
+fused 4 kHz current loop.
 
 One text, run two ways:
 
@@ -42,21 +43,28 @@ robot): 24 j_x = 2 n² J_rotor / r (the rotors' share of the x-θ mass coupling)
 33 its internal resistance [Ω], 34 1/V_n (the duty the driver sets is v/V_n, V_n the
 nominal supply voltage), 35 PWM levels (0: a continuous duty), 36 dead-time share
 2 t_d f_pwm, 37 1/i_s (the current over which the dead time's error changes sign),
-38 the driver's on-resistance [Ω]; 39 h = dt/substeps,
-40-43 e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}; the current loop's delay
-(robot.current_loop_delay_samples = n + f, docs/current_loop.md): 44 f, the fraction
+38 the driver's on-resistance [Ω]; the gear's backlash: 39 β = b/2 [rad], half the play
+(0.0: none), 40 J_m = n² J_rotor [kg m²] of each motor side, 41-43 m11, m22, m33_0
+without the rotors, 44 the floor contact's k without them; 45 h = dt/substeps,
+46-49 e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}; the current loop's delay
+(robot.current_loop_delay_samples = n + f, docs/current_loop.md): 50 f, the fraction
 of the step after which the new voltage takes over (0: at the step's start, one segment
 as above); for f > 0 the step is two zero-order-hold segments, the previous voltage over
-[0, f·dt) and the new one over [f·dt, dt), each with its own substeps: 45 h_a,
-46 substeps of the first segment, 47-50 its four exponentials (as 40-43), 51 h_b,
-52 substeps of the second, 53-56 its exponentials (counts stored as floats). Each
-wheel at its own instant (the delay derived per wheel, f_L ≠ f_R): 57 +1.0 when the left
+[0, f·dt) and the new one over [f·dt, dt), each with its own substeps: 51 h_a,
+52 substeps of the first segment, 53-56 its four exponentials (as 46-49), 57 h_b,
+58 substeps of the second, 59-62 its exponentials (counts stored as floats). Each
+wheel at its own instant (the delay derived per wheel, f_L ≠ f_R): 63 +1.0 when the left
 switches first, −1.0 when the right does (0.0: both at f, the two segments above); then
-the step is three ZOH segments, [0, f1·dt) under the previous voltages (45-50 from f1 =
-c[44], the earlier fraction; no substep when f1 = 0), [f1·dt, f2·dt) with the earlier
-wheel's new voltage and the other's previous one (58 h_m, 59 its substeps, 60-63 its
-exponentials), and [f2·dt, dt) under the new voltages (51-56 from f2). The
-accelerations alone (`_accel`, `_mech`, `_f`) read only 0-30.
+the step is three ZOH segments, [0, f1·dt) under the previous voltages (51-56 from f1 =
+c[50], the earlier fraction; no substep when f1 = 0), [f1·dt, f2·dt) with the earlier
+wheel's new voltage and the other's previous one (64 h_m, 65 its substeps, 66-69 its
+exponentials), and [f2·dt, dt) under the new voltages (57-62 from f2). The
+accelerations alone (`_accel`, `_mech`, `_f`) read only 0-30 and 39-44.
+
+The state s (STATE_SIZE = 14 floats): x, θ, ψ, ẋ, θ̇, ψ̇, i_L, i_R, X, Y
+(twipr_sim.plant.STATE_NAMES), then the gear's: the backlash gaps δ_L, δ_R and the motor
+sides' speeds ω_m,L, ω_m,R (twipr_sim.plant.GEAR_STATE_NAMES; 0.0 and never changed
+while c[BL] = 0, so a run without backlash computes what it did before they existed).
 
 F [N] (an argument of every step function) is the push on the body along the heading
 at its centre of mass; F = 0 runs exactly the operations of the model without it.
@@ -681,11 +689,11 @@ def _step(c, sloped, lawson, n, s, v0L, v0R, v1L, v1R, F):
 
 @_entry
 def _plant_step(s, vL, vR, c, sloped, lawson, n, F):
-    """One plant step: state 10-tuple `s` under already clipped voltages vL, vR [V].
+    """One plant step: state 14-tuple `s` under already clipped voltages vL, vR [V].
 
     c: constant vector (see module docstring); sloped: the floor slope is not 0;
     lawson: Lawson RK4 (else plain RK4); n: substeps; F: the push [N]. Returns the new
-    10-tuple.
+    14-tuple.
     """
     return _substeps(c, sloped, lawson, n, s, vL, vR, F)
 

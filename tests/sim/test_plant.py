@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from twipr_sim import kernel
 from twipr_sim.params import RobotParams, SimParams, TwiprParams
 from twipr_sim.plant import STATE_NAMES, TwiprPlant, energy, linearize, mechanics_rhs
 from twipr_sim.safety import pitch_from_gravity
@@ -337,7 +338,7 @@ def test_plant_constructor_forms_and_errors() -> None:
     with pytest.raises(TypeError):
         TwiprPlant({"robot": {}})  # type: ignore[arg-type]
     st = TwiprPlant(tp).step(0.0, 0.0)
-    assert isinstance(st, tuple) and len(st) == 10
+    assert isinstance(st, tuple) and len(st) == kernel.STATE_SIZE  # + the gear's 4
 
 
 # --- the compiled kernel (twipr_sim.kernel) against the pure-Python reference ----------

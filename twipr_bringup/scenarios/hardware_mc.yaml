@@ -1,8 +1,9 @@
 # Monte Carlo over the robot as hardware: `twipr-scenario hardware_mc --runs 50`.
 # The paper's 1 m move with each design on twipr_bringup/config/hardware.yaml, its effects
-# drawn from the spreads below (each run's robot differs from the controllers' nominal
-# model); the accelerometer offsets differ with each run's noise seed. Without --runs:
-# once per design at hardware.yaml's values. Sources of the spreads: docs/plant.md.
+# (the backlash too) drawn from the spreads below (each run's robot differs from the
+# controllers' nominal model); the accelerometer offsets differ with each run's noise
+# seed. Without --runs: once per design at hardware.yaml's values. Sources of the
+# spreads: docs/plant.md.
 name: hardware_mc
 description: 1 m on hardware.yaml, rotor, gear, battery, driver and IMU filter drawn from their spreads
 params: ../config/hardware.yaml
@@ -19,6 +20,7 @@ spread:
   robot.rotor_inertia: {uniform: [1.0e-7, 1.0e-6]}          # [kg m^2] 24-25 mm can motors
   robot.gear_efficiency: {uniform: [0.6, 0.9]}              # 3-4 spur stages
   robot.coulomb_friction: {uniform: [0.0, 0.03]}            # [N m] at the wheel
+  robot.gear_backlash: {uniform: [0.017, 0.052]}            # [rad] 1-3 deg of play
   robot.battery_state_of_charge: {uniform: [0.1, 1.0]}      # any charge above 10 %
   robot.battery_internal_resistance: {uniform: [0.1, 0.4]}  # [ohm] fresh to aged pack
   robot.driver_on_resistance: {uniform: [0.3, 1.0]}         # [ohm] MOSFET bridges
