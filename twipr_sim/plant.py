@@ -31,8 +31,9 @@ below 0.03 mA (measured against solve_ivp, docs/plant.md).
 The robot as hardware (docs/plant.md; every effect off by default): the rotors'
 reflected inertia n² J_rotor in the mass matrix, the gear's efficiency and Coulomb
 friction in the wheel torque, its backlash (a dead zone between each motor side and its
-wheel: four more entries of the kernel's state, GEAR_STATE_NAMES), and the driver (PWM duty, battery sag, dead time,
-on-resistance) between the clipped command and the motor's terminal voltage.
+wheel: four more entries of the kernel's state, GEAR_STATE_NAMES), and the driver (PWM
+duty, battery sag, dead time, on-resistance) between the clipped command and the motor's
+terminal voltage.
 """
 
 from __future__ import annotations
