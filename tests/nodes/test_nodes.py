@@ -403,8 +403,8 @@ def test_pipelined_composed_graph_reproduces_the_runner(ctx: Context, delay: flo
 
 
 def test_composed_graph_on_hardware_reproduces_the_runner(ctx: Context) -> None:
-    """hardware.yaml (every hardware effect on: rotor, gear losses, battery, driver, IMU
-    filter delay): the graph still gives the runner's trajectory bit for bit."""
+    """hardware.yaml (every hardware effect on: rotor, gear losses and backlash, battery,
+    driver, IMU filter delay): the graph still gives the runner's trajectory bit for bit."""
     _composed_equals_runner(ctx, 0.5, None,
                             params_file=str(Path(DEFAULT_PARAMS_FILE).parent / "hardware.yaml"))
 
