@@ -321,12 +321,16 @@ def _f(c, sloped, s, vL, vR, lawson, F):
 
 
 @_helper
-def _motor_side(c, Km, i, w):
+def _motor_side(c, Km, i, w, mesh):
     """The torque [N m] on a motor side (at the wheel) turning at w [rad/s] relative to the
-    body with the current i [A]: K_m i minus the gear's losses (as in `_f`) and C w."""
+    body with the current i [A]: K_m i minus the gear's losses (as in `_f`) and C w. The
+    efficiency's loss (1 − η)|K_m i| only when the gear transmits (`mesh`): in the gap the
+    teeth carry no load."""
     tm = Km * i
     if c[GEAR] != 0.0:
-        f = c[LOSS] * abs(tm) + c[FC]
+        f = c[FC]
+        if mesh:
+            f = c[LOSS] * abs(tm) + f
         if c[F_ST] != 0.0:
             u = w * c[INV_WST]
             f = f + c[F_ST] * math.exp(-u * u)
@@ -419,12 +423,12 @@ def _f_backlash(c, sloped, s, vL, vR, lawson, F):
     mR = s[13]
     KmL = c[KM_L]
     KmR = c[KM_R]
-    tmL = _motor_side(c, KmL, s[6], mL)
-    tmR = _motor_side(c, KmR, s[7], mR)
     b = c[BL]
     jm = c[J_M]
     eL = _in_contact(b, s[10], mL - wL)
     eR = _in_contact(b, s[11], mR - wR)
+    tmL = _motor_side(c, KmL, s[6], mL, eL != 0.0)
+    tmR = _motor_side(c, KmR, s[7], mR, eR != 0.0)
     gL = 0.0
     gR = 0.0
     if eL != 0.0 or eR != 0.0:
@@ -435,7 +439,11 @@ def _f_backlash(c, sloped, s, vL, vR, lawson, F):
         S, Y, _ux, _uth, _upsi = _mesh_gains(c, th)
         aL = x0 * r_inv - t0 - p0 * c[D2R]
         aR = x0 * r_inv - t0 + p0 * c[D2R]
-        gL, gR, eL, eR = _mesh_solve(eL, eR, tmL - jm * aL, tmR - jm * aR, jm, S, Y)
+        gL, gR, fL, fR = _mesh_solve(eL, eR, tmL - jm * aL, tmR - jm * aR, jm, S, Y)
+        if fL != eL:  # the mesh opened: the motor side turns free, without the load's loss
+            tmL = _motor_side(c, KmL, s[6], mL, False)
+        if fR != eR:
+            tmR = _motor_side(c, KmR, s[7], mR, False)
     xdd, thdd, psidd = _mech_m(c, sloped, th, psi, xd, thd, psid, gL, gR, F, c[M11_0],
                                c[M22_0], c[M33_00], 0.0, c[K_C0])
     invL = c[INV_L]
