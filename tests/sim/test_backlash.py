@@ -82,10 +82,11 @@ def test_the_motor_side_crosses_the_gap_in_the_closed_form_time() -> None:
     """The wheel at rest (the body upright, still: no gear torque on it in the gap), the
     motor side pressed on the gap's +end, the voltage reversed: i, ω_m, δ follow the
     linear ODE L i' = v − R i − K_m ω_m, J ω_m' = K_m i − C ω_m, δ' = ω_m until δ = −β,
-    reached in the substep after the closed form's instant."""
+    reached in the substep after the closed form's instant. The gear's efficiency is
+    below 1: its load loss does not act in the gap."""
     b, jr, n = 0.035, 3e-7, 34.0
     p = TwiprParams(robot=RobotParams(rotor_inertia=jr, gear_ratio=n, gear_backlash=b,
-                                      current_loop_delay_samples=0.0))
+                                      gear_efficiency=0.75, current_loop_delay_samples=0.0))
     r = p.robot
     J, beta, v = n**2 * jr, b / 2.0, -1.0
     plant = TwiprPlant(p, state0=[0.0] * 10 + [beta, beta, 0.0, 0.0], compiled=False)
@@ -151,8 +152,10 @@ def test_the_impact_keeps_the_momentum_and_loses_the_closed_form_energy(both) ->
 
 def test_a_resting_mesh_stays_in_mesh_and_the_linearisation_is_the_rigid_gear() -> None:
     """Pressed on its end, the motor side turns with the wheel (the rigid gear's motion,
-    to the integrator's rounding) and `linearize` is the rigid gear's (the gears in mesh)."""
-    rigid = TwiprParams(robot=RobotParams(rotor_inertia=3e-7, current_loop_delay_samples=0.0))
+    with its load loss, to the integrator's rounding) and `linearize` is the rigid gear's
+    (the gears in mesh)."""
+    rigid = TwiprParams(robot=RobotParams(rotor_inertia=3e-7, gear_efficiency=0.75,
+                                          current_loop_delay_samples=0.0))
     bl = _with(rigid, gear_backlash=0.035)
     beta = 0.0175
     a = TwiprPlant(rigid, state0=[0.0] * 10, compiled=False)
