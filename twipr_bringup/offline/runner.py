@@ -49,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from twipr_bringup.controller.contract import ControllerFactory, Estimate
+from twipr_bringup.controller.contract import ControllerFactory, Estimate, OuterLoopController
 from twipr_bringup.graph import DEFAULT_PARAMS_FILE
 from twipr_bringup.metrics import run_metrics
 from twipr_bringup.offline.fused import FusedTicks
@@ -375,7 +375,7 @@ class ClosedLoop:
                 lqr_resets.apply()
             if user is not None:
                 est_k = Estimate(X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate)
-                return user_tick(k, s, est_k, g, rearm)
+                return user_tick(user, k, s, est_k, g, rearm)
             if rearm:  # goal cleared, hold where the robot stands, armed
                 core.take_goal(None)
                 core.hold(t_k, (X, Y, yaw))
@@ -393,10 +393,14 @@ class ClosedLoop:
                 events.append((t_k, "cmd_vel timeout: stopping"))
             if ev.mode:
                 events.append((t_k, f"mode {ev.mode}"))
-            sample = core.sample if core.armed else _DISARMED
+            if core.armed:
+                sample = core.sample
+                assert sample is not None  # every armed tick sets it
+            else:
+                sample = _DISARMED
             q_ref, u_ff = sample.q_ref, sample.u_ff
             L_t.append(t_k)
-            L_state.extend(s)
+            L_state.extend(s[:10])
             L_est.extend((X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate))
             L_ref.extend(q_ref)
             L_ff.extend(u_ff)
@@ -406,7 +410,7 @@ class ClosedLoop:
 
         armed = [True]  # your controller commands the motors (False: fallen, until a reset)
 
-        def user_tick(k: int, s: tuple[float, ...], est: Estimate,
+        def user_tick(user: OuterLoopController, k: int, s: tuple[float, ...], est: Estimate,
                       g: tuple[float, float, float] | None, rearm: bool) -> tuple[float, float]:
             """Step 3 by your own controller (the per-tick contract), with what the graph's
             host node (twipr_bringup.controller.host_node) adds: reset at the first tick
@@ -432,7 +436,7 @@ class ClosedLoop:
                                   f"t = {t_k:.4f} s (finite currents, or NaN on both wheels "
                                   "for no command)")
             L_t.append(t_k)
-            L_state.extend(s)
+            L_state.extend(s[:10])
             L_est.extend(est)
             L_ref.extend((math.nan,) * 6)
             L_ff.extend((math.nan, math.nan))
@@ -479,7 +483,7 @@ class ClosedLoop:
                   "arrival_time": getattr(ref, "arrival_time", None),
                   "events": list(events),
                   "resets": [k * ts for k in sorted(reset_steps)],
-                  "K_i": self.design.K_i.tolist(), "floor_slope": robot.floor_slope},
+                  "K_i": np.asarray(self.design.K_i).tolist(), "floor_slope": robot.floor_slope},
         )
 
     @staticmethod
@@ -524,7 +528,7 @@ class ClosedLoop:
         pi = np.array([*pi_l.kernel_gains(), *pi_r.kernel_gains(), pi_l.integral,
                        pi_r.integral], dtype=float)
         c, sloped, lawson, nsub = plant.kernel_config()
-        s = tuple(map(float, plant.state))
+        s = plant.kernel_state
         nd = plant.delay_steps  # whole samples of the current loop's delay
         ring = np.zeros((max(nd, 1), 2))  # PI voltages not yet in force (u_j at j % nd)
         vin = np.array(plant.v_applied, dtype=float)  # voltages in force [V]
@@ -550,7 +554,7 @@ class ClosedLoop:
             pi[8] = pi[9] = 0.0  # the PIs' integrals, cleared
             ring[:] = 0.0
             vin[:] = 0.0  # stand_up: no voltage in force
-            return tuple(map(float, plant.state))
+            return plant.kernel_state
 
         arrays = SimpleNamespace(c=c, sloped=sloped, lawson=lawson, nsub=nsub, pi=pi, ina=ina,
                                  noise_l=noise_l, noise_r=noise_r, log=log, nd=nd, ring=ring,
