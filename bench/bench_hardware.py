@@ -32,6 +32,7 @@ EFFECTS: dict[str, tuple[str, ...]] = {
     # the backlash needs the motor side's inertia: off with it
     "rotor inertia (and so backlash)": ("robot.rotor_inertia=0", "robot.gear_backlash=0"),
     "backlash": ("robot.gear_backlash=0",),
+    "slip": ("robot.floor_friction=0",),
     "gear efficiency": ("robot.gear_efficiency=1",),
     "Coulomb friction": ("robot.coulomb_friction=0",),
     "battery": ("robot.battery_cells=0",),

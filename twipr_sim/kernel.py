@@ -113,18 +113,25 @@ DRV, V_OCV, R_INT, INV_VN, PWM_N, DT_V, INV_IS, R_ON = range(31, 39)
 # n² J_rotor [kg m²] of each wheel, and the mass matrix without the rotors (m11, m22,
 # m33_0 and the floor contact's k: the motor sides are their own bodies then)
 BL, J_M, M11_0, M22_0, M33_00, K_C0 = range(39, 45)
-H = 45
-ROBOT_SIZE = H  # c[:45] depends on the robot and the floor only (no integrator)
-E_FULL = 46  # four exponentials from here: e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}
-F_SW, H_A, M_A, E_A = 50, 51, 52, 53  # E_A: the first segment's four exponentials
-H_B, M_B, E_B = 57, 58, 59
-SPLIT, H_M, M_M, E_M = 63, 64, 65, 66  # each wheel its own instant: the middle segment
-C_SIZE = 70
+# the wheels' slip on the floor (0 = off: rolling without slip): the static limit
+# μ_s N and the kinetic traction μ_k N [N] of each wheel, and a wheel's own spin inertia J
+SLIP_S, SLIP_K, J_W = range(45, 48)
+H = 48
+ROBOT_SIZE = H  # c[:48] depends on the robot and the floor only (no integrator)
+E_FULL = 49  # four exponentials from here: e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}
+F_SW, H_A, M_A, E_A = 53, 54, 55, 56  # E_A: the first segment's four exponentials
+H_B, M_B, E_B = 60, 61, 62
+SPLIT, H_M, M_M, E_M = 66, 67, 68, 69  # each wheel its own instant: the middle segment
+C_SIZE = 73
 # the state (14 floats): x, θ, ψ, ẋ, θ̇, ψ̇, i_L, i_R, X, Y (twipr_sim.plant.STATE_NAMES),
 # then the gear's: the gap δ_L, δ_R [rad] and the motor sides' speeds ω_m,L, ω_m,R
 # [rad/s] (at the wheel, relative to the body; all four 0 while the backlash is off)
 S_GAP_L, S_GAP_R, S_WM_L, S_WM_R = 10, 11, 12, 13
-STATE_SIZE = 14
+# then the wheels' slip on the floor: the slip distances σ_L, σ_R [m] and speeds σ̇_L, σ̇_R
+# [m/s] (the wheel's rim speed r Ω minus its hub's speed along the heading; all four 0
+# while the slip is off, σ̇ = 0 while a wheel sticks)
+S_SX_L, S_SX_R, S_SV_L, S_SV_R = 14, 15, 16, 17
+STATE_SIZE = 18
 # PI vector (float64): kp, ki·Ts, u_min, u_max of the left then the right PI, then the
 # two integrators (read and written by current_loop)
 PI_SIZE = 10
@@ -249,7 +256,7 @@ def _touch(c, s):
         xd = xd + c[K_C] * thd
         thd = 0.0
     return (s[0], sg * thc, s[2], xd, thd, s[5], s[6], s[7], s[8], s[9], s[10], s[11],
-            s[12], s[13])
+            s[12], s[13], s[14], s[15], s[16], s[17])
 
 
 @_helper
@@ -278,6 +285,10 @@ def _f(c, sloped, s, vL, vR, lawson, F):
     hd = c[C_HD]
     wL = (xd - psid * hd) * r_inv - thd
     wR = (xd + psid * hd) * r_inv - thd
+    slip = c[SLIP_S] != 0.0
+    if slip:  # a slipping wheel spins σ̇/r faster than it rolls
+        wL = wL + s[16] * r_inv
+        wR = wR + s[17] * r_inv
     KmL = c[KM_L]
     KmR = c[KM_R]
     C = c[CV]
@@ -293,10 +304,17 @@ def _f(c, sloped, s, vL, vR, lawson, F):
             fR = fR + c[F_ST] * math.exp(-uR * uR)
         tL = tmL - fL * math.tanh(wL * c[INV_WS]) - C * wL
         tR = tmR - fR * math.tanh(wR * c[INV_WS]) - C * wR
-        xdd, thdd, psidd = _mech(c, sloped, th, psi, xd, thd, psid, tL, tR, F)
     else:
-        xdd, thdd, psidd = _mech(c, sloped, th, psi, xd, thd, psid,
-                                 KmL * s[6] - C * wL, KmR * s[7] - C * wR, F)
+        tL = KmL * s[6] - C * wL
+        tR = KmR * s[7] - C * wR
+    aL = 0.0
+    aR = 0.0
+    if slip:  # the wheel spins with its rotor: J_s = J + n² J_rotor, J_c = n² J_rotor
+        xdd, thdd, psidd, aL, aR = _slip_mech(c, sloped, s, tL, tR, F, c[M11], c[M22],
+                                              c[M33_0], c[J_X], c[K_C], c[J_W] + c[J_M],
+                                              c[J_M])
+    else:
+        xdd, thdd, psidd = _mech(c, sloped, th, psi, xd, thd, psid, tL, tR, F)
     invL = c[INV_L]
     if lawson:
         diL = (vL - KmL * wL) * invL
@@ -305,7 +323,7 @@ def _f(c, sloped, s, vL, vR, lawson, F):
         diL = (vL - c[RES_L] * s[6] - KmL * wL) * invL
         diR = (vR - c[RES_R] * s[7] - KmR * wR) * invL
     return (xd, s[4], s[5], xdd, thdd, psidd, diL, diR, xd * math.cos(psi), xd * math.sin(psi),
-            0.0, 0.0, 0.0, 0.0)
+            0.0, 0.0, 0.0, 0.0, s[16], s[17], aL, aR)
 
 
 # --- the gear's backlash (docs/plant.md, "Gear backlash") ---------------------------
@@ -419,6 +437,10 @@ def _f_backlash(c, sloped, s, vL, vR, lawson, F):
     hd = c[C_HD]
     wL = (xd - psid * hd) * r_inv - thd
     wR = (xd + psid * hd) * r_inv - thd
+    slip = c[SLIP_S] != 0.0
+    if slip:
+        wL = wL + s[16] * r_inv
+        wR = wR + s[17] * r_inv
     mL = s[12]
     mR = s[13]
     KmL = c[KM_L]
@@ -444,8 +466,14 @@ def _f_backlash(c, sloped, s, vL, vR, lawson, F):
             tmL = _motor_side(c, KmL, s[6], mL, False)
         if fR != eR:
             tmR = _motor_side(c, KmR, s[7], mR, False)
-    xdd, thdd, psidd = _mech_m(c, sloped, th, psi, xd, thd, psid, gL, gR, F, c[M11_0],
-                               c[M22_0], c[M33_00], 0.0, c[K_C0])
+    aL = 0.0
+    aR = 0.0
+    if slip:  # the wheel spins alone (its rotor is the motor side): J_s = J, J_c = 0
+        xdd, thdd, psidd, aL, aR = _slip_mech(c, sloped, s, gL, gR, F, c[M11_0], c[M22_0],
+                                              c[M33_00], 0.0, c[K_C0], c[J_W], 0.0)
+    else:
+        xdd, thdd, psidd = _mech_m(c, sloped, th, psi, xd, thd, psid, gL, gR, F, c[M11_0],
+                                   c[M22_0], c[M33_00], 0.0, c[K_C0])
     invL = c[INV_L]
     if lawson:
         diL = (vL - KmL * mL) * invL
@@ -454,7 +482,7 @@ def _f_backlash(c, sloped, s, vL, vR, lawson, F):
         diL = (vL - c[RES_L] * s[6] - KmL * mL) * invL
         diR = (vR - c[RES_R] * s[7] - KmR * mR) * invL
     return (xd, thd, psid, xdd, thdd, psidd, diL, diR, xd * math.cos(psi), xd * math.sin(psi),
-            mL - wL, mR - wR, (tmL - gL) / jm, (tmR - gR) / jm)
+            mL - wL, mR - wR, (tmL - gL) / jm, (tmR - gR) / jm, s[16], s[17], aL, aR)
 
 
 @_helper
@@ -479,8 +507,12 @@ def _gear_touch(c, s):
     mR = s[13]
     r_inv = c[C_R]
     hd = c[C_HD]
+    slip = c[SLIP_S] != 0.0
     wL = (xd - psid * hd) * r_inv - thd
     wR = (xd + psid * hd) * r_inv - thd
+    if slip:  # the wheels' own spin (`_f`)
+        wL = wL + s[16] * r_inv
+        wR = wR + s[17] * r_inv
     eL = _in_contact(b, dL, mL - wL)
     eR = _in_contact(b, dR, mR - wR)
     if eL != 0.0 or eR != 0.0:
@@ -492,9 +524,207 @@ def _gear_touch(c, s):
         psid = psid + upsi * (pR - pL)
         wL = (xd - psid * hd) * r_inv - thd
         wR = (xd + psid * hd) * r_inv - thd
+        if slip:
+            wL = wL + s[16] * r_inv
+            wR = wR + s[17] * r_inv
         mL = wL if eL != 0.0 else mL - pL / jm
         mR = wR if eR != 0.0 else mR - pR / jm
-    return (s[0], s[1], s[2], xd, thd, psid, s[6], s[7], s[8], s[9], dL, dR, mL, mR)
+    return (s[0], s[1], s[2], xd, thd, psid, s[6], s[7], s[8], s[9], dL, dR, mL, mR, s[14],
+            s[15], s[16], s[17])
+
+
+# --- the wheels' slip on the floor (docs/plant.md, "Wheel slip") -----------------------
+# Each wheel's rim may slide on the floor: σ̇_w = r Ω_w − v_w [m/s] (Ω_w its spin, v_w =
+# ẋ ∓ ψ̇ d/2 its hub's speed along the heading). In (x, θ, ψ, σ_L, σ_R) the kinetic
+# energy gains, per wheel, σ̇_w (J_s v_w / r² − J_c θ̇ / r) + J_s σ̇_w² / (2 r²) (J_s the
+# spinning inertia, J_c the rotor's share that turns relative to the body); the floor's
+# traction F_w (forward on the wheel) works on σ only (Q_σ = τ_w / r − F_w), so the
+# rolling equations M q̈ = Q gain b_w σ̈_w with b_w = (J_s/r², −J_c/r, ∓J_s d/(2r²)), and
+# σ_w's own equation is b_w·q̈ + J_s σ̈_w / r² = τ_w / r − F_w. A sticking wheel has σ̈_w =
+# 0 and needs F_w = τ_w / r − b_w·q̈; past |F_w| > μ_s N it slips, with F_w = μ_k N
+# sign(σ̇_w) (at the onset the needed traction's sign).
+
+
+@_helper
+def _slip_mech(c, sloped, s, tL, tR, F, m11, m22, m33_0, jx, kc, js, jc):
+    """(ẍ, θ̈, ψ̈, σ̈_L, σ̈_R) at state s with the axle torques tL, tR [N m] on the wheels,
+    the push F [N], the rolling mass matrix (m11, m22, m33_0, jx as `_accel_m`), the
+    floor contact's kc [m] (`_mech_m`'s rule, applied as for rolling wheels) and the
+    wheels' spinning inertia js and its part jc [kg m²] that turns relative to the body.
+
+    A wheel slips when σ̇_w ≠ 0 or when the traction it needs to roll exceeds μ_s N
+    (c[SLIP_S]); a slipping wheel gets μ_k N (c[SLIP_K]) against its slip and drops out
+    of the rolling constraint (the Schur complement: M − Σ k b bᵀ, k = r²/J_s).
+    """
+    th = s[1]
+    psi = s[2]
+    xd = s[3]
+    thd = s[4]
+    psid = s[5]
+    Ml = c[ML]
+    dI = c[DI]
+    r_inv = c[C_R]
+    sn = math.sin(th)
+    co = math.cos(th)
+    psid2 = psid * psid
+    tau = tL + tR
+    Fx = tau * r_inv + Ml * sn * (thd * thd + psid2)
+    Ft = -tau + c[MGL_C] * sn
+    if sloped:
+        cp = math.cos(psi)
+        Fx = Fx - c[FSLOPE] * cp
+        Ft = Ft - c[MGL_S] * cp * co
+    Ft = Ft + dI * sn * co * psid2
+    if F != 0.0:
+        Fx = Fx + F
+        Ft = Ft + F * c[L_ARM] * co
+    a12 = Ml * co - jx
+    yaw = (tR - tL) * c[D2R] - (2.0 * dI * co * thd + Ml * xd) * psid * sn
+    if sloped:
+        yaw = yaw + c[MGL_S] * math.sin(psi) * sn
+    m33 = m33_0 + dI * sn * sn
+    bx = js * r_inv * r_inv
+    bt = -jc * r_inv
+    bp = js * r_inv * c[D2R]  # ψ entry: −bp for the left wheel, +bp for the right
+    k = 1.0 / bx  # r² / J_s
+    vL = s[16]
+    vR = s[17]
+    lim = c[SLIP_S]
+    fk = c[SLIP_K]
+    sL = vL != 0.0
+    sR = vR != 0.0
+    FL = fk if vL > 0.0 else -fk
+    FR = fk if vR > 0.0 else -fk
+    xdd = 0.0
+    thdd = 0.0
+    psidd = 0.0
+    for _ in range(3):
+        # A q̈ = R over the wheels that roll (symmetric 3x3, by its adjugate)
+        a = m11
+        b = a12
+        d = 0.0
+        e = m22
+        f = 0.0
+        i = m33
+        R1 = Fx
+        R2 = Ft
+        R3 = yaw
+        if sL:
+            qL = k * (tL * r_inv - FL)
+            a = a - k * bx * bx
+            b = b - k * bx * bt
+            d = d + k * bx * bp
+            e = e - k * bt * bt
+            f = f + k * bt * bp
+            i = i - k * bp * bp
+            R1 = R1 - bx * qL
+            R2 = R2 - bt * qL
+            R3 = R3 + bp * qL
+        if sR:
+            qR = k * (tR * r_inv - FR)
+            a = a - k * bx * bx
+            b = b - k * bx * bt
+            d = d - k * bx * bp
+            e = e - k * bt * bt
+            f = f - k * bt * bp
+            i = i - k * bp * bp
+            R1 = R1 - bx * qR
+            R2 = R2 - bt * qR
+            R3 = R3 - bp * qR
+        c11 = e * i - f * f
+        c12 = d * f - b * i
+        c13 = b * f - e * d
+        c22 = a * i - d * d
+        c23 = b * d - a * f
+        c33 = a * e - b * b
+        det = a * c11 + b * c12 + d * c13
+        xdd = (c11 * R1 + c12 * R2 + c13 * R3) / det
+        thdd = (c12 * R1 + c22 * R2 + c23 * R3) / det
+        psidd = (c13 * R1 + c23 * R2 + c33 * R3) / det
+        more = False
+        if not sL:  # the traction this wheel needs to roll
+            need = tL * r_inv - (bx * xdd + bt * thdd - bp * psidd)
+            if need > lim or need < -lim:
+                sL = True
+                FL = fk if need > 0.0 else -fk
+                more = True
+        if not sR:
+            need = tR * r_inv - (bx * xdd + bt * thdd + bp * psidd)
+            if need > lim or need < -lim:
+                sR = True
+                FR = fk if need > 0.0 else -fk
+                more = True
+        if not more:
+            break
+    aL = 0.0
+    aR = 0.0
+    if sL:
+        aL = k * (tL * r_inv - FL - (bx * xdd + bt * thdd - bp * psidd))
+    if sR:
+        aR = k * (tR * r_inv - FR - (bx * xdd + bt * thdd + bp * psidd))
+    thc = c[TH_C]
+    if th >= thc or th <= -thc:
+        sg = 1.0 if th > 0.0 else -1.0
+        if sg * thd >= 0.0 and sg * thdd > 0.0:
+            xdd = xdd + kc * thdd
+            thdd = 0.0
+    return xdd, thdd, psidd, aL, aR
+
+
+@_helper
+def _slip_touch(c, s0, s):
+    """After a substep from s0 to s (the slip on): a wheel whose slip speed crossed 0
+    (or reached it) sticks again: σ̇_w = 0, and the body keeps its generalized momentum
+    M q̇ + Σ b σ̇ (q̇ += M⁻¹ b_w σ̇_w). Whether it stays stuck decides `_slip_mech` from
+    the traction it then needs."""
+    vL0 = s0[16]
+    vR0 = s0[17]
+    vL = s[16]
+    vR = s[17]
+    stL = vL0 != 0.0 and (vL == 0.0 or (vL > 0.0) != (vL0 > 0.0))
+    stR = vR0 != 0.0 and (vR == 0.0 or (vR > 0.0) != (vR0 > 0.0))
+    if not (stL or stR):
+        return s
+    r_inv = c[C_R]
+    th = s[1]
+    co = math.cos(th)
+    sn = math.sin(th)
+    if c[BL] != 0.0:  # the wheel spins alone, the body's mass matrix without the rotors
+        m11 = c[M11_0]
+        m22 = c[M22_0]
+        m33 = c[M33_00] + c[DI] * sn * sn
+        a12 = c[ML] * co
+        js = c[J_W]
+        jc = 0.0
+    else:
+        m11 = c[M11]
+        m22 = c[M22]
+        m33 = c[M33_0] + c[DI] * sn * sn
+        a12 = c[ML] * co - c[J_X]
+        js = c[J_W] + c[J_M]
+        jc = c[J_M]
+    bx = js * r_inv * r_inv
+    bt = -jc * r_inv
+    bp = js * r_inv * c[D2R]
+    det = m11 * m22 - a12 * a12
+    ux = (m22 * bx - a12 * bt) / det
+    ut = (m11 * bt - a12 * bx) / det
+    up = bp / m33
+    xd = s[3]
+    thd = s[4]
+    psid = s[5]
+    if stL:
+        xd = xd + ux * vL
+        thd = thd + ut * vL
+        psid = psid - up * vL
+        vL = 0.0
+    if stR:
+        xd = xd + ux * vR
+        thd = thd + ut * vR
+        psid = psid + up * vR
+        vR = 0.0
+    return (s[0], s[1], s[2], xd, thd, psid, s[6], s[7], s[8], s[9], s[10], s[11], s[12],
+            s[13], s[14], s[15], vL, vR)
 
 
 @_helper
@@ -502,7 +732,8 @@ def _axpy(s, h, k):
     return (s[0] + h * k[0], s[1] + h * k[1], s[2] + h * k[2], s[3] + h * k[3],
             s[4] + h * k[4], s[5] + h * k[5], s[6] + h * k[6], s[7] + h * k[7],
             s[8] + h * k[8], s[9] + h * k[9], s[10] + h * k[10], s[11] + h * k[11],
-            s[12] + h * k[12], s[13] + h * k[13])
+            s[12] + h * k[12], s[13] + h * k[13], s[14] + h * k[14], s[15] + h * k[15],
+            s[16] + h * k[16], s[17] + h * k[17])
 
 
 @_helper
@@ -510,7 +741,8 @@ def _stage(s, h, k, iL, iR):
     """A Lawson stage: s + h·k in every entry but the currents, which are iL, iR [A]."""
     return (s[0] + h * k[0], s[1] + h * k[1], s[2] + h * k[2], s[3] + h * k[3],
             s[4] + h * k[4], s[5] + h * k[5], iL, iR, s[8] + h * k[8], s[9] + h * k[9],
-            s[10] + h * k[10], s[11] + h * k[11], s[12] + h * k[12], s[13] + h * k[13])
+            s[10] + h * k[10], s[11] + h * k[11], s[12] + h * k[12], s[13] + h * k[13],
+            s[14] + h * k[14], s[15] + h * k[15], s[16] + h * k[16], s[17] + h * k[17])
 
 
 @_helper
@@ -535,7 +767,11 @@ def _rk4(c, sloped, s, vL, vR, h, F):
             s[10] + h6 * (k1[10] + 2.0 * (k2[10] + k3[10]) + k4[10]),
             s[11] + h6 * (k1[11] + 2.0 * (k2[11] + k3[11]) + k4[11]),
             s[12] + h6 * (k1[12] + 2.0 * (k2[12] + k3[12]) + k4[12]),
-            s[13] + h6 * (k1[13] + 2.0 * (k2[13] + k3[13]) + k4[13]))
+            s[13] + h6 * (k1[13] + 2.0 * (k2[13] + k3[13]) + k4[13]),
+            s[14] + h6 * (k1[14] + 2.0 * (k2[14] + k3[14]) + k4[14]),
+            s[15] + h6 * (k1[15] + 2.0 * (k2[15] + k3[15]) + k4[15]),
+            s[16] + h6 * (k1[16] + 2.0 * (k2[16] + k3[16]) + k4[16]),
+            s[17] + h6 * (k1[17] + 2.0 * (k2[17] + k3[17]) + k4[17]))
 
 
 @_helper
@@ -558,7 +794,7 @@ def _lawson_rk4(c, sloped, s, vL, vR, h, ex, F):
     h2 = 0.5 * h
     aL = c[A_L]
     aR = c[A_R]
-    x, th, psi, xd, thd, psid, iL, iR, X, Y, dL, dR, mL, mR = s
+    x, th, psi, xd, thd, psid, iL, iR, X, Y, dL, dR, mL, mR, qL, qR, vsL, vsR = s
     k1 = _f(c, sloped, s, vL, vR, True, F)
     # frozen steady currents: a·c = −N(t_n), so N_j = N + a·c vanishes at stage 1
     cL = -k1[6] / aL
@@ -595,7 +831,11 @@ def _lawson_rk4(c, sloped, s, vL, vR, h, ex, F):
             dL + h6 * (k1[10] + 2.0 * (k2[10] + k3[10]) + k4[10]),
             dR + h6 * (k1[11] + 2.0 * (k2[11] + k3[11]) + k4[11]),
             mL + h6 * (k1[12] + 2.0 * (k2[12] + k3[12]) + k4[12]),
-            mR + h6 * (k1[13] + 2.0 * (k2[13] + k3[13]) + k4[13]))
+            mR + h6 * (k1[13] + 2.0 * (k2[13] + k3[13]) + k4[13]),
+            qL + h6 * (k1[14] + 2.0 * (k2[14] + k3[14]) + k4[14]),
+            qR + h6 * (k1[15] + 2.0 * (k2[15] + k3[15]) + k4[15]),
+            vsL + h6 * (k1[16] + 2.0 * (k2[16] + k3[16]) + k4[16]),
+            vsR + h6 * (k1[17] + 2.0 * (k2[17] + k3[17]) + k4[17]))
 
 
 @_helper
@@ -640,7 +880,9 @@ def _segment(c, sloped, lawson, n, s, vL, vR, h, ex, F):
     exponentials), each followed by the floor contact (`_touch`). With the driver
     modelled (c[DRV]), each substep runs under its terminal voltages (`_drive`); with the
     gear's backlash (c[BL]), each is followed by the gear's contact too (`_gear_touch`)."""
-    if c[BL] != 0.0:
+    bl = c[BL] != 0.0
+    slip = c[SLIP_S] != 0.0
+    if bl and not slip:
         drv = c[DRV] != 0.0
         for _ in range(n):
             uL = vL
@@ -651,6 +893,22 @@ def _segment(c, sloped, lawson, n, s, vL, vR, h, ex, F):
                 s = _gear_touch(c, _touch(c, _lawson_rk4(c, sloped, s, uL, uR, h, ex, F)))
             else:
                 s = _gear_touch(c, _touch(c, _rk4(c, sloped, s, uL, uR, h, F)))
+        return s
+    if slip:  # after the floor's contact, the wheels' sticking, then the gear's contact
+        drv = c[DRV] != 0.0
+        for _ in range(n):
+            uL = vL
+            uR = vR
+            if drv:
+                uL, uR = _drive(c, s, vL, vR)
+            if lawson:
+                s1 = _touch(c, _lawson_rk4(c, sloped, s, uL, uR, h, ex, F))
+            else:
+                s1 = _touch(c, _rk4(c, sloped, s, uL, uR, h, F))
+            s1 = _slip_touch(c, s, s1)
+            if bl:
+                s1 = _gear_touch(c, s1)
+            s = s1
         return s
     if c[DRV] != 0.0:
         for _ in range(n):

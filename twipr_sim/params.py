@@ -193,9 +193,10 @@ class RobotParams(RobotPhysics):
     properties R, Km stay nominal); body_contact_pitch is where the body rests on the
     floor (docs/plant.md). The robot as hardware (docs/plant.md): rotor_inertia with
     gear_ratio, gear_efficiency, coulomb_friction (friction_smoothing_speed) and
-    stiction_torque (stribeck_speed), gear_backlash, the battery (battery_cells,
-    battery_state_of_charge, battery_internal_resistance) and the PWM driver (pwm_levels,
-    pwm_frequency, driver_dead_time, driver_on_resistance); each is off at its default
+    stiction_torque (stribeck_speed), gear_backlash, floor_friction (the wheels' slip),
+    the battery (battery_cells, battery_state_of_charge, battery_internal_resistance) and
+    the PWM driver (pwm_levels, pwm_frequency, driver_dead_time, driver_on_resistance);
+    each is off at its default
     and unknown to the controllers' `model` section. current_loop_delay_derived replaces
     the fitted delay by each wheel's own, derived from ina219_conversion_time,
     ina219_read_time, controller_compute_time and pwm_frequency (`DriverDelay`,
@@ -255,6 +256,11 @@ class RobotParams(RobotPhysics):
         0.0, "rad", "backlash of each gear: the angle of play at the wheel through which the "
         "motor side turns freely before it meets the wheel again (0 = off; needs "
         "rotor_inertia > 0)", 0.0, 0.2)
+    floor_friction: float = param(
+        0.0, "", "friction coefficient mu between each wheel and the floor, static = kinetic: "
+        "a wheel slips where it would need more traction than mu times its normal load "
+        "(M/2 + m) g cos(floor_slope) (0 = off: rolling without slip; docs/plant.md)",
+        0.0, 3.0)
     battery_cells: int = param(
         0, "", "Li-ion cells in series feeding the driver (0 = off: an ideal source of "
         "supply_voltage)", 0, 12)

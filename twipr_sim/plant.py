@@ -52,6 +52,7 @@ from twipr_sim.sensors import SensorSuite
 
 __all__ = [
     "GEAR_STATE_NAMES",
+    "SLIP_STATE_NAMES",
     "STATE_NAMES",
     "Push",
     "SimulatedRobot",
@@ -75,6 +76,10 @@ GEAR_STATE_NAMES: tuple[str, ...] = ("gap_L", "gap_R", "omega_m_L", "omega_m_R")
 each gear's backlash gap δ = φ_motor − φ_wheel [rad] (in [−b/2, b/2]) and its motor
 side's speed at the wheel, relative to the body [rad/s]; all 0 while robot.gear_backlash
 is 0."""
+SLIP_STATE_NAMES: tuple[str, ...] = ("slip_L", "slip_R", "slip_speed_L", "slip_speed_R")
+"""The wheels' slip after GEAR_STATE_NAMES in the kernel's state: each wheel's slip
+distance [m] and speed [m/s] on the floor (its rim speed minus its hub's speed along the
+heading); all 0 while robot.floor_friction = 0 (rolling without slip)."""
 
 
 def _robot(params: RobotParams | TwiprParams) -> RobotParams:
@@ -116,6 +121,8 @@ def _robot_constants(p: RobotParams, slope: float) -> tuple[float, ...]:
         m33_0 = m33_0 + j * d**2 / (4.0 * r**2)
         jx = j / r
     thc = float(p.body_contact_pitch)  # [rad]
+    mu = p.floor_friction  # static = kinetic (0 = rolling without slip)
+    n_w = (0.5 * M + m) * g * math.cos(slope)  # [N] each wheel's normal load
     gear = p.gear_efficiency < 1.0 or p.coulomb_friction > 0.0 or p.stiction_torque > 0.0
     # stiction: the breakaway torque τ_s decays to τ_c above the Stribeck speed
     f_st = max(p.stiction_torque - p.coulomb_friction, 0.0) if p.stiction_torque > 0.0 else 0.0
@@ -142,17 +149,22 @@ def _robot_constants(p: RobotParams, slope: float) -> tuple[float, ...]:
          # the gear's backlash: half the play [rad] (0 = off), n² J_rotor [kg m²], the
          # mass matrix without the rotors and its floor contact's k [m]
          0.5 * p.gear_backlash, p.gear_ratio**2 * p.rotor_inertia, m11_0, m22_0, m33_00,
-         Ml * math.cos(thc) / m11_0)
+         Ml * math.cos(thc) / m11_0,
+         # the wheels' slip (0 = off): the static limit and the kinetic traction [N] on
+         # each wheel's normal load N = (M/2 + m) g cos(slope) (the body's pitch motion's
+         # vertical dynamics and the yaw's load transfer neglected), and a wheel's J
+         mu * n_w, mu * n_w, p.J)
     assert len(c) == kernel.ROBOT_SIZE
     return tuple(float(v) for v in c)
 
 
 def _state(q: Sequence[float] | np.ndarray, i_L: float = 0.0, i_R: float = 0.0
            ) -> tuple[float, ...]:
-    """The kernel's 14-entry state of a mechanical q (6,) and the currents [A] (X, Y and
-    the gear's state 0)."""
+    """The kernel's whole state (kernel.STATE_SIZE) of a mechanical q (6,) and the
+    currents [A] (X, Y, the gear's and the slip's state 0)."""
     _x, th, psi, xd, thd, psid = (float(v) for v in np.asarray(q, dtype=float).reshape(6))
-    return (_x, th, psi, xd, thd, psid, float(i_L), float(i_R), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    return (_x, th, psi, xd, thd, psid, float(i_L), float(i_R), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+            0.0, 0.0, 0.0, 0.0)
 
 
 def mechanics_rhs(params: RobotParams | TwiprParams, q: Sequence[float] | np.ndarray,
@@ -172,6 +184,7 @@ def mechanics_rhs(params: RobotParams | TwiprParams, q: Sequence[float] | np.nda
     c = list(_robot_constants(p, alpha))
     c[kernel.TH_C] = math.inf  # the free body: no floor to rest on
     c[kernel.BL] = 0.0  # the gears in mesh
+    c[kernel.SLIP_S] = 0.0  # the wheels rolling
     qd = kernel._f(tuple(c), alpha != 0.0, _state(q, i_L, i_R), 0.0, 0.0, True, float(force))
     return np.array(qd[:6])
 
@@ -317,6 +330,7 @@ class TwiprPlant:
         self._vmax = rc[kernel.VMAX]  # [V]
         self._sloped = robot.floor_slope != 0.0
         self._backlash = robot.gear_backlash > 0.0
+        self._slip = robot.floor_friction > 0.0
         self._g = robot.g
         self._sa, self._ca = math.sin(robot.floor_slope), math.cos(robot.floor_slope)
         self._compiled = bool(compiled)
@@ -359,16 +373,20 @@ class TwiprPlant:
             arr = np.asarray(state0, dtype=float).ravel()
             if arr.size == 6:
                 arr = np.concatenate([arr, np.zeros(4)])
-            if arr.size not in (10, kernel.STATE_SIZE):
-                raise ValueError(f"state0 must have 6, 10 or {kernel.STATE_SIZE} entries, "
-                                 f"got {arr.size}")
+            if arr.size not in (10, 14, kernel.STATE_SIZE):
+                raise ValueError(f"state0 must have 6, 10, 14 or {kernel.STATE_SIZE} "
+                                 f"entries, got {arr.size}")
             if not np.all(np.isfinite(arr)):
                 raise ValueError(f"state0 must be finite, got {arr}")
             s = [float(v) for v in arr]
         if len(s) == 10:  # the gear: the gap in its middle, the motor sides with the wheels
             s.extend((0.0, 0.0, *self._wheel_rates(s)) if self._backlash else (0.0,) * 4)
         elif not self._backlash:
-            s[10:] = (0.0,) * 4
+            s[10:14] = (0.0,) * 4
+        if len(s) == 14:  # the wheels roll, no slip yet
+            s.extend((0.0,) * 4)
+        elif not self._slip:
+            s[14:] = (0.0,) * 4
         self._s: tuple[float, ...] = tuple(s)
         self._k = 0
         self._t0 = float(t)
@@ -386,7 +404,7 @@ class TwiprPlant:
         s = self._s
         theta = upright_pitch(s[2], self.robot.floor_slope)
         self._s = (s[0], theta, s[2], 0.0, 0.0, 0.0, 0.0, 0.0, s[8], s[9], s[10], s[11],
-                   0.0, 0.0)
+                   0.0, 0.0, s[14], s[15], 0.0, 0.0)
         self.v_applied = (0.0, 0.0)
         self._force = 0.0
         return self._s
@@ -431,6 +449,14 @@ class TwiprPlant:
         speeds (GEAR_STATE_NAMES; all 0 without backlash)."""
         s = self._s
         return s[10], s[11], s[12], s[13]
+
+    @property
+    def slip_state(self) -> tuple[float, float, float, float]:
+        """(σ_L, σ_R [m], σ̇_L, σ̇_R [m/s]): the wheels' slip distances and speeds on the
+        floor (SLIP_STATE_NAMES; all 0 while robot.floor_friction = 0, σ̇ 0 while a wheel
+        sticks)."""
+        s = self._s
+        return s[14], s[15], s[16], s[17]
 
     @property
     def q(self) -> np.ndarray:
@@ -497,6 +523,9 @@ class TwiprPlant:
         """Encoder angles (φ_L, φ_R) [rad]: wheel angle relative to the body."""
         x, th, psi = self._s[0], self._s[1], self._s[2]
         hd, r_inv = self._cp[kernel.C_HD], self._cp[kernel.C_R]
+        if self._slip:  # the wheels also turned by their slip distances
+            s = self._s
+            return ((x - psi * hd + s[14]) * r_inv - th, (x + psi * hd + s[15]) * r_inv - th)
         return ((x - psi * hd) * r_inv - th, (x + psi * hd) * r_inv - th)
 
     def wheel_rates(self) -> tuple[float, float]:
@@ -506,6 +535,9 @@ class TwiprPlant:
     def _wheel_rates(self, s: Sequence[float]) -> tuple[float, float]:
         xd, thd, psid = s[3], s[4], s[5]
         hd, r_inv = self._cp[kernel.C_HD], self._cp[kernel.C_R]
+        if self._slip and len(s) == kernel.STATE_SIZE:  # and their slip speeds
+            return ((xd - psid * hd + s[16]) * r_inv - thd,
+                    (xd + psid * hd + s[17]) * r_inv - thd)
         return ((xd - psid * hd) * r_inv - thd, (xd + psid * hd) * r_inv - thd)
 
     def accelerations(self) -> tuple[float, float, float]:

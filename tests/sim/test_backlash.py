@@ -50,7 +50,7 @@ BEFORE = {"hardware": "93e6bc5b16c5258a3efd99214808dc3e905ee038c5c06e9bc3c132eb8
 
 @pytest.mark.parametrize("compiled", [True, False])
 def test_no_backlash_is_the_kernel_before_it_bit_for_bit(compiled) -> None:
-    hw = _with(load_params(HARDWARE), gear_backlash=0.0)
+    hw = _with(load_params(HARDWARE), gear_backlash=0.0, floor_friction=0.0)  # no slip then
     for name, p in (("hardware", hw), ("ideal", TwiprParams())):
         plant = TwiprPlant(p, state0=S0, compiled=compiled)
         digest = hashlib.sha256()
@@ -133,7 +133,7 @@ def test_the_impact_keeps_the_momentum_and_loses_the_closed_form_energy(both) ->
     s = (0.0, 0.2, 0.1, 0.3, -0.5, 0.8, 0.0, 0.0, 0.0, 0.0, beta + 1e-4,
          -beta - 1e-4 if both else 0.0, 0.0, 0.0)
     w = TwiprPlant(p, state0=s, compiled=False).wheel_rates()
-    s = (*s[:12], w[0] + 6.0, w[1] - 4.0 if both else 3.0)
+    s = (*s[:12], w[0] + 6.0, w[1] - 4.0 if both else 3.0, 0.0, 0.0, 0.0, 0.0)  # no slip
     after = kernel._gear_touch(c, s)
     assert after[10] == beta and after[11] == (-beta if both else 0.0)
     w_after = TwiprPlant(p, state0=after, compiled=False).wheel_rates()
@@ -141,8 +141,8 @@ def test_the_impact_keeps_the_momentum_and_loses_the_closed_form_energy(both) ->
     if not both:
         assert after[13] == s[13]  # the one in the gap: untouched
     assert _momentum(c, after) == pytest.approx(_momentum(c, s), rel=1e-12, abs=1e-15)
-    e0 = energy(p, s[:6], motor_speeds=s[12:])
-    e1 = energy(p, after[:6], motor_speeds=after[12:])
+    e0 = energy(p, s[:6], motor_speeds=s[12:14])
+    e1 = energy(p, after[:6], motor_speeds=after[12:14])
     assert e1 < e0
     if not both:  # one wheel: ½ μ v_rel² with μ = J_m / (1 + J_m G_ww)
         S, Y = kernel._mesh_gains(c, s[1])[:2]

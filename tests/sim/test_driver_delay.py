@@ -84,8 +84,8 @@ def test_the_right_wheel_first_is_the_mirror_image() -> None:
     assert c[kernel.SPLIT] == 1.0
     left_first = tuple(float(v) for v in c)
     right_first = tuple(-1.0 if i == kernel.SPLIT else v for i, v in enumerate(left_first))
-    s0 = (0.0,) * 6 + (0.2, -0.1, 0.0, 0.0) + (0.0,) * 4  # the gear's state: no backlash
-    mirror = (0.0,) * 6 + (-0.1, 0.2, 0.0, 0.0) + (0.0,) * 4
+    s0 = (0.0,) * 6 + (0.2, -0.1, 0.0, 0.0) + (0.0,) * 8  # no backlash, no slip
+    mirror = (0.0,) * 6 + (-0.1, 0.2, 0.0, 0.0) + (0.0,) * 8
     step = kernel.PYTHON.plant_step_switched
     a = step(s0, 1.0, -2.0, 5.0, 3.0, left_first, sloped, lawson, n, 0.0)
     b = step(mirror, -2.0, 1.0, 3.0, 5.0, right_first, sloped, lawson, n, 0.0)

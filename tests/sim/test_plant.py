@@ -333,12 +333,12 @@ def test_plant_constructor_forms_and_errors() -> None:
     tp = TwiprParams(sim=SimParams(initial_pitch=0.02))
     assert TwiprPlant(tp).state[1] == 0.02
     assert TwiprPlant(tp.robot, tp.sim).state[1] == 0.02
-    with pytest.raises(ValueError, match="6, 10 or 14 entries"):
+    with pytest.raises(ValueError, match="6, 10, 14 or 18 entries"):
         TwiprPlant(tp, state0=[0.0, 1.0])
     with pytest.raises(TypeError):
         TwiprPlant({"robot": {}})  # type: ignore[arg-type]
     st = TwiprPlant(tp).step(0.0, 0.0)
-    assert isinstance(st, tuple) and len(st) == kernel.STATE_SIZE  # + the gear's 4
+    assert isinstance(st, tuple) and len(st) == kernel.STATE_SIZE  # + the gear's 4, the slip's 4
 
 
 # --- the compiled kernel (twipr_sim.kernel) against the pure-Python reference ----------
@@ -426,7 +426,7 @@ def test_compiled_current_loop_equals_the_python_text_at_the_limits() -> None:
                 std = p.sensors.current_noise_std
             s0 = (0.0, rng.uniform(-0.3, 0.3), 0.0, rng.uniform(-1, 1), rng.uniform(-3, 3),
                   rng.uniform(-2, 2), float(i0[0]), float(i0[1]), 0.0, 0.0, 0.0, 0.0, 0.0,
-                  0.0)  # the gear's state: no backlash
+                  0.0, 0.0, 0.0, 0.0, 0.0)  # the gear's and the slip's state: neither
             pi = np.array([*gains[trial % 3], *gains[(trial + 1) % 3],
                            *rng.uniform(-13.0, 13.0, 2)])
             ina = np.array([std, full, lsb, std, full, lsb])

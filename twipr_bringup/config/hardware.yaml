@@ -6,6 +6,7 @@
 # the controllers keep the paper's nominal model (the `model` section is not touched),
 # so every effect here is unknown to them. Switch one off alone with --set, e.g.
 #   --set robot.gear_backlash=0   --set robot.battery_cells=0   --set sensors.gyro_filter_delay=0
+#   --set robot.floor_friction=0   (the wheels roll without slip)
 #   --set robot.current_loop_delay_derived=false   (the fitted 0.5-sample delay instead)
 # Each default's source is in docs/plant.md (a datasheet, the paper, or a stated estimate).
 /**:
@@ -18,6 +19,8 @@
       friction_smoothing_speed: 0.1  # [rad/s]
       gear_backlash: 0.035         # [rad] 2 deg of play at the wheel: small spur gearmotors
                                    # have 1-3 deg at the output shaft (estimate)
+      floor_friction: 0.8          # rubber tyre on a hard indoor floor: mu about 0.6-0.9
+                                   # (order-of-magnitude estimate; static = kinetic)
       battery_cells: 3             # "three batteries" of 3.7 V (paper Sec. 2.2)
       battery_state_of_charge: 0.5 # half charged: 3 x 3.73 V open-circuit
       battery_internal_resistance: 0.2  # [ohm] 3 x 50 mOhm 18650 cells + holder, wiring

@@ -72,6 +72,9 @@ def _counts(c, s, scale):
     psi = s[2]
     hd = c[sim_kernel.C_HD]
     r_inv = c[sim_kernel.C_R]
+    if c[sim_kernel.SLIP_S] != 0.0:  # the wheels also turned by their slip distances
+        return (math.floor(((x - psi * hd + s[14]) * r_inv - th) * scale),
+                math.floor(((x + psi * hd + s[15]) * r_inv - th) * scale))
     return (math.floor(((x - psi * hd) * r_inv - th) * scale),
             math.floor(((x + psi * hd) * r_inv - th) * scale))
 

@@ -60,14 +60,17 @@ class SolveIvpPlant(TwiprPlant):
     segment (the baseline; rtol/atol/method as given, scipy's defaults otherwise): the
     previous voltages until the current loop's delay fraction f·dt, then the new ones
     (each wheel at its own fraction when the delay is derived per wheel), as
-    `TwiprPlant.step` does. Not with the gear's backlash (its contact events are the
-    kernel's, per substep): refused."""
+    `TwiprPlant.step` does. Not with the gear's backlash or the wheels' slip (their
+    contact and sticking events are the kernel's, per substep): refused."""
 
     def __init__(self, params: TwiprParams, *, method: str = "RK45", rtol: float = 1e-3,
                  atol: float = 1e-6) -> None:
         if params.robot.gear_backlash > 0.0:
             raise ValueError("the solve_ivp baseline has no gear backlash: set "
                              "robot.gear_backlash=0")
+        if params.robot.floor_friction > 0.0:
+            raise ValueError("the solve_ivp baseline has no wheel slip: set "
+                             "robot.floor_friction=0")
         super().__init__(params, compiled=False)
         self._ivp = {"method": method, "rtol": rtol, "atol": atol}
 
