@@ -1,5 +1,5 @@
 """The simulated robot's equations and per-step arithmetic, written once (no rclpy):
-the plant step (mechanics, motors, gear backlash, floor contact, push), the
+the plant step (mechanics, motors, gear backlash, wheel slip, floor contact, push), the
 accelerometer's specific force, the MPU6050 and INA219 samples, the current PI and the
 fused 4 kHz current loop.
 
@@ -45,26 +45,30 @@ nominal supply voltage), 35 PWM levels (0: a continuous duty), 36 dead-time shar
 2 t_d f_pwm, 37 1/i_s (the current over which the dead time's error changes sign),
 38 the driver's on-resistance [Ω]; the gear's backlash: 39 β = b/2 [rad], half the play
 (0.0: none), 40 J_m = n² J_rotor [kg m²] of each motor side, 41-43 m11, m22, m33_0
-without the rotors, 44 the floor contact's k without them; 45 h = dt/substeps,
-46-49 e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}; the current loop's delay
-(robot.current_loop_delay_samples = n + f, docs/current_loop.md): 50 f, the fraction
-of the step after which the new voltage takes over (0: at the step's start, one segment
-as above); for f > 0 the step is two zero-order-hold segments, the previous voltage over
-[0, f·dt) and the new one over [f·dt, dt), each with its own substeps: 51 h_a,
-52 substeps of the first segment, 53-56 its four exponentials (as 46-49), 57 h_b,
-58 substeps of the second, 59-62 its exponentials (counts stored as floats). Each
-wheel at its own instant (the delay derived per wheel, f_L ≠ f_R): 63 +1.0 when the left
+without the rotors, 44 the floor contact's k without them; the wheels' slip: 45 μ_s N,
+the static traction limit [N] of each wheel (0.0: none, rolling without slip), 46 μ_k N,
+the kinetic traction [N] of a slipping wheel, 47 J, a wheel's spin inertia [kg m²];
+48 h = dt/substeps, 49-52 e^{aL h}, e^{aL h/2}, e^{aR h}, e^{aR h/2}; the current loop's
+delay (robot.current_loop_delay_samples = n + f, docs/current_loop.md): 53 f, the
+fraction of the step after which the new voltage takes over (0: at the step's start, one
+segment as above); for f > 0 the step is two zero-order-hold segments, the previous
+voltage over [0, f·dt) and the new one over [f·dt, dt), each with its own substeps:
+54 h_a, 55 substeps of the first segment, 56-59 its four exponentials (as 49-52), 60 h_b,
+61 substeps of the second, 62-65 its exponentials (counts stored as floats). Each
+wheel at its own instant (the delay derived per wheel, f_L ≠ f_R): 66 +1.0 when the left
 switches first, −1.0 when the right does (0.0: both at f, the two segments above); then
-the step is three ZOH segments, [0, f1·dt) under the previous voltages (51-56 from f1 =
-c[50], the earlier fraction; no substep when f1 = 0), [f1·dt, f2·dt) with the earlier
-wheel's new voltage and the other's previous one (64 h_m, 65 its substeps, 66-69 its
-exponentials), and [f2·dt, dt) under the new voltages (57-62 from f2). The
-accelerations alone (`_accel`, `_mech`, `_f`) read only 0-30 and 39-44.
+the step is three ZOH segments, [0, f1·dt) under the previous voltages (54-59 from f1 =
+c[53], the earlier fraction; no substep when f1 = 0), [f1·dt, f2·dt) with the earlier
+wheel's new voltage and the other's previous one (67 h_m, 68 its substeps, 69-72 its
+exponentials), and [f2·dt, dt) under the new voltages (60-65 from f2). The
+accelerations alone (`_accel`, `_mech`, `_f`) read only 0-30 and 39-47.
 
-The state s (STATE_SIZE = 14 floats): x, θ, ψ, ẋ, θ̇, ψ̇, i_L, i_R, X, Y
+The state s (STATE_SIZE = 18 floats): x, θ, ψ, ẋ, θ̇, ψ̇, i_L, i_R, X, Y
 (twipr_sim.plant.STATE_NAMES), then the gear's: the backlash gaps δ_L, δ_R and the motor
 sides' speeds ω_m,L, ω_m,R (twipr_sim.plant.GEAR_STATE_NAMES; 0.0 and never changed
-while c[BL] = 0, so a run without backlash computes what it did before they existed).
+while c[BL] = 0, so a run without backlash computes what it did before they existed),
+then the wheels' slip: the slip distances σ_L, σ_R [m] and speeds σ̇_L, σ̇_R [m/s]
+(twipr_sim.plant.SLIP_STATE_NAMES; 0.0 and never changed while c[SLIP_S] = 0).
 
 F [N] (an argument of every step function) is the push on the body along the heading
 at its centre of mass; F = 0 runs exactly the operations of the model without it.

@@ -31,9 +31,10 @@ below 0.03 mA (measured against solve_ivp, docs/plant.md).
 The robot as hardware (docs/plant.md; every effect off by default): the rotors'
 reflected inertia n² J_rotor in the mass matrix, the gear's efficiency and Coulomb
 friction in the wheel torque, its backlash (a dead zone between each motor side and its
-wheel: four more entries of the kernel's state, GEAR_STATE_NAMES), and the driver (PWM
-duty, battery sag, dead time, on-resistance) between the clipped command and the motor's
-terminal voltage.
+wheel: four more entries of the kernel's state, GEAR_STATE_NAMES), the wheels' slip on
+the floor (each wheel's slip distance and speed: four more, SLIP_STATE_NAMES), and the
+driver (PWM duty, battery sag, dead time, on-resistance) between the clipped command and
+the motor's terminal voltage.
 """
 
 from __future__ import annotations
@@ -249,7 +250,8 @@ class TwiprPlant:
     `TwiprPlant(TwiprParams)` or `TwiprPlant(RobotParams, SimParams)`. `state0` may be
     the 10-entry STATE_NAMES vector, the 6-entry mechanical q (currents, X, Y = 0) or
     the whole kernel state (`kernel_state`; with 6 or 10 entries a gear's backlash gap
-    starts in its middle, its motor side turning with the wheel);
+    starts in its middle, its motor side turning with the wheel; with 6, 10 or 14 the
+    wheels roll, no slip);
     None starts at rest at sim.initial_yaw, leaning sim.initial_pitch from upright against
     gravity (`twipr_sim.safety.pitch_from_gravity`): on a slope the default start is
     upright, θ(0) = atan(tan α cos ψ(0)), not perpendicular to the floor.
@@ -439,8 +441,8 @@ class TwiprPlant:
     @property
     def kernel_state(self) -> tuple[float, ...]:
         """The kernel's whole state (twipr_sim.kernel.STATE_SIZE floats): STATE_NAMES,
-        then GEAR_STATE_NAMES. What twipr_sim.kernel.current_loop takes and `advance`
-        takes back."""
+        then GEAR_STATE_NAMES, then SLIP_STATE_NAMES. What twipr_sim.kernel.current_loop
+        takes and `advance` takes back."""
         return self._s
 
     @property
@@ -520,7 +522,8 @@ class TwiprPlant:
         return self._s[6], self._s[7]
 
     def wheel_angles(self) -> tuple[float, float]:
-        """Encoder angles (φ_L, φ_R) [rad]: wheel angle relative to the body."""
+        """Encoder angles (φ_L, φ_R) [rad]: wheel angle relative to the body (with its
+        slip distance σ/r while the slip is modelled)."""
         x, th, psi = self._s[0], self._s[1], self._s[2]
         hd, r_inv = self._cp[kernel.C_HD], self._cp[kernel.C_R]
         if self._slip:  # the wheels also turned by their slip distances
@@ -588,7 +591,7 @@ class TwiprPlant:
         (`switch_fractions`): up to three segments. The
         whole samples of the delay (`delay_steps`) are the caller's: it passes the
         commands computed `delay_steps` steps earlier. Returns the new kernel state as an
-        immutable tuple (`kernel_state`: STATE_NAMES, then GEAR_STATE_NAMES).
+        immutable tuple (`kernel_state`: STATE_NAMES, GEAR_STATE_NAMES, SLIP_STATE_NAMES).
         """
         vmax = self._vmax
         vL = vmax if v_L > vmax else (-vmax if v_L < -vmax else float(v_L))
@@ -621,7 +624,7 @@ class TwiprPlant:
     def rhs(self, state: Sequence[float], v_L: float, v_R: float) -> np.ndarray:
         """State derivative ṡ for constant voltages [V] (clipped); not hot. A 10-entry
         state (STATE_NAMES) gets its 10 derivatives, with the gear's state of the plant;
-        a whole kernel state its 14."""
+        a whole kernel state all of them (kernel.STATE_SIZE)."""
         vmax = self._vmax
         vL = min(max(float(v_L), -vmax), vmax)
         vR = min(max(float(v_R), -vmax), vmax)
