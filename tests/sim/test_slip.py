@@ -140,3 +140,29 @@ def test_twipr_simulate_refuses_a_negative_friction_with_one_line(capsys) -> Non
     assert main(["--params", str(HARDWARE), "--set", "robot.floor_friction=-0.1"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "robot.floor_friction = -0.1" in err
+
+
+def test_sticking_again_keeps_the_generalized_momentum() -> None:
+    """A wheel whose slip speed crossed 0 in a substep sticks (σ̇ = 0) and the body takes
+    up its share: M q̇ + Σ b_w σ̇_w stays, b_w = (J_s/r², −J_c/r, ∓J_s d/(2r²))."""
+    p = _with(TwiprParams(), rotor_inertia=3e-7, floor_friction=0.5)
+    rp = p.robot
+    c = TwiprPlant(p, compiled=False)._cp
+    js, jc = rp.J + rp.gear_ratio**2 * rp.rotor_inertia, rp.gear_ratio**2 * rp.rotor_inertia
+
+    def momentum(s: tuple[float, ...]) -> np.ndarray:
+        th, xd, thd, psid, vl, vr = s[1], s[3], s[4], s[5], s[16], s[17]
+        a12 = c[kernel.ML] * np.cos(th) - c[kernel.J_X]
+        m33 = c[kernel.M33_0] + c[kernel.DI] * np.sin(th) ** 2
+        bx, bt, bp = js / rp.r**2, -jc / rp.r, js * rp.d / (2 * rp.r**2)
+        return np.array([c[kernel.M11] * xd + a12 * thd + bx * (vl + vr),
+                         a12 * xd + c[kernel.M22] * thd + bt * (vl + vr),
+                         m33 * psid + bp * (vr - vl)])
+
+    s0 = (0.0, 0.2, 0.1, 0.3, -0.5, 0.8) + (0.0,) * 10 + (0.02, -0.01)
+    s = (*s0[:16], -1e-3, -0.01)  # the left crossed 0, the right still slips
+    after = kernel._slip_touch(c, s0, s)
+    assert after[16] == 0.0 and after[17] == -0.01
+    assert momentum(after) == pytest.approx(momentum(s), rel=1e-12, abs=1e-15)
+    assert after[3] != s[3] and after[5] != s[5]
+    assert kernel._slip_touch(c, s0, s0) is s0  # no crossing: untouched
