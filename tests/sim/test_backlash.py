@@ -5,17 +5,15 @@ a bad backlash is refused in one line."""
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
+from kernel_cases import HARDWARE, S0, voltages, with_robot
 from scipy.linalg import expm
 from scipy.optimize import brentq
 
-from twipr_bringup.graph import DEFAULT_PARAMS_FILE
 from twipr_sim import kernel
 from twipr_sim.params import (
     ParameterError,
@@ -26,22 +24,6 @@ from twipr_sim.params import (
 )
 from twipr_sim.plant import TwiprPlant, energy, linearize
 
-HARDWARE = Path(DEFAULT_PARAMS_FILE).parent / "hardware.yaml"
-S0 = [0.01, 0.04, 0.7, 0.2, -0.3, 1.5, 0.1, -0.2, 0.3, -0.1]
-
-
-def _voltages(n: int, seed: int) -> np.ndarray:
-    """Voltages [V] that jump every step and saturate now and then (±11.1 V)."""
-    rng = np.random.default_rng(seed)
-    t = np.arange(n) * 0.25e-3
-    return np.stack([14 * np.sin(2 * np.pi * 7 * t) + rng.uniform(-3, 3, n),
-                     9 * np.cos(2 * np.pi * 5 * t) + rng.uniform(-3, 3, n)], axis=1)
-
-
-def _with(p: TwiprParams, **robot: float) -> TwiprParams:
-    return dataclasses.replace(p, robot=dataclasses.replace(p.robot, **robot))
-
-
 # sha256 of the 10 state entries of 600 steps, taken from the kernel before the backlash
 # existed (hardware.yaml without it, and the ideal robot): backlash 0 must give them
 BEFORE = {"hardware": "93e6bc5b16c5258a3efd99214808dc3e905ee038c5c06e9bc3c132eb86bfe24c",
@@ -50,11 +32,11 @@ BEFORE = {"hardware": "93e6bc5b16c5258a3efd99214808dc3e905ee038c5c06e9bc3c132eb8
 
 @pytest.mark.parametrize("compiled", [True, False])
 def test_no_backlash_is_the_kernel_before_it_bit_for_bit(compiled) -> None:
-    hw = _with(load_params(HARDWARE), gear_backlash=0.0, floor_friction=0.0)  # no slip then
+    hw = with_robot(load_params(HARDWARE), gear_backlash=0.0, floor_friction=0.0)  # no slip then
     for name, p in (("hardware", hw), ("ideal", TwiprParams())):
         plant = TwiprPlant(p, state0=S0, compiled=compiled)
         digest = hashlib.sha256()
-        for v in _voltages(600, 7):
+        for v in voltages(600, 7):
             s = plant.step(*v)
             digest.update(np.array(s[:10]).tobytes())
         assert digest.hexdigest() == BEFORE[name], name
@@ -67,7 +49,7 @@ def test_compiled_step_equals_the_python_text_with_backlash() -> None:
     fast, ref = TwiprPlant(hw, state0=S0), TwiprPlant(hw, state0=S0, compiled=False)
     beta = hw.robot.gear_backlash / 2.0
     ends = inside = 0
-    for k, v in enumerate(_voltages(1500, 4)):
+    for k, v in enumerate(voltages(1500, 4)):
         a, b = fast.step(*v), ref.step(*v)
         assert a == b, (k, [i for i in range(kernel.STATE_SIZE) if a[i] != b[i]])
         ends += sum(abs(d) == beta for d in a[10:12])
@@ -156,7 +138,7 @@ def test_a_resting_mesh_stays_in_mesh_and_the_linearisation_is_the_rigid_gear() 
     (the gears in mesh)."""
     rigid = TwiprParams(robot=RobotParams(rotor_inertia=3e-7, gear_efficiency=0.75,
                                           current_loop_delay_samples=0.0))
-    bl = _with(rigid, gear_backlash=0.035)
+    bl = with_robot(rigid, gear_backlash=0.035)
     beta = 0.0175
     a = TwiprPlant(rigid, state0=[0.0] * 10, compiled=False)
     b = TwiprPlant(bl, state0=[0.0] * 10 + [beta, beta, 0.0, 0.0], compiled=False)

@@ -6,33 +6,15 @@ friction is refused in one line."""
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
-from pathlib import Path
 
 import numpy as np
 import pytest
+from kernel_cases import HARDWARE, S0, voltages, with_robot
 
-from twipr_bringup.graph import DEFAULT_PARAMS_FILE
 from twipr_sim import kernel
 from twipr_sim.params import ParameterError, TwiprParams, load_params, params_from_mapping
 from twipr_sim.plant import TwiprPlant, linearize
-
-HARDWARE = Path(DEFAULT_PARAMS_FILE).parent / "hardware.yaml"
-S0 = [0.01, 0.04, 0.7, 0.2, -0.3, 1.5, 0.1, -0.2, 0.3, -0.1]
-
-
-def _voltages(n: int, seed: int) -> np.ndarray:
-    """Voltages [V] that jump every step and saturate now and then (±11.1 V)."""
-    rng = np.random.default_rng(seed)
-    t = np.arange(n) * 0.25e-3
-    return np.stack([14 * np.sin(2 * np.pi * 7 * t) + rng.uniform(-3, 3, n),
-                     9 * np.cos(2 * np.pi * 5 * t) + rng.uniform(-3, 3, n)], axis=1)
-
-
-def _with(p: TwiprParams, **robot: float) -> TwiprParams:
-    return dataclasses.replace(p, robot=dataclasses.replace(p.robot, **robot))
-
 
 # sha256 of the 14 state entries (the gear's included) of 600 steps, taken from the
 # kernel before the slip existed (hardware.yaml, backlash on, and the ideal robot)
@@ -42,11 +24,11 @@ BEFORE = {"hardware": "43b98f1953fbeeeaca406ba19b96ad2b21656b6b8322d6c01f1ce7b49
 
 @pytest.mark.parametrize("compiled", [True, False])
 def test_no_slip_is_the_kernel_before_it_bit_for_bit(compiled) -> None:
-    hw = _with(load_params(HARDWARE), floor_friction=0.0)
+    hw = with_robot(load_params(HARDWARE), floor_friction=0.0)
     for name, p in (("hardware", hw), ("ideal", TwiprParams())):
         plant = TwiprPlant(p, state0=S0, compiled=compiled)
         digest = hashlib.sha256()
-        for v in _voltages(600, 7):
+        for v in voltages(600, 7):
             s = plant.step(*v)
             digest.update(np.array(s[:14]).tobytes())
         assert digest.hexdigest() == BEFORE[name], name
@@ -58,7 +40,7 @@ def test_compiled_step_equals_the_python_text_with_slip() -> None:
     assert hw.robot.floor_friction > 0.0 and hw.robot.gear_backlash > 0.0
     fast, ref = TwiprPlant(hw, state0=S0), TwiprPlant(hw, state0=S0, compiled=False)
     slipping = sticking = 0
-    for k, v in enumerate(_voltages(1500, 4)):
+    for k, v in enumerate(voltages(1500, 4)):
         a, b = fast.step(*v), ref.step(*v)
         assert a == b, (k, [i for i in range(kernel.STATE_SIZE) if a[i] != b[i]])
         slipping += sum(w != 0.0 for w in a[16:18])
@@ -75,7 +57,7 @@ def test_a_driven_wheel_on_ice_follows_newton_euler() -> None:
     bodies: (M + 2m) ẍ + M l θ̈ = 2F, (M l² + I2) θ̈ + M l ẍ = −2τ, J Ω̇ = τ − F r with
     F = mu (M/2 + m) g, and the slip accelerates at σ̈ = r Ω̇ − ẍ."""
     mu = 0.05
-    p = _with(TwiprParams(), floor_friction=mu)
+    p = with_robot(TwiprParams(), floor_friction=mu)
     rp = p.robot
     plant = TwiprPlant(p, compiled=False)
     s = (0.0,) * 6 + (2.0, 2.0) + (0.0,) * 10
@@ -90,7 +72,7 @@ def test_a_driven_wheel_on_ice_follows_newton_euler() -> None:
     assert d[5] == 0.0 and sdd > 0.0
     # 2 A in the left motor only, on a floor of mu = 0.8: the left wheel slips alone, the
     # right one rolls, and the heading turns far less than on a floor that holds
-    one = TwiprPlant(_with(TwiprParams(), floor_friction=0.8), compiled=False).rhs(
+    one = TwiprPlant(with_robot(TwiprParams(), floor_friction=0.8), compiled=False).rhs(
         (0.0,) * 6 + (2.0,) + (0.0,) * 11, 0.0, 0.0)
     grip = TwiprPlant(TwiprParams(), compiled=False).rhs((0.0,) * 6 + (2.0,) + (0.0,) * 11,
                                                       0.0, 0.0)
@@ -102,7 +84,7 @@ def test_a_slipping_wheel_sticks_again_and_stays() -> None:
     """Wheels spinning 0.1 m/s faster than they roll, no voltage: the floor's kinetic
     traction (and the back-EMF's braking) end the slip, the wheels stick (σ̇ = 0
     exactly) and roll from then on; the traction has pushed the robot forward."""
-    p = _with(TwiprParams(), floor_friction=0.3)
+    p = with_robot(TwiprParams(), floor_friction=0.3)
     plant = TwiprPlant(p, state0=[0.0] * 16 + [0.1, 0.1], compiled=False)
     stuck = None
     for k in range(400):
@@ -116,14 +98,14 @@ def test_a_slipping_wheel_sticks_again_and_stays() -> None:
 
 
 def test_a_floor_that_holds_is_the_rolling_robot() -> None:
-    hold = TwiprPlant(_with(TwiprParams(), floor_friction=3.0), state0=S0, compiled=False)
+    hold = TwiprPlant(with_robot(TwiprParams(), floor_friction=3.0), state0=S0, compiled=False)
     roll = TwiprPlant(TwiprParams(), state0=S0, compiled=False)
-    for v in _voltages(300, 3) * 0.3:
+    for v in voltages(300, 3) * 0.3:
         a, b = hold.step(*v), roll.step(*v)
     assert hold.slip_state == (0.0, 0.0, 0.0, 0.0)
     assert a[:10] == pytest.approx(b[:10], rel=1e-9, abs=1e-12)
     hw = load_params(HARDWARE)
-    off = _with(hw, floor_friction=0.0)
+    off = with_robot(hw, floor_friction=0.0)
     for got, want in zip(linearize(hw), linearize(off), strict=True):
         assert np.asarray(got).tolist() == np.asarray(want).tolist()
 
@@ -145,7 +127,7 @@ def test_twipr_simulate_refuses_a_negative_friction_with_one_line(capsys) -> Non
 def test_sticking_again_keeps_the_generalized_momentum() -> None:
     """A wheel whose slip speed crossed 0 in a substep sticks (σ̇ = 0) and the body takes
     up its share: M q̇ + Σ b_w σ̇_w stays, b_w = (J_s/r², −J_c/r, ∓J_s d/(2r²))."""
-    p = _with(TwiprParams(), rotor_inertia=3e-7, floor_friction=0.5)
+    p = with_robot(TwiprParams(), rotor_inertia=3e-7, floor_friction=0.5)
     rp = p.robot
     c = TwiprPlant(p, compiled=False)._cp
     js, jc = rp.J + rp.gear_ratio**2 * rp.rotor_inertia, rp.gear_ratio**2 * rp.rotor_inertia
