@@ -164,8 +164,7 @@ def _state(q: Sequence[float] | np.ndarray, i_L: float = 0.0, i_R: float = 0.0
     """The kernel's whole state (kernel.STATE_SIZE) of a mechanical q (6,) and the
     currents [A] (X, Y, the gear's and the slip's state 0)."""
     _x, th, psi, xd, thd, psid = (float(v) for v in np.asarray(q, dtype=float).reshape(6))
-    return (_x, th, psi, xd, thd, psid, float(i_L), float(i_R), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-            0.0, 0.0, 0.0, 0.0)
+    return (_x, th, psi, xd, thd, psid, float(i_L), float(i_R), *(0.0,) * (kernel.STATE_SIZE - 8))
 
 
 def mechanics_rhs(params: RobotParams | TwiprParams, q: Sequence[float] | np.ndarray,
@@ -313,11 +312,8 @@ class TwiprPlant:
 
         if split:  # [0, f·dt), [f·dt, f2·dt), [f2·dt, dt)
             (m_a, h_a), (m_m, h_m), (m_b, h_b) = segment(f), segment(f2 - f), segment(1.0 - f2)
-        else:  # [0, f·dt) and [f·dt, dt), each with substeps no longer than dt/substeps
-            m_a = max(1, math.ceil(n_sub * f - 1e-9)) if f else 0
-            m_b = max(1, math.ceil(n_sub * (1.0 - f) - 1e-9)) if f else 0
-            h_a = f * self.dt / m_a if f else 0.0
-            h_b = (1.0 - f) * self.dt / m_b if f else 0.0
+        else:  # [0, f·dt) and [f·dt, dt) (none when f = 0: one plain step)
+            (m_a, h_a), (m_b, h_b) = (segment(f), segment(1.0 - f)) if f else ((0, 0.0),) * 2
             m_m, h_m = 0, 0.0
         self._k = 0  # steps taken
         self._t0 = 0.0
