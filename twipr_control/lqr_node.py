@@ -197,14 +197,14 @@ class LqrNode(GraphNode):
         poses = plan_path(plan, resolution)
         self.pub_plan.publish(convert.path(stamp_ns, poses))
 
-    def _on_odom(self, msg: Any) -> None:
-        stamp = convert.stamp_to_ns(msg.header.stamp)
+    def _on_odom(self, data: bytes) -> None:
+        stamp, fields = self._odom_reader.read(data)
         self.check_stamp(stamp, "estimate")
         if stamp <= self._last_stamp:
             if stamp == self._last_stamp:  # re-sent by a stalled plant: answer again
                 self.pub_sp.publish(self._last_bytes)
             return
-        values = convert.odometry_values(msg)
+        values = convert.odometry_fields_values(*fields)
         if not all(math.isfinite(v) for v in values):
             raise ValueError(f"non-finite estimate {values}")
         X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate = values

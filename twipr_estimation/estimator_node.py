@@ -25,9 +25,10 @@ from typing import Any
 from twipr_estimation.estimator_core import EstimatorCore
 from twipr_estimation.odometry import EstimationParams, make_state_estimator
 from twipr_msgs_py import convert
-from twipr_msgs_py.cdr import CdrTemplate, JointStateReader
+from twipr_msgs_py.cdr import CdrTemplate, FieldReader, JointStateReader
 from twipr_msgs_py.geometry import yaw_pitch_to_quaternion
 from twipr_msgs_py.node import (
+    IMU_RAW_FIELDS,
     ODOM_FIELDS,
     GraphNode,
     MissCounter,
@@ -69,8 +70,10 @@ class EstimatorNode(GraphNode):
         self.pub_odom = self.create_publisher(ODOM.msg_class, ODOM.name, ODOM.qos())
         self.pub_imu = self.create_publisher(IMU_FILTERED.msg_class, IMU_FILTERED.name,
                                              IMU_FILTERED.qos())
+        # the plant's samples as raw bytes, read at fixed offsets (deserialized otherwise)
+        self._imu_raw = FieldReader(convert.imu(0, (0, 0, 0), (0, 0, 0)), IMU_RAW_FIELDS)
         self.sub_imu = self.create_subscription(IMU_RAW.msg_class, IMU_RAW.name, self._on_imu,
-                                                IMU_RAW.qos())
+                                                IMU_RAW.qos(), raw=True)
         self.sub_enc = self.create_subscription(JOINT_STATES.msg_class, JOINT_STATES.name,
                                                 self._on_encoders, JOINT_STATES.qos(),
                                                 raw=True)
@@ -85,12 +88,12 @@ class EstimatorNode(GraphNode):
         self.ready_gate = ReadyGate(self, [self.pub_odom, (self.reset_hook.pub, 0)],
                                     [self.sub_imu, self.sub_enc])
 
-    def _on_imu(self, msg: Any) -> None:
-        stamp = convert.stamp_to_ns(msg.header.stamp)
+    def _on_imu(self, data: bytes) -> None:
+        stamp, v = self._imu_raw.read(data)
         self.check_stamp(stamp, "IMU sample")
         if self._duplicate(stamp):
             return
-        gyro, accel = convert.imu_values(msg)
+        gyro, accel = v[:3], v[3:]
         # the door: a NaN would poison the Kalman filters for good
         if not all(math.isfinite(v) for v in (*gyro, *accel)):
             raise ValueError(f"non-finite IMU sample gyro={gyro} accel={accel}")

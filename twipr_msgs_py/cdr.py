@@ -6,6 +6,7 @@ Design notes: docs/internals.md (twipr_msgs_py.cdr).
 from __future__ import annotations
 
 import importlib
+import operator
 import struct
 from collections.abc import Sequence
 from functools import cache
@@ -17,6 +18,7 @@ __all__ = [
     "CdrError",
     "CdrLayout",
     "CdrTemplate",
+    "FieldReader",
     "JointStateReader",
     "encoded_size",
     "joint_state_layout",
@@ -375,6 +377,74 @@ class CdrTemplate:
 
     def stamp_offset(self) -> int | None:
         return self._stamp_offset
+
+
+class FieldReader:
+    """Read (stamp [ns], float64 fields) from the raw CDR bytes of one message type.
+
+    `template` is a message of the shape expected (frame ids, sequence lengths); `fields`
+    are paths of float64 fields as for `CdrTemplate` ('angular_velocity.x',
+    'pose.pose.position.x'). Fast path: little-endian bytes whose length fields (strings,
+    sequences) are the template's, so every field sits at the template's offset, and at
+    least its encoded length (a longer message of that layout only has a tail): one
+    unpack at fixed offsets, a few µs instead of tens for `deserialize_message` of a
+    nested message. Anything else is deserialized and read by path (`slow_reads` counts
+    those), so a message from any ROS tool is understood and bytes that are no message
+    of the type raise (the node's door counts them). The values are the same floats
+    either way.
+    """
+
+    def __init__(self, template: Any, fields: Sequence[str],
+                 stamp: str = "header.stamp") -> None:
+        tpl = CdrTemplate(template, fields, stamp)
+        base = bytes(tpl._buf)
+        walk = _Walk(base, True)
+        walk.plan(plan_of(type(template)), 0)
+        self._type = type(template)
+        self._fields = tuple(fields)
+        self._stamp_path = stamp
+        self._len = len(base)
+        self._checks = tuple((off, base[off:off + 4]) for off in walk.lengths)
+        stamp_off = tpl.stamp_offset()
+        assert stamp_off is not None
+        self._stamp_off = stamp_off
+        offsets = tpl._float_offsets
+        order = sorted(range(len(offsets)), key=offsets.__getitem__)
+        fmt, pos = "<", offsets[order[0]]
+        self._first = pos
+        for i in order:
+            gap = offsets[i] - pos
+            fmt += (f"{gap}x" if gap else "") + "d"
+            pos = offsets[i] + 8
+        self._vals = struct.Struct(fmt)
+        inverse = [order.index(i) for i in range(len(order))]
+        self._reorder = (None if inverse == list(range(len(order)))
+                         else operator.itemgetter(*inverse))
+        self.slow_reads = 0  # messages that took the deserialize path
+
+    def read(self, data: bytes) -> tuple[int, tuple[float, ...]]:
+        """Raw CDR -> (stamp [ns], the float fields in the order given)."""
+        if len(data) >= self._len and data[1] == 1:
+            for off, seg in self._checks:
+                if data[off:off + 4] != seg:
+                    break
+            else:
+                sec, nsec = _STAMP_LE.unpack_from(data, self._stamp_off)
+                vals = self._vals.unpack_from(data, self._first)
+                if self._reorder is not None:
+                    vals = self._reorder(vals)
+                return sec * 1_000_000_000 + nsec, vals
+        from rclpy.serialization import deserialize_message
+
+        self.slow_reads += 1
+        msg = deserialize_message(data, self._type)
+        t, _ = _resolve(msg, self._stamp_path + ".sec")  # the builtin_interfaces/Time
+        stamp = int(t.sec) * 1_000_000_000 + int(t.nanosec)
+        values = []
+        for path in self._fields:
+            obj, key = _resolve(msg, path)
+            values.append(float(obj[key] if isinstance(key, int) else getattr(obj, key)))
+        return stamp, tuple(values)
 
 
 def _align(off: int, n: int) -> int:

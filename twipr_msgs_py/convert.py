@@ -104,8 +104,18 @@ def odometry(
 def odometry_values(msg: Odometry) -> tuple[float, float, float, float, float, float, float]:
     """Odometry -> (X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate) in SI units."""
     p, q, tw = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist
-    yaw, pitch = quaternion_to_yaw_pitch(q.x, q.y, q.z, q.w)
-    return (p.x, p.y, yaw, pitch, tw.linear.x, tw.angular.y, tw.angular.z)
+    return odometry_fields_values(p.x, p.y, q.x, q.y, q.z, q.w, tw.linear.x, tw.angular.y,
+                                  tw.angular.z)
+
+
+def odometry_fields_values(x: float, y: float, qx: float, qy: float, qz: float, qw: float,
+                           x_dot: float, pitch_rate: float, yaw_rate: float
+                           ) -> tuple[float, float, float, float, float, float, float]:
+    """The fields of `twipr_msgs_py.node.ODOM_FIELDS` (as a `cdr.FieldReader` reads them
+    from raw bytes) -> (X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate), as
+    `odometry_values`."""
+    yaw, pitch = quaternion_to_yaw_pitch(qx, qy, qz, qw)
+    return (x, y, yaw, pitch, x_dot, pitch_rate, yaw_rate)
 
 
 def imu(

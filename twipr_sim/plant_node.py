@@ -87,6 +87,7 @@ from twipr_msgs_py import convert
 from twipr_msgs_py.cdr import CdrTemplate, JointStateReader
 from twipr_msgs_py.health import ERROR, OK, WARN, Status
 from twipr_msgs_py.node import (
+    IMU_RAW_FIELDS,
     ODOM_FIELDS,
     PERIOD_NS,
     SHUTDOWN_ACK_TIMEOUT,
@@ -121,11 +122,6 @@ from twipr_sim.params import SECTIONS, params_from_mapping
 from twipr_sim.plant import make_sim
 from twipr_sim.safety import SafetyParams
 from twipr_sim.stepper import PlantNodeParams, PlantStepper
-
-IMU_FIELDS = (
-    "angular_velocity.x", "angular_velocity.y", "angular_velocity.z",
-    "linear_acceleration.x", "linear_acceleration.y", "linear_acceleration.z",
-)
 
 # freerun: how long [steps of wall time, 4 = 1 ms at x1] a due step waits for its voltages
 FREERUN_GRACE_STEPS = 4
@@ -183,7 +179,7 @@ class PlantNode(GraphNode):
             convert.joint_state(0, convert.WHEEL_JOINTS, position=[0.0, 0.0],
                                 velocity=[0.0, 0.0]),
             ["position[0]", "position[1]", "velocity[0]", "velocity[1]"])
-        self._imu_t = CdrTemplate(convert.imu(0, (0, 0, 0), (0, 0, 0)), IMU_FIELDS)
+        self._imu_t = CdrTemplate(convert.imu(0, (0, 0, 0), (0, 0, 0)), IMU_RAW_FIELDS)
         self._ground_truth_msg = CdrTemplate(convert.odometry(0, 0, 0, 0, 0, 0, 0, 0,
                                                   child_frame_id="base_link"), ODOM_FIELDS)
         self._clock_t = CdrTemplate(CLOCK.msg_class(), [], stamp="clock")
@@ -517,17 +513,22 @@ class PlantNode(GraphNode):
             if fallen != self._fallen:  # say it at once, not at the next 1 Hz report
                 self._fallen = fallen
                 self.health.publish()
-            qx, qy, qz, qw = convert.yaw_pitch_to_quaternion(s[2], s[1])
-            gt = self._ground_truth_msg.pack(t_ns, s[8], s[9], qx, qy, qz, qw, s[3], s[4], s[5])
-            self.pub_clock.publish(self._clock_t.pack(t_ns))
+            clock = self._clock_t.pack(t_ns)
             # /clock too: a node that joins later (a respawn) learns sim time from it
-            self._tick_msgs = [(self.pub_clock, self._clock_t.pack(t_ns)), (self.pub_imu, imu),
+            self._tick_msgs = [(self.pub_clock, clock), (self.pub_imu, imu),
                                (self.pub_enc, enc)]
             self._recent_cur.append(cur)
+            # the estimator's samples first (the LQR tick's chain: estimator, LQR, the
+            # PI's next sample waits for its setpoint), then the PI's; /clock and the
+            # ground truth after them, while the others compute (a node's sim time may
+            # trail a sample's stamp by this tick: the stamp door allows STAMP_HORIZON)
             self.pub_imu.publish(imu)
             self.pub_enc.publish(enc)
             self.pub_cur.publish(cur)
-            self.pub_gt.publish(gt)
+            self.pub_clock.publish(clock)
+            qx, qy, qz, qw = convert.yaw_pitch_to_quaternion(s[2], s[1])
+            self.pub_gt.publish(self._ground_truth_msg.pack(t_ns, s[8], s[9], qx, qy, qz, qw,
+                                                            s[3], s[4], s[5]))
         else:
             self._recent_cur.append(cur)
             self.pub_cur.publish(cur)

@@ -100,14 +100,14 @@ class ControllerHostNode(GraphNode):
         if self._last_stamp < 0:  # sim time has not started: a provisional plan
             self.pub_plan.publish(convert.path(0, [(0.0, 0.0, 0.0), goal]))
 
-    def _on_odom(self, msg: Any) -> None:
-        stamp = convert.stamp_to_ns(msg.header.stamp)
+    def _on_odom(self, data: bytes) -> None:
+        stamp, fields = self._odom_reader.read(data)
         self.check_stamp(stamp, "estimate")
         if stamp <= self._last_stamp:
             if stamp == self._last_stamp:  # re-sent by a stalled plant: answer again
                 self.pub_sp.publish(self._last_bytes)
             return
-        est = Estimate(*convert.odometry_values(msg))
+        est = Estimate(*convert.odometry_fields_values(*fields))
         if not all(math.isfinite(v) for v in est):
             raise ValueError(f"non-finite estimate {tuple(est)}")
         t = (stamp // PERIOD_NS) * PI_PERIOD  # t_k [s], the runner's float

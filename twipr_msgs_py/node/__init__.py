@@ -8,6 +8,7 @@
 """
 
 from twipr_msgs_py.node.graph_node import (
+    IMU_RAW_FIELDS,
     LQR_PERIOD_NS,
     ODOM_FIELDS,
     PERIOD_NS,
@@ -29,7 +30,8 @@ from twipr_msgs_py.node.runtime import (
 )
 
 __all__ = [
-    "EXECUTORS", "LQR_PERIOD_NS", "ODOM_FIELDS", "PERIOD_NS", "SHUTDOWN_ACK_TIMEOUT",
+    "EXECUTORS", "IMU_RAW_FIELDS", "LQR_PERIOD_NS", "ODOM_FIELDS", "PERIOD_NS",
+    "SHUTDOWN_ACK_TIMEOUT",
     "STAMP_HORIZON", "CountingPublisher", "GraphNode", "MissCounter", "NodeParameterError",
     "ReadyGate", "declare_sections", "descriptor", "make_executor", "run_node", "spin_nodes",
     "steady_ns", "steady_timer",

@@ -39,6 +39,12 @@ ODOM_FIELDS = (
     "pose.pose.orientation.y", "pose.pose.orientation.z", "pose.pose.orientation.w",
     "twist.twist.linear.x", "twist.twist.angular.y", "twist.twist.angular.z",
 )
+# Patched fields of sensor_msgs/Imu on /imu/data_raw (the plant's MPU6050 sample): gyro
+# (x, y, z) [rad/s], then specific force (x, y, z) [m/s^2].
+IMU_RAW_FIELDS = (
+    "angular_velocity.x", "angular_velocity.y", "angular_velocity.z",
+    "linear_acceleration.x", "linear_acceleration.y", "linear_acceleration.z",
+)
 
 
 def steady_timer(node: Node, period: float, callback: Callable[[], None]) -> Any:
