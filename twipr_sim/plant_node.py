@@ -79,6 +79,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Sequence
+from math import isfinite
 from typing import Any
 
 from std_srvs.srv import Trigger
@@ -191,6 +192,7 @@ class PlantNode(GraphNode):
 
         self.pub_cur = self.create_publisher(MOTOR_CURRENTS.msg_class, MOTOR_CURRENTS.name,
                                              MOTOR_CURRENTS.qos())
+        self._publish_cur = self.pub_cur.publish  # bound once: every step publishes
         self.pub_imu = self.create_publisher(IMU_RAW.msg_class, IMU_RAW.name, IMU_RAW.qos())
         self.pub_enc = self.create_publisher(JOINT_STATES.msg_class, JOINT_STATES.name,
                                              JOINT_STATES.qos())
@@ -225,6 +227,8 @@ class PlantNode(GraphNode):
         # step k takes the voltages stamped t_{k−n} (n whole samples of the current
         # loop's delay; the plant switches to them at f·Ts into the step)
         self.delay_steps = self.stepper.delay_steps
+        # `_gate_open` is always True unless a pipelined plant runs lockstep or realtime
+        self._gate_always = not self.lockstep or not self.delay_steps
         # for re-sends: the current samples of steps k−n … k (the oldest of them is the
         # one whose answer step k waits for), and the IMU/encoder samples of the last LQR
         # tick (a lost one of those stalls the chain until step k's setpoint)
@@ -337,7 +341,8 @@ class PlantNode(GraphNode):
         if not self._voltage_gate.passes(data):  # one bytes compare: the run's own PI?
             return
         stamp, values = self._voltage_reader.read(data)
-        if not all(math.isfinite(v) for v in values):  # the door: NaN would poison the plant
+        v_left, v_right = values  # both wheels, in template order (4 kHz: no generator)
+        if not (isfinite(v_left) and isfinite(v_right)):  # the door: NaN would poison it
             raise ValueError(f"non-finite voltages {values}")
         self.check_stamp(stamp, "voltages")
         self.stepper.offer_voltages(stamp, values)
@@ -363,23 +368,26 @@ class PlantNode(GraphNode):
     def _try_step(self) -> None:
         """Advance while the step's inputs are complete (and, paced, it is due): one step
         per arrival without delay, several when voltages were queued (delay >= 1)."""
+        stepper = self.stepper
         while self.running and not self._deferred and not self._reset_hold \
-                and self._inputs_in():
-            if self.paced and self.k >= self._due(time.monotonic()):
+                and not (self._recorder_lag_ns and self._waiting_for_recorder()) \
+                and stepper.inputs_in():  # `_inputs_in`, without a call per step
+            if self.paced and stepper.k >= self._due(time.monotonic()):
                 return  # ahead of the wall clock: the pace timer advances it when due
             if not self.lockstep:
                 self.misses.total += 1
-            self._advance(*self.stepper.take())
+            self._advance(*stepper.take())
 
     def _advance(self, v_left: float, v_right: float) -> None:
-        self.stepper.advance(v_left, v_right)
-        if self.k == self.end_step:
+        stepper = self.stepper
+        stepper.advance(v_left, v_right)
+        if stepper.k == self.end_step:
             self._finish()
             return
         if self._reset_pending:
             self._apply_reset()
             return
-        if self._gate_open():
+        if self._gate_always or self._gate_open():
             self._publish_step()
         else:
             self._deferred = True  # published by _on_voltages once the gate opens
@@ -493,8 +501,10 @@ class PlantNode(GraphNode):
     # --- publishing ---------------------------------------------------------------------
     def _publish_step(self) -> None:
         """Sensor messages of t_k (the runner's sampling order: currents, IMU, encoders)."""
-        self.stepper.apply_pushes()
-        k = self.k
+        stepper = self.stepper
+        if stepper.pushes:  # one due comes into force at the samples of t_k
+            stepper.apply_pushes()
+        k = stepper.k
         t_ns = k * PERIOD_NS
         plant, sensors = self.plant, self.sensors
         i_l, i_r = sensors.currents(plant)
@@ -531,7 +541,7 @@ class PlantNode(GraphNode):
                                                             s[3], s[4], s[5]))
         else:
             self._recent_cur.append(cur)
-            self.pub_cur.publish(cur)
+            self._publish_cur(cur)
 
     # --- fall state ------------------------------------------------------------------------
     def pitch_from_gravity(self) -> float:
