@@ -119,6 +119,28 @@ def test_template_bytes_are_exact_and_read_on_the_fast_path() -> None:
     assert r.read(cdr.serialize(other)) == (7, (2.0, 1.0)) and r.slow_reads == 1
 
 
+def test_field_reader_reads_what_deserialize_reads() -> None:
+    """/odom and /imu/data_raw as the LQR and the estimator read them: the same floats as
+    the deserialized message, on the fast path for the graph's own bytes (with rclpy's
+    tail too), by deserializing for another layout; garbage raises."""
+    from twipr_msgs_py.node import IMU_RAW_FIELDS, ODOM_FIELDS
+
+    odom = cdr.FieldReader(convert.odometry(0, 0, 0, 0, 0, 0, 0, 0), ODOM_FIELDS)
+    msg = convert.odometry(3_000_250_000, 1.5, -2.5, 0.3, -0.2, 0.7, 0.1, -0.05)
+    stamp, fields = odom.read(serialize_message(msg))
+    assert stamp == 3_000_250_000 and odom.slow_reads == 0
+    assert convert.odometry_fields_values(*fields) == convert.odometry_values(msg)
+    # another frame id (a longer string: every later field moves) is deserialized
+    moved = convert.odometry(7, 1.5, -2.5, 0.3, -0.2, 0.7, 0.1, -0.05, frame_id="map_frame")
+    assert odom.read(cdr.serialize(moved)) == (7, fields) and odom.slow_reads == 1
+    imu = cdr.FieldReader(convert.imu(0, (0, 0, 0), (0, 0, 0)), list(reversed(IMU_RAW_FIELDS)))
+    raw = convert.imu(2_500_000, (0.1, -0.2, 0.3), (-9.5, 0.25, 1e-9))
+    assert imu.read(cdr.serialize(raw)) == (2_500_000, (1e-9, 0.25, -9.5, 0.3, -0.2, 0.1))
+    assert imu.slow_reads == 0
+    with pytest.raises(RuntimeError):  # rclpy's RMWError: the door counts it
+        imu.read(b"\x00\x01\x00\x00" + bytes(8))
+
+
 @pytest.mark.parametrize("kind", ["odom", "imu", "clock", "wheel"])
 def test_every_template_of_the_graph_is_exact(kind: str) -> None:
     from twipr_msgs_py.node import ODOM_FIELDS
