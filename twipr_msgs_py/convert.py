@@ -19,6 +19,21 @@ from twipr_msgs_py.topics import LEFT_JOINT, RIGHT_JOINT
 
 WHEEL_JOINTS = [LEFT_JOINT, RIGHT_JOINT]
 
+# The float64 fields patched (`cdr.CdrTemplate`) and read (`cdr.FieldReader`) of
+# nav_msgs/Odometry (/odom and /ground_truth/odom): X, Y [m], quaternion (yaw, pitch),
+# x_dot [m/s], pitch rate, yaw rate [rad/s].
+ODOM_FIELDS = (
+    "pose.pose.position.x", "pose.pose.position.y", "pose.pose.orientation.x",
+    "pose.pose.orientation.y", "pose.pose.orientation.z", "pose.pose.orientation.w",
+    "twist.twist.linear.x", "twist.twist.angular.y", "twist.twist.angular.z",
+)
+# Patched fields of sensor_msgs/Imu on /imu/data_raw (the plant's MPU6050 sample): gyro
+# (x, y, z) [rad/s], then specific force (x, y, z) [m/s^2].
+IMU_RAW_FIELDS = (
+    "angular_velocity.x", "angular_velocity.y", "angular_velocity.z",
+    "linear_acceleration.x", "linear_acceleration.y", "linear_acceleration.z",
+)
+
 
 def stamp_to_ns(stamp: TimeMsg) -> int:
     """Header stamp -> integer nanoseconds (exact)."""

@@ -16,6 +16,8 @@ from rclpy.publisher import Publisher
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 
+from twipr_msgs_py.convert import IMU_RAW_FIELDS as IMU_RAW_FIELDS  # re-exported (owner)
+from twipr_msgs_py.convert import ODOM_FIELDS as ODOM_FIELDS
 from twipr_msgs_py.health import ERROR, OK, REPORT_PERIOD, WARN, Health, Status
 from twipr_msgs_py.node.commander import CommandGates
 from twipr_msgs_py.node.params import use_sim_time
@@ -32,19 +34,6 @@ from twipr_msgs_py.topics import PERIOD_NS as PERIOD_NS
 
 STAMP_HORIZON = 1.0  # [s] of sim time a message may be stamped ahead of the receiver
 
-# Patched fields of nav_msgs/Odometry (/odom and /ground_truth/odom): X, Y [m],
-# quaternion (yaw, pitch), x_dot [m/s], pitch rate, yaw rate [rad/s].
-ODOM_FIELDS = (
-    "pose.pose.position.x", "pose.pose.position.y", "pose.pose.orientation.x",
-    "pose.pose.orientation.y", "pose.pose.orientation.z", "pose.pose.orientation.w",
-    "twist.twist.linear.x", "twist.twist.angular.y", "twist.twist.angular.z",
-)
-# Patched fields of sensor_msgs/Imu on /imu/data_raw (the plant's MPU6050 sample): gyro
-# (x, y, z) [rad/s], then specific force (x, y, z) [m/s^2].
-IMU_RAW_FIELDS = (
-    "angular_velocity.x", "angular_velocity.y", "angular_velocity.z",
-    "linear_acceleration.x", "linear_acceleration.y", "linear_acceleration.z",
-)
 
 
 def steady_timer(node: Node, period: float, callback: Callable[[], None]) -> Any:
