@@ -332,8 +332,17 @@ class CdrTemplate:
                 raise RuntimeError("unexpected CDR layout of builtin_interfaces/Time")
             self._stamp_offset = sec
         self._buf = bytearray(base)
-        self._d = struct.Struct("<d")
         self._ts = struct.Struct("<iI")
+        # runs of adjacent fields (in the order given), one pack_into per run:
+        # (index of the first value, number of values, Struct, offset)
+        runs: list[list[int]] = []
+        for i, off in enumerate(self._float_offsets):
+            if runs and off == runs[-1][2] + 8 * runs[-1][1]:
+                runs[-1][1] += 1
+            else:
+                runs.append([i, 1, off])
+        self._runs = tuple((i, n, struct.Struct("<" + "d" * n), off) for i, n, off in runs)
+        self._n_values = len(self._float_offsets)
 
     @property
     def size(self) -> int:
@@ -367,12 +376,14 @@ class CdrTemplate:
     def pack(self, stamp_ns: int | None, *values: float) -> bytes:
         """Serialized message with the stamp [ns] and the float fields set."""
         buf = self._buf
+        if len(values) != self._n_values:
+            raise ValueError(f"{self.msg_type.__name__}: {len(values)} values for "
+                             f"{self._n_values} fields")
         if self._stamp_offset is not None and stamp_ns is not None:
             sec, nsec = divmod(stamp_ns, 1_000_000_000)
             self._ts.pack_into(buf, self._stamp_offset, sec, nsec)
-        d = self._d
-        for off, v in zip(self._float_offsets, values, strict=True):
-            d.pack_into(buf, off, v)
+        for i, n, st, off in self._runs:
+            st.pack_into(buf, off, *values[i:i + n])
         return bytes(buf)
 
     def stamp_offset(self) -> int | None:
@@ -551,6 +562,13 @@ class JointStateReader:
         if offs["end"] != self._len:
             raise RuntimeError("JointState layout walk disagrees with the encoded size")
         self._segs = [(a, a + len(b), b) for a, b in segs]
+        # when every segment lies before the values: the template's bytes from the frame
+        # id to the values (padding zero, as `CdrTemplate` makes them), one compare for
+        # the graph's own messages; other bytes (another serializer's padding) are
+        # checked segment by segment
+        covered = max(b for _, b, _ in self._segs) <= offs[field]
+        self._prefix_end = offs[field] if covered else 12
+        self._prefix = data[12:self._prefix_end] if covered else None
         self._off = offs[field]
         self._ts = struct.Struct("<iI")
         self._vals = struct.Struct("<" + "d" * n)
@@ -564,6 +582,9 @@ class JointStateReader:
     def read(self, data: bytes) -> tuple[int, tuple[float, ...]]:
         """Raw CDR -> (stamp [ns], values of `field` in template joint order)."""
         if len(data) >= self._len and data[1] == 1:
+            if data[12:self._prefix_end] == self._prefix:
+                sec, nsec = self._ts.unpack_from(data, 4)
+                return sec * 1_000_000_000 + nsec, self._vals.unpack_from(data, self._off)
             for a, b, seg in self._segs:
                 if data[a:b] != seg:
                     break
