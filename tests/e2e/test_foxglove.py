@@ -46,6 +46,21 @@ SUBPROTOCOL = "foxglove.sdk.v1"
 STORE = rosbags_typesys.get_typestore(rosbags_typesys.Stores.ROS2_JAZZY)
 
 
+class Received(list):
+    """The CDR payloads of one channel, in arrival order; an item is decoded (rosbags)
+    when it is read, so a 400 Hz channel costs this process nothing until a check looks
+    at it (the client keeps up with a lockstep graph running faster than real time)."""
+
+    def __init__(self, schema: str) -> None:
+        super().__init__()
+        self.schema = schema
+
+    def __getitem__(self, i: Any) -> Any:
+        if isinstance(i, slice):
+            return [STORE.deserialize_cdr(b, self.schema) for b in super().__getitem__(i)]
+        return STORE.deserialize_cdr(super().__getitem__(i), self.schema)
+
+
 class Client:
     """A Foxglove WebSocket client from the protocol spec (websockets only)."""
 
@@ -53,18 +68,22 @@ class Client:
         self.ws = ws
         self.channels: dict[str, dict[str, Any]] = {}  # topic -> advertised channel
         self.by_sub: dict[int, str] = {}  # subscription id -> topic
-        self.got: dict[str, list[Any]] = {}  # topic -> decoded messages
+        self.got: dict[str, Received] = {}  # topic -> messages (decoded when read)
         self.statuses: list[str] = []
         self.times: list[int] = []  # server time messages [ns]
         self.server_info: dict[str, Any] = {}
+        self.next_look = 1  # /odom count at which at_rest_at_goal looks again
 
     @classmethod
     async def connect(cls, port: int, proc: subprocess.Popen, log: Path) -> Client:
         deadline = time.monotonic() + WALL_TIMEOUT
         while True:  # the server comes up with the viz node
             try:
+                # max_queue=None: a bounded queue pauses reading once it is full, and
+                # close() then waits its 10 s for a close frame it cannot read
                 ws = await websockets.connect(f"ws://127.0.0.1:{port}",
-                                              subprotocols=[SUBPROTOCOL], max_size=None)
+                                              subprotocols=[SUBPROTOCOL], max_size=None,
+                                              max_queue=None)
                 break
             except OSError:
                 if proc.poll() is not None or time.monotonic() > deadline:
@@ -107,8 +126,9 @@ class Client:
         topic = self.by_sub[sub]
         ch = self.channels[topic]
         assert ch["encoding"] == "cdr" and ch["schemaEncoding"] == "ros2msg"
-        self.got.setdefault(topic, []).append(STORE.deserialize_cdr(frame[13:],
-                                                                    ch["schemaName"]))
+        if topic not in self.got:
+            self.got[topic] = Received(ch["schemaName"])
+        self.got[topic].append(frame[13:])
 
     async def subscribe(self, *topics: str) -> None:
         await self.pump(lambda: all(t in self.channels for t in topics), "channels")
@@ -140,9 +160,15 @@ def goal_cdr(x: float, y: float) -> bytes:
 
 
 def at_rest_at_goal(c: Client) -> bool:
+    """The newest /odom is at the goal and at rest (looked at once per 40 new messages,
+    0.1 s of sim time: it stays true once it holds)."""
     odom = c.got.get(tp.ODOM.name) or []
-    return bool(odom) and abs(odom[-1].pose.pose.position.x - GOAL_X) < 0.01 \
-        and abs(odom[-1].twist.twist.linear.x) < 0.01
+    if len(odom) < c.next_look:
+        return False
+    c.next_look = len(odom) + 40
+    last = odom[-1]
+    return abs(last.pose.pose.position.x - GOAL_X) < 0.01 \
+        and abs(last.twist.twist.linear.x) < 0.01
 
 
 async def session(port: int, proc: subprocess.Popen, log: Path) -> dict[str, Any]:
