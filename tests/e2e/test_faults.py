@@ -84,7 +84,10 @@ def _pid(run: Any, node: str) -> int:
     label = next((lb for lb in pids if lb == node or lb.startswith(node + "-")), None)
     assert label is not None, (node, pids, run.output[-3000:])
     return pids[label]
-HUNG_FOR = 10.0  # [s] of wall time (Fast DDS's lease is 20 s: the node stays matched)
+# [s] of wall time at least (Fast DDS's lease is 20 s: the node stays matched); longer
+# when twipr-status (STATUS_TIMEOUT) or bringup's stall report (3 s) takes longer
+HUNG_FOR = 6.0
+STATUS_TIMEOUT = 5.0  # [s] twipr-status listens this long for the hung node
 
 
 # --- the real graph: a fall, a reset, and respawned nodes -------------------------------
@@ -113,13 +116,21 @@ def _bag_motors(bag: Path) -> tuple[list[tuple[int, tuple[float, ...]]],
 
 
 def _last_voltage_ns(bag: Path) -> int:
-    """Newest /motors/voltages stamp [ns] in the finished chunks of a live bag (-1: none
-    readable yet)."""
+    """Newest /motors/voltages stamp [ns] in the finished chunks of a live bag's newest
+    file (-1: none readable yet); read raw, stamps from the CDR bytes."""
+    import warnings
+
+    from twipr_bringup.bag.reader import BagReader, BagTruncatedWarning, resolve_bag
+    from twipr_msgs_py.cdr import leading_stamp_ns
+
     try:
-        _sps, volts, _resets = _bag_motors(bag)
+        newest = resolve_bag(bag)[0][-1]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", BagTruncatedWarning)
+            return max((leading_stamp_ns(m.message) for m in BagReader(newest).messages(
+                topics=[MOTOR_VOLTAGES.name], decode="raw")), default=-1)
     except Exception:  # a file or chunk being written
         return -1
-    return max((st for st, _ in volts), default=-1)
 
 
 RESPAWNED = ("twipr_lqr", "twipr_estimator", "twipr_current_pi", "twipr_recorder")
@@ -132,7 +143,7 @@ def test_faults_on_the_real_graph(tmp_path: Path) -> None:
     - a push far too large during the 1 m move tips the robot over; the LQR disarms
       (twipr-goal --wait exits 4 at once, /diagnostics says fallen), the motors get exactly
       0 V; twipr-reset stands it up;
-    - a node hung with SIGSTOP for 10 s: bringup and twipr-status name it, lockstep
+    - a node hung with SIGSTOP (HUNG_FOR, at least 6 s): bringup and twipr-status name it, lockstep
       waits, bad goals sent meanwhile are rejected; it answers again and the run goes on;
     - the next good goal is reached (after the reset and the bad goals);
     - one process of each kind but the plant SIGKILLed at once: each is respawned, answers
@@ -189,7 +200,7 @@ def test_faults_on_the_real_graph(tmp_path: Path) -> None:
         phase(f"{HUNG} stopped")
         try:
             status = subprocess.run([sys.executable, "-m", "twipr_bringup.tools.status",
-                                     "--json", "--timeout", "8"], env=run.env,
+                                     "--json", "--timeout", str(STATUS_TIMEOUT)], env=run.env,
                                     capture_output=True, text=True, timeout=60)
             phase(f"twipr-status: exit {status.returncode}")
             bad = [_goal(run, "1e9", "0"), _goal(run, "nan", "0")]
@@ -198,7 +209,7 @@ def test_faults_on_the_real_graph(tmp_path: Path) -> None:
                 run.output[-3000:]
             phase("bringup reported it")
             frozen = run.probe.sim_time()
-            time.sleep(max(0.0, t_stop + HUNG_FOR - time.monotonic()))  # hung for 10 s
+            time.sleep(max(0.0, t_stop + HUNG_FOR - time.monotonic()))  # hung HUNG_FOR
             assert run.probe.sim_time() - frozen <= 0.0025 + 1e-9  # lockstep waits for it
         finally:
             os.kill(hung, signal.SIGCONT)
