@@ -65,3 +65,61 @@ def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> 
     finally:
         faulthandler.cancel_dump_traceback_later()
 
+
+
+# --- the order of the test files ------------------------------------------------------
+# xdist (--dist loadfile, --no-loadscope-reorder) hands out whole files in collection
+# order, so the longest go first and the short ones fill in at the end: both workers
+# finish together. A file's length is its wall time in the last run that ran it (kept in
+# pytest's cache); without one (a fresh clone), the graph tests (marker e2e) go first,
+# LONGEST_GRAPH_FILES ahead, then the rest by their number of tests.
+FILE_SECONDS = "twipr/file_seconds"  # pytest cache key: {file: wall time [s]}
+# a first guess, for a run with no timing yet: the graph files that run longest
+LONGEST_GRAPH_FILES = ("tests/e2e/test_faults.py", "tests/e2e/test_e2e_graph.py",
+                       "tests/e2e/test_multihost.py")
+_file_seconds: dict[str, float] = {}
+
+
+def _file_of(nodeid: str) -> str:
+    return nodeid.split("::", 1)[0]
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    cache = getattr(config, "cache", None)
+    last: dict[str, float] = cache.get(FILE_SECONDS, {}) if cache is not None else {}
+    first: dict[str, int] = {}
+    count: dict[str, int] = {}
+    graph: set[str] = set()
+    for i, item in enumerate(items):
+        f = _file_of(item.nodeid)
+        first.setdefault(f, i)
+        count[f] = count.get(f, 0) + 1
+        if item.get_closest_marker("e2e") is not None:
+            graph.add(f)
+
+    def length(item: pytest.Item) -> tuple[float, float, int]:
+        f = _file_of(item.nodeid)
+        if f in last:
+            return (0.0, -float(last[f]), first[f])
+        if f in graph:  # never timed: ahead of every timed file
+            guess = LONGEST_GRAPH_FILES.index(f) - len(LONGEST_GRAPH_FILES) \
+                if f in LONGEST_GRAPH_FILES else 0
+            return (-1.0, guess, first[f])
+        return (0.0, -0.1 * count[f], first[f])  # a guess: 0.1 s a test
+
+    items.sort(key=length)
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    # runs in the xdist controller for every worker's report (and without xdist)
+    _file_seconds[_file_of(report.nodeid)] = (_file_seconds.get(_file_of(report.nodeid), 0.0)
+                                              + report.duration)
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    cache = getattr(session.config, "cache", None)
+    if cache is None or hasattr(session.config, "workerinput") or not _file_seconds:
+        return
+    merged = dict(cache.get(FILE_SECONDS, {}))
+    merged.update({f: round(s, 2) for f, s in _file_seconds.items()})
+    cache.set(FILE_SECONDS, merged)
