@@ -47,7 +47,6 @@ from functools import cached_property
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import ArrayLike
 
 from twipr_control import kernel
@@ -211,6 +210,8 @@ def design_lqr(A: ArrayLike, B: ArrayLike, Q: ArrayLike = DEFAULT_Q,
     if rmin <= 0.0:
         raise LqrDesignError(f"R must be positive definite (smallest eigenvalue {rmin:.3g})")
     _check_stabilisable(A, B)
+    import scipy.linalg  # here: the parameter schema above is read without scipy (0.4 s)
+
     try:
         S = scipy.linalg.solve_continuous_are(A, B, Q, R)
     except (np.linalg.LinAlgError, ValueError) as exc:
