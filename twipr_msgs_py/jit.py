@@ -33,7 +33,16 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
-__all__ = ["Kernel"]
+__all__ = ["Kernel", "prepare"]
+
+
+def prepare() -> None:
+    """Start numba now: import it and set up its CPU target (about 0.9 s, nearly all of
+    what a process's first kernel call costs; the cached kernels then load in
+    milliseconds). A node calls it while it waits at its start gate."""
+    from numba.core.registry import cpu_target
+
+    cpu_target.target_context.refresh()
 
 
 def _jit(fn: Callable[..., Any]) -> Any:

@@ -88,6 +88,60 @@ def test_logs_are_prefixed_line_by_line_and_stop_on_request_is_clean():
     assert not any(pid_alive(p) for p in sup.pids.values())
 
 
+def _gated(tmp_path) -> list[str]:
+    """A child that marks reaching its start gate (file `at_gate`) and passing it
+    (`joined`): what a node does around rclpy.init."""
+    return py(f"""
+        import pathlib, time
+        from twipr_msgs_py.start_gate import wait_for_start
+        d = pathlib.Path({str(tmp_path)!r})
+        (d / "at_gate").write_text("")
+        wait_for_start()
+        (d / "joined").write_text("")
+        print("joined", flush=True)
+        time.sleep(60)
+    """)
+
+
+def test_children_held_at_the_start_gate_go_on_at_start(tmp_path):
+    out = io.StringIO()
+    sup = Supervisor([ProcessSpec("node", _gated(tmp_path))], out=out)
+    sup.prestart()
+    try:
+        assert wait_for(lambda: (tmp_path / "at_gate").exists())
+        assert not (tmp_path / "joined").exists()  # it waits for bringup's word
+        assert out.getvalue() == ""  # nothing said before the start
+    except BaseException:
+        sup.abort()
+        raise
+    lines: list[str] = []
+    sup.on_line = lambda label, line: lines.append(line)
+    result = run_supervisor(sup, stop_when=lambda: "joined" in lines)
+    assert (tmp_path / "joined").exists() and result.clean, out.getvalue()
+    assert "process started with pid" in out.getvalue()
+
+
+def test_children_held_at_the_start_gate_never_go_on_after_an_abort(tmp_path):
+    out = io.StringIO()
+    sup = Supervisor([ProcessSpec("node", _gated(tmp_path))], out=out)
+    sup.prestart()
+    pid = sup.pids["node-1"]
+    assert wait_for(lambda: (tmp_path / "at_gate").exists())
+    sup.abort()
+    assert not pid_alive(pid) and sup.pids == {}
+    assert not (tmp_path / "joined").exists() and out.getvalue() == ""
+
+
+def test_a_child_started_without_the_gate_does_not_wait(tmp_path, monkeypatch):
+    monkeypatch.setenv("TWIPR_START_GATE", "stdin")  # inherited from a gated parent
+    out = io.StringIO()
+    lines: list[str] = []
+    sup = Supervisor([ProcessSpec("node", _gated(tmp_path))], out=out,
+                     on_line=lambda label, line: lines.append(line))
+    result = run_supervisor(sup, stop_when=lambda: "joined" in lines)  # start(): no gate
+    assert result.clean and (tmp_path / "joined").exists(), out.getvalue()
+
+
 def test_a_dying_child_stops_the_others_and_is_named_with_its_exit_code():
     out = io.StringIO()
     dies = py("import time; time.sleep(0.5); raise SystemExit(7)")

@@ -578,9 +578,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             if busy:
                 raise BringupError(f"--foxglove: {busy}")
         apply_loopback_profile(os.environ)  # loopback only, unless the user asked otherwise
-        if not args.dry_run:  # one graph per domain: refuse if another one runs there
-            check_domain([n.name for n in cfg.local_nodes()]
-                         + ([RECORDER.name] if cfg.record is not None else []))
     except ValueError as exc:
         print(f"twipr-bringup: error: {exc}", file=sys.stderr)
         return 2
@@ -589,12 +586,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         for spec in specs:
             print(" ".join(spec.argv))
         return 0
-    if cfg.record is not None:
-        try:
-            prepare_bag_dir(cfg.record)
-        except ValueError as exc:
-            print(f"twipr-bringup: error: {exc}", file=sys.stderr)
-            return 2
 
     watched = [n.name for n in NODES]  # a recorder reports on /diagnostics too
     watched += [RECORDER.name] if RECORDER.name in expected_nodes(cfg) else []
@@ -606,6 +597,21 @@ def main(argv: Sequence[str] | None = None) -> int:
                      sigterm_timeout=args.sigterm_timeout, respawn=respawnable(cfg, specs),
                      respawn_argv=respawn_argv, on_respawn=watcher.died, on_line=tally.feed)
     watcher.log = sup.log
+    # the children import meanwhile, held at their start gate (twipr_msgs_py.start_gate):
+    # none joins the domain before this look at it
+    try:
+        sup.prestart()
+        try:  # one graph per domain: refuse if another one runs there
+            check_domain([n.name for n in cfg.local_nodes()]
+                         + ([RECORDER.name] if cfg.record is not None else []))
+            if cfg.record is not None:
+                prepare_bag_dir(cfg.record)
+        except BaseException:
+            sup.abort()
+            raise
+    except ValueError as exc:  # SupervisorError, DomainTakenError, a bag folder
+        print(f"twipr-bringup: error: {exc}", file=sys.stderr)
+        return 2
 
     def on_recorder_error(message: str) -> None:  # from the watcher's thread
         if cfg.respawn:

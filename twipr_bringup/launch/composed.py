@@ -15,7 +15,8 @@ from rclpy.executors import ExternalShutdownException
 
 from twipr_bringup.graph import DEFAULT_PARAMS_FILE, NODES, PLANT, replaced
 from twipr_msgs_py.cli import OneLineParser
-from twipr_msgs_py.node import EXECUTORS, make_executor, spin_nodes
+from twipr_msgs_py.jit import prepare
+from twipr_msgs_py.node import EXECUTORS, make_executor, spin_nodes, wait_for_start
 from twipr_msgs_py.params.file import node_args
 from twipr_msgs_py.topics import CLOCK_MODES
 
@@ -67,6 +68,8 @@ def run_composed(params_file: str, overrides: dict[str, dict[str, object]] | Non
     """
     from rclpy.signals import SignalHandlerOptions
 
+    prepare()  # numba's start (~0.9 s) while bringup looks at the domain
+    wait_for_start()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     built: list[Any] = []
     try:

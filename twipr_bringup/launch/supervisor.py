@@ -30,6 +30,7 @@ from typing import TextIO
 
 from twipr_bringup.processes import signal_group, start_group, started_line
 from twipr_msgs_py.errors import TwiprError
+from twipr_msgs_py.start_gate import GO, START_GATE
 
 __all__ = [
     "ProcessSpec",
@@ -147,6 +148,7 @@ class Supervisor:
         self._wake = threading.Event()
         self._stop_requested = False
         self._escalate = 0  # bumped by repeated stop requests: skip grace periods
+        self._relayed: set[str] = set()  # labels whose output is relayed (started)
 
     # -- output -------------------------------------------------------------------
     def log(self, text: str) -> None:
@@ -179,36 +181,72 @@ class Supervisor:
         """label -> pid of every started child."""
         return {label: p.pid for label, p in self.procs.items()}
 
+    def prestart(self) -> None:
+        """Start every child (in spec order) held at its start gate: it imports what it
+        needs and waits for `start()` (or `abort()`) before it joins the ROS domain
+        (twipr_msgs_py.start_gate). Nothing is logged yet."""
+        if self.procs:
+            raise SupervisorError("Supervisor.prestart() called after a start")
+        for spec, label in zip(self.specs, self.labels, strict=True):
+            proc = self._spawn(spec, label, spec.argv, gated=True)
+            if proc is None:
+                self.abort()
+                raise SupervisorError(f"cannot start {label}")
+            self.procs[label] = proc
+
+    def abort(self) -> None:
+        """End children held at their gate (they never joined the domain): SIGKILL."""
+        for proc in self.procs.values():
+            signal_group(proc, signal.SIGKILL)
+        for proc in self.procs.values():
+            proc.wait()
+        self.procs.clear()
+
     def start(self) -> None:
-        """Start every child (in spec order) in its own process group.
+        """Start every child (in spec order) in its own process group, or let the
+        children of `prestart()` go on.
 
         All children are forked before any relay thread starts, so the fork happens in a
         single-threaded process (the pre-exec hook only calls prctl). A respawn forks from
         the running supervisor; its pre-exec hook is the same single prctl call.
         """
-        if self.procs:
+        held = dict(self.procs)
+        if held and any(lb in self._relayed for lb in held):
             raise SupervisorError("Supervisor.start() called twice")
-        for spec, label in zip(self.specs, self.labels, strict=True):
-            proc = self._spawn(spec, label, spec.argv)
-            if proc is None:
-                self.request_stop()
-                break
-            self.procs[label] = proc
+        if not held:
+            for spec, label in zip(self.specs, self.labels, strict=True):
+                proc = self._spawn(spec, label, spec.argv)
+                if proc is None:
+                    self.request_stop()
+                    break
+                self.procs[label] = proc
         for label, proc in self.procs.items():
             self._watch(label, proc)
+        for proc in held.values():  # the gate: one line, then stdin closes
+            try:
+                assert proc.stdin is not None
+                proc.stdin.write(GO)
+                proc.stdin.close()
+            except (OSError, ValueError):
+                pass  # it died meanwhile: run() reports it
 
-    def _spawn(self, spec: ProcessSpec, label: str, argv: Sequence[str]
-               ) -> subprocess.Popen[bytes] | None:
+    def _spawn(self, spec: ProcessSpec, label: str, argv: Sequence[str],
+               gated: bool = False) -> subprocess.Popen[bytes] | None:
         env = dict(os.environ if spec.env is None else spec.env)
         env.setdefault("PYTHONUNBUFFERED", "1")
+        if gated:
+            env[START_GATE] = "stdin"
+        else:
+            env.pop(START_GATE, None)
         try:
-            return start_group(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                               stderr=subprocess.STDOUT, env=env)
+            return start_group(argv, stdin=subprocess.PIPE if gated else subprocess.DEVNULL,
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
         except OSError as exc:
             self.log(f"cannot start {label}: {exc}")
             return None
 
     def _watch(self, label: str, proc: subprocess.Popen[bytes]) -> None:
+        self._relayed.add(label)
         self.log(started_line(proc.pid, label))
         t = threading.Thread(target=self._relay, args=(label, proc.stdout),
                              name=f"relay-{label}", daemon=True)

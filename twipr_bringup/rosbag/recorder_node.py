@@ -40,6 +40,7 @@ from twipr_msgs_py.health import ERROR, OK, REPORT_PERIOD, Health, Status
 from twipr_msgs_py.msg_types import MessageTypeError, message_class
 from twipr_msgs_py.node.graph_node import steady_timer
 from twipr_msgs_py.signals import on_stop_signals
+from twipr_msgs_py.start_gate import wait_for_start
 from twipr_msgs_py.topics import (
     CLOCK,
     GOAL_POSE,
@@ -797,6 +798,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     def on_signal(signum: int, frame: Any) -> None:
         stop.set()
 
+    wait_for_start()  # bringup's word, once it has looked at the domain
     rclpy.init(args=["twipr-record", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     on_stop_signals(on_signal)
     try:

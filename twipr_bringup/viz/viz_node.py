@@ -240,7 +240,7 @@ def main(args: Any = None) -> int:
     import sys
 
     try:
-        return run_node(lambda: VizNode(), args)
+        return run_node(lambda: VizNode(), args, kernels=False)
     except BridgeError as exc:
         print(f"twipr-viz: error: {exc}", file=sys.stderr)
         return 2

@@ -26,11 +26,12 @@ from twipr_msgs_py.node.runtime import (
     run_node,
     spin_nodes,
     steady_ns,
+    wait_for_start,
 )
 
 __all__ = [
     "EXECUTORS", "LQR_PERIOD_NS", "ODOM_FIELDS", "PERIOD_NS", "SHUTDOWN_ACK_TIMEOUT",
     "STAMP_HORIZON", "CountingPublisher", "GraphNode", "MissCounter", "NodeParameterError",
     "ReadyGate", "declare_sections", "descriptor", "make_executor", "run_node", "spin_nodes",
-    "steady_ns", "steady_timer",
+    "steady_ns", "steady_timer", "wait_for_start",
 ]

@@ -11,8 +11,10 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
+from twipr_msgs_py.jit import prepare as prepare_kernels
 from twipr_msgs_py.node.graph_node import GraphNode
 from twipr_msgs_py.signals import on_stop_signals, restore_signals
+from twipr_msgs_py.start_gate import wait_for_start
 
 EXECUTORS = ("events", "single")
 SHUTDOWN_ACK_TIMEOUT = 5.0  # [s] wall time a stopping node waits for its readers' acks (a
@@ -80,11 +82,18 @@ def spin_nodes(nodes: Sequence[Node], executor: Any, context: Any = None) -> Non
         ctx.try_shutdown()
 
 
-def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
+def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
+             kernels: bool = True) -> int:
     """Jazzy main(): init, build the node, spin, clean up. Exit code 0 on a stop signal,
-    2 if the node refused to start (a run config other than the plant's host's)."""
+    2 if the node refused to start (a run config other than the plant's host's).
+
+    `kernels`: the node calls compiled kernels, so numba is started (`jit.prepare`) while
+    the process waits at its start gate (`wait_for_start`), before it joins the domain."""
     from rclpy.signals import SignalHandlerOptions
 
+    if kernels:
+        prepare_kernels()
+    wait_for_start()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
