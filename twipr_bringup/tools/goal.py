@@ -78,6 +78,11 @@ __all__ = [
 
 
 RECORDER_RESENDS = 3  # sends after the LQR's plan while a recorder has not confirmed
+# [s] the match must hold this long before the first send: our writer may have matched a
+# reader whose side has not matched us yet, and a volatile reader skips what comes first
+# (REFERENCE §10); on one host that side follows within milliseconds, and a goal lost
+# anyway is sent again (resend_after) until /plan answers
+MATCH_HOLD = 0.5
 
 
 class GoalRejectedByGraphError(TwiprError, ValueError):
@@ -321,9 +326,7 @@ class GoalClient:
             if (matched >= 1 and matched >= len(infos) and known and self.inputs_matched()
                     and (announced or time.monotonic() - t0 >= ready_grace)):
                 stable_since = stable_since or time.monotonic()
-                # Hold a while: our writer may have matched a reader whose side has not
-                # matched us yet (a volatile reader then skips what we send first).
-                if time.monotonic() - stable_since >= 1.0:
+                if time.monotonic() - stable_since >= MATCH_HOLD:
                     return names
             else:
                 stable_since = None
