@@ -46,6 +46,7 @@ from twipr_control.ports import wire_outer_loop_ports
 from twipr_control.reference import ReferenceParams, plan_path
 from twipr_control.velocity import CmdVelParams, check_command
 from twipr_msgs_py import convert
+from twipr_msgs_py.cli import exit_now
 from twipr_msgs_py.health import ERROR, OK, WARN, Status
 from twipr_msgs_py.node import (
     PERIOD_NS,
@@ -330,5 +331,5 @@ def main(args: Sequence[str] | None = None) -> int:
     return run_node(lambda: LqrNode(), args)
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+if __name__ == "__main__":  # a node process: no teardown to wait for (cli.exit_now)
+    exit_now(main())

@@ -12,7 +12,7 @@ import os
 import sys
 import warnings
 from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import Any, NoReturn, TypeVar
 
 _F = TypeVar("_F", bound=Callable[..., Any])
 
@@ -52,6 +52,27 @@ def quiet_cli(main: _F) -> _F:
 
     wrapper.quiet_cli = True  # type: ignore[attr-defined]  # (tests check every CLI has it)
     return wrapper  # type: ignore[return-value]
+
+
+def exit_now(code: int | None) -> NoReturn:
+    """End the process with `code` at once, after flushing Python's and C's output
+    streams: the interpreter's teardown (module cleanup, numba's and LLVM's finalizers,
+    about 0.3 s) is skipped, which a supervisor's stop would otherwise wait for, stop
+    group after stop group. Only a node process's last call, once its main() has shut
+    rclpy down and closed its files: no atexit handler and no other thread runs after it.
+    """
+    import ctypes
+
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError, AttributeError):
+            pass
+    try:
+        ctypes.CDLL(None).fflush(None)  # rcutils' log lines (C stdio)
+    except (OSError, AttributeError):
+        pass
+    os._exit(int(code or 0))
 
 
 def _drop_stdout() -> None:
