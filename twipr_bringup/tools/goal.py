@@ -35,7 +35,7 @@ from rclpy.utilities import remove_ros_args
 from twipr_bringup.graph import RECORDER
 from twipr_bringup.metrics import POSITION_TOL_M, YAW_TOL_DEG, run_metrics
 from twipr_control.goals import GoalRejectedError, goal_fields, validate_goal
-from twipr_msgs_py.cli import OneLineParser, positive, quiet_cli, say_waiting
+from twipr_msgs_py.cli import OneLineParser, exit_now, positive, quiet_cli, say_waiting
 from twipr_msgs_py.convert import (
     goal_pose,
     goal_values,
@@ -611,5 +611,5 @@ def main(argv: Sequence[str] | None = None) -> int:
         rclpy.try_shutdown()
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # no teardown to wait for (cli.exit_now)
+    exit_now(main())
