@@ -34,7 +34,7 @@ from twipr_bringup.rosbag.receiver import SETTLE, BatchReceiver
 from twipr_bringup.viz.tf_bag import DEFAULT_TF_RATE, BagViz
 from twipr_control.goals import goal_fields
 from twipr_msgs_py.cdr import leading_stamp_ns
-from twipr_msgs_py.cli import OneLineParser, finite, quiet_cli
+from twipr_msgs_py.cli import OneLineParser, exit_now, finite, quiet_cli
 from twipr_msgs_py.convert import pose_stamped_fields
 from twipr_msgs_py.health import ERROR, OK, REPORT_PERIOD, Health, Status
 from twipr_msgs_py.msg_types import MessageTypeError, message_class
@@ -846,5 +846,5 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0 if node.verified else 1
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # threads joined, bag closed: no teardown to wait for
+    exit_now(main())
