@@ -34,12 +34,13 @@ from twipr_bringup.rosbag.receiver import SETTLE, BatchReceiver
 from twipr_bringup.viz.tf_bag import DEFAULT_TF_RATE, BagViz
 from twipr_control.goals import goal_fields
 from twipr_msgs_py.cdr import leading_stamp_ns
-from twipr_msgs_py.cli import OneLineParser, finite, quiet_cli
+from twipr_msgs_py.cli import OneLineParser, exit_now, finite, quiet_cli
 from twipr_msgs_py.convert import pose_stamped_fields
 from twipr_msgs_py.health import ERROR, OK, REPORT_PERIOD, Health, Status
 from twipr_msgs_py.msg_types import MessageTypeError, message_class
 from twipr_msgs_py.node.graph_node import steady_timer
 from twipr_msgs_py.signals import on_stop_signals
+from twipr_msgs_py.start_gate import wait_for_start
 from twipr_msgs_py.topics import (
     CLOCK,
     GOAL_POSE,
@@ -797,6 +798,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     def on_signal(signum: int, frame: Any) -> None:
         stop.set()
 
+    wait_for_start()  # bringup's word, once it has looked at the domain
     rclpy.init(args=["twipr-record", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     on_stop_signals(on_signal)
     try:
@@ -844,5 +846,5 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0 if node.verified else 1
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # threads joined, bag closed: no teardown to wait for
+    exit_now(main())

@@ -27,6 +27,7 @@ from twipr_msgs_py.node.runtime import (
     run_node,
     spin_nodes,
     steady_ns,
+    wait_for_start,
 )
 
 __all__ = [
@@ -34,5 +35,5 @@ __all__ = [
     "SHUTDOWN_ACK_TIMEOUT",
     "STAMP_HORIZON", "CountingPublisher", "GraphNode", "MissCounter", "NodeParameterError",
     "ReadyGate", "declare_sections", "descriptor", "make_executor", "run_node", "spin_nodes",
-    "steady_ns", "steady_timer",
+    "steady_ns", "steady_timer", "wait_for_start",
 ]
