@@ -77,6 +77,7 @@ at its centre of mass; F = 0 runs exactly the operations of the model without it
 from __future__ import annotations
 
 import functools
+import inspect
 import math
 from collections.abc import Callable
 from types import SimpleNamespace
@@ -90,6 +91,7 @@ __all__ = [
     "PI_SIZE",
     "PYTHON",
     "ROBOT_SIZE",
+    "ROLL_SIZE",
     "STATE_SIZE",
     "accel_body",
     "compiled",
@@ -136,6 +138,9 @@ S_GAP_L, S_GAP_R, S_WM_L, S_WM_R = 10, 11, 12, 13
 # while the slip is off, σ̇ = 0 while a wheel sticks)
 S_SX_L, S_SX_R, S_SV_L, S_SV_R = 14, 15, 16, 17
 STATE_SIZE = 18
+# the rolling state: STATE_NAMES only, what the step integrates while the backlash and the
+# slip are off (the gear's and the slip's entries then only keep their values, `_segment`)
+ROLL_SIZE = 10
 # PI vector (float64): kp, ki·Ts, u_min, u_max of the left then the right PI, then the
 # two integrators (read and written by current_loop)
 PI_SIZE = 10
@@ -146,12 +151,37 @@ LOG_COLS = 8
 
 _HELPERS: list[Callable[..., Any]] = []  # called by the entry points (jitable)
 _ENTRIES: dict[str, Callable[..., Any]] = {}  # public name -> the text
+# helpers with one text per state width: (the helper, its rolling text, its full text)
+_WIDTHS: list[tuple[Callable[..., Any], Callable[..., Any], Callable[..., Any]]] = []
+# helpers numba inlines into their callers (its own IR inlining, not LLVM's): the state
+# derivative, called 8 times per step; a call there (its arguments' reference counts, the
+# tuple through memory) cost about 15 % of the step. Only these: inlining more of the
+# step's helpers multiplies the compile time (15 s -> minutes) for a few % more.
+_INLINED: list[Callable[..., Any]] = []
 
 
 def _helper(fn: Callable[..., Any]) -> Callable[..., Any]:
     """Mark a function the entry points call: a plain function, jitable once compiled."""
     _HELPERS.append(fn)
     return fn
+
+
+def _inlined(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Mark a helper (`_helper`, `_by_width`) numba inlines into its callers."""
+    _INLINED.append(fn)
+    return fn
+
+
+def _by_width(rolling: Callable[..., Any], full: Callable[..., Any]
+              ) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """Mark a helper that runs `rolling` on a rolling state (ROLL_SIZE entries) and `full`
+    on the whole kernel state (STATE_SIZE), by the width of its argument `s`: CPython
+    reads the width at each call (the helper's own text), numba once, when it types the
+    call (a tuple's length is part of its type), so each width compiles straight code."""
+    def mark(fn: Callable[..., Any]) -> Callable[..., Any]:
+        _WIDTHS.append((fn, rolling, full))
+        return fn
+    return mark
 
 
 def _entry(fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -248,7 +278,7 @@ def _touch(c, s):
     """After a substep: a body at or past the floor is put on it (θ = ±θ_c); a pitch
     rate into the floor is removed by an inelastic impact that keeps the x momentum
     m11 ẋ + Ml cosθ θ̇ (ẋ += k θ̇, k = Ml cosθ_c / m11). A body away from the floor is
-    left alone."""
+    left alone. Either width of s (ROLL_SIZE or STATE_SIZE)."""
     th = s[1]
     thc = c[TH_C]
     if th < thc and th > -thc:
@@ -259,8 +289,7 @@ def _touch(c, s):
     if sg * thd > 0.0:
         xd = xd + c[K_C] * thd
         thd = 0.0
-    return (s[0], sg * thc, s[2], xd, thd, s[5], s[6], s[7], s[8], s[9], s[10], s[11],
-            s[12], s[13], s[14], s[15], s[16], s[17])
+    return (s[0], sg * thc, s[2], xd, thd, *s[5:])
 
 
 @_helper
@@ -272,27 +301,10 @@ def _accelerations(c, sloped, s, F):
 
 
 @_helper
-def _f(c, sloped, s, vL, vR, lawson, F):
-    """State derivative ṡ (14) under the voltages vL, vR [V]; the current entries omit
-    a·i when `lawson` (a = −R/L of each motor). The wheel speeds relative to the body
-    ω_rel and the axle torques τ = K_m i − C ω_rel on the wheels are computed here only
-    (inline: a helper call in this hot path costs a tenth of the compiled step). With
-    the gear's backlash (c[BL] ≠ 0): `_f_backlash`; else the gear's four entries are 0."""
-    if c[BL] != 0.0:
-        return _f_backlash(c, sloped, s, vL, vR, lawson, F)
-    th = s[1]
-    psi = s[2]
-    xd = s[3]
-    thd = s[4]
-    psid = s[5]
-    r_inv = c[C_R]
-    hd = c[C_HD]
-    wL = (xd - psid * hd) * r_inv - thd
-    wR = (xd + psid * hd) * r_inv - thd
-    slip = c[SLIP_S] != 0.0
-    if slip:  # a slipping wheel spins σ̇/r faster than it rolls
-        wL = wL + s[16] * r_inv
-        wR = wR + s[17] * r_inv
+def _axle_torques(c, s, wL, wR):
+    """(τ_L, τ_R) [N m]: the net torques the axles apply to the wheels turning at wL, wR
+    [rad/s] relative to the body, τ = K_m i − C ω_rel, less the gear's losses when
+    modelled (c[GEAR])."""
     KmL = c[KM_L]
     KmR = c[KM_R]
     C = c[CV]
@@ -306,28 +318,81 @@ def _f(c, sloped, s, vL, vR, lawson, F):
             uR = wR * c[INV_WST]
             fL = fL + c[F_ST] * math.exp(-uL * uL)
             fR = fR + c[F_ST] * math.exp(-uR * uR)
-        tL = tmL - fL * math.tanh(wL * c[INV_WS]) - C * wL
-        tR = tmR - fR * math.tanh(wR * c[INV_WS]) - C * wR
-    else:
-        tL = KmL * s[6] - C * wL
-        tR = KmR * s[7] - C * wR
-    aL = 0.0
-    aR = 0.0
-    if slip:  # the wheel spins with its rotor: J_s = J + n² J_rotor, J_c = n² J_rotor
-        xdd, thdd, psidd, aL, aR = _slip_mech(c, sloped, s, tL, tR, F, c[M11], c[M22],
-                                              c[M33_0], c[J_X], c[K_C], c[J_W] + c[J_M],
-                                              c[J_M])
-    else:
-        xdd, thdd, psidd = _mech(c, sloped, th, psi, xd, thd, psid, tL, tR, F)
+        return (tmL - fL * math.tanh(wL * c[INV_WS]) - C * wL,
+                tmR - fR * math.tanh(wR * c[INV_WS]) - C * wR)
+    return KmL * s[6] - C * wL, KmR * s[7] - C * wR
+
+
+@_helper
+def _current_rates(c, s, vL, vR, wL, wR, lawson):
+    """(di_L/dt, di_R/dt) [A/s] under the voltages vL, vR [V] with the back-EMF of the
+    rotors turning at wL, wR [rad/s] (at the wheel, relative to the body); without a·i
+    when `lawson` (a = −R/L of each motor)."""
     invL = c[INV_L]
     if lawson:
-        diL = (vL - KmL * wL) * invL
-        diR = (vR - KmR * wR) * invL
-    else:
-        diL = (vL - c[RES_L] * s[6] - KmL * wL) * invL
-        diR = (vR - c[RES_R] * s[7] - KmR * wR) * invL
+        return (vL - c[KM_L] * wL) * invL, (vR - c[KM_R] * wR) * invL
+    return ((vL - c[RES_L] * s[6] - c[KM_L] * wL) * invL,
+            (vR - c[RES_R] * s[7] - c[KM_R] * wR) * invL)
+
+
+@_inlined
+@_helper
+def _f_rolling(c, sloped, s, vL, vR, lawson, F):
+    """ṡ of STATE_NAMES (ROLL_SIZE) while the backlash and the slip are off: the wheels
+    roll and the rotors turn with them (reads only those entries of s, either width).
+    The wheel speeds relative to the body ω_rel and the axle torques on the wheels
+    (`_axle_torques`), the accelerations with the floor's contact (`_mech`)."""
+    psi = s[2]
+    xd = s[3]
+    thd = s[4]
+    psid = s[5]
+    r_inv = c[C_R]
+    hd = c[C_HD]
+    wL = (xd - psid * hd) * r_inv - thd
+    wR = (xd + psid * hd) * r_inv - thd
+    tL, tR = _axle_torques(c, s, wL, wR)
+    xdd, thdd, psidd = _mech(c, sloped, s[1], psi, xd, thd, psid, tL, tR, F)
+    diL, diR = _current_rates(c, s, vL, vR, wL, wR, lawson)
+    return (xd, s[4], s[5], xdd, thdd, psidd, diL, diR, xd * math.cos(psi), xd * math.sin(psi))
+
+
+@_helper
+def _f_full(c, sloped, s, vL, vR, lawson, F):
+    """ṡ of the whole kernel state (STATE_SIZE): with the gear's backlash (c[BL] ≠ 0)
+    `_f_backlash`; else `_f_rolling` and the gear's four entries 0, and the slip's from
+    `_slip_mech` (c[SLIP_S] ≠ 0; else σ̇ = the slip speeds, σ̈ = 0)."""
+    if c[BL] != 0.0:
+        return _f_backlash(c, sloped, s, vL, vR, lawson, F)
+    if c[SLIP_S] == 0.0:
+        return (*_f_rolling(c, sloped, s, vL, vR, lawson, F), 0.0, 0.0, 0.0, 0.0, s[16],
+                s[17], 0.0, 0.0)
+    psi = s[2]
+    xd = s[3]
+    thd = s[4]
+    psid = s[5]
+    r_inv = c[C_R]
+    hd = c[C_HD]
+    # a slipping wheel spins σ̇/r faster than it rolls
+    wL = (xd - psid * hd) * r_inv - thd + s[16] * r_inv
+    wR = (xd + psid * hd) * r_inv - thd + s[17] * r_inv
+    tL, tR = _axle_torques(c, s, wL, wR)
+    # the wheel spins with its rotor: J_s = J + n² J_rotor, J_c = n² J_rotor
+    xdd, thdd, psidd, aL, aR = _slip_mech(c, sloped, s, tL, tR, F, c[M11], c[M22], c[M33_0],
+                                          c[J_X], c[K_C], c[J_W] + c[J_M], c[J_M])
+    diL, diR = _current_rates(c, s, vL, vR, wL, wR, lawson)
     return (xd, s[4], s[5], xdd, thdd, psidd, diL, diR, xd * math.cos(psi), xd * math.sin(psi),
             0.0, 0.0, 0.0, 0.0, s[16], s[17], aL, aR)
+
+
+@_inlined
+@_by_width(_f_rolling, _f_full)
+def _f(c, sloped, s, vL, vR, lawson, F):
+    """State derivative ṡ under the voltages vL, vR [V], of the width of s: a rolling
+    state's (`_f_rolling`) or the whole kernel state's (`_f_full`). The current entries
+    omit a·i when `lawson` (a = −R/L of each motor)."""
+    if len(s) == ROLL_SIZE:
+        return _f_rolling(c, sloped, s, vL, vR, lawson, F)
+    return _f_full(c, sloped, s, vL, vR, lawson, F)
 
 
 # --- the gear's backlash (docs/plant.md, "Gear backlash") ---------------------------
@@ -478,13 +543,7 @@ def _f_backlash(c, sloped, s, vL, vR, lawson, F):
     else:
         xdd, thdd, psidd = _mech_m(c, sloped, th, psi, xd, thd, psid, gL, gR, F, c[M11_0],
                                    c[M22_0], c[M33_00], 0.0, c[K_C0])
-    invL = c[INV_L]
-    if lawson:
-        diL = (vL - KmL * mL) * invL
-        diR = (vR - KmR * mR) * invL
-    else:
-        diL = (vL - c[RES_L] * s[6] - KmL * mL) * invL
-        diR = (vR - c[RES_R] * s[7] - KmR * mR) * invL
+    diL, diR = _current_rates(c, s, vL, vR, mL, mR, lawson)
     return (xd, thd, psid, xdd, thdd, psidd, diL, diR, xd * math.cos(psi), xd * math.sin(psi),
             mL - wL, mR - wR, (tmL - gL) / jm, (tmR - gR) / jm, s[16], s[17], aL, aR)
 
@@ -732,12 +791,29 @@ def _slip_touch(c, s0, s):
 
 
 @_helper
+def _no_tail(s, h, k):
+    return ()
+
+
+@_helper
+def _axpy_tail_full(s, h, k):
+    return (s[10] + h * k[10], s[11] + h * k[11], s[12] + h * k[12], s[13] + h * k[13],
+            s[14] + h * k[14], s[15] + h * k[15], s[16] + h * k[16], s[17] + h * k[17])
+
+
+@_by_width(_no_tail, _axpy_tail_full)
+def _axpy_tail(s, h, k):
+    """s + h·k in the entries after STATE_NAMES: none of a rolling state."""
+    if len(s) == ROLL_SIZE:
+        return _no_tail(s, h, k)
+    return _axpy_tail_full(s, h, k)
+
+
+@_helper
 def _axpy(s, h, k):
     return (s[0] + h * k[0], s[1] + h * k[1], s[2] + h * k[2], s[3] + h * k[3],
             s[4] + h * k[4], s[5] + h * k[5], s[6] + h * k[6], s[7] + h * k[7],
-            s[8] + h * k[8], s[9] + h * k[9], s[10] + h * k[10], s[11] + h * k[11],
-            s[12] + h * k[12], s[13] + h * k[13], s[14] + h * k[14], s[15] + h * k[15],
-            s[16] + h * k[16], s[17] + h * k[17])
+            s[8] + h * k[8], s[9] + h * k[9], *_axpy_tail(s, h, k))
 
 
 @_helper
@@ -745,13 +821,38 @@ def _stage(s, h, k, iL, iR):
     """A Lawson stage: s + h·k in every entry but the currents, which are iL, iR [A]."""
     return (s[0] + h * k[0], s[1] + h * k[1], s[2] + h * k[2], s[3] + h * k[3],
             s[4] + h * k[4], s[5] + h * k[5], iL, iR, s[8] + h * k[8], s[9] + h * k[9],
-            s[10] + h * k[10], s[11] + h * k[11], s[12] + h * k[12], s[13] + h * k[13],
-            s[14] + h * k[14], s[15] + h * k[15], s[16] + h * k[16], s[17] + h * k[17])
+            *_axpy_tail(s, h, k))
+
+
+@_helper
+def _no_sum_tail(s, h6, k1, k2, k3, k4):
+    return ()
+
+
+@_helper
+def _sum_tail_full(s, h6, k1, k2, k3, k4):
+    return (s[10] + h6 * (k1[10] + 2.0 * (k2[10] + k3[10]) + k4[10]),
+            s[11] + h6 * (k1[11] + 2.0 * (k2[11] + k3[11]) + k4[11]),
+            s[12] + h6 * (k1[12] + 2.0 * (k2[12] + k3[12]) + k4[12]),
+            s[13] + h6 * (k1[13] + 2.0 * (k2[13] + k3[13]) + k4[13]),
+            s[14] + h6 * (k1[14] + 2.0 * (k2[14] + k3[14]) + k4[14]),
+            s[15] + h6 * (k1[15] + 2.0 * (k2[15] + k3[15]) + k4[15]),
+            s[16] + h6 * (k1[16] + 2.0 * (k2[16] + k3[16]) + k4[16]),
+            s[17] + h6 * (k1[17] + 2.0 * (k2[17] + k3[17]) + k4[17]))
+
+
+@_by_width(_no_sum_tail, _sum_tail_full)
+def _sum_tail(s, h6, k1, k2, k3, k4):
+    """RK4's sum s + h/6 (k1 + 2 (k2 + k3) + k4) in the entries after STATE_NAMES: none
+    of a rolling state."""
+    if len(s) == ROLL_SIZE:
+        return _no_sum_tail(s, h6, k1, k2, k3, k4)
+    return _sum_tail_full(s, h6, k1, k2, k3, k4)
 
 
 @_helper
 def _rk4(c, sloped, s, vL, vR, h, F):
-    """Classic RK4 over one substep h [s] under constant voltages."""
+    """Classic RK4 over one substep h [s] under constant voltages (either width of s)."""
     h2 = 0.5 * h
     k1 = _f(c, sloped, s, vL, vR, False, F)
     k2 = _f(c, sloped, _axpy(s, h2, k1), vL, vR, False, F)
@@ -768,21 +869,14 @@ def _rk4(c, sloped, s, vL, vR, h, F):
             s[7] + h6 * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]),
             s[8] + h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
             s[9] + h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]),
-            s[10] + h6 * (k1[10] + 2.0 * (k2[10] + k3[10]) + k4[10]),
-            s[11] + h6 * (k1[11] + 2.0 * (k2[11] + k3[11]) + k4[11]),
-            s[12] + h6 * (k1[12] + 2.0 * (k2[12] + k3[12]) + k4[12]),
-            s[13] + h6 * (k1[13] + 2.0 * (k2[13] + k3[13]) + k4[13]),
-            s[14] + h6 * (k1[14] + 2.0 * (k2[14] + k3[14]) + k4[14]),
-            s[15] + h6 * (k1[15] + 2.0 * (k2[15] + k3[15]) + k4[15]),
-            s[16] + h6 * (k1[16] + 2.0 * (k2[16] + k3[16]) + k4[16]),
-            s[17] + h6 * (k1[17] + 2.0 * (k2[17] + k3[17]) + k4[17]))
+            *_sum_tail(s, h6, k1, k2, k3, k4))
 
 
 @_helper
 def _lawson_rk4(c, sloped, s, vL, vR, h, ex, F):
     """Lawson RK4 on the current's deviation j = i − c from its frozen steady value,
-    over one substep h [s]; exponentials from c[ex]: e^{aL h}, e^{aL h/2}, e^{aR h},
-    e^{aR h/2}.
+    over one substep h [s] (either width of s); exponentials from c[ex]: e^{aL h},
+    e^{aL h/2}, e^{aR h}, e^{aR h/2}.
 
     c = (v − K_m ω_rel(t_n))/R is the current the motor would settle to if the wheel
     speed stayed at its step-start value; j' = a j + N_j with a = −R/L and the small,
@@ -798,13 +892,12 @@ def _lawson_rk4(c, sloped, s, vL, vR, h, ex, F):
     h2 = 0.5 * h
     aL = c[A_L]
     aR = c[A_R]
-    x, th, psi, xd, thd, psid, iL, iR, X, Y, dL, dR, mL, mR, qL, qR, vsL, vsR = s
     k1 = _f(c, sloped, s, vL, vR, True, F)
     # frozen steady currents: a·c = −N(t_n), so N_j = N + a·c vanishes at stage 1
     cL = -k1[6] / aL
     cR = -k1[7] / aR
-    jL = iL - cL
-    jR = iR - cR
+    jL = s[6] - cL
+    jR = s[7] - cR
     s2 = _stage(s, h2, k1, cL + E2L * jL, cR + E2R * jR)
     k2 = _f(c, sloped, s2, vL, vR, True, F)
     nL2 = k2[6] + aL * cL
@@ -822,24 +915,17 @@ def _lawson_rk4(c, sloped, s, vL, vR, h, ex, F):
     h6 = h / 6.0
     e2L = 2.0 * E2L
     e2R = 2.0 * E2R
-    return (x + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
-            th + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
-            psi + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
-            xd + h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
-            thd + h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
-            psid + h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
+    return (s[0] + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
+            s[1] + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
+            s[2] + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
+            s[3] + h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
+            s[4] + h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
+            s[5] + h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
             cL + EL * jL + h6 * (e2L * (nL2 + nL3) + nL4),
             cR + ER * jR + h6 * (e2R * (nR2 + nR3) + nR4),
-            X + h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
-            Y + h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]),
-            dL + h6 * (k1[10] + 2.0 * (k2[10] + k3[10]) + k4[10]),
-            dR + h6 * (k1[11] + 2.0 * (k2[11] + k3[11]) + k4[11]),
-            mL + h6 * (k1[12] + 2.0 * (k2[12] + k3[12]) + k4[12]),
-            mR + h6 * (k1[13] + 2.0 * (k2[13] + k3[13]) + k4[13]),
-            qL + h6 * (k1[14] + 2.0 * (k2[14] + k3[14]) + k4[14]),
-            qR + h6 * (k1[15] + 2.0 * (k2[15] + k3[15]) + k4[15]),
-            vsL + h6 * (k1[16] + 2.0 * (k2[16] + k3[16]) + k4[16]),
-            vsR + h6 * (k1[17] + 2.0 * (k2[17] + k3[17]) + k4[17]))
+            s[8] + h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
+            s[9] + h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]),
+            *_sum_tail(s, h6, k1, k2, k3, k4))
 
 
 @_helper
@@ -879,55 +965,53 @@ def _drive(c, s, vL, vR):
 
 
 @_helper
+def _substep(c, sloped, lawson, drv, s, vL, vR, h, ex, F):
+    """One substep of h [s] from s (either width) under the voltages vL, vR [V] (with the
+    driver modelled, `drv`: its terminal voltages, `_drive`), then the floor's contact
+    (`_touch`)."""
+    uL = vL
+    uR = vR
+    if drv:
+        uL, uR = _drive(c, s, vL, vR)
+    if lawson:
+        return _touch(c, _lawson_rk4(c, sloped, s, uL, uR, h, ex, F))
+    return _touch(c, _rk4(c, sloped, s, uL, uR, h, F))
+
+
+@_helper
+def _kept(s):
+    """The entries after STATE_NAMES of s after a substep without backlash and slip that
+    starts with both slip speeds 0: each is its own sum s + h·0 (so +0.0 for −0.0)."""
+    return (s[10] + 0.0, s[11] + 0.0, s[12] + 0.0, s[13] + 0.0, s[14] + 0.0, s[15] + 0.0,
+            s[16] + 0.0, s[17] + 0.0)
+
+
+@_helper
 def _segment(c, sloped, lawson, n, s, vL, vR, h, ex, F):
     """n substeps of h [s] under constant voltages (ex: index in c of Lawson's four
-    exponentials), each followed by the floor contact (`_touch`). With the driver
-    modelled (c[DRV]), each substep runs under its terminal voltages (`_drive`); with the
-    gear's backlash (c[BL]), each is followed by the gear's contact too (`_gear_touch`)."""
+    exponentials), each followed by the floor contact (`_substep`); with the wheels'
+    slip (c[SLIP_S]), by their sticking (`_slip_touch`), then with the gear's backlash
+    (c[BL]) by the gear's contact (`_gear_touch`).
+
+    Without both (and with the slip speeds 0, as they are then), only the rolling state
+    (STATE_NAMES, ROLL_SIZE) is integrated: its derivative reads nothing else, and the
+    other entries would only add h·0 in every stage (`_kept`). The same floats, with a
+    derivative of 10 entries instead of 18 and no branch for the gear or the slip."""
     bl = c[BL] != 0.0
     slip = c[SLIP_S] != 0.0
-    if bl and not slip:
-        drv = c[DRV] != 0.0
+    drv = c[DRV] != 0.0
+    if not (bl or slip) and n > 0 and s[S_SV_L] == 0.0 and s[S_SV_R] == 0.0:
+        r = s[:ROLL_SIZE]
         for _ in range(n):
-            uL = vL
-            uR = vR
-            if drv:
-                uL, uR = _drive(c, s, vL, vR)
-            if lawson:
-                s = _gear_touch(c, _touch(c, _lawson_rk4(c, sloped, s, uL, uR, h, ex, F)))
-            else:
-                s = _gear_touch(c, _touch(c, _rk4(c, sloped, s, uL, uR, h, F)))
-        return s
-    if slip:  # after the floor's contact, the wheels' sticking, then the gear's contact
-        drv = c[DRV] != 0.0
-        for _ in range(n):
-            uL = vL
-            uR = vR
-            if drv:
-                uL, uR = _drive(c, s, vL, vR)
-            if lawson:
-                s1 = _touch(c, _lawson_rk4(c, sloped, s, uL, uR, h, ex, F))
-            else:
-                s1 = _touch(c, _rk4(c, sloped, s, uL, uR, h, F))
+            r = _substep(c, sloped, lawson, drv, r, vL, vR, h, ex, F)
+        return r + _kept(s)
+    for _ in range(n):
+        s1 = _substep(c, sloped, lawson, drv, s, vL, vR, h, ex, F)
+        if slip:
             s1 = _slip_touch(c, s, s1)
-            if bl:
-                s1 = _gear_touch(c, s1)
-            s = s1
-        return s
-    if c[DRV] != 0.0:
-        for _ in range(n):
-            uL, uR = _drive(c, s, vL, vR)
-            if lawson:
-                s = _touch(c, _lawson_rk4(c, sloped, s, uL, uR, h, ex, F))
-            else:
-                s = _touch(c, _rk4(c, sloped, s, uL, uR, h, F))
-        return s
-    if lawson:
-        for _ in range(n):
-            s = _touch(c, _lawson_rk4(c, sloped, s, vL, vR, h, ex, F))
-    else:
-        for _ in range(n):
-            s = _touch(c, _rk4(c, sloped, s, vL, vR, h, F))
+        if bl:
+            s1 = _gear_touch(c, s1)
+        s = s1
     return s
 
 
@@ -1180,11 +1264,26 @@ def compiled() -> SimpleNamespace:
     helpers registered jitable (numba.extending.register_jitable: still plain functions
     for CPython callers). Built once, on first use; compiling itself happens at each
     entry point's first call, or loads from numba's disk cache."""
-    from numba.extending import register_jitable
+    from numba.extending import overload, register_jitable
 
     for fn in _HELPERS:
-        register_jitable(fn)
+        register_jitable(inline="always" if fn in _INLINED else "never")(fn)
+    for fn, rolling, full in _WIDTHS:
+        overload(fn, inline="always" if fn in _INLINED else "never")(
+            _width_typing(fn, rolling, full))
     return SimpleNamespace(**{name: _jit(fn) for name, fn in _ENTRIES.items()})
+
+
+def _width_typing(fn: Callable[..., Any], rolling: Callable[..., Any],
+                  full: Callable[..., Any]) -> Callable[..., Any]:
+    """numba's typing of a `_by_width` helper: the text for the width of `s`'s type."""
+    pos = list(inspect.signature(fn).parameters).index("s")
+
+    def typing(*args: Any) -> Callable[..., Any]:
+        return rolling if args[pos].count == ROLL_SIZE else full
+
+    typing.__wrapped__ = fn  # type: ignore[attr-defined]  # numba checks the signature
+    return typing
 
 
 def __getattr__(name: str) -> Any:
