@@ -87,7 +87,7 @@ __all__ = [
     "C_SIZE",
     "IMU_SIZE",
     "INA_SIZE",
-    "LOG_COLS",
+    "LOG_GROUPS",
     "PI_SIZE",
     "PYTHON",
     "ROBOT_SIZE",
@@ -146,8 +146,9 @@ ROLL_SIZE = 10
 PI_SIZE = 10
 # INA219 vector: std, range, lsb of the left then the right sensor
 INA_SIZE = 6
-# columns of current_loop's log: measured L/R, true L/R, setpoint L/R, voltage L/R
-LOG_COLS = 8
+# current_loop's log (LOG_GROUPS, steps, 2): measured, true, setpoint, voltage, each (L, R)
+# of every step (so each group is one contiguous (steps, 2) array)
+LOG_GROUPS = 4
 
 _HELPERS: list[Callable[..., Any]] = []  # called by the entry points (jitable)
 _ENTRIES: dict[str, Callable[..., Any]] = {}  # public name -> the text
@@ -1143,8 +1144,8 @@ def _current_loop(s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r,
 
     Step k: INA219 samples of the true currents with noise_l[k], noise_r[k]; both PIs
     on them with the setpoints sp0 at the first step and sp1 after it (the LQR's new
-    setpoint acts from the step after its tick); log[k] = (measured L, R, true L, R,
-    setpoint L, R, voltage L, R) with the voltages the PIs computed at t_k. The current
+    setpoint acts from the step after its tick); log[:, k] = (measured, true, setpoint,
+    voltage) of both wheels (L, R), with the voltages the PIs computed at t_k. The current
     loop's delay n_d + f (robot.current_loop_delay_samples): the voltages of step k − nd
     take over at f·dt into step k (`_step`, f = c[F_SW]; each wheel at its own f when the
     delay is derived per wheel, c[SPLIT]), the ones in force before stay until then.
@@ -1176,14 +1177,14 @@ def _current_loop(s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r,
             sp_r = sp1_r
         v_l, integ_l = _pi(pi[0], pi[1], pi[2], pi[3], integ_l, sp_l, i_ml)
         v_r, integ_r = _pi(pi[4], pi[5], pi[6], pi[7], integ_r, sp_r, i_mr)
-        log[k, 0] = i_ml
-        log[k, 1] = i_mr
-        log[k, 2] = s[6]
-        log[k, 3] = s[7]
-        log[k, 4] = sp_l
-        log[k, 5] = sp_r
-        log[k, 6] = v_l
-        log[k, 7] = v_r
+        log[0, k, 0] = i_ml
+        log[0, k, 1] = i_mr
+        log[1, k, 0] = s[6]
+        log[1, k, 1] = s[7]
+        log[2, k, 0] = sp_l
+        log[2, k, 1] = sp_r
+        log[3, k, 0] = v_l
+        log[3, k, 1] = v_r
         if nd == 0:
             a_l = v_l
             a_r = v_r

@@ -437,13 +437,13 @@ def test_compiled_current_loop_equals_the_python_text_at_the_limits() -> None:
             force = rng.uniform(-3.0, 3.0, n) * (trial % 2)
             out = []
             for fn in (kernel.current_loop, kernel.PYTHON.current_loop):
-                args = [pi.copy(), np.full((n, kernel.LOG_COLS), np.nan), ring.copy(),
+                args = [pi.copy(), np.full((kernel.LOG_GROUPS, n, 2), np.nan), ring.copy(),
                         vin.copy()]
                 s, done = fn(s0, c, sloped, lawson, nsub, args[0], ina, noise[0], noise[1],
                              *sp, 0, n, args[1], nd, args[2], args[3], force)
                 out.append((tuple(s), done, *(a.tolist() for a in args)))
             assert out[0] == out[1], (delay, trial)
-            saturated += sum(abs(v) == 11.1 for v in np.ravel(out[0][3])[6::8])
+            saturated += sum(abs(v) == 11.1 for v in np.ravel(out[0][3][3]))
     assert saturated > 50
 
 

@@ -224,7 +224,10 @@ def iter_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int |
         for i, spec in enumerate(todo):
             yield i, runner(spec)
         return
-    chunk = max(1, len(todo) // (4 * n_proc))  # runs per task: few round trips, balanced
+    # runs per task: small, so the workers finish together (a worker slowed by the host's
+    # other load leaves at most a few runs for the end; 4 tasks per worker left up to a
+    # quarter of its share there), yet a round trip costs under 1 % of a task
+    chunk = max(1, len(todo) // (32 * n_proc))
     if "fork" in mp.get_all_start_methods() and _single_threaded():
         _warm_up(runner, todo[0])  # (a forkserver's workers would not inherit it)
         _WORK = (todo, runner)

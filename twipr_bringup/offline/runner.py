@@ -52,7 +52,7 @@ import numpy as np
 from twipr_bringup.controller.contract import ControllerFactory, Estimate, OuterLoopController
 from twipr_bringup.graph import DEFAULT_PARAMS_FILE
 from twipr_bringup.metrics import run_metrics
-from twipr_bringup.offline.fused import FusedTicks
+from twipr_bringup.offline.fused import LOG_WIDTH, FusedTicks
 from twipr_control.current_loop import CurrentLoopCore, CurrentPiNodeParams, ScheduledResets
 from twipr_control.current_pi import CurrentPiConfig, DiscretePI, current_pi_for_model
 from twipr_control.lqr import make_outer_loop
@@ -351,8 +351,9 @@ class ClosedLoop:
                 hook.announce(t_r)
             events.append((t_r * 1e-9, "reset"))
 
-        # LQR-rate logs (flat, reshaped at the end)
-        L_t, L_state, L_est, L_ref, L_ff, L_sp = (array("d") for _ in range(6))
+        # the LQR-rate log: one row per tick, flat (twipr_bringup.offline.fused.LOG_WIDTH
+        # columns: t, state 10, estimate 7, reference 6, feedforward 2, setpoints 2)
+        rows = array("d")
         imu, encoders = sensors.imu, sensors.encoders
         tick, est_update = core.tick, est.update
         events = self.events = []  # (t [s], what) of the outer loop: stops, resumes, a fall
@@ -399,13 +400,13 @@ class ClosedLoop:
             else:
                 sample = _DISARMED
             q_ref, u_ff = sample.q_ref, sample.u_ff
-            L_t.append(t_k)
-            L_state.extend(s[:10])
-            L_est.extend((X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate))
-            L_ref.extend(q_ref)
-            L_ff.extend(u_ff)
-            L_sp.append(new_l)
-            L_sp.append(new_r)
+            rows.append(t_k)
+            rows.extend(s[:10])
+            rows.extend((X, Y, yaw, pitch, x_dot, pitch_rate, yaw_rate))
+            rows.extend(q_ref)
+            rows.extend(u_ff)
+            rows.append(new_l)
+            rows.append(new_r)
             return new_l, new_r
 
         armed = [True]  # your controller commands the motors (False: fallen, until a reset)
@@ -435,12 +436,11 @@ class ClosedLoop:
                 raise RunnerError(f"the controller returned setpoints {new_l!r}, {new_r!r} at "
                                   f"t = {t_k:.4f} s (finite currents, or NaN on both wheels "
                                   "for no command)")
-            L_t.append(t_k)
-            L_state.extend(s[:10])
-            L_est.extend(est)
-            L_ref.extend((math.nan,) * 6)
-            L_ff.extend((math.nan, math.nan))
-            L_sp.extend((new_l, new_r))
+            rows.append(t_k)
+            rows.extend(s[:10])
+            rows.extend(est)
+            rows.extend((math.nan,) * 8)  # no reference, no feedforward
+            rows.extend((new_l, new_r))
             return new_l, new_r
 
         # the compiled loop has no watchdog: a stale_timeout below the LQR period (the
@@ -450,11 +450,9 @@ class ClosedLoop:
         if fused:
             if FusedTicks.applies(self, user, reset_steps, msgs):
 
-                def log_rows(rows: np.ndarray) -> None:
-                    """The compiled ticks' rows (twipr_bringup.offline.fused.LOG_WIDTH)."""
-                    for log, a, b in ((L_t, 0, 1), (L_state, 1, 11), (L_est, 11, 18),
-                                      (L_ref, 18, 24), (L_ff, 24, 26), (L_sp, 26, 28)):
-                        log.frombytes(np.ascontiguousarray(rows[:, a:b]).tobytes())
+                def log_rows(block: np.ndarray) -> None:
+                    """The compiled ticks' rows (LOG_WIDTH columns, C-contiguous)."""
+                    rows.frombytes(block.tobytes())
 
                 ticks = FusedTicks(stepper, est, core, n_fast, ts, log_rows)
             fast = self._fused_loop(stepper, pi_core, lqr_tick, n_fast, reset_steps, reset,
@@ -465,19 +463,16 @@ class ClosedLoop:
 
         self.compiled_ticks = 0 if ticks is None else ticks.ticks_run
 
-        def mat(a: array, cols: int) -> np.ndarray:
-            return np.frombuffer(a, dtype=float).reshape(-1, cols).copy()
+        ticks_log = np.frombuffer(rows, dtype=float).reshape(-1, LOG_WIDTH)
 
-        def cols(j: int) -> np.ndarray:
-            return np.ascontiguousarray(fast[:, j:j + 2])
+        def part(a: int, b: int) -> np.ndarray:
+            return ticks_log[:, a:b].copy()
 
         return RunLog(
-            t=np.frombuffer(L_t, dtype=float).copy(),
-            state=mat(L_state, 10), estimate=mat(L_est, 7), reference=mat(L_ref, 6),
-            feedforward=mat(L_ff, 2), setpoints=mat(L_sp, 2),
+            t=ticks_log[:, 0].copy(), state=part(1, 11), estimate=part(11, 18),
+            reference=part(18, 24), feedforward=part(24, 26), setpoints=part(26, 28),
             t_fast=np.arange(n_fast) * ts,
-            current_meas=cols(0), current_true=cols(2), current_ref=cols(4),
-            voltage=cols(6),
+            current_meas=fast[0], current_true=fast[1], current_ref=fast[2], voltage=fast[3],
             goal=goal3, t_goal=k_goal * ts,
             info={"pi": self.pi, "seed": self.seed, "K": self.design.K.tolist(),
                   "arrival_time": getattr(ref, "arrival_time", None),
@@ -509,18 +504,18 @@ class ClosedLoop:
                     ) -> np.ndarray:
         """The compiled path: twipr_sim.kernel.current_loop runs each LQR tick's N steps
         4-5 (INA219 samples, both PIs, plant) in one call, split at a reset. Returns the
-        4 kHz log (n_fast, 8): measured, true, setpoint, voltage (L, R each).
+        4 kHz log (4, n_fast, 2): measured, true, setpoint, voltage (L, R each).
 
         ticks: the common case's ticks run whole in one compiled call
         (twipr_bringup.offline.fused) from each tick where `ticks.ready()` up to the next
         of `stops` (the ticks where a goal or a command is taken) or to a tick the cores
         must run here."""
-        from twipr_sim.kernel import LOG_COLS, current_loop
+        from twipr_sim.kernel import LOG_GROUPS, current_loop
 
         plant, sensors = stepper.plant, stepper.sensors
         pi_l, pi_r = pi_core.pis
         N = LQR_DECIMATION
-        log = np.empty((n_fast, LOG_COLS))
+        log = np.empty((LOG_GROUPS, n_fast, 2))
         forces = np.zeros(n_fast)  # [N] the push during each step (from the stepper)
         il, ir = sensors.ina_left, sensors.ina_right
         noise_l, noise_r = il.noise(n_fast), ir.noise(n_fast)  # as Ina219.sample draws
@@ -633,8 +628,8 @@ class ClosedLoop:
             stepper.inputs_in()  # u_{k−n} takes over in this step (queued n steps ago)
             stepper.advance(*stepper.take())
             s = tuple(float(v) for v in plant.state)
-        return np.concatenate([np.frombuffer(a, dtype=float).reshape(-1, 2)
-                               for a in (F_im, F_it, F_ir, F_v)], axis=1)
+        return np.stack([np.frombuffer(a, dtype=float).reshape(-1, 2)
+                         for a in (F_im, F_it, F_ir, F_v)])
 
 
 _Tick = Callable[[int, tuple[float, ...]], tuple[float, float]]
