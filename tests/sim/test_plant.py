@@ -389,6 +389,38 @@ def test_compiled_step_is_bit_identical_to_the_python_reference(
     assert fast.angular_velocity_body() == ref.angular_velocity_body()
 
 
+@pytest.mark.parametrize("integrator,substeps,delay", [("lawson_rk4", 2, 0.5), ("rk4", 1, 1.3)])
+def test_the_rolling_state_steps_as_the_whole_state(integrator: str, substeps: int,
+                                                    delay: float) -> None:
+    """Without backlash and slip a segment integrates only STATE_NAMES (kernel._segment):
+    the floats of the whole 18-entry state's text, which runs while a slip speed is not
+    0 (the slip off: it only moves the slip distance). The other entries are kept as
+    that text keeps them (x + 0.0: −0.0 becomes 0.0). Compiled and as written."""
+    p = TwiprParams(robot=RobotParams(current_loop_delay_samples=delay),
+                    sim=SimParams(integrator=integrator, substeps=substeps))
+    c, sloped, lawson, n = TwiprPlant(p).kernel_config()
+    vmax = p.robot.supply_voltage
+    vs = np.clip(_hard_voltages(300, seed=3), -vmax, vmax).tolist()
+    mech = (0.01, 0.04, 0.7, 0.2, -0.3, 1.5, 0.1, -0.2, 0.3, -0.1)
+    rolling = (*mech, 1e-3, -0.0, 2.0, -3.0, 0.5, -0.5, 0.0, -0.0)
+    whole = (*mech, *(0.0,) * 6, 0.25, -0.125)
+    ends = []
+    for step, cc in ((kernel.plant_step_switched, c),
+                     (kernel.PYTHON.plant_step_switched, tuple(c.tolist()))):
+        a, b, v0 = rolling, whole, (0.0, 0.0)
+        for v in vs:
+            a = step(a, *v0, *v, cc, sloped, lawson, n, 0.0)
+            b = step(b, *v0, *v, cc, sloped, lawson, n, 0.0)
+            v0 = v
+            assert a[:10] == b[:10]
+        assert a[10:] == (1e-3, 0.0, 2.0, -3.0, 0.5, -0.5, 0.0, 0.0)
+        assert math.copysign(1.0, a[11]) == 1.0 and math.copysign(1.0, a[17]) == 1.0
+        assert b[16:] == (0.25, -0.125) and b[14] > 0.0 > b[15]
+        ends.append((tuple(a), tuple(b)))
+    assert ends[0] == ends[1]
+    assert abs(ends[0][0][2] - mech[2]) > 0.1  # it moved
+
+
 def test_compiled_step_takes_ints_numpy_floats_and_nan_like_python() -> None:
     fast, ref = TwiprPlant(TwiprParams()), TwiprPlant(TwiprParams(), compiled=False)
     for v in ((1, -2), (np.float64(3.5), np.float32(-1.25)), (100, -100), (0.0, 0.0)):
