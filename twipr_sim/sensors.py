@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -51,38 +51,60 @@ class _PlantLike(Protocol):
 
 
 class _Normals:
-    """Standard normals from one Generator, pre-drawn in blocks of `_BLOCK`."""
+    """Standard normals from one Generator, pre-drawn in blocks of `_BLOCK`.
 
-    __slots__ = ("_buf", "_i", "_rng")
+    `next` reads a list (a Python float per call, fast in CPython). `take` hands out
+    arrays and keeps the block it ends in as that array (`_rest`, read from `_i`; `_buf`
+    is then empty), turned into the list only when `next` reaches it: a compiled run
+    takes whole streams and never calls `next` after them."""
+
+    __slots__ = ("_buf", "_i", "_rest", "_rng")
 
     def __init__(self, rng: np.random.Generator) -> None:
         self._rng = rng
         self._buf: list[float] = []
         self._i = 0
+        self._rest: np.ndarray | None = None
 
     def next(self) -> float:
         i = self._i
         if i >= len(self._buf):
-            self._buf = self._rng.standard_normal(_BLOCK).tolist()
-            i = 0
+            rest = self._rest
+            self._rest = None
+            if rest is not None and i < rest.size:  # the block `take` ended in
+                self._buf = rest.tolist()
+            else:
+                self._buf = self._rng.standard_normal(_BLOCK).tolist()
+                i = 0
         self._i = i + 1
         return self._buf[i]
 
     def take(self, n: int) -> np.ndarray:
         """The next n normals at once (n,), the values n calls of `next` would return:
         first what the buffer holds, then blocks of `_BLOCK` from the same Generator. The
-        buffer is left where those calls would leave it, so `next` goes on in step."""
-        parts = [np.asarray(self._buf[self._i:], dtype=float)]
+        stream is left where those calls would leave it, so `next` goes on in step."""
+        rest = self._rest
+        parts = [np.asarray(self._buf[self._i:], dtype=float) if rest is None
+                 else rest[self._i:]]
         have = parts[0].size
         i = self._i + min(n, have)
         while have < n:
             parts.append(self._rng.standard_normal(_BLOCK))
             i = min(_BLOCK, n - have)
             have += _BLOCK
-        if len(parts) > 1:
-            self._buf = parts[-1].tolist()
         self._i = i
-        return np.concatenate(parts)[:n] if len(parts) > 1 else parts[0][:n]
+        if len(parts) > 1:
+            self._buf, self._rest = [], parts[-1]
+            return np.concatenate(parts)[:n]
+        return parts[0][:n] if rest is None else parts[0][:n].copy()
+
+    def mark(self) -> tuple[Any, ...]:
+        """Where the stream is (for `restore`)."""
+        return self._buf, self._i, self._rest, self._rng.bit_generator.state
+
+    def restore(self, mark: tuple[Any, ...]) -> None:
+        """Put the stream back where `mark` was taken."""
+        self._buf, self._i, self._rest, self._rng.bit_generator.state = mark
 
 
 class Mpu6050:

@@ -184,3 +184,30 @@ def test_imu_on_a_nan_state_raises_compiled_as_in_python() -> None:
         plant.advance([0.0, math.nan, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0)
         with pytest.raises(ValueError, match="NaN"):
             SensorSuite(TwiprParams(), seed=0).imu(plant)
+
+
+def test_a_noise_stream_gives_the_same_values_by_take_next_and_restore() -> None:
+    """`_Normals.take` (arrays, its last block kept as an array) and `next` (a list) in any
+    interleaving give one stream's values in order, also across the 4096-value blocks and
+    after `restore` puts the stream back to a `mark`."""
+    from twipr_sim.sensors import _Normals
+
+    rng = np.random.default_rng(5)
+    for trial in range(40):
+        a, b = (_Normals(np.random.default_rng(trial)) for _ in range(2))
+        for op, n in zip(rng.integers(0, 3, 10), rng.integers(0, 9000, 10), strict=True):
+            n = int(n) if op != 1 else int(n) % 50
+            if op == 2:  # take, put back, take again
+                mark = a.mark()
+                first = a.take(n)
+                a.restore(mark)
+                assert np.array_equal(first, a.take(n))
+            got = a.take(n) if op == 0 else (np.array([a.next() for _ in range(n)])
+                                             if op == 1 else None)
+            want = np.array([b.next() for _ in range(n)])
+            if got is not None:
+                assert np.array_equal(got, want), trial
+        assert a.next() == b.next()
+    whole = _Normals(np.random.default_rng(0))
+    assert np.array_equal(whole.take(4096), np.random.default_rng(0).standard_normal(4096))
+    assert whole.next() == np.random.default_rng(0).standard_normal(8192)[4096]

@@ -297,7 +297,7 @@ class _Draws:
 
     def __init__(self, normals: Any, n: int) -> None:
         self.normals = normals
-        self.saved = (normals._buf, normals._i, normals._rng.bit_generator.state)
+        self.saved = normals.mark()
         self.drawn = n
         self.values = normals.take(n) if n else np.zeros(1)
 
@@ -307,7 +307,7 @@ class _Draws:
         if n == self.drawn:
             return
         nm = self.normals
-        nm._buf, nm._i, nm._rng.bit_generator.state = self.saved
+        nm.restore(self.saved)
         if n:
             nm.take(n)
 
