@@ -116,6 +116,23 @@ def _forked_worker(i: int) -> tuple[int, RunLog | dict[str, Any]]:
 _SPAWNED: dict[bool, _Runner] = {}
 
 
+def _keep_freed_memory() -> None:
+    """A worker's initializer: its malloc keeps the memory the runs free (glibc's mallopt:
+    no trimming of the heap's top, no mmap below 32 MiB), so a run's arrays (the 4 kHz
+    log, the noise, the tick log: about 3 MB for 5 s) reuse pages already mapped instead
+    of faulting in fresh zeroed ones (about 650 page faults per 5 s run, some 5 % of its
+    CPU). A no-op where the C library has no mallopt."""
+    import ctypes
+
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return
+    mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
+    mallopt(-1, 256 << 20)  # M_TRIM_THRESHOLD [bytes]
+    mallopt(-3, 32 << 20)  # M_MMAP_THRESHOLD [bytes] (glibc's own largest)
+
+
 def _spawned_worker(args: tuple[int, RunSpec, bool]) -> tuple[int, RunLog | dict[str, Any]]:
     i, spec, metrics_only = args
     runner = _SPAWNED.get(metrics_only)
@@ -232,7 +249,7 @@ def iter_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int |
         _warm_up(runner, todo[0])  # (a forkserver's workers would not inherit it)
         _WORK = (todo, runner)
         try:
-            with mp.get_context("fork").Pool(n_proc) as pool:
+            with mp.get_context("fork").Pool(n_proc, _keep_freed_memory) as pool:
                 yield from pool.imap_unordered(_forked_worker, range(len(todo)),
                                                chunksize=chunk)
         finally:
@@ -241,7 +258,7 @@ def iter_batch(specs: Iterable[RunSpec | Mapping[str, Any]], *, processes: int |
     ctx = mp.get_context(_clean_start())
     if ctx.get_start_method() == "forkserver":  # its workers start with the runner imported
         ctx.set_forkserver_preload([__name__, "twipr_bringup.offline.preload"])  # and warm
-    with ctx.Pool(n_proc) as pool:
+    with ctx.Pool(n_proc, _keep_freed_memory) as pool:
         yield from pool.imap_unordered(_spawned_worker,
                                        [(i, s, metrics_only) for i, s in enumerate(todo)],
                                        chunksize=chunk)
