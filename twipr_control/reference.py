@@ -651,18 +651,20 @@ class ReferenceGenerator:
         # row i = W[i,0]·y + W[i,1]·y' + … (derivatives padded with zeros to len(y)),
         # summed from 0 in that order, coefficient by coefficient: numpy's floats
         n = len(y)
-        ders = [[float(v) for v in y]]
-        for k in range(1, 5):
-            d = _polyder(y, k)
+        d = [float(v) for v in y]
+        ders = [d]
+        for k in range(1, 5):  # each derivative from the last: `_polyder`'s products
+            d = [j * d[j] for j in range(1, len(d))] if k < n else _polyder(y, k)
             ders.append(d + [0.0] * (n - len(d)))
         rows = [(self._W_rows[i], 4) for i in range(4)] + [(self._wu_row, 5)]
         out = []
         for w, m in rows:
+            terms = list(zip(w[:m], ders[:m], strict=True))
             r = []
             for j in range(n):
                 acc = 0.0  # sum's start: 0 + a is a, exactly
-                for k in range(m):
-                    acc = acc + w[k] * ders[k][j]
+                for wk, dk in terms:
+                    acc = acc + wk * dk[j]
                 r.append(acc)
             out.append(tuple(r))
         return tuple(out)
