@@ -147,7 +147,7 @@ def _over_supply(of, saturated, last_l, last_r, q):
 @KERNEL.entry
 def _ticks(k0, k_stop, n_fast, s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r, log,
            nd, ring, vin, forces, imf, ims, imu, gn, an, gw, st, p, starts, ph, pc, coef,
-           g, of, qs, tlog):
+           g, of, qs, tlog, st_next):
     """The LQR ticks k0, k0 + N, … before k_stop (N = 10 steps each) of `ClosedLoop.run`'s
     compiled path: returns (the first tick not run, the state s there, status: 0 all
     run, 1 stopped before a tick the outer loop must run in CPython, 2 a NaN current in
@@ -157,7 +157,8 @@ def _ticks(k0, k_stop, n_fast, s, c, sloped, lawson, nsub, pi, ina, noise_l, noi
     the MPU6050 (module constants; imu its vector, gn, an, gw the pre-drawn normals);
     st, p: the estimator's state and parameters; starts, ph, pc, coef: the plan packed
     (`pack_plan`); g: the LQR's gains vector; of, qs: the outer loop's floats and state;
-    tlog: the ticks' log rows (LOG_WIDTH), row k // N. Updated in place."""
+    tlog: the ticks' log rows (LOG_WIDTH), row k // N; st_next: scratch of st's size (the
+    estimator's state after a tick, before it is kept). Updated in place."""
     N = 10
     k = k0
     ts = of[O_TS]
@@ -186,8 +187,9 @@ def _ticks(k0, k_stop, n_fast, s, c, sloped, lawson, nsub, pi, ina, noise_l, noi
                          b0, b1, b2, imu, gn[nu], gn[nu + 1], gn[nu + 2], an[nu],
                          an[nu + 1], an[nu + 2])
         c_l, c_r = _counts(c, s, imf[I_ENC])
-        # 2. the estimator (on a copy: kept only if the tick runs here) and /odom
-        st2 = st.copy()
+        # 2. the estimator (on a copy in st_next: kept only if the tick runs here) and /odom
+        st2 = st_next
+        st2[:] = st
         X, Y, yaw_e, pitch_e, x_dot, pitch_rate, yaw_rate = _estimator_update(
             st2, p, r[1], r[2], r[3], r[5], c_l, c_r)
         qx, qy, qz, qw = yaw_pitch_to_quaternion(yaw_e, pitch_e)
@@ -382,7 +384,8 @@ class FusedTicks:
             k, k_stop, self.n_fast, s, loop.c, loop.sloped, loop.lawson, loop.nsub, loop.pi,
             loop.ina, loop.noise_l, loop.noise_r, loop.log, loop.nd, loop.ring, loop.vin,
             loop.forces, self.imf, ims, mpu._imu, draws[0].values, draws[1].values,
-            draws[2].values, est._st, est._p, *self._packed, ctl._g, self.of, qs, self.tlog)
+            draws[2].values, est._st, est._p, *self._packed, ctl._g, self.of, qs, self.tlog,
+            np.empty_like(est._st))
         ticks = (k_end - k) // LQR_DECIMATION
         self.ticks_run += ticks
         nu, wu = int(ims[S_NUSED]), int(ims[S_WUSED])
