@@ -61,7 +61,7 @@ the step is three ZOH segments, [0, f1·dt) under the previous voltages (54-59 f
 c[53], the earlier fraction; no substep when f1 = 0), [f1·dt, f2·dt) with the earlier
 wheel's new voltage and the other's previous one (67 h_m, 68 its substeps, 69-72 its
 exponentials), and [f2·dt, dt) under the new voltages (60-65 from f2). The
-accelerations alone (`_accel`, `_mech`, `_f`) read only 0-30 and 39-47.
+accelerations alone (`_accel`, `_mech_m`, `_f`) read only 0-30 and 39-47.
 
 The state s (STATE_SIZE = 18 floats): x, θ, ψ, ẋ, θ̇, ψ̇, i_L, i_R, X, Y
 (twipr_sim.plant.STATE_NAMES), then the gear's: the backlash gaps δ_L, δ_R and the motor
@@ -206,12 +206,26 @@ def _accel(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F):
     """(ẍ, θ̈, ψ̈) [m/s², rad/s², rad/s²] of the free body (no floor contact), the rotors
     turning with the wheels: `_accel_m` with the mass matrix of c[M11], c[M22],
     c[M33_0], c[J_X]."""
-    return _accel_m(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F, c[M11], c[M22],
+    return _accel_m(_body(c), sloped, th, psi, xd, thd, psid, tauL, tauR, F, c[M11], c[M22],
                     c[M33_0], c[J_X])
 
 
+# the body's constants (`_body`), by position: Ml, ΔI, 1/r, Mgl cosα, (M+2m) g sinα,
+# Mgl sinα, l, d/(2r), θ_c
+B_ML, B_DI, B_INV_R, B_MGL_C, B_FSLOPE, B_MGL_S, B_L_ARM, B_D2R, B_TH_C = range(9)
+
+
 @_helper
-def _accel_m(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F, m11, m22, m33_0, jx):
+def _body(c):
+    """The constants `_accel_m` and `_mech_m` read, as a tuple (B_ML …): numba passes a
+    tuple of floats to a call as it is, an array with a reference count taken and given
+    back around every call (a fifth of the derivative's cost)."""
+    return (c[ML], c[DI], c[INV_R], c[MGL_C], c[FSLOPE], c[MGL_S], c[L_ARM], c[D2R],
+            c[TH_C])
+
+
+@_helper
+def _accel_m(b, sloped, th, psi, xd, thd, psid, tauL, tauR, F, m11, m22, m33_0, jx):
     """(ẍ, θ̈, ψ̈) [m/s², rad/s², rad/s²] of the free body (no floor contact) with the
     mass matrix m11 [kg], m22 [kg m²], m33_0 [kg m²], jx [kg m] (the rotors' share of the
     x-θ coupling; 0: none).
@@ -220,52 +234,47 @@ def _accel_m(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F, m11, m22, m33_0, 
     [N m] are the net torques the axles apply to the wheels (motor minus friction); the
     body gets −τ. F [N] is a push along the heading at the body's centre of mass:
     Q_x = F, Q_θ = F l cosθ; F = 0 adds no operation. sloped: the floor slope is not 0
-    (c[MGL_S] and c[FSLOPE] are 0 otherwise, and their terms are not computed).
+    (Mgl sinα and (M+2m) g sinα are 0 otherwise, and their terms are not computed).
+    b: the body's constants (`_body`).
     """
-    Ml = c[ML]
-    dI = c[DI]
+    Ml = b[B_ML]
+    dI = b[B_DI]
     s = math.sin(th)
     co = math.cos(th)
     psid2 = psid * psid
     tau = tauL + tauR
-    Fx = tau * c[INV_R] + Ml * s * (thd * thd + psid2)
-    Ft = -tau + c[MGL_C] * s
+    Fx = tau * b[B_INV_R] + Ml * s * (thd * thd + psid2)
+    Ft = -tau + b[B_MGL_C] * s
     if sloped:
         cp = math.cos(psi)
-        Fx = Fx - c[FSLOPE] * cp
-        Ft = Ft - c[MGL_S] * cp * co
+        Fx = Fx - b[B_FSLOPE] * cp
+        Ft = Ft - b[B_MGL_S] * cp * co
     Ft = Ft + dI * s * co * psid2
     if F != 0.0:
         Fx = Fx + F
-        Ft = Ft + F * c[L_ARM] * co
+        Ft = Ft + F * b[B_L_ARM] * co
     a12 = Ml * co
     if jx != 0.0:  # the rotors turn with the wheels relative to the body
         a12 = a12 - jx
     det = m11 * m22 - a12 * a12
-    yaw = (tauR - tauL) * c[D2R] - (2.0 * dI * co * thd + Ml * xd) * psid * s
+    yaw = (tauR - tauL) * b[B_D2R] - (2.0 * dI * co * thd + Ml * xd) * psid * s
     if sloped:
-        yaw = yaw + c[MGL_S] * math.sin(psi) * s
+        yaw = yaw + b[B_MGL_S] * math.sin(psi) * s
     return ((m22 * Fx - a12 * Ft) / det,
             (m11 * Ft - a12 * Fx) / det,
             yaw / (m33_0 + dI * s * s))
 
 
 @_helper
-def _mech(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F):
+def _mech_m(b, sloped, th, psi, xd, thd, psid, tauL, tauR, F, m11, m22, m33_0, jx, kc):
     """The accelerations, with the floor's contact: where the body lies on the floor
     (|θ| >= θ_c, not moving away) and is pressed into it, θ̈ = 0 and the x equation
     alone gives ẍ = ẍ_free + k θ̈_free (frictionless contact: its force does work on θ
-    only)."""
-    return _mech_m(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F, c[M11], c[M22],
-                   c[M33_0], c[J_X], c[K_C])
-
-
-@_helper
-def _mech_m(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F, m11, m22, m33_0, jx, kc):
-    """`_mech` with the mass matrix given (`_accel_m`) and the floor contact's k = kc [m]."""
-    xdd, thdd, psidd = _accel_m(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F, m11, m22,
+    only). The mass matrix as `_accel_m`'s, the floor contact's k = kc [m]; b: the
+    body's constants (`_body`)."""
+    xdd, thdd, psidd = _accel_m(b, sloped, th, psi, xd, thd, psid, tauL, tauR, F, m11, m22,
                                 m33_0, jx)
-    thc = c[TH_C]
+    thc = b[B_TH_C]
     if th >= thc or th <= -thc:
         sg = 1.0 if th > 0.0 else -1.0
         if sg * thd >= 0.0 and sg * thdd > 0.0:
@@ -342,7 +351,7 @@ def _f_rolling(c, sloped, s, vL, vR, lawson, F):
     """ṡ of STATE_NAMES (ROLL_SIZE) while the backlash and the slip are off: the wheels
     roll and the rotors turn with them (reads only those entries of s, either width).
     The wheel speeds relative to the body ω_rel and the axle torques on the wheels
-    (`_axle_torques`), the accelerations with the floor's contact (`_mech`)."""
+    (`_axle_torques`), the accelerations with the floor's contact (`_mech_m`)."""
     psi = s[2]
     xd = s[3]
     thd = s[4]
@@ -352,7 +361,8 @@ def _f_rolling(c, sloped, s, vL, vR, lawson, F):
     wL = (xd - psid * hd) * r_inv - thd
     wR = (xd + psid * hd) * r_inv - thd
     tL, tR = _axle_torques(c, s, wL, wR)
-    xdd, thdd, psidd = _mech(c, sloped, s[1], psi, xd, thd, psid, tL, tR, F)
+    xdd, thdd, psidd = _mech_m(_body(c), sloped, s[1], psi, xd, thd, psid, tL, tR, F, c[M11],
+                               c[M22], c[M33_0], c[J_X], c[K_C])
     diL, diR = _current_rates(c, s, vL, vR, wL, wR, lawson)
     return (xd, s[4], s[5], xdd, thdd, psidd, diL, diR, xd * math.cos(psi), xd * math.sin(psi))
 
@@ -526,7 +536,7 @@ def _f_backlash(c, sloped, s, vL, vR, lawson, F):
     if eL != 0.0 or eR != 0.0:
         # the free body's relative wheel accelerations without gear torques, then the
         # mesh torques that make the motor sides in contact follow their wheels
-        x0, t0, p0 = _accel_m(c, sloped, th, psi, xd, thd, psid, 0.0, 0.0, F, c[M11_0],
+        x0, t0, p0 = _accel_m(_body(c), sloped, th, psi, xd, thd, psid, 0.0, 0.0, F, c[M11_0],
                               c[M22_0], c[M33_00], 0.0)
         S, Y, _ux, _uth, _upsi = _mesh_gains(c, th)
         aL = x0 * r_inv - t0 - p0 * c[D2R]
@@ -542,7 +552,7 @@ def _f_backlash(c, sloped, s, vL, vR, lawson, F):
         xdd, thdd, psidd, aL, aR = _slip_mech(c, sloped, s, gL, gR, F, c[M11_0], c[M22_0],
                                               c[M33_00], 0.0, c[K_C0], c[J_W], 0.0)
     else:
-        xdd, thdd, psidd = _mech_m(c, sloped, th, psi, xd, thd, psid, gL, gR, F, c[M11_0],
+        xdd, thdd, psidd = _mech_m(_body(c), sloped, th, psi, xd, thd, psid, gL, gR, F, c[M11_0],
                                    c[M22_0], c[M33_00], 0.0, c[K_C0])
     diL, diR = _current_rates(c, s, vL, vR, mL, mR, lawson)
     return (xd, thd, psid, xdd, thdd, psidd, diL, diR, xd * math.cos(psi), xd * math.sin(psi),
