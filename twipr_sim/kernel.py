@@ -224,6 +224,15 @@ def _body(c):
             c[TH_C])
 
 
+def _consts(c):
+    """The constant vector as a tuple of floats (C_SIZE), as every helper takes it: CPython
+    as given (a tuple), or an array's floats; compiled, an array becomes a tuple once per
+    entry point (numba's to_fixed_tuple), so the step's calls pass the constants as plain
+    floats (numba takes and gives back an array argument's reference count around every
+    call, and LLVM inlines no call across those)."""
+    return c if type(c) is tuple else tuple(c.tolist())
+
+
 @_helper
 def _accel_m(b, sloped, th, psi, xd, thd, psid, tauL, tauR, F, m11, m22, m33_0, jx):
     """(ẍ, θ̈, ψ̈) [m/s², rad/s², rad/s²] of the free body (no floor contact) with the
@@ -1060,7 +1069,7 @@ def _plant_step(s, vL, vR, c, sloped, lawson, n, F):
     lawson: Lawson RK4 (else plain RK4); n: substeps; F: the push [N]. Returns the new
     14-tuple.
     """
-    return _substeps(c, sloped, lawson, n, s, vL, vR, F)
+    return _substeps(_consts(c), sloped, lawson, n, s, vL, vR, F)
 
 
 @_entry
@@ -1068,14 +1077,14 @@ def _plant_step_switched(s, v0L, v0R, v1L, v1R, c, sloped, lawson, n, F):
     """One plant step of the delayed current loop: the previous voltages v0 [V] until
     c[F_SW]·dt, then v1 [V] (both already clipped); F: the push [N]; see the module
     docstring."""
-    return _step(c, sloped, lawson, n, s, v0L, v0R, v1L, v1R, F)
+    return _step(_consts(c), sloped, lawson, n, s, v0L, v0R, v1L, v1R, F)
 
 
 @_entry
 def _accel_body(s, c, sloped, height, g, sa, ca, F):
     """Specific force (the accelerometer's reading) [m/s²] in the body frame at a point
     `height` [m] above the axle on the body axis: `_specific_force`."""
-    return _specific_force(s, c, sloped, height, g, sa, ca, F)
+    return _specific_force(s, _consts(c), sloped, height, g, sa, ca, F)
 
 
 @_helper
@@ -1166,6 +1175,7 @@ def _current_loop(s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r,
     Stops early, returning the steps done, at a NaN current (the INA219 model raises
     there in CPython: round(nan)).
     """
+    c = _consts(c)
     integ_l = pi[8]
     integ_r = pi[9]
     vmax = c[VMAX]
@@ -1260,7 +1270,7 @@ def _imu_sample(s, c, sloped, height, g, sa, ca, F, b0, b1, b2, imu, n0, n1, n2,
     the six normals). Returns (gyro x, y, z [rad/s], accel x, y, z [m/s²])."""
     th = s[1]
     psid = s[5]
-    f0, f1, f2 = _specific_force(s, c, sloped, height, g, sa, ca, F)
+    f0, f1, f2 = _specific_force(s, _consts(c), sloped, height, g, sa, ca, F)
     return _imu_reading(-psid * math.sin(th), s[4], psid * math.cos(th), f0, f1, f2,
                         b0, b1, b2, imu, n0, n1, n2, n3, n4, n5)
 
@@ -1282,7 +1292,18 @@ def compiled() -> SimpleNamespace:
     for fn, rolling, full in _WIDTHS:
         overload(fn, inline="always" if fn in _INLINED else "never")(
             _width_typing(fn, rolling, full))
+    overload(_consts)(_consts_typing)
     return SimpleNamespace(**{name: _jit(fn) for name, fn in _ENTRIES.items()})
+
+
+def _consts_typing(c):  # unannotated: numba compares its signature with the lambdas'
+    """numba's `_consts`: an array (C_SIZE floats) to a tuple, a tuple as it is."""
+    from numba import types
+    from numba.np.unsafe.ndarray import to_fixed_tuple
+
+    if isinstance(c, types.Array):
+        return lambda c: to_fixed_tuple(c, C_SIZE)
+    return lambda c: c
 
 
 def _width_typing(fn: Callable[..., Any], rolling: Callable[..., Any],

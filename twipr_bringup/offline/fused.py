@@ -35,7 +35,7 @@ from twipr_msgs_py.geometry import quaternion_to_yaw_pitch, yaw_pitch_to_quatern
 from twipr_msgs_py.jit import Kernel
 from twipr_msgs_py.topics import LQR_DECIMATION, PERIOD_NS
 from twipr_sim import kernel as sim_kernel
-from twipr_sim.kernel import _current_loop, _imu_reading, _specific_force
+from twipr_sim.kernel import _consts, _current_loop, _imu_reading, _specific_force
 
 __all__ = ["KERNEL", "FusedTicks"]
 
@@ -162,6 +162,7 @@ def _ticks(k0, k_stop, n_fast, s, c, sloped, lawson, nsub, pi, ina, noise_l, noi
     N = 10
     k = k0
     ts = of[O_TS]
+    c = _consts(c)  # a tuple of floats for the helpers (twipr_sim.kernel._consts)
     while k < k_stop:
         t_k = k * ts
         # 1. the MPU6050 and the encoders at t_k
