@@ -18,7 +18,10 @@ One text, run two ways:
 No fastmath: numba then emits no fused multiply-add and reorders nothing, and
 math.sin/cos/exp are the C library's, as in CPython, so both runs give the same floats
 bit for bit (tests/sim/test_plant.py compares them with ==). Python runs take `c` as a
-tuple of floats (indexing an array would give numpy scalars), numba as a float64 array.
+tuple of floats (indexing an array would give numpy scalars), numba as a float64 array,
+which each entry point turns into a tuple of floats once (`_consts`): the helpers then
+pass plain floats, not an array whose reference count numba takes and gives back around
+every call (that cost a third of the step, and LLVM inlines no call across it).
 
 `current_loop` runs n consecutive 0.25 ms steps of the ROS-free runner in one call: the
 two INA219 samples (noise from pre-drawn arrays of the sensors' own streams), the two
