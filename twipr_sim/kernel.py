@@ -18,7 +18,10 @@ One text, run two ways:
 No fastmath: numba then emits no fused multiply-add and reorders nothing, and
 math.sin/cos/exp are the C library's, as in CPython, so both runs give the same floats
 bit for bit (tests/sim/test_plant.py compares them with ==). Python runs take `c` as a
-tuple of floats (indexing an array would give numpy scalars), numba as a float64 array.
+tuple of floats (indexing an array would give numpy scalars), numba as a float64 array,
+which each entry point turns into a tuple of floats once (`_consts`): the helpers then
+pass plain floats, not an array whose reference count numba takes and gives back around
+every call (that cost a third of the step, and LLVM inlines no call across it).
 
 `current_loop` runs n consecutive 0.25 ms steps of the ROS-free runner in one call: the
 two INA219 samples (noise from pre-drawn arrays of the sensors' own streams), the two
@@ -61,7 +64,7 @@ the step is three ZOH segments, [0, f1·dt) under the previous voltages (54-59 f
 c[53], the earlier fraction; no substep when f1 = 0), [f1·dt, f2·dt) with the earlier
 wheel's new voltage and the other's previous one (67 h_m, 68 its substeps, 69-72 its
 exponentials), and [f2·dt, dt) under the new voltages (60-65 from f2). The
-accelerations alone (`_accel`, `_mech`, `_f`) read only 0-30 and 39-47.
+accelerations alone (`_accel`, `_mech_m`, `_f`) read only 0-30 and 39-47.
 
 The state s (STATE_SIZE = 18 floats): x, θ, ψ, ẋ, θ̇, ψ̇, i_L, i_R, X, Y
 (twipr_sim.plant.STATE_NAMES), then the gear's: the backlash gaps δ_L, δ_R and the motor
@@ -77,6 +80,7 @@ at its centre of mass; F = 0 runs exactly the operations of the model without it
 from __future__ import annotations
 
 import functools
+import inspect
 import math
 from collections.abc import Callable
 from types import SimpleNamespace
@@ -86,10 +90,11 @@ __all__ = [
     "C_SIZE",
     "IMU_SIZE",
     "INA_SIZE",
-    "LOG_COLS",
+    "LOG_GROUPS",
     "PI_SIZE",
     "PYTHON",
     "ROBOT_SIZE",
+    "ROLL_SIZE",
     "STATE_SIZE",
     "accel_body",
     "compiled",
@@ -136,22 +141,51 @@ S_GAP_L, S_GAP_R, S_WM_L, S_WM_R = 10, 11, 12, 13
 # while the slip is off, σ̇ = 0 while a wheel sticks)
 S_SX_L, S_SX_R, S_SV_L, S_SV_R = 14, 15, 16, 17
 STATE_SIZE = 18
+# the rolling state: STATE_NAMES only, what the step integrates while the backlash and the
+# slip are off (the gear's and the slip's entries then only keep their values, `_segment`)
+ROLL_SIZE = 10
 # PI vector (float64): kp, ki·Ts, u_min, u_max of the left then the right PI, then the
 # two integrators (read and written by current_loop)
 PI_SIZE = 10
 # INA219 vector: std, range, lsb of the left then the right sensor
 INA_SIZE = 6
-# columns of current_loop's log: measured L/R, true L/R, setpoint L/R, voltage L/R
-LOG_COLS = 8
+# current_loop's log (LOG_GROUPS, steps, 2): measured, true, setpoint, voltage, each (L, R)
+# of every step (so each group is one contiguous (steps, 2) array)
+LOG_GROUPS = 4
 
 _HELPERS: list[Callable[..., Any]] = []  # called by the entry points (jitable)
 _ENTRIES: dict[str, Callable[..., Any]] = {}  # public name -> the text
+# helpers with one text per state width: (the helper, its rolling text, its full text)
+_WIDTHS: list[tuple[Callable[..., Any], Callable[..., Any], Callable[..., Any]]] = []
+# helpers numba inlines into their callers (its own IR inlining, not LLVM's): the state
+# derivative, called 8 times per step; a call there (its arguments' reference counts, the
+# tuple through memory) cost about 15 % of the step. Only these: inlining more of the
+# step's helpers multiplies the compile time (15 s -> minutes) for a few % more.
+_INLINED: list[Callable[..., Any]] = []
 
 
 def _helper(fn: Callable[..., Any]) -> Callable[..., Any]:
     """Mark a function the entry points call: a plain function, jitable once compiled."""
     _HELPERS.append(fn)
     return fn
+
+
+def _inlined(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Mark a helper (`_helper`, `_by_width`) numba inlines into its callers."""
+    _INLINED.append(fn)
+    return fn
+
+
+def _by_width(rolling: Callable[..., Any], full: Callable[..., Any]
+              ) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """Mark a helper that runs `rolling` on a rolling state (ROLL_SIZE entries) and `full`
+    on the whole kernel state (STATE_SIZE), by the width of its argument `s`: CPython
+    reads the width at each call (the helper's own text), numba once, when it types the
+    call (a tuple's length is part of its type), so each width compiles straight code."""
+    def mark(fn: Callable[..., Any]) -> Callable[..., Any]:
+        _WIDTHS.append((fn, rolling, full))
+        return fn
+    return mark
 
 
 def _entry(fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -175,12 +209,35 @@ def _accel(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F):
     """(ẍ, θ̈, ψ̈) [m/s², rad/s², rad/s²] of the free body (no floor contact), the rotors
     turning with the wheels: `_accel_m` with the mass matrix of c[M11], c[M22],
     c[M33_0], c[J_X]."""
-    return _accel_m(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F, c[M11], c[M22],
+    return _accel_m(_body(c), sloped, th, psi, xd, thd, psid, tauL, tauR, F, c[M11], c[M22],
                     c[M33_0], c[J_X])
 
 
+# the body's constants (`_body`), by position: Ml, ΔI, 1/r, Mgl cosα, (M+2m) g sinα,
+# Mgl sinα, l, d/(2r), θ_c
+B_ML, B_DI, B_INV_R, B_MGL_C, B_FSLOPE, B_MGL_S, B_L_ARM, B_D2R, B_TH_C = range(9)
+
+
 @_helper
-def _accel_m(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F, m11, m22, m33_0, jx):
+def _body(c):
+    """The constants `_accel_m` and `_mech_m` read, as a tuple (B_ML …): numba passes a
+    tuple of floats to a call as it is, an array with a reference count taken and given
+    back around every call (a fifth of the derivative's cost)."""
+    return (c[ML], c[DI], c[INV_R], c[MGL_C], c[FSLOPE], c[MGL_S], c[L_ARM], c[D2R],
+            c[TH_C])
+
+
+def _consts(c):
+    """The constant vector as a tuple of floats (C_SIZE), as every helper takes it: CPython
+    as given (a tuple), or an array's floats; compiled, an array becomes a tuple once per
+    entry point (numba's to_fixed_tuple), so the step's calls pass the constants as plain
+    floats (numba takes and gives back an array argument's reference count around every
+    call, and LLVM inlines no call across those)."""
+    return c if type(c) is tuple else tuple(c.tolist())
+
+
+@_helper
+def _accel_m(b, sloped, th, psi, xd, thd, psid, tauL, tauR, F, m11, m22, m33_0, jx):
     """(ẍ, θ̈, ψ̈) [m/s², rad/s², rad/s²] of the free body (no floor contact) with the
     mass matrix m11 [kg], m22 [kg m²], m33_0 [kg m²], jx [kg m] (the rotors' share of the
     x-θ coupling; 0: none).
@@ -189,52 +246,47 @@ def _accel_m(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F, m11, m22, m33_0, 
     [N m] are the net torques the axles apply to the wheels (motor minus friction); the
     body gets −τ. F [N] is a push along the heading at the body's centre of mass:
     Q_x = F, Q_θ = F l cosθ; F = 0 adds no operation. sloped: the floor slope is not 0
-    (c[MGL_S] and c[FSLOPE] are 0 otherwise, and their terms are not computed).
+    (Mgl sinα and (M+2m) g sinα are 0 otherwise, and their terms are not computed).
+    b: the body's constants (`_body`).
     """
-    Ml = c[ML]
-    dI = c[DI]
+    Ml = b[B_ML]
+    dI = b[B_DI]
     s = math.sin(th)
     co = math.cos(th)
     psid2 = psid * psid
     tau = tauL + tauR
-    Fx = tau * c[INV_R] + Ml * s * (thd * thd + psid2)
-    Ft = -tau + c[MGL_C] * s
+    Fx = tau * b[B_INV_R] + Ml * s * (thd * thd + psid2)
+    Ft = -tau + b[B_MGL_C] * s
     if sloped:
         cp = math.cos(psi)
-        Fx = Fx - c[FSLOPE] * cp
-        Ft = Ft - c[MGL_S] * cp * co
+        Fx = Fx - b[B_FSLOPE] * cp
+        Ft = Ft - b[B_MGL_S] * cp * co
     Ft = Ft + dI * s * co * psid2
     if F != 0.0:
         Fx = Fx + F
-        Ft = Ft + F * c[L_ARM] * co
+        Ft = Ft + F * b[B_L_ARM] * co
     a12 = Ml * co
     if jx != 0.0:  # the rotors turn with the wheels relative to the body
         a12 = a12 - jx
     det = m11 * m22 - a12 * a12
-    yaw = (tauR - tauL) * c[D2R] - (2.0 * dI * co * thd + Ml * xd) * psid * s
+    yaw = (tauR - tauL) * b[B_D2R] - (2.0 * dI * co * thd + Ml * xd) * psid * s
     if sloped:
-        yaw = yaw + c[MGL_S] * math.sin(psi) * s
+        yaw = yaw + b[B_MGL_S] * math.sin(psi) * s
     return ((m22 * Fx - a12 * Ft) / det,
             (m11 * Ft - a12 * Fx) / det,
             yaw / (m33_0 + dI * s * s))
 
 
 @_helper
-def _mech(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F):
+def _mech_m(b, sloped, th, psi, xd, thd, psid, tauL, tauR, F, m11, m22, m33_0, jx, kc):
     """The accelerations, with the floor's contact: where the body lies on the floor
     (|θ| >= θ_c, not moving away) and is pressed into it, θ̈ = 0 and the x equation
     alone gives ẍ = ẍ_free + k θ̈_free (frictionless contact: its force does work on θ
-    only)."""
-    return _mech_m(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F, c[M11], c[M22],
-                   c[M33_0], c[J_X], c[K_C])
-
-
-@_helper
-def _mech_m(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F, m11, m22, m33_0, jx, kc):
-    """`_mech` with the mass matrix given (`_accel_m`) and the floor contact's k = kc [m]."""
-    xdd, thdd, psidd = _accel_m(c, sloped, th, psi, xd, thd, psid, tauL, tauR, F, m11, m22,
+    only). The mass matrix as `_accel_m`'s, the floor contact's k = kc [m]; b: the
+    body's constants (`_body`)."""
+    xdd, thdd, psidd = _accel_m(b, sloped, th, psi, xd, thd, psid, tauL, tauR, F, m11, m22,
                                 m33_0, jx)
-    thc = c[TH_C]
+    thc = b[B_TH_C]
     if th >= thc or th <= -thc:
         sg = 1.0 if th > 0.0 else -1.0
         if sg * thd >= 0.0 and sg * thdd > 0.0:
@@ -248,7 +300,7 @@ def _touch(c, s):
     """After a substep: a body at or past the floor is put on it (θ = ±θ_c); a pitch
     rate into the floor is removed by an inelastic impact that keeps the x momentum
     m11 ẋ + Ml cosθ θ̇ (ẋ += k θ̇, k = Ml cosθ_c / m11). A body away from the floor is
-    left alone."""
+    left alone. Either width of s (ROLL_SIZE or STATE_SIZE)."""
     th = s[1]
     thc = c[TH_C]
     if th < thc and th > -thc:
@@ -259,8 +311,7 @@ def _touch(c, s):
     if sg * thd > 0.0:
         xd = xd + c[K_C] * thd
         thd = 0.0
-    return (s[0], sg * thc, s[2], xd, thd, s[5], s[6], s[7], s[8], s[9], s[10], s[11],
-            s[12], s[13], s[14], s[15], s[16], s[17])
+    return (s[0], sg * thc, s[2], xd, thd, *s[5:])
 
 
 @_helper
@@ -272,27 +323,10 @@ def _accelerations(c, sloped, s, F):
 
 
 @_helper
-def _f(c, sloped, s, vL, vR, lawson, F):
-    """State derivative ṡ (14) under the voltages vL, vR [V]; the current entries omit
-    a·i when `lawson` (a = −R/L of each motor). The wheel speeds relative to the body
-    ω_rel and the axle torques τ = K_m i − C ω_rel on the wheels are computed here only
-    (inline: a helper call in this hot path costs a tenth of the compiled step). With
-    the gear's backlash (c[BL] ≠ 0): `_f_backlash`; else the gear's four entries are 0."""
-    if c[BL] != 0.0:
-        return _f_backlash(c, sloped, s, vL, vR, lawson, F)
-    th = s[1]
-    psi = s[2]
-    xd = s[3]
-    thd = s[4]
-    psid = s[5]
-    r_inv = c[C_R]
-    hd = c[C_HD]
-    wL = (xd - psid * hd) * r_inv - thd
-    wR = (xd + psid * hd) * r_inv - thd
-    slip = c[SLIP_S] != 0.0
-    if slip:  # a slipping wheel spins σ̇/r faster than it rolls
-        wL = wL + s[16] * r_inv
-        wR = wR + s[17] * r_inv
+def _axle_torques(c, s, wL, wR):
+    """(τ_L, τ_R) [N m]: the net torques the axles apply to the wheels turning at wL, wR
+    [rad/s] relative to the body, τ = K_m i − C ω_rel, less the gear's losses when
+    modelled (c[GEAR])."""
     KmL = c[KM_L]
     KmR = c[KM_R]
     C = c[CV]
@@ -306,28 +340,82 @@ def _f(c, sloped, s, vL, vR, lawson, F):
             uR = wR * c[INV_WST]
             fL = fL + c[F_ST] * math.exp(-uL * uL)
             fR = fR + c[F_ST] * math.exp(-uR * uR)
-        tL = tmL - fL * math.tanh(wL * c[INV_WS]) - C * wL
-        tR = tmR - fR * math.tanh(wR * c[INV_WS]) - C * wR
-    else:
-        tL = KmL * s[6] - C * wL
-        tR = KmR * s[7] - C * wR
-    aL = 0.0
-    aR = 0.0
-    if slip:  # the wheel spins with its rotor: J_s = J + n² J_rotor, J_c = n² J_rotor
-        xdd, thdd, psidd, aL, aR = _slip_mech(c, sloped, s, tL, tR, F, c[M11], c[M22],
-                                              c[M33_0], c[J_X], c[K_C], c[J_W] + c[J_M],
-                                              c[J_M])
-    else:
-        xdd, thdd, psidd = _mech(c, sloped, th, psi, xd, thd, psid, tL, tR, F)
+        return (tmL - fL * math.tanh(wL * c[INV_WS]) - C * wL,
+                tmR - fR * math.tanh(wR * c[INV_WS]) - C * wR)
+    return KmL * s[6] - C * wL, KmR * s[7] - C * wR
+
+
+@_helper
+def _current_rates(c, s, vL, vR, wL, wR, lawson):
+    """(di_L/dt, di_R/dt) [A/s] under the voltages vL, vR [V] with the back-EMF of the
+    rotors turning at wL, wR [rad/s] (at the wheel, relative to the body); without a·i
+    when `lawson` (a = −R/L of each motor)."""
     invL = c[INV_L]
     if lawson:
-        diL = (vL - KmL * wL) * invL
-        diR = (vR - KmR * wR) * invL
-    else:
-        diL = (vL - c[RES_L] * s[6] - KmL * wL) * invL
-        diR = (vR - c[RES_R] * s[7] - KmR * wR) * invL
+        return (vL - c[KM_L] * wL) * invL, (vR - c[KM_R] * wR) * invL
+    return ((vL - c[RES_L] * s[6] - c[KM_L] * wL) * invL,
+            (vR - c[RES_R] * s[7] - c[KM_R] * wR) * invL)
+
+
+@_inlined
+@_helper
+def _f_rolling(c, sloped, s, vL, vR, lawson, F):
+    """ṡ of STATE_NAMES (ROLL_SIZE) while the backlash and the slip are off: the wheels
+    roll and the rotors turn with them (reads only those entries of s, either width).
+    The wheel speeds relative to the body ω_rel and the axle torques on the wheels
+    (`_axle_torques`), the accelerations with the floor's contact (`_mech_m`)."""
+    psi = s[2]
+    xd = s[3]
+    thd = s[4]
+    psid = s[5]
+    r_inv = c[C_R]
+    hd = c[C_HD]
+    wL = (xd - psid * hd) * r_inv - thd
+    wR = (xd + psid * hd) * r_inv - thd
+    tL, tR = _axle_torques(c, s, wL, wR)
+    xdd, thdd, psidd = _mech_m(_body(c), sloped, s[1], psi, xd, thd, psid, tL, tR, F, c[M11],
+                               c[M22], c[M33_0], c[J_X], c[K_C])
+    diL, diR = _current_rates(c, s, vL, vR, wL, wR, lawson)
+    return (xd, s[4], s[5], xdd, thdd, psidd, diL, diR, xd * math.cos(psi), xd * math.sin(psi))
+
+
+@_helper
+def _f_full(c, sloped, s, vL, vR, lawson, F):
+    """ṡ of the whole kernel state (STATE_SIZE): with the gear's backlash (c[BL] ≠ 0)
+    `_f_backlash`; else `_f_rolling` and the gear's four entries 0, and the slip's from
+    `_slip_mech` (c[SLIP_S] ≠ 0; else σ̇ = the slip speeds, σ̈ = 0)."""
+    if c[BL] != 0.0:
+        return _f_backlash(c, sloped, s, vL, vR, lawson, F)
+    if c[SLIP_S] == 0.0:
+        return (*_f_rolling(c, sloped, s, vL, vR, lawson, F), 0.0, 0.0, 0.0, 0.0, s[16],
+                s[17], 0.0, 0.0)
+    psi = s[2]
+    xd = s[3]
+    thd = s[4]
+    psid = s[5]
+    r_inv = c[C_R]
+    hd = c[C_HD]
+    # a slipping wheel spins σ̇/r faster than it rolls
+    wL = (xd - psid * hd) * r_inv - thd + s[16] * r_inv
+    wR = (xd + psid * hd) * r_inv - thd + s[17] * r_inv
+    tL, tR = _axle_torques(c, s, wL, wR)
+    # the wheel spins with its rotor: J_s = J + n² J_rotor, J_c = n² J_rotor
+    xdd, thdd, psidd, aL, aR = _slip_mech(c, sloped, s, tL, tR, F, c[M11], c[M22], c[M33_0],
+                                          c[J_X], c[K_C], c[J_W] + c[J_M], c[J_M])
+    diL, diR = _current_rates(c, s, vL, vR, wL, wR, lawson)
     return (xd, s[4], s[5], xdd, thdd, psidd, diL, diR, xd * math.cos(psi), xd * math.sin(psi),
             0.0, 0.0, 0.0, 0.0, s[16], s[17], aL, aR)
+
+
+@_inlined
+@_by_width(_f_rolling, _f_full)
+def _f(c, sloped, s, vL, vR, lawson, F):
+    """State derivative ṡ under the voltages vL, vR [V], of the width of s: a rolling
+    state's (`_f_rolling`) or the whole kernel state's (`_f_full`). The current entries
+    omit a·i when `lawson` (a = −R/L of each motor)."""
+    if len(s) == ROLL_SIZE:
+        return _f_rolling(c, sloped, s, vL, vR, lawson, F)
+    return _f_full(c, sloped, s, vL, vR, lawson, F)
 
 
 # --- the gear's backlash (docs/plant.md, "Gear backlash") ---------------------------
@@ -460,7 +548,7 @@ def _f_backlash(c, sloped, s, vL, vR, lawson, F):
     if eL != 0.0 or eR != 0.0:
         # the free body's relative wheel accelerations without gear torques, then the
         # mesh torques that make the motor sides in contact follow their wheels
-        x0, t0, p0 = _accel_m(c, sloped, th, psi, xd, thd, psid, 0.0, 0.0, F, c[M11_0],
+        x0, t0, p0 = _accel_m(_body(c), sloped, th, psi, xd, thd, psid, 0.0, 0.0, F, c[M11_0],
                               c[M22_0], c[M33_00], 0.0)
         S, Y, _ux, _uth, _upsi = _mesh_gains(c, th)
         aL = x0 * r_inv - t0 - p0 * c[D2R]
@@ -476,15 +564,9 @@ def _f_backlash(c, sloped, s, vL, vR, lawson, F):
         xdd, thdd, psidd, aL, aR = _slip_mech(c, sloped, s, gL, gR, F, c[M11_0], c[M22_0],
                                               c[M33_00], 0.0, c[K_C0], c[J_W], 0.0)
     else:
-        xdd, thdd, psidd = _mech_m(c, sloped, th, psi, xd, thd, psid, gL, gR, F, c[M11_0],
+        xdd, thdd, psidd = _mech_m(_body(c), sloped, th, psi, xd, thd, psid, gL, gR, F, c[M11_0],
                                    c[M22_0], c[M33_00], 0.0, c[K_C0])
-    invL = c[INV_L]
-    if lawson:
-        diL = (vL - KmL * mL) * invL
-        diR = (vR - KmR * mR) * invL
-    else:
-        diL = (vL - c[RES_L] * s[6] - KmL * mL) * invL
-        diR = (vR - c[RES_R] * s[7] - KmR * mR) * invL
+    diL, diR = _current_rates(c, s, vL, vR, mL, mR, lawson)
     return (xd, thd, psid, xdd, thdd, psidd, diL, diR, xd * math.cos(psi), xd * math.sin(psi),
             mL - wL, mR - wR, (tmL - gL) / jm, (tmR - gR) / jm, s[16], s[17], aL, aR)
 
@@ -732,12 +814,29 @@ def _slip_touch(c, s0, s):
 
 
 @_helper
+def _no_tail(s, h, k):
+    return ()
+
+
+@_helper
+def _axpy_tail_full(s, h, k):
+    return (s[10] + h * k[10], s[11] + h * k[11], s[12] + h * k[12], s[13] + h * k[13],
+            s[14] + h * k[14], s[15] + h * k[15], s[16] + h * k[16], s[17] + h * k[17])
+
+
+@_by_width(_no_tail, _axpy_tail_full)
+def _axpy_tail(s, h, k):
+    """s + h·k in the entries after STATE_NAMES: none of a rolling state."""
+    if len(s) == ROLL_SIZE:
+        return _no_tail(s, h, k)
+    return _axpy_tail_full(s, h, k)
+
+
+@_helper
 def _axpy(s, h, k):
     return (s[0] + h * k[0], s[1] + h * k[1], s[2] + h * k[2], s[3] + h * k[3],
             s[4] + h * k[4], s[5] + h * k[5], s[6] + h * k[6], s[7] + h * k[7],
-            s[8] + h * k[8], s[9] + h * k[9], s[10] + h * k[10], s[11] + h * k[11],
-            s[12] + h * k[12], s[13] + h * k[13], s[14] + h * k[14], s[15] + h * k[15],
-            s[16] + h * k[16], s[17] + h * k[17])
+            s[8] + h * k[8], s[9] + h * k[9], *_axpy_tail(s, h, k))
 
 
 @_helper
@@ -745,13 +844,38 @@ def _stage(s, h, k, iL, iR):
     """A Lawson stage: s + h·k in every entry but the currents, which are iL, iR [A]."""
     return (s[0] + h * k[0], s[1] + h * k[1], s[2] + h * k[2], s[3] + h * k[3],
             s[4] + h * k[4], s[5] + h * k[5], iL, iR, s[8] + h * k[8], s[9] + h * k[9],
-            s[10] + h * k[10], s[11] + h * k[11], s[12] + h * k[12], s[13] + h * k[13],
-            s[14] + h * k[14], s[15] + h * k[15], s[16] + h * k[16], s[17] + h * k[17])
+            *_axpy_tail(s, h, k))
+
+
+@_helper
+def _no_sum_tail(s, h6, k1, k2, k3, k4):
+    return ()
+
+
+@_helper
+def _sum_tail_full(s, h6, k1, k2, k3, k4):
+    return (s[10] + h6 * (k1[10] + 2.0 * (k2[10] + k3[10]) + k4[10]),
+            s[11] + h6 * (k1[11] + 2.0 * (k2[11] + k3[11]) + k4[11]),
+            s[12] + h6 * (k1[12] + 2.0 * (k2[12] + k3[12]) + k4[12]),
+            s[13] + h6 * (k1[13] + 2.0 * (k2[13] + k3[13]) + k4[13]),
+            s[14] + h6 * (k1[14] + 2.0 * (k2[14] + k3[14]) + k4[14]),
+            s[15] + h6 * (k1[15] + 2.0 * (k2[15] + k3[15]) + k4[15]),
+            s[16] + h6 * (k1[16] + 2.0 * (k2[16] + k3[16]) + k4[16]),
+            s[17] + h6 * (k1[17] + 2.0 * (k2[17] + k3[17]) + k4[17]))
+
+
+@_by_width(_no_sum_tail, _sum_tail_full)
+def _sum_tail(s, h6, k1, k2, k3, k4):
+    """RK4's sum s + h/6 (k1 + 2 (k2 + k3) + k4) in the entries after STATE_NAMES: none
+    of a rolling state."""
+    if len(s) == ROLL_SIZE:
+        return _no_sum_tail(s, h6, k1, k2, k3, k4)
+    return _sum_tail_full(s, h6, k1, k2, k3, k4)
 
 
 @_helper
 def _rk4(c, sloped, s, vL, vR, h, F):
-    """Classic RK4 over one substep h [s] under constant voltages."""
+    """Classic RK4 over one substep h [s] under constant voltages (either width of s)."""
     h2 = 0.5 * h
     k1 = _f(c, sloped, s, vL, vR, False, F)
     k2 = _f(c, sloped, _axpy(s, h2, k1), vL, vR, False, F)
@@ -768,21 +892,14 @@ def _rk4(c, sloped, s, vL, vR, h, F):
             s[7] + h6 * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]),
             s[8] + h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
             s[9] + h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]),
-            s[10] + h6 * (k1[10] + 2.0 * (k2[10] + k3[10]) + k4[10]),
-            s[11] + h6 * (k1[11] + 2.0 * (k2[11] + k3[11]) + k4[11]),
-            s[12] + h6 * (k1[12] + 2.0 * (k2[12] + k3[12]) + k4[12]),
-            s[13] + h6 * (k1[13] + 2.0 * (k2[13] + k3[13]) + k4[13]),
-            s[14] + h6 * (k1[14] + 2.0 * (k2[14] + k3[14]) + k4[14]),
-            s[15] + h6 * (k1[15] + 2.0 * (k2[15] + k3[15]) + k4[15]),
-            s[16] + h6 * (k1[16] + 2.0 * (k2[16] + k3[16]) + k4[16]),
-            s[17] + h6 * (k1[17] + 2.0 * (k2[17] + k3[17]) + k4[17]))
+            *_sum_tail(s, h6, k1, k2, k3, k4))
 
 
 @_helper
 def _lawson_rk4(c, sloped, s, vL, vR, h, ex, F):
     """Lawson RK4 on the current's deviation j = i − c from its frozen steady value,
-    over one substep h [s]; exponentials from c[ex]: e^{aL h}, e^{aL h/2}, e^{aR h},
-    e^{aR h/2}.
+    over one substep h [s] (either width of s); exponentials from c[ex]: e^{aL h},
+    e^{aL h/2}, e^{aR h}, e^{aR h/2}.
 
     c = (v − K_m ω_rel(t_n))/R is the current the motor would settle to if the wheel
     speed stayed at its step-start value; j' = a j + N_j with a = −R/L and the small,
@@ -798,13 +915,12 @@ def _lawson_rk4(c, sloped, s, vL, vR, h, ex, F):
     h2 = 0.5 * h
     aL = c[A_L]
     aR = c[A_R]
-    x, th, psi, xd, thd, psid, iL, iR, X, Y, dL, dR, mL, mR, qL, qR, vsL, vsR = s
     k1 = _f(c, sloped, s, vL, vR, True, F)
     # frozen steady currents: a·c = −N(t_n), so N_j = N + a·c vanishes at stage 1
     cL = -k1[6] / aL
     cR = -k1[7] / aR
-    jL = iL - cL
-    jR = iR - cR
+    jL = s[6] - cL
+    jR = s[7] - cR
     s2 = _stage(s, h2, k1, cL + E2L * jL, cR + E2R * jR)
     k2 = _f(c, sloped, s2, vL, vR, True, F)
     nL2 = k2[6] + aL * cL
@@ -822,24 +938,17 @@ def _lawson_rk4(c, sloped, s, vL, vR, h, ex, F):
     h6 = h / 6.0
     e2L = 2.0 * E2L
     e2R = 2.0 * E2R
-    return (x + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
-            th + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
-            psi + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
-            xd + h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
-            thd + h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
-            psid + h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
+    return (s[0] + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
+            s[1] + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
+            s[2] + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
+            s[3] + h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
+            s[4] + h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
+            s[5] + h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
             cL + EL * jL + h6 * (e2L * (nL2 + nL3) + nL4),
             cR + ER * jR + h6 * (e2R * (nR2 + nR3) + nR4),
-            X + h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
-            Y + h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]),
-            dL + h6 * (k1[10] + 2.0 * (k2[10] + k3[10]) + k4[10]),
-            dR + h6 * (k1[11] + 2.0 * (k2[11] + k3[11]) + k4[11]),
-            mL + h6 * (k1[12] + 2.0 * (k2[12] + k3[12]) + k4[12]),
-            mR + h6 * (k1[13] + 2.0 * (k2[13] + k3[13]) + k4[13]),
-            qL + h6 * (k1[14] + 2.0 * (k2[14] + k3[14]) + k4[14]),
-            qR + h6 * (k1[15] + 2.0 * (k2[15] + k3[15]) + k4[15]),
-            vsL + h6 * (k1[16] + 2.0 * (k2[16] + k3[16]) + k4[16]),
-            vsR + h6 * (k1[17] + 2.0 * (k2[17] + k3[17]) + k4[17]))
+            s[8] + h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
+            s[9] + h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]),
+            *_sum_tail(s, h6, k1, k2, k3, k4))
 
 
 @_helper
@@ -879,55 +988,53 @@ def _drive(c, s, vL, vR):
 
 
 @_helper
+def _substep(c, sloped, lawson, drv, s, vL, vR, h, ex, F):
+    """One substep of h [s] from s (either width) under the voltages vL, vR [V] (with the
+    driver modelled, `drv`: its terminal voltages, `_drive`), then the floor's contact
+    (`_touch`)."""
+    uL = vL
+    uR = vR
+    if drv:
+        uL, uR = _drive(c, s, vL, vR)
+    if lawson:
+        return _touch(c, _lawson_rk4(c, sloped, s, uL, uR, h, ex, F))
+    return _touch(c, _rk4(c, sloped, s, uL, uR, h, F))
+
+
+@_helper
+def _kept(s):
+    """The entries after STATE_NAMES of s after a substep without backlash and slip that
+    starts with both slip speeds 0: each is its own sum s + h·0 (so +0.0 for −0.0)."""
+    return (s[10] + 0.0, s[11] + 0.0, s[12] + 0.0, s[13] + 0.0, s[14] + 0.0, s[15] + 0.0,
+            s[16] + 0.0, s[17] + 0.0)
+
+
+@_helper
 def _segment(c, sloped, lawson, n, s, vL, vR, h, ex, F):
     """n substeps of h [s] under constant voltages (ex: index in c of Lawson's four
-    exponentials), each followed by the floor contact (`_touch`). With the driver
-    modelled (c[DRV]), each substep runs under its terminal voltages (`_drive`); with the
-    gear's backlash (c[BL]), each is followed by the gear's contact too (`_gear_touch`)."""
+    exponentials), each followed by the floor contact (`_substep`); with the wheels'
+    slip (c[SLIP_S]), by their sticking (`_slip_touch`), then with the gear's backlash
+    (c[BL]) by the gear's contact (`_gear_touch`).
+
+    Without both (and with the slip speeds 0, as they are then), only the rolling state
+    (STATE_NAMES, ROLL_SIZE) is integrated: its derivative reads nothing else, and the
+    other entries would only add h·0 in every stage (`_kept`). The same floats, with a
+    derivative of 10 entries instead of 18 and no branch for the gear or the slip."""
     bl = c[BL] != 0.0
     slip = c[SLIP_S] != 0.0
-    if bl and not slip:
-        drv = c[DRV] != 0.0
+    drv = c[DRV] != 0.0
+    if not (bl or slip) and n > 0 and s[S_SV_L] == 0.0 and s[S_SV_R] == 0.0:
+        r = s[:ROLL_SIZE]
         for _ in range(n):
-            uL = vL
-            uR = vR
-            if drv:
-                uL, uR = _drive(c, s, vL, vR)
-            if lawson:
-                s = _gear_touch(c, _touch(c, _lawson_rk4(c, sloped, s, uL, uR, h, ex, F)))
-            else:
-                s = _gear_touch(c, _touch(c, _rk4(c, sloped, s, uL, uR, h, F)))
-        return s
-    if slip:  # after the floor's contact, the wheels' sticking, then the gear's contact
-        drv = c[DRV] != 0.0
-        for _ in range(n):
-            uL = vL
-            uR = vR
-            if drv:
-                uL, uR = _drive(c, s, vL, vR)
-            if lawson:
-                s1 = _touch(c, _lawson_rk4(c, sloped, s, uL, uR, h, ex, F))
-            else:
-                s1 = _touch(c, _rk4(c, sloped, s, uL, uR, h, F))
+            r = _substep(c, sloped, lawson, drv, r, vL, vR, h, ex, F)
+        return r + _kept(s)
+    for _ in range(n):
+        s1 = _substep(c, sloped, lawson, drv, s, vL, vR, h, ex, F)
+        if slip:
             s1 = _slip_touch(c, s, s1)
-            if bl:
-                s1 = _gear_touch(c, s1)
-            s = s1
-        return s
-    if c[DRV] != 0.0:
-        for _ in range(n):
-            uL, uR = _drive(c, s, vL, vR)
-            if lawson:
-                s = _touch(c, _lawson_rk4(c, sloped, s, uL, uR, h, ex, F))
-            else:
-                s = _touch(c, _rk4(c, sloped, s, uL, uR, h, F))
-        return s
-    if lawson:
-        for _ in range(n):
-            s = _touch(c, _lawson_rk4(c, sloped, s, vL, vR, h, ex, F))
-    else:
-        for _ in range(n):
-            s = _touch(c, _rk4(c, sloped, s, vL, vR, h, F))
+        if bl:
+            s1 = _gear_touch(c, s1)
+        s = s1
     return s
 
 
@@ -965,7 +1072,7 @@ def _plant_step(s, vL, vR, c, sloped, lawson, n, F):
     lawson: Lawson RK4 (else plain RK4); n: substeps; F: the push [N]. Returns the new
     14-tuple.
     """
-    return _substeps(c, sloped, lawson, n, s, vL, vR, F)
+    return _substeps(_consts(c), sloped, lawson, n, s, vL, vR, F)
 
 
 @_entry
@@ -973,14 +1080,14 @@ def _plant_step_switched(s, v0L, v0R, v1L, v1R, c, sloped, lawson, n, F):
     """One plant step of the delayed current loop: the previous voltages v0 [V] until
     c[F_SW]·dt, then v1 [V] (both already clipped); F: the push [N]; see the module
     docstring."""
-    return _step(c, sloped, lawson, n, s, v0L, v0R, v1L, v1R, F)
+    return _step(_consts(c), sloped, lawson, n, s, v0L, v0R, v1L, v1R, F)
 
 
 @_entry
 def _accel_body(s, c, sloped, height, g, sa, ca, F):
     """Specific force (the accelerometer's reading) [m/s²] in the body frame at a point
     `height` [m] above the axle on the body axis: `_specific_force`."""
-    return _specific_force(s, c, sloped, height, g, sa, ca, F)
+    return _specific_force(s, _consts(c), sloped, height, g, sa, ca, F)
 
 
 @_helper
@@ -1059,8 +1166,8 @@ def _current_loop(s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r,
 
     Step k: INA219 samples of the true currents with noise_l[k], noise_r[k]; both PIs
     on them with the setpoints sp0 at the first step and sp1 after it (the LQR's new
-    setpoint acts from the step after its tick); log[k] = (measured L, R, true L, R,
-    setpoint L, R, voltage L, R) with the voltages the PIs computed at t_k. The current
+    setpoint acts from the step after its tick); log[:, k] = (measured, true, setpoint,
+    voltage) of both wheels (L, R), with the voltages the PIs computed at t_k. The current
     loop's delay n_d + f (robot.current_loop_delay_samples): the voltages of step k − nd
     take over at f·dt into step k (`_step`, f = c[F_SW]; each wheel at its own f when the
     delay is derived per wheel, c[SPLIT]), the ones in force before stay until then.
@@ -1071,6 +1178,7 @@ def _current_loop(s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r,
     Stops early, returning the steps done, at a NaN current (the INA219 model raises
     there in CPython: round(nan)).
     """
+    c = _consts(c)
     integ_l = pi[8]
     integ_r = pi[9]
     vmax = c[VMAX]
@@ -1092,14 +1200,14 @@ def _current_loop(s, c, sloped, lawson, nsub, pi, ina, noise_l, noise_r,
             sp_r = sp1_r
         v_l, integ_l = _pi(pi[0], pi[1], pi[2], pi[3], integ_l, sp_l, i_ml)
         v_r, integ_r = _pi(pi[4], pi[5], pi[6], pi[7], integ_r, sp_r, i_mr)
-        log[k, 0] = i_ml
-        log[k, 1] = i_mr
-        log[k, 2] = s[6]
-        log[k, 3] = s[7]
-        log[k, 4] = sp_l
-        log[k, 5] = sp_r
-        log[k, 6] = v_l
-        log[k, 7] = v_r
+        log[0, k, 0] = i_ml
+        log[0, k, 1] = i_mr
+        log[1, k, 0] = s[6]
+        log[1, k, 1] = s[7]
+        log[2, k, 0] = sp_l
+        log[2, k, 1] = sp_r
+        log[3, k, 0] = v_l
+        log[3, k, 1] = v_r
         if nd == 0:
             a_l = v_l
             a_r = v_r
@@ -1165,7 +1273,7 @@ def _imu_sample(s, c, sloped, height, g, sa, ca, F, b0, b1, b2, imu, n0, n1, n2,
     the six normals). Returns (gyro x, y, z [rad/s], accel x, y, z [m/s²])."""
     th = s[1]
     psid = s[5]
-    f0, f1, f2 = _specific_force(s, c, sloped, height, g, sa, ca, F)
+    f0, f1, f2 = _specific_force(s, _consts(c), sloped, height, g, sa, ca, F)
     return _imu_reading(-psid * math.sin(th), s[4], psid * math.cos(th), f0, f1, f2,
                         b0, b1, b2, imu, n0, n1, n2, n3, n4, n5)
 
@@ -1180,11 +1288,37 @@ def compiled() -> SimpleNamespace:
     helpers registered jitable (numba.extending.register_jitable: still plain functions
     for CPython callers). Built once, on first use; compiling itself happens at each
     entry point's first call, or loads from numba's disk cache."""
-    from numba.extending import register_jitable
+    from numba.extending import overload, register_jitable
 
     for fn in _HELPERS:
-        register_jitable(fn)
+        register_jitable(inline="always" if fn in _INLINED else "never")(fn)
+    for fn, rolling, full in _WIDTHS:
+        overload(fn, inline="always" if fn in _INLINED else "never")(
+            _width_typing(fn, rolling, full))
+    overload(_consts)(_consts_typing)
     return SimpleNamespace(**{name: _jit(fn) for name, fn in _ENTRIES.items()})
+
+
+def _consts_typing(c):  # unannotated: numba compares its signature with the lambdas'
+    """numba's `_consts`: an array (C_SIZE floats) to a tuple, a tuple as it is."""
+    from numba import types
+    from numba.np.unsafe.ndarray import to_fixed_tuple
+
+    if isinstance(c, types.Array):
+        return lambda c: to_fixed_tuple(c, C_SIZE)
+    return lambda c: c
+
+
+def _width_typing(fn: Callable[..., Any], rolling: Callable[..., Any],
+                  full: Callable[..., Any]) -> Callable[..., Any]:
+    """numba's typing of a `_by_width` helper: the text for the width of `s`'s type."""
+    pos = list(inspect.signature(fn).parameters).index("s")
+
+    def typing(*args: Any) -> Callable[..., Any]:
+        return rolling if args[pos].count == ROLL_SIZE else full
+
+    typing.__wrapped__ = fn  # type: ignore[attr-defined]  # numba checks the signature
+    return typing
 
 
 def __getattr__(name: str) -> Any:
