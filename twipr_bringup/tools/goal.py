@@ -35,11 +35,14 @@ from rclpy.utilities import remove_ros_args
 from twipr_bringup.graph import RECORDER
 from twipr_bringup.metrics import POSITION_TOL_M, YAW_TOL_DEG, run_metrics
 from twipr_control.goals import GoalRejectedError, goal_fields, validate_goal
+from twipr_msgs_py.cdr import FieldReader
 from twipr_msgs_py.cli import OneLineParser, exit_now, positive, quiet_cli, say_waiting
 from twipr_msgs_py.convert import (
+    ODOM_FIELDS,
     goal_pose,
     goal_values,
-    odometry_values,
+    odometry,
+    odometry_fields_values,
     pose_stamped_fields,
     stamp_to_ns,
     stamp_to_sec,
@@ -190,12 +193,15 @@ class GoalClient:
         self.ground_truth = Trajectory()
         self.plans: list[tuple[float, int, float, float, float]] = []  # t, n, X, Y, yaw
         self._tracker: ArrivalTracker | None = None
+        # the two 400 Hz topics raw, their fields read at fixed offsets (cdr.FieldReader:
+        # a few µs, not the tens of a deserialized Odometry)
+        self._odom_reader = FieldReader(odometry(0, 0, 0, 0, 0, 0, 0, 0), ODOM_FIELDS)
         self.sub_odom = self.node.create_subscription(ODOM.msg_class, ODOM.name,
-                                                      self._on_odom, ODOM.qos())
+                                                      self._on_odom, ODOM.qos(), raw=True)
         self.sub_truth = self.node.create_subscription(GROUND_TRUTH.msg_class,
                                                        GROUND_TRUTH.name,
                                                        self._on_ground_truth,
-                                                       GROUND_TRUTH.qos())
+                                                       GROUND_TRUTH.qos(), raw=True)
         self.node.create_subscription(PLAN.msg_class, PLAN.name, self._on_plan, PLAN.qos())
         self.verdicts: list[tuple[int, str, dict[str, str]]] = []  # LQR goal statuses
         self.recorded: list[dict[str, str]] = []  # the recorder's last goal, as reported
@@ -208,16 +214,30 @@ class GoalClient:
                                       READY.qos())
 
     # -- callbacks --------------------------------------------------------------------
-    def _on_odom(self, msg: Any) -> None:
-        X, Y, yaw, pitch, *_ = odometry_values(msg)
-        t = stamp_to_sec(msg.header.stamp)
+    def _odometry(self, data: bytes) -> tuple[float, float, float, float, float] | None:
+        """(t [s], X, Y, yaw, pitch) of raw Odometry bytes; None for bytes that are no
+        Odometry (an observer skips them)."""
+        try:
+            stamp, fields = self._odom_reader.read(data)
+        except Exception:
+            return None
+        X, Y, yaw, pitch, *_ = odometry_fields_values(*fields)
+        sec, nanosec = divmod(stamp, 1_000_000_000)
+        return sec + nanosec * 1e-9, X, Y, yaw, pitch  # as stamp_to_sec
+
+    def _on_odom(self, data: bytes) -> None:
+        got = self._odometry(data)
+        if got is None:
+            return
+        t, X, Y, yaw, pitch = got
         self.odom.append(t, X, Y, yaw, pitch)
         if self._tracker is not None:
             self._tracker.update(t, X, Y, yaw)
 
-    def _on_ground_truth(self, msg: Any) -> None:
-        X, Y, yaw, pitch, *_ = odometry_values(msg)
-        self.ground_truth.append(stamp_to_sec(msg.header.stamp), X, Y, yaw, pitch)
+    def _on_ground_truth(self, data: bytes) -> None:
+        got = self._odometry(data)
+        if got is not None:
+            self.ground_truth.append(*got)
 
     def _on_plan(self, msg: Any) -> None:
         t = stamp_to_sec(msg.header.stamp)
