@@ -69,7 +69,7 @@ def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> 
 
 # --- the order of the test files ------------------------------------------------------
 # xdist (--dist loadfile, --no-loadscope-reorder) hands out whole files in collection
-# order, so the longest go first and the short ones fill in at the end: both workers
+# order, so the longest go first and the short ones fill in at the end: the workers
 # finish together. A file's length is its wall time in the last run that ran it (kept in
 # pytest's cache); without one (a fresh clone), the graph tests (marker e2e) go first,
 # LONGEST_GRAPH_FILES ahead, then the rest by their number of tests.
