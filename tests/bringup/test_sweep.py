@@ -167,7 +167,14 @@ def test_batch_api_on_the_cluster_is_the_local_batch(tiny, cluster):
         run_batch(specs, metrics_only=True, processes=1)
 
 
-def test_a_worker_killed_mid_sweep_loses_nothing(tiny, local_rows, cluster, tmp_path):
+# runs in the sweep whose worker B is killed: enough that B still holds some of those the
+# scheduler handed it at the start when the first row comes back (a run takes
+# milliseconds, so with a handful B may have finished its share by then)
+KILL_RUNS = 40
+
+
+def test_a_worker_killed_mid_sweep_loses_nothing(tiny, cluster, tmp_path):
+    local = run_sweep(tiny, KILL_RUNS, processes=1).rows  # the reference, in this process
     client = cluster.client
     victim = cluster.worker_address("w1")
     killed = []
@@ -186,12 +193,12 @@ def test_a_worker_killed_mid_sweep_loses_nothing(tiny, local_rows, cluster, tmp_
         killed.append(lost)
 
     out = tmp_path / STREAM_FILE
-    sweep = run_sweep(tiny, RUNS, out_file=out, cluster=cluster.address,
+    sweep = run_sweep(tiny, KILL_RUNS, out_file=out, cluster=cluster.address,
                       on_row=kill_b_while_it_runs)
     assert killed and killed[0], "the kill came while B was running a run"
     rows = _rows(out)
-    assert sorted(r["i"] for r in rows) == list(range(RUNS))  # every run, once
-    assert sweep.complete and sorted(rows, key=lambda r: r["i"]) == local_rows
+    assert sorted(r["i"] for r in rows) == list(range(KILL_RUNS))  # every run, once
+    assert sweep.complete and sorted(rows, key=lambda r: r["i"]) == local
 
 
 # --------------------------------------------------------------------------- the report
