@@ -508,7 +508,8 @@ def two_hosts_figure(figs: dict[str, Any], det: dict[str, Any], how: dict[str, s
     m = _FINAL_RTF.search(host_a.output)
     if r.returncode != 0 or m is None:
         raise RuntimeError(f"two-host run failed (twipr-goal exit {r.returncode}): "
-                           f"{(r.stderr + host_a.output)[-800:]}")
+                           f"{r.stderr[-400:]}\n--- host A ---\n{host_a.output[-800:]}"
+                           f"\n--- host B ---\n{hosts[1].output[-800:]}")
     figs["rtf_graph_two_hosts"] = float(m.group(1)) / float(m.group(2))
     how["rtf_graph_two_hosts"] = ("plant + PI | estimator + LQR over a veth pair, 1 m goal, "
                                   "from the goal to the stop")
