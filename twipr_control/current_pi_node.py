@@ -36,7 +36,6 @@ from twipr_control.current_loop import CurrentPiNodeParams as CurrentPiNodeParam
 from twipr_control.current_pi import CurrentPiConfig, InputWatchdog, current_pi_for_model
 from twipr_msgs_py import convert
 from twipr_msgs_py.cdr import CdrTemplate, JointStateReader
-from twipr_msgs_py.cli import exit_now
 from twipr_msgs_py.health import OK, WARN, Status
 from twipr_msgs_py.node import (
     GraphNode,
@@ -202,5 +201,5 @@ def main(args: Sequence[str] | None = None) -> int:
     return run_node(lambda: CurrentPiNode(), args)
 
 
-if __name__ == "__main__":  # a node process: no teardown to wait for (cli.exit_now)
-    exit_now(main())
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -46,7 +46,6 @@ from twipr_control.ports import wire_outer_loop_ports
 from twipr_control.reference import ReferenceParams, plan_path
 from twipr_control.velocity import CmdVelParams, check_command
 from twipr_msgs_py import convert
-from twipr_msgs_py.cli import exit_now
 from twipr_msgs_py.health import ERROR, OK, WARN, Status
 from twipr_msgs_py.node import (
     PERIOD_NS,
@@ -331,5 +330,5 @@ def main(args: Sequence[str] | None = None) -> int:
     return run_node(lambda: LqrNode(), args)
 
 
-if __name__ == "__main__":  # a node process: no teardown to wait for (cli.exit_now)
-    exit_now(main())
+if __name__ == "__main__":
+    raise SystemExit(main())

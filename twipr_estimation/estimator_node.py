@@ -26,7 +26,6 @@ from twipr_estimation.estimator_core import EstimatorCore
 from twipr_estimation.odometry import EstimationParams, make_state_estimator
 from twipr_msgs_py import convert
 from twipr_msgs_py.cdr import CdrTemplate, FieldReader, JointStateReader
-from twipr_msgs_py.cli import exit_now
 from twipr_msgs_py.geometry import yaw_pitch_to_quaternion
 from twipr_msgs_py.node import (
     IMU_RAW_FIELDS,
@@ -165,5 +164,5 @@ def main(args: Sequence[str] | None = None) -> int:
     return run_node(lambda: EstimatorNode(), args)
 
 
-if __name__ == "__main__":  # a node process: no teardown to wait for (cli.exit_now)
-    exit_now(main())
+if __name__ == "__main__":
+    raise SystemExit(main())

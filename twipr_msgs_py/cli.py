@@ -57,9 +57,12 @@ def quiet_cli(main: _F) -> _F:
 def exit_now(code: int | None) -> NoReturn:
     """End the process with `code` at once, after flushing Python's and C's output
     streams: the interpreter's teardown (module cleanup, numba's and LLVM's finalizers,
-    about 0.3 s) is skipped, which a supervisor's stop would otherwise wait for, stop
-    group after stop group. Only a node process's last call, once its main() has shut
-    rclpy down and closed its files: no atexit handler and no other thread runs after it.
+    about 0.3 s) is skipped, which a supervisor's stop would otherwise wait for. Only for
+    a process that has nothing left to deliver (the recorder: its bag closed, its threads
+    joined): a publishing node must end normally, since its writers may still be
+    repairing their last samples to a reader after rclpy's shutdown (with os._exit a
+    recorder lost the last /odom or /motors/voltages of a run on a loaded host). No
+    atexit handler and no other thread runs after it.
     """
     import ctypes
 

@@ -86,7 +86,6 @@ from std_srvs.srv import Trigger
 
 from twipr_msgs_py import convert
 from twipr_msgs_py.cdr import CdrTemplate, JointStateReader
-from twipr_msgs_py.cli import exit_now
 from twipr_msgs_py.health import ERROR, OK, WARN, Status
 from twipr_msgs_py.node import (
     IMU_RAW_FIELDS,
@@ -726,5 +725,5 @@ def main(args: Sequence[str] | None = None) -> int:
     return run_node(lambda: PlantNode(), args)
 
 
-if __name__ == "__main__":  # a node process: no teardown to wait for (cli.exit_now)
-    exit_now(main())
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -30,7 +30,6 @@ from twipr_control.goals import GoalRejectedError, validate_goal
 from twipr_control.ports import wire_outer_loop_ports
 from twipr_control.reference import ReferenceParams
 from twipr_msgs_py import convert
-from twipr_msgs_py.cli import exit_now
 from twipr_msgs_py.health import ERROR, OK, WARN, Status
 from twipr_msgs_py.node import PERIOD_NS, GraphNode, ReadyGate, declare_sections, run_node
 from twipr_msgs_py.node.reset import ResetHook
@@ -148,5 +147,5 @@ def main(args: Sequence[str] | None = None) -> int:
     return run_node(lambda: ControllerHostNode(), args)
 
 
-if __name__ == "__main__":  # a node process: no teardown to wait for (cli.exit_now)
-    exit_now(main())
+if __name__ == "__main__":
+    raise SystemExit(main())

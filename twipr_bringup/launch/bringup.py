@@ -47,7 +47,7 @@ from twipr_bringup.rosbag.verify import PublishedTally, compare_recording
 from twipr_bringup.viz.bridge import DEFAULT_HOST, DEFAULT_PORT, port_free
 from twipr_control.current_pi import CurrentPiConfig
 from twipr_control.pi_design import DESIGN_NAMES
-from twipr_msgs_py.cli import OneLineParser, exit_now, integer_in, quiet_cli
+from twipr_msgs_py.cli import OneLineParser, integer_in, quiet_cli
 from twipr_msgs_py.dds import apply_loopback_profile, discovery_label, domain_id_error
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.health import ERROR
@@ -670,5 +670,5 @@ def main(argv: Sequence[str] | None = None) -> int:
     return code
 
 
-if __name__ == "__main__":  # a node process: no teardown to wait for (cli.exit_now)
-    exit_now(main())
+if __name__ == "__main__":
+    raise SystemExit(main())

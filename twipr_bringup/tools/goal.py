@@ -36,7 +36,7 @@ from twipr_bringup.graph import RECORDER
 from twipr_bringup.metrics import POSITION_TOL_M, YAW_TOL_DEG, run_metrics
 from twipr_control.goals import GoalRejectedError, goal_fields, validate_goal
 from twipr_msgs_py.cdr import FieldReader
-from twipr_msgs_py.cli import OneLineParser, exit_now, positive, quiet_cli, say_waiting
+from twipr_msgs_py.cli import OneLineParser, positive, quiet_cli, say_waiting
 from twipr_msgs_py.convert import (
     ODOM_FIELDS,
     goal_pose,
@@ -631,5 +631,5 @@ def main(argv: Sequence[str] | None = None) -> int:
         rclpy.try_shutdown()
 
 
-if __name__ == "__main__":  # no teardown to wait for (cli.exit_now)
-    exit_now(main())
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -35,7 +35,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 
-from twipr_msgs_py.cli import OneLineParser, exit_now, finite, positive, quiet_cli, say_waiting
+from twipr_msgs_py.cli import OneLineParser, finite, positive, quiet_cli, say_waiting
 from twipr_msgs_py.convert import ns_to_stamp, stamp_to_ns
 from twipr_msgs_py.errors import TwiprError
 from twipr_msgs_py.health import OK, WARN
@@ -224,5 +224,5 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":  # no teardown to wait for (cli.exit_now)
-    exit_now(main())
+if __name__ == "__main__":
+    raise SystemExit(main())

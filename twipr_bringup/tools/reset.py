@@ -19,7 +19,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.utilities import remove_ros_args
 
-from twipr_msgs_py.cli import OneLineParser, exit_now, quiet_cli, say_waiting
+from twipr_msgs_py.cli import OneLineParser, quiet_cli, say_waiting
 from twipr_msgs_py.topics import RESET_SERVICE
 
 __all__ = ["main", "reset"]
@@ -89,5 +89,5 @@ def main(argv: Sequence[str] | None = None) -> int:
     return code
 
 
-if __name__ == "__main__":  # no teardown to wait for (cli.exit_now)
-    exit_now(main())
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from twipr_bringup.graph import NODES
-from twipr_msgs_py.cli import OneLineParser, exit_now, quiet_cli, say_waiting
+from twipr_msgs_py.cli import OneLineParser, quiet_cli, say_waiting
 from twipr_msgs_py.health import ERROR, LEVEL_NAMES, OK, STALE, WARN
 
 __all__ = ["EXIT_NOTHING_HEARD", "HeardStatus", "StatusCollector", "StatusReport", "main"]
@@ -315,5 +315,5 @@ def main(argv: Sequence[str] | None = None) -> int:
         rclpy.try_shutdown()
 
 
-if __name__ == "__main__":  # no teardown to wait for (cli.exit_now)
-    exit_now(main())
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -33,7 +33,6 @@ from twipr_control.goals import GoalRejectedError, validate_goal
 from twipr_control.reference import ReferenceParams
 from twipr_msgs_py import convert
 from twipr_msgs_py.cdr import leading_stamp_ns
-from twipr_msgs_py.cli import exit_now
 from twipr_msgs_py.health import OK, WARN, Status
 from twipr_msgs_py.node import GraphNode, run_node
 from twipr_msgs_py.node.graph_node import steady_timer
@@ -247,5 +246,5 @@ def main(args: Any = None) -> int:
         return 2
 
 
-if __name__ == "__main__":  # a node process: no teardown to wait for (cli.exit_now)
-    exit_now(main())
+if __name__ == "__main__":
+    raise SystemExit(main())
