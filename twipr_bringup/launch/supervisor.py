@@ -148,7 +148,6 @@ class Supervisor:
         self._wake = threading.Event()
         self._stop_requested = False
         self._escalate = 0  # bumped by repeated stop requests: skip grace periods
-        self._relayed: set[str] = set()  # labels whose output is relayed (started)
 
     # -- output -------------------------------------------------------------------
     def log(self, text: str) -> None:
@@ -210,9 +209,9 @@ class Supervisor:
         single-threaded process (the pre-exec hook only calls prctl). A respawn forks from
         the running supervisor; its pre-exec hook is the same single prctl call.
         """
-        held = dict(self.procs)
-        if held and any(lb in self._relayed for lb in held):
+        if self._readers:  # a relay per started child: started already
             raise SupervisorError("Supervisor.start() called twice")
+        held = dict(self.procs)
         if not held:
             for spec, label in zip(self.specs, self.labels, strict=True):
                 proc = self._spawn(spec, label, spec.argv)
@@ -246,7 +245,6 @@ class Supervisor:
             return None
 
     def _watch(self, label: str, proc: subprocess.Popen[bytes]) -> None:
-        self._relayed.add(label)
         self.log(started_line(proc.pid, label))
         t = threading.Thread(target=self._relay, args=(label, proc.stdout),
                              name=f"relay-{label}", daemon=True)
