@@ -83,9 +83,10 @@ __all__ = [
 RECORDER_RESENDS = 3  # sends after the LQR's plan while a recorder has not confirmed
 # [s] the match must hold this long before the first send: our writer may have matched a
 # reader whose side has not matched us yet, and a volatile reader skips what comes first
-# (REFERENCE §10); on one host that side follows within milliseconds, and a goal lost
-# anyway is sent again (resend_after) until /plan answers
-MATCH_HOLD = 0.5
+# (REFERENCE §10); within it this participant also discovers the graph's other readers
+# (the recorder). 0.5 s was tried: a fresh clone's suite then had a first goal sent before
+# the recorder was seen, and the bag missed it
+MATCH_HOLD = 1.0
 
 
 class GoalRejectedByGraphError(TwiprError, ValueError):
